@@ -1,0 +1,1 @@
+"""Layer 2, analysis: polars pipelines over contract MCAP files (DSE, peaks, comparisons, windows)."""

@@ -1,0 +1,107 @@
+"""Scripted obstacle encounters: one scenario per Table I condition, slope kind and angle, seeded.
+
+An encounter places an obstacle on the initial course whose lateral extent covers exactly the
+beams of the condition's detecting groups (with margins to the neighbouring beams), so that the
+pattern seen at the trigger distance is the condition's. The seed varies the distance, the
+obstacle's depth and the lateral placement within those margins, and the initial speed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from sims.geometry import SLOPE_KINDS, Box, Obstacle, SlopeFrame
+from workbench.core.config import TABLE_I, Config
+from workbench.core.errors import ScenarioError
+
+MAX_SLOPE_DEG = 45.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    condition: int
+    slope_kind: str
+    slope_deg: float
+    seed: int
+    obstacles: tuple[Obstacle, ...]
+    goal_x_m: float = 16.0  # the run succeeds once the vehicle passes this line
+    initial_speed_mps: float = 0.9
+    timeout_s: float = 60.0
+    backend: str = "kinematic"
+    warnings: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def frame(self) -> SlopeFrame:
+        return SlopeFrame(self.slope_kind, self.slope_deg)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["obstacles"] = [o.to_dict() for o in self.obstacles]
+        d["warnings"] = list(self.warnings)
+        return d
+
+
+def validate_request(condition: int, slope_kind: str, slope_deg: float, seed: int, config: Config) -> list[str]:
+    """Check a scenario request; returns warnings, raises ScenarioError for impossible ones."""
+    if not 1 <= condition <= 15:
+        raise ScenarioError(f"condition must be 1..15 (Table I), got {condition}")
+    if slope_kind not in SLOPE_KINDS:
+        raise ScenarioError(f"slope kind must be one of {', '.join(SLOPE_KINDS)}, got {slope_kind!r}")
+    if not (0.0 <= slope_deg <= MAX_SLOPE_DEG) or not math.isfinite(slope_deg):
+        raise ScenarioError(
+            f"slope must lie in 0-{MAX_SLOPE_DEG:g} deg (give the kind for its direction), got {slope_deg:g}"
+        )
+    if seed < 0:
+        raise ScenarioError(f"seed must be a non-negative integer, got {seed}")
+    warnings = []
+    if slope_kind == "flat" and slope_deg != 0:
+        raise ScenarioError(f"a flat scenario has slope 0, got {slope_deg:g}; use --slope-kind uphill|downhill|cross")
+    if slope_deg > config.vehicle.max_climb_deg:
+        warnings.append(
+            f"slope {slope_deg:g} deg is above the vehicle's {config.vehicle.max_climb_deg:g} deg climbing limit: "
+            "running anyway so that failure can be studied"
+        )
+    return warnings
+
+
+def encounter(
+    condition: int, slope_kind: str = "flat", slope_deg: float = 0.0, seed: int = 0, config: Config | None = None
+) -> Scenario:
+    """The scripted encounter for ``condition`` on the given slope, randomised by ``seed``."""
+    cfg = config or Config()
+    warnings = validate_request(condition, slope_kind, slope_deg, seed, cfg)
+    rng = np.random.default_rng([seed, condition, SLOPE_KINDS.index(slope_kind)])
+    row = TABLE_I[condition - 1]
+    groups = cfg.sensors.sonar.groups()
+    ys = [g.y_m for g in groups]
+    hit = [i for i, bit in enumerate(row.pattern) if bit]
+    half_gap = [0.5 * abs(ys[i] - ys[i + 1]) for i in range(4)]
+    # Lateral extent: from the leftmost detecting beam to the rightmost, with margins short of
+    # the next beam on each side; outer groups reach the vehicle's edge.
+    half_width = 0.5 * cfg.vehicle.body_width_m
+    left = ys[hit[0]] + half_gap[hit[0] - 1] if hit[0] > 0 else half_width
+    right = ys[hit[-1]] - half_gap[hit[-1]] if hit[-1] < 4 else -half_width
+    beam_half = max(math.tan(math.radians(0.5 * groups[i].beam_width_deg)) * cfg.expert.trigger_distance_m for i in hit)
+    margin = 0.3 * max(0.0, min(half_gap) - beam_half)
+    left -= float(rng.uniform(0.3, 1.0)) * margin + 0.02
+    right += float(rng.uniform(0.3, 1.0)) * margin + 0.02
+    sensor_x = groups[0].x_m
+    face = sensor_x + float(rng.uniform(4.0, 6.0))
+    depth = float(rng.uniform(0.3, 0.8))
+    box = Box(
+        cx=face + 0.5 * depth,
+        cy=0.5 * (left + right),
+        hx=0.5 * depth,
+        hy=0.5 * (left - right),
+        height=float(rng.uniform(0.4, 1.0)),
+    )
+    speed = float(rng.uniform(0.85, 0.95)) * cfg.expert.v_s / 0.9
+    name = f"encounter-c{condition:02d}-{slope_kind}-{slope_deg:g}"
+    return Scenario(
+        name, condition, slope_kind, float(slope_deg), seed, (box,), initial_speed_mps=speed, warnings=tuple(warnings)
+    )

@@ -1,0 +1,124 @@
+"""The command line as a user meets it: JSON contracts, and one clear line for bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from workbench.cli import main
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, check=False)
+
+
+def test_expert_classify_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["expert", "classify", "inf", "1.2", "1.0", "1.4", "inf", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["condition"] == 11 and out["theta_m_deg"] == -45
+    assert (out["omega_l"], out["omega_r"], out["omega_o"]) == (10.8, 3.9, 7.35)
+
+
+def test_stability_limits_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["stability", "limits", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["dse_critical"] == pytest.approx(7.26)
+    assert [r["limit"] for r in out["limits"][:6]] == [1.0, 0.8, 2.0, 9.0, 13.0, 16.0]
+
+
+def test_config_show_json_with_override(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text("[expert]\ntrigger_distance_m = 2.0\n")
+    assert main(["--config", str(f), "config", "show", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["expert"]["trigger_distance_m"] == 2.0
+    assert main(["config", "show", "--json", "--config", str(f)]) == 0
+    assert json.loads(capsys.readouterr().out)["expert"]["trigger_distance_m"] == 2.0
+
+
+def test_sim_run_then_doctor(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.mcap"
+    assert (
+        main(
+            [
+                "sim",
+                "run",
+                "--backend",
+                "kinematic",
+                "--condition",
+                "5",
+                "--slope-kind",
+                "uphill",
+                "--slope",
+                "9",
+                "--seed",
+                "2",
+                "--out",
+                str(out),
+                "--json",
+            ]
+        )
+        == 0
+    )
+    row = json.loads(capsys.readouterr().out)
+    assert row["outcome"] == "success" and row["condition"] == 5
+    assert main(["doctor", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["ok"] and len(rep["topics"]) == 12
+
+
+def _bad_inputs(tmp_path: Path, sim_run: Path) -> dict[str, list[str]]:
+    typo = tmp_path / "typo.toml"
+    typo.write_text("[vehicle]\nmas_kg = 3\n")
+    notmcap = tmp_path / "notes.mcap"
+    notmcap.write_text("these are my notes\n")
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    trunc = tmp_path / "trunc.mcap"
+    trunc.write_bytes(sim_run.read_bytes()[:20000])
+    return {
+        "config typo": ["--config", str(typo), "config", "show"],
+        "not mcap": ["doctor", str(notmcap)],
+        "empty": ["doctor", str(empty)],
+        "truncated": ["doctor", str(trunc)],
+        "recover not mcap": ["recover", str(notmcap), str(tmp_path / "out.mcap")],
+        "missing file": ["doctor", str(tmp_path / "missing.mcap")],
+        "bad condition": ["sim", "run", "--condition", "0", "--out", str(tmp_path / "x.mcap")],
+        "bad slope": [
+            "sim",
+            "run",
+            "--condition",
+            "3",
+            "--slope-kind",
+            "uphill",
+            "--slope",
+            "60",
+            "--out",
+            str(tmp_path / "x.mcap"),
+        ],
+        "negative seed": ["sim", "run", "--condition", "3", "--seed", "-4", "--out", str(tmp_path / "x.mcap")],
+        "bad range": ["expert", "classify", "1", "2", "x", "4", "5"],
+    }
+
+
+def test_bad_input_gives_one_line_and_no_traceback(tmp_path: Path, sim_run: Path) -> None:
+    for name, args in _bad_inputs(tmp_path, sim_run).items():
+        res = run(*args)
+        assert res.returncode != 0, name
+        assert "Traceback" not in res.stderr + res.stdout, name
+        err_lines = [line for line in (res.stderr + res.stdout).strip().splitlines() if line.strip()]
+        assert err_lines, name
+        if name not in ("truncated", "bad range"):
+            assert len(err_lines) == 1, (name, err_lines)
+    assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "out.mcap").exists()
+
+
+def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--out", str(tmp_path / "demo"), "--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "5/5 runs succeeded" in out and "all files sound: True" in out
+    assert (tmp_path / "demo" / "catalog.parquet").exists()
+    assert len(list((tmp_path / "demo" / "runs").glob("*.mcap"))) == 5

@@ -1,0 +1,320 @@
+"""The ``workbench`` command: parses arguments, calls the Python API, prints tables or JSON.
+
+Expected failures (bad input, damaged files) are ``WorkbenchError``s: one line on stderr, exit
+code 2, no traceback. Logic lives in the packages; this module only presents it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from workbench import __version__
+from workbench.core.config import Config, load_config
+from workbench.core.errors import WorkbenchError
+
+
+def table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
+    """A plain aligned text table."""
+    if not rows:
+        return "(none)"
+    cols = list(columns or rows[0].keys())
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return "inf" if math.isinf(v) else f"{v:.4g}"
+        return "" if v is None else str(v)
+
+    cells = [[fmt(r.get(c)) for c in cols] for r in rows]
+    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
+    line = "  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True))
+    sep = "  ".join("-" * w for w in widths)
+    body = ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
+    return "\n".join([line, sep, *body])
+
+
+def _json(obj: Any) -> str:
+    def default(o: Any) -> Any:
+        if hasattr(o, "tolist"):
+            return o.tolist()
+        return str(o)
+
+    def clean(o: Any) -> Any:
+        if isinstance(o, float) and not math.isfinite(o):
+            return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, list | tuple):
+            return [clean(v) for v in o]
+        return o
+
+    return json.dumps(clean(obj), indent=2, default=default)
+
+
+def _range(text: str) -> float:
+    t = text.strip().lower()
+    if t in ("inf", "+inf", "none", "-"):
+        return math.inf
+    try:
+        value = float(t)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"not a range in metres: {text!r} (use a number or 'inf')") from err
+    if math.isnan(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"a range must be a non-negative number of metres, got {text!r}")
+    return value
+
+
+# ------------------------------------------------------------------------------- commands
+
+
+def cmd_config_show(args: argparse.Namespace, cfg: Config) -> int:
+    data = cfg.to_dict()
+    if args.json:
+        print(_json(data))
+        return 0
+
+    def show(prefix: str, values: dict[str, Any]) -> None:
+        print(f"[{prefix}]")
+        nested = {k: v for k, v in values.items() if isinstance(v, dict)}
+        for key, value in values.items():
+            if key not in nested:
+                print(
+                    f"{key} = {_json(value) if isinstance(value, list | tuple) else value}".replace("\n", "").replace(
+                        "  ", ""
+                    )
+                )
+        for key, value in nested.items():
+            print()
+            show(f"{prefix}.{key}", value)
+
+    for section, values in data.items():
+        show(section, values)
+        print()
+    return 0
+
+
+def cmd_expert_classify(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.expert import classify  # noqa: PLC0415
+
+    c = classify(args.ranges, cfg.expert.trigger_distance_m)
+    row = c.row
+    out = {
+        "ranges_m": list(args.ranges),
+        "trigger_distance_m": cfg.expert.trigger_distance_m,
+        "group_mask": c.mask,
+        "detecting": "".join("ABCDE"[i] for i in range(5) if c.mask >> i & 1),
+        "condition": c.condition,
+        "covered_by_rule": c.covered,
+        "theta_m_deg": row.theta_m_deg if row else 0.0,
+        "omega_l": row.omega_l if row else cfg.expert.omega_s,
+        "omega_r": row.omega_r if row else cfg.expert.omega_s,
+        "omega_o": row.omega_o if row else cfg.expert.omega_s,
+    }
+    if args.json:
+        print(_json(out))
+        return 0
+    if c.condition == 0:
+        print(
+            f"clear: no group within L_T = {cfg.expert.trigger_distance_m:g} m; keep course at omega_s = {cfg.expert.omega_s:g} rad/s"
+        )
+        return 0
+    note = " (pattern not in Table I: mapped to the condition of its covering span)" if c.covered else ""
+    print(f"condition {c.condition}: groups {out['detecting']} detect{note}")
+    assert row is not None
+    side = "left" if row.theta_m_deg > 0 else "right"
+    print(
+        f"theta_m = {row.theta_m_deg:+g} deg ({side}), "
+        f"omega_L = {row.omega_l:g}, omega_R = {row.omega_r:g}, omega_O = {row.omega_o:g} rad/s"
+    )
+    return 0
+
+
+def cmd_stability_limits(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.stability import limits_table  # noqa: PLC0415
+
+    rows = limits_table(cfg.stability)
+    if args.json:
+        print(
+            _json(
+                {"limits": rows, "dse_critical": cfg.stability.dse_critical, "slope_factor": cfg.stability.slope_factor}
+            )
+        )
+        return 0
+    print(table(rows, ["indicator", "limit", "unit", "weight", "source", "meaning"]))
+    print(
+        f"\nslope factor: {cfg.stability.slope_factor} (SPEC section 4); critical DSE = {cfg.stability.dse_critical:.4g}"
+    )
+    return 0
+
+
+def cmd_doctor(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.doctor import doctor  # noqa: PLC0415
+
+    rep = doctor(args.file)
+    if args.json:
+        print(_json(rep.to_dict()))
+    else:
+        print(rep.verdict)
+        if rep.topics:
+            rows = [
+                {
+                    "topic": tp.topic,
+                    "type": tp.msgtype,
+                    "count": tp.count,
+                    "rate_hz": tp.rate_hz,
+                    "span_s": (tp.last_ns - tp.first_ns) / 1e9,
+                    "gaps": tp.gaps,
+                    "out_of_order": tp.out_of_order,
+                }
+                for tp in rep.topics
+            ]
+            print(table(rows))
+        for w in rep.warnings:
+            print(f"warning: {w}")
+        for p in rep.problems[1:]:
+            print(f"problem: {p}")
+    return 0 if rep.ok else 1
+
+
+def cmd_recover(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.doctor import recover  # noqa: PLC0415
+
+    if Path(args.input).resolve() == Path(args.output).resolve():
+        raise WorkbenchError(f"{args.output}: the output must not be the input file; choose another name")
+    rep = recover(args.input, args.output)
+    if args.json:
+        print(_json(rep.to_dict()))
+        return 0
+    rows = [
+        {"topic": t, "saved": n, "lost": rep.lost.get(t, "unknown") if rep.lost.get(t) is not None else "unknown"}
+        for t, n in rep.saved.items()
+    ]
+    print(f"recovered {rep.total_saved} messages from {rep.source} into {rep.output}")
+    print(table(rows))
+    for note in rep.notes:
+        print(f"note: {note}")
+    return 0
+
+
+def cmd_sim_run(args: argparse.Namespace, cfg: Config) -> int:
+    from sims.campaign import simulate_encounter  # noqa: PLC0415
+    from sims.scenario import validate_request  # noqa: PLC0415
+
+    kind = args.slope_kind
+    slope = args.slope if args.slope is not None else (0.0 if kind == "flat" else 9.0)
+    for warning in validate_request(args.condition, kind, slope, args.seed, cfg):
+        print(f"warning: {warning}", file=sys.stderr)
+    row = simulate_encounter(args.condition, kind, slope, args.seed, args.out, cfg, args.backend)
+    if args.json:
+        print(_json(row))
+    else:
+        print(f"{row['run_id']}: {row['outcome']} -> {row['path']}")
+        print(table([{k: row[k] for k in ("min_clearance_m", "dse_max", "time_s", "path_length_m")}]))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.demo import run_demo  # noqa: PLC0415
+
+    return run_demo(Path(args.out), cfg, quick=args.quick)
+
+
+# ------------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    # --config is accepted before or after the command; the sub-parsers must not reset it.
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--config", metavar="FILE", default=argparse.SUPPRESS, help="TOML file overriding the paper's values"
+    )
+    parser = argparse.ArgumentParser(
+        prog="workbench",
+        description="Tracked-vehicle stability workbench: simulate, log, check and analyse stable obstacle avoidance.",
+        epilog="Every command takes --config FILE; 'workbench COMMAND --help' explains each one.",
+    )
+    parser.add_argument(
+        "--config", metavar="FILE", default=None, help="TOML file overriding the paper's values (see 'config show')"
+    )
+    parser.add_argument("--version", action="version", version=f"workbench {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("config", help="the effective configuration", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser("show", help="print every value in force (paper defaults plus --config)", parents=[common])
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_config_show)
+
+    p = sub.add_parser("expert", help="the expert controller of Table I", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "classify",
+        help="classify five fused group ranges into a Table I condition",
+        description="Classify five group ranges A..E (metres, 'inf' for no echo) into condition 0..15.",
+        parents=[common],
+    )
+    q.add_argument("ranges", nargs=5, type=_range, metavar="R", help="ranges of groups A B C D E in metres")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_expert_classify)
+
+    p = sub.add_parser("stability", help="the stability index (Eq. 5, Table II)", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser("limits", help="print the Table II limits and the critical DSE", parents=[common])
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_stability_limits)
+
+    p = sub.add_parser("doctor", help="validate an MCAP file (exit 0 only when sound)", parents=[common])
+    p.add_argument("file", metavar="FILE.mcap")
+    p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.set_defaults(func=cmd_doctor)
+
+    p = sub.add_parser("recover", help="salvage a truncated or corrupt MCAP file into a new one", parents=[common])
+    p.add_argument("input", metavar="IN")
+    p.add_argument("output", metavar="OUT")
+    p.add_argument("--json", action="store_true", help="print the recovery report as JSON")
+    p.set_defaults(func=cmd_recover)
+
+    p = sub.add_parser("sim", help="simulate closed-loop runs", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser("run", help="one scripted encounter to an MCAP file", parents=[common])
+    q.add_argument("--backend", default="kinematic", choices=["kinematic"], help="run backend (default: kinematic)")
+    q.add_argument("--condition", type=int, required=True, metavar="N", help="Table I condition 1..15")
+    q.add_argument("--slope-kind", default="flat", choices=["flat", "uphill", "downhill", "cross"])
+    q.add_argument(
+        "--slope", type=float, default=None, metavar="DEG", help="slope angle, 0-45 deg (default 0 flat, 9 otherwise)"
+    )
+    q.add_argument("--seed", type=int, default=0, metavar="S", help="randomisation seed (>= 0)")
+    q.add_argument("--out", required=True, metavar="FILE.mcap")
+    q.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    q.set_defaults(func=cmd_sim_run)
+
+    p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
+    p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")
+    p.add_argument("--quick", action="store_true", help="fewer runs")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        cfg = load_config(args.config)
+        return int(args.func(args, cfg))
+    except WorkbenchError as err:
+        print(f"workbench: error: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        print("workbench: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,578 @@
+"""CDR (XCDR1, little endian) encoding of the contract's ROS 2 messages, per message and in columns.
+
+Messages are addressed by *flat field names*: ``header.stamp`` (an int64 nanosecond time: a
+``builtin_interfaces/Time`` is always exposed as one integer), ``orientation.x``,
+``orientation_covariance`` (a fixed array), ``transforms.0.transform.translation.x`` (element 0
+of a sequence of messages). Sequences and arrays of primitives are one field holding an array.
+
+The column path relies on one observation: on a channel, the messages a robot logs nearly always
+share one byte layout (same frame_id, same joint names, same array lengths). A layout is computed
+from the first message of a batch, checked against every other one (the bytes of strings and
+sequence lengths must match), and then the whole batch is encoded or decoded as one numpy
+structured array. Messages that do not share the layout take the per-message path.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from functools import cache
+from typing import Any
+
+import numpy as np
+
+from workbench.core.contract import MSGDEFS, PRIMITIVES, resolve_type
+from workbench.core.errors import ContractError
+
+CDR_HEADER = b"\x00\x01\x00\x00"  # CDR_LE encapsulation
+TIME_TYPE = "builtin_interfaces/msg/Time"
+
+_NUMPY = {
+    "bool": "?",
+    "byte": "u1",
+    "char": "u1",
+    "int8": "i1",
+    "uint8": "u1",
+    "int16": "<i2",
+    "uint16": "<u2",
+    "int32": "<i4",
+    "uint32": "<u4",
+    "int64": "<i8",
+    "uint64": "<u8",
+    "float32": "<f4",
+    "float64": "<f8",
+}
+_STRUCT = {
+    "bool": "?",
+    "byte": "B",
+    "char": "B",
+    "int8": "b",
+    "uint8": "B",
+    "int16": "h",
+    "uint16": "H",
+    "int32": "i",
+    "uint32": "I",
+    "int64": "q",
+    "uint64": "Q",
+    "float32": "f",
+    "float64": "d",
+}
+
+
+class CdrError(ContractError):
+    """A payload does not decode as its declared type, or values do not fit it."""
+
+
+@dataclass(frozen=True)
+class FieldDef:
+    name: str
+    type: str  # a primitive name or a full message type
+    array: int | None  # None = scalar, k >= 0 = fixed array of k, -1 = unbounded sequence
+
+    @property
+    def primitive(self) -> bool:
+        return self.type in PRIMITIVES
+
+
+@cache
+def fields_of(msgtype: str) -> tuple[FieldDef, ...]:
+    """Parse the contract definition of ``msgtype`` (constants and comments are skipped)."""
+    if msgtype not in MSGDEFS:
+        raise ContractError(f"unknown message type {msgtype!r}")
+    pkg = msgtype.split("/", maxsplit=1)[0]
+    out: list[FieldDef] = []
+    for raw in MSGDEFS[msgtype].splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        typ, rest = line.split(None, 1)
+        name = rest.split()[0]
+        if "=" in name or "=" in rest.split(None, 1)[0]:
+            continue  # a constant
+        array: int | None = None
+        if "[" in typ:
+            typ, bracket = typ.split("[", 1)
+            size = bracket.rstrip("]")
+            array = -1 if size == "" or size.startswith("<=") else int(size)
+        if "<=" in typ:
+            typ = typ.split("<=")[0]  # bounded string
+        full = typ if typ in PRIMITIVES else resolve_type(typ, pkg)
+        out.append(FieldDef(name, full, array))
+    return tuple(out)
+
+
+def _align(pos: int, size: int) -> int:
+    """Align ``pos`` (an offset in the payload, header included) to ``size`` past the header."""
+    rel = pos - 4
+    return pos + (-rel % size)
+
+
+# ---------------------------------------------------------------- per-message encode and decode
+
+
+class _Enc:
+    def __init__(self) -> None:
+        self.buf = bytearray(CDR_HEADER)
+
+    def align(self, size: int) -> None:
+        pad = -(len(self.buf) - 4) % size
+        if pad:
+            self.buf.extend(b"\x00" * pad)
+
+    def prim(self, typ: str, value: Any) -> None:
+        size = struct.calcsize(_STRUCT[typ])
+        self.align(size)
+        try:
+            self.buf.extend(struct.pack("<" + _STRUCT[typ], value))
+        except struct.error as err:
+            raise CdrError(f"value {value!r} does not fit {typ}: {err}") from err
+
+    def prims(self, typ: str, values: Any) -> None:
+        arr = np.asarray(values, dtype=_NUMPY[typ])
+        if arr.size:
+            self.align(arr.dtype.itemsize)
+            self.buf.extend(arr.tobytes())
+
+    def string(self, value: str) -> None:
+        data = value.encode("utf-8")
+        self.prim("uint32", len(data) + 1)
+        self.buf.extend(data + b"\x00")
+
+
+def _seq_count(flat: dict[str, Any], name: str) -> int:
+    prefix = name + "."
+    idx = [int(k[len(prefix) :].split(".")[0]) for k in flat if k.startswith(prefix)]
+    return max(idx) + 1 if idx else 0
+
+
+def _encode_fields(enc: _Enc, msgtype: str, flat: dict[str, Any], prefix: str) -> None:
+    for f in fields_of(msgtype):
+        name = prefix + f.name
+        if f.type == TIME_TYPE and f.array is None:
+            ns = int(flat.get(name, 0))
+            enc.prim("int32", ns // 1_000_000_000)
+            enc.prim("uint32", ns % 1_000_000_000)
+        elif f.primitive:
+            value = flat.get(name)
+            if f.type == "string":
+                if f.array is None:
+                    enc.string("" if value is None else str(value))
+                else:
+                    items = list(value) if value is not None else [""] * max(f.array, 0)
+                    if f.array == -1:
+                        enc.prim("uint32", len(items))
+                    elif len(items) != f.array:
+                        raise CdrError(f"{name} must hold {f.array} strings, got {len(items)}")
+                    for item in items:
+                        enc.string(str(item))
+            elif f.array is None:
+                enc.prim(f.type, 0 if value is None else value.item() if hasattr(value, "item") else value)
+            else:
+                arr = np.asarray([] if value is None else value).reshape(-1)
+                if value is None and f.array > 0:
+                    arr = np.zeros(f.array)
+                if f.array == -1:
+                    enc.prim("uint32", arr.size)
+                elif arr.size != f.array:
+                    raise CdrError(f"{name} must hold {f.array} values, got {arr.size}")
+                enc.prims(f.type, arr)
+        elif f.array is None:
+            _encode_fields(enc, f.type, flat, name + ".")
+        else:
+            count = _seq_count(flat, name) if f.array == -1 else f.array
+            if f.array == -1:
+                enc.prim("uint32", count)
+            for i in range(count):
+                _encode_fields(enc, f.type, flat, f"{name}.{i}.")
+
+
+def encode(msgtype: str, flat: dict[str, Any]) -> bytes:
+    """Encode one message given by flat field names; missing fields take zero / empty values."""
+    enc = _Enc()
+    _encode_fields(enc, msgtype, flat, "")
+    return bytes(enc.buf)
+
+
+class _Dec:
+    def __init__(self, data: bytes | memoryview) -> None:
+        self.data = bytes(data)
+        if len(self.data) < 4 or self.data[1] != 1:
+            raise CdrError("payload is not little-endian CDR (bad encapsulation header)")
+        self.pos = 4
+
+    def align(self, size: int) -> None:
+        self.pos = _align(self.pos, size)
+
+    def prim(self, typ: str) -> Any:
+        fmt = "<" + _STRUCT[typ]
+        size = struct.calcsize(fmt)
+        self.align(size)
+        if self.pos + size > len(self.data):
+            raise CdrError(f"payload ends inside a {typ} at byte {self.pos}")
+        (value,) = struct.unpack_from(fmt, self.data, self.pos)
+        self.pos += size
+        return value
+
+    def prims(self, typ: str, count: int) -> np.ndarray:
+        dtype = np.dtype(_NUMPY[typ])
+        if count:
+            self.align(dtype.itemsize)
+        end = self.pos + count * dtype.itemsize
+        if count < 0 or end > len(self.data):
+            raise CdrError(f"payload ends inside a {typ}[{count}] at byte {self.pos}")
+        arr = np.frombuffer(self.data, dtype=dtype, count=count, offset=self.pos).copy()
+        self.pos = end
+        return arr
+
+    def string(self) -> str:
+        n = self.prim("uint32")
+        if n == 0 or self.pos + n > len(self.data):
+            raise CdrError(f"bad string length {n} at byte {self.pos - 4}")
+        raw = self.data[self.pos : self.pos + n - 1]
+        self.pos += n
+        try:
+            return raw.decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise CdrError(f"string at byte {self.pos - n} is not UTF-8") from err
+
+    def count(self) -> int:
+        n = int(self.prim("uint32"))
+        if n > len(self.data):
+            raise CdrError(f"sequence length {n} exceeds the payload")
+        return n
+
+
+def _decode_fields(dec: _Dec, msgtype: str, out: dict[str, Any], prefix: str) -> None:
+    for f in fields_of(msgtype):
+        name = prefix + f.name
+        if f.type == TIME_TYPE and f.array is None:
+            sec = dec.prim("int32")
+            nsec = dec.prim("uint32")
+            out[name] = sec * 1_000_000_000 + nsec
+        elif f.primitive:
+            if f.type == "string":
+                if f.array is None:
+                    out[name] = dec.string()
+                else:
+                    n = dec.count() if f.array == -1 else f.array
+                    out[name] = [dec.string() for _ in range(n)]
+            elif f.array is None:
+                out[name] = dec.prim(f.type)
+            else:
+                n = dec.count() if f.array == -1 else f.array
+                out[name] = dec.prims(f.type, n)
+        elif f.array is None:
+            _decode_fields(dec, f.type, out, name + ".")
+        else:
+            n = dec.count() if f.array == -1 else f.array
+            for i in range(n):
+                _decode_fields(dec, f.type, out, f"{name}.{i}.")
+
+
+def decode(msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
+    """Decode one CDR payload into a dict of flat field names."""
+    dec = _Dec(data)
+    out: dict[str, Any] = {}
+    _decode_fields(dec, msgtype, out, "")
+    return out
+
+
+# ---------------------------------------------------------------- layouts for the column path
+
+
+@dataclass(frozen=True)
+class Leaf:
+    name: str
+    offset: int
+    kind: str  # "time", "string", "strings" or a primitive type name
+    shape: tuple[int, ...]  # () for scalars, (k,) for arrays
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Byte layout of one message: where each leaf sits, and which bytes must not vary."""
+
+    size: int
+    leaves: tuple[Leaf, ...]
+    invariant: tuple[tuple[int, int], ...]  # (offset, length) of string and length bytes
+    strings: dict[str, Any]  # value of every string leaf in the sample
+
+    def dtype(self) -> np.dtype:
+        names: list[str] = []
+        formats: list[Any] = []
+        offsets: list[int] = []
+        for leaf in self.leaves:
+            if leaf.kind == "time":
+                names += [leaf.name + "#sec", leaf.name + "#nsec"]
+                formats += ["<i4", "<u4"]
+                offsets += [leaf.offset, leaf.offset + 4]
+            elif leaf.kind not in ("string", "strings"):
+                names.append(leaf.name)
+                formats.append((_NUMPY[leaf.kind], leaf.shape) if leaf.shape else _NUMPY[leaf.kind])
+                offsets.append(leaf.offset)
+        return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": self.size})
+
+    def matches(self, rows: np.ndarray) -> bool:
+        """True when every row of ``rows`` (n, size) uint8 shares the invariant bytes of row 0."""
+        for off, length in self.invariant:
+            block = rows[:, off : off + length]
+            if not (block == block[0]).all():
+                return False
+        return True
+
+
+def layout_of(msgtype: str, data: bytes) -> Layout:
+    """Compute the layout of the sample payload ``data``."""
+    dec = _Dec(data)
+    leaves: list[Leaf] = []
+    inv: list[tuple[int, int]] = []
+    strings: dict[str, Any] = {}
+
+    def walk(typ: str, prefix: str) -> None:
+        for f in fields_of(typ):
+            name = prefix + f.name
+            if f.type == TIME_TYPE and f.array is None:
+                dec.align(4)
+                leaves.append(Leaf(name, dec.pos, "time", ()))
+                dec.pos += 8
+            elif f.primitive and f.type == "string":
+                start = _align(dec.pos, 4)
+                if f.array is None:
+                    strings[name] = dec.string()
+                    leaves.append(Leaf(name, start, "string", ()))
+                else:
+                    n = dec.count() if f.array == -1 else f.array
+                    strings[name] = [dec.string() for _ in range(n)]
+                    leaves.append(Leaf(name, start, "strings", (n,)))
+                inv.append((start, dec.pos - start))
+            elif f.primitive:
+                if f.array is None:
+                    dec.align(np.dtype(_NUMPY[f.type]).itemsize)
+                    leaves.append(Leaf(name, dec.pos, f.type, ()))
+                    dec.pos += np.dtype(_NUMPY[f.type]).itemsize
+                else:
+                    if f.array == -1:
+                        start = _align(dec.pos, 4)
+                        n = dec.count()
+                        inv.append((start, 4))
+                    else:
+                        n = f.array
+                    if n:
+                        dec.align(np.dtype(_NUMPY[f.type]).itemsize)
+                    leaves.append(Leaf(name, dec.pos, f.type, (n,)))
+                    dec.pos += n * np.dtype(_NUMPY[f.type]).itemsize
+            elif f.array is None:
+                walk(f.type, name + ".")
+            else:
+                if f.array == -1:
+                    start = _align(dec.pos, 4)
+                    n = dec.count()
+                    inv.append((start, 4))
+                else:
+                    n = f.array
+                for i in range(n):
+                    walk(f.type, f"{name}.{i}.")
+
+    walk(msgtype, "")
+    if dec.pos > len(data):
+        raise CdrError("payload shorter than its layout")
+    return Layout(len(data), tuple(leaves), tuple(inv), strings)
+
+
+def _float_runs(layout: Layout) -> list[list[Leaf]]:
+    """Runs of adjacent scalar float64 leaves (most of an Imu or an Odometry)."""
+    leaves = sorted(
+        (leaf for leaf in layout.leaves if leaf.kind == "float64" and not leaf.shape), key=lambda x: x.offset
+    )
+    runs: list[list[Leaf]] = []
+    for leaf in leaves:
+        if runs:
+            last = runs[-1][-1]
+            if last.offset + 8 * int(np.prod(last.shape, dtype=np.int64)) == leaf.offset:
+                runs[-1].append(leaf)
+                continue
+        runs.append([leaf])
+    return runs
+
+
+_BLOCK_ROWS = 1024  # rows per transpose block: keeps source and target in cache
+
+
+def _columns_from_blocks(layout: Layout, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Decode blocks of rows (each (m, size) uint8, all of ``layout``) into columns.
+
+    Copying field by field out of the rows touches every cache line once per field. Instead,
+    each run of adjacent scalar float64 leaves is viewed as an (m, k) array and transposed in
+    blocks into a (k, n) array, after which every leaf is a contiguous row of it. Array leaves
+    (covariances) are copied row by row into their (n, k) outputs.
+    """
+    n = sum(b.shape[0] for b in blocks)
+    runs = _float_runs(layout)
+    run_out = [np.empty((sum(int(np.prod(x.shape, dtype=np.int64)) for x in run), n)) for run in runs]
+    in_runs = {leaf.name for run in runs for leaf in run}
+    others = [leaf for leaf in layout.leaves if leaf.kind not in ("string", "strings") and leaf.name not in in_runs]
+    other_out: dict[str, np.ndarray] = {}
+    for leaf in others:
+        kind = np.int64 if leaf.kind == "time" else np.dtype(_NUMPY[leaf.kind])
+        other_out[leaf.name] = np.empty((n, *leaf.shape), dtype=kind)
+    pos = 0
+    for rows in blocks:
+        m = rows.shape[0]
+        for run, out in zip(runs, run_out, strict=True):
+            if out.shape[0] == 0:
+                continue
+            start = run[0].offset
+            view = rows[:, start : start + 8 * out.shape[0]].view("<f8")
+            for i in range(0, m, _BLOCK_ROWS):
+                out[:, pos + i : pos + min(i + _BLOCK_ROWS, m)] = view[i : i + _BLOCK_ROWS].T
+        for leaf in others:
+            if leaf.kind == "time":
+                sec = rows[:, leaf.offset : leaf.offset + 4].view("<i4")[:, 0]
+                nsec = rows[:, leaf.offset + 4 : leaf.offset + 8].view("<u4")[:, 0]
+                other_out[leaf.name][pos : pos + m] = sec.astype(np.int64) * 1_000_000_000 + nsec
+            else:
+                item = np.dtype(_NUMPY[leaf.kind])
+                width = item.itemsize * int(np.prod(leaf.shape, dtype=np.int64))
+                raw = rows[:, leaf.offset : leaf.offset + width].view(item)
+                other_out[leaf.name][pos : pos + m] = raw.reshape(m, *leaf.shape)
+        pos += m
+    cols: dict[str, np.ndarray] = {}
+    floats: dict[str, np.ndarray] = {}
+    for run, out in zip(runs, run_out, strict=True):
+        for j, leaf in enumerate(run):
+            floats[leaf.name] = out[j]
+    for leaf in layout.leaves:
+        if leaf.name in floats:
+            cols[leaf.name] = floats[leaf.name]
+        elif leaf.kind == "string":
+            # One value for every message: a read-only broadcast view, no copies.
+            cols[leaf.name] = np.broadcast_to(np.array(layout.strings[leaf.name]), (n,))
+        elif leaf.kind == "strings":
+            arr = np.empty(n, dtype=object)
+            arr[:] = [layout.strings[leaf.name]] * n
+            cols[leaf.name] = arr
+        else:
+            cols[leaf.name] = other_out[leaf.name]
+    return cols
+
+
+def _stack(values: list[Any]) -> np.ndarray:
+    first = values[0]
+    if isinstance(first, np.ndarray):
+        if all(isinstance(v, np.ndarray) and v.shape == first.shape for v in values):
+            return np.stack(values) if values else np.empty((0,))
+        arr = np.empty(len(values), dtype=object)
+        arr[:] = values
+        return arr
+    if isinstance(first, str | list):
+        arr = np.empty(len(values), dtype=object)
+        arr[:] = values
+        return arr
+    return np.asarray(values)
+
+
+def decode_blocks(msgtype: str, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Decode blocks of equal-size payload rows ((m, size) uint8 each) into columns, in order."""
+    blocks = [b for b in blocks if b.shape[0]]
+    if not blocks:
+        return {}
+    layout = layout_of(msgtype, blocks[0][0].tobytes())
+    if layout.size == blocks[0].shape[1] and all(layout.matches(b) for b in blocks):
+        return _columns_from_blocks(layout, blocks)
+    return decode_many(msgtype, [r.tobytes() for b in blocks for r in b])
+
+
+def decode_rows(msgtype: str, rows: np.ndarray) -> dict[str, np.ndarray]:
+    """Decode ``rows`` (n, size) uint8, payloads of equal size, into columns."""
+    return decode_blocks(msgtype, [rows])
+
+
+def decode_many(msgtype: str, payloads: list[bytes]) -> dict[str, np.ndarray]:
+    """Decode payloads of any layouts into columns (per message; slow path)."""
+    flats = [decode(msgtype, p) for p in payloads]
+    if not flats:
+        return {}
+    names: dict[str, None] = {}
+    for flat in flats:
+        for key in flat:
+            names.setdefault(key, None)
+    cols: dict[str, np.ndarray] = {}
+    for key in names:
+        values = [flat.get(key) for flat in flats]
+        if any(v is None for v in values):
+            arr = np.empty(len(values), dtype=object)
+            arr[:] = values
+            cols[key] = arr
+        else:
+            cols[key] = _stack(values)
+    return cols
+
+
+def _row(columns: dict[str, Any], i: int, n: int) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in columns.items():
+        if (isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n and value.dtype != object) or (
+            isinstance(value, np.ndarray) and value.dtype == object and value.shape == (n,)
+        ):
+            out[key] = value[i]
+        else:
+            out[key] = value
+    return out
+
+
+def _is_per_row(value: Any, n: int) -> bool:
+    return isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n
+
+
+def encode_columns(msgtype: str, n: int, columns: dict[str, Any]) -> np.ndarray | list[bytes]:
+    """Encode ``n`` messages from columns (arrays of length n, or constants broadcast to all).
+
+    Returns an (n, size) uint8 array when every message shares one layout, else a list of bytes.
+    """
+    if n == 0:
+        return np.zeros((0, 0), dtype=np.uint8)
+    template = encode(msgtype, _row(columns, 0, n))
+    layout = layout_of(msgtype, template)
+    known = {leaf.name for leaf in layout.leaves}
+    unknown = [k for k in columns if k not in known and not any(k.startswith(p + ".") for p in known)]
+    if unknown:
+        raise ContractError(f"{msgtype} has no field {unknown[0]!r} (fields: {', '.join(sorted(known))})")
+    variable = [
+        leaf.name
+        for leaf in layout.leaves
+        if leaf.kind in ("string", "strings") and _is_per_row(columns.get(leaf.name), n)
+    ]
+    ragged = [
+        leaf.name
+        for leaf in layout.leaves
+        if leaf.kind not in ("string", "strings")
+        and isinstance(columns.get(leaf.name), np.ndarray)
+        and columns[leaf.name].dtype == object
+    ]
+    if ragged:
+        return [encode(msgtype, _row(columns, i, n)) for i in range(n)]
+    # A per-row string column that holds one value everywhere is still one layout.
+    for name in variable:
+        col = columns[name]
+        if all(v == col[0] for v in col):
+            continue
+        return [encode(msgtype, _row(columns, i, n)) for i in range(n)]
+    rows = np.tile(np.frombuffer(template, dtype=np.uint8), (n, 1))
+    rec = rows.view(layout.dtype()).reshape(n)
+    for leaf in layout.leaves:
+        value = columns.get(leaf.name)
+        if value is None or leaf.kind in ("string", "strings") or not _is_per_row(value, n):
+            continue  # constants are already in the template
+        if leaf.kind == "time":
+            ns = np.asarray(value, dtype=np.int64)
+            sec = ns // 1_000_000_000
+            if sec.size and (sec.min() < -(2**31) or sec.max() >= 2**31):
+                raise CdrError(f"{msgtype}.{leaf.name}: a time does not fit builtin_interfaces/Time (int32 seconds)")
+            rec[leaf.name + "#sec"] = sec
+            rec[leaf.name + "#nsec"] = ns % 1_000_000_000
+        else:
+            arr = np.asarray(value)
+            if arr.shape[1:] != leaf.shape:
+                raise ContractError(f"{msgtype}.{leaf.name} needs shape (n, {leaf.shape}), got {arr.shape}")
+            rec[leaf.name] = arr
+    return rows

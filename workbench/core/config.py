@@ -1,0 +1,419 @@
+"""One place for every constant of the paper: typed, frozen configuration with the paper's values.
+
+Units: SI inside. Where the paper states a value in degrees or g, the field name says so
+(``*_deg``, ``*_g``) and a property gives the SI value; nothing else in the project
+re-types a number from the paper.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from workbench.core.errors import ConfigError
+
+G = 9.80665  # standard gravity, m/s^2 (the paper's "g")
+KGF = G  # one kilogram-force in newtons
+
+GROUPS = ("a", "b", "c", "d", "e")  # ultrasonic groups, left to right (paper Fig. 3)
+
+
+@dataclass(frozen=True)
+class TableIRow:
+    """One row of the paper's Table I: the detecting pattern and the avoidance decision."""
+
+    condition: int
+    pattern: tuple[int, int, int, int, int]  # A..E, 1 = detects
+    theta_m_deg: float  # steering angle; negative = turn right, positive = turn left
+    omega_l: float  # left drive-wheel speed, rad/s
+    omega_r: float  # right drive-wheel speed, rad/s
+    omega_o: float  # centre-point speed as the paper tabulates it, rad/s
+
+    @property
+    def mask(self) -> int:
+        """Bit mask of the pattern, bit 0 = group A."""
+        return sum(bit << i for i, bit in enumerate(self.pattern))
+
+
+# Paper Table I, verbatim.
+TABLE_I: tuple[TableIRow, ...] = (
+    TableIRow(1, (1, 0, 0, 0, 0), -6, 1.5, 0.5, 1),
+    TableIRow(2, (0, 1, 0, 0, 0), -20, 4.5, 1.6, 3.05),
+    TableIRow(3, (0, 0, 1, 0, 0), -28, 6.8, 2.4, 4.6),
+    TableIRow(4, (0, 0, 0, 1, 0), +20, 1.6, 4.5, 3.05),
+    TableIRow(5, (0, 0, 0, 0, 1), +6, 0.5, 1.5, 1),
+    TableIRow(6, (1, 1, 0, 0, 0), -20, 4.5, 1.6, 3.05),
+    TableIRow(7, (0, 1, 1, 0, 0), -28, 6.8, 2.4, 4.6),
+    TableIRow(8, (0, 0, 1, 1, 0), +28, 2.4, 6.8, 4.6),
+    TableIRow(9, (0, 0, 0, 1, 1), +20, 1.6, 4.5, 3.05),
+    TableIRow(10, (1, 1, 1, 0, 0), -28, 6.8, 2.4, 4.6),
+    TableIRow(11, (0, 1, 1, 1, 0), -45, 10.8, 3.9, 7.35),
+    TableIRow(12, (0, 0, 1, 1, 1), +28, 2.4, 6.8, 4.6),
+    TableIRow(13, (1, 1, 1, 1, 0), -42, 10, 3.6, 6.8),
+    TableIRow(14, (0, 1, 1, 1, 1), +42, 3.6, 10, 6.8),
+    TableIRow(15, (1, 1, 1, 1, 1), -65, 15.6, 5.6, 10.6),
+)
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ConfigError(f"{name} must be a non-negative finite number, got {value!r}")
+
+
+def _fraction(name: str, value: float) -> None:
+    if not (isinstance(value, int | float) and 0 <= value <= 1):
+        raise ConfigError(f"{name} must lie in [0, 1], got {value!r}")
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Paper Table III, plus the actuator limits the simulator needs."""
+
+    mass_kg: float = 450.0  # m, chassis mass
+    gauge_m: float = 1.0  # b, track centre distance
+    body_width_m: float = 1.25  # D
+    chassis_length_m: float = 1.2  # L_l, total length of the tracked chassis
+    track_contact_length_m: float = 0.881  # l
+    track_height_m: float = 0.331  # H
+    v_max_mps: float = 2.8  # V_max
+    reduction_ratio: float = 100.0  # i
+    traction_force_kgf: float = 500.0  # T, main traction force (paper: 500 "Kg")
+    max_climb_deg: float = 30.0  # beta_max
+    ground_pressure_mpa: float = 0.045  # P (inconsistent with m, see SPEC section 1)
+    # Not in the paper: belt acceleration limit of the drive, m/s^2 (a documented assumption).
+    max_accel_mps2: float = 1.5
+    # Effective track width used by the kinematic model (Eq. 1); None = the paper's D + 2b.
+    effective_track_width_m: float | None = None
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "effective_track_width_m" and value is None:
+                continue
+            _positive(f.name, value)
+        if self.gauge_m >= self.body_width_m:
+            raise ConfigError(f"gauge_m ({self.gauge_m}) must be smaller than body_width_m ({self.body_width_m})")
+
+    @property
+    def track_width_m(self) -> float:
+        """Width of one track, D - b."""
+        return self.body_width_m - self.gauge_m
+
+    @property
+    def paper_track_width_m(self) -> float:
+        """The effective width of the paper's Eq. (1): D + 2b."""
+        return self.body_width_m + 2.0 * self.gauge_m
+
+    @property
+    def kinematic_track_width_m(self) -> float:
+        """Effective track width in use: the configured one, else the paper's D + 2b."""
+        if self.effective_track_width_m is not None:
+            return self.effective_track_width_m
+        return self.paper_track_width_m
+
+    @property
+    def traction_force_n(self) -> float:
+        return self.traction_force_kgf * KGF
+
+    @property
+    def max_climb_rad(self) -> float:
+        return math.radians(self.max_climb_deg)
+
+
+@dataclass(frozen=True)
+class SoilConfig:
+    """Paper Table IV, converted to SI (RecurDyn uses N, mm)."""
+
+    stiffness_n_per_m3: float = 4.7613e-4 * 1e9  # terrain stiffness, 4.7613e-4 N/mm^3
+    cohesion_pa: float = 1.04e-3 * 1e6  # c, 1.04e-3 N/mm^2 = 1.04 kPa
+    friction_angle_deg: float = 28.0  # phi, shearing resistance angle
+    shear_modulus_m: float = 25e-3  # K, Janosi-Hanamoto shear deformation modulus (25 mm)
+    sinkage_ratio: float = 5e-2  # sinkage-dependent resistance ratio
+
+    def __post_init__(self) -> None:
+        _positive("stiffness_n_per_m3", self.stiffness_n_per_m3)
+        _nonnegative("cohesion_pa", self.cohesion_pa)
+        if not 0 <= self.friction_angle_deg < 90:
+            raise ConfigError(f"friction_angle_deg must lie in [0, 90), got {self.friction_angle_deg!r}")
+        _positive("shear_modulus_m", self.shear_modulus_m)
+        _nonnegative("sinkage_ratio", self.sinkage_ratio)
+
+
+@dataclass(frozen=True)
+class SonarGroup:
+    """One ultrasonic group: mounting in base_link, beam and range limits, rate, noise."""
+
+    x_m: float
+    y_m: float
+    z_m: float = 0.25
+    yaw_deg: float = 0.0  # heading of the beam axis, positive to the left
+    beam_width_deg: float = 8.0  # full cone angle
+    min_range_m: float = 0.2
+    max_range_m: float = 5.0
+    rate_hz: float = 20.0
+    noise_std_m: float = 0.01
+    dropout_prob: float = 0.0  # probability that a reading has no echo
+
+    def __post_init__(self) -> None:
+        _positive("beam_width_deg", self.beam_width_deg)
+        _nonnegative("min_range_m", self.min_range_m)
+        _positive("max_range_m", self.max_range_m)
+        if self.min_range_m >= self.max_range_m:
+            raise ConfigError(f"min_range_m ({self.min_range_m}) must be below max_range_m ({self.max_range_m})")
+        _positive("rate_hz", self.rate_hz)
+        _nonnegative("noise_std_m", self.noise_std_m)
+        _fraction("dropout_prob", self.dropout_prob)
+
+
+def _sonar(y: float) -> SonarGroup:
+    return SonarGroup(x_m=0.6, y_m=y)
+
+
+@dataclass(frozen=True)
+class SonarLayout:
+    """The five forward groups A..E, left to right across the 1.25 m front (paper Fig. 3)."""
+
+    a: SonarGroup = field(default_factory=lambda: _sonar(0.5))
+    b: SonarGroup = field(default_factory=lambda: _sonar(0.25))
+    c: SonarGroup = field(default_factory=lambda: _sonar(0.0))
+    d: SonarGroup = field(default_factory=lambda: _sonar(-0.25))
+    e: SonarGroup = field(default_factory=lambda: _sonar(-0.5))
+
+    def groups(self) -> tuple[SonarGroup, ...]:
+        return (self.a, self.b, self.c, self.d, self.e)
+
+
+@dataclass(frozen=True)
+class ImuConfig:
+    """IMU mounting in base_link, rate, and noise model."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    z_m: float = 0.3
+    roll_deg: float = 0.0  # mounting rotation of the sensor frame relative to base_link
+    pitch_deg: float = 0.0
+    yaw_deg: float = 0.0
+    rate_hz: float = 100.0
+    accel_noise_std: float = 0.02  # m/s^2
+    gyro_noise_std: float = 0.002  # rad/s
+    accel_bias: float = 0.0  # m/s^2, each axis
+    gyro_bias: float = 0.0  # rad/s, each axis
+
+    def __post_init__(self) -> None:
+        _positive("rate_hz", self.rate_hz)
+        _nonnegative("accel_noise_std", self.accel_noise_std)
+        _nonnegative("gyro_noise_std", self.gyro_noise_std)
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    sonar: SonarLayout = field(default_factory=SonarLayout)
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    wheel_rate_hz: float = 50.0  # drive-wheel speed sensors
+    odom_rate_hz: float = 50.0  # ground-truth pose (/odom and /tf)
+
+    def __post_init__(self) -> None:
+        _positive("wheel_rate_hz", self.wheel_rate_hz)
+        _positive("odom_rate_hz", self.odom_rate_hz)
+
+
+# The six DSE channels in the paper's order, with the paper's names (SPEC section 4).
+DSE_CHANNELS = ("a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz")
+
+
+@dataclass(frozen=True)
+class StabilityConfig:
+    """Paper Table II limits and the Eq. (5) weights and channel mapping."""
+
+    a_x_max_g: float = 1.0  # lateral acceleration
+    a_y_max_g: float = 0.8  # forward acceleration
+    a_z_max_g: float = 2.0  # vertical acceleration
+    a_rx_max: float = 9.0  # heading (yaw) angular acceleration, rad/s^2
+    a_ry_max: float = 13.0  # roll angular acceleration, rad/s^2
+    a_rz_max: float = 16.0  # pitch angular acceleration, rad/s^2
+    beta_max_deg: float = 20.0  # slope limit
+    weights: tuple[float, float, float, float, float, float] = (0.2, 0.2, 0.1, 0.1, 0.2, 0.2)
+    # base_link source of each paper channel: linear ones in g, angular ones in rad/s^2.
+    # Paper a_x is lateral (base_link y), a_y forward (x), a_z vertical (z); a_rx is about the
+    # vertical axis (yaw), a_ry roll (about x), a_rz pitch (about y).
+    channel_map: tuple[str, str, str, str, str, str] = (
+        "accel_y",
+        "accel_x",
+        "accel_z",
+        "alpha_z",
+        "alpha_x",
+        "alpha_y",
+    )
+    # "off": weighted sum of |channels| (the project's default, SPEC section 4);
+    # "literal": multiplied by beta / beta_max as Eq. (5) is printed.
+    slope_factor: str = "off"
+
+    def __post_init__(self) -> None:
+        for name in ("a_x_max_g", "a_y_max_g", "a_z_max_g", "a_rx_max", "a_ry_max", "a_rz_max", "beta_max_deg"):
+            _positive(name, getattr(self, name))
+        if len(self.weights) != 6:
+            raise ConfigError(f"weights must hold 6 numbers, got {len(self.weights)}")
+        for w in self.weights:
+            _nonnegative("weights", w)
+        if abs(sum(self.weights) - 1.0) > 1e-9:
+            raise ConfigError(f"weights must sum to 1 (Eq. 6), they sum to {sum(self.weights):.6g}")
+        allowed = {"accel_x", "accel_y", "accel_z", "alpha_x", "alpha_y", "alpha_z"}
+        if len(self.channel_map) != 6 or set(self.channel_map) != allowed:
+            raise ConfigError(f"channel_map must name each of {sorted(allowed)} once")
+        if self.slope_factor not in ("off", "literal"):
+            raise ConfigError(f"slope_factor must be 'off' or 'literal', got {self.slope_factor!r}")
+
+    @property
+    def limits(self) -> tuple[float, float, float, float, float, float]:
+        """Table II limits of the six channels in the DSE's units (g and rad/s^2)."""
+        return (self.a_x_max_g, self.a_y_max_g, self.a_z_max_g, self.a_rx_max, self.a_ry_max, self.a_rz_max)
+
+    @property
+    def dse_critical(self) -> float:
+        """The critical DSE: the weighted sum of the Table II limits (7.26 with the paper's values)."""
+        return sum(w * lim for w, lim in zip(self.weights, self.limits, strict=True))
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Table I context and Algorithm I parameters."""
+
+    trigger_distance_m: float = 1.5  # L_T
+    safety_margin_m: float = 0.2  # q
+    omega_s: float = 5.5  # straight-running drive-wheel speed, rad/s
+    v_s: float = 0.9  # straight-running speed, m/s
+    control_rate_hz: float = 20.0
+    pass_distance_m: float = 2.5  # straight run after the turn before returning to course
+    stop_distance_m: float = 1.0  # closer than this, the avoidance turn is made on the spot
+    heading_tolerance_deg: float = 2.0  # "back on the initial course" when within this
+    course_gain: float = 1.5  # cruise heading correction, (rad/s of yaw rate) per rad of error
+    derate_fraction: float = 0.8  # derate when DSE >= this fraction of the critical value
+    derate_factor: float = 0.6  # track speeds are scaled by this while derated
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("derate_fraction", "derate_factor"):
+                _fraction(f.name, value)
+            else:
+                _positive(f.name, value)
+
+
+@dataclass(frozen=True)
+class Config:
+    """The effective configuration: the paper's values, overridden by a user TOML file."""
+
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    soil: SoilConfig = field(default_factory=SoilConfig)
+    sensors: SensorConfig = field(default_factory=SensorConfig)
+    stability: StabilityConfig = field(default_factory=StabilityConfig)
+    expert: ExpertConfig = field(default_factory=ExpertConfig)
+
+    @property
+    def drive_wheel_radius_m(self) -> float:
+        """r = v_s / omega_s = 0.1636 m, derived from the paper's straight-running values."""
+        return self.expert.v_s / self.expert.omega_s
+
+    def to_dict(self) -> dict[str, Any]:
+        out = dataclasses.asdict(self)
+        out["derived"] = {
+            "drive_wheel_radius_m": self.drive_wheel_radius_m,
+            "paper_track_width_m": self.vehicle.paper_track_width_m,
+            "kinematic_track_width_m": self.vehicle.kinematic_track_width_m,
+            "dse_critical": self.stability.dse_critical,
+        }
+        return out
+
+    def digest(self) -> str:
+        """A short stable hash of the effective configuration (recorded in every run)."""
+        text = json.dumps(dataclasses.asdict(self), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _coerce(path: str, hint: Any, value: Any, current: Any) -> Any:
+    """Check a TOML value against a field's type hint and return it in that type."""
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint) and isinstance(hint, type):
+        if not isinstance(value, dict):
+            raise ConfigError(f"{path} must be a table, got {type(value).__name__}")
+        return _override(path, current, value)
+    if origin in (types.UnionType, typing.Union):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        return _coerce(path, args[0], value, current)
+    if origin is tuple:
+        kinds = typing.get_args(hint)
+        if not isinstance(value, list) or len(value) != len(kinds):
+            raise ConfigError(f"{path} must be a list of {len(kinds)} values, got {value!r}")
+        return tuple(_coerce(f"{path}[{i}]", a, v, None) for i, (a, v) in enumerate(zip(kinds, value, strict=True)))
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{path} must be a number, got {type(value).__name__} {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{path} must be an integer, got {type(value).__name__} {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{path} must be a string, got {type(value).__name__} {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} must be true or false, got {value!r}")
+        return value
+    raise ConfigError(f"{path}: unsupported type {hint!r}")  # pragma: no cover - a code error
+
+
+def _override(prefix: str, obj: Any, table: dict[str, Any]) -> Any:
+    hints = typing.get_type_hints(type(obj))
+    names = {f.name for f in dataclasses.fields(obj)}
+    changes: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in names:
+            raise ConfigError(f"unknown key '{path}' (known here: {', '.join(sorted(names))})")
+        changes[key] = _coerce(path, hints[key], value, getattr(obj, key))
+    try:
+        return dataclasses.replace(obj, **changes)
+    except ConfigError as err:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(f"{where}{err}") from err
+
+
+def config_from_dict(table: dict[str, Any], base: Config | None = None) -> Config:
+    """Apply a nested dict (as read from TOML) over ``base`` (default: the paper's values)."""
+    result = _override("", base or Config(), table)
+    assert isinstance(result, Config)
+    return result
+
+
+def load_config(path: str | Path | None) -> Config:
+    """The effective configuration: defaults, overridden by the TOML file at ``path`` if given."""
+    if path is None:
+        return Config()
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as err:
+        raise ConfigError(f"{p}: cannot read the configuration file ({err.strerror})") from err
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{p}: not valid TOML ({err}); fix the syntax at that place") from err
+    try:
+        return config_from_dict(table)
+    except ConfigError as err:
+        raise ConfigError(f"{p}: {err}") from err

@@ -1,0 +1,199 @@
+"""The log contract as data: topics, ROS 2 message definitions, metadata and attachment names.
+
+Every MCAP file the workbench writes uses these declarations, and every reader takes them.
+Message definitions are ROS 2 ``.msg`` text; a schema is the main definition followed by its
+dependencies in the ros2msg bundle format that rosbag2, Foxglove and rerun understand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# --- ROS 2 message definitions (interface text as shipped with ROS 2 Humble, comments dropped) ---
+
+MSGDEFS: dict[str, str] = {
+    "builtin_interfaces/msg/Time": "int32 sec\nuint32 nanosec\n",
+    "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
+    "geometry_msgs/msg/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
+    "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Point": "float64 x\nfloat64 y\nfloat64 z\n",
+    "geometry_msgs/msg/Pose": "Point position\nQuaternion orientation\n",
+    "geometry_msgs/msg/PoseWithCovariance": "Pose pose\nfloat64[36] covariance\n",
+    "geometry_msgs/msg/Twist": "Vector3 linear\nVector3 angular\n",
+    "geometry_msgs/msg/TwistWithCovariance": "Twist twist\nfloat64[36] covariance\n",
+    "geometry_msgs/msg/Transform": "Vector3 translation\nQuaternion rotation\n",
+    "geometry_msgs/msg/TransformStamped": "std_msgs/Header header\nstring child_frame_id\nTransform transform\n",
+    "sensor_msgs/msg/Imu": (
+        "std_msgs/Header header\n"
+        "geometry_msgs/Quaternion orientation\n"
+        "float64[9] orientation_covariance\n"
+        "geometry_msgs/Vector3 angular_velocity\n"
+        "float64[9] angular_velocity_covariance\n"
+        "geometry_msgs/Vector3 linear_acceleration\n"
+        "float64[9] linear_acceleration_covariance\n"
+    ),
+    "sensor_msgs/msg/Range": (
+        "uint8 ULTRASOUND=0\n"
+        "uint8 INFRARED=1\n"
+        "std_msgs/Header header\n"
+        "uint8 radiation_type\n"
+        "float32 field_of_view\n"
+        "float32 min_range\n"
+        "float32 max_range\n"
+        "float32 range\n"
+    ),
+    "sensor_msgs/msg/JointState": (
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\nfloat64[] effort\n"
+    ),
+    "sensor_msgs/msg/NavSatStatus": (
+        "int8 STATUS_NO_FIX=-1\nint8 STATUS_FIX=0\nint8 STATUS_SBAS_FIX=1\nint8 STATUS_GBAS_FIX=2\n"
+        "uint16 SERVICE_GPS=1\nuint16 SERVICE_GLONASS=2\nuint16 SERVICE_COMPASS=4\nuint16 SERVICE_GALILEO=8\n"
+        "int8 status\nuint16 service\n"
+    ),
+    "sensor_msgs/msg/NavSatFix": (
+        "uint8 COVARIANCE_TYPE_UNKNOWN=0\nuint8 COVARIANCE_TYPE_APPROXIMATED=1\n"
+        "uint8 COVARIANCE_TYPE_DIAGONAL_KNOWN=2\nuint8 COVARIANCE_TYPE_KNOWN=3\n"
+        "std_msgs/Header header\nNavSatStatus status\nfloat64 latitude\nfloat64 longitude\n"
+        "float64 altitude\nfloat64[9] position_covariance\nuint8 position_covariance_type\n"
+    ),
+    "nav_msgs/msg/Odometry": (
+        "std_msgs/Header header\n"
+        "string child_frame_id\n"
+        "geometry_msgs/PoseWithCovariance pose\n"
+        "geometry_msgs/TwistWithCovariance twist\n"
+    ),
+    "tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n",
+    # The two custom messages of the contract.
+    "workbench_msgs/msg/AvoidanceDecision": (
+        "std_msgs/Header header\n"
+        "uint8 condition\n"  # 0 = clear, 1..15 = Table I condition
+        "uint8 group_mask\n"  # bit 0 = group A ... bit 4 = group E (groups detecting)
+        "float64 theta_m_deg\n"  # steering angle of the decision (negative = right)
+        "float64 omega_l\n"  # commanded left drive-wheel speed, rad/s
+        "float64 omega_r\n"  # commanded right drive-wheel speed, rad/s
+        "float64 omega_o\n"  # centre-point speed, rad/s
+        "float64 heading_target_deg\n"  # course the controller steers to
+        "float64 speed_scale\n"  # 1 = Table I speeds; below 1 = derated by the stability judgment
+        "float64[5] ranges\n"  # fused group ranges A..E the decision saw, m (inf = no echo)
+        "string phase\n"  # cruise | avoid | pass | return
+    ),
+    "workbench_msgs/msg/Stability": (
+        "std_msgs/Header header\n"
+        "float64 dse\n"  # Eq. (5), in the configured slope-factor mode
+        "float64[6] terms\n"  # |a_x| |a_y| |a_z| (g), |a_rx| |a_ry| |a_rz| (rad/s^2), paper order
+        "float64 slope_deg\n"
+        "float64 slope_factor\n"  # 1 when the factor is off, beta/beta_max when literal
+        "bool exceeded\n"  # dse above the critical value
+        "bool over_a_x\n"
+        "bool over_a_y\n"
+        "bool over_a_z\n"
+        "bool over_a_rx\n"
+        "bool over_a_ry\n"
+        "bool over_a_rz\n"
+        "bool over_beta\n"
+    ),
+}
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    msgtype: str
+    frame_id: str
+    doc: str
+
+
+TOPICS: tuple[Topic, ...] = (
+    Topic("/imu", "sensor_msgs/msg/Imu", "base_link", "REP-103 base_link, specific force incl. gravity"),
+    Topic("/sonar/a", "sensor_msgs/msg/Range", "sonar_a", "group A (leftmost); no echo = +inf"),
+    Topic("/sonar/b", "sensor_msgs/msg/Range", "sonar_b", "group B"),
+    Topic("/sonar/c", "sensor_msgs/msg/Range", "sonar_c", "group C (centre)"),
+    Topic("/sonar/d", "sensor_msgs/msg/Range", "sonar_d", "group D"),
+    Topic("/sonar/e", "sensor_msgs/msg/Range", "sonar_e", "group E (rightmost)"),
+    Topic("/tracks/state", "sensor_msgs/msg/JointState", "base_link", "measured drive-wheel speeds, rad/s"),
+    Topic("/tracks/cmd", "sensor_msgs/msg/JointState", "base_link", "commanded drive-wheel speeds, rad/s"),
+    Topic("/odom", "nav_msgs/msg/Odometry", "world", "pose and twist (sim ground truth or field odometry)"),
+    Topic("/tf", "tf2_msgs/msg/TFMessage", "world", "world -> base_link"),
+    Topic("/expert/decision", "workbench_msgs/msg/AvoidanceDecision", "base_link", "expert decision"),
+    Topic("/stability", "workbench_msgs/msg/Stability", "base_link", "DSE per IMU sample"),
+)
+TOPIC_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
+SONAR_TOPICS = tuple(f"/sonar/{g}" for g in ("a", "b", "c", "d", "e"))
+TRACK_JOINTS = ("left", "right")
+
+# Metadata record names and the keys each holds (values are strings, as MCAP requires).
+METADATA_RUN = "run"
+RUN_KEYS = (
+    "run_id",
+    "source",  # sim | field
+    "scenario",
+    "condition",
+    "slope_kind",
+    "slope_deg",
+    "seed",
+    "vehicle_config_hash",
+    "software_version",
+)
+METADATA_INGEST = "ingest"
+INGEST_KEYS = ("source_file", "sha256", "format", "ingester_version", "integrity_summary")
+
+ATTACHMENT_SCENARIO = "scenario.json"
+ATTACHMENT_CONFIG = "vehicle_config.json"
+ATTACHMENT_INTEGRITY = "integrity_report.json"
+
+
+def _deps(msgtype: str, seen: list[str]) -> None:
+    """Collect the message types ``msgtype`` depends on, depth first, without repeats."""
+    pkg = msgtype.split("/", maxsplit=1)[0]
+    for line in MSGDEFS[msgtype].splitlines():
+        typ = line.split()[0] if line.strip() else ""
+        base = typ.split("[")[0]
+        if not base or "=" in line or base in PRIMITIVES:
+            continue
+        full = resolve_type(base, pkg)
+        if full not in seen:
+            seen.append(full)
+            _deps(full, seen)
+
+
+PRIMITIVES = {
+    "bool",
+    "byte",
+    "char",
+    "int8",
+    "uint8",
+    "int16",
+    "uint16",
+    "int32",
+    "uint32",
+    "int64",
+    "uint64",
+    "float32",
+    "float64",
+    "string",
+}
+
+
+def resolve_type(name: str, pkg: str) -> str:
+    """Full name (``pkg/msg/Name``) of a type reference found in a definition of package ``pkg``."""
+    if name == "Header":
+        return "std_msgs/msg/Header"
+    parts = name.split("/")
+    if len(parts) == 1:
+        return f"{pkg}/msg/{name}"
+    if len(parts) == 2:
+        return f"{parts[0]}/msg/{parts[1]}"
+    return name
+
+
+def schema_text(msgtype: str) -> str:
+    """The ros2msg schema of ``msgtype``: its definition, then each dependency after a separator."""
+    if msgtype not in MSGDEFS:
+        raise KeyError(msgtype)
+    deps: list[str] = []
+    _deps(msgtype, deps)
+    parts = [MSGDEFS[msgtype].rstrip("\n")]
+    for dep in deps:
+        short = dep.replace("/msg/", "/")
+        parts.append("=" * 80 + f"\nMSG: {short}\n" + MSGDEFS[dep].rstrip("\n"))
+    return "\n".join(parts) + "\n"
