@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt "torch==2.13.0"
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,sim,viz,model,ingest]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,viz,model,ingest,ray]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -33,9 +33,11 @@ test: lint typecheck pytest
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py
+	$(BIN)/python bench/bench_sim.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
+	$(BIN)/python bench/bench_sim.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache

@@ -84,6 +84,7 @@ def run_metadata(rec: SimRecord, config: Config) -> dict[str, str]:
         "vehicle_config_hash": config.digest(),
         "software_version": __version__,
         "backend": str(sc.get("backend", "")),
+        "ground": str(sc.get("ground", "plane")),
         "outcome": rec.outcome,
         "metrics": json.dumps(rec.metrics, sort_keys=True),
     }

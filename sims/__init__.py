@@ -1,1 +1,1 @@
-"""Layer 2, simulation: the virtual prototype and closed-loop episodes (kinematic backend for now)."""
+"""Layer 2, simulation: the virtual prototype (pybullet physics, kinematic backend), scenarios, sweeps."""

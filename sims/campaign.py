@@ -2,47 +2,88 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any
 
 import polars as pl
 
-from ingest.simrun import write_sim_run
-from sims.kinematic import run_kinematic
-from sims.scenario import Scenario, encounter
+from ingest.simrun import SimRecord, write_sim_run
+from sims.scenario import Scenario, encounter, terrain_for
 from workbench.core.config import Config
+from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
 
-BACKENDS = ("kinematic",)
+BACKENDS = ("physics", "kinematic")
 CATALOG = "catalog.parquet"
+CATALOG_COLUMNS = (
+    "run_id",
+    "source",
+    "backend",
+    "scenario",
+    "condition",
+    "slope_kind",
+    "slope_deg",
+    "ground",
+    "seed",
+    "outcome",
+    "min_clearance_m",
+    "dse_max",
+    "time_s",
+    "path_length_m",
+    "path",
+)
 
 
-def run_id(scenario: Scenario) -> str:
-    """A run id that names the scenario and seed (stable: the same request gives the same id)."""
-    return f"{scenario.backend}-c{scenario.condition:02d}-{scenario.slope_kind}{scenario.slope_deg:g}-s{scenario.seed}"
+def run_id(scenario: Scenario, backend: str) -> str:
+    """A run id that names the scenario, seed and backend (the same request gives the same id)."""
+    name = scenario.name if scenario.name.endswith(f"-s{scenario.seed}") else f"{scenario.name}-s{scenario.seed}"
+    return f"{name}-{backend}"
 
 
-def simulate(scenario: Scenario, out: str | Path, config: Config, backend: str = "kinematic") -> dict[str, Any]:
-    """Run ``scenario`` on ``backend`` and write its contract MCAP to ``out``; returns its catalogue row."""
-    if backend not in BACKENDS:
-        raise ScenarioError(f"unknown backend {backend!r}; available now: {', '.join(BACKENDS)}")
-    rec = run_kinematic(scenario, config)
-    rec.run_id = run_id(scenario)
-    path = write_sim_run(rec, out, config)
+def run(
+    scenario: Scenario, config: Config, backend: str = "physics", controller: Controller | None = None
+) -> SimRecord:
+    """Run ``scenario`` closed-loop on ``backend`` (the expert drives unless a controller is given)."""
+    if backend == "physics":
+        from sims.physics import run_physics  # noqa: PLC0415 - pybullet only when it is used
+
+        rec = run_physics(scenario, terrain_for(scenario), config, controller)
+    elif backend == "kinematic":
+        from sims.kinematic import run_kinematic  # noqa: PLC0415
+
+        rec = run_kinematic(scenario, config, controller)
+    else:
+        raise ScenarioError(f"unknown backend {backend!r}; available: {', '.join(BACKENDS)}")
+    rec.run_id = run_id(scenario, backend)
+    rec.scenario = {**rec.scenario, "backend": backend}
+    return rec
+
+
+def catalog_row(rec: SimRecord, path: Path) -> dict[str, Any]:
+    sc = rec.scenario
     return {
         "run_id": rec.run_id,
         "source": "sim",
-        "backend": backend,
-        "scenario": scenario.name,
-        "condition": scenario.condition,
-        "slope_kind": scenario.slope_kind,
-        "slope_deg": scenario.slope_deg,
-        "seed": scenario.seed,
+        "backend": sc.get("backend", ""),
+        "scenario": sc["name"],
+        "condition": int(sc["condition"]),
+        "slope_kind": sc["slope_kind"],
+        "slope_deg": float(sc["slope_deg"]),
+        "ground": sc.get("ground", "plane"),
+        "seed": int(sc["seed"]),
         "outcome": rec.outcome,
         **rec.metrics,
         "path": str(path),
     }
+
+
+def simulate(scenario: Scenario, out: str | Path, config: Config, backend: str = "physics") -> dict[str, Any]:
+    """Run ``scenario`` and write its contract MCAP to ``out``; returns its catalogue row."""
+    rec = run(scenario, config, backend)
+    path = write_sim_run(rec, out, config)
+    return catalog_row(rec, path)
 
 
 def simulate_encounter(
@@ -52,9 +93,37 @@ def simulate_encounter(
     seed: int,
     out: str | Path,
     config: Config,
-    backend: str = "kinematic",
+    backend: str = "physics",
 ) -> dict[str, Any]:
     return simulate(encounter(condition, slope_kind, slope_deg, seed, config), out, config, backend)
+
+
+def row_from_file(path: Path) -> dict[str, Any] | None:
+    """The catalogue row of a finished run, rebuilt from its MCAP's ``run`` metadata."""
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+
+    try:
+        with LogReader(path, validate_crcs=False) as r:
+            meta = r.metadata().get("run")
+    except Exception:  # an unreadable file is simply not finished
+        return None
+    if not meta:
+        return None
+    metrics = json.loads(meta.get("metrics", "{}"))
+    return {
+        "run_id": meta["run_id"],
+        "source": "sim",
+        "backend": meta.get("backend", ""),
+        "scenario": meta["scenario"],
+        "condition": int(meta["condition"]),
+        "slope_kind": meta["slope_kind"],
+        "slope_deg": float(meta["slope_deg"]),
+        "ground": meta.get("ground", "plane"),
+        "seed": int(meta["seed"]),
+        "outcome": meta["outcome"],
+        **metrics,
+        "path": str(path),
+    }
 
 
 def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
@@ -62,7 +131,8 @@ def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
     path = Path(campaign) / CATALOG
     tmp = path.with_name(f".{CATALOG}.{os.getpid()}.tmp")
     try:
-        pl.DataFrame(rows).write_parquet(tmp)
+        frame = pl.DataFrame(rows) if rows else pl.DataFrame({c: [] for c in CATALOG_COLUMNS})
+        frame.sort("run_id").write_parquet(tmp)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)

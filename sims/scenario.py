@@ -14,11 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from sims.geometry import SLOPE_KINDS, Box, Obstacle, SlopeFrame
+from sims.geometry import SLOPE_KINDS, Box, Circle, Obstacle, SlopeFrame
+from sims.terrain import PlaneTerrain, RampTerrain, RoughTerrain, Terrain
 from workbench.core.config import TABLE_I, Config
 from workbench.core.errors import ScenarioError
 
 MAX_SLOPE_DEG = 45.0
+GROUNDS = ("plane", "ramp", "rough")
 
 
 @dataclass(frozen=True)
@@ -32,7 +34,7 @@ class Scenario:
     goal_x_m: float = 16.0  # the run succeeds once the vehicle passes this line
     initial_speed_mps: float = 0.9
     timeout_s: float = 60.0
-    backend: str = "kinematic"
+    ground: str = "plane"  # plane | ramp | rough
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -70,11 +72,27 @@ def validate_request(condition: int, slope_kind: str, slope_deg: float, seed: in
 
 
 def encounter(
-    condition: int, slope_kind: str = "flat", slope_deg: float = 0.0, seed: int = 0, config: Config | None = None
+    condition: int,
+    slope_kind: str = "flat",
+    slope_deg: float = 0.0,
+    seed: int = 0,
+    config: Config | None = None,
+    *,
+    ground: str = "plane",
+    face_m: float | None = None,
+    name: str | None = None,
+    goal_x_m: float = 16.0,
 ) -> Scenario:
-    """The scripted encounter for ``condition`` on the given slope, randomised by ``seed``."""
+    """The scripted encounter for ``condition`` on the given slope, randomised by ``seed``.
+
+    ``ground`` is "plane" (the slope through the start), "ramp" (the paper's test ramp: flat
+    run-in, ramp, test section) or "rough" (the plane with seeded bumps). ``face_m`` fixes the
+    distance from the start to the obstacle's face (default: seeded, 4.6-6.6 m).
+    """
     cfg = config or Config()
     warnings = validate_request(condition, slope_kind, slope_deg, seed, cfg)
+    if ground not in GROUNDS:
+        raise ScenarioError(f"ground must be one of {', '.join(GROUNDS)}, got {ground!r}")
     rng = np.random.default_rng([seed, condition, SLOPE_KINDS.index(slope_kind)])
     row = TABLE_I[condition - 1]
     groups = cfg.sensors.sonar.groups()
@@ -91,17 +109,93 @@ def encounter(
     left -= float(rng.uniform(0.3, 1.0)) * margin + 0.02
     right += float(rng.uniform(0.3, 1.0)) * margin + 0.02
     sensor_x = groups[0].x_m
-    face = sensor_x + float(rng.uniform(4.0, 6.0))
+    face = sensor_x + (float(rng.uniform(4.0, 6.0)) if face_m is None else face_m - sensor_x)
     depth = float(rng.uniform(0.3, 0.8))
-    box = Box(
-        cx=face + 0.5 * depth,
-        cy=0.5 * (left + right),
-        hx=0.5 * depth,
-        hy=0.5 * (left - right),
-        height=float(rng.uniform(0.4, 1.0)),
-    )
+    height = float(rng.uniform(0.5, 1.0))
+    kind = str(rng.choice(["tree", "box"] if len(hit) == 1 else ["box", "rock"]))
+    obstacle: Obstacle
+    if kind == "tree":
+        radius = 0.5 * (left - right)
+        obstacle = Circle(cx=face + radius, cy=0.5 * (left + right), r=radius, height=2.0 * height)
+    else:
+        obstacle = Box(
+            cx=face + 0.5 * depth,
+            cy=0.5 * (left + right),
+            hx=0.5 * depth,
+            hy=0.5 * (left - right),
+            height=height,
+            kind=kind,
+        )
     speed = float(rng.uniform(0.85, 0.95)) * cfg.expert.v_s / 0.9
-    name = f"encounter-c{condition:02d}-{slope_kind}-{slope_deg:g}"
+    name = name or f"encounter-c{condition:02d}-{slope_kind}-{slope_deg:g}-{ground}"
     return Scenario(
-        name, condition, slope_kind, float(slope_deg), seed, (box,), initial_speed_mps=speed, warnings=tuple(warnings)
+        name,
+        condition,
+        slope_kind,
+        float(slope_deg),
+        seed,
+        (obstacle,),
+        goal_x_m=goal_x_m,
+        initial_speed_mps=speed,
+        ground=ground,
+        warnings=tuple(warnings),
     )
+
+
+def terrain_for(scenario: Scenario) -> Terrain:
+    """The physics terrain of a scenario."""
+    kind = scenario.slope_kind if scenario.slope_deg else "flat"
+    if scenario.ground == "ramp" and kind != "flat":
+        return RampTerrain(kind, scenario.slope_deg)
+    plane = PlaneTerrain(kind, scenario.slope_deg)
+    if scenario.ground == "rough":
+        return RoughTerrain(plane, seed=scenario.seed)
+    return plane
+
+
+# ----------------------------------------------------------------------------- presets
+
+# The paper's field scenarios (SPEC section 6), each on the test ramp: flat run-in 3 m, ramp 5 m,
+# test section 8 m; the obstacle is placed so that the expert steers about 4 s after the start.
+FIELD_PRESETS: dict[str, tuple[int, str, float, str]] = {
+    "field-1": (4, "uphill", 9.0, "climbing 9 deg, condition 4"),
+    "field-2": (14, "downhill", 7.0, "downhill -7 deg, condition 14"),
+    "field-3": (15, "cross", 6.0, "longitudinal (cross) slope -6 deg, condition 15"),
+}
+PAPER_500_RUNS = 500
+PRESETS = ("paper-500", *FIELD_PRESETS)
+
+
+def preset_size(name: str) -> int:
+    if name == "paper-500":
+        return PAPER_500_RUNS
+    if name in FIELD_PRESETS:
+        return 1
+    raise ScenarioError(f"unknown preset {name!r}; known presets: {', '.join(PRESETS)}")
+
+
+def preset_scenario(name: str, index: int = 0, config: Config | None = None, seed: int | None = None) -> Scenario:
+    """Run number ``index`` of a preset (field presets have one run; ``seed`` re-randomises it)."""
+    size = preset_size(name)
+    if not 0 <= index < size:
+        raise ScenarioError(f"preset {name} has runs 0..{size - 1}, not {index}")
+    if name in FIELD_PRESETS:
+        cond, kind, slope, _ = FIELD_PRESETS[name]
+        s = 0 if seed is None else seed
+        return encounter(
+            cond,
+            kind,
+            slope,
+            s,
+            config,
+            ground="ramp",
+            face_m=4.0 * 0.9 + 1.5 + 0.6,
+            name=f"{name}-s{s}",
+            goal_x_m=16.0,
+        )
+    # paper-500: the 15 conditions over the four slope kinds, slopes seeded per run.
+    condition = index % 15 + 1
+    kind = SLOPE_KINDS[(index // 15) % 4]
+    rng = np.random.default_rng([index, 500])
+    slope = 0.0 if kind == "flat" else round(float(rng.uniform(5.0, 20.0 if kind != "cross" else 15.0)), 1)
+    return encounter(condition, kind, slope, index if seed is None else seed, config, name=f"paper-500-{index:03d}")

@@ -100,6 +100,9 @@ def _bad_inputs(tmp_path: Path, sim_run: Path) -> dict[str, list[str]]:
             str(tmp_path / "x.mcap"),
         ],
         "negative seed": ["sim", "run", "--condition", "3", "--seed", "-4", "--out", str(tmp_path / "x.mcap")],
+        "unknown preset": ["sim", "run", "--preset", "field-9", "--out", str(tmp_path / "x.mcap")],
+        "unknown sweep preset": ["sim", "sweep", "--preset", "paper-5", "--campaign", str(tmp_path / "camp")],
+        "bad limit": ["sim", "sweep", "--preset", "paper-500", "--limit", "0", "--campaign", str(tmp_path / "camp")],
         "bad range": ["expert", "classify", "1", "2", "x", "4", "5"],
     }
 
@@ -119,6 +122,7 @@ def test_bad_input_gives_one_line_and_no_traceback(tmp_path: Path, sim_run: Path
 def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["demo", "--out", str(tmp_path / "demo"), "--quick"]) == 0
     out = capsys.readouterr().out
-    assert "5/5 runs succeeded" in out and "all files sound: True" in out
-    assert (tmp_path / "demo" / "catalog.parquet").exists()
-    assert len(list((tmp_path / "demo" / "runs").glob("*.mcap"))) == 5
+    assert "23/23 files sound" in out
+    for part, n in (("physics", 15), ("field", 3), ("kinematic", 5)):
+        assert (tmp_path / "demo" / part / "catalog.parquet").exists()
+        assert len(list((tmp_path / "demo" / part / "runs").glob("*.mcap"))) == n

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -202,19 +203,68 @@ def cmd_recover(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_sim_run(args: argparse.Namespace, cfg: Config) -> int:
-    from sims.campaign import simulate_encounter  # noqa: PLC0415
-    from sims.scenario import validate_request  # noqa: PLC0415
+    from sims.campaign import simulate  # noqa: PLC0415
+    from sims.scenario import encounter, preset_scenario, preset_size, validate_request  # noqa: PLC0415
 
-    kind = args.slope_kind
-    slope = args.slope if args.slope is not None else (0.0 if kind == "flat" else 9.0)
-    for warning in validate_request(args.condition, kind, slope, args.seed, cfg):
+    if args.preset is not None:
+        preset_size(args.preset)  # one clear line for an unknown preset
+        if args.condition is not None:
+            raise WorkbenchError("give either --preset or --condition, not both")
+        if args.seed < 0:
+            raise WorkbenchError(f"seed must be a non-negative integer, got {args.seed}")
+        if args.preset == "paper-500":
+            sc = preset_scenario(args.preset, args.seed, cfg)  # --seed picks the run 0..499
+        else:
+            sc = preset_scenario(args.preset, 0, cfg, seed=args.seed)
+    else:
+        if args.condition is None:
+            raise WorkbenchError("give --preset NAME, or --condition N with --slope-kind and --slope")
+        kind = args.slope_kind
+        slope = args.slope if args.slope is not None else (0.0 if kind == "flat" else 9.0)
+        validate_request(args.condition, kind, slope, args.seed, cfg)
+        sc = encounter(args.condition, kind, slope, args.seed, cfg, ground=args.ground)
+    for warning in sc.warnings:
         print(f"warning: {warning}", file=sys.stderr)
-    row = simulate_encounter(args.condition, kind, slope, args.seed, args.out, cfg, args.backend)
+    row = simulate(sc, args.out, cfg, args.backend)
     if args.json:
         print(_json(row))
     else:
         print(f"{row['run_id']}: {row['outcome']} -> {row['path']}")
         print(table([{k: row[k] for k in ("min_clearance_m", "dse_max", "time_s", "path_length_m")}]))
+    return 0
+
+
+def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
+    from sims.sweep import summary, sweep  # noqa: PLC0415
+
+    if args.workers < 1:
+        raise WorkbenchError(f"--workers must be at least 1, got {args.workers}")
+    rows = sweep(
+        args.preset,
+        args.campaign,
+        cfg,
+        backend=args.backend,
+        workers=args.workers,
+        limit=args.limit,
+        executor=args.executor,
+        address=args.address,
+    )
+    skipped = sum(bool(r.get("skipped")) for r in rows)
+    ok = sum(r["outcome"] == "success" for r in rows)
+    if args.json:
+        print(
+            _json({"campaign": str(args.campaign), "runs": len(rows), "skipped": skipped, "success": ok, "rows": rows})
+        )
+        return 0
+    print(
+        f"\n{args.preset}: {len(rows)} runs ({skipped} already done), {ok} succeeded ({100 * ok / max(1, len(rows)):.1f}%)"
+    )
+    print(table(summary(rows)))
+    failed = [r for r in rows if r["outcome"] != "success"]
+    if failed:
+        print("\nnot successful:")
+        print(table(failed, ["run_id", "outcome", "min_clearance_m", "dse_max", "time_s"]))
+    print(f"\ncatalogue: {Path(args.campaign) / 'catalog.parquet'}")
     return 0
 
 
@@ -281,17 +331,54 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="simulate closed-loop runs", parents=[common])
     psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    q = psub.add_parser("run", help="one scripted encounter to an MCAP file", parents=[common])
-    q.add_argument("--backend", default="kinematic", choices=["kinematic"], help="run backend (default: kinematic)")
-    q.add_argument("--condition", type=int, required=True, metavar="N", help="Table I condition 1..15")
+    q = psub.add_parser(
+        "run",
+        help="one closed-loop run to an MCAP file",
+        description="One closed-loop run of the expert: a preset, or a scripted encounter of a Table I condition.",
+        parents=[common],
+    )
+    q.add_argument(
+        "--backend", default="physics", choices=["physics", "kinematic"], help="run backend (default: physics)"
+    )
+    q.add_argument(
+        "--preset",
+        metavar="NAME",
+        help="a named scenario: paper-500 (--seed picks run 0..499), field-1, field-2, field-3",
+    )
+    q.add_argument("--condition", type=int, metavar="N", help="Table I condition 1..15")
     q.add_argument("--slope-kind", default="flat", choices=["flat", "uphill", "downhill", "cross"])
     q.add_argument(
         "--slope", type=float, default=None, metavar="DEG", help="slope angle, 0-45 deg (default 0 flat, 9 otherwise)"
+    )
+    q.add_argument(
+        "--ground",
+        default="plane",
+        choices=["plane", "ramp", "rough"],
+        help="plane slope, the paper's test ramp, or rough",
     )
     q.add_argument("--seed", type=int, default=0, metavar="S", help="randomisation seed (>= 0)")
     q.add_argument("--out", required=True, metavar="FILE.mcap")
     q.add_argument("--json", action="store_true", help="print the outcome as JSON")
     q.set_defaults(func=cmd_sim_run)
+    q = psub.add_parser(
+        "sweep",
+        help="run a preset's runs into a campaign (resumable)",
+        description="Run every run of a preset into DIR/runs/*.mcap and DIR/catalog.parquet; finished runs are skipped.",
+        parents=[common],
+    )
+    q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, field-1, field-2 or field-3")
+    q.add_argument("--campaign", required=True, metavar="DIR")
+    q.add_argument("--backend", default="physics", choices=["physics", "kinematic"])
+    q.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, metavar="N", help="parallel workers (default: all cores)"
+    )
+    q.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N runs")
+    q.add_argument(
+        "--executor", default="local", choices=["local", "ray"], help="process pool (default) or a Ray cluster"
+    )
+    q.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+    q.add_argument("--json", action="store_true", help="print the rows as JSON")
+    q.set_defaults(func=cmd_sim_sweep)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

@@ -1,18 +1,24 @@
-"""``workbench demo``: the main job end to end on the kinematic backend.
+"""``workbench demo``: the main job end to end.
 
-A campaign of scripted encounters, one per Table I condition, cycling through the four slope
-kinds; every run is written as a contract MCAP, checked with ``doctor``, and catalogued.
+1. A small sweep on the physics prototype: the first 60 runs of ``paper-500``, which hold every
+   Table I condition on every slope kind once, with seeded slopes and obstacles.
+2. The paper's three field scenarios (``field-1``..``field-3``) on the test ramp.
+3. A campaign of kinematic runs (one per condition), the fast backend.
+Every file is checked with ``doctor``; outcomes are printed as tables.
 """
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
 from sims.campaign import run_id, simulate, write_catalog
-from sims.scenario import encounter
+from sims.scenario import FIELD_PRESETS, encounter
+from sims.sweep import summary, sweep
 from workbench.cli import table
 from workbench.core.config import Config
 from workbench.core.doctor import doctor
@@ -20,30 +26,47 @@ from workbench.core.doctor import doctor
 SLOPES = (("flat", 0.0), ("uphill", 9.0), ("downhill", 7.0), ("cross", 6.0))
 
 
+def _check(rows: list[dict[str, Any]]) -> list[str]:
+    bad = []
+    for r in rows:
+        rep = doctor(r["path"])
+        r["doctor"] = "OK" if rep.ok else "FAIL"
+        if not rep.ok:
+            bad.append(rep.verdict)
+    return bad
+
+
 def run_demo(out: Path, config: Config, quick: bool = False) -> int:
-    runs_dir = out / "runs"
+    workers = os.cpu_count() or 1
+    n_physics = 15 if quick else 60
+    print(f"1/3 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
+    physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics)
+    bad = _check(physics)
+    print(table(summary(physics)))
+
+    print(f"\n2/3 field scenarios on the test ramp -> {out / 'field'}")
+    field_rows = []
+    for name in FIELD_PRESETS:
+        field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False)
+    bad += _check(field_rows)
+    for r in field_rows:
+        r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]
+    print(table(field_rows, ["run_id", "scenario_text", "outcome", "min_clearance_m", "dse_max", "time_s", "doctor"]))
+
+    print(f"\n3/3 kinematic runs, one per condition -> {out / 'kinematic'}")
+    runs_dir = out / "kinematic" / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
-    conditions = range(1, 16) if not quick else (1, 4, 8, 14, 15)
-    rows = []
-    verdicts = []
+    conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
+    kin_rows = []
     for i, cond in enumerate(tqdm(conditions, desc="kinematic runs", unit="run", file=sys.stderr)):
         kind, slope = SLOPES[i % len(SLOPES)]
         sc = encounter(cond, kind, slope, seed=i, config=config)
-        path = runs_dir / f"{run_id(sc)}.mcap"
-        row = simulate(sc, path, config)
-        rep = doctor(path)
-        row["doctor"] = "OK" if rep.ok else "FAIL"
-        rows.append(row)
-        verdicts.append(rep.verdict)
-    catalog = write_catalog(rows, out)
-    print(f"\nCampaign {out}: {len(rows)} kinematic runs, catalogue {catalog}\n")
-    print("doctor:")
-    for v in verdicts:
-        print(f"  {v}")
-    print()
+        kin_rows.append(simulate(sc, runs_dir / f"{run_id(sc, 'kinematic')}.mcap", config, "kinematic"))
+    write_catalog(kin_rows, out / "kinematic")
+    bad += _check(kin_rows)
     print(
         table(
-            rows,
+            kin_rows,
             [
                 "run_id",
                 "condition",
@@ -57,7 +80,11 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
             ],
         )
     )
-    ok = sum(r["outcome"] == "success" for r in rows)
-    print(f"\n{ok}/{len(rows)} runs succeeded; all files sound: {all(r['doctor'] == 'OK' for r in rows)}")
-    print(f"Open a run in rerun or Foxglove directly, e.g. {rows[0]['path']}")
-    return 0 if all(r["doctor"] == "OK" for r in rows) else 1
+
+    every = physics + field_rows + kin_rows
+    ok = sum(r["outcome"] == "success" for r in every)
+    print(f"\n{ok}/{len(every)} runs succeeded; doctor: {len(every) - len(bad)}/{len(every)} files sound")
+    for verdict in bad:
+        print(f"  {verdict}")
+    print(f"Catalogues: {out}/*/catalog.parquet. Open any run in rerun or Foxglove, e.g. {field_rows[0]['path']}")
+    return 0 if not bad else 1

@@ -158,7 +158,7 @@ class SonarGroup:
 
     x_m: float
     y_m: float
-    z_m: float = 0.25
+    z_m: float = 0.4  # above the track bottom: the lower beam edge meets flat ground beyond max range
     yaw_deg: float = 0.0  # heading of the beam axis, positive to the left
     beam_width_deg: float = 8.0  # full cone angle
     min_range_m: float = 0.2
@@ -198,11 +198,11 @@ class SonarLayout:
 
 @dataclass(frozen=True)
 class ImuConfig:
-    """IMU mounting in base_link, rate, and noise model."""
+    """IMU mounting relative to base_link (the chassis centre of mass), rate, and noise model."""
 
     x_m: float = 0.0
     y_m: float = 0.0
-    z_m: float = 0.3
+    z_m: float = 0.3  # on the top plate of the chassis
     roll_deg: float = 0.0  # mounting rotation of the sensor frame relative to base_link
     pitch_deg: float = 0.0
     yaw_deg: float = 0.0
@@ -298,8 +298,9 @@ class ExpertConfig:
     control_rate_hz: float = 20.0
     pass_distance_m: float = 2.5  # straight run after the turn before returning to course
     stop_distance_m: float = 1.0  # closer than this, the avoidance turn is made on the spot
+    swing_margin_m: float = 0.1  # extra lateral margin for the rear of the body swinging in while turning
     heading_tolerance_deg: float = 2.0  # "back on the initial course" when within this
-    course_gain: float = 1.5  # cruise heading correction, (rad/s of yaw rate) per rad of error
+    course_gain: float = 0.5  # cruise heading correction, (rad/s of yaw rate) per rad of error
     derate_fraction: float = 0.8  # derate when DSE >= this fraction of the critical value
     derate_factor: float = 0.6  # track speeds are scaled by this while derated
 

@@ -74,17 +74,14 @@ class ExpertController:
 
     def __init__(self, config: Config | None = None) -> None:
         self.cfg = config or Config()
-        # How far the body reaches beyond the outermost beam edge at the trigger distance.
+        # The lateral distance the last echo leaves uncovered: the body beyond the outermost
+        # group, plus one beam half-width at L_T (the obstacle edge may lie anywhere in the beam
+        # when its echo goes).
         groups = self.cfg.sensors.sonar.groups()
-        edge = max(
-            abs(g.y_m)
-            + self.cfg.expert.trigger_distance_m * math.tan(math.radians(0.5 * g.beam_width_deg + abs(g.yaw_deg)))
-            for g in groups
-        )
+        outer = max(groups, key=lambda g: abs(g.y_m))
+        beam_half = self.cfg.expert.trigger_distance_m * math.tan(math.radians(0.5 * outer.beam_width_deg))
         self.overhang = (
-            max(0.0, 0.5 * self.cfg.vehicle.body_width_m - edge)
-            + 0.5 * self.cfg.vehicle.body_width_m
-            - max(abs(g.y_m) for g in groups)
+            max(0.0, 0.5 * self.cfg.vehicle.body_width_m - abs(outer.y_m)) + beam_half + self.cfg.expert.swing_margin_m
         )
         self.reset(0.0)
 

@@ -1,0 +1,159 @@
+"""Sweeps: many runs of a preset as idempotent tasks on one executor interface (process pool or Ray).
+
+Each task writes ``DIR/runs/<run_id>.mcap`` atomically (the writer renames on success), so a task
+whose file exists is finished: a killed sweep resumes where it stopped and leaves nothing partial.
+The catalogue (``DIR/catalog.parquet``) is rebuilt from the runs' own metadata at the end.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from tqdm import tqdm
+
+from sims.campaign import row_from_file, run_id, simulate, write_catalog
+from sims.scenario import preset_scenario, preset_size
+from workbench.core.config import Config
+from workbench.core.errors import ScenarioError
+
+
+@dataclass(frozen=True)
+class Task:
+    preset: str
+    index: int
+    backend: str
+    campaign: str
+    config: Config
+
+    @property
+    def path(self) -> Path:
+        sc = preset_scenario(self.preset, self.index, self.config)
+        return Path(self.campaign) / "runs" / f"{run_id(sc, self.backend)}.mcap"
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Run one task unless its file exists; either way return its catalogue row."""
+    path = task.path
+    if path.exists():
+        row = row_from_file(path)
+        if row is not None:
+            return {**row, "skipped": True}
+    sc = preset_scenario(task.preset, task.index, task.config)
+    return {**simulate(sc, path, task.config, task.backend), "skipped": False}
+
+
+class Executor(Protocol):
+    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]: ...
+
+
+class LocalExecutor:
+    """A process pool (or the calling process, for one worker)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = max(1, workers)
+
+    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]:
+        if self.workers == 1:
+            for t in tasks:
+                yield fn(t)
+            return
+        with ProcessPoolExecutor(max_workers=self.workers) as pool:
+            futures = [pool.submit(fn, t) for t in tasks]
+            for fut in as_completed(futures):
+                yield fut.result()
+
+
+class RayExecutor:
+    """The same tasks on a Ray cluster (``ray.init(address=...)``, or a local one by default)."""
+
+    def __init__(self, workers: int, address: str | None = None) -> None:
+        try:
+            import ray  # noqa: PLC0415 - optional extra
+        except ImportError as err:
+            raise ScenarioError("--executor ray needs the 'ray' extra: pip install 'tracked-workbench[ray]'") from err
+        self.ray = ray
+        if not ray.is_initialized():
+            root = str(Path(__file__).resolve().parents[1])
+            env = {"env_vars": {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}}
+            if address:
+                ray.init(address=address, runtime_env=env, log_to_driver=False)
+            else:
+                ray.init(num_cpus=max(1, workers), runtime_env=env, log_to_driver=False, include_dashboard=False)
+
+    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]:
+        remote = self.ray.remote(fn)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            done, pending = self.ray.wait(pending, num_returns=1)
+            yield self.ray.get(done[0])
+
+
+def make_executor(kind: str, workers: int, address: str | None = None) -> Executor:
+    if kind == "local":
+        return LocalExecutor(workers)
+    if kind == "ray":
+        return RayExecutor(workers, address)
+    raise ScenarioError(f"unknown executor {kind!r}; use local or ray")
+
+
+def sweep(
+    preset: str,
+    campaign: str | Path,
+    config: Config,
+    *,
+    backend: str = "physics",
+    workers: int = 1,
+    limit: int | None = None,
+    executor: str = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Run (or resume) a preset into ``campaign``; returns one row per run, sorted by run id."""
+    n = preset_size(preset)
+    if limit is not None:
+        if limit < 1:
+            raise ScenarioError(f"--limit must be at least 1, got {limit}")
+        n = min(n, limit)
+    root = Path(campaign)
+    (root / "runs").mkdir(parents=True, exist_ok=True)
+    tasks = [Task(preset, i, backend, str(root), config) for i in range(n)]
+    ex = make_executor(executor, workers, address)
+    rows: list[dict[str, Any]] = []
+    bar = tqdm(total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=not progress)
+    try:
+        for row in ex.map_unordered(run_task, tasks):
+            rows.append(row)
+            bar.update(1)
+            bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
+    finally:
+        bar.close()
+    rows.sort(key=lambda r: r["run_id"])
+    write_catalog([{k: v for k, v in r.items() if k != "skipped"} for r in rows], root)
+    return rows
+
+
+def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Success counts by condition (rows) and slope kind (columns), with totals."""
+    kinds = ("flat", "uphill", "downhill", "cross")
+    out = []
+    for cond in sorted({int(r["condition"]) for r in rows}):
+        line: dict[str, Any] = {"condition": cond}
+        for k in kinds:
+            sel = [r for r in rows if int(r["condition"]) == cond and r["slope_kind"] == k]
+            line[k] = f"{sum(r['outcome'] == 'success' for r in sel)}/{len(sel)}" if sel else "-"
+        sel = [r for r in rows if int(r["condition"]) == cond]
+        line["all"] = f"{sum(r['outcome'] == 'success' for r in sel)}/{len(sel)}"
+        out.append(line)
+    total: dict[str, Any] = {"condition": "all"}
+    for k in kinds:
+        sel = [r for r in rows if r["slope_kind"] == k]
+        total[k] = f"{sum(r['outcome'] == 'success' for r in sel)}/{len(sel)}" if sel else "-"
+    total["all"] = f"{sum(r['outcome'] == 'success' for r in rows)}/{len(rows)}"
+    out.append(total)
+    return out
