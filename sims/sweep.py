@@ -7,13 +7,10 @@ The catalogue (``DIR/catalog.parquet``) is rebuilt from the runs' own metadata a
 
 from __future__ import annotations
 
-import os
 import sys
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
 from tqdm import tqdm
 
@@ -21,6 +18,7 @@ from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
 from workbench.core.errors import ScenarioError
+from workbench.core.executor import make_executor
 
 
 @dataclass(frozen=True)
@@ -48,60 +46,6 @@ def run_task(task: Task) -> dict[str, Any]:
     return {**simulate(sc, path, task.config, task.backend), "skipped": False}
 
 
-class Executor(Protocol):
-    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]: ...
-
-
-class LocalExecutor:
-    """A process pool (or the calling process, for one worker)."""
-
-    def __init__(self, workers: int) -> None:
-        self.workers = max(1, workers)
-
-    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]:
-        if self.workers == 1:
-            for t in tasks:
-                yield fn(t)
-            return
-        with ProcessPoolExecutor(max_workers=self.workers) as pool:
-            futures = [pool.submit(fn, t) for t in tasks]
-            for fut in as_completed(futures):
-                yield fut.result()
-
-
-class RayExecutor:
-    """The same tasks on a Ray cluster (``ray.init(address=...)``, or a local one by default)."""
-
-    def __init__(self, workers: int, address: str | None = None) -> None:
-        try:
-            import ray  # noqa: PLC0415 - optional extra
-        except ImportError as err:
-            raise ScenarioError("--executor ray needs the 'ray' extra: pip install 'tracked-workbench[ray]'") from err
-        self.ray = ray
-        if not ray.is_initialized():
-            root = str(Path(__file__).resolve().parents[1])
-            env = {"env_vars": {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}}
-            if address:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
-            else:
-                ray.init(num_cpus=max(1, workers), runtime_env=env, log_to_driver=False, include_dashboard=False)
-
-    def map_unordered(self, fn: Callable[[Task], dict[str, Any]], tasks: list[Task]) -> Iterator[dict[str, Any]]:
-        remote = self.ray.remote(fn)
-        pending = [remote.remote(t) for t in tasks]
-        while pending:
-            done, pending = self.ray.wait(pending, num_returns=1)
-            yield self.ray.get(done[0])
-
-
-def make_executor(kind: str, workers: int, address: str | None = None) -> Executor:
-    if kind == "local":
-        return LocalExecutor(workers)
-    if kind == "ray":
-        return RayExecutor(workers, address)
-    raise ScenarioError(f"unknown executor {kind!r}; use local or ray")
-
-
 def sweep(
     preset: str,
     campaign: str | Path,
@@ -125,7 +69,9 @@ def sweep(
     tasks = [Task(preset, i, backend, str(root), config) for i in range(n)]
     ex = make_executor(executor, workers, address)
     rows: list[dict[str, Any]] = []
-    bar = tqdm(total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=not progress)
+    bar = tqdm(
+        total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=None if progress else True
+    )
     try:
         for row in ex.map_unordered(run_task, tasks):
             rows.append(row)

@@ -122,7 +122,7 @@ def test_bad_input_gives_one_line_and_no_traceback(tmp_path: Path, sim_run: Path
 def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["demo", "--out", str(tmp_path / "demo"), "--quick"]) == 0
     out = capsys.readouterr().out
-    assert "23/23 files sound" in out
+    assert "26/26 files sound" in out and "23/23 simulated runs succeeded" in out
     for part, n in (("physics", 15), ("field", 3), ("kinematic", 5)):
         assert (tmp_path / "demo" / part / "catalog.parquet").exists()
         assert len(list((tmp_path / "demo" / part / "runs").glob("*.mcap"))) == n

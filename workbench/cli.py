@@ -268,6 +268,70 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
+    from ingest.runner import ingest  # noqa: PLC0415
+
+    fmt = None if args.format == "auto" else args.format
+    rows = ingest(
+        args.paths, args.campaign, fmt=fmt, mapping=args.mapping, workers=args.workers, executor=args.executor
+    )
+    if args.json:
+        out = []
+        for r in rows:
+            topics = {
+                t: {k: v[k] for k in ("read", "written", "quarantined", "reasons")}
+                for rep in r["reports"]
+                for t, v in rep["topics"].items()
+            }
+            out.append(
+                {
+                    "run_id": r["run_id"],
+                    "status": r["status"],
+                    "output": r["path"],
+                    "error": r.get("error"),
+                    "sources": [rep["source_file"] for rep in r["reports"]],
+                    "topics": topics,
+                }
+            )
+        print(_json({"campaign": str(args.campaign), "runs": out}))
+    else:
+        for r in rows:
+            if r["status"] == "error":
+                print(f"{r['run_id']}: error: {r['error']}")
+                continue
+            if r["status"] == "skipped":
+                print(f"{r['run_id']}: already in the campaign (same sha256), skipped")
+                continue
+            print(f"\n{r['run_id']} -> {r['path']}")
+            for rep in r["reports"]:
+                offset = (
+                    f", clock offset {rep['clock_offset_s']:+.3f} s" if rep.get("clock_offset_s") is not None else ""
+                )
+                print(
+                    f"  {rep['source_file']} ({rep['format']}, sha256 {rep['sha256'][:12]}, clock: {rep['clock']}{offset})"
+                )
+                trows = [
+                    {
+                        "topic": t,
+                        "read": v["read"],
+                        "written": v["written"],
+                        "quarantined": v["quarantined"],
+                        "rate_hz": v["rate_hz"],
+                        "jitter_ms": v["jitter_ms"],
+                        "gaps": v["gaps"],
+                        "why": "; ".join(f"{k} x{c}" for k, c in v["reasons"].items()),
+                    }
+                    for t, v in rep["topics"].items()
+                ]
+                print("  " + table(trows).replace("\n", "\n  "))
+                for note in rep["notes"][:5]:
+                    print(f"  note: {note}")
+    errors = [r for r in rows if r["status"] == "error"]
+    if errors and not args.json:
+        print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
+    return 1 if errors else 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.demo import run_demo  # noqa: PLC0415
 
@@ -379,6 +443,24 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     q.add_argument("--json", action="store_true", help="print the rows as JSON")
     q.set_defaults(func=cmd_sim_sweep)
+
+    p = sub.add_parser(
+        "ingest",
+        help="field logs (CSV, ROS bags, ULog, DataFlash, WitMotion, .mat) into contract MCAP",
+        description="Ingest files or folders into DIR/runs/*.mcap with an integrity report per source. "
+        "A folder with a manifest.toml is one run of several files.",
+        parents=[common],
+    )
+    p.add_argument("paths", nargs="+", metavar="PATH", help="files or folders")
+    p.add_argument("--campaign", required=True, metavar="DIR")
+    p.add_argument("--format", default="auto", help="auto (detect) or csv, ulog, dataflash, rosbag, mat, witmotion")
+    p.add_argument(
+        "--mapping", metavar="FILE", help="TOML mapping (default: a shipped one whose source pattern matches)"
+    )
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument("--json", action="store_true", help="per source: output path and per-topic counts")
+    p.set_defaults(func=cmd_ingest)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

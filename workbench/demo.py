@@ -4,6 +4,7 @@
    Table I condition on every slope kind once, with seeded slopes and obstacles.
 2. The paper's three field scenarios (``field-1``..``field-3``) on the test ramp.
 3. A campaign of kinematic runs (one per condition), the fast backend.
+4. The synthetic field-rig logs of ``sample_logs/`` ingested, with their integrity reports.
 Every file is checked with ``doctor``; outcomes are printed as tables.
 """
 
@@ -16,6 +17,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
 from sims.sweep import summary, sweep
@@ -24,6 +26,7 @@ from workbench.core.config import Config
 from workbench.core.doctor import doctor
 
 SLOPES = (("flat", 0.0), ("uphill", 9.0), ("downhill", 7.0), ("cross", 6.0))
+SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
 
 
 def _check(rows: list[dict[str, Any]]) -> list[str]:
@@ -81,9 +84,26 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         )
     )
 
-    every = physics + field_rows + kin_rows
-    ok = sum(r["outcome"] == "success" for r in every)
-    print(f"\n{ok}/{len(every)} runs succeeded; doctor: {len(every) - len(bad)}/{len(every)} files sound")
+    print(f"\n4/4 ingest sample_logs/ (synthetic field-rig logs) -> {out / 'ingest'}")
+    ingested = ingest([str(SAMPLE_LOGS)], out / "ingest", progress=False)
+    for r in ingested:
+        if r["status"] != "ingested":
+            print(f"  {r['run_id']}: {r['status']} {r.get('error', '')}")
+            continue
+        print(
+            f"  {r['run_id']} -> {r['path']}: {r['records_read']} records read, {r['records_written']} written, {r['records_quarantined']} quarantined; balanced: {r['balanced']}"
+        )
+        for rep in r["reports"]:
+            topics = ", ".join(f"{t} {v['written']}" for t, v in rep["topics"].items())
+            offset = "" if rep.get("clock_offset_s") is None else f", clock offset {rep['clock_offset_s']:+.3f} s"
+            print(f"    {rep['source_file']} ({rep['format']}{offset}): {topics}")
+    ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
+    bad += _check(ingest_rows)
+
+    every = physics + field_rows + kin_rows + ingest_rows
+    sims = physics + field_rows + kin_rows
+    ok = sum(r["outcome"] == "success" for r in sims)
+    print(f"\n{ok}/{len(sims)} simulated runs succeeded; doctor: {len(every) - len(bad)}/{len(every)} files sound")
     for verdict in bad:
         print(f"  {verdict}")
     print(f"Catalogues: {out}/*/catalog.parquet. Open any run in rerun or Foxglove, e.g. {field_rows[0]['path']}")

@@ -194,14 +194,19 @@ def encode(msgtype: str, flat: dict[str, Any]) -> bytes:
 
 
 class _Dec:
-    def __init__(self, data: bytes | memoryview) -> None:
+    def __init__(self, data: bytes | memoryview, ros1: bool = False) -> None:
         self.data = bytes(data)
+        self.ros1 = ros1  # ROS 1 serialisation: packed, no header, strings without a NUL
+        if ros1:
+            self.pos = 0
+            return
         if len(self.data) < 4 or self.data[1] != 1:
             raise CdrError("payload is not little-endian CDR (bad encapsulation header)")
         self.pos = 4
 
     def align(self, size: int) -> None:
-        self.pos = _align(self.pos, size)
+        if not self.ros1:
+            self.pos = _align(self.pos, size)
 
     def prim(self, typ: str) -> Any:
         fmt = "<" + _STRUCT[typ]
@@ -226,9 +231,9 @@ class _Dec:
 
     def string(self) -> str:
         n = self.prim("uint32")
-        if n == 0 or self.pos + n > len(self.data):
+        if (n == 0 and not self.ros1) or self.pos + n > len(self.data):
             raise CdrError(f"bad string length {n} at byte {self.pos - 4}")
-        raw = self.data[self.pos : self.pos + n - 1]
+        raw = self.data[self.pos : self.pos + n - (0 if self.ros1 else 1)]
         self.pos += n
         try:
             return raw.decode("utf-8")
@@ -321,14 +326,17 @@ class Layout:
         return True
 
 
-def layout_of(msgtype: str, data: bytes) -> Layout:
-    """Compute the layout of the sample payload ``data``."""
-    dec = _Dec(data)
+def layout_of(msgtype: str, data: bytes, ros1: bool = False) -> Layout:
+    """Compute the layout of the sample payload ``data`` (CDR, or ROS 1 serialisation)."""
+    dec = _Dec(data, ros1)
     leaves: list[Leaf] = []
     inv: list[tuple[int, int]] = []
     strings: dict[str, Any] = {}
 
     def walk(typ: str, prefix: str) -> None:
+        if ros1 and typ == "std_msgs/msg/Header":  # ROS 1 headers carry a sequence number
+            leaves.append(Leaf(prefix + "seq", dec.pos, "uint32", ()))
+            dec.pos += 4
         for f in fields_of(typ):
             name = prefix + f.name
             if f.type == TIME_TYPE and f.array is None:
@@ -471,14 +479,20 @@ def _stack(values: list[Any]) -> np.ndarray:
     return np.asarray(values)
 
 
-def decode_blocks(msgtype: str, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
-    """Decode blocks of equal-size payload rows ((m, size) uint8 each) into columns, in order."""
+def decode_blocks(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) -> dict[str, np.ndarray]:
+    """Decode blocks of equal-size payload rows ((m, size) uint8 each) into columns, in order.
+
+    With ``ros1`` the rows are ROS 1 serialised messages of the same type (header seq included);
+    rows that do not share the first row's layout raise CdrError (no per-message ROS 1 path).
+    """
     blocks = [b for b in blocks if b.shape[0]]
     if not blocks:
         return {}
-    layout = layout_of(msgtype, blocks[0][0].tobytes())
+    layout = layout_of(msgtype, blocks[0][0].tobytes(), ros1)
     if layout.size == blocks[0].shape[1] and all(layout.matches(b) for b in blocks):
         return _columns_from_blocks(layout, blocks)
+    if ros1:
+        raise CdrError(f"{msgtype}: ROS 1 messages of one size but different layouts")
     return decode_many(msgtype, [r.tobytes() for b in blocks for r in b])
 
 

@@ -1,0 +1,508 @@
+"""Mappings: how the columns of a table (CSV, MATLAB export) become contract topics and fields.
+
+A mapping is a TOML file (shipped ones live in ``ingest/mappings/``):
+
+    format = "csv"
+    [csv]                        # header = true|false, delimiter = "," (default: sniffed)
+    [time]                       # column = "t", unit = "ns|us|ms|s|iso8601"  -- or --  period_s = 0.3
+    [stamp]                      # optional second clock: sec = "secs", nsec = "nsecs"
+    [frame]                      # convention = "flu|rfu|frd|enu|ned", rotation_deg = [roll, pitch, yaw]
+    [[topic]]
+    name = "/imu"                # a contract topic (or give type = "pkg/msg/Type")
+    [topic.fields]
+    "linear_acceleration.x" = { column = "x#3", unit = "m/s^2" }   # "#3": third column named x
+    "angular_velocity.z" = "z#2"                                     # a bare string: the column
+    "velocity" = { columns = ["left", "right"], unit = "rad/s" }    # an array field
+    "orientation_covariance" = { column = "cov", list = 9 }          # a quoted list cell
+    "attitude.yaw" = { column = "2", unit = "deg" }                  # roll/pitch/yaw -> orientation
+    "range" = { column = "3", unit = "cm", no_echo = [523, 528] }    # readings in [a, b] -> +inf
+    "velocity" = { columns = ["0", "1"], derivative = true, scale = 0.01 }  # counts -> rate
+    [topic.constants]
+    "name" = ["left", "right"]
+
+Units: SI inside. Angles deg|rad, rates deg/s|rad/s, accelerations g|m/s^2, lengths mm|cm|m,
+speeds m/s|cm/s|mm/s|km/h. Unknown keys, units and columns are errors naming the place.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ingest.base import IngestError, Source
+from workbench.core.config import G
+from workbench.core.contract import TOPIC_BY_NAME
+
+UNITS: dict[str, float] = {
+    "": 1.0,
+    "1": 1.0,
+    "m/s^2": 1.0,
+    "g": G,
+    "mg": G / 1000.0,
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "rad/s": 1.0,
+    "deg/s": math.pi / 180.0,
+    "m": 1.0,
+    "cm": 0.01,
+    "mm": 0.001,
+    "m/s": 1.0,
+    "cm/s": 0.01,
+    "mm/s": 0.001,
+    "km/h": 1000.0 / 3600.0,
+    "us": 1e-6,
+    "ms": 1e-3,
+    "s": 1.0,
+}
+TIME_UNITS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
+CONVENTIONS = ("flu", "rfu", "frd", "enu", "ned")
+# base_link (x forward, y left, z up) from each body convention.
+BODY_TO_FLU = {
+    "flu": np.eye(3),
+    "rfu": np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # x right, y forward, z up
+    "frd": np.diag([1.0, -1.0, -1.0]),  # x forward, y right, z down (PX4, ArduPilot)
+}
+TOP_KEYS = {"format", "csv", "time", "stamp", "frame", "topic", "description", "source"}
+
+
+@dataclass(frozen=True)
+class FieldMap:
+    target: str
+    columns: tuple[str, ...]
+    unit: float = 1.0
+    list_len: int | None = None
+    no_echo: tuple[float, float] | None = None
+    derivative: bool = False
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class TopicMap:
+    name: str
+    msgtype: str
+    fields: tuple[FieldMap, ...]
+    constants: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Mapping:
+    path: str
+    format: str
+    header: bool = True
+    delimiter: str | None = None
+    time_column: str | None = None
+    time_unit: str = "s"
+    period_s: float | None = None
+    start_ns: int = 0
+    stamp_sec: str | None = None
+    stamp_nsec: str | None = None
+    convention: str = "flu"
+    rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    topics: tuple[TopicMap, ...] = ()
+
+    def columns_needed(self) -> set[str]:
+        need = {c for t in self.topics for f in t.fields for c in f.columns}
+        for c in (self.time_column, self.stamp_sec, self.stamp_nsec):
+            if c:
+                need.add(c)
+        return need
+
+
+def _err(path: str, where: str, what: str) -> IngestError:
+    return IngestError(f"{path}: mapping key '{where}': {what}")
+
+
+def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
+    unknown = set(table) - TOP_KEYS
+    if unknown:
+        raise _err(path, sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")
+    fmt = table.get("format")
+    if not isinstance(fmt, str):
+        raise _err(path, "format", 'must name the ingester, e.g. format = "csv"')
+    csv = table.get("csv", {})
+    time = table.get("time", {})
+    stamp = table.get("stamp", {})
+    frame = table.get("frame", {})
+    period = time.get("period_s")
+    if period is not None and (not isinstance(period, int | float) or period <= 0):
+        raise _err(path, "time.period_s", f"must be a positive number of seconds, got {period!r}")
+    unit = time.get("unit", "s")
+    if unit not in (*TIME_UNITS, "iso8601"):
+        raise _err(path, "time.unit", f"unknown time unit {unit!r} (use ns, us, ms, s or iso8601)")
+    if period is None and "column" not in time and fmt in ("csv", "mat"):
+        raise _err(path, "time", 'give column = "..." or period_s = ...')
+    conv = frame.get("convention", "flu")
+    if conv not in CONVENTIONS:
+        raise _err(path, "frame.convention", f"unknown convention {conv!r} (use {', '.join(CONVENTIONS)})")
+    rot = frame.get("rotation_deg", [0.0, 0.0, 0.0])
+    if not (isinstance(rot, list) and len(rot) == 3 and all(isinstance(x, int | float) for x in rot)):
+        raise _err(path, "frame.rotation_deg", "must be [roll, pitch, yaw] in degrees")
+    topics = []
+    for i, t in enumerate(table.get("topic", [])):
+        where = f"topic[{i}]"
+        name = t.get("name")
+        if not isinstance(name, str):
+            raise _err(path, f"{where}.name", "each topic needs a name")
+        msgtype = t.get("type") or (TOPIC_BY_NAME[name].msgtype if name in TOPIC_BY_NAME else None)
+        if msgtype is None:
+            raise _err(path, f"{where}.type", f"{name} is not a contract topic: give its message type")
+        fields = []
+        for target, spec in t.get("fields", {}).items():
+            fw = f"{where}.fields.{target}"
+            if isinstance(spec, str):
+                spec = {"column": spec}
+            if not isinstance(spec, dict):
+                raise _err(path, fw, "must be a column name or a table")
+            cols = spec.get("columns") or ([spec["column"]] if "column" in spec else None)
+            if not cols or not all(isinstance(c, str | int) for c in cols):
+                raise _err(path, fw, 'needs column = "..." or columns = [...]')
+            u = spec.get("unit", "")
+            if u not in UNITS:
+                raise _err(path, f"{fw}.unit", f"unknown unit {u!r} (known: {', '.join(k for k in UNITS if k)})")
+            ne = spec.get("no_echo")
+            fields.append(
+                FieldMap(
+                    target,
+                    tuple(str(c) for c in cols),
+                    UNITS[u],
+                    spec.get("list"),
+                    (float(ne[0]), float(ne[1])) if ne else None,
+                    bool(spec.get("derivative", False)),
+                    float(spec.get("scale", 1.0)),
+                )
+            )
+        topics.append(TopicMap(name, msgtype, tuple(fields), dict(t.get("constants", {}))))
+    if not topics and fmt in ("csv", "mat"):
+        raise _err(path, "topic", f"a {fmt} mapping needs at least one [[topic]]")
+    return Mapping(
+        path=path,
+        format=fmt,
+        header=bool(csv.get("header", True)),
+        delimiter=csv.get("delimiter"),
+        time_column=time.get("column"),
+        time_unit=unit,
+        period_s=float(period) if period is not None else None,
+        start_ns=int(time.get("start_ns", 0)),
+        stamp_sec=stamp.get("sec"),
+        stamp_nsec=stamp.get("nsec"),
+        convention=conv,
+        rotation_deg=(float(rot[0]), float(rot[1]), float(rot[2])),
+        topics=tuple(topics),
+    )
+
+
+def load_mapping(path: str | Path) -> Mapping:
+    p = Path(path)
+    try:
+        table = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as err:
+        raise IngestError(f"{p}: cannot read the mapping ({err.strerror})") from err
+    except tomllib.TOMLDecodeError as err:
+        raise IngestError(f"{p}: the mapping is not valid TOML ({err})") from err
+    return parse_mapping(table, str(p))
+
+
+# ------------------------------------------------------------------------ applying a mapping
+
+
+def parse_times(values: list[str] | np.ndarray, unit: str) -> tuple[np.ndarray, np.ndarray]:
+    """Times (int64 ns) and a validity mask from text or numbers in ``unit``."""
+    n = len(values)
+    out = np.zeros(n, dtype=np.int64)
+    ok = np.ones(n, dtype=bool)
+    for i, v in enumerate(values):
+        try:
+            if unit == "iso8601":
+                out[i] = int(datetime.fromisoformat(str(v).strip().replace("Z", "+00:00")).timestamp() * 1e6) * 1000
+            elif unit == "ns":
+                out[i] = int(str(v).strip())
+            else:
+                text = str(v).strip()
+                if "." in text or "e" in text.lower():
+                    whole, _, frac = text.partition(".")
+                    if "e" in text.lower():
+                        out[i] = round(float(text) * TIME_UNITS[unit])
+                    else:
+                        digits = (frac + "000000000")[:9]
+                        out[i] = int(whole or "0") * TIME_UNITS[unit] + int(digits) * TIME_UNITS[unit] // 1_000_000_000
+                else:
+                    out[i] = int(text) * TIME_UNITS[unit]
+        except (ValueError, OverflowError):
+            ok[i] = False
+    return out, ok
+
+
+def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(roll),
+        math.sin(roll),
+        math.cos(pitch),
+        math.sin(pitch),
+        math.cos(yaw),
+        math.sin(yaw),
+    )
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def quat_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """(n, 4) x, y, z, w quaternions from ZYX Euler angles (rad)."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return np.column_stack(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) rotation matrices from (n, 4) x, y, z, w quaternions."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=1,
+    )
+
+
+def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[float, float, float], where: str) -> None:
+    """Rotate an Imu's vectors (and orientation) into base_link, in place.
+
+    Body conventions (flu, rfu, frd) are a fixed axis permutation. World conventions (enu, ned)
+    mean the vectors are given in the world frame: they are rotated into the body with the
+    record's own orientation, which must then be mapped too. ``rotation_deg`` corrects an IMU
+    mounted rotated (roll, pitch, yaw of the sensor in base_link).
+    """
+    vec_keys = [k for k in ("angular_velocity", "linear_acceleration") if any(f"{k}.{a}" in cols for a in "xyz")]
+    n = int(np.asarray(cols["log_time"]).size)
+    for k in vec_keys:  # a component the source lacks is zero
+        for a in "xyz":
+            cols.setdefault(f"{k}.{a}", np.zeros(n))
+    mount = _rotation(*(math.radians(a) for a in rotation_deg))
+    if convention in BODY_TO_FLU:
+        rot = BODY_TO_FLU[convention] @ mount
+        for k in vec_keys:
+            v = np.column_stack([np.asarray(cols[f"{k}.{a}"], dtype=np.float64) for a in "xyz"]) @ rot.T
+            for i, a in enumerate("xyz"):
+                cols[f"{k}.{a}"] = v[:, i]
+        return
+    if "orientation.w" not in cols:
+        raise IngestError(
+            f"{where}: {convention} vectors need the attitude (orientation or attitude.*) to reach base_link"
+        )
+    q = np.column_stack([np.asarray(cols[f"orientation.{a}"], dtype=np.float64) for a in "xyzw"])
+    r_wb = quat_to_matrix(q)  # world (ENU or NED) from sensor body
+    for k in vec_keys:
+        v = np.column_stack([np.asarray(cols[f"{k}.{a}"], dtype=np.float64) for a in "xyz"])
+        body = np.einsum("nji,nj->ni", r_wb, v)  # R^T v: into the sensor body frame
+        body = body @ mount.T
+        if convention == "ned":
+            body = body @ BODY_TO_FLU["frd"].T
+        for i, a in enumerate("xyz"):
+            cols[f"{k}.{a}"] = body[:, i]
+
+
+def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: int, row_ok: np.ndarray) -> None:
+    """Turn the named columns of a parsed table into the mapping's topics on ``src``."""
+    # Time base.
+    if mapping.period_s is not None:
+        t = mapping.start_ns + np.arange(n_rows, dtype=np.int64) * round(mapping.period_s * 1e9)
+        t_ok = np.ones(n_rows, dtype=bool)
+    else:
+        assert mapping.time_column is not None
+        t, t_ok = parse_times(table[mapping.time_column], mapping.time_unit)
+        src.clock = mapping.time_column
+    stamp = None
+    if mapping.stamp_sec:
+        sec, ok1 = parse_times(table[mapping.stamp_sec], "s")
+        nsec, ok2 = (
+            parse_times(table[mapping.stamp_nsec], "ns")
+            if mapping.stamp_nsec
+            else (np.zeros(n_rows, np.int64), np.ones(n_rows, bool))
+        )
+        stamp = sec + nsec
+        good = ok1 & ok2 & t_ok & row_ok
+        if good.any():
+            src.clock_offset_ns = int(np.median(stamp[good] - t[good]))
+            src.notes.append(f"header stamps run {src.clock_offset_ns / 1e9:+.3f} s from the log clock {src.clock}")
+    for tm in mapping.topics:
+        cols: dict[str, Any] = {}
+        ok = row_ok & t_ok
+        reasons = np.full(n_rows, "", dtype=object)
+        reasons[~row_ok] = "malformed line"
+        reasons[row_ok & ~t_ok] = "unreadable timestamp"
+        attitude: dict[str, np.ndarray] = {}
+        for fm in tm.fields:
+            parts = []
+            for c in fm.columns:
+                vals = np.full(n_rows, np.nan)
+                if fm.list_len:
+                    arr = np.full((n_rows, fm.list_len), np.nan)
+                    for i, cell in enumerate(table[c]):
+                        items = str(cell).strip().strip("[]()").replace(";", ",").split(",")
+                        try:
+                            v = [float(x) for x in items if x.strip()]
+                        except ValueError:
+                            v = []
+                        if len(v) == fm.list_len:
+                            arr[i] = v
+                        elif ok[i]:
+                            ok[i] = False
+                            reasons[i] = f"list cell {c} does not hold {fm.list_len} numbers"
+                    parts.append(arr * fm.unit * fm.scale)
+                    continue
+                for i, cell in enumerate(table[c]):
+                    try:
+                        vals[i] = float(cell)
+                    except (TypeError, ValueError):
+                        if ok[i]:
+                            ok[i] = False
+                            reasons[i] = f"column {c} is not a number"
+                if fm.no_echo is not None:
+                    lo, hi = fm.no_echo
+                    vals = np.where((vals >= lo) & (vals <= hi), np.inf, vals)
+                parts.append(vals * fm.unit * fm.scale)
+            value = (
+                parts[0]
+                if len(parts) == 1 and not fm.list_len
+                else np.column_stack(parts)
+                if not fm.list_len
+                else parts[0]
+            )
+            if fm.derivative:
+                dt = np.diff(t).astype(np.float64) / 1e9
+                d = np.diff(value, axis=0) / np.where(dt > 0, dt, np.nan).reshape(-1, *([1] * (value.ndim - 1)))
+                value = np.concatenate([d[:1] * 0.0, d]) if d.size else value * 0.0
+            if fm.target.startswith("attitude."):
+                attitude[fm.target.split(".", 1)[1]] = value
+            else:
+                cols[fm.target] = value
+        if attitude:
+            z = np.zeros(n_rows)
+            q = quat_from_euler(attitude.get("roll", z), attitude.get("pitch", z), attitude.get("yaw", z))
+            for i, a in enumerate("xyzw"):
+                cols[f"orientation.{a}"] = q[:, i]
+        for k, v in tm.constants.items():
+            cols[k] = v
+        if stamp is not None and tm.msgtype != "tf2_msgs/msg/TFMessage":
+            cols["header.stamp"] = stamp
+        elif "header.stamp" not in cols:
+            cols["header.stamp"] = t
+        bad_idx = np.nonzero(~ok)[0]
+        for i in bad_idx[:2000].tolist():
+            src.reject(tm.name, f"row {i + 1}", str(reasons[i]) or "unusable record")
+        for _ in range(max(0, bad_idx.size - 2000)):
+            src.reject(tm.name, "", "unusable record")
+        keep = ok
+        out = {"log_time": t[keep]}
+        for k, v in cols.items():
+            if isinstance(v, np.ndarray) and v.shape[:1] == (n_rows,):
+                out[k] = v[keep]
+            else:
+                out[k] = v
+        if tm.msgtype == "sensor_msgs/msg/Imu":
+            to_base_link(out, mapping.convention, mapping.rotation_deg, f"{src.path} topic {tm.name}")
+        src.add(tm.name, out, read=n_rows, msgtype=tm.msgtype)
+
+
+def imu_from_frd(
+    t: np.ndarray, gyro_frd: np.ndarray, acc_frd: np.ndarray, r_ned_frd: np.ndarray | None
+) -> dict[str, Any]:
+    """Imu columns in base_link (FLU) from autopilot data: body FRD vectors, attitude NED-from-FRD.
+
+    The orientation is re-expressed as ENU-from-FLU (REP-103); without attitude it is left unit.
+    """
+    flip = BODY_TO_FLU["frd"]
+    g = gyro_frd @ flip.T
+    a = acc_frd @ flip.T
+    cols: dict[str, Any] = {"log_time": t, "header.stamp": t}
+    for i, ax in enumerate("xyz"):
+        cols[f"angular_velocity.{ax}"] = g[:, i]
+        cols[f"linear_acceleration.{ax}"] = a[:, i]
+    if r_ned_frd is not None:
+        ned_to_enu = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+        r = ned_to_enu @ r_ned_frd @ flip  # ENU from FLU
+        q = quat_from_matrices(r)
+        for i, ax in enumerate("xyzw"):
+            cols[f"orientation.{ax}"] = q[:, i]
+    else:
+        cols["orientation.w"] = 1.0
+    return cols
+
+
+def quat_from_matrices(r: np.ndarray) -> np.ndarray:
+    """(n, 4) x, y, z, w from (n, 3, 3) rotation matrices (Shepperd's method, vectorised)."""
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    cand = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
+    k = np.argmax(cand, axis=1)
+    q = np.zeros((r.shape[0], 4))
+    for case in range(4):
+        m = k == case
+        if not m.any():
+            continue
+        rr = r[m]
+        if case == 0:
+            s = np.sqrt(1.0 + tr[m]) * 2
+            q[m] = np.column_stack(
+                [
+                    (rr[:, 2, 1] - rr[:, 1, 2]) / s,
+                    (rr[:, 0, 2] - rr[:, 2, 0]) / s,
+                    (rr[:, 1, 0] - rr[:, 0, 1]) / s,
+                    0.25 * s,
+                ]
+            )
+        elif case == 1:
+            s = np.sqrt(1.0 + rr[:, 0, 0] - rr[:, 1, 1] - rr[:, 2, 2]) * 2
+            q[m] = np.column_stack(
+                [
+                    0.25 * s,
+                    (rr[:, 0, 1] + rr[:, 1, 0]) / s,
+                    (rr[:, 0, 2] + rr[:, 2, 0]) / s,
+                    (rr[:, 2, 1] - rr[:, 1, 2]) / s,
+                ]
+            )
+        elif case == 2:
+            s = np.sqrt(1.0 + rr[:, 1, 1] - rr[:, 0, 0] - rr[:, 2, 2]) * 2
+            q[m] = np.column_stack(
+                [
+                    (rr[:, 0, 1] + rr[:, 1, 0]) / s,
+                    0.25 * s,
+                    (rr[:, 1, 2] + rr[:, 2, 1]) / s,
+                    (rr[:, 0, 2] - rr[:, 2, 0]) / s,
+                ]
+            )
+        else:
+            s = np.sqrt(1.0 + rr[:, 2, 2] - rr[:, 0, 0] - rr[:, 1, 1]) * 2
+            q[m] = np.column_stack(
+                [
+                    (rr[:, 0, 2] + rr[:, 2, 0]) / s,
+                    (rr[:, 1, 2] + rr[:, 2, 1]) / s,
+                    0.25 * s,
+                    (rr[:, 1, 0] - rr[:, 0, 1]) / s,
+                ]
+            )
+    return q
+
+
+def nearest_before(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    """Index of the last source sample at or before each query time (0 before the first)."""
+    return np.clip(np.searchsorted(t_src, t_query, side="right") - 1, 0, max(0, t_src.size - 1))

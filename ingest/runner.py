@@ -1,0 +1,269 @@
+"""Batch ingest: find the runs in the given paths, detect formats, write one MCAP per run.
+
+A path is a file (one run) or a folder. A folder with a ``manifest.toml`` is one run made of the
+files it names (each with its mapping and an optional clock offset); other folders are searched
+for files and sub-folders. Formats are detected from magic bytes and structure, not names.
+Each run is an idempotent task on the shared executor; a run whose sources' sha256 are all in
+the campaign catalogue already is skipped. Outputs are written atomically.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import os
+import sys
+import tomllib
+from dataclasses import dataclass, field
+from decimal import Decimal
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import polars as pl
+from tqdm import tqdm
+
+from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
+from ingest.base import IngestError, Source, balanced, sha256_of, write_run
+from ingest.mapping import Mapping, load_mapping
+from workbench.core.errors import WorkbenchError
+from workbench.core.executor import make_executor
+
+INGESTER_VERSION = "ingest/1"
+FORMATS: dict[str, ModuleType] = {
+    "ulog": ulog,
+    "dataflash": dataflash,
+    "rosbag": rosbag,
+    "mat": matlab,
+    "witmotion": witmotion,
+    "csv": csvlog,
+}
+MAPPINGS_DIR = Path(__file__).with_name("mappings")
+CATALOG = "catalog.parquet"
+SKIP_SUFFIXES = {".toml", ".md", ".json", ".py", ".sh", ".yaml", ".yml", ".png", ".pdf"}
+MAX_FILE_BYTES = 8 << 30  # bound on what one source may be
+
+
+def detect(path: Path) -> str:
+    """The format of ``path`` from its first bytes (and, for text, its structure)."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(8192)
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not head:
+        raise IngestError(f"{path}: empty file, nothing to ingest")
+    for name, mod in FORMATS.items():
+        if mod.sniff(head):
+            return name
+    raise IngestError(f"{path}: unknown format (not CSV, ULog, DataFlash, ROS bag, MATLAB or WitMotion); give --format")
+
+
+def shipped_mapping(path: Path) -> Path | None:
+    """A shipped mapping whose ``source`` patterns match the file name."""
+    for m in sorted(MAPPINGS_DIR.glob("*.toml")):
+        try:
+            pats = tomllib.loads(m.read_text()).get("source", [])
+        except tomllib.TOMLDecodeError:
+            continue
+        if any(fnmatch.fnmatch(path.name, p) for p in ([pats] if isinstance(pats, str) else pats)):
+            return m
+    return None
+
+
+@dataclass(frozen=True)
+class FileSpec:
+    path: str
+    format: str | None = None
+    mapping: str | None = None
+    clock_offset_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    run_id: str
+    files: tuple[FileSpec, ...]
+    meta: dict[str, str] = field(default_factory=dict)
+
+
+def _resolve_mapping(name: str, base: Path) -> str:
+    for cand in (base / name, MAPPINGS_DIR / name, MAPPINGS_DIR / f"{name}.toml", Path(name)):
+        if cand.is_file():
+            return str(cand)
+    raise IngestError(f"{base}: mapping '{name}' not found (looked beside the manifest and in {MAPPINGS_DIR})")
+
+
+def _manifest(folder: Path) -> RunSpec:
+    mf = folder / "manifest.toml"
+    try:
+        table = tomllib.loads(mf.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise IngestError(f"{mf}: not a readable manifest ({err})") from err
+    files = []
+    for i, f in enumerate(table.get("file", [])):
+        if "path" not in f:
+            raise IngestError(f"{mf}: file[{i}] needs a path")
+        p = folder / f["path"]
+        if not p.is_file():
+            raise IngestError(f"{mf}: file[{i}] names {f['path']}, which is not in {folder}")
+        mapping = _resolve_mapping(f["mapping"], folder) if "mapping" in f else None
+        files.append(FileSpec(str(p), f.get("format"), mapping, float(f.get("clock_offset_s", 0.0))))
+    if not files:
+        raise IngestError(f"{mf}: a manifest needs at least one [[file]]")
+    meta = {k: str(v) for k, v in table.items() if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin")}
+    return RunSpec(str(table.get("run_id", folder.name)), tuple(files), meta)
+
+
+def _run_id(path: Path) -> str:
+    stem = "".join(c if c.isalnum() or c in "-_" else "_" for c in path.stem)
+    return f"field-{stem}"
+
+
+def discover(paths: list[str], fmt: str | None = None, mapping: str | None = None) -> list[RunSpec]:
+    """The runs in ``paths`` (files and folders)."""
+    runs: list[RunSpec] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise IngestError(f"{p}: no such file or folder")
+        if p.is_dir():
+            if (p / "manifest.toml").is_file():
+                runs.append(_manifest(p))
+                continue
+            subs = sorted(x for x in p.iterdir() if not x.name.startswith("."))
+            runs += discover([str(x) for x in subs if x.is_dir() or x.suffix not in SKIP_SUFFIXES], fmt, mapping)
+            continue
+        m = mapping or (str(shipped_mapping(p)) if shipped_mapping(p) else None)
+        runs.append(RunSpec(_run_id(p), (FileSpec(str(p), fmt, m),)))
+    return runs
+
+
+def read_source(spec: FileSpec) -> tuple[Source, str]:
+    path = Path(spec.path)
+    size = path.stat().st_size
+    if size > MAX_FILE_BYTES:
+        raise IngestError(f"{path}: {size} bytes is above the {MAX_FILE_BYTES >> 30} GiB bound for one source")
+    mp: Mapping | None = load_mapping(spec.mapping) if spec.mapping else None
+    fmt = spec.format or (mp.format if mp and mp.format in FORMATS and mp.format != "csv" else None) or detect(path)
+    if fmt not in FORMATS:
+        raise IngestError(f"{path}: unknown format {fmt!r} (known: {', '.join(FORMATS)})")
+    src = FORMATS[fmt].read(path, mp)
+    if spec.clock_offset_s:
+        shift = int(Decimal(repr(spec.clock_offset_s)) * 10**9)  # exact: a float has 256 ns steps at 1.8e18
+        for st in src.streams.values():
+            st.columns["log_time"] = np.asarray(st.columns["log_time"], dtype=np.int64) + shift
+        src.notes.append(f"clock offset {spec.clock_offset_s:+.3f} s applied (from the manifest)")
+        src.clock_offset_ns = shift
+    return src, sha256_of(path)
+
+
+@dataclass(frozen=True)
+class IngestTask:
+    run: RunSpec
+    campaign: str
+    known: frozenset[str]
+
+
+def ingest_task(task: IngestTask) -> dict[str, Any]:
+    """Ingest one run (or skip it when its sources are in the catalogue); returns its row."""
+    shas = [sha256_of(Path(f.path)) for f in task.run.files]
+    out = Path(task.campaign) / "runs" / f"{task.run.run_id}.mcap"
+    row: dict[str, Any] = {"run_id": task.run.run_id, "source": "field", "path": str(out), "sha256": ",".join(shas)}
+    if all(s in task.known for s in shas) and out.exists():
+        return {**row, "status": "skipped", "reports": []}
+    try:
+        sources = [read_source(f) for f in task.run.files]
+        reports = write_run(sources, out, task.run.run_id, INGESTER_VERSION, task.run.meta)
+    except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
+        return {
+            **row,
+            "status": "error",
+            "error": str(err) if str(task.run.files[0].path) in str(err) else f"{task.run.files[0].path}: {err}",
+            "reports": [],
+        }
+    first = [r["topics"][t]["first_ns"] for r in reports for t in r["topics"] if r["topics"][t]["first_ns"] is not None]
+    starts = []
+    for r in reports:
+        ts = [v["first_ns"] for v in r["topics"].values() if v["first_ns"] is not None]
+        starts.append(min(ts) if ts else None)
+    if len(reports) > 1 and all(s is not None for s in starts):
+        base = starts[0]
+        for r, s in zip(reports, starts, strict=True):
+            r["start_offset_s"] = (s - base) / 1e9  # type: ignore[operator]
+    return {
+        **row,
+        "status": "ingested",
+        "format": ",".join(r["format"] for r in reports),
+        "records_read": sum(r["records_read"] for r in reports),
+        "records_written": sum(r["records_written"] for r in reports),
+        "records_quarantined": sum(r["records_quarantined"] for r in reports),
+        "balanced": all(balanced(r) for r in reports),
+        "start_ns": min(first) if first else None,
+        **{k: v for k, v in task.run.meta.items()},
+        "reports": reports,
+    }
+
+
+def _known_hashes(campaign: Path) -> frozenset[str]:
+    cat = campaign / CATALOG
+    if not cat.exists():
+        return frozenset()
+    df = pl.read_parquet(cat)
+    if "sha256" not in df.columns:
+        return frozenset()
+    return frozenset(h for v in df["sha256"].drop_nulls().to_list() for h in str(v).split(",") if h)
+
+
+def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
+    """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
+    cat = campaign / CATALOG
+    keep = [{k: v for k, v in r.items() if k != "reports"} for r in rows if r["status"] == "ingested"]
+    if not keep:
+        return cat
+    new = pl.DataFrame(keep, infer_schema_length=None)
+    if cat.exists():
+        old = pl.read_parquet(cat)
+        old = old.filter(~pl.col("run_id").is_in(new["run_id"].to_list()))
+        new = pl.concat([old, new], how="diagonal_relaxed")
+    tmp = cat.with_name(f".{CATALOG}.{os.getpid()}.tmp")
+    try:
+        new.write_parquet(tmp)
+        os.replace(tmp, cat)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return cat
+
+
+def ingest(
+    paths: list[str],
+    campaign: str | Path,
+    *,
+    fmt: str | None = None,
+    mapping: str | None = None,
+    workers: int = 1,
+    executor: str = "local",
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    """Ingest every run found in ``paths`` into ``campaign``; returns one row per run."""
+    if fmt is not None and fmt not in FORMATS:
+        raise IngestError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+    if mapping is not None:
+        load_mapping(mapping)  # a bad mapping is one clear error before any work
+    runs = discover(paths, fmt, mapping)
+    if not runs:
+        raise IngestError(f"no files to ingest in {', '.join(paths)}")
+    root = Path(campaign)
+    (root / "runs").mkdir(parents=True, exist_ok=True)
+    known = _known_hashes(root)
+    tasks = [IngestTask(r, str(root), known) for r in runs]
+    rows = []
+    bar = tqdm(total=len(tasks), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
+    try:
+        for row in make_executor(executor, workers).map_unordered(ingest_task, tasks):
+            rows.append(row)
+            bar.update(1)
+    finally:
+        bar.close()
+    rows.sort(key=lambda r: r["run_id"])
+    update_catalog(root, rows)
+    return rows

@@ -1,0 +1,177 @@
+"""WitMotion serial IMU streams (WT901 family): 0x55-framed 11-byte packets with a checksum.
+
+Packets: 0x50 time (YY MM DD hh mm ss ms_lo ms_hi), 0x51 acceleration (+-16 g), 0x52 angular
+rate (+-2000 deg/s), 0x53 angle (+-180 deg), each three int16 LE then two more bytes, then the
+checksum (sum of the first ten bytes, mod 256). A sample is the 0x51, 0x52 and 0x53 packets
+between two 0x51s; its time is that of the last 0x50 packet, or a fixed period when the stream
+has no time packets. A packet with a bad checksum makes its sample quarantined (never a crash);
+bytes that are not packets are skipped and counted.
+"""
+
+from __future__ import annotations
+
+import struct
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+
+from ingest.base import IngestError, Source
+from ingest.mapping import Mapping, quat_from_euler, to_base_link
+
+NAME = "witmotion"
+PACKET = 11
+ACC_SCALE = 16.0 / 32768.0  # g per count
+GYRO_SCALE = 2000.0 / 32768.0  # deg/s per count
+ANGLE_SCALE = 180.0 / 32768.0  # deg per count
+G = 9.80665
+
+
+def sniff(head: bytes) -> bool:
+    """At least three checksummed packets in the first bytes."""
+    good = 0
+    i = head.find(b"\x55")
+    while 0 <= i <= len(head) - PACKET and good < 3:
+        pkt = head[i : i + PACKET]
+        if 0x50 <= pkt[1] <= 0x5A and sum(pkt[:10]) & 0xFF == pkt[10]:
+            good += 1
+            i += PACKET
+        else:
+            i = head.find(b"\x55", i + 1)
+    return good >= 3
+
+
+def _packet(kind: int, values: tuple[int, ...]) -> bytes:
+    body = bytes([0x55, kind]) + struct.pack("<hhhh", *values)
+    return body + bytes([sum(body) & 0xFF])
+
+
+def encode(t_ns: np.ndarray, acc_ms2: np.ndarray, gyro_rads: np.ndarray, angle_rad: np.ndarray) -> bytes:
+    """A WitMotion byte stream for samples at ``t_ns`` (for synthetic logs and tests)."""
+    out = bytearray()
+    for i in range(t_ns.size):
+        a = np.clip(np.round(acc_ms2[i] / G / ACC_SCALE), -32768, 32767).astype(int)
+        w = np.clip(np.round(np.degrees(gyro_rads[i]) / GYRO_SCALE), -32768, 32767).astype(int)
+        e = np.clip(np.round(np.degrees(angle_rad[i]) / ANGLE_SCALE), -32768, 32767).astype(int)
+        out += _packet(0x51, (int(a[0]), int(a[1]), int(a[2]), 2500))
+        out += _packet(0x52, (int(w[0]), int(w[1]), int(w[2]), 2500))
+        out += _packet(0x53, (int(e[0]), int(e[1]), int(e[2]), 0))
+        dt = datetime.fromtimestamp(int(t_ns[i]) // 1_000_000_000, tz=UTC)
+        ms = (int(t_ns[i]) // 1_000_000) % 1000
+        body = bytes([0x55, 0x50, dt.year % 100, dt.month, dt.day, dt.hour, dt.minute, dt.second, ms & 0xFF, ms >> 8])
+        out += body + bytes([sum(body) & 0xFF])
+    return bytes(out)
+
+
+def read(path: Path, mapping: Mapping | None) -> Source:
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not data:
+        raise IngestError(f"{path}: empty file, nothing to ingest")
+    src = Source(path, NAME, clock="witmotion 0x50 time")
+    period_ns = round((mapping.period_s if mapping and mapping.period_s else 0.01) * 1e9)
+    samples: list[dict[int, tuple[int, ...]]] = []
+    bad: list[str] = []  # per sample: "" or the reason
+    times: list[int | None] = []
+    current_time: int | None = None
+    skipped = 0
+    i = 0
+    n = len(data)
+    cur: dict[int, tuple[int, ...]] | None = None
+    cur_bad = ""
+    while i < n:
+        if data[i] != 0x55 or i + PACKET > n:
+            skipped += 1
+            i += 1
+            continue
+        pkt = data[i : i + PACKET]
+        kind = pkt[1]
+        if not 0x50 <= kind <= 0x5A:
+            skipped += 1
+            i += 1
+            continue
+        if sum(pkt[:10]) & 0xFF != pkt[10]:
+            # A corrupt packet: its sample cannot be trusted. Resynchronise on the next 0x55.
+            if kind in (0x51, 0x52, 0x53):
+                if kind == 0x51 or cur is None:
+                    if cur is not None:
+                        samples.append(cur)
+                        bad.append(cur_bad)
+                        times.append(current_time)
+                    cur, cur_bad = {}, f"bad checksum in 0x{kind:02x} packet@{i}"
+                elif not cur_bad:
+                    cur_bad = f"bad checksum in 0x{kind:02x} packet@{i}"
+            skipped += 1
+            i += 1
+            continue
+        vals = struct.unpack("<hhhh", pkt[2:10])
+        if kind == 0x50:
+            yy, mo, dd, hh, mi, ss = pkt[2], pkt[3], pkt[4], pkt[5], pkt[6], pkt[7]
+            ms = pkt[8] | (pkt[9] << 8)
+            try:
+                stamp = datetime(2000 + yy, mo, dd, hh, mi, ss, tzinfo=UTC)
+                current_time = int(stamp.timestamp()) * 1_000_000_000 + ms * 1_000_000
+            except ValueError:
+                current_time = None
+        elif kind == 0x51:
+            if cur is not None:
+                samples.append(cur)
+                bad.append(cur_bad)
+                times.append(current_time)
+            cur, cur_bad = {0x51: vals}, ""
+        elif kind in (0x52, 0x53) and cur is not None:
+            cur[kind] = vals
+        i += PACKET
+    if cur is not None:
+        samples.append(cur)
+        bad.append(cur_bad)
+        times.append(current_time)
+    if not samples:
+        raise IngestError(f"{path}: no WitMotion packets found (is this a WitMotion capture?)")
+    # Times: the device clock (the 0x50 packet that closes each sample), else a fixed period.
+    have_time = any(x is not None for x in times)
+    t = np.array([x if (have_time and x is not None) else k * period_ns for k, x in enumerate(times)], dtype=np.int64)
+    if not have_time:
+        src.clock = "fixed period"
+    keep = np.zeros(len(samples), dtype=bool)
+    acc = np.zeros((len(samples), 3))
+    gyro = np.zeros((len(samples), 3))
+    ang = np.zeros((len(samples), 3))
+    for k, s in enumerate(samples):
+        if bad[k]:
+            reason, _, byte = bad[k].partition("@")
+            src.reject("/imu", f"sample {k} (byte {byte})", reason)
+        elif not all(p in s for p in (0x51, 0x52, 0x53)):
+            src.reject("/imu", f"sample {k}", "incomplete sample (missing packets)")
+        elif have_time and times[k] is None:
+            src.reject("/imu", f"sample {k}", "no valid time packet before it")
+        else:
+            keep[k] = True
+            acc[k] = np.array(s[0x51][:3]) * ACC_SCALE * G
+            gyro[k] = np.radians(np.array(s[0x52][:3]) * GYRO_SCALE)
+            ang[k] = np.radians(np.array(s[0x53][:3]) * ANGLE_SCALE)
+    if skipped:
+        src.notes.append(f"{skipped} bytes outside valid packets were skipped")
+    q = quat_from_euler(ang[keep, 0], ang[keep, 1], ang[keep, 2])
+    cols = {
+        "log_time": t[keep],
+        "header.stamp": t[keep],
+        "orientation.x": q[:, 0],
+        "orientation.y": q[:, 1],
+        "orientation.z": q[:, 2],
+        "orientation.w": q[:, 3],
+        "angular_velocity.x": gyro[keep, 0],
+        "angular_velocity.y": gyro[keep, 1],
+        "angular_velocity.z": gyro[keep, 2],
+        "linear_acceleration.x": acc[keep, 0],
+        "linear_acceleration.y": acc[keep, 1],
+        "linear_acceleration.z": acc[keep, 2],
+    }
+    convention = mapping.convention if mapping else "flu"
+    rotation = mapping.rotation_deg if mapping else (0.0, 0.0, 0.0)
+    if keep.any():
+        to_base_link(cols, convention, rotation, str(path))
+    src.add("/imu", cols, read=len(samples))
+    return src
