@@ -230,7 +230,11 @@ def test_witmotion_round_trip_and_bad_checksums(tmp_path: Path) -> None:
 
 def test_ros1_and_ros2_bags_map_by_type(tmp_path: Path) -> None:
 
-    for store, writer, name in ((Stores.ROS1_NOETIC, Bag1, "b.bag"), (Stores.ROS2_HUMBLE, Bag2, "b2"), (Stores.ROS2_HUMBLE, Bag2, "b2mcap")):
+    for store, writer, name in (
+        (Stores.ROS1_NOETIC, Bag1, "b.bag"),
+        (Stores.ROS2_HUMBLE, Bag2, "b2"),
+        (Stores.ROS2_HUMBLE, Bag2, "b2mcap"),
+    ):
         ts = get_typestore(store)
         Imu, Header, Time, Vec, Quat, Range = (
             ts.types[k]
