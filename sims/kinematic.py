@@ -16,7 +16,7 @@ import numpy as np
 
 from ingest.simrun import SimRecord
 from sims.geometry import clearance, euler_zyx, footprint, quat_from_matrix, ray_distance
-from sims.record import SIM_EPOCH_NS, Outcome, Recorder, classify_outcome, cone_angles, sonar_reading
+from sims.record import SIM_EPOCH_NS, Episode, Recorder, cone_angles, sonar_reading
 from sims.scenario import Scenario
 from workbench.core import stability
 from workbench.core.config import Config, G
@@ -149,9 +149,5 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
         x, y, theta = integrate(x, y, theta, v, yaw_rate, dt)
         path += abs(v) * dt
 
-    record, dse_log_max = rec.finish(scenario, cfg, slope_signed)
-    dse_top = max(dse_log_max, dse_max)
-    outcome = classify_outcome(ended, min_clear, dse_top, math.degrees(tilt_max), cfg, ROLLOVER_DEG)
-    record.outcome = outcome
-    record.metrics = Outcome(outcome, min_clear, dse_top, k * dt, path).metrics()
-    return record
+    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path)
+    return rec.finish(scenario, cfg, slope_signed, ep, ROLLOVER_DEG)

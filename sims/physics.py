@@ -28,7 +28,7 @@ import numpy as np
 from ingest.simrun import SimRecord
 from sims._bullet import pb
 from sims.geometry import Box, Circle
-from sims.record import SIM_EPOCH_NS, Outcome, Recorder, classify_outcome, cone_angles, sonar_reading
+from sims.record import SIM_EPOCH_NS, Episode, Recorder, cone_angles, sonar_reading
 from sims.scenario import Scenario
 from sims.terrain import PlaneTerrain, Terrain, frame_at
 from workbench.core import stability
@@ -545,12 +545,8 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
         pb.stepSimulation(physicsClientId=cid)
         path += math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) * dt
 
-    record, dse_log_max = rec.finish(scenario, cfg, slope_signed)
-    dse_top = max(dse_log_max, dse_max)
-    outcome = classify_outcome(ended, min_clear, dse_top, math.degrees(tilt_max), cfg, ROLLOVER_DEG)
-    record.outcome = outcome
-    record.metrics = Outcome(outcome, min_clear, dse_top, k * dt, path).metrics()
-    return record
+    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path)
+    return rec.finish(scenario, cfg, slope_signed, ep, ROLLOVER_DEG)
 
 
 def _signed_slope(terrain: Terrain) -> float:

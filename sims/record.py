@@ -100,8 +100,10 @@ class Recorder:
         self.od_lin.append(lin)
         self.od_ang.append(ang)
 
-    def finish(self, scenario: Scenario, config: Config, slope_signed: float) -> tuple[SimRecord, float]:
-        """The record (outcome filled in by the caller) and the maximum of the logged DSE."""
+    def finish(
+        self, scenario: Scenario, config: Config, slope_signed: float, ep: Episode, rollover_deg: float
+    ) -> SimRecord:
+        """The record, its outcome classified from the episode and the logged DSE."""
 
         def arr(a: list[Any], width: int) -> np.ndarray:
             return np.array(a, dtype=np.float64).reshape(-1, width)
@@ -149,7 +151,22 @@ class Recorder:
             sonar_fov=[math.radians(g.beam_width_deg) for g in self.groups],
             sonar_limits=[(g.min_range_m, g.max_range_m) for g in self.groups],
         )
-        return rec, float(j.dse.max()) if j.dse.size else 0.0
+        dse_top = max(float(j.dse.max()) if j.dse.size else 0.0, ep.dse_max_online)
+        rec.outcome = classify_outcome(ep.ended, ep.min_clearance_m, dse_top, ep.tilt_max_deg, config, rollover_deg)
+        rec.metrics = Outcome(rec.outcome, ep.min_clearance_m, dse_top, ep.time_s, ep.path_length_m).metrics()
+        return rec
+
+
+@dataclass(frozen=True)
+class Episode:
+    """How an episode's loop ended, and what it measured along the way."""
+
+    ended: str  # success | collision | rollover | stall | timeout, as the loop saw it
+    min_clearance_m: float
+    dse_max_online: float
+    tilt_max_deg: float
+    time_s: float
+    path_length_m: float
 
 
 @dataclass(frozen=True)
