@@ -42,12 +42,12 @@ def _check(rows: list[dict[str, Any]]) -> list[str]:
 def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     workers = os.cpu_count() or 1
     n_physics = 15 if quick else 60
-    print(f"1/3 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
+    print(f"1/4 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
     physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics)
     bad = _check(physics)
     print(table(summary(physics)))
 
-    print(f"\n2/3 field scenarios on the test ramp -> {out / 'field'}")
+    print(f"\n2/4 field scenarios on the test ramp -> {out / 'field'}")
     field_rows = []
     for name in FIELD_PRESETS:
         field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False)
@@ -56,7 +56,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]
     print(table(field_rows, ["run_id", "scenario_text", "outcome", "min_clearance_m", "dse_max", "time_s", "doctor"]))
 
-    print(f"\n3/3 kinematic runs, one per condition -> {out / 'kinematic'}")
+    print(f"\n3/4 kinematic runs, one per condition -> {out / 'kinematic'}")
     runs_dir = out / "kinematic" / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
