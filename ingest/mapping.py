@@ -20,6 +20,9 @@ A mapping is a TOML file (shipped ones live in ``ingest/mappings/``):
     [topic.constants]
     "name" = ["left", "right"]
 
+For bags (format = "rosbag") a ``[topics]`` table maps source topics to contract topics over the
+defaults by type, e.g. ``"/vehicle/imu/data" = "/imu"``.
+
 Units: SI inside. Angles deg|rad, rates deg/s|rad/s, accelerations g|m/s^2, lengths mm|cm|m,
 speeds m/s|cm/s|mm/s|km/h. Unknown keys, units and columns are errors naming the place.
 """
@@ -68,7 +71,7 @@ BODY_TO_FLU = {
     "rfu": np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # x right, y forward, z up
     "frd": np.diag([1.0, -1.0, -1.0]),  # x forward, y right, z down (PX4, ArduPilot)
 }
-TOP_KEYS = {"format", "csv", "time", "stamp", "frame", "topic", "description", "source"}
+TOP_KEYS = {"format", "csv", "time", "stamp", "frame", "topic", "topics", "description", "source"}
 
 
 @dataclass(frozen=True)
@@ -105,6 +108,7 @@ class Mapping:
     convention: str = "flu"
     rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     topics: tuple[TopicMap, ...] = ()
+    topic_map: tuple[tuple[str, str], ...] = ()  # bags: (source topic, contract topic), over the defaults
 
     def columns_needed(self) -> set[str]:
         need = {c for t in self.topics for f in t.fields for c in f.columns}
@@ -194,6 +198,7 @@ def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
         convention=conv,
         rotation_deg=(float(rot[0]), float(rot[1]), float(rot[2])),
         topics=tuple(topics),
+        topic_map=tuple((str(k), str(v)) for k, v in table.get("topics", {}).items()),
     )
 
 

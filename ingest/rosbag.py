@@ -124,6 +124,16 @@ def read(path: Path, mapping: Mapping | None) -> Source:
     try:
         with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             targets = _target_map(list(reader.connections))
+            if mapping is not None and mapping.topic_map:
+                by_topic = {c.topic: c for c in reader.connections}
+                for source, target in mapping.topic_map:
+                    if source not in by_topic:
+                        raise IngestError(
+                            f"{path}: the mapping names topic {source}, which the bag does not have (topics: {', '.join(sorted(by_topic))})"
+                        )
+                    targets = {k: v for k, v in targets.items() if v[0] != target}
+                    mt = by_topic[source].msgtype
+                    targets[source] = (target, mt if "/msg/" in mt else mt.replace("/", "/msg/", 1))
             for c in reader.connections:
                 if c.topic not in targets:
                     src.notes.append(f"topic {c.topic} ({c.msgtype}) has no contract topic: not ingested")

@@ -361,3 +361,26 @@ def test_a_rotated_imu_is_corrected_by_the_mapping(tmp_path: Path) -> None:
         c = r.read_columns("/imu")
     assert c["linear_acceleration.x"][0] == pytest.approx(0.0, abs=1e-9)
     assert c["linear_acceleration.y"][0] == pytest.approx(1.0)
+
+
+def test_a_bag_topic_map_overrides_the_defaults(tmp_path: Path) -> None:
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    Range, Header, Time = (
+        ts.types[k] for k in ("sensor_msgs/msg/Range", "std_msgs/msg/Header", "builtin_interfaces/msg/Time")
+    )
+    path = tmp_path / "bag"
+    with Bag2(path, version=9) as w:
+        conns = [w.add_connection(t, Range.__msgtype__, typestore=ts) for t in ("/us/1", "/us/2")]
+        for i in range(5):
+            hdr = Header(stamp=Time(sec=i, nanosec=0), frame_id="us")
+            for k, c in enumerate(conns):
+                msg = Range(
+                    header=hdr, radiation_type=0, field_of_view=0.2, min_range=0.2, max_range=5.0, range=1.0 + k
+                )
+                w.write(c, (i + 1) * 10**9, bytes(ts.serialize_cdr(msg, Range.__msgtype__)))
+    mp = tmp_path / "m.toml"
+    mp.write_text('format = "rosbag"\n[topics]\n"/us/2" = "/sonar/c"\n')
+    rows = ingest([str(path)], tmp_path / "c", mapping=str(mp), progress=False)
+    assert _topics(rows) == {"/sonar/a": 5, "/sonar/c": 5}
+    with LogReader(rows[0]["path"]) as r:
+        assert r.read_columns("/sonar/c")["range"][0] == pytest.approx(2.0)
