@@ -1,10 +1,16 @@
-"""DSE over polars frames: Eq. (5) as expressions, both slope-factor modes, one flag per Table II limit."""
+"""DSE over polars frames: Eq. (5) as expressions, both slope-factor modes, one flag per Table II
+limit; the DSE time series of a run, and its events (each crossing of a limit or of the critical
+DSE, with start, duration and peak)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import polars as pl
 
+from analysis.derived import slope_from_attitude, with_derivatives
+from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import DSE_CHANNELS, Config, G
 from workbench.core.stability import angular_acceleration
 
@@ -12,7 +18,7 @@ ACCEL = {"x": "linear_acceleration.x", "y": "linear_acceleration.y", "z": "linea
 GYRO = {"x": "angular_velocity.x", "y": "angular_velocity.y", "z": "angular_velocity.z"}
 
 
-def with_angular_acceleration(imu: pl.DataFrame, half_window: int = 2) -> pl.DataFrame:
+def with_angular_acceleration_lsq(imu: pl.DataFrame, half_window: int = 2) -> pl.DataFrame:
     """Add ``alpha_x/y/z`` (rad/s^2): local least-squares derivative of the gyro on its own times."""
     t = imu["log_time"].to_numpy()
     gyro = np.column_stack([imu[GYRO[a]].to_numpy() for a in "xyz"])
@@ -40,7 +46,7 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
     """
     st = config.stability
     if "alpha_x" not in imu.columns:
-        imu = with_angular_acceleration(imu)
+        imu = with_derivatives(imu, config.analysis)
     slope = slope_deg if isinstance(slope_deg, pl.Expr) else pl.lit(float(slope_deg))
     base = imu.select(pl.col("log_time"), *channel_exprs(config), slope.alias("slope_deg"))
     weighted = pl.sum_horizontal([pl.col(n).abs() * w for n, w in zip(DSE_CHANNELS, st.weights, strict=True)])
@@ -52,4 +58,66 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
         *flags,
         exceeded=pl.col("dse") > st.dse_critical,
         over_beta=pl.col("slope_deg").abs() > st.beta_max_deg,
+    )
+
+
+LIMIT_FLAGS = ("over_a_x", "over_a_y", "over_a_z", "over_a_rx", "over_a_ry", "over_a_rz", "over_beta", "exceeded")
+
+
+def run_slope_deg(path: str | Path, imu: pl.DataFrame) -> tuple[float, str]:
+    """The run's slope: the terrain truth of /stability when the run has it, else from attitude."""
+    try:
+        st = topic_frame(path, "/stability")
+        return float(np.nanmedian(st["slope_deg"].to_numpy())), "/stability (terrain truth)"
+    except AnalysisError:
+        return slope_from_attitude(imu), "attitude"
+
+
+def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[str, object]]:
+    """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
+    imu = topic_frame(path, "/imu")
+    if imu.height < config.analysis.savgol_window:
+        raise AnalysisError(
+            f"{path}: /imu has {imu.height} samples, fewer than the {config.analysis.savgol_window}-sample differentiator needs"
+        )
+    slope, source = run_slope_deg(path, imu)
+    frame = dse(imu, config, slope)
+    return frame, {"slope_deg": slope, "slope_source": source, "slope_factor": config.stability.slope_factor}
+
+
+def events(frame: pl.DataFrame) -> pl.DataFrame:
+    """One row per contiguous run of samples over a limit: flag, start, duration and peak."""
+    rows = []
+    t = frame["log_time"].to_numpy()
+    t0 = int(t[0]) if t.size else 0
+    peaks = {"exceeded": "dse"} | {f"over_{n}": n for n in DSE_CHANNELS} | {"over_beta": "slope_deg"}
+    for flag in LIMIT_FLAGS:
+        over = frame[flag].to_numpy()
+        if not over.any():
+            continue
+        edges = np.diff(np.concatenate([[0], over.astype(np.int8), [0]]))
+        starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+        vals = frame[peaks[flag]].to_numpy()
+        for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+            seg = vals[a:b]
+            k = int(np.nanargmax(np.abs(seg)))
+            dt = (int(t[b - 1]) - int(t[a])) / 1e9 if b - 1 > a else 0.0
+            rows.append(
+                {
+                    "limit": flag,
+                    "start_s": (int(t[a]) - t0) / 1e9,
+                    "duration_s": dt,
+                    "peak": float(seg[k]),
+                    "samples": b - a,
+                }
+            )
+    return pl.DataFrame(
+        rows,
+        schema={
+            "limit": pl.String,
+            "start_s": pl.Float64,
+            "duration_s": pl.Float64,
+            "peak": pl.Float64,
+            "samples": pl.Int64,
+        },
     )

@@ -8,6 +8,7 @@ import numpy as np
 import polars as pl
 import pytest
 
+from analysis.derived import derivative
 from analysis.stability import dse as dse_frame
 from workbench.core import kinematics as k
 from workbench.core import stability as s
@@ -112,9 +113,9 @@ def test_polars_dse_matches_the_array_formula() -> None:
         | {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
     )
     out = dse_frame(frame, cfg, slope_deg=12.0)
-    alpha = s.angular_acceleration(t, gyro)
+    alpha = derivative(t, gyro, cfg.analysis)
     ref = s.judge(acc, alpha, 12.0, cfg.stability, cfg.vehicle)
-    assert np.allclose(out["dse"].to_numpy(), ref.dse)
-    assert np.allclose(out["dse_literal"].to_numpy(), ref.dse * 12.0 / 30.0)
+    assert np.allclose(out["dse"].to_numpy(), ref.dse, equal_nan=True)
+    assert np.allclose(out["dse_literal"].to_numpy(), ref.dse * 12.0 / 30.0, equal_nan=True)
     assert out["exceeded"].to_list() == ref.exceeded.tolist()
     assert out["over_a_rx"].to_list() == ref.over[:, 3].tolist()

@@ -332,6 +332,61 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
     return 1 if errors else 0
 
 
+def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
+    import numpy as np  # noqa: PLC0415
+
+    from analysis.stability import events, stability_series  # noqa: PLC0415
+
+    out = []
+    for run in args.runs:
+        frame, info = stability_series(run, cfg)
+        ev = events(frame)
+        t = frame["log_time"].to_numpy()
+        out.append(
+            {
+                "run": run,
+                **info,
+                "samples": frame.height,
+                "duration_s": (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
+                "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
+                "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
+                "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
+                "dse_critical": cfg.stability.dse_critical,
+                "events": ev.to_dicts(),
+            }
+        )
+    if args.json:
+        print(_json({"runs": out}))
+        return 0
+    for r in out:
+        print(
+            f"{r['run']}: DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, literal {r['dse_literal_max']:.3f}) vs critical {r['dse_critical']:.2f}; slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
+        )
+        print(
+            table(r["events"], ["limit", "start_s", "duration_s", "peak", "samples"])
+            if r["events"]
+            else "  no limit crossed"
+        )
+    return 0
+
+
+def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.peaks import ROWS, peaks, table_csv, table_md  # noqa: PLC0415
+
+    cols = [peaks(run, cfg) for run in args.runs]
+    if args.json:
+        print(_json({"runs": cols}))
+    elif args.csv:
+        print(table_csv(cols))
+    elif args.md:
+        print(table_md(cols))
+    else:
+        rows = [{"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}} for label, _ in ROWS]
+        print(table(rows))
+        print(f"axes: {cols[0]['axes']}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.demo import run_demo  # noqa: PLC0415
 
@@ -461,6 +516,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", default="local", choices=["local", "ray"])
     p.add_argument("--json", action="store_true", help="per source: output path and per-topic counts")
     p.set_defaults(func=cmd_ingest)
+
+    p = sub.add_parser("analyze", help="analyses of runs: stability (DSE, events) and Table VI peaks", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "stability", help="DSE per sample (both slope-factor modes) and limit crossings", parents=[common]
+    )
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_analyze_stability)
+    q = psub.add_parser("peaks", help="the paper's Table VI for each run", parents=[common])
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
+    fmt = q.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true")
+    fmt.add_argument("--md", action="store_true", help="a markdown table")
+    fmt.add_argument("--csv", action="store_true")
+    q.set_defaults(func=cmd_analyze_peaks)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

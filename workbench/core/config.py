@@ -314,6 +314,22 @@ class ExpertConfig:
 
 
 @dataclass(frozen=True)
+class AnalysisConfig:
+    """Derived signals: the Savitzky-Golay differentiator and where a gap breaks a signal."""
+
+    savgol_window: int = 9  # samples (odd)
+    savgol_order: int = 2
+    gap_factor: float = 3.0  # an interval longer than this many median periods is a gap
+
+    def __post_init__(self) -> None:
+        if self.savgol_window < 3 or self.savgol_window % 2 == 0:
+            raise ConfigError(f"savgol_window must be an odd integer >= 3, got {self.savgol_window}")
+        if not 1 <= self.savgol_order < self.savgol_window:
+            raise ConfigError(f"savgol_order must lie in 1..savgol_window-1, got {self.savgol_order}")
+        _positive("gap_factor", self.gap_factor)
+
+
+@dataclass(frozen=True)
 class Config:
     """The effective configuration: the paper's values, overridden by a user TOML file."""
 
@@ -322,6 +338,7 @@ class Config:
     sensors: SensorConfig = field(default_factory=SensorConfig)
     stability: StabilityConfig = field(default_factory=StabilityConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
+    analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
 
     @property
     def drive_wheel_radius_m(self) -> float:

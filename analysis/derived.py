@@ -1,0 +1,72 @@
+"""Derived signals: angular acceleration and jerk by a Savitzky-Golay differentiator, honest at
+gaps (no derivative across a gap: each gap-free segment is differentiated on its own, and a
+segment shorter than the window gets NaN), and the slope angle from attitude."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import polars as pl
+from scipy.signal import savgol_filter
+
+from workbench.core.config import AnalysisConfig
+
+
+def segments(t_ns: np.ndarray, gap_factor: float) -> list[tuple[int, int]]:
+    """[start, end) index ranges between gaps (an interval > gap_factor x the median period)."""
+    if t_ns.size < 2:
+        return [(0, int(t_ns.size))]
+    dt = np.diff(t_ns)
+    med = float(np.median(dt))
+    cuts = np.nonzero(dt > gap_factor * med)[0] + 1 if med > 0 else np.zeros(0, dtype=int)
+    bounds = [0, *cuts.tolist(), int(t_ns.size)]
+    return list(itertools.pairwise(bounds))
+
+
+def derivative(t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
+    """d(values)/dt per column (values (n,) or (n, k)); NaN where a segment is too short."""
+    v = np.asarray(values, dtype=np.float64)
+    out = np.full_like(v, np.nan)
+    for a, b in segments(np.asarray(t_ns, dtype=np.int64), cfg.gap_factor):
+        if b - a < cfg.savgol_window:
+            continue
+        dt = float(np.median(np.diff(t_ns[a:b]))) / 1e9
+        out[a:b] = savgol_filter(v[a:b], cfg.savgol_window, cfg.savgol_order, deriv=1, delta=dt, axis=0)
+    return out
+
+
+def with_derivatives(imu: pl.DataFrame, cfg: AnalysisConfig) -> pl.DataFrame:
+    """Add alpha_x/y/z (rad/s^2, from the gyro) and jerk_x/y/z (m/s^3, from the accelerometer)."""
+    t = imu["log_time"].to_numpy()
+    gyro = np.column_stack([imu[f"angular_velocity.{a}"].to_numpy() for a in "xyz"])
+    acc = np.column_stack([imu[f"linear_acceleration.{a}"].to_numpy() for a in "xyz"])
+    alpha = derivative(t, gyro, cfg)
+    jerk = derivative(t, acc, cfg)
+    return imu.with_columns(
+        *[pl.Series(f"alpha_{a}", alpha[:, i]) for i, a in enumerate("xyz")],
+        *[pl.Series(f"jerk_{a}", jerk[:, i]) for i, a in enumerate("xyz")],
+    )
+
+
+def attitude(imu: pl.DataFrame) -> pl.DataFrame:
+    """roll, pitch, yaw (rad) of base_link from the Imu orientation (ZYX, REP-103)."""
+    x, y, z, w = (pl.col(f"orientation.{a}") for a in "xyzw")
+    return imu.with_columns(
+        roll=pl.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+        pitch=(2 * (w * y - z * x)).clip(-1.0, 1.0).arcsin(),
+        yaw=pl.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+    )
+
+
+def slope_from_attitude(imu: pl.DataFrame) -> float:
+    """The run's slope (deg) from attitude when no terrain truth exists: climbing positive.
+
+    The larger of the median nose-up pitch and the median roll, with its sign (Table VI signs
+    climbs positive and descents negative).
+    """
+    att = attitude(imu).select(pl.col("pitch").median(), pl.col("roll").median()).row(0)
+    pitch, roll = (0.0 if v is None else float(v) for v in att)
+    climb = -pitch  # REP-103: nose up is negative pitch
+    return math.degrees(climb if abs(climb) >= abs(roll) else roll)

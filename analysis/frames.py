@@ -1,0 +1,94 @@
+"""MCAP topics as polars frames, through the fast reader, with a rebuildable parquet cache.
+
+The cache lives in ``<campaign>/cache/`` when the run sits in ``<campaign>/runs/`` (else beside
+the file in ``.cache/``), keyed by the MCAP's sha256 and ``ANALYSIS_VERSION``: safe to delete,
+rebuilt on demand. Times stay integer nanoseconds (``log_time``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import polars as pl
+
+from workbench.core.errors import ContractError, WorkbenchError
+from workbench.core.logfile import LogReader
+
+ANALYSIS_VERSION = "1"
+STRATEGIES = ("hold", "nearest", "linear")
+
+
+class AnalysisError(WorkbenchError):
+    """An analysis cannot run on the given data (a missing topic, too short a run, ...)."""
+
+
+def sha256_of(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def cache_dir(path: Path) -> Path:
+    return path.parent.parent / "cache" if path.parent.name == "runs" else path.parent / ".cache"
+
+
+def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataFrame:
+    """One topic of a run as a frame (fixed arrays as Array columns), cached as parquet."""
+    p = Path(path)
+    key = None
+    if cache:
+        key = cache_dir(p) / f"{sha256_of(p)[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}.parquet"
+        if key.exists():
+            return pl.read_parquet(key)
+    with LogReader(p) as r:
+        if topic not in r.topics():
+            raise AnalysisError(
+                f"{p}: the run has no {topic} topic, which this analysis needs (topics: {', '.join(sorted(r.topics()))})"
+            )
+        try:
+            frame = r.read_frame(topic)
+        except ContractError as err:
+            raise AnalysisError(str(err)) from err
+    if key is not None:
+        key.parent.mkdir(parents=True, exist_ok=True)
+        tmp = key.with_name(f".{key.name}.{os.getpid()}.tmp")
+        frame.write_parquet(tmp)
+        os.replace(tmp, key)
+    return frame
+
+
+def align(
+    left: pl.DataFrame,
+    right: pl.DataFrame,
+    strategy: str = "hold",
+    tolerance_ns: int | None = None,
+    on: str = "log_time",
+) -> pl.DataFrame:
+    """Right's columns on left's clock: ``hold`` (last value at or before), ``nearest``, or
+    ``linear`` (interpolated between the neighbours), each within ``tolerance_ns`` (None: any)."""
+    if strategy not in STRATEGIES:
+        raise AnalysisError(f"unknown alignment strategy {strategy!r}; use {', '.join(STRATEGIES)}")
+    r = right.sort(on)
+    lt = left.sort(on)
+    if strategy in ("hold", "nearest"):
+        return lt.join_asof(r, on=on, strategy="backward" if strategy == "hold" else "nearest", tolerance=tolerance_ns)
+    numeric = [c for c, t in r.schema.items() if c != on and t.is_numeric()]
+    before = lt.join_asof(
+        r.select(on, *numeric).with_columns(pl.col(on).alias("_t0")), on=on, strategy="backward", tolerance=tolerance_ns
+    )
+    after = lt.select(on).join_asof(
+        r.select(on, *numeric).with_columns(pl.col(on).alias("_t1")).rename({c: f"{c}__1" for c in numeric}),
+        on=on,
+        strategy="forward",
+        tolerance=tolerance_ns,
+    )
+    both = pl.concat([before, after.drop(on)], how="horizontal")
+    span = (pl.col("_t1") - pl.col("_t0")).cast(pl.Float64)
+    w = pl.when(span > 0).then((pl.col(on) - pl.col("_t0")).cast(pl.Float64) / span).otherwise(0.0)
+    return both.with_columns([(pl.col(c) + (pl.col(f"{c}__1") - pl.col(c)) * w).alias(c) for c in numeric]).drop(
+        ["_t0", "_t1", *[f"{c}__1" for c in numeric]]
+    )

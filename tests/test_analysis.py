@@ -1,0 +1,107 @@
+"""Analysis: frames and cache, alignment, derivatives honest at gaps, DSE events, Table VI peaks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from analysis.derived import derivative, segments
+from analysis.frames import AnalysisError, align, cache_dir, topic_frame
+from analysis.peaks import ROWS, peaks
+from analysis.stability import events, stability_series
+from workbench.core.config import Config
+from workbench.core.logfile import LogWriter
+
+
+def test_savitzky_golay_is_exact_on_a_quadratic_and_stops_at_gaps(config: Config) -> None:
+    t = np.arange(60, dtype=np.int64) * 10_000_000
+    t[30:] += 1_000_000_000  # a 1 s gap
+    t[55:] += 1_000_000_000  # and another, leaving a 5-sample segment
+    ts = t / 1e9
+    d = derivative(t, ts**2, config.analysis)
+    assert segments(t, 3.0) == [(0, 30), (30, 55), (55, 60)]
+    assert np.allclose(d[:30], 2 * ts[:30]) and np.allclose(d[30:55], 2 * ts[30:55])
+    assert np.isnan(d[55:]).all()  # shorter than the 9-sample window: no derivative
+
+
+def test_alignment_strategies() -> None:
+    left = pl.DataFrame({"log_time": [0, 10, 20, 30]})
+    right = pl.DataFrame({"log_time": [0, 20, 40], "v": [0.0, 2.0, 4.0]})
+    hold = align(left, right, "hold")["v"].to_list()
+    near = align(left, right, "nearest")["v"].to_list()
+    lin = align(left, right, "linear")["v"].to_list()
+    assert hold == [0.0, 0.0, 2.0, 2.0]
+    assert near[0] == 0.0 and near[2] == 2.0
+    assert lin == pytest.approx([0.0, 1.0, 2.0, 3.0])
+    assert align(left, right, "hold", tolerance_ns=5)["v"].to_list() == [0.0, None, 2.0, None]
+    with pytest.raises(AnalysisError, match="strategy"):
+        align(left, right, "cubic")
+
+
+def test_topic_frames_are_cached_by_hash(sim_run: Path) -> None:
+    a = topic_frame(sim_run, "/imu")
+    cached = list(cache_dir(sim_run).glob("*imu.parquet"))
+    assert len(cached) == 1
+    b = topic_frame(sim_run, "/imu")
+    assert a.equals(b)
+    with pytest.raises(AnalysisError, match="no /gps topic"):
+        topic_frame(sim_run, "/gps")
+
+
+def test_events_report_each_crossing(tmp_path: Path, config: Config) -> None:
+    n = 400
+    t = np.arange(n, dtype=np.int64) * 10_000_000
+    wz = np.zeros(n)
+    wz[100:110] = np.linspace(0, 2.0, 10)  # a yaw-rate ramp of 20 rad/s^2 for 0.1 s
+    with LogWriter(tmp_path / "r.mcap") as w:
+        w.write_columns("/imu", t, {"linear_acceleration.z": 9.80665, "angular_velocity.z": wz, "orientation.w": 1.0})
+    frame, info = stability_series(tmp_path / "r.mcap", config)
+    ev = events(frame)
+    yaw = ev.filter(pl.col("limit") == "over_a_rx")
+    assert yaw.height >= 1 and abs(yaw["peak"].max()) > config.stability.a_rx_max
+    assert 0.9 < yaw["start_s"][0] < 1.1
+    assert info["slope_source"] == "attitude" and info["slope_deg"] == pytest.approx(0.0)
+
+
+def test_table_vi_of_a_simulated_run(sim_run: Path, config: Config) -> None:
+    col = peaks(sim_run, config)
+    vals = col["values"]
+    assert [label for label, _ in ROWS] == list(vals)
+    assert vals["slope angle (deg)"] == pytest.approx(6.0)  # cross slope, terrain truth
+    assert 0.9 < vals["z-axis (g)"] < 2.0
+    assert 0 < vals["DSE (max)"] < config.stability.dse_critical
+
+
+def test_analyze_cli(sim_run: Path, tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "analyze", "stability", str(sim_run), "--json"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    out = json.loads(res.stdout)["runs"][0]
+    assert out["dse_max"] > 0 and out["dse_critical"] == pytest.approx(7.26)
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "analyze", "peaks", str(sim_run), "--md"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 0 and "| around the z-axis (rad/s^2) |" in res.stdout
+    no_imu = tmp_path / "noimu.mcap"
+    with LogWriter(no_imu) as w:
+        w.write_columns("/sonar/a", np.arange(3), {"range": 1.0})
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "analyze", "peaks", str(no_imu)],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 2 and "no /imu topic" in res.stderr and "Traceback" not in res.stderr
