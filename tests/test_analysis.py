@@ -105,3 +105,31 @@ def test_analyze_cli(sim_run: Path, tmp_path: Path) -> None:
         check=False,
     )
     assert res.returncode == 2 and "no /imu topic" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_compare_a_run_with_itself_and_with_its_twin(tmp_path: Path, config: Config) -> None:
+    from analysis.compare import compare  # noqa: PLC0415
+    from sims.campaign import simulate  # noqa: PLC0415
+    from sims.scenario import preset_scenario  # noqa: PLC0415
+
+    a = tmp_path / "a.mcap"
+    simulate(preset_scenario("field-1", 0, config), a, config, "physics")
+    same = compare(a, a, config)
+    assert same["speed_are_pct"] == pytest.approx(0.0, abs=1e-9) and same["heading_max_error_deg"] == pytest.approx(
+        0.0, abs=1e-9
+    )
+    b = tmp_path / "b.mcap"
+    simulate(preset_scenario("field-1", 0, config, seed=1), b, config, "physics")
+    twin = compare(a, b, config)
+    assert 0 < twin["speed_are_pct"] < 10 and twin["steady_fraction"] > 0.3
+    assert set(twin["channels"]) == {"speed_mps", "heading_deg"}
+
+
+def test_kinematics_fit_of_the_physics_prototype(sim_run: Path, config: Config) -> None:
+    from analysis.compare import kinematics_fit  # noqa: PLC0415
+
+    fit = kinematics_fit(sim_run, config)
+    lo, hi = fit["ci95_m"]
+    assert 1.0 * config.vehicle.gauge_m < fit["effective_width_m"] < 1.4 * config.vehicle.gauge_m
+    assert lo < fit["effective_width_m"] < hi
+    assert fit["effective_width_m"] < fit["paper_width_m"] / 2

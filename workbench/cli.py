@@ -387,6 +387,42 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_analyze_compare(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.compare import compare  # noqa: PLC0415
+
+    res = compare(args.sim, args.field, cfg, args.wheel_radius)
+    if args.json:
+        print(_json(res))
+        return 0
+    print(f"sim {res['sim']}\nfield {res['field']}")
+    print(
+        f"aligned on the start of motion ({res['start_offset_s']:+.3f} s) and cross-correlation ({res['lag_s']:+.2f} s); overlap {res['overlap_s']:.1f} s, steady {100 * res['steady_fraction']:.0f}%"
+    )
+    print(
+        f"centre speed ({res['speed_source']}), steady state: average relative error {res['speed_are_pct']:.2f}% (paper 6.5%)"
+    )
+    print(f"heading: maximum error {res['heading_max_error_deg']:.2f} deg (paper 2 deg)")
+    print(table([{"channel": k, **v} for k, v in res["channels"].items()]))
+    return 0
+
+
+def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.compare import kinematics_fit  # noqa: PLC0415
+
+    rows = [kinematics_fit(run, cfg, args.wheel_radius) for run in args.runs]
+    if args.json:
+        print(_json({"runs": rows}))
+        return 0
+    for r in rows:
+        lo, hi = r["ci95_m"]
+        print(
+            f"{r['run']}: effective track width {r['effective_width_m']:.3f} m (95% CI {lo:.3f}-{hi:.3f}), "
+            f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
+            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}"
+        )
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.demo import run_demo  # noqa: PLC0415
 
@@ -532,6 +568,31 @@ def build_parser() -> argparse.ArgumentParser:
     fmt.add_argument("--md", action="store_true", help="a markdown table")
     fmt.add_argument("--csv", action="store_true")
     q.set_defaults(func=cmd_analyze_peaks)
+    q = psub.add_parser("compare", help="virtual vs real (Fig. 13): speed and heading errors", parents=[common])
+    q.add_argument("sim", metavar="SIM.mcap")
+    q.add_argument("field", metavar="FIELD.mcap")
+    q.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="m per rad of /tracks/state (default: the drive wheel's)",
+    )
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_analyze_compare)
+    q = psub.add_parser(
+        "kinematics", help="fit the effective track width from track speeds and yaw rate", parents=[common]
+    )
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
+    q.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="m per unit of /tracks/state velocity (1 for m/s logs)",
+    )
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_analyze_kinematics)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")
