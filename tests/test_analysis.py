@@ -133,3 +133,52 @@ def test_kinematics_fit_of_the_physics_prototype(sim_run: Path, config: Config) 
     assert 1.0 * config.vehicle.gauge_m < fit["effective_width_m"] < 1.4 * config.vehicle.gauge_m
     assert lo < fit["effective_width_m"] < hi
     assert fit["effective_width_m"] < fit["paper_width_m"] / 2
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from sims.sweep import sweep  # noqa: PLC0415
+
+    root = tmp_path_factory.mktemp("camp")
+    sweep("paper-500", root, Config(), backend="physics", workers=2, limit=60, progress=False)
+    return root
+
+
+def test_dataset_export_splits_by_run_and_normalises_from_train(campaign: Path) -> None:
+    from analysis.dataset import FEATURES, TARGETS, Windows, export  # noqa: PLC0415
+
+    out = export(campaign, "t", window=8, rate_hz=20.0)
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["features"] == list(FEATURES) and len(FEATURES) == 12 and manifest["targets"] == list(TARGETS)
+    assert set(manifest["sets"]) == {"updown", "cross", "pooled"}
+    pooled = manifest["sets"]["pooled"]["runs"]
+    assert not (set(pooled["train"]) & set(pooled["val"])) and not (set(pooled["train"]) & set(pooled["test"]))
+    assert len(manifest["sources"]) == 60
+    train = pl.read_parquet(out / "pooled" / "train.parquet")
+    stats = json.loads((out / "pooled" / "stats.json").read_text())
+    assert stats["a_z"]["mean"] == pytest.approx(float(train["a_z"].mean()))
+    w = Windows(out, "pooled", "train")
+    assert len(w) == manifest["sets"]["pooled"]["windows"]["train"]
+    x, y = w[0]
+    assert x.shape == (8, 12) and y.shape == (2,)
+    run = train["run_id"].to_numpy()
+    assert all(run[e - 7] == run[e] for e in w.ends.tolist())  # no window crosses a run
+    xb, _ = w.torch()[3]
+    assert tuple(xb.shape) == (8, 12)
+
+
+def test_dataset_bad_requests(campaign: Path, tmp_path: Path) -> None:
+    from analysis.dataset import export  # noqa: PLC0415
+
+    with pytest.raises(AnalysisError, match="fewer than the 100000-step window"):
+        export(campaign, "long", window=100_000)
+    (tmp_path / "empty" / "runs").mkdir(parents=True)
+    with pytest.raises(AnalysisError, match="no runs"):
+        export(tmp_path / "empty", "x")
+    small = tmp_path / "small"
+    (small / "runs").mkdir(parents=True)
+    for p in sorted((campaign / "runs").glob("*.mcap"))[:4]:
+        (small / "runs" / p.name).write_bytes(p.read_bytes())
+    with pytest.raises(AnalysisError, match="split would be empty"):
+        export(small, "x")
+    assert not (small / "datasets" / "x").exists()

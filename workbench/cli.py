@@ -423,6 +423,31 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
+    import json as _j  # noqa: PLC0415
+
+    from analysis.dataset import export  # noqa: PLC0415
+
+    out = export(args.campaign, args.name, window=args.window, rate_hz=args.rate, seed=args.seed)
+    manifest = _j.loads((out / "manifest.json").read_text())
+    if args.json:
+        print(_json({"dataset": str(out), **manifest}))
+        return 0
+    print(
+        f"data set {out}: {len(manifest['sources'])} runs, window {manifest['window']} steps at {manifest['rate_hz']:g} Hz"
+    )
+    rows = [
+        {
+            "set": k,
+            **{f"{s} runs": len(v["runs"][s]) for s in ("train", "val", "test")},
+            **{f"{s} windows": v["windows"][s] for s in ("train", "val", "test")},
+        }
+        for k, v in manifest["sets"].items()
+    ]
+    print(table(rows))
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.demo import run_demo  # noqa: PLC0415
 
@@ -593,6 +618,19 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_analyze_kinematics)
+
+    p = sub.add_parser("dataset", help="training data sets from a campaign", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "export", help="windows of the 12 features and the expert's track speeds, split by run", parents=[common]
+    )
+    q.add_argument("--campaign", required=True, metavar="DIR")
+    q.add_argument("--name", required=True)
+    q.add_argument("--window", type=int, default=10, metavar="T", help="steps per window (default 10)")
+    q.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="control grid rate (default 20 Hz)")
+    q.add_argument("--seed", type=int, default=0, help="seed of the split")
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_dataset_export)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

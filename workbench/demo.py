@@ -5,6 +5,7 @@
 2. The paper's three field scenarios (``field-1``..``field-3``) on the test ramp.
 3. A campaign of kinematic runs (one per condition), the fast backend.
 4. The synthetic field-rig logs of ``sample_logs/`` ingested, with their integrity reports.
+5. Analysis: Table VI of the rig logs, each compared with its simulated twin, and a data set.
 Every file is checked with ``doctor``; outcomes are printed as tables.
 """
 
@@ -17,6 +18,9 @@ from typing import Any
 
 from tqdm import tqdm
 
+from analysis.compare import compare
+from analysis.dataset import export
+from analysis.peaks import peaks, table_md
 from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
@@ -42,12 +46,12 @@ def _check(rows: list[dict[str, Any]]) -> list[str]:
 def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     workers = os.cpu_count() or 1
     n_physics = 15 if quick else 60
-    print(f"1/4 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
+    print(f"1/5 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
     physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics)
     bad = _check(physics)
     print(table(summary(physics)))
 
-    print(f"\n2/4 field scenarios on the test ramp -> {out / 'field'}")
+    print(f"\n2/5 field scenarios on the test ramp -> {out / 'field'}")
     field_rows = []
     for name in FIELD_PRESETS:
         field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False)
@@ -56,7 +60,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]
     print(table(field_rows, ["run_id", "scenario_text", "outcome", "min_clearance_m", "dse_max", "time_s", "doctor"]))
 
-    print(f"\n3/4 kinematic runs, one per condition -> {out / 'kinematic'}")
+    print(f"\n3/5 kinematic runs, one per condition -> {out / 'kinematic'}")
     runs_dir = out / "kinematic" / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
@@ -84,7 +88,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         )
     )
 
-    print(f"\n4/4 ingest sample_logs/ (synthetic field-rig logs) -> {out / 'ingest'}")
+    print(f"\n4/5 ingest sample_logs/ (synthetic field-rig logs) -> {out / 'ingest'}")
     ingested = ingest([str(SAMPLE_LOGS)], out / "ingest", progress=False)
     for r in ingested:
         if r["status"] != "ingested":
@@ -99,6 +103,27 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
             print(f"    {rep['source_file']} ({rep['format']}{offset}): {topics}")
     ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
     bad += _check(ingest_rows)
+
+    print("\n5/5 analysis: Table VI of the rig logs, each rig log against its simulated twin, a data set")
+    rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in ingested if r["status"] == "ingested"}
+    twins = {r["scenario"].rsplit("-s", 1)[0]: r["path"] for r in field_rows}
+    cols = [peaks(rig[name], config) for name in sorted(rig)]
+    if cols:
+        print(table_md(cols))
+    comp = []
+    for name in sorted(set(rig) & set(twins)):
+        c = compare(twins[name], rig[name], config)
+        comp.append(
+            {
+                "scenario": name,
+                "speed ARE %": c["speed_are_pct"],
+                "heading max error deg": c["heading_max_error_deg"],
+                "lag s": c["lag_s"],
+            }
+        )
+    print(table(comp))
+    ds = export(out / "physics", "demo")
+    print(f"data set: {ds} (see its manifest.json)")
 
     every = physics + field_rows + kin_rows + ingest_rows
     sims = physics + field_rows + kin_rows
