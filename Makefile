@@ -35,11 +35,13 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py
 	$(BIN)/python bench/bench_sim.py
 	$(BIN)/python bench/bench_ingest.py
+	$(BIN)/python bench/bench_analysis.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
 	$(BIN)/python bench/bench_sim.py --quick
 	$(BIN)/python bench/bench_ingest.py --quick
+	$(BIN)/python bench/bench_analysis.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache

@@ -139,6 +139,24 @@ def compare(sim: str | Path, field: str | Path, config: Config, radius: float | 
     }
 
 
+def _icr_offset(path: str | Path) -> tuple[float, list[float]]:
+    """Longitudinal offset of the instantaneous centre of rotation from the centre of mass,
+    x_icr = -v_y / yaw_rate on turning samples of /odom (NaN without odometry)."""
+    try:
+        od = topic_frame(path, "/odom")
+    except AnalysisError:
+        return float("nan"), [float("nan"), float("nan")]
+    vy = od["twist.twist.linear.y"].to_numpy()
+    wz = od["twist.twist.angular.z"].to_numpy()
+    turn = np.abs(wz) > 0.05
+    if turn.sum() < 10:
+        return float("nan"), [float("nan"), float("nan")]
+    x = -vy[turn] / wz[turn]
+    m, se = float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(x.size))
+    h = float(stats.t.ppf(0.975, x.size - 1)) * se
+    return m, [m - h, m + h]
+
+
 def kinematics_fit(path: str | Path, config: Config, radius: float | None = None) -> dict[str, Any]:
     """Fit yaw_rate = (v_r - v_l) / W + b; W with its 95% confidence interval."""
     r = radius if radius is not None else config.drive_wheel_radius_m
@@ -166,8 +184,11 @@ def kinematics_fit(path: str | Path, config: Config, radius: float | None = None
     lo, hi = slope - tcrit * se, slope + tcrit * se
     width = 1.0 / slope if slope else float("inf")
     ci = sorted([1.0 / hi if hi else float("inf"), 1.0 / lo if lo else float("inf")])
+    icr = _icr_offset(path)
     return {
         "run": str(path),
+        "icr_x_m": icr[0],
+        "icr_x_ci95_m": icr[1],
         "samples": int(ok.sum()),
         "yaw_rate_source": rate_source,
         "wheel_radius_m": r,

@@ -158,6 +158,7 @@ def export(campaign: str | Path, name: str, window: int = 10, rate_hz: float = 2
         "target_units": ["rad/s", "rad/s"],
         "window": window,
         "rate_hz": rate_hz,
+        "alignment": "hold (last sample at or before each grid time), no tolerance",
         "seed": seed,
         "sources": {r["run_id"]: r["sha256"] for r in runs},
         "sets": {},

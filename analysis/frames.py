@@ -11,6 +11,7 @@ import hashlib
 import os
 from pathlib import Path
 
+import numpy as np
 import polars as pl
 
 from workbench.core.errors import ContractError, WorkbenchError
@@ -92,3 +93,14 @@ def align(
     return both.with_columns([(pl.col(c) + (pl.col(f"{c}__1") - pl.col(c)) * w).alias(c) for c in numeric]).drop(
         ["_t0", "_t1", *[f"{c}__1" for c in numeric]]
     )
+
+
+def resample(
+    frame: pl.DataFrame, rate_hz: float, strategy: str = "hold", tolerance_ns: int | None = None
+) -> pl.DataFrame:
+    """``frame`` on a fixed grid of ``rate_hz`` from its first to its last sample (see ``align``)."""
+    if rate_hz <= 0 or frame.height == 0:
+        raise AnalysisError(f"resampling needs a positive rate and samples, got {rate_hz} Hz and {frame.height} rows")
+    t0, t1 = int(frame["log_time"].min()), int(frame["log_time"].max())  # type: ignore[arg-type]
+    grid = pl.DataFrame({"log_time": np.arange(t0, t1 + 1, round(1e9 / rate_hz), dtype=np.int64)})
+    return align(grid, frame, strategy, tolerance_ns)

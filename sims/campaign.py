@@ -127,11 +127,16 @@ def row_from_file(path: Path) -> dict[str, Any] | None:
 
 
 def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
-    """Write (or replace) ``campaign/catalog.parquet`` atomically, one row per run."""
+    """Add ``rows`` to ``campaign/catalog.parquet`` (rows of the same run id are replaced), atomically."""
     path = Path(campaign) / CATALOG
     tmp = path.with_name(f".{CATALOG}.{os.getpid()}.tmp")
     try:
         frame = pl.DataFrame(rows) if rows else pl.DataFrame({c: [] for c in CATALOG_COLUMNS})
+        if path.exists():
+            old = pl.read_parquet(path)
+            if "run_id" in old.columns and frame.height:
+                old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
+            frame = pl.concat([old, frame], how="diagonal_relaxed")
         frame.sort("run_id").write_parquet(tmp)
         os.replace(tmp, path)
     finally:

@@ -133,6 +133,16 @@ def test_kinematics_fit_of_the_physics_prototype(sim_run: Path, config: Config) 
     assert 1.0 * config.vehicle.gauge_m < fit["effective_width_m"] < 1.4 * config.vehicle.gauge_m
     assert lo < fit["effective_width_m"] < hi
     assert fit["effective_width_m"] < fit["paper_width_m"] / 2
+    assert np.isfinite(fit["icr_x_m"]) and fit["icr_x_ci95_m"][0] <= fit["icr_x_m"] <= fit["icr_x_ci95_m"][1]
+
+
+def test_resample_to_a_fixed_grid() -> None:
+    from analysis.frames import resample  # noqa: PLC0415
+
+    f = pl.DataFrame({"log_time": [0, 30_000_000, 100_000_000], "v": [0.0, 3.0, 10.0]})
+    r = resample(f, 20.0, "linear")
+    assert r["log_time"].to_list() == [0, 50_000_000, 100_000_000]
+    assert r["v"].to_list() == pytest.approx([0.0, 5.0, 10.0])
 
 
 @pytest.fixture(scope="module")

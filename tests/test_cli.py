@@ -123,6 +123,8 @@ def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["demo", "--out", str(tmp_path / "demo"), "--quick"]) == 0
     out = capsys.readouterr().out
     assert "26/26 files sound" in out and "23/23 simulated runs succeeded" in out
-    for part, n in (("physics", 15), ("field", 3), ("kinematic", 5)):
+    assert (tmp_path / "demo" / "field" / "reports" / "report" / "report.html").exists()
+    assert (tmp_path / "demo" / "physics" / "datasets" / "demo" / "manifest.json").exists()
+    for part, n in (("physics", 15), ("field", 6), ("kinematic", 5)):
         assert (tmp_path / "demo" / part / "catalog.parquet").exists()
         assert len(list((tmp_path / "demo" / part / "runs").glob("*.mcap"))) == n

@@ -418,7 +418,8 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
         print(
             f"{r['run']}: effective track width {r['effective_width_m']:.3f} m (95% CI {lo:.3f}-{hi:.3f}), "
             f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
-            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}"
+            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}; "
+            f"ICR offset {r['icr_x_m']:+.3f} m (95% CI {r['icr_x_ci95_m'][0]:+.3f} to {r['icr_x_ci95_m'][1]:+.3f})"
         )
     return 0
 
@@ -445,6 +446,17 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
         for k, v in manifest["sets"].items()
     ]
     print(table(rows))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.report import summary, write_report  # noqa: PLC0415
+
+    out = summary(write_report(args.campaign, cfg, args.name))
+    if args.json:
+        print(_json(out))
+    else:
+        print(f"wrote {out['report_md']} and {out['report_html']} ({len(out['figures'])} figures)")
     return 0
 
 
@@ -631,6 +643,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the split")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_dataset_export)
+
+    p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=[common])
+    p.add_argument("--campaign", required=True, metavar="DIR")
+    p.add_argument("--name", default="report")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_report)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

@@ -4,8 +4,10 @@
    Table I condition on every slope kind once, with seeded slopes and obstacles.
 2. The paper's three field scenarios (``field-1``..``field-3``) on the test ramp.
 3. A campaign of kinematic runs (one per condition), the fast backend.
-4. The synthetic field-rig logs of ``sample_logs/`` ingested, with their integrity reports.
-5. Analysis: Table VI of the rig logs, each compared with its simulated twin, and a data set.
+4. The synthetic field-rig logs of ``sample_logs/`` ingested beside their twins, with their
+   integrity reports.
+5. Analysis: Table VI of the rig logs, each compared with its simulated twin, a data set, and
+   the field campaign's report.
 Every file is checked with ``doctor``; outcomes are printed as tables.
 """
 
@@ -21,6 +23,7 @@ from tqdm import tqdm
 from analysis.compare import compare
 from analysis.dataset import export
 from analysis.peaks import peaks, table_md
+from analysis.report import write_report
 from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
@@ -88,8 +91,8 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         )
     )
 
-    print(f"\n4/5 ingest sample_logs/ (synthetic field-rig logs) -> {out / 'ingest'}")
-    ingested = ingest([str(SAMPLE_LOGS)], out / "ingest", progress=False)
+    print(f"\n4/5 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
+    ingested = ingest([str(SAMPLE_LOGS)], out / "field", progress=False)
     for r in ingested:
         if r["status"] != "ingested":
             print(f"  {r['run_id']}: {r['status']} {r.get('error', '')}")
@@ -124,6 +127,8 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     print(table(comp))
     ds = export(out / "physics", "demo")
     print(f"data set: {ds} (see its manifest.json)")
+    rep = write_report(out / "field", config)
+    print(f"report: {rep / 'report.md'} and {rep / 'report.html'}")
 
     every = physics + field_rows + kin_rows + ingest_rows
     sims = physics + field_rows + kin_rows

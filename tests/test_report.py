@@ -1,0 +1,74 @@
+"""The campaign report: markdown and HTML, every figure loads in headless Chromium."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from analysis.frames import AnalysisError
+from analysis.report import write_report
+from ingest.runner import ingest
+from sims.sweep import sweep
+from workbench.core.config import Config
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("rep")
+    cfg = Config()
+    sweep("paper-500", root, cfg, backend="physics", workers=2, limit=8, progress=False)
+    sweep("field-1", root, cfg, backend="physics", progress=False)
+    ingest([str(ROOT / "sample_logs" / "field-1")], root, progress=False)
+    return write_report(root, cfg)
+
+
+def test_report_files_and_figures(report: Path) -> None:
+    md = (report / "report.md").read_text()
+    assert "Table VI of the field runs" in md and "field-1-rig against field-1-s0-physics" in md
+    pngs = sorted(p.name for p in report.glob("*.png"))
+    assert pngs == ["compare-field-1-rig.png", "dse.png", "paths.png", "success.png"]
+    html = (report / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 4
+    assert 'src="' + "success.png" not in html  # self-contained: no external files
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+def test_every_figure_loads_in_headless_chromium(report: Path, tmp_path: Path) -> None:
+    assert CHROMIUM is not None
+    res = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--no-first-run",
+            f"--user-data-dir={tmp_path / 'profile'}",
+            "--virtual-time-budget=5000",
+            "--dump-dom",
+            (report / "report.html").as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    loaded = re.search(r'data-images-loaded="(\d+)"', res.stdout)
+    total = re.search(r'data-images-total="(\d+)"', res.stdout)
+    assert loaded and total, res.stderr[-500:]
+    assert int(loaded.group(1)) == int(total.group(1)) == 4
+
+
+def test_report_of_an_empty_campaign_is_one_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "runs").mkdir()
+    with pytest.raises(AnalysisError, match="no runs"):
+        write_report(tmp_path, Config())
