@@ -130,6 +130,7 @@ def compare(sim: str | Path, field: str | Path, config: Config, radius: float | 
         "lag_s": k / GRID_HZ,
         "overlap_s": n / GRID_HZ,
         "speed_source": source,
+        "alignment": f"linear interpolation onto a {GRID_HZ:g} Hz grid from each run's start of motion, then the cross-correlation lag",
         "steady_fraction": float(steady.mean()),
         "speed_are_pct": are,
         "paper_speed_are_pct": 6.5,

@@ -117,6 +117,29 @@ def _fig_paths(runs: list[Path], path: Path) -> str:
     return "Trajectories (top view)"
 
 
+def _catalog_dse(root: Path, dse_max: dict[str, float]) -> None:
+    """Fill the DSE maximum of field runs into the campaign catalogue (rebuilt atomically)."""
+    cat = root / "catalog.parquet"
+    if not cat.exists() or not dse_max:
+        return
+    df = pl.read_parquet(cat)
+    if "run_id" not in df.columns:
+        return
+    upd = pl.DataFrame({"run_id": list(dse_max), "_dse": list(dse_max.values())})
+    df = df.join(upd, on="run_id", how="left")
+    df = df.with_columns(
+        pl.coalesce(pl.col("dse_max").cast(pl.Float64, strict=False), pl.col("_dse")).alias("dse_max")
+        if "dse_max" in df.columns
+        else pl.col("_dse").alias("dse_max")
+    ).drop("_dse")
+    tmp = cat.with_name(f".catalog.{os.getpid()}.tmp")
+    try:
+        df.write_parquet(tmp)
+        os.replace(tmp, cat)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
 def write_report(campaign: str | Path, config: Config, name: str = "report") -> Path:
     """Write ``campaign/reports/<name>/`` and return its folder."""
     root = Path(campaign)
@@ -154,6 +177,9 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
             figures.append(("paths.png", _fig_paths([p for p, _ in sim[:60]], tmp / "paths.png")))
         if field:
             cols = [peaks(p, config) for p, _ in field]
+            _catalog_dse(
+                root, {m.get("run_id", p.stem): c["values"]["DSE (max)"] for (p, m), c in zip(field, cols, strict=True)}
+            )
             head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
             table = [head, "|---|" + "---|" * len(cols)] + [
                 f"| {label} | " + " | ".join(f"{c['values'][label]:.2f}" for c in cols) + " |" for label, _ in ROWS

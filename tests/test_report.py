@@ -7,6 +7,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import polars as pl
 import pytest
 
 from analysis.frames import AnalysisError
@@ -37,6 +38,9 @@ def test_report_files_and_figures(report: Path) -> None:
     html = (report / "report.html").read_text()
     assert html.count("data:image/png;base64,") == 4
     assert 'src="' + "success.png" not in html  # self-contained: no external files
+    cat = pl.read_parquet(report.parents[1] / "catalog.parquet")
+    rig = cat.filter(pl.col("run_id") == "field-1-rig")
+    assert rig.height == 1 and rig["dse_max"][0] > 0  # the report fills the field runs' DSE max
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
