@@ -21,7 +21,8 @@ import numpy as np
 import polars as pl
 
 from analysis.derived import attitude
-from analysis.frames import AnalysisError, align, sha256_of, topic_frame
+from analysis.frames import AnalysisError, align, topic_frame
+from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
 
 FEATURES = ("sonar_a", "sonar_b", "sonar_c", "sonar_d", "sonar_e", "slope", "roll", "pitch", "yaw", "a_x", "a_y", "a_z")

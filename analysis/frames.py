@@ -7,7 +7,6 @@ rebuilt on demand. Times stay integer nanoseconds (``log_time``).
 
 from __future__ import annotations
 
-import hashlib
 import os
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 import polars as pl
 
 from workbench.core.errors import ContractError, WorkbenchError
+from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
 
 ANALYSIS_VERSION = "1"
@@ -23,14 +23,6 @@ STRATEGIES = ("hold", "nearest", "linear")
 
 class AnalysisError(WorkbenchError):
     """An analysis cannot run on the given data (a missing topic, too short a run, ...)."""
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def cache_dir(path: Path) -> Path:

@@ -9,7 +9,6 @@ attached to the file as JSON, and summarised in the ``ingest`` metadata record.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from collections import Counter
@@ -67,14 +66,6 @@ class Source:
 
     def reject(self, topic: str, where: str, reason: str) -> None:
         self.quarantine.append((topic, where, reason))
-
-
-def sha256_of(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _select(columns: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:

@@ -24,10 +24,11 @@ import polars as pl
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
-from ingest.base import IngestError, Source, balanced, sha256_of, write_run
+from ingest.base import IngestError, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core.errors import WorkbenchError
 from workbench.core.executor import make_executor
+from workbench.core.files import sha256_of
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
