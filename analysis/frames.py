@@ -7,14 +7,13 @@ rebuilt on demand. Times stay integer nanoseconds (``log_time``).
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import polars as pl
 
 from workbench.core.errors import ContractError, WorkbenchError
-from workbench.core.files import sha256_of
+from workbench.core.files import sha256_of, write_parquet_atomic
 from workbench.core.logfile import LogReader
 
 ANALYSIS_VERSION = "1"
@@ -47,10 +46,7 @@ def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataF
         except ContractError as err:
             raise AnalysisError(str(err)) from err
     if key is not None:
-        key.parent.mkdir(parents=True, exist_ok=True)
-        tmp = key.with_name(f".{key.name}.{os.getpid()}.tmp")
-        frame.write_parquet(tmp)
-        os.replace(tmp, key)
+        write_parquet_atomic(frame, key)
     return frame
 
 

@@ -26,6 +26,7 @@ from analysis.compare import compare
 from analysis.frames import AnalysisError, topic_frame
 from analysis.peaks import ROWS, peaks
 from workbench.core.config import Config
+from workbench.core.files import write_parquet_atomic
 from workbench.core.logfile import LogReader
 
 KINDS = ("flat", "uphill", "downhill", "cross")
@@ -132,12 +133,7 @@ def _catalog_dse(root: Path, dse_max: dict[str, float]) -> None:
         if "dse_max" in df.columns
         else pl.col("_dse").alias("dse_max")
     ).drop("_dse")
-    tmp = cat.with_name(f".catalog.{os.getpid()}.tmp")
-    try:
-        df.write_parquet(tmp)
-        os.replace(tmp, cat)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_parquet_atomic(df, cat)
 
 
 def write_report(campaign: str | Path, config: Config, name: str = "report") -> Path:

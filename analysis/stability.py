@@ -12,20 +12,9 @@ import polars as pl
 from analysis.derived import slope_from_attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import DSE_CHANNELS, Config, G
-from workbench.core.stability import angular_acceleration
 
 ACCEL = {"x": "linear_acceleration.x", "y": "linear_acceleration.y", "z": "linear_acceleration.z"}
 GYRO = {"x": "angular_velocity.x", "y": "angular_velocity.y", "z": "angular_velocity.z"}
-
-
-def with_angular_acceleration_lsq(imu: pl.DataFrame, half_window: int = 2) -> pl.DataFrame:
-    """Add ``alpha_x/y/z`` (rad/s^2): local least-squares derivative of the gyro on its own times."""
-    t = imu["log_time"].to_numpy()
-    gyro = np.column_stack([imu[GYRO[a]].to_numpy() for a in "xyz"])
-    alpha = angular_acceleration(t, gyro, half_window)
-    return imu.with_columns(
-        pl.Series("alpha_x", alpha[:, 0]), pl.Series("alpha_y", alpha[:, 1]), pl.Series("alpha_z", alpha[:, 2])
-    )
 
 
 def channel_exprs(config: Config) -> list[pl.Expr]:

@@ -10,7 +10,6 @@ the campaign catalogue already is skipped. Outputs are written atomically.
 from __future__ import annotations
 
 import fnmatch
-import os
 import sys
 import tomllib
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from ingest.base import IngestError, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core.errors import WorkbenchError
 from workbench.core.executor import make_executor
-from workbench.core.files import sha256_of
+from workbench.core.files import CATALOG, merge_catalog, sha256_of
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
@@ -40,7 +39,6 @@ FORMATS: dict[str, ModuleType] = {
     "csv": csvlog,
 }
 MAPPINGS_DIR = Path(__file__).with_name("mappings")
-CATALOG = "catalog.parquet"
 SKIP_SUFFIXES = {".toml", ".md", ".json", ".py", ".sh", ".yaml", ".yml", ".png", ".pdf"}
 MAX_FILE_BYTES = 8 << 30  # bound on what one source may be
 
@@ -217,22 +215,8 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
 
 def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
-    cat = campaign / CATALOG
     keep = [{k: v for k, v in r.items() if k != "reports"} for r in rows if r["status"] == "ingested"]
-    if not keep:
-        return cat
-    new = pl.DataFrame(keep, infer_schema_length=None)
-    if cat.exists():
-        old = pl.read_parquet(cat)
-        old = old.filter(~pl.col("run_id").is_in(new["run_id"].to_list()))
-        new = pl.concat([old, new], how="diagonal_relaxed")
-    tmp = cat.with_name(f".{CATALOG}.{os.getpid()}.tmp")
-    try:
-        new.write_parquet(tmp)
-        os.replace(tmp, cat)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return cat
+    return merge_catalog(campaign, keep) if keep else campaign / CATALOG
 
 
 def ingest(

@@ -3,20 +3,17 @@
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
-
-import polars as pl
 
 from ingest.simrun import SimRecord, write_sim_run
 from sims.scenario import Scenario, encounter, terrain_for
 from workbench.core.config import Config
 from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
+from workbench.core.files import merge_catalog
 
 BACKENDS = ("physics", "kinematic")
-CATALOG = "catalog.parquet"
 CATALOG_COLUMNS = (
     "run_id",
     "source",
@@ -128,17 +125,4 @@ def row_from_file(path: Path) -> dict[str, Any] | None:
 
 def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
     """Add ``rows`` to ``campaign/catalog.parquet`` (rows of the same run id are replaced), atomically."""
-    path = Path(campaign) / CATALOG
-    tmp = path.with_name(f".{CATALOG}.{os.getpid()}.tmp")
-    try:
-        frame = pl.DataFrame(rows) if rows else pl.DataFrame({c: [] for c in CATALOG_COLUMNS})
-        if path.exists():
-            old = pl.read_parquet(path)
-            if "run_id" in old.columns and frame.height:
-                old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
-            frame = pl.concat([old, frame], how="diagonal_relaxed")
-        frame.sort("run_id").write_parquet(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return merge_catalog(campaign, rows)

@@ -496,11 +496,6 @@ def decode_blocks(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) ->
     return decode_many(msgtype, [r.tobytes() for b in blocks for r in b])
 
 
-def decode_rows(msgtype: str, rows: np.ndarray) -> dict[str, np.ndarray]:
-    """Decode ``rows`` (n, size) uint8, payloads of equal size, into columns."""
-    return decode_blocks(msgtype, [rows])
-
-
 def decode_many(msgtype: str, payloads: list[bytes]) -> dict[str, np.ndarray]:
     """Decode payloads of any layouts into columns (per message; slow path)."""
     flats = [decode(msgtype, p) for p in payloads]

@@ -1,9 +1,11 @@
-"""Small file helpers shared by the stages: content hashes."""
+"""Small file helpers shared by the stages: content hashes, atomic parquet, the campaign catalogue."""
 
 from __future__ import annotations
 
 import hashlib
+import os
 from pathlib import Path
+from typing import Any
 
 
 def sha256_of(path: str | Path) -> str:
@@ -13,3 +15,38 @@ def sha256_of(path: str | Path) -> str:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
+
+
+CATALOG = "catalog.parquet"
+
+
+def write_parquet_atomic(frame: Any, path: str | Path) -> Path:
+    """Write a polars frame to ``path`` through a temporary name, renamed only on success."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        frame.write_parquet(tmp)
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return p
+
+
+def merge_catalog(campaign: str | Path, rows: list[dict[str, Any]]) -> Path:
+    """Add ``rows`` to ``campaign/catalog.parquet``: rows of the same run id are replaced, other
+    rows kept (sweeps and ingests share one catalogue); written atomically, sorted by run id."""
+    import polars as pl  # noqa: PLC0415 - only campaign writers need polars
+
+    path = Path(campaign) / CATALOG
+    frame = (
+        pl.DataFrame(rows, infer_schema_length=None)
+        if rows
+        else pl.DataFrame({"run_id": []}, schema={"run_id": pl.String})
+    )
+    if path.exists():
+        old = pl.read_parquet(path)
+        if "run_id" in old.columns and frame.height:
+            old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
+        frame = pl.concat([old, frame], how="diagonal_relaxed")
+    return write_parquet_atomic(frame.sort("run_id"), path)
