@@ -36,12 +36,16 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_sim.py
 	$(BIN)/python bench/bench_ingest.py
 	$(BIN)/python bench/bench_analysis.py
+	$(BIN)/python bench/bench_model.py
+	$(BIN)/python bench/bench_viz.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
 	$(BIN)/python bench/bench_sim.py --quick
 	$(BIN)/python bench/bench_ingest.py --quick
 	$(BIN)/python bench/bench_analysis.py --quick
+	$(BIN)/python bench/bench_model.py --quick
+	$(BIN)/python bench/bench_viz.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache

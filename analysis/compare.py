@@ -127,6 +127,8 @@ def compare(sim: str | Path, field: str | Path, config: Config, radius: float | 
         "sim": str(sim),
         "field": str(field),
         "start_offset_s": (f0 - s0) / 1e9,
+        "sim_motion_start_ns": int(s0),
+        "field_motion_start_ns": int(f0),
         "lag_s": k / GRID_HZ,
         "overlap_s": n / GRID_HZ,
         "speed_source": source,

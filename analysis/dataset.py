@@ -240,6 +240,12 @@ class Windows:
             if run.size
             else np.zeros(0, dtype=int)
         )
+        self.runs = run[self.ends] if run.size else np.zeros(0, dtype=object)  # run id of each window
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every window at once: inputs ``(N, T, 12)`` and targets ``(N, 2)`` (float32)."""
+        idx = self.ends[:, None] + np.arange(1 - self.window, 1)[None, :]
+        return self.x[idx], self.y[self.ends]
 
     def __len__(self) -> int:
         return int(self.ends.size)

@@ -144,12 +144,17 @@ def encounter(
 
 def terrain_for(scenario: Scenario) -> Terrain:
     """The physics terrain of a scenario."""
-    kind = scenario.slope_kind if scenario.slope_deg else "flat"
-    if scenario.ground == "ramp" and kind != "flat":
-        return RampTerrain(kind, scenario.slope_deg)
-    plane = PlaneTerrain(kind, scenario.slope_deg)
-    if scenario.ground == "rough":
-        return RoughTerrain(plane, seed=scenario.seed)
+    return terrain_of(scenario.slope_kind, scenario.slope_deg, scenario.ground, scenario.seed)
+
+
+def terrain_of(slope_kind: str, slope_deg: float, ground: str = "plane", seed: int = 0) -> Terrain:
+    """The terrain of a scenario from its fields (as a run's ``scenario.json`` holds them)."""
+    kind = slope_kind if slope_deg else "flat"
+    if ground == "ramp" and kind != "flat":
+        return RampTerrain(kind, slope_deg)
+    plane = PlaneTerrain(kind, slope_deg)
+    if ground == "rough":
+        return RoughTerrain(plane, seed=seed)
     return plane
 
 

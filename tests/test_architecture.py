@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,6 +24,9 @@ FORBIDDEN = {
     "ingest": {"sims", "analysis", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
     "analysis": {"sims", "ingest", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
     "sims": {"analysis", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
+    # the two apps beside the CLI use the stages, never the CLI, the demo or each other
+    "workbench/model": {"workbench.cli", "workbench.demo", "workbench.viz"},
+    "workbench/viz": {"workbench.cli", "workbench.demo", "workbench.model"},
 }
 
 
@@ -55,4 +59,6 @@ def test_untrusted_data_is_never_unpickled_or_evaluated() -> None:
             for name in imports(f):
                 assert name not in ("pickle", "marshal", "shelve"), f
             text = f.read_text()
-            assert "eval(" not in text.replace("literal_eval(", ""), f
+            assert not re.search(r"(?<![\w.])eval\(", text), f  # the builtin; Module.eval() is fine
+            for call in re.findall(r"torch\.load\(([^)]*)\)", text):
+                assert "weights_only=True" in call, f

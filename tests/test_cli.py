@@ -128,3 +128,10 @@ def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     for part, n in (("physics", 15), ("field", 6), ("kinematic", 5)):
         assert (tmp_path / "demo" / part / "catalog.parquet").exists()
         assert len(list((tmp_path / "demo" / part / "runs").glob("*.mcap"))) == n
+    # 6/7: three models trained and compared; 7/7: one recording per field twin and the sweep
+    assert "Attention-LSTM" in out and "Ridge (window)" in out and "test ARE %" in out
+    models = sorted(p.name for p in (tmp_path / "demo" / "physics" / "models").iterdir())
+    assert models == ["demo-pooled-attention_lstm-s0", "demo-pooled-lstm-s0", "demo-pooled-ridge-s0"]
+    recs = sorted(p.name for p in (tmp_path / "demo" / "recordings").glob("*.rrd"))
+    assert recs == ["field-1-sim-vs-rig.rrd", "field-2-sim-vs-rig.rrd", "field-3-sim-vs-rig.rrd", "physics-sweep.rrd"]
+    assert "open one with: rerun " in out

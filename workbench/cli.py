@@ -460,6 +460,155 @@ def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _train_options(args: argparse.Namespace, **extra: Any) -> Any:
+    from workbench.model.train import TrainOptions  # noqa: PLC0415
+
+    return TrainOptions(
+        epochs=args.epochs,
+        lr=args.lr,
+        batch=args.batch,
+        patience=args.patience,
+        stride=args.stride,
+        threads=args.threads,
+        **extra,
+    )
+
+
+def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.train import train  # noqa: PLC0415
+
+    opts = _train_options(args, slope_class=args.slope_class, seed=args.seed)
+    m = train(args.dataset, args.model, opts, out=args.out, config=cfg, progress=not args.json)
+    if args.json:
+        print(_json(m))
+        return 0
+    print(
+        f"{m['label']} on {m['slope_class']} ({m['train_windows']} training windows): "
+        f"{m['epochs_run']} epochs (best {m['best_epoch']}), {m['train_seconds']:.1f} s"
+    )
+    print(table([{"split": s, **{k: m[s][k] for k in ("are_pct", "loss", "mae", "rmse")}} for s in ("val", "test")]))
+    print(
+        f"checkpoint {m['checkpoint']}" + (f", ONNX {m['onnx']}" if m["onnx"] else " (no onnx package: no ONNX export)")
+    )
+    return 0
+
+
+def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model import table_v  # noqa: PLC0415
+
+    models = tuple(args.models.split(",")) if args.models else tuple(table_v.SPECS)
+    classes = tuple(args.classes.split(","))
+    res = table_v.evaluate(
+        args.dataset,
+        seeds=args.seeds,
+        models=models,
+        classes=classes,
+        opts=_train_options(args),
+        workers=args.workers,
+        out=args.out,
+        progress=not args.json,
+    )
+    if args.json:
+        print(_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
+        return 0
+    print(Path(res["markdown"]).read_text().split("![")[0].rstrip())
+    print(
+        f"\n{len(res['fits'])} fits in {res['wall_s']:.0f} s; wrote {res['markdown']} and {len(res['figures'])} figures"
+    )
+    return 0
+
+
+def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.train import score  # noqa: PLC0415
+
+    res = score(args.model, args.dataset, args.split)
+    if args.json:
+        print(_json(res))
+        return 0
+    print(f"{res['model']} on {res['dataset']} ({res['slope_class']}, {res['split']}: {res['windows']} windows)")
+    print(table([{k: res[k] for k in ("are_pct", "loss", "mae", "rmse")}]))
+    return 0
+
+
+def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model import closed_loop  # noqa: PLC0415
+
+    res = closed_loop.evaluate(
+        args.model,
+        preset=args.preset,
+        runs=args.runs,
+        seed_base=args.seed_base,
+        backend=args.backend,
+        workers=args.workers,
+        config=cfg,
+        progress=not args.json,
+    )
+    if args.json:
+        print(_json(res))
+        return 0
+    print(
+        f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), seeds {res['seed_base']}+index, model vs expert"
+    )
+    print(closed_loop.markdown(res))
+    return 0
+
+
+def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.viz.data import ViewError  # noqa: PLC0415
+    from workbench.viz.recording import build_campaign, build_run, save  # noqa: PLC0415
+
+    if (args.run is None) == (args.campaign is None):
+        raise ViewError("give one RUN.mcap or --campaign DIR (see 'workbench view --help')")
+    if args.filter and not args.campaign:
+        raise ViewError("--filter selects runs of a --campaign")
+    if args.campaign:
+        rec, bp, notes, runs = build_campaign(args.campaign, cfg, args.filter)
+        default = Path(args.campaign) / "recordings" / f"campaign{'-filtered' if args.filter else ''}.rrd"
+    else:
+        rec, bp, notes, runs = build_run(args.run, cfg, compare=args.compare)
+        run_path = Path(args.run)
+        base = run_path.parent.parent if run_path.parent.name == "runs" else run_path.parent
+        stem = runs[0].run_id + (f"-vs-{runs[1].run_id}" if len(runs) > 1 else "")
+        default = base / "recordings" / f"{stem}.rrd"
+    for n in notes:
+        print(f"note: {n}", file=sys.stderr)
+    if args.spawn:
+        try:
+            rec.spawn(default_blueprint=bp)
+        except Exception as err:
+            raise ViewError(
+                f"could not start the rerun viewer ({err}); use --save OUT.rrd and open it elsewhere"
+            ) from None
+        rec.flush()
+        print(f"sent {len(runs)} run(s) to a rerun viewer")
+        return 0
+    if args.serve_web:
+        import rerun as rr  # noqa: PLC0415
+
+        url = rec.serve_grpc(default_blueprint=bp)
+        rr.serve_web_viewer(web_port=9090, connect_to=url, open_browser=False)
+        from urllib.parse import quote  # noqa: PLC0415
+
+        print(
+            f"serving {len(runs)} run(s): open http://localhost:9090/?url={quote(url, safe='')} (Ctrl-C stops)",
+            flush=True,
+        )
+        try:
+            while True:
+                import time  # noqa: PLC0415
+
+                time.sleep(3600)
+        except KeyboardInterrupt:
+            return 0
+    out = save(rec, bp, args.save or default)
+    size = out.stat().st_size
+    if args.json:
+        print(_json({"recording": str(out), "bytes": size, "runs": [r.run_id for r in runs], "notes": notes}))
+    else:
+        print(f"wrote {out} ({size / 1e6:.1f} MB, {len(runs)} run(s)); open it with: rerun {out}")
+    return 0
+
+
 def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.demo import run_demo  # noqa: PLC0415
 
@@ -643,6 +792,91 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the split")
     q.add_argument("--json", action="store_true")
     q.set_defaults(func=cmd_dataset_export)
+
+    def training_args(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--epochs", type=int, default=2000, metavar="N", help="at most N epochs (paper: 2000)")
+        q.add_argument("--lr", type=float, default=0.005, help="Adam's initial learning rate (paper: 0.005)")
+        q.add_argument("--batch", type=int, default=20, help="batch size (paper: 20)")
+        q.add_argument(
+            "--patience", type=int, default=20, metavar="N", help="stop after N epochs without a better validation loss"
+        )
+        q.add_argument(
+            "--stride",
+            type=int,
+            default=1,
+            metavar="K",
+            help="an epoch visits every K-th training window (default 1: all)",
+        )
+        q.add_argument("--threads", type=int, default=1, help="torch threads per fit (default 1)")
+
+    p = sub.add_parser("train", help="train one model on a data set (checkpoint, ONNX, metrics.json)", parents=[common])
+    p.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
+    p.add_argument("--model", required=True, help="attention_lstm, gru, lstm, lstm_cnn, rnn, bp, ridge or lookup")
+    p.add_argument("--slope-class", default="pooled", choices=("updown", "cross", "pooled"), help="default pooled")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="default: CAMPAIGN/models/<dataset>-<class>-<model>-s<seed>"
+    )
+    training_args(p)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "evaluate", help="Table V comparison and closed-loop evaluation of learned models", parents=[common]
+    )
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser("table-v", help="every model on the same splits and seeds, per slope class", parents=[common])
+    q.add_argument("--dataset", required=True, metavar="DIR")
+    q.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per model (default 3)")
+    q.add_argument("--models", default=None, help="comma-separated subset (default: all eight)")
+    q.add_argument("--classes", default="updown,cross", help="slope classes (default updown,cross, as the paper)")
+    q.add_argument("--workers", type=int, default=2, help="fits in parallel, one thread each (default 2)")
+    q.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/reports/table-v-<dataset>")
+    training_args(q)
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_evaluate_table_v)
+    q = psub.add_parser("dataset", help="score a trained checkpoint on a data set's split", parents=[common])
+    q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder)")
+    q.add_argument("--dataset", required=True, metavar="DIR")
+    q.add_argument("--split", default="test", choices=("train", "val", "test"))
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_evaluate_dataset)
+    q = psub.add_parser(
+        "closed-loop", help="a checkpoint drives the simulator; the expert drives the same seeds", parents=[common]
+    )
+    q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
+    q.add_argument("--preset", required=True, help="paper-500, field-1, field-2 or field-3")
+    q.add_argument("--runs", type=int, default=100, metavar="N", help="scenarios to drive (default 100)")
+    q.add_argument("--seed-base", type=int, default=100_000, help="scenario i gets seed BASE+i (default 100000)")
+    q.add_argument("--backend", default="physics", choices=("physics", "kinematic"))
+    q.add_argument("--workers", type=int, default=2)
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_evaluate_closed_loop)
+
+    p = sub.add_parser(
+        "view",
+        help="a rerun recording of a run, a run over its twin (--compare), or a campaign",
+        parents=[common],
+        description="Build a rerun recording (3D scene, sonar, attitude/DSE/track plots, expert phase) with its "
+        "default blueprint. By default it is saved to CAMPAIGN/recordings/<run>.rrd; --spawn opens a viewer, "
+        "--serve-web serves it to a browser.",
+    )
+    p.add_argument("run", nargs="?", metavar="RUN.mcap")
+    p.add_argument(
+        "--compare", metavar="OTHER.mcap", help="lay a second run over the first, aligned as 'analyze compare' aligns"
+    )
+    p.add_argument("--campaign", metavar="DIR", help="every run of a campaign in one recording, one subtree per run")
+    p.add_argument(
+        "--filter",
+        metavar="EXPR",
+        help="with --campaign: an SQL condition on catalog.parquet, e.g. \"condition = 4 AND outcome <> 'success'\"",
+    )
+    dest = p.add_mutually_exclusive_group()
+    dest.add_argument("--save", metavar="OUT.rrd", help="write the recording here")
+    dest.add_argument("--spawn", action="store_true", help="send it to a rerun viewer started here")
+    dest.add_argument("--serve-web", action="store_true", help="serve it to a web viewer (blocks until Ctrl-C)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=[common])
     p.add_argument("--campaign", required=True, metavar="DIR")

@@ -8,6 +8,8 @@
    integrity reports.
 5. Analysis: Table VI of the rig logs, each compared with its simulated twin, a data set, and
    the field campaign's report.
+6. The Attention-LSTM and two baselines trained briefly on that data set, compared as Table V.
+7. Rerun recordings: each rig log laid over its simulated twin, and the physics sweep.
 Every file is checked with ``doctor``; outcomes are printed as tables.
 """
 
@@ -31,6 +33,7 @@ from sims.sweep import summary, sweep
 from workbench.cli import table
 from workbench.core.config import Config
 from workbench.core.doctor import doctor
+from workbench.viz.data import ViewError
 
 SLOPES = (("flat", 0.0), ("uphill", 9.0), ("downhill", 7.0), ("cross", 6.0))
 SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
@@ -46,15 +49,49 @@ def _check(rows: list[dict[str, Any]]) -> list[str]:
     return bad
 
 
+def _train_models(ds: Path, config: Config, quick: bool) -> list[dict[str, Any]]:
+    from workbench.model.train import TrainOptions, train  # noqa: PLC0415 - torch only when asked
+
+    opts = TrainOptions(slope_class="pooled", epochs=3 if quick else 25, patience=5, stride=5)
+    rows = []
+    for name in ("attention_lstm", "lstm", "ridge"):
+        m = train(ds, name, opts, config=config, progress=True)
+        rows.append(
+            {
+                "model": m["label"],
+                "test ARE %": m["test"]["are_pct"],
+                "test loss": m["test"]["loss"],
+                "test MAE rad/s": m["test"]["mae"],
+                "test RMSE rad/s": m["test"]["rmse"],
+                "epochs": m["epochs_run"],
+                "train s": m["train_seconds"],
+                "checkpoint": m["checkpoint"],
+            }
+        )
+    return sorted(rows, key=lambda r: r["test ARE %"])
+
+
+def _recordings(out: Path, config: Config, twins: dict[str, str], rig: dict[str, str]) -> list[Path]:
+    from workbench.viz.recording import build_campaign, build_run, save  # noqa: PLC0415
+
+    made = []
+    for name in sorted(set(rig) & set(twins)):
+        rec, bp, _, _ = build_run(twins[name], config, compare=rig[name])
+        made.append(save(rec, bp, out / "recordings" / f"{name}-sim-vs-rig.rrd"))
+    rec, bp, _, _ = build_campaign(out / "physics", config)
+    made.append(save(rec, bp, out / "recordings" / "physics-sweep.rrd"))
+    return made
+
+
 def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     workers = os.cpu_count() or 1
     n_physics = 15 if quick else 60
-    print(f"1/5 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
+    print(f"1/7 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
     physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics)
     bad = _check(physics)
     print(table(summary(physics)))
 
-    print(f"\n2/5 field scenarios on the test ramp -> {out / 'field'}")
+    print(f"\n2/7 field scenarios on the test ramp -> {out / 'field'}")
     field_rows = []
     for name in FIELD_PRESETS:
         field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False)
@@ -63,7 +100,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]
     print(table(field_rows, ["run_id", "scenario_text", "outcome", "min_clearance_m", "dse_max", "time_s", "doctor"]))
 
-    print(f"\n3/5 kinematic runs, one per condition -> {out / 'kinematic'}")
+    print(f"\n3/7 kinematic runs, one per condition -> {out / 'kinematic'}")
     runs_dir = out / "kinematic" / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
@@ -91,7 +128,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         )
     )
 
-    print(f"\n4/5 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
+    print(f"\n4/7 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
     ingested = ingest([str(SAMPLE_LOGS)], out / "field", progress=False)
     for r in ingested:
         if r["status"] != "ingested":
@@ -107,7 +144,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
     bad += _check(ingest_rows)
 
-    print("\n5/5 analysis: Table VI of the rig logs, each rig log against its simulated twin, a data set")
+    print("\n5/7 analysis: Table VI of the rig logs, each rig log against its simulated twin, a data set")
     rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in ingested if r["status"] == "ingested"}
     twins = {r["scenario"].rsplit("-s", 1)[0]: r["path"] for r in field_rows}
     cols = [peaks(rig[name], config) for name in sorted(rig)]
@@ -129,6 +166,23 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     print(f"data set: {ds} (see its manifest.json)")
     rep = write_report(out / "field", config)
     print(f"report: {rep / 'report.md'} and {rep / 'report.html'}")
+
+    print(f"\n6/7 learned controller: the Attention-LSTM and two baselines on {ds.name} (brief training)")
+    try:
+        print(table(_train_models(ds, config, quick)))
+    except ImportError as err:
+        print(f"  skipped: {err.name} is not installed (pip install 'tracked-workbench[model]')")
+
+    print(f"\n7/7 rerun recordings -> {out / 'recordings'}")
+    try:
+        recordings = _recordings(out, config, twins, rig)
+    except ViewError as err:
+        print(f"  skipped: {err}")
+        recordings = []
+    for path in recordings:
+        print(f"  {path}")
+    if recordings:
+        print(f"open one with: rerun {recordings[0]}  (pip install rerun-sdk brings the viewer)")
 
     every = physics + field_rows + kin_rows + ingest_rows
     sims = physics + field_rows + kin_rows

@@ -7,6 +7,7 @@ so that a killed batch resumes where it stopped.
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -23,7 +24,11 @@ class Executor(Protocol):
 
 
 class LocalExecutor:
-    """A process pool (or the calling process, for one worker)."""
+    """A process pool (or the calling process, for one worker).
+
+    Workers are spawned, not forked: a fork of a process whose polars or torch thread pools are
+    running can deadlock in the child (seen here: a data set read that never returned).
+    """
 
     def __init__(self, workers: int) -> None:
         self.workers = max(1, workers)
@@ -33,7 +38,8 @@ class LocalExecutor:
             for t in tasks:
                 yield fn(t)
             return
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(tasks))) as pool:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)), mp_context=ctx) as pool:
             futures = [pool.submit(fn, t) for t in tasks]
             for fut in as_completed(futures):
                 yield fut.result()

@@ -503,6 +503,11 @@ def scan_records(data: bytes | memoryview, base: int = 0) -> Iterator[tuple[int,
         raise LogFileError(f"{n - pos} stray bytes at byte {base + pos}")
 
 
+# Parsed summaries of recently opened files, keyed by path, size, mtime and inode: reading a
+# run topic by topic reopens it, and a long run's summary holds thousands of chunk indexes.
+_SUMMARIES: dict[tuple[str, int, int, int, bool], Any] = {}
+
+
 class LogReader:
     """Reads a contract MCAP file by topic, as numpy columns or polars frames."""
 
@@ -533,14 +538,23 @@ class LogReader:
                 f"{self.path}: truncated MCAP file (no closing magic); run 'workbench recover {self.path} OUT.mcap'"
             )
         f.seek(0)
-        try:
-            summary = make_reader(f, validate_crcs=self.validate_crcs).get_summary()
-        except (McapError, struct.error, ValueError, KeyError) as err:
-            raise LogFileError(
-                f"{self.path}: damaged summary section ({err}); run 'workbench doctor' then 'workbench recover'"
-            ) from err
+        st = os.fstat(f.fileno())
+        key = (str(self.path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino, self.validate_crcs)
+        summary = _SUMMARIES.get(key)
         if summary is None:
-            raise LogFileError(f"{self.path}: MCAP file without a summary section; run 'workbench recover' to index it")
+            try:
+                summary = make_reader(f, validate_crcs=self.validate_crcs).get_summary()
+            except (McapError, struct.error, ValueError, KeyError) as err:
+                raise LogFileError(
+                    f"{self.path}: damaged summary section ({err}); run 'workbench doctor' then 'workbench recover'"
+                ) from err
+            if summary is None:
+                raise LogFileError(
+                    f"{self.path}: MCAP file without a summary section; run 'workbench recover' to index it"
+                )
+            _SUMMARIES[key] = summary
+            while len(_SUMMARIES) > 16:
+                _SUMMARIES.pop(next(iter(_SUMMARIES)))
         self._summary = summary
         self._size = size
 
@@ -722,15 +736,37 @@ class LogReader:
         for name, col in cols.items():
             if col.dtype.kind == "U" and col.size and (col.strides == (0,) or (col == col[0]).all()):
                 series.append(pl.repeat(str(col[0]), col.size, eager=True).alias(name))
+            elif col.dtype == object and col.size and all(_same(x, col[0]) for x in col):
+                # one value on every row (joint names, say): convert it once, then gather
+                series.append(pl.Series(name, [col[0]]).gather(np.zeros(col.size, dtype=np.int64)))
+            elif col.dtype == object and col.size and _equal_length_arrays(col):
+                # variable-length arrays that happen to share a length (JointState): stack once
+                flat = pl.Series(name, np.stack(list(col)))
+                series.append(flat.cast(pl.List(flat.dtype.inner)))  # type: ignore[attr-defined]
             elif col.dtype == object or col.dtype.kind == "U":
                 series.append(pl.Series(name, col.tolist()))
             elif col.ndim == 1:
                 series.append(pl.Series(name, col))
             elif col.shape[1] == 0:
-                series.append(pl.Series(name, [[] for _ in range(col.shape[0])], dtype=pl.List(pl.Float64)))
+                empty = pl.Series(name, [[]], dtype=pl.List(pl.Float64))
+                series.append(empty.gather(np.zeros(col.shape[0], dtype=np.int64)))
             else:
                 series.append(pl.Series(name, col))
         return pl.DataFrame(series)
+
+
+def _equal_length_arrays(col: np.ndarray) -> bool:
+    first = col[0]
+    if not isinstance(first, np.ndarray) or first.ndim != 1 or first.dtype.kind not in "fiub" or first.size == 0:
+        return False
+    return all(isinstance(x, np.ndarray) and x.shape == first.shape and x.dtype == first.dtype for x in col)
+
+
+def _same(a: Any, b: Any) -> bool:
+    """Equality of two decoded field values (lists, tuples, arrays or scalars)."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.array_equal(a, b))
+    return bool(a == b)
 
 
 def _gather(

@@ -1,0 +1,255 @@
+"""The learned controller: models, training, checkpoints, ONNX, Table V, and closed loop."""
+
+# ruff: noqa: E402 - torch is optional: the module skips before importing what needs it
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from analysis.dataset import FEATURES, TARGETS, export, run_steps
+from ingest.simrun import write_sim_run
+from sims.campaign import run
+from sims.scenario import encounter
+from workbench.core.config import TABLE_I, Config
+from workbench.core.expert import ExpertController
+from workbench.model import onnx_io, registry
+from workbench.model.checkpoint import ModelError, check_features, load
+from workbench.model.closed_loop import evaluate as closed_loop
+from workbench.model.closed_loop import wilson
+from workbench.model.policy import LearnedController, observation_row
+from workbench.model.table_v import evaluate as table_v
+from workbench.model.table_v import interval
+from workbench.model.train import TrainOptions, train
+
+QUICK = TrainOptions(slope_class="updown", epochs=3, stride=5, patience=2)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from sims.sweep import sweep  # noqa: PLC0415
+
+    root = tmp_path_factory.mktemp("learn")
+    sweep("paper-500", root, Config(), backend="kinematic", workers=2, limit=60, progress=False)
+    return export(root, "m", window=10, rate_hz=20.0)
+
+
+@pytest.fixture(scope="module")
+def trained(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+    return train(dataset, "attention_lstm", QUICK, out=tmp_path_factory.mktemp("att"), progress=False)
+
+
+def test_every_model_maps_windows_to_two_speeds() -> None:
+    x = torch.randn(4, 10, 12)
+    for name in registry.SPECS:
+        y = registry.build(name, 12, 2, 10)(x)
+        assert tuple(y.shape) == (4, 2), name
+    net = registry.build("attention_lstm", 12, 2, 10)
+    y, alpha, beta = net.attend(x)
+    assert tuple(alpha.shape) == (4, 10, 12) and tuple(beta.shape) == (4, 10)
+    assert torch.allclose(alpha.sum(dim=2), torch.ones(4, 10)) and torch.allclose(beta.sum(dim=1), torch.ones(4))
+    with pytest.raises(ModelError, match="unknown model 'xgboost'"):
+        registry.spec("xgboost")
+
+
+def test_lookup_is_table_i() -> None:
+    from workbench.model.lookup import Lookup, LookupConfig  # noqa: PLC0415
+
+    net = Lookup(12, 2, 10, LookupConfig())
+    for row in TABLE_I:
+        x = torch.full((1, 10, 12), 5.0)
+        for g, bit in enumerate(row.pattern):
+            if bit:
+                x[0, -1, g] = 1.0
+        assert net(x)[0].tolist() == pytest.approx([row.omega_l, row.omega_r]), row.condition
+    assert net(torch.full((1, 10, 12), 5.0))[0].tolist() == pytest.approx([5.5, 5.5])
+
+
+def test_training_writes_a_safe_checkpoint_onnx_and_metrics(trained: dict, dataset: Path) -> None:
+    m = trained
+    folder = Path(m["checkpoint"]).parent
+    assert json.loads((folder / "metrics.json").read_text())["test"] == m["test"]
+    assert 1 <= m["epochs_run"] <= 3 and m["history"] and m["test_windows"] > 0
+    assert set(m["test"]) == {"are_pct", "loss", "mae", "rmse"} and m["test"]["are_pct"] > 0
+    # plain tensors and values only: the strict loader reads it
+    raw = torch.load(folder / "model.pt", weights_only=True)
+    assert raw["format"] == "tracked-workbench/checkpoint" and raw["meta"]["features"] == list(FEATURES)
+    ck = load(folder)
+    assert ck.meta["slope_class"] == "updown" and ck.meta["train_runs"] and ck.meta["versions"]["torch"]
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    assert ck.meta["train_runs"] == manifest["sets"]["updown"]["runs"]["train"]
+    # ONNX carries the same metadata and computes the same speeds
+    meta = onnx_io.metadata(folder / "model.onnx")
+    assert meta["features"] == list(FEATURES) and meta["window"] == 10 and meta["model"] == "attention_lstm"
+    x = np.random.default_rng(0).normal(size=(5, 10, 12)).astype(np.float32) + 2.0
+    sess = onnx_io.session(folder / "model.onnx")
+    with torch.inference_mode():
+        ref = ck.policy()(torch.from_numpy(x)).numpy()
+    assert np.allclose(sess.run(None, {"features": x})[0], ref, atol=1e-4)
+
+
+def test_training_is_deterministic_per_seed(dataset: Path, tmp_path: Path) -> None:
+    a = train(dataset, "gru", QUICK, out=tmp_path / "a", progress=False)
+    b = train(dataset, "gru", QUICK, out=tmp_path / "b", progress=False)
+    c = train(dataset, "gru", TrainOptions(**{**QUICK.__dict__, "seed": 1}), out=tmp_path / "c", progress=False)
+    assert a["history"] == b["history"] and a["test"] == b["test"]
+    assert a["history"] != c["history"]
+
+
+def test_ridge_beats_the_memoryless_lookup_on_validation(dataset: Path, tmp_path: Path) -> None:
+    r = train(dataset, "ridge", QUICK, out=tmp_path / "r", progress=False)
+    lk = train(dataset, "lookup", QUICK, out=tmp_path / "l", progress=False)
+    assert r["fit"]["lambda"] in registry.spec("ridge").config().lambdas
+    assert r["val"]["loss"] < lk["val"]["loss"]
+
+
+def test_hostile_and_broken_checkpoints_give_one_line(trained: dict, tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+
+    class Payload:
+        def __reduce__(self) -> tuple:
+            return (os.system, (f"touch {marker}",))
+
+    bare = tmp_path / "bare.pt"
+    bare.write_bytes(pickle.dumps(Payload()))
+    with pytest.raises(ModelError, match="bare pickle is never loaded"):
+        load(bare)
+    # the same payload inside a torch zip archive
+    zipped = tmp_path / "zipped.pt"
+    torch.save({"format": "tracked-workbench/checkpoint", "x": Payload()}, zipped)
+    marker.unlink(missing_ok=True)
+    with pytest.raises(ModelError, match="never unpickled"):
+        load(zipped)
+    assert not marker.exists()
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(ModelError, match="not a workbench checkpoint"):
+        load(foreign)
+    good = Path(trained["checkpoint"]).read_bytes()
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good[: len(good) // 2])
+    with pytest.raises(ModelError):
+        load(cut)
+    with zipfile.ZipFile(cut.with_name("x.zip"), "w") as z:
+        z.writestr("hello.txt", "not a model")
+    with pytest.raises(ModelError):
+        load(cut.with_name("x.zip"))
+    ck = load(trained["checkpoint"])
+    manifest = {"features": [*FEATURES[:11], "speed"], "targets": list(TARGETS), "window": 10, "rate_hz": 20.0}
+    with pytest.raises(ModelError, match="differ from the checkpoint's"):
+        check_features(ck, manifest, "data set X")
+    with pytest.raises(ModelError, match=r"wants 10 at 20\.0 Hz"):
+        check_features(ck, {**manifest, "features": list(FEATURES), "window": 5}, "data set X")
+
+
+def test_cli_errors_are_one_line(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x80\x04K\x01.")
+    for argv in (
+        ["evaluate", "closed-loop", "--model", str(bad), "--preset", "paper-500", "--runs", "1"],
+        ["train", "--dataset", str(tmp_path), "--model", "attention_lstm"],
+        ["train", "--dataset", str(tmp_path), "--model", "transformer"],
+    ):
+        p = subprocess.run([sys.executable, "-m", "workbench.cli", *argv], check=False, capture_output=True, text=True)
+        assert p.returncode == 2, argv
+        assert p.stderr.count("\n") == 1 and "Traceback" not in p.stderr, p.stderr
+
+
+def test_controller_sees_what_the_data_set_holds(tmp_path: Path) -> None:
+    """No train/serve skew: the features a controller builds equal the exported ones."""
+    cfg = Config()
+    caps = tuple(g.max_range_m for g in cfg.sensors.sonar.groups())
+
+    class Spy(ExpertController):
+        def reset(self, initial_heading: float) -> None:
+            super().reset(initial_heading)
+            self.course0, self.rows = initial_heading, []
+
+        def step(self, obs):  # type: ignore[no-untyped-def]
+            self.rows.append((obs.t_ns, observation_row(obs, self.course0, caps)))
+            return super().step(obs)
+
+    spy = Spy(cfg)
+    rec = run(encounter(11, "downhill", 8.0, 3, cfg), cfg, "physics", controller=spy)
+    steps = run_steps(write_sim_run(rec, tmp_path / "r.mcap", cfg), 20.0)
+    seen = pl.DataFrame(
+        {"log_time": [t for t, _ in spy.rows], **{f: [r[i] for _, r in spy.rows] for i, f in enumerate(FEATURES)}}
+    )
+    j = steps.join(seen, on="log_time", suffix="_c")
+    assert j.height == steps.height > 100
+    for f in FEATURES:
+        assert np.abs(j[f].to_numpy() - j[f"{f}_c"].to_numpy()).max() < 1e-5, f
+
+
+def test_closed_loop_and_wilson(trained: dict) -> None:
+    assert wilson(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
+    assert wilson(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
+    lo, hi = wilson(45, 50)
+    assert lo < 0.9 < hi
+    res = closed_loop(trained["checkpoint"], "paper-500", runs=3, backend="kinematic", workers=1, progress=False)
+    assert res["runs"] == 3 and res["model"]["runs"] == res["expert"]["runs"] == 3
+    used = set(load(trained["checkpoint"]).meta["train_runs"])
+    assert not used & {e["run_id"] for e in res["episodes"]}
+    assert {e["slope_kind"] for e in res["episodes"]} <= {"flat", "uphill", "downhill"}
+    ctl = LearnedController(trained["checkpoint"])
+    assert ctl.engine == "onnx"
+    assert LearnedController(trained["checkpoint"], engine="torch").engine == "torch"
+
+
+def test_table_v_small(dataset: Path, tmp_path: Path) -> None:
+    res = table_v(
+        dataset,
+        seeds=2,
+        models=("bp", "ridge", "lookup"),
+        classes=("updown",),
+        opts=QUICK,
+        workers=2,
+        out=tmp_path,
+        progress=False,
+    )
+    row = res["table"]["updown"]["bp"]["are_pct"]
+    assert row["ci95"][0] <= row["mean"] <= row["ci95"][1] and len(row["values"]) == 2
+    assert res["table"]["all"]["ridge"]["mae"]["mean"] == pytest.approx(res["table"]["updown"]["ridge"]["mae"]["mean"])
+    md = Path(res["markdown"]).read_text()
+    assert "| BP (MLP) |" in md and "34.11" in md
+    for f in res["figures"]:
+        assert Path(f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert interval([1.0, 2.0, 3.0])["ci95"] == pytest.approx([2 - 2.484, 2 + 2.484], abs=1e-3)
+
+
+def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) -> None:
+    from workbench.model.train import score  # noqa: PLC0415
+
+    again = score(trained["checkpoint"], dataset, "test")
+    assert again["are_pct"] == pytest.approx(trained["test"]["are_pct"], rel=1e-5)
+    other = export(dataset.parent.parent, "w8", window=8, rate_hz=20.0)
+    with pytest.raises(ModelError, match="windows of 8 steps"):
+        score(trained["checkpoint"], other)
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "evaluate",
+            "dataset",
+            "--model",
+            trained["checkpoint"],
+            "--dataset",
+            str(other),
+        ],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "windows of 8 steps" in p.stderr

@@ -1,0 +1,188 @@
+"""Playback recordings, read back with rerun's own reader: entities, timelines, counts, values."""
+
+# ruff: noqa: E402 - rerun is optional: the module skips before importing what needs it
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from analysis.frames import topic_frame
+from analysis.stability import stability_series
+from ingest.runner import ingest
+from sims.campaign import simulate_encounter
+from workbench.core.config import Config
+from workbench.viz.data import ViewError, dse_max, load
+from workbench.viz.recording import build_campaign, build_run, save
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def read_back(path: Path) -> tuple[dict[str, list[Any]], Any]:
+    """entity -> record batches of a saved recording, and the reader."""
+    import warnings  # noqa: PLC0415
+
+    from rerun.chunk import RrdReader  # noqa: PLC0415
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a recording without its footer would warn here
+        reader = RrdReader(path)
+        out: dict[str, list[Any]] = {}
+        for chunk in reader.store().stream().to_chunks():
+            out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out, reader
+
+
+def scalars(batches: list[Any]) -> np.ndarray:
+    vals = [b.column("Scalars:scalars").to_pylist() for b in batches if "Scalars:scalars" in b.schema.names]
+    return np.array([v[0] for part in vals for v in part], dtype=np.float64)
+
+
+def rows_with(batches: list[Any], column: str) -> int:
+    return sum(b.num_rows for b in batches if column in b.schema.names)
+
+
+@pytest.fixture(scope="module")
+def physics_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("view") / "runs" / "r.mcap"
+    out.parent.mkdir(parents=True)
+    simulate_encounter(4, "uphill", 9.0, 1, out, Config(), backend="physics")
+    return out
+
+
+def test_run_recording_holds_scene_plots_and_blueprint(physics_run: Path, tmp_path: Path) -> None:
+    cfg = Config()
+    rec, bp, notes, runs = build_run(physics_run, cfg)
+    assert notes == []
+    out = save(rec, bp, tmp_path / "r.rrd")
+    ents, reader = read_back(out)
+    assert reader.blueprints(), "the default blueprint is stored in the file"
+    lab = runs[0].run_id
+    for e in (
+        "/world/terrain",
+        f"/world/{lab}/obstacles/0",
+        f"/world/{lab}/vehicle",
+        f"/world/{lab}/vehicle/body",
+        f"/world/{lab}/trajectory",
+        *[f"/world/{lab}/vehicle/sonar/{g}" for g in "abcde"],
+        f"/plots/attitude/roll/{lab}",
+        f"/plots/dse/index/{lab}",
+        "/plots/dse/critical",
+        f"/plots/tracks/cmd_left/{lab}",
+        f"/plots/tracks/measured_right/{lab}",
+        f"/expert/{lab}",
+    ):
+        assert e in ents, e
+    imu = topic_frame(physics_run, "/imu")
+    odom = topic_frame(physics_run, "/odom")
+    sonar = topic_frame(physics_run, "/sonar/c")
+    assert len(scalars(ents[f"/plots/attitude/pitch/{lab}"])) == imu.height
+    assert rows_with(ents[f"/world/{lab}/vehicle"], "Transform3D:translation") == odom.height
+    assert rows_with(ents[f"/world/{lab}/vehicle/sonar/c"], "Arrows3D:vectors") == sonar.height
+    # values: the DSE curve's maximum is the analysis' DSE max; the critical line is 7.26
+    dse = scalars(ents[f"/plots/dse/index/{lab}"])
+    assert dse.max() == pytest.approx(float(stability_series(physics_run, cfg)[0]["dse"].max()))
+    assert dse.max() == pytest.approx(dse_max(runs[0]))
+    assert scalars(ents["/plots/dse/critical"]).tolist() == pytest.approx([7.26, 7.26])
+    pitch = scalars(ents[f"/plots/attitude/pitch/{lab}"])
+    assert np.median(pitch[len(pitch) // 3 :]) < -5.0  # nose up on a 9 deg climb (REP-103: pitch < 0)
+    # both timelines, run time from zero, source time = the file's own log times
+    b = next(b for b in ents[f"/plots/attitude/roll/{lab}"] if "Scalars:scalars" in b.schema.names)
+    assert {"run_time", "source_time"} <= set(b.schema.names)
+    rt = b.column("run_time").cast("int64").to_numpy()
+    st = b.column("source_time").cast("int64").to_numpy()
+    assert rt[0] == int(imu["log_time"][0]) - runs[0].t0 and (st == imu["log_time"].to_numpy()).all()
+
+
+def test_compare_overlays_two_runs_and_logs_the_errors(physics_run: Path, tmp_path: Path) -> None:
+    field = tmp_path / "field"
+    ingest([str(ROOT / "sample_logs" / "field-1")], field, progress=False)
+    rig = next((field / "runs").glob("*.mcap"))
+    rec, bp, notes, runs = build_run(physics_run, Config(), compare=rig)
+    assert any("no /odom or /tf" in n for n in notes)
+    ents, _ = read_back(save(rec, bp, tmp_path / "c.rrd"))
+    a, b = runs[0].run_id, runs[1].run_id
+    assert f"/plots/dse/index/{a}" in ents and f"/plots/dse/index/{b}" in ents
+    assert f"/world/{a}/trajectory" in ents and f"/world/{b}/vehicle" not in ents
+    doc = ents["/comparison"][0].column("TextDocument:text").to_pylist()[0][0]
+    assert "steady-state centre speed ARE" in doc and "max heading error" in doc
+
+
+def test_campaign_recording_one_subtree_per_run(tmp_path: Path) -> None:
+    from sims.sweep import sweep  # noqa: PLC0415
+
+    sweep("paper-500", tmp_path, Config(), backend="kinematic", workers=1, limit=4, progress=False)
+    rec, bp, _, runs = build_campaign(tmp_path, Config(), "condition <= 2")
+    assert len(runs) == 2
+    ents, reader = read_back(save(rec, bp, tmp_path / "camp.rrd"))
+    assert reader.blueprints()
+    for r in runs:
+        assert f"/runs/{r.run_id}/plots/dse/index/{r.run_id}" in ents
+    with pytest.raises(ViewError, match="selects none"):
+        build_campaign(tmp_path, Config(), "condition > 99")
+    with pytest.raises(ViewError, match="not a usable SQL condition"):
+        build_campaign(tmp_path, Config(), "nonsense_column = 1")
+
+
+def test_unreadable_and_partial_runs(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 40)
+    with pytest.raises(ViewError, match="unreadable MCAP"):
+        load(bad, Config())
+    p = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "view", str(bad), "--save", str(tmp_path / "x.rrd")],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "Traceback" not in p.stderr
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_cli_view_saves_by_default_into_the_campaign(physics_run: Path) -> None:
+    p = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "view", str(physics_run), "--json"],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 0, p.stderr
+    out = physics_run.parent.parent / "recordings" / f"{load(physics_run, Config()).run_id}.rrd"
+    assert out.is_file() and str(out) in p.stdout
+
+
+def test_serve_web_serves_the_viewer(physics_run: Path) -> None:
+    import time  # noqa: PLC0415
+    import urllib.request  # noqa: PLC0415
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "workbench.cli", "view", str(physics_run), "--serve-web"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert "open http://localhost:9090/?url=" in line, (
+            line + proc.stderr.read() if proc.poll() is not None else line
+        )
+        for _ in range(50):
+            try:
+                with urllib.request.urlopen("http://localhost:9090/", timeout=2) as resp:
+                    assert resp.status == 200
+                    break
+            except OSError:
+                time.sleep(0.2)
+        else:
+            pytest.fail("the web viewer never answered on port 9090")
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)

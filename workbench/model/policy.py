@@ -1,0 +1,87 @@
+"""A checkpoint as a ``Controller``: the learned model drives the simulator like the expert does.
+
+The controller keeps its own window of observations, turned into the data set's features exactly
+as ``analysis.dataset`` makes them: no echo -> the group's maximum range, yaw relative to the
+course given at ``reset``, slope signed (downhill negative), specific force in m/s^2. Until the
+window fills, the first observation is repeated. Inference runs through ONNX Runtime when the
+checkpoint has its ONNX export and onnxruntime is installed (it is several times faster at batch
+1), else through torch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from workbench.core.config import Config
+from workbench.core.controller import Observation, TrackCommand
+from workbench.core.kinematics import wrap_angle
+from workbench.model import onnx_io
+from workbench.model.checkpoint import Checkpoint, ModelError, load
+
+KNOWN = ("sonar_a", "sonar_b", "sonar_c", "sonar_d", "sonar_e", "slope", "roll", "pitch", "yaw", "a_x", "a_y", "a_z")
+
+
+def observation_row(obs: Observation, course: float, max_ranges: tuple[float, ...]) -> list[float]:
+    """The 12 features of one observation, in ``KNOWN``'s order."""
+    son = [cap if (math.isinf(r) or math.isnan(r)) else r for r, cap in zip(obs.ranges, max_ranges, strict=True)]
+    return [
+        *son,
+        obs.slope_deg,
+        obs.roll,
+        obs.pitch,
+        wrap_angle(obs.yaw - course),
+        obs.accel[0],
+        obs.accel[1],
+        obs.accel[2],
+    ]
+
+
+class LearnedController:
+    """Implements ``Controller`` with a trained checkpoint."""
+
+    def __init__(self, checkpoint: str | Path | Checkpoint, config: Config | None = None, engine: str = "auto") -> None:
+        self.ck = checkpoint if isinstance(checkpoint, Checkpoint) else load(checkpoint)
+        unknown = [f for f in self.ck.features if f not in KNOWN]
+        if unknown:
+            raise ModelError(f"the checkpoint wants features {unknown} that the simulator does not observe")
+        self.order = [KNOWN.index(f) for f in self.ck.features]
+        cfg = config or Config()
+        self.max_ranges = tuple(g.max_range_m for g in cfg.sensors.sonar.groups())
+        self.window = self.ck.window
+        self.session: Any = None
+        self.torch_policy: Any = None
+        onnx_path = self.ck.path.with_name("model.onnx") if self.ck.path is not None else None
+        if engine in ("auto", "onnx") and onnx_path is not None and onnx_path.is_file():
+            self.session = onnx_io.session(onnx_path)
+        if self.session is None:
+            if engine == "onnx":
+                raise ModelError("ONNX inference needs model.onnx beside the checkpoint and onnxruntime installed")
+            self.torch_policy = self.ck.policy()
+        self.engine = "onnx" if self.session is not None else "torch"
+        self.buf: deque[list[float]] = deque(maxlen=self.window)
+        self.course = 0.0
+
+    def reset(self, initial_heading: float) -> None:
+        self.course = initial_heading
+        self.buf.clear()
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Raw features ``(B, T, 12)`` float32 -> drive-wheel speeds ``(B, 2)``."""
+        if self.session is not None:
+            return np.asarray(self.session.run(None, {"features": x})[0])
+        with torch.inference_mode():
+            return np.asarray(self.torch_policy(torch.from_numpy(x)).numpy())
+
+    def step(self, obs: Observation) -> TrackCommand:
+        row = observation_row(obs, self.course, self.max_ranges)
+        self.buf.append([row[i] for i in self.order])
+        while len(self.buf) < self.window:
+            self.buf.appendleft(self.buf[0])
+        y = self.predict(np.asarray(self.buf, dtype=np.float32)[None])[0]
+        return TrackCommand(float(y[0]), float(y[1]), None)

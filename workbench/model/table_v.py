@@ -1,0 +1,226 @@
+"""Table V: every model on the same splits and seeds, per slope class, with the paper beside it.
+
+For each slope class (the paper trains one network for uphill/downhill runs and one for
+longitudinal-slope runs) every model is trained with seeds 0..N-1 and scored on the held-out test
+runs: ARE (%) and loss as the paper defines them, MAE and RMSE (rad/s); mean and a Student-t 95%
+interval over seeds. "all" scores each test run with its own class's model (windows pooled), the
+figure comparable with the paper's single column. Figures: ARE against slope angle (Fig. 11) and
+violins of per-run ARE (Fig. 12).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from workbench.core.executor import make_executor
+from workbench.model.registry import SPECS, ModelError
+from workbench.model.train import TrainOptions, models_dir, train
+
+PAPER = {  # Table V of the paper: ARE (%), loss
+    "gru": (21.77, 0.053),
+    "lstm": (22.09, 0.091),
+    "lstm_cnn": (18.97, 0.032),
+    "rnn": (28.12, 0.179),
+    "bp": (34.11, 0.237),
+    "attention_lstm": (14.95, 0.027),
+}
+METRICS = ("are_pct", "loss", "mae", "rmse")
+CLASSES = ("updown", "cross")
+SLOW_FIRST = ("attention_lstm", "lstm_cnn", "gru", "lstm", "rnn", "bp")
+
+
+def interval(values: list[float]) -> dict[str, Any]:
+    """Mean and Student-t 95% interval (the interval collapses to the mean for one seed)."""
+    v = np.asarray(values, dtype=np.float64)
+    mean = float(v.mean())
+    if v.size < 2:
+        return {"mean": mean, "ci95": [mean, mean], "values": v.tolist()}
+    from scipy import stats  # noqa: PLC0415
+
+    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return {"mean": mean, "ci95": [mean - half, mean + half], "values": v.tolist()}
+
+
+def _job(task: dict[str, Any]) -> dict[str, Any]:
+    m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
+    keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
+    return {k: m[k] for k in keep} | {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"]}
+
+
+def evaluate(
+    dataset: str | Path,
+    seeds: int = 3,
+    models: tuple[str, ...] = tuple(SPECS),
+    classes: tuple[str, ...] = CLASSES,
+    opts: TrainOptions | None = None,
+    workers: int = 2,
+    out: str | Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    folder = Path(dataset)
+    if not (folder / "manifest.json").is_file():
+        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
+    have = json.loads((folder / "manifest.json").read_text())["sets"]
+    classes = tuple(c for c in classes if c in have)
+    if not classes:
+        raise ModelError(f"{folder}: none of the slope classes {', '.join(CLASSES)} is in the data set")
+    if seeds < 1:
+        raise ModelError("--seeds must be >= 1")
+    base = opts or TrainOptions()
+    root = models_dir(folder) / f"table-v-{folder.name}"
+    tasks = [
+        {
+            "dataset": str(folder),
+            "model": m,
+            "opts": TrainOptions(**{**base.__dict__, "slope_class": c, "seed": s}),
+            "out": str(root / f"{c}-{m}-s{s}"),
+        }
+        for s in range(seeds)
+        for c in classes
+        # the slow networks first, so the pool never waits on one long job at the end
+        for m in sorted(models, key=lambda n: SLOW_FIRST.index(n) if n in SLOW_FIRST else len(SLOW_FIRST))
+    ]
+    t0 = time.perf_counter()
+    it = make_executor("local", workers).map_unordered(_job, tasks)
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        it = tqdm(it, total=len(tasks), desc="table V", unit="fit")
+    results = list(it)
+    wall = time.perf_counter() - t0
+    table: dict[str, dict[str, Any]] = {}
+    for c in (*classes, "all"):
+        table[c] = {}
+        for m in models:
+            runs = [r for r in results if r["model"] == m and (c == "all" or r["slope_class"] == c)]
+            entry: dict[str, Any] = {}
+            for k in METRICS:
+                if c == "all":
+                    per_seed = []
+                    for s in range(seeds):
+                        rs = [r for r in runs if r["seed"] == s]
+                        w = np.array([r["test_windows"] for r in rs], dtype=np.float64)
+                        v = np.array([r["test"][k] for r in rs])
+                        # RMSE pools as a root of the weighted mean square
+                        per_seed.append(
+                            float(np.sqrt(np.average(v**2, weights=w)))
+                            if k == "rmse"
+                            else float(np.average(v, weights=w))
+                        )
+                    entry[k] = interval(per_seed)
+                else:
+                    entry[k] = interval([r["test"][k] for r in sorted(runs, key=lambda r: r["seed"])])
+            table[c][m] = entry
+    per_run: dict[str, dict[str, list[float]]] = {}
+    slopes: dict[str, float] = {}
+    for r in results:
+        for rid, are in r["test_are_per_run"].items():
+            per_run.setdefault(r["model"], {}).setdefault(rid, []).append(are)
+            slopes[rid] = r["test_slope_per_run"][rid]
+    dest = Path(out) if out else folder.parent.parent / "reports" / f"table-v-{folder.name}"
+    dest.mkdir(parents=True, exist_ok=True)
+    result: dict[str, Any] = {
+        "dataset": str(folder),
+        "seeds": seeds,
+        "classes": list(classes),
+        "models": list(models),
+        "options": {k: v for k, v in base.__dict__.items() if k not in ("slope_class", "seed")},
+        "wall_s": round(wall, 1),
+        "table": table,
+        "paper": {m: {"are_pct": a, "loss": lo} for m, (a, lo) in PAPER.items()},
+        "per_run_are": {m: {rid: float(np.mean(v)) for rid, v in d.items()} for m, d in per_run.items()},
+        "run_slope_deg": slopes,
+        "fits": [{k: r[k] for k in ("model", "slope_class", "seed", "epochs_run", "train_seconds")} for r in results],
+    }
+    result["figures"] = figures(result, dest)
+    md = dest / "table-v.md"
+    tmp = md.with_name(f".{md.name}.{os.getpid()}.tmp")
+    tmp.write_text(markdown(result))
+    os.replace(tmp, md)
+    result["markdown"] = str(md)
+    (dest / "table-v.json").write_text(json.dumps(result, indent=1))
+    return result
+
+
+def _fmt(e: dict[str, Any], digits: int) -> str:
+    lo, hi = e["ci95"]
+    return f"{e['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def markdown(result: dict[str, Any]) -> str:
+    lines = []
+    for c, rows in result["table"].items():
+        title = {"updown": "flat, uphill and downhill runs", "cross": "longitudinal (cross) slope runs"}.get(
+            c, "all test runs, each scored by its own class's model"
+        )
+        lines += [
+            f"### {c}: {title}",
+            "",
+            "| model | ARE % (mean [95% CI]) | loss | MAE rad/s | RMSE rad/s | paper ARE % | paper loss |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        order = sorted(rows, key=lambda m: rows[m]["are_pct"]["mean"])
+        for m in order:
+            e = rows[m]
+            pa, pl = PAPER.get(m, (None, None))
+            lines.append(
+                f"| {SPECS[m].label} | {_fmt(e['are_pct'], 2)} | {_fmt(e['loss'], 3)} | {_fmt(e['mae'], 3)} | "
+                f"{_fmt(e['rmse'], 3)} | {pa if pa is not None else '-'} | {pl if pl is not None else '-'} |"
+            )
+        lines.append("")
+    lines += [f"![ARE against slope angle]({Path(f).name})" for f in result["figures"]]
+    return "\n".join(lines) + "\n"
+
+
+def figures(result: dict[str, Any], dest: Path) -> list[str]:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    models = [m for m in result["models"] if m in result["per_run_are"]]
+    slopes = result["run_slope_deg"]
+    out = []
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for m in models:
+        pts: dict[float, list[float]] = {}
+        for rid, are in result["per_run_are"][m].items():
+            pts.setdefault(round(abs(slopes[rid]) / 2.5) * 2.5, []).append(are)
+        xs = sorted(pts)
+        ax.plot(
+            xs,
+            [float(np.mean(pts[x])) for x in xs],
+            marker="o",
+            lw=2.5 if m == "attention_lstm" else 1.2,
+            label=SPECS[m].label,
+        )
+    ax.set_xlabel("slope angle |deg| (test runs, 2.5 deg bins)")
+    ax.set_ylabel("ARE (%)")
+    ax.set_title("Fig. 11: ARE against slope angle")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    p = dest / "fig11-are-vs-slope.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    out.append(str(p))
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    data = [list(result["per_run_are"][m].values()) for m in models]
+    ax.violinplot(data, showmedians=True)
+    ax.set_xticks(range(1, len(models) + 1), [SPECS[m].label for m in models], rotation=20, fontsize=8)
+    ax.set_ylabel("ARE per test run (%)")
+    ax.set_title("Fig. 12: per-run ARE by model")
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    p = dest / "fig12-are-violin.png"
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    out.append(str(p))
+    return out

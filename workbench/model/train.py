@@ -1,0 +1,280 @@
+"""Training: one loop for every network (Adam, batch 20, early stopping on the validation runs,
+gradient clipping), closed-form fits for ridge, and nothing to fit for the Table I lookup.
+
+Inputs are the data set's normalised windows; targets are normalised with the training runs'
+statistics too, so the loss (MSE) is in units of the targets' standard deviation. An epoch visits
+every ``stride``-th training window (a fresh seeded offset and order each epoch): neighbouring
+windows at 20 Hz differ by one step, so a stride trades nothing but repetition for speed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from analysis.dataset import TARGETS, Windows
+from analysis.frames import AnalysisError
+from workbench.core.config import Config
+from workbench.model import onnx_io, registry
+from workbench.model.checkpoint import Checkpoint, ModelError, check_features, save, versions
+from workbench.model.lookup import LookupConfig
+
+
+@dataclass(frozen=True)
+class TrainOptions:
+    slope_class: str = "pooled"
+    seed: int = 0
+    epochs: int = 2000  # the paper's maximum
+    lr: float = 0.005  # the paper's initial learning rate
+    batch: int = 20  # the paper's batch size
+    patience: int = 20  # epochs without a better validation loss before stopping
+    lr_patience: int = 6  # epochs without improvement before the learning rate halves
+    clip: float = 1.0  # gradient norm clip
+    stride: int = 1
+    threads: int = 1
+
+
+@dataclass
+class Split:
+    x: np.ndarray  # (N, T, 12) normalised
+    y: np.ndarray  # (N, 2) normalised
+    y_raw: np.ndarray  # (N, 2) rad/s
+    runs: np.ndarray  # run id per window
+    slope: np.ndarray  # slope (deg, signed) per window
+
+
+def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[str, Any]]:
+    try:
+        w = Windows(folder, slope_class, split)
+    except AnalysisError as err:
+        raise ModelError(str(err)) from None
+    except (OSError, ValueError, KeyError) as err:
+        raise ModelError(f"{folder}: not a data set written by 'workbench dataset export' ({err})") from None
+    stats = json.loads((folder / slope_class / "stats.json").read_text())
+    ym = np.array([stats[c]["mean"] for c in TARGETS], dtype=np.float32)
+    ys = np.array([stats[c]["std"] for c in TARGETS], dtype=np.float32)
+    x, y = w.arrays()
+    raw = Windows(folder, slope_class, split, normalise=False)
+    slope = raw.x[raw.ends, list(w.manifest["features"]).index("slope")] if len(raw) else np.zeros(0)
+    return Split(x, (y - ym) / ys, y, w.runs, slope), {"stats": stats, "manifest": w.manifest}
+
+
+def scores(pred_raw: np.ndarray, y_raw: np.ndarray, y_std: np.ndarray) -> dict[str, float]:
+    """ARE (%) as the paper defines it, loss (MSE of normalised targets), MAE and RMSE (rad/s)."""
+    err = pred_raw.astype(np.float64) - y_raw
+    denom = np.maximum(np.abs(y_raw), 1e-6)
+    return {
+        "are_pct": float(100.0 * np.mean(np.abs(err) / denom)),
+        "loss": float(np.mean((err / y_std) ** 2)),
+        "mae": float(np.mean(np.abs(err))),
+        "rmse": float(np.sqrt(np.mean(err**2))),
+    }
+
+
+def predict(net: nn.Module, x: np.ndarray, batch: int = 4096) -> np.ndarray:
+    out = []
+    with torch.inference_mode():
+        for i in range(0, len(x), batch):
+            out.append(net(torch.from_numpy(x[i : i + batch])).numpy())
+    return np.concatenate(out) if out else np.zeros((0, len(TARGETS)), dtype=np.float32)
+
+
+def models_dir(dataset: Path) -> Path:
+    """``campaign/models`` for a data set at ``campaign/datasets/<name>``."""
+    return dataset.parent.parent / "models" if dataset.parent.name == "datasets" else dataset / "models"
+
+
+def train(
+    dataset: str | Path,
+    model: str,
+    opts: TrainOptions | None = None,
+    out: str | Path | None = None,
+    config: Config | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Fit ``model`` on a data set; write ``model.pt``, ``model.onnx`` and ``metrics.json`` to ``out``."""
+    o = opts or TrainOptions()
+    cfg = config or Config()
+    spec = registry.spec(model)
+    folder = Path(dataset)
+    if not (folder / "manifest.json").is_file():
+        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
+    if o.epochs < 1 or o.batch < 1 or o.stride < 1 or o.lr <= 0:
+        raise ModelError("--epochs, --batch and --stride must be >= 1 and --lr > 0")
+    torch.set_num_threads(max(1, o.threads))
+    torch.manual_seed(o.seed)
+    rng = np.random.default_rng(o.seed)
+    tr, info = load_split(folder, o.slope_class, "train")
+    va, _ = load_split(folder, o.slope_class, "val")
+    te, _ = load_split(folder, o.slope_class, "test")
+    manifest, stats = info["manifest"], info["stats"]
+    feats = list(manifest["features"])
+    if len(tr.x) == 0 or len(va.x) == 0:
+        raise ModelError(f"{folder}: the {o.slope_class} set has no training or validation windows")
+    st = {
+        "x_mean": torch.tensor([stats[c]["mean"] for c in feats], dtype=torch.float32),
+        "x_std": torch.tensor([stats[c]["std"] for c in feats], dtype=torch.float32),
+        "y_mean": torch.tensor([stats[c]["mean"] for c in TARGETS], dtype=torch.float32),
+        "y_std": torch.tensor([stats[c]["std"] for c in TARGETS], dtype=torch.float32),
+    }
+    y_std = st["y_std"].numpy().astype(np.float64)
+    mcfg = LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s) if model == "lookup" else spec.config()
+    net = registry.build(model, len(feats), len(TARGETS), int(manifest["window"]), mcfg)
+    history: list[dict[str, float]] = []
+    t0 = time.perf_counter()
+    best_epoch, epochs_run, fit_info = 0, 0, {}
+    if spec.fit == "rule":
+        net.calibrate(st["x_mean"], st["x_std"], st["y_mean"], st["y_std"])  # type: ignore[operator]
+    elif spec.fit == "closed-form":
+        fit_info = net.fit(tr.x, tr.y, va.x, va.y)  # type: ignore[operator]
+    else:
+        best_epoch, epochs_run, history = _fit(net, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
+    seconds = time.perf_counter() - t0
+    net.eval()
+    ck = Checkpoint(
+        model=model,
+        config=registry.config_to_dict(mcfg),
+        state=net.state_dict(),
+        meta={
+            "features": feats,
+            "units": list(manifest["units"]),
+            "targets": list(TARGETS),
+            "window": int(manifest["window"]),
+            "rate_hz": float(manifest["rate_hz"]),
+            "slope_class": o.slope_class,
+            "dataset": str(folder.resolve()),
+            "train_runs": list(manifest["sets"][o.slope_class]["runs"]["train"]),
+            "val_runs": list(manifest["sets"][o.slope_class]["runs"]["val"]),
+            "test_runs": list(manifest["sets"][o.slope_class]["runs"]["test"]),
+            "seed": o.seed,
+            "versions": versions(),
+        },
+        stats=st,
+    )
+    policy = ck.policy()
+    metrics: dict[str, Any] = {
+        "model": model,
+        "label": spec.label,
+        "slope_class": o.slope_class,
+        "seed": o.seed,
+        "dataset": str(folder),
+        "train_windows": len(tr.x),
+        "test_windows": len(te.x),
+        "epochs_run": epochs_run,
+        "best_epoch": best_epoch,
+        "train_seconds": round(seconds, 3),
+        "seconds_per_epoch": round(seconds / epochs_run, 4) if epochs_run else None,
+        "parameters": int(sum(p.numel() for p in net.parameters())),
+        **({"fit": fit_info} if fit_info else {}),
+        "options": o.__dict__,
+    }
+    per_run: dict[str, float] = {}
+    for name, part in (("val", va), ("test", te)):
+        pred = predict(policy, part.x * st["x_std"].numpy() + st["x_mean"].numpy())
+        metrics[name] = scores(pred, part.y_raw, y_std)
+        if name == "test":
+            for rid in np.unique(part.runs):
+                m = part.runs == rid
+                per_run[str(rid)] = scores(pred[m], part.y_raw[m], y_std)["are_pct"]
+    metrics["test_are_per_run"] = per_run
+    metrics["test_slope_per_run"] = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
+    metrics["history"] = history
+    dest = Path(out) if out else models_dir(folder) / f"{folder.name}-{o.slope_class}-{model}-s{o.seed}"
+    dest.mkdir(parents=True, exist_ok=True)
+    save(ck, dest / "model.pt")
+    onnx_path = onnx_io.export(ck, dest / "model.onnx")
+    metrics["checkpoint"] = str(dest / "model.pt")
+    metrics["onnx"] = str(onnx_path) if onnx_path else None
+    tmp = dest / f".metrics.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(metrics, indent=1))
+    os.replace(tmp, dest / "metrics.json")
+    return metrics
+
+
+def _fit(
+    net: nn.Module, tr: Split, va: Split, o: TrainOptions, rng: np.random.Generator, progress: bool, label: str
+) -> tuple[int, int, list[dict[str, float]]]:
+    opt = torch.optim.Adam(net.parameters(), lr=o.lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=o.lr_patience)
+    x, y = torch.from_numpy(tr.x), torch.from_numpy(tr.y)
+    xv, yv = va.x, va.y
+    loss_fn = nn.MSELoss()
+    best, best_state, best_epoch, history = math.inf, None, 0, []
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=o.epochs, desc=label, unit="epoch", leave=False)
+    epoch = 0
+    try:
+        for epoch in range(1, o.epochs + 1):
+            net.train()
+            idx = np.arange(int(rng.integers(o.stride)), len(x), o.stride)
+            rng.shuffle(idx)
+            total = 0.0
+            for i in range(0, len(idx), o.batch):
+                b = torch.from_numpy(idx[i : i + o.batch])
+                opt.zero_grad(set_to_none=True)
+                loss = loss_fn(net(x[b]), y[b])
+                loss.backward()
+                nn.utils.clip_grad_norm_(net.parameters(), o.clip)
+                opt.step()
+                total += float(loss) * len(b)
+            net.eval()
+            val = float(np.mean((predict(net, xv) - yv) ** 2))
+            history.append({"epoch": epoch, "train_loss": total / len(idx), "val_loss": val})
+            sched.step(val)
+            if val < best - 1e-6:
+                best, best_epoch = val, epoch
+                best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(train=f"{total / len(idx):.4f}", val=f"{val:.4f}", best=best_epoch)
+            if epoch - best_epoch >= o.patience:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    return best_epoch, epoch, history
+
+
+def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> dict[str, Any]:
+    """Score a trained checkpoint on a split of a data set (its features must match)."""
+    from workbench.model.checkpoint import load  # noqa: PLC0415
+
+    ck = load(checkpoint)
+    folder = Path(dataset)
+    if not (folder / "manifest.json").is_file():
+        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
+    manifest = json.loads((folder / "manifest.json").read_text())
+    check_features(ck, manifest, str(folder))
+    cls = str(ck.meta["slope_class"])
+    part, _ = load_split(folder, cls, split)
+    if not len(part.x):
+        raise ModelError(f"{folder}: the {cls} set's {split} split has no windows")
+    # the data set's own normalisation is undone; the checkpoint's Policy applies its own
+    stats = json.loads((folder / cls / "stats.json").read_text())
+    mu = np.array([stats[c]["mean"] for c in manifest["features"]], dtype=np.float32)
+    sd = np.array([stats[c]["std"] for c in manifest["features"]], dtype=np.float32)
+    pred = predict(ck.policy(), part.x * sd + mu)
+    out = scores(pred, part.y_raw, ck.stats["y_std"].numpy().astype(np.float64))
+    return {
+        "checkpoint": str(ck.path),
+        "model": ck.model,
+        "dataset": str(folder),
+        "slope_class": cls,
+        "split": split,
+        "windows": len(part.x),
+        **out,
+    }

@@ -1,0 +1,143 @@
+"""What a recording shows, computed by the analysis stage: one run's frames and derived series."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from analysis.derived import attitude, with_derivatives
+from analysis.frames import AnalysisError, topic_frame
+from analysis.stability import stability_series
+from workbench.core.config import Config
+from workbench.core.contract import SONAR_TOPICS
+from workbench.core.errors import WorkbenchError
+from workbench.core.logfile import LogReader
+
+
+class ViewError(WorkbenchError):
+    """A run that cannot be shown; one line, no traceback."""
+
+
+@dataclass
+class RunData:
+    path: Path
+    run_id: str
+    meta: dict[str, str]
+    scenario: dict[str, Any] | None  # the simulator's scenario.json (terrain, obstacles), if any
+    imu: pl.DataFrame | None  # with roll/pitch/yaw and alpha_* columns
+    dse: pl.DataFrame | None
+    odom: pl.DataFrame | None  # log_time, x, y, z, qx, qy, qz, qw
+    sonar: dict[str, pl.DataFrame] = field(default_factory=dict)  # group -> log_time, range, max_range
+    tracks_cmd: pl.DataFrame | None = None  # log_time, left, right
+    tracks_state: pl.DataFrame | None = None
+    decision: pl.DataFrame | None = None  # log_time, condition, phase
+    notes: list[str] = field(default_factory=list)  # what cannot be shown, and why
+
+    @property
+    def t0(self) -> int:
+        starts = [int(f["log_time"][0]) for f in self.frames() if f.height]
+        return min(starts) if starts else 0
+
+    @property
+    def t1(self) -> int:
+        ends = [int(f["log_time"][-1]) for f in self.frames() if f.height]
+        return max(ends) if ends else 0
+
+    def frames(self) -> list[pl.DataFrame]:
+        out = [self.imu, self.odom, self.tracks_cmd, self.tracks_state, self.decision, *self.sonar.values()]
+        return [f for f in out if f is not None]
+
+
+def _speeds(frame: pl.DataFrame) -> pl.DataFrame:
+    vel = frame["velocity"].to_list()
+    left = [float(v[0]) if v is not None and len(v) > 0 else math.nan for v in vel]
+    right = [float(v[1]) if v is not None and len(v) > 1 else math.nan for v in vel]
+    return pl.DataFrame({"log_time": frame["log_time"], "left": left, "right": right})
+
+
+def load(path: str | Path, config: Config) -> RunData:
+    """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
+    p = Path(path)
+    if not p.is_file():
+        raise ViewError(f"{p}: no such run file")
+    try:
+        with LogReader(p) as r:
+            topics = set(r.topics())
+            meta = r.metadata().get("run", {})
+            att = r.attachments()
+    except WorkbenchError as err:
+        raise ViewError(f"{p}: unreadable MCAP ({err}); try 'workbench doctor {p}' and 'workbench recover'") from None
+    except Exception as err:
+        raise ViewError(f"{p}: unreadable MCAP ({type(err).__name__}: {err}); try 'workbench doctor {p}'") from None
+    scenario = None
+    if "scenario.json" in att:
+        try:
+            scenario = json.loads(att["scenario.json"])
+        except ValueError:
+            scenario = None
+    d = RunData(p, str(meta.get("run_id", p.stem)), dict(meta), scenario, None, None, None)
+    if "/imu" in topics:
+        imu = topic_frame(p, "/imu")
+        d.imu = attitude(imu)
+        if imu.height >= config.analysis.savgol_window:
+            d.imu = with_derivatives(d.imu, config.analysis)
+            d.dse = stability_series(p, config)[0]
+        else:
+            d.notes.append(f"/imu has {imu.height} samples: too few for angular accelerations and the DSE")
+    else:
+        d.notes.append("no /imu: no attitude, acceleration or DSE plots")
+    if "/odom" in topics:
+        od = topic_frame(p, "/odom")
+        pre = "pose.pose."
+        d.odom = od.select(
+            "log_time",
+            pl.col(f"{pre}position.x").alias("x"),
+            pl.col(f"{pre}position.y").alias("y"),
+            pl.col(f"{pre}position.z").alias("z"),
+            *[pl.col(f"{pre}orientation.{a}").alias(f"q{a}") for a in "xyzw"],
+        )
+    elif "/tf" in topics:
+        tf = topic_frame(p, "/tf")
+        pre = "transforms.0.transform."
+        d.odom = tf.select(
+            "log_time",
+            pl.col(f"{pre}translation.x").alias("x"),
+            pl.col(f"{pre}translation.y").alias("y"),
+            pl.col(f"{pre}translation.z").alias("z"),
+            *[pl.col(f"{pre}rotation.{a}").alias(f"q{a}") for a in "xyzw"],
+        )
+    else:
+        d.notes.append("no /odom or /tf: the 3D view has no vehicle pose or trajectory (the plots are complete)")
+    for t in SONAR_TOPICS:
+        if t in topics:
+            d.sonar[t[-1]] = topic_frame(p, t).select("log_time", "range", "max_range")
+    if not d.sonar:
+        d.notes.append("no /sonar/*: no sonar rays")
+    if "/tracks/cmd" in topics:
+        d.tracks_cmd = _speeds(topic_frame(p, "/tracks/cmd"))
+    if "/tracks/state" in topics:
+        d.tracks_state = _speeds(topic_frame(p, "/tracks/state"))
+    if "/expert/decision" in topics:
+        d.decision = topic_frame(p, "/expert/decision").select("log_time", "condition", "phase")
+    if scenario is None and d.odom is not None:
+        d.notes.append("no scenario.json (not a simulated run): terrain and obstacles are unknown, not drawn")
+    if not d.frames():
+        raise ViewError(f"{p}: none of the contract topics is in the file; ingest it first ('workbench ingest')")
+    return d
+
+
+def safe_name(text: str) -> str:
+    """An entity-path component."""
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in text) or "run"
+
+
+def dse_max(d: RunData) -> float:
+    if d.dse is None or not d.dse.height:
+        raise AnalysisError(f"{d.path}: no DSE")
+    return float(np.nanmax(d.dse["dse"].to_numpy()))

@@ -1,0 +1,500 @@
+"""Rerun recordings of runs: 3D scene, time series, expert state; comparison and campaign views.
+
+Two timelines: ``run_time`` (duration since the first run's first sample; a compared run is
+shifted so that the analysis' alignment puts its start of motion and lag on the first run's) and
+``source_time`` (each sample's own log time as a timestamp). Everything per sample goes through
+``send_columns``; static geometry and styles are logged once.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import polars as pl
+
+from workbench.core.config import Config, G
+from workbench.viz.data import RunData, ViewError, load, safe_name
+
+APP_ID = "tracked-workbench"
+# Per run: colours for the x/y/z (or left/right) curves; the second run is a lighter family.
+PALETTES = (
+    ((220, 50, 47), (40, 160, 60), (38, 110, 210), (150, 80, 200)),
+    ((255, 160, 110), (150, 220, 120), (120, 190, 255), (210, 160, 240)),
+)
+LIMIT_COLOUR = (120, 120, 120)
+CRITICAL_COLOUR = (200, 0, 0)
+PLOTS = ("attitude", "rates", "angular_acceleration", "acceleration", "dse", "tracks", "expert")
+
+
+@dataclass
+class Layer:
+    """One run in a recording: its entity name, colours and time shift."""
+
+    data: RunData
+    label: str
+    palette: tuple[tuple[int, int, int], ...]
+    offset_ns: int  # run_time = log_time - offset_ns
+    prefix: str = ""  # entity subtree of the run in a campaign recording
+
+
+def _rr() -> Any:
+    try:
+        import rerun as rr  # noqa: PLC0415 - optional: the 'viz' extra
+    except ImportError as err:
+        raise ViewError("playback needs the 'viz' extra: pip install 'tracked-workbench[viz]'") from err
+    return rr
+
+
+def _times(rr: Any, t: np.ndarray, offset: int) -> list[Any]:
+    t = np.asarray(t, dtype=np.int64)
+    return [
+        rr.TimeColumn("run_time", duration=(t - offset).astype("timedelta64[ns]")),
+        rr.TimeColumn("source_time", timestamp=t.astype("datetime64[ns]")),
+    ]
+
+
+def _series(rec: Any, entity: str, t: np.ndarray, v: np.ndarray, offset: int, colour: Any, name: str) -> None:
+    rr = _rr()
+    ok = np.isfinite(v)
+    if not ok.any():
+        return
+    rr.log(entity, rr.SeriesLines(colors=[colour], names=[name], widths=[1.5]), static=True, recording=rec)
+    rr.send_columns(entity, indexes=_times(rr, t[ok], offset), columns=rr.Scalars.columns(scalars=v[ok]), recording=rec)
+
+
+def _constant(rec: Any, entity: str, value: float, t0: int, t1: int, offset: int, name: str, colour: Any) -> None:
+    _series(rec, entity, np.array([t0, t1]), np.array([value, value]), offset, colour, name)
+
+
+def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
+    d, lab, pal, off = layer.data, layer.label, layer.palette, layer.offset_ns
+    who = f" ({lab})"
+    P = f"{layer.prefix}/plots"
+    if d.imu is not None:
+        t = d.imu["log_time"].to_numpy()
+        for i, a in enumerate(("roll", "pitch", "yaw")):
+            _series(rec, f"{P}/attitude/{a}/{lab}", t, np.degrees(d.imu[a].to_numpy()), off, pal[i], f"{a} deg{who}")
+        for i, a in enumerate("xyz"):
+            w = d.imu[f"angular_velocity.{a}"].to_numpy()
+            _series(rec, f"{P}/rates/{a}/{lab}", t, w, off, pal[i], f"omega_{a} rad/s{who}")
+            f = d.imu[f"linear_acceleration.{a}"].to_numpy()
+            _series(rec, f"{P}/acceleration/{a}/{lab}", t, f, off, pal[i], f"a_{a} m/s^2{who}")
+            if f"alpha_{a}" in d.imu.columns:
+                al = d.imu[f"alpha_{a}"].to_numpy()
+                _series(rec, f"{P}/angular_acceleration/{a}/{lab}", t, al, off, pal[i], f"alpha_{a} rad/s^2{who}")
+    if d.dse is not None:
+        t = d.dse["log_time"].to_numpy()
+        _series(rec, f"{P}/dse/index/{lab}", t, d.dse["dse"].to_numpy(), off, pal[2], f"DSE{who}")
+    for kind, fr in (("cmd", d.tracks_cmd), ("measured", d.tracks_state)):
+        if fr is None:
+            continue
+        t = fr["log_time"].to_numpy()
+        base = 0 if kind == "cmd" else 2
+        for j, side in enumerate(("left", "right")):
+            _series(
+                rec,
+                f"{P}/tracks/{kind}_{side}/{lab}",
+                t,
+                fr[side].to_numpy(),
+                off,
+                pal[base + j],
+                f"{kind} {side} rad/s{who}",
+            )
+    if d.decision is not None and d.decision.height:
+        rr = _rr()
+        t = d.decision["log_time"].to_numpy()
+        _series(
+            rec,
+            f"{P}/expert/condition/{lab}",
+            t,
+            d.decision["condition"].to_numpy().astype(float),
+            off,
+            pal[3],
+            f"condition{who}",
+        )
+        phase = d.decision["phase"].to_list()
+        change = [0] + [i for i in range(1, len(phase)) if phase[i] != phase[i - 1]]
+        cond = d.decision["condition"].to_list()
+        rr.send_columns(
+            f"{layer.prefix}/expert/{lab}",
+            indexes=_times(rr, t[change], off),
+            columns=rr.TextLog.columns(
+                text=[f"phase {phase[i]} (condition {cond[i]})" for i in change], level=["INFO"] * len(change)
+            ),
+            recording=rec,
+        )
+    if limits:
+        t0, t1 = d.t0, d.t1
+        st = cfg.stability
+        _constant(
+            rec, f"{P}/dse/critical", st.dse_critical, t0, t1, off, f"critical {st.dse_critical:.2f}", CRITICAL_COLOUR
+        )
+        for name, lim in (("a_x", st.a_x_max_g), ("a_y", st.a_y_max_g), ("a_z", st.a_z_max_g)):
+            _constant(
+                rec, f"{P}/acceleration/limit_{name}", lim * G, t0, t1, off, f"Table II {name} {lim:g} g", LIMIT_COLOUR
+            )
+        for name, lim in (("a_rx", st.a_rx_max), ("a_ry", st.a_ry_max), ("a_rz", st.a_rz_max)):
+            _constant(
+                rec,
+                f"{P}/angular_acceleration/limit_{name}",
+                lim,
+                t0,
+                t1,
+                off,
+                f"Table II {name} {lim:g} rad/s^2",
+                LIMIT_COLOUR,
+            )
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors ``v`` (N, 3) by unit quaternions ``q`` (N, 4: x, y, z, w)."""
+    u, w = q[:, :3], q[:, 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def _range_colour(r: np.ndarray, rmax: float) -> np.ndarray:
+    """Near = red, far = green; no echo = grey."""
+    f = np.clip(np.nan_to_num(r / rmax, nan=1.0, posinf=1.0), 0.0, 1.0)
+    col = np.stack([255 * (1 - f), 60 + 170 * f, 40 + 0 * f], axis=1).astype(np.uint8)
+    col[~np.isfinite(r)] = (150, 150, 150)
+    return col
+
+
+def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None:
+    rr = _rr()
+    d, lab, off = layer.data, layer.label, layer.offset_ns
+    base = f"{layer.prefix}/world/{lab}"
+    if terrain and d.scenario is not None:
+        _log_terrain(rec, d.scenario, f"{layer.prefix}/world/terrain")
+    if d.scenario is not None:
+        for k, ob in enumerate(d.scenario.get("obstacles", [])):
+            ent = f"{base}/obstacles/{k}"
+            h = float(ob.get("height", 1.0))
+            if ob.get("kind") == "tree" or "r" in ob:
+                z = _ground(d.scenario, float(ob["cx"]), float(ob["cy"]))
+                rr.log(
+                    ent,
+                    rr.Cylinders3D(
+                        lengths=[h],
+                        radii=[float(ob["r"])],
+                        centers=[[ob["cx"], ob["cy"], z + h / 2]],
+                        colors=[(120, 85, 50)],
+                    ),
+                    static=True,
+                    recording=rec,
+                )
+            else:
+                z = _ground(d.scenario, float(ob["cx"]), float(ob["cy"]))
+                yaw = float(ob.get("yaw", 0.0))
+                rr.log(
+                    ent,
+                    rr.Boxes3D(
+                        centers=[[ob["cx"], ob["cy"], z + h / 2]],
+                        half_sizes=[[ob["hx"], ob["hy"], h / 2]],
+                        quaternions=[[0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]],
+                        colors=[(170, 120, 70)],
+                        fill_mode="solid",
+                    ),
+                    static=True,
+                    recording=rec,
+                )
+    if d.odom is None or not d.odom.height:
+        return
+    od = d.odom
+    t = od["log_time"].to_numpy()
+    pos = od.select("x", "y", "z").to_numpy()
+    quat = od.select("qx", "qy", "qz", "qw").to_numpy()
+    v = cfg.vehicle
+    colour = layer.palette[2]
+    rr.send_columns(
+        f"{base}/vehicle",
+        indexes=_times(rr, t, off),
+        columns=rr.Transform3D.columns(translation=pos, quaternion=quat),
+        recording=rec,
+    )
+    hz = v.track_height_m
+    rr.log(
+        f"{base}/vehicle/body",
+        rr.Boxes3D(
+            centers=[[0, 0, hz]],
+            half_sizes=[[v.chassis_length_m / 2, v.body_width_m / 2, hz / 2]],
+            colors=[colour],
+            fill_mode="solid",
+        ),
+        static=True,
+        recording=rec,
+    )
+    tw = 0.5 * (v.body_width_m - v.gauge_m) or 0.2
+    rr.log(
+        f"{base}/vehicle/tracks",
+        rr.Boxes3D(
+            centers=[[0, v.gauge_m / 2, hz / 2], [0, -v.gauge_m / 2, hz / 2]],
+            half_sizes=[[v.track_contact_length_m / 2 + 0.1, tw / 2, hz / 2]] * 2,
+            colors=[(40, 40, 40)],
+        ),
+        static=True,
+        recording=rec,
+    )
+    rr.log(
+        f"{base}/vehicle/heading",
+        rr.Arrows3D(origins=[[0, 0, 1.6 * hz]], vectors=[[0.9, 0, 0]], colors=[(250, 200, 0)]),
+        static=True,
+        recording=rec,
+    )
+    # The trajectory so far: one point per pose, shown from the start up to the cursor.
+    rr.log(f"{base}/trajectory", rr.Points3D.from_fields(colors=[colour], radii=[0.03]), static=True, recording=rec)
+    rr.send_columns(
+        f"{base}/trajectory", indexes=_times(rr, t, off), columns=rr.Points3D.columns(positions=pos), recording=rec
+    )
+    # Sonar: the beam (centre ray and two edge rays) in base_link, coloured by range, and the hit.
+    for g, grp in zip("abcde", cfg.sensors.sonar.groups(), strict=True):
+        fr = d.sonar.get(g)
+        if fr is None or not fr.height:
+            continue
+        ts = fr["log_time"].to_numpy()
+        r = fr["range"].to_numpy().astype(np.float64)
+        rmax = float(fr["max_range"][0]) if fr["max_range"][0] is not None else grp.max_range_m
+        reach = np.where(np.isfinite(r), r, rmax)
+        o = np.array([grp.x_m, grp.y_m, grp.z_m])
+        half = math.radians(grp.beam_width_deg) / 2
+        yaw = math.radians(grp.yaw_deg)
+        dirs = np.array([[math.cos(a), math.sin(a), 0.0] for a in (yaw - half, yaw, yaw + half)])
+        vectors = (reach[:, None, None] * dirs[None, :, :]).reshape(-1, 3)  # beam edges and centre
+        origins = np.broadcast_to(o, vectors.shape)
+        cols = np.repeat(_range_colour(r, rmax), 3, axis=0)
+        ent = f"{base}/vehicle/sonar/{g}"
+        rr.log(ent, rr.Arrows3D.from_fields(radii=[0.008]), static=True, recording=rec)
+        rr.send_columns(
+            ent,
+            indexes=_times(rr, ts, off),
+            columns=rr.Arrows3D.columns(origins=origins, vectors=vectors, colors=cols).partition([3] * len(ts)),
+            recording=rec,
+        )
+        hit = np.isfinite(r)
+        pts = o[None, :] + r[hit, None] * np.array([math.cos(yaw), math.sin(yaw), 0.0])[None, :]
+        rr.send_columns(
+            f"{ent}/hit",
+            indexes=_times(rr, ts, off),
+            columns=rr.Points3D.columns(positions=pts).partition(hit.astype(np.int32)),
+            recording=rec,
+        )
+
+
+def _ground(scenario: dict[str, Any], x: float, y: float) -> float:
+    return float(_terrain(scenario).height_normal(x, y)[0])
+
+
+def _terrain(scenario: dict[str, Any]) -> Any:
+    from sims.scenario import terrain_of  # noqa: PLC0415 - the simulator's own terrain, not a copy
+
+    return terrain_of(
+        str(scenario.get("slope_kind", "flat")),
+        float(scenario.get("slope_deg", 0.0)),
+        str(scenario.get("ground", "plane")),
+        int(scenario.get("seed", 0)),
+    )
+
+
+def _log_terrain(rec: Any, scenario: dict[str, Any], entity: str) -> None:
+    rr = _rr()
+    h, x0, y0, cell = _terrain(scenario).grid(size=30.0, cell=0.5)
+    ny, nx = h.shape
+    xs, ys = np.meshgrid(x0 + np.arange(nx) * cell, y0 + np.arange(ny) * cell)
+    verts = np.stack([xs.ravel(), ys.ravel(), h.ravel()], axis=1)
+    i = np.arange(ny - 1)[:, None] * nx + np.arange(nx - 1)[None, :]
+    i = i.ravel()
+    tris = np.concatenate([np.stack([i, i + 1, i + nx], 1), np.stack([i + 1, i + nx + 1, i + nx], 1)])
+    shade = np.clip(120 + 25 * (h.ravel() - h.mean()), 60, 200).astype(np.uint8)
+    cols = np.stack([shade, shade + 20, shade - 30], axis=1).clip(0, 255).astype(np.uint8)
+    rr.log(
+        entity, rr.Mesh3D(vertex_positions=verts, triangle_indices=tris, vertex_colors=cols), static=True, recording=rec
+    )
+
+
+def blueprint(title: str, with_comparison: bool = False, prefix: str = "") -> Any:
+    import rerun.blueprint as rrb  # noqa: PLC0415
+
+    so_far = rrb.VisibleTimeRange(
+        "run_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
+    )
+    world = f"{prefix}/world"
+    scene = rrb.Spatial3DView(
+        origin=world,
+        name="vehicle, obstacles, sonar",
+        overrides={f"{world}/*/trajectory": [rrb.VisibleTimeRanges([so_far])]},
+    )
+    p = f"{prefix}/plots"
+    plots = [
+        rrb.TimeSeriesView(origin=f"{p}/attitude", name="roll, pitch, yaw (deg)"),
+        rrb.TimeSeriesView(origin=f"{p}/rates", name="angular rates (rad/s)"),
+        rrb.TimeSeriesView(origin=f"{p}/angular_acceleration", name="angular acceleration (rad/s^2)"),
+        rrb.TimeSeriesView(origin=f"{p}/acceleration", name="specific force (m/s^2)"),
+        rrb.TimeSeriesView(origin=f"{p}/dse", name="DSE (critical 7.26)"),
+        rrb.TimeSeriesView(origin=f"{p}/tracks", name="track speeds, cmd and measured (rad/s)"),
+        rrb.TimeSeriesView(origin=f"{p}/expert", name="expert condition"),
+    ]
+    side: list[Any] = [rrb.TextLogView(origin=f"{prefix}/expert", name="expert phase")]
+    if with_comparison:
+        side.insert(0, rrb.TextDocumentView(origin=f"{prefix}/comparison", name="virtual vs real"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(scene, rrb.Horizontal(*side), row_shares=[3, 1]),
+            rrb.Grid(*plots),
+            column_shares=[2, 3],
+            name=title,
+        ),
+        collapse_panels=False,
+    )
+
+
+def _aligned_offset(main: RunData, other: RunData, cfg: Config) -> tuple[int, dict[str, Any] | None, str | None]:
+    """run_time offset of ``other`` from the analysis' comparison, and the comparison itself."""
+    from analysis.compare import compare  # noqa: PLC0415
+    from workbench.core.errors import WorkbenchError  # noqa: PLC0415
+
+    try:
+        res = compare(main.path, other.path, cfg)
+    except WorkbenchError as err:
+        return other.t0, None, f"the runs could not be aligned ({err}); both start at their first sample"
+    # other's sample at (its motion start + lag + x) shows at main's (motion start + x)
+    shift = int(res["sim_motion_start_ns"]) - main.t0
+    return int(res["field_motion_start_ns"]) + round(res["lag_s"] * 1e9) - shift, res, None
+
+
+def _comparison_text(main: Layer, other: Layer, res: dict[str, Any] | None, note: str | None) -> str:
+    lines = [f"# {main.label} vs {other.label}", ""]
+    if res is None:
+        return "\n".join([*lines, note or "not compared"])
+    lines += [
+        f"Alignment: {res['alignment']}; lag {res['lag_s']:.2f} s, overlap {res['overlap_s']:.1f} s.",
+        "",
+        "| quantity | ours | paper |",
+        "|---|---|---|",
+        f"| steady-state centre speed ARE ({res['speed_source']}) | {res['speed_are_pct']:.2f}% | {res['paper_speed_are_pct']}% |",
+        f"| max heading error | {res['heading_max_error_deg']:.2f} deg | {res['paper_heading_max_error_deg']} deg |",
+        "",
+        "| channel | RMSE | MAE | peak error | lag s |",
+        "|---|---|---|---|---|",
+    ]
+    for name, c in res["channels"].items():
+        lines.append(f"| {name} | {c['rmse']:.3f} | {c['mae']:.3f} | {c['peak_error']:.3f} | {c['lag_s']:.2f} |")
+    return "\n".join(lines)
+
+
+def _stream(rr: Any, recording_id: str) -> Any:
+    return rr.RecordingStream(APP_ID, recording_id=recording_id)
+
+
+def build_run(
+    path: str | Path, config: Config, compare: str | Path | None = None
+) -> tuple[Any, Any, list[str], list[RunData]]:
+    """A recording of one run (or two, aligned); returns (stream, blueprint, notes, runs)."""
+    rr = _rr()
+    main = load(path, config)
+    runs = [main]
+    layers = [Layer(main, safe_name(main.run_id), PALETTES[0], main.t0)]
+    notes = [f"{main.run_id}: {n}" for n in main.notes]
+    text = None
+    if compare is not None:
+        other = load(compare, config)
+        label = safe_name(other.run_id)
+        if label == layers[0].label:
+            label += "_2"
+        off, res, note = _aligned_offset(main, other, config)
+        layers.append(Layer(other, label, PALETTES[1], off))
+        runs.append(other)
+        notes += [f"{other.run_id}: {n}" for n in other.notes] + ([note] if note else [])
+        text = _comparison_text(layers[0], layers[1], res, note)
+    rec = _stream(rr, f"{main.run_id}" + (f"-vs-{runs[1].run_id}" if compare is not None else ""))
+    for i, layer in enumerate(layers):
+        log_scene(rec, layer, config, terrain=i == 0)
+        log_plots(rec, layer, config, limits=i == 0)
+    if text is not None:
+        rr.log("/comparison", rr.TextDocument(text, media_type="text/markdown"), static=True, recording=rec)
+    if notes:
+        rr.log("/expert/notes", rr.TextLog("\n".join(notes), level="WARN"), static=True, recording=rec)
+    title = main.run_id if compare is None else f"{main.run_id} vs {runs[1].run_id}"
+    return rec, blueprint(title, with_comparison=compare is not None), notes, runs
+
+
+def build_campaign(
+    root: str | Path, config: Config, expr: str | None = None
+) -> tuple[Any, Any, list[str], list[RunData]]:
+    """Every run of a campaign (or those ``expr`` selects from the catalogue) in one recording."""
+    rr = _rr()
+    import rerun.blueprint as rrb  # noqa: PLC0415
+
+    folder = Path(root)
+    files = sorted((folder / "runs").glob("*.mcap"))
+    if not files:
+        raise ViewError(f"{folder}: no runs (nothing in {folder / 'runs'})")
+    if expr:
+        cat_path = folder / "catalog.parquet"
+        if not cat_path.is_file():
+            raise ViewError(f"{folder}: --filter needs catalog.parquet (run a sweep or an ingest into it)")
+        cat = pl.read_parquet(cat_path)
+        try:
+            chosen = cat.filter(pl.sql_expr(expr))
+        except Exception as err:
+            cols = ", ".join(cat.columns)
+            raise ViewError(
+                f"--filter {expr!r}: not a usable SQL condition ({str(err).splitlines()[0][:120]}); columns: {cols}"
+            ) from None
+        keep = set(chosen["run_id"].to_list())
+        files = [f for f in files if f.stem in keep]
+        if not files:
+            raise ViewError(f"--filter {expr!r} selects none of the {cat.height} runs")
+    rec = _stream(rr, f"campaign-{folder.name}")
+    runs, notes, tabs = [], [], []
+    from tqdm import tqdm  # noqa: PLC0415
+
+    for f in tqdm(files, desc="recording runs", unit="run", leave=False, disable=len(files) < 5):
+        d = load(f, config)
+        lab = safe_name(d.run_id)
+        prefix = f"/runs/{lab}"
+        layer = Layer(d, lab, PALETTES[0], d.t0, prefix)
+        log_scene(rec, layer, config)
+        log_plots(rec, layer, config)
+        runs.append(d)
+        notes += [f"{d.run_id}: {n}" for n in d.notes]
+        tabs.append(
+            rrb.Vertical(
+                rrb.Spatial3DView(origin=f"{prefix}/world", name="scene"),
+                rrb.Horizontal(
+                    rrb.TimeSeriesView(origin=f"{prefix}/plots/dse", name="DSE"),
+                    rrb.TimeSeriesView(origin=f"{prefix}/plots/attitude", name="attitude (deg)"),
+                    rrb.TimeSeriesView(origin=f"{prefix}/plots/tracks", name="tracks (rad/s)"),
+                ),
+                name=d.run_id,
+            )
+        )
+    overview = rrb.Vertical(
+        rrb.Spatial3DView(
+            origin="/runs", contents=["/runs/*/world/**", "-/runs/*/world/*/vehicle/sonar/**"], name="all trajectories"
+        ),
+        rrb.TimeSeriesView(origin="/runs", contents="/runs/*/plots/dse/**", name="DSE of every run"),
+        name="overview",
+    )
+    bp = rrb.Blueprint(rrb.Tabs(overview, *tabs[:64]), collapse_panels=False)
+    return rec, bp, notes, runs
+
+
+def save(rec: Any, bp: Any, out: str | Path) -> Path:
+    """Write ``out`` (.rrd, blueprint stored in it) atomically: a temporary name, then a rename."""
+    dest = Path(out)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
+    try:
+        rec.save(str(tmp), default_blueprint=bp)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, dest)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return dest
