@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from workbench.core.executor import make_executor
-from workbench.model.registry import SPECS, ModelError
+from workbench.model.registry import NETWORKS, SPECS, ModelError
 from workbench.model.train import TrainOptions, models_dir, train
 
 PAPER = {  # Table V of the paper: ARE (%), loss
@@ -175,7 +175,8 @@ def markdown(result: dict[str, Any]) -> str:
                 f"{_fmt(e['rmse'], 3)} | {pa if pa is not None else '-'} | {pl if pl is not None else '-'} |"
             )
         lines.append("")
-    lines += [f"![ARE against slope angle]({Path(f).name})" for f in result["figures"]]
+    alt = ("Fig. 11: ARE against slope angle", "Fig. 12: per-run ARE by model")
+    lines += [f"![{a}]({Path(f).name})" for a, f in zip(alt, result["figures"], strict=False)]
     return "\n".join(lines) + "\n"
 
 
@@ -185,7 +186,8 @@ def figures(result: dict[str, Any], dest: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
 
-    models = [m for m in result["models"] if m in result["per_run_are"]]
+    # the paper's six networks; the non-neural floors (ARE near 100% and more) are in the table
+    models = [m for m in result["models"] if m in result["per_run_are"] and m in NETWORKS]
     slopes = result["run_slope_deg"]
     out = []
     fig, ax = plt.subplots(figsize=(7, 4.2))

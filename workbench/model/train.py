@@ -228,7 +228,7 @@ def _fit(
                 loss.backward()
                 nn.utils.clip_grad_norm_(net.parameters(), o.clip)
                 opt.step()
-                total += float(loss) * len(b)
+                total += loss.item() * len(b)
             net.eval()
             val = float(np.mean((predict(net, xv) - yv) ** 2))
             history.append({"epoch": epoch, "train_loss": total / len(idx), "val_loss": val})

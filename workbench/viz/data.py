@@ -61,6 +61,15 @@ def _speeds(frame: pl.DataFrame) -> pl.DataFrame:
     return pl.DataFrame({"log_time": frame["log_time"], "left": left, "right": right})
 
 
+def _pose(frame: pl.DataFrame, position: str, orientation: str) -> pl.DataFrame:
+    """log_time, x, y, z, qx, qy, qz, qw from an /odom or /tf frame."""
+    return frame.select(
+        "log_time",
+        *[pl.col(f"{position}.{a}").alias(a) for a in "xyz"],
+        *[pl.col(f"{orientation}.{a}").alias(f"q{a}") for a in "xyzw"],
+    )
+
+
 def load(path: str | Path, config: Config) -> RunData:
     """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
     p = Path(path)
@@ -93,25 +102,9 @@ def load(path: str | Path, config: Config) -> RunData:
     else:
         d.notes.append("no /imu: no attitude, acceleration or DSE plots")
     if "/odom" in topics:
-        od = topic_frame(p, "/odom")
-        pre = "pose.pose."
-        d.odom = od.select(
-            "log_time",
-            pl.col(f"{pre}position.x").alias("x"),
-            pl.col(f"{pre}position.y").alias("y"),
-            pl.col(f"{pre}position.z").alias("z"),
-            *[pl.col(f"{pre}orientation.{a}").alias(f"q{a}") for a in "xyzw"],
-        )
+        d.odom = _pose(topic_frame(p, "/odom"), "pose.pose.position", "pose.pose.orientation")
     elif "/tf" in topics:
-        tf = topic_frame(p, "/tf")
-        pre = "transforms.0.transform."
-        d.odom = tf.select(
-            "log_time",
-            pl.col(f"{pre}translation.x").alias("x"),
-            pl.col(f"{pre}translation.y").alias("y"),
-            pl.col(f"{pre}translation.z").alias("z"),
-            *[pl.col(f"{pre}rotation.{a}").alias(f"q{a}") for a in "xyzw"],
-        )
+        d.odom = _pose(topic_frame(p, "/tf"), "transforms.0.transform.translation", "transforms.0.transform.rotation")
     else:
         d.notes.append("no /odom or /tf: the 3D view has no vehicle pose or trajectory (the plots are complete)")
     for t in SONAR_TOPICS:
