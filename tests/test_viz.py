@@ -23,6 +23,8 @@ from workbench.viz.data import ViewError, dse_max, load
 from workbench.viz.recording import build_campaign, build_run, save
 
 ROOT = Path(__file__).resolve().parents[1]
+# rerun warns (and ignores the setting) on a blueprint it cannot apply: that is a failure here
+pytestmark = pytest.mark.filterwarnings("error::rerun.error_utils.RerunWarning")
 
 
 def read_back(path: Path) -> tuple[dict[str, list[Any]], Any]:

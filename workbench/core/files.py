@@ -7,14 +7,34 @@ import os
 from pathlib import Path
 from typing import Any
 
+_DIGESTS: dict[tuple[str, int, int, int], str] = {}
+
 
 def sha256_of(path: str | Path) -> str:
-    """Hex sha256 of a file's bytes, read in 1 MiB blocks."""
+    """Hex sha256 of a file's bytes, read in 1 MiB blocks (remembered per path, size, mtime, inode)."""
+    st = os.stat(path)
+    key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns, st.st_ino)
+    if key in _DIGESTS:
+        return _DIGESTS[key]
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for block in iter(lambda: f.read(1 << 20), b""):
             h.update(block)
-    return h.hexdigest()
+    digest = h.hexdigest()
+    if settled(st):
+        if len(_DIGESTS) > 256:
+            _DIGESTS.clear()
+        _DIGESTS[key] = digest
+    return digest
+
+
+def settled(st: os.stat_result, age_s: float = 2.0) -> bool:
+    """Whether a file was last written ``age_s`` ago or more: only then can a later rewrite not
+    keep its size, inode and (coarse, per clock tick) modification time, so a memo keyed on them
+    is safe."""
+    import time  # noqa: PLC0415
+
+    return time.time_ns() - st.st_mtime_ns > age_s * 1e9
 
 
 CATALOG = "catalog.parquet"

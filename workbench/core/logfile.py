@@ -49,6 +49,7 @@ from workbench import __version__
 from workbench.core import cdr
 from workbench.core.contract import TOPIC_BY_NAME, schema_text
 from workbench.core.errors import ContractError, LogFileError
+from workbench.core.files import settled
 
 MAGIC = b"\x89MCAP0\r\n"
 OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
@@ -552,9 +553,10 @@ class LogReader:
                 raise LogFileError(
                     f"{self.path}: MCAP file without a summary section; run 'workbench recover' to index it"
                 )
-            _SUMMARIES[key] = summary
-            while len(_SUMMARIES) > 16:
-                _SUMMARIES.pop(next(iter(_SUMMARIES)))
+            if settled(st):
+                _SUMMARIES[key] = summary
+                while len(_SUMMARIES) > 16:
+                    _SUMMARIES.pop(next(iter(_SUMMARIES)))
         self._summary = summary
         self._size = size
 

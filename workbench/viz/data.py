@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -91,6 +92,17 @@ def load(path: str | Path, config: Config) -> RunData:
         except ValueError:
             scenario = None
     d = RunData(p, str(meta.get("run_id", p.stem)), dict(meta), scenario, None, None, None)
+    # Decode the topics two at a time into the analysis cache (zstd and parquet release the GIL);
+    # everything below then reads them back from the cache.
+    wanted = [
+        t
+        for t in ("/imu", "/odom", "/stability", *SONAR_TOPICS, "/tracks/cmd", "/tracks/state", "/expert/decision")
+        if t in topics
+    ]
+    if "/odom" not in topics and "/tf" in topics:
+        wanted.append("/tf")
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        list(pool.map(lambda t: topic_frame(p, t), wanted))
     if "/imu" in topics:
         imu = topic_frame(p, "/imu")
         d.imu = attitude(imu)

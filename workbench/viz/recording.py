@@ -317,17 +317,23 @@ def _log_terrain(rec: Any, scenario: dict[str, Any], entity: str) -> None:
     )
 
 
-def blueprint(title: str, with_comparison: bool = False, prefix: str = "") -> Any:
+def _so_far() -> Any:
+    """Visible time range from the start of the run to the time cursor (a trajectory so far)."""
     import rerun.blueprint as rrb  # noqa: PLC0415
 
-    so_far = rrb.VisibleTimeRange(
-        "run_time", start=rrb.TimeRangeBoundary.infinite(), end=rrb.TimeRangeBoundary.cursor_relative()
-    )
+    start, end = rrb.TimeRangeBoundary.infinite(), rrb.TimeRangeBoundary.cursor_relative()
+    return rrb.VisibleTimeRanges([rrb.VisibleTimeRange("run_time", start=start, end=end)])
+
+
+def blueprint(title: str, labels: list[str], with_comparison: bool = False, prefix: str = "") -> Any:
+    import rerun.blueprint as rrb  # noqa: PLC0415
+
     world = f"{prefix}/world"
     scene = rrb.Spatial3DView(
         origin=world,
         name="vehicle, obstacles, sonar",
-        overrides={f"{world}/*/trajectory": [rrb.VisibleTimeRanges([so_far])]},
+        # override paths take no wildcards: one per run's trajectory
+        overrides={f"{world}/{lab}/trajectory": [_so_far()] for lab in labels},
     )
     p = f"{prefix}/plots"
     plots = [
@@ -420,7 +426,7 @@ def build_run(
     if notes:
         rr.log("/expert/notes", rr.TextLog("\n".join(notes), level="WARN"), static=True, recording=rec)
     title = main.run_id if compare is None else f"{main.run_id} vs {runs[1].run_id}"
-    return rec, blueprint(title, with_comparison=compare is not None), notes, runs
+    return rec, blueprint(title, [ly.label for ly in layers], with_comparison=compare is not None), notes, runs
 
 
 def build_campaign(
@@ -465,7 +471,9 @@ def build_campaign(
         notes += [f"{d.run_id}: {n}" for n in d.notes]
         tabs.append(
             rrb.Vertical(
-                rrb.Spatial3DView(origin=f"{prefix}/world", name="scene"),
+                rrb.Spatial3DView(
+                    origin=f"{prefix}/world", name="scene", overrides={f"{prefix}/world/{lab}/trajectory": [_so_far()]}
+                ),
                 rrb.Horizontal(
                     rrb.TimeSeriesView(origin=f"{prefix}/plots/dse", name="DSE"),
                     rrb.TimeSeriesView(origin=f"{prefix}/plots/attitude", name="attitude (deg)"),
