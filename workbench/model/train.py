@@ -63,8 +63,8 @@ def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[
     ym = np.array([stats[c]["mean"] for c in TARGETS], dtype=np.float32)
     ys = np.array([stats[c]["std"] for c in TARGETS], dtype=np.float32)
     x, y = w.arrays()
-    raw = Windows(folder, slope_class, split, normalise=False)
-    slope = raw.x[raw.ends, list(w.manifest["features"]).index("slope")] if len(raw) else np.zeros(0)
+    k = list(w.manifest["features"]).index("slope")
+    slope = np.round(x[:, -1, k] * stats["slope"]["std"] + stats["slope"]["mean"], 2) if len(x) else np.zeros(0)
     return Split(x, (y - ym) / ys, y, w.runs, slope), {"stats": stats, "manifest": w.manifest}
 
 
