@@ -50,6 +50,35 @@ def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataF
     return frame
 
 
+def topic_frames(path: str | Path, topics: list[str]) -> dict[str, pl.DataFrame]:
+    """Several topics of a run, as ``topic_frame`` gives each, from one pass over the file.
+
+    Topics share chunks; reading them through one reader that keeps the decompressed chunks
+    decodes every chunk once instead of once per topic. Cached topics are read from the cache.
+    """
+    p = Path(path)
+    digest = sha256_of(p)[:32]
+    out: dict[str, pl.DataFrame] = {}
+    missing = []
+    for t in topics:
+        key = cache_dir(p) / f"{digest}-v{ANALYSIS_VERSION}-{t.strip('/').replace('/', '.')}.parquet"
+        if key.exists():
+            out[t] = pl.read_parquet(key)
+        else:
+            missing.append((t, key))
+    if missing:
+        with LogReader(p) as r, r.keep_chunks():
+            for t, key in missing:
+                if t not in r.topics():
+                    raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
+                try:
+                    out[t] = r.read_frame(t)
+                except ContractError as err:
+                    raise AnalysisError(str(err)) from err
+                write_parquet_atomic(out[t], key)
+    return out
+
+
 def align(
     left: pl.DataFrame,
     right: pl.DataFrame,

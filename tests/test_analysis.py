@@ -192,3 +192,28 @@ def test_dataset_bad_requests(campaign: Path, tmp_path: Path) -> None:
     with pytest.raises(AnalysisError, match="split would be empty"):
         export(small, "x")
     assert not (small / "datasets" / "x").exists()
+
+
+def test_topic_frames_reads_every_chunk_once(sim_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from analysis.frames import topic_frames  # noqa: PLC0415
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+
+    run = tmp_path / "r.mcap"
+    run.write_bytes(sim_run.read_bytes())
+    topics = ["/imu", "/odom", "/sonar/a", "/tracks/cmd", "/expert/decision"]
+    calls: list[int] = []
+    real = LogReader._decompress_chunk
+
+    def counting(self: LogReader, ci):  # type: ignore[no-untyped-def]
+        calls.append(ci.chunk_start_offset)
+        return real(self, ci)
+
+    monkeypatch.setattr(LogReader, "_decompress_chunk", counting)
+    frames = topic_frames(run, topics)
+    assert calls and len(calls) == len(set(calls)), "a chunk was decompressed twice"
+    for t in topics:
+        assert frames[t].equals(topic_frame(run, t, cache=False)), t
+    calls.clear()
+    assert topic_frames(run, topics)["/imu"].equals(frames["/imu"]) and not calls  # from the cache
+    with pytest.raises(AnalysisError, match="no /gps topic"):
+        topic_frames(run, ["/gps"])

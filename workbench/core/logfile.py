@@ -12,6 +12,7 @@ integer nanoseconds throughout.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import os
@@ -610,7 +611,29 @@ class LogReader:
         return data[9:]
 
     # -- messages --------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def keep_chunks(self, max_bytes: int = 1 << 30) -> Iterator[None]:
+        """Within the block, each chunk is decompressed once for every topic read (up to
+        ``max_bytes`` of them kept): topics are interleaved in chunks, so reading several topics
+        one by one would otherwise decompress every chunk once per topic."""
+        self._kept: dict[int, bytes] | None = {}
+        self._kept_room = max_bytes
+        try:
+            yield
+        finally:
+            self._kept = None
+
     def _chunk_records(self, ci: ChunkIndex) -> bytes:
+        kept = getattr(self, "_kept", None)
+        if kept is not None and ci.chunk_start_offset in kept:
+            return kept[ci.chunk_start_offset]
+        data = self._decompress_chunk(ci)
+        if kept is not None and len(data) <= self._kept_room:
+            kept[ci.chunk_start_offset] = data
+            self._kept_room -= len(data)
+        return data
+
+    def _decompress_chunk(self, ci: ChunkIndex) -> bytes:
         where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
         if ci.chunk_start_offset + ci.chunk_length > self._size:
             raise LogFileError(f"{where} runs past the end of the file")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -13,7 +12,7 @@ import numpy as np
 import polars as pl
 
 from analysis.derived import attitude, with_derivatives
-from analysis.frames import AnalysisError, topic_frame
+from analysis.frames import AnalysisError, topic_frame, topic_frames
 from analysis.stability import stability_series
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
@@ -92,8 +91,7 @@ def load(path: str | Path, config: Config) -> RunData:
         except ValueError:
             scenario = None
     d = RunData(p, str(meta.get("run_id", p.stem)), dict(meta), scenario, None, None, None)
-    # Decode the topics two at a time into the analysis cache (zstd and parquet release the GIL);
-    # everything below then reads them back from the cache.
+    # One pass over the file for every topic shown (into the analysis cache, read back below).
     wanted = [
         t
         for t in ("/imu", "/odom", "/stability", *SONAR_TOPICS, "/tracks/cmd", "/tracks/state", "/expert/decision")
@@ -101,8 +99,7 @@ def load(path: str | Path, config: Config) -> RunData:
     ]
     if "/odom" not in topics and "/tf" in topics:
         wanted.append("/tf")
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        list(pool.map(lambda t: topic_frame(p, t), wanted))
+    topic_frames(p, wanted)
     if "/imu" in topics:
         imu = topic_frame(p, "/imu")
         d.imu = attitude(imu)
