@@ -28,7 +28,6 @@ PALETTES = (
 )
 LIMIT_COLOUR = (120, 120, 120)
 CRITICAL_COLOUR = (200, 0, 0)
-PLOTS = ("attitude", "rates", "angular_acceleration", "acceleration", "dse", "tracks", "expert")
 
 
 @dataclass
@@ -149,13 +148,6 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
                 f"Table II {name} {lim:g} rad/s^2",
                 LIMIT_COLOUR,
             )
-
-
-def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate vectors ``v`` (N, 3) by unit quaternions ``q`` (N, 4: x, y, z, w)."""
-    u, w = q[:, :3], q[:, 3:4]
-    t = 2.0 * np.cross(u, v)
-    return v + w * t + np.cross(u, t)
 
 
 def _range_colour(r: np.ndarray, rmax: float) -> np.ndarray:
