@@ -18,13 +18,15 @@ from typing import Any
 import numpy as np
 import torch
 
+from analysis.dataset import FEATURES
 from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
 from workbench.core.kinematics import wrap_angle
 from workbench.model import onnx_io
 from workbench.model.checkpoint import Checkpoint, ModelError, load
 
-KNOWN = ("sonar_a", "sonar_b", "sonar_c", "sonar_d", "sonar_e", "slope", "roll", "pitch", "yaw", "a_x", "a_y", "a_z")
+# What the simulator observes, in the data set's feature order (observation_row follows it).
+KNOWN = FEATURES
 
 
 def observation_row(obs: Observation, course: float, max_ranges: tuple[float, ...]) -> list[float]:
