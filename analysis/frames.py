@@ -28,12 +28,17 @@ def cache_dir(path: Path) -> Path:
     return path.parent.parent / "cache" if path.parent.name == "runs" else path.parent / ".cache"
 
 
+def _cache_key(path: Path, digest: str, topic: str) -> Path:
+    """The parquet cache file of one topic of a run: keyed by the file's content and our version."""
+    return cache_dir(path) / f"{digest[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}.parquet"
+
+
 def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataFrame:
     """One topic of a run as a frame (fixed arrays as Array columns), cached as parquet."""
     p = Path(path)
     key = None
     if cache:
-        key = cache_dir(p) / f"{sha256_of(p)[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}.parquet"
+        key = _cache_key(p, sha256_of(p), topic)
         if key.exists():
             return pl.read_parquet(key)
     with LogReader(p) as r:
@@ -57,11 +62,11 @@ def topic_frames(path: str | Path, topics: list[str]) -> dict[str, pl.DataFrame]
     decodes every chunk once instead of once per topic. Cached topics are read from the cache.
     """
     p = Path(path)
-    digest = sha256_of(p)[:32]
+    digest = sha256_of(p)
     out: dict[str, pl.DataFrame] = {}
     missing = []
     for t in topics:
-        key = cache_dir(p) / f"{digest}-v{ANALYSIS_VERSION}-{t.strip('/').replace('/', '.')}.parquet"
+        key = _cache_key(p, digest, t)
         if key.exists():
             out[t] = pl.read_parquet(key)
         else:

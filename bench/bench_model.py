@@ -26,6 +26,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from analysis.dataset import FEATURES, TARGETS  # noqa: E402
+from bench._table import print_rows  # noqa: E402
 from workbench.core.controller import Observation  # noqa: E402
 from workbench.model import onnx_io, registry  # noqa: E402
 from workbench.model.checkpoint import Checkpoint, save  # noqa: E402
@@ -162,11 +163,7 @@ def main() -> int:
         print(json.dumps({"rows": out}, indent=2))
         return 0
     print(f"median of {repeat} rounds of {calls} calls; torch {torch.__version__}, 1 thread")
-    print(f"{'metric':62} {'ours':>9} {'peer':>9} {'ratio':>7}  unit")
-    for r in out:
-        peer = "" if r["peer"] is None else f"{r['peer']:.4f}"
-        ratio = "" if r["ratio"] is None else f"{r['ratio']:.2f}x"
-        print(f"{r['metric']:62} {r['ours']:>9.4f} {peer:>9} {ratio:>7}  {r['unit']}")
+    print_rows(out, digits=4)
     return 0
 
 

@@ -29,6 +29,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 import rerun as rr  # noqa: E402
 
+from bench._table import print_rows  # noqa: E402
 from ingest.simrun import SimRecord, write_sim_run  # noqa: E402
 from workbench.core.config import Config  # noqa: E402
 from workbench.viz.data import load  # noqa: E402
@@ -205,11 +206,7 @@ def main() -> int:
         print(json.dumps({"rows": out}, indent=2))
         return 0
     print(f"medians of {args.repeat} (ours); the peer ran once; rerun-sdk {rr.__version__}")
-    print(f"{'metric':96} {'ours':>8} {'peer':>9} {'ratio':>7}  unit")
-    for r in out:
-        peer_txt = "" if r["peer"] is None else f"{r['peer']:.3f}"
-        ratio = "" if r["ratio"] is None else f"{r['ratio']:.1f}x"
-        print(f"{r['metric']:96} {r['ours']:>8.3f} {peer_txt:>9} {ratio:>7}  unit={r['unit']}")
+    print_rows(out)
     return 0
 
 

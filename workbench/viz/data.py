@@ -12,7 +12,7 @@ import numpy as np
 import polars as pl
 
 from analysis.derived import attitude, with_derivatives
-from analysis.frames import AnalysisError, topic_frame, topic_frames
+from analysis.frames import AnalysisError, topic_frames
 from analysis.stability import stability_series
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
@@ -91,7 +91,7 @@ def load(path: str | Path, config: Config) -> RunData:
         except ValueError:
             scenario = None
     d = RunData(p, str(meta.get("run_id", p.stem)), dict(meta), scenario, None, None, None)
-    # One pass over the file for every topic shown (into the analysis cache, read back below).
+    # One pass over the file for every topic shown (and into the analysis cache, which the DSE reads).
     wanted = [
         t
         for t in ("/imu", "/odom", "/stability", *SONAR_TOPICS, "/tracks/cmd", "/tracks/state", "/expert/decision")
@@ -99,9 +99,9 @@ def load(path: str | Path, config: Config) -> RunData:
     ]
     if "/odom" not in topics and "/tf" in topics:
         wanted.append("/tf")
-    topic_frames(p, wanted)
+    frames = topic_frames(p, wanted)
     if "/imu" in topics:
-        imu = topic_frame(p, "/imu")
+        imu = frames["/imu"]
         d.imu = attitude(imu)
         if imu.height >= config.analysis.savgol_window:
             d.imu = with_derivatives(d.imu, config.analysis)
@@ -111,22 +111,22 @@ def load(path: str | Path, config: Config) -> RunData:
     else:
         d.notes.append("no /imu: no attitude, acceleration or DSE plots")
     if "/odom" in topics:
-        d.odom = _pose(topic_frame(p, "/odom"), "pose.pose.position", "pose.pose.orientation")
+        d.odom = _pose(frames["/odom"], "pose.pose.position", "pose.pose.orientation")
     elif "/tf" in topics:
-        d.odom = _pose(topic_frame(p, "/tf"), "transforms.0.transform.translation", "transforms.0.transform.rotation")
+        d.odom = _pose(frames["/tf"], "transforms.0.transform.translation", "transforms.0.transform.rotation")
     else:
         d.notes.append("no /odom or /tf: the 3D view has no vehicle pose or trajectory (the plots are complete)")
     for t in SONAR_TOPICS:
         if t in topics:
-            d.sonar[t[-1]] = topic_frame(p, t).select("log_time", "range", "max_range")
+            d.sonar[t[-1]] = frames[t].select("log_time", "range", "max_range")
     if not d.sonar:
         d.notes.append("no /sonar/*: no sonar rays")
     if "/tracks/cmd" in topics:
-        d.tracks_cmd = _speeds(topic_frame(p, "/tracks/cmd"))
+        d.tracks_cmd = _speeds(frames["/tracks/cmd"])
     if "/tracks/state" in topics:
-        d.tracks_state = _speeds(topic_frame(p, "/tracks/state"))
+        d.tracks_state = _speeds(frames["/tracks/state"])
     if "/expert/decision" in topics:
-        d.decision = topic_frame(p, "/expert/decision").select("log_time", "condition", "phase")
+        d.decision = frames["/expert/decision"].select("log_time", "condition", "phase")
     if scenario is None and d.odom is not None:
         d.notes.append("no scenario.json (not a simulated run): terrain and obstacles are unknown, not drawn")
     if not d.frames():
