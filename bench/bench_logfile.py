@@ -1,10 +1,15 @@
-"""Benchmark: write and read /imu messages with the workbench's columnar MCAP path vs mcap_ros2.
+"""Benchmark: write and read /imu messages with the workbench's columnar MCAP path vs mcap_ros2,
+and check a 100 MB file with ``doctor``.
 
 Targets (issue 2): write >= 4x ``mcap_ros2.writer.Writer``; read into a polars frame >= 30x
 ``mcap_ros2.reader.read_ros2_messages`` (the peer's messages are turned into the same frame).
 Rates are messages per second, medians of several runs. The peers are measured on a smaller
 count in the same run (at ~12k msg/s a million messages would take minutes per repetition);
 a per-message rate does not depend on the count.
+
+Issue 12 adds ``doctor`` throughput (MB/s) on a 100 MB file (10 MB with --quick) beside the
+``mcap`` Python package's reader validating CRCs while it iterates every message (the Go mcap
+CLI cannot be installed here: no Go toolchain and no package of it in the registries).
 
     python bench/bench_logfile.py [--quick] [--json]
 """
@@ -26,10 +31,12 @@ import polars as pl
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.reader import read_ros2_messages  # noqa: E402
 from mcap_ros2.writer import Writer as Ros2Writer  # noqa: E402
 
 from workbench.core.contract import schema_text  # noqa: E402
+from workbench.core.doctor import doctor  # noqa: E402
 from workbench.core.logfile import LogReader, LogWriter  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9
@@ -112,6 +119,35 @@ def peer_read(path: Path) -> float:
     return time.perf_counter() - start
 
 
+def big_file(path: Path, megabytes: int) -> Path:
+    """An MCAP of noisy /imu messages of about ``megabytes`` MB (about 110 bytes each on disk)."""
+    total = megabytes * 1_000_000 // 110
+    per = min(total, 200_000)
+    t, cols = imu_data(per)
+    with LogWriter(path) as w:
+        for k in range(max(1, round(total / per))):
+            tk = t + k * per * 5_000_000
+            w.write_columns("/imu", tk, {**cols, "header.stamp": tk})
+    return path
+
+
+def doctor_rate(path: Path) -> float:
+    start = time.perf_counter()
+    rep = doctor(path)
+    dt = time.perf_counter() - start
+    assert rep.ok, rep.problems
+    return path.stat().st_size / 1e6 / dt
+
+
+def peer_check_rate(path: Path) -> float:
+    start = time.perf_counter()
+    with open(path, "rb") as f:
+        n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages(log_time_order=False))
+    dt = time.perf_counter() - start
+    assert n > 0
+    return path.stat().st_size / 1e6 / dt
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, under a minute")
@@ -133,6 +169,10 @@ def main() -> int:
             w_peer.append(n_peer / peer_write(peer_path, tp, colsp))
             r_peer.append(n_peer / peer_read(peer_path))
         size = ours_path.stat().st_size
+        big = big_file(Path(d) / "big.mcap", 10 if args.quick else 100)
+        big_mb = big.stat().st_size / 1e6
+        d_ours = [doctor_rate(big) for _ in range(3)]
+        d_peer = [peer_check_rate(big) for _ in range(1 if args.quick else 2)]
     rows = [
         ("write /imu", statistics.median(w_ours), statistics.median(w_peer), "mcap_ros2.writer.Writer"),
         (
@@ -146,13 +186,25 @@ def main() -> int:
         {"metric": m, "unit": "msg/s", "ours": round(o), "peer": round(p), "peer_name": name, "ratio": round(o / p, 2)}
         for m, o, p, name in rows
     ]
+    o, p = statistics.median(d_ours), statistics.median(d_peer)
+    out.append(
+        {
+            "metric": f"doctor on a {big_mb:.0f} MB file",
+            "unit": "MB/s",
+            "ours": round(o, 1),
+            "peer": round(p, 1),
+            "peer_name": "mcap.reader (validate_crcs, every message)",
+            "ratio": round(o / p, 2),
+        }
+    )
     if args.json:
         print(json.dumps({"rows": out}, indent=2))
         return 0
     print(f"/imu messages: ours {n_ours:,}, peer {n_peer:,}; median of {args.repeat} runs; file {size / 1e6:.1f} MB")
     print(f"{'metric':34} {'ours msg/s':>12} {'peer msg/s':>12} {'ratio':>7}  peer")
     for r in out:
-        print(f"{r['metric']:34} {r['ours']:>12,} {r['peer']:>12,} {r['ratio']:>6.1f}x  {r['peer_name']}")
+        unit = "" if r["unit"] == "msg/s" else f" {r['unit']}"
+        print(f"{r['metric']:34} {r['ours']:>12,}{unit} {r['peer']:>12,}{unit} {r['ratio']:>6.1f}x  {r['peer_name']}")
     return 0
 
 

@@ -25,9 +25,10 @@ from tqdm import tqdm
 from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
 from ingest.base import IngestError, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
+from workbench.core.doctor import check_run
 from workbench.core.errors import WorkbenchError
 from workbench.core.executor import make_executor
-from workbench.core.files import CATALOG, merge_catalog, sha256_of
+from workbench.core.files import CATALOG, merge_catalog, recorded_digests, sha256_of
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
@@ -160,7 +161,8 @@ def read_source(spec: FileSpec) -> tuple[Source, str]:
 class IngestTask:
     run: RunSpec
     campaign: str
-    known: frozenset[str]
+    known: frozenset[str]  # sha256 of the sources already in the campaign
+    digests: dict[str, str] = field(default_factory=dict)  # run_id -> sha256 of its MCAP when written
 
 
 def ingest_task(task: IngestTask) -> dict[str, Any]:
@@ -168,8 +170,12 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
     shas = [sha256_of(Path(f.path)) for f in task.run.files]
     out = Path(task.campaign) / "runs" / f"{task.run.run_id}.mcap"
     row: dict[str, Any] = {"run_id": task.run.run_id, "source": "field", "path": str(out), "sha256": ",".join(shas)}
+    redone = None
     if all(s in task.known for s in shas) and out.exists():
-        return {**row, "status": "skipped", "reports": []}
+        digest = task.digests.get(task.run.run_id)
+        redone = None if digest is not None and sha256_of(out) == digest else check_run(out)
+        if redone is None:
+            return {**row, "status": "skipped", "reports": []}
     try:
         sources = [read_source(f) for f in task.run.files]
         reports = write_run(sources, out, task.run.run_id, INGESTER_VERSION, task.run.meta)
@@ -191,6 +197,8 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
             r["start_offset_s"] = (s - base) / 1e9  # type: ignore[operator]
     return {
         **row,
+        **({"redone": redone} if redone else {}),
+        "mcap_sha256": sha256_of(out),
         "status": "ingested",
         "format": ",".join(r["format"] for r in reports),
         "records_read": sum(r["records_read"] for r in reports),
@@ -215,7 +223,7 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
 
 def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
-    keep = [{k: v for k, v in r.items() if k != "reports"} for r in rows if r["status"] == "ingested"]
+    keep = [{k: v for k, v in r.items() if k not in ("reports", "redone")} for r in rows if r["status"] == "ingested"]
     return merge_catalog(campaign, keep) if keep else campaign / CATALOG
 
 
@@ -240,7 +248,8 @@ def ingest(
     root = Path(campaign)
     (root / "runs").mkdir(parents=True, exist_ok=True)
     known = _known_hashes(root)
-    tasks = [IngestTask(r, str(root), known) for r in runs]
+    digests = recorded_digests(root)
+    tasks = [IngestTask(r, str(root), known, digests) for r in runs]
     rows = []
     bar = tqdm(total=len(tasks), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
     try:

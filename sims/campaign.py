@@ -11,7 +11,7 @@ from sims.scenario import Scenario, encounter, terrain_for
 from workbench.core.config import Config
 from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
-from workbench.core.files import merge_catalog
+from workbench.core.files import merge_catalog, sha256_of
 
 BACKENDS = ("physics", "kinematic")
 CATALOG_COLUMNS = (
@@ -30,6 +30,7 @@ CATALOG_COLUMNS = (
     "time_s",
     "path_length_m",
     "path",
+    "mcap_sha256",
 )
 
 
@@ -77,10 +78,11 @@ def catalog_row(rec: SimRecord, path: Path) -> dict[str, Any]:
 
 
 def simulate(scenario: Scenario, out: str | Path, config: Config, backend: str = "physics") -> dict[str, Any]:
-    """Run ``scenario`` and write its contract MCAP to ``out``; returns its catalogue row."""
+    """Run ``scenario`` and write its contract MCAP to ``out``; returns its catalogue row (with
+    the file's sha256, so that a resumed sweep can trust it without re-checking it)."""
     rec = run(scenario, config, backend)
     path = write_sim_run(rec, out, config)
-    return catalog_row(rec, path)
+    return {**catalog_row(rec, path), "mcap_sha256": sha256_of(path)}
 
 
 def simulate_encounter(

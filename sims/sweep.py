@@ -1,14 +1,16 @@
 """Sweeps: many runs of a preset as idempotent tasks on one executor interface (process pool or Ray).
 
-Each task writes ``DIR/runs/<run_id>.mcap`` atomically (the writer renames on success), so a task
-whose file exists is finished: a killed sweep resumes where it stopped and leaves nothing partial.
+Each task writes ``DIR/runs/<run_id>.mcap`` atomically (the writer renames on success), so a killed
+sweep resumes where it stopped and leaves nothing partial. A task whose file exists is finished
+only if the file matches the digest the catalogue recorded, or passes ``doctor``; otherwise it is
+redone and its row says why.
 The catalogue (``DIR/catalog.parquet``) is rebuilt from the runs' own metadata at the end.
 """
 
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +19,10 @@ from tqdm import tqdm
 from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
+from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
 from workbench.core.executor import make_executor
+from workbench.core.files import recorded_digests, sha256_of
 
 
 @dataclass(frozen=True)
@@ -28,6 +32,7 @@ class Task:
     backend: str
     campaign: str
     config: Config
+    digest: str | None = None  # sha256 of the run's file as the catalogue recorded it
 
     @property
     def path(self) -> Path:
@@ -36,14 +41,22 @@ class Task:
 
 
 def run_task(task: Task) -> dict[str, Any]:
-    """Run one task unless its file exists; either way return its catalogue row."""
+    """Run one task unless a sound file of it exists; either way return its catalogue row.
+
+    An existing file counts as finished only if it matches the digest recorded when it was
+    written, or passes ``doctor``; otherwise the run is redone and the row says why."""
     path = task.path
+    redone = None
     if path.exists():
-        row = row_from_file(path)
+        sound = task.digest is not None and sha256_of(path) == task.digest
+        reason = None if sound else check_run(path)
+        row = row_from_file(path) if reason is None else None
         if row is not None:
-            return {**row, "skipped": True}
+            return {**row, "mcap_sha256": sha256_of(path), "skipped": True}
+        redone = reason or "the file holds no run metadata"
     sc = preset_scenario(task.preset, task.index, task.config)
-    return {**simulate(sc, path, task.config, task.backend), "skipped": False}
+    row = simulate(sc, path, task.config, task.backend)
+    return {**row, "skipped": False, **({"redone": redone} if redone else {})}
 
 
 def sweep(
@@ -66,7 +79,9 @@ def sweep(
         n = min(n, limit)
     root = Path(campaign)
     (root / "runs").mkdir(parents=True, exist_ok=True)
+    digests = recorded_digests(root)
     tasks = [Task(preset, i, backend, str(root), config) for i in range(n)]
+    tasks = [replace(t, digest=digests.get(t.path.stem)) for t in tasks]
     ex = make_executor(executor, workers, address)
     rows: list[dict[str, Any]] = []
     bar = tqdm(
@@ -80,7 +95,7 @@ def sweep(
     finally:
         bar.close()
     rows.sort(key=lambda r: r["run_id"])
-    write_catalog([{k: v for k, v in r.items() if k != "skipped"} for r in rows], root)
+    write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
     return rows
 
 

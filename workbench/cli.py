@@ -18,6 +18,7 @@ from typing import Any
 from workbench import __version__
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
+from workbench.core.records import Limits, set_limits
 
 
 def table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
@@ -179,6 +180,8 @@ def cmd_doctor(args: argparse.Namespace, cfg: Config) -> int:
             print(f"warning: {w}")
         for p in rep.problems[1:]:
             print(f"problem: {p}")
+        if rep.attachments or rep.metadata:
+            print(f"attachments: {', '.join(rep.attachments) or '-'}; metadata: {', '.join(rep.metadata) or '-'}")
     return 0 if rep.ok else 1
 
 
@@ -192,11 +195,19 @@ def cmd_recover(args: argparse.Namespace, cfg: Config) -> int:
         print(_json(rep.to_dict()))
         return 0
     rows = [
-        {"topic": t, "saved": n, "lost": rep.lost.get(t, "unknown") if rep.lost.get(t) is not None else "unknown"}
+        {
+            "topic": t,
+            "saved": n,
+            "lost": rep.lost.get(t, "unknown") if rep.lost.get(t) is not None else "unknown",
+            "duplicates dropped": rep.duplicates.get(t, 0),
+        }
         for t, n in rep.saved.items()
     ]
     print(f"recovered {rep.total_saved} messages from {rep.source} into {rep.output}")
     print(table(rows))
+    if rep.skipped:
+        print("skipped byte ranges: " + ", ".join(f"{a}..{b}" for a, b in rep.skipped))
+    print(f"attachments kept: {', '.join(rep.attachments) or '-'}; metadata kept: {', '.join(rep.metadata) or '-'}")
     for note in rep.notes:
         print(f"note: {note}")
     return 0
@@ -260,6 +271,9 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
         f"\n{args.preset}: {len(rows)} runs ({skipped} already done), {ok} succeeded ({100 * ok / max(1, len(rows)):.1f}%)"
     )
     print(table(summary(rows)))
+    for r in rows:
+        if r.get("redone"):
+            print(f"redone {r['run_id']}: its earlier file could not be trusted ({r['redone']})")
     failed = [r for r in rows if r["outcome"] != "success"]
     if failed:
         print("\nnot successful:")
@@ -300,8 +314,10 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
                 print(f"{r['run_id']}: error: {r['error']}")
                 continue
             if r["status"] == "skipped":
-                print(f"{r['run_id']}: already in the campaign (same sha256), skipped")
+                print(f"{r['run_id']}: already in the campaign (same sha256, output sound), skipped")
                 continue
+            if r.get("redone"):
+                print(f"{r['run_id']}: re-ingested, the earlier output could not be trusted ({r['redone']})")
             print(f"\n{r['run_id']} -> {r['path']}")
             for rep in r["reports"]:
                 offset = (
@@ -896,6 +912,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = load_config(args.config)
+        set_limits(
+            Limits(cfg.logfile.max_chunk_mib << 20, cfg.logfile.max_ratio, cfg.logfile.floor_mib << 20)
+        )  # [logfile]: the bounds every MCAP read in this process keeps
         return int(args.func(args, cfg))
     except WorkbenchError as err:
         print(f"workbench: error: {err}", file=sys.stderr)

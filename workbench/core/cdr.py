@@ -14,6 +14,7 @@ structured array. Messages that do not share the layout take the per-message pat
 
 from __future__ import annotations
 
+import re
 import struct
 from dataclasses import dataclass
 from functools import cache
@@ -74,20 +75,61 @@ class FieldDef:
         return self.type in PRIMITIVES
 
 
+# Definitions of types outside the contract, registered from the schemas of files being read.
+_FOREIGN: dict[str, str] = {}
+_SEPARATOR = "=" * 80
+
+
+def _definition(msgtype: str) -> str | None:
+    return MSGDEFS.get(msgtype) or _FOREIGN.get(msgtype)
+
+
+def known(msgtype: str) -> bool:
+    """Whether ``msgtype`` can be encoded and decoded (a contract type, or one registered)."""
+    if _definition(msgtype) is None:
+        return False
+    try:
+        fields = fields_of(msgtype)
+    except ContractError:
+        return False
+    return all(f.primitive or f.type == TIME_TYPE or known(f.type) for f in fields)
+
+
+def _full_name(name: str) -> str:
+    parts = name.strip().split("/")
+    return f"{parts[0]}/msg/{parts[-1]}" if len(parts) >= 2 else name.strip()
+
+
+def register_schema(msgtype: str, text: str) -> None:
+    """Register the types of a ros2msg schema bundle (a definition followed by its dependencies,
+    each after a line of '=' and 'MSG: pkg/Name'). Contract types and types registered before
+    keep their definitions."""
+    blocks = text.split(_SEPARATOR)
+    defs = {_full_name(msgtype): blocks[0]}
+    for block in blocks[1:]:
+        lines = block.strip("\n").splitlines()
+        if lines and lines[0].startswith("MSG:"):
+            defs[_full_name(lines[0][4:])] = "\n".join(lines[1:]) + "\n"
+    for name, body in defs.items():
+        if name not in MSGDEFS:
+            _FOREIGN.setdefault(name, body)
+
+
 @cache
 def fields_of(msgtype: str) -> tuple[FieldDef, ...]:
-    """Parse the contract definition of ``msgtype`` (constants and comments are skipped)."""
-    if msgtype not in MSGDEFS:
+    """Parse the definition of ``msgtype`` (constants, default values and comments are skipped)."""
+    definition = _definition(msgtype)
+    if definition is None:
         raise ContractError(f"unknown message type {msgtype!r}")
     pkg = msgtype.split("/", maxsplit=1)[0]
     out: list[FieldDef] = []
-    for raw in MSGDEFS[msgtype].splitlines():
+    for raw in definition.splitlines():
         line = raw.split("#", 1)[0].strip()
         if not line:
             continue
         typ, rest = line.split(None, 1)
         name = rest.split()[0]
-        if "=" in name or "=" in rest.split(None, 1)[0]:
+        if re.match(r"^\w+\s*=", rest):
             continue  # a constant
         array: int | None = None
         if "[" in typ:

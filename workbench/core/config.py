@@ -330,6 +330,25 @@ class AnalysisConfig:
 
 
 @dataclass(frozen=True)
+class LogFileConfig:
+    """Bounds on what an MCAP file may make a reader allocate (``workbench.core.records.Limits``):
+    a chunk may declare at most ``max_chunk_mib`` uncompressed, and at most ``max_ratio`` times its
+    compressed size unless that is below ``floor_mib``."""
+
+    max_chunk_mib: int = 1024
+    max_ratio: int = 1024
+    floor_mib: int = 16
+
+    def __post_init__(self) -> None:
+        for name, hi in (("max_chunk_mib", 1 << 16), ("max_ratio", 1 << 20), ("floor_mib", 1 << 16)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and 1 <= value <= hi):
+                raise ConfigError(f"{name} must be an integer in [1, {hi}], got {value!r}")
+        if self.floor_mib > self.max_chunk_mib:
+            raise ConfigError(f"floor_mib ({self.floor_mib}) must not exceed max_chunk_mib ({self.max_chunk_mib})")
+
+
+@dataclass(frozen=True)
 class Config:
     """The effective configuration: the paper's values, overridden by a user TOML file."""
 
@@ -339,6 +358,7 @@ class Config:
     stability: StabilityConfig = field(default_factory=StabilityConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     analysis: AnalysisConfig = field(default_factory=AnalysisConfig)
+    logfile: LogFileConfig = field(default_factory=LogFileConfig)
 
     @property
     def drive_wheel_radius_m(self) -> float:

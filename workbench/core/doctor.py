@@ -1,48 +1,81 @@
 """Checking and repairing MCAP files: ``doctor`` validates every record, ``recover`` salvages data.
 
-``doctor`` reads the whole file: magic bytes, footer and summary CRC, every chunk (decompressed,
-CRC-checked, its records walked), the chunk and message indexes against what the chunks hold,
-the statistics against the counted messages, log-time order, and per topic the count, time range,
-rate and gaps. The first problem found is the one-line verdict.
+``doctor`` works in steps over one memory map of the file: the framing (magic, footer, summary
+CRC), the data section (every record walked, every chunk decompressed within its bounds and
+CRC-checked, its records walked), the summary section, the cross-checks of the summary against
+the data section (schemas, channels, statistics, chunk, attachment and metadata indexes, message
+indexes against the chunks they index), and the health of each topic (count, time range, rate,
+gaps). A mismatch is a problem even where a CRC field is 0 ("not computed"). The first problem
+is the one-line verdict; a file without a summary is valid and gets a note.
 
-``recover`` walks the records from the start without trusting the summary, keeps every chunk
-whose CRC holds, decodes what it can of a torn last chunk (incremental zstd), resynchronises on
-the next chunk after damaged bytes, and writes what it saved to a fresh, fully indexed file.
+``recover`` walks the data section without trusting it: a sound summary's chunk indexes are
+hints that let it step over a record whose length is corrupt, damaged bytes are skipped to the
+next record that verifies (chunks of any compression, messages of known channels, attachments,
+metadata), torn chunks yield what their bytes still hold, and no message is written twice. It
+writes a fresh, fully indexed file and reports what it saved, skipped and dropped.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import mmap
 import struct
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import zstandard
 
 from workbench.core import cdr
 from workbench.core.errors import LogFileError
-from workbench.core.logfile import (
+from workbench.core.logfile import LogWriter
+from workbench.core.records import (
+    COMPRESSIONS,
+    FOOTER_SIZE,
     MAGIC,
-    OP_ATTACHMENT,
-    OP_CHANNEL,
-    OP_CHUNK,
-    OP_CHUNK_INDEX,
-    OP_DATA_END,
-    OP_FOOTER,
-    OP_MESSAGE,
-    OP_MESSAGE_INDEX,
-    OP_METADATA,
-    OP_SCHEMA,
-    OP_STATISTICS,
-    LogWriter,
+    MIN_BODY,
+    Channel,
+    ChunkHeader,
+    ChunkIndex,
+    Footer,
+    Limits,
+    Op,
+    RecordError,
+    Schema,
+    Summary,
+    crc_of,
     decompress,
-    parse_chunk,
+    default_limits,
+    parse,
+    read_footer,
+    read_summary,
+    scan_chunk,
+    summary_crc_ok,
+    walk,
 )
 
 GAP_FACTOR = 5.0  # a gap is an interval longer than this many median periods
+
+
+@contextmanager
+def _mapped(path: Path) -> Iterator[Any]:
+    """The file's bytes as a read-only memory map (``b''`` for an empty file)."""
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except IsADirectoryError as err:
+        raise LogFileError(f"{path}: is a folder, not an MCAP file") from err
+    except OSError as err:
+        raise LogFileError(f"{path}: cannot read ({err.strerror})") from err
+    with f:
+        if f.seek(0, 2) == 0:
+            yield b""
+            return
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as mm:
+            yield mm
 
 
 @dataclass
@@ -65,10 +98,13 @@ class DoctorReport:
     ok: bool
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
     chunks: int = 0
     messages: int = 0
     start_ns: int = 0
     end_ns: int = 0
+    attachments: list[str] = field(default_factory=list)
+    metadata: list[str] = field(default_factory=list)
     topics: list[TopicHealth] = field(default_factory=list)
 
     @property
@@ -77,8 +113,10 @@ class DoctorReport:
             more = f" (+{len(self.problems) - 1} more)" if len(self.problems) > 1 else ""
             return f"{self.path}: {self.problems[0]}{more}"
         dur = (self.end_ns - self.start_ns) / 1e9
+        note = f" ({'; '.join(self.notes)})" if self.notes else ""
         return (
             f"{self.path}: OK, {len(self.topics)} topics, {self.messages} messages, {self.chunks} chunks, {dur:.2f} s"
+            f"{note}"
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -87,186 +125,282 @@ class DoctorReport:
         return out
 
 
-def _str(buf: bytes, pos: int) -> tuple[str, int]:
-    (n,) = struct.unpack_from("<I", buf, pos)
-    if pos + 4 + n > len(buf):
-        raise struct.error("string past end")
-    return buf[pos + 4 : pos + 4 + n].decode("utf-8", "replace"), pos + 4 + n
+@dataclass
+class _Data:
+    """What the data section holds, as the doctor found it."""
+
+    schemas: dict[int, Schema] = field(default_factory=dict)
+    channels: dict[int, Channel] = field(default_factory=dict)
+    chunks: dict[int, tuple[int, ChunkHeader]] = field(default_factory=dict)  # offset -> (record length, header)
+    chunk_messages: dict[int, dict[int, set[int]]] = field(default_factory=dict)  # chunk -> channel -> offsets
+    message_indexes: dict[int, dict[int, set[int]]] = field(default_factory=dict)
+    times: dict[int, list[np.ndarray]] = field(default_factory=dict)  # channel -> log times, in file order
+    attachments: dict[int, tuple[int, str]] = field(default_factory=dict)  # offset -> (length, name)
+    metadata: dict[int, tuple[int, str]] = field(default_factory=dict)
+    cut_chunk: int | None = None  # a chunk after which the data section ends early
+    end: int = 0
 
 
-def _parse_schema(body: bytes) -> tuple[int, str, str, bytes]:
-    (sid,) = struct.unpack_from("<H", body, 0)
-    name, pos = _str(body, 2)
-    enc, pos = _str(body, pos)
-    (n,) = struct.unpack_from("<I", body, pos)
-    return sid, name, enc, body[pos + 4 : pos + 4 + n]
+# ============================================================================== doctor
 
 
-def _parse_channel(body: bytes) -> tuple[int, int, str, str]:
-    cid, sid = struct.unpack_from("<HH", body, 0)
-    topic, pos = _str(body, 4)
-    enc, pos = _str(body, pos)
-    return cid, sid, topic, enc
-
-
-def _walk(data: bytes, start: int, end: int) -> tuple[list[tuple[int, int, int]], str | None]:
-    """Top-level records in data[start:end]: [(opcode, record offset, body length)] and the error."""
-    out: list[tuple[int, int, int]] = []
-    pos = start
-    while pos < end:
-        if pos + 9 > end:
-            return out, f"record header cut short at byte {pos}"
-        op, length = struct.unpack_from("<BQ", data, pos)
-        if pos + 9 + length > end:
-            return out, f"record at byte {pos} (opcode 0x{op:02x}, {length} bytes) runs past byte {end}"
-        out.append((op, pos, length))
-        pos += 9 + length
-        if op == OP_DATA_END:
-            break
-    return out, None
-
-
-def _scan_chunk(records: bytes) -> tuple[list[tuple[int, int, int, int]], str | None]:
-    """Messages in a chunk's records: [(channel, log_time, offset, payload length)] and the error."""
-    out: list[tuple[int, int, int, int]] = []
-    pos, n = 0, len(records)
-    unpack = struct.unpack_from
-    while pos + 9 <= n:
-        op, length = unpack("<BQ", records, pos)
-        if pos + 9 + length > n:
-            return out, f"record at byte {pos} of the chunk runs past its end"
-        if op == OP_MESSAGE:
-            if length < 22:
-                return out, f"message record at byte {pos} of the chunk is too short"
-            ch, _, lt = unpack("<HIQ", records, pos + 9)
-            out.append((ch, lt, pos, length - 22))
-        pos += 9 + length
-    if pos != n:
-        return out, f"{n - pos} stray bytes at the end of a chunk"
-    return out, None
-
-
-def _read(path: Path) -> bytes:
-    try:
-        return path.read_bytes()
-    except OSError as err:
-        raise LogFileError(f"{path}: cannot read ({err.strerror})") from err
-
-
-def doctor(path: str | Path) -> DoctorReport:
+def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
     """Validate one MCAP file end to end; ``report.ok`` is True only for a sound file."""
     p = Path(path)
-    data = _read(p)
-    rep = DoctorReport(str(p), len(data), ok=False)
-    if not data:
+    limits = limits or default_limits()
+    with _mapped(p) as buf:
+        rep = DoctorReport(str(p), len(buf), ok=False)
+        go_on, footer = _check_framing(buf, rep)
+        if not go_on:
+            return rep
+        data = _check_data_section(buf, footer, rep, limits)
+        summary = _check_summary(buf, footer, rep)
+        if summary is not None:
+            _cross_check(buf, data, summary, rep)
+        _check_message_indexes(data, rep)
+        _topic_health(data, rep)
+    rep.ok = not rep.problems
+    return rep
+
+
+def _check_framing(buf: Any, rep: DoctorReport) -> tuple[bool, Footer | None]:
+    """Magic bytes and footer: whether to go on, and the footer (None: none usable, read to the end)."""
+    if not len(buf):
         rep.problems.append("empty file (0 bytes), not an MCAP log")
-        return rep
-    if data[:8] != MAGIC:
+        return False, None
+    if bytes(buf[:8]) != MAGIC:
         rep.problems.append("not an MCAP file (bad magic bytes at offset 0)")
-        return rep
-    summary_start = len(data)
-    if len(data) < 8 + 29 + 8 or data[-8:] != MAGIC:
+        return False, None
+    if len(buf) < 8 + FOOTER_SIZE + 8 or bytes(buf[-8:]) != MAGIC:
         rep.problems.append("truncated: the closing magic is missing; 'workbench recover' salvages the complete data")
-    else:
-        op, length, s_start, _, s_crc = struct.unpack_from("<BQQQI", data, len(data) - 8 - 29)
-        if op != OP_FOOTER or length != 20:
-            rep.problems.append("footer record missing or malformed")
-        elif s_start:
-            summary_start = s_start
-            if s_crc and zlib.crc32(data[s_start : len(data) - 8 - 4]) != s_crc:
-                rep.problems.append("summary CRC mismatch: the summary section is corrupt")
-        else:
-            rep.problems.append("no summary section (the file is not indexed)")
+        return True, None
+    footer = read_footer(buf)
+    if footer is None:
+        rep.problems.append("footer record missing or malformed")
+        return True, None
+    if footer.summary_start == 0:
+        rep.notes.append("not indexed: no summary section (valid; readers scan the file)")
+    elif not 8 <= footer.summary_start <= len(buf) - 8 - FOOTER_SIZE:
+        rep.problems.append(f"footer points the summary at byte {footer.summary_start}, outside the file")
+    return True, footer
 
-    # Data section.
-    records, err = _walk(data, 8, summary_start if summary_start < len(data) else len(data))
-    if err:
-        rep.problems.append(f"data section: {err}")
-    schemas: dict[int, str] = {}
-    channels: dict[int, tuple[str, int]] = {}
-    found_chunks: dict[int, tuple[int, int, int]] = {}  # offset -> (length, start, end)
-    msgs: dict[int, list[tuple[int, int]]] = {}  # channel -> [(log_time, file order)]
-    index_entries: dict[int, dict[int, set[int]]] = {}  # chunk offset -> channel -> offsets
-    chunk_messages: dict[int, dict[int, set[int]]] = {}
-    last_chunk = None
+
+def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limits: Limits) -> _Data:
+    """Walk every record of the data section; decompress and walk every chunk."""
+    d = _Data()
+    end = len(buf) - 8 - FOOTER_SIZE if footer else len(buf)
+    if footer and footer.summary_start and footer.summary_start <= end:
+        end = footer.summary_start
+    w = walk(buf, 8, end)
+    d.end = w.stop
+    if w.error:
+        rep.problems.append(f"data section: {w.error}")
+    if not w.records or w.records[0][0] != Op.HEADER:
+        rep.problems.append("the first record is not a Header")
     seen_data_end = False
+    last_chunk: int | None = None
     crc_bad = 0
-    order = 0
-    for op, off, length in records:
-        body = data[off + 9 : off + 9 + length]
+    for op, off, length in w.records:
+        where = f"chunk at byte {off}"
+        if op == Op.CHUNK:
+            last_chunk = off
+            try:
+                head = ChunkHeader.parse(buf, off + 9, length, where)
+                d.chunks[off] = (9 + length, head)
+                plain = decompress(
+                    head.compression,
+                    buf[head.records_start : head.records_start + head.records_length],
+                    head.uncompressed_size,
+                    where,
+                    limits,
+                )
+            except RecordError as err:
+                rep.problems.append(str(err))
+                continue
+            if head.uncompressed_crc and zlib.crc32(plain) != head.uncompressed_crc:
+                crc_bad += 1
+                rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
+                continue
+            found = scan_chunk(plain, where)
+            if found.error:
+                rep.problems.append(found.error)
+            for sch in found.schemas:
+                _add_schema(d, sch, rep)
+            for chan in found.channels:
+                _add_channel(d, chan, rep)
+            outside = (found.log_time < head.message_start_time) | (found.log_time > head.message_end_time)
+            if outside.any():
+                rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
+            per: dict[int, set[int]] = {}
+            for cid in np.unique(found.channel).tolist():
+                sel = found.channel == cid
+                per[cid] = set(found.offset[sel].tolist())
+                d.times.setdefault(cid, []).append(found.log_time[sel])
+            d.chunk_messages[off] = per
+            continue
+        body = buf[off + 9 : off + 9 + length]
+        if op == Op.MESSAGE_INDEX:
+            if last_chunk is None:
+                rep.problems.append(f"message index at byte {off} follows no chunk")
+                continue
+            try:
+                mi = parse(op, body)
+            except RecordError as err:
+                rep.problems.append(f"record at byte {off}: {err}")
+                continue
+            d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = set(mi.entries[:, 1].tolist())
+            continue
+        last_chunk = None
         try:
-            if op == OP_SCHEMA:
-                sid, name, _, _ = _parse_schema(body)
-                schemas[sid] = name
-            elif op == OP_CHANNEL:
-                cid, sid, topic, _ = _parse_channel(body)
-                channels[cid] = (topic, sid)
-            elif op == OP_CHUNK:
-                last_chunk = off
-                where = f"chunk at byte {off}"
-                start, end, usize, ucrc, comp, recs = parse_chunk(data, off + 9, where)
-                found_chunks[off] = (9 + length, start, end)
-                try:
-                    plain = decompress(comp, recs, usize, where)
-                except LogFileError as e:
-                    rep.problems.append(str(e))
-                    continue
-                if len(plain) != usize:
-                    rep.problems.append(f"{where}: {len(plain)} bytes decompressed, header says {usize}")
-                if ucrc and zlib.crc32(plain) != ucrc:
-                    crc_bad += 1
-                    rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
-                    continue
-                inner, ierr = _scan_chunk(plain)
-                if ierr:
-                    rep.problems.append(f"{where}: {ierr}")
-                per: dict[int, set[int]] = {}
-                for ch, lt, moff, _ in inner:
-                    msgs.setdefault(ch, []).append((lt, order))
-                    order += 1
-                    per.setdefault(ch, set()).add(moff)
-                    if not start <= lt <= end:
-                        rep.problems.append(f"{where}: a message time lies outside the chunk's time range")
-                        break
-                chunk_messages[off] = per
-                # Schemas and channels may also live inside chunks.
-                pos = 0
-                while pos + 9 <= len(plain):
-                    iop, ilen = struct.unpack_from("<BQ", plain, pos)
-                    if iop == OP_SCHEMA:
-                        sid, name, _, _ = _parse_schema(plain[pos + 9 : pos + 9 + ilen])
-                        schemas[sid] = name
-                    elif iop == OP_CHANNEL:
-                        cid, sid, topic, _ = _parse_channel(plain[pos + 9 : pos + 9 + ilen])
-                        channels[cid] = (topic, sid)
-                    pos += 9 + ilen
-            elif op == OP_MESSAGE_INDEX and last_chunk is not None:
-                cid, blen = struct.unpack_from("<HI", body, 0)
-                pairs = np.frombuffer(body[6 : 6 + blen], dtype="<u8").reshape(-1, 2)
-                index_entries.setdefault(last_chunk, {})[cid] = set(pairs[:, 1].tolist())
-            elif op == OP_MESSAGE:
-                ch, _, lt = struct.unpack_from("<HIQ", body, 0)
-                msgs.setdefault(ch, []).append((lt, order))
-                order += 1
-            elif op == OP_ATTACHMENT:
-                (crc,) = struct.unpack_from("<I", body, len(body) - 4)
-                if crc and zlib.crc32(body[:-4]) != crc:
-                    rep.problems.append(f"attachment at byte {off}: CRC mismatch")
-            elif op == OP_DATA_END:
+            if op == Op.MESSAGE:
+                if length < MIN_BODY[Op.MESSAGE]:
+                    raise RecordError("message record shorter than its header")
+                cid, _, lt = struct.unpack_from("<HIQ", buf, off + 9)
+                d.times.setdefault(cid, []).append(np.array([lt], dtype=np.uint64).astype(np.int64))
+            elif op == Op.SCHEMA:
+                _add_schema(d, parse(op, body), rep)
+            elif op == Op.CHANNEL:
+                _add_channel(d, parse(op, body), rep)
+            elif op == Op.ATTACHMENT:
+                att = parse(op, body)
+                if not att.crc_ok():
+                    rep.problems.append(f"attachment {att.name!r} at byte {off}: CRC mismatch")
+                d.attachments[off] = (9 + length, att.name)
+            elif op == Op.METADATA:
+                d.metadata[off] = (9 + length, parse(op, body).name)
+            elif op == Op.DATA_END:
                 seen_data_end = True
-                (dcrc,) = struct.unpack_from("<I", body, 0)
-                if dcrc and zlib.crc32(data[:off]) != dcrc:
+                dcrc = parse(op, body).data_section_crc
+                if dcrc and crc_of(buf, 0, off) != dcrc:
                     rep.problems.append("data section CRC mismatch: bytes before the summary are corrupt")
-        except (struct.error, UnicodeDecodeError, ValueError) as e:
-            rep.problems.append(f"record at byte {off} (opcode 0x{op:02x}) is malformed ({e})")
-    if not seen_data_end and not err:
+            elif op in (Op.FOOTER, Op.HEADER) and off != 8:
+                raise RecordError(f"a {Op(op).name.title()} record inside the data section")
+        except RecordError as err:
+            rep.problems.append(f"record at byte {off} (opcode 0x{op:02x}): {err}")
+    if w.error and last_chunk is not None:
+        d.cut_chunk = last_chunk
+    if not seen_data_end and not w.error:
         rep.problems.append("no DataEnd record: the writer did not finish")
-    rep.chunks = len(found_chunks)
+    if crc_bad:
+        rep.problems.append(f"{crc_bad} chunks fail their CRC; 'workbench recover' keeps the sound ones")
+    rep.chunks = len(d.chunks)
+    rep.attachments = [name for _, name in d.attachments.values()]
+    rep.metadata = [name for _, name in d.metadata.values()]
+    return d
 
-    for coff, per in chunk_messages.items():
-        if err and coff == last_chunk:
+
+def _add_schema(d: _Data, sch: Schema, rep: DoctorReport) -> None:
+    old = d.schemas.setdefault(sch.id, sch)
+    if old != sch:
+        rep.problems.append(f"schema {sch.id} is declared twice with different contents")
+
+
+def _add_channel(d: _Data, chan: Channel, rep: DoctorReport) -> None:
+    old = d.channels.setdefault(chan.id, chan)
+    if old != chan:
+        rep.problems.append(f"channel {chan.id} is declared twice differently ({old.topic!r} and {chan.topic!r})")
+
+
+def _check_summary(buf: Any, footer: Footer | None, rep: DoctorReport) -> Summary | None:
+    """Parse the summary section (its CRC first, where the writer computed one)."""
+    if not footer or not footer.summary_start or footer.summary_start > len(buf) - 8 - FOOTER_SIZE:
+        return None
+    if summary_crc_ok(buf, footer) is False:
+        rep.problems.append("summary CRC mismatch: the summary section is corrupt")
+        return None
+    try:
+        return read_summary(buf, footer)
+    except RecordError as err:
+        rep.problems.append(f"summary: {err}")
+        return None
+
+
+def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
+    """The summary against the data section: every claim it makes must hold."""
+    for sid, sch in s.schemas.items():
+        if sid in d.schemas and d.schemas[sid] != sch:
+            rep.problems.append(f"summary's schema {sid} ({sch.name!r}) differs from the data section's")
+        elif sid not in d.schemas:
+            rep.problems.append(f"summary's schema {sid} ({sch.name!r}) is not in the data section")
+    for cid, chan in s.channels.items():
+        if cid in d.channels and d.channels[cid] != chan:
+            rep.problems.append(
+                f"summary's channel {cid} ({chan.topic!r}) differs from the data section's ({d.channels[cid].topic!r})"
+            )
+        elif cid not in d.channels:
+            rep.problems.append(f"summary's channel {cid} ({chan.topic!r}) is not in the data section")
+    counted = {cid: int(sum(t.size for t in ts)) for cid, ts in d.times.items()}
+    total = sum(counted.values())
+    st = s.statistics
+    if st is not None:
+        if st.message_count != total:
+            rep.problems.append(f"statistics say {st.message_count} messages, the data section holds {total}")
+        if st.channel_message_counts or total:
+            for cid in sorted(set(st.channel_message_counts) | set(counted)):
+                want, got = st.channel_message_counts.get(cid, 0), counted.get(cid, 0)
+                if want != got:
+                    topic = d.channels[cid].topic if cid in d.channels else f"channel {cid}"
+                    rep.problems.append(f"statistics say {want} messages on {topic}, the data section holds {got}")
+        for what, want, got in (
+            ("chunks", st.chunk_count, len(d.chunks)),
+            ("attachments", st.attachment_count, len(d.attachments)),
+            ("metadata records", st.metadata_count, len(d.metadata)),
+            ("channels", st.channel_count, len(d.channels)),
+            ("schemas", st.schema_count, len(d.schemas)),
+        ):
+            if want != got:
+                rep.problems.append(f"statistics say {want} {what}, the data section holds {got}")
+        if total:
+            lo = min(int(t.min()) for ts in d.times.values() for t in ts if t.size)
+            hi = max(int(t.max()) for ts in d.times.values() for t in ts if t.size)
+            if (st.message_start_time, st.message_end_time) != (lo, hi):
+                rep.problems.append("statistics' message time range differs from the messages'")
+    for ci in s.chunk_indexes:
+        found = d.chunks.get(ci.chunk_start_offset)
+        if found is None or found[0] != ci.chunk_length:
+            rep.problems.append(
+                f"chunk index points at byte {ci.chunk_start_offset}, where no chunk of {ci.chunk_length} bytes lies"
+            )
+            continue
+        head = found[1]
+        if (head.message_start_time, head.message_end_time) != (ci.message_start_time, ci.message_end_time):
+            rep.problems.append(f"chunk index time range of the chunk at byte {ci.chunk_start_offset} is wrong")
+        if (head.compression, head.uncompressed_size, head.records_length) != (
+            ci.compression,
+            ci.uncompressed_size,
+            ci.compressed_size,
+        ):
+            rep.problems.append(f"chunk index of the chunk at byte {ci.chunk_start_offset} disagrees with its header")
+        in_chunk = set(d.chunk_messages.get(ci.chunk_start_offset, {}))
+        if ci.message_index_offsets and set(ci.message_index_offsets) != in_chunk:
+            rep.problems.append(f"chunk index of the chunk at byte {ci.chunk_start_offset} lists other channels")
+        for cid, off in ci.message_index_offsets.items():
+            if off + 11 > len(buf) or buf[off] != Op.MESSAGE_INDEX or struct.unpack_from("<H", buf, off + 9)[0] != cid:
+                rep.problems.append(f"chunk index points at byte {off} for channel {cid}, where no message index lies")
+    if s.chunk_indexes and len(s.chunk_indexes) != len(d.chunks):
+        rep.problems.append(
+            f"the summary indexes {len(s.chunk_indexes)} chunks, the data section holds {len(d.chunks)}"
+        )
+    for ai in s.attachment_indexes:
+        if d.attachments.get(ai.offset) != (ai.length, ai.name):
+            rep.problems.append(f"attachment index {ai.name!r} points at byte {ai.offset}, where it does not lie")
+    for mi in s.metadata_indexes:
+        if d.metadata.get(mi.offset) != (mi.length, mi.name):
+            rep.problems.append(f"metadata index {mi.name!r} points at byte {mi.offset}, where it does not lie")
+    if s.attachment_indexes and len(s.attachment_indexes) != len(d.attachments):
+        rep.problems.append("the summary does not index every attachment")
+    if s.metadata_indexes and len(s.metadata_indexes) != len(d.metadata):
+        rep.problems.append("the summary does not index every metadata record")
+    for so in s.summary_offsets:
+        if so.group_start + so.group_length > len(buf) or buf[so.group_start] != so.group_opcode:
+            rep.problems.append(f"summary offset for opcode 0x{so.group_opcode:02x} points at the wrong place")
+
+
+def _check_message_indexes(d: _Data, rep: DoctorReport) -> None:
+    for coff, per in d.chunk_messages.items():
+        if coff == d.cut_chunk:
             continue  # the data section was cut after this chunk: its index may be cut too
-        idx = index_entries.get(coff)
+        idx = d.message_indexes.get(coff)
         if idx is None:
             if per:
                 rep.warnings.append(f"chunk at byte {coff} has no message index")
@@ -274,86 +408,53 @@ def doctor(path: str | Path) -> DoctorReport:
         if {k: v for k, v in idx.items() if v} != per:
             rep.problems.append(f"chunk at byte {coff}: message index does not match the messages it holds")
 
-    # Summary: statistics and chunk indexes against what was counted.
-    if summary_start < len(data) and not any("summary CRC" in x for x in rep.problems):
-        srecs, serr = _walk(data, summary_start, len(data) - 8 - 29)
-        if serr:
-            rep.problems.append(f"summary: {serr}")
-        for op, off, length in srecs:
-            body = data[off + 9 : off + 9 + length]
-            try:
-                if op == OP_STATISTICS:
-                    (mcount,) = struct.unpack_from("<Q", body, 0)
-                    (n_map,) = struct.unpack_from("<I", body, 42)
-                    cmap = body[46 : 46 + n_map]
-                    counts = {
-                        struct.unpack_from("<H", cmap, i)[0]: struct.unpack_from("<Q", cmap, i + 2)[0]
-                        for i in range(0, len(cmap), 10)
-                    }
-                    total = sum(len(v) for v in msgs.values())
-                    if mcount != total:
-                        rep.problems.append(f"statistics say {mcount} messages, the chunks hold {total}")
-                    for cid, c in counts.items():
-                        if c != len(msgs.get(cid, [])):
-                            topic = channels.get(cid, (f"channel {cid}", 0))[0]
-                            rep.problems.append(
-                                f"statistics say {c} messages on {topic}, found {len(msgs.get(cid, []))}"
-                            )
-                elif op == OP_CHUNK_INDEX:
-                    start, end, coff, clen = struct.unpack_from("<QQQQ", body, 0)
-                    if coff not in found_chunks or found_chunks[coff][0] != clen:
-                        rep.problems.append(f"chunk index points at byte {coff}, where no chunk of {clen} bytes lies")
-                    elif found_chunks[coff][1:] != (start, end):
-                        rep.problems.append(f"chunk index time range of the chunk at byte {coff} is wrong")
-                elif op == OP_CHANNEL:
-                    cid, sid, topic, _ = _parse_channel(body)
-                    channels.setdefault(cid, (topic, sid))
-                elif op == OP_SCHEMA:
-                    sid, name, _, _ = _parse_schema(body)
-                    schemas.setdefault(sid, name)
-            except struct.error as e:
-                rep.problems.append(f"summary record at byte {off} is malformed ({e})")
 
-    # Per-topic health.
+def _topic_health(d: _Data, rep: DoctorReport) -> None:
     all_t: list[int] = []
-    for cid, items in sorted(msgs.items()):
-        topic, sid = channels.get(cid, (f"<unknown channel {cid}>", 0))
-        if topic.startswith("<unknown"):
+    for cid, parts in sorted(d.times.items()):
+        chan = d.channels.get(cid)
+        if chan is None:
             rep.problems.append(f"messages on channel {cid}, which no Channel record declares")
-        t = np.array([lt for lt, _ in sorted(items, key=lambda x: x[1])], dtype=np.int64)
+        t = np.concatenate(parts)
+        if not t.size:
+            continue
         all_t.extend((int(t.min()), int(t.max())))
-        dt = np.diff(t)
-        out_of_order = int((dt < 0).sum())
+        out_of_order = int((np.diff(t) < 0).sum())
         ts = np.sort(t)
         dts = np.diff(ts)
         med = float(np.median(dts[dts > 0])) if (dts > 0).any() else 0.0
         gaps = int((dts > GAP_FACTOR * med).sum()) if med else 0
-        rep.topics.append(
-            TopicHealth(
-                topic=topic,
-                msgtype=schemas.get(sid, ""),
-                count=int(t.size),
-                first_ns=int(ts[0]),
-                last_ns=int(ts[-1]),
-                rate_hz=1e9 / med if med else 0.0,
-                gaps=gaps,
-                max_gap_s=float(dts.max()) / 1e9 if dts.size else 0.0,
-                out_of_order=out_of_order,
-            )
+        schema = d.schemas.get(chan.schema_id) if chan else None
+        health = TopicHealth(
+            topic=chan.topic if chan else f"<unknown channel {cid}>",
+            msgtype=schema.name if schema else "",
+            count=int(t.size),
+            first_ns=int(ts[0]),
+            last_ns=int(ts[-1]),
+            rate_hz=1e9 / med if med else 0.0,
+            gaps=gaps,
+            max_gap_s=float(dts.max()) / 1e9 if dts.size else 0.0,
+            out_of_order=out_of_order,
         )
+        rep.topics.append(health)
         if out_of_order:
-            rep.warnings.append(f"{topic}: {out_of_order} messages out of log-time order")
+            rep.warnings.append(f"{health.topic}: {out_of_order} messages out of log-time order")
         if gaps:
             rep.warnings.append(
-                f"{topic}: {gaps} gaps longer than {GAP_FACTOR:g} periods (largest {rep.topics[-1].max_gap_s:.3f} s)"
+                f"{health.topic}: {gaps} gaps longer than {GAP_FACTOR:g} periods (largest {health.max_gap_s:.3f} s)"
             )
     rep.messages = sum(tp.count for tp in rep.topics)
     if all_t:
         rep.start_ns, rep.end_ns = min(all_t), max(all_t)
-    if crc_bad:
-        rep.problems.append(f"{crc_bad} chunks fail their CRC; 'workbench recover' keeps the sound ones")
-    rep.ok = not rep.problems
-    return rep
+
+
+def check_run(path: str | Path, limits: Limits | None = None) -> str | None:
+    """Why a finished run file cannot be trusted (the doctor's verdict), or None when it is sound."""
+    try:
+        rep = doctor(path, limits)
+    except LogFileError as err:
+        return str(err)
+    return None if rep.ok else rep.problems[0]
 
 
 # ============================================================================== recovery
@@ -365,6 +466,10 @@ class RecoveryReport:
     output: str
     saved: dict[str, int] = field(default_factory=dict)
     lost: dict[str, int | None] = field(default_factory=dict)  # None: unknown (summary gone)
+    duplicates: dict[str, int] = field(default_factory=dict)  # messages dropped as repeats
+    skipped: list[tuple[int, int]] = field(default_factory=list)  # damaged byte ranges [start, end)
+    attachments: list[str] = field(default_factory=list)
+    metadata: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
 
     def to_dict(self) -> dict[str, Any]:
@@ -375,225 +480,393 @@ class RecoveryReport:
         return sum(self.saved.values())
 
 
-def _partial_zstd(data: bytes) -> bytes:
-    """Decompress as much of a cut zstd frame as its bytes allow."""
-    dobj = zstandard.ZstdDecompressor().decompressobj()
-    out = bytearray()
-    step = 1 << 16
+class _Salvage:
+    """What recover keeps, with the bookkeeping to never keep a message twice."""
+
+    def __init__(self, rep: RecoveryReport) -> None:
+        self.rep = rep
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.messages: dict[int, list[tuple[int, int, int, bytes]]] = {}  # channel -> (lt, pt, seq, data)
+        self.seen: set[tuple[int, int, int, bytes]] = set()
+        self.dups: dict[int, int] = {}
+        self.lost_known: dict[int, int] = {}
+        self.attachments: list[tuple[str, str, bytes, int, int]] = []
+        self.metadata: list[tuple[str, dict[str, str]]] = []
+
+    def message(self, cid: int, seq: int, lt: int, pt: int, data: bytes) -> None:
+        key = (cid, seq, lt, hashlib.blake2b(data, digest_size=16).digest())
+        if key in self.seen:
+            self.dups[cid] = self.dups.get(cid, 0) + 1
+            return
+        self.seen.add(key)
+        self.messages.setdefault(cid, []).append((lt, pt, seq, data))
+
+    def decodes(self, cid: int, data: bytes) -> bool:
+        """Whether a message from a torn chunk (no CRC covers it) decodes as its channel's type;
+        True where the encoding is not one this project can decode."""
+        chan = self.channels.get(cid)
+        schema = self.schemas.get(chan.schema_id) if chan else None
+        if chan is None or chan.message_encoding != "cdr" or schema is None or schema.encoding != "ros2msg":
+            return chan is not None
+        try:
+            if not cdr.known(schema.name):
+                cdr.register_schema(schema.name, schema.data.decode("utf-8", "replace"))
+            cdr.decode(schema.name, data)
+        except Exception:  # any failure to decode means the bytes are not this message
+            return False
+        return True
+
+    def inner(self, records: bytes, where: str, torn: bool) -> None:
+        found = scan_chunk(records, where, complete=not torn)
+        for sch in found.schemas:
+            self.schemas.setdefault(sch.id, sch)
+        for chan in found.channels:
+            self.channels.setdefault(chan.id, chan)
+        kept = rejected = 0
+        for i in range(found.channel.size):
+            o, n = int(found.offset[i]), int(found.length[i])
+            data = bytes(records[o + 31 : o + 31 + n])
+            cid = int(found.channel[i])
+            if torn and not self.decodes(cid, data):
+                rejected += 1
+                continue
+            self.message(cid, int(found.sequence[i]), int(found.log_time[i]), int(found.publish_time[i]), data)
+            kept += 1
+        if torn:
+            self.rep.notes.append(
+                f"{where}: torn chunk, {kept} messages decoded from its surviving bytes, {rejected} rejected"
+            )
+        elif found.error:
+            self.rep.notes.append(f"{found.error}: kept the {kept} messages before it")
+
+
+def _hints(buf: Any) -> tuple[dict[int, int], Summary | None, int]:
+    """Chunk start -> record length from the summary's chunk indexes (hints, each verified before
+    use), the summary itself when its CRC holds, and where the data section ends."""
+    footer = read_footer(buf)
+    if footer is None or not footer.summary_start:
+        return {}, None, len(buf)
     try:
-        for i in range(0, len(data), step):
-            out += dobj.decompress(data[i : i + step])
-    except zstandard.ZstdError:
-        pass
-    return bytes(out)
+        summary = read_summary(buf, footer)
+    except RecordError:
+        return {}, None, len(buf)
+    hints = {ci.chunk_start_offset: ci.chunk_length for ci in summary.chunk_indexes if ci.chunk_length >= 9}
+    return hints, summary if summary_crc_ok(buf, footer) else None, footer.summary_start
 
 
-_CHUNK_SIG = b"\x04\x00\x00\x00zstd"  # compression name inside a zstd chunk header
+def _chunk_at(buf: Any, pos: int, record_len: int, limits: Limits) -> tuple[ChunkHeader, bytes] | None:
+    """The chunk at ``pos`` if it parses, decompresses within bounds and passes its CRC."""
+    if pos + record_len > len(buf) or buf[pos] != Op.CHUNK:
+        return None
+    where = f"chunk at byte {pos}"
+    try:
+        head = ChunkHeader.parse(buf, pos + 9, record_len - 9, where)
+        if head.compression not in COMPRESSIONS:
+            return None
+        data = decompress(
+            head.compression,
+            buf[head.records_start : head.records_start + head.records_length],
+            head.uncompressed_size,
+            where,
+            limits,
+        )
+    except RecordError:
+        return None
+    if head.uncompressed_crc and zlib.crc32(data) != head.uncompressed_crc:
+        return None
+    if not head.uncompressed_crc and scan_chunk(data, where).error:
+        return None
+    return head, data
 
 
-def recover(src: str | Path, dst: str | Path) -> RecoveryReport:
+RESUME_OPS = (Op.SCHEMA, Op.CHANNEL, Op.MESSAGE, Op.CHUNK, Op.ATTACHMENT, Op.METADATA)
+
+
+def _plausible(buf: Any, pos: int, end: int, channels: set[int] | None, limits: Limits, depth: int = 2) -> bool:
+    """Whether a record that verifies starts at ``pos`` (followed by ``depth`` more that frame).
+    ``channels`` None: a top-level message is no place to resume (a chunked file, where bytes
+    that look like one may lie inside a damaged chunk, which no CRC then covers)."""
+    if pos + 9 > end:
+        return False
+    op, length = struct.unpack_from("<BQ", buf, pos)
+    if op not in MIN_BODY or length < MIN_BODY[op] or pos + 9 + length > end:
+        return False
+    if op == Op.CHUNK:
+        return _chunk_at(buf, pos, 9 + length, limits) is not None
+    body = buf[pos + 9 : pos + 9 + length]
+    try:
+        if op == Op.ATTACHMENT:
+            return bool(parse(op, body).crc_ok())
+        if op == Op.MESSAGE:
+            (cid,) = struct.unpack_from("<H", body, 0)
+            if depth == 2 and (channels is None or cid not in channels):
+                return False
+        elif depth == 2 and op not in RESUME_OPS:
+            return False  # records that carry nothing to save are no place to resume
+        else:
+            parse(op, body)
+    except RecordError:
+        return False
+    nxt = pos + 9 + length
+    return depth == 0 or nxt >= end or _plausible(buf, nxt, end, channels, limits, depth - 1)
+
+
+def _resync(
+    buf: Any, pos: int, end: int, hints: dict[int, int], channels: set[int] | None, limits: Limits
+) -> int | None:
+    """The first offset after ``pos`` (and before ``end``) where a record that verifies starts."""
+    hinted = [h for h in sorted(hints) if pos < h < end]
+    stop = min(hinted[0], end) if hinted else end
+    window = 1 << 20
+    start = pos + 1
+    while start < stop - 9:
+        hi = min(stop - 9, start + window)
+        seg = np.frombuffer(bytes(buf[start : min(stop, hi + 9)]), dtype=np.uint8)
+        cand = np.flatnonzero(np.isin(seg[: hi - start], RESUME_OPS))
+        if cand.size:
+            lens = np.zeros(cand.size, dtype=np.uint64)
+            for k in range(8):
+                lens |= seg[cand + 1 + k].astype(np.uint64) << np.uint64(8 * k)
+            fits = lens <= (np.uint64(end - 9) - (cand + start).astype(np.uint64))
+            for c in (cand[fits] + start).tolist():
+                if _plausible(buf, c, end, channels, limits):
+                    return int(c)
+        start = hi
+    for h in hinted:
+        if _chunk_at(buf, h, hints[h], limits) is not None:
+            return h
+    return None
+
+
+def _swallows(buf: Any, pos: int, op: int, length: int, hints: dict[int, int], limits: Limits) -> int | None:
+    """Where a record whose length field is corrupt really ends: a hinted chunk start inside it,
+    or a chunk that verifies in the bytes past a chunk's or a message index's own content."""
+    inside = [h for h in hints if pos < h < pos + 9 + length]
+    if inside:
+        return min(inside)
+    try:
+        if op == Op.MESSAGE_INDEX:
+            (n,) = struct.unpack_from("<I", buf, pos + 11)
+            content = pos + 9 + 6 + n
+        elif op == Op.CHUNK:
+            head = ChunkHeader.parse(buf, pos + 9, length, f"chunk at byte {pos}")
+            content = head.records_start + head.records_length
+        else:
+            return None
+    except (struct.error, RecordError):
+        return None
+    if content >= pos + 9 + length:
+        return None
+    return _resync(buf, content - 1, pos + 9 + length, {}, None, limits)
+
+
+def _torn(buf: Any, pos: int, stop: int, s: _Salvage, limits: Limits) -> None:
+    """Decode what a chunk cut short (by the end of the file, or by damage at ``stop``) still holds."""
+    where = f"chunk at byte {pos}"
+    try:
+        (n,) = struct.unpack_from("<I", buf, pos + 9 + 28)
+        if n > 16:
+            raise struct.error("bad compression name")
+        comp = bytes(buf[pos + 9 + 32 : pos + 9 + 32 + n]).decode("ascii", "replace")
+        (usize,) = struct.unpack_from("<Q", buf, pos + 9 + 16)
+        rstart = pos + 9 + 40 + n
+    except struct.error:
+        s.rep.notes.append(f"{where}: cut inside its header, nothing to decode")
+        return
+    if comp not in COMPRESSIONS or rstart > stop:
+        s.rep.notes.append(f"{where}: cut inside its header, nothing to decode")
+        return
+    try:
+        plain = decompress(comp, buf[rstart:stop], usize, where, limits, partial=True)
+    except RecordError as err:
+        s.rep.notes.append(f"{err}; nothing decoded from it")
+        return
+    (ucrc,) = struct.unpack_from("<I", buf, pos + 9 + 24)
+    whole = bool(len(plain) == usize and ucrc and zlib.crc32(plain) == ucrc)
+    if not whole and stop < len(buf):
+        # Cut short by damage, not by the end of the file: its bytes may be damaged too, and no
+        # CRC can vouch for a part, so nothing of it is kept.
+        s.rep.notes.append(f"{where}: damaged inside; its records do not pass the chunk's CRC and are dropped")
+        return
+    s.inner(plain, where, torn=not whole)
+
+
+def recover(src: str | Path, dst: str | Path, limits: Limits | None = None) -> RecoveryReport:
     """Salvage every sound message of ``src`` into a new, fully indexed file at ``dst``."""
     sp, dp = Path(src), Path(dst)
-    data = _read(sp)
-    if not data:
-        raise LogFileError(f"{sp}: empty file, nothing to recover")
-    if data[:8] != MAGIC:
-        raise LogFileError(f"{sp}: not an MCAP file (bad magic bytes at offset 0), nothing to recover")
-    rep = RecoveryReport(str(sp), str(dp))
-    schemas: dict[int, tuple[str, str, bytes]] = {}
-    channels: dict[int, tuple[str, int]] = {}
-    saved: dict[int, list[tuple[int, bytes]]] = {}
-    lost_known: dict[int, int] = {}
-    metadata: list[tuple[str, dict[str, str]]] = []
-    attachments: list[tuple[str, str, bytes, int]] = []
+    limits = limits or default_limits()
+    with _mapped(sp) as buf:
+        if not len(buf):
+            raise LogFileError(f"{sp}: empty file, nothing to recover")
+        if bytes(buf[:8]) != MAGIC:
+            raise LogFileError(f"{sp}: not an MCAP file (bad magic bytes at offset 0), nothing to recover")
+        rep = RecoveryReport(str(sp), str(dp))
+        s = _Salvage(rep)
+        hints, summary, end = _hints(buf)
+        if summary is not None:
+            for sch in summary.schemas.values():
+                s.schemas.setdefault(sch.id, sch)
+            for chan in summary.channels.values():
+                s.channels.setdefault(chan.id, chan)
+        _salvage_data(buf, end, hints, s, limits)
+        expected = summary.statistics.channel_message_counts if summary and summary.statistics else None
+    if expected is None:
+        rep.notes.append("no sound summary: messages lost after the damage cannot be counted")
+    _write_salvage(sp, dp, s, expected)
+    return rep
 
-    def take_inner(plain: bytes, torn: bool, where: str) -> None:
-        pos, n = 0, len(plain)
-        kept = dropped = 0
-        while pos + 9 <= n:
-            op, length = struct.unpack_from("<BQ", plain, pos)
-            if pos + 9 + length > n:
-                break
-            body = plain[pos + 9 : pos + 9 + length]
-            if op == OP_SCHEMA:
-                sid, name, enc, sdata = _parse_schema(body)
-                schemas[sid] = (name, enc, sdata)
-            elif op == OP_CHANNEL:
-                cid, sid, topic, _ = _parse_channel(body)
-                channels[cid] = (topic, sid)
-            elif op == OP_MESSAGE and length >= 22:
-                ch, _, lt = struct.unpack_from("<HIQ", body, 0)
-                payload = body[22:]
-                if torn:
-                    # No CRC covers a torn chunk: keep a message only if it decodes as its type.
-                    sid = channels.get(ch, ("", 0))[1]
-                    name = schemas.get(sid, ("", "", b""))[0]
-                    try:
-                        cdr.decode(name, payload)
-                    except Exception:
-                        dropped += 1
-                        pos += 9 + length
-                        continue
-                saved.setdefault(ch, []).append((lt, payload))
-                kept += 1
-            pos += 9 + length
-        if torn:
-            rep.notes.append(
-                f"{where}: torn chunk, {kept} messages decoded from its surviving bytes, {dropped} rejected"
-            )
 
+def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits: Limits) -> None:
+    rep = s.rep
     pos = 8
-    end = len(data)
+    chunked = bool(hints)
+    unverified = 0
     while pos < end:
         if pos + 9 > end:
-            rep.notes.append(f"file ends inside a record header at byte {pos}")
+            if end == len(buf):
+                rep.notes.append(f"file ends inside a record header at byte {pos}")
             break
-        op, length = struct.unpack_from("<BQ", data, pos)
+        op, length = struct.unpack_from("<BQ", buf, pos)
+        if op == Op.CHUNK and pos in hints and hints[pos] != 9 + length and _chunk_at(buf, pos, hints[pos], limits):
+            rep.notes.append(f"chunk at byte {pos}: its length field is corrupt; the summary's chunk index gives it")
+            length = hints[pos] - 9
         body_end = pos + 9 + length
-        if op == OP_CHUNK:
-            where = f"chunk at byte {pos}"
-            if body_end > end or length < 40:
-                # Torn: decode what the cut zstd frame still yields.
-                try:
-                    (clen,) = struct.unpack_from("<I", data, pos + 9 + 28)
-                    comp = data[pos + 9 + 32 : pos + 9 + 32 + clen]
-                    rstart = pos + 9 + 40 + clen
-                    if comp == b"zstd":
-                        take_inner(_partial_zstd(data[rstart:end]), True, where)
-                    elif comp == b"":
-                        take_inner(data[rstart:end], True, where)
-                except struct.error:
-                    rep.notes.append(f"{where}: cut inside its header, nothing to decode")
+        chunked = chunked or op == Op.CHUNK
+        fits = op in MIN_BODY and length >= MIN_BODY[op] and body_end <= end
+        inside = _swallows(buf, pos, op, length, hints, limits) if fits else None
+        if not fits or inside is not None:
+            nxt = (
+                inside
+                if inside is not None
+                else _resync(buf, pos, end, hints, None if chunked else set(s.channels), limits)
+            )
+            if op == Op.CHUNK:
+                _torn(buf, pos, nxt if nxt is not None else end, s, limits)  # what its own bytes still hold
+            if nxt is None:
+                if not (op == Op.CHUNK and end == len(buf) and body_end > end):
+                    rep.skipped.append((pos, end))
+                    rep.notes.append(
+                        f"damaged bytes from {pos} to the end of the data section ({end}): nothing more verifies"
+                    )
                 break
-            try:
-                _, _, usize, ucrc, comp_s, recs = parse_chunk(data, pos + 9, where)
-                plain = decompress(comp_s, recs, usize, where)
-                if ucrc and zlib.crc32(plain) != ucrc:
-                    raise LogFileError(f"{where}: CRC mismatch")
-                take_inner(plain, False, where)
-            except LogFileError as e:
-                rep.notes.append(f"{e}; its messages are dropped")
-                # Count what its message indexes say was there.
-                q = body_end
-                while q + 15 <= end and data[q] == OP_MESSAGE_INDEX:
-                    (ilen,) = struct.unpack_from("<Q", data, q + 1)
-                    cid, blen = struct.unpack_from("<HI", data, q + 9)
-                    lost_known[cid] = lost_known.get(cid, 0) + blen // 16
-                    q += 9 + ilen
+            rep.skipped.append((pos, nxt))
+            rep.notes.append(f"damaged bytes at {pos}..{nxt}: resumed at the next record that verifies")
+            pos = nxt
+            continue
+        if op == Op.CHUNK:
+            got = _chunk_at(buf, pos, 9 + length, limits)
+            if got is None:
+                _count_lost(buf, pos, 9 + length, end, s)
+            else:
+                s.inner(got[1], f"chunk at byte {pos}", torn=False)
             pos = body_end
             continue
-        if body_end > end or op == 0 or op > 0x0F:
-            # Damaged bytes: look for the next chunk that parses and passes its CRC.
-            nxt = data.find(_CHUNK_SIG, pos + 1)
-            resynced = False
-            while nxt != -1:
-                cand = nxt - 37
-                if cand > pos and data[cand] == OP_CHUNK:
-                    (clen2,) = struct.unpack_from("<Q", data, cand + 1)
-                    if cand + 9 + clen2 <= end:
-                        rep.notes.append(f"damaged bytes at {pos}..{cand}: resumed at the next sound chunk")
-                        pos = cand
-                        resynced = True
-                        break
-                nxt = data.find(_CHUNK_SIG, nxt + 1)
-            if not resynced:
-                rep.notes.append(f"record at byte {pos} runs past the end of the file: stopped there")
-                break
-            continue
-        body = data[pos + 9 : body_end]
+        body = buf[pos + 9 : body_end]
         try:
-            if op == OP_SCHEMA:
-                sid, name, enc, sdata = _parse_schema(body)
-                schemas[sid] = (name, enc, sdata)
-            elif op == OP_CHANNEL:
-                cid, sid, topic, _ = _parse_channel(body)
-                channels[cid] = (topic, sid)
-            elif op == OP_MESSAGE and length >= 22:
-                ch, _, lt = struct.unpack_from("<HIQ", body, 0)
-                saved.setdefault(ch, []).append((lt, body[22:]))
-            elif op == OP_METADATA:
-                name, q = _str(body, 0)
-                (mlen,) = struct.unpack_from("<I", body, q)
-                q += 4
-                stop = q + mlen
-                meta: dict[str, str] = {}
-                while q < stop:
-                    k, q = _str(body, q)
-                    v, q = _str(body, q)
-                    meta[k] = v
-                metadata.append((name, meta))
-            elif op == OP_ATTACHMENT:
-                (crc,) = struct.unpack_from("<I", body, len(body) - 4)
-                if crc and zlib.crc32(body[:-4]) != crc:
-                    rep.notes.append(f"attachment at byte {pos} fails its CRC: dropped")
+            if op == Op.SCHEMA:
+                sch = parse(op, body)
+                s.schemas.setdefault(sch.id, sch)
+            elif op == Op.CHANNEL:
+                chan = parse(op, body)
+                s.channels.setdefault(chan.id, chan)
+            elif op == Op.MESSAGE:
+                cid, seq, lt, pt = struct.unpack_from("<HIQQ", body, 0)
+                if chunked and rep.skipped:
+                    unverified += 1  # past damage in a chunked file: may lie inside a damaged chunk
                 else:
-                    log_time, _create = struct.unpack_from("<QQ", body, 0)
-                    name, q = _str(body, 16)
-                    media, q = _str(body, q)
-                    (dlen,) = struct.unpack_from("<Q", body, q)
-                    attachments.append((name, media, body[q + 8 : q + 8 + dlen], log_time))
-            elif op == OP_DATA_END:
+                    s.message(cid, seq, lt, pt, bytes(body[22:]))
+            elif op == Op.METADATA:
+                meta = parse(op, body)
+                s.metadata.append((meta.name, meta.metadata))
+                rep.metadata.append(meta.name)
+            elif op == Op.ATTACHMENT:
+                att = parse(op, body)
+                if att.crc_ok():
+                    s.attachments.append((att.name, att.media_type, att.data, att.log_time, att.create_time))
+                    rep.attachments.append(att.name)
+                else:
+                    rep.notes.append(f"attachment {att.name!r} at byte {pos} fails its CRC: dropped")
+            elif op == Op.DATA_END:
                 break
-        except (struct.error, UnicodeDecodeError) as e:
-            rep.notes.append(f"record at byte {pos} (opcode 0x{op:02x}) is malformed ({e}): dropped")
+        except RecordError as err:
+            rep.notes.append(f"record at byte {pos} (opcode 0x{op:02x}) is malformed ({err}): dropped")
         pos = body_end
+    if unverified:
+        rep.notes.append(
+            f"{unverified} message records outside chunks past damaged bytes dropped: no CRC vouches for them"
+        )
 
-    # Expected counts, where a sound summary survives.
-    expected: dict[int, int] | None = None
-    if len(data) >= 8 + 29 + 8 and data[-8:] == MAGIC:
-        try:
-            op, _, s_start, _, s_crc = struct.unpack_from("<BQQQI", data, len(data) - 8 - 29)
-            if op == OP_FOOTER and s_start and (not s_crc or zlib.crc32(data[s_start : len(data) - 12]) == s_crc):
-                srecs, _ = _walk(data, s_start, len(data) - 8 - 29)
-                for sop, soff, _slen in srecs:
-                    sbody = data[soff + 9 : soff + 9 + _slen]
-                    if sop == OP_STATISTICS:
-                        (n_map,) = struct.unpack_from("<I", sbody, 42)
-                        pairs = sbody[46 : 46 + n_map]
-                        expected = {
-                            struct.unpack_from("<H", pairs, i)[0]: struct.unpack_from("<Q", pairs, i + 2)[0]
-                            for i in range(0, len(pairs), 10)
-                        }
-                    elif sop == OP_CHANNEL:
-                        cid, sid, topic, _ = _parse_channel(sbody)
-                        channels.setdefault(cid, (topic, sid))
-                    elif sop == OP_SCHEMA:
-                        sid, name, enc, sdata = _parse_schema(sbody)
-                        schemas.setdefault(sid, (name, enc, sdata))
-        except struct.error:
-            expected = None
-    if expected is None:
-        rep.notes.append("no sound summary: messages lost after the cut cannot be counted")
 
+def _count_lost(buf: Any, pos: int, record_len: int, end: int, s: _Salvage) -> None:
+    """A chunk that fails its checks: its messages are dropped; its message indexes say how many."""
+    s.rep.notes.append(f"chunk at byte {pos} does not decompress or fails its CRC; its messages are dropped")
+    q = pos + record_len
+    while q + 15 <= end and buf[q] == Op.MESSAGE_INDEX:
+        (ilen,) = struct.unpack_from("<Q", buf, q + 1)
+        cid, blen = struct.unpack_from("<HI", buf, q + 9)
+        s.lost_known[cid] = s.lost_known.get(cid, 0) + blen // 16
+        q += 9 + ilen
+
+
+def _write_salvage(sp: Path, dp: Path, s: _Salvage, expected: dict[int, int] | None) -> None:
+    rep = s.rep
     writer = LogWriter(dp)
     try:
-        for cid in sorted(set(channels) | set(saved) | set(expected or {})):
-            topic, sid = channels.get(cid, (f"/unknown/channel_{cid}", 0))
-            name, _enc, sdata = schemas.get(sid, ("", "", b""))
-            items = sorted(saved.get(cid, []), key=lambda x: x[0])
-            rep.saved[topic] = len(items)
+        topics = [s.channels[c].topic for c in s.channels]
+        for cid in sorted(set(s.channels) | set(s.messages) | set(expected or {})):
+            chan = s.channels.get(cid, Channel(cid, 0, f"/unknown/channel_{cid}", ""))
+            schema = s.schemas.get(chan.schema_id)
+            items = sorted(s.messages.get(cid, []), key=lambda x: x[0])
+            name = chan.topic if topics.count(chan.topic) == 1 else f"{chan.topic} (channel {cid})"
+            rep.saved[name] = len(items)
+            if s.dups.get(cid):
+                rep.duplicates[name] = s.dups[cid]
             if expected is not None:
-                rep.lost[topic] = max(0, expected.get(cid, 0) - len(items))
+                rep.lost[name] = max(0, expected.get(cid, 0) - len(items))
             else:
-                rep.lost[topic] = lost_known.get(cid) if cid in lost_known else None
+                rep.lost[name] = s.lost_known.get(cid)
             if not items:
                 continue
-            writer.add_raw_topic(topic, name, sdata)
-            writer.write_raw(topic, np.array([t for t, _ in items], dtype=np.int64), [p for _, p in items])
-        for name, meta in metadata:
+            key = f"{chan.topic}\x00{cid}"
+            writer.add_raw_topic(
+                chan.topic,
+                schema.name if schema else "",
+                schema.data if schema else b"",
+                schema_encoding=schema.encoding if schema else "",
+                message_encoding=chan.message_encoding,
+                metadata=chan.metadata,
+                key=key,
+            )
+            writer.write_raw(
+                key,
+                np.array([x[0] for x in items], dtype=np.int64),
+                [x[3] for x in items],
+                publish_time=np.array([x[1] for x in items], dtype=np.int64),
+                sequence=np.array([x[2] for x in items], dtype=np.uint64),
+            )
+        for name, meta in s.metadata:
             writer.add_metadata(name, meta)
-        for name, media, adata, at in attachments:
-            writer.add_attachment(name, adata, media, at)
+        for name, media, adata, at, ct in s.attachments:
+            writer.add_attachment(name, adata, media, at, ct)
+        if sum(rep.duplicates.values()):
+            rep.notes.append(
+                f"{sum(rep.duplicates.values())} repeated messages dropped (same channel, sequence, time, bytes)"
+            )
         writer.add_metadata(
             "recovery",
             {
                 "source_file": sp.name,
                 "saved": json.dumps(rep.saved, sort_keys=True),
                 "lost": json.dumps(rep.lost, sort_keys=True),
+                "duplicates": json.dumps(rep.duplicates, sort_keys=True),
+                "skipped": json.dumps(rep.skipped),
             },
         )
         writer.close()
     except BaseException:
         writer.abort()
         raise
-    return rep
+
+
+__all__ = ["ChunkIndex", "DoctorReport", "RecoveryReport", "check_run", "doctor", "recover"]

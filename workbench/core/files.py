@@ -70,3 +70,16 @@ def merge_catalog(campaign: str | Path, rows: list[dict[str, Any]]) -> Path:
             old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
         frame = pl.concat([old, frame], how="diagonal_relaxed")
     return write_parquet_atomic(frame.sort("run_id"), path)
+
+
+def recorded_digests(campaign: str | Path) -> dict[str, str]:
+    """run_id -> the sha256 of its MCAP as the catalogue recorded it when the run was written."""
+    import polars as pl  # noqa: PLC0415
+
+    cat = Path(campaign) / CATALOG
+    if not cat.exists():
+        return {}
+    df = pl.read_parquet(cat)
+    if "mcap_sha256" not in df.columns:
+        return {}
+    return {r: d for r, d in zip(df["run_id"].to_list(), df["mcap_sha256"].to_list(), strict=True) if d}

@@ -1,25 +1,27 @@
 """MCAP files of the log contract: a columnar writer and a columnar reader (ros2msg schemas, CDR).
 
 The writer takes whole columns per topic (``write_columns``) or single messages (``write``),
-merges all topics in log-time order into zstd chunks, and writes message indexes, a full
-summary (schemas, channels, statistics, chunk/attachment/metadata indexes, summary offsets) and
-CRCs. Output goes to a temporary name and is renamed only when ``close()`` succeeds.
+merges all topics in log-time order into chunks (zstd by default, lz4 or none), and writes
+message indexes, a full summary (schemas, channels, statistics, chunk/attachment/metadata
+indexes, summary offsets) and CRCs. Output goes to a temporary name and is renamed only when
+``close()`` succeeds.
 
-The reader uses the summary and the per-chunk message indexes to gather one channel's payloads
-with numpy and decodes them in one structured-array view (see ``workbench.core.cdr``). Times are
-integer nanoseconds throughout.
+The reader reads any valid MCAP: channels and schemas from wherever the file has them (summary,
+data section, chunks), counts from the statistics, the message indexes or a scan, in that order;
+a file without a summary is indexed by one streaming pass. It gathers one channel's payloads with
+numpy and decodes them in one structured-array view (see ``workbench.core.cdr``). Every record
+goes through ``workbench.core.records``. Times are integer nanoseconds throughout.
 """
 
 from __future__ import annotations
 
 import contextlib
-import io
 import itertools
+import mmap
 import os
 import struct
-import threading
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,43 +29,52 @@ from types import TracebackType
 from typing import IO, Any
 
 import numpy as np
-import zstandard
-from mcap.data_stream import RecordBuilder
-from mcap.exceptions import McapError
-from mcap.reader import make_reader
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
 
 from workbench import __version__
 from workbench.core import cdr
 from workbench.core.contract import TOPIC_BY_NAME, schema_text
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.files import settled
+from workbench.core.records import (
+    COMPRESSIONS,
+    FOOTER_SIZE,
+    MAGIC,
+    MESSAGE_PREFIX,
+    Attachment,
+    AttachmentIndex,
+    Channel,
+    ChunkHeader,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    Limits,
+    MessageIndex,
+    Metadata,
+    MetadataIndex,
+    Op,
+    RecordError,
+    Schema,
+    Statistics,
+    Summary,
+    SummaryOffset,
+    chunk_records,
+    compress,
+    default_limits,
+    iter_inner,
+    parse,
+    read_footer,
+    read_summary,
+    scan_chunk,
+    summary_crc_ok,
+    walk,
+)
 
-MAGIC = b"\x89MCAP0\r\n"
-OP_HEADER, OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x01, 0x02, 0x03, 0x04, 0x05, 0x06
-OP_MESSAGE_INDEX, OP_CHUNK_INDEX, OP_ATTACHMENT, OP_ATTACHMENT_INDEX = 0x07, 0x08, 0x09, 0x0A
-OP_STATISTICS, OP_METADATA, OP_METADATA_INDEX, OP_SUMMARY_OFFSET, OP_DATA_END = 0x0B, 0x0C, 0x0D, 0x0E, 0x0F
-MESSAGE_PREFIX = 31  # opcode 1 + length 8 + channel 2 + sequence 4 + log_time 8 + publish_time 8
 # 128 KiB of uncompressed records per chunk: a 1 s range query reads only a few small chunks,
 # while whole-file reads still see zstd ratios close to those of 1 MiB chunks.
 DEFAULT_CHUNK_SIZE = 128 * 1024
 ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside a chunk
-MAX_CHUNK_UNCOMPRESSED = 1 << 30  # bound on a size read from a chunk header
 LIBRARY = f"tracked-workbench/{__version__}"
-_LOCAL = threading.local()  # one zstd decompressor per thread (they are not thread-safe)
 
 
 def _message_dtype(size: int) -> np.dtype:
@@ -93,6 +104,8 @@ class _Channel:
     topic: str
     msgtype: str
     schema_id: int
+    message_encoding: str = "cdr"
+    metadata: dict[str, str] = field(default_factory=dict)
     batches: list[_Batch] = field(default_factory=list)
     count: int = 0
     pending: list[tuple[int, dict[str, Any]]] = field(default_factory=list)
@@ -109,22 +122,29 @@ class LogWriter:
         compression: str = "zstd",
         zstd_level: int = 3,
     ) -> None:
-        if compression not in ("zstd", ""):
-            raise LogFileError(f"unsupported compression {compression!r} (use 'zstd' or '')")
+        if compression not in COMPRESSIONS:
+            raise LogFileError(f"unsupported compression {compression!r} (use 'zstd', 'lz4' or '')")
         self.path = Path(path)
         self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
         self._chunk_size = chunk_size
         self._compression = compression
-        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
-        self._schemas: dict[str, int] = {}
-        self._schema_data: dict[str, bytes] = {}
+        self._level = zstd_level
+        self._schemas: dict[tuple[str, str, bytes], int] = {}  # (name, encoding, data) -> id
         self._channels: dict[str, _Channel] = {}
         self._metadata: list[tuple[str, dict[str, str]]] = []
-        self._attachments: list[tuple[str, str, bytes, int]] = []
+        self._attachments: list[tuple[str, str, bytes, int, int]] = []
         self._closed = False
 
     # -- declaration -----------------------------------------------------------------------
-    def add_topic(self, topic: str, msgtype: str | None = None) -> None:
+    def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
+        if not name and not data:
+            return 0  # schemaless channel
+        key = (name, encoding, data)
+        if key not in self._schemas:
+            self._schemas[key] = len(self._schemas) + 1
+        return self._schemas[key]
+
+    def add_topic(self, topic: str, msgtype: str | None = None, metadata: dict[str, str] | None = None) -> None:
         """Declare a topic; contract topics know their type, others must name one."""
         if topic in self._channels:
             return
@@ -133,26 +153,46 @@ class LogWriter:
                 raise ContractError(f"topic {topic!r} is not in the log contract: give its message type")
             msgtype = TOPIC_BY_NAME[topic].msgtype
         cdr.fields_of(msgtype)  # raises for unknown types
-        if msgtype not in self._schemas:
-            self._schemas[msgtype] = len(self._schemas) + 1
-        self._channels[topic] = _Channel(len(self._channels) + 1, topic, msgtype, self._schemas[msgtype])
+        sid = self._schema_id(msgtype, "ros2msg", schema_text(msgtype).encode())
+        self._channels[topic] = _Channel(len(self._channels) + 1, topic, msgtype, sid, metadata=dict(metadata or {}))
 
-    def add_raw_topic(self, topic: str, msgtype: str, schema_data: bytes) -> None:
-        """Declare a topic whose schema text is given as is (recovered or foreign files)."""
-        if topic in self._channels:
+    def add_raw_topic(
+        self,
+        topic: str,
+        msgtype: str,
+        schema_data: bytes,
+        *,
+        schema_encoding: str = "ros2msg",
+        message_encoding: str = "cdr",
+        metadata: dict[str, str] | None = None,
+        key: str | None = None,
+    ) -> None:
+        """Declare a channel whose schema is given as is (recovered or foreign files). An empty
+        ``msgtype`` and ``schema_data`` make a schemaless channel. ``key`` (default: the topic)
+        names the channel for ``write_raw`` where two channels share a topic."""
+        key = key or topic
+        if key in self._channels:
             return
-        if msgtype not in self._schemas:
-            self._schemas[msgtype] = len(self._schemas) + 1
-            self._schema_data[msgtype] = schema_data
-        self._channels[topic] = _Channel(len(self._channels) + 1, topic, msgtype, self._schemas[msgtype])
+        sid = self._schema_id(msgtype, schema_encoding, bytes(schema_data))
+        self._channels[key] = _Channel(
+            len(self._channels) + 1, topic, msgtype, sid, message_encoding, dict(metadata or {})
+        )
 
-    def write_raw(self, topic: str, log_time: np.ndarray, payloads: list[bytes]) -> None:
-        """Write already encoded CDR payloads of a declared topic."""
+    def write_raw(
+        self,
+        topic: str,
+        log_time: np.ndarray,
+        payloads: list[bytes],
+        *,
+        publish_time: np.ndarray | None = None,
+        sequence: np.ndarray | None = None,
+    ) -> None:
+        """Write already encoded payloads of a channel declared with ``add_raw_topic`` (by key)."""
         if topic not in self._channels:
             raise ContractError(f"{topic!r} must be declared with add_raw_topic first")
         lt = np.asarray(log_time, dtype=np.int64)
         if lt.size:
-            self._add_batch(self._channels[topic], lt, list(payloads))
+            self._add_batch(self._channels[topic], lt, list(payloads), publish_time, sequence)
 
     # -- data ------------------------------------------------------------------------------
     def write_columns(self, topic: str, log_time: np.ndarray, columns: dict[str, Any]) -> None:
@@ -167,8 +207,12 @@ class LogWriter:
         n = lt.size
         if n == 0:
             return
+        publish = None
+        if "publish_time" in columns:
+            columns = dict(columns)
+            publish = np.asarray(columns.pop("publish_time"), dtype=np.int64)
         payload = cdr.encode_columns(ch.msgtype, n, self._with_frame(topic, columns))
-        self._add_batch(ch, lt, payload)
+        self._add_batch(ch, lt, payload, publish)
 
     @staticmethod
     def _with_frame(topic: str, columns: dict[str, Any]) -> dict[str, Any]:
@@ -185,18 +229,30 @@ class LogWriter:
             raise ContractError(f"{topic}: log times must be non-negative nanoseconds")
         self._channels[topic].pending.append((int(log_time), self._with_frame(topic, message)))
 
-    def _add_batch(self, ch: _Channel, lt: np.ndarray, payload: np.ndarray | list[bytes]) -> None:
+    def _add_batch(
+        self,
+        ch: _Channel,
+        lt: np.ndarray,
+        payload: np.ndarray | list[bytes],
+        publish: np.ndarray | None = None,
+        sequence: np.ndarray | None = None,
+    ) -> None:
         n = lt.size
-        seq = np.arange(ch.count, ch.count + n, dtype=np.uint64) & 0xFFFFFFFF
+        seq = (
+            np.asarray(sequence, dtype=np.uint64)
+            if sequence is not None
+            else np.arange(ch.count, ch.count + n, dtype=np.uint64)
+        ) & 0xFFFFFFFF
+        pt = lt if publish is None else np.asarray(publish, dtype=np.int64)
         if isinstance(payload, np.ndarray):
             size = payload.shape[1]
             rec = np.empty(n, dtype=_message_dtype(size))
-            rec["op"] = OP_MESSAGE
+            rec["op"] = Op.MESSAGE
             rec["len"] = 22 + size
             rec["ch"] = ch.id
             rec["seq"] = seq
             rec["lt"] = lt
-            rec["pt"] = lt
+            rec["pt"] = pt
             rec["data"] = payload
             lengths = np.full(n, MESSAGE_PREFIX + size, dtype=np.int64)
             records = rec.tobytes()
@@ -204,7 +260,7 @@ class LogWriter:
             parts = []
             for i, data in enumerate(payload):
                 parts.append(
-                    struct.pack("<BQHIQQ", OP_MESSAGE, 22 + len(data), ch.id, int(seq[i]), int(lt[i]), int(lt[i]))
+                    struct.pack("<BQHIQQ", Op.MESSAGE, 22 + len(data), ch.id, int(seq[i]), int(lt[i]), int(pt[i]))
                 )
                 parts.append(data)
             lengths = np.array([MESSAGE_PREFIX + len(d) for d in payload], dtype=np.int64)
@@ -218,8 +274,17 @@ class LogWriter:
             raise ContractError(f"metadata {name!r}: keys and values must be strings ({bad[0]!r})")
         self._metadata.append((name, dict(data)))
 
-    def add_attachment(self, name: str, data: bytes, media_type: str = "application/json", log_time: int = 0) -> None:
-        self._attachments.append((name, media_type, bytes(data), int(log_time)))
+    def add_attachment(
+        self,
+        name: str,
+        data: bytes,
+        media_type: str = "application/json",
+        log_time: int = 0,
+        create_time: int | None = None,
+    ) -> None:
+        self._attachments.append(
+            (name, media_type, bytes(data), int(log_time), int(log_time if create_time is None else create_time))
+        )
 
     # -- output ----------------------------------------------------------------------------
     def __enter__(self) -> LogWriter:
@@ -264,27 +329,23 @@ class LogWriter:
     def _write_file(self, f: IO[bytes]) -> None:
         crc = zlib.crc32(MAGIC)
         f.write(MAGIC)
+        pos = len(MAGIC)
 
         def emit(data: bytes) -> None:
-            nonlocal crc
+            nonlocal crc, pos
             crc = zlib.crc32(data, crc)
             f.write(data)
+            pos += len(data)
 
-        rb = RecordBuilder()
-        Header(profile="ros2", library=LIBRARY).write(rb)
         schema_records = [
-            Schema(id=sid, name=mt, encoding="ros2msg", data=self._schema_data.get(mt) or schema_text(mt).encode())
-            for mt, sid in self._schemas.items()
+            Schema(sid, name, enc, data) for (name, enc, data), sid in sorted(self._schemas.items(), key=lambda x: x[1])
         ]
         channel_records = [
-            Channel(id=ch.id, topic=ch.topic, message_encoding="cdr", schema_id=ch.schema_id, metadata={})
-            for ch in self._channels.values()
+            Channel(ch.id, ch.schema_id, ch.topic, ch.message_encoding, ch.metadata) for ch in self._channels.values()
         ]
-        for schema_rec in schema_records:
-            schema_rec.write(rb)
-        for channel_rec in channel_records:
-            channel_rec.write(rb)
-        emit(rb.end())
+        emit(Header(profile="ros2", library=LIBRARY).encode())
+        emit(b"".join(r.encode() for r in schema_records))
+        emit(b"".join(r.encode() for r in channel_records))
 
         # All messages of all topics, merged in log-time order.
         batches = [(ch, b) for ch in self._channels.values() for b in ch.batches]
@@ -296,9 +357,9 @@ class LogWriter:
             lt = np.concatenate([b.log_time for _, b in batches])
             lengths = np.concatenate([b.lengths for _, b in batches])
             chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
-            views = [memoryview(b.records) for _, b in batches]
             slices: list[memoryview] = []
-            for view, b in zip(views, [b for _, b in batches], strict=True):
+            for _, b in batches:
+                view = memoryview(b.records)
                 ends = np.cumsum(b.lengths)
                 starts = ends - b.lengths
                 slices.extend(view[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True))
@@ -310,85 +371,72 @@ class LogWriter:
             bounds = np.searchsorted(cum, np.arange(self._chunk_size, int(cum[-1]), self._chunk_size), side="left") + 1
             bounds = np.unique(np.concatenate([[0], bounds, [total]]))
             order_list = order.tolist()
-            pos = f.tell()
             for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
                 data = b"".join([slices[i] for i in order_list[a:b]])
                 rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
-                chunk = self._chunk_bytes(data, int(lt[a:b].min()), int(lt[a:b].max()))
-                emit(chunk)
+                t_lo, t_hi = int(lt[a:b].min()), int(lt[a:b].max())
+                body = compress(self._compression, data, self._level, ZSTD_BLOCK)
+                comp = self._compression.encode()
+                head = struct.pack("<QQQI", t_lo, t_hi, len(data), zlib.crc32(data)) + struct.pack("<I", len(comp))
+                chunk = struct.pack("<BQ", Op.CHUNK, len(head) + len(comp) + 8 + len(body)) + head + comp
+                chunk += struct.pack("<Q", len(body)) + body
                 chunk_start = pos
-                pos += len(chunk)
+                emit(chunk)
                 index_offsets: dict[int, int] = {}
                 index_parts: list[bytes] = []
+                index_start = pos
                 c = chan[a:b]
                 for cid in np.unique(c).tolist():
                     sel = c == cid
                     pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
                     pairs[:, 0] = lt[a:b][sel]
                     pairs[:, 1] = rel[sel]
-                    body = pairs.tobytes()
-                    index_rec = struct.pack("<BQHI", OP_MESSAGE_INDEX, 2 + 4 + len(body), cid, len(body)) + body
-                    index_offsets[cid] = pos + sum(len(p) for p in index_parts)
-                    index_parts.append(index_rec)
+                    index_offsets[cid] = index_start + sum(len(p) for p in index_parts)
+                    index_parts.append(MessageIndex(cid, pairs).encode())
                 index_bytes = b"".join(index_parts)
                 emit(index_bytes)
-                pos += len(index_bytes)
                 chunk_indexes.append(
                     ChunkIndex(
-                        message_start_time=int(lt[a:b].min()),
-                        message_end_time=int(lt[a:b].max()),
+                        message_start_time=t_lo,
+                        message_end_time=t_hi,
                         chunk_start_offset=chunk_start,
                         chunk_length=len(chunk),
                         message_index_offsets=index_offsets,
                         message_index_length=len(index_bytes),
                         compression=self._compression,
-                        compressed_size=self._last_compressed,
+                        compressed_size=len(body),
                         uncompressed_size=len(data),
                     )
                 )
 
-        rb = RecordBuilder()
         attachment_indexes: list[AttachmentIndex] = []
         metadata_indexes: list[MetadataIndex] = []
-        pos = f.tell()
-        for name, media, data, at in self._attachments:
-            start = pos + rb.count
-            Attachment(create_time=at, log_time=at, name=name, media_type=media, data=data).write(rb)
-            attachment_indexes.append(
-                AttachmentIndex(
-                    offset=start,
-                    length=rb.count - (start - pos),
-                    create_time=at,
-                    log_time=at,
-                    data_size=len(data),
-                    name=name,
-                    media_type=media,
-                )
-            )
+        for name, media, data, at, ct in self._attachments:
+            rec = Attachment(at, ct, name, media, data, 0).encode()
+            attachment_indexes.append(AttachmentIndex(pos, len(rec), at, ct, len(data), name, media))
+            emit(rec)
         for name, meta in self._metadata:
-            start = pos + rb.count
-            Metadata(name=name, metadata=meta).write(rb)
-            metadata_indexes.append(MetadataIndex(offset=start, length=rb.count - (start - pos), name=name))
-        emit(rb.end())
-        rb = RecordBuilder()
-        DataEnd(data_section_crc=crc).write(rb)
-        f.write(rb.end())
+            rec = Metadata(name, meta).encode()
+            metadata_indexes.append(MetadataIndex(pos, len(rec), name))
+            emit(rec)
+        f.write(DataEnd(crc).encode())
+        pos += 13
 
-        summary_start = f.tell()
-        sb = RecordBuilder()
+        summary_start = pos
+        parts: list[bytes] = []
         offsets: list[SummaryOffset] = []
+        size = 0
 
-        def group(opcode: int, records: Iterable[Any]) -> None:
-            start = sb.count
-            for r in records:
-                r.write(sb)
-            if sb.count > start:
-                offsets.append(
-                    SummaryOffset(group_opcode=opcode, group_start=summary_start + start, group_length=sb.count - start)
-                )
+        def group(opcode: int, records: list[Any]) -> None:
+            nonlocal size
+            data = b"".join(r.encode() for r in records)
+            if data:
+                offsets.append(SummaryOffset(opcode, summary_start + size, len(data)))
+                parts.append(data)
+                size += len(data)
 
-        group(OP_SCHEMA, schema_records)
-        group(OP_CHANNEL, channel_records)
+        group(Op.SCHEMA, schema_records)
+        group(Op.CHANNEL, channel_records)
         stats = Statistics(
             message_count=total,
             schema_count=len(schema_records),
@@ -400,42 +448,18 @@ class LogWriter:
             message_end_time=end_time,
             channel_message_counts=counts,
         )
-        group(OP_STATISTICS, [stats])
-        group(OP_CHUNK_INDEX, chunk_indexes)
-        group(OP_ATTACHMENT_INDEX, attachment_indexes)
-        group(OP_METADATA_INDEX, metadata_indexes)
-        summary_offset_start = summary_start + sb.count
-        for off in offsets:
-            off.write(sb)
-        summary = sb.end()
-        scrc = zlib.crc32(summary)
-        scrc = zlib.crc32(struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start), scrc)
+        group(Op.STATISTICS, [stats])
+        group(Op.CHUNK_INDEX, chunk_indexes)
+        group(Op.ATTACHMENT_INDEX, attachment_indexes)
+        group(Op.METADATA_INDEX, metadata_indexes)
+        summary_offset_start = summary_start + size
+        parts.append(b"".join(o.encode() for o in offsets))
+        summary = b"".join(parts)
+        footer_head = struct.pack("<BQQQ", Op.FOOTER, 20, summary_start, summary_offset_start)
+        scrc = zlib.crc32(footer_head, zlib.crc32(summary))
         f.write(summary)
-        rb = RecordBuilder()
-        Footer(summary_start=summary_start, summary_offset_start=summary_offset_start, summary_crc=scrc).write(rb)
-        f.write(rb.end())
+        f.write(Footer(summary_start, summary_offset_start, scrc).encode())
         f.write(MAGIC)
-
-    _last_compressed = 0
-
-    def _chunk_bytes(self, data: bytes, start: int, end: int) -> bytes:
-        ucrc = zlib.crc32(data)
-        if self._compression == "zstd":
-            # Flushed in blocks so that a chunk torn by a crash still yields its first blocks.
-            cobj = self._zstd.compressobj(size=len(data))
-            parts = []
-            for i in range(0, len(data), ZSTD_BLOCK):
-                parts.append(cobj.compress(data[i : i + ZSTD_BLOCK]))
-                parts.append(cobj.flush(zstandard.COMPRESSOBJ_FLUSH_BLOCK))
-            parts.append(cobj.flush())
-            body = b"".join(parts)
-        else:
-            body = data
-        self._last_compressed = len(body)
-        comp = self._compression.encode()
-        head = struct.pack("<QQQI", start, end, len(data), ucrc) + struct.pack("<I", len(comp)) + comp
-        head += struct.pack("<Q", len(body))
-        return struct.pack("<BQ", OP_CHUNK, len(head) + len(body)) + head + body
 
 
 # ====================================================================================== reading
@@ -444,80 +468,220 @@ class LogWriter:
 @dataclass(frozen=True)
 class TopicInfo:
     topic: str
-    msgtype: str
+    msgtype: str  # the schema's name ("" for a schemaless channel)
     count: int
     channel_id: int
+    message_encoding: str = "cdr"
+    schema_encoding: str = "ros2msg"
 
 
-def decompress(compression: str, data: bytes, size: int, where: str) -> bytes:
-    """Decompress one chunk's records, bounding the output by the size its header declares."""
-    if size > MAX_CHUNK_UNCOMPRESSED:
-        raise LogFileError(f"{where}: chunk declares {size} bytes uncompressed, above the 1 GiB bound")
-    if compression == "":
-        return data
-    if compression == "zstd":
-        try:
-            dctx = getattr(_LOCAL, "zstd", None)
-            if dctx is None:
-                dctx = _LOCAL.zstd = zstandard.ZstdDecompressor()
-            out = dctx.decompress(data, max_output_size=size)
-        except zstandard.ZstdError as err:
-            raise LogFileError(f"{where}: chunk does not decompress ({err})") from err
-        return bytes(out)
-    if compression == "lz4":
-        import lz4.frame  # noqa: PLC0415 - optional, only for files of other writers
+@dataclass
+class FileIndex:
+    """Where everything in one MCAP file is: the summary's view, completed by scans where the
+    file's summary is absent or leaves something out."""
 
-        try:
-            return bytes(lz4.frame.decompress(data))
-        except RuntimeError as err:
-            raise LogFileError(f"{where}: chunk does not decompress ({err})") from err
-    raise LogFileError(f"{where}: unsupported chunk compression {compression!r}")
+    summary: Summary
+    counts: dict[int, int]
+    start_ns: int
+    end_ns: int
+    loose: dict[int, list[int]] = field(default_factory=dict)  # channel -> offsets of top-level messages
+    indexed: bool = True  # the file has a summary section
+    sources: dict[str, str] = field(default_factory=dict)  # what each part came from
 
 
-def parse_chunk(buf: bytes | memoryview, offset: int, where: str) -> tuple[int, int, int, int, str, bytes]:
-    """Parse the body of a Chunk record at ``offset`` (just past its opcode and length)."""
+def _walk_data(buf: Any, end: int, path: Path) -> tuple[Summary, dict[int, list[int]], list[int]]:
+    """One pass over the top-level records of the data section (chunks are not decompressed):
+    schemas, channels, chunks (with the message indexes that follow them), top-level messages,
+    attachment and metadata records."""
+    w = walk(buf, len(MAGIC), end)
+    if w.error:
+        raise LogFileError(f"{path}: damaged data section ({w.error}); run 'workbench doctor' then 'workbench recover'")
+    s = Summary()
+    loose: dict[int, list[int]] = {}
+    loose_times: list[int] = []
+    last_chunk: dict[str, Any] | None = None
+    chunks: list[dict[str, Any]] = []
     try:
-        start, end, usize, ucrc = struct.unpack_from("<QQQI", buf, offset)
-        (clen,) = struct.unpack_from("<I", buf, offset + 28)
-        if clen > 64:
-            raise LogFileError(f"{where}: chunk compression name of {clen} bytes")
-        comp = bytes(buf[offset + 32 : offset + 32 + clen]).decode("ascii", "replace")
-        (rlen,) = struct.unpack_from("<Q", buf, offset + 32 + clen)
-        rstart = offset + 40 + clen
-        if rstart + rlen > len(buf):
-            raise LogFileError(f"{where}: chunk records run past the end of the data")
-        return start, end, usize, ucrc, comp, bytes(buf[rstart : rstart + rlen])
-    except struct.error as err:
-        raise LogFileError(f"{where}: chunk header is cut short") from err
+        for op, off, length in w.records:
+            if op == Op.CHUNK:
+                head = ChunkHeader.parse(buf, off + 9, length, f"{path}: chunk at byte {off}")
+                last_chunk = {"head": head, "offset": off, "length": 9 + length, "mx": {}, "mx_len": 0}
+                chunks.append(last_chunk)
+                continue
+            if op == Op.MESSAGE_INDEX and last_chunk is not None:
+                (cid,) = struct.unpack_from("<H", buf, off + 9)
+                last_chunk["mx"][cid] = off
+                last_chunk["mx_len"] += 9 + length
+                continue
+            last_chunk = None
+            if op == Op.MESSAGE:
+                if length < 22:
+                    raise RecordError(f"message record at byte {off} is shorter than its header")
+                cid, _, lt = struct.unpack_from("<HIQ", buf, off + 9)
+                loose.setdefault(cid, []).append(off)
+                loose_times.append(lt)
+            elif op in (Op.SCHEMA, Op.CHANNEL):
+                rec = parse(op, buf[off + 9 : off + 9 + length])
+                (s.schemas if op == Op.SCHEMA else s.channels).setdefault(rec.id, rec)
+            elif op == Op.ATTACHMENT:
+                att = parse(op, buf[off + 9 : off + 9 + length])
+                s.attachment_indexes.append(
+                    AttachmentIndex(
+                        off, 9 + length, att.log_time, att.create_time, len(att.data), att.name, att.media_type
+                    )
+                )
+            elif op == Op.METADATA:
+                meta = parse(op, buf[off + 9 : off + 9 + length])
+                s.metadata_indexes.append(MetadataIndex(off, 9 + length, meta.name))
+    except RecordError as err:
+        raise LogFileError(f"{path}: {err}; run 'workbench doctor' then 'workbench recover'") from err
+    for c in chunks:
+        h: ChunkHeader = c["head"]
+        s.chunk_indexes.append(
+            ChunkIndex(
+                h.message_start_time,
+                h.message_end_time,
+                c["offset"],
+                c["length"],
+                c["mx"],
+                c["mx_len"],
+                h.compression,
+                h.records_length,
+                h.uncompressed_size,
+            )
+        )
+    return s, loose, loose_times
 
 
-def scan_records(data: bytes | memoryview, base: int = 0) -> Iterator[tuple[int, int, int]]:
-    """Yield (opcode, offset of the body, body length) of every record in ``data``."""
-    pos = 0
-    n = len(data)
-    while pos + 9 <= n:
-        op, length = struct.unpack_from("<BQ", data, pos)
-        if pos + 9 + length > n:
-            raise LogFileError(f"record at byte {base + pos} (opcode 0x{op:02x}) runs past the end of the data")
-        yield op, pos + 9, length
-        pos += 9 + length
-    if pos != n:
-        raise LogFileError(f"{n - pos} stray bytes at byte {base + pos}")
+def index_file(buf: Any, path: Path, limits: Limits, validate_crcs: bool) -> FileIndex:
+    """The index of a valid MCAP file held in ``buf`` (bytes or an mmap)."""
+    size = len(buf)
+    footer = read_footer(buf)
+    if footer is None:
+        raise LogFileError(
+            f"{path}: truncated MCAP file (no footer and closing magic); run 'workbench recover {path} OUT.mcap'"
+        )
+    data_end = footer.summary_start if footer.summary_start else size - 8 - FOOTER_SIZE
+    s = Summary()
+    sources: dict[str, str] = {}
+    if footer.summary_start:
+        if validate_crcs and summary_crc_ok(buf, footer) is False:
+            raise LogFileError(f"{path}: summary CRC mismatch, the summary is corrupt; run 'workbench recover'")
+        try:
+            s = read_summary(buf, footer)
+        except RecordError as err:
+            raise LogFileError(
+                f"{path}: damaged summary section ({err}); run 'workbench doctor' then 'workbench recover'"
+            ) from err
+    walked: tuple[Summary, dict[int, list[int]], list[int]] | None = None
+    if footer.summary_start and validate_crcs and not footer.summary_crc:
+        # No CRC vouches for the summary: what it says of schemas and channels must agree with
+        # the records of the data section (a walk over the top level, chunks skipped).
+        walked = _walk_data(buf, data_end, path)
+        for what, theirs, ours in (
+            ("channel", s.channels, walked[0].channels),
+            ("schema", s.schemas, walked[0].schemas),
+        ):
+            for key, rec in theirs.items():
+                if key in ours and ours[key] != rec:
+                    raise LogFileError(
+                        f"{path}: the summary's {what} {key} disagrees with the data section's "
+                        "(and no summary CRC was written); run 'workbench doctor' then 'workbench recover'"
+                    )
+    stats = s.statistics
+    referenced = set(stats.channel_message_counts) if stats else set()
+    for ci in s.chunk_indexes:
+        referenced |= set(ci.message_index_offsets)
+    # A walk over the top-level records is cheap (chunks are skipped, not decompressed).
+    unknown = stats is None
+    need_walk = (
+        not footer.summary_start
+        or (not s.chunk_indexes and (unknown or stats.message_count > 0))  # type: ignore[union-attr]
+        or (not s.attachment_indexes and (unknown or stats.attachment_count > 0))  # type: ignore[union-attr]
+        or (not s.metadata_indexes and (unknown or stats.metadata_count > 0))  # type: ignore[union-attr]
+        or bool(referenced - set(s.channels))
+        or (not s.channels and (unknown or stats.channel_count > 0))  # type: ignore[union-attr]
+    )
+    loose: dict[int, list[int]] = {}
+    loose_times: list[int] = []
+    if need_walk:
+        top, loose, loose_times = walked or _walk_data(buf, data_end, path)
+        for sid, sch in top.schemas.items():
+            s.schemas.setdefault(sid, sch)
+        for cid, chan in top.channels.items():
+            s.channels.setdefault(cid, chan)
+        if not s.chunk_indexes:
+            s.chunk_indexes = top.chunk_indexes
+            sources["chunks"] = "data section"
+        if not s.attachment_indexes:
+            s.attachment_indexes = top.attachment_indexes
+        if not s.metadata_indexes:
+            s.metadata_indexes = top.metadata_indexes
+        referenced |= set(loose)
+        for ci in s.chunk_indexes:
+            referenced |= set(ci.message_index_offsets)
+    # Counts: statistics, else message indexes, else a scan of every chunk.
+    counts: dict[int, int] | None = None
+    if stats is not None and (stats.channel_message_counts or stats.message_count == 0):
+        counts = dict(stats.channel_message_counts)
+        sources["counts"] = "statistics"
+    elif s.chunk_indexes and all(ci.message_index_offsets for ci in s.chunk_indexes):
+        counts = {cid: len(offs) for cid, offs in loose.items()}
+        for ci in s.chunk_indexes:
+            for cid, off in ci.message_index_offsets.items():
+                if off + 15 > size:
+                    raise LogFileError(f"{path}: a message index points past the end of the file (offset {off})")
+                (blen,) = struct.unpack_from("<I", buf, off + 11)
+                counts[cid] = counts.get(cid, 0) + blen // 16
+        sources["counts"] = "message indexes"
+    missing_channels = bool(referenced - set(s.channels)) or (not s.channels and bool(s.chunk_indexes))
+    if counts is None or missing_channels:
+        scanned: dict[int, int] = {cid: len(offs) for cid, offs in loose.items()}
+        for ci in s.chunk_indexes:
+            where = f"{path}: chunk at byte {ci.chunk_start_offset}"
+            try:
+                data = chunk_records(buf, ci.chunk_start_offset, ci.chunk_length - 9, where, limits, validate_crcs)
+            except RecordError as err:
+                raise LogFileError(f"{err}; run 'workbench recover'") from err
+            found = scan_chunk(data, where)
+            if found.error:
+                raise LogFileError(f"{found.error}; run 'workbench recover'")
+            for sch in found.schemas:
+                s.schemas.setdefault(sch.id, sch)
+            for chan in found.channels:
+                s.channels.setdefault(chan.id, chan)
+            for cid, n in zip(*np.unique(found.channel, return_counts=True), strict=True):
+                scanned[int(cid)] = scanned.get(int(cid), 0) + int(n)
+        if counts is None:
+            counts = scanned
+            sources["counts"] = "scan"
+    if stats is not None and stats.message_count:
+        start_ns, end_ns = int(stats.message_start_time), int(stats.message_end_time)
+    else:
+        times = [t for ci in s.chunk_indexes for t in (ci.message_start_time, ci.message_end_time)] + loose_times
+        start_ns, end_ns = (min(times), max(times)) if times else (0, 0)
+    return FileIndex(s, counts, start_ns, end_ns, loose, bool(footer.summary_start), sources)
 
 
-# Parsed summaries of recently opened files, keyed by path, size, mtime and inode: reading a
-# run topic by topic reopens it, and a long run's summary holds thousands of chunk indexes.
-_SUMMARIES: dict[tuple[str, int, int, int, bool], Any] = {}
+# Indexes of recently opened files, keyed by path, size, mtime and inode: reading a run topic by
+# topic reopens it, and a long run's summary holds thousands of chunk indexes.
+_INDEXES: dict[tuple[str, int, int, int, bool], FileIndex] = {}
 
 
 class LogReader:
-    """Reads a contract MCAP file by topic, as numpy columns or polars frames."""
+    """Reads an MCAP file by topic, as numpy columns or polars frames (CDR channels), or as raw
+    payloads (any channel)."""
 
-    def __init__(self, path: str | Path, *, validate_crcs: bool = True) -> None:
+    def __init__(self, path: str | Path, *, validate_crcs: bool = True, limits: Limits | None = None) -> None:
         self.path = Path(path)
         self.validate_crcs = validate_crcs
+        self.limits = limits or default_limits()
+        self._kept: dict[int, bytes] | None = None
+        self._kept_room = 0
         try:
             self._file = open(self.path, "rb")  # noqa: SIM115 - closed in close()
+        except IsADirectoryError as err:
+            raise LogFileError(f"{self.path}: is a folder, not an MCAP file") from err
         except OSError as err:
             raise LogFileError(f"{self.path}: cannot open ({err.strerror})") from err
         try:
@@ -528,37 +692,22 @@ class LogReader:
 
     def _open(self) -> None:
         f = self._file
-        size = os.fstat(f.fileno()).st_size
+        st = os.fstat(f.fileno())
+        size = st.st_size
         if size == 0:
             raise LogFileError(f"{self.path}: empty file, not an MCAP log")
-        head = f.read(8)
-        if head != MAGIC:
+        if f.read(8) != MAGIC:
             raise LogFileError(f"{self.path}: not an MCAP file (bad magic bytes at offset 0)")
-        f.seek(max(0, size - 8))
-        if size < 16 + 29 or f.read(8) != MAGIC:
-            raise LogFileError(
-                f"{self.path}: truncated MCAP file (no closing magic); run 'workbench recover {self.path} OUT.mcap'"
-            )
-        f.seek(0)
-        st = os.fstat(f.fileno())
         key = (str(self.path.resolve()), st.st_size, st.st_mtime_ns, st.st_ino, self.validate_crcs)
-        summary = _SUMMARIES.get(key)
-        if summary is None:
-            try:
-                summary = make_reader(f, validate_crcs=self.validate_crcs).get_summary()
-            except (McapError, struct.error, ValueError, KeyError) as err:
-                raise LogFileError(
-                    f"{self.path}: damaged summary section ({err}); run 'workbench doctor' then 'workbench recover'"
-                ) from err
-            if summary is None:
-                raise LogFileError(
-                    f"{self.path}: MCAP file without a summary section; run 'workbench recover' to index it"
-                )
+        index = _INDEXES.get(key)
+        if index is None:
+            with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+                index = index_file(buf, self.path, self.limits, self.validate_crcs)
             if settled(st):
-                _SUMMARIES[key] = summary
-                while len(_SUMMARIES) > 16:
-                    _SUMMARIES.pop(next(iter(_SUMMARIES)))
-        self._summary = summary
+                _INDEXES[key] = index
+                while len(_INDEXES) > 16:
+                    _INDEXES.pop(next(iter(_INDEXES)))
+        self._index = index
         self._size = size
 
     def close(self) -> None:
@@ -571,44 +720,68 @@ class LogReader:
         self.close()
 
     # -- catalogue -------------------------------------------------------------------------
+    @property
+    def index(self) -> FileIndex:
+        return self._index
+
     def topics(self) -> dict[str, TopicInfo]:
-        stats = self._summary.statistics
-        counts = stats.channel_message_counts if stats else {}
+        s = self._index.summary
         out: dict[str, TopicInfo] = {}
-        for cid, ch in self._summary.channels.items():
-            schema = self._summary.schemas.get(ch.schema_id)
-            out[ch.topic] = TopicInfo(ch.topic, schema.name if schema else "", int(counts.get(cid, 0)), cid)
+        for cid, ch in sorted(s.channels.items()):
+            if ch.topic in out:
+                continue  # a second channel of one topic: read through channels()
+            schema = s.schemas.get(ch.schema_id)
+            out[ch.topic] = TopicInfo(
+                ch.topic,
+                schema.name if schema else "",
+                int(self._index.counts.get(cid, 0)),
+                cid,
+                ch.message_encoding,
+                schema.encoding if schema else "",
+            )
         return out
 
+    def channels(self) -> dict[int, Channel]:
+        return dict(self._index.summary.channels)
+
+    def schema(self, topic: str) -> Schema | None:
+        info = self.topics().get(topic)
+        if info is None:
+            return None
+        ch = self._index.summary.channels[info.channel_id]
+        return self._index.summary.schemas.get(ch.schema_id)
+
     def time_range(self) -> tuple[int, int]:
-        stats = self._summary.statistics
-        if stats is None:
-            return (0, 0)
-        return int(stats.message_start_time), int(stats.message_end_time)
+        return self._index.start_ns, self._index.end_ns
 
     def metadata(self) -> dict[str, dict[str, str]]:
         out: dict[str, dict[str, str]] = {}
-        for idx in self._summary.metadata_indexes:
-            rec = self._read_record(idx.offset, idx.length, OP_METADATA, "metadata")
-            out.update({Metadata.read(_stream(rec)).name: Metadata.read(_stream(rec)).metadata})
+        for idx in self._index.summary.metadata_indexes:
+            rec = self._read_record(idx.offset, idx.length, Op.METADATA, "metadata")
+            meta = parse(Op.METADATA, rec)
+            out[meta.name] = meta.metadata
         return out
 
     def attachments(self) -> dict[str, bytes]:
         out: dict[str, bytes] = {}
-        for idx in self._summary.attachment_indexes:
-            rec = self._read_record(idx.offset, idx.length, OP_ATTACHMENT, "attachment")
-            att = Attachment.read(_stream(rec))
-            out[att.name] = bytes(att.data)
+        for idx in self._index.summary.attachment_indexes:
+            rec = self._read_record(idx.offset, idx.length, Op.ATTACHMENT, "attachment")
+            att = parse(Op.ATTACHMENT, rec)
+            if self.validate_crcs and not att.crc_ok():
+                raise LogFileError(f"{self.path}: attachment {att.name!r} at byte {idx.offset} fails its CRC")
+            out[att.name] = att.data
         return out
 
     def _read_record(self, offset: int, length: int, opcode: int, what: str) -> bytes:
         if offset + length > self._size or length < 9:
             raise LogFileError(f"{self.path}: {what} index points past the end of the file (offset {offset})")
-        self._file.seek(offset)
-        data = self._file.read(length)
+        data = os.pread(self._file.fileno(), length, offset)
         if data[0] != opcode:
             raise LogFileError(f"{self.path}: {what} index at offset {offset} does not point at a {what} record")
-        return data[9:]
+        try:
+            return data[9:]
+        except RecordError as err:  # pragma: no cover - slicing cannot fail
+            raise LogFileError(str(err)) from err
 
     # -- messages --------------------------------------------------------------------------
     @contextlib.contextmanager
@@ -616,7 +789,7 @@ class LogReader:
         """Within the block, each chunk is decompressed once for every topic read (up to
         ``max_bytes`` of them kept): topics are interleaved in chunks, so reading several topics
         one by one would otherwise decompress every chunk once per topic."""
-        self._kept: dict[int, bytes] | None = {}
+        self._kept = {}
         self._kept_room = max_bytes
         try:
             yield
@@ -624,7 +797,7 @@ class LogReader:
             self._kept = None
 
     def _chunk_records(self, ci: ChunkIndex) -> bytes:
-        kept = getattr(self, "_kept", None)
+        kept = self._kept
         if kept is not None and ci.chunk_start_offset in kept:
             return kept[ci.chunk_start_offset]
         data = self._decompress_chunk(ci)
@@ -635,34 +808,47 @@ class LogReader:
 
     def _decompress_chunk(self, ci: ChunkIndex) -> bytes:
         where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
-        if ci.chunk_start_offset + ci.chunk_length > self._size:
+        if ci.chunk_start_offset + ci.chunk_length > self._size or ci.chunk_length < 9:
             raise LogFileError(f"{where} runs past the end of the file")
         raw = os.pread(self._file.fileno(), ci.chunk_length, ci.chunk_start_offset)  # thread-safe
-        if len(raw) < 9 or raw[0] != OP_CHUNK:
+        if raw[0] != Op.CHUNK:
             raise LogFileError(f"{where}: the chunk index does not point at a chunk")
-        _, _, usize, ucrc, comp, body = parse_chunk(raw, 9, where)
-        data = decompress(comp, body, usize, where)
-        if self.validate_crcs and ucrc and zlib.crc32(data) != ucrc:
-            raise LogFileError(f"{where}: CRC mismatch, the chunk is corrupt; run 'workbench recover'")
-        return data
+        try:
+            return chunk_records(raw, 0, len(raw) - 9, where, self.limits, self.validate_crcs)
+        except RecordError as err:
+            raise LogFileError(f"{err}; run 'workbench recover'") from err
 
     def _offsets(self, ci: ChunkIndex, channel_id: int, records: bytes) -> np.ndarray:
         off = ci.message_index_offsets.get(channel_id)
         if off is not None:
-            self._file.seek(off)
-            head = self._file.read(15)
-            if len(head) == 15 and head[0] == OP_MESSAGE_INDEX:
+            head = os.pread(self._file.fileno(), 15, off)
+            if len(head) == 15 and head[0] == Op.MESSAGE_INDEX:
                 _, _, cid, blen = struct.unpack("<BQHI", head)
                 if cid == channel_id and blen % 16 == 0 and off + 15 + blen <= self._size:
-                    pairs = np.frombuffer(self._file.read(blen), dtype="<u8").reshape(-1, 2)
+                    pairs = np.frombuffer(os.pread(self._file.fileno(), blen, off + 15), dtype="<u8").reshape(-1, 2)
                     return pairs[:, 1].astype(np.int64)
         # No usable message index: walk the chunk's records.
-        found = [
-            pos - 9
-            for op, pos, length in scan_records(records)
-            if op == OP_MESSAGE and length >= 22 and struct.unpack_from("<H", records, pos)[0] == channel_id
-        ]
+        where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
+        try:
+            found = [
+                pos - 9
+                for op, pos, length in iter_inner(records, where)
+                if op == Op.MESSAGE and length >= 22 and struct.unpack_from("<H", records, pos)[0] == channel_id
+            ]
+        except RecordError as err:
+            raise LogFileError(f"{err}; run 'workbench recover'") from err
         return np.asarray(found, dtype=np.int64)
+
+    def _loose(self, channel_id: int) -> tuple[bytes, np.ndarray] | None:
+        """Top-level messages of a channel (files written without chunks): one read of the span
+        that holds them, and their offsets in it."""
+        offs = self._index.loose.get(channel_id)
+        if not offs:
+            return None
+        first, last = min(offs), max(offs)
+        (last_len,) = struct.unpack("<Q", os.pread(self._file.fileno(), 8, last + 1))
+        span = os.pread(self._file.fileno(), last + 9 + last_len - first, first)
+        return span, np.asarray(offs, dtype=np.int64) - first
 
     def payloads(
         self, topic: str, start: int | None = None, end: int | None = None
@@ -676,7 +862,9 @@ class LogReader:
         n_total = 0
         selected = [
             ci
-            for ci in sorted(self._summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset))
+            for ci in sorted(
+                self._index.summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)
+            )
             if not (ci.message_index_offsets and info.channel_id not in ci.message_index_offsets)
             and not (start is not None and ci.message_end_time < start)
             and not (end is not None and ci.message_start_time >= end)
@@ -688,11 +876,15 @@ class LogReader:
                 if len(selected) > 8
                 else [self._chunk_records(c) for c in selected]
             )
+        sources: list[tuple[str, bytes, np.ndarray]] = []
         for ci, records in zip(selected, loaded, strict=True):
             offs = self._offsets(ci, info.channel_id, records)
-            if offs.size == 0:
-                continue
-            where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
+            if offs.size:
+                sources.append((f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs))
+        loose = self._loose(info.channel_id)
+        if loose is not None:
+            sources.append((f"{self.path}: data section", loose[0], loose[1]))
+        for where, records, offs in sources:
             for size, sel, lt, rows in _gather(records, offs, info.channel_id, where):
                 keep = np.ones(lt.size, dtype=bool)
                 if start is not None:
@@ -716,10 +908,31 @@ class LogReader:
             merged.append((rank[idx], [p[2] for p in parts]))
         return all_t[order], merged
 
+    def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
+        """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
+        encoding)."""
+        lt, groups = self.payloads(topic)
+        out: list[bytes] = [b""] * lt.size
+        for idx, blocks in groups:
+            rows = [r for b in blocks for r in b]
+            for i, r in zip(idx.tolist(), rows, strict=True):
+                out[i] = r.tobytes()
+        return lt, out
+
     def read_columns(self, topic: str, start: int | None = None, end: int | None = None) -> dict[str, np.ndarray]:
         """Every message of ``topic`` in [start, end) as columns; ``log_time`` first (int64 ns)."""
+        info = self.topics().get(topic)
+        if info is not None and info.message_encoding != "cdr":
+            raise ContractError(
+                f"{self.path}: topic {topic} is encoded as {info.message_encoding!r}; only CDR topics decode to columns"
+            )
         lt, groups = self.payloads(topic, start, end)
         msgtype = self.topics()[topic].msgtype
+        if groups and not cdr.known(msgtype):
+            schema = self.schema(topic)
+            if schema is None or schema.encoding != "ros2msg":
+                raise ContractError(f"{self.path}: topic {topic} has no ros2msg schema to decode it with")
+            cdr.register_schema(msgtype, schema.data.decode("utf-8", "replace"))
         out: dict[str, np.ndarray] = {"log_time": lt}
         if not groups:
             return out
@@ -824,7 +1037,7 @@ def _gather(
         ops = full[:, 0]
         lens = full[:, 1:9].view("<u8")[:, 0]
         chans = full[:, 9:11].view("<u2")[:, 0]
-        if (ops == OP_MESSAGE).all() and (lens == first_len).all() and (chans == channel_id).all():
+        if (ops == Op.MESSAGE).all() and (lens == first_len).all() and (chans == channel_id).all():
             lt = full[:, 15:23].view("<u8")[:, 0].astype(np.int64)
             yield rec_len - MESSAGE_PREFIX, np.arange(n), lt, full[:, MESSAGE_PREFIX:]
             return
@@ -832,7 +1045,7 @@ def _gather(
     by_size: dict[int, list[tuple[int, int, int]]] = {}
     for i, o in enumerate(offs.tolist()):
         op, length, ch = struct.unpack_from("<BQH", records, o)
-        if op != OP_MESSAGE or ch != channel_id or length < 22 or o + 9 + length > arr.size:
+        if op != Op.MESSAGE or ch != channel_id or length < 22 or o + 9 + length > arr.size:
             raise LogFileError(f"{where}: message index entry at byte {o} does not point at a message of its channel")
         (lt_i,) = struct.unpack_from("<Q", records, o + 15)
         by_size.setdefault(length - 22, []).append((i, o, lt_i))
@@ -844,9 +1057,3 @@ def _gather(
             b"".join([mv[o + MESSAGE_PREFIX : o + MESSAGE_PREFIX + size] for _, o, _ in items]), dtype=np.uint8
         ).reshape(len(items), size)
         yield size, pos, lt, rows
-
-
-def _stream(body: bytes) -> Any:
-    from mcap.data_stream import ReadDataStream  # noqa: PLC0415
-
-    return ReadDataStream(io.BytesIO(body))
