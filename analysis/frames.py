@@ -33,9 +33,20 @@ def _cache_key(path: Path, digest: str, topic: str) -> Path:
     return cache_dir(path) / f"{digest[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}.parquet"
 
 
+def run_file(path: str | Path) -> Path:
+    """``path`` as a run file, or one clear error saying what to give instead."""
+    p = Path(path)
+    if p.is_dir():
+        hint = f" (e.g. {p / 'runs'}/*.mcap)" if (p / "runs").is_dir() else " (its *.mcap files)"
+        raise AnalysisError(f"{p}: is a folder; give the run files{hint}")
+    if not p.is_file():
+        raise AnalysisError(f"{p}: no such run file")
+    return p
+
+
 def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataFrame:
     """One topic of a run as a frame (fixed arrays as Array columns), cached as parquet."""
-    p = Path(path)
+    p = run_file(path)
     key = None
     if cache:
         key = _cache_key(p, sha256_of(p), topic)
@@ -61,7 +72,7 @@ def topic_frames(path: str | Path, topics: list[str]) -> dict[str, pl.DataFrame]
     Topics share chunks; reading them through one reader that keeps the decompressed chunks
     decodes every chunk once instead of once per topic. Cached topics are read from the cache.
     """
-    p = Path(path)
+    p = run_file(path)
     digest = sha256_of(p)
     out: dict[str, pl.DataFrame] = {}
     missing = []

@@ -9,6 +9,7 @@ with its sign. Accelerations are specific force in g (gravity included, as in th
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -60,14 +61,22 @@ def peaks(path: str | Path, config: Config) -> dict[str, Any]:
     }
 
 
+def number(v: float, digits: int) -> str:
+    """``v`` with ``digits`` decimals: never "-0.00", and "n/a" where a value could not be computed."""
+    if not math.isfinite(v):
+        return "n/a" if math.isnan(v) else ("inf" if v > 0 else "-inf")
+    text = f"{v:.{digits}f}"
+    return f"{0:.{digits}f}" if float(text) == 0 else text
+
+
 def table_md(cols: list[dict[str, Any]]) -> str:
     head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
     sep = "|---|" + "---|" * len(cols)
-    body = [f"| {label} | " + " | ".join(f"{c['values'][label]:.2f}" for c in cols) + " |" for label, _ in ROWS]
+    body = [f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label, _ in ROWS]
     return "\n".join([head, sep, *body, "", f"Axes: {MAPPING_NOTE}."])
 
 
 def table_csv(cols: list[dict[str, Any]]) -> str:
     lines = ["indicator," + ",".join(Path(c["run"]).stem for c in cols)]
-    lines += [f"{label}," + ",".join(f"{c['values'][label]:.4f}" for c in cols) for label, _ in ROWS]
+    lines += [f"{label}," + ",".join(number(c["values"][label], 4) for c in cols) for label, _ in ROWS]
     return "\n".join(lines)

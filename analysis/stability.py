@@ -42,11 +42,15 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
     literal = weighted * (pl.col("slope_deg").abs() / config.vehicle.max_climb_deg)
     out = base.with_columns(dse_off=weighted, dse_literal=literal)
     out = out.with_columns(dse=pl.col("dse_literal") if st.slope_factor == "literal" else pl.col("dse_off"))
-    flags = [(pl.col(n).abs() > lim).alias(f"over_{n}") for n, lim in zip(DSE_CHANNELS, st.limits, strict=True)]
+    # polars orders NaN above every number: a flag is raised only on a value that exists.
+    flags = [
+        ((pl.col(n).abs() > lim) & pl.col(n).is_not_nan()).alias(f"over_{n}")
+        for n, lim in zip(DSE_CHANNELS, st.limits, strict=True)
+    ]
     return out.with_columns(
         *flags,
-        exceeded=pl.col("dse") > st.dse_critical,
-        over_beta=pl.col("slope_deg").abs() > st.beta_max_deg,
+        exceeded=(pl.col("dse") > st.dse_critical) & pl.col("dse").is_not_nan(),
+        over_beta=(pl.col("slope_deg").abs() > st.beta_max_deg) & pl.col("slope_deg").is_not_nan(),
     )
 
 
@@ -57,9 +61,12 @@ def run_slope_deg(path: str | Path, imu: pl.DataFrame) -> tuple[float, str]:
     """The run's slope: the terrain truth of /stability when the run has it, else from attitude."""
     try:
         st = topic_frame(path, "/stability")
-        return float(np.nanmedian(st["slope_deg"].to_numpy())), "/stability (terrain truth)"
+        values = st["slope_deg"].to_numpy()
+        if np.isfinite(values).any():
+            return float(np.nanmedian(values)), "/stability (terrain truth)"
     except AnalysisError:
-        return slope_from_attitude(imu), "attitude"
+        pass
+    return slope_from_attitude(imu), "attitude"
 
 
 def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[str, object]]:
@@ -71,7 +78,18 @@ def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, di
         )
     slope, source = run_slope_deg(path, imu)
     frame = dse(imu, config, slope)
-    return frame, {"slope_deg": slope, "slope_source": source, "slope_factor": config.stability.slope_factor}
+    valid = int(frame["dse"].is_not_nan().sum())
+    if valid == 0:
+        raise AnalysisError(
+            f"{path}: no DSE sample can be computed: the /imu samples come in gap-free runs shorter than the "
+            f"{config.analysis.savgol_window}-sample differentiator (or hold no values)"
+        )
+    return frame, {
+        "slope_deg": slope,
+        "slope_source": source,
+        "slope_factor": config.stability.slope_factor,
+        "dse_samples": valid,
+    }
 
 
 def events(frame: pl.DataFrame) -> pl.DataFrame:
@@ -89,6 +107,8 @@ def events(frame: pl.DataFrame) -> pl.DataFrame:
         vals = frame[peaks[flag]].to_numpy()
         for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
             seg = vals[a:b]
+            if not np.isfinite(seg).any():
+                continue
             k = int(np.nanargmax(np.abs(seg)))
             dt = (int(t[b - 1]) - int(t[a])) / 1e9 if b - 1 > a else 0.0
             rows.append(

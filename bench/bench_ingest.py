@@ -1,7 +1,9 @@
 """Benchmark: ingest throughput. A ROS 1 bag to MCAP with this ingester and with rosbags-convert
 (messages per second, measured in the same run), and a large CSV to MCAP (rows per second).
 
-Targets (issue 4): the bag ingest at least 2x rosbags-convert; the CSV rate is reported (no peer).
+Targets (issues 4 and 11): the bag ingest, with every topic kept (each converted to ROS 2 CDR
+with its schema, the contract topics written beside them), at least 2x rosbags-convert, which also
+converts every topic; the CSV rate is reported (no peer).
 
     python bench/bench_ingest.py [--quick] [--json]
 """
@@ -29,27 +31,46 @@ from rosbags.typesys import Stores, get_typestore  # noqa: E402
 from ingest.runner import ingest  # noqa: E402
 
 
-def make_bag(path: Path, n: int) -> None:
+def make_bag(path: Path, n: int) -> int:
+    """A ROS 1 bag of n Imu messages at 200 Hz, with Odometry (50 Hz), Twist (20 Hz) and a
+    diagnostic string (1 Hz) beside them, the way a robot logs: returns the message count."""
     ts = get_typestore(Stores.ROS1_NOETIC)
-    Imu, Header, Time, Vec, Quat = (
-        ts.types[k]
+    T = ts.types
+    Header, Time, Vec, Quat = (
+        T[k]
         for k in (
-            "sensor_msgs/msg/Imu",
             "std_msgs/msg/Header",
             "builtin_interfaces/msg/Time",
             "geometry_msgs/msg/Vector3",
             "geometry_msgs/msg/Quaternion",
         )
     )
+    Imu, Odom, Twist, String = (
+        T[k] for k in ("sensor_msgs/msg/Imu", "nav_msgs/msg/Odometry", "geometry_msgs/msg/Twist", "std_msgs/msg/String")
+    )
+    Pose, PoseCov, TwistCov, Point = (
+        T[k]
+        for k in (
+            "geometry_msgs/msg/Pose",
+            "geometry_msgs/msg/PoseWithCovariance",
+            "geometry_msgs/msg/TwistWithCovariance",
+            "geometry_msgs/msg/Point",
+        )
+    )
     rng = np.random.default_rng(0)
-    z9 = np.zeros(9)
+    z9, z36 = np.zeros(9), np.zeros(36)
+    count = 0
     with Bag1(path) as w:
-        conn = w.add_connection("/imu/data", Imu.__msgtype__, typestore=ts)
+        imu = w.add_connection("/imu/data", Imu.__msgtype__, typestore=ts)
+        odom = w.add_connection("/odom", Odom.__msgtype__, typestore=ts)
+        cmd = w.add_connection("/cmd_vel", Twist.__msgtype__, typestore=ts)
+        diag = w.add_connection("/status", String.__msgtype__, typestore=ts)
         for i in range(n):
             t = 1_700_000_000 * 10**9 + i * 5_000_000
             a = rng.normal(size=3)
+            hdr = Header(seq=i, stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="imu")
             msg = Imu(
-                header=Header(seq=i, stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="imu"),
+                header=hdr,
                 orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0),
                 orientation_covariance=z9,
                 angular_velocity=Vec(x=float(a[0]), y=float(a[1]), z=float(a[2])),
@@ -57,7 +78,33 @@ def make_bag(path: Path, n: int) -> None:
                 linear_acceleration=Vec(x=float(a[2]), y=float(a[0]), z=9.8),
                 linear_acceleration_covariance=z9,
             )
-            w.write(conn, t, bytes(ts.serialize_ros1(msg, Imu.__msgtype__)))
+            w.write(imu, t, bytes(ts.serialize_ros1(msg, Imu.__msgtype__)))
+            count += 1
+            if i % 4 == 0:
+                o = Odom(
+                    header=Header(seq=i, stamp=Time(sec=t // 10**9, nanosec=t % 10**9), frame_id="odom"),
+                    child_frame_id="base_link",
+                    pose=PoseCov(
+                        pose=Pose(
+                            position=Point(x=i * 0.001, y=0.0, z=0.0), orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0)
+                        ),
+                        covariance=z36,
+                    ),
+                    twist=TwistCov(
+                        twist=Twist(linear=Vec(x=0.9, y=0.0, z=0.0), angular=Vec(x=0.0, y=0.0, z=float(a[1]))),
+                        covariance=z36,
+                    ),
+                )
+                w.write(odom, t, bytes(ts.serialize_ros1(o, Odom.__msgtype__)))
+                count += 1
+            if i % 10 == 0:
+                c = Twist(linear=Vec(x=0.9, y=0.0, z=0.0), angular=Vec(x=0.0, y=0.0, z=0.1))
+                w.write(cmd, t, bytes(ts.serialize_ros1(c, Twist.__msgtype__)))
+                count += 1
+            if i % 200 == 0:
+                w.write(diag, t, bytes(ts.serialize_ros1(String(data=f"ok {i}"), String.__msgtype__)))
+                count += 1
+    return count
 
 
 def make_csv(path: Path, n: int) -> Path:
@@ -91,14 +138,20 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         dd = Path(d)
         bag = dd / "in.bag"
-        make_bag(bag, n_bag)
+        n_msgs = make_bag(bag, n_bag)
         csv = dd / "big.csv"
         mp = make_csv(csv, n_csv)
         for k in range(args.repeat):
             t0 = time.perf_counter()
             rows = ingest([str(bag)], dd / f"camp{k}", progress=False)
-            ours.append(n_bag / (time.perf_counter() - t0))
+            ours.append(n_msgs / (time.perf_counter() - t0))
             assert rows[0]["status"] == "ingested", rows[0]
+            kept = {
+                t: v["written"]
+                for t, v in rows[0]["reports"][0]["topics"].items()
+                if v["kind"] == "source" or v["source"].endswith("(written as is)")
+            }
+            assert sum(kept.values()) == n_msgs, kept  # every topic kept
             out = dd / f"conv{k}"
             t0 = time.perf_counter()
             subprocess.run(
@@ -106,7 +159,7 @@ def main() -> int:
                 check=True,
                 capture_output=True,
             )
-            peer.append(n_bag / (time.perf_counter() - t0))
+            peer.append(n_msgs / (time.perf_counter() - t0))
             t0 = time.perf_counter()
             rows = ingest([str(csv)], dd / f"csv{k}", mapping=str(mp), progress=False)
             csv_rates.append(n_csv / (time.perf_counter() - t0))
@@ -114,7 +167,7 @@ def main() -> int:
     o, p = statistics.median(ours), statistics.median(peer)
     table = [
         {
-            "metric": "ROS 1 bag (sensor_msgs/Imu) to MCAP",
+            "metric": "ROS 1 bag (4 topics, every one kept) to MCAP",
             "unit": "msg/s",
             "ours": round(o),
             "peer": round(p),
@@ -134,7 +187,8 @@ def main() -> int:
         print(json.dumps({"rows": table}, indent=2))
         return 0
     print(
-        f"bag: {n_bag:,} Imu messages; CSV: {n_csv:,} rows; median of {args.repeat} runs (process start of rosbags-convert included)"
+        f"bag: {n_msgs:,} messages ({n_bag:,} Imu, Odometry, Twist, String), every topic converted by both; "
+        f"CSV: {n_csv:,} rows; median of {args.repeat} runs (process start of rosbags-convert included)"
     )
     for r in table:
         extra = f"   peer {r['peer']:,} ({r['peer_name']}), ratio {r['ratio']}x" if r["peer"] else ""

@@ -1,24 +1,36 @@
-"""What every ingester shares: the decoded source, quarantine, integrity checks, and the MCAP output.
+"""What every ingester shares: the decoded source, its damage, time bases, screening, the
+integrity report, and the MCAP output.
 
-An ingester turns one source file into a ``Source``: per contract topic, columns of flat field
-names with ``log_time`` in int64 nanoseconds, plus every record it could not use, with the
-reason. ``finish`` then screens the streams (non-finite values, duplicate and non-monotonic
-times), writes the contract MCAP atomically, and builds the integrity report that is printed,
-attached to the file as JSON, and summarised in the ``ingest`` metadata record.
+An ingester turns one source file into a ``Source`` holding two kinds of streams:
+
+- *source streams*: every stream the file holds, under its own name (a bag's topics, a ULog's
+  uORB topics, a DataFlash log's message types, a CSV's unmapped columns), as ``RawStream``
+  (encoded payloads with their schema, kept byte for byte) or as ``Stream`` (columns of a message
+  type generated from the file's own format definitions);
+- *contract streams* (``Stream``): the log contract's topics (/imu, /sonar/*, /tracks/*, /odom,
+  /gps, /cmd_vel, /tf), each fed by one named source stream.
+
+``Damage`` counts what the reader scanned (bytes, records), skipped (byte ranges, with the records
+they are estimated to have held) and whether the file ends mid-record; counts come from the
+file's own framing, not from what a parser returned. ``write_run`` screens every stream (one
+outlying or repeated time quarantines that record only), writes the MCAP atomically and returns
+the integrity report that is printed, attached as JSON and summarised in metadata.
 """
 
 from __future__ import annotations
 
+import bisect
 import json
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from workbench import __version__
+from workbench.core import cdr
 from workbench.core.contract import ATTACHMENT_INTEGRITY, METADATA_INGEST, METADATA_RUN, TOPIC_BY_NAME
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogWriter
@@ -26,20 +38,70 @@ from workbench.core.logfile import LogWriter
 MAX_EXAMPLES = 20  # quarantined records kept verbatim per topic and reason
 GAP_FACTOR = 5.0
 MAX_TIME_NS = (2**31 - 1) * 1_000_000_000  # builtin_interfaces/Time holds int32 seconds
+SOURCE_PREFIX = "/source"  # where a source stream goes when its own name is a contract topic's
 
 
 class IngestError(WorkbenchError):
     """A source cannot be ingested at all (unknown format, unreadable, mapping wrong)."""
 
 
+@dataclass(frozen=True)
+class ReadOptions:
+    """What a user says about a whole ingest: which source stream feeds which contract topic
+    (``--topic /imu=/imu/data_raw``), and how the IMU is mounted (``--imu-mount``)."""
+
+    topics: dict[str, str] = field(default_factory=dict)  # contract topic -> source stream
+    imu_mount: str | None = None  # auto (default) | none | "R,P,Y" degrees
+
+    def check(self) -> None:
+        for contract in self.topics:
+            if contract not in TOPIC_BY_NAME:
+                raise IngestError(
+                    f"--topic {contract}=...: {contract} is not a contract topic (known: {', '.join(sorted(TOPIC_BY_NAME))})"
+                )
+        from ingest.select import parse_mount  # noqa: PLC0415
+
+        parse_mount(self.imu_mount)
+
+
+@dataclass
+class Damage:
+    """What a reader found while walking a file's own framing."""
+
+    bytes_total: int = 0
+    bytes_scanned: int = 0
+    records_scanned: int = 0  # records the framing walk found (complete ones)
+    skipped: list[dict[str, Any]] = field(default_factory=list)  # {start, end, bytes, why, estimated_records}
+    records_lost_estimated: int | None = 0
+    estimate_basis: str | None = None
+    truncated: str | None = None  # where and how the file ends mid-record
+    notes: list[str] = field(default_factory=list)
+
+    def skip(self, start: int, end: int, why: str) -> None:
+        self.skipped.append({"start": start, "end": end, "bytes": end - start, "why": why, "estimated_records": None})
+
+    @property
+    def clean(self) -> bool:
+        return not self.skipped and self.truncated is None
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 @dataclass
 class Stream:
-    """One topic decoded from a source: columns of equal length, ``log_time`` first."""
+    """One topic of the output as columns of equal length (``log_time`` first, int64 ns; an
+    optional ``publish_time`` column keeps the other clock)."""
 
     topic: str
     msgtype: str
     columns: dict[str, Any]
     read: int = 0  # records of the source that were meant for this topic
+    source: str = ""  # the source stream it comes from (the file's own name for it)
+    kind: str = "contract"  # contract | source
+    time_base: str = ""
+    stamp_offset_ns: int | None = None
+    payloads: list[bytes] | None = None  # the source's own encoded messages, one per row (written as they are)
 
     @property
     def n(self) -> int:
@@ -47,25 +109,161 @@ class Stream:
 
 
 @dataclass
+class RawStream:
+    """A source stream kept byte for byte: payloads (CDR unless ``encoding`` says otherwise)."""
+
+    topic: str
+    msgtype: str  # "" when no definition exists anywhere
+    schema: str  # ros2msg text, "" with msgtype ""
+    log_time: np.ndarray
+    publish_time: np.ndarray
+    payloads: list[bytes]
+    read: int
+    source: str
+    time_base: str = "receive time"
+    stamp_offset_ns: int | None = None
+    encoding: str = "cdr"
+    reason: str = ""  # why it is raw bytes without a schema
+    metadata: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(self.log_time.size)
+
+
+@dataclass
 class Source:
     path: Path
     format: str
     streams: dict[str, Stream] = field(default_factory=dict)
+    raw: dict[str, RawStream] = field(default_factory=dict)
     quarantine: list[tuple[str, str, str]] = field(default_factory=list)  # (topic, where, reason)
     notes: list[str] = field(default_factory=list)
     clock: str = "source"  # which clock the log times come from
     clock_offset_ns: int | None = None  # other clock minus this one, when a second clock exists
+    damage: Damage = field(default_factory=Damage)
+    choices: list[dict[str, Any]] = field(default_factory=list)  # contract topic -> source chosen, and why
+    not_written: list[dict[str, str]] = field(default_factory=list)  # source streams left out, and why
+    mounting: dict[str, Any] | None = None
+    time_problems: dict[str, dict[str, Any]] = field(default_factory=dict)  # source stream -> repeats, steps back
 
-    def add(self, topic: str, columns: dict[str, Any], read: int | None = None, msgtype: str | None = None) -> None:
+    def add(
+        self,
+        topic: str,
+        columns: dict[str, Any],
+        read: int | None = None,
+        msgtype: str | None = None,
+        *,
+        source: str = "",
+        kind: str = "contract",
+        time_base: str = "",
+    ) -> Stream:
         spec = TOPIC_BY_NAME.get(topic)
         mt = msgtype or (spec.msgtype if spec else None)
         if mt is None:
             raise IngestError(f"{self.path}: topic {topic} is not in the contract; the mapping must give its type")
         n = int(np.asarray(columns["log_time"]).size)
-        self.streams[topic] = Stream(topic, mt, columns, read if read is not None else n)
+        st = Stream(topic, mt, columns, read if read is not None else n, source or topic, kind, time_base or self.clock)
+        self.streams[topic] = st
+        return st
+
+    def add_raw(self, raw: RawStream) -> None:
+        self.raw[raw.topic] = raw
 
     def reject(self, topic: str, where: str, reason: str) -> None:
         self.quarantine.append((topic, where, reason))
+
+    def source_topic(self, name: str) -> str:
+        """The output topic of a source stream named ``name``: its own name, made a topic, unless a
+        contract topic of another meaning has it (then under /source)."""
+        topic = name if name.startswith("/") else "/" + name
+        return SOURCE_PREFIX + topic if topic in TOPIC_BY_NAME else topic
+
+
+# ============================================================================== time bases
+
+
+def time_base(receive: np.ndarray, stamps: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, str, int | None]:
+    """(log_time, publish_time, description, stamp offset) of a stream.
+
+    Header stamps are the time base when they are sane: non-decreasing (but for a few records) and
+    inside the recording's span once one constant offset (their median distance to the receive
+    clock) is removed; log times are then the stamps minus that offset, so every stream stays on
+    the receive clock, and the receive times are kept as publish times. Otherwise the receive
+    times are the log times and the stamps (where set) the publish times.
+    """
+    receive = np.asarray(receive, dtype=np.int64)
+    if stamps is None or not receive.size:
+        return receive, receive, "receive time (no header stamps)", None
+    stamps = np.asarray(stamps, dtype=np.int64)
+    set_ = stamps > 0
+    if not set_.any():
+        return receive, receive, "receive time (header stamps are zero)", None
+    offset = int(np.median(stamps[set_] - receive[set_]))
+    shifted = stamps - offset
+    span = int(receive.max() - receive.min())
+    tol = max(1_000_000_000, span // 20)
+    inside = (shifted >= receive.min() - tol) & (shifted <= receive.max() + tol) & set_
+    steps = np.diff(shifted[inside])
+    sane = (
+        inside.mean() >= 0.99
+        and (steps.size == 0 or (steps >= 0).mean() >= 0.99)
+        and np.unique(shifted[inside]).size >= 0.9 * inside.sum()
+    )
+    if sane:
+        return (
+            np.where(set_, shifted, receive),
+            receive,
+            "header stamps (their offset to the receive clock removed)",
+            offset,
+        )
+    why = "outside the recording" if inside.mean() < 0.99 else "not increasing"
+    return receive, np.where(set_, stamps, receive), f"receive time (header stamps {why})", offset
+
+
+# ============================================================================== screening
+
+
+def order_screen(t: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    """Keep the longest strictly increasing run of times; every other record is quarantined as a
+    duplicate (its time is kept already), an outlier ahead (a single time far ahead of the rest
+    costs that record only) or a step back."""
+    n = t.size
+    if n < 2 or bool((np.diff(t) > 0).all()):
+        return np.ones(n, dtype=bool), []
+    tails: list[int] = []  # smallest tail value of an increasing run of each length
+    tails_idx: list[int] = []
+    prev = np.full(n, -1, dtype=np.int64)
+    values = t.tolist()
+    for i, v in enumerate(values):
+        k = bisect.bisect_left(tails, v)
+        if k == len(tails):
+            tails.append(v)
+            tails_idx.append(i)
+        else:
+            tails[k] = v
+            tails_idx[k] = i
+        prev[i] = tails_idx[k - 1] if k > 0 else -1
+    keep = np.zeros(n, dtype=bool)
+    i = tails_idx[-1]
+    while i >= 0:
+        keep[i] = True
+        i = int(prev[i])
+    kept_times = set(t[keep].tolist())
+    kept_idx = np.nonzero(keep)[0]
+    out: list[tuple[int, str]] = []
+    for i in np.nonzero(~keep)[0].tolist():
+        v = values[i]
+        if v in kept_times:
+            out.append((i, "duplicate timestamp"))
+            continue
+        k = int(np.searchsorted(kept_idx, i))
+        before = values[kept_idx[k - 1]] if k > 0 else None
+        if before is not None and v < before:
+            out.append((i, "timestamp goes backwards"))
+        else:
+            out.append((i, "outlying timestamp (ahead of the records after it)"))
+    return keep, out
 
 
 def _select(columns: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
@@ -78,55 +276,83 @@ def _select(columns: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
     return out
 
 
+def _reject_many(src: Source, topic: str, idx: list[int], reason: str) -> None:
+    for i in idx[:MAX_EXAMPLES]:
+        src.reject(topic, f"record {i}", reason)
+    for _ in range(max(0, len(idx) - MAX_EXAMPLES)):
+        src.reject(topic, "", reason)
+
+
+def _time_checks(src: Source, topic: str, t: np.ndarray, stamps: np.ndarray | None, order: bool = True) -> np.ndarray:
+    """Times a ROS 2 stamp can hold, then (with ``order``) the order screen; returns the records
+    to keep. Source streams are kept in full: their time problems are counted, not dropped."""
+    keep = np.ones(t.size, dtype=bool)
+    for name, col in (("log_time", t), ("header.stamp", stamps)):
+        if isinstance(col, np.ndarray) and col.shape == t.shape and col.dtype.kind in "iu":
+            bad = np.asarray((col < 0) | (col >= MAX_TIME_NS)) & keep
+            _reject_many(src, topic, np.nonzero(bad)[0].tolist(), f"{name} out of range")
+            keep &= ~bad
+    idx = np.nonzero(keep)[0]
+    if not order:
+        steps = np.diff(t[keep])
+        if steps.size and (steps <= 0).any():
+            src.time_problems[topic] = {
+                "repeated": int((steps == 0).sum()),
+                "backwards": int((steps < 0).sum()),
+                "kept": "a source stream is kept whole; MCAP orders it by time",
+            }
+        return keep
+    ok, rejected = order_screen(t[keep])
+    by_reason: dict[str, list[int]] = {}
+    for j, reason in rejected:
+        by_reason.setdefault(reason, []).append(int(idx[j]))
+    for reason, items in by_reason.items():
+        _reject_many(src, topic, items, reason)
+    keep[idx[~ok]] = False
+    return keep
+
+
 def screen(src: Source) -> None:
-    """Quarantine non-finite values (inf is a valid sonar range) and bad timestamps, in place."""
+    """Quarantine non-finite values (inf is a valid sonar range) and bad times, in place."""
     for topic, st in list(src.streams.items()):
         t = np.asarray(st.columns["log_time"], dtype=np.int64)
         if t.size == 0:
             continue
         keep = np.ones(t.size, dtype=bool)
-        # Times a ROS 2 stamp can hold (int32 seconds): anything else is a corrupt record.
-        for name in ("log_time", "header.stamp"):
-            col = st.columns.get(name)
-            if isinstance(col, np.ndarray) and col.shape == t.shape and col.dtype.kind in "iu":
-                out_of_range = np.asarray((col < 0) | (col >= MAX_TIME_NS))
-                for i in np.nonzero(out_of_range & keep)[0].tolist():
-                    src.reject(topic, f"record {i}", f"{name} out of range")
-                keep &= ~out_of_range
         for name, col in st.columns.items():
             if (
-                name == "log_time"
+                st.kind == "source"  # a source stream is kept whole: NaN is a value some logs write
+                or name in ("log_time", "publish_time")
                 or not isinstance(col, np.ndarray)
                 or col.dtype.kind != "f"
                 or col.shape[:1] != t.shape
             ):
                 continue
             nonfinite = np.isnan(col) if name == "range" else ~np.isfinite(col)
-            bad = np.asarray(nonfinite).reshape(t.size, -1).any(axis=1)
-            for i in np.nonzero(bad & keep)[0][:MAX_EXAMPLES].tolist():
-                src.reject(topic, f"record {i}", f"non-finite value in {name}")
-            for _ in range(max(0, int((bad & keep).sum()) - MAX_EXAMPLES)):
-                src.reject(topic, "", f"non-finite value in {name}")
+            bad = np.asarray(nonfinite).reshape(t.size, -1).any(axis=1) & keep
+            _reject_many(src, topic, np.nonzero(bad)[0].tolist(), f"non-finite value in {name}")
             keep &= ~bad
-        # Time must increase strictly: a repeat is a duplicate, a step back is out of order.
-        last = None
-        order_ok = np.ones(t.size, dtype=bool)
-        tk = t[keep]
-        idx = np.nonzero(keep)[0]
-        if tk.size > 1 and (np.diff(tk) <= 0).any():
-            for j, i in enumerate(idx.tolist()):
-                ti = int(tk[j])
-                if last is not None and ti == last:
-                    order_ok[i] = False
-                    src.reject(topic, f"record {i}", "duplicate timestamp")
-                elif last is not None and ti < last:
-                    order_ok[i] = False
-                    src.reject(topic, f"record {i}", "timestamp goes backwards")
-                else:
-                    last = ti
-        keep &= order_ok
+        stamps = st.columns.get("header.stamp")
+        sub = _time_checks(
+            src,
+            topic,
+            t[keep],
+            stamps[keep] if isinstance(stamps, np.ndarray) and stamps.shape == t.shape else None,
+            order=st.kind == "contract",
+        )
+        keep[np.nonzero(keep)[0][~sub]] = False
         if not keep.all():
             st.columns = _select(st.columns, keep)
+            if st.payloads is not None:
+                st.payloads = [p for p, k in zip(st.payloads, keep.tolist(), strict=True) if k]
+    for topic, raw in src.raw.items():
+        keep = _time_checks(src, topic, raw.log_time, None, order=False)
+        if not keep.all():
+            raw.log_time, raw.publish_time = raw.log_time[keep], raw.publish_time[keep]
+            raw.payloads = [p for p, k in zip(raw.payloads, keep.tolist(), strict=True) if k]
+
+
+# ============================================================================== the report
 
 
 def _rates(t: np.ndarray) -> dict[str, float | int]:
@@ -144,7 +370,8 @@ def _rates(t: np.ndarray) -> dict[str, float | int]:
 
 
 def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
-    """The integrity report of one source (what was read, written, quarantined and why)."""
+    """The integrity report of one source: per output stream what it came from, its time base,
+    what was read, written and quarantined and why; the damage; the choices made."""
     by_topic: dict[str, Counter[str]] = {}
     examples: dict[str, list[dict[str, str]]] = {}
     for topic, where, reason in src.quarantine:
@@ -153,13 +380,38 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
         if len(ex) < MAX_EXAMPLES and where:
             ex.append({"where": where, "reason": reason})
     topics = {}
-    for topic in sorted(set(src.streams) | set(by_topic)):
+    names = sorted(set(src.streams) | set(src.raw) | set(by_topic))
+    for topic in names:
         st = src.streams.get(topic)
-        t = np.asarray(st.columns["log_time"], dtype=np.int64) if st else np.zeros(0, dtype=np.int64)
+        raw = src.raw.get(topic)
+        if st is not None:
+            t = np.asarray(st.columns["log_time"], dtype=np.int64)
+            info = {
+                "kind": st.kind,
+                "source": st.source,
+                "type": st.msgtype,
+                "read": st.read,
+                "time_base": st.time_base,
+                "stamp_offset_s": None if st.stamp_offset_ns is None else st.stamp_offset_ns / 1e9,
+            }
+        elif raw is not None:
+            t = raw.log_time
+            info = {
+                "kind": "source",
+                "source": raw.source,
+                "type": raw.msgtype or "(no definition: raw bytes)",
+                "read": raw.read,
+                "time_base": raw.time_base,
+                "stamp_offset_s": None if raw.stamp_offset_ns is None else raw.stamp_offset_ns / 1e9,
+            }
+            if raw.reason:
+                info["note"] = raw.reason
+        else:
+            t = np.zeros(0, dtype=np.int64)
+            info = {"kind": "contract" if topic in TOPIC_BY_NAME else "source", "source": "", "type": "", "read": 0}
         q = sum(by_topic.get(topic, Counter()).values())
         topics[topic] = {
-            "type": st.msgtype if st else "",
-            "read": (st.read if st else 0),
+            **info,
             "written": written.get(topic, 0),
             "quarantined": q,
             "reasons": dict(by_topic.get(topic, Counter())),
@@ -168,6 +420,8 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
             "last_ns": int(t[-1]) if t.size else None,
             **_rates(t),
         }
+        if topic in src.time_problems:
+            topics[topic]["time_problems"] = src.time_problems[topic]
     return {
         "source_file": src.path.name,
         "sha256": sha,
@@ -175,6 +429,10 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
         "clock": src.clock,
         "clock_offset_s": None if src.clock_offset_ns is None else src.clock_offset_ns / 1e9,
         "topics": topics,
+        "not_written": src.not_written,
+        "choices": src.choices,
+        "mounting": src.mounting,
+        "damage": src.damage.to_dict(),
         "notes": src.notes,
         "records_read": sum(v["read"] for v in topics.values()),
         "records_written": sum(written.values()),
@@ -190,33 +448,64 @@ def balanced(rep: dict[str, Any]) -> bool:
 def write_run(
     sources: list[tuple[Source, str]], out: Path, run_id: str, ingester_version: str, meta: dict[str, str] | None = None
 ) -> list[dict[str, Any]]:
-    """Screen the sources of one run ((source, sha256) pairs), write them as one contract MCAP at
-    ``out`` (atomically) and return one integrity report per source."""
+    """Screen the sources of one run ((source, sha256) pairs), write them as one MCAP at ``out``
+    (atomically) and return one integrity report per source."""
     reports = []
     streams: dict[str, Stream] = {}
+    raws: dict[str, RawStream] = {}
     for src, sha in sources:
         screen(src)
-        written = {topic: st.n for topic, st in src.streams.items() if st.n}
+        written = {t: st.n for t, st in src.streams.items() if st.n} | {t: r.n for t, r in src.raw.items() if r.n}
         reports.append(report(src, sha, written))
         for topic, st in src.streams.items():
-            if not st.n:
-                continue
-            if topic in streams:
-                raise IngestError(f"{src.path}: topic {topic} also comes from another file of this run; map it once")
-            streams[topic] = st
-    if not streams:
+            if st.n:
+                if topic in streams or topic in raws:
+                    raise IngestError(
+                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
+                    )
+                streams[topic] = st
+        for topic, raw in src.raw.items():
+            if raw.n:
+                if topic in streams or topic in raws:
+                    raise IngestError(
+                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
+                    )
+                raws[topic] = raw
+    if not streams and not raws:
         quarantined = sum(r["records_quarantined"] for r in reports)
         raise IngestError(f"{sources[0][0].path}: no usable records ({quarantined} quarantined); nothing written")
     meta = meta or {}
     with LogWriter(out) as w:
         for topic, st in streams.items():
-            w.add_topic(topic, st.msgtype)
-            cols = {k: v for k, v in st.columns.items() if k != "log_time"}
-            w.write_columns(topic, np.asarray(st.columns["log_time"], dtype=np.int64), cols)
+            lt = np.asarray(st.columns["log_time"], dtype=np.int64)
+            if st.payloads is not None:  # the source's own bytes, as they are
+                w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
+                pt = st.columns.get("publish_time")
+                w.write_raw(topic, lt, st.payloads, publish_time=None if pt is None else np.asarray(pt, dtype=np.int64))
+                continue
+            if st.msgtype in cdr.MSGDEFS:
+                w.add_topic(topic, st.msgtype)
+            else:
+                w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
+            w.write_columns(topic, lt, {k: v for k, v in st.columns.items() if k != "log_time"})
+        for topic, raw in raws.items():
+            metadata = dict(raw.metadata)
+            if raw.reason:
+                metadata["workbench_note"] = raw.reason
+            w.add_raw_topic(
+                topic,
+                raw.msgtype,
+                raw.schema.encode(),
+                schema_encoding="ros2msg" if raw.msgtype else "",
+                message_encoding=raw.encoding,
+                metadata=metadata,
+            )
+            w.write_raw(topic, raw.log_time, raw.payloads, publish_time=raw.publish_time)
         times = [v["first_ns"] for r in reports for v in r["topics"].values() if v["first_ns"] is not None]
         read = sum(r["records_read"] for r in reports)
         wrote = sum(r["records_written"] for r in reports)
         quar = sum(r["records_quarantined"] for r in reports)
+        damaged = sum(not src.damage.clean for src, _ in sources)
         w.add_metadata(
             METADATA_RUN,
             {
@@ -230,6 +519,7 @@ def write_run(
                 "vehicle_config_hash": "",
                 "software_version": __version__,
                 "start_ns": str(min(times)) if times else "",
+                **({"twin": meta["twin"]} if meta.get("twin") else {}),
             },
         )
         w.add_metadata(
@@ -239,7 +529,8 @@ def write_run(
                 "sha256": ", ".join(sha for _, sha in sources),
                 "format": ", ".join(sorted({src.format for src, _ in sources})),
                 "ingester_version": ingester_version,
-                "integrity_summary": f"{read} read, {wrote} written, {quar} quarantined",
+                "integrity_summary": f"{read} read, {wrote} written, {quar} quarantined"
+                + (f"; {damaged} damaged source(s)" if damaged else ""),
             },
         )
         w.add_attachment(ATTACHMENT_INTEGRITY, json.dumps(reports, indent=1, default=_json_default).encode())

@@ -1,35 +1,262 @@
-"""ArduPilot DataFlash logs (.BIN) through pymavlink: IMU + ATT to /imu, RCOU and RCIN as JointState.
+"""ArduPilot DataFlash logs (.BIN): every message type kept, /imu from the best IMU, damage counted.
 
-Both the old format (TimeMS) and the current one (TimeUS) are read. pymavlink skips bytes it
-cannot frame; those are reported as a note.
+The log is read by its own framing (0xA3 0x95, a type byte, then a body of the length its FMT
+record declares): every type defined by an FMT record is decoded with numpy and written under its
+own name (``/IMU``, ``/ATT``, ``/GPS``, ...) with a message type generated from its FMT (field
+names snake_cased, scaled formats c/C/e/E/L as the scaled value in float64, as pymavlink gives
+them). Both the old format (TimeMS) and the current one (TimeUS) are read; a record without a
+time field takes the time of the last timed record before it. /imu comes from the best of IMU,
+IMU2, IMU3 (or of the instances of IMU's ``I`` field), in base_link FLU with ATT's attitude;
+/gps from GPS.
+
+Bytes that do not frame are skipped to the next record of a known type that is followed by
+another one, and reported with the records they probably held; a log that ends mid-record is
+reported as truncated.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
-import math
+import re
+import struct
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import Damage, IngestError, Source
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
+from ingest.select import Candidate, derive
+from workbench.core import cdr
 
 NAME = "dataflash"
 HEAD = b"\xa3\x95"
+FMT_TYPE = 0x80
+FMT_LEN = 89
+# format char -> (numpy dtype, scale or None, ROS 2 field type)
+FORMATS: dict[str, tuple[str, float | None, str]] = {
+    "a": ("(32,)<i2", None, "int16[32]"),
+    "b": ("i1", None, "int8"),
+    "B": ("u1", None, "uint8"),
+    "g": ("<f2", None, "float32"),
+    "h": ("<i2", None, "int16"),
+    "H": ("<u2", None, "uint16"),
+    "i": ("<i4", None, "int32"),
+    "I": ("<u4", None, "uint32"),
+    "f": ("<f4", None, "float32"),
+    "d": ("<f8", None, "float64"),
+    "n": ("S4", None, "string"),
+    "N": ("S16", None, "string"),
+    "Z": ("S64", None, "string"),
+    "c": ("<i2", 0.01, "float64"),
+    "C": ("<u2", 0.01, "float64"),
+    "e": ("<i4", 0.01, "float64"),
+    "E": ("<u4", 0.01, "float64"),
+    "L": ("<i4", 1e-7, "float64"),
+    "M": ("u1", None, "uint8"),
+    "q": ("<i8", None, "int64"),
+    "Q": ("<u8", None, "uint64"),
+}
 
 
 def sniff(head: bytes) -> bool:
-    return head[:2] == HEAD and len(head) > 3 and head[2] == 0x80  # the first record is a FMT
+    return head[:2] == HEAD and len(head) > 3 and head[2] == FMT_TYPE  # the first record is a FMT
 
 
-def _time(m: dict[str, float]) -> int | None:
-    if "TimeUS" in m:
-        return int(m["TimeUS"]) * 1000
-    if "TimeMS" in m:
-        return int(m["TimeMS"]) * 1_000_000
+@dataclass
+class Format:
+    type: int
+    length: int
+    name: str
+    format: str
+    columns: list[str]
+
+    def dtype(self) -> np.dtype | None:
+        try:
+            return np.dtype([(f"f{i}", FORMATS[c][0]) for i, c in enumerate(self.format)])
+        except (KeyError, TypeError):
+            return None
+
+
+def _fmt(body: bytes) -> Format | None:
+    typ, length, name, fmt, cols = struct.unpack("<BB4s16s64s", body)
+    try:
+        f = Format(
+            typ,
+            length,
+            name.rstrip(b"\x00").decode("ascii"),
+            fmt.rstrip(b"\x00").decode("ascii"),
+            [c for c in cols.rstrip(b"\x00").decode("ascii").split(",") if c],
+        )
+    except UnicodeDecodeError:
+        return None
+    dt = f.dtype()
+    if not f.name or dt is None or dt.itemsize != length - 3 or len(f.columns) > len(f.format):
+        return None
+    # Some old logs name fewer columns than their format has (the FMT of FMT: "Type,Length,Name,Format").
+    f.columns += [f"col{i}" for i in range(len(f.columns), len(f.format))]
+    return f
+
+
+def walk(buf: bytes) -> tuple[dict[int, Format], dict[int, list[int]], Damage]:
+    """Every record of the log by its framing: the formats, the body offsets per type, the damage."""
+    formats: dict[int, Format] = {}
+    bodies: dict[int, list[int]] = {}
+    d = Damage(bytes_total=len(buf))
+    pos, n = 0, len(buf)
+    while pos < n:
+        ok = pos + 3 <= n and buf[pos : pos + 2] == HEAD
+        typ = buf[pos + 2] if ok else -1
+        length = FMT_LEN if typ == FMT_TYPE else (formats[typ].length if typ in formats else 0)
+        ok = ok and length > 0
+        if ok and pos + length > n:
+            d.truncated = f"the log ends inside a {formats[typ].name if typ in formats else 'FMT'} record at byte {pos}"
+            break
+        if ok and typ == FMT_TYPE:
+            f = _fmt(buf[pos + 3 : pos + FMT_LEN])
+            if f is None:
+                ok = False
+            else:
+                formats.setdefault(f.type, f)
+        if not ok:
+            nxt = _resync(buf, pos, formats)
+            d.skip(pos, nxt if nxt is not None else n, "bytes that do not frame as DataFlash records")
+            if nxt is None:
+                break
+            pos = nxt
+            continue
+        if typ != FMT_TYPE:
+            bodies.setdefault(typ, []).append(pos + 3)
+        d.records_scanned += 1
+        pos += length
+    d.bytes_scanned = min(pos, n)
+    sizes = [formats[t].length for t, b in bodies.items() for _ in b]
+    mean = float(np.mean(sizes)) if sizes else None
+    for rng in d.skipped:
+        rng["estimated_records"] = round(rng["bytes"] / mean) if mean else None
+    d.records_lost_estimated = sum(r["estimated_records"] or 0 for r in d.skipped) if mean else None
+    d.estimate_basis = "skipped bytes / mean record size" if mean else None
+    return formats, bodies, d
+
+
+def _resync(buf: bytes, pos: int, formats: dict[int, Format]) -> int | None:
+    """The next record of a known type that is followed by another record header (or the end)."""
+    k = pos
+    while True:
+        k = buf.find(HEAD, k + 1)
+        if k < 0 or k + 3 > len(buf):
+            return None
+        typ = buf[k + 2]
+        length = FMT_LEN if typ == FMT_TYPE else (formats[typ].length if typ in formats else 0)
+        if not length:
+            continue
+        nxt = k + length
+        if nxt == len(buf) or (
+            nxt + 3 <= len(buf) and buf[nxt : nxt + 2] == HEAD and (buf[nxt + 2] in formats or buf[nxt + 2] == FMT_TYPE)
+        ):
+            return k
+
+
+def _snake(name: str) -> str:
+    s = re.sub(r"(?<=[a-z0-9])(?=[A-Z])", "_", name)
+    s = re.sub(r"[^A-Za-z0-9_]", "_", s).lower().strip("_") or "field"
+    return s if s[0].isalpha() else f"f_{s}"
+
+
+def _decode(buf: bytes, f: Format, offsets: list[int]) -> dict[str, np.ndarray]:
+    """The records of one type as columns (scaled as pymavlink scales them; strings decoded)."""
+    dt = f.dtype()
+    assert dt is not None
+    size = f.length - 3
+    rows = np.frombuffer(b"".join(buf[o : o + size] for o in offsets), dtype=dt)
+    out: dict[str, np.ndarray] = {}
+    for i, (c, name) in enumerate(zip(f.format, f.columns, strict=True)):
+        col = rows[f"f{i}"]
+        kind, scale, _ = FORMATS[c]
+        if kind.startswith("S"):
+            out[name] = np.array([x.rstrip(b"\x00").decode("ascii", "replace") for x in col.tolist()], dtype=object)
+        elif scale is not None:
+            out[name] = col.astype(np.float64) * scale
+        elif c == "g":
+            out[name] = col.astype(np.float32)
+        else:
+            out[name] = col.copy()
+    return out
+
+
+def _times(f: Format, cols: dict[str, np.ndarray]) -> np.ndarray | None:
+    if "TimeUS" in cols:
+        return cols["TimeUS"].astype(np.int64) * 1000
+    if "TimeMS" in cols:
+        return cols["TimeMS"].astype(np.int64) * 1_000_000
     return None
+
+
+def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
+    try:
+        buf = path.read_bytes()
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not buf:
+        raise IngestError(f"{path}: empty file, nothing to ingest")
+    formats, bodies, damage = walk(buf)
+    if not formats:
+        raise IngestError(f"{path}: no FMT record: not a DataFlash log")
+    src = Source(path, NAME, clock="autopilot boot time")
+    src.damage = damage
+    # Times of every record in file order, so that untimed records can take the last one before.
+    decoded: dict[int, dict[str, np.ndarray]] = {}
+    timed: list[tuple[np.ndarray, np.ndarray]] = []  # (body offsets, times)
+    for typ, offs in bodies.items():
+        f = formats[typ]
+        decoded[typ] = _decode(buf, f, offs)
+        t = _times(f, decoded[typ])
+        if t is not None:
+            timed.append((np.asarray(offs), t))
+    all_off = np.concatenate([o for o, _ in timed]) if timed else np.zeros(0, dtype=np.int64)
+    all_t = np.concatenate([t for _, t in timed]) if timed else np.zeros(0, dtype=np.int64)
+    order = np.argsort(all_off)
+    all_off, all_t = all_off[order], all_t[order]
+    if all_t.size:
+        all_t = np.maximum.accumulate(all_t)  # "the last timed record before"
+    streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    for typ, offs in sorted(bodies.items(), key=lambda x: formats[x[0]].name):
+        f = formats[typ]
+        cols = decoded[typ]
+        t = _times(f, cols)
+        base = "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)"
+        if t is None:
+            idx = np.searchsorted(all_off, np.asarray(offs), side="right") - 1
+            t = np.where(idx >= 0, all_t[np.clip(idx, 0, max(0, all_t.size - 1))] if all_t.size else 0, 0).astype(
+                np.int64
+            )
+            base = "the time of the last timed record before it (the record has no time field)"
+        names: dict[str, str] = {}
+        items = []
+        for c, col in zip(f.format, f.columns, strict=True):
+            fname = _snake(col)
+            while fname in names.values():
+                fname += "_"
+            names[col] = fname
+            items.append((FORMATS[c][2], fname))
+        msgtype = f"dataflash_msgs/msg/{re.sub(r'[^A-Za-z0-9]', '', f.name.title()) or 'Record'}"
+        cdr.define(msgtype, items)
+        topic = src.source_topic(f.name)
+        out = {"log_time": t, **{names[k]: v for k, v in cols.items()}}
+        src.add(topic, out, read=len(offs), msgtype=msgtype, source=f.name, kind="source", time_base=base)
+        streams[f.name] = (t, cols)
+    for typ, f in formats.items():
+        if typ not in bodies and f.name != "FMT":
+            src.not_written.append(
+                {"source": f.name, "type": "", "reason": "defined by an FMT record, no records in the log"}
+            )
+    cands = _imu_candidates(streams)
+    if "GPS" in streams:
+        cands.append(_gps(streams["GPS"]))
+    if not any(c.contract == "/imu" for c in cands):
+        src.notes.append("no IMU records: no /imu (every message type is kept under its own name)")
+    derive(src, cands, getattr(opts, "topics", None), getattr(opts, "imu_mount", None))
+    return src
 
 
 def _rot(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -44,77 +271,60 @@ def _rot(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     )
 
 
-def read(path: Path, mapping: Mapping | None) -> Source:
-    try:
-        from pymavlink import DFReader  # noqa: PLC0415 - optional ingest dependency
-    except ImportError as err:
-        raise IngestError("DataFlash ingest needs pymavlink: pip install 'tracked-workbench[ingest]'") from err
-    if path.stat().st_size == 0:
-        raise IngestError(f"{path}: empty file, nothing to ingest")
-    chatter = io.StringIO()  # pymavlink prints what it skips; keep stdout clean for --json
-    try:
-        with contextlib.redirect_stdout(chatter):
-            log = DFReader.DFReader_binary(str(path), zero_time_base=False)
-    except Exception as err:  # pymavlink raises many kinds on damaged files
-        raise IngestError(f"{path}: not a readable DataFlash log ({type(err).__name__}: {err})") from err
-    src = Source(path, NAME, clock="autopilot boot time")
-    imu: list[tuple[int, float, float, float, float, float, float]] = []
-    att: list[tuple[int, float, float, float]] = []
-    rc: dict[str, list[tuple[int, list[float]]]] = {"RCOU": [], "RCIN": []}
-    bad = 0
-    while True:
-        try:
-            with contextlib.redirect_stdout(chatter):
-                m = log.recv_msg()
-        except Exception:  # a damaged record: pymavlink cannot go on past it
-            bad += 1
-            src.notes.append("stopped at a record pymavlink could not decode")
-            break
-        if m is None:
-            break
-        kind = m.get_type()
-        if kind not in ("IMU", "ATT", "RCOU", "RCIN"):
+def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]) -> list[Candidate]:
+    att = streams.get("ATT")
+    out = []
+    sets: list[tuple[str, np.ndarray, dict[str, np.ndarray]]] = []
+    for name in ("IMU", "IMU2", "IMU3"):
+        if name not in streams:
             continue
-        d = m.to_dict()
-        when = _time(d)
-        if when is None:
-            src.reject("/imu" if kind in ("IMU", "ATT") else f"/{kind.lower()}", kind, "record without a time field")
+        t, cols = streams[name]
+        if not all(k in cols for k in ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")):
             continue
-        if kind == "IMU":
-            imu.append((when, d["GyrX"], d["GyrY"], d["GyrZ"], d["AccX"], d["AccY"], d["AccZ"]))
-        elif kind == "ATT":
-            att.append((when, d["Roll"], d["Pitch"], d["Yaw"]))
+        if "I" in cols and np.unique(cols["I"]).size > 1:
+            for inst in np.unique(cols["I"]).tolist():
+                sel = cols["I"] == inst
+                sets.append((f"{name}[I={inst}]", t[sel], {k: v[sel] for k, v in cols.items()}))
         else:
-            chans = sorted(
-                (k for k in d if k[:1] == "C" and k[1:].lstrip("h").isdigit()), key=lambda k: int(k.lstrip("Ch"))
-            )
-            rc[kind].append((when, [float(d[k]) for k in chans]))
-    if not imu:
-        raise IngestError(f"{path}: no IMU records in this DataFlash log")
-    a = np.array(imu, dtype=np.float64)
-    t = a[:, 0].astype(np.int64)
-    r = None
-    if att:
-        b = np.array(att, dtype=np.float64)
-        idx = nearest_before(b[:, 0].astype(np.int64), t)
-        r = _rot(np.radians(b[idx, 1]), np.radians(b[idx, 2]), np.radians(b[idx, 3]))
-    src.add("/imu", imu_from_frd(t, a[:, 1:4], a[:, 4:7], r), read=t.size)
-    for kind, items in rc.items():
-        if not items:
-            continue
-        width = max(len(v) for _, v in items)
-        vals = np.array([v + [math.nan] * (width - len(v)) for _, v in items])
-        tt = np.array([x for x, _ in items], dtype=np.int64)
-        names = [f"ch{i + 1}" for i in range(width)]
-        src.add(
-            f"/{kind.lower()}",
-            {"log_time": tt, "header.stamp": tt, "name": names, "position": np.nan_to_num(vals)},
-            read=tt.size,
-            msgtype="sensor_msgs/msg/JointState",
-        )
-    if bad:
-        src.notes.append(f"{bad} undecodable records")
-    skipped = [ln for ln in chatter.getvalue().splitlines() if ln.strip()]
-    if skipped:
-        src.notes.append(f"pymavlink reported {len(skipped)} damaged places, first: {skipped[0][:120]}")
-    return src
+            sets.append((name, t, cols))
+    for name, t, cols in sets:
+        gyro = np.column_stack([cols[k] for k in ("GyrX", "GyrY", "GyrZ")]).astype(np.float64)
+        acc = np.column_stack([cols[k] for k in ("AccX", "AccY", "AccZ")]).astype(np.float64)
+        r = None
+        if att is not None and all(k in att[1] for k in ("Roll", "Pitch", "Yaw")):
+            ta, ac = att
+            idx = nearest_before(ta, t)
+            r = _rot(*(np.radians(ac[k].astype(np.float64)[idx]) for k in ("Roll", "Pitch", "Yaw")))
+        imu_cols = imu_from_frd(t, gyro, acc, r)
+        if r is None:
+            imu_cols.pop("orientation.w", None)
+        base = "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)"
+        out.append(Candidate(name, "/imu", "sensor_msgs/msg/Imu", imu_cols, int(t.size), base))
+    return out
+
+
+def _gps(stream: tuple[np.ndarray, dict[str, np.ndarray]]) -> Candidate:
+    t, cols = stream
+    lat = cols.get("Lat", np.zeros(t.size))
+    lon = cols.get("Lng", cols.get("Lon", np.zeros(t.size)))
+    alt = cols.get("Alt", np.zeros(t.size)).astype(np.float64)
+    fix = cols.get("Status", np.full(t.size, 3))
+    out = {
+        "log_time": t,
+        "header.stamp": t,
+        "header.frame_id": "gps",
+        "status.status": np.where(np.asarray(fix) >= 3, 0, -1).astype(np.int8),
+        "status.service": 1,
+        "latitude": np.asarray(lat, dtype=np.float64),
+        "longitude": np.asarray(lon, dtype=np.float64),
+        "altitude": alt,
+        "position_covariance_type": 0,
+    }
+    return Candidate(
+        "GPS",
+        "/gps",
+        "sensor_msgs/msg/NavSatFix",
+        out,
+        int(t.size),
+        "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)",
+    )

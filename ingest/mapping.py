@@ -30,6 +30,7 @@ speeds m/s|cm/s|mm/s|km/h. Unknown keys, units and columns are errors naming the
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -38,9 +39,9 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, Source, time_base
 from workbench.core.config import G
-from workbench.core.contract import TOPIC_BY_NAME
+from workbench.core.contract import MSGDEFS, TOPIC_BY_NAME
 
 UNITS: dict[str, float] = {
     "": 1.0,
@@ -122,83 +123,189 @@ def _err(path: str, where: str, what: str) -> IngestError:
     return IngestError(f"{path}: mapping key '{where}': {what}")
 
 
+FORMAT_NAMES = ("csv", "mat", "rosbag", "ulog", "dataflash", "witmotion")
+SECTION_KEYS = {
+    "csv": {"header", "delimiter"},
+    "time": {"column", "unit", "period_s", "start_ns"},
+    "stamp": {"sec", "nsec"},
+    "frame": {"convention", "rotation_deg"},
+}
+FIELD_KEYS = {"column", "columns", "unit", "list", "no_echo", "derivative", "scale"}
+MAX_PERIOD_S = 3600.0
+
+
+def _finite(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _table(path: str, where: str, value: Any) -> dict[str, Any]:
+    if not isinstance(value, dict):
+        raise _err(path, where, f"must be a table, got {type(value).__name__}")
+    known = SECTION_KEYS.get(where)
+    if known is not None:
+        extra = sorted(set(value) - known)
+        if extra:
+            raise _err(path, f"{where}.{extra[0]}", f"unknown key (known: {', '.join(sorted(known))})")
+    return value
+
+
+def _column(path: str, where: str, value: Any) -> str:
+    if isinstance(value, bool) or not isinstance(value, str | int) or (isinstance(value, str) and not value):
+        raise _err(
+            path, where, f"must name a column (a string, or an integer for files without a header), got {value!r}"
+        )
+    return str(value)
+
+
+def _constant(path: str, where: str, value: Any) -> Any:
+    if isinstance(value, bool | str) or _finite(value):
+        return value
+    if isinstance(value, list) and len(value) <= 4096 and all(isinstance(v, str) or _finite(v) for v in value):
+        return value
+    raise _err(path, where, f"must be a number, a string, true/false or a list of numbers or strings, got {value!r}")
+
+
+def _field(path: str, fw: str, target: str, spec: Any) -> FieldMap:
+    if isinstance(spec, str | int) and not isinstance(spec, bool):
+        spec = {"column": spec}
+    if not isinstance(spec, dict):
+        raise _err(path, fw, "must be a column name or a table")
+    extra = sorted(set(spec) - FIELD_KEYS)
+    if extra:
+        raise _err(path, f"{fw}.{extra[0]}", f"unknown key (known: {', '.join(sorted(FIELD_KEYS))})")
+    if "columns" in spec:
+        if not isinstance(spec["columns"], list) or not 1 <= len(spec["columns"]) <= 64:
+            raise _err(path, f"{fw}.columns", "must be a list of 1 to 64 column names")
+        cols = [_column(path, f"{fw}.columns", c) for c in spec["columns"]]
+    elif "column" in spec:
+        cols = [_column(path, f"{fw}.column", spec["column"])]
+    else:
+        raise _err(path, fw, 'needs column = "..." or columns = [...]')
+    u = spec.get("unit", "")
+    if not isinstance(u, str) or u not in UNITS:
+        raise _err(path, f"{fw}.unit", f"unknown unit {u!r} (known: {', '.join(k for k in UNITS if k)})")
+    lst = spec.get("list")
+    if lst is not None and (isinstance(lst, bool) or not isinstance(lst, int) or not 1 <= lst <= 1024):
+        raise _err(path, f"{fw}.list", f"must be the number of values in the cell, 1..1024, got {lst!r}")
+    ne = spec.get("no_echo")
+    if ne is not None and not (
+        isinstance(ne, list) and len(ne) == 2 and all(_finite(x) for x in ne) and ne[0] <= ne[1]
+    ):
+        raise _err(path, f"{fw}.no_echo", f"must be [low, high], two numbers with low <= high, got {ne!r}")
+    der = spec.get("derivative", False)
+    if not isinstance(der, bool):
+        raise _err(path, f"{fw}.derivative", f"must be true or false, got {der!r}")
+    scale = spec.get("scale", 1.0)
+    if not _finite(scale) or scale == 0:
+        raise _err(path, f"{fw}.scale", f"must be a finite non-zero number, got {scale!r}")
+    return FieldMap(
+        target,
+        tuple(cols),
+        UNITS[u],
+        lst,
+        (float(ne[0]), float(ne[1])) if ne else None,
+        der,
+        float(scale),
+    )
+
+
 def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
+    """Check every key and value of a mapping (one line naming the key for anything wrong)."""
     unknown = set(table) - TOP_KEYS
     if unknown:
         raise _err(path, sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(TOP_KEYS))})")
     fmt = table.get("format")
-    if not isinstance(fmt, str):
-        raise _err(path, "format", 'must name the ingester, e.g. format = "csv"')
-    csv = table.get("csv", {})
-    time = table.get("time", {})
-    stamp = table.get("stamp", {})
-    frame = table.get("frame", {})
+    if not isinstance(fmt, str) or fmt not in FORMAT_NAMES:
+        raise _err(path, "format", f"must name the ingester ({', '.join(FORMAT_NAMES)}), got {fmt!r}")
+    for key in ("description",):
+        if key in table and not isinstance(table[key], str):
+            raise _err(path, key, "must be a string")
+    pats = table.get("source", [])
+    if not (isinstance(pats, str) or (isinstance(pats, list) and all(isinstance(x, str) for x in pats))):
+        raise _err(path, "source", "must be a file-name pattern or a list of them")
+    csv = _table(path, "csv", table.get("csv", {}))
+    time = _table(path, "time", table.get("time", {}))
+    stamp = _table(path, "stamp", table.get("stamp", {}))
+    frame = _table(path, "frame", table.get("frame", {}))
+    header = csv.get("header", True)
+    if not isinstance(header, bool):
+        raise _err(path, "csv.header", f"must be true or false, got {header!r}")
+    delim = csv.get("delimiter")
+    if delim is not None and not (isinstance(delim, str) and len(delim) == 1 and delim not in '"\r\n'):
+        raise _err(path, "csv.delimiter", f'must be one character (e.g. "," or "\\t"), got {delim!r}')
     period = time.get("period_s")
-    if period is not None and (not isinstance(period, int | float) or period <= 0):
-        raise _err(path, "time.period_s", f"must be a positive number of seconds, got {period!r}")
+    if period is not None and (not _finite(period) or not 0 < period <= MAX_PERIOD_S):
+        raise _err(path, "time.period_s", f"must be a number of seconds in (0, {MAX_PERIOD_S:g}], got {period!r}")
+    column = time.get("column")
+    if column is not None:
+        column = _column(path, "time.column", column)
     unit = time.get("unit", "s")
-    if unit not in (*TIME_UNITS, "iso8601"):
+    if not isinstance(unit, str) or unit not in (*TIME_UNITS, "iso8601"):
         raise _err(path, "time.unit", f"unknown time unit {unit!r} (use ns, us, ms, s or iso8601)")
-    if period is None and "column" not in time and fmt in ("csv", "mat"):
+    start_ns = time.get("start_ns", 0)
+    if isinstance(start_ns, bool) or not isinstance(start_ns, int) or not 0 <= start_ns < 2**62:
+        raise _err(path, "time.start_ns", f"must be a non-negative integer of nanoseconds, got {start_ns!r}")
+    if period is None and column is None and fmt in ("csv", "mat"):
         raise _err(path, "time", 'give column = "..." or period_s = ...')
+    for key in ("sec", "nsec"):
+        if key in stamp:
+            _column(path, f"stamp.{key}", stamp[key])
     conv = frame.get("convention", "flu")
     if conv not in CONVENTIONS:
         raise _err(path, "frame.convention", f"unknown convention {conv!r} (use {', '.join(CONVENTIONS)})")
     rot = frame.get("rotation_deg", [0.0, 0.0, 0.0])
-    if not (isinstance(rot, list) and len(rot) == 3 and all(isinstance(x, int | float) for x in rot)):
-        raise _err(path, "frame.rotation_deg", "must be [roll, pitch, yaw] in degrees")
+    if not (isinstance(rot, list) and len(rot) == 3 and all(_finite(x) and abs(x) <= 360 for x in rot)):
+        raise _err(path, "frame.rotation_deg", "must be [roll, pitch, yaw] in degrees, each within +-360")
+    raw_topics = table.get("topic", [])
+    if not isinstance(raw_topics, list):
+        raise _err(path, "topic", "must be an array of tables ([[topic]])")
     topics = []
-    for i, t in enumerate(table.get("topic", [])):
+    for i, t in enumerate(raw_topics):
         where = f"topic[{i}]"
+        if not isinstance(t, dict):
+            raise _err(path, where, "must be a table")
+        extra = sorted(set(t) - {"name", "type", "fields", "constants"})
+        if extra:
+            raise _err(path, f"{where}.{extra[0]}", "unknown key (known: constants, fields, name, type)")
         name = t.get("name")
-        if not isinstance(name, str):
-            raise _err(path, f"{where}.name", "each topic needs a name")
+        if not isinstance(name, str) or not re.fullmatch(r"(/[A-Za-z0-9_]+)+", name):
+            raise _err(path, f"{where}.name", f"each topic needs a name like /imu or /sonar/rear, got {name!r}")
         msgtype = t.get("type") or (TOPIC_BY_NAME[name].msgtype if name in TOPIC_BY_NAME else None)
         if msgtype is None:
             raise _err(path, f"{where}.type", f"{name} is not a contract topic: give its message type")
-        fields = []
-        for target, spec in t.get("fields", {}).items():
-            fw = f"{where}.fields.{target}"
-            if isinstance(spec, str):
-                spec = {"column": spec}
-            if not isinstance(spec, dict):
-                raise _err(path, fw, "must be a column name or a table")
-            cols = spec.get("columns") or ([spec["column"]] if "column" in spec else None)
-            if not cols or not all(isinstance(c, str | int) for c in cols):
-                raise _err(path, fw, 'needs column = "..." or columns = [...]')
-            u = spec.get("unit", "")
-            if u not in UNITS:
-                raise _err(path, f"{fw}.unit", f"unknown unit {u!r} (known: {', '.join(k for k in UNITS if k)})")
-            ne = spec.get("no_echo")
-            fields.append(
-                FieldMap(
-                    target,
-                    tuple(str(c) for c in cols),
-                    UNITS[u],
-                    spec.get("list"),
-                    (float(ne[0]), float(ne[1])) if ne else None,
-                    bool(spec.get("derivative", False)),
-                    float(spec.get("scale", 1.0)),
-                )
-            )
-        topics.append(TopicMap(name, msgtype, tuple(fields), dict(t.get("constants", {}))))
+        if not isinstance(msgtype, str) or msgtype not in MSGDEFS:
+            raise _err(path, f"{where}.type", f"unknown message type {msgtype!r} (known: {', '.join(sorted(MSGDEFS))})")
+        fdefs = t.get("fields", {})
+        if not isinstance(fdefs, dict):
+            raise _err(path, f"{where}.fields", "must be a table")
+        fields = [_field(path, f"{where}.fields.{target}", target, spec) for target, spec in fdefs.items()]
+        consts = t.get("constants", {})
+        if not isinstance(consts, dict):
+            raise _err(path, f"{where}.constants", "must be a table")
+        constants = {k: _constant(path, f"{where}.constants.{k}", v) for k, v in consts.items()}
+        topics.append(TopicMap(name, msgtype, tuple(fields), constants))
     if not topics and fmt in ("csv", "mat"):
         raise _err(path, "topic", f"a {fmt} mapping needs at least one [[topic]]")
+    tmap = table.get("topics", {})
+    if not isinstance(tmap, dict) or not all(
+        isinstance(k, str) and isinstance(v, str) and v in TOPIC_BY_NAME for k, v in tmap.items()
+    ):
+        raise _err(path, "topics", 'must map source topics to contract topics, e.g. "/vehicle/imu/data" = "/imu"')
     return Mapping(
         path=path,
         format=fmt,
-        header=bool(csv.get("header", True)),
-        delimiter=csv.get("delimiter"),
-        time_column=time.get("column"),
+        header=header,
+        delimiter=delim,
+        time_column=column,
         time_unit=unit,
         period_s=float(period) if period is not None else None,
-        start_ns=int(time.get("start_ns", 0)),
-        stamp_sec=stamp.get("sec"),
-        stamp_nsec=stamp.get("nsec"),
+        start_ns=start_ns,
+        stamp_sec=str(stamp["sec"]) if "sec" in stamp else None,
+        stamp_nsec=str(stamp["nsec"]) if "nsec" in stamp else None,
         convention=conv,
         rotation_deg=(float(rot[0]), float(rot[1]), float(rot[2])),
         topics=tuple(topics),
-        topic_map=tuple((str(k), str(v)) for k, v in table.get("topics", {}).items()),
+        topic_map=tuple((k, v) for k, v in tmap.items()),
     )
 
 
@@ -306,7 +413,8 @@ def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[floa
     if convention in BODY_TO_FLU:
         rot = BODY_TO_FLU[convention] @ mount
         for k in vec_keys:
-            v = np.column_stack([np.asarray(cols[f"{k}.{a}"], dtype=np.float64) for a in "xyz"]) @ rot.T
+            with np.errstate(invalid="ignore"):  # inf values stay non-finite and are quarantined later
+                v = np.column_stack([np.asarray(cols[f"{k}.{a}"], dtype=np.float64) for a in "xyz"]) @ rot.T
             for i, a in enumerate("xyz"):
                 cols[f"{k}.{a}"] = v[:, i]
         return
@@ -326,17 +434,30 @@ def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[floa
             cols[f"{k}.{a}"] = body[:, i]
 
 
-def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: int, row_ok: np.ndarray) -> None:
-    """Turn the named columns of a parsed table into the mapping's topics on ``src``."""
-    # Time base.
+def apply(
+    mapping: Mapping,
+    table: dict[str, list[str]] | dict[str, Any],
+    src: Source,
+    n_rows: int,
+    row_ok: np.ndarray,
+    *,
+    reasons: list[str] | None = None,
+    lines: list[int] | None = None,
+) -> None:
+    """Turn the named columns of a parsed table into the mapping's topics on ``src``. ``reasons``
+    says why a row that is not ``row_ok`` is unusable, ``lines`` where each row is in the file."""
+    where = [f"line {n}" for n in lines] if lines is not None else [f"row {i + 1}" for i in range(n_rows)]
+    # Time base: the mapping's clock, or the header stamps where they are sane (ingest.base.time_base).
     if mapping.period_s is not None:
         t = mapping.start_ns + np.arange(n_rows, dtype=np.int64) * round(mapping.period_s * 1e9)
         t_ok = np.ones(n_rows, dtype=bool)
+        src.clock = f"fixed period of {mapping.period_s:g} s"
     else:
         assert mapping.time_column is not None
         t, t_ok = parse_times(table[mapping.time_column], mapping.time_unit)
         src.clock = mapping.time_column
     stamp = None
+    log_t, pub_t, base, offset = t, t, src.clock, None
     if mapping.stamp_sec:
         sec, ok1 = parse_times(table[mapping.stamp_sec], "s")
         nsec, ok2 = (
@@ -347,14 +468,20 @@ def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: in
         stamp = sec + nsec
         good = ok1 & ok2 & t_ok & row_ok
         if good.any():
-            src.clock_offset_ns = int(np.median(stamp[good] - t[good]))
-            src.notes.append(f"header stamps run {src.clock_offset_ns / 1e9:+.3f} s from the log clock {src.clock}")
+            lt, pt, base, offset = time_base(t[good], stamp[good])
+            log_t, pub_t = t.copy(), t.copy()
+            log_t[good], pub_t[good] = lt, pt
+            src.clock_offset_ns = offset
+            src.notes.append(
+                f"header stamps run {(offset or 0) / 1e9:+.3f} s from the log clock {src.clock}; time base: {base}"
+            )
     for tm in mapping.topics:
         cols: dict[str, Any] = {}
         ok = row_ok & t_ok
-        reasons = np.full(n_rows, "", dtype=object)
-        reasons[~row_ok] = "malformed line"
-        reasons[row_ok & ~t_ok] = "unreadable timestamp"
+        why = np.full(n_rows, "", dtype=object)
+        why[~row_ok] = [(reasons[i] if reasons and reasons[i] else "malformed line") for i in np.nonzero(~row_ok)[0]]
+        why[row_ok & ~t_ok] = "unreadable timestamp"
+        reasons_t = why
         attitude: dict[str, np.ndarray] = {}
         for fm in tm.fields:
             parts = []
@@ -372,7 +499,7 @@ def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: in
                             arr[i] = v
                         elif ok[i]:
                             ok[i] = False
-                            reasons[i] = f"list cell {c} does not hold {fm.list_len} numbers"
+                            reasons_t[i] = f"list cell {c} does not hold {fm.list_len} numbers"
                     parts.append(arr * fm.unit * fm.scale)
                     continue
                 for i, cell in enumerate(table[c]):
@@ -381,7 +508,7 @@ def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: in
                     except (TypeError, ValueError):
                         if ok[i]:
                             ok[i] = False
-                            reasons[i] = f"column {c} is not a number"
+                            reasons_t[i] = f"column {c} is not a number"
                 if fm.no_echo is not None:
                     lo, hi = fm.no_echo
                     vals = np.where((vals >= lo) & (vals <= hi), np.inf, vals)
@@ -414,11 +541,13 @@ def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: in
             cols["header.stamp"] = t
         bad_idx = np.nonzero(~ok)[0]
         for i in bad_idx[:2000].tolist():
-            src.reject(tm.name, f"row {i + 1}", str(reasons[i]) or "unusable record")
-        for _ in range(max(0, bad_idx.size - 2000)):
-            src.reject(tm.name, "", "unusable record")
+            src.reject(tm.name, where[i], str(reasons_t[i]) or "unusable record")
+        for i in bad_idx[2000:].tolist():
+            src.reject(tm.name, "", str(reasons_t[i]) or "unusable record")
         keep = ok
-        out = {"log_time": t[keep]}
+        out = {"log_time": log_t[keep]}
+        if mapping.stamp_sec:
+            out["publish_time"] = pub_t[keep]
         for k, v in cols.items():
             if isinstance(v, np.ndarray) and v.shape[:1] == (n_rows,):
                 out[k] = v[keep]
@@ -426,7 +555,15 @@ def apply(mapping: Mapping, table: dict[str, list[str]], src: Source, n_rows: in
                 out[k] = v
         if tm.msgtype == "sensor_msgs/msg/Imu":
             to_base_link(out, mapping.convention, mapping.rotation_deg, f"{src.path} topic {tm.name}")
-        src.add(tm.name, out, read=n_rows, msgtype=tm.msgtype)
+        st = src.add(
+            tm.name,
+            out,
+            read=n_rows,
+            msgtype=tm.msgtype,
+            source=f"columns {', '.join(sorted({c for f in tm.fields for c in f.columns}))}",
+            time_base=base,
+        )
+        st.stamp_offset_ns = offset
 
 
 def imu_from_frd(

@@ -7,6 +7,7 @@ numeric fields ``s.f``. MATLAB v7.3 files are HDF5: save with ``-v7`` (or as a s
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +43,7 @@ def _columns(name: str, value: Any, out: dict[str, np.ndarray]) -> None:
             out[f"{name}#{k + 1}"] = arr[:, k].astype(np.float64)
 
 
-def read(path: Path, mapping: Mapping | None) -> Source:
+def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     from scipy.io import loadmat  # noqa: PLC0415
 
     if mapping is None:
@@ -71,4 +72,57 @@ def read(path: Path, mapping: Mapping | None) -> Source:
     src = Source(path, NAME)
     table: dict[str, Any] = {c: cols[c] for c in mapping.columns_needed()}
     apply(mapping, table, src, n, np.ones(n, dtype=bool))
+    _keep_unmapped(src, mapping, cols, n)
     return src
+
+
+def _keep_unmapped(src: Source, mapping: Mapping, cols: dict[str, np.ndarray], n: int) -> None:
+    """Signals the mapping does not name: those of the mapped signals' length become one source
+    stream ``/mat/<file stem>`` on the same clock; others are listed with the reason."""
+    from workbench.core import cdr  # noqa: PLC0415
+
+    rest = sorted(c for c in cols if c not in mapping.columns_needed())
+    same = [c for c in rest if cols[c].size == n]
+    for c in rest:
+        if cols[c].size != n:
+            src.not_written.append(
+                {
+                    "source": c,
+                    "type": "",
+                    "reason": f"{cols[c].size} samples, not the {n} of the mapped signals (another rate)",
+                }
+            )
+    stream = next(iter(src.streams.values()), None)
+    if not same or stream is None:
+        return
+    used: set[str] = set()
+    fields, out = [], {"log_time": stream.columns["log_time"]}
+    keep = n == stream.n
+    if not keep:
+        src.notes.append(f"{len(same)} unmapped signals not kept: rows of the mapped signals were quarantined")
+        for c in same:
+            src.not_written.append({"source": c, "type": "", "reason": "rows were quarantined on the mapped clock"})
+        return
+    for c in same:
+        name = re.sub(r"[^A-Za-z0-9]+", "_", c).strip("_").lower() or "signal"
+        name = name if name[0].isalpha() else f"s_{name}"
+        while name in used:
+            name += "_"
+        used.add(name)
+        fields.append(("float64", name))
+        out[name] = cols[c]
+    stem = re.sub(r"[^A-Za-z0-9]+", "_", path_stem(src)).strip("_") or "mat"
+    msgtype = f"mat_msgs/msg/{''.join(p[:1].upper() + p[1:] for p in stem.split('_') if p) or 'Signals'}"
+    cdr.define(msgtype, fields)
+    src.add(
+        f"/mat/{stem}",
+        out,
+        read=n,
+        msgtype=msgtype,
+        source=f"{len(same)} signals the mapping does not use",
+        kind="source",
+    )
+
+
+def path_stem(src: Source) -> str:
+    return src.path.stem

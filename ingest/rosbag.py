@@ -1,156 +1,432 @@
-"""ROS 1 bags and ROS 2 bags (sqlite3 or MCAP storage) through rosbags, mapped to contract topics by type.
+"""ROS 1 bags and ROS 2 bags (sqlite3 or MCAP storage): every topic kept, contract topics chosen
+from the data.
 
-Default topic map (by message type, in topic-name order): the first ``sensor_msgs/Imu`` ->
-/imu; ``sensor_msgs/Range`` topics -> /sonar/a .. /sonar/e; the first ``sensor_msgs/JointState``
--> /tracks/state; ``nav_msgs/Odometry`` -> /odom; ``sensor_msgs/NavSatFix`` -> /gps. Other topics
-are listed in the report's notes. Message fields keep their ROS names (a ROS 1 header's seq is
-dropped, as ROS 2 has none). Log times are the bag's receive times; header stamps are kept.
+Every topic of the bag is written under its own name as ROS 2 CDR with a ros2msg schema: ROS 2
+payloads byte for byte, ROS 1 messages converted (their definitions, from the bag, translated to
+ROS 2; the header's sequence number dropped). A type without a definition anywhere (not in the
+bag, not in rosbags' ROS 2 type store) is kept as raw CDR bytes on a schemaless channel, with the
+reason. Contract topics are written in addition, each from the best-scoring stream of its type
+(``ingest.select``): sensor_msgs/Imu -> /imu, nav_msgs/Odometry -> /odom, sensor_msgs/NavSatFix ->
+/gps, sensor_msgs/JointState -> /tracks/state (joints named left/right), geometry_msgs/Twist or
+TwistStamped -> /cmd_vel, sensor_msgs/Range -> /sonar/a.. (in name order), /tf as it is.
+
+Time base per stream: header stamps where messages have them and they are sane, else the bag's
+receive times (``ingest.base.time_base``); both are kept. ROS 1 bags are re-indexed from their
+chunks (``ingest.ros1bag``), so a cut or torn bag keeps every complete chunk; a damaged ROS 2 MCAP
+bag goes through the workbench's own ``recover`` first.
 """
 
 from __future__ import annotations
 
-import dataclasses
+import sqlite3
+import struct
+import tempfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import Damage, IngestError, RawStream, Source, time_base
 from ingest.mapping import Mapping
+from ingest.select import Candidate, derive
 from workbench.core import cdr
+from workbench.core.errors import WorkbenchError
 
 NAME = "rosbag"
 ROS1_MAGIC = b"#ROSBAG V2.0"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 SONARS = ("/sonar/a", "/sonar/b", "/sonar/c", "/sonar/d", "/sonar/e")
+CONTRACT_OF_TYPE = {
+    "sensor_msgs/msg/Imu": "/imu",
+    "nav_msgs/msg/Odometry": "/odom",
+    "sensor_msgs/msg/NavSatFix": "/gps",
+    "sensor_msgs/msg/JointState": "/tracks/state",
+    "geometry_msgs/msg/Twist": "/cmd_vel",
+    "geometry_msgs/msg/TwistStamped": "/cmd_vel",
+}
 
 
 def sniff(head: bytes) -> bool:
     return head.startswith((ROS1_MAGIC, SQLITE_MAGIC, MCAP_MAGIC))
 
 
-def _flatten(obj: Any, prefix: str, out: dict[str, Any]) -> None:
-    names = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
-    for name in names:
-        if name.startswith("_") or name.isupper() or name == "seq":
-            continue
-        value = getattr(obj, name)
-        key = prefix + name
-        if hasattr(value, "sec") and hasattr(value, "nanosec"):
-            out[key] = int(value.sec) * 1_000_000_000 + int(value.nanosec)
-        elif isinstance(value, np.ndarray):
-            out[key] = value
-        elif isinstance(value, list) and value and hasattr(value[0], "__dataclass_fields__"):
-            for i, item in enumerate(value):
-                _flatten(item, f"{key}.{i}.", out)
-        elif isinstance(value, list):
-            out[key] = value
-        elif hasattr(value, "__dataclass_fields__"):
-            _flatten(value, key + ".", out)
+@dataclass
+class BagTopic:
+    """One topic as the bag holds it: receive times and CDR payloads, with its definition."""
+
+    name: str
+    msgtype: str  # pkg/msg/Name
+    known: bool  # a definition is registered with workbench.core.cdr
+    receive: np.ndarray
+    payloads: list[bytes]
+    read: int  # messages the bag holds for the topic (what its framing walk counted)
+    reason: str = ""
+    metadata: dict[str, str] = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------------------ the three kinds
+
+
+def _ros1(path: Path, src: Source) -> list[BagTopic]:
+    from ingest.ros1bag import read_bag  # noqa: PLC0415
+
+    bag = read_bag(path)
+    src.damage = bag.damage
+    by_topic: dict[str, list[int]] = {}
+    for cid, conn in bag.connections.items():
+        by_topic.setdefault(conn.topic, []).append(cid)
+    out = []
+    for cid in bag.messages:
+        if cid not in bag.connections:
+            src.not_written.append(
+                {
+                    "source": f"<connection {cid}>",
+                    "reason": f"{len(bag.messages[cid])} messages of a connection whose record was lost",
+                }
+            )
+    for topic, cids in sorted(by_topic.items()):
+        conn = bag.connections[cids[0]]
+        items = sorted((m for c in cids for m in bag.messages.get(c, [])), key=lambda m: m[0])
+        known, reason = True, ""
+        try:
+            cdr.register_ros1(conn.msgtype, conn.msgdef)
+            known = cdr.known(conn.msgtype)
+        except (WorkbenchError, ValueError) as err:
+            known, reason = False, f"its ROS 1 definition does not parse ({err})"
+        if not known and not reason:
+            reason = f"no usable definition of {conn.msgtype} in the bag"
+        t = np.array([m[0] for m in items], dtype=np.int64)
+        payloads: list[bytes] = []
+        keep = np.ones(t.size, dtype=bool)
+        if known:
+            payloads, bad = _ros1_to_cdr(conn.msgtype, [m[1] for m in items])
+            for i in bad:
+                keep[i] = False
+                src.reject(src.source_topic(topic), f"t={t[i]}", f"does not decode as ROS 1 {conn.msgtype}")
+            payloads = [p for p, k in zip(payloads, keep.tolist(), strict=True) if k]
         else:
-            out[key] = value
-
-
-def _target_map(conns: list[Any]) -> dict[str, tuple[str, str]]:
-    """Source topic -> (contract topic, contract type)."""
-    by_type: dict[str, list[str]] = {}
-    for c in conns:
-        by_type.setdefault(c.msgtype.replace("/msg/", "/"), []).append(c.topic)
-    out: dict[str, tuple[str, str]] = {}
-    for mt, contract, target in (
-        ("sensor_msgs/Imu", "sensor_msgs/msg/Imu", "/imu"),
-        ("sensor_msgs/JointState", "sensor_msgs/msg/JointState", "/tracks/state"),
-        ("nav_msgs/Odometry", "nav_msgs/msg/Odometry", "/odom"),
-        ("sensor_msgs/NavSatFix", "sensor_msgs/msg/NavSatFix", "/gps"),
-    ):
-        topics = sorted(by_type.get(mt, []))
-        if topics:
-            out[topics[0]] = (target, contract)
-    for topic, target in zip(sorted(by_type.get("sensor_msgs/Range", [])), SONARS, strict=False):
-        out[topic] = (target, "sensor_msgs/msg/Range")
+            payloads = [m[1] for m in items]
+        bt = BagTopic(topic, conn.msgtype, known, t[keep], payloads, len(items), reason, {"md5sum": conn.md5})
+        if not known:
+            bt.metadata["encoding_note"] = "ROS 1 serialisation (not CDR): no definition to convert it with"
+        out.append(bt)
     return out
 
 
-def _fast(msgtype: str, items: list[tuple[int, bytes]], ros1: bool) -> dict[str, Any] | None:
-    """Decode a channel whose messages share one byte layout in one numpy view (or None)."""
-    if not items or len({len(raw) for _, raw in items}) != 1:
-        return None
-    size = len(items[0][1])
-    rows = np.frombuffer(b"".join(raw for _, raw in items), dtype=np.uint8).reshape(len(items), size)
+def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[list[bytes], list[int]]:
+    """CDR payloads of ROS 1 messages (grouped by size, each group in one numpy pass where the
+    messages share a layout); indices of the messages that do not decode."""
+    out: list[bytes] = [b""] * len(raws)
+    bad: list[int] = []
+    by_size: dict[int, list[int]] = {}
+    for i, r in enumerate(raws):
+        by_size.setdefault(len(r), []).append(i)
+    for size, idx in by_size.items():
+        if len(idx) >= 8 and size:
+            rows = np.frombuffer(b"".join(raws[i] for i in idx), dtype=np.uint8).reshape(len(idx), size)
+            try:
+                enc = cdr.ros1_rows_to_cdr(msgtype, rows)
+                conv = [bytes(r) for r in enc] if isinstance(enc, np.ndarray) else enc
+                for i, c in zip(idx, conv, strict=True):
+                    out[i] = c
+                continue
+            except (cdr.CdrError, WorkbenchError, ValueError, struct.error):
+                pass
+        for i in idx:
+            try:
+                out[i] = cdr.ros1_to_cdr(msgtype, raws[i])
+            except (cdr.CdrError, WorkbenchError, ValueError, struct.error, IndexError, UnicodeDecodeError):
+                bad.append(i)
+    return out, bad
+
+
+def _typestore_definition(msgtype: str) -> str | None:
+    """The ros2msg definition of a type rosbags' ROS 2 type stores know (newest first)."""
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    for store in (Stores.ROS2_JAZZY, Stores.ROS2_HUMBLE):
+        ts = get_typestore(store)
+        if msgtype in ts.types:
+            return str(ts.generate_msgdef(msgtype, ros_version=2)[0])
+    return None
+
+
+def _define(msgtype: str, text: str | None) -> tuple[bool, str]:
+    if not text:
+        text = _typestore_definition(msgtype)
+        if text is None:
+            return False, f"no definition of {msgtype} in the bag or in the ROS 2 type stores: kept as raw CDR bytes"
     try:
-        cols = cdr.decode_blocks(msgtype, [rows], ros1=ros1)
-    except cdr.CdrError:
-        return None
-    cols.pop("header.seq", None)
-    return {"log_time": np.array([t for t, _ in items], dtype=np.int64), **cols}
+        cdr.register_schema(msgtype, text)
+    except (WorkbenchError, ValueError) as err:
+        return False, f"its definition does not parse ({err}): kept as raw CDR bytes"
+    return (
+        (True, "")
+        if cdr.known(msgtype)
+        else (False, f"its definition of {msgtype} is incomplete: kept as raw CDR bytes")
+    )
 
 
-def _slow(reader: Any, conn: Any, items: list[tuple[int, bytes]], target: str, src: Source) -> dict[str, Any]:
-    good: list[tuple[int, dict[str, Any]]] = []
-    for ts, raw in items:
-        try:
-            msg = reader.deserialize(raw, conn.msgtype)
-        except Exception as err:  # a message that does not decode is quarantined
-            src.reject(target, f"t={ts}", f"does not decode ({type(err).__name__})")
-            continue
-        flat: dict[str, Any] = {}
-        _flatten(msg, "", flat)
-        good.append((ts, flat))
-    cols: dict[str, Any] = {"log_time": np.array([t for t, _ in good], dtype=np.int64)}
-    for k in sorted({k for _, f in good for k in f}):
-        vals = [f.get(k) for _, f in good]
-        if all(isinstance(v, int | float | np.integer | np.floating | bool) for v in vals):
-            cols[k] = np.asarray(vals)
-        elif all(isinstance(v, np.ndarray) for v in vals) and len({v.shape for v in vals}) == 1:  # type: ignore[union-attr]
-            cols[k] = np.stack(vals)  # type: ignore[arg-type]
-        elif all(isinstance(v, str) for v in vals) and len(set(vals)) == 1:
-            cols[k] = vals[0]
-        else:
-            arr = np.empty(len(vals), dtype=object)
-            arr[:] = vals
-            cols[k] = arr
-    return cols
-
-
-def read(path: Path, mapping: Mapping | None) -> Source:
+def _ros2_sqlite(path: Path, src: Source) -> list[BagTopic]:
     try:
-        from rosbags.highlevel import AnyReader  # noqa: PLC0415 - optional ingest dependency
-        from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
-    except ImportError as err:
-        raise IngestError("ROS bag ingest needs rosbags: pip install 'tracked-workbench[ingest]'") from err
-    bag = path.parent if path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").exists() else path
+        db = sqlite3.connect(f"file:{path}?mode=ro&immutable=1", uri=True)
+    except sqlite3.Error as err:
+        raise IngestError(f"{path}: not a readable ROS 2 bag ({err})") from err
+    try:
+        tables = {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        if not {"topics", "messages"} <= tables:
+            raise IngestError(f"{path}: an sqlite3 file without the topics and messages tables of a ROS 2 bag")
+        defs: dict[str, str] = {}
+        if "message_definitions" in tables:
+            for typ, enc, text in db.execute(
+                "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"
+            ):
+                if enc == "ros2msg" and text:
+                    defs[typ] = text
+        out = []
+        for tid, name, typ, fmt in db.execute("SELECT id, name, type, serialization_format FROM topics ORDER BY name"):
+            rows = db.execute(
+                "SELECT timestamp, data FROM messages WHERE topic_id = ? ORDER BY timestamp, id", (tid,)
+            ).fetchall()
+            known, reason = _define(typ, defs.get(typ)) if fmt == "cdr" else (False, f"serialisation {fmt!r}, not CDR")
+            t = np.array([r[0] for r in rows], dtype=np.int64)
+            out.append(BagTopic(name, typ, known, t, [bytes(r[1]) for r in rows], len(rows), reason, {"ros_type": typ}))
+    except sqlite3.Error as err:
+        raise IngestError(f"{path}: the bag's database is damaged ({err}); try 'sqlite3 {path.name} .recover'") from err
+    finally:
+        db.close()
+    return out
+
+
+def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
+    from workbench.core.doctor import doctor, recover  # noqa: PLC0415
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+
+    rep = doctor(path)
+    tmp = None
+    read_from = path
+    if not rep.ok:
+        tmp = tempfile.TemporaryDirectory(prefix="wb-recover-")
+        read_from = Path(tmp.name) / "recovered.mcap"
+        rr = recover(path, read_from)
+        d = src.damage
+        d.notes.append(f"the bag's MCAP is damaged ({rep.problems[0]}): read through 'workbench recover'")
+        for a, b in rr.skipped:
+            d.skip(a, b, "damaged bytes (recover)")
+        lost = [v for v in rr.lost.values() if v is not None]
+        d.records_lost_estimated = sum(lost) if lost else None
+        d.estimate_basis = "the file's summary statistics" if lost else None
+        if any("truncated" in p for p in rep.problems):
+            d.truncated = "the MCAP ends without its footer (cut or torn)"
+        d.notes.extend(rr.notes)
+    d = src.damage
+    d.bytes_total = path.stat().st_size
+    out = []
+    try:
+        with LogReader(read_from) as r:
+            for topic, info in sorted(r.topics().items()):
+                schema = r.schema(topic)
+                t, payloads = r.raw_messages(topic)
+                if info.message_encoding != "cdr":
+                    known, reason = False, f"message encoding {info.message_encoding!r}, not CDR"
+                else:
+                    text = schema.data.decode("utf-8", "replace") if schema and schema.encoding == "ros2msg" else None
+                    known, reason = _define(info.msgtype, text)
+                out.append(
+                    BagTopic(topic, info.msgtype, known, t, payloads, int(t.size), reason, {"ros_type": info.msgtype})
+                )
+                d.records_scanned += int(t.size)
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    d.bytes_scanned = d.bytes_total
+    return out
+
+
+# ------------------------------------------------------------------------------ decoding
+
+
+def decode_payloads(msgtype: str, payloads: list[bytes]) -> dict[str, Any]:
+    """CDR payloads of one type as columns, in order (grouped by size for the numpy path)."""
+    by_size: dict[int, list[int]] = {}
+    for i, p in enumerate(payloads):
+        by_size.setdefault(len(p), []).append(i)
+    if len(by_size) == 1:
+        size = next(iter(by_size))
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
+        return cdr.decode_blocks(msgtype, [rows])
+    return cdr.decode_many(msgtype, payloads)
+
+
+def _stamps(msgtype: str, payloads: list[bytes]) -> np.ndarray | None:
+    """Header stamps of CDR payloads whose type starts with a std_msgs/Header (or a TFMessage's
+    first transform), else None."""
+    fields = cdr.fields_of(msgtype)
+    if fields and fields[0].type == "std_msgs/msg/Header":
+        at = 4
+    elif msgtype == "tf2_msgs/msg/TFMessage":
+        at = 8
+    else:
+        return None
+    out = np.zeros(len(payloads), dtype=np.int64)
+    for i, p in enumerate(payloads):
+        if len(p) >= at + 8:
+            sec, nsec = struct.unpack_from("<iI", p, at)
+            out[i] = sec * 1_000_000_000 + nsec
+    return out
+
+
+def _candidates(
+    src: Source, bt: BagTopic, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None, sonar: dict[str, str]
+) -> list[Candidate]:
+    contract = CONTRACT_OF_TYPE.get(bt.msgtype) or sonar.get(bt.name)
+    if bt.name == "/tf" and bt.msgtype == "tf2_msgs/msg/TFMessage":
+        contract = "/tf"
+    if contract is None or not bt.known or not bt.payloads:
+        return []
+    try:
+        cols = decode_payloads(bt.msgtype, bt.payloads)
+    except (cdr.CdrError, WorkbenchError) as err:
+        src.notes.append(f"{bt.name}: does not decode as {bt.msgtype} ({err}); kept as a source stream only")
+        return []
+    cols = {"log_time": lt, "publish_time": pt, **cols}
+    msgtype = bt.msgtype
+    if bt.msgtype == "geometry_msgs/msg/Twist":
+        cols = {
+            "log_time": lt,
+            "publish_time": pt,
+            "header.stamp": lt,
+            "header.frame_id": "base_link",
+            **{f"twist.{k}": v for k, v in cols.items() if k not in ("log_time", "publish_time")},
+        }
+        msgtype = "geometry_msgs/msg/TwistStamped"
+    elif bt.msgtype == "sensor_msgs/msg/JointState":
+        tracks = _tracks(cols)
+        if tracks is None:
+            return []
+        cols = tracks
+    identical = contract == bt.name and msgtype == bt.msgtype
+    return [
+        Candidate(
+            bt.name,
+            contract,
+            msgtype,
+            cols,
+            len(bt.payloads),
+            base,
+            offset,
+            identical,
+            bt.payloads if identical else None,
+        )
+    ]
+
+
+def _tracks(cols: dict[str, Any]) -> dict[str, Any] | None:
+    """A JointState's left and right joints (by name; else its first two) as /tracks/state."""
+    names = cols.get("name")
+    first = names[0] if isinstance(names, np.ndarray) and names.dtype == object and names.size else names
+    if first is None or len(first) < 2:
+        return None
+    lower = [str(x).lower() for x in first]
+    left = next((i for i, x in enumerate(lower) if "left" in x), 0)
+    right = next((i for i, x in enumerate(lower) if "right" in x), 1)
+    out = {k: v for k, v in cols.items() if k in ("log_time", "publish_time", "header.stamp", "header.frame_id")}
+    out["name"] = ["left", "right"]
+    for key in ("position", "velocity", "effort"):
+        v = cols.get(key)
+        if isinstance(v, np.ndarray) and v.ndim == 2 and v.shape[1] > max(left, right):
+            out[key] = v[:, [left, right]]
+    return out if "velocity" in out or "position" in out else None
+
+
+# ------------------------------------------------------------------------------ the reader
+
+
+def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     src = Source(path, NAME, clock="bag receive time")
     try:
-        with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-            targets = _target_map(list(reader.connections))
-            if mapping is not None and mapping.topic_map:
-                by_topic = {c.topic: c for c in reader.connections}
-                for source, target in mapping.topic_map:
-                    if source not in by_topic:
-                        raise IngestError(
-                            f"{path}: the mapping names topic {source}, which the bag does not have (topics: {', '.join(sorted(by_topic))})"
-                        )
-                    targets = {k: v for k, v in targets.items() if v[0] != target}
-                    mt = by_topic[source].msgtype
-                    targets[source] = (target, mt if "/msg/" in mt else mt.replace("/", "/msg/", 1))
-            for c in reader.connections:
-                if c.topic not in targets:
-                    src.notes.append(f"topic {c.topic} ({c.msgtype}) has no contract topic: not ingested")
-            raws: dict[str, list[tuple[int, bytes]]] = {t: [] for t in targets}
-            conns = [c for c in reader.connections if c.topic in targets]
-            for conn, ts, raw in reader.messages(connections=conns):
-                raws[conn.topic].append((int(ts), bytes(raw)))
-            ros1 = not reader.is2
-            for topic, items in raws.items():
-                target, msgtype = targets[topic]
-                cols = _fast(msgtype, items, ros1)
-                if cols is None:  # several layouts on the channel: message by message
-                    conn = next(c for c in conns if c.topic == topic)
-                    cols = _slow(reader, conn, items, target, src)
-                src.add(target, cols, read=len(items), msgtype=msgtype)
+        with open(path, "rb") as f:
+            head = f.read(16)
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    try:
+        if head.startswith(ROS1_MAGIC):
+            topics = _ros1(path, src)
+        elif head.startswith(SQLITE_MAGIC):
+            topics = _ros2_sqlite(path, src)
+        else:
+            topics = _ros2_mcap(path, src)
     except IngestError:
         raise
-    except Exception as err:  # rosbags raises many kinds on damaged bags
-        raise IngestError(f"{path}: not a readable ROS bag ({type(err).__name__}: {err})") from err
+    except WorkbenchError as err:
+        raise IngestError(f"{path}: not a readable ROS bag ({err})") from err
+    overrides = dict(getattr(opts, "topics", {}) or {})
+    if mapping is not None:
+        for source, contract in mapping.topic_map:
+            if source not in {bt.name for bt in topics}:
+                raise IngestError(
+                    f"{path}: the mapping names topic {source}, which the bag does not have (topics: {', '.join(sorted(bt.name for bt in topics))})"
+                )
+            overrides.setdefault(contract, source)
+    # Range topics fill /sonar/a.. in name order, around the groups an override gives.
+    taken = {c for c in overrides if c in SONARS}
+    free = [g for g in SONARS if g not in taken]
+    routed_sources = set(overrides.values())
+    sonar_topics = sorted(
+        bt.name for bt in topics if bt.msgtype == "sensor_msgs/msg/Range" and bt.name not in routed_sources
+    )
+    sonar = dict(zip(sonar_topics, free, strict=False))
+    cands: list[Candidate] = []
+    for bt in topics:
+        if not bt.payloads and bt.read == 0:
+            src.not_written.append({"source": bt.name, "type": bt.msgtype, "reason": "no messages in the bag"})
+            continue
+        stamps = _stamps(bt.msgtype, bt.payloads) if bt.known else None
+        lt, pt, base, offset = time_base(bt.receive, stamps)
+        raw = RawStream(
+            src.source_topic(bt.name),
+            bt.msgtype if bt.known else "",
+            cdr.schema_bundle(bt.msgtype) if bt.known else "",
+            lt,
+            pt,
+            bt.payloads,
+            bt.read,
+            bt.name,
+            base,
+            offset,
+            reason=bt.reason,
+            metadata=bt.metadata,
+        )
+        src.add_raw(raw)
+        mine = _candidates(src, bt, lt, pt, base, offset, sonar)
+        routed = [contract for contract, source in overrides.items() if source == bt.name]
+        if routed:
+            # An override routes this topic: it feeds the contract topics named, and no other.
+            mine = [c for c in mine if c.contract in routed]
+            for contract in routed:
+                if not any(c.contract == contract for c in mine):
+                    mine.extend(_as(src, bt, contract, lt, pt, base, offset))
+        cands.extend(mine)
+    derive(src, cands, overrides, getattr(opts, "imu_mount", None))
+    if not src.raw and not src.streams:
+        raise IngestError(f"{path}: the bag holds no messages")
     return src
+
+
+def _as(
+    src: Source, bt: BagTopic, contract: str, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None
+) -> list[Candidate]:
+    from workbench.core.contract import TOPIC_BY_NAME  # noqa: PLC0415
+
+    spec = TOPIC_BY_NAME.get(contract)
+    if spec is None or spec.msgtype != bt.msgtype:
+        raise IngestError(
+            f"{src.path}: --topic {contract}={bt.name}: {bt.name} is {bt.msgtype}, {contract} needs {spec.msgtype if spec else 'a contract type'}"
+        )
+    cols = {"log_time": lt, "publish_time": pt, **decode_payloads(bt.msgtype, bt.payloads)}
+    return [Candidate(bt.name, contract, bt.msgtype, cols, len(bt.payloads), base, offset, False)]
+
+
+__all__ = ["Damage", "decode_payloads", "read", "sniff"]

@@ -10,6 +10,8 @@ the campaign catalogue already is skipped. Outputs are written atomically.
 from __future__ import annotations
 
 import fnmatch
+import math
+import re
 import sys
 import tomllib
 from dataclasses import dataclass, field
@@ -23,7 +25,7 @@ import polars as pl
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
-from ingest.base import IngestError, Source, balanced, write_run
+from ingest.base import IngestError, ReadOptions, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core.doctor import check_run
 from workbench.core.errors import WorkbenchError
@@ -86,37 +88,98 @@ class RunSpec:
     meta: dict[str, str] = field(default_factory=dict)
 
 
-def _resolve_mapping(name: str, base: Path) -> str:
-    for cand in (base / name, MAPPINGS_DIR / name, MAPPINGS_DIR / f"{name}.toml", Path(name)):
-        if cand.is_file():
-            return str(cand)
-    raise IngestError(f"{base}: mapping '{name}' not found (looked beside the manifest and in {MAPPINGS_DIR})")
+RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
+MANIFEST_KEYS = {"run_id", "scenario", "condition", "slope_kind", "slope_deg", "twin", "description", "file"}
+FILE_KEYS = {"path", "format", "mapping", "clock_offset_s"}
+
+
+def check_run_id(run_id: str, where: str) -> str:
+    """A run id is a file name in the campaign: letters, digits, '.', '_' and '-' only."""
+    if not isinstance(run_id, str) or not RUN_ID.fullmatch(run_id) or ".." in run_id:
+        raise IngestError(
+            f"{where}: run_id {run_id!r} is not allowed: use 1-128 of A-Z a-z 0-9 . _ - (starting with a letter or digit)"
+        )
+    return run_id
+
+
+def _inside(folder: Path, name: str, what: str, mf: Path) -> Path:
+    """``folder/name`` if it resolves (symlinks included) inside ``folder``, else an error."""
+    if not isinstance(name, str) or not name or Path(name).is_absolute():
+        raise IngestError(f"{mf}: {what} {name!r} must be a path relative to the manifest's folder")
+    p = (folder / name).resolve()
+    if not p.is_relative_to(folder.resolve()):
+        raise IngestError(f"{mf}: {what} {name!r} leads outside the manifest's folder; only files inside it are read")
+    return p
+
+
+def _resolve_mapping(name: str, base: Path, mf: Path) -> str:
+    """A mapping named in a manifest: a file inside the manifest's folder, else a shipped one."""
+    if not isinstance(name, str) or not name:
+        raise IngestError(f"{mf}: a mapping must be named by a string")
+    beside = _inside(base, name, "mapping", mf)
+    if beside.is_file():
+        return str(beside)
+    if "/" not in name and "\\" not in name:
+        for cand in (MAPPINGS_DIR / name, MAPPINGS_DIR / f"{name}.toml"):
+            if cand.is_file():
+                return str(cand)
+    raise IngestError(f"{mf}: mapping '{name}' not found (looked in the manifest's folder and in {MAPPINGS_DIR})")
 
 
 def _manifest(folder: Path) -> RunSpec:
     mf = folder / "manifest.toml"
     try:
-        table = tomllib.loads(mf.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
+        table = tomllib.loads(mf.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
         raise IngestError(f"{mf}: not a readable manifest ({err})") from err
-    files = []
-    for i, f in enumerate(table.get("file", [])):
-        if "path" not in f:
-            raise IngestError(f"{mf}: file[{i}] needs a path")
-        p = folder / f["path"]
-        if not p.is_file():
-            raise IngestError(f"{mf}: file[{i}] names {f['path']}, which is not in {folder}")
-        mapping = _resolve_mapping(f["mapping"], folder) if "mapping" in f else None
-        files.append(FileSpec(str(p), f.get("format"), mapping, float(f.get("clock_offset_s", 0.0))))
-    if not files:
+    extra = sorted(set(table) - MANIFEST_KEYS)
+    if extra:
+        raise IngestError(f"{mf}: unknown key '{extra[0]}' (known: {', '.join(sorted(MANIFEST_KEYS))})")
+    entries = table.get("file", [])
+    if not isinstance(entries, list) or not entries:
         raise IngestError(f"{mf}: a manifest needs at least one [[file]]")
+    files = []
+    for i, f in enumerate(entries):
+        if not isinstance(f, dict) or "path" not in f:
+            raise IngestError(f"{mf}: file[{i}] needs a path")
+        bad = sorted(set(f) - FILE_KEYS)
+        if bad:
+            raise IngestError(f"{mf}: file[{i}] has an unknown key '{bad[0]}' (known: {', '.join(sorted(FILE_KEYS))})")
+        p = _inside(folder, f["path"], f"file[{i}] path", mf)
+        if not p.is_file():
+            raise IngestError(f"{mf}: file[{i}] names {f['path']!r}, which is not a file in {folder}")
+        fmt = f.get("format")
+        if fmt is not None and fmt not in FORMATS:
+            raise IngestError(f"{mf}: file[{i}] format {fmt!r} is unknown (known: {', '.join(FORMATS)})")
+        offset = f.get("clock_offset_s", 0.0)
+        if (
+            isinstance(offset, bool)
+            or not isinstance(offset, int | float)
+            or not math.isfinite(offset)
+            or abs(offset) > 1e10
+        ):
+            raise IngestError(f"{mf}: file[{i}] clock_offset_s must be a finite number of seconds, got {offset!r}")
+        mapping = _resolve_mapping(f["mapping"], folder, mf) if "mapping" in f else None
+        if mapping is None and fmt in (None, "csv", "mat"):
+            shipped = shipped_mapping(p)
+            mapping = str(shipped) if shipped else None
+        files.append(FileSpec(str(p), fmt, mapping, float(offset)))
     meta = {k: str(v) for k, v in table.items() if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin")}
-    return RunSpec(str(table.get("run_id", folder.name)), tuple(files), meta)
+    run_id = check_run_id(table.get("run_id", folder.name), str(mf))
+    return RunSpec(run_id, tuple(files), meta)
 
 
 def _run_id(path: Path) -> str:
     stem = "".join(c if c.isalnum() or c in "-_" else "_" for c in path.stem)
-    return f"field-{stem}"
+    return f"field-{stem}"[:128]
+
+
+def _ros2_bag_folder(p: Path) -> list[Path] | None:
+    """The storage files of a ROS 2 bag folder (metadata.yaml beside .db3 or .mcap files)."""
+    if not (p / "metadata.yaml").is_file():
+        return None
+    files = sorted(x for x in p.iterdir() if x.suffix in (".db3", ".mcap") and x.is_file())
+    return files or None
 
 
 def discover(paths: list[str], fmt: str | None = None, mapping: str | None = None) -> list[RunSpec]:
@@ -130,6 +193,10 @@ def discover(paths: list[str], fmt: str | None = None, mapping: str | None = Non
             if (p / "manifest.toml").is_file():
                 runs.append(_manifest(p))
                 continue
+            bag = _ros2_bag_folder(p)
+            if bag is not None and len(bag) == 1:
+                runs.append(RunSpec(_run_id(p), (FileSpec(str(bag[0]), fmt or "rosbag", mapping),)))
+                continue
             subs = sorted(x for x in p.iterdir() if not x.name.startswith("."))
             runs += discover([str(x) for x in subs if x.is_dir() or x.suffix not in SKIP_SUFFIXES], fmt, mapping)
             continue
@@ -138,7 +205,7 @@ def discover(paths: list[str], fmt: str | None = None, mapping: str | None = Non
     return runs
 
 
-def read_source(spec: FileSpec) -> tuple[Source, str]:
+def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source, str]:
     path = Path(spec.path)
     size = path.stat().st_size
     if size > MAX_FILE_BYTES:
@@ -147,7 +214,7 @@ def read_source(spec: FileSpec) -> tuple[Source, str]:
     fmt = spec.format or (mp.format if mp and mp.format in FORMATS and mp.format != "csv" else None) or detect(path)
     if fmt not in FORMATS:
         raise IngestError(f"{path}: unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-    src = FORMATS[fmt].read(path, mp)
+    src = FORMATS[fmt].read(path, mp, opts)
     if spec.clock_offset_s:
         shift = int(Decimal(repr(spec.clock_offset_s)) * 10**9)  # exact: a float has 256 ns steps at 1.8e18
         for st in src.streams.values():
@@ -163,12 +230,16 @@ class IngestTask:
     campaign: str
     known: frozenset[str]  # sha256 of the sources already in the campaign
     digests: dict[str, str] = field(default_factory=dict)  # run_id -> sha256 of its MCAP when written
+    options: ReadOptions = field(default_factory=ReadOptions)
 
 
 def ingest_task(task: IngestTask) -> dict[str, Any]:
     """Ingest one run (or skip it when its sources are in the catalogue); returns its row."""
     shas = [sha256_of(Path(f.path)) for f in task.run.files]
-    out = Path(task.campaign) / "runs" / f"{task.run.run_id}.mcap"
+    runs_dir = (Path(task.campaign) / "runs").resolve()
+    out = runs_dir / f"{check_run_id(task.run.run_id, task.run.files[0].path)}.mcap"
+    if out.resolve().parent != runs_dir:
+        raise IngestError(f"{task.run.files[0].path}: run id {task.run.run_id!r} leads outside the campaign")
     row: dict[str, Any] = {"run_id": task.run.run_id, "source": "field", "path": str(out), "sha256": ",".join(shas)}
     redone = None
     if all(s in task.known for s in shas) and out.exists():
@@ -177,7 +248,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         if redone is None:
             return {**row, "status": "skipped", "reports": []}
     try:
-        sources = [read_source(f) for f in task.run.files]
+        sources = [read_source(f, task.options) for f in task.run.files]
         reports = write_run(sources, out, task.run.run_id, INGESTER_VERSION, task.run.meta)
     except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
         return {
@@ -236,10 +307,17 @@ def ingest(
     workers: int = 1,
     executor: str = "local",
     progress: bool = True,
+    topics: dict[str, str] | None = None,
+    imu_mount: str | None = None,
 ) -> list[dict[str, Any]]:
-    """Ingest every run found in ``paths`` into ``campaign``; returns one row per run."""
+    """Ingest every run found in ``paths`` into ``campaign``; returns one row per run.
+
+    ``topics`` (contract topic -> source stream) overrides the choice of source streams;
+    ``imu_mount`` is auto (default), none, or "R,P,Y" in degrees."""
     if fmt is not None and fmt not in FORMATS:
         raise IngestError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
+    options = ReadOptions(dict(topics or {}), imu_mount)
+    options.check()
     if mapping is not None:
         load_mapping(mapping)  # a bad mapping is one clear error before any work
     runs = discover(paths, fmt, mapping)
@@ -249,7 +327,7 @@ def ingest(
     (root / "runs").mkdir(parents=True, exist_ok=True)
     known = _known_hashes(root)
     digests = recorded_digests(root)
-    tasks = [IngestTask(r, str(root), known, digests) for r in runs]
+    tasks = [IngestTask(r, str(root), known, digests, options) for r in runs]
     rows = []
     bar = tqdm(total=len(tasks), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
     try:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import struct
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,7 +64,7 @@ def encode(t_ns: np.ndarray, acc_ms2: np.ndarray, gyro_rads: np.ndarray, angle_r
     return bytes(out)
 
 
-def read(path: Path, mapping: Mapping | None) -> Source:
+def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     try:
         data = path.read_bytes()
     except OSError as err:
@@ -77,18 +78,25 @@ def read(path: Path, mapping: Mapping | None) -> Source:
     times: list[int | None] = []
     current_time: int | None = None
     skipped = 0
+    skip_from: int | None = None  # start of the current run of bytes outside packets
+    others: list[tuple[int | None, int, tuple[int, ...]]] = []  # packets of other kinds: (time, kind, values)
     i = 0
     n = len(data)
     cur: dict[int, tuple[int, ...]] | None = None
     cur_bad = ""
     while i < n:
         if data[i] != 0x55 or i + PACKET > n:
+            if data[i] == 0x55 and i + PACKET > n and n - i < PACKET:
+                src.damage.truncated = f"the capture ends inside a packet at byte {i} ({n - i} of its {PACKET} bytes)"
+                break
+            skip_from = i if skip_from is None else skip_from
             skipped += 1
             i += 1
             continue
         pkt = data[i : i + PACKET]
         kind = pkt[1]
         if not 0x50 <= kind <= 0x5A:
+            skip_from = i if skip_from is None else skip_from
             skipped += 1
             i += 1
             continue
@@ -103,9 +111,14 @@ def read(path: Path, mapping: Mapping | None) -> Source:
                     cur, cur_bad = {}, f"bad checksum in 0x{kind:02x} packet@{i}"
                 elif not cur_bad:
                     cur_bad = f"bad checksum in 0x{kind:02x} packet@{i}"
+            skip_from = i if skip_from is None else skip_from
             skipped += 1
             i += 1
             continue
+        if skip_from is not None:
+            src.damage.skip(skip_from, i, "bytes outside valid packets")
+            skip_from = None
+        src.damage.records_scanned += 1
         vals = struct.unpack("<hhhh", pkt[2:10])
         if kind == 0x50:
             yy, mo, dd, hh, mi, ss = pkt[2], pkt[3], pkt[4], pkt[5], pkt[6], pkt[7]
@@ -123,7 +136,16 @@ def read(path: Path, mapping: Mapping | None) -> Source:
             cur, cur_bad = {0x51: vals}, ""
         elif kind in (0x52, 0x53) and cur is not None:
             cur[kind] = vals
+        elif kind > 0x53:
+            others.append((current_time, kind, vals))
         i += PACKET
+    if skip_from is not None:
+        src.damage.skip(skip_from, n, "bytes outside valid packets")
+    src.damage.bytes_total = src.damage.bytes_scanned = n
+    for rng in src.damage.skipped:
+        rng["estimated_records"] = rng["bytes"] // (4 * PACKET)  # a sample is four packets
+    src.damage.records_lost_estimated = sum(r["estimated_records"] for r in src.damage.skipped)
+    src.damage.estimate_basis = "skipped bytes / 44 bytes per sample (four packets)"
     if cur is not None:
         samples.append(cur)
         bad.append(cur_bad)
@@ -173,5 +195,33 @@ def read(path: Path, mapping: Mapping | None) -> Source:
     rotation = mapping.rotation_deg if mapping else (0.0, 0.0, 0.0)
     if keep.any():
         to_base_link(cols, convention, rotation, str(path))
-    src.add("/imu", cols, read=len(samples))
+    src.add("/imu", cols, read=len(samples), source="packets 0x51 (acceleration), 0x52 (rate), 0x53 (angle)")
+    if others:
+        _keep_others(src, others, t[0] if t.size else 0, period_ns)
+    stream = src.streams["/imu"]
+    if stream.n:
+        from ingest.select import mount_and_orient  # noqa: PLC0415
+
+        mount_and_orient(src, stream.columns, getattr(opts, "imu_mount", None))
     return src
+
+
+def _keep_others(src: Source, others: list[tuple[int | None, int, tuple[int, ...]]], t0: int, period_ns: int) -> None:
+    """Packets of the kinds the IMU does not use (magnetometer, pressure, GPS, quaternion, ...),
+    as they are: kind and the four int16 values, at the time of the last 0x50 packet."""
+    from workbench.core import cdr  # noqa: PLC0415
+
+    cdr.define("witmotion_msgs/msg/Packet", [("uint8", "kind"), ("int16[4]", "values")])
+    t = np.array([x if x is not None else t0 + k * period_ns for k, (x, _, _) in enumerate(others)], dtype=np.int64)
+    kind = np.array([k for _, k, _ in others], dtype=np.uint8)
+    cols = {"log_time": t, "kind": kind, "values": np.array([v for _, _, v in others], dtype=np.int16)}
+    kinds = ", ".join(f"0x{k:02x}" for k in sorted(set(kind.tolist())))
+    src.add(
+        "/witmotion/packets",
+        cols,
+        read=len(others),
+        msgtype="witmotion_msgs/msg/Packet",
+        source=f"packets of kinds {kinds}",
+        kind="source",
+        time_base=src.clock,
+    )

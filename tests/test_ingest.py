@@ -39,13 +39,20 @@ EXPECTED = {  # file -> {topic: messages written}
     "csv_erle_rover_circles18_5_31_mavros_imu_data.csv": {"/imu": 1717},
     "csv_erle_rover_circles18_5_31_encoder_data.csv": {"/tracks/state": 350},
     "csv_erle_rover_circles18_5_31_mavros_rc_in.csv": {"/rc_in": 1727},
-    "dataflash_ardurover_erle_pxf_25-8-2014_61.BIN": {"/imu": 16810, "/rcin": 3362, "/rcou": 3362},
+    "dataflash_ardurover_erle_pxf_25-8-2014_61.BIN": {"/imu": 16810},
     "ulog_px4_auav_x21__pyulog_sample.ulg": {"/imu": 17070},
 }
 
 
 def _topics(rows: list[dict]) -> dict[str, int]:
-    return {t: v["written"] for r in rows for rep in r["reports"] for t, v in rep["topics"].items()}
+    """Messages written per contract topic (source streams are checked in test_ingest_real)."""
+    return {
+        t: v["written"]
+        for r in rows
+        for rep in r["reports"]
+        for t, v in rep["topics"].items()
+        if v["kind"] == "contract"
+    }
 
 
 @needs_field_logs
@@ -146,10 +153,9 @@ def test_csv_units_repeats_lists_and_quarantine(tmp_path: Path) -> None:
     assert rep["read"] == 16 and rep["written"] == 11 and rep["quarantined"] == 5
     assert rep["reasons"] == {
         "non-finite value in linear_acceleration.x": 1,
-        "timestamp goes backwards": 1,
         "list cell cov does not hold 9 numbers": 1,
-        "malformed line": 1,
-        "duplicate timestamp": 1,
+        "malformed line (wrong number of fields)": 1,
+        "duplicate timestamp": 2,  # 0.05 repeats a kept time (the first ten rows hold 0.05), 0.21 repeats
     }
     assert balanced(rows[0]["reports"][0])
     with LogReader(rows[0]["path"]) as r:

@@ -72,8 +72,8 @@ def _same(a: object, b: object) -> bool:
 def test_every_contract_topic_is_written(sim_run: Path) -> None:
     with LogReader(sim_run) as r:
         topics = r.topics()
-        assert {t.name for t in TOPICS} == set(topics)
-        for t in TOPICS:
+        assert {t.name for t in TOPICS if t.simulated} == set(topics)
+        for t in (t for t in TOPICS if t.simulated):
             assert topics[t.name].msgtype == t.msgtype
             assert topics[t.name].count > 0
         meta = r.metadata()

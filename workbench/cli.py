@@ -29,7 +29,10 @@ def table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) 
 
     def fmt(v: Any) -> str:
         if isinstance(v, float):
-            return "inf" if math.isinf(v) else f"{v:.4g}"
+            if math.isinf(v):
+                return "inf" if v > 0 else "-inf"
+            text = f"{v:.4g}"
+            return "0" if float(text) == 0 else text  # never "-0"
         return "" if v is None else str(v)
 
     cells = [[fmt(r.get(c)) for c in cols] for r in rows]
@@ -282,18 +285,35 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def _topic_overrides(items: list[str] | None) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for item in items or []:
+        contract, sep, source = item.partition("=")
+        if not sep or not contract.startswith("/") or not source:
+            raise WorkbenchError(f"--topic {item!r}: use CONTRACT=SOURCE, e.g. --topic /imu=/imu/data_raw")
+        out[contract] = source
+    return out
+
+
 def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
     from ingest.runner import ingest  # noqa: PLC0415
 
     fmt = None if args.format == "auto" else args.format
     rows = ingest(
-        args.paths, args.campaign, fmt=fmt, mapping=args.mapping, workers=args.workers, executor=args.executor
+        args.paths,
+        args.campaign,
+        fmt=fmt,
+        mapping=args.mapping,
+        workers=args.workers,
+        executor=args.executor,
+        topics=_topic_overrides(args.topic),
+        imu_mount=args.imu_mount,
     )
     if args.json:
         out = []
         for r in rows:
             topics = {
-                t: {k: v[k] for k in ("read", "written", "quarantined", "reasons")}
+                t: {k: v.get(k) for k in ("kind", "source", "time_base", "read", "written", "quarantined", "reasons")}
                 for rep in r["reports"]
                 for t, v in rep["topics"].items()
             }
@@ -305,6 +325,9 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
                     "error": r.get("error"),
                     "sources": [rep["source_file"] for rep in r["reports"]],
                     "topics": topics,
+                    "damage": [rep["damage"] for rep in r["reports"]],
+                    "choices": [c for rep in r["reports"] for c in rep["choices"]],
+                    "not_written": [c for rep in r["reports"] for c in rep["not_written"]],
                 }
             )
         print(_json({"campaign": str(args.campaign), "runs": out}))
@@ -320,32 +343,63 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
                 print(f"{r['run_id']}: re-ingested, the earlier output could not be trusted ({r['redone']})")
             print(f"\n{r['run_id']} -> {r['path']}")
             for rep in r["reports"]:
-                offset = (
-                    f", clock offset {rep['clock_offset_s']:+.3f} s" if rep.get("clock_offset_s") is not None else ""
-                )
-                print(
-                    f"  {rep['source_file']} ({rep['format']}, sha256 {rep['sha256'][:12]}, clock: {rep['clock']}{offset})"
-                )
-                trows = [
-                    {
-                        "topic": t,
-                        "read": v["read"],
-                        "written": v["written"],
-                        "quarantined": v["quarantined"],
-                        "rate_hz": v["rate_hz"],
-                        "jitter_ms": v["jitter_ms"],
-                        "gaps": v["gaps"],
-                        "why": "; ".join(f"{k} x{c}" for k, c in v["reasons"].items()),
-                    }
-                    for t, v in rep["topics"].items()
-                ]
-                print("  " + table(trows).replace("\n", "\n  "))
-                for note in rep["notes"][:5]:
-                    print(f"  note: {note}")
+                print_ingest_report(rep)
     errors = [r for r in rows if r["status"] == "error"]
     if errors and not args.json:
         print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
     return 1 if errors else 0
+
+
+def print_ingest_report(rep: dict[str, Any]) -> None:
+    """One source's integrity report as the terminal shows it."""
+    offset = f", clock offset {rep['clock_offset_s']:+.3f} s" if rep.get("clock_offset_s") is not None else ""
+    print(f"  {rep['source_file']} ({rep['format']}, sha256 {rep['sha256'][:12]}, clock: {rep['clock']}{offset})")
+    trows = [
+        {
+            "topic": t,
+            "from": (v.get("source") or "")[:38] if v.get("kind") == "contract" else "(source stream)",
+            "read": v["read"],
+            "written": v["written"],
+            "quarantined": v["quarantined"],
+            "rate_hz": v["rate_hz"],
+            "gaps": v["gaps"],
+            "why": "; ".join(f"{k} x{c}" for k, c in v["reasons"].items()),
+        }
+        for t, v in rep["topics"].items()
+    ]
+    print("  " + table(trows).replace("\n", "\n  "))
+    bases = sorted({v.get("time_base", "") for v in rep["topics"].values() if v.get("time_base")})
+    if bases:
+        print(f"  time bases: {'; '.join(bases)}")
+    d = rep.get("damage") or {}
+    if d.get("skipped") or d.get("truncated"):
+        lost = d.get("records_lost_estimated")
+        ranges = ", ".join(f"{x['start']}..{x['end']}" for x in d["skipped"][:5]) + (
+            " ..." if len(d["skipped"]) > 5 else ""
+        )
+        print(
+            f"  DAMAGE: {sum(x['bytes'] for x in d['skipped'])} bytes skipped ({ranges or 'none'})"
+            f"{'; ' + d['truncated'] if d.get('truncated') else ''}; records lost: "
+            f"{'unknown' if lost is None else f'about {lost}'}{' (' + d['estimate_basis'] + ')' if d.get('estimate_basis') else ''}"
+        )
+    for c in rep.get("choices", []):
+        if c["alternatives"] or c["how"] == "override":
+            scores = ", ".join(f"{k} {v['score']:.2f}" for k, v in c["scores"].items())
+            print(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']}; scores {scores}); {c['hint']}")
+    m = rep.get("mounting")
+    if m and m.get("found"):
+        print(
+            f"  imu mounting: gravity at rest {m['gravity_off_z_deg']} deg from +z, rotation {m['rotation_rpy_deg']} deg; "
+            f"applied: {m['applied'] or 'no (within 10 deg of level)'}"
+        )
+    by_reason: dict[str, list[str]] = {}
+    for nw in rep.get("not_written", []):
+        by_reason.setdefault(nw["reason"], []).append(nw["source"])
+    for reason, names in by_reason.items():
+        shown = ", ".join(names[:12]) + (f" and {len(names) - 12} more" if len(names) > 12 else "")
+        print(f"  not written ({reason}): {shown}")
+    for note in rep["notes"][:6]:
+        print(f"  note: {note}")
 
 
 def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
@@ -752,6 +806,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--workers", type=int, default=1, metavar="N")
     p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument(
+        "--topic",
+        action="append",
+        metavar="CONTRACT=SOURCE",
+        help="feed a contract topic from this source stream instead of the best-scoring one (repeatable), "
+        "e.g. --topic /imu=/imu/data_raw or --topic /imu=IMU2",
+    )
+    p.add_argument(
+        "--imu-mount",
+        default="auto",
+        metavar="auto|none|R,P,Y",
+        help="the IMU's rotation to base_link: auto (default: found from the at-rest phases, applied when gravity is "
+        "more than 10 deg off +z), none (as logged), or roll,pitch,yaw in degrees",
+    )
     p.add_argument("--json", action="store_true", help="per source: output path and per-topic counts")
     p.set_defaults(func=cmd_ingest)
 

@@ -102,17 +102,35 @@ def _full_name(name: str) -> str:
 
 def register_schema(msgtype: str, text: str) -> None:
     """Register the types of a ros2msg schema bundle (a definition followed by its dependencies,
-    each after a line of '=' and 'MSG: pkg/Name'). Contract types and types registered before
-    keep their definitions."""
+    each after a line of '=' and 'MSG: pkg/Name'). Contract types keep their definitions; a type
+    registered before with another definition takes this one (the file being read wins)."""
     blocks = text.split(_SEPARATOR)
     defs = {_full_name(msgtype): blocks[0]}
     for block in blocks[1:]:
         lines = block.strip("\n").splitlines()
         if lines and lines[0].startswith("MSG:"):
             defs[_full_name(lines[0][4:])] = "\n".join(lines[1:]) + "\n"
+    changed = False
     for name, body in defs.items():
-        if name not in MSGDEFS:
-            _FOREIGN.setdefault(name, body)
+        if name in MSGDEFS:
+            continue
+        if _FOREIGN.get(name) is not None and _norm(_FOREIGN[name]) != _norm(body):
+            changed = True  # another file defines the type otherwise: the file being read wins
+        _FOREIGN[name] = body
+    if changed:
+        fields_of.cache_clear()
+
+
+def _norm(text: str) -> list[str]:
+    return [ln.split("#", 1)[0].strip() for ln in text.splitlines() if ln.split("#", 1)[0].strip()]
+
+
+def define(msgtype: str, fields: list[tuple[str, str]]) -> str:
+    """Register a generated message type from (type, name) pairs (types as in a .msg file, e.g.
+    ``float32[4]``); returns its definition text."""
+    text = "".join(f"{typ} {name}\n" for typ, name in fields)
+    register_schema(msgtype, text)
+    return text
 
 
 @cache
@@ -290,6 +308,8 @@ class _Dec:
 
 
 def _decode_fields(dec: _Dec, msgtype: str, out: dict[str, Any], prefix: str) -> None:
+    if dec.ros1 and msgtype == "std_msgs/msg/Header":
+        dec.prim("uint32")  # a ROS 1 header's sequence number: ROS 2 has none
     for f in fields_of(msgtype):
         name = prefix + f.name
         if f.type == TIME_TYPE and f.array is None:
@@ -316,12 +336,72 @@ def _decode_fields(dec: _Dec, msgtype: str, out: dict[str, Any], prefix: str) ->
                 _decode_fields(dec, f.type, out, f"{name}.{i}.")
 
 
-def decode(msgtype: str, data: bytes | memoryview) -> dict[str, Any]:
-    """Decode one CDR payload into a dict of flat field names."""
-    dec = _Dec(data)
+def decode(msgtype: str, data: bytes | memoryview, ros1: bool = False) -> dict[str, Any]:
+    """Decode one CDR payload (or, with ``ros1``, one ROS 1 serialised message) into a dict of
+    flat field names."""
+    dec = _Dec(data, ros1)
     out: dict[str, Any] = {}
     _decode_fields(dec, msgtype, out, "")
+    if ros1 and dec.pos != len(dec.data):
+        raise CdrError(f"{len(dec.data) - dec.pos} bytes left over after a ROS 1 {msgtype}")
     return out
+
+
+def ros1_to_cdr(msgtype: str, raw: bytes) -> bytes:
+    """One ROS 1 serialised message as ROS 2 CDR (a header's sequence number is dropped)."""
+    return encode(msgtype, decode(msgtype, raw, ros1=True))
+
+
+def ros1_rows_to_cdr(msgtype: str, rows: np.ndarray) -> np.ndarray | list[bytes]:
+    """ROS 1 messages of one size ((n, size) uint8) as CDR: in one numpy pass when they share a
+    layout, else message by message."""
+    try:
+        cols = decode_blocks(msgtype, [rows], ros1=True)
+    except CdrError:
+        return [ros1_to_cdr(msgtype, r.tobytes()) for r in rows]
+    cols.pop("header.seq", None)
+    return encode_columns(msgtype, rows.shape[0], cols)
+
+
+def schema_bundle(msgtype: str) -> str:
+    """The ros2msg schema of any known type (contract or registered): its definition, then each
+    dependency after a separator line, as rosbag2 and Foxglove expect."""
+    deps: list[str] = []
+
+    def collect(t: str) -> None:
+        for f in fields_of(t):
+            if not f.primitive and f.type not in deps:
+                deps.append(f.type)
+                collect(f.type)
+
+    collect(msgtype)
+    parts = [(_definition(msgtype) or "").rstrip("\n")]
+    for dep in deps:
+        parts.append(_SEPARATOR + f"\nMSG: {dep.replace('/msg/', '/')}\n" + (_definition(dep) or "").rstrip("\n"))
+    return "\n".join(parts) + "\n"
+
+
+_ROS1_TYPES = {
+    "time": "builtin_interfaces/Time",
+    "duration": "builtin_interfaces/Duration",
+    "char": "uint8",
+    "byte": "int8",
+}
+
+
+def register_ros1(msgtype: str, text: str) -> None:
+    """Register the types of a ROS 1 message definition bundle (as a bag's connection header
+    holds it), translated to ROS 2 syntax: time and duration become builtin_interfaces types."""
+    out = []
+    for line in text.splitlines():
+        stripped = line.split("#", 1)[0].strip()
+        if stripped and not stripped.startswith(("MSG:", "=")):
+            typ, _, rest = stripped.partition(" ")
+            base, bracket, tail = typ.partition("[")
+            if base in _ROS1_TYPES and not re.match(r"^\w+\s*=", rest.strip()):
+                line = _ROS1_TYPES[base] + bracket + tail + " " + rest
+        out.append(line)
+    register_schema(msgtype, "\n".join(out))
 
 
 # ---------------------------------------------------------------- layouts for the column path

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 MSGDEFS: dict[str, str] = {
     "builtin_interfaces/msg/Time": "int32 sec\nuint32 nanosec\n",
+    "builtin_interfaces/msg/Duration": "int32 sec\nuint32 nanosec\n",
     "std_msgs/msg/Header": "builtin_interfaces/Time stamp\nstring frame_id\n",
     "geometry_msgs/msg/Quaternion": "float64 x\nfloat64 y\nfloat64 z\nfloat64 w\n",
     "geometry_msgs/msg/Vector3": "float64 x\nfloat64 y\nfloat64 z\n",
@@ -21,6 +22,7 @@ MSGDEFS: dict[str, str] = {
     "geometry_msgs/msg/PoseWithCovariance": "Pose pose\nfloat64[36] covariance\n",
     "geometry_msgs/msg/Twist": "Vector3 linear\nVector3 angular\n",
     "geometry_msgs/msg/TwistWithCovariance": "Twist twist\nfloat64[36] covariance\n",
+    "geometry_msgs/msg/TwistStamped": "std_msgs/Header header\nTwist twist\n",
     "geometry_msgs/msg/Transform": "Vector3 translation\nQuaternion rotation\n",
     "geometry_msgs/msg/TransformStamped": "std_msgs/Header header\nstring child_frame_id\nTransform transform\n",
     "sensor_msgs/msg/Imu": (
@@ -101,6 +103,7 @@ class Topic:
     msgtype: str
     frame_id: str
     doc: str
+    simulated: bool = True  # the simulator writes it (field-only topics: False)
 
 
 TOPICS: tuple[Topic, ...] = (
@@ -116,6 +119,8 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/tf", "tf2_msgs/msg/TFMessage", "world", "world -> base_link"),
     Topic("/expert/decision", "workbench_msgs/msg/AvoidanceDecision", "base_link", "expert decision"),
     Topic("/stability", "workbench_msgs/msg/Stability", "base_link", "DSE per IMU sample"),
+    Topic("/cmd_vel", "geometry_msgs/msg/TwistStamped", "base_link", "body velocity command (Twist converted)", False),
+    Topic("/gps", "sensor_msgs/msg/NavSatFix", "gps", "GNSS fix", False),
 )
 TOPIC_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 SONAR_TOPICS = tuple(f"/sonar/{g}" for g in ("a", "b", "c", "d", "e"))

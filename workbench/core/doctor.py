@@ -317,10 +317,12 @@ def _check_summary(buf: Any, footer: Footer | None, rep: DoctorReport) -> Summar
 
 def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
     """The summary against the data section: every claim it makes must hold."""
+    used_schemas = {c.schema_id for cid, c in d.channels.items() if cid in d.times}
+    idle: list[str] = []
     for sid, sch in s.schemas.items():
         if sid in d.schemas and d.schemas[sid] != sch:
             rep.problems.append(f"summary's schema {sid} ({sch.name!r}) differs from the data section's")
-        elif sid not in d.schemas:
+        elif sid not in d.schemas and sid in used_schemas:
             rep.problems.append(f"summary's schema {sid} ({sch.name!r}) is not in the data section")
     for cid, chan in s.channels.items():
         if cid in d.channels and d.channels[cid] != chan:
@@ -328,7 +330,12 @@ def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
                 f"summary's channel {cid} ({chan.topic!r}) differs from the data section's ({d.channels[cid].topic!r})"
             )
         elif cid not in d.channels:
-            rep.problems.append(f"summary's channel {cid} ({chan.topic!r}) is not in the data section")
+            if cid in d.times:
+                rep.problems.append(f"summary's channel {cid} ({chan.topic!r}) is not in the data section")
+            else:
+                idle.append(chan.topic)  # declared in the summary only, with no messages: valid
+    if idle:
+        rep.notes.append(f"channels without messages declared in the summary only: {', '.join(sorted(idle))}")
     counted = {cid: int(sum(t.size for t in ts)) for cid, ts in d.times.items()}
     total = sum(counted.values())
     st = s.statistics

@@ -57,19 +57,24 @@ def merge_catalog(campaign: str | Path, rows: list[dict[str, Any]]) -> Path:
     """Add ``rows`` to ``campaign/catalog.parquet``: rows of the same run id are replaced, other
     rows kept (sweeps and ingests share one catalogue); written atomically, sorted by run id."""
     import polars as pl  # noqa: PLC0415 - only campaign writers need polars
+    from filelock import FileLock  # noqa: PLC0415
 
     path = Path(campaign) / CATALOG
+    path.parent.mkdir(parents=True, exist_ok=True)
     frame = (
         pl.DataFrame(rows, infer_schema_length=None)
         if rows
         else pl.DataFrame({"run_id": []}, schema={"run_id": pl.String})
     )
-    if path.exists():
-        old = pl.read_parquet(path)
-        if "run_id" in old.columns and frame.height:
-            old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
-        frame = pl.concat([old, frame], how="diagonal_relaxed")
-    return write_parquet_atomic(frame.sort("run_id"), path)
+    # Read, merge and replace under one lock: two writers at once (two ingests, an ingest and a
+    # sweep) each see the other's rows.
+    with FileLock(str(path.with_name(f".{CATALOG}.lock")), timeout=600):
+        if path.exists():
+            old = pl.read_parquet(path)
+            if "run_id" in old.columns and frame.height:
+                old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
+            frame = pl.concat([old, frame], how="diagonal_relaxed")
+        return write_parquet_atomic(frame.sort("run_id"), path)
 
 
 def recorded_digests(campaign: str | Path) -> dict[str, str]:

@@ -191,8 +191,14 @@ class LogWriter:
         if topic not in self._channels:
             raise ContractError(f"{topic!r} must be declared with add_raw_topic first")
         lt = np.asarray(log_time, dtype=np.int64)
-        if lt.size:
-            self._add_batch(self._channels[topic], lt, list(payloads), publish_time, sequence)
+        if not lt.size:
+            return
+        data: np.ndarray | list[bytes] = list(payloads)
+        sizes = {len(p) for p in data}
+        if len(sizes) == 1 and len(data) > 1:  # one size: the records are built in one numpy operation
+            size = sizes.pop()
+            data = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
+        self._add_batch(self._channels[topic], lt, data, publish_time, sequence)
 
     # -- data ------------------------------------------------------------------------------
     def write_columns(self, topic: str, log_time: np.ndarray, columns: dict[str, Any]) -> None:

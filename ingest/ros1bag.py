@@ -1,0 +1,343 @@
+"""ROS 1 bags (format 2.0) read record by record, re-indexed as ``rosbag reindex`` does.
+
+The bag's own index (at its end) is not needed: every chunk is walked from the start, so a bag
+that was cut or torn keeps every complete chunk and the complete messages of a torn last chunk.
+Bytes that do not frame as records are skipped to the next chunk that parses and decompresses,
+and the report gets the skipped byte ranges, an estimate of the messages they held (from the
+bag's index where it survives, else from the size of the messages around them) and whether the
+bag ends mid-record. Times are int64 nanoseconds.
+"""
+
+from __future__ import annotations
+
+import bz2
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ingest.base import Damage, IngestError
+
+MAGIC = b"#ROSBAG V2.0\n"
+OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
+MAX_HEADER = 1 << 20  # a record header longer than this is damage, not a record
+MAX_CHUNK = 1 << 30  # bound on a chunk's declared uncompressed size
+
+
+@dataclass
+class Connection:
+    id: int
+    topic: str
+    msgtype: str  # ROS 2 style name: pkg/msg/Name
+    msgdef: str
+    md5: str
+    header: dict[str, bytes] = field(default_factory=dict)
+
+
+@dataclass
+class Bag:
+    connections: dict[int, Connection] = field(default_factory=dict)
+    messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)  # conn -> (time ns, raw)
+    damage: Damage = field(default_factory=Damage)
+    indexed_counts: dict[int, int] = field(default_factory=dict)  # from the bag's own index, where it survives
+
+
+def _fields(header: bytes) -> dict[str, bytes] | None:
+    """The name=value fields of a record header, or None when they do not frame exactly."""
+    out: dict[str, bytes] = {}
+    pos, n = 0, len(header)
+    while pos < n:
+        if pos + 4 > n:
+            return None
+        (flen,) = struct.unpack_from("<I", header, pos)
+        if flen == 0 or pos + 4 + flen > n:
+            return None
+        item = header[pos + 4 : pos + 4 + flen]
+        eq = item.find(b"=")
+        if eq <= 0:
+            return None
+        out[item[:eq].decode("ascii", "replace")] = item[eq + 1 :]
+        pos += 4 + flen
+    return out
+
+
+def _record(buf: bytes, pos: int, end: int) -> tuple[dict[str, bytes], int, int, int] | None:
+    """(header fields, data start, data length, next position) of the record at ``pos``."""
+    if pos + 4 > end:
+        return None
+    (hlen,) = struct.unpack_from("<I", buf, pos)
+    if hlen < 6 or hlen > MAX_HEADER or pos + 8 + hlen > end:
+        return None
+    fields = _fields(buf[pos + 4 : pos + 4 + hlen])
+    if fields is None or "op" not in fields or len(fields["op"]) != 1:
+        return None
+    (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
+    start = pos + 8 + hlen
+    if start + dlen > end:
+        return None
+    return fields, start, dlen, start + dlen
+
+
+def _time(value: bytes) -> int:
+    sec, nsec = struct.unpack("<II", value)
+    return sec * 1_000_000_000 + nsec
+
+
+def _decompress(kind: str, data: bytes, size: int, partial: bool) -> bytes:
+    if size > MAX_CHUNK:
+        raise IngestError(f"chunk declares {size} bytes uncompressed, above the 1 GiB bound")
+    if kind == "none":
+        return data[:size]
+    if kind == "bz2":
+        dec = bz2.BZ2Decompressor()
+        try:
+            return dec.decompress(data, max_length=size)
+        except OSError as err:
+            if partial:
+                return b""
+            raise IngestError(f"bz2 chunk does not decompress ({err})") from err
+    if kind == "lz4":
+        import lz4.frame  # noqa: PLC0415
+
+        ldec = lz4.frame.LZ4FrameDecompressor()
+        try:
+            return bytes(ldec.decompress(data, max_length=size))
+        except RuntimeError as err:
+            if partial:
+                return b""
+            raise IngestError(f"lz4 chunk does not decompress ({err})") from err
+    raise IngestError(f"unknown chunk compression {kind!r}")
+
+
+def _connection(fields: dict[str, bytes], data: bytes) -> Connection | None:
+    conn = _fields(data)
+    if conn is None or "conn" not in fields or len(fields["conn"]) != 4:
+        return None
+    (cid,) = struct.unpack("<I", fields["conn"])
+    msgtype = conn.get("type", b"").decode("utf-8", "replace")
+    pkg, _, name = msgtype.partition("/")
+    return Connection(
+        cid,
+        fields.get("topic", conn.get("topic", b"")).decode("utf-8", "replace"),
+        f"{pkg}/msg/{name}" if name else msgtype,
+        conn.get("message_definition", b"").decode("utf-8", "replace"),
+        conn.get("md5sum", b"").decode("ascii", "replace"),
+        conn,
+    )
+
+
+def _template(header: bytes) -> tuple[int, int, int] | None:
+    """Where a message record's header holds its op, conn and time values; None if it is not a
+    message header."""
+    at: dict[bytes, int] = {}
+    pos = 0
+    while pos + 4 <= len(header):
+        (flen,) = struct.unpack_from("<I", header, pos)
+        item = header[pos + 4 : pos + 4 + flen]
+        eq = item.find(b"=")
+        at[item[:eq]] = pos + 4 + eq + 1
+        pos += 4 + flen
+    if {b"op", b"conn", b"time"} <= set(at):
+        return at[b"op"], at[b"conn"], at[b"time"]
+    return None
+
+
+def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
+    """Connections and messages of a chunk's records; returns the messages found. Message
+    records whose header has the layout of one seen before are read without parsing it again
+    (the op value and the field names at their places are checked)."""
+    pos, n, found = 0, len(records), 0
+    layouts: dict[int, tuple[int, int, int]] = {}
+    unpack = struct.unpack_from
+    while pos < n:
+        if pos + 4 <= n:
+            (hlen,) = unpack("<I", records, pos)
+            lay = layouts.get(hlen)
+            if lay is not None and pos + 8 + hlen <= n:
+                h = pos + 4
+                op_at, conn_at, time_at = lay
+                if (
+                    records[h + op_at] == OP_MSG
+                    and records[h + conn_at - 5 : h + conn_at] == b"conn="
+                    and records[h + time_at - 5 : h + time_at] == b"time="
+                ):
+                    (dlen,) = unpack("<I", records, h + hlen)
+                    start = h + hlen + 4
+                    if start + dlen <= n:
+                        (cid,) = unpack("<I", records, h + conn_at)
+                        sec, nsec = unpack("<II", records, h + time_at)
+                        items = bag.messages.get(cid)
+                        if items is None:
+                            items = bag.messages[cid] = []
+                        items.append((sec * 1_000_000_000 + nsec, records[start : start + dlen]))
+                        found += 1
+                        pos = start + dlen
+                        continue
+        rec = _record(records, pos, n)
+        if rec is None:
+            if not partial:
+                bag.damage.notes.append(f"{where}: a record inside the chunk does not frame; the rest of it is lost")
+            break
+        fields, start, dlen, nxt = rec
+        op = fields["op"][0]
+        if op == OP_CONNECTION:
+            conn = _connection(fields, records[start : start + dlen])
+            if conn is not None:
+                bag.connections.setdefault(conn.id, conn)
+        elif op == OP_MSG and len(fields.get("conn", b"")) == 4 and len(fields.get("time", b"")) == 8:
+            (cid,) = struct.unpack("<I", fields["conn"])
+            bag.messages.setdefault(cid, []).append((_time(fields["time"]), records[start : start + dlen]))
+            found += 1
+            hlen = struct.unpack_from("<I", records, pos)[0]
+            lay = _template(records[pos + 4 : pos + 4 + hlen])
+            if lay is not None:
+                layouts[hlen] = lay
+        pos = nxt
+    return found
+
+
+def _resync(buf: bytes, pos: int) -> int | None:
+    """The next offset after ``pos`` where a chunk record starts (its header parses)."""
+    probe = pos
+    while True:
+        k = buf.find(b"op=\x05", probe + 1)
+        if k < 0:
+            return None
+        for start in range(max(pos + 1, k - 4 - 64), k - 4 + 1):
+            rec = _record(buf, start, len(buf))
+            if rec is None:
+                # a torn last chunk still has a header that parses
+                if start + 4 <= len(buf):
+                    (hlen,) = struct.unpack_from("<I", buf, start)
+                    if 6 <= hlen <= 4096 and start + 4 + hlen <= len(buf):
+                        f = _fields(buf[start + 4 : start + 4 + hlen])
+                        if f is not None and f.get("op") == b"\x05" and start < k < start + 4 + hlen:
+                            return start
+                continue
+            if rec[0].get("op") == b"\x05" and start < k < rec[1]:
+                return start
+        probe = k
+
+
+def read_bag(path: Path) -> Bag:
+    """Every connection and complete message of a ROS 1 bag, with what damage cost."""
+    try:
+        buf = path.read_bytes()
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not buf.startswith(MAGIC):
+        raise IngestError(f"{path}: not a ROS 1 bag (no '#ROSBAG V2.0' line)")
+    bag = Bag()
+    d = bag.damage
+    d.bytes_total = len(buf)
+    pos, end = len(MAGIC), len(buf)
+    index_pos = None
+    chunk_sizes: list[tuple[int, int]] = []  # (record bytes, messages) of sound chunks
+    chunk_infos: list[tuple[int, int]] = []  # (chunk position, messages) from the bag's index
+    sound_chunks: set[int] = set()
+    while pos < end:
+        rec = _record(buf, pos, end)
+        if rec is None:
+            torn = _torn_chunk(buf, pos)
+            if torn is not None:
+                kind, size, start = torn
+                got = _inner(bag, _decompress(kind, buf[start:], size, partial=True), True, f"chunk at byte {pos}")
+                d.truncated = f"the bag ends inside the chunk at byte {pos} ({end - pos} bytes of it); {got} complete messages kept"
+                d.records_scanned += got
+                sound_chunks.add(pos)
+                break
+            nxt = _resync(buf, pos)
+            stop = nxt if nxt is not None else end
+            d.skip(pos, stop, "bytes that do not frame as records")
+            if nxt is None:
+                if index_pos is None or not index_pos or pos < index_pos:
+                    d.truncated = d.truncated or f"the bag ends at byte {end} inside a record (no index section)"
+                else:
+                    d.truncated = (
+                        f"the bag ends inside its index section (at byte {pos}, after every chunk): no message lost"
+                    )
+                break
+            pos = nxt
+            continue
+        fields, start, dlen, nxt = rec
+        op = fields["op"][0]
+        if op == OP_BAG_HEADER and "index_pos" in fields and len(fields["index_pos"]) == 8:
+            (index_pos,) = struct.unpack("<Q", fields["index_pos"])
+        elif op == OP_CHUNK:
+            where = f"chunk at byte {pos}"
+            kind = fields.get("compression", b"none").decode("ascii", "replace")
+            size = struct.unpack("<I", fields["size"])[0] if len(fields.get("size", b"")) == 4 else -1
+            try:
+                records = _decompress(kind, buf[start : start + dlen], size, partial=False)
+            except IngestError as err:
+                d.skip(pos, nxt, f"{where}: {err}")
+                pos = nxt
+                continue
+            got = _inner(bag, records, False, where)
+            d.records_scanned += got
+            chunk_sizes.append((nxt - pos, got))
+            sound_chunks.add(pos)
+        elif op == OP_CONNECTION:
+            conn = _connection(fields, buf[start : start + dlen])
+            if conn is not None:
+                bag.connections.setdefault(conn.id, conn)
+        elif op == OP_MSG and len(fields.get("conn", b"")) == 4 and len(fields.get("time", b"")) == 8:
+            (cid,) = struct.unpack("<I", fields["conn"])
+            bag.messages.setdefault(cid, []).append((_time(fields["time"]), buf[start:nxt]))
+            d.records_scanned += 1
+        elif op == OP_CHUNK_INFO and len(fields.get("chunk_pos", b"")) == 8:
+            (cpos,) = struct.unpack("<Q", fields["chunk_pos"])
+            counts = buf[start : start + dlen]
+            total = sum(struct.unpack_from("<II", counts, i)[1] for i in range(0, len(counts) - 7, 8))
+            chunk_infos.append((cpos, total))
+            for i in range(0, len(counts) - 7, 8):
+                cid, cnt = struct.unpack_from("<II", counts, i)
+                bag.indexed_counts[cid] = bag.indexed_counts.get(cid, 0) + cnt
+        pos = nxt
+    d.bytes_scanned = pos if d.truncated is None else end
+    if index_pos is not None and index_pos > 0 and not chunk_infos:
+        d.notes.append("the bag's index section is missing: re-indexed from its chunks")
+    # Messages the skipped ranges held: the bag's own index where it survives, else by size.
+    lost_exact = sum(n for cpos, n in chunk_infos if cpos not in sound_chunks)
+    mean = (sum(b for b, _ in chunk_sizes) / max(1, sum(n for _, n in chunk_sizes))) if chunk_sizes else None
+    for rng in d.skipped:
+        rng["estimated_records"] = round(rng["bytes"] / mean) if mean else None
+    if chunk_infos:
+        d.records_lost_estimated = lost_exact
+        d.estimate_basis = "the bag's own index (chunk info records)"
+    else:
+        d.records_lost_estimated = sum(r["estimated_records"] or 0 for r in d.skipped) if mean else None
+        d.estimate_basis = "skipped bytes / mean bytes per message of the sound chunks" if mean else None
+    for cid, items in bag.messages.items():
+        if any(items[i][0] > items[i + 1][0] for i in range(len(items) - 1)):
+            items.sort(key=lambda x: x[0])
+        bag.messages[cid] = items
+    return bag
+
+
+def _torn_chunk(buf: bytes, pos: int) -> tuple[str, int, int] | None:
+    """(compression, declared size, data start) of a chunk cut by the end of the file at ``pos``."""
+    if pos + 4 > len(buf):
+        return None
+    (hlen,) = struct.unpack_from("<I", buf, pos)
+    if not 6 <= hlen <= 4096 or pos + 8 + hlen > len(buf):
+        return None
+    fields = _fields(buf[pos + 4 : pos + 4 + hlen])
+    if fields is None or fields.get("op") != b"\x05" or len(fields.get("size", b"")) != 4:
+        return None
+    (dlen,) = struct.unpack_from("<I", buf, pos + 4 + hlen)
+    start = pos + 8 + hlen
+    if start + dlen <= len(buf):
+        return None  # complete: not torn
+    return fields.get("compression", b"none").decode("ascii", "replace"), struct.unpack("<I", fields["size"])[0], start
+
+
+def message_counts(bag: Bag) -> dict[str, int]:
+    """Messages found per topic (what the walk counted, not what a decoder returned)."""
+    out: dict[str, int] = {}
+    for cid, items in bag.messages.items():
+        topic = bag.connections[cid].topic if cid in bag.connections else f"<connection {cid}>"
+        out[topic] = out.get(topic, 0) + len(items)
+    return out
+
+
+__all__ = ["Bag", "Connection", "message_counts", "read_bag"]

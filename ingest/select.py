@@ -1,0 +1,181 @@
+"""Contract topics from source streams: when several streams could feed one contract topic (two
+IMU topics, IMU and IMU2, several odometries), each is scored on its data, the best is taken, and
+the choice, the scores and the alternatives go into the report with how to override it (the
+mapping's ``[topics]`` table, or ``workbench ingest --topic CONTRACT=SOURCE``). /imu then gets
+its mounting checked and, where the log has none, an orientation (``ingest.imu``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ingest import imu
+from ingest.base import IngestError, Source
+
+OVERRIDE_HINT = 'override: workbench ingest --topic {c}=SOURCE, or "SOURCE" = "{c}" in the [topics] table of a mapping'
+
+
+@dataclass
+class Candidate:
+    source: str  # the source stream's own name
+    contract: str  # the contract topic it could feed
+    msgtype: str  # the contract topic's type
+    columns: dict[str, Any]  # contract field names, log_time (and publish_time) included
+    read: int
+    time_base: str
+    stamp_offset_ns: int | None = None
+    identical: bool = False  # same name and type as the contract topic: written once, as it
+    payloads: list[bytes] | None = None  # with ``identical``: the source's own bytes, one per row
+
+
+def _generic_score(cols: dict[str, Any]) -> dict[str, float]:
+    t = np.asarray(cols["log_time"], dtype=np.int64)
+    n = t.size
+    if n < 2:
+        return {"score": 0.0, "alive": 0.0, "rate": 0.0, "time": 0.0}
+    floats = [
+        np.asarray(v, dtype=np.float64)
+        for k, v in cols.items()
+        if k not in ("log_time", "publish_time", "header.stamp")
+        and isinstance(v, np.ndarray)
+        and v.dtype.kind == "f"
+        and v.shape[:1] == (n,)
+    ]
+    alive = float(any(np.nanstd(v) > 1e-9 for v in floats if np.isfinite(v).any())) if floats else 0.0
+    dt = np.diff(t)
+    rate_hz = 1e9 / float(np.median(dt[dt > 0])) if (dt > 0).any() else 0.0
+    rate = min(1.0, rate_hz / 20.0)
+    time = max(0.0, 1.0 - int((dt <= 0).sum()) / n)
+    return {
+        "score": round(0.5 * alive + 0.25 * rate + 0.25 * time, 4),
+        "alive": alive,
+        "rate": round(rate, 3),
+        "time": round(time, 3),
+        "rate_hz": round(rate_hz, 2),
+    }
+
+
+def score(c: Candidate) -> dict[str, float]:
+    parts = imu.score(c.columns) if c.contract == "/imu" else _generic_score(c.columns)
+    if c.contract == "/tracks/state":
+        names = [str(x).lower() for x in np.atleast_1d(c.columns.get("name", []))]
+        parts["left_right"] = float(any("left" in x for x in names) and any("right" in x for x in names))
+        parts["score"] = round(0.7 * parts["score"] + 0.3 * parts["left_right"], 4)
+    if c.contract == "/cmd_vel":
+        parts["named_cmd_vel"] = float("cmd_vel" in c.source)
+        parts["score"] = round(0.7 * parts["score"] + 0.3 * parts["named_cmd_vel"], 4)
+    return parts
+
+
+def choose(src: Source, contract: str, cands: list[Candidate], override: str | None) -> Candidate | None:
+    """The candidate that feeds ``contract`` (the override's, else the best score), recorded in
+    the report with every score."""
+    if not cands:
+        if override:
+            raise IngestError(f"{src.path}: --topic {contract}={override}: nothing in the file can feed {contract}")
+        return None
+    scores = {c.source: score(c) for c in cands}
+    if override:
+        picked = [c for c in cands if c.source == override]
+        if not picked:
+            names = ", ".join(sorted(c.source for c in cands))
+            raise IngestError(
+                f"{src.path}: --topic {contract}={override}: not a stream that can feed {contract} (candidates: {names})"
+            )
+        chosen, how = picked[0], "override"
+    else:
+        chosen = max(cands, key=lambda c: (scores[c.source]["score"], c.read, -cands.index(c)))
+        how = "best score" if len(cands) > 1 else "only candidate"
+    src.choices.append(
+        {
+            "contract": contract,
+            "chosen": chosen.source,
+            "how": how,
+            "scores": scores,
+            "alternatives": [c.source for c in cands if c is not chosen],
+            "hint": OVERRIDE_HINT.format(c=contract),
+        }
+    )
+    if len(cands) > 1:
+        alts = ", ".join(f"{c.source} ({scores[c.source]['score']:.2f})" for c in cands if c is not chosen)
+        src.notes.append(
+            f"{contract} <- {chosen.source} (score {scores[chosen.source]['score']:.2f}, {how}); alternatives: {alts}"
+        )
+    return chosen
+
+
+def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
+    """``auto`` | ``none`` | ``R,P,Y`` (degrees: the sensor's roll, pitch, yaw in base_link)."""
+    if text is None or text == "auto":
+        return "auto", None
+    if text == "none":
+        return "none", None
+    try:
+        r, p, y = (math.radians(float(x)) for x in text.split(","))
+    except ValueError as err:
+        raise IngestError(f"--imu-mount {text!r}: use auto, none or R,P,Y in degrees (e.g. 0,0,90)") from err
+    return "given", imu.rpy_matrix(r, p, y)
+
+
+def derive(
+    src: Source, cands: list[Candidate], overrides: dict[str, str] | None = None, imu_mount: str | None = None
+) -> None:
+    """Feed every contract topic that has candidates from its chosen source stream."""
+    overrides = overrides or {}
+    by_contract: dict[str, list[Candidate]] = {}
+    for c in cands:
+        by_contract.setdefault(c.contract, []).append(c)
+    for contract, items in by_contract.items():
+        chosen = choose(src, contract, items, overrides.get(contract))
+        if chosen is None:
+            continue
+        cols = dict(chosen.columns)
+        modified = False
+        if contract == "/imu":
+            modified = mount_and_orient(src, cols, imu_mount)
+        st = src.add(
+            contract, cols, read=chosen.read, msgtype=chosen.msgtype, source=chosen.source, time_base=chosen.time_base
+        )
+        st.stamp_offset_ns = chosen.stamp_offset_ns
+        if chosen.identical and not modified and src.source_topic(chosen.source) in src.raw:
+            del src.raw[src.source_topic(chosen.source)]  # written once, as the contract topic
+            st.source = f"{chosen.source} (written as is)"
+            st.payloads = chosen.payloads
+        lost = chosen.read - st.n
+        for _ in range(max(0, lost)):
+            src.reject(contract, "", "in the file but lost to damaged bytes (no decoder could read it)")
+    for contract in set(overrides) - set(by_contract):
+        choose(src, contract, [], overrides[contract])
+
+
+def mount_and_orient(src: Source, cols: dict[str, Any], mode_text: str | None) -> bool:
+    """Check the IMU's mounting (applied per ``--imu-mount``) and fill a missing orientation;
+    returns whether the columns changed."""
+    mode, given = parse_mount(mode_text)
+    est = imu.estimate_mount(cols)
+    applied = False
+    if mode == "given" and given is not None:
+        imu.apply_mount(cols, given)
+        applied = True
+        est["applied"] = "given by --imu-mount"
+    elif mode == "auto" and est.get("found") and est["gravity_off_z_deg"] > imu.APPLY_ABOVE_DEG:
+        imu.apply_mount(cols, np.array(est["matrix"]))
+        applied = True
+        est["applied"] = (
+            f"auto: gravity at rest {est['gravity_off_z_deg']:.1f} deg from base_link +z (> {imu.APPLY_ABOVE_DEG:g})"
+        )
+        src.notes.append(
+            f"/imu: the sensor is not level-mounted (gravity at rest {est['gravity_off_z_deg']:.1f} deg from +z): "
+            f"rotated by roll/pitch/yaw {est['rotation_rpy_deg']} deg to base_link; --imu-mount none keeps it as logged"
+        )
+    else:
+        est["applied"] = False if mode == "auto" else "not applied (--imu-mount none)"
+    est.pop("matrix", None)
+    src.mounting = est
+    note = imu.fill_orientation(cols)
+    if note:
+        src.notes.append(f"/imu: {note}")
+    return applied or note is not None
