@@ -24,6 +24,7 @@ from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, align, topic_frame
 from analysis.peaks import peaks
 from analysis.stability import events, stability_series
+from workbench.core import catalog
 from workbench.core.config import Config
 from workbench.core.logfile import LogReader
 
@@ -77,10 +78,10 @@ class Campaign:
         return [Run(p, self.config) for p in sorted((self.root / "runs").glob("*.mcap"))]
 
     def catalog(self) -> pl.DataFrame:
-        cat = self.root / "catalog.parquet"
-        if not cat.exists():
-            raise AnalysisError(f"{self.root}: no catalog.parquet (run a sweep or an ingest into it)")
-        return pl.read_parquet(cat)
+        try:
+            return catalog.read(self.root)
+        except catalog.CatalogError as err:
+            raise AnalysisError(str(err)) from err
 
     def export(self, name: str, window: int = 10, rate_hz: float = 20.0) -> Path:
         return export(self.root, name, window, rate_hz)

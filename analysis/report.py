@@ -25,8 +25,8 @@ import polars as pl
 from analysis.compare import compare
 from analysis.frames import AnalysisError, topic_frame
 from analysis.peaks import ROWS, peaks
+from workbench.core import catalog
 from workbench.core.config import Config
-from workbench.core.files import write_parquet_atomic
 from workbench.core.logfile import LogReader
 
 KINDS = ("flat", "uphill", "downhill", "cross")
@@ -120,20 +120,23 @@ def _fig_paths(runs: list[Path], path: Path) -> str:
 
 def _catalog_dse(root: Path, dse_max: dict[str, float]) -> None:
     """Fill the DSE maximum of field runs into the campaign catalogue (rebuilt atomically)."""
-    cat = root / "catalog.parquet"
-    if not cat.exists() or not dse_max:
+    if not (root / catalog.CATALOG).exists() or not dse_max:
         return
-    df = pl.read_parquet(cat)
+    df = catalog.read(root)
     if "run_id" not in df.columns:
         return
-    upd = pl.DataFrame({"run_id": list(dse_max), "_dse": list(dse_max.values())})
-    df = df.join(upd, on="run_id", how="left")
-    df = df.with_columns(
-        pl.coalesce(pl.col("dse_max").cast(pl.Float64, strict=False), pl.col("_dse")).alias("dse_max")
-        if "dse_max" in df.columns
-        else pl.col("_dse").alias("dse_max")
-    ).drop("_dse")
-    write_parquet_atomic(df, cat)
+    known = set(df["run_id"].to_list())
+    old = {
+        r: v
+        for r, v in zip(
+            df["run_id"].to_list(),
+            df["dse_max"].to_list() if "dse_max" in df.columns else [None] * df.height,
+            strict=True,
+        )
+    }
+    rows = [{"run_id": r, "dse_max": v} for r, v in dse_max.items() if r in known and old.get(r) is None]
+    if rows:
+        catalog.merge(root, [{**df.filter(pl.col("run_id") == r["run_id"]).row(0, named=True), **r} for r in rows])
 
 
 def write_report(campaign: str | Path, config: Config, name: str = "report") -> Path:
@@ -151,14 +154,9 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
     try:
         sim = [(p, m) for p, m in runs if m.get("source") == "sim"]
         field = [(p, m) for p, m in runs if m.get("source") == "field"]
-        cat_path = root / "catalog.parquet"
-        cat = pl.read_parquet(cat_path) if cat_path.exists() else pl.DataFrame()
+        cat = catalog.read(root) if (root / catalog.CATALOG).exists() else pl.DataFrame()
         if cat.height and "outcome" in cat.columns:
             simcat = cat.filter(pl.col("source") == "sim") if "source" in cat.columns else cat
-            # Field rows merged into the catalogue may have turned numbers into text.
-            simcat = simcat.with_columns(
-                pl.col("condition").cast(pl.Int64, strict=False), pl.col("dse_max").cast(pl.Float64, strict=False)
-            )
             ok = int((simcat["outcome"] == "success").sum())
             sections += [
                 "",

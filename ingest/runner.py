@@ -21,16 +21,17 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-import polars as pl
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
 from ingest.base import IngestError, ReadOptions, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
+from workbench.core import catalog
+from workbench.core.catalog import CATALOG, recorded_digests
 from workbench.core.doctor import check_run
 from workbench.core.errors import WorkbenchError
 from workbench.core.executor import make_executor
-from workbench.core.files import CATALOG, merge_catalog, recorded_digests, sha256_of
+from workbench.core.files import sha256_of
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
@@ -283,10 +284,9 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
 
 
 def _known_hashes(campaign: Path) -> frozenset[str]:
-    cat = campaign / CATALOG
-    if not cat.exists():
+    if not (campaign / CATALOG).exists():
         return frozenset()
-    df = pl.read_parquet(cat)
+    df = catalog.read(campaign)
     if "sha256" not in df.columns:
         return frozenset()
     return frozenset(h for v in df["sha256"].drop_nulls().to_list() for h in str(v).split(",") if h)
@@ -295,7 +295,7 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
 def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
     keep = [{k: v for k, v in r.items() if k not in ("reports", "redone")} for r in rows if r["status"] == "ingested"]
-    return merge_catalog(campaign, keep) if keep else campaign / CATALOG
+    return catalog.merge(campaign, keep) if keep else campaign / CATALOG
 
 
 def ingest(

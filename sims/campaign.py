@@ -7,11 +7,13 @@ from pathlib import Path
 from typing import Any
 
 from ingest.simrun import SimRecord, write_sim_run
+from sims.record import check_rates
 from sims.scenario import Scenario, encounter, terrain_for
+from workbench.core import catalog
 from workbench.core.config import Config
 from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
-from workbench.core.files import merge_catalog, sha256_of
+from workbench.core.files import sha256_of
 
 BACKENDS = ("physics", "kinematic")
 CATALOG_COLUMNS = (
@@ -44,6 +46,7 @@ def run(
     scenario: Scenario, config: Config, backend: str = "physics", controller: Controller | None = None
 ) -> SimRecord:
     """Run ``scenario`` closed-loop on ``backend`` (the expert drives unless a controller is given)."""
+    check_rates(config)
     if backend == "physics":
         from sims.physics import run_physics  # noqa: PLC0415 - pybullet only when it is used
 
@@ -127,4 +130,4 @@ def row_from_file(path: Path) -> dict[str, Any] | None:
 
 def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
     """Add ``rows`` to ``campaign/catalog.parquet`` (rows of the same run id are replaced), atomically."""
-    return merge_catalog(campaign, rows)
+    return catalog.merge(campaign, rows)

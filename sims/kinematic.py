@@ -16,7 +16,7 @@ import numpy as np
 
 from ingest.simrun import SimRecord
 from sims.geometry import clearance, euler_zyx, footprint, quat_from_matrix, ray_distance
-from sims.record import SIM_EPOCH_NS, Episode, Recorder, cone_angles, sonar_reading
+from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
 from sims.scenario import Scenario
 from workbench.core import stability
 from workbench.core.config import Config, G
@@ -25,13 +25,8 @@ from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
 from workbench.core.kinematics import forward, integrate
 
-PHYSICS_HZ = 100
 RAYS_PER_CONE = 5
 ROLLOVER_DEG = 45.0
-
-
-def _every(rate_hz: float) -> int:
-    return max(1, round(PHYSICS_HZ / rate_hz))
 
 
 def run_kinematic(scenario: Scenario, config: Config | None = None, controller: Controller | None = None) -> SimRecord:
@@ -62,11 +57,11 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
     cmd = (w0, w0)
     ctl.reset(0.0)
 
-    every_imu = _every(imu.rate_hz)
-    every_sonar = [_every(g.rate_hz) for g in groups]
-    every_wheel = _every(cfg.sensors.wheel_rate_hz)
-    every_odom = _every(cfg.sensors.odom_rate_hz)
-    every_ctl = _every(cfg.expert.control_rate_hz)
+    every_imu = every(imu.rate_hz)
+    every_sonar = [every(g.rate_hz) for g in groups]
+    every_wheel = every(cfg.sensors.wheel_rate_hz)
+    every_odom = every(cfg.sensors.odom_rate_hz)
+    every_ctl = every(cfg.expert.control_rate_hz)
     cones = [cone_angles(g, RAYS_PER_CONE) for g in groups]
     rec = Recorder(groups)
     latest = [math.inf] * 5

@@ -28,7 +28,7 @@ import numpy as np
 from ingest.simrun import SimRecord
 from sims._bullet import pb
 from sims.geometry import Box, Circle
-from sims.record import SIM_EPOCH_NS, Episode, Recorder, cone_angles, sonar_reading
+from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
 from sims.scenario import Scenario
 from sims.terrain import PlaneTerrain, Terrain, frame_at
 from workbench.core import stability
@@ -37,7 +37,6 @@ from workbench.core.controller import Controller, Observation
 from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
 
-PHYSICS_HZ = 100
 NODES_PER_TRACK = 8
 RAYS_PER_CONE = 5
 HALF_HEIGHT = 0.3  # chassis box half height; the track bottom is at -HALF_HEIGHT in the body frame
@@ -364,10 +363,6 @@ class Mounting:
         )
 
 
-def _every(rate_hz: float) -> int:
-    return max(1, round(PHYSICS_HZ / rate_hz))
-
-
 def _body(v: tuple[float, ...], rot: list[float]) -> tuple[float, float, float]:
     """World vector -> body frame (rot row-major world-from-body)."""
     return (
@@ -400,11 +395,11 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     r = cfg.drive_wheel_radius_m
     groups = cfg.sensors.sonar.groups()
     imu = cfg.sensors.imu
-    every_imu = _every(imu.rate_hz)
-    every_sonar = [_every(g.rate_hz) for g in groups]
-    every_wheel = _every(cfg.sensors.wheel_rate_hz)
-    every_odom = _every(cfg.sensors.odom_rate_hz)
-    every_ctl = _every(cfg.expert.control_rate_hz)
+    every_imu = every(imu.rate_hz)
+    every_sonar = [every(g.rate_hz) for g in groups]
+    every_wheel = every(cfg.sensors.wheel_rate_hz)
+    every_odom = every(cfg.sensors.odom_rate_hz)
+    every_ctl = every(cfg.expert.control_rate_hz)
     # Sonar rays in the chassis frame (constant inputs): starts just outside the front face.
     froms: list[list[float]] = []
     tos: list[list[float]] = []

@@ -13,9 +13,41 @@ from sims.scenario import Scenario
 from workbench.core import stability
 from workbench.core.config import Config, SonarGroup
 from workbench.core.controller import TrackCommand
+from workbench.core.errors import ScenarioError
 
 SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000  # log times of simulated runs start here
 OUTCOMES = ("success", "collision", "clearance", "rollover", "instability", "stall", "timeout")
+PHYSICS_HZ = 100  # the step rate of both backends: every sensor and the controller run on a divisor of it
+
+
+def every(rate_hz: float) -> int:
+    """Steps between two samples of a sensor (or controller) at ``rate_hz``."""
+    return max(1, round(PHYSICS_HZ / rate_hz))
+
+
+def check_rates(cfg: Config) -> None:
+    """Refuse a rate the backends cannot honour: above the step rate, or not a divisor of it
+    (it would silently run at another rate)."""
+    rates = [("sensors.imu.rate_hz", cfg.sensors.imu.rate_hz)]
+    rates += [
+        (f"sensors.sonar.{g}.rate_hz", grp.rate_hz) for g, grp in zip("abcde", cfg.sensors.sonar.groups(), strict=True)
+    ]
+    rates += [
+        ("sensors.wheel_rate_hz", cfg.sensors.wheel_rate_hz),
+        ("sensors.odom_rate_hz", cfg.sensors.odom_rate_hz),
+        ("expert.control_rate_hz", cfg.expert.control_rate_hz),
+    ]
+    for key, rate in rates:
+        if rate > PHYSICS_HZ:
+            raise ScenarioError(
+                f"{key} = {rate:g} Hz is above the simulator's {PHYSICS_HZ} Hz step rate: it cannot be sampled"
+            )
+        steps = PHYSICS_HZ / rate
+        if abs(steps - round(steps)) > 1e-6:
+            raise ScenarioError(
+                f"{key} = {rate:g} Hz would run at {PHYSICS_HZ / round(steps):g} Hz: use a rate that divides "
+                f"{PHYSICS_HZ} Hz (100, 50, 25, 20, 10, 5, ...)"
+            )
 
 
 def sonar_reading(distance: float, grp: SonarGroup, rng: np.random.Generator) -> float:

@@ -18,11 +18,12 @@ from tqdm import tqdm
 
 from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
+from workbench.core.catalog import recorded_digests
 from workbench.core.config import Config
 from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
 from workbench.core.executor import make_executor
-from workbench.core.files import recorded_digests, sha256_of
+from workbench.core.files import sha256_of
 
 
 @dataclass(frozen=True)

@@ -129,8 +129,17 @@ def test_campaign_recording_one_subtree_per_run(tmp_path: Path) -> None:
         assert f"/runs/{r.run_id}/plots/dse/index/{r.run_id}" in ents
     with pytest.raises(ViewError, match="selects none"):
         build_campaign(tmp_path, Config(), "condition > 99")
-    with pytest.raises(ViewError, match="not a usable SQL condition"):
+    with pytest.raises(ViewError, match="no catalogue column 'nonsense_column'"):
         build_campaign(tmp_path, Config(), "nonsense_column = 1")
+    # The filter is a condition over the catalogue, nothing else: files and table functions are refused.
+    for bad, why in (
+        ("read_parquet('/etc/passwd') IS NULL", "not allowed"),
+        ("repeat(run_id, 100000000) = 'x'", "not allowed"),
+        ("condition IN (SELECT 1)", "not"),
+        ("1; DROP TABLE x", "condition"),
+    ):
+        with pytest.raises(ViewError, match=why):
+            build_campaign(tmp_path, Config(), bad)
 
 
 def test_unreadable_and_partial_runs(tmp_path: Path) -> None:
@@ -173,12 +182,12 @@ def test_serve_web_serves_the_viewer(physics_run: Path) -> None:
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
-        assert "open http://localhost:9090/?url=" in line, (
+        assert "open http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" in line, (
             line + proc.stderr.read() if proc.poll() is not None else line
         )
         for _ in range(50):
             try:
-                with urllib.request.urlopen("http://localhost:9090/", timeout=2) as resp:
+                with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=2) as resp:
                     assert resp.status == 200
                     break
             except OSError:

@@ -652,25 +652,20 @@ def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
         rec.flush()
         print(f"sent {len(runs)} run(s) to a rerun viewer")
         return 0
-    if args.serve_web:
-        import rerun as rr  # noqa: PLC0415
-
-        url = rec.serve_grpc(default_blueprint=bp)
-        rr.serve_web_viewer(web_port=9090, connect_to=url, open_browser=False)
-        from urllib.parse import quote  # noqa: PLC0415
-
-        print(
-            f"serving {len(runs)} run(s): open http://localhost:9090/?url={quote(url, safe='')} (Ctrl-C stops)",
-            flush=True,
-        )
-        try:
-            while True:
-                import time  # noqa: PLC0415
-
-                time.sleep(3600)
-        except KeyboardInterrupt:
-            return 0
     out = save(rec, bp, args.save or default)
+    if args.serve_web:
+        from workbench.viz.serve import serve  # noqa: PLC0415
+
+        proc, url = serve(out, args.bind, args.port, args.grpc_port)
+        print(f"serving {len(runs)} run(s) from {out}: open {url} (Ctrl-C stops)", flush=True)
+        try:
+            proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            proc.terminate()
+            proc.wait(timeout=10)
+        return 0
     size = out.stat().st_size
     if args.json:
         print(_json({"recording": str(out), "bytes": size, "runs": [r.run_id for r in runs], "notes": notes}))
@@ -958,7 +953,25 @@ def build_parser() -> argparse.ArgumentParser:
     dest = p.add_mutually_exclusive_group()
     dest.add_argument("--save", metavar="OUT.rrd", help="write the recording here")
     dest.add_argument("--spawn", action="store_true", help="send it to a rerun viewer started here")
-    dest.add_argument("--serve-web", action="store_true", help="serve it to a web viewer (blocks until Ctrl-C)")
+    dest.add_argument(
+        "--serve-web", action="store_true", help="save it, then serve it to a web browser (blocks until Ctrl-C)"
+    )
+    p.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="with --serve-web: address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)",
+    )
+    p.add_argument(
+        "--port", type=int, default=9090, metavar="N", help="with --serve-web: web viewer port (default 9090)"
+    )
+    p.add_argument(
+        "--grpc-port",
+        type=int,
+        default=9876,
+        metavar="N",
+        help="with --serve-web: port of the data server the viewer reads (default 9876)",
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_view)
 

@@ -63,11 +63,6 @@ TABLE_I: tuple[TableIRow, ...] = (
 )
 
 
-def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise ConfigError(f"{name} must be a positive finite number, got {value!r}")
-
-
 def _nonnegative(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
         raise ConfigError(f"{name} must be a non-negative finite number, got {value!r}")
@@ -76,6 +71,23 @@ def _nonnegative(name: str, value: float) -> None:
 def _fraction(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and 0 <= value <= 1):
         raise ConfigError(f"{name} must lie in [0, 1], got {value!r}")
+
+
+def check_ranges(obj: Any) -> None:
+    """Every number of a config section within its physical range (``RANGES`` on the class:
+    name -> (low, high, unit); a low given as a 1-tuple is exclusive)."""
+    for name, (lo, hi, unit) in type(obj).RANGES.items():
+        value = getattr(obj, name)
+        if value is None:
+            continue
+        low, open_low = (lo[0], True) if isinstance(lo, tuple) else (lo, False)
+        ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        ok = ok and (value > low if open_low else value >= low) and value <= hi
+        if not ok:
+            bracket = "(" if open_low else "["
+            raise ConfigError(
+                f"{name} = {value!r} is outside its physical range {bracket}{low:g}, {hi:g}] {unit}".rstrip()
+            )
 
 
 @dataclass(frozen=True)
@@ -98,12 +110,24 @@ class VehicleConfig:
     # Effective track width used by the kinematic model (Eq. 1); None = the paper's D + 2b.
     effective_track_width_m: float | None = None
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "mass_kg": (1.0, 1e5, "kg"),
+        "gauge_m": (0.05, 10.0, "m"),
+        "body_width_m": (0.05, 12.0, "m"),
+        "chassis_length_m": (0.05, 20.0, "m"),
+        "track_contact_length_m": (0.02, 20.0, "m"),
+        "track_height_m": (0.01, 5.0, "m"),
+        "v_max_mps": ((0.0,), 30.0, "m/s"),
+        "reduction_ratio": (1.0, 1e4, ""),
+        "traction_force_kgf": ((0.0,), 1e6, "kgf"),
+        "max_climb_deg": ((0.0,), 60.0, "deg"),
+        "ground_pressure_mpa": ((0.0,), 10.0, "MPa"),
+        "max_accel_mps2": ((0.0,), 50.0, "m/s^2"),
+        "effective_track_width_m": (0.05, 50.0, "m"),
+    }
+
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.name == "effective_track_width_m" and value is None:
-                continue
-            _positive(f.name, value)
+        check_ranges(self)
         if self.gauge_m >= self.body_width_m:
             raise ConfigError(f"gauge_m ({self.gauge_m}) must be smaller than body_width_m ({self.body_width_m})")
 
@@ -143,13 +167,16 @@ class SoilConfig:
     shear_modulus_m: float = 25e-3  # K, Janosi-Hanamoto shear deformation modulus (25 mm)
     sinkage_ratio: float = 5e-2  # sinkage-dependent resistance ratio
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "stiffness_n_per_m3": (1e3, 1e10, "N/m^3"),
+        "cohesion_pa": (0.0, 1e6, "Pa"),
+        "friction_angle_deg": (0.0, 60.0, "deg"),
+        "shear_modulus_m": (1e-4, 1.0, "m"),
+        "sinkage_ratio": (0.0, 1.0, ""),
+    }
+
     def __post_init__(self) -> None:
-        _positive("stiffness_n_per_m3", self.stiffness_n_per_m3)
-        _nonnegative("cohesion_pa", self.cohesion_pa)
-        if not 0 <= self.friction_angle_deg < 90:
-            raise ConfigError(f"friction_angle_deg must lie in [0, 90), got {self.friction_angle_deg!r}")
-        _positive("shear_modulus_m", self.shear_modulus_m)
-        _nonnegative("sinkage_ratio", self.sinkage_ratio)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -167,15 +194,23 @@ class SonarGroup:
     noise_std_m: float = 0.01
     dropout_prob: float = 0.0  # probability that a reading has no echo
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "x_m": (-20.0, 20.0, "m"),
+        "y_m": (-20.0, 20.0, "m"),
+        "z_m": (-20.0, 20.0, "m"),
+        "yaw_deg": (-180.0, 180.0, "deg"),
+        "beam_width_deg": ((0.0,), 180.0, "deg"),
+        "min_range_m": (0.0, 100.0, "m"),
+        "max_range_m": ((0.0,), 100.0, "m"),
+        "rate_hz": ((0.0,), 1000.0, "Hz"),
+        "noise_std_m": (0.0, 1.0, "m"),
+        "dropout_prob": (0.0, 1.0, ""),
+    }
+
     def __post_init__(self) -> None:
-        _positive("beam_width_deg", self.beam_width_deg)
-        _nonnegative("min_range_m", self.min_range_m)
-        _positive("max_range_m", self.max_range_m)
+        check_ranges(self)
         if self.min_range_m >= self.max_range_m:
             raise ConfigError(f"min_range_m ({self.min_range_m}) must be below max_range_m ({self.max_range_m})")
-        _positive("rate_hz", self.rate_hz)
-        _nonnegative("noise_std_m", self.noise_std_m)
-        _fraction("dropout_prob", self.dropout_prob)
 
 
 def _sonar(y: float) -> SonarGroup:
@@ -212,10 +247,22 @@ class ImuConfig:
     accel_bias: float = 0.0  # m/s^2, each axis
     gyro_bias: float = 0.0  # rad/s, each axis
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "x_m": (-20.0, 20.0, "m"),
+        "y_m": (-20.0, 20.0, "m"),
+        "z_m": (-20.0, 20.0, "m"),
+        "roll_deg": (-180.0, 180.0, "deg"),
+        "pitch_deg": (-90.0, 90.0, "deg"),
+        "yaw_deg": (-180.0, 180.0, "deg"),
+        "rate_hz": ((0.0,), 1000.0, "Hz"),
+        "accel_noise_std": (0.0, 10.0, "m/s^2"),
+        "gyro_noise_std": (0.0, 1.0, "rad/s"),
+        "accel_bias": (-10.0, 10.0, "m/s^2"),
+        "gyro_bias": (-1.0, 1.0, "rad/s"),
+    }
+
     def __post_init__(self) -> None:
-        _positive("rate_hz", self.rate_hz)
-        _nonnegative("accel_noise_std", self.accel_noise_std)
-        _nonnegative("gyro_noise_std", self.gyro_noise_std)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -225,9 +272,13 @@ class SensorConfig:
     wheel_rate_hz: float = 50.0  # drive-wheel speed sensors
     odom_rate_hz: float = 50.0  # ground-truth pose (/odom and /tf)
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "wheel_rate_hz": ((0.0,), 1000.0, "Hz"),
+        "odom_rate_hz": ((0.0,), 1000.0, "Hz"),
+    }
+
     def __post_init__(self) -> None:
-        _positive("wheel_rate_hz", self.wheel_rate_hz)
-        _positive("odom_rate_hz", self.odom_rate_hz)
+        check_ranges(self)
 
 
 # The six DSE channels in the paper's order, with the paper's names (SPEC section 4).
@@ -261,9 +312,18 @@ class StabilityConfig:
     # "literal": multiplied by beta / beta_max as Eq. (5) is printed.
     slope_factor: str = "off"
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "a_x_max_g": ((0.0,), 20.0, "g"),
+        "a_y_max_g": ((0.0,), 20.0, "g"),
+        "a_z_max_g": ((0.0,), 20.0, "g"),
+        "a_rx_max": ((0.0,), 1000.0, "rad/s^2"),
+        "a_ry_max": ((0.0,), 1000.0, "rad/s^2"),
+        "a_rz_max": ((0.0,), 1000.0, "rad/s^2"),
+        "beta_max_deg": ((0.0,), 90.0, "deg"),
+    }
+
     def __post_init__(self) -> None:
-        for name in ("a_x_max_g", "a_y_max_g", "a_z_max_g", "a_rx_max", "a_ry_max", "a_rz_max", "beta_max_deg"):
-            _positive(name, getattr(self, name))
+        check_ranges(self)
         if len(self.weights) != 6:
             raise ConfigError(f"weights must hold 6 numbers, got {len(self.weights)}")
         for w in self.weights:
@@ -304,13 +364,23 @@ class ExpertConfig:
     derate_fraction: float = 0.8  # derate when DSE >= this fraction of the critical value
     derate_factor: float = 0.6  # track speeds are scaled by this while derated
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "trigger_distance_m": ((0.0,), 20.0, "m"),
+        "safety_margin_m": (0.0, 5.0, "m"),
+        "omega_s": ((0.0,), 1000.0, "rad/s"),
+        "v_s": ((0.0,), 30.0, "m/s"),
+        "control_rate_hz": ((0.0,), 1000.0, "Hz"),
+        "pass_distance_m": ((0.0,), 100.0, "m"),
+        "stop_distance_m": ((0.0,), 20.0, "m"),
+        "swing_margin_m": (0.0, 5.0, "m"),
+        "heading_tolerance_deg": ((0.0,), 90.0, "deg"),
+        "course_gain": ((0.0,), 100.0, "1/s"),
+        "derate_fraction": (0.0, 1.0, ""),
+        "derate_factor": (0.0, 1.0, ""),
+    }
+
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if f.name in ("derate_fraction", "derate_factor"):
-                _fraction(f.name, value)
-            else:
-                _positive(f.name, value)
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -321,12 +391,18 @@ class AnalysisConfig:
     savgol_order: int = 2
     gap_factor: float = 3.0  # an interval longer than this many median periods is a gap
 
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "savgol_window": (3, 1001, "samples"),
+        "savgol_order": (1, 10, ""),
+        "gap_factor": ((1.0,), 1000.0, "median periods"),
+    }
+
     def __post_init__(self) -> None:
-        if self.savgol_window < 3 or self.savgol_window % 2 == 0:
-            raise ConfigError(f"savgol_window must be an odd integer >= 3, got {self.savgol_window}")
+        check_ranges(self)
+        if self.savgol_window % 2 == 0:
+            raise ConfigError(f"savgol_window must be an odd integer, got {self.savgol_window}")
         if not 1 <= self.savgol_order < self.savgol_window:
             raise ConfigError(f"savgol_order must lie in 1..savgol_window-1, got {self.savgol_order}")
-        _positive("gap_factor", self.gap_factor)
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
+from workbench.core import catalog
 from workbench.core.config import Config, G
 from workbench.viz.data import RunData, ViewError, load, safe_name
 
@@ -76,8 +77,11 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
     P = f"{layer.prefix}/plots"
     if d.imu is not None:
         t = d.imu["log_time"].to_numpy()
-        for i, a in enumerate(("roll", "pitch", "yaw")):
+        # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
+        for i, a in enumerate(("roll", "pitch")):
             _series(rec, f"{P}/attitude/{a}/{lab}", t, np.degrees(d.imu[a].to_numpy()), off, pal[i], f"{a} deg{who}")
+        yaw = np.degrees(np.unwrap(d.imu["yaw"].to_numpy()))
+        _series(rec, f"{P}/heading/yaw/{lab}", t, yaw, off, pal[2], f"yaw deg{who}")
         for i, a in enumerate("xyz"):
             w = d.imu[f"angular_velocity.{a}"].to_numpy()
             _series(rec, f"{P}/rates/{a}/{lab}", t, w, off, pal[i], f"omega_{a} rad/s{who}")
@@ -329,7 +333,8 @@ def blueprint(title: str, labels: list[str], with_comparison: bool = False, pref
     )
     p = f"{prefix}/plots"
     plots = [
-        rrb.TimeSeriesView(origin=f"{p}/attitude", name="roll, pitch, yaw (deg)"),
+        rrb.TimeSeriesView(origin=f"{p}/attitude", name="roll, pitch (deg)"),
+        rrb.TimeSeriesView(origin=f"{p}/heading", name="yaw (deg, unwrapped)"),
         rrb.TimeSeriesView(origin=f"{p}/rates", name="angular rates (rad/s)"),
         rrb.TimeSeriesView(origin=f"{p}/angular_acceleration", name="angular acceleration (rad/s^2)"),
         rrb.TimeSeriesView(origin=f"{p}/acceleration", name="specific force (m/s^2)"),
@@ -410,6 +415,7 @@ def build_run(
         notes += [f"{other.run_id}: {n}" for n in other.notes] + ([note] if note else [])
         text = _comparison_text(layers[0], layers[1], res, note)
     rec = _stream(rr, f"{main.run_id}" + (f"-vs-{runs[1].run_id}" if compare is not None else ""))
+    rr.log("/world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, recording=rec)  # REP-103: x forward, y left, z up
     for i, layer in enumerate(layers):
         log_scene(rec, layer, config, terrain=i == 0)
         log_plots(rec, layer, config, limits=i == 0)
@@ -433,22 +439,19 @@ def build_campaign(
     if not files:
         raise ViewError(f"{folder}: no runs (nothing in {folder / 'runs'})")
     if expr:
-        cat_path = folder / "catalog.parquet"
-        if not cat_path.is_file():
-            raise ViewError(f"{folder}: --filter needs catalog.parquet (run a sweep or an ingest into it)")
-        cat = pl.read_parquet(cat_path)
         try:
-            chosen = cat.filter(pl.sql_expr(expr))
-        except Exception as err:
-            cols = ", ".join(cat.columns)
-            raise ViewError(
-                f"--filter {expr!r}: not a usable SQL condition ({str(err).splitlines()[0][:120]}); columns: {cols}"
-            ) from None
+            cat = catalog.read(folder)
+            chosen = catalog.where(cat, expr)
+        except catalog.CatalogError as err:
+            raise ViewError(str(err)) from None
+        except pl.exceptions.PolarsError as err:  # e.g. comparing text with a number
+            raise ViewError(f"--filter {expr!r}: {str(err).splitlines()[0][:160]}") from None
         keep = set(chosen["run_id"].to_list())
         files = [f for f in files if f.stem in keep]
         if not files:
             raise ViewError(f"--filter {expr!r} selects none of the {cat.height} runs")
     rec = _stream(rr, f"campaign-{folder.name}")
+    rr.log("/runs", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, recording=rec)  # REP-103 (FLU)
     runs, notes, tabs = [], [], []
     from tqdm import tqdm  # noqa: PLC0415
 
