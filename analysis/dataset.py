@@ -1,17 +1,25 @@
 """Training data sets: the 12 paper features on a fixed control grid, windows that never cross a run.
 
-Per run: /sonar/a..e (no echo -> the group's max range), the slope (deg), roll, pitch and yaw
-(rad, yaw relative to the run's first heading) from /imu, and a_x, a_y, a_z (m/s^2) are held onto
-a grid at ``rate`` Hz; the targets are the commanded drive-wheel speeds of /tracks/cmd (omega_L,
-omega_R, rad/s). Runs are split train/val/test by run id, stratified by condition and slope class;
+Per run (read once: every topic from one pass over the file): /sonar/a..e, the slope, roll,
+pitch and yaw (relative to the run's first heading) from /imu, and the specific force, held onto
+a grid at ``rate`` Hz and turned into features by ``workbench.core.features`` (the definition the
+learned controller uses at run time); the targets are the commanded drive-wheel speeds of
+/tracks/cmd. Runs are split train/val/test by run id, stratified by condition and slope class;
 one data set per slope class (``updown``: flat, uphill, downhill; ``cross``) and one ``pooled``.
 Normalisation statistics come from the training runs only. Steps are stored (parquet); a window
 is cut only when the loader asks for it.
+
+A data set is self-describing: ``info.json`` (every column's dtype, shape, unit and description,
+and where every file is), ``episodes.parquet`` (one row per run: condition, slope kind and angle,
+steps, split, outcome), ``stats.json`` per set (min, max, mean, std, count, 1st and 99th
+percentiles of the training runs) and a data card (``README.md``); ``--format lerobot`` writes the
+same steps as a LeRobot v3.0 data set beside it.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 from pathlib import Path
@@ -21,64 +29,82 @@ import numpy as np
 import polars as pl
 
 from analysis.derived import attitude
-from analysis.frames import AnalysisError, align, topic_frame
+from analysis.frames import AnalysisError, align, topic_frames
+from workbench import __version__
+from workbench.core.features import FEATURE_INFO, FEATURES, TARGET_INFO, TARGETS, UNITS, feature_matrix
 from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
 
-FEATURES = ("sonar_a", "sonar_b", "sonar_c", "sonar_d", "sonar_e", "slope", "roll", "pitch", "yaw", "a_x", "a_y", "a_z")
-UNITS = ("m", "m", "m", "m", "m", "deg", "rad", "rad", "rad", "m/s^2", "m/s^2", "m/s^2")
-TARGETS = ("omega_l", "omega_r")
+__all__ = ["FEATURES", "TARGETS", "UNITS", "Windows", "export", "read_info", "run_steps"]
 SLOPE_CLASSES = {
     "updown": ("flat", "uphill", "downhill"),
     "cross": ("cross",),
     "pooled": ("flat", "uphill", "downhill", "cross"),
 }
 SPLITS = ("train", "val", "test")
+NEEDED = ("/imu", "/tracks/cmd", "/sonar/a", "/sonar/b", "/sonar/c", "/sonar/d", "/sonar/e")
 
 
-def run_steps(path: Path, rate_hz: float) -> pl.DataFrame:
-    """The features and targets of one run on its control grid."""
+def run_meta(path: Path) -> tuple[dict[str, str], set[str]]:
     with LogReader(path) as r:
-        meta = r.metadata().get("run", {})
-        topics = r.topics()
-    for t in ("/imu", "/tracks/cmd", "/sonar/a", "/sonar/b", "/sonar/c", "/sonar/d", "/sonar/e"):
+        return r.metadata().get("run", {}), set(r.topics())
+
+
+def signed_slope_deg(meta: dict[str, str]) -> float:
+    """The run's slope from its metadata, downhill negative (as Table VI signs it)."""
+    slope = float(meta.get("slope_deg") or 0.0)
+    return -abs(slope) if meta.get("slope_kind") == "downhill" else slope
+
+
+def run_steps(
+    path: Path, rate_hz: float, meta: dict[str, str] | None = None, topics: set[str] | None = None
+) -> pl.DataFrame:
+    """The features and targets of one run on its control grid."""
+    if meta is None or topics is None:
+        meta, topics = run_meta(path)
+    for t in NEEDED:
         if t not in topics:
             raise AnalysisError(f"{path}: the run has no {t} topic, which a data set needs")
-    imu = attitude(topic_frame(path, "/imu"))
+    frames = topic_frames(path, list(NEEDED))
+    imu = attitude(frames["/imu"])
     t0, t1 = int(imu["log_time"][0]), int(imu["log_time"][-1])
     step = round(1e9 / rate_hz)
     grid = pl.DataFrame({"log_time": np.arange(t0, t1 + 1, step, dtype=np.int64)})
-    yaw0 = float(imu["yaw"][0])
-    feats = imu.select(
-        "log_time",
-        pl.col("roll"),
-        pl.col("pitch"),
-        ((pl.col("yaw") - yaw0 + np.pi) % (2 * np.pi) - np.pi).alias("yaw"),
-        pl.col("linear_acceleration.x").alias("a_x"),
-        pl.col("linear_acceleration.y").alias("a_y"),
-        pl.col("linear_acceleration.z").alias("a_z"),
-    )
-    out = align(grid, feats, "hold")
-    for g in "abcde":
-        son = topic_frame(path, f"/sonar/{g}")
-        cap = float(son["max_range"][0]) if son.height else 5.0
-        son = son.select(
+    g = align(
+        grid,
+        imu.select(
             "log_time",
-            pl.when(pl.col("range").is_infinite() | pl.col("range").is_nan())
-            .then(cap)
-            .otherwise(pl.col("range"))
-            .cast(pl.Float64)
-            .alias(f"sonar_{g}"),
-        )
-        out = align(out, son, "hold")
-    cmd = topic_frame(path, "/tracks/cmd")
+            "roll",
+            "pitch",
+            "yaw",
+            pl.col("linear_acceleration.x").alias("ax"),
+            pl.col("linear_acceleration.y").alias("ay"),
+            pl.col("linear_acceleration.z").alias("az"),
+        ),
+        "hold",
+    )
+    caps = []
+    for grp in "abcde":
+        son = frames[f"/sonar/{grp}"]
+        caps.append(float(son["max_range"][0]) if son.height else 5.0)
+        g = align(g, son.select("log_time", pl.col("range").cast(pl.Float64).alias(f"r_{grp}")), "hold")
+    cmd = frames["/tracks/cmd"]
     vel = np.asarray(np.stack(cmd["velocity"].to_list()), dtype=np.float64).reshape(cmd.height, -1)
-    out = align(out, pl.DataFrame({"log_time": cmd["log_time"], "omega_l": vel[:, 0], "omega_r": vel[:, 1]}), "hold")
-    slope = float(meta.get("slope_deg") or 0.0)
-    if meta.get("slope_kind") == "downhill":
-        slope = -abs(slope)
-    out = out.with_columns(pl.lit(slope).alias("slope"), pl.int_range(pl.len()).alias("step"))
-    return out.drop_nulls().select("step", "log_time", *FEATURES, *TARGETS)
+    g = align(g, pl.DataFrame({"log_time": cmd["log_time"], "omega_l": vel[:, 0], "omega_r": vel[:, 1]}), "hold")
+    g = g.drop_nulls()
+    yaw0 = float(imu["yaw"][0])
+    x = feature_matrix(
+        g.select(f"r_{grp}" for grp in "abcde").to_numpy(),
+        tuple(caps),
+        np.asarray(math.radians(signed_slope_deg(meta))),
+        g["roll"].to_numpy(),
+        g["pitch"].to_numpy(),
+        g["yaw"].to_numpy() - yaw0,
+        g.select("ax", "ay", "az").to_numpy(),
+    )
+    out = pl.DataFrame({"step": np.arange(g.height, dtype=np.int64), "log_time": g["log_time"]})
+    out = out.with_columns([pl.Series(name, x[:, k]) for k, name in enumerate(FEATURES)])
+    return out.with_columns(g["omega_l"], g["omega_r"])
 
 
 _VAL = (4, 11, 17)  # positions in each block of 20 runs: 14 train, 3 val, 3 test
@@ -112,22 +138,127 @@ def _split(runs: list[dict[str, Any]], seed: int) -> dict[str, str]:
     return out
 
 
-def export(campaign: str | Path, name: str, window: int = 10, rate_hz: float = 20.0, seed: int = 0) -> Path:
-    """Write ``campaign/datasets/<name>/`` and return its folder."""
+def read_info(folder: str | Path) -> dict[str, Any]:
+    """A data set's ``info.json``, or one line saying what the folder is missing."""
+    path = Path(folder) / "info.json"
+    if not path.is_file():
+        raise AnalysisError(f"{folder}: no info.json; give a folder written by 'workbench dataset export'")
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise AnalysisError(f"{path}: not readable as JSON ({err}); export the data set again") from None
+    if info.get("format") != FORMAT:
+        raise AnalysisError(f"{path}: not a {FORMAT} data set (format {info.get('format')!r}); export it again")
+    return info
+
+
+FORMAT = "tracked-workbench-dataset/2"
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+
+
+def summary_stats(v: np.ndarray) -> dict[str, Any]:
+    """min, max, mean, std (sample), count and the 1/10/50/90/99th percentiles of ``v``
+    (``(n,)`` or ``(n, k)``: then lists of k), as both data set formats store them."""
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape[0] == 0:
+        return {"count": 0}
+    sd = np.std(a, axis=0, ddof=1) if a.shape[0] > 1 else np.zeros(a.shape[1:])
+    out: dict[str, Any] = {
+        "min": np.min(a, axis=0),
+        "max": np.max(a, axis=0),
+        "mean": np.mean(a, axis=0),
+        "std": sd,
+        "count": a.shape[0],
+    }
+    for q in QUANTILES:
+        out[f"q{round(q * 100):02d}"] = np.quantile(a, q, axis=0)
+    return {k: (x.tolist() if isinstance(x, np.ndarray) else x) for k, x in out.items()}
+
+
+def norm(stats: dict[str, dict[str, Any]], cols: tuple[str, ...] | list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation of ``cols`` from a set's stats (float32; a constant column
+    gets a deviation of 1, so normalising leaves it at 0)."""
+    mu = np.array([stats[c]["mean"] for c in cols], dtype=np.float32)
+    sd = np.array([stats[c]["std"] for c in cols], dtype=np.float32)
+    return mu, np.where(sd > 0, sd, np.float32(1.0)).astype(np.float32)
+
+
+def _columns() -> dict[str, dict[str, Any]]:
+    cols: dict[str, dict[str, Any]] = {
+        "run_id": {
+            "dtype": "string",
+            "shape": [],
+            "unit": None,
+            "role": "key",
+            "description": "run the step belongs to (episodes.parquet)",
+        },
+        "step": {
+            "dtype": "int64",
+            "shape": [],
+            "unit": None,
+            "role": "key",
+            "description": "control step within the run, from 0",
+        },
+        "log_time": {
+            "dtype": "int64",
+            "shape": [],
+            "unit": "ns",
+            "role": "key",
+            "description": "grid time of the step (log time of the run, ns)",
+        },
+        "split": {
+            "dtype": "string",
+            "shape": [],
+            "unit": None,
+            "role": "key",
+            "description": "train, val or test (by run)",
+        },
+    }
+    for role, infos in (("feature", FEATURE_INFO), ("target", TARGET_INFO)):
+        for f in infos:
+            cols[f.name] = {"dtype": "float64", "shape": [], "unit": f.unit, "role": role, "description": f.description}
+    return cols
+
+
+def export(
+    campaign: str | Path,
+    name: str,
+    window: int = 10,
+    rate_hz: float = 20.0,
+    seed: int = 0,
+    fmt: str = "native",
+    progress: bool = False,
+) -> Path:
+    """Write ``campaign/datasets/<name>/`` (and, with ``fmt="lerobot"``, a LeRobot v3.0 data set
+    in its ``lerobot/`` folder); return the folder."""
     root = Path(campaign)
+    if fmt not in ("native", "lerobot"):
+        raise AnalysisError(f"--format must be native or lerobot, got {fmt!r}")
+    if not name or name != Path(name).name or name.startswith("."):
+        raise AnalysisError(f"--name {name!r}: give a plain folder name (no '/' or leading '.')")
     files = sorted((root / "runs").glob("*.mcap"))
     if not files:
         raise AnalysisError(f"{root}: the campaign has no runs (nothing in {root / 'runs'})")
-    if window < 1 or rate_hz <= 0:
-        raise AnalysisError(f"window must be >= 1 step and rate > 0 Hz, got {window} and {rate_hz}")
+    if window < 1 or not 0 < rate_hz <= 1000:
+        raise AnalysisError(f"--window must be >= 1 step and --rate in (0, 1000] Hz, got {window} and {rate_hz}")
+    if fmt == "lerobot" and rate_hz != round(rate_hz):
+        raise AnalysisError(f"--rate {rate_hz:g}: LeRobot data sets need a whole number of frames per second")
     runs = []
     steps = []
+    skipped: dict[str, str] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        bar = tqdm(total=len(files), desc="dataset", unit="run", leave=False)
     for f in files:
-        with LogReader(f) as r:
-            meta = r.metadata().get("run", {})
+        meta, topics = run_meta(f)
+        if bar is not None:
+            bar.update(1)
         if meta.get("source") != "sim":
+            skipped[f.name] = "field run: no expert commands to learn from"
             continue
-        st = run_steps(f, rate_hz)
+        st = run_steps(f, rate_hz, meta, topics)
         if st.height < window:
             raise AnalysisError(
                 f"{f}: {st.height} control steps at {rate_hz:g} Hz, fewer than the {window}-step window"
@@ -136,35 +267,51 @@ def export(campaign: str | Path, name: str, window: int = 10, rate_hz: float = 2
         runs.append(
             {
                 "run_id": rid,
-                "condition": meta["condition"],
-                "slope_kind": meta["slope_kind"],
-                "sha256": sha256_of(f),
+                "condition": int(meta["condition"]) if str(meta.get("condition", "")).isdigit() else None,
+                "slope_kind": meta.get("slope_kind", ""),
+                "slope_deg": signed_slope_deg(meta),
                 "steps": st.height,
+                "outcome": meta.get("outcome", ""),
+                "source": "sim",
+                "sha256": sha256_of(f),
             }
         )
         steps.append(st.with_columns(pl.lit(rid).alias("run_id")))
+    if bar is not None:
+        bar.close()
     if not runs:
         raise AnalysisError(f"{root}: no simulated runs with expert commands to learn from")
     split = _split(runs, seed)
+    episodes = pl.DataFrame(runs).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
     out = root / "datasets" / name
     tmp = out.with_name(f".{name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     all_steps = pl.concat(steps).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
+    all_steps = all_steps.select("run_id", "step", "log_time", "split", *FEATURES, *TARGETS)
     kinds = {r["run_id"]: r["slope_kind"] for r in runs}
-    manifest: dict[str, Any] = {
+    info: dict[str, Any] = {
+        "format": FORMAT,
+        "name": name,
+        "synthetic": True,
+        "source": "simulated runs of the tracked-vehicle virtual prototype (sims/), driven by the expert controller",
+        "workbench_version": __version__,
         "features": list(FEATURES),
         "units": list(UNITS),
         "targets": list(TARGETS),
-        "target_units": ["rad/s", "rad/s"],
+        "target_units": [t.unit for t in TARGET_INFO],
+        "columns": _columns(),
         "window": window,
         "rate_hz": rate_hz,
         "alignment": "hold (last sample at or before each grid time), no tolerance",
         "seed": seed,
+        "files": {"episodes": "episodes.parquet", "card": "README.md", "sets": {}},
         "sources": {r["run_id"]: r["sha256"] for r in runs},
+        "not_used": skipped,
         "sets": {},
     }
     try:
+        episodes.write_parquet(tmp / "episodes.parquet")
         for cls, allowed in SLOPE_CLASSES.items():
             ids = {s: sorted(r for r, sp in split.items() if sp == s and kinds[r] in allowed) for s in SPLITS}
             if not any(ids.values()):
@@ -176,28 +323,31 @@ def export(campaign: str | Path, name: str, window: int = 10, rate_hz: float = 2
                 )
             part = all_steps.filter(pl.col("run_id").is_in([r for v in ids.values() for r in v]))
             train = part.filter(pl.col("split") == "train")
-            stats = {}
-            for c in (*FEATURES, *TARGETS):
-                v = train[c].to_numpy().astype(np.float64)
-                sd = float(np.std(v, ddof=1)) if v.size > 1 else 1.0
-                stats[c] = {"mean": float(np.mean(v)) if v.size else 0.0, "std": sd if sd > 0 else 1.0}
+            stats = {c: summary_stats(train[c].to_numpy()) for c in (*FEATURES, *TARGETS)}
             (tmp / cls).mkdir()
+            paths = {}
             for s in SPLITS:
                 part.filter(pl.col("split") == s).sort("run_id", "step").write_parquet(tmp / cls / f"{s}.parquet")
+                paths[s] = f"{cls}/{s}.parquet"
             (tmp / cls / "stats.json").write_text(json.dumps(stats, indent=1))
-            manifest["sets"][cls] = {
+            info["files"]["sets"][cls] = {**paths, "stats": f"{cls}/stats.json"}
+            lens = part.group_by("run_id", "split").len()
+            info["sets"][cls] = {
                 "runs": ids,
+                "steps": {s: int(lens.filter(pl.col("split") == s)["len"].sum()) for s in SPLITS},
                 "windows": {
-                    s: int(
-                        sum(
-                            max(0, n - window + 1)
-                            for n in part.filter(pl.col("split") == s).group_by("run_id").len()["len"].to_list()
-                        )
-                    )
+                    s: int(sum(max(0, n - window + 1) for n in lens.filter(pl.col("split") == s)["len"].to_list()))
                     for s in SPLITS
                 },
             }
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=1))
+        if fmt == "lerobot":
+            from analysis.lerobot import write_lerobot  # noqa: PLC0415
+
+            pooled = info["sets"]["pooled"]["runs"]
+            write_lerobot(tmp / "lerobot", all_steps, episodes, [r for s in SPLITS for r in pooled[s]], int(rate_hz))
+            info["files"]["lerobot"] = "lerobot/"
+        (tmp / "info.json").write_text(json.dumps(info, indent=1))
+        (tmp / "README.md").write_text(data_card(info, episodes))
         if out.exists():
             shutil.rmtree(out)
         os.replace(tmp, out)
@@ -206,27 +356,91 @@ def export(campaign: str | Path, name: str, window: int = 10, rate_hz: float = 2
     return out
 
 
+def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
+    """A short data card: what the data is, how it was made, its columns and splits, how to load it."""
+    lines = [
+        f"# Data set `{info['name']}`",
+        "",
+        "**Synthetic.** Every step comes from a simulated run of the tracked transport vehicle's virtual prototype",
+        "(pybullet, soil forces of the paper's Table IV), driven by the expert controller (Table I, Algorithm I).",
+        "No field data is in it.",
+        "",
+        f"- {episodes.height} runs, control grid {info['rate_hz']:g} Hz, window {info['window']} steps, split seed {info['seed']}",
+        f"- alignment: {info['alignment']}",
+        f"- written by tracked-workbench {info['workbench_version']}; source files and their sha256 in `info.json`",
+        "",
+        "## Columns",
+        "",
+        "| column | role | unit | description |",
+        "|---|---|---|---|",
+    ]
+    for name, c in info["columns"].items():
+        lines.append(f"| `{name}` | {c['role']} | {c['unit'] or ''} | {c['description']} |")
+    lines += [
+        "",
+        "## Sets and splits (runs / steps / windows)",
+        "",
+        "| set | train | val | test |",
+        "|---|---|---|---|",
+    ]
+    for cls, v in info["sets"].items():
+        cells = [f"{len(v['runs'][s])} / {v['steps'][s]} / {v['windows'][s]}" for s in SPLITS]
+        lines.append(f"| {cls} | {' | '.join(cells)} |")
+    by = episodes.group_by("slope_kind", "split").len().sort("slope_kind", "split")
+    lines += [
+        "",
+        "Runs by slope kind: "
+        + ", ".join(f"{r['slope_kind']} {r['split']} {r['len']}" for r in by.iter_rows(named=True)),
+    ]
+    lines += [
+        "",
+        "Splits are by run (no run is in two splits), stratified by slope kind and condition. Normalisation",
+        "statistics (`<set>/stats.json`) come from the training runs only.",
+        "",
+        "## Loading",
+        "",
+        "```python",
+        "import json, polars as pl",
+        'info = json.load(open("info.json"))',
+        'train = pl.read_parquet(info["files"]["sets"]["pooled"]["train"])',
+        'x, y = train.select(info["features"]).to_numpy(), train.select(info["targets"]).to_numpy()',
+        "```",
+        "",
+    ]
+    if "lerobot" in info["files"]:
+        lines += [
+            "`lerobot/` holds the pooled runs as a LeRobot v3.0 data set (`observation.state`: the 12 features,",
+            "`action`: the 2 targets, one episode per run, splits as episode ranges):",
+            "`LeRobotDataset('local/<name>', root='lerobot')`.",
+            "",
+        ]
+    return "\n".join(lines)
+
+
 class Windows:
     """Windows of one split of one data set, cut on demand: ``(T, 12)`` inputs, ``(2,)`` targets.
 
-    Indexing returns numpy arrays; ``torch()`` wraps it as a ``torch.utils.data.Dataset``.
+    Indexing returns numpy arrays (``workbench.model.train.torch_windows`` wraps them for torch).
     """
 
     def __init__(
         self, folder: str | Path, slope_class: str = "pooled", split: str = "train", normalise: bool = True
     ) -> None:
         base = Path(folder)
-        self.manifest = json.loads((base / "manifest.json").read_text())
-        if slope_class not in self.manifest["sets"]:
-            raise AnalysisError(f"{base}: no {slope_class} data set (have: {', '.join(self.manifest['sets'])})")
-        self.window = int(self.manifest["window"])
-        stats = json.loads((base / slope_class / "stats.json").read_text())
-        frame = pl.read_parquet(base / slope_class / f"{split}.parquet")
+        self.info = read_info(base)
+        if slope_class not in self.info["sets"]:
+            raise AnalysisError(f"{base}: no {slope_class} data set (have: {', '.join(self.info['sets'])})")
+        if split not in SPLITS:
+            raise AnalysisError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+        self.window = int(self.info["window"])
+        files = self.info["files"]["sets"][slope_class]
+        self.stats: dict[str, dict[str, Any]] = json.loads((base / files["stats"]).read_text())
+        stats = self.stats
+        frame = pl.read_parquet(base / files[split])
         x = frame.select(*FEATURES).cast(pl.Float32).to_numpy(order="c")
         y = frame.select(*TARGETS).cast(pl.Float32).to_numpy(order="c")
         if normalise:
-            mu = np.array([stats[c]["mean"] for c in FEATURES], dtype=np.float32)
-            sd = np.array([stats[c]["std"] for c in FEATURES], dtype=np.float32)
+            mu, sd = norm(stats, FEATURES)
             x = (x - mu) / sd
         self.x, self.y = x, y
         # Window k ends at step ends[k]; a window never spans two runs.
@@ -253,18 +467,3 @@ class Windows:
     def __getitem__(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         e = int(self.ends[k])
         return self.x[e - self.window + 1 : e + 1], self.y[e]
-
-    def torch(self) -> Any:
-        import torch  # noqa: PLC0415 - only the training side needs torch
-
-        outer = self
-
-        class _Set(torch.utils.data.Dataset):
-            def __len__(self) -> int:
-                return len(outer)
-
-            def __getitem__(self, k: int) -> tuple[Any, Any]:
-                x, y = outer[k]
-                return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(np.ascontiguousarray(y))
-
-        return _Set()

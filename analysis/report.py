@@ -1,15 +1,23 @@
-"""The campaign report: ``report.md`` and a self-contained ``report.html`` with PNG figures.
+"""The campaign report for a field day: ``report.md`` and a self-contained ``report.html``.
 
-Figures: success by condition and slope kind, DSE maxima against the critical 7.26, Table VI of
-the field runs, each field run against its simulated twin (speed and heading), trajectories.
-The HTML embeds the PNGs (base64) and marks, once loaded, how many images decoded
-(``data-images-loaded`` on ``<body>``) so that a browser test can check every figure.
+Campaign figures (every one with the field runs in it): success by Table I condition and slope
+kind with the counts in each cell, the runs' DSE maxima against the critical value, the
+trajectories with the obstacles, to scale. Per run (every field run; simulated runs that failed
+or came near the critical DSE, and the first few others): the DSE against time with 80% and 100%
+of the critical value, each Table II channel as a fraction of its limit, attitude and angular
+accelerations against time with their limits, the events where the DSE passed 80% and 100% of
+critical, and Table VI. An index lists every run with links to its rerun recording (where one
+was made) and its integrity report. Colours are the Okabe-Ito palette (colour-blind safe) and
+cividis; figures are 150 dpi. The HTML embeds the PNGs and marks, once loaded, how many images
+decoded (``data-images-loaded`` on ``<body>``) so that a browser test can check every figure.
 """
 
 from __future__ import annotations
 
 import base64
 import html
+import json
+import math
 import os
 import shutil
 from pathlib import Path
@@ -23,13 +31,21 @@ import numpy as np
 import polars as pl
 
 from analysis.compare import compare
+from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
-from analysis.peaks import ROWS, peaks
+from analysis.peaks import ROWS, number, peaks
+from analysis.stability import stability_series
 from workbench.core import catalog
-from workbench.core.config import Config
+from workbench.core.config import DSE_CHANNELS, Config
+from workbench.core.contract import ATTACHMENT_INTEGRITY, ATTACHMENT_SCENARIO
+from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogReader
 
 KINDS = ("flat", "uphill", "downhill", "cross")
+OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000")
+DPI = 150
+PER_RUN_SIM = 12  # simulated runs shown one by one, beyond those that failed or came near critical
+NEAR = 0.8  # "near critical": DSE above this fraction of it
 
 
 def _runs(root: Path) -> list[tuple[Path, dict[str, str]]]:
@@ -40,103 +56,233 @@ def _runs(root: Path) -> list[tuple[Path, dict[str, str]]]:
     return out
 
 
+def _save(fig: Any, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
+# ============================================================================== campaign figures
+
+
 def _fig_success(cat: pl.DataFrame, path: Path) -> str:
-    conds = sorted({int(c) for c in cat["condition"].to_list()})
+    conds = sorted({int(c) for c in cat["condition"].drop_nulls().to_list()})
     grid = np.full((len(conds), len(KINDS)), np.nan)
+    text = [["" for _ in KINDS] for _ in conds]
     for i, c in enumerate(conds):
         for j, k in enumerate(KINDS):
             sel = cat.filter((pl.col("condition") == c) & (pl.col("slope_kind") == k))
             if sel.height:
-                grid[i, j] = float(np.mean(sel["outcome"].to_numpy() == "success")) * 100
-    fig, ax = plt.subplots(figsize=(5, 6))
-    im = ax.imshow(grid, vmin=0, vmax=100, cmap="RdYlGn", aspect="auto")
+                ok = int((sel["outcome"] == "success").sum())
+                grid[i, j] = 100.0 * ok / sel.height
+                text[i][j] = f"{ok}/{sel.height}"
+    fig, ax = plt.subplots(figsize=(5.5, max(3.0, 0.38 * len(conds) + 1.2)))
+    im = ax.imshow(grid, vmin=0, vmax=100, cmap="cividis", aspect="auto")
     ax.set_xticks(range(len(KINDS)), KINDS)
     ax.set_yticks(range(len(conds)), [str(c) for c in conds])
     ax.set_ylabel("Table I condition")
-    ax.set_title("success rate (%) by condition and slope kind")
+    ax.set_title("successful runs / runs, by condition and slope kind")
     for i in range(len(conds)):
         for j in range(len(KINDS)):
-            if np.isfinite(grid[i, j]):
-                ax.text(j, i, f"{grid[i, j]:.0f}", ha="center", va="center", fontsize=8)
-    fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return "Success rate by Table I condition and slope kind"
+            if text[i][j]:
+                ax.text(
+                    j,
+                    i,
+                    text[i][j],
+                    ha="center",
+                    va="center",
+                    fontsize=8,
+                    color="white" if grid[i, j] < 60 else "black",
+                )
+    fig.colorbar(im, ax=ax, label="success rate (%)")
+    _save(fig, path)
+    return "Successful runs out of all runs (cell text) by Table I condition and slope kind (colour: rate)"
 
 
-def _fig_dse(cat: pl.DataFrame, crit: float, path: Path) -> str:
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    for k in KINDS:
-        v = cat.filter(pl.col("slope_kind") == k)["dse_max"].to_numpy()
+def _fig_dse(sim: pl.DataFrame, field: dict[str, float], crit: float, path: Path) -> str:
+    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    values = [v for v in sim["dse_max"].drop_nulls().to_list() if math.isfinite(v)] if sim.height else []
+    values += [v for v in field.values() if math.isfinite(v)]
+    hi = max([crit * 1.05, *values]) if values else crit * 1.05
+    bins = np.linspace(0, hi, 31).tolist()
+    for k, colour in zip(KINDS, OKABE_ITO, strict=False):
+        v = sim.filter(pl.col("slope_kind") == k)["dse_max"].drop_nulls().to_numpy() if sim.height else np.zeros(0)
         if v.size:
-            ax.hist(v, bins=30, alpha=0.6, label=k)
-    ax.axvline(crit, color="red", linestyle="--", label=f"critical {crit:.2f}")
-    ax.set_xlabel("DSE maximum of a run")
+            ax.hist(v, bins=bins, alpha=0.65, color=colour, label=f"simulated, {k} ({v.size})")
+    if field:
+        fv = np.array([v for v in field.values() if math.isfinite(v)])
+        ax.hist(fv, bins=bins, color=OKABE_ITO[7], histtype="step", linewidth=2, label=f"field runs ({fv.size})")
+        for name, value in field.items():
+            if math.isfinite(value):
+                ax.annotate(
+                    name, (value, 0), xytext=(0, 12), textcoords="offset points", rotation=90, fontsize=6, ha="center"
+                )
+    ax.axvline(crit * NEAR, color=OKABE_ITO[1], linestyle=":", label=f"{NEAR:.0%} of critical ({crit * NEAR:.2f})")
+    ax.axvline(crit, color=OKABE_ITO[5], linestyle="--", label=f"critical {crit:.2f}")
+    ax.set_xlabel("DSE maximum of a run (offline, from the IMU)")
     ax.set_ylabel("runs")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return "Distribution of the runs' DSE maxima against the critical value"
+    ax.legend(fontsize=7)
+    _save(fig, path)
+    return "The runs' DSE maxima (simulated by slope kind, field runs outlined and named) against the critical value"
 
 
-def _fig_compare(sim: Path, field: Path, path: Path) -> str:
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7, 4.5))
-    for p, label in ((sim, "virtual"), (field, "real")):
-        tr = topic_frame(p, "/tracks/state")
-        vel = np.asarray(np.stack(tr["velocity"].to_list()), dtype=float).reshape(tr.height, -1)
-        t = (tr["log_time"].to_numpy() - int(tr["log_time"][0])) / 1e9
-        axes[0].plot(t, vel.mean(axis=1), label=label)
-        imu = topic_frame(p, "/imu")
-        x, y, z, w = (imu[f"orientation.{a}"].to_numpy() for a in "xyzw")
-        yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-        ti = (imu["log_time"].to_numpy() - int(imu["log_time"][0])) / 1e9
-        axes[1].plot(ti, np.degrees(yaw - yaw[0]), label=label)
-    axes[0].set_ylabel("drive-wheel speed (rad/s)")
-    axes[1].set_ylabel("heading change (deg)")
-    axes[1].set_xlabel("time since start (s)")
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return f"Virtual vs real: {sim.stem} and {field.stem}"
+def _obstacles(path: Path) -> list[dict[str, Any]]:
+    with LogReader(path) as r:
+        raw = r.attachments().get(ATTACHMENT_SCENARIO)
+    return list(json.loads(raw).get("obstacles", [])) if raw else []
 
 
-def _fig_paths(runs: list[Path], path: Path) -> str:
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for p in runs:
-        od = topic_frame(p, "/odom")
-        ax.plot(od["pose.pose.position.x"].to_numpy(), od["pose.pose.position.y"].to_numpy(), lw=0.8)
+def _fig_paths(runs: list[tuple[Path, dict[str, str]]], path: Path) -> str:
+    from matplotlib.patches import Circle, Polygon  # noqa: PLC0415
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    seen: set[str] = set()
+    without: list[str] = []
+    for p, meta in runs:
+        try:
+            od = topic_frame(p, "/odom")
+        except AnalysisError:
+            without.append(p.stem)
+            continue
+        field = meta.get("source") == "field"
+        outcome = "field run" if field else meta.get("outcome", "")
+        colour = OKABE_ITO[7] if field else (OKABE_ITO[2] if outcome == "success" else OKABE_ITO[5])
+        label = outcome if outcome not in seen else None
+        seen.add(outcome)
+        ax.plot(
+            od["pose.pose.position.x"].to_numpy(),
+            od["pose.pose.position.y"].to_numpy(),
+            lw=1.2 if field else 0.8,
+            ls="--" if field else "-",
+            color=colour,
+            alpha=0.9 if field else 0.6,
+            label=label,
+        )
+        for ob in _obstacles(p):
+            if "r" in ob:
+                ax.add_patch(Circle((ob["cx"], ob["cy"]), ob["r"], color="0.45", alpha=0.5))
+            elif "hx" in ob:
+                c, s_ = math.cos(ob.get("yaw", 0.0)), math.sin(ob.get("yaw", 0.0))
+                corners = [(sx * ob["hx"], sy * ob["hy"]) for sx, sy in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+                pts = [(ob["cx"] + c * x - s_ * y, ob["cy"] + s_ * x + c * y) for x, y in corners]
+                ax.add_patch(Polygon(pts, color="0.45", alpha=0.5))
+    ax.plot([], [], "s", color="0.45", alpha=0.5, label="obstacles")
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.set_title(f"trajectories of {len(runs)} runs")
-    fig.tight_layout()
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return "Trajectories (top view)"
+    ax.set_title(f"trajectories of {len(runs)} runs (top view, to scale)")
+    ax.legend(fontsize=7, loc="best")
+    _save(fig, path)
+    note = f"; no odometry, so no trajectory: {', '.join(without)}" if without else ""
+    return f"Trajectories with the obstacles (top view, equal axes; field runs dashed){note}"
 
 
-def _catalog_dse(root: Path, dse_max: dict[str, float]) -> None:
-    """Fill the DSE maximum of field runs into the campaign catalogue (rebuilt atomically)."""
-    if not (root / catalog.CATALOG).exists() or not dse_max:
-        return
-    df = catalog.read(root)
-    if "run_id" not in df.columns:
-        return
-    known = set(df["run_id"].to_list())
-    old = {
-        r: v
-        for r, v in zip(
-            df["run_id"].to_list(),
-            df["dse_max"].to_list() if "dse_max" in df.columns else [None] * df.height,
-            strict=True,
+def _fig_compare(sim: Path, field: Path, path: Path) -> str:
+    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7.5, 4.5))
+    for p, label, colour in ((sim, "simulated twin", OKABE_ITO[0]), (field, "field run", OKABE_ITO[7])):
+        tr = topic_frame(p, "/tracks/state")
+        vel = np.asarray(np.stack(tr["velocity"].to_list()), dtype=float).reshape(tr.height, -1)
+        t = (tr["log_time"].to_numpy() - int(tr["log_time"][0])) / 1e9
+        axes[0].plot(t, vel.mean(axis=1), label=label, color=colour)
+        imu = attitude(topic_frame(p, "/imu"))
+        yaw = np.unwrap(imu["yaw"].to_numpy())
+        ti = (imu["log_time"].to_numpy() - int(imu["log_time"][0])) / 1e9
+        axes[1].plot(ti, np.degrees(yaw - yaw[0]), label=label, color=colour)
+    axes[0].set_ylabel("drive-wheel speed (rad/s)")
+    axes[1].set_ylabel("heading change (deg)")
+    axes[1].set_xlabel("time since start (s)")
+    axes[0].legend(fontsize=8)
+    _save(fig, path)
+    return f"{field.stem} against its simulated twin {sim.stem}"
+
+
+# ============================================================================== per run
+
+
+def _segments(mask: np.ndarray) -> list[tuple[int, int]]:
+    edges = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.nonzero(edges == 1)[0].tolist(), np.nonzero(edges == -1)[0].tolist(), strict=True))
+
+
+def dse_events(frame: pl.DataFrame, crit: float) -> list[dict[str, Any]]:
+    """Where the DSE passed 80% and 100% of the critical value: start, duration, peak."""
+    t = frame["log_time"].to_numpy()
+    d = np.nan_to_num(frame["dse"].to_numpy(), nan=0.0)
+    out = []
+    for level, name in ((NEAR, f"DSE >= {NEAR:.0%} of critical"), (1.0, "DSE >= critical")):
+        for a, b in _segments(d >= level * crit):
+            out.append(
+                {
+                    "event": name,
+                    "start_s": (int(t[a]) - int(t[0])) / 1e9,
+                    "duration_s": (int(t[b - 1]) - int(t[a])) / 1e9,
+                    "peak": float(d[a:b].max()),
+                }
+            )
+    return out
+
+
+def _fig_run(p: Path, frame: pl.DataFrame, config: Config, path: Path) -> str:
+    st = config.stability
+    crit = st.dse_critical
+    t = (frame["log_time"].to_numpy() - int(frame["log_time"][0])) / 1e9
+    imu = with_derivatives(attitude(topic_frame(p, "/imu")), config.analysis)
+    ti = (imu["log_time"].to_numpy() - int(imu["log_time"][0])) / 1e9
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8.4))
+    ax = axes[0]
+    ax.plot(t, frame["dse"].to_numpy(), color=OKABE_ITO[0], lw=1, label="DSE (offline)")
+    ax.axhline(crit * NEAR, color=OKABE_ITO[1], ls=":", label=f"{NEAR:.0%} of critical")
+    ax.axhline(crit, color=OKABE_ITO[5], ls="--", label=f"critical {crit:.2f}")
+    ax.set_ylabel("DSE")
+    ax.legend(fontsize=7, loc="upper right")
+    ax = axes[1]
+    for k, (name, lim) in enumerate(zip(DSE_CHANNELS, st.limits, strict=True)):
+        ax.plot(t, np.abs(frame[name].to_numpy()) / lim, lw=0.8, color=OKABE_ITO[k], label=f"|{name}| / {lim:g}")
+    ax.axhline(1.0, color=OKABE_ITO[5], ls="--", lw=1)
+    ax.set_ylabel("channel / Table II limit")
+    ax.legend(fontsize=6, ncol=3, loc="upper right")
+    ax = axes[2]
+    for k, a in enumerate(("roll", "pitch")):
+        ax.plot(ti, np.degrees(imu[a].to_numpy()), lw=0.9, color=OKABE_ITO[k], label=f"{a} (deg)")
+    ax.axhline(st.beta_max_deg, color=OKABE_ITO[5], ls="--", lw=0.8, label=f"beta limit {st.beta_max_deg:g} deg")
+    ax.axhline(-st.beta_max_deg, color=OKABE_ITO[5], ls="--", lw=0.8)
+    ax.set_ylabel("attitude (deg)")
+    ax.legend(fontsize=7, loc="upper right")
+    ax = axes[3]
+    limits = dict(zip(st.channel_map, st.limits, strict=True))
+    for k, a in enumerate("xyz"):
+        lim = limits[f"alpha_{a}"]
+        ax.plot(
+            ti, imu[f"alpha_{a}"].to_numpy(), lw=0.7, color=OKABE_ITO[k], label=f"about base_link {a} (limit {lim:g})"
         )
-    }
-    rows = [{"run_id": r, "dse_max": v} for r, v in dse_max.items() if r in known and old.get(r) is None]
-    if rows:
-        catalog.merge(root, [{**df.filter(pl.col("run_id") == r["run_id"]).row(0, named=True), **r} for r in rows])
+        ax.axhline(lim, color=OKABE_ITO[k], ls=":", lw=0.7)
+        ax.axhline(-lim, color=OKABE_ITO[k], ls=":", lw=0.7)
+    ax.set_ylabel("angular acc. (rad/s^2)")
+    ax.set_xlabel("time since the run's first IMU sample (s)")
+    ax.legend(fontsize=6, loc="upper right")
+    _save(fig, path)
+    return f"{p.stem}: DSE, channels against their Table II limits, attitude, angular accelerations"
+
+
+def _per_run(
+    runs: list[tuple[Path, dict[str, str]]], cat: pl.DataFrame, config: Config
+) -> list[tuple[Path, dict[str, str]]]:
+    """The runs shown one by one: every field run, simulated runs that failed or came near the
+    critical DSE, and the first few simulated others."""
+    crit = config.stability.dse_critical
+    dse = (
+        dict(zip(cat["run_id"].to_list(), cat["dse_max"].to_list(), strict=True))
+        if cat.height and "dse_max" in cat.columns
+        else {}
+    )
+    field = [(p, m) for p, m in runs if m.get("source") == "field"]
+    notable = [
+        (p, m)
+        for p, m in runs
+        if m.get("source") == "sim" and (m.get("outcome") != "success" or (dse.get(p.stem) or 0) >= NEAR * crit)
+    ]
+    rest = [(p, m) for p, m in runs if m.get("source") == "sim" and (p, m) not in notable][:PER_RUN_SIM]
+    return field + notable + rest
 
 
 def write_report(campaign: str | Path, config: Config, name: str = "report") -> Path:
@@ -148,15 +294,26 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
     out = root / "reports" / name
     tmp = out.with_name(f".{name}.{os.getpid()}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
+    (tmp / "integrity").mkdir(parents=True)
+    crit = config.stability.dse_critical
     figures: list[tuple[str, str]] = []
-    sections: list[str] = [f"# Campaign report: {root.name}", "", f"{len(runs)} runs."]
+    sections: list[str] = [f"# Campaign report: {root.name}", ""]
     try:
         sim = [(p, m) for p, m in runs if m.get("source") == "sim"]
         field = [(p, m) for p, m in runs if m.get("source") == "field"]
+        sections.append(f"{len(runs)} runs: {len(sim)} simulated, {len(field)} from the field.")
         cat = catalog.read(root) if (root / catalog.CATALOG).exists() else pl.DataFrame()
-        if cat.height and "outcome" in cat.columns:
-            simcat = cat.filter(pl.col("source") == "sim") if "source" in cat.columns else cat
+        simcat = cat.filter(pl.col("source") == "sim") if cat.height and "source" in cat.columns else pl.DataFrame()
+        field_dse: dict[str, float] = {}
+        tables: dict[str, dict[str, Any]] = {}
+        for p, _ in field:
+            try:
+                tables[p.stem] = peaks(p, config)
+                field_dse[p.stem] = float(tables[p.stem]["values"]["DSE (max)"])
+            except (AnalysisError, WorkbenchError) as err:
+                sections += ["", f"{p.stem}: no Table VI ({err})"]
+        _catalog_dse(root, field_dse)
+        if simcat.height and "outcome" in simcat.columns:
             ok = int((simcat["outcome"] == "success").sum())
             sections += [
                 "",
@@ -165,36 +322,45 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
                 f"{ok} of {simcat.height} succeeded ({100 * ok / max(1, simcat.height):.1f}%).",
             ]
             figures.append(("success.png", _fig_success(simcat, tmp / "success.png")))
-            if "dse_max" in simcat.columns:
-                figures.append(("dse.png", _fig_dse(simcat, config.stability.dse_critical, tmp / "dse.png")))
-        if sim:
-            figures.append(("paths.png", _fig_paths([p for p, _ in sim[:60]], tmp / "paths.png")))
-        if field:
-            cols = [peaks(p, config) for p, _ in field]
-            _catalog_dse(
-                root, {m.get("run_id", p.stem): c["values"]["DSE (max)"] for (p, m), c in zip(field, cols, strict=True)}
+        if (simcat.height and "dse_max" in simcat.columns) or field_dse:
+            figures.append(
+                (
+                    "dse.png",
+                    _fig_dse(
+                        simcat if "dse_max" in simcat.columns else pl.DataFrame(), field_dse, crit, tmp / "dse.png"
+                    ),
+                )
             )
+        figures.append(("paths.png", _fig_paths(sim[:60] + field, tmp / "paths.png")))
+        if tables:
+            cols = list(tables.values())
             head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
             table = [head, "|---|" + "---|" * len(cols)] + [
-                f"| {label} | " + " | ".join(f"{c['values'][label]:.2f}" for c in cols) + " |" for label, _ in ROWS
+                f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label, _ in ROWS
             ]
             sections += ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0]['axes']}."]
-            for p, m in field:
-                twin = next(
-                    (sp for sp, sm in sim if m.get("scenario") and sm.get("scenario", "").startswith(m["scenario"])),
-                    None,
-                )
-                if twin is None:
-                    continue
+        for p, m in field:
+            twin = next(
+                (sp for sp, sm in sim if m.get("scenario") and sm.get("scenario", "").startswith(m["scenario"])), None
+            )
+            if twin is None:
+                continue
+            try:
                 c = compare(twin, p, config)
-                fn = f"compare-{p.stem}.png"
-                figures.append((fn, _fig_compare(twin, p, tmp / fn)))
-                sections += [
-                    "",
-                    f"### {p.stem} against {twin.stem}",
-                    "",
-                    f"Steady-state centre speed error {c['speed_are_pct']:.2f}% (paper 6.5%); maximum heading error {c['heading_max_error_deg']:.2f} deg (paper 2 deg).",
-                ]
+            except AnalysisError as err:
+                sections += ["", f"{p.stem} against {twin.stem}: {err}"]
+                continue
+            fn = f"compare-{p.stem}.png"
+            figures.append((fn, _fig_compare(twin, p, tmp / fn)))
+            sections += [
+                "",
+                f"### {p.stem} against {twin.stem}",
+                "",
+                f"Steady-state centre speed error {number(c['speed_are_pct'], 2)}%, maximum heading error "
+                f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c.get('speed_source', 'the tracks')}).",
+            ]
+        sections += _run_sections(root, _per_run(runs, cat, config), config, tmp, figures)
+        sections += _index(root, runs, cat, tmp)
         md = [*sections, "", "## Figures", ""] + [f"![{cap}]({fn})" for fn, cap in figures]
         (tmp / "report.md").write_text("\n".join(md) + "\n")
         (tmp / "report.html").write_text(_html(sections, figures, tmp))
@@ -206,42 +372,162 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
     return out
 
 
+def _run_sections(
+    root: Path, chosen: list[tuple[Path, dict[str, str]]], config: Config, tmp: Path, figures: list[tuple[str, str]]
+) -> list[str]:
+    crit = config.stability.dse_critical
+    sections = ["", "## Runs one by one", ""]
+    sections.append(
+        f"Every field run; simulated runs that failed or passed {NEAR:.0%} of the critical DSE, and up to "
+        f"{PER_RUN_SIM} others. The DSE is the analysis' (offline, from the IMU)."
+    )
+    for p, m in chosen:
+        sections += ["", f"### {p.stem}", ""]
+        try:
+            frame, info = stability_series(p, config)
+        except (AnalysisError, WorkbenchError) as err:
+            sections.append(f"No DSE: {err}")
+            continue
+        dmax = float(np.nanmax(frame["dse"].to_numpy()))
+        what = m.get("outcome") or "field run"
+        sections.append(
+            f"{'field run' if m.get('source') == 'field' else 'simulated'}, {what}; DSE max {number(dmax, 2)} "
+            f"({number(100 * dmax / crit, 0)}% of critical {crit:.2f}); slope {number(float(str(info['slope_deg'])), 1)} deg "
+            f"from {info['slope_source']}."
+        )
+        ev = dse_events(frame, crit)
+        if ev:
+            sections += ["", "| event | start (s) | duration (s) | peak DSE |", "|---|---|---|---|"]
+            sections += [
+                f"| {e['event']} | {e['start_s']:.2f} | {e['duration_s']:.2f} | {e['peak']:.2f} |" for e in ev[:20]
+            ]
+        else:
+            sections.append(f"The DSE stayed below {NEAR:.0%} of critical.")
+        fn = f"run-{p.stem}.png"
+        try:
+            figures.append((fn, _fig_run(p, frame, config, tmp / fn)))
+        except (AnalysisError, WorkbenchError) as err:
+            sections.append(f"No figure: {err}")
+    return sections
+
+
+def _index(root: Path, runs: list[tuple[Path, dict[str, str]]], cat: pl.DataFrame, tmp: Path) -> list[str]:
+    """Every run with links to its rerun recording and its integrity report (copied beside)."""
+    dse = (
+        dict(zip(cat["run_id"].to_list(), cat["dse_max"].to_list(), strict=True))
+        if cat.height and "dse_max" in cat.columns
+        else {}
+    )
+    lines = [
+        "",
+        "## Index of runs",
+        "",
+        "| run | source | scenario | outcome | DSE max | recording | integrity report |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for p, m in runs:
+        rrd = root / "recordings" / f"{p.stem}.rrd"
+        rec = f"[{rrd.name}](../../recordings/{rrd.name})" if rrd.exists() else f"`workbench view {p}`"
+        with LogReader(p) as r:
+            report = r.attachments().get(ATTACHMENT_INTEGRITY)
+        integ = "-"
+        if report:
+            (tmp / "integrity" / f"{p.stem}.json").write_bytes(report)
+            integ = f"[{p.stem}.json](integrity/{p.stem}.json)"
+        v = dse.get(p.stem)
+        lines.append(
+            f"| {p.stem} | {m.get('source', '')} | {m.get('scenario', '')} | {m.get('outcome', '') or '-'} | "
+            f"{number(float(v), 2) if v is not None else '-'} | {rec} | {integ} |"
+        )
+    return lines
+
+
+def _catalog_dse(root: Path, dse_max: dict[str, float]) -> None:
+    """Fill the DSE maximum of field runs into the campaign catalogue (where it has none)."""
+    if not (root / catalog.CATALOG).exists() or not dse_max:
+        return
+    df = catalog.read(root)
+    if "run_id" not in df.columns:
+        return
+    have = dict(
+        zip(
+            df["run_id"].to_list(),
+            df["dse_max"].to_list() if "dse_max" in df.columns else [None] * df.height,
+            strict=True,
+        )
+    )
+    rows = [
+        {**df.filter(pl.col("run_id") == r).row(0, named=True), "dse_max": v}
+        for r, v in dse_max.items()
+        if r in have and have[r] is None and math.isfinite(v)
+    ]
+    if rows:
+        catalog.merge(root, rows)
+
+
+_LINK = __import__("re").compile(r"\[([^\]]+)\]\(([^)]+)\)|`([^`]+)`")
+
+
+def _inline(text: str) -> str:
+    """Markdown links and code of a table cell or line as HTML (everything else escaped)."""
+    out, pos = [], 0
+    for m in _LINK.finditer(text):
+        out.append(html.escape(text[pos : m.start()]))
+        if m.group(3) is not None:
+            out.append(f"<code>{html.escape(m.group(3))}</code>")
+        else:
+            out.append(f'<a href="{html.escape(m.group(2))}">{html.escape(m.group(1))}</a>')
+        pos = m.end()
+    out.append(html.escape(text[pos:]))
+    return "".join(out)
+
+
 def _html(sections: list[str], figures: list[tuple[str, str]], folder: Path) -> str:
     body: list[str] = []
     table: list[str] = []
+    placed = {fn for fn, _ in figures if fn.startswith("run-")}
     for line in sections:
         if line.startswith("|"):
             if set(line) <= {"|", "-"}:
                 continue
-            cells = [html.escape(c.strip()) for c in line.strip("|").split("|")]
-            table.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+            cells = [_inline(c.strip()) for c in line.strip("|").split("|")]
+            tag = "th" if not table else "td"
+            table.append("<tr>" + "".join(f"<{tag}>{c}</{tag}>" for c in cells) + "</tr>")
             continue
         if table:
             body.append("<table>" + "".join(table) + "</table>")
             table = []
         if line.startswith("### "):
             body.append(f"<h3>{html.escape(line[4:])}</h3>")
+            fn = f"run-{line[4:]}.png"
+            if fn in placed:
+                body.append(_img(folder, fn, next(c for f, c in figures if f == fn)))
         elif line.startswith("## "):
             body.append(f"<h2>{html.escape(line[3:])}</h2>")
         elif line.startswith("# "):
             body.append(f"<h1>{html.escape(line[2:])}</h1>")
         elif line:
-            body.append(f"<p>{html.escape(line)}</p>")
+            body.append(f"<p>{_inline(line)}</p>")
     if table:
         body.append("<table>" + "".join(table) + "</table>")
-    for fn, cap in figures:
-        data = base64.b64encode((folder / fn).read_bytes()).decode()
-        body.append(
-            f'<figure><img alt="{html.escape(cap)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(cap)}</figcaption></figure>'
-        )
+    body.append("<h2>Campaign figures</h2>")
+    body.extend(_img(folder, fn, cap) for fn, cap in figures if fn not in placed)
     script = (
         "<script>window.addEventListener('load',function(){var n=0;"
         "document.querySelectorAll('img').forEach(function(i){if(i.complete&&i.naturalWidth>0){n++;}});"
         "document.body.setAttribute('data-images-loaded',n);"
         "document.body.setAttribute('data-images-total',document.querySelectorAll('img').length);});</script>"
     )
-    style = "<style>body{font-family:sans-serif;max-width:60em;margin:2em auto}td{border:1px solid #ccc;padding:2px 6px}img{max-width:100%}</style>"
+    style = (
+        "<style>body{font-family:sans-serif;max-width:64em;margin:2em auto}td,th{border:1px solid #ccc;"
+        "padding:2px 6px}th{background:#eee}img{max-width:100%}figcaption{font-size:90%;color:#444}</style>"
+    )
     return f"<!doctype html><html><head><meta charset='utf-8'><title>report</title>{style}</head><body>{''.join(body)}{script}</body></html>\n"
+
+
+def _img(folder: Path, fn: str, cap: str) -> str:
+    data = base64.b64encode((folder / fn).read_bytes()).decode()
+    return f'<figure><img alt="{html.escape(cap)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(cap)}</figcaption></figure>'
 
 
 def summary(folder: Path) -> dict[str, Any]:
@@ -249,4 +535,5 @@ def summary(folder: Path) -> dict[str, Any]:
         "report_md": str(folder / "report.md"),
         "report_html": str(folder / "report.html"),
         "figures": sorted(p.name for p in folder.glob("*.png")),
+        "integrity_reports": sorted(p.name for p in (folder / "integrity").glob("*.json")),
     }

@@ -5,6 +5,7 @@ DSE, with start, duration and peak)."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import polars as pl
@@ -130,3 +131,38 @@ def events(frame: pl.DataFrame) -> pl.DataFrame:
             "samples": pl.Int64,
         },
     )
+
+
+def summary(path: str | Path, config: Config) -> dict[str, Any]:
+    """What ``analyze stability`` reports of one run.
+
+    Two DSEs exist and are labelled as such: ``dse_max`` is the **offline** DSE, computed here from
+    the logged /imu with the analysis differentiator (a Savitzky-Golay slope over
+    ``[analysis] savgol_window`` samples, gaps respected); ``dse_max_online`` is the **online** DSE
+    the vehicle computed while it drove (a 5-sample slope of the gyro at the IMU rate, as logged on
+    /stability; the catalogue's ``dse_max`` and ``sim run`` report this one). The offline
+    differentiator smooths more, so its peaks are a few per cent lower.
+    """
+    frame, info = stability_series(path, config)
+    ev = events(frame)
+    t = frame["log_time"].to_numpy()
+    online = None
+    try:
+        st = topic_frame(path, "/stability")
+        if st.height and np.isfinite(st["dse"].to_numpy()).any():
+            online = float(np.nanmax(st["dse"].to_numpy()))
+    except AnalysisError:
+        pass
+    return {
+        "run": str(path),
+        **info,
+        "samples": frame.height,
+        "duration_s": (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
+        "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
+        "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
+        "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
+        "dse_max_online": online,
+        "differentiator": f"Savitzky-Golay over {config.analysis.savgol_window} samples",
+        "dse_critical": config.stability.dse_critical,
+        "events": ev.to_dicts(),
+    }

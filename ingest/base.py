@@ -146,6 +146,7 @@ class Source:
     not_written: list[dict[str, str]] = field(default_factory=list)  # source streams left out, and why
     mounting: dict[str, Any] | None = None
     time_problems: dict[str, dict[str, Any]] = field(default_factory=dict)  # source stream -> repeats, steps back
+    static_tf: tuple[Any, ...] = ()  # sensor frames from the mapping (written as /tf_static)
 
     def add(
         self,

@@ -7,6 +7,9 @@ A mapping is a TOML file (shipped ones live in ``ingest/mappings/``):
     [time]                       # column = "t", unit = "ns|us|ms|s|iso8601"  -- or --  period_s = 0.3
     [stamp]                      # optional second clock: sec = "secs", nsec = "nsecs"
     [frame]                      # convention = "flu|rfu|frd|enu|ned", rotation_deg = [roll, pitch, yaw]
+    [static_tf.imu_link]         # optional: sensor frames, written as /tf_static
+    parent = "base_link"         # xyz in m, rpy_deg = [roll, pitch, yaw] in degrees
+    xyz = [0.0, 0.0, 0.3]
     [[topic]]
     name = "/imu"                # a contract topic (or give type = "pkg/msg/Type")
     [topic.fields]
@@ -42,6 +45,8 @@ import numpy as np
 from ingest.base import IngestError, Source, time_base
 from workbench.core.config import G
 from workbench.core.contract import MSGDEFS, TOPIC_BY_NAME
+from workbench.core.errors import ContractError
+from workbench.core.frames import Transform, parse_static
 
 UNITS: dict[str, float] = {
     "": 1.0,
@@ -72,7 +77,7 @@ BODY_TO_FLU = {
     "rfu": np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]),  # x right, y forward, z up
     "frd": np.diag([1.0, -1.0, -1.0]),  # x forward, y right, z down (PX4, ArduPilot)
 }
-TOP_KEYS = {"format", "csv", "time", "stamp", "frame", "topic", "topics", "description", "source"}
+TOP_KEYS = {"format", "csv", "time", "stamp", "frame", "topic", "topics", "description", "source", "static_tf"}
 
 
 @dataclass(frozen=True)
@@ -110,6 +115,7 @@ class Mapping:
     rotation_deg: tuple[float, float, float] = (0.0, 0.0, 0.0)
     topics: tuple[TopicMap, ...] = ()
     topic_map: tuple[tuple[str, str], ...] = ()  # bags: (source topic, contract topic), over the defaults
+    static_tf: tuple[Transform, ...] = ()  # sensor frames of the rig: written as /tf_static
 
     def columns_needed(self) -> set[str]:
         need = {c for t in self.topics for f in t.fields for c in f.columns}
@@ -291,7 +297,12 @@ def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
         isinstance(k, str) and isinstance(v, str) and v in TOPIC_BY_NAME for k, v in tmap.items()
     ):
         raise _err(path, "topics", 'must map source topics to contract topics, e.g. "/vehicle/imu/data" = "/imu"')
+    try:
+        static = parse_static(_table(path, "static_tf", table.get("static_tf", {})), "static_tf")
+    except ContractError as err:
+        raise _err(path, "static_tf", str(err)) from err
     return Mapping(
+        static_tf=tuple(static),
         path=path,
         format=fmt,
         header=header,

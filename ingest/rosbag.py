@@ -282,8 +282,8 @@ def _candidates(
     src: Source, bt: BagTopic, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None, sonar: dict[str, str]
 ) -> list[Candidate]:
     contract = CONTRACT_OF_TYPE.get(bt.msgtype) or sonar.get(bt.name)
-    if bt.name == "/tf" and bt.msgtype == "tf2_msgs/msg/TFMessage":
-        contract = "/tf"
+    if bt.name in ("/tf", "/tf_static") and bt.msgtype == "tf2_msgs/msg/TFMessage":
+        contract = bt.name
     if contract is None or not bt.known or not bt.payloads:
         return []
     try:

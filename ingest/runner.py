@@ -29,9 +29,10 @@ from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
 from workbench.core.catalog import CATALOG, recorded_digests
 from workbench.core.doctor import check_run
-from workbench.core.errors import WorkbenchError
+from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.executor import make_executor
 from workbench.core.files import sha256_of
+from workbench.core.frames import Transform, parse_static, tf_columns
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
@@ -87,10 +88,21 @@ class RunSpec:
     run_id: str
     files: tuple[FileSpec, ...]
     meta: dict[str, str] = field(default_factory=dict)
+    static_tf: tuple[Transform, ...] = ()  # the rig's sensor frames (manifest [static_tf])
 
 
 RUN_ID = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,127}")
-MANIFEST_KEYS = {"run_id", "scenario", "condition", "slope_kind", "slope_deg", "twin", "description", "file"}
+MANIFEST_KEYS = {
+    "run_id",
+    "scenario",
+    "condition",
+    "slope_kind",
+    "slope_deg",
+    "twin",
+    "description",
+    "file",
+    "static_tf",
+}
 FILE_KEYS = {"path", "format", "mapping", "clock_offset_s"}
 
 
@@ -167,7 +179,12 @@ def _manifest(folder: Path) -> RunSpec:
         files.append(FileSpec(str(p), fmt, mapping, float(offset)))
     meta = {k: str(v) for k, v in table.items() if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin")}
     run_id = check_run_id(table.get("run_id", folder.name), str(mf))
-    return RunSpec(run_id, tuple(files), meta)
+    raw_tf = table.get("static_tf", {})
+    try:
+        static = parse_static(raw_tf if isinstance(raw_tf, dict) else {"?": raw_tf}, "static_tf")
+    except ContractError as err:
+        raise IngestError(f"{mf}: {err}") from err
+    return RunSpec(run_id, tuple(files), meta, tuple(static))
 
 
 def _run_id(path: Path) -> str:
@@ -216,6 +233,8 @@ def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source
     if fmt not in FORMATS:
         raise IngestError(f"{path}: unknown format {fmt!r} (known: {', '.join(FORMATS)})")
     src = FORMATS[fmt].read(path, mp, opts)
+    if mp is not None:
+        src.static_tf = mp.static_tf
     if spec.clock_offset_s:
         shift = int(Decimal(repr(spec.clock_offset_s)) * 10**9)  # exact: a float has 256 ns steps at 1.8e18
         for st in src.streams.values():
@@ -223,6 +242,48 @@ def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source
         src.notes.append(f"clock offset {spec.clock_offset_s:+.3f} s applied (from the manifest)")
         src.clock_offset_ns = shift
     return src, sha256_of(path)
+
+
+def add_frames(sources: list[tuple[Source, str]], static_tf: tuple[Transform, ...]) -> None:
+    """REP-105 frames for a field run: /tf_static from the manifest (or a file's mapping) unless
+    the source has its own, and /tf (odom -> base_link) from /odom where the source has no /tf."""
+    have = {t for src, _ in sources for t in (*src.streams, *src.raw)}
+    if "/tf_static" not in have:
+        transforms = list(static_tf) or [t for src, _ in sources for t in getattr(src, "static_tf", ())]
+        if transforms:
+            src = sources[0][0]
+            t0 = min(
+                (int(np.min(st.columns["log_time"])) for s, _ in sources for st in s.streams.values() if st.n),
+                default=0,
+            )
+            src.add(
+                "/tf_static",
+                {"log_time": np.array([t0], dtype=np.int64), **tf_columns(transforms, t0)},
+                read=1,
+                source="the rig's sensor layout (manifest or mapping [static_tf])",
+            )
+    if "/tf" not in have:
+        for src, _ in sources:
+            od = src.streams.get("/odom")
+            if od is None or not od.n:
+                continue
+            c = od.columns
+            parent = c.get("header.frame_id", "odom")
+            child = c.get("child_frame_id", "base_link")
+            cols: dict[str, Any] = {
+                "log_time": c["log_time"],
+                "transforms.0.header.stamp": c.get("header.stamp", c["log_time"]),
+            }
+            cols["transforms.0.header.frame_id"] = parent if isinstance(parent, str) else "odom"
+            cols["transforms.0.child_frame_id"] = child if isinstance(child, str) else "base_link"
+            for a in "xyz":
+                cols[f"transforms.0.transform.translation.{a}"] = c.get(f"pose.pose.position.{a}", 0.0)
+            for a in "xyzw":
+                cols[f"transforms.0.transform.rotation.{a}"] = c.get(
+                    f"pose.pose.orientation.{a}", 1.0 if a == "w" else 0.0
+                )
+            src.add("/tf", cols, read=od.n, source="/odom (its pose as odom -> base_link)")
+            break
 
 
 @dataclass(frozen=True)
@@ -250,6 +311,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
             return {**row, "status": "skipped", "reports": []}
     try:
         sources = [read_source(f, task.options) for f in task.run.files]
+        add_frames(sources, task.run.static_tf)
         reports = write_run(sources, out, task.run.run_id, INGESTER_VERSION, task.run.meta)
     except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
         return {

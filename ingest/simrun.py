@@ -24,6 +24,7 @@ from workbench.core.contract import (
     SONAR_TOPICS,
     TRACK_JOINTS,
 )
+from workbench.core.frames import BASE, ODOM, static_transforms, tf_columns
 from workbench.core.logfile import LogWriter
 
 INGESTER_VERSION = "simrun/1"
@@ -149,7 +150,7 @@ def write_sim_run(rec: SimRecord, path: str | Path, config: Config) -> Path:
         t = rec.odom_t
         pose = {
             "header.stamp": t,
-            "child_frame_id": "base_link",
+            "child_frame_id": BASE,
             "pose.pose.position.x": rec.odom_pos[:, 0],
             "pose.pose.position.y": rec.odom_pos[:, 1],
             "pose.pose.position.z": rec.odom_pos[:, 2],
@@ -165,12 +166,13 @@ def write_sim_run(rec: SimRecord, path: str | Path, config: Config) -> Path:
             "twist.twist.angular.z": rec.odom_ang[:, 2],
         }
         w.write_columns("/odom", t, pose)
+        w.write_columns("/tf_static", t[:1], tf_columns(static_transforms(config), int(t[0]) if t.size else 0))
         w.write_columns(
             "/tf",
             t,
             {
                 "transforms.0.header.stamp": t,
-                "transforms.0.header.frame_id": "world",
+                "transforms.0.header.frame_id": ODOM,
                 "transforms.0.child_frame_id": "base_link",
                 "transforms.0.transform.translation.x": rec.odom_pos[:, 0],
                 "transforms.0.transform.translation.y": rec.odom_pos[:, 1],

@@ -26,7 +26,7 @@ from ingest.mapping import quat_to_matrix  # noqa: E402
 from ingest.witmotion import encode  # noqa: E402
 from sims.campaign import run  # noqa: E402
 from sims.scenario import FIELD_PRESETS, preset_scenario  # noqa: E402
-from workbench.core.config import config_from_dict  # noqa: E402
+from workbench.core.config import Config, config_from_dict  # noqa: E402
 
 # Field-like perturbations: a firmer, more frictional soil than Table IV (asphalt-like test
 # ramp under dust), noisier and biased sensors, sonar dropouts.
@@ -117,10 +117,25 @@ path = "tracks.csv"
 mapping = "rig_tracks.toml"
 clock_offset_s = {TRACK_OFFSET_S:.3f}  # the logger's clock runs behind the IMU's
 '''
+        + static_block(Config())
     )
     print(
         f"{folder}: {rec.outcome}, {rec.imu_t.size} IMU samples, {len(lines) - 1} sonar lines, {len(rows) - 1} encoder lines"
     )
+
+
+def static_block(cfg: Config) -> str:
+    """The manifest's [static_tf] tables: the rig's sensor frames, from the sensor layout."""
+    from workbench.core.frames import sensor_transforms  # noqa: PLC0415
+
+    out = [
+        "",
+        "# The rig's sensor frames in base_link (REP-105), written as /tf_static: the IMU on the top plate,",
+        "# the five sonar groups across the front, each x along its beam.",
+    ]
+    for tr in sensor_transforms(cfg):
+        out += ["", f"[static_tf.{tr.child}]", f"xyz = [{tr.xyz[0]}, {tr.xyz[1]}, {tr.xyz[2]}]"]
+    return "\n".join(out) + "\n"
 
 
 def main() -> int:

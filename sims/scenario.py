@@ -204,3 +204,35 @@ def preset_scenario(name: str, index: int = 0, config: Config | None = None, see
     rng = np.random.default_rng([index, 500])
     slope = 0.0 if kind == "flat" else round(float(rng.uniform(5.0, 20.0 if kind != "cross" else 15.0)), 1)
     return encounter(condition, kind, slope, index if seed is None else seed, config, name=f"paper-500-{index:03d}")
+
+
+DEFAULT_SLOPE_DEG = 9.0  # a sloped encounter without --slope: the paper's 9 deg test ramp
+
+
+def requested(
+    config: Config,
+    *,
+    preset: str | None = None,
+    condition: int | None = None,
+    slope_kind: str = "flat",
+    slope_deg: float | None = None,
+    seed: int = 0,
+    ground: str = "plane",
+) -> Scenario:
+    """The one scenario a user asked for: a preset's run (paper-500: ``seed`` picks run 0..499;
+    a field preset: ``seed`` re-randomises it), or an encounter of a Table I condition (slope
+    default 0 deg on flat ground, else ``DEFAULT_SLOPE_DEG``)."""
+    if seed < 0:
+        raise ScenarioError(f"--seed must be a non-negative integer, got {seed}")
+    if preset is not None:
+        preset_size(preset)  # one clear line for an unknown preset
+        if condition is not None:
+            raise ScenarioError("give either --preset or --condition, not both")
+        if preset == "paper-500":
+            return preset_scenario(preset, seed, config)
+        return preset_scenario(preset, 0, config, seed=seed)
+    if condition is None:
+        raise ScenarioError("give --preset NAME, or --condition N with --slope-kind and --slope")
+    slope = slope_deg if slope_deg is not None else (0.0 if slope_kind == "flat" else DEFAULT_SLOPE_DEG)
+    validate_request(condition, slope_kind, slope, seed, config)
+    return encounter(condition, slope_kind, slope, seed, config, ground=ground)

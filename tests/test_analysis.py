@@ -156,9 +156,10 @@ def campaign(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_dataset_export_splits_by_run_and_normalises_from_train(campaign: Path) -> None:
     from analysis.dataset import FEATURES, TARGETS, Windows, export  # noqa: PLC0415
+    from workbench.model.train import torch_windows  # noqa: PLC0415
 
     out = export(campaign, "t", window=8, rate_hz=20.0)
-    manifest = json.loads((out / "manifest.json").read_text())
+    manifest = json.loads((out / "info.json").read_text())
     assert manifest["features"] == list(FEATURES) and len(FEATURES) == 12 and manifest["targets"] == list(TARGETS)
     assert set(manifest["sets"]) == {"updown", "cross", "pooled"}
     pooled = manifest["sets"]["pooled"]["runs"]
@@ -166,15 +167,82 @@ def test_dataset_export_splits_by_run_and_normalises_from_train(campaign: Path) 
     assert len(manifest["sources"]) == 60
     train = pl.read_parquet(out / "pooled" / "train.parquet")
     stats = json.loads((out / "pooled" / "stats.json").read_text())
-    assert stats["a_z"]["mean"] == pytest.approx(float(train["a_z"].mean()))
+    az = train["accel_z_mps2"]
+    assert stats["accel_z_mps2"]["mean"] == pytest.approx(float(az.mean()))
+    assert stats["accel_z_mps2"]["q99"] == pytest.approx(float(az.quantile(0.99, "linear")))
+    assert stats["accel_z_mps2"]["count"] == train.height and 8.0 < stats["accel_z_mps2"]["mean"] < 11.0  # m/s^2, not g
     w = Windows(out, "pooled", "train")
     assert len(w) == manifest["sets"]["pooled"]["windows"]["train"]
     x, y = w[0]
     assert x.shape == (8, 12) and y.shape == (2,)
     run = train["run_id"].to_numpy()
     assert all(run[e - 7] == run[e] for e in w.ends.tolist())  # no window crosses a run
-    xb, _ = w.torch()[3]
+    xb, _ = torch_windows(w)[3]
     assert tuple(xb.shape) == (8, 12)
+
+
+def test_dataset_loads_from_info_alone(campaign: Path) -> None:
+    """Someone with polars or pyarrow and no workbench code reads the set from info.json alone."""
+    import pyarrow.parquet as pq  # noqa: PLC0415
+
+    from analysis.dataset import export  # noqa: PLC0415
+
+    out = export(campaign, "plain", window=8, fmt="lerobot")
+    info = json.loads((out / "info.json").read_text())
+    assert info["synthetic"] is True and info["format"].startswith("tracked-workbench-dataset")
+    for name in (*info["features"], *info["targets"]):
+        col = info["columns"][name]
+        assert col["unit"] and col["description"] and col["dtype"] == "float64", name
+    assert all(n.endswith(("_m", "_rad", "_mps2")) for n in info["features"])  # units in the names
+    episodes = pl.read_parquet(out / info["files"]["episodes"])
+    assert set(episodes.columns) >= {"run_id", "condition", "slope_kind", "slope_deg", "steps", "split", "outcome"}
+    assert episodes.height == len(info["sources"]) == 60
+    assert (episodes.filter(pl.col("slope_kind") == "downhill")["slope_deg"] < 0).all()
+    for cls, files in info["files"]["sets"].items():
+        total = 0
+        for split in ("train", "val", "test"):
+            table = pq.read_table(out / files[split])
+            assert table.schema.field("accel_z_mps2").type == "double"
+            assert table.num_rows == info["sets"][cls]["steps"][split]
+            total += table.num_rows
+            ids = set(table.column("run_id").to_pylist())
+            assert ids == set(info["sets"][cls]["runs"][split])
+            assert set(episodes.filter(pl.col("run_id").is_in(list(ids)))["split"]) <= {split}
+        stats = json.loads((out / files["stats"]).read_text())
+        assert set(stats["slope_rad"]) >= {"min", "max", "mean", "std", "count", "q01", "q99"}
+        assert total > 0
+    card = (out / "README.md").read_text()
+    assert "Synthetic" in card and "accel_z_mps2" in card and "m/s^2" in card
+    # the LeRobot layout, read with pyarrow only
+    lr = out / "lerobot"
+    meta = json.loads((lr / "meta" / "info.json").read_text())
+    assert meta["codebase_version"] == "v3.0" and meta["fps"] == 20
+    assert meta["features"]["observation.state"]["names"] == info["features"]
+    data = pq.read_table(lr / "data" / "chunk-000" / "file-000.parquet")
+    assert (
+        data.num_rows
+        == meta["total_frames"]
+        == info["sets"]["pooled"]["steps"]["train"]
+        + info["sets"]["pooled"]["steps"]["val"]
+        + info["sets"]["pooled"]["steps"]["test"]
+    )
+    eps = pq.read_table(lr / "meta" / "episodes" / "chunk-000" / "file-000.parquet").to_pydict()
+    assert eps["episode_index"] == list(range(meta["total_episodes"]))
+    assert eps["dataset_to_index"][-1] == data.num_rows
+    lo, hi = (int(v) for v in meta["splits"]["train"].split(":"))
+    assert hi - lo == len(info["sets"]["pooled"]["runs"]["train"])
+
+
+def test_dataset_opens_in_lerobot(campaign: Path) -> None:
+    lerobot = pytest.importorskip("lerobot.datasets.lerobot_dataset", reason="lerobot is not installed")
+    from analysis.dataset import export  # noqa: PLC0415
+
+    out = export(campaign, "lr", window=8, fmt="lerobot")
+    ds = lerobot.LeRobotDataset("local/lr", root=out / "lerobot")
+    assert ds.num_episodes == 60 and len(ds) == ds.meta.total_frames
+    item = ds[5]
+    assert tuple(item["observation.state"].shape) == (12,) and tuple(item["action"].shape) == (2,)
+    assert item["task"]
 
 
 def test_dataset_bad_requests(campaign: Path, tmp_path: Path) -> None:

@@ -21,7 +21,7 @@ def test_sims_and_ingest_share_one_typed_catalogue_and_the_readme_filter_works(t
     cat = catalog.read(tmp_path)
     assert cat.schema["condition"] == pl.Int64 and cat.schema["dse_max"] == pl.Float64
     assert set(cat["source"].to_list()) == {"sim", "field"}
-    # The README's example, verbatim.
+    # The example issue 13 reported failing, verbatim.
     chosen = catalog.where(cat, "condition = 4 AND outcome <> 'success'")
     assert chosen.height == 0
     assert catalog.where(cat, "condition = 4").height == 2  # the simulated run and the rig log of scenario 1

@@ -67,7 +67,7 @@ def test_sim_run_then_doctor(tmp_path: Path, capsys: pytest.CaptureFixture[str])
     assert row["outcome"] == "success" and row["condition"] == 5
     assert main(["doctor", str(out), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
-    assert rep["ok"] and len(rep["topics"]) == 12
+    assert rep["ok"] and len(rep["topics"]) == 13
 
 
 def _bad_inputs(tmp_path: Path, sim_run: Path) -> dict[str, list[str]]:
@@ -104,6 +104,17 @@ def _bad_inputs(tmp_path: Path, sim_run: Path) -> dict[str, list[str]]:
         "unknown sweep preset": ["sim", "sweep", "--preset", "paper-5", "--campaign", str(tmp_path / "camp")],
         "bad limit": ["sim", "sweep", "--preset", "paper-500", "--limit", "0", "--campaign", str(tmp_path / "camp")],
         "bad range": ["expert", "classify", "1", "2", "x", "4", "5"],
+        "zero epochs": ["train", "--dataset", str(tmp_path), "--model", "bp", "--epochs", "0"],
+        "a folder for a run": ["analyze", "peaks", str(tmp_path)],
+        "a folder to view": ["view", str(tmp_path)],
+        "a missing config": ["--config", str(tmp_path / "nope.toml"), "config", "show"],
+        "a filter that reads a file": [
+            "view",
+            "--campaign",
+            str(tmp_path),
+            "--filter",
+            "run_id IN (SELECT * FROM read_parquet('/etc/passwd'))",
+        ],
     }
 
 
@@ -114,9 +125,40 @@ def test_bad_input_gives_one_line_and_no_traceback(tmp_path: Path, sim_run: Path
         assert "Traceback" not in res.stderr + res.stdout, name
         err_lines = [line for line in (res.stderr + res.stdout).strip().splitlines() if line.strip()]
         assert err_lines, name
-        if name not in ("truncated", "bad range"):
+        if name != "truncated":
             assert len(err_lines) == 1, (name, err_lines)
     assert not (tmp_path / "x.mcap").exists() and not (tmp_path / "out.mcap").exists()
+
+
+def test_every_option_has_help_and_every_command_examples() -> None:
+    import argparse  # noqa: PLC0415
+
+    from workbench.cli import build_parser  # noqa: PLC0415
+
+    missing, no_examples = [], []
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+        for a in parser._actions:
+            if not isinstance(a, argparse._SubParsersAction | argparse._HelpAction) and not a.help:
+                missing.append(f"{path} {'/'.join(a.option_strings) or a.dest}")
+        for a in subs:
+            for name, sub in a.choices.items():
+                walk(sub, f"{path} {name}")
+        if not subs and path != "workbench" and not (parser.epilog or "").startswith("examples:"):
+            no_examples.append(path)
+
+    walk(build_parser(), "workbench")
+    assert not missing, missing
+    assert not no_examples, no_examples
+
+
+def test_specific_errors_name_the_flag(tmp_path: Path) -> None:
+    res = run("train", "--dataset", str(tmp_path), "--model", "bp", "--epochs", "0")
+    assert "--epochs" in res.stderr and "at least 1" in res.stderr
+    (tmp_path / "runs").mkdir()
+    res = run("view", str(tmp_path))
+    assert f"--campaign {tmp_path}" in res.stderr
 
 
 def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -124,7 +166,7 @@ def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = capsys.readouterr().out
     assert "26/26 files sound" in out and "23/23 simulated runs succeeded" in out
     assert (tmp_path / "demo" / "field" / "reports" / "report" / "report.html").exists()
-    assert (tmp_path / "demo" / "physics" / "datasets" / "demo" / "manifest.json").exists()
+    assert (tmp_path / "demo" / "physics" / "datasets" / "demo" / "info.json").exists()
     for part, n in (("physics", 15), ("field", 6), ("kinematic", 5)):
         assert (tmp_path / "demo" / part / "catalog.parquet").exists()
         assert len(list((tmp_path / "demo" / part / "runs").glob("*.mcap"))) == n

@@ -24,11 +24,12 @@ from sims.campaign import run
 from sims.scenario import encounter
 from workbench.core.config import TABLE_I, Config
 from workbench.core.expert import ExpertController
+from workbench.core.features import observation_features
 from workbench.model import onnx_io, registry
 from workbench.model.checkpoint import ModelError, check_features, load
 from workbench.model.closed_loop import evaluate as closed_loop
 from workbench.model.closed_loop import wilson
-from workbench.model.policy import LearnedController, observation_row
+from workbench.model.policy import LearnedController
 from workbench.model.table_v import evaluate as table_v
 from workbench.model.table_v import interval
 from workbench.model.train import TrainOptions, train
@@ -87,7 +88,7 @@ def test_training_writes_a_safe_checkpoint_onnx_and_metrics(trained: dict, datas
     assert raw["format"] == "tracked-workbench/checkpoint" and raw["meta"]["features"] == list(FEATURES)
     ck = load(folder)
     assert ck.meta["slope_class"] == "updown" and ck.meta["train_runs"] and ck.meta["versions"]["torch"]
-    manifest = json.loads((dataset / "manifest.json").read_text())
+    manifest = json.loads((dataset / "info.json").read_text())
     assert ck.meta["train_runs"] == manifest["sets"]["updown"]["runs"]["train"]
     # ONNX carries the same metadata and computes the same speeds
     meta = onnx_io.metadata(folder / "model.onnx")
@@ -177,7 +178,7 @@ def test_controller_sees_what_the_data_set_holds(tmp_path: Path) -> None:
             self.course0, self.rows = initial_heading, []
 
         def step(self, obs):  # type: ignore[no-untyped-def]
-            self.rows.append((obs.t_ns, observation_row(obs, self.course0, caps)))
+            self.rows.append((obs.t_ns, observation_features(obs, self.course0, caps)))
             return super().step(obs)
 
     spy = Spy(cfg)

@@ -34,17 +34,22 @@ def test_report_files_and_figures(report: Path) -> None:
     md = (report / "report.md").read_text()
     assert "Table VI of the field runs" in md and "field-1-rig against field-1-s0-physics" in md
     pngs = sorted(p.name for p in report.glob("*.png"))
-    assert pngs == ["compare-field-1-rig.png", "dse.png", "paths.png", "success.png"]
+    campaign = ["compare-field-1-rig.png", "dse.png", "paths.png", "success.png"]
+    assert set(campaign) <= set(pngs)
+    per_run = [p for p in pngs if p.startswith("run-")]
+    assert "run-field-1-rig.png" in per_run and "run-field-1-s0-physics.png" in per_run
     html = (report / "report.html").read_text()
-    assert html.count("data:image/png;base64,") == 4
+    assert html.count("data:image/png;base64,") == len(pngs)
     assert 'src="' + "success.png" not in html  # self-contained: no external files
+    assert "## Index of runs" in md and "integrity/field-1-rig.json" in md
+    assert (report / "integrity" / "field-1-rig.json").is_file()
     cat = pl.read_parquet(report.parents[1] / "catalog.parquet")
     rig = cat.filter(pl.col("run_id") == "field-1-rig")
     assert rig.height == 1 and rig["dse_max"][0] > 0  # the report fills the field runs' DSE max
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
-def test_every_figure_loads_in_headless_chromium(report: Path, tmp_path: Path) -> None:
+def _browser_check(html: Path, profile: Path) -> int:
+    """Open the report in headless Chromium: every image decodes, no console error; the count."""
     assert CHROMIUM is not None
     res = subprocess.run(
         [
@@ -56,10 +61,12 @@ def test_every_figure_loads_in_headless_chromium(report: Path, tmp_path: Path) -
             "--disable-component-update",
             "--disable-sync",
             "--no-first-run",
-            f"--user-data-dir={tmp_path / 'profile'}",
+            "--enable-logging=stderr",
+            "--v=0",
+            f"--user-data-dir={profile}",
             "--virtual-time-budget=5000",
             "--dump-dom",
-            (report / "report.html").as_uri(),
+            html.as_uri(),
         ],
         capture_output=True,
         text=True,
@@ -69,7 +76,26 @@ def test_every_figure_loads_in_headless_chromium(report: Path, tmp_path: Path) -
     loaded = re.search(r'data-images-loaded="(\d+)"', res.stdout)
     total = re.search(r'data-images-total="(\d+)"', res.stdout)
     assert loaded and total, res.stderr[-500:]
-    assert int(loaded.group(1)) == int(total.group(1)) == 4
+    console = [ln for ln in res.stderr.splitlines() if "CONSOLE" in ln and ("ERROR" in ln or "Uncaught" in ln)]
+    assert not console, console
+    assert int(loaded.group(1)) == int(total.group(1)) > 0
+    return int(total.group(1))
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed")
+def test_every_figure_loads_in_headless_chromium(report: Path, tmp_path: Path) -> None:
+    assert _browser_check(report / "report.html", tmp_path / "profile") == len(list(report.glob("*.png")))
+
+
+def test_a_field_only_campaign_gets_per_run_figures(tmp_path: Path) -> None:
+    ingest([str(ROOT / "sample_logs")], tmp_path, progress=False)
+    out = write_report(tmp_path, Config())
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    assert {"run-field-1-rig.png", "run-field-2-rig.png", "run-field-3-rig.png", "dse.png", "paths.png"} <= set(pngs)
+    md = (out / "report.md").read_text()
+    assert "DSE max" in md and "no odometry, so no trajectory" in md
+    if CHROMIUM is not None:
+        assert _browser_check(out / "report.html", tmp_path / "profile") == len(pngs)
 
 
 def test_report_of_an_empty_campaign_is_one_clear_error(tmp_path: Path) -> None:

@@ -170,11 +170,29 @@ def test_cli_view_saves_by_default_into_the_campaign(physics_run: Path) -> None:
 
 
 def test_serve_web_serves_the_viewer(physics_run: Path) -> None:
+    import socket  # noqa: PLC0415
     import time  # noqa: PLC0415
     import urllib.request  # noqa: PLC0415
 
+    def free_port() -> int:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return int(s.getsockname()[1])
+
+    web, grpc = free_port(), free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "workbench.cli", "view", str(physics_run), "--serve-web"],
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "view",
+            str(physics_run),
+            "--serve-web",
+            "--port",
+            str(web),
+            "--grpc-port",
+            str(grpc),
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -182,18 +200,27 @@ def test_serve_web_serves_the_viewer(physics_run: Path) -> None:
     try:
         assert proc.stdout is not None
         line = proc.stdout.readline()
-        assert "open http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy" in line, (
+        assert f"open http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy" in line, (
             line + proc.stderr.read() if proc.poll() is not None else line
         )
         for _ in range(50):
             try:
-                with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=2) as resp:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2) as resp:
                     assert resp.status == 200
                     break
             except OSError:
                 time.sleep(0.2)
         else:
-            pytest.fail("the web viewer never answered on port 9090")
+            pytest.fail(f"the web viewer never answered on port {web}")
     finally:
         proc.terminate()
         proc.wait(timeout=10)
+    # the server went with it: both ports are free again
+    for port in (web, grpc):
+        for _ in range(50):
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) != 0:
+                    break
+            time.sleep(0.1)
+        else:
+            pytest.fail(f"port {port} is still served after the command ended")

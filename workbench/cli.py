@@ -7,7 +7,6 @@ code 2, no traceback. Logic lives in the packages; this module only presents it.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -19,46 +18,22 @@ from workbench import __version__
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
 from workbench.core.records import Limits, set_limits
+from workbench.core.text import table, to_json
 
 
-def table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) -> str:
-    """A plain aligned text table."""
-    if not rows:
-        return "(none)"
-    cols = list(columns or rows[0].keys())
+def _at_least(low: int) -> Any:
+    """An argparse type: an integer >= ``low`` (argparse names the flag in its error)."""
 
-    def fmt(v: Any) -> str:
-        if isinstance(v, float):
-            if math.isinf(v):
-                return "inf" if v > 0 else "-inf"
-            text = f"{v:.4g}"
-            return "0" if float(text) == 0 else text  # never "-0"
-        return "" if v is None else str(v)
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        return value
 
-    cells = [[fmt(r.get(c)) for c in cols] for r in rows]
-    widths = [max(len(c), *(len(row[i]) for row in cells)) for i, c in enumerate(cols)]
-    line = "  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True))
-    sep = "  ".join("-" * w for w in widths)
-    body = ["  ".join(v.ljust(w) for v, w in zip(row, widths, strict=True)) for row in cells]
-    return "\n".join([line, sep, *body])
-
-
-def _json(obj: Any) -> str:
-    def default(o: Any) -> Any:
-        if hasattr(o, "tolist"):
-            return o.tolist()
-        return str(o)
-
-    def clean(o: Any) -> Any:
-        if isinstance(o, float) and not math.isfinite(o):
-            return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
-        if isinstance(o, dict):
-            return {k: clean(v) for k, v in o.items()}
-        if isinstance(o, list | tuple):
-            return [clean(v) for v in o]
-        return o
-
-    return json.dumps(clean(obj), indent=2, default=default)
+    return parse
 
 
 def _range(text: str) -> float:
@@ -80,7 +55,7 @@ def _range(text: str) -> float:
 def cmd_config_show(args: argparse.Namespace, cfg: Config) -> int:
     data = cfg.to_dict()
     if args.json:
-        print(_json(data))
+        print(to_json(data))
         return 0
 
     def show(prefix: str, values: dict[str, Any]) -> None:
@@ -89,7 +64,7 @@ def cmd_config_show(args: argparse.Namespace, cfg: Config) -> int:
         for key, value in values.items():
             if key not in nested:
                 print(
-                    f"{key} = {_json(value) if isinstance(value, list | tuple) else value}".replace("\n", "").replace(
+                    f"{key} = {to_json(value) if isinstance(value, list | tuple) else value}".replace("\n", "").replace(
                         "  ", ""
                     )
                 )
@@ -121,7 +96,7 @@ def cmd_expert_classify(args: argparse.Namespace, cfg: Config) -> int:
         "omega_o": row.omega_o if row else cfg.expert.omega_s,
     }
     if args.json:
-        print(_json(out))
+        print(to_json(out))
         return 0
     if c.condition == 0:
         print(
@@ -145,7 +120,7 @@ def cmd_stability_limits(args: argparse.Namespace, cfg: Config) -> int:
     rows = limits_table(cfg.stability)
     if args.json:
         print(
-            _json(
+            to_json(
                 {"limits": rows, "dse_critical": cfg.stability.dse_critical, "slope_factor": cfg.stability.slope_factor}
             )
         )
@@ -162,7 +137,7 @@ def cmd_doctor(args: argparse.Namespace, cfg: Config) -> int:
 
     rep = doctor(args.file)
     if args.json:
-        print(_json(rep.to_dict()))
+        print(to_json(rep.to_dict()))
     else:
         print(rep.verdict)
         if rep.topics:
@@ -195,7 +170,7 @@ def cmd_recover(args: argparse.Namespace, cfg: Config) -> int:
         raise WorkbenchError(f"{args.output}: the output must not be the input file; choose another name")
     rep = recover(args.input, args.output)
     if args.json:
-        print(_json(rep.to_dict()))
+        print(to_json(rep.to_dict()))
         return 0
     rows = [
         {
@@ -218,33 +193,28 @@ def cmd_recover(args: argparse.Namespace, cfg: Config) -> int:
 
 def cmd_sim_run(args: argparse.Namespace, cfg: Config) -> int:
     from sims.campaign import simulate  # noqa: PLC0415
-    from sims.scenario import encounter, preset_scenario, preset_size, validate_request  # noqa: PLC0415
+    from sims.scenario import requested  # noqa: PLC0415
 
-    if args.preset is not None:
-        preset_size(args.preset)  # one clear line for an unknown preset
-        if args.condition is not None:
-            raise WorkbenchError("give either --preset or --condition, not both")
-        if args.seed < 0:
-            raise WorkbenchError(f"seed must be a non-negative integer, got {args.seed}")
-        if args.preset == "paper-500":
-            sc = preset_scenario(args.preset, args.seed, cfg)  # --seed picks the run 0..499
-        else:
-            sc = preset_scenario(args.preset, 0, cfg, seed=args.seed)
-    else:
-        if args.condition is None:
-            raise WorkbenchError("give --preset NAME, or --condition N with --slope-kind and --slope")
-        kind = args.slope_kind
-        slope = args.slope if args.slope is not None else (0.0 if kind == "flat" else 9.0)
-        validate_request(args.condition, kind, slope, args.seed, cfg)
-        sc = encounter(args.condition, kind, slope, args.seed, cfg, ground=args.ground)
+    sc = requested(
+        cfg,
+        preset=args.preset,
+        condition=args.condition,
+        slope_kind=args.slope_kind,
+        slope_deg=args.slope,
+        seed=args.seed,
+        ground=args.ground,
+    )
     for warning in sc.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     row = simulate(sc, args.out, cfg, args.backend)
     if args.json:
-        print(_json(row))
+        print(to_json(row))
     else:
         print(f"{row['run_id']}: {row['outcome']} -> {row['path']}")
         print(table([{k: row[k] for k in ("min_clearance_m", "dse_max", "time_s", "path_length_m")}]))
+        print(
+            "dse_max is the online DSE (the controller's, as logged on /stability); 'analyze stability' adds the offline one"
+        )
     return 0
 
 
@@ -267,7 +237,9 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
     ok = sum(r["outcome"] == "success" for r in rows)
     if args.json:
         print(
-            _json({"campaign": str(args.campaign), "runs": len(rows), "skipped": skipped, "success": ok, "rows": rows})
+            to_json(
+                {"campaign": str(args.campaign), "runs": len(rows), "skipped": skipped, "success": ok, "rows": rows}
+            )
         )
         return 0
     print(
@@ -296,13 +268,13 @@ def _topic_overrides(items: list[str] | None) -> dict[str, str]:
 
 
 def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
+    from ingest.report_text import json_rows, render  # noqa: PLC0415
     from ingest.runner import ingest  # noqa: PLC0415
 
-    fmt = None if args.format == "auto" else args.format
     rows = ingest(
         args.paths,
         args.campaign,
-        fmt=fmt,
+        fmt=None if args.format == "auto" else args.format,
         mapping=args.mapping,
         workers=args.workers,
         executor=args.executor,
@@ -310,127 +282,29 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         imu_mount=args.imu_mount,
     )
     if args.json:
-        out = []
-        for r in rows:
-            topics = {
-                t: {k: v.get(k) for k in ("kind", "source", "time_base", "read", "written", "quarantined", "reasons")}
-                for rep in r["reports"]
-                for t, v in rep["topics"].items()
-            }
-            out.append(
-                {
-                    "run_id": r["run_id"],
-                    "status": r["status"],
-                    "output": r["path"],
-                    "error": r.get("error"),
-                    "sources": [rep["source_file"] for rep in r["reports"]],
-                    "topics": topics,
-                    "damage": [rep["damage"] for rep in r["reports"]],
-                    "choices": [c for rep in r["reports"] for c in rep["choices"]],
-                    "not_written": [c for rep in r["reports"] for c in rep["not_written"]],
-                }
-            )
-        print(_json({"campaign": str(args.campaign), "runs": out}))
+        print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
     else:
-        for r in rows:
-            if r["status"] == "error":
-                print(f"{r['run_id']}: error: {r['error']}")
-                continue
-            if r["status"] == "skipped":
-                print(f"{r['run_id']}: already in the campaign (same sha256, output sound), skipped")
-                continue
-            if r.get("redone"):
-                print(f"{r['run_id']}: re-ingested, the earlier output could not be trusted ({r['redone']})")
-            print(f"\n{r['run_id']} -> {r['path']}")
-            for rep in r["reports"]:
-                print_ingest_report(rep)
+        print(render(rows))
     errors = [r for r in rows if r["status"] == "error"]
     if errors and not args.json:
         print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
     return 1 if errors else 0
 
 
-def print_ingest_report(rep: dict[str, Any]) -> None:
-    """One source's integrity report as the terminal shows it."""
-    offset = f", clock offset {rep['clock_offset_s']:+.3f} s" if rep.get("clock_offset_s") is not None else ""
-    print(f"  {rep['source_file']} ({rep['format']}, sha256 {rep['sha256'][:12]}, clock: {rep['clock']}{offset})")
-    trows = [
-        {
-            "topic": t,
-            "from": (v.get("source") or "")[:38] if v.get("kind") == "contract" else "(source stream)",
-            "read": v["read"],
-            "written": v["written"],
-            "quarantined": v["quarantined"],
-            "rate_hz": v["rate_hz"],
-            "gaps": v["gaps"],
-            "why": "; ".join(f"{k} x{c}" for k, c in v["reasons"].items()),
-        }
-        for t, v in rep["topics"].items()
-    ]
-    print("  " + table(trows).replace("\n", "\n  "))
-    bases = sorted({v.get("time_base", "") for v in rep["topics"].values() if v.get("time_base")})
-    if bases:
-        print(f"  time bases: {'; '.join(bases)}")
-    d = rep.get("damage") or {}
-    if d.get("skipped") or d.get("truncated"):
-        lost = d.get("records_lost_estimated")
-        ranges = ", ".join(f"{x['start']}..{x['end']}" for x in d["skipped"][:5]) + (
-            " ..." if len(d["skipped"]) > 5 else ""
-        )
-        print(
-            f"  DAMAGE: {sum(x['bytes'] for x in d['skipped'])} bytes skipped ({ranges or 'none'})"
-            f"{'; ' + d['truncated'] if d.get('truncated') else ''}; records lost: "
-            f"{'unknown' if lost is None else f'about {lost}'}{' (' + d['estimate_basis'] + ')' if d.get('estimate_basis') else ''}"
-        )
-    for c in rep.get("choices", []):
-        if c["alternatives"] or c["how"] == "override":
-            scores = ", ".join(f"{k} {v['score']:.2f}" for k, v in c["scores"].items())
-            print(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']}; scores {scores}); {c['hint']}")
-    m = rep.get("mounting")
-    if m and m.get("found"):
-        print(
-            f"  imu mounting: gravity at rest {m['gravity_off_z_deg']} deg from +z, rotation {m['rotation_rpy_deg']} deg; "
-            f"applied: {m['applied'] or 'no (within 10 deg of level)'}"
-        )
-    by_reason: dict[str, list[str]] = {}
-    for nw in rep.get("not_written", []):
-        by_reason.setdefault(nw["reason"], []).append(nw["source"])
-    for reason, names in by_reason.items():
-        shown = ", ".join(names[:12]) + (f" and {len(names) - 12} more" if len(names) > 12 else "")
-        print(f"  not written ({reason}): {shown}")
-    for note in rep["notes"][:6]:
-        print(f"  note: {note}")
-
-
 def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
-    import numpy as np  # noqa: PLC0415
+    from analysis.stability import summary  # noqa: PLC0415
 
-    from analysis.stability import events, stability_series  # noqa: PLC0415
-
-    out = []
-    for run in args.runs:
-        frame, info = stability_series(run, cfg)
-        ev = events(frame)
-        t = frame["log_time"].to_numpy()
-        out.append(
-            {
-                "run": run,
-                **info,
-                "samples": frame.height,
-                "duration_s": (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
-                "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
-                "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
-                "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
-                "dse_critical": cfg.stability.dse_critical,
-                "events": ev.to_dicts(),
-            }
-        )
+    out = [summary(run, cfg) for run in args.runs]
     if args.json:
-        print(_json({"runs": out}))
+        print(to_json({"runs": out}))
         return 0
     for r in out:
+        online = r["dse_max_online"]
         print(
-            f"{r['run']}: DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, literal {r['dse_literal_max']:.3f}) vs critical {r['dse_critical']:.2f}; slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
+            f"{r['run']}: offline DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, "
+            f"literal {r['dse_literal_max']:.3f}; {r['differentiator']}) vs critical {r['dse_critical']:.2f}; "
+            f"online (the vehicle's, /stability) {'-' if online is None else f'{online:.3f}'}; "
+            f"slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
         )
         print(
             table(r["events"], ["limit", "start_s", "duration_s", "peak", "samples"])
@@ -445,7 +319,7 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
 
     cols = [peaks(run, cfg) for run in args.runs]
     if args.json:
-        print(_json({"runs": cols}))
+        print(to_json({"runs": cols}))
     elif args.csv:
         print(table_csv(cols))
     elif args.md:
@@ -462,7 +336,7 @@ def cmd_analyze_compare(args: argparse.Namespace, cfg: Config) -> int:
 
     res = compare(args.sim, args.field, cfg, args.wheel_radius)
     if args.json:
-        print(_json(res))
+        print(to_json(res))
         return 0
     print(f"sim {res['sim']}\nfield {res['field']}")
     print(
@@ -481,7 +355,7 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
 
     rows = [kinematics_fit(run, cfg, args.wheel_radius) for run in args.runs]
     if args.json:
-        print(_json({"runs": rows}))
+        print(to_json({"runs": rows}))
         return 0
     for r in rows:
         lo, hi = r["ci95_m"]
@@ -495,17 +369,24 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
-    import json as _j  # noqa: PLC0415
+    from analysis.dataset import export, read_info  # noqa: PLC0415
 
-    from analysis.dataset import export  # noqa: PLC0415
-
-    out = export(args.campaign, args.name, window=args.window, rate_hz=args.rate, seed=args.seed)
-    manifest = _j.loads((out / "manifest.json").read_text())
+    out = export(
+        args.campaign,
+        args.name,
+        window=args.window,
+        rate_hz=args.rate,
+        seed=args.seed,
+        fmt=args.format,
+        progress=not args.json,
+    )
+    info = read_info(out)
     if args.json:
-        print(_json({"dataset": str(out), **manifest}))
+        print(to_json({"dataset": str(out), **{k: v for k, v in info.items() if k != "columns"}}))
         return 0
     print(
-        f"data set {out}: {len(manifest['sources'])} runs, window {manifest['window']} steps at {manifest['rate_hz']:g} Hz"
+        f"data set {out}: {len(info['sources'])} simulated runs, window {info['window']} steps at {info['rate_hz']:g} Hz"
+        + (f"; {len(info['not_used'])} field runs not used (no expert commands)" if info["not_used"] else "")
     )
     rows = [
         {
@@ -513,9 +394,12 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
             **{f"{s} runs": len(v["runs"][s]) for s in ("train", "val", "test")},
             **{f"{s} windows": v["windows"][s] for s in ("train", "val", "test")},
         }
-        for k, v in manifest["sets"].items()
+        for k, v in info["sets"].items()
     ]
     print(table(rows))
+    print(f"columns, units and files: {out / 'info.json'}; data card: {out / 'README.md'}")
+    if "lerobot" in info["files"]:
+        print(f"LeRobot v3.0 data set: {out / 'lerobot'}")
     return 0
 
 
@@ -524,7 +408,7 @@ def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
 
     out = summary(write_report(args.campaign, cfg, args.name))
     if args.json:
-        print(_json(out))
+        print(to_json(out))
     else:
         print(f"wrote {out['report_md']} and {out['report_html']} ({len(out['figures'])} figures)")
     return 0
@@ -550,7 +434,7 @@ def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
     opts = _train_options(args, slope_class=args.slope_class, seed=args.seed)
     m = train(args.dataset, args.model, opts, out=args.out, config=cfg, progress=not args.json)
     if args.json:
-        print(_json(m))
+        print(to_json(m))
         return 0
     print(
         f"{m['label']} on {m['slope_class']} ({m['train_windows']} training windows): "
@@ -579,7 +463,7 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         progress=not args.json,
     )
     if args.json:
-        print(_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
+        print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
         return 0
     print(Path(res["markdown"]).read_text().split("![")[0].rstrip())
     print(
@@ -593,7 +477,7 @@ def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
 
     res = score(args.model, args.dataset, args.split)
     if args.json:
-        print(_json(res))
+        print(to_json(res))
         return 0
     print(f"{res['model']} on {res['dataset']} ({res['slope_class']}, {res['split']}: {res['windows']} windows)")
     print(table([{k: res[k] for k in ("are_pct", "loss", "mae", "rmse")}]))
@@ -614,7 +498,7 @@ def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
         progress=not args.json,
     )
     if args.json:
-        print(_json(res))
+        print(to_json(res))
         return 0
     print(
         f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), seeds {res['seed_base']}+index, model vs expert"
@@ -625,21 +509,9 @@ def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
 
 def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.viz.data import ViewError  # noqa: PLC0415
-    from workbench.viz.recording import build_campaign, build_run, save  # noqa: PLC0415
+    from workbench.viz.recording import build, save  # noqa: PLC0415
 
-    if (args.run is None) == (args.campaign is None):
-        raise ViewError("give one RUN.mcap or --campaign DIR (see 'workbench view --help')")
-    if args.filter and not args.campaign:
-        raise ViewError("--filter selects runs of a --campaign")
-    if args.campaign:
-        rec, bp, notes, runs = build_campaign(args.campaign, cfg, args.filter)
-        default = Path(args.campaign) / "recordings" / f"campaign{'-filtered' if args.filter else ''}.rrd"
-    else:
-        rec, bp, notes, runs = build_run(args.run, cfg, compare=args.compare)
-        run_path = Path(args.run)
-        base = run_path.parent.parent if run_path.parent.name == "runs" else run_path.parent
-        stem = runs[0].run_id + (f"-vs-{runs[1].run_id}" if len(runs) > 1 else "")
-        default = base / "recordings" / f"{stem}.rrd"
+    rec, bp, notes, runs, default = build(cfg, args.run, args.campaign, args.compare, args.filter)
     for n in notes:
         print(f"note: {n}", file=sys.stderr)
     if args.spawn:
@@ -654,23 +526,31 @@ def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
         return 0
     out = save(rec, bp, args.save or default)
     if args.serve_web:
-        from workbench.viz.serve import serve  # noqa: PLC0415
+        from workbench.viz.serve import serve_until_interrupted  # noqa: PLC0415
 
-        proc, url = serve(out, args.bind, args.port, args.grpc_port)
-        print(f"serving {len(runs)} run(s) from {out}: open {url} (Ctrl-C stops)", flush=True)
-        try:
-            proc.wait()
-        except KeyboardInterrupt:
-            pass
-        finally:
-            proc.terminate()
-            proc.wait(timeout=10)
+        serve_until_interrupted(out, args.bind, args.port, args.grpc_port)
         return 0
     size = out.stat().st_size
     if args.json:
-        print(_json({"recording": str(out), "bytes": size, "runs": [r.run_id for r in runs], "notes": notes}))
+        print(to_json({"recording": str(out), "bytes": size, "runs": [r.run_id for r in runs], "notes": notes}))
     else:
         print(f"wrote {out} ({size / 1e6:.1f} MB, {len(runs)} run(s)); open it with: rerun {out}")
+    return 0
+
+
+def cmd_export_ros2(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.interop import write_package  # noqa: PLC0415
+
+    root = write_package(args.out)
+    print(f"wrote the ROS 2 interface package {root} (build it with colcon: see {root / 'README.md'})")
+    return 0
+
+
+def cmd_export_layout(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.interop import write_layout  # noqa: PLC0415
+
+    out = write_layout(args.out, cfg)
+    print(f"wrote {out}: in Foxglove, Layouts > Import from file, then open a run's MCAP")
     return 0
 
 
@@ -682,14 +562,100 @@ def cmd_demo(args: argparse.Namespace, cfg: Config) -> int:
 
 # ------------------------------------------------------------------------------- parser
 
+# One examples block per command, shown at the end of its --help.
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "config show": ("workbench config show", "workbench --config my.toml config show --json"),
+    "expert classify": (
+        "workbench expert classify 0.4 inf inf inf inf",
+        "workbench expert classify 0.5 0.6 inf 2 inf --json",
+    ),
+    "stability limits": ("workbench stability limits",),
+    "doctor": ("workbench doctor camp/runs/run-00004.mcap", "workbench doctor field.mcap --json"),
+    "recover": ("workbench recover cut.mcap saved.mcap",),
+    "sim run": (
+        "workbench sim run --condition 4 --slope-kind uphill --slope 9 --out run.mcap",
+        "workbench sim run --preset paper-500 --seed 17 --backend kinematic --out run17.mcap",
+        "workbench sim run --preset field-1 --out field1-sim.mcap",
+    ),
+    "sim sweep": (
+        "workbench sim sweep --preset paper-500 --campaign camp --limit 20 --backend kinematic",
+        "workbench sim sweep --preset paper-500 --campaign camp --workers 2   # resumes where it stopped",
+    ),
+    "ingest": (
+        "workbench ingest sample_logs/field-1 --campaign camp",
+        "workbench ingest flight.ulg --campaign camp --topic /imu=sensor_combined",
+        "workbench ingest logs/*.csv --campaign camp --mapping rig.toml --json",
+    ),
+    "analyze stability": (
+        "workbench analyze stability camp/runs/*.mcap",
+        "workbench analyze stability run.mcap --json",
+    ),
+    "analyze peaks": ("workbench analyze peaks camp/runs/field-1.mcap --md",),
+    "analyze compare": ("workbench analyze compare field1-sim.mcap camp/runs/field-1.mcap",),
+    "analyze kinematics": ("workbench analyze kinematics camp/runs/field-1.mcap --wheel-radius 1",),
+    "dataset export": (
+        "workbench dataset export --campaign camp --name v1",
+        "workbench dataset export --campaign camp --name v1 --window 10 --rate 20 --format lerobot",
+    ),
+    "train": (
+        "workbench train --dataset camp/datasets/v1 --model attention_lstm",
+        "workbench train --dataset camp/datasets/v1 --model ridge --slope-class updown --json",
+    ),
+    "evaluate table-v": ("workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",),
+    "evaluate dataset": (
+        "workbench evaluate dataset --model camp/models/v1-pooled-ridge-s0 --dataset camp/datasets/v1",
+    ),
+    "evaluate closed-loop": (
+        "workbench evaluate closed-loop --model camp/models/v1-pooled-ridge-s0 --preset paper-500 --runs 50",
+    ),
+    "view": (
+        "workbench view camp/runs/run-00004.mcap",
+        "workbench view field1-sim.mcap --compare camp/runs/field-1.mcap --save overlay.rrd",
+        "workbench view --campaign camp --filter \"condition = 4 AND outcome <> 'success'\"",
+        "workbench view camp/runs/run-00004.mcap --serve-web --port 9090",
+    ),
+    "report": ("workbench report --campaign camp",),
+    "export ros2-package": ("workbench export ros2-package --out ~/ros2_ws/src",),
+    "export foxglove-layout": ("workbench export foxglove-layout --out workbench-layout.json",),
+    "demo": ("workbench demo --quick", "workbench demo --out demo_out"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error on one line that says where the help is."""
+
+    def error(self, message: str) -> Any:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+class _Help(argparse.HelpFormatter):
+    """Wraps descriptions as argparse does, keeps an examples block line by line."""
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        if text.startswith("examples:"):
+            return "".join(indent + line + "\n" for line in text.splitlines()).rstrip("\n")
+        return super()._fill_text(text, width, indent)
+
+
+def _add_examples(parser: argparse.ArgumentParser, path: str = "") -> None:
+    """Give every command its examples block (and keep the line breaks of descriptions)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                key = f"{path} {name}".strip()
+                if key in EXAMPLES:
+                    sub.formatter_class = _Help
+                    sub.epilog = "examples:\n" + "\n".join(f"  {e}" for e in EXAMPLES[key])
+                _add_examples(sub, key)
+
 
 def build_parser() -> argparse.ArgumentParser:
     # --config is accepted before or after the command; the sub-parsers must not reset it.
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     common.add_argument(
         "--config", metavar="FILE", default=argparse.SUPPRESS, help="TOML file overriding the paper's values"
     )
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="workbench",
         description="Tracked-vehicle stability workbench: simulate, log, check and analyse stable obstacle avoidance.",
         epilog="Every command takes --config FILE; 'workbench COMMAND --help' explains each one.",
@@ -725,13 +691,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.set_defaults(func=cmd_stability_limits)
 
     p = sub.add_parser("doctor", help="validate an MCAP file (exit 0 only when sound)", parents=[common])
-    p.add_argument("file", metavar="FILE.mcap")
+    p.add_argument("file", metavar="FILE.mcap", help="the MCAP file to check")
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
     p.set_defaults(func=cmd_doctor)
 
     p = sub.add_parser("recover", help="salvage a truncated or corrupt MCAP file into a new one", parents=[common])
-    p.add_argument("input", metavar="IN")
-    p.add_argument("output", metavar="OUT")
+    p.add_argument("input", metavar="IN", help="the damaged MCAP file (read only)")
+    p.add_argument("output", metavar="OUT", help="where the recovered MCAP goes (must differ from IN)")
     p.add_argument("--json", action="store_true", help="print the recovery report as JSON")
     p.set_defaults(func=cmd_recover)
 
@@ -752,7 +718,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="a named scenario: paper-500 (--seed picks run 0..499), field-1, field-2, field-3",
     )
     q.add_argument("--condition", type=int, metavar="N", help="Table I condition 1..15")
-    q.add_argument("--slope-kind", default="flat", choices=["flat", "uphill", "downhill", "cross"])
+    q.add_argument(
+        "--slope-kind",
+        default="flat",
+        choices=["flat", "uphill", "downhill", "cross"],
+        help="with --condition: which way the slope runs (default flat)",
+    )
     q.add_argument(
         "--slope", type=float, default=None, metavar="DEG", help="slope angle, 0-45 deg (default 0 flat, 9 otherwise)"
     )
@@ -762,8 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["plane", "ramp", "rough"],
         help="plane slope, the paper's test ramp, or rough",
     )
-    q.add_argument("--seed", type=int, default=0, metavar="S", help="randomisation seed (>= 0)")
-    q.add_argument("--out", required=True, metavar="FILE.mcap")
+    q.add_argument("--seed", type=_at_least(0), default=0, metavar="S", help="randomisation seed (>= 0)")
+    q.add_argument("--out", required=True, metavar="FILE.mcap", help="the run file to write")
     q.add_argument("--json", action="store_true", help="print the outcome as JSON")
     q.set_defaults(func=cmd_sim_run)
     q = psub.add_parser(
@@ -773,12 +744,21 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common],
     )
     q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, field-1, field-2 or field-3")
-    q.add_argument("--campaign", required=True, metavar="DIR")
-    q.add_argument("--backend", default="physics", choices=["physics", "kinematic"])
+    q.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder (created if missing)")
     q.add_argument(
-        "--workers", type=int, default=os.cpu_count() or 1, metavar="N", help="parallel workers (default: all cores)"
+        "--backend",
+        default="physics",
+        choices=["physics", "kinematic"],
+        help="physics (pybullet, default) or kinematic (fast, no soil forces)",
     )
-    q.add_argument("--limit", type=int, default=None, metavar="N", help="only the first N runs")
+    q.add_argument(
+        "--workers",
+        type=_at_least(1),
+        default=os.cpu_count() or 1,
+        metavar="N",
+        help="parallel workers (default: all cores)",
+    )
+    q.add_argument("--limit", type=_at_least(1), default=None, metavar="N", help="only the first N runs")
     q.add_argument(
         "--executor", default="local", choices=["local", "ray"], help="process pool (default) or a Ray cluster"
     )
@@ -794,13 +774,15 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common],
     )
     p.add_argument("paths", nargs="+", metavar="PATH", help="files or folders")
-    p.add_argument("--campaign", required=True, metavar="DIR")
+    p.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder the runs go into")
     p.add_argument("--format", default="auto", help="auto (detect) or csv, ulog, dataflash, rosbag, mat, witmotion")
     p.add_argument(
         "--mapping", metavar="FILE", help="TOML mapping (default: a shipped one whose source pattern matches)"
     )
-    p.add_argument("--workers", type=int, default=1, metavar="N")
-    p.add_argument("--executor", default="local", choices=["local", "ray"])
+    p.add_argument("--workers", type=_at_least(1), default=1, metavar="N", help="runs ingested in parallel (default 1)")
+    p.add_argument(
+        "--executor", default="local", choices=["local", "ray"], help="process pool (default) or a Ray cluster"
+    )
     p.add_argument(
         "--topic",
         action="append",
@@ -823,19 +805,19 @@ def build_parser() -> argparse.ArgumentParser:
     q = psub.add_parser(
         "stability", help="DSE per sample (both slope-factor modes) and limit crossings", parents=[common]
     )
-    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
-    q.add_argument("--json", action="store_true")
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_analyze_stability)
     q = psub.add_parser("peaks", help="the paper's Table VI for each run", parents=[common])
-    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
     fmt = q.add_mutually_exclusive_group()
-    fmt.add_argument("--json", action="store_true")
+    fmt.add_argument("--json", action="store_true", help="print JSON")
     fmt.add_argument("--md", action="store_true", help="a markdown table")
-    fmt.add_argument("--csv", action="store_true")
+    fmt.add_argument("--csv", action="store_true", help="CSV, one column per run")
     q.set_defaults(func=cmd_analyze_peaks)
     q = psub.add_parser("compare", help="virtual vs real (Fig. 13): speed and heading errors", parents=[common])
-    q.add_argument("sim", metavar="SIM.mcap")
-    q.add_argument("field", metavar="FIELD.mcap")
+    q.add_argument("sim", metavar="SIM.mcap", help="the simulated run")
+    q.add_argument("field", metavar="FIELD.mcap", help="the field run of the same test")
     q.add_argument(
         "--wheel-radius",
         type=float,
@@ -843,12 +825,12 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="m per rad of /tracks/state (default: the drive wheel's)",
     )
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_analyze_compare)
     q = psub.add_parser(
         "kinematics", help="fit the effective track width from track speeds and yaw rate", parents=[common]
     )
-    q.add_argument("runs", nargs="+", metavar="RUN.mcap")
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
     q.add_argument(
         "--wheel-radius",
         type=float,
@@ -856,7 +838,7 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="M",
         help="m per unit of /tracks/state velocity (1 for m/s logs)",
     )
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_analyze_kinematics)
 
     p = sub.add_parser("dataset", help="training data sets from a campaign", parents=[common])
@@ -864,40 +846,51 @@ def build_parser() -> argparse.ArgumentParser:
     q = psub.add_parser(
         "export", help="windows of the 12 features and the expert's track speeds, split by run", parents=[common]
     )
-    q.add_argument("--campaign", required=True, metavar="DIR")
-    q.add_argument("--name", required=True)
-    q.add_argument("--window", type=int, default=10, metavar="T", help="steps per window (default 10)")
+    q.add_argument("--campaign", required=True, metavar="DIR", help="a campaign with simulated runs")
+    q.add_argument("--name", required=True, help="the data set's folder name under CAMPAIGN/datasets/")
+    q.add_argument("--window", type=_at_least(1), default=10, metavar="T", help="steps per window (default 10)")
     q.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="control grid rate (default 20 Hz)")
-    q.add_argument("--seed", type=int, default=0, help="seed of the split")
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--seed", type=_at_least(0), default=0, help="seed of the train/val/test split (default 0)")
+    q.add_argument(
+        "--format",
+        default="native",
+        choices=("native", "lerobot"),
+        help="native (parquet, info.json, episodes.parquet, data card; default), or lerobot: the same plus a "
+        "LeRobot v3.0 data set in DIR/lerobot/",
+    )
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_dataset_export)
 
     def training_args(q: argparse.ArgumentParser) -> None:
-        q.add_argument("--epochs", type=int, default=2000, metavar="N", help="at most N epochs (paper: 2000)")
+        q.add_argument("--epochs", type=_at_least(1), default=2000, metavar="N", help="at most N epochs (paper: 2000)")
         q.add_argument("--lr", type=float, default=0.005, help="Adam's initial learning rate (paper: 0.005)")
-        q.add_argument("--batch", type=int, default=20, help="batch size (paper: 20)")
+        q.add_argument("--batch", type=_at_least(1), default=20, help="batch size (paper: 20)")
         q.add_argument(
-            "--patience", type=int, default=20, metavar="N", help="stop after N epochs without a better validation loss"
+            "--patience",
+            type=_at_least(1),
+            default=20,
+            metavar="N",
+            help="stop after N epochs without a better validation loss",
         )
         q.add_argument(
             "--stride",
-            type=int,
+            type=_at_least(1),
             default=1,
             metavar="K",
             help="an epoch visits every K-th training window (default 1: all)",
         )
-        q.add_argument("--threads", type=int, default=1, help="torch threads per fit (default 1)")
+        q.add_argument("--threads", type=_at_least(1), default=1, help="torch threads per fit (default 1)")
 
     p = sub.add_parser("train", help="train one model on a data set (checkpoint, ONNX, metrics.json)", parents=[common])
     p.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
     p.add_argument("--model", required=True, help="attention_lstm, gru, lstm, lstm_cnn, rnn, bp, ridge or lookup")
     p.add_argument("--slope-class", default="pooled", choices=("updown", "cross", "pooled"), help="default pooled")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_at_least(0), default=0, help="seed of the weights and the batch order (default 0)")
     p.add_argument(
         "--out", default=None, metavar="DIR", help="default: CAMPAIGN/models/<dataset>-<class>-<model>-s<seed>"
     )
     training_args(p)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
@@ -905,31 +898,35 @@ def build_parser() -> argparse.ArgumentParser:
     )
     psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     q = psub.add_parser("table-v", help="every model on the same splits and seeds, per slope class", parents=[common])
-    q.add_argument("--dataset", required=True, metavar="DIR")
-    q.add_argument("--seeds", type=int, default=3, metavar="N", help="seeds 0..N-1 per model (default 3)")
+    q.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
+    q.add_argument("--seeds", type=_at_least(1), default=3, metavar="N", help="seeds 0..N-1 per model (default 3)")
     q.add_argument("--models", default=None, help="comma-separated subset (default: all eight)")
     q.add_argument("--classes", default="updown,cross", help="slope classes (default updown,cross, as the paper)")
-    q.add_argument("--workers", type=int, default=2, help="fits in parallel, one thread each (default 2)")
+    q.add_argument("--workers", type=_at_least(1), default=2, help="fits in parallel, one thread each (default 2)")
     q.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/reports/table-v-<dataset>")
     training_args(q)
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_table_v)
     q = psub.add_parser("dataset", help="score a trained checkpoint on a data set's split", parents=[common])
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder)")
-    q.add_argument("--dataset", required=True, metavar="DIR")
-    q.add_argument("--split", default="test", choices=("train", "val", "test"))
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
+    q.add_argument("--split", default="test", choices=("train", "val", "test"), help="default test")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_dataset)
     q = psub.add_parser(
         "closed-loop", help="a checkpoint drives the simulator; the expert drives the same seeds", parents=[common]
     )
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
     q.add_argument("--preset", required=True, help="paper-500, field-1, field-2 or field-3")
-    q.add_argument("--runs", type=int, default=100, metavar="N", help="scenarios to drive (default 100)")
-    q.add_argument("--seed-base", type=int, default=100_000, help="scenario i gets seed BASE+i (default 100000)")
-    q.add_argument("--backend", default="physics", choices=("physics", "kinematic"))
-    q.add_argument("--workers", type=int, default=2)
-    q.add_argument("--json", action="store_true")
+    q.add_argument("--runs", type=_at_least(1), default=100, metavar="N", help="scenarios to drive (default 100)")
+    q.add_argument(
+        "--seed-base", type=_at_least(0), default=100_000, help="scenario i gets seed BASE+i (default 100000)"
+    )
+    q.add_argument(
+        "--backend", default="physics", choices=("physics", "kinematic"), help="simulator backend (default physics)"
+    )
+    q.add_argument("--workers", type=_at_least(1), default=2, help="scenarios in parallel (default 2)")
+    q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_closed_loop)
 
     p = sub.add_parser(
@@ -940,7 +937,7 @@ def build_parser() -> argparse.ArgumentParser:
         "default blueprint. By default it is saved to CAMPAIGN/recordings/<run>.rrd; --spawn opens a viewer, "
         "--serve-web serves it to a browser.",
     )
-    p.add_argument("run", nargs="?", metavar="RUN.mcap")
+    p.add_argument("run", nargs="?", metavar="RUN.mcap", help="the run to show (or give --campaign)")
     p.add_argument(
         "--compare", metavar="OTHER.mcap", help="lay a second run over the first, aligned as 'analyze compare' aligns"
     )
@@ -948,7 +945,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--filter",
         metavar="EXPR",
-        help="with --campaign: an SQL condition on catalog.parquet, e.g. \"condition = 4 AND outcome <> 'success'\"",
+        help="with --campaign: a WHERE condition over catalog.parquet columns (comparisons, AND/OR/NOT, IN, BETWEEN, "
+        "LIKE, IS NULL, abs/round/lower/upper/length), e.g. \"condition = 4 AND outcome <> 'success'\"",
     )
     dest = p.add_mutually_exclusive_group()
     dest.add_argument("--save", metavar="OUT.rrd", help="write the recording here")
@@ -972,19 +970,37 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="N",
         help="with --serve-web: port of the data server the viewer reads (default 9876)",
     )
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=[common])
-    p.add_argument("--campaign", required=True, metavar="DIR")
-    p.add_argument("--name", default="report")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--campaign", required=True, metavar="DIR", help="the campaign to report on")
+    p.add_argument("--name", default="report", help="CAMPAIGN/reports/NAME/ (default report)")
+    p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_report)
+
+    p = sub.add_parser(
+        "export", help="files other tools need: the ROS 2 message package, a Foxglove layout", parents=[common]
+    )
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "ros2-package",
+        help="the workbench_msgs ROS 2 interface package (so that ros2 bag play publishes every topic)",
+        parents=[common],
+    )
+    q.add_argument("--out", default=".", metavar="DIR", help="folder to write workbench_msgs/ into (default: here)")
+    q.set_defaults(func=cmd_export_ros2)
+    q = psub.add_parser(
+        "foxglove-layout", help="a Foxglove layout for a run (3D, attitude, DSE, tracks)", parents=[common]
+    )
+    q.add_argument("--out", default="workbench-layout.json", metavar="FILE", help="default: workbench-layout.json")
+    q.set_defaults(func=cmd_export_layout)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")
     p.add_argument("--quick", action="store_true", help="fewer runs")
     p.set_defaults(func=cmd_demo)
+    _add_examples(parser)
     return parser
 
 
@@ -1005,6 +1021,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as err:  # a missing file, a full disk, a folder we may not write: one line, no traceback
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"workbench: error: {where}{err.strerror or err} (check the path and its permissions)", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -30,9 +30,9 @@ from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
 from sims.sweep import summary, sweep
-from workbench.cli import table
 from workbench.core.config import Config
 from workbench.core.doctor import doctor
+from workbench.core.text import table
 from workbench.viz.data import ViewError
 
 SLOPES = (("flat", 0.0), ("uphill", 9.0), ("downhill", 7.0), ("cross", 6.0))
@@ -163,7 +163,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         )
     print(table(comp))
     ds = export(out / "physics", "demo")
-    print(f"data set: {ds} (see its manifest.json)")
+    print(f"data set: {ds} (see its README.md and info.json)")
     rep = write_report(out / "field", config)
     print(f"report: {rep / 'report.md'} and {rep / 'report.html'}")
 

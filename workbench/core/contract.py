@@ -65,34 +65,37 @@ MSGDEFS: dict[str, str] = {
         "geometry_msgs/TwistWithCovariance twist\n"
     ),
     "tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms\n",
-    # The two custom messages of the contract.
+    # The two custom messages of the contract; their comments (units) go into the schemas and
+    # into the workbench_msgs ROS 2 package (workbench export ros2-package).
     "workbench_msgs/msg/AvoidanceDecision": (
+        "# One decision of the expert controller (paper Table I, Algorithm I), at the control rate.\n"
         "std_msgs/Header header\n"
-        "uint8 condition\n"  # 0 = clear, 1..15 = Table I condition
-        "uint8 group_mask\n"  # bit 0 = group A ... bit 4 = group E (groups detecting)
-        "float64 theta_m_deg\n"  # steering angle of the decision (negative = right)
-        "float64 omega_l\n"  # commanded left drive-wheel speed, rad/s
-        "float64 omega_r\n"  # commanded right drive-wheel speed, rad/s
-        "float64 omega_o\n"  # centre-point speed, rad/s
-        "float64 heading_target_deg\n"  # course the controller steers to
-        "float64 speed_scale\n"  # 1 = Table I speeds; below 1 = derated by the stability judgment
-        "float64[5] ranges\n"  # fused group ranges A..E the decision saw, m (inf = no echo)
-        "string phase\n"  # cruise | avoid | pass | return
+        "uint8 condition  # 0 = clear, 1..15 = Table I condition\n"
+        "uint8 group_mask  # ultrasonic groups detecting: bit 0 = group A ... bit 4 = group E\n"
+        "float64 theta_m_deg  # steering angle of the decision, deg (negative = right)\n"
+        "float64 omega_l  # commanded left drive-wheel speed, rad/s\n"
+        "float64 omega_r  # commanded right drive-wheel speed, rad/s\n"
+        "float64 omega_o  # centre-point speed, rad/s\n"
+        "float64 heading_target_deg  # course the controller steers to, deg\n"
+        "float64 speed_scale  # 1 = Table I speeds; below 1 = derated by the stability judgment\n"
+        "float64[5] ranges  # fused group ranges A..E the decision saw, m (inf = no echo)\n"
+        "string phase  # cruise | avoid | pass | return\n"
     ),
     "workbench_msgs/msg/Stability": (
+        "# The dynamic stability index (paper Eq. 5) of one IMU sample, with the Table II limit flags.\n"
         "std_msgs/Header header\n"
-        "float64 dse\n"  # Eq. (5), in the configured slope-factor mode
-        "float64[6] terms\n"  # |a_x| |a_y| |a_z| (g), |a_rx| |a_ry| |a_rz| (rad/s^2), paper order
-        "float64 slope_deg\n"
-        "float64 slope_factor\n"  # 1 when the factor is off, beta/beta_max when literal
-        "bool exceeded\n"  # dse above the critical value
-        "bool over_a_x\n"
-        "bool over_a_y\n"
-        "bool over_a_z\n"
-        "bool over_a_rx\n"
-        "bool over_a_ry\n"
-        "bool over_a_rz\n"
-        "bool over_beta\n"
+        "float64 dse  # Eq. (5) in the configured slope-factor mode (dimensionless); critical 7.26\n"
+        "float64[6] terms  # |a_x| |a_y| |a_z| (g), |a_rx| |a_ry| |a_rz| (rad/s^2), paper order\n"
+        "float64 slope_deg  # slope the run is on, deg (climb positive)\n"
+        "float64 slope_factor  # 1 when the factor is off, beta/beta_max when literal\n"
+        "bool exceeded  # dse above the critical value\n"
+        "bool over_a_x  # |a_x| above its Table II limit (1 g)\n"
+        "bool over_a_y  # |a_y| above 0.8 g\n"
+        "bool over_a_z  # |a_z| above 2 g\n"
+        "bool over_a_rx  # |a_rx| above 9 rad/s^2\n"
+        "bool over_a_ry  # |a_ry| above 13 rad/s^2\n"
+        "bool over_a_rz  # |a_rz| above 16 rad/s^2\n"
+        "bool over_beta  # slope above 20 deg\n"
     ),
 }
 
@@ -115,8 +118,14 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/sonar/e", "sensor_msgs/msg/Range", "sonar_e", "group E (rightmost)"),
     Topic("/tracks/state", "sensor_msgs/msg/JointState", "base_link", "measured drive-wheel speeds, rad/s"),
     Topic("/tracks/cmd", "sensor_msgs/msg/JointState", "base_link", "commanded drive-wheel speeds, rad/s"),
-    Topic("/odom", "nav_msgs/msg/Odometry", "world", "pose and twist (sim ground truth or field odometry)"),
-    Topic("/tf", "tf2_msgs/msg/TFMessage", "world", "world -> base_link"),
+    Topic(
+        "/odom",
+        "nav_msgs/msg/Odometry",
+        "odom",
+        "pose in odom, twist in base_link (sim ground truth or field odometry)",
+    ),
+    Topic("/tf", "tf2_msgs/msg/TFMessage", "odom", "odom -> base_link (REP-105)"),
+    Topic("/tf_static", "tf2_msgs/msg/TFMessage", "", "map -> odom, base_link -> imu_link and sonar_a..e"),
     Topic("/expert/decision", "workbench_msgs/msg/AvoidanceDecision", "base_link", "expert decision"),
     Topic("/stability", "workbench_msgs/msg/Stability", "base_link", "DSE per IMU sample"),
     Topic("/cmd_vel", "geometry_msgs/msg/TwistStamped", "base_link", "body velocity command (Twist converted)", False),
@@ -145,20 +154,6 @@ INGEST_KEYS = ("source_file", "sha256", "format", "ingester_version", "integrity
 ATTACHMENT_SCENARIO = "scenario.json"
 ATTACHMENT_CONFIG = "vehicle_config.json"
 ATTACHMENT_INTEGRITY = "integrity_report.json"
-
-
-def _deps(msgtype: str, seen: list[str]) -> None:
-    """Collect the message types ``msgtype`` depends on, depth first, without repeats."""
-    pkg = msgtype.split("/", maxsplit=1)[0]
-    for line in MSGDEFS[msgtype].splitlines():
-        typ = line.split()[0] if line.strip() else ""
-        base = typ.split("[")[0]
-        if not base or "=" in line or base in PRIMITIVES:
-            continue
-        full = resolve_type(base, pkg)
-        if full not in seen:
-            seen.append(full)
-            _deps(full, seen)
 
 
 PRIMITIVES = {
@@ -195,10 +190,6 @@ def schema_text(msgtype: str) -> str:
     """The ros2msg schema of ``msgtype``: its definition, then each dependency after a separator."""
     if msgtype not in MSGDEFS:
         raise KeyError(msgtype)
-    deps: list[str] = []
-    _deps(msgtype, deps)
-    parts = [MSGDEFS[msgtype].rstrip("\n")]
-    for dep in deps:
-        short = dep.replace("/msg/", "/")
-        parts.append("=" * 80 + f"\nMSG: {short}\n" + MSGDEFS[dep].rstrip("\n"))
-    return "\n".join(parts) + "\n"
+    from workbench.core.cdr import schema_bundle  # noqa: PLC0415 - cdr reads these definitions
+
+    return schema_bundle(msgtype)

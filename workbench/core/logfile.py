@@ -35,6 +35,7 @@ from workbench.core import cdr
 from workbench.core.contract import TOPIC_BY_NAME, schema_text
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.files import settled
+from workbench.core.frames import qos_profile
 from workbench.core.records import (
     COMPRESSIONS,
     FOOTER_SIZE,
@@ -154,7 +155,8 @@ class LogWriter:
             msgtype = TOPIC_BY_NAME[topic].msgtype
         cdr.fields_of(msgtype)  # raises for unknown types
         sid = self._schema_id(msgtype, "ros2msg", schema_text(msgtype).encode())
-        self._channels[topic] = _Channel(len(self._channels) + 1, topic, msgtype, sid, metadata=dict(metadata or {}))
+        meta = {"offered_qos_profiles": qos_profile(topic), **(metadata or {})}
+        self._channels[topic] = _Channel(len(self._channels) + 1, topic, msgtype, sid, metadata=meta)
 
     def add_raw_topic(
         self,
@@ -174,9 +176,10 @@ class LogWriter:
         if key in self._channels:
             return
         sid = self._schema_id(msgtype, schema_encoding, bytes(schema_data))
-        self._channels[key] = _Channel(
-            len(self._channels) + 1, topic, msgtype, sid, message_encoding, dict(metadata or {})
-        )
+        meta = dict(metadata or {})
+        if message_encoding == "cdr":
+            meta.setdefault("offered_qos_profiles", qos_profile(topic))
+        self._channels[key] = _Channel(len(self._channels) + 1, topic, msgtype, sid, message_encoding, meta)
 
     def write_raw(
         self,

@@ -1,8 +1,9 @@
 """A checkpoint as a ``Controller``: the learned model drives the simulator like the expert does.
 
-The controller keeps its own window of observations, turned into the data set's features exactly
-as ``analysis.dataset`` makes them: no echo -> the group's maximum range, yaw relative to the
-course given at ``reset``, slope signed (downhill negative), specific force in m/s^2. Until the
+The controller keeps its own window of observations, turned into the data set's features by the
+same function the data set export uses (``workbench.core.features``): no echo -> the group's
+maximum range, yaw relative to the course given at ``reset``, slope signed (downhill negative) in
+rad, specific force in m/s^2. Until the
 window fills, the first observation is repeated. Inference runs through ONNX Runtime when the
 checkpoint has its ONNX export and onnxruntime is installed (it is several times faster at batch
 1), else through torch.
@@ -10,7 +11,6 @@ checkpoint has its ONNX export and onnxruntime is installed (it is several times
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -18,30 +18,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from analysis.dataset import FEATURES
 from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
-from workbench.core.kinematics import wrap_angle
+from workbench.core.features import FEATURES, observation_features
 from workbench.model import onnx_io
 from workbench.model.checkpoint import Checkpoint, ModelError, load
 
-# What the simulator observes, in the data set's feature order (observation_row follows it).
+# What the simulator observes, in the data set's feature order (observation_features follows it).
 KNOWN = FEATURES
-
-
-def observation_row(obs: Observation, course: float, max_ranges: tuple[float, ...]) -> list[float]:
-    """The 12 features of one observation, in ``KNOWN``'s order."""
-    son = [cap if (math.isinf(r) or math.isnan(r)) else r for r, cap in zip(obs.ranges, max_ranges, strict=True)]
-    return [
-        *son,
-        obs.slope_deg,
-        obs.roll,
-        obs.pitch,
-        wrap_angle(obs.yaw - course),
-        obs.accel[0],
-        obs.accel[1],
-        obs.accel[2],
-    ]
 
 
 class LearnedController:
@@ -81,8 +65,8 @@ class LearnedController:
             return np.asarray(self.torch_policy(torch.from_numpy(x)).numpy())
 
     def step(self, obs: Observation) -> TrackCommand:
-        row = observation_row(obs, self.course, self.max_ranges)
-        self.buf.append([row[i] for i in self.order])
+        row = observation_features(obs, self.course, self.max_ranges)
+        self.buf.append([float(row[i]) for i in self.order])
         while len(self.buf) < self.window:
             self.buf.appendleft(self.buf[0])
         y = self.predict(np.asarray(self.buf, dtype=np.float32)[None])[0]

@@ -19,6 +19,8 @@ from typing import Any
 
 import numpy as np
 
+from analysis.dataset import read_info
+from analysis.frames import AnalysisError
 from workbench.core.executor import make_executor
 from workbench.model.registry import NETWORKS, SPECS, ModelError
 from workbench.model.train import TrainOptions, models_dir, train
@@ -65,9 +67,10 @@ def evaluate(
     progress: bool = True,
 ) -> dict[str, Any]:
     folder = Path(dataset)
-    if not (folder / "manifest.json").is_file():
-        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
-    have = json.loads((folder / "manifest.json").read_text())["sets"]
+    try:
+        have = read_info(folder)["sets"]
+    except AnalysisError as err:
+        raise ModelError(str(err)) from None
     classes = tuple(c for c in classes if c in have)
     if not classes:
         raise ModelError(f"{folder}: none of the slope classes {', '.join(CLASSES)} is in the data set")

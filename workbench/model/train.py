@@ -21,7 +21,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from analysis.dataset import TARGETS, Windows
+from analysis.dataset import TARGETS, Windows, norm, read_info
 from analysis.frames import AnalysisError
 from workbench.core.config import Config
 from workbench.model import onnx_io, registry
@@ -59,13 +59,34 @@ def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[
         raise ModelError(str(err)) from None
     except (OSError, ValueError, KeyError) as err:
         raise ModelError(f"{folder}: not a data set written by 'workbench dataset export' ({err})") from None
-    stats = json.loads((folder / slope_class / "stats.json").read_text())
-    ym = np.array([stats[c]["mean"] for c in TARGETS], dtype=np.float32)
-    ys = np.array([stats[c]["std"] for c in TARGETS], dtype=np.float32)
+    stats = w.stats
+    ym, ys = norm(stats, TARGETS)
     x, y = w.arrays()
-    k = list(w.manifest["features"]).index("slope")
-    slope = np.round(x[:, -1, k] * stats["slope"]["std"] + stats["slope"]["mean"], 2) if len(x) else np.zeros(0)
-    return Split(x, (y - ym) / ys, y, w.runs, slope), {"stats": stats, "manifest": w.manifest}
+    k = list(w.info["features"]).index("slope_rad")
+    mu, sd = norm(stats, ["slope_rad"])
+    slope = np.round(np.degrees(x[:, -1, k] * sd[0] + mu[0]), 2) if len(x) else np.zeros(0)
+    return Split(x, (y - ym) / ys, y, w.runs, slope), {"stats": stats, "info": w.info}
+
+
+def torch_windows(w: Windows) -> Any:
+    """A data set's windows as a ``torch.utils.data.Dataset`` of ``(T, 12)`` / ``(2,)`` tensors."""
+
+    class _Set(torch.utils.data.Dataset):
+        def __len__(self) -> int:
+            return len(w)
+
+        def __getitem__(self, k: int) -> tuple[Any, Any]:
+            x, y = w[k]
+            return torch.from_numpy(np.ascontiguousarray(x)), torch.from_numpy(np.ascontiguousarray(y))
+
+    return _Set()
+
+
+def _info(folder: Path) -> dict[str, Any]:
+    try:
+        return read_info(folder)
+    except AnalysisError as err:
+        raise ModelError(str(err)) from None
 
 
 def scores(pred_raw: np.ndarray, y_raw: np.ndarray, y_std: np.ndarray) -> dict[str, float]:
@@ -106,26 +127,30 @@ def train(
     cfg = config or Config()
     spec = registry.spec(model)
     folder = Path(dataset)
-    if not (folder / "manifest.json").is_file():
-        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
-    if o.epochs < 1 or o.batch < 1 or o.stride < 1 or o.lr <= 0:
-        raise ModelError("--epochs, --batch and --stride must be >= 1 and --lr > 0")
+    _info(folder)
+    for flag, value, ok in (
+        ("--epochs", o.epochs, o.epochs >= 1),
+        ("--batch", o.batch, o.batch >= 1),
+        ("--stride", o.stride, o.stride >= 1),
+        ("--patience", o.patience, o.patience >= 1),
+        ("--lr", o.lr, o.lr > 0 and math.isfinite(o.lr)),
+        ("--threads", o.threads, o.threads >= 1),
+    ):
+        if not ok:
+            raise ModelError(f"{flag} {value}: must be {'> 0' if flag == '--lr' else '>= 1'}")
     torch.set_num_threads(max(1, o.threads))
     torch.manual_seed(o.seed)
     rng = np.random.default_rng(o.seed)
     tr, info = load_split(folder, o.slope_class, "train")
     va, _ = load_split(folder, o.slope_class, "val")
     te, _ = load_split(folder, o.slope_class, "test")
-    manifest, stats = info["manifest"], info["stats"]
+    manifest, stats = info["info"], info["stats"]
     feats = list(manifest["features"])
     if len(tr.x) == 0 or len(va.x) == 0:
         raise ModelError(f"{folder}: the {o.slope_class} set has no training or validation windows")
-    st = {
-        "x_mean": torch.tensor([stats[c]["mean"] for c in feats], dtype=torch.float32),
-        "x_std": torch.tensor([stats[c]["std"] for c in feats], dtype=torch.float32),
-        "y_mean": torch.tensor([stats[c]["mean"] for c in TARGETS], dtype=torch.float32),
-        "y_std": torch.tensor([stats[c]["std"] for c in TARGETS], dtype=torch.float32),
-    }
+    xm, xs = norm(stats, feats)
+    ym, ys = norm(stats, TARGETS)
+    st = {k: torch.from_numpy(v) for k, v in (("x_mean", xm), ("x_std", xs), ("y_mean", ym), ("y_std", ys))}
     y_std = st["y_std"].numpy().astype(np.float64)
     mcfg = LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s) if model == "lookup" else spec.config()
     net = registry.build(model, len(feats), len(TARGETS), int(manifest["window"]), mcfg)
@@ -255,18 +280,15 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> d
 
     ck = load(checkpoint)
     folder = Path(dataset)
-    if not (folder / "manifest.json").is_file():
-        raise ModelError(f"{folder}: no manifest.json; give a folder written by 'workbench dataset export'")
-    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest = _info(folder)
     check_features(ck, manifest, str(folder))
     cls = str(ck.meta["slope_class"])
-    part, _ = load_split(folder, cls, split)
+    part, got = load_split(folder, cls, split)
+    part_stats = got["stats"]
     if not len(part.x):
         raise ModelError(f"{folder}: the {cls} set's {split} split has no windows")
     # the data set's own normalisation is undone; the checkpoint's Policy applies its own
-    stats = json.loads((folder / cls / "stats.json").read_text())
-    mu = np.array([stats[c]["mean"] for c in manifest["features"]], dtype=np.float32)
-    sd = np.array([stats[c]["std"] for c in manifest["features"]], dtype=np.float32)
+    mu, sd = norm(part_stats, manifest["features"])
     pred = predict(ck.policy(), part.x * sd + mu)
     out = scores(pred, part.y_raw, ck.stats["y_std"].numpy().astype(np.float64))
     return {

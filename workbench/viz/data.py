@@ -73,6 +73,9 @@ def _pose(frame: pl.DataFrame, position: str, orientation: str) -> pl.DataFrame:
 def load(path: str | Path, config: Config) -> RunData:
     """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
     p = Path(path)
+    if p.is_dir():
+        hint = f"--campaign {p}" if (p / "runs").is_dir() else "one of its .mcap files, or --campaign CAMPAIGN"
+        raise ViewError(f"{p}: is a folder; give {hint}")
     if not p.is_file():
         raise ViewError(f"{p}: no such run file")
     try:

@@ -488,6 +488,32 @@ def build_campaign(
     return rec, bp, notes, runs
 
 
+def build(
+    config: Config,
+    run: str | Path | None = None,
+    campaign: str | Path | None = None,
+    compare: str | Path | None = None,
+    expr: str | None = None,
+) -> tuple[Any, Any, list[str], list[RunData], Path]:
+    """What ``workbench view`` shows: a run (over ``compare``), or a campaign (``expr`` selects
+    its runs); returns (stream, blueprint, notes, runs, default .rrd path). A run's recording
+    goes to its campaign's ``recordings/`` (a run beside no ``runs/`` folder: ``recordings/``
+    next to it); a campaign's to ``CAMPAIGN/recordings/campaign[-filtered].rrd``."""
+    if (run is None) == (campaign is None):
+        raise ViewError("give one RUN.mcap or --campaign DIR (see 'workbench view --help')")
+    if expr and not campaign:
+        raise ViewError("--filter selects runs of a --campaign; add --campaign DIR")
+    if campaign is not None:
+        rec, bp, notes, runs = build_campaign(campaign, config, expr)
+        return rec, bp, notes, runs, Path(campaign) / "recordings" / f"campaign{'-filtered' if expr else ''}.rrd"
+    assert run is not None
+    rec, bp, notes, runs = build_run(run, config, compare=compare)
+    run_path = Path(run)
+    base = run_path.parent.parent if run_path.parent.name == "runs" else run_path.parent
+    stem = runs[0].run_id + (f"-vs-{runs[1].run_id}" if len(runs) > 1 else "")
+    return rec, bp, notes, runs, base / "recordings" / f"{safe_name(stem)}.rrd"
+
+
 def save(rec: Any, bp: Any, out: str | Path) -> Path:
     """Write ``out`` (.rrd, blueprint stored in it) atomically: a temporary name, then a rename."""
     dest = Path(out)

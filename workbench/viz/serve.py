@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 from urllib.parse import quote
 
 from workbench.viz.data import ViewError
@@ -31,6 +32,38 @@ def _free(bind: str, port: int) -> bool:
     return True
 
 
+def _viewer_binary() -> str:
+    """The rerun binary that rerun-sdk ships (what ``python -m rerun_cli`` would start)."""
+    import importlib.util  # noqa: PLC0415
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is None or not spec.submodule_search_locations:
+        raise ViewError("--serve-web needs the rerun CLI: pip install 'tracked-workbench[viz]'")
+    exe = Path(next(iter(spec.submodule_search_locations))) / (
+        "rerun.exe" if sys.platform.startswith("win") else "rerun"
+    )
+    if not exe.is_file():
+        raise ViewError(f"--serve-web: the rerun binary is missing ({exe}); reinstall rerun-sdk")
+    return str(exe)
+
+
+def _death_signal() -> Any:
+    """A ``preexec_fn`` that has the kernel SIGTERM the child when this process ends (Linux
+    prctl PR_SET_PDEATHSIG), or None elsewhere. Everything is looked up here, before the fork:
+    the child only makes one C call before exec."""
+    if not sys.platform.startswith("linux"):
+        return None
+    import ctypes  # noqa: PLC0415
+    import signal  # noqa: PLC0415
+
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    term = int(signal.SIGTERM)
+    return lambda: prctl(1, term)
+
+
 def url_for(bind: str, web_port: int, grpc_port: int) -> str:
     """The viewer URL a browser opens: the bound address, or this machine's name for a wildcard."""
     host = socket.gethostname() if bind in ("0.0.0.0", "::") else bind
@@ -48,9 +81,7 @@ def serve(
         if not _free(bind, port):
             raise ViewError(f"{what} {port} on {bind} is in use (or the address is not this machine's): choose another")
     cmd = [
-        sys.executable,
-        "-m",
-        "rerun_cli",
+        _viewer_binary(),
         "--serve-web",
         str(rrd),
         "--bind",
@@ -60,7 +91,17 @@ def serve(
         "--web-viewer-port",
         str(web_port),
     ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # The viewer binary itself, in its own process group, told by the kernel to stop when this
+    # process ends however it ends (a server left behind would hold the ports).
+    # (the preexec_fn makes one prepared C call, no Python locks)
+    on_fork = _death_signal()
+    proc = subprocess.Popen(
+        cmd,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        start_new_session=True,
+        preexec_fn=on_fork,  # noqa: PLW1509
+    )
     probe = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
@@ -72,5 +113,48 @@ def serve(
                 return proc, url_for(bind, web_port, grpc_port)
         except OSError:
             time.sleep(0.2)
-    proc.terminate()
+    stop_server(proc)
     raise ViewError(f"the rerun web viewer did not answer on {bind}:{web_port} within 30 s")
+
+
+def serve_until_interrupted(
+    rrd: Path, bind: str = DEFAULT_BIND, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT
+) -> None:
+    """Serve ``rrd``, print the URL that works, and block until Ctrl-C or SIGTERM; the server
+    process stops with this one (never left behind holding the ports)."""
+    import signal  # noqa: PLC0415
+
+    def stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, stop)
+    proc, url = serve(rrd, bind, web_port, grpc_port)
+    print(f"serving {rrd}: open {url} (Ctrl-C stops)", flush=True)
+    try:
+        proc.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        stop_server(proc)
+        signal.signal(signal.SIGTERM, previous)
+
+
+def stop_server(proc: subprocess.Popen[bytes]) -> None:
+    """Stop a server from ``serve`` and the viewer process it started."""
+    import os  # noqa: PLC0415
+    import signal  # noqa: PLC0415
+
+    for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=wait)
+            # the group may outlive its leader for a moment
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            return
+        except subprocess.TimeoutExpired:
+            continue
+        return
