@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_analysis.py
 	$(BIN)/python bench/bench_model.py
 	$(BIN)/python bench/bench_viz.py
+	$(BIN)/python bench/bench_twin.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
@@ -46,6 +47,7 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_analysis.py --quick
 	$(BIN)/python bench/bench_model.py --quick
 	$(BIN)/python bench/bench_viz.py --quick
+	$(BIN)/python bench/bench_twin.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache

@@ -1,17 +1,33 @@
-"""Virtual vs real (the paper's Fig. 13) and the kinematics fit (effective track width).
+"""Virtual vs real (the paper's Fig. 13), open-loop windows, and the kinematics fit.
 
-Compare: both runs are put on one 20 Hz grid from their start of motion, the lag is refined by
-cross-correlating speed and heading change, and on the overlap we report the average relative
-error of the centre speed in steady state (paper: 6.5%), the maximum heading error (paper:
-2 deg), and per channel RMSE, MAE, peak error and lag.
+Compare: each run's centre speed comes from the ground truth it has, never from commands:
+``/odom`` twist, else the wheel (track) speeds of ``/tracks/state`` through the wheel radius
+(which sees no slip), else positions of ``/gps``; a run with none of them has no speed to
+compare. Heading comes from the IMU's orientation, else ``/odom``'s, else the integrated gyro;
+the yaw rate from the gyro, else ``/odom``. Two runs on one clock (a twin replayed from the other
+run names it in ``replay_of``) are compared sample for sample; other runs are put on one 20 Hz
+grid from their start of motion and the lag is refined by cross-correlation, and unless their
+metadata link them (``replay_of``, ``twin``) the result carries a warning (``strict``: an error).
+We report the steady-state average relative error of the centre speed (of 1 s means, where both
+runs accelerate less than 0.15 m/s^2 per 2.8 m/s of top speed), the maximum heading
+error, the yaw-rate RMSE, roll and pitch errors where both runs have an orientation, and per
+channel RMSE, MAE, peak error and lag. The paper's 6.5% and 2 deg are given beside comparisons
+against real logs only; a run marked synthetic (the sample rig logs are made by this simulator)
+makes the comparison a self-consistency check, and it says so.
+
+Windows (``window_s``): open-loop prediction over consecutive windows of the reference run. At
+each window start the heading restarts from the reference's; the twin's own yaw rate carries it
+to the end of the window, where the error is taken; the speed ARE is taken per window. The drive's
+state carries over from the twin's continuous replay (its commands are known for the whole run).
 
 Kinematics: yaw rate = (v_r - v_l) / W + b by least squares on samples that turn, with a 95%
-confidence interval; W is reported next to the paper's D + 2b.
+confidence interval; W is reported next to the paper's D + 2b and checked against the gauge.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -21,36 +37,128 @@ from scipy import stats
 from analysis.derived import attitude, derivative
 from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import Config
+from workbench.core.logfile import LogReader
 
 GRID_HZ = 20.0
-MOTION_MPS = 0.2  # a vehicle moves once its centre speed passes this
 MAX_LAG_S = 3.0
+PAPER_SPEED_ARE_PCT = 6.5
+PAPER_HEADING_DEG = 2.0
 
 
-def _speed(path: str | Path, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    tr = topic_frame(path, "/tracks/state")
-    vel = np.stack(tr["velocity"].to_list()) if tr["velocity"].dtype != float else tr["velocity"].to_numpy()
-    vel = np.asarray(vel, dtype=np.float64).reshape(tr.height, -1)
-    if vel.shape[1] < 2:
-        raise AnalysisError(f"{path}: /tracks/state needs left and right speeds")
-    return tr["log_time"].to_numpy(), 0.5 * (vel[:, 0] + vel[:, 1]) * radius
+def motion_threshold(config: Config) -> float:
+    """A vehicle moves once its centre speed passes this: 0.2 m/s, or a tenth of its top speed."""
+    return min(0.2, 0.1 * config.vehicle.v_max_mps)
 
 
-def _has(path: str | Path, topic: str) -> bool:
-    from workbench.core.logfile import LogReader  # noqa: PLC0415
+@dataclass
+class Run:
+    """What a comparison reads of one run."""
 
-    with LogReader(path) as r:
-        return topic in r.topics()
+    path: Path
+    meta: dict[str, str]
+    speed: tuple[np.ndarray, np.ndarray] | None
+    speed_source: str | None
+    heading: tuple[np.ndarray, np.ndarray]  # unwrapped, rad
+    heading_source: str
+    yaw_rate: tuple[np.ndarray, np.ndarray] | None
+    yaw_rate_source: str | None
+    tilt: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # t, roll, pitch (rad) from the IMU's orientation
+
+    @property
+    def synthetic(self) -> bool:
+        return self.meta.get("source") == "sim" or self.meta.get("synthetic", "").lower() == "true"
 
 
-def _odom_speed(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    od = topic_frame(path, "/odom")
-    return od["log_time"].to_numpy(), od["twist.twist.linear.x"].to_numpy()
+def _orientation_valid(imu: Any) -> bool:
+    if "orientation.w" not in imu.columns or imu.height == 0:
+        return False
+    cov = imu["orientation_covariance"].to_list()[0] if "orientation_covariance" in imu.columns else [0.0]
+    if cov and cov[0] == -1:
+        return False
+    q = np.column_stack([imu[f"orientation.{a}"].to_numpy() for a in "xyzw"])
+    norm = np.linalg.norm(q, axis=1)
+    return bool(np.isfinite(norm).all() and np.abs(norm - 1).max() < 0.05)
 
 
-def _heading(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    imu = attitude(topic_frame(path, "/imu"))
-    return imu["log_time"].to_numpy(), np.unwrap(imu["yaw"].to_numpy())
+def read_run(path: str | Path, config: Config, radius: float | None = None, speed_from: str | None = None) -> Run:
+    """The signals of a run; ``speed_from="wheels"`` takes its speed from its wheel speeds
+    even where it has /odom (to compare like with like against a run that has only those)."""
+    p = Path(path)
+    r = radius if radius is not None else config.drive_wheel_radius_m
+    try:
+        with LogReader(p) as rd:
+            topics = {t for t, info in rd.topics().items() if info.count}
+            meta = rd.metadata().get("run", {})
+    except FileNotFoundError:
+        raise AnalysisError(f"{p}: no such run file") from None
+    if "/imu" not in topics and "/odom" not in topics:
+        raise AnalysisError(f"{p}: neither /imu nor /odom: nothing to take a heading from")
+    imu = topic_frame(p, "/imu") if "/imu" in topics else None
+    od = topic_frame(p, "/odom") if "/odom" in topics else None
+
+    speed, speed_src = None, None
+    if od is not None and not (speed_from == "wheels" and "/tracks/state" in topics):
+        speed, speed_src = (od["log_time"].to_numpy(), od["twist.twist.linear.x"].to_numpy()), "/odom twist"
+    elif "/tracks/state" in topics:
+        tr = topic_frame(p, "/tracks/state")
+        vel = np.asarray(np.stack(tr["velocity"].to_list()), dtype=np.float64).reshape(tr.height, -1)
+        if vel.shape[1] >= 2:
+            speed = (tr["log_time"].to_numpy(), 0.5 * (vel[:, 0] + vel[:, 1]) * r)
+            speed_src = f"/tracks/state wheel speeds x {r:.4g} m (no slip seen)"
+    elif "/gps" in topics:
+        gps = topic_frame(p, "/gps")
+        lat, lon = np.radians(gps["latitude"].to_numpy()), np.radians(gps["longitude"].to_numpy())
+        ok = np.isfinite(lat) & np.isfinite(lon)
+        if ok.sum() >= 10:
+            t = gps["log_time"].to_numpy()[ok]
+            north = (lat[ok] - lat[ok][0]) * 6_371_000.0
+            east = (lon[ok] - lon[ok][0]) * 6_371_000.0 * math.cos(float(lat[ok][0]))
+            ve, vn = derivative(t, east, config.analysis), derivative(t, north, config.analysis)
+            speed, speed_src = (t, np.hypot(ve, vn)), "/gps positions (differentiated)"
+
+    if imu is not None and _orientation_valid(imu):
+        att = attitude(imu)
+        heading = (imu["log_time"].to_numpy(), np.unwrap(att["yaw"].to_numpy()))
+        head_src = "/imu orientation"
+        tilt = (imu["log_time"].to_numpy(), att["roll"].to_numpy(), att["pitch"].to_numpy())
+    elif od is not None:
+        x, y, z, w = (od[f"pose.pose.orientation.{a}"].to_numpy() for a in "xyzw")
+        heading = (od["log_time"].to_numpy(), np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
+        head_src, tilt = "/odom orientation", None
+    else:
+        assert imu is not None
+        t = imu["log_time"].to_numpy()
+        wz = np.nan_to_num(imu["angular_velocity.z"].to_numpy())
+        heading = (t, np.concatenate([[0.0], np.cumsum(0.5 * (wz[1:] + wz[:-1]) * np.diff(t) / 1e9)]))
+        head_src, tilt = "integrated gyro z", None
+
+    if imu is not None:
+        yaw_rate, rate_src = (imu["log_time"].to_numpy(), imu["angular_velocity.z"].to_numpy()), "/imu gyro z"
+    elif od is not None:
+        yaw_rate, rate_src = (od["log_time"].to_numpy(), od["twist.twist.angular.z"].to_numpy()), "/odom twist"
+    else:  # pragma: no cover - one of the two exists (checked above)
+        yaw_rate, rate_src = None, None
+    return Run(p, meta, speed, speed_src, heading, head_src, yaw_rate, rate_src, tilt)
+
+
+def link(a: Run, b: Run) -> str | None:
+    """How the metadata of two runs say they belong together, or None."""
+    ida, idb = a.meta.get("run_id", ""), b.meta.get("run_id", "")
+    if ida and a.meta.get("replay_of") == idb:
+        return f"{ida} replays {idb}"
+    if idb and b.meta.get("replay_of") == ida:
+        return f"{idb} replays {ida}"
+    for x, y in ((a, b), (b, a)):
+        twin = x.meta.get("twin", "")
+        scenario = y.meta.get("scenario", "")
+        if twin and (twin == y.meta.get("run_id", "") or twin == scenario or scenario.startswith(f"{twin}-s")):
+            return f"{x.meta.get('run_id', x.path.stem)} names {twin} as its twin"
+    return None
+
+
+def same_clock(a: Run, b: Run) -> bool:
+    ida, idb = a.meta.get("run_id", ""), b.meta.get("run_id", "")
+    return bool((ida and b.meta.get("replay_of") == ida) or (idb and a.meta.get("replay_of") == idb))
 
 
 def _grid(t: np.ndarray, v: np.ndarray, t0: int, n: int) -> np.ndarray:
@@ -58,10 +166,10 @@ def _grid(t: np.ndarray, v: np.ndarray, t0: int, n: int) -> np.ndarray:
     return np.interp(tg, t.astype(np.float64), v, left=np.nan, right=np.nan)
 
 
-def _start(t: np.ndarray, v: np.ndarray) -> int:
-    moving = np.nonzero(np.abs(v) > MOTION_MPS)[0]
+def _start(t: np.ndarray, v: np.ndarray, threshold: float) -> int:
+    moving = np.nonzero(np.abs(v) > threshold)[0]
     if moving.size == 0:
-        raise AnalysisError("the run never moves (centre speed stays below 0.2 m/s)")
+        raise AnalysisError(f"the run never moves (centre speed stays below {threshold:g} m/s)")
     return int(t[moving[0]])
 
 
@@ -82,86 +190,249 @@ def _lag(a: np.ndarray, b: np.ndarray) -> int:
     return best_k
 
 
-def compare(sim: str | Path, field: str | Path, config: Config, radius: float | None = None) -> dict[str, Any]:
-    r = radius if radius is not None else config.drive_wheel_radius_m
-    # The centre speed from the same source on both sides: odometry when both runs have it
-    # (ground speed), else the drive-wheel speeds (which include the tracks' slip).
-    if _has(sim, "/odom") and _has(field, "/odom"):
-        (ts, vs), (tf, vf), source = _odom_speed(sim), _odom_speed(field), "/odom"
+def _shift(x: np.ndarray, k: int) -> np.ndarray:
+    if not k:
+        return x
+    y = np.roll(x, -k)
+    if k > 0:
+        y[-k:] = np.nan
     else:
-        (ts, vs), (tf, vf), source = _speed(sim, r), _speed(field, r), "/tracks/state"
-    hs_t, hs = _heading(sim)
-    hf_t, hf = _heading(field)
-    s0, f0 = _start(ts, vs), _start(tf, vf)
-    n = int(min((ts[-1] - s0), (tf[-1] - f0)) / 1e9 * GRID_HZ)
-    if n < 40:
-        raise AnalysisError(f"{sim} / {field}: less than 2 s of motion overlap to compare")
-    gs, gf = _grid(ts, vs, s0, n), _grid(tf, vf, f0, n)
-    hgs = np.degrees(_grid(hs_t, hs, s0, n) - np.interp(s0, hs_t.astype(float), hs))
-    hgf = np.degrees(_grid(hf_t, hf, f0, n) - np.interp(f0, hf_t.astype(float), hf))
-    k = _lag(np.concatenate([gs, hgs / 30.0]), np.concatenate([gf, hgf / 30.0])) if n > 80 else 0
-    if k:
-        gf, hgf = (np.roll(gf, -k), np.roll(hgf, -k))
-        if k > 0:
-            gf[-k:], hgf[-k:] = np.nan, np.nan
-        else:
-            gf[:-k], hgf[:-k] = np.nan, np.nan
-    # Steady state: the speed changes slowly on both runs.
-    tg = (np.arange(n) / GRID_HZ * 1e9).astype(np.int64)
-    acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis))
-    acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis))
-    steady = np.isfinite(gs) & np.isfinite(gf) & (acc_s < 0.15) & (acc_f < 0.15) & (np.abs(gf) > MOTION_MPS)
-    are = float(np.mean(np.abs(gs[steady] - gf[steady]) / np.abs(gf[steady]))) * 100 if steady.any() else float("nan")
-    ok_h = np.isfinite(hgs) & np.isfinite(hgf)
-    channels = {}
-    for name, a, b in (("speed_mps", gs, gf), ("heading_deg", hgs, hgf)):
-        ok = np.isfinite(a) & np.isfinite(b)
-        e = a[ok] - b[ok]
-        channels[name] = {
-            "rmse": float(np.sqrt(np.mean(e * e))) if e.size else float("nan"),
-            "mae": float(np.mean(np.abs(e))) if e.size else float("nan"),
-            "peak_error": float(e[np.argmax(np.abs(e))]) if e.size else float("nan"),
-            "lag_s": _lag(a, b) / GRID_HZ,
-        }
+        y[:-k] = np.nan
+    return y
+
+
+def _mean_1s(v: np.ndarray) -> np.ndarray:
+    """A centred 1 s moving mean on the grid (NaN where the second holds no sample): odometry
+    is quantised (a TurtleBot's /odom speed jumps by 0.02 m/s from one 20 Hz sample to the
+    next), and the steady-state speed error is about the speed, not that noise."""
+    k = int(GRID_HZ)
+    ok = np.isfinite(v)
+    num = np.convolve(np.where(ok, v, 0.0), np.ones(k), mode="same")
+    den = np.convolve(ok.astype(np.float64), np.ones(k), mode="same")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, np.nan)
+
+
+def _errors(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+    ok = np.isfinite(a) & np.isfinite(b)
+    e = a[ok] - b[ok]
+    if not e.size:
+        return {"rmse": float("nan"), "mae": float("nan"), "peak_error": float("nan"), "lag_s": float("nan")}
     return {
+        "rmse": float(np.sqrt(np.mean(e * e))),
+        "mae": float(np.mean(np.abs(e))),
+        "peak_error": float(e[np.argmax(np.abs(e))]),
+        "lag_s": _lag(a, b) / GRID_HZ,
+    }
+
+
+def window_errors(
+    heading_ref: np.ndarray,
+    heading_twin: np.ndarray,
+    v_ref: np.ndarray | None,
+    v_twin: np.ndarray | None,
+    window_steps: int,
+    threshold: float,
+    first: int = 0,
+) -> dict[str, Any]:
+    """Open-loop errors over consecutive windows of ``window_steps`` grid steps from ``first``:
+    end-of-window heading error (deg, the twin's heading change added to the reference's heading
+    at the window start) and speed ARE (%) per window (the relative error of the window's mean
+    speed over its moving samples, i.e. of the distance covered: a per-sample error would measure
+    the odometry's quantisation noise more than the twin); their medians and 90th percentiles."""
+    heads: list[float] = []
+    ares: list[float] = []
+    n = heading_ref.size
+    for a in range(first, n - window_steps + 1, window_steps):
+        b = a + window_steps - 1
+        pred = heading_ref[a] + (heading_twin[b] - heading_twin[a])
+        err = pred - heading_ref[b]
+        if math.isfinite(err):
+            heads.append(abs(math.degrees((err + math.pi) % (2 * math.pi) - math.pi)))
+        if v_ref is not None and v_twin is not None:
+            r, s = v_ref[a : b + 1], v_twin[a : b + 1]
+            ok = np.isfinite(r) & np.isfinite(s) & (np.abs(r) > threshold)
+            if ok.sum() >= 5:  # the window's mean speed: the distance it covers
+                ares.append(abs(float(np.mean(s[ok])) - float(np.mean(r[ok]))) / abs(float(np.mean(r[ok]))) * 100)
+
+    def summary(x: list[float]) -> dict[str, float | None]:
+        if not x:
+            return {"median": None, "p90": None}
+        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90))}
+
+    sp = summary(ares)
+    return {
+        "windows": len(heads),
+        "window_s": window_steps / GRID_HZ,
+        "heading_error_deg": summary(heads),
+        "speed_are_pct": sp["median"],
+        "speed_are_p90_pct": sp["p90"],
+        "speed_windows": len(ares),
+        "heading_errors_deg": heads,
+        "speed_ares_pct": ares,
+    }
+
+
+def compare(
+    sim: str | Path,
+    field: str | Path,
+    config: Config,
+    radius: float | None = None,
+    *,
+    window_s: float | None = None,
+    strict: bool = False,
+    from_ns: int | None = None,
+) -> dict[str, Any]:
+    """``sim`` (a twin) against ``field`` (the reference run); see the module text."""
+    b = read_run(field, config, radius)
+    wheels = bool(b.speed_source and b.speed_source.startswith("/tracks/state"))
+    a = read_run(sim, config, radius, "wheels" if wheels else None)
+    threshold = motion_threshold(config)
+    warnings: list[str] = []
+    how = link(a, b)
+    if how is None:
+        msg = (
+            f"{a.path.name} and {b.path.name} are not linked by their metadata (no replay_of or twin naming the "
+            "other): the comparison aligns two unrelated runs by their motion"
+        )
+        if strict:
+            raise AnalysisError(
+                f"{msg}; drop --strict to compare them anyway, or replay one with 'workbench twin replay'"
+            )
+        warnings.append(msg)
+    on_clock = same_clock(a, b)
+    ref_t = b.speed[0] if b.speed is not None else b.heading[0]
+    twin_t = a.speed[0] if a.speed is not None else a.heading[0]
+    if on_clock:
+        s0 = f0 = max(int(ref_t[0]), int(twin_t[0]))
+        n = int((min(int(ref_t[-1]), int(twin_t[-1])) - s0) / 1e9 * GRID_HZ) + 1
+        alignment = f"one clock ({how}): both runs on a {GRID_HZ:g} Hz grid, no lag search"
+    else:
+        if a.speed is None or b.speed is None:
+            raise AnalysisError(
+                f"{(a if a.speed is None else b).path}: no ground truth for speed (/odom, /tracks/state or /gps), "
+                "and the runs share no clock to align them on"
+            )
+        s0, f0 = _start(*a.speed, threshold), _start(*b.speed, threshold)
+        n = int(min(int(a.speed[0][-1]) - s0, int(b.speed[0][-1]) - f0) / 1e9 * GRID_HZ)
+        alignment = (
+            f"linear interpolation onto a {GRID_HZ:g} Hz grid from each run's start of motion, then the "
+            "cross-correlation lag"
+        )
+    if n < 40:
+        raise AnalysisError(f"{sim} / {field}: less than 2 s of overlap to compare")
+    gs = _grid(*a.speed, s0, n) if a.speed is not None else None
+    gf = _grid(*b.speed, f0, n) if b.speed is not None else None
+    hs = _grid(*a.heading, s0, n)
+    hf = _grid(*b.heading, f0, n)
+    hs, hf = hs - hs[np.isfinite(hs)][0], hf - hf[np.isfinite(hf)][0]
+    ws = _grid(*a.yaw_rate, s0, n) if a.yaw_rate is not None else None
+    wf = _grid(*b.yaw_rate, f0, n) if b.yaw_rate is not None else None
+    k = 0
+    if not on_clock and n > 80 and gs is not None and gf is not None:
+        k = _lag(np.concatenate([gs, np.degrees(hs) / 30.0]), np.concatenate([gf, np.degrees(hf) / 30.0]))
+        gf, hf = _shift(gf, k), _shift(hf, k)
+        wf = _shift(wf, k) if wf is not None else None
+    first = 0
+    if from_ns is not None:
+        first = max(0, math.ceil((from_ns - f0) / 1e9 * GRID_HZ))
+        if first >= n - 1:
+            raise AnalysisError(f"{field}: nothing left to compare after {from_ns} ns")
+    sl = slice(first, n)
+    tg = (np.arange(n) / GRID_HZ * 1e9).astype(np.int64)
+    are = float("nan")
+    steady_fraction = 0.0
+    if gs is not None and gf is not None:
+        acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis))
+        acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis))
+        accel_lim = 0.15 * config.vehicle.v_max_mps / 2.8  # 0.15 m/s^2 for the paper's vehicle
+        steady = (
+            np.isfinite(gs) & np.isfinite(gf) & (acc_s < accel_lim) & (acc_f < accel_lim) & (np.abs(gf) > threshold)
+        )
+        steady[:first] = False
+        if steady.any():
+            ms, mf = _mean_1s(gs), _mean_1s(gf)
+            are = float(np.nanmean(np.abs(ms[steady] - mf[steady]) / np.abs(mf[steady]))) * 100
+        steady_fraction = float(steady[sl].mean())
+        if a.speed_source != b.speed_source:
+            warnings.append(f"the speeds come from different sources: {a.speed_source} against {b.speed_source}")
+    ok_h = np.isfinite(hs[sl]) & np.isfinite(hf[sl])
+    channels = {"heading_deg": _errors(np.degrees(hs[sl]), np.degrees(hf[sl]))}
+    if gs is not None and gf is not None:
+        channels = {"speed_mps": _errors(gs[sl], gf[sl]), **channels}
+    if ws is not None and wf is not None:
+        channels["yaw_rate_rad_s"] = _errors(ws[sl], wf[sl])
+    if a.tilt is not None and b.tilt is not None:
+        for i, name in ((1, "roll_deg"), (2, "pitch_deg")):
+            channels[name] = _errors(
+                np.degrees(_grid(a.tilt[0], a.tilt[i], s0, n))[sl],
+                np.degrees(_shift(_grid(b.tilt[0], b.tilt[i], f0, n), k))[sl],
+            )
+    real = not b.synthetic
+    out: dict[str, Any] = {
         "sim": str(sim),
         "field": str(field),
+        "label": (
+            "virtual vs real"
+            if real
+            else "self-consistency check: a simulation against a run made by a simulator "
+            + ("(a synthetic rig log)" if b.meta.get("source") == "field" else "")
+        ).strip(),
+        "real_reference": real,
+        "linked": how,
+        "warnings": warnings,
         "start_offset_s": (f0 - s0) / 1e9,
         "sim_motion_start_ns": int(s0),
         "field_motion_start_ns": int(f0),
         "lag_s": k / GRID_HZ,
-        "overlap_s": n / GRID_HZ,
-        "speed_source": source,
-        "alignment": f"linear interpolation onto a {GRID_HZ:g} Hz grid from each run's start of motion, then the cross-correlation lag",
-        "steady_fraction": float(steady.mean()),
-        "speed_are_pct": are,
-        "paper_speed_are_pct": 6.5,
-        "heading_max_error_deg": float(np.max(np.abs(hgs[ok_h] - hgf[ok_h]))) if ok_h.any() else float("nan"),
-        "paper_heading_max_error_deg": 2.0,
+        "overlap_s": (n - first) / GRID_HZ,
+        "speed_source": b.speed_source,
+        "speed_sources": {"sim": a.speed_source, "field": b.speed_source},
+        "heading_sources": {"sim": a.heading_source, "field": b.heading_source},
+        "yaw_rate_sources": {"sim": a.yaw_rate_source, "field": b.yaw_rate_source},
+        "alignment": alignment,
+        "steady_fraction": steady_fraction,
+        "speed_are_pct": are if gs is not None and gf is not None else None,
+        "heading_max_error_deg": float(np.max(np.abs(np.degrees(hs[sl][ok_h] - hf[sl][ok_h]))))
+        if ok_h.any()
+        else float("nan"),
+        "yaw_rate_rmse_rad_s": channels["yaw_rate_rad_s"]["rmse"] if "yaw_rate_rad_s" in channels else None,
+        "paper_speed_are_pct": PAPER_SPEED_ARE_PCT if real else None,
+        "paper_heading_max_error_deg": PAPER_HEADING_DEG if real else None,
         "channels": channels,
     }
+    if window_s is not None:
+        steps = round(window_s * GRID_HZ)
+        if steps < 2:
+            raise AnalysisError(f"--window {window_s:g}: give at least {2 / GRID_HZ:g} s")
+        out["windows"] = window_errors(hf, hs, gf, gs, steps, threshold, first)
+    return out
 
 
-def _icr_offset(path: str | Path) -> tuple[float, list[float]]:
+def _icr_offset(path: str | Path) -> tuple[float | None, list[float] | None, str | None]:
     """Longitudinal offset of the instantaneous centre of rotation from the centre of mass,
-    x_icr = -v_y / yaw_rate on turning samples of /odom (NaN without odometry)."""
+    x_icr = -v_y / yaw_rate on turning samples of /odom; None with the reason where it cannot
+    be estimated."""
     try:
         od = topic_frame(path, "/odom")
     except AnalysisError:
-        return float("nan"), [float("nan"), float("nan")]
+        return None, None, "no /odom (lateral velocity) in the run"
     vy = od["twist.twist.linear.y"].to_numpy()
     wz = od["twist.twist.angular.z"].to_numpy()
-    turn = np.abs(wz) > 0.05
+    turn = (np.abs(wz) > 0.05) & np.isfinite(vy) & np.isfinite(wz)
     if turn.sum() < 10:
-        return float("nan"), [float("nan"), float("nan")]
+        return None, None, "fewer than 10 turning /odom samples"
     x = -vy[turn] / wz[turn]
+    if np.all(x == 0):
+        return None, None, "/odom reports no lateral velocity (a wheel odometry cannot see the ICR)"
     m, se = float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(x.size))
     h = float(stats.t.ppf(0.975, x.size - 1)) * se
-    return m, [m - h, m + h]
+    return m, [m - h, m + h], None
 
 
 def kinematics_fit(path: str | Path, config: Config, radius: float | None = None) -> dict[str, Any]:
-    """Fit yaw_rate = (v_r - v_l) / W + b; W with its 95% confidence interval."""
+    """Fit yaw_rate = (v_r - v_l) / W + b; W with its 95% confidence interval, and warnings
+    where the fit is unsure or far from the vehicle."""
     r = radius if radius is not None else config.drive_wheel_radius_m
     tr = topic_frame(path, "/tracks/state")
     vel = np.asarray(np.stack(tr["velocity"].to_list()), dtype=np.float64).reshape(tr.height, -1)
@@ -186,19 +457,34 @@ def kinematics_fit(path: str | Path, config: Config, radius: float | None = None
     tcrit = float(stats.t.ppf(0.975, int(ok.sum()) - 2))
     lo, hi = slope - tcrit * se, slope + tcrit * se
     width = 1.0 / slope if slope else float("inf")
-    ci = sorted([1.0 / hi if hi else float("inf"), 1.0 / lo if lo else float("inf")])
-    icr = _icr_offset(path)
+    ci = sorted([1.0 / hi if hi else float("inf"), 1.0 / lo if lo else float("inf")]) if lo * hi > 0 else None
+    icr, icr_ci, icr_why = _icr_offset(path)
+    gauge = config.vehicle.gauge_m
+    warnings = []
+    if ci is None:
+        warnings.append("the width's 95% interval includes infinity: the yaw rate barely follows the track speeds")
+    ratio = width / gauge if math.isfinite(width) else math.inf
+    if not 0.5 <= ratio <= 4.0:
+        warnings.append(
+            f"the fitted width {width:.3g} m is {ratio:.2g} x the gauge ({gauge:g} m): likely causes are track "
+            f"speeds in m/s read as rad/s (give --wheel-radius 1), a wrong wheel radius ({r:.4g} m in use), "
+            "or a vehicle that does not steer by its track speeds (not skid steer)"
+        )
+    if float(res.rvalue**2) < 0.3:
+        warnings.append(f"R^2 {float(res.rvalue**2):.2f}: the track speed difference explains little of the yaw rate")
     return {
         "run": str(path),
-        "icr_x_m": icr[0],
-        "icr_x_ci95_m": icr[1],
+        "icr_x_m": icr,
+        "icr_x_ci95_m": icr_ci,
+        "icr_note": icr_why,
         "samples": int(ok.sum()),
         "yaw_rate_source": rate_source,
         "wheel_radius_m": r,
         "effective_width_m": width,
-        "ci95_m": ci if lo * hi > 0 else [float("nan"), float("nan")],
+        "ci95_m": ci,
         "yaw_rate_offset_rad_s": float(res.intercept),
         "r2": float(res.rvalue**2),
         "paper_width_m": config.vehicle.paper_track_width_m,
-        "gauge_m": config.vehicle.gauge_m,
+        "gauge_m": gauge,
+        "warnings": warnings,
     }

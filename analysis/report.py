@@ -352,12 +352,18 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
                 continue
             fn = f"compare-{p.stem}.png"
             figures.append((fn, _fig_compare(twin, p, tmp / fn)))
+            paper = (
+                f" The paper reports {c['paper_speed_are_pct']}% and {c['paper_heading_max_error_deg']} deg for its vehicle."
+                if c["paper_speed_are_pct"] is not None
+                else ""
+            )
             sections += [
                 "",
-                f"### {p.stem} against {twin.stem}",
+                f"### {p.stem} against {twin.stem}: {c['label']}",
                 "",
                 f"Steady-state centre speed error {number(c['speed_are_pct'], 2)}%, maximum heading error "
-                f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c.get('speed_source', 'the tracks')}).",
+                f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c['speed_sources']['field']} on the run, "
+                f"{c['speed_sources']['sim']} on the simulation).{paper}",
             ]
         sections += _run_sections(root, _per_run(runs, cat, config), config, tmp, figures)
         sections += _index(root, runs, cat, tmp)

@@ -520,7 +520,7 @@ def write_run(
                 "vehicle_config_hash": "",
                 "software_version": __version__,
                 "start_ns": str(min(times)) if times else "",
-                **({"twin": meta["twin"]} if meta.get("twin") else {}),
+                **{k: meta[k] for k in ("twin", "synthetic", "ground") if meta.get(k)},
             },
         )
         w.add_metadata(

@@ -99,6 +99,8 @@ MANIFEST_KEYS = {
     "slope_kind",
     "slope_deg",
     "twin",
+    "synthetic",
+    "ground",
     "description",
     "file",
     "static_tf",
@@ -177,7 +179,11 @@ def _manifest(folder: Path) -> RunSpec:
             shipped = shipped_mapping(p)
             mapping = str(shipped) if shipped else None
         files.append(FileSpec(str(p), fmt, mapping, float(offset)))
-    meta = {k: str(v) for k, v in table.items() if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin")}
+    meta = {
+        k: (str(v).lower() if isinstance(v, bool) else str(v))
+        for k, v in table.items()
+        if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin", "synthetic", "ground")
+    }
     run_id = check_run_id(table.get("run_id", folder.name), str(mf))
     raw_tf = table.get("static_tf", {})
     try:
@@ -340,7 +346,8 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         "records_quarantined": sum(r["records_quarantined"] for r in reports),
         "balanced": all(balanced(r) for r in reports),
         "start_ns": min(first) if first else None,
-        **{k: v for k, v in task.run.meta.items()},
+        **{k: v for k, v in task.run.meta.items() if k != "synthetic"},
+        "synthetic": task.run.meta.get("synthetic") == "true",
         "reports": reports,
     }
 

@@ -70,6 +70,7 @@ class SimRecord:
     stab_over: np.ndarray  # (n, 7) bool
     sonar_fov: list[float] = field(default_factory=list)  # rad per group
     sonar_limits: list[tuple[float, float]] = field(default_factory=list)  # (min, max) m per group
+    extra_meta: dict[str, str] = field(default_factory=dict)  # more run metadata (a replay: what it replays)
 
 
 def run_metadata(rec: SimRecord, config: Config) -> dict[str, str]:
@@ -88,6 +89,7 @@ def run_metadata(rec: SimRecord, config: Config) -> dict[str, str]:
         "ground": str(sc.get("ground", "plane")),
         "outcome": rec.outcome,
         "metrics": json.dumps(rec.metrics, sort_keys=True),
+        **rec.extra_meta,
     }
 
 

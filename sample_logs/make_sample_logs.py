@@ -93,12 +93,22 @@ def write_run(name: str, out: Path, seed: int) -> None:
         rows.append(f"{ts:.3f},{wl:.4f},{wr:.4f}")
     (folder / "tracks.csv").write_text("\n".join(rows) + "\n")
 
+    # The drive controller's commands, recorded by the same logger at the control rate.
+    cmds = ["time_s,left_cmd_rad_s,right_cmd_rad_s"]
+    for k in range(rec.cmd_t.size):
+        ts = (IMU_EPOCH_NS + int(rec.cmd_t[k]) - t0) / 1e9 - TRACK_OFFSET_S
+        cmds.append(f"{ts:.3f},{rec.cmd_speed[k, 0]:.4f},{rec.cmd_speed[k, 1]:.4f}")
+    (folder / "commands.csv").write_text("\n".join(cmds) + "\n")
+
     cond, kind, slope, text = FIELD_PRESETS[name]
     (folder / "manifest.toml").write_text(
         f'''# Synthetic field run: {text}. Made by sample_logs/make_sample_logs.py (seed {seed}).
+# Not a real vehicle: the same simulator under other soil and sensor noise (see README.md).
 run_id = "{name}-rig"
 scenario = "{name}"
 twin = "{name}"
+synthetic = true
+ground = "ramp"
 condition = {cond}
 slope_kind = "{kind}"
 slope_deg = {slope}
@@ -116,6 +126,11 @@ clock_offset_s = {IMU_EPOCH_NS / 1e9 - SONAR_BOOT_OFFSET_S:.3f}  # sonar boot ti
 path = "tracks.csv"
 mapping = "rig_tracks.toml"
 clock_offset_s = {TRACK_OFFSET_S:.3f}  # the logger's clock runs behind the IMU's
+
+[[file]]
+path = "commands.csv"
+mapping = "rig_commands.toml"
+clock_offset_s = {TRACK_OFFSET_S:.3f}  # the same logger
 '''
         + static_block(Config())
     )

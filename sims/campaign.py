@@ -47,6 +47,11 @@ def run(
 ) -> SimRecord:
     """Run ``scenario`` closed-loop on ``backend`` (the expert drives unless a controller is given)."""
     check_rates(config)
+    if backend == "physics" and config.drive.kind != "tracked":
+        raise ScenarioError(
+            f"the physics backend models tracked vehicles on soil; {config.drive.vehicle} is a {config.drive.kind} "
+            "drive: use --backend kinematic"
+        )
     if backend == "physics":
         from sims.physics import run_physics  # noqa: PLC0415 - pybullet only when it is used
 

@@ -1,7 +1,8 @@
 """The kinematic run backend: a controller drives the Eq. (1) model through a scripted encounter.
 
-No forces and no slip: the chassis follows the drive-wheel speeds exactly (within the actuator's
-speed and acceleration limits) on a plane tilted as the scenario says. Sensors are modelled
+No forces: the chassis follows the drive-wheel speeds through the actuator model of
+``workbench.core.drive`` (the paper's vehicle: no lag, no slip, the drive's speed and
+acceleration limits) on a plane tilted as the scenario says. Sensors are modelled
 geometrically with seeded noise: sonar cones ray-cast in the plane, an IMU that measures the
 specific force (gravity included) and the yaw rate, drive-wheel speed sensors. It is the fast
 backend for tests and the demo; the physics backend (pybullet) replaces it for credible data.
@@ -21,9 +22,10 @@ from sims.scenario import Scenario
 from workbench.core import stability
 from workbench.core.config import Config, G
 from workbench.core.controller import Controller, Observation
+from workbench.core.drive import Drive
 from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
-from workbench.core.kinematics import forward, integrate
+from workbench.core.kinematics import integrate
 
 RAYS_PER_CONE = 5
 ROLLOVER_DEG = 45.0
@@ -38,9 +40,7 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
     dt = 1.0 / PHYSICS_HZ
     dt_ns = 1_000_000_000 // PHYSICS_HZ
     r = cfg.drive_wheel_radius_m
-    width = cfg.vehicle.kinematic_track_width_m
-    w_max = cfg.vehicle.v_max_mps / r
-    dw_max = cfg.vehicle.max_accel_mps2 / r * dt
+    drive = Drive.of(cfg)
     groups = cfg.sensors.sonar.groups()
     imu = cfg.sensors.imu
     obstacles = list(scenario.obstacles)
@@ -78,7 +78,7 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
     for k in range(int(scenario.timeout_s * PHYSICS_HZ) + 1):
         t_ns = SIM_EPOCH_NS + k * dt_ns
         rot = frame.rotation(theta)
-        v, yaw_rate = forward(wl, wr, r, width)
+        v, yaw_rate = drive.motion(wl, wr)
 
         if k % every_imu == 0:
             accel_world = (v - v_prev) / dt * rot[:, 0] + v * yaw_rate * rot[:, 1]
@@ -136,11 +136,10 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
             ended = "success"
             break
 
-        # Actuators: speed and acceleration limits, then the exact arc of Eq. (1).
-        wl += max(-dw_max, min(dw_max, max(-w_max, min(w_max, cmd[0])) - wl))
-        wr += max(-dw_max, min(dw_max, max(-w_max, min(w_max, cmd[1])) - wr))
+        # Actuators (workbench.core.drive: gain, lag, rate and speed limits), then the exact arc.
+        wl, wr = drive.step(wl, cmd[0], dt), drive.step(wr, cmd[1], dt)
         v_prev = v
-        v, yaw_rate = forward(wl, wr, r, width)
+        v, yaw_rate = drive.motion(wl, wr)
         x, y, theta = integrate(x, y, theta, v, yaw_rate, dt)
         path += abs(v) * dt
 

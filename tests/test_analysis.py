@@ -122,7 +122,8 @@ def test_compare_a_run_with_itself_and_with_its_twin(tmp_path: Path, config: Con
     simulate(preset_scenario("field-1", 0, config, seed=1), b, config, "physics")
     twin = compare(a, b, config)
     assert 0 < twin["speed_are_pct"] < 10 and twin["steady_fraction"] > 0.3
-    assert set(twin["channels"]) == {"speed_mps", "heading_deg"}
+    assert {"speed_mps", "heading_deg", "yaw_rate_rad_s", "roll_deg", "pitch_deg"} <= set(twin["channels"])
+    assert twin["speed_sources"] == {"sim": "/odom twist", "field": "/odom twist"}
 
 
 def test_kinematics_fit_of_the_physics_prototype(sim_run: Path, config: Config) -> None:

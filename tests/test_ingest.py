@@ -101,6 +101,7 @@ def test_sample_logs_ingest_one_mcap_per_run(tmp_path: Path) -> None:
             "/sonar/d",
             "/sonar/e",
             "/tracks/state",
+            "/tracks/cmd",
             "/tf_static",
         }
         with LogReader(r["path"]) as rd:

@@ -332,20 +332,51 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_analyze_compare(args: argparse.Namespace, cfg: Config) -> int:
-    from analysis.compare import compare  # noqa: PLC0415
+    from workbench.twin import compare_twin  # noqa: PLC0415
 
-    res = compare(args.sim, args.field, cfg, args.wheel_radius)
+    both = compare_twin(args.sim, args.field, cfg, window_s=args.window, strict=args.strict, radius=args.wheel_radius)
     if args.json:
-        print(to_json(res))
+        print(to_json(both))
         return 0
-    print(f"sim {res['sim']}\nfield {res['field']}")
+    res = both["twin"]
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     print(
-        f"aligned on the start of motion ({res['start_offset_s']:+.3f} s) and cross-correlation ({res['lag_s']:+.2f} s); overlap {res['overlap_s']:.1f} s, steady {100 * res['steady_fraction']:.0f}%"
+        f"{res['label']}: twin {res['sim']} against {res['field']}" + (f" ({res['linked']})" if res["linked"] else "")
     )
-    print(
-        f"centre speed ({res['speed_source']}), steady state: average relative error {res['speed_are_pct']:.2f}% (paper 6.5%)"
-    )
-    print(f"heading: maximum error {res['heading_max_error_deg']:.2f} deg (paper 2 deg)")
+    print(f"{res['alignment']}; lag {res['lag_s']:+.2f} s, overlap {res['overlap_s']:.1f} s")
+    src = res["speed_sources"]
+    print(f"speed from {src['sim']} (twin) and {src['field']} (run); heading from {res['heading_sources']['field']}")
+    rows = []
+    for label, r in (("twin", res), ("nominal twin", both["nominal"])):
+        if r is None:
+            continue
+        row: dict[str, Any] = {
+            "": label,
+            "speed ARE % (steady)": r["speed_are_pct"],
+            "heading max err deg": r["heading_max_error_deg"],
+            "yaw rate RMSE rad/s": r["yaw_rate_rmse_rad_s"],
+        }
+        if "windows" in r:
+            wdw = r["windows"]
+            row |= {
+                f"{wdw['window_s']:g} s windows": wdw["windows"],
+                "heading err median deg": wdw["heading_error_deg"]["median"],
+                "p90": wdw["heading_error_deg"]["p90"],
+                "speed ARE % median": wdw["speed_are_pct"],
+            }
+        rows.append(row)
+    if res["paper_speed_are_pct"] is not None:
+        rows.append(
+            {
+                "": "paper (Fig. 13)",
+                "speed ARE % (steady)": res["paper_speed_are_pct"],
+                "heading max err deg": res["paper_heading_max_error_deg"],
+            }
+        )
+    print(table(rows))
+    if both["nominal_note"]:
+        print(both["nominal_note"])
     print(table([{"channel": k, **v} for k, v in res["channels"].items()]))
     return 0
 
@@ -358,13 +389,87 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json({"runs": rows}))
         return 0
     for r in rows:
-        lo, hi = r["ci95_m"]
-        print(
-            f"{r['run']}: effective track width {r['effective_width_m']:.3f} m (95% CI {lo:.3f}-{hi:.3f}), "
-            f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
-            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}; "
+        ci = f"95% CI {r['ci95_m'][0]:.3f}-{r['ci95_m'][1]:.3f}" if r["ci95_m"] else "no finite 95% CI"
+        icr = (
             f"ICR offset {r['icr_x_m']:+.3f} m (95% CI {r['icr_x_ci95_m'][0]:+.3f} to {r['icr_x_ci95_m'][1]:+.3f})"
+            if r["icr_x_m"] is not None
+            else f"ICR offset not estimated ({r['icr_note']})"
         )
+        print(
+            f"{r['run']}: effective track width {r['effective_width_m']:.3f} m ({ci}), "
+            f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
+            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}; {icr}"
+        )
+        for w in r["warnings"]:
+            print(f"  warning: {w}")
+    return 0
+
+
+def cmd_twin_replay(args: argparse.Namespace, cfg: Config) -> int:
+    from sims.twin import write_twin  # noqa: PLC0415
+
+    if Path(args.out).resolve() == Path(args.run).resolve():
+        raise WorkbenchError(f"--out {args.out}: the twin must not overwrite the run it replays")
+    res = write_twin(args.run, cfg, args.out, args.backend)
+    if args.json:
+        print(to_json(res))
+        return 0
+    print(
+        f"{res['twin']}: {res['backend']} twin of {res['replay_of']} ({res['vehicle']}), {res['duration_s']:.1f} s "
+        f"driven by {res['commands_count']} commands from {res['commands']}"
+    )
+    print(f"compare it: workbench analyze compare {res['twin']} {args.run} --window 5")
+    return 0
+
+
+def cmd_twin_fit(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.files import write_text_atomic  # noqa: PLC0415
+    from workbench.twin import fit, vehicle_toml  # noqa: PLC0415
+
+    params = [p.strip() for p in args.params.split(",")] if args.params else None
+    res = fit(args.runs, cfg, args.backend, params, args.train_fraction, args.window)
+    fitted = res.pop("config")
+    write_text_atomic(args.out, vehicle_toml(fitted, res))
+    res["out"] = str(args.out)
+    if args.json:
+        print(to_json(res))
+        return 0
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(
+        f"{res['backend']} twin of {res['vehicle']} fitted on the first {res['train_fraction']:.0%} of "
+        f"{len(res['runs'])} run(s) ({res['fit']['residuals']} residuals, {res['fit']['evaluations']} evaluations)"
+    )
+    print(
+        table(
+            [
+                {
+                    "parameter": n,
+                    "nominal": p["nominal"],
+                    "fitted": p["value"],
+                    "95% CI": f"{p['ci95'][0]:.4g} .. {p['ci95'][1]:.4g}" if p["ci95"] else "-",
+                }
+                for n, p in res["params"].items()
+            ]
+        )
+    )
+    rows = []
+    for which in ("nominal", "fitted"):
+        h = res["held_out"][which]
+        rows.append(
+            {
+                "held out": which,
+                "windows": h["windows"],
+                "heading err median deg": h["heading_error_deg"]["median"],
+                "p90": h["heading_error_deg"]["p90"],
+                "speed ARE % median": h["speed_are_pct"],
+                "speed ARE % p90": h["speed_are_p90_pct"],
+                "yaw rate RMSE": h["yaw_rate_rmse_rad_s"],
+            }
+        )
+    print(f"\nscored on the rest of each run in {res['window_s']:g} s windows:")
+    print(table(rows))
+    print(f"\nwrote {args.out}; replay with: workbench twin replay RUN.mcap --vehicle {args.out} --out TWIN.mcap")
     return 0
 
 
@@ -591,7 +696,18 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench analyze stability run.mcap --json",
     ),
     "analyze peaks": ("workbench analyze peaks camp/runs/field-1.mcap --md",),
-    "analyze compare": ("workbench analyze compare field1-sim.mcap camp/runs/field-1.mcap",),
+    "analyze compare": (
+        "workbench analyze compare twin.mcap tb/runs/turtlebot.mcap --vehicle turtlebot3-burger --window 5",
+        "workbench analyze compare field1-sim.mcap camp/runs/field-1-rig.mcap --json",
+    ),
+    "twin replay": (
+        "workbench twin replay tb/runs/turtlebot.mcap --vehicle turtlebot3-burger --out twin.mcap",
+        "workbench twin replay camp/runs/field-1-rig.mcap --backend physics --out rig-twin.mcap",
+    ),
+    "twin fit": (
+        "workbench twin fit tb/runs/turtlebot.mcap --vehicle turtlebot3-burger --out tb-fitted.toml",
+        "workbench twin fit camp/runs/field-1-rig.mcap --backend physics --params shear_modulus_m --out rig.toml --json",
+    ),
     "analyze kinematics": ("workbench analyze kinematics camp/runs/field-1.mcap --wheel-radius 1",),
     "dataset export": (
         "workbench dataset export --campaign camp --name v1",
@@ -655,6 +771,15 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--config", metavar="FILE", default=argparse.SUPPRESS, help="TOML file overriding the paper's values"
     )
+    # --vehicle on the commands that simulate or fit (applied before --config)
+    vehicle = _Parser(add_help=False)
+    vehicle.add_argument(
+        "--vehicle",
+        metavar="NAME|FILE",
+        default=None,
+        help="the vehicle: a shipped description (paper-tracked, the default; turtlebot3-burger) or a TOML file "
+        "such as one 'twin fit' wrote",
+    )
     parser = _Parser(
         prog="workbench",
         description="Tracked-vehicle stability workbench: simulate, log, check and analyse stable obstacle avoidance.",
@@ -707,7 +832,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run",
         help="one closed-loop run to an MCAP file",
         description="One closed-loop run of the expert: a preset, or a scripted encounter of a Table I condition.",
-        parents=[common],
+        parents=[common, vehicle],
     )
     q.add_argument(
         "--backend", default="physics", choices=["physics", "kinematic"], help="run backend (default: physics)"
@@ -741,7 +866,7 @@ def build_parser() -> argparse.ArgumentParser:
         "sweep",
         help="run a preset's runs into a campaign (resumable)",
         description="Run every run of a preset into DIR/runs/*.mcap and DIR/catalog.parquet; finished runs are skipped.",
-        parents=[common],
+        parents=[common, vehicle],
     )
     q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, field-1, field-2 or field-3")
     q.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder (created if missing)")
@@ -815,9 +940,27 @@ def build_parser() -> argparse.ArgumentParser:
     fmt.add_argument("--md", action="store_true", help="a markdown table")
     fmt.add_argument("--csv", action="store_true", help="CSV, one column per run")
     q.set_defaults(func=cmd_analyze_peaks)
-    q = psub.add_parser("compare", help="virtual vs real (Fig. 13): speed and heading errors", parents=[common])
-    q.add_argument("sim", metavar="SIM.mcap", help="the simulated run")
-    q.add_argument("field", metavar="FIELD.mcap", help="the field run of the same test")
+    q = psub.add_parser(
+        "compare",
+        help="a twin against a run (Fig. 13): speed, heading, yaw rate, attitude; open-loop windows",
+        description="Compare a twin (best: one 'twin replay' made of the run) with the run. Speed comes from "
+        "the ground truth each run has (/odom twist, wheel speeds through the radius, or GPS), never from "
+        "commands. With --window the heading restarts from the run's at each window start.",
+        parents=[common, vehicle],
+    )
+    q.add_argument("sim", metavar="TWIN.mcap", help="the twin (or any simulated run)")
+    q.add_argument("field", metavar="RUN.mcap", help="the run it is checked against")
+    q.add_argument(
+        "--window",
+        type=float,
+        default=None,
+        metavar="S",
+        help="also score open-loop windows of S seconds: median and p90 of the end-of-window heading error, "
+        "speed ARE per window",
+    )
+    q.add_argument(
+        "--strict", action="store_true", help="refuse runs whose metadata do not link them (default: a warning)"
+    )
     q.add_argument(
         "--wheel-radius",
         type=float,
@@ -828,7 +971,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_analyze_compare)
     q = psub.add_parser(
-        "kinematics", help="fit the effective track width from track speeds and yaw rate", parents=[common]
+        "kinematics", help="fit the effective track width from track speeds and yaw rate", parents=[common, vehicle]
     )
     q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
     q.add_argument(
@@ -840,6 +983,56 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_analyze_kinematics)
+
+    p = sub.add_parser("twin", help="the twin of a logged run: replay its commands, fit it to logs", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "replay",
+        help="drive the simulator with a run's recorded commands; write the twin's MCAP",
+        description="Replay /tracks/cmd (or /cmd_vel) of RUN.mcap from its first state, on its own clock, "
+        "commands held between samples; the twin's metadata names the run it replays.",
+        parents=[common, vehicle],
+    )
+    q.add_argument("run", metavar="RUN.mcap", help="a run with recorded commands")
+    q.add_argument(
+        "--backend",
+        default="kinematic",
+        choices=("kinematic", "physics"),
+        help="kinematic (any vehicle; the actuator model of [drive]) or physics (tracked vehicles on soil)",
+    )
+    q.add_argument("--out", required=True, metavar="TWIN.mcap", help="where the twin goes")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_twin_replay)
+    q = psub.add_parser(
+        "fit",
+        help="identify the twin's parameters on the first part of runs, score it on the rest",
+        description="Least-squares fit (scipy) of the twin's yaw rate and centre speed to the runs' on their "
+        "first --train-fraction; 95%% intervals; nominal and fitted twins scored on the rest in windows. "
+        "Writes a vehicle description that --vehicle reads.",
+        parents=[common, vehicle],
+    )
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="runs with recorded commands")
+    q.add_argument(
+        "--backend",
+        default="kinematic",
+        choices=("kinematic", "physics"),
+        help="kinematic (default; fits the actuator model) or physics (fits soil values)",
+    )
+    q.add_argument(
+        "--params",
+        default=None,
+        metavar="A,B,...",
+        help="what to fit: kinematic lag_s, gain, slip, effective_track_width_m (default lag_s,gain,"
+        "effective_track_width_m); physics stiffness_n_per_m3, cohesion_pa, friction_angle_deg, shear_modulus_m "
+        "(default shear_modulus_m,friction_angle_deg)",
+    )
+    q.add_argument(
+        "--train-fraction", type=float, default=0.6, metavar="F", help="fit on the first F of each run (default 0.6)"
+    )
+    q.add_argument("--window", type=float, default=5.0, metavar="S", help="held-out windows of S s (default 5)")
+    q.add_argument("--out", required=True, metavar="FITTED.toml", help="the fitted vehicle description")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_twin_fit)
 
     p = sub.add_parser("dataset", help="training data sets from a campaign", parents=[common])
     psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -914,7 +1107,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_dataset)
     q = psub.add_parser(
-        "closed-loop", help="a checkpoint drives the simulator; the expert drives the same seeds", parents=[common]
+        "closed-loop",
+        help="a checkpoint drives the simulator; the expert drives the same seeds",
+        parents=[common, vehicle],
     )
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
     q.add_argument("--preset", required=True, help="paper-500, field-1, field-2 or field-3")
@@ -1008,7 +1203,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        cfg = load_config(args.config)
+        from workbench.core.config import vehicle_config  # noqa: PLC0415
+
+        cfg = load_config(args.config, vehicle_config(getattr(args, "vehicle", None)))
         set_limits(
             Limits(cfg.logfile.max_chunk_mib << 20, cfg.logfile.max_ratio, cfg.logfile.floor_mib << 20)
         )  # [logfile]: the bounds every MCAP read in this process keeps

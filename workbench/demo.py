@@ -144,7 +144,10 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
     bad += _check(ingest_rows)
 
-    print("\n5/7 analysis: Table VI of the rig logs, each rig log against its simulated twin, a data set")
+    print(
+        "\n5/7 analysis: Table VI of the rig logs; each rig log against its simulated twin (a self-consistency "
+        "check: the rig logs are made by this simulator, so agreement is expected, not a validation); a data set"
+    )
     rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in ingested if r["status"] == "ingested"}
     twins = {r["scenario"].rsplit("-s", 1)[0]: r["path"] for r in field_rows}
     cols = [peaks(rig[name], config) for name in sorted(rig)]
@@ -156,6 +159,7 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         comp.append(
             {
                 "scenario": name,
+                "check": "self-consistency" if not c["real_reference"] else "virtual vs real",
                 "speed ARE %": c["speed_are_pct"],
                 "heading max error deg": c["heading_max_error_deg"],
                 "lag s": c["lag_s"],

@@ -54,6 +54,7 @@ SCHEMA: dict[str, str] = {
     "balanced": "Boolean",
     "start_ns": "Int64",
     "twin": "String",
+    "synthetic": "Boolean",  # a field run made by a simulator (the sample rig logs)
 }
 MAX_FILTER = 2000  # characters
 

@@ -157,6 +157,40 @@ class VehicleConfig:
         return math.radians(self.max_climb_deg)
 
 
+DRIVE_KINDS = ("tracked", "differential")
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    """How commands become motion: the drive type, the drive wheel (or sprocket) radius, and the
+    actuator model of the kinematic backend (commanded -> reached wheel speed: gain, first-order
+    lag, then the rate and speed limits of ``[vehicle]``; ground speed = (1 - slip) x wheel speed).
+    A vehicle description (``--vehicle``) sets this section with ``[vehicle]``."""
+
+    vehicle: str = "paper-tracked"  # the vehicle description this configuration came from
+    kind: str = "tracked"  # tracked (skid steer on soil) | differential (two wheels)
+    wheel_radius_m: float | None = None  # None = the paper's v_s / omega_s = 0.1636 m
+    # The separation the vehicle's own controller uses to turn /cmd_vel (v, yaw rate) into wheel
+    # speeds; None = the effective width in use.
+    command_separation_m: float | None = None
+    lag_s: float = 0.0  # first-order time constant, commanded -> reached wheel speed
+    gain: float = 1.0  # reached wheel speed per commanded (steady state)
+    slip: float = 0.0  # longitudinal slip of the ground speed against the wheel speed
+
+    RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
+        "wheel_radius_m": (0.005, 2.0, "m"),
+        "command_separation_m": (0.02, 50.0, "m"),
+        "lag_s": (0.0, 5.0, "s"),
+        "gain": ((0.0,), 5.0, ""),
+        "slip": (0.0, 0.9, ""),
+    }
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        if self.kind not in DRIVE_KINDS:
+            raise ConfigError(f"kind must be one of {', '.join(DRIVE_KINDS)}, got {self.kind!r}")
+
+
 @dataclass(frozen=True)
 class SoilConfig:
     """Paper Table IV, converted to SI (RecurDyn uses N, mm)."""
@@ -429,6 +463,7 @@ class Config:
     """The effective configuration: the paper's values, overridden by a user TOML file."""
 
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    drive: DriveConfig = field(default_factory=DriveConfig)
     soil: SoilConfig = field(default_factory=SoilConfig)
     sensors: SensorConfig = field(default_factory=SensorConfig)
     stability: StabilityConfig = field(default_factory=StabilityConfig)
@@ -438,8 +473,18 @@ class Config:
 
     @property
     def drive_wheel_radius_m(self) -> float:
-        """r = v_s / omega_s = 0.1636 m, derived from the paper's straight-running values."""
+        """The drive wheel's radius: ``[drive] wheel_radius_m``, else r = v_s / omega_s = 0.1636 m,
+        derived from the paper's straight-running values."""
+        if self.drive.wheel_radius_m is not None:
+            return self.drive.wheel_radius_m
         return self.expert.v_s / self.expert.omega_s
+
+    @property
+    def command_separation_m(self) -> float:
+        """The separation that turns a /cmd_vel into wheel speeds (the vehicle controller's)."""
+        if self.drive.command_separation_m is not None:
+            return self.drive.command_separation_m
+        return self.vehicle.kinematic_track_width_m
 
     def to_dict(self) -> dict[str, Any]:
         out = dataclasses.asdict(self)
@@ -514,11 +559,39 @@ def config_from_dict(table: dict[str, Any], base: Config | None = None) -> Confi
     return result
 
 
-def load_config(path: str | Path | None) -> Config:
-    """The effective configuration: defaults, overridden by the TOML file at ``path`` if given."""
+VEHICLES_DIR = Path(__file__).with_name("vehicles")
+
+
+def vehicles() -> list[str]:
+    """Names of the shipped vehicle descriptions."""
+    return sorted(p.stem for p in VEHICLES_DIR.glob("*.toml"))
+
+
+def vehicle_config(spec: str | Path | None, base: Config | None = None) -> Config:
+    """The configuration of a vehicle: a shipped description by name (``vehicles()``) or a TOML
+    file (``[vehicle]``, ``[drive]`` and, where it matters, ``[soil]`` and ``[sensors]``), over
+    ``base``. ``None`` is the paper's vehicle."""
+    if spec is None:
+        return base or Config()
+    text = str(spec)
+    p = VEHICLES_DIR / f"{text}.toml" if text in vehicles() else Path(text)
+    if not p.is_file():
+        raise ConfigError(f"--vehicle {text}: no such vehicle; give a TOML file or one of: {', '.join(vehicles())}")
+    cfg = _load_toml(p, base or Config())
+    if text in vehicles() and cfg.drive.vehicle != text:
+        raise ConfigError(f"{p}: [drive] vehicle = {cfg.drive.vehicle!r} does not name the file; fix the file")
+    return cfg
+
+
+def load_config(path: str | Path | None, base: Config | None = None) -> Config:
+    """The effective configuration: ``base`` (default: the paper's values), overridden by the
+    TOML file at ``path`` if given."""
     if path is None:
-        return Config()
-    p = Path(path)
+        return base or Config()
+    return _load_toml(Path(path), base or Config())
+
+
+def _load_toml(p: Path, base: Config) -> Config:
     try:
         text = p.read_text(encoding="utf-8")
     except OSError as err:
@@ -528,6 +601,6 @@ def load_config(path: str | Path | None) -> Config:
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{p}: not valid TOML ({err}); fix the syntax at that place") from err
     try:
-        return config_from_dict(table)
+        return config_from_dict(table, base)
     except ConfigError as err:
         raise ConfigError(f"{p}: {err}") from err

@@ -374,13 +374,20 @@ def _comparison_text(main: Layer, other: Layer, res: dict[str, Any] | None, note
     lines = [f"# {main.label} vs {other.label}", ""]
     if res is None:
         return "\n".join([*lines, note or "not compared"])
+
+    def pct(v: Any) -> str:
+        return "-" if v is None else f"{v:.2f}%"
+
+    paper = res["paper_speed_are_pct"] is not None
     lines += [
-        f"Alignment: {res['alignment']}; lag {res['lag_s']:.2f} s, overlap {res['overlap_s']:.1f} s.",
+        f"**{res['label']}**. Alignment: {res['alignment']}; lag {res['lag_s']:.2f} s, overlap {res['overlap_s']:.1f} s.",
         "",
-        "| quantity | ours | paper |",
-        "|---|---|---|",
-        f"| steady-state centre speed ARE ({res['speed_source']}) | {res['speed_are_pct']:.2f}% | {res['paper_speed_are_pct']}% |",
-        f"| max heading error | {res['heading_max_error_deg']:.2f} deg | {res['paper_heading_max_error_deg']} deg |",
+        "| quantity | ours | paper |" if paper else "| quantity | ours |",
+        "|---|---|---|" if paper else "|---|---|",
+        f"| steady-state centre speed ARE ({res['speed_source']}) | {pct(res['speed_are_pct'])} |"
+        + (f" {res['paper_speed_are_pct']}% |" if paper else ""),
+        f"| max heading error | {res['heading_max_error_deg']:.2f} deg |"
+        + (f" {res['paper_heading_max_error_deg']} deg |" if paper else ""),
         "",
         "| channel | RMSE | MAE | peak error | lag s |",
         "|---|---|---|---|---|",
