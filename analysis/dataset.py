@@ -31,6 +31,7 @@ import polars as pl
 from analysis.derived import attitude
 from analysis.frames import AnalysisError, align, topic_frames
 from workbench import __version__
+from workbench.core.config import signed_slope
 from workbench.core.features import FEATURE_INFO, FEATURES, TARGET_INFO, TARGETS, UNITS, feature_matrix
 from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
@@ -51,9 +52,8 @@ def run_meta(path: Path) -> tuple[dict[str, str], set[str]]:
 
 
 def signed_slope_deg(meta: dict[str, str]) -> float:
-    """The run's slope from its metadata, downhill negative (as Table VI signs it)."""
-    slope = float(meta.get("slope_deg") or 0.0)
-    return -abs(slope) if meta.get("slope_kind") == "downhill" else slope
+    """The run's slope from its metadata, signed as Table VI signs it (downhill and cross negative)."""
+    return signed_slope(meta.get("slope_kind", "flat") or "flat", float(meta.get("slope_deg") or 0.0))
 
 
 def run_steps(

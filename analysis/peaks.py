@@ -1,10 +1,11 @@
 """The paper's Table VI for a run: slope, signed peak angular accelerations and accelerations, DSE max.
 
-Axis naming is the paper's (SPEC section 4): x lateral, y forward, z vertical. From base_link
-(REP-103: x forward, y left, z up): paper x = base_link y, paper y = base_link x, z = z. So
-"around x" is the angular acceleration about base_link y (pitch), "around y" about base_link x
-(roll), "around z" about base_link z (yaw). A signed peak is the sample of largest magnitude,
-with its sign. Accelerations are specific force in g (gravity included, as in the paper).
+Axis naming is the paper's (SPEC section 4), through ``[stability] channel_map``, the same
+mapping the DSE uses: paper x is base_link y (lateral), y is base_link x (forward), z is z; and
+"around x" is the heading (yaw, about base_link z), "around y" roll (about x), "around z" pitch
+(about y), as the paper's own text for experiment 3 reads its Table VI ("yaw -12.1, roll 11.8").
+A signed peak is the sample of largest magnitude, with its sign. Accelerations are specific force
+in g (gravity included, as in the paper). The slope is signed as Table VI signs it.
 """
 
 from __future__ import annotations
@@ -16,19 +17,25 @@ from typing import Any
 import numpy as np
 
 from analysis.stability import stability_series
-from workbench.core.config import Config, G
+from workbench.core.config import Config, G, paper_axes
 
-ROWS = (
-    ("slope angle (deg)", "slope_deg"),
-    ("around the x-axis (rad/s^2)", "alpha_y"),
-    ("around the y-axis (rad/s^2)", "alpha_x"),
-    ("around the z-axis (rad/s^2)", "alpha_z"),
-    ("x-axis (g)", "accel_y"),
-    ("y-axis (g)", "accel_x"),
-    ("z-axis (g)", "accel_z"),
-    ("DSE (max)", "dse_max"),
-)
-MAPPING_NOTE = "paper x = base_link y (lateral), paper y = base_link x (forward), z = z; around x = pitch, around y = roll, around z = yaw"
+
+def rows(config: Config) -> list[tuple[str, str]]:
+    """Table VI's rows (label, source) in the paper's order, from the config's axis mapping."""
+    ax = {ch: (src, words) for ch, src, words in paper_axes(config.stability)}
+    out = [("slope angle (deg)", "slope_deg")]
+    for axis, ch in (("x", "a_rx"), ("y", "a_ry"), ("z", "a_rz")):
+        src, words = ax[ch]
+        out.append((f"around the {axis}-axis ({words}) (rad/s^2)", src))
+    for axis, ch in (("x", "a_x"), ("y", "a_y"), ("z", "a_z")):
+        src, words = ax[ch]
+        out.append((f"{axis}-axis ({words}) (g)", src))
+    out.append(("DSE (max)", "dse_max"))
+    return out
+
+
+def mapping_note(config: Config) -> str:
+    return "; ".join(f"paper {ch} = base_link {src} ({words})" for ch, src, words in paper_axes(config.stability))
 
 
 def _signed_peak(v: np.ndarray) -> float:
@@ -55,9 +62,9 @@ def peaks(path: str | Path, config: Config) -> dict[str, Any]:
     }
     return {
         "run": str(path),
-        "values": {label: vals[key] for label, key in ROWS},
+        "values": {label: vals[key] for label, key in rows(config)},
         "slope_source": info["slope_source"],
-        "axes": MAPPING_NOTE,
+        "axes": mapping_note(config),
     }
 
 
@@ -72,11 +79,13 @@ def number(v: float, digits: int) -> str:
 def table_md(cols: list[dict[str, Any]]) -> str:
     head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
     sep = "|---|" + "---|" * len(cols)
-    body = [f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label, _ in ROWS]
-    return "\n".join([head, sep, *body, "", f"Axes: {MAPPING_NOTE}."])
+    body = [
+        f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label in cols[0]["values"]
+    ]
+    return "\n".join([head, sep, *body, "", f"Axes: {cols[0]['axes']}."])
 
 
 def table_csv(cols: list[dict[str, Any]]) -> str:
     lines = ["indicator," + ",".join(Path(c["run"]).stem for c in cols)]
-    lines += [f"{label}," + ",".join(number(c["values"][label], 4) for c in cols) for label, _ in ROWS]
+    lines += [f"{label}," + ",".join(number(c["values"][label], 4) for c in cols) for label in cols[0]["values"]]
     return "\n".join(lines)

@@ -33,7 +33,7 @@ import polars as pl
 from analysis.compare import compare
 from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
-from analysis.peaks import ROWS, number, peaks
+from analysis.peaks import number, peaks
 from analysis.stability import stability_series
 from workbench.core import catalog
 from workbench.core.config import DSE_CHANNELS, Config
@@ -336,7 +336,8 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
             cols = list(tables.values())
             head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
             table = [head, "|---|" + "---|" * len(cols)] + [
-                f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label, _ in ROWS
+                f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |"
+                for label in cols[0]["values"]
             ]
             sections += ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0]['axes']}."]
         for p, m in field:

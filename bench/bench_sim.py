@@ -1,9 +1,12 @@
-"""Benchmark: real-time factor of the physics prototype, and the wall time of the paper-500 sweep.
+"""Benchmark: real-time factor of the physics prototype on paper-500 and on hard-300, and the
+wall time of the paper-500 sweep.
 
-Targets (issue 3): a full closed-loop episode (expert controller, five sonar groups, IMU, wheel
-sensors, contact law, logging to a record) runs at >= 100x real time on one core; paper-500 on 2
-workers is reported as wall time. There is no peer to measure against in the same run: the
-paper's RecurDyn/Simulink co-simulation is not available (peer columns are null).
+Targets (issues 3 and 15): a full closed-loop episode (expert controller, five sonar groups, IMU
+with its attitude filter, encoders, the soil law with ruts and track arcs, logging to a record)
+runs at >= 100x real time on one core on paper-500 scenes (smooth planes); hard-300 (rough ISO
+8608 ground, two or three obstacles) is reported as what it costs; paper-500 on 2 workers is
+reported as wall time. There is no peer to measure against in the same run: the paper's
+RecurDyn/Simulink co-simulation is not available (peer columns are null).
 
     python bench/bench_sim.py [--quick] [--json]
 """
@@ -22,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from sims.campaign import run  # noqa: E402
-from sims.scenario import encounter  # noqa: E402
+from sims.scenario import encounter, preset_scenario  # noqa: E402
 from sims.sweep import sweep  # noqa: E402
 from workbench.core.config import Config  # noqa: E402
 
@@ -47,6 +50,17 @@ def rtf_once(cfg: Config, episodes: list[tuple[int, str, float]]) -> float:
     return sim / wall
 
 
+def rtf_hard(cfg: Config, indices: list[int]) -> float:
+    sim = wall = 0.0
+    for i in indices:
+        sc = preset_scenario("hard-300", i, cfg)
+        t0 = time.perf_counter()
+        rec = run(sc, cfg, "physics")
+        wall += time.perf_counter() - t0
+        sim += rec.metrics["time_s"]
+    return sim / wall
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer episodes and the first 60 sweep runs")
@@ -56,6 +70,7 @@ def main() -> int:
     cfg = Config()
     episodes = EPISODES[:3] if args.quick else EPISODES
     rtfs = [rtf_once(cfg, episodes) for _ in range(args.repeat)]
+    hard = [rtf_hard(cfg, [0, 1, 2] if args.quick else [0, 1, 2, 3, 4, 5]) for _ in range(args.repeat)]
     limit = 60 if args.quick else None
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -65,9 +80,17 @@ def main() -> int:
     sweep_name = f"paper-500{' (first 60 runs)' if limit else ''} wall time, 2 workers"
     out = [
         {
-            "metric": "real-time factor, closed-loop physics episode, 1 core",
+            "metric": "real-time factor, closed-loop physics episode (paper-500 scenes), 1 core",
             "unit": "x",
             "ours": round(statistics.median(rtfs), 1),
+            "peer": None,
+            "peer_name": None,
+            "ratio": None,
+        },
+        {
+            "metric": "real-time factor, closed-loop physics episode (hard-300 scenes), 1 core",
+            "unit": "x",
+            "ours": round(statistics.median(hard), 1),
             "peer": None,
             "peer_name": None,
             "ratio": None,
@@ -78,9 +101,9 @@ def main() -> int:
         print(json.dumps({"rows": out, "sweep_success": f"{ok}/{len(rows)}"}, indent=2))
         return 0
     print(f"episodes per repetition: {len(episodes)}; median of {args.repeat}; sweep success {ok}/{len(rows)}")
-    print(f"{'metric':56} {'ours':>8}  unit")
+    print(f"{'metric':72} {'ours':>8}  unit")
     for r in out:
-        print(f"{r['metric']:56} {r['ours']:>8}  {r['unit']}")
+        print(f"{r['metric']:72} {r['ours']:>8}  {r['unit']}")
     return 0
 
 

@@ -87,6 +87,7 @@ def run_metadata(rec: SimRecord, config: Config) -> dict[str, str]:
         "software_version": __version__,
         "backend": str(sc.get("backend", "")),
         "ground": str(sc.get("ground", "plane")),
+        "roughness": str(sc.get("roughness", "")),
         "outcome": rec.outcome,
         "metrics": json.dumps(rec.metrics, sort_keys=True),
         **rec.extra_meta,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,9 @@ NO_ECHO_CM = 0  # what the sonar board writes when there is no echo
 
 def write_run(name: str, out: Path, seed: int) -> None:
     cfg = config_from_dict(PERTURBED)
-    sc = preset_scenario(name, 0, cfg, seed=seed)
+    # the smooth ramp (the presets' ISO roughness is left out): a rig log the twin can replay
+    # on known ground, so that a fit is checked where the truth is known
+    sc = replace(preset_scenario(name, 0, cfg, seed=seed), roughness="")
     rec = run(sc, cfg, "physics")
     rng = np.random.default_rng([seed, 2026])
     folder = out / name

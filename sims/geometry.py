@@ -165,10 +165,10 @@ class SlopeFrame:
 
     @property
     def signed_slope_deg(self) -> float:
-        """Climbing angle as the paper signs it: uphill and cross positive, downhill negative."""
-        if self.kind == "flat":
-            return 0.0
-        return -self.slope_deg if self.kind == "downhill" else self.slope_deg
+        """The slope as the paper's Table VI signs it (``workbench.core.config.signed_slope``)."""
+        from workbench.core.config import signed_slope  # noqa: PLC0415
+
+        return signed_slope(self.kind, self.slope_deg)
 
     def rotation(self, theta: float) -> np.ndarray:
         """World-from-base_link rotation for a heading ``theta`` in the plane."""

@@ -143,5 +143,5 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
         x, y, theta = integrate(x, y, theta, v, yaw_rate, dt)
         path += abs(v) * dt
 
-    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path)
+    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path, y)
     return rec.finish(scenario, cfg, slope_signed, ep, ROLLOVER_DEG)

@@ -1,14 +1,23 @@
 """The physics backend: a rigid chassis in pybullet whose tracks meet the soil through node forces.
 
 Contact law (in the manner of Project Chrono's SCM terrain), per node along each track's contact
-length, with the paper's Table IV soil:
+length and on its front and rear arcs, with the soil of ``sims/soil.py`` (Table IV by default):
 - sinkage z from the analytic ground height (no ray casts for the ground);
-- normal stress sigma = k z (Bekker with n = 1, k = terrain stiffness) plus node damping;
+- normal stress from Bekker's p = (kc/b + kphi) z^n on virgin soil, and from the unloading /
+  reloading line where the soil was pressed before: the ground remembers its ruts (the deepest
+  sinkage per 10 cm cell), so a second pass sinks less; plus node damping. The unloading line
+  (stiff: Table IV's sinkage ratio of 0.05 makes it 20 times the loading slope) is capped at the
+  stiffness the 100 Hz step integrates stably (a node's share of the mass must oscillate slower
+  than one radian per step: k_u <= m / (16 nodes x area x dt^2) = 1.0e7 N/m^3 for Table III's
+  vehicle), which Table IV's soil (k_u = 9.5e6) stays below;
 - Janosi-Hanamoto shear tau = (c + sigma tan(phi)) (1 - exp(-|j| / K)), opposite to the
   shear displacement j, a 2-vector (along the track, across it) per node that accumulates the
   slip velocity of the belt on the ground and is carried backwards with the belt (fresh soil
   enters at the front), so that a steady slip i gives j = i x as in Wong's theory;
-- motion resistance: the sinkage ratio times the normal force, against the motion;
+- motion resistance: Bekker's compaction resistance of the rut the leading node cuts (the work
+  of pressing the soil from the rut depth ahead of the track to the track's sinkage);
+- track arcs: two nodes on each end's arc (around the sprocket and the idler) touch the ground
+  only where it rises (a step, a bump), so a step lower than the axle can be climbed;
 - the drive: belt speed = drive-wheel speed x r within V_max and an acceleration limit, and the
   longitudinal force of each track capped at half the 500 kgf traction force.
 
@@ -27,17 +36,22 @@ import numpy as np
 
 from ingest.simrun import SimRecord
 from sims._bullet import pb
-from sims.geometry import Box, Circle
+from sims.geometry import Box, Circle, quat_from_matrix
 from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
 from sims.scenario import Scenario
+from sims.sensors import AttitudeFilter, Encoder
+from sims.soil import SoilLaw
 from sims.terrain import PlaneTerrain, Terrain, frame_at
 from workbench.core import stability
-from workbench.core.config import Config, G
+from workbench.core.config import Config, G, signed_slope
 from workbench.core.controller import Controller, Observation
 from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
 
 NODES_PER_TRACK = 8
+ARC_DEG = (35.0, 65.0)  # nodes on each end's arc, at these angles from the bottom
+RUT_CELL = 0.1  # m: the ground remembers its deepest sinkage per cell of this size
+DRIVE_MASS_KG = 50.0  # the drive's rotating parts as a mass at the belt (an assumption)
 RAYS_PER_CONE = 5
 HALF_HEIGHT = 0.3  # chassis box half height; the track bottom is at -HALF_HEIGHT in the body frame
 NODE_DAMPING = 600.0  # N s/m per node, normal
@@ -90,11 +104,28 @@ class TrackedVehicle:
         self.xs = [-0.5 * v.track_contact_length_m + (i + 0.5) * self.dx for i in range(n)]
         self.area = (v.body_width_m - v.gauge_m) * self.dx
         self.half_gauge = 0.5 * v.gauge_m
-        self.k = s.stiffness_n_per_m3
+        self.law = SoilLaw.of(config)
         self.c = s.cohesion_pa
         self.tanphi = math.tan(math.radians(s.friction_angle_deg))
         self.K = s.shear_modulus_m
-        self.f_res = s.sinkage_ratio
+        # arc nodes (x, z above the track bottom, area), front and rear: radius half the track height
+        rad = 0.5 * v.track_height_m
+        arc_len = rad * math.radians(30.0)
+        self.arcs = [
+            (
+                sgn * (0.5 * v.track_contact_length_m + rad * math.sin(math.radians(a))),
+                rad * (1 - math.cos(math.radians(a))),
+                arc_len * (v.body_width_m - v.gauge_m),
+            )
+            for sgn in (1.0, -1.0)
+            for a in ARC_DEG
+        ]
+        self.ruts: dict[float, float] = {}  # cell key (ix * 1e6 + iy) -> deepest sinkage
+        # The unloading line's slope, capped where the step could no longer integrate it: a
+        # node (its share of the mass on its spring) must oscillate slower than 1 rad per step.
+        dt = 1.0 / PHYSICS_HZ
+        self.ku_max = v.mass_kg / (2 * n) / (dt * dt * self.area)
+        self.last_resistance = [0.0, 0.0]
         self.radius = config.drive_wheel_radius_m
         self.v_max = v.v_max_mps
         self.a_max = v.max_accel_mps2
@@ -129,7 +160,12 @@ class TrackedVehicle:
         ez = (rot[2], rot[5], rot[8])
         fx = fy = fz = 0.0
         tx = ty = tz = 0.0
-        k, area, c, tanphi, K, fres = self.k, self.area, self.c, self.tanphi, self.K, self.f_res
+        law, area, c, tanphi, K = self.law, self.area, self.c, self.tanphi, self.K
+        kb, nb, ratio = law.k, law.n, law.sinkage_ratio
+        linear = nb == 1.0
+        ku_max = self.ku_max
+        ruts = self.ruts
+        inv_cell = 1.0 / RUT_CELL
         xs, dxn = self.xs, self.dx
         wx, wy, wz = ang
         for ti, tr in enumerate(self.tracks):
@@ -166,9 +202,19 @@ class TrackedVehicle:
             # damped by the renewal of its soil contact, and extra damping would add traction.
             damp = SHEAR_DAMPING if abs(belt) < 0.05 else 0.0
             sn = sf = sl = 0.0  # sums of the node forces (n, f, l)
+            # off a plane each node pushes along its own ground normal: the sums of those vectors
+            vnx = vny = vnz = 0.0  # sum of fnode n_i
+            mnx = mny = mnz = 0.0  # sum of x_i fnode n_i
+            lnx, lny, lnz = nx, ny, nz
             xn = xf = xl = 0.0  # sums of x_i times the node forces
             n_nodes = len(xs)
-            if self.planar:
+            lead, lead_x = 0.0, 0.0  # the leading node's sinkage and position
+            planar = self.planar
+            ex0, ex1 = ex[0], ex[1]
+            a = abs(adv)
+            cx0, cy0 = px0 * inv_cell, py0 * inv_cell
+            cex0, cex1 = ex0 * inv_cell, ex1 * inv_cell
+            if planar:
                 h0, _ = self.terrain.height_normal(px0, py0)
                 dz0 = (pz0 - h0) * nz
                 gx, gy = (-nx / nz, -ny / nz) if nz > 1e-6 else (0.0, 0.0)
@@ -176,12 +222,13 @@ class TrackedVehicle:
             for idx in range(n_nodes):
                 i = idx if belt < 0 else n_nodes - 1 - idx  # walk downstream: front to rear when driving forward
                 x = xs[i]
-                if self.planar:
+                if planar:
                     depth = -(dz0 + dz1 * x)
                 else:
                     px, py, pz = px0 + x * ex[0], py0 + x * ex[1], pz0 + x * ex[2]
                     h, n_loc = self.terrain.height_normal(px, py)
                     depth = (h - pz) * n_loc[2]
+                    lnx, lny, lnz = n_loc
                 up_f = 0.0
                 up_l = 0.0
                 if belt >= 0 and i < n_nodes - 1:
@@ -192,14 +239,25 @@ class TrackedVehicle:
                     jf[i] = jl[i] = 0.0
                     continue
                 vn = vn0 + vn1 * x
-                sigma = k * depth
+                # Bekker with plastic sinkage: the deepest sinkage this cell has seen
+                cell = (cx0 + x * cex0) // 1.0 * 1e6 + (cy0 + x * cex1) // 1.0
+                zu = ruts.get(cell, 0.0)
+                if depth >= zu:
+                    sigma = kb * depth if linear else kb * depth**nb
+                    ruts[cell] = depth
+                elif ratio > 0.0:
+                    pu = kb * zu if linear else kb * zu**nb
+                    sigma = max(0.0, pu - min(pu / (ratio * zu), ku_max) * (zu - depth))
+                else:
+                    sigma = 0.0
+                if idx == 0:
+                    lead, lead_x = depth, x
                 fnode = sigma * area - NODE_DAMPING * vn
                 if fnode <= 0.0:
                     jf[i] = jl[i] = 0.0
                     continue
                 sf_v = vf0 + vf1 * x
                 sl_v = vl0 + vl1 * x
-                a = abs(adv)
                 jf_i = jf[i] + sf_v * dt - a * (jf[i] - up_f)
                 jl_i = jl[i] + sl_v * dt - a * (jl[i] - up_l)
                 jf[i], jl[i] = jf_i, jl_i
@@ -212,27 +270,75 @@ class TrackedVehicle:
                     tau = (c + (fnode / area) * tanphi) * (1.0 - math.exp(-jm / K))
                     scale = -tau * area / jm
                     ff, fl = scale * ef, scale * el
-                ff -= damp * sf_v + fres * fnode * math.tanh(vfwd / 0.05)
+                ff -= damp * sf_v
                 fl -= damp * sl_v
-                sn += fnode
+                if planar:
+                    sn += fnode
+                    xn += x * fnode
+                else:
+                    vnx += fnode * lnx
+                    vny += fnode * lny
+                    vnz += fnode * lnz
+                    mnx += x * fnode * lnx
+                    mny += x * fnode * lny
+                    mnz += x * fnode * lnz
                 sf += ff
                 sl += fl
-                xn += x * fnode
                 xf += x * ff
                 xl += x * fl
+            # Compaction resistance: cutting the rut from the depth ahead of the leading node.
+            if lead > 0.0:
+                xa = lead_x + (RUT_CELL if (belt if abs(belt) > 1e-6 else vfwd) >= 0 else -RUT_CELL)
+                ahead = (cx0 + xa * cex0) // 1.0 * 1e6 + (cy0 + xa * cex1) // 1.0
+                z0 = min(ruts.get(ahead, 0.0), lead)
+                res = law.b * kb * (lead ** (nb + 1.0) - z0 ** (nb + 1.0)) / (nb + 1.0)
+                rf = -res * math.tanh(vfwd / 0.05)
+                sf += rf
+                self.last_resistance[ti] = res
+            # Arc nodes: normal force only, where the ground rises into the track's ends.
+            for ax, az, a_area in self.arcs:
+                if self.planar:
+                    depth = -(dz0 + dz1 * ax) - az * (ez[0] * nx + ez[1] * ny + ez[2] * nz)
+                else:
+                    px = px0 + ax * ex[0] + az * ez[0]
+                    py = py0 + ax * ex[1] + az * ez[1]
+                    pz = pz0 + ax * ex[2] + az * ez[2]
+                    h, n_loc = self.terrain.height_normal(px, py)
+                    depth = (h - pz) * n_loc[2]
+                    lnx, lny, lnz = n_loc
+                if depth <= 0.0:
+                    continue
+                fa = kb * depth * a_area - NODE_DAMPING * (vn0 + vn1 * ax)
+                if fa > 0.0:
+                    if planar:
+                        sn += fa
+                        xn += ax * fa
+                    else:
+                        vnx += fa * lnx
+                        vny += fa * lny
+                        vnz += fa * lnz
+                        mnx += ax * fa * lnx
+                        mny += ax * fa * lny
+                        mnz += ax * fa * lnz
             # The drive cannot push harder than its share of the traction force.
             if abs(sf) > self.f_track_max:
+                # ... and where the soil asks for more, the sprocket cannot hold its speed: the
+                # excess decelerates the drive's rotating mass (the encoder sees it)
+                tr.belt -= math.copysign((abs(sf) - self.f_track_max) / DRIVE_MASS_KG * dt, sf)
                 s_cap = self.f_track_max / abs(sf)
                 sf *= s_cap
                 xf *= s_cap
             self.last_track_force[ti] = sf
             # Force and torque of this track in the world: F = sn n + sf f + sl l.
-            Fx = sn * nx + sf * f0 + sl * l0
-            Fy = sn * ny + sf * f1 + sl * l1
-            Fz = sn * nz + sf * f2 + sl * l2
-            Mx = xn * nx + xf * f0 + xl * l0
-            My = xn * ny + xf * f1 + xl * l1
-            Mz = xn * nz + xf * f2 + xl * l2
+            if planar:
+                vnx, vny, vnz = sn * nx, sn * ny, sn * nz
+                mnx, mny, mnz = xn * nx, xn * ny, xn * nz
+            Fx = vnx + sf * f0 + sl * l0
+            Fy = vny + sf * f1 + sl * l1
+            Fz = vnz + sf * f2 + sl * l2
+            Mx = mnx + xf * f0 + xl * l0
+            My = mny + xf * f1 + xl * l1
+            Mz = mnz + xf * f2 + xl * l2
             fx, fy, fz = fx + Fx, fy + Fy, fz + Fz
             # torque = r0 x F + ex x (sum x_i F_i)
             tx += r0[1] * Fz - r0[2] * Fy + ex[1] * Mz - ex[2] * My
@@ -256,11 +362,10 @@ class World:
         self.obstacles = [self._obstacle(o, terrain) for o in scenario.obstacles]
         x, y, z = terrain.surface_to_world(0.0, 0.0)
         rot = frame_at(terrain, x, y, 0.0)
-        static = (
+        static = SoilLaw.of(config).sinkage(
             config.vehicle.mass_kg
             * G
             / (2 * (config.vehicle.body_width_m - config.vehicle.gauge_m) * config.vehicle.track_contact_length_m)
-            / config.soil.stiffness_n_per_m3
         )
         centre = np.array([x, y, z]) + rot[:, 2] * (HALF_HEIGHT - static)
         orn = _quat(rot)
@@ -433,6 +538,13 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     veh.set_belts(speed0)
     cmd = (speed0 / r, speed0 / r)
     heading0 = math.atan2(rot0[3], rot0[0])
+    r_wb = np.array(rot0).reshape(3, 3)
+    q_sensor = quat_from_matrix(
+        r_wb @ np.array(Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m).reshape(3, 3).T
+    )
+    ahrs = AttitudeFilter(q_sensor, imu.ahrs_gain)
+    encoders = [Encoder(cfg.sensors.encoder_cpr), Encoder(cfg.sensors.encoder_cpr)]
+    measured = (speed0 / r, speed0 / r)
     ctl.reset(heading0)
     slope_signed = _signed_slope(world.terrain)
 
@@ -475,15 +587,24 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
                 fb[2] + na[2] + imu.accel_bias,
             )
             last_gyro = (wb[0] + nw[0] + imu.gyro_bias, wb[1] + nw[1] + imu.gyro_bias, wb[2] + nw[2] + imu.gyro_bias)
-            rec.imu(t_ns, (orn[0], orn[1], orn[2], orn[3]), last_gyro, last_accel)
+            q_est = ahrs.update(last_gyro, last_accel, every_imu * dt)
+            rec.imu(t_ns, q_est, last_gyro, last_accel)
             gyro_hist.append((t_ns, last_gyro[0], last_gyro[1], last_gyro[2]))
             del gyro_hist[:-5]
-            ts = [(h[0] - t_ns) / 1e9 for h in gyro_hist]
-            alpha = (
-                stability.slope_of(ts, [h[1] for h in gyro_hist]),
-                stability.slope_of(ts, [h[2] for h in gyro_hist]),
-                stability.slope_of(ts, [h[3] for h in gyro_hist]),
-            )
+            if len(gyro_hist) == 5:  # evenly spaced samples: the least-squares slope's fixed weights
+                h0, h1, _, h3, h4 = gyro_hist
+                inv = 1e9 / (10.0 * (h4[0] - h0[0]) / 4.0)
+                alpha = (
+                    (2.0 * (h4[1] - h0[1]) + h3[1] - h1[1]) * inv,
+                    (2.0 * (h4[2] - h0[2]) + h3[2] - h1[2]) * inv,
+                    (2.0 * (h4[3] - h0[3]) + h3[3] - h1[3]) * inv,
+                )
+            else:
+                ts = [(h[0] - t_ns) / 1e9 for h in gyro_hist]
+                a0, a1, a2 = stability.slopes_of(
+                    ts, [[h[1] for h in gyro_hist], [h[2] for h in gyro_hist], [h[3] for h in gyro_hist]]
+                )
+                alpha = (a0, a1, a2)
             last_dse = stability.dse_sample(last_accel, alpha, slope_signed, cfg.stability, cfg.vehicle)
             dse_max = max(dse_max, last_dse)
             roll = math.atan2(rot[7], rot[8])
@@ -504,18 +625,22 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
                     rec.sonar(g, t_ns, latest[g])
 
         if k % every_ctl == 0:
-            roll = math.atan2(rot[7], rot[8])
-            pitch = -math.asin(max(-1.0, min(1.0, rot[6])))
-            yaw = math.atan2(rot[3], rot[0])
+            # what the vehicle knows: the attitude filter's estimate and the encoders' speeds
+            qx, qy, qz, qw = ahrs.q
+            roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+            pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
+            yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
             ranges = (latest[0], latest[1], latest[2], latest[3], latest[4])
-            wheels = (veh.tracks[0].belt / r, veh.tracks[1].belt / r)
+            wheels = measured
             obs = Observation(t_ns, ranges, roll, pitch, yaw, slope_signed, last_accel, last_gyro, wheels, last_dse)
             out = ctl.step(obs)
             cmd = (out.omega_l, out.omega_r)
             rec.command(t_ns, out, ranges)
 
         if k % every_wheel == 0:
-            rec.wheels(t_ns, veh.tracks[0].belt / r, veh.tracks[1].belt / r)
+            ts_w = k * dt
+            measured = (encoders[0].sample(ts_w), encoders[1].sample(ts_w)) if k else measured
+            rec.wheels(t_ns, measured[0], measured[1])
         if k % every_odom == 0:
             rec.odom(t_ns, (pos[0], pos[1], pos[2]), (orn[0], orn[1], orn[2], orn[3]), _body(lin, rot), _body(ang, rot))
             for ob in world.obstacles:
@@ -537,16 +662,17 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             break
 
         veh.step(cmd[0], cmd[1], dt, pos, rot, lin, ang)
+        encoders[0].advance(veh.tracks[0].belt / r, dt)
+        encoders[1].advance(veh.tracks[1].belt / r, dt)
         pb.stepSimulation(physicsClientId=cid)
         path += math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) * dt
 
-    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path)
+    pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+    lateral = -(pos[0] - start_xy[0]) * math.sin(heading0) + (pos[1] - start_xy[1]) * math.cos(heading0)
+    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path, lateral)
     return rec.finish(scenario, cfg, slope_signed, ep, ROLLOVER_DEG)
 
 
 def _signed_slope(terrain: Terrain) -> float:
-    base = terrain.base if hasattr(terrain, "base") else terrain
-    kind, slope = base.kind, base.slope_deg
-    if kind == "flat":
-        return 0.0
-    return -slope if kind == "downhill" else slope
+    base = getattr(terrain, "base", terrain)
+    return signed_slope(getattr(base, "kind", "flat"), getattr(base, "slope_deg", 0.0))

@@ -16,7 +16,7 @@ from workbench.core.controller import TrackCommand
 from workbench.core.errors import ScenarioError
 
 SIM_EPOCH_NS = 1_700_000_000 * 1_000_000_000  # log times of simulated runs start here
-OUTCOMES = ("success", "collision", "clearance", "rollover", "instability", "stall", "timeout")
+OUTCOMES = ("success", "collision", "clearance", "rollover", "instability", "stall", "timeout", "off_course")
 PHYSICS_HZ = 100  # the step rate of both backends: every sensor and the controller run on a divisor of it
 
 
@@ -184,8 +184,20 @@ class Recorder:
             sonar_limits=[(g.min_range_m, g.max_range_m) for g in self.groups],
         )
         dse_top = max(float(j.dse.max()) if j.dse.size else 0.0, ep.dse_max_online)
-        rec.outcome = classify_outcome(ep.ended, ep.min_clearance_m, dse_top, ep.tilt_max_deg, config, rollover_deg)
-        rec.metrics = Outcome(rec.outcome, ep.min_clearance_m, dse_top, ep.time_s, ep.path_length_m).metrics()
+        rec.outcome = classify_outcome(
+            ep.ended,
+            ep.min_clearance_m,
+            dse_top,
+            ep.tilt_max_deg,
+            config,
+            rollover_deg,
+            ep.lateral_m,
+            scenario.goal_tolerance_m,
+        )
+        rec.metrics = {
+            **Outcome(rec.outcome, ep.min_clearance_m, dse_top, ep.time_s, ep.path_length_m).metrics(),
+            "lateral_m": round(float(ep.lateral_m), 6),
+        }
         return rec
 
 
@@ -199,6 +211,7 @@ class Episode:
     tilt_max_deg: float
     time_s: float
     path_length_m: float
+    lateral_m: float = 0.0  # distance from the course line where the run ended
 
 
 @dataclass(frozen=True)
@@ -219,9 +232,17 @@ class Outcome:
 
 
 def classify_outcome(
-    ended: str, min_clear: float, dse_max: float, tilt_max_deg: float, config: Config, rollover_deg: float
+    ended: str,
+    min_clear: float,
+    dse_max: float,
+    tilt_max_deg: float,
+    config: Config,
+    rollover_deg: float,
+    lateral_m: float = 0.0,
+    goal_tolerance_m: float | None = None,
 ) -> str:
-    """Final outcome: contact and rollover end a run; a finished run may still fail on q or the DSE."""
+    """Final outcome: contact and rollover end a run; a finished run may still fail on q, the
+    DSE, or (with a goal region) by ending further than ``goal_tolerance_m`` from the course line."""
     if ended in ("collision", "rollover", "stall", "timeout"):
         return ended
     if tilt_max_deg > rollover_deg:
@@ -230,4 +251,6 @@ def classify_outcome(
         return "clearance"
     if dse_max > config.stability.dse_critical:
         return "instability"
+    if goal_tolerance_m is not None and abs(lateral_m) > goal_tolerance_m:
+        return "off_course"
     return "success"

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from sims.geometry import SLOPE_KINDS, Box, Circle, Obstacle, SlopeFrame
-from sims.terrain import PlaneTerrain, RampTerrain, RoughTerrain, Terrain
+from sims.terrain import ISO_8608, PlaneTerrain, RampTerrain, RoughTerrain, SpectralTerrain, Terrain
 from workbench.core.config import TABLE_I, Config
 from workbench.core.errors import ScenarioError
 
@@ -35,6 +35,10 @@ class Scenario:
     initial_speed_mps: float = 0.9
     timeout_s: float = 60.0
     ground: str = "plane"  # plane | ramp | rough
+    roughness: str = ""  # ISO 8608 class A-E on top of the ground ("" = smooth)
+    # A goal region: the run must cross goal_x_m within this distance of the course line
+    # (None: crossing the line anywhere is enough).
+    goal_tolerance_m: float | None = None
     warnings: tuple[str, ...] = field(default_factory=tuple)
 
     @property
@@ -82,6 +86,7 @@ def encounter(
     face_m: float | None = None,
     name: str | None = None,
     goal_x_m: float = 16.0,
+    roughness: str = "",
 ) -> Scenario:
     """The scripted encounter for ``condition`` on the given slope, randomised by ``seed``.
 
@@ -93,6 +98,8 @@ def encounter(
     warnings = validate_request(condition, slope_kind, slope_deg, seed, cfg)
     if ground not in GROUNDS:
         raise ScenarioError(f"ground must be one of {', '.join(GROUNDS)}, got {ground!r}")
+    if roughness and roughness not in ISO_8608:
+        raise ScenarioError(f"roughness must be an ISO 8608 class ({', '.join(ISO_8608)}), got {roughness!r}")
     rng = np.random.default_rng([seed, condition, SLOPE_KINDS.index(slope_kind)])
     row = TABLE_I[condition - 1]
     groups = cfg.sensors.sonar.groups()
@@ -138,24 +145,27 @@ def encounter(
         goal_x_m=goal_x_m,
         initial_speed_mps=speed,
         ground=ground,
+        roughness=roughness,
         warnings=tuple(warnings),
     )
 
 
 def terrain_for(scenario: Scenario) -> Terrain:
     """The physics terrain of a scenario."""
-    return terrain_of(scenario.slope_kind, scenario.slope_deg, scenario.ground, scenario.seed)
+    return terrain_of(scenario.slope_kind, scenario.slope_deg, scenario.ground, scenario.seed, scenario.roughness)
 
 
-def terrain_of(slope_kind: str, slope_deg: float, ground: str = "plane", seed: int = 0) -> Terrain:
+def terrain_of(slope_kind: str, slope_deg: float, ground: str = "plane", seed: int = 0, roughness: str = "") -> Terrain:
     """The terrain of a scenario from its fields (as a run's ``scenario.json`` holds them)."""
     kind = slope_kind if slope_deg else "flat"
-    if ground == "ramp" and kind != "flat":
-        return RampTerrain(kind, slope_deg)
-    plane = PlaneTerrain(kind, slope_deg)
-    if ground == "rough":
-        return RoughTerrain(plane, seed=seed)
-    return plane
+    base: PlaneTerrain | RampTerrain = (
+        RampTerrain(kind, slope_deg) if ground == "ramp" and kind != "flat" else PlaneTerrain(kind, slope_deg)
+    )
+    if roughness:
+        return SpectralTerrain(base, roughness, seed=seed)
+    if ground == "rough" and isinstance(base, PlaneTerrain):
+        return RoughTerrain(base, seed=seed)
+    return base
 
 
 # ----------------------------------------------------------------------------- presets
@@ -168,12 +178,17 @@ FIELD_PRESETS: dict[str, tuple[int, str, float, str]] = {
     "field-3": (15, "cross", 6.0, "longitudinal (cross) slope -6 deg, condition 15"),
 }
 PAPER_500_RUNS = 500
-PRESETS = ("paper-500", *FIELD_PRESETS)
+HARD_RUNS = 300
+HARD_SEED_BASE = 300_000  # hard-300's seeds: used by no other preset, data set or evaluation
+PRESETS = ("paper-500", "hard-300", *FIELD_PRESETS)
+FIELD_ROUGHNESS = "E"  # ISO 8608 class of the field presets' ramp (docs/results/table-vi-sim.md)
 
 
 def preset_size(name: str) -> int:
     if name == "paper-500":
         return PAPER_500_RUNS
+    if name == "hard-300":
+        return HARD_RUNS
     if name in FIELD_PRESETS:
         return 1
     raise ScenarioError(f"unknown preset {name!r}; known presets: {', '.join(PRESETS)}")
@@ -197,13 +212,78 @@ def preset_scenario(name: str, index: int = 0, config: Config | None = None, see
             face_m=4.0 * 0.9 + 1.5 + 0.6,
             name=f"{name}-s{s}",
             goal_x_m=16.0,
+            roughness=FIELD_ROUGHNESS,
         )
+    if name == "hard-300":
+        return hard_scenario(index, config or Config(), seed)
     # paper-500: the 15 conditions over the four slope kinds, slopes seeded per run.
     condition = index % 15 + 1
     kind = SLOPE_KINDS[(index // 15) % 4]
     rng = np.random.default_rng([index, 500])
     slope = 0.0 if kind == "flat" else round(float(rng.uniform(5.0, 20.0 if kind != "cross" else 15.0)), 1)
     return encounter(condition, kind, slope, index if seed is None else seed, config, name=f"paper-500-{index:03d}")
+
+
+def hard_scenario(index: int, config: Config, seed: int | None = None) -> Scenario:
+    """Run ``index`` of hard-300: two or three obstacles (boxes, rocks, trees) placed without
+    regard to the condition tables, on a rough slope of up to 15 deg (ISO 8608 class B to D),
+    and a goal region instead of a finish line: cross x = 16 m within 0.5 m of the course line,
+    never closer than q to an obstacle, with the DSE below critical."""
+    s = HARD_SEED_BASE + index if seed is None else seed
+    rng = np.random.default_rng([s, 300])
+    kind = SLOPE_KINDS[index % 4]
+    slope = 0.0 if kind == "flat" else round(float(rng.uniform(3.0, 15.0)), 1)
+    roughness = str(rng.choice(["B", "C", "D"]))
+    length = config.vehicle.chassis_length_m
+    obstacles: list[Obstacle] = []
+    for _ in range(int(rng.integers(2, 4))):
+        for _try in range(50):
+            u, w = float(rng.uniform(3.5, 13.0)), float(rng.uniform(-2.5, 2.5))
+            pick = rng.random()
+            if pick < 0.4:
+                ob: Obstacle = Box(
+                    u,
+                    w,
+                    float(rng.uniform(0.15, 0.6)),
+                    float(rng.uniform(0.2, 0.9)),
+                    float(rng.uniform(-0.6, 0.6)),
+                    float(rng.uniform(0.5, 1.2)),
+                )
+            elif pick < 0.7:
+                ob = Box(
+                    u,
+                    w,
+                    float(rng.uniform(0.15, 0.4)),
+                    float(rng.uniform(0.15, 0.4)),
+                    float(rng.uniform(0, math.pi)),
+                    float(rng.uniform(0.35, 0.8)),
+                    kind="rock",
+                )
+            else:
+                ob = Circle(u, w, float(rng.uniform(0.08, 0.3)))
+            ext = ob.r if isinstance(ob, Circle) else math.hypot(ob.hx, ob.hy)
+            if u - ext < 0.5 * length + 2.0:
+                continue  # keep the start clear
+            if all(
+                math.hypot(u - o.cx, w - o.cy) > ext + (o.r if isinstance(o, Circle) else math.hypot(o.hx, o.hy)) + 0.3
+                for o in obstacles
+            ):
+                obstacles.append(ob)
+                break
+    speed = float(rng.uniform(0.85, 0.95)) * config.expert.v_s / 0.9
+    return Scenario(
+        f"hard-300-{index:03d}",
+        0,
+        kind,
+        slope,
+        s,
+        tuple(obstacles),
+        goal_x_m=16.0,
+        initial_speed_mps=speed,
+        ground="plane",
+        roughness=roughness,
+        goal_tolerance_m=0.5,
+    )
 
 
 DEFAULT_SLOPE_DEG = 9.0  # a sloped encounter without --slope: the paper's 9 deg test ramp
@@ -228,7 +308,7 @@ def requested(
         preset_size(preset)  # one clear line for an unknown preset
         if condition is not None:
             raise ScenarioError("give either --preset or --condition, not both")
-        if preset == "paper-500":
+        if preset in ("paper-500", "hard-300"):
             return preset_scenario(preset, seed, config)
         return preset_scenario(preset, 0, config, seed=seed)
     if condition is None:

@@ -315,7 +315,7 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
-    from analysis.peaks import ROWS, peaks, table_csv, table_md  # noqa: PLC0415
+    from analysis.peaks import peaks, table_csv, table_md  # noqa: PLC0415
 
     cols = [peaks(run, cfg) for run in args.runs]
     if args.json:
@@ -325,7 +325,10 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
     elif args.md:
         print(table_md(cols))
     else:
-        rows = [{"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}} for label, _ in ROWS]
+        rows = [
+            {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
+            for label in cols[0]["values"]
+        ]
         print(table(rows))
         print(f"axes: {cols[0]['axes']}")
     return 0
@@ -840,7 +843,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument(
         "--preset",
         metavar="NAME",
-        help="a named scenario: paper-500 (--seed picks run 0..499), field-1, field-2, field-3",
+        help="a named scenario: paper-500 (--seed picks run 0..499), hard-300 (--seed picks run 0..299), field-1, field-2, field-3",
     )
     q.add_argument("--condition", type=int, metavar="N", help="Table I condition 1..15")
     q.add_argument(
@@ -868,7 +871,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run every run of a preset into DIR/runs/*.mcap and DIR/catalog.parquet; finished runs are skipped.",
         parents=[common, vehicle],
     )
-    q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, field-1, field-2 or field-3")
+    q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, hard-300, field-1, field-2 or field-3")
     q.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder (created if missing)")
     q.add_argument(
         "--backend",
@@ -1112,7 +1115,7 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common, vehicle],
     )
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
-    q.add_argument("--preset", required=True, help="paper-500, field-1, field-2 or field-3")
+    q.add_argument("--preset", required=True, help="paper-500, hard-300, field-1, field-2 or field-3")
     q.add_argument("--runs", type=_at_least(1), default=100, metavar="N", help="scenarios to drive (default 100)")
     q.add_argument(
         "--seed-base", type=_at_least(0), default=100_000, help="scenario i gets seed BASE+i (default 100000)"

@@ -25,7 +25,7 @@ CATALOG = "catalog.parquet"
 ENUMS = {
     "source": ("sim", "field"),
     "slope_kind": ("flat", "uphill", "downhill", "cross", ""),
-    "outcome": ("success", "collision", "clearance", "rollover", "instability", "stall", "timeout"),
+    "outcome": ("success", "collision", "clearance", "rollover", "instability", "stall", "timeout", "off_course"),
 }
 # column -> polars dtype name; anything else a writer adds is kept with the type it has.
 SCHEMA: dict[str, str] = {
@@ -43,6 +43,8 @@ SCHEMA: dict[str, str] = {
     "dse_max": "Float64",
     "time_s": "Float64",
     "path_length_m": "Float64",
+    "lateral_m": "Float64",
+    "roughness": "String",
     "path": "String",
     "mcap_sha256": "String",
     "sha256": "String",

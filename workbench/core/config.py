@@ -193,13 +193,17 @@ class DriveConfig:
 
 @dataclass(frozen=True)
 class SoilConfig:
-    """Paper Table IV, converted to SI (RecurDyn uses N, mm)."""
+    """Paper Table IV, converted to SI (RecurDyn uses N, mm), and the Bekker parameters of
+    ``sims/soil.py`` (defaults: n = 1, kc = 0, kphi = the stiffness: Table IV's p = k z)."""
 
     stiffness_n_per_m3: float = 4.7613e-4 * 1e9  # terrain stiffness, 4.7613e-4 N/mm^3
     cohesion_pa: float = 1.04e-3 * 1e6  # c, 1.04e-3 N/mm^2 = 1.04 kPa
     friction_angle_deg: float = 28.0  # phi, shearing resistance angle
     shear_modulus_m: float = 25e-3  # K, Janosi-Hanamoto shear deformation modulus (25 mm)
-    sinkage_ratio: float = 5e-2  # sinkage-dependent resistance ratio
+    sinkage_ratio: float = 5e-2  # the fraction of the sinkage recovered elastically on unloading
+    n: float = 1.0  # Bekker sinkage exponent
+    kc: float = 0.0  # Bekker cohesive modulus, N/m^(n+1)
+    kphi: float | None = None  # Bekker frictional modulus, N/m^(n+2); None = stiffness - kc / b
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
         "stiffness_n_per_m3": (1e3, 1e10, "N/m^3"),
@@ -207,6 +211,9 @@ class SoilConfig:
         "friction_angle_deg": (0.0, 60.0, "deg"),
         "shear_modulus_m": (1e-4, 1.0, "m"),
         "sinkage_ratio": (0.0, 1.0, ""),
+        "n": (0.2, 2.0, ""),
+        "kc": (-1e7, 1e8, "N/m^(n+1)"),
+        "kphi": (1e2, 1e10, "N/m^(n+2)"),
     }
 
     def __post_init__(self) -> None:
@@ -280,6 +287,7 @@ class ImuConfig:
     gyro_noise_std: float = 0.002  # rad/s
     accel_bias: float = 0.0  # m/s^2, each axis
     gyro_bias: float = 0.0  # rad/s, each axis
+    ahrs_gain: float = 0.5  # 1/s: the attitude filter's pull of the tilt towards the accelerometer
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
         "x_m": (-20.0, 20.0, "m"),
@@ -293,6 +301,7 @@ class ImuConfig:
         "gyro_noise_std": (0.0, 1.0, "rad/s"),
         "accel_bias": (-10.0, 10.0, "m/s^2"),
         "gyro_bias": (-1.0, 1.0, "rad/s"),
+        "ahrs_gain": (0.0, 50.0, "1/s"),
     }
 
     def __post_init__(self) -> None:
@@ -305,9 +314,11 @@ class SensorConfig:
     imu: ImuConfig = field(default_factory=ImuConfig)
     wheel_rate_hz: float = 50.0  # drive-wheel speed sensors
     odom_rate_hz: float = 50.0  # ground-truth pose (/odom and /tf)
+    encoder_cpr: int = 4096  # counts per revolution of each drive sprocket's encoder
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
         "wheel_rate_hz": ((0.0,), 1000.0, "Hz"),
+        "encoder_cpr": (16, 1 << 24, "counts/rev"),
         "odom_rate_hz": ((0.0,), 1000.0, "Hz"),
     }
 
@@ -317,6 +328,31 @@ class SensorConfig:
 
 # The six DSE channels in the paper's order, with the paper's names (SPEC section 4).
 DSE_CHANNELS = ("a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz")
+# What each base_link source is called in words (the paper's axes are mapped onto these by
+# [stability] channel_map, the one place the convention lives).
+SOURCE_NAMES = {
+    "accel_x": "forward",
+    "accel_y": "lateral",
+    "accel_z": "vertical",
+    "alpha_x": "roll",
+    "alpha_y": "pitch",
+    "alpha_z": "yaw",
+}
+
+
+def signed_slope(kind: str, slope_deg: float) -> float:
+    """A slope with the sign the paper's Table VI gives it (SPEC section 4): climbing positive,
+    downhill negative, and a cross slope negative (experiment 3: -6 deg) for the terrain's
+    sideways tilt; flat is 0."""
+    if kind == "flat":
+        return 0.0
+    return -abs(slope_deg) if kind in ("downhill", "cross") else abs(slope_deg)
+
+
+def paper_axes(stability: StabilityConfig) -> list[tuple[str, str, str]]:
+    """(paper channel, base_link source, words) for the six channels, from ``channel_map``:
+    e.g. ("a_rx", "alpha_z", "yaw")."""
+    return [(ch, src, SOURCE_NAMES[src]) for ch, src in zip(DSE_CHANNELS, stability.channel_map, strict=True)]
 
 
 @dataclass(frozen=True)

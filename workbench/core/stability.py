@@ -102,6 +102,19 @@ def slope_of(times_s: list[float], values: list[float]) -> float:
     return sum((t - mt) * (v - mv) for t, v in zip(times_s, values, strict=True)) / den
 
 
+def slopes_of(times_s: list[float], columns: list[list[float]]) -> tuple[float, ...]:
+    """``slope_of`` for several value columns over the same times (one pass over the times)."""
+    n = len(times_s)
+    if n < 2:
+        return tuple(0.0 for _ in columns)
+    mt = sum(times_s) / n
+    dt = [t - mt for t in times_s]
+    den = sum(d * d for d in dt)
+    if den <= 0:
+        return tuple(0.0 for _ in columns)
+    return tuple(sum(d * v for d, v in zip(dt, col, strict=True)) / den for col in columns)
+
+
 def limits_table(cfg: StabilityConfig) -> list[dict[str, object]]:
     """Table II as rows (indicator, limit, unit, weight), then the critical DSE."""
     units = ("g", "g", "g", "rad/s^2", "rad/s^2", "rad/s^2")

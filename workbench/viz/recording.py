@@ -18,7 +18,7 @@ import numpy as np
 import polars as pl
 
 from workbench.core import catalog
-from workbench.core.config import Config, G
+from workbench.core.config import Config, G, paper_axes
 from workbench.viz.data import RunData, ViewError, load, safe_name
 
 APP_ID = "tracked-workbench"
@@ -75,6 +75,7 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
     d, lab, pal, off = layer.data, layer.label, layer.palette, layer.offset_ns
     who = f" ({lab})"
     P = f"{layer.prefix}/plots"
+    paper = {src: (ch, words) for ch, src, words in paper_axes(cfg.stability)}  # one axis convention
     if d.imu is not None:
         t = d.imu["log_time"].to_numpy()
         # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
@@ -86,10 +87,12 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
             w = d.imu[f"angular_velocity.{a}"].to_numpy()
             _series(rec, f"{P}/rates/{a}/{lab}", t, w, off, pal[i], f"omega_{a} rad/s{who}")
             f = d.imu[f"linear_acceleration.{a}"].to_numpy()
-            _series(rec, f"{P}/acceleration/{a}/{lab}", t, f, off, pal[i], f"a_{a} m/s^2{who}")
+            ch, words = paper[f"accel_{a}"]
+            _series(rec, f"{P}/acceleration/{a}/{lab}", t, f, off, pal[i], f"{words} ({ch}) m/s^2{who}")
             if f"alpha_{a}" in d.imu.columns:
                 al = d.imu[f"alpha_{a}"].to_numpy()
-                _series(rec, f"{P}/angular_acceleration/{a}/{lab}", t, al, off, pal[i], f"alpha_{a} rad/s^2{who}")
+                ch, words = paper[f"alpha_{a}"]
+                _series(rec, f"{P}/angular_acceleration/{a}/{lab}", t, al, off, pal[i], f"{words} ({ch}) rad/s^2{who}")
     if d.dse is not None:
         t = d.dse["log_time"].to_numpy()
         _series(rec, f"{P}/dse/index/{lab}", t, d.dse["dse"].to_numpy(), off, pal[2], f"DSE{who}")
@@ -149,7 +152,7 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
                 t0,
                 t1,
                 off,
-                f"Table II {name} {lim:g} rad/s^2",
+                f"Table II {name} ({next(w for c, _, w in paper_axes(st) if c == name)}) {lim:g} rad/s^2",
                 LIMIT_COLOUR,
             )
 

@@ -1,0 +1,211 @@
+"""The harder world: the soil law against hand calculations, ruts, steps, rough ground with the
+spectrum it claims, the paper's axis names and signs, Table VI ranges, and hard-300."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sims.soil import SoilLaw
+from workbench.core.config import Config, config_from_dict, paper_axes, signed_slope
+
+
+def test_soil_law_by_hand() -> None:
+    cfg = Config()
+    law = SoilLaw.of(cfg)
+    b = 1.25 - 1.0
+    assert law.b == pytest.approx(b) and law.k == pytest.approx(4.7613e5)  # Table IV's p = k z
+    # static sinkage of the 450 kg vehicle on two 0.25 x 0.881 m tracks: p = 10,018 Pa, z = 21.04 mm
+    p = 450 * 9.80665 / (2 * b * 0.881)
+    assert p == pytest.approx(10018.1, rel=1e-4)
+    z = law.sinkage(p)
+    assert z == pytest.approx(p / 4.7613e5) and z == pytest.approx(0.021041, rel=1e-4)
+    # Bekker's compaction resistance of one rut: b k z^2 / 2 = 26.4 N, 52.7 N for the two tracks
+    assert 2 * law.compaction_resistance(z) == pytest.approx(2 * 0.25 * 4.7613e5 * z * z / 2)
+    assert 2 * law.compaction_resistance(z) == pytest.approx(52.70, abs=0.05)
+    assert law.compaction_resistance(z, z) == 0.0  # a rut as deep as the track sinks costs nothing
+    # Bekker with n != 1 and kc: p = (kc/b + kphi) z^n
+    soft = SoilLaw.of(config_from_dict({"soil": {"n": 0.8, "kc": 2.0e4, "kphi": 8.0e5}}))
+    assert soft.pressure(0.03) == pytest.approx((2.0e4 / 0.25 + 8.0e5) * 0.03**0.8)
+    assert soft.sinkage(soft.pressure(0.03)) == pytest.approx(0.03)
+    assert soft.work(0.03) == pytest.approx((2.0e4 / 0.25 + 8.0e5) * 0.03**1.8 / 1.8)
+    # unloading / reloading: a line of slope p_u / (s_r z_u) reaching 0 at (1 - s_r) z_u
+    zu = 0.02
+    pu = law.pressure(zu)
+    assert law.normal(zu, zu) == (pu, zu)
+    mid = law.normal(0.5 * (1 + 0.95) * zu, zu)[0]
+    assert mid == pytest.approx(0.5 * pu)  # half-way back up the reloading line
+    assert law.normal(0.95 * zu, zu)[0] == pytest.approx(0.0, abs=1e-6)
+    assert law.normal(0.03, zu) == (law.pressure(0.03), 0.03)  # deeper: virgin loading, plastic
+    # Janosi-Hanamoto: tau = (c + sigma tan phi)(1 - exp(-j / K))
+    tau = law.shear(1.0e4, 0.025)
+    assert tau == pytest.approx((1040 + 1.0e4 * math.tan(math.radians(28))) * (1 - math.exp(-1)))
+
+
+def _drive_world(config: Config, terrain, commands, seconds: float):  # type: ignore[no-untyped-def]
+    """Step the physics world by hand: commands(t) -> (wl, wr); returns positions and the vehicle."""
+    from sims._bullet import pb  # noqa: PLC0415
+    from sims.physics import World, quat_to_matrix  # noqa: PLC0415
+    from sims.record import PHYSICS_HZ  # noqa: PLC0415
+    from sims.scenario import Scenario  # noqa: PLC0415
+
+    sc = Scenario("rig", 1, "flat", 0.0, 0, (), goal_x_m=1e3, initial_speed_mps=0.0, timeout_s=seconds)
+    world = World(sc, terrain, config)
+    veh, cid, dt = world.vehicle, world.client, 1.0 / PHYSICS_HZ
+    out, res = [], []
+    try:
+        for k in range(int(seconds * PHYSICS_HZ)):
+            pos, orn = pb.getBasePositionAndOrientation(veh.body, physicsClientId=cid)
+            lin, ang = pb.getBaseVelocity(veh.body, physicsClientId=cid)
+            wl, wr = commands(k * dt)
+            veh.step(wl, wr, dt, pos, quat_to_matrix(orn), lin, ang)
+            pb.stepSimulation(physicsClientId=cid)
+            out.append(pos)
+            res.append(sum(veh.last_resistance))
+            veh.last_resistance = [0.0, 0.0]
+        return np.array(out), np.array(res), dict(veh.ruts)
+    finally:
+        world.close()
+
+
+def test_a_second_pass_over_a_rut_sinks_less() -> None:
+    """Forward 2 s cuts a rut (compaction resistance about Bekker's 53 N), back over it costs
+    almost nothing: the rut carries the load on its reloading line."""
+    from sims.terrain import PlaneTerrain  # noqa: PLC0415
+
+    cfg = Config()
+    w = 0.9 / cfg.drive_wheel_radius_m
+    pos, res, ruts = _drive_world(
+        cfg, PlaneTerrain(), lambda t: (w, w) if t < 3.0 else ((-w, -w) if t > 4.0 else (0.0, 0.0)), 7.0
+    )
+    forward = res[150:300]  # driving on virgin soil
+    back = res[450:600]  # reversing over the rut
+    assert np.median(forward) == pytest.approx(52.7, rel=0.25)
+    assert np.median(back) < 0.1 * np.median(forward)
+    depths = np.array(list(ruts.values()))
+    assert np.median(depths[depths > 0.005]) == pytest.approx(0.021, rel=0.25)  # the static sinkage
+    assert pos[300, 0] > 2.0 and pos[-1, 0] < pos[400, 0] - 1.5  # it really went forward and back
+
+
+def test_the_track_arcs_climb_a_step_below_the_axle() -> None:
+    from sims.terrain import StepTerrain  # noqa: PLC0415
+
+    cfg = Config()
+    w = 0.6 / cfg.drive_wheel_radius_m
+    step = StepTerrain(x_m=2.0, height_m=0.12)
+    pos, _, _ = _drive_world(cfg, step, lambda t: (w, w), 8.0)
+    assert pos[-1, 0] > 4.0  # past the step
+    assert pos[-1, 2] - pos[0, 2] == pytest.approx(0.12, abs=0.03)  # and up on it
+
+
+def test_rough_ground_has_the_iso_8608_spectrum_it_claims() -> None:
+    from sims.terrain import ISO_8608, ISO_N0, PlaneTerrain, SpectralTerrain, profile_psd  # noqa: PLC0415
+
+    for cls in ("B", "D"):
+        t = SpectralTerrain(PlaneTerrain(), cls, seed=42, bumps_per_100m2=0, stones_per_100m2=0)
+        _, h = t._grid
+        g, n = profile_psd(h, t.cell)
+        band = (n > 0.05) & (n < 2.0)
+        slope = np.polyfit(np.log(n[band]), np.log(g[band]), 1)[0]
+        assert slope == pytest.approx(-2.0, abs=0.2), (cls, slope)  # ISO 8608: waviness w = 2
+        near = (n > 0.5 * ISO_N0) & (n < 2 * ISO_N0)
+        level = float(np.exp(np.mean(np.log(g[near] * (n[near] / ISO_N0) ** 2))))
+        assert level == pytest.approx(ISO_8608[cls], rel=0.05)
+        # profiles across (along y) have the same spectrum: the surface is isotropic
+        gy, ny = profile_psd(h.T, t.cell)
+        near_y = (ny > 0.5 * ISO_N0) & (ny < 2 * ISO_N0)
+        level_y = float(np.exp(np.mean(np.log(gy[near_y] * (ny[near_y] / ISO_N0) ** 2))))
+        assert level_y == pytest.approx(ISO_8608[cls], rel=0.5)
+    # heights and normals agree: the normal is the gradient of the interpolated surface
+    t = SpectralTerrain(PlaneTerrain("uphill", 10.0), "C", seed=1)
+    _, nrm = t.height_normal(5.013, 0.31)  # inside a grid cell (the bilinear patch is smooth there)
+    e = 1e-4
+    gx = (t.height_normal(5.013 + e, 0.31)[0] - t.height_normal(5.013 - e, 0.31)[0]) / (2 * e)
+    assert -nrm[0] / nrm[2] == pytest.approx(gx, rel=1e-3)
+
+
+def test_one_axis_convention_and_the_papers_slope_signs() -> None:
+    cfg = Config()
+    axes = {ch: words for ch, _, words in paper_axes(cfg.stability)}
+    assert axes == {
+        "a_x": "lateral",
+        "a_y": "forward",
+        "a_z": "vertical",
+        "a_rx": "yaw",
+        "a_ry": "roll",
+        "a_rz": "pitch",
+    }
+    assert (signed_slope("uphill", 9), signed_slope("downhill", 7), signed_slope("cross", 6)) == (9, -7, -6)
+
+
+# Table VI (SPEC section 4): magnitudes over the three experiments, and 25% either side.
+PAPER = {
+    "around the x-axis (yaw) (rad/s^2)": (7.76, 12.13),
+    "around the y-axis (roll) (rad/s^2)": (6.61, 11.87),
+    "around the z-axis (pitch) (rad/s^2)": (7.98, 15.38),
+    "z-axis (vertical) (g)": (1.32, 1.60),
+    "DSE (max)": (3.11, 5.63),
+}
+
+
+@pytest.fixture(scope="module")
+def field_peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, float]]:
+    from analysis.peaks import peaks  # noqa: PLC0415
+    from sims.campaign import simulate  # noqa: PLC0415
+    from sims.scenario import preset_scenario  # noqa: PLC0415
+
+    cfg = Config()
+    d = tmp_path_factory.mktemp("field")
+    out = {}
+    for name in ("field-1", "field-2", "field-3"):
+        simulate(preset_scenario(name, 0, cfg), d / f"{name}.mcap", cfg, "physics")
+        out[name] = peaks(d / f"{name}.mcap", cfg)["values"]
+    return out
+
+
+def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> None:
+    """The rough ramp (ISO class E, docs/results/table-vi-sim.md): vertical g, pitch and DSE of
+    every preset within 25% of Table VI's ranges; yaw and roll stay below them (the results file
+    says by how much). Slopes carry the paper's signs."""
+    slopes = [field_peaks[n]["slope angle (deg)"] for n in ("field-1", "field-2", "field-3")]
+    assert slopes == [9.0, -7.0, -6.0]
+    for name, vals in field_peaks.items():
+        for label in ("z-axis (vertical) (g)", "around the z-axis (pitch) (rad/s^2)", "DSE (max)"):
+            lo, hi = PAPER[label]
+            assert 0.75 * lo <= abs(vals[label]) <= 1.25 * hi, (name, label, vals[label])
+        assert (
+            abs(vals["around the x-axis (yaw) (rad/s^2)"]) > 2.0
+            and abs(vals["around the y-axis (roll) (rad/s^2)"]) > 2.0
+        )
+
+
+def test_hard_300_is_hard_and_held_out() -> None:
+    from sims.geometry import Circle  # noqa: PLC0415
+    from sims.scenario import HARD_SEED_BASE, preset_scenario, preset_size  # noqa: PLC0415
+
+    cfg = Config()
+    assert preset_size("hard-300") == 300
+    scs = [preset_scenario("hard-300", i, cfg) for i in range(0, 300, 7)]
+    assert all(2 <= len(s.obstacles) <= 3 for s in scs)
+    assert all(0 <= s.slope_deg <= 15 and s.roughness in ("B", "C", "D") for s in scs)
+    assert all(s.goal_tolerance_m == 0.5 and s.seed >= HARD_SEED_BASE for s in scs)
+    kinds = {getattr(o, "kind", "") for s in scs for o in s.obstacles}
+    assert {"box", "rock", "tree"} <= kinds and any(isinstance(o, Circle) for s in scs for o in s.obstacles)
+    # the same index gives the same scene
+    assert preset_scenario("hard-300", 5, cfg) == preset_scenario("hard-300", 5, cfg)
+
+
+def test_a_goal_region_fails_a_run_that_ends_off_the_course_line(tmp_path: Path) -> None:
+    from sims.campaign import run  # noqa: PLC0415
+    from sims.scenario import encounter  # noqa: PLC0415
+
+    cfg = Config()
+    sc = encounter(4, "flat", 0.0, seed=2, config=cfg)  # the expert passes the obstacle, then holds its heading
+    free = run(sc, cfg, "kinematic")
+    assert free.outcome == "success" and abs(free.metrics["lateral_m"]) > 0.5
+    strict = run(replace(sc, goal_tolerance_m=0.5), cfg, "kinematic")
+    assert strict.outcome == "off_course"
