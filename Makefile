@@ -13,7 +13,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -c constraints.txt "torch==2.13.0"
-	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,viz,model,ingest,ray]"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[dev,viz,model,ingest,ray,live]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -39,6 +39,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_model.py
 	$(BIN)/python bench/bench_viz.py
 	$(BIN)/python bench/bench_twin.py
+	$(BIN)/python bench/bench_live.py
+	$(BIN)/python bench/bench_scale.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
@@ -48,6 +50,8 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_model.py --quick
 	$(BIN)/python bench/bench_viz.py --quick
 	$(BIN)/python bench/bench_twin.py --quick
+	$(BIN)/python bench/bench_live.py --quick
+	$(BIN)/python bench/bench_scale.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache

@@ -424,7 +424,7 @@ class Windows:
     """
 
     def __init__(
-        self, folder: str | Path, slope_class: str = "pooled", split: str = "train", normalise: bool = True
+        self, folder: str | Path, slope_class: str = "pooled", split: str = "train", normalise: bool = False
     ) -> None:
         base = Path(folder)
         self.info = read_info(base)

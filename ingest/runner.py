@@ -14,7 +14,7 @@ import math
 import re
 import sys
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from decimal import Decimal
 from pathlib import Path
 from types import ModuleType
@@ -31,7 +31,7 @@ from workbench.core.catalog import CATALOG, recorded_digests
 from workbench.core.doctor import check_run
 from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.executor import make_executor
-from workbench.core.files import sha256_of
+from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic
 from workbench.core.frames import Transform, parse_static, tf_columns
 
 INGESTER_VERSION = "ingest/1"
@@ -295,37 +295,80 @@ def add_frames(sources: list[tuple[Source, str]], static_tf: tuple[Transform, ..
 @dataclass(frozen=True)
 class IngestTask:
     run: RunSpec
-    campaign: str
-    known: frozenset[str]  # sha256 of the sources already in the campaign
-    digests: dict[str, str] = field(default_factory=dict)  # run_id -> sha256 of its MCAP when written
+    out_name: str  # the run's file name in the campaign's runs/
     options: ReadOptions = field(default_factory=ReadOptions)
+    redone: str | None = None
+    # The sources' bytes (relative path -> bytes per file spec, and each mapping's), for a worker
+    # that cannot see the driver's disk; None: read the paths where they are.
+    shipped: tuple[tuple[tuple[tuple[str, bytes], ...], bytes | None], ...] | None = None
+
+
+def ship(run: RunSpec) -> tuple[tuple[tuple[tuple[str, bytes], ...], bytes | None], ...]:
+    """The bytes of every source of a run (a folder: all its files) and of each mapping."""
+    out = []
+    for f in run.files:
+        p = Path(f.path)
+        files = (
+            tuple((str(q.relative_to(p)), q.read_bytes()) for q in sorted(p.rglob("*")) if q.is_file())
+            if p.is_dir()
+            else (("", p.read_bytes()),)
+        )
+        out.append((files, Path(f.mapping).read_bytes() if f.mapping else None))
+    return tuple(out)
+
+
+def _materialise(task: IngestTask, tmp: Path) -> tuple[RunSpec, dict[str, str]]:
+    """The run's file specs pointing at copies of the shipped bytes under ``tmp`` (same names),
+    and how to name a copy's path in messages (copy -> original)."""
+    assert task.shipped is not None
+    specs, names = [], {}
+    for i, (f, (files, mapping)) in enumerate(zip(task.run.files, task.shipped, strict=True)):
+        base = tmp / str(i) / Path(f.path).name
+        for rel, data in files:
+            dest = base / rel if rel else base
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            dest.write_bytes(data)
+        mp = None
+        if mapping is not None and f.mapping:
+            mp_path = tmp / str(i) / "mapping" / Path(f.mapping).name
+            mp_path.parent.mkdir(parents=True, exist_ok=True)
+            mp_path.write_bytes(mapping)
+            mp = str(mp_path)
+            names[mp] = f.mapping
+        specs.append(replace(f, path=str(base), mapping=mp))
+        names[str(base)] = f.path
+    return replace(task.run, files=tuple(specs)), names
 
 
 def ingest_task(task: IngestTask) -> dict[str, Any]:
-    """Ingest one run (or skip it when its sources are in the catalogue); returns its row."""
-    shas = [sha256_of(Path(f.path)) for f in task.run.files]
-    runs_dir = (Path(task.campaign) / "runs").resolve()
-    out = runs_dir / f"{check_run_id(task.run.run_id, task.run.files[0].path)}.mcap"
-    if out.resolve().parent != runs_dir:
-        raise IngestError(f"{task.run.files[0].path}: run id {task.run.run_id!r} leads outside the campaign")
-    row: dict[str, Any] = {"run_id": task.run.run_id, "source": "field", "path": str(out), "sha256": ",".join(shas)}
-    redone = None
-    if all(s in task.known for s in shas) and out.exists():
-        digest = task.digests.get(task.run.run_id)
-        redone = None if digest is not None and sha256_of(out) == digest else check_run(out)
-        if redone is None:
-            return {**row, "status": "skipped", "reports": []}
-    try:
-        sources = [read_source(f, task.options) for f in task.run.files]
-        add_frames(sources, task.run.static_tf)
-        reports = write_run(sources, out, task.run.run_id, INGESTER_VERSION, task.run.meta)
-    except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
-        return {
-            **row,
-            "status": "error",
-            "error": str(err) if str(task.run.files[0].path) in str(err) else f"{task.run.files[0].path}: {err}",
-            "reports": [],
-        }
+    """On a worker: ingest one run into a private temporary file; return its row and the bytes."""
+    import tempfile  # noqa: PLC0415
+
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        run, names = _materialise(task, tmp / "src") if task.shipped is not None else (task.run, {})
+
+        def original(text: str) -> str:
+            for copy, orig in names.items():
+                text = text.replace(copy, orig)
+            return text
+
+        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in run.files]
+        out = tmp / task.out_name
+        row: dict[str, Any] = {"run_id": run.run_id, "source": "field", "sha256": ",".join(shas)}
+        try:
+            sources = [read_source(f, task.options) for f in run.files]
+            add_frames(sources, run.static_tf)
+            reports = write_run(sources, out, run.run_id, INGESTER_VERSION, run.meta)
+        except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
+            msg = original(str(err))
+            where = task.run.files[0].path
+            return {**row, "status": "error", "error": msg if str(where) in msg else f"{where}: {msg}", "reports": []}
+        for r in reports:  # the reports name the sources the user gave, not the worker's copies
+            for k in ("source_file", "path"):
+                if isinstance(r.get(k), str):
+                    r[k] = original(r[k])
+        data = out.read_bytes()
     first = [r["topics"][t]["first_ns"] for r in reports for t in r["topics"] if r["topics"][t]["first_ns"] is not None]
     starts = []
     for r in reports:
@@ -337,8 +380,9 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
             r["start_offset_s"] = (s - base) / 1e9  # type: ignore[operator]
     return {
         **row,
-        **({"redone": redone} if redone else {}),
-        "mcap_sha256": sha256_of(out),
+        **({"redone": task.redone} if task.redone else {}),
+        "mcap": data,
+        "mcap_sha256": sha256_of_bytes(data),
         "status": "ingested",
         "format": ",".join(r["format"] for r in reports),
         "records_read": sum(r["records_read"] for r in reports),
@@ -346,10 +390,21 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         "records_quarantined": sum(r["records_quarantined"] for r in reports),
         "balanced": all(balanced(r) for r in reports),
         "start_ns": min(first) if first else None,
-        **{k: v for k, v in task.run.meta.items() if k != "synthetic"},
-        "synthetic": task.run.meta.get("synthetic") == "true",
+        **{k: v for k, v in run.meta.items() if k != "synthetic"},
+        "synthetic": run.meta.get("synthetic") == "true",
         "reports": reports,
     }
+
+
+def _dir_sha(p: Path) -> str:
+    import hashlib  # noqa: PLC0415
+
+    h = hashlib.sha256()
+    for q in sorted(p.rglob("*")):
+        if q.is_file():
+            h.update(str(q.relative_to(p)).encode())
+            h.update(sha256_of(q).encode())
+    return h.hexdigest()
 
 
 def _known_hashes(campaign: Path) -> frozenset[str]:
@@ -378,6 +433,7 @@ def ingest(
     progress: bool = True,
     topics: dict[str, str] | None = None,
     imu_mount: str | None = None,
+    address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Ingest every run found in ``paths`` into ``campaign``; returns one row per run.
 
@@ -393,15 +449,66 @@ def ingest(
     if not runs:
         raise IngestError(f"no files to ingest in {', '.join(paths)}")
     root = Path(campaign)
+    runs_dir = (root / "runs").resolve()
     (root / "runs").mkdir(parents=True, exist_ok=True)
     known = _known_hashes(root)
     digests = recorded_digests(root)
-    tasks = [IngestTask(r, str(root), known, digests, options) for r in runs]
-    rows = []
-    bar = tqdm(total=len(tasks), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
+    rows: list[dict[str, Any]] = []
+    tasks: list[IngestTask] = []
+    outs: dict[str, Path] = {}
+    for r in runs:
+        out = runs_dir / f"{check_run_id(r.run_id, r.files[0].path)}.mcap"
+        if out.resolve().parent != runs_dir:
+            raise IngestError(f"{r.files[0].path}: run id {r.run_id!r} leads outside the campaign")
+        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in r.files]
+        redone = None
+        if all(h in known for h in shas) and out.exists():
+            digest = digests.get(r.run_id)
+            redone = None if digest is not None and sha256_of(out) == digest else check_run(out)
+            if redone is None:
+                rows.append(
+                    {
+                        "run_id": r.run_id,
+                        "source": "field",
+                        "path": str(out),
+                        "sha256": ",".join(shas),
+                        "status": "skipped",
+                        "reports": [],
+                    }
+                )
+                continue
+        outs[r.run_id] = out
+        tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
+    bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
+    bar.update(len(rows))
     try:
-        for row in make_executor(executor, workers).map_unordered(ingest_task, tasks):
-            rows.append(row)
+        for res in make_executor(executor, workers, address).map_unordered(ingest_task, tasks) if tasks else []:
+            if res.get("_failed"):
+                t = tasks[res["_index"]]
+                rows.append(
+                    {
+                        "run_id": t.run.run_id,
+                        "source": "field",
+                        "path": str(outs[t.run.run_id]),
+                        "status": "error",
+                        "error": f"the task failed: {res['error']}",
+                        "reports": [],
+                    }
+                )
+                continue
+            out = outs[res["run_id"]]
+            res["path"] = str(out)
+            data = res.pop("mcap", None)
+            if data is not None:
+                if sha256_of_bytes(data) != res["mcap_sha256"]:
+                    res = {
+                        **res,
+                        "status": "error",
+                        "error": f"{out.name}: the run's bytes arrived damaged; ingest again",
+                    }
+                else:
+                    write_bytes_atomic(out, data)
+            rows.append(res)
             bar.update(1)
     finally:
         bar.close()

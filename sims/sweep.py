@@ -1,10 +1,12 @@
-"""Sweeps: many runs of a preset as idempotent tasks on one executor interface (process pool or Ray).
+"""Sweeps: many runs of a preset as tasks on one executor interface (process pool or Ray).
 
-Each task writes ``DIR/runs/<run_id>.mcap`` atomically (the writer renames on success), so a killed
-sweep resumes where it stopped and leaves nothing partial. A task whose file exists is finished
-only if the file matches the digest the catalogue recorded, or passes ``doctor``; otherwise it is
-redone and its row says why.
-The catalogue (``DIR/catalog.parquet``) is rebuilt from the runs' own metadata at the end.
+A task runs its scenario on the worker and returns the run's MCAP bytes with its catalogue row;
+the driver writes ``DIR/runs/<run_id>.mcap`` atomically after checking the bytes against the
+digest the worker computed, so workers need no shared disk and a killed sweep (or a lost worker)
+leaves nothing partial. Before anything runs, the driver skips the runs whose file exists and is
+sound (it matches the digest the catalogue recorded, or passes ``doctor``); a file that is not
+sound is redone and its row says why. A task that still fails after the executor's retries is
+reported with its reason and left out of the catalogue.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from workbench.core.config import Config
 from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
 from workbench.core.executor import make_executor
-from workbench.core.files import sha256_of
+from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic
 
 
 @dataclass(frozen=True)
@@ -41,23 +43,33 @@ class Task:
         return Path(self.campaign) / "runs" / f"{run_id(sc, self.backend)}.mcap"
 
 
-def run_task(task: Task) -> dict[str, Any]:
-    """Run one task unless a sound file of it exists; either way return its catalogue row.
-
-    An existing file counts as finished only if it matches the digest recorded when it was
-    written, or passes ``doctor``; otherwise the run is redone and the row says why."""
+def finished(task: Task) -> tuple[dict[str, Any] | None, str | None]:
+    """The row of a task whose file exists and is sound, else (None, why it must be redone)."""
     path = task.path
-    redone = None
-    if path.exists():
-        sound = task.digest is not None and sha256_of(path) == task.digest
-        reason = None if sound else check_run(path)
-        row = row_from_file(path) if reason is None else None
-        if row is not None:
-            return {**row, "mcap_sha256": sha256_of(path), "skipped": True}
-        redone = reason or "the file holds no run metadata"
+    if not path.exists():
+        return None, None
+    sound = task.digest is not None and sha256_of(path) == task.digest
+    reason = None if sound else check_run(path)
+    row = row_from_file(path) if reason is None else None
+    if row is not None:
+        return {**row, "mcap_sha256": sha256_of(path), "skipped": True}, None
+    return None, reason or "the file holds no run metadata"
+
+
+def simulate_task(task: Task) -> dict[str, Any]:
+    """On a worker: run the scenario into a private temporary file; return its row and bytes."""
+    import tempfile  # noqa: PLC0415
+
+    import workbench  # noqa: PLC0415
+
     sc = preset_scenario(task.preset, task.index, task.config)
-    row = simulate(sc, path, task.config, task.backend)
-    return {**row, "skipped": False, **({"redone": redone} if redone else {})}
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / task.path.name
+        row = simulate(sc, path, task.config, task.backend)
+        data = path.read_bytes()
+    # where the worker ran: which code, and whether it could see the driver's campaign at all
+    seen = {"code": str(Path(workbench.__file__).resolve().parent), "saw_campaign": Path(task.campaign).exists()}
+    return {**row, "mcap": data, "_index": task.index, "_worker": seen}
 
 
 def sweep(
@@ -83,21 +95,56 @@ def sweep(
     digests = recorded_digests(root)
     tasks = [Task(preset, i, backend, str(root), config) for i in range(n)]
     tasks = [replace(t, digest=digests.get(t.path.stem)) for t in tasks]
-    ex = make_executor(executor, workers, address)
     rows: list[dict[str, Any]] = []
+    todo: list[Task] = []
+    redo: dict[int, str] = {}
+    for t in tasks:
+        row, why = finished(t)
+        if row is not None:
+            rows.append(row)
+        else:
+            todo.append(t)
+            if why:
+                redo[t.index] = why
+    by_index = {t.index: t for t in todo}
+    ex = make_executor(executor, workers, address) if todo else None
+    failures: list[dict[str, Any]] = []
+    workers_seen: list[dict[str, Any]] = []
     bar = tqdm(
         total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=None if progress else True
     )
+    bar.update(len(rows))
     try:
-        for row in ex.map_unordered(run_task, tasks):
-            rows.append(row)
+        for res in ex.map_unordered(simulate_task, todo) if ex is not None else []:
+            t = by_index[res["_index"]]
+            if res.get("_failed"):
+                failures.append({"run_id": t.path.stem, "outcome": "failed", "error": res["error"], "skipped": False})
+                continue
+            data = res.pop("mcap")
+            if sha256_of_bytes(data) != res["mcap_sha256"]:
+                failures.append(
+                    {
+                        "run_id": t.path.stem,
+                        "outcome": "failed",
+                        "error": "the run's bytes arrived damaged",
+                        "skipped": False,
+                    }
+                )
+                continue
+            write_bytes_atomic(t.path, data)
+            row = {k: v for k, v in res.items() if not k.startswith("_")}
+            workers_seen.append(res.get("_worker", {}))
+            rows.append(
+                {**row, "path": str(t.path), "skipped": False, **({"redone": redo[t.index]} if t.index in redo else {})}
+            )
             bar.update(1)
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
     finally:
         bar.close()
     rows.sort(key=lambda r: r["run_id"])
     write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
-    return rows
+    sweep.workers_seen = workers_seen  # type: ignore[attr-defined]  # for the tests and the bench
+    return rows + failures
 
 
 def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -9,24 +9,25 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 # package -> top-level modules it must not import
+APPS = {
+    "workbench.cli",
+    "workbench.model",
+    "workbench.viz",
+    "workbench.demo",
+    "workbench.live",
+    "workbench.twin",
+    "workbench.interop",
+}
 FORBIDDEN = {
-    "workbench/core": {
-        "sims",
-        "ingest",
-        "analysis",
-        "workbench.cli",
-        "workbench.model",
-        "workbench.viz",
-        "workbench.demo",
-        "pybullet",
-        "torch",
-    },
-    "ingest": {"sims", "analysis", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
-    "analysis": {"sims", "ingest", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
-    "sims": {"analysis", "workbench.cli", "workbench.model", "workbench.viz", "workbench.demo"},
-    # the two apps beside the CLI use the stages, never the CLI, the demo or each other
-    "workbench/model": {"workbench.cli", "workbench.demo", "workbench.viz"},
-    "workbench/viz": {"workbench.cli", "workbench.demo", "workbench.model"},
+    "workbench/core": {"sims", "ingest", "analysis", "pybullet", "torch", *APPS},
+    "ingest": {"sims", "analysis", *APPS},
+    "analysis": {"sims", "ingest", *APPS},
+    "sims": {"analysis", *APPS},
+    # the apps beside the CLI use the stages, never the CLI or the demo; model and viz never each
+    # other; live shows what it records with viz's blueprint, and nothing uses live
+    "workbench/model": {"workbench.cli", "workbench.demo", "workbench.viz", "workbench.live"},
+    "workbench/viz": {"workbench.cli", "workbench.demo", "workbench.model", "workbench.live"},
+    "workbench/live": {"workbench.cli", "workbench.demo", "workbench.model"},
 }
 
 

@@ -10,6 +10,7 @@ import pickle
 import subprocess
 import sys
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -254,3 +255,129 @@ def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) 
         text=True,
     )
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "windows of 8 steps" in p.stderr
+
+
+def test_a_foreign_or_garbage_onnx_never_drives(trained: dict, dataset: Path, tmp_path: Path) -> None:
+    """model.onnx is checked against the checkpoint beside it before it drives."""
+    import shutil  # noqa: PLC0415
+
+    own = Path(trained["checkpoint"]).parent
+    assert LearnedController(own / "model.pt").engine == "onnx"  # its own export passes
+    garbage = tmp_path / "garbage"
+    shutil.copytree(own, garbage)
+    (garbage / "model.onnx").write_bytes(b"\x08\x07 not a protobuf at all" * 10)
+    with pytest.raises(ModelError, match="not a readable ONNX model"):
+        LearnedController(garbage / "model.pt")
+    other = train(dataset, "gru", QUICK, out=tmp_path / "gru", progress=False)
+    foreign = tmp_path / "foreign"
+    shutil.copytree(own, foreign)
+    shutil.copy(Path(other["onnx"]), foreign / "model.onnx")
+    with pytest.raises(ModelError, match="not the export of"):
+        LearnedController(foreign / "model.pt")
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "evaluate",
+            "closed-loop",
+            "--model",
+            str(foreign),
+            "--preset",
+            "paper-500",
+            "--runs",
+            "1",
+            "--backend",
+            "kinematic",
+            "--workers",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert p.returncode == 2 and "not the export of" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_every_network_learns_more_than_a_constant(dataset: Path, tmp_path: Path) -> None:
+    """On a small data set each network's validation loss (MSE of the speeds in units of their
+    deviation) is well below a constant predictor's (the training mean: about 1)."""
+    from workbench.model.train import load_split  # noqa: PLC0415
+
+    va, info = load_split(dataset, "updown", "val")
+    mean = np.array([info["stats"][t]["mean"] for t in TARGETS])
+    sd = np.array([info["stats"][t]["std"] for t in TARGETS])
+    constant = float(np.mean(((va.y - mean) / sd) ** 2))
+    assert constant > 0.5
+    for name in registry.NETWORKS:
+        m = train(
+            dataset,
+            name,
+            TrainOptions(slope_class="updown", epochs=6, stride=3, patience=3, seed=1),
+            out=tmp_path / name,
+            progress=False,
+        )
+        assert m["val"]["loss"] < 0.6 * constant, (name, m["val"]["loss"], constant)
+
+
+def test_dagger_rounds_aggregate_on_policy_data_and_keep_every_round(dataset: Path, tmp_path: Path) -> None:
+    # Not asserted, because not reached: closed-loop success rising between rounds 0 and 2 on a toy
+    # this small. Measured (kinematic, 60 runs, LSTM, 30 episodes, 20 selection scenes): 0/20 in
+    # every round for seeds 0, 1 and 2 (see the notes of issue 16).
+    from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
+
+    opts = DaggerOptions(
+        rounds=2,
+        episodes=8,
+        select=4,
+        backend="kinematic",
+        workers=2,
+        first_epochs=8,
+        train=TrainOptions(epochs=6, patience=3, lr=0.005, batch=64, stride=2),
+    )
+    m = dagger(dataset, "lstm", tmp_path / "dg", opts, Config(), slope_class="updown", progress=False)
+    rounds = m["rounds"]
+    assert [r["round"] for r in rounds] == [0, 1, 2] and rounds[1]["beta"] == 0.5 and rounds[2]["beta"] == 0.25
+    assert rounds[2]["train_windows"] > rounds[1]["train_windows"] > rounds[0]["train_windows"]
+    assert rounds[1]["learned_steps"] > 0  # the model really drove part of the rollouts
+    assert rounds[2]["learned_steps"] > rounds[1]["learned_steps"]  # and more of them as beta decays
+    for r in rounds[1:]:
+        assert r["new_windows"] == r["train_windows"] - rounds[r["round"] - 1]["train_windows"]
+        assert np.isfinite(r["on_policy_before"]["loss"]) and sum(r["episode_outcomes"].values()) == 8
+    assert all(r["select"]["runs"] == 4 for r in rounds)
+    assert rounds[2]["val"]["loss"] < 1.5 * rounds[0]["val"]["loss"]  # the new data did not wreck the fit
+    saved = json.loads((tmp_path / "dg" / "metrics.json").read_text())
+    assert len(saved["rounds"]) == 3 and all(Path(r["checkpoint"]).is_file() for r in saved["rounds"])
+    ck = load(tmp_path / "dg")
+    assert ck.meta["dagger"]["round"] == 2 and any(r.startswith("dagger-r1-") for r in ck.meta["train_runs"])
+
+
+def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_path: Path) -> None:
+    from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
+
+    quick = TrainOptions(epochs=1, patience=1, lr=0.005, batch=256, stride=8)
+    opts = DaggerOptions(rounds=2, episodes=2, select=0, backend="kinematic", workers=1, first_epochs=1, train=quick)
+    whole = dagger(dataset, "gru", tmp_path / "whole", opts, Config(), slope_class="updown", progress=False)
+    dagger(dataset, "gru", tmp_path / "cut", replace(opts, rounds=1), Config(), slope_class="updown", progress=False)
+    assert (tmp_path / "cut" / "round-1" / "episodes.npz").is_file()
+    resumed = dagger(dataset, "gru", tmp_path / "cut", opts, Config(), slope_class="updown", progress=False)
+    assert [r["train_windows"] for r in resumed["rounds"]] == [r["train_windows"] for r in whole["rounds"]]
+    a, b = load(tmp_path / "whole").state, load(tmp_path / "cut").state
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ModelError, match=r"holds another DAgger run \(different beta0\)"):
+        dagger(dataset, "gru", tmp_path / "cut", replace(opts, beta0=0.9), Config(), "updown", progress=False)
+
+
+def test_closed_loop_reports_breakdowns_and_the_dse_margin(trained: dict) -> None:
+    from workbench.model.closed_loop import markdown  # noqa: PLC0415
+
+    res = closed_loop(trained["checkpoint"], "paper-500", runs=4, backend="kinematic", workers=1, progress=False)
+    for d in ("model", "expert"):
+        s = res[d]
+        assert sum(b["runs"] for b in s["by_slope"].values()) == 4 == sum(b["runs"] for b in s["by_condition"].values())
+        assert s["dse_margin"]["max"] == pytest.approx(s["dse_max"]["max"] / 7.26)
+    md = markdown(res)
+    assert "DSE margin" in md and "| slope kind |" in md and "| condition |" in md
+    assert "model_above_critical_where_expert_below" in res
+    hard = closed_loop(trained["checkpoint"], "hard-300", runs=2, backend="kinematic", workers=1, progress=False)
+    assert hard["runs"] == 2 and {e["slope_kind"] for e in hard["episodes"]} <= {"flat", "uphill", "downhill"}

@@ -106,7 +106,7 @@ def test_sweep_cli_json(tmp_path: Path) -> None:
 
 def test_ray_executor_runs_the_same_tasks(tmp_path: Path, config: Config) -> None:
     ray = pytest.importorskip("ray", reason="the optional 'ray' extra is not installed")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)  # a local Ray, started here
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # a fresh local Ray
     try:
         rows = sweep(
             "paper-500",

@@ -233,19 +233,31 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
         executor=args.executor,
         address=args.address,
     )
+    lost = [r for r in rows if r["outcome"] == "failed"]
+    rows = [r for r in rows if r["outcome"] != "failed"]
     skipped = sum(bool(r.get("skipped")) for r in rows)
     ok = sum(r["outcome"] == "success" for r in rows)
     if args.json:
         print(
             to_json(
-                {"campaign": str(args.campaign), "runs": len(rows), "skipped": skipped, "success": ok, "rows": rows}
+                {
+                    "campaign": str(args.campaign),
+                    "runs": len(rows),
+                    "skipped": skipped,
+                    "success": ok,
+                    "rows": rows,
+                    "failed_tasks": lost,
+                }
             )
         )
-        return 0
+        return 1 if lost else 0
     print(
         f"\n{args.preset}: {len(rows)} runs ({skipped} already done), {ok} succeeded ({100 * ok / max(1, len(rows)):.1f}%)"
     )
-    print(table(summary(rows)))
+    if rows:
+        print(table(summary(rows)))
+    for r in lost:
+        print(f"task {r['run_id']} failed and was left out (run the sweep again to retry it): {r['error']}")
     for r in rows:
         if r.get("redone"):
             print(f"redone {r['run_id']}: its earlier file could not be trusted ({r['redone']})")
@@ -254,7 +266,7 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
         print("\nnot successful:")
         print(table(failed, ["run_id", "outcome", "min_clearance_m", "dse_max", "time_s"]))
     print(f"\ncatalogue: {Path(args.campaign) / 'catalog.parquet'}")
-    return 0
+    return 1 if lost else 0
 
 
 def _topic_overrides(items: list[str] | None) -> dict[str, str]:
@@ -280,6 +292,7 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         executor=args.executor,
         topics=_topic_overrides(args.topic),
         imu_mount=args.imu_mount,
+        address=args.address,
     )
     if args.json:
         print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
@@ -555,6 +568,70 @@ def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
+def cmd_dagger(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.dagger import ROUND_TRAINING, DaggerOptions, dagger  # noqa: PLC0415
+
+    topt = ROUND_TRAINING
+    if args.batch is not None or args.epochs is not None or args.stride is not None or args.lr is not None:
+        import dataclasses  # noqa: PLC0415
+
+        topt = dataclasses.replace(
+            topt,
+            batch=args.batch or topt.batch,
+            lr=args.lr or topt.lr,
+            epochs=args.epochs or topt.epochs,
+            stride=args.stride or topt.stride,
+        )
+    opts = DaggerOptions(
+        preset=args.preset,
+        rounds=args.rounds,
+        episodes=args.episodes,
+        beta0=args.beta,
+        decay=args.beta_decay,
+        mode=args.mode,
+        noise=args.noise,
+        select=args.select,
+        backend=args.backend,
+        workers=args.workers,
+        seed=args.seed,
+        executor=args.executor,
+        address=args.address,
+        train=dataclasses_replace_threads(topt, args.threads),
+        first_epochs=args.first_epochs,
+    )
+    m = dagger(args.dataset, args.model, args.out, opts, cfg, args.slope_class, progress=not args.json)
+    if args.json:
+        print(
+            to_json(
+                {k: v for k, v in m.items() if k != "rounds"}
+                | {"rounds": [{k: v for k, v in r.items() if k != "history"} for r in m["rounds"]]}
+            )
+        )
+        return 0
+    rows = [
+        {
+            "round": r["round"],
+            "beta": r["beta"],
+            "episodes": r["episodes"],
+            "train windows": r["train_windows"],
+            "val loss": r["val"]["loss"],
+            "select success": f"{r['select']['successes']}/{r['select']['runs']}" if r["select"] else "-",
+            "rollout s": r["rollout_seconds"],
+            "train s": r["train_seconds"],
+        }
+        for r in m["rounds"]
+    ]
+    print(table(rows))
+    print(f"model: {m['checkpoint']} (every round under {args.out}/round-N, metrics.json lists them)")
+    return 0
+
+
+def dataclasses_replace_threads(opts: Any, threads: int) -> Any:
+    import dataclasses  # noqa: PLC0415
+
+    return dataclasses.replace(opts, threads=threads)
+
+
 def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.model import table_v  # noqa: PLC0415
 
@@ -569,6 +646,8 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         workers=args.workers,
         out=args.out,
         progress=not args.json,
+        executor=args.executor,
+        address=args.address,
     )
     if args.json:
         print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
@@ -604,6 +683,8 @@ def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
         workers=args.workers,
         config=cfg,
         progress=not args.json,
+        executor=args.executor,
+        address=args.address,
     )
     if args.json:
         print(to_json(res))
@@ -644,6 +725,12 @@ def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
     else:
         print(f"wrote {out} ({size / 1e6:.1f} MB, {len(runs)} run(s)); open it with: rerun {out}")
     return 0
+
+
+def cmd_live(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.live.sessions_cli import live_main  # noqa: PLC0415
+
+    return live_main(args, cfg)
 
 
 def cmd_export_ros2(args: argparse.Namespace, cfg: Config) -> int:
@@ -720,6 +807,10 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench train --dataset camp/datasets/v1 --model attention_lstm",
         "workbench train --dataset camp/datasets/v1 --model ridge --slope-class updown --json",
     ),
+    "dagger": (
+        "workbench dagger --dataset camp/datasets/w40 --model attention_lstm --rounds 3 --episodes 100 --out camp/models/dagger-att",
+        "workbench dagger --dataset camp/datasets/w40 --model lstm --mode dart --noise 0.5 --out camp/models/dart-lstm",
+    ),
     "evaluate table-v": ("workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",),
     "evaluate dataset": (
         "workbench evaluate dataset --model camp/models/v1-pooled-ridge-s0 --dataset camp/datasets/v1",
@@ -734,6 +825,11 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench view camp/runs/run-00004.mcap --serve-web --port 9090",
     ),
     "report": ("workbench report --campaign camp",),
+    "live": (
+        "workbench live --source mavlink:udp:0.0.0.0:14550 --out rover.mcap --view spawn",
+        "workbench live --source witmotion:/dev/ttyUSB0:115200 --out imu.mcap",
+        "workbench live --source sim:field-1 --out sim.mcap --view serve --duration 30",
+    ),
     "export ros2-package": ("workbench export ros2-package --out ~/ros2_ws/src",),
     "export foxglove-layout": ("workbench export foxglove-layout --out workbench-layout.json",),
     "demo": ("workbench demo --quick", "workbench demo --out demo_out"),
@@ -912,6 +1008,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--executor", default="local", choices=["local", "ray"], help="process pool (default) or a Ray cluster"
     )
     p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster address to join (default: start a local Ray); sources travel as bytes",
+    )
+    p.add_argument(
         "--topic",
         action="append",
         metavar="CONTRACT=SOURCE",
@@ -1057,6 +1158,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_dataset_export)
 
+    def cluster_args(q: argparse.ArgumentParser) -> None:
+        q.add_argument(
+            "--executor", default="local", choices=("local", "ray"), help="process pool (default) or a Ray cluster"
+        )
+        q.add_argument("--address", default=None, help="Ray cluster address to join (default: start a local Ray)")
+
     def training_args(q: argparse.ArgumentParser) -> None:
         q.add_argument("--epochs", type=_at_least(1), default=2000, metavar="N", help="at most N epochs (paper: 2000)")
         q.add_argument("--lr", type=float, default=0.005, help="Adam's initial learning rate (paper: 0.005)")
@@ -1090,6 +1197,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser(
+        "dagger",
+        help="DAgger (or DART) in the simulator: the model drives, the expert labels, retrain",
+        description="Round 0 trains on the data set; each later round lets the current model drive (mixed with "
+        "the expert by a decaying beta) on fresh seeds, labels every control step with the expert's command, "
+        "adds the windows and retrains from the last weights. Every round is kept under OUT/round-N; run the same "
+        "command again to resume an interrupted run.",
+        parents=[common, vehicle],
+    )
+    p.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
+    p.add_argument("--model", required=True, help="a network: attention_lstm, gru, lstm, lstm_cnn, rnn or bp")
+    p.add_argument("--preset", default="paper-500", help="where the rollouts drive (default paper-500; hard-300)")
+    p.add_argument("--rounds", type=_at_least(1), default=3, metavar="R", help="rounds after round 0 (default 3)")
+    p.add_argument("--episodes", type=_at_least(1), default=100, metavar="N", help="rollouts per round (default 100)")
+    p.add_argument("--beta", type=float, default=0.5, help="the expert's share in round 1 (default 0.5)")
+    p.add_argument("--beta-decay", type=float, default=0.5, help="beta is multiplied by this each round (default 0.5)")
+    p.add_argument(
+        "--mode", default="dagger", choices=("dagger", "dart"), help="dagger (default) or dart (noisy expert rollouts)"
+    )
+    p.add_argument("--noise", type=float, default=0.5, metavar="RAD_S", help="DART: command noise, rad/s (default 0.5)")
+    p.add_argument(
+        "--select", type=_at_least(0), default=40, metavar="N", help="closed-loop scenarios scored each round"
+    )
+    p.add_argument("--slope-class", default="pooled", choices=("updown", "cross", "pooled"), help="default pooled")
+    p.add_argument("--backend", default="physics", choices=("physics", "kinematic"), help="default physics")
+    p.add_argument("--workers", type=_at_least(1), default=2, help="rollouts in parallel (default 2)")
+    p.add_argument("--threads", type=_at_least(1), default=2, help="torch threads for training (default 2)")
+    p.add_argument("--batch", type=_at_least(1), default=None, help="training batch (default 256)")
+    p.add_argument("--lr", type=float, default=None, help="Adam's learning rate (default 0.005, the paper's)")
+    p.add_argument("--epochs", type=_at_least(1), default=None, help="at most N epochs per round (default 40)")
+    p.add_argument(
+        "--first-epochs", type=_at_least(1), default=60, metavar="N", help="at most N epochs in round 0 (default 60)"
+    )
+    p.add_argument("--stride", type=_at_least(1), default=None, help="an epoch visits every K-th window (default 4)")
+    p.add_argument("--seed", type=_at_least(0), default=0, help="seed of the weights and the mixing (default 0)")
+    p.add_argument("--out", required=True, metavar="MODELDIR", help="where the rounds and the final model go")
+    cluster_args(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_dagger)
+
+    p = sub.add_parser(
         "evaluate", help="Table V comparison and closed-loop evaluation of learned models", parents=[common]
     )
     psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
@@ -1101,6 +1248,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--workers", type=_at_least(1), default=2, help="fits in parallel, one thread each (default 2)")
     q.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/reports/table-v-<dataset>")
     training_args(q)
+    cluster_args(q)
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_table_v)
     q = psub.add_parser("dataset", help="score a trained checkpoint on a data set's split", parents=[common])
@@ -1124,6 +1272,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--backend", default="physics", choices=("physics", "kinematic"), help="simulator backend (default physics)"
     )
     q.add_argument("--workers", type=_at_least(1), default=2, help="scenarios in parallel (default 2)")
+    cluster_args(q)
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_closed_loop)
 
@@ -1170,6 +1319,48 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_view)
+
+    p = sub.add_parser(
+        "live",
+        help="log a running vehicle (MAVLink, a serial IMU) or the simulator to MCAP, with the DSE alarm online",
+        description="Record a live source into RUN.mcap as it arrives (a chunk at least every second; SIGKILL "
+        "leaves RUN.mcap.part for 'workbench recover'), compute the DSE on every IMU sample, raise "
+        "/stability/alarm at 80%% and 100%% of critical, and show it in rerun or Foxglove.",
+        parents=[common, vehicle],
+    )
+    p.add_argument(
+        "--source",
+        required=True,
+        metavar="SPEC",
+        help="mavlink:udp:HOST:PORT, mavlink:serial:DEV:BAUD, witmotion:DEV:BAUD, sim:PRESET[@SPEED] or "
+        "replay:RUN.mcap[@SPEED]",
+    )
+    p.add_argument("--out", required=True, metavar="RUN.mcap", help="the recording")
+    p.add_argument(
+        "--view",
+        nargs="+",
+        metavar="MODE",
+        default=None,
+        help="rerun: spawn (a local viewer), connect URL (a running one), or serve (a web viewer on --bind)",
+    )
+    p.add_argument(
+        "--bind",
+        default="127.0.0.1",
+        metavar="ADDR",
+        help="with --view serve / --foxglove: address (default 127.0.0.1)",
+    )
+    p.add_argument(
+        "--port", type=int, default=9090, metavar="N", help="with --view serve: web viewer port (default 9090)"
+    )
+    p.add_argument(
+        "--grpc-port", type=int, default=9876, metavar="N", help="with --view serve: data port (default 9876)"
+    )
+    p.add_argument("--foxglove", action="store_true", help="also serve Foxglove's WebSocket protocol (foxglove-sdk)")
+    p.add_argument("--foxglove-port", type=int, default=8765, metavar="N", help="default 8765")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")
+    p.add_argument("--quiet", action="store_true", help="no status line")
+    p.add_argument("--json", action="store_true", help="print the integrity report as JSON at the end")
+    p.set_defaults(func=cmd_live)
 
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=[common])
     p.add_argument("--campaign", required=True, metavar="DIR", help="the campaign to report on")

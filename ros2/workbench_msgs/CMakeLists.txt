@@ -8,6 +8,7 @@ find_package(std_msgs REQUIRED)
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/AvoidanceDecision.msg"
   "msg/Stability.msg"
+  "msg/StabilityAlarm.msg"
   DEPENDENCIES std_msgs
 )
 

@@ -97,6 +97,15 @@ MSGDEFS: dict[str, str] = {
         "bool over_a_rz  # |a_rz| above 16 rad/s^2\n"
         "bool over_beta  # slope above 20 deg\n"
     ),
+    "workbench_msgs/msg/StabilityAlarm": (
+        "# A live alarm of the online DSE: raised when it passes a fraction of the critical value.\n"
+        "std_msgs/Header header\n"
+        "uint8 level  # 0 clear, 1 warning (80% of critical), 2 critical (100%)\n"
+        "float64 dse  # the online DSE that raised or cleared it (dimensionless)\n"
+        "float64 fraction  # dse / critical\n"
+        "float64 lag_s  # the causal derivative's lag behind the IMU sample, s\n"
+        "string text  # what happened, for a person\n"
+    ),
 }
 
 
@@ -130,6 +139,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/stability", "workbench_msgs/msg/Stability", "base_link", "DSE per IMU sample"),
     Topic("/cmd_vel", "geometry_msgs/msg/TwistStamped", "base_link", "body velocity command (Twist converted)", False),
     Topic("/gps", "sensor_msgs/msg/NavSatFix", "gps", "GNSS fix", False),
+    Topic("/stability/alarm", "workbench_msgs/msg/StabilityAlarm", "base_link", "live DSE alarms (80%, 100%)", False),
 )
 TOPIC_BY_NAME: dict[str, Topic] = {t.name: t for t in TOPICS}
 SONAR_TOPICS = tuple(f"/sonar/{g}" for g in ("a", "b", "c", "d", "e"))

@@ -1,14 +1,22 @@
-"""One executor interface for sweeps and batch ingest: a local process pool, or a Ray cluster.
+"""One executor interface for sweeps, batch ingest and evaluations: a local process pool, or a Ray
+cluster that shares no disk with the driver.
 
 Tasks are top-level functions of one picklable argument that return a dict; results arrive in
-completion order. Each task must be idempotent (write its output atomically, skip finished work),
-so that a killed batch resumes where it stopped.
+completion order. Tasks carry what they need (source bytes, checkpoint bytes) and return what
+they made (MCAP bytes): the driver alone writes into the campaign, atomically, so a worker never
+needs the driver's disk and a campaign never holds a partial run.
+
+Ray: the project travels to the workers in ``runtime_env`` (its working directory, without the
+virtual environment and the campaigns), never through a PYTHONPATH of the driver's checkout.
+Without ``--address`` a fresh local Ray starts here (``address="local"``: a cluster left running
+on this machine is not joined by accident); with it, that cluster is joined. A task whose worker
+dies (a node lost, out of memory) is retried up to ``RETRIES`` times; then its result is a
+``Failed`` dict with the reason, and the batch goes on.
 """
 
 from __future__ import annotations
 
 import multiprocessing
-import os
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -17,10 +25,36 @@ from typing import Any, Protocol, TypeVar
 from workbench.core.errors import WorkbenchError
 
 T = TypeVar("T")
+RETRIES = 3
+# What a worker does not need of the project (and what would be too big to ship).
+EXCLUDES = [
+    ".venv",
+    ".git",
+    "demo_out",
+    "camp",
+    "**/__pycache__",
+    "*.mcap",
+    "*.rrd",
+    "*.parquet",
+    "**/.mypy_cache",
+    "**/.ruff_cache",
+]
+
+
+def failed(index: int, reason: str) -> dict[str, Any]:
+    """The result of a task that could not be done (after its retries)."""
+    return {"_failed": True, "_index": index, "error": reason}
 
 
 class Executor(Protocol):
-    def map_unordered(self, fn: Callable[[Any], dict[str, Any]], tasks: list[Any]) -> Iterator[dict[str, Any]]: ...
+    def map_unordered(
+        self, fn: Callable[..., dict[str, Any]], tasks: list[Any], shared: Any = None
+    ) -> Iterator[dict[str, Any]]: ...
+
+
+def _with_shared(job: tuple[Callable[..., dict[str, Any]], Any, Any]) -> dict[str, Any]:
+    fn, task, shared = job
+    return fn(task, shared)
 
 
 class LocalExecutor:
@@ -33,41 +67,76 @@ class LocalExecutor:
     def __init__(self, workers: int) -> None:
         self.workers = max(1, workers)
 
-    def map_unordered(self, fn: Callable[[Any], dict[str, Any]], tasks: list[Any]) -> Iterator[dict[str, Any]]:
+    def map_unordered(
+        self, fn: Callable[..., dict[str, Any]], tasks: list[Any], shared: Any = None
+    ) -> Iterator[dict[str, Any]]:
+        """``fn(task)`` for every task (``fn(task, shared)`` when ``shared`` is given)."""
         if self.workers == 1 or len(tasks) <= 1:
             for t in tasks:
-                yield fn(t)
+                yield fn(t) if shared is None else fn(t, shared)
             return
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)), mp_context=ctx) as pool:
-            futures = [pool.submit(fn, t) for t in tasks]
+            if shared is None:
+                futures = [pool.submit(fn, t) for t in tasks]
+            else:
+                futures = [pool.submit(_with_shared, (fn, t, shared)) for t in tasks]
             for fut in as_completed(futures):
                 yield fut.result()
 
 
 class RayExecutor:
-    """The same tasks on a Ray cluster (``address``), or on a local Ray started here."""
+    """The same tasks on a Ray cluster (``address``), or on a fresh local Ray started here."""
 
-    def __init__(self, workers: int, address: str | None = None) -> None:
+    def __init__(self, workers: int, address: str | None = None, retries: int = RETRIES) -> None:
         try:
             import ray  # noqa: PLC0415 - optional extra
         except ImportError as err:
             raise WorkbenchError("--executor ray needs the 'ray' extra: pip install 'tracked-workbench[ray]'") from err
         self.ray = ray
+        self.retries = retries
         if not ray.is_initialized():
             root = str(Path(__file__).resolve().parents[2])
-            env = {"env_vars": {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}}
-            if address:
-                ray.init(address=address, runtime_env=env, log_to_driver=False)
-            else:
-                ray.init(num_cpus=max(1, workers), runtime_env=env, log_to_driver=False, include_dashboard=False)
+            env = {"working_dir": root, "excludes": EXCLUDES, "env_vars": {"PYTHONNOUSERSITE": "1"}}
+            try:
+                if address:
+                    ray.init(address=address, runtime_env=env, log_to_driver=False)
+                else:
+                    ray.init(
+                        address="local",
+                        num_cpus=max(1, workers),
+                        runtime_env=env,
+                        log_to_driver=False,
+                        include_dashboard=False,
+                    )
+            except (ConnectionError, ValueError, RuntimeError) as err:
+                where = f"the Ray cluster at {address}" if address else "a local Ray"
+                raise WorkbenchError(
+                    f"--executor ray: cannot start or join {where} ({str(err).splitlines()[0][:160]})"
+                ) from None
 
-    def map_unordered(self, fn: Callable[[Any], dict[str, Any]], tasks: list[Any]) -> Iterator[dict[str, Any]]:
-        remote = self.ray.remote(fn)
-        pending = [remote.remote(t) for t in tasks]
+    def map_unordered(
+        self, fn: Callable[..., dict[str, Any]], tasks: list[Any], shared: Any = None
+    ) -> Iterator[dict[str, Any]]:
+        """As ``LocalExecutor``; ``shared`` goes to the object store once, not once per task."""
+        remote = self.ray.remote(max_retries=self.retries, retry_exceptions=False)(fn)
+        if shared is None:
+            refs = {remote.remote(t): i for i, t in enumerate(tasks)}
+        else:
+            ref = self.ray.put(shared)
+            refs = {remote.remote(t, ref): i for i, t in enumerate(tasks)}
+        pending = list(refs)
         while pending:
             done, pending = self.ray.wait(pending, num_returns=1)
-            yield self.ray.get(done[0])
+            try:
+                yield self.ray.get(done[0])
+            except self.ray.exceptions.RayTaskError as err:  # the task itself raised: a bug or bad input
+                raise err.as_instanceof_cause() from None
+            except self.ray.exceptions.RayError as err:  # the worker died, after the retries
+                yield failed(
+                    refs[done[0]],
+                    f"{type(err).__name__} after {self.retries} retries: {str(err).splitlines()[0][:200]}",
+                )
 
 
 def make_executor(kind: str, workers: int, address: str | None = None) -> Executor:

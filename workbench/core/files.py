@@ -61,3 +61,58 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     finally:
         tmp.unlink(missing_ok=True)
     return p
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` through a temporary name, renamed only on success."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, p)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return p
+
+
+def sha256_of_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def pack(folder: str | Path, names: tuple[str, ...] | None = None) -> bytes:
+    """The files of ``folder`` (all, or those ``names``) as one uncompressed tar, for a worker
+    that cannot see this disk."""
+    import io  # noqa: PLC0415
+    import tarfile  # noqa: PLC0415
+
+    root = Path(folder)
+    buf = io.BytesIO()
+    with tarfile.open(fileobj=buf, mode="w") as tar:
+        for p in sorted(root.rglob("*")):
+            rel = p.relative_to(root)
+            if p.is_file() and (names is None or str(rel) in names):
+                tar.add(p, arcname=str(rel))
+    return buf.getvalue()
+
+
+_UNPACKED: dict[str, Path] = {}
+
+
+def unpack(data: bytes, dest: str | Path | None = None) -> Path:
+    """Files packed by ``pack`` under ``dest`` (a fresh temporary folder by default, reused for
+    the same bytes within one process); members that would leave it are refused."""
+    import io  # noqa: PLC0415
+    import tarfile  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    key = sha256_of_bytes(data)
+    if dest is None and key in _UNPACKED and _UNPACKED[key].exists():
+        return _UNPACKED[key]
+    root = Path(dest) if dest is not None else Path(tempfile.mkdtemp(prefix="workbench-"))
+    root.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r") as tar:
+        tar.extractall(root, filter="data")
+    if dest is None:
+        _UNPACKED[key] = root
+    return root

@@ -383,92 +383,136 @@ class LogWriter:
             for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
                 data = b"".join([slices[i] for i in order_list[a:b]])
                 rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
-                t_lo, t_hi = int(lt[a:b].min()), int(lt[a:b].max())
-                body = compress(self._compression, data, self._level, ZSTD_BLOCK)
-                comp = self._compression.encode()
-                head = struct.pack("<QQQI", t_lo, t_hi, len(data), zlib.crc32(data)) + struct.pack("<I", len(comp))
-                chunk = struct.pack("<BQ", Op.CHUNK, len(head) + len(comp) + 8 + len(body)) + head + comp
-                chunk += struct.pack("<Q", len(body)) + body
-                chunk_start = pos
+                chunk, index_bytes, ci = build_chunk(data, lt[a:b], rel, chan[a:b], self._compression, self._level, pos)
                 emit(chunk)
-                index_offsets: dict[int, int] = {}
-                index_parts: list[bytes] = []
-                index_start = pos
-                c = chan[a:b]
-                for cid in np.unique(c).tolist():
-                    sel = c == cid
-                    pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
-                    pairs[:, 0] = lt[a:b][sel]
-                    pairs[:, 1] = rel[sel]
-                    index_offsets[cid] = index_start + sum(len(p) for p in index_parts)
-                    index_parts.append(MessageIndex(cid, pairs).encode())
-                index_bytes = b"".join(index_parts)
                 emit(index_bytes)
-                chunk_indexes.append(
-                    ChunkIndex(
-                        message_start_time=t_lo,
-                        message_end_time=t_hi,
-                        chunk_start_offset=chunk_start,
-                        chunk_length=len(chunk),
-                        message_index_offsets=index_offsets,
-                        message_index_length=len(index_bytes),
-                        compression=self._compression,
-                        compressed_size=len(body),
-                        uncompressed_size=len(data),
-                    )
-                )
+                chunk_indexes.append(ci)
 
-        attachment_indexes: list[AttachmentIndex] = []
-        metadata_indexes: list[MetadataIndex] = []
-        for name, media, data, at, ct in self._attachments:
-            rec = Attachment(at, ct, name, media, data, 0).encode()
-            attachment_indexes.append(AttachmentIndex(pos, len(rec), at, ct, len(data), name, media))
-            emit(rec)
-        for name, meta in self._metadata:
-            rec = Metadata(name, meta).encode()
-            metadata_indexes.append(MetadataIndex(pos, len(rec), name))
-            emit(rec)
-        f.write(DataEnd(crc).encode())
-        pos += 13
-
-        summary_start = pos
-        parts: list[bytes] = []
-        offsets: list[SummaryOffset] = []
-        size = 0
-
-        def group(opcode: int, records: list[Any]) -> None:
-            nonlocal size
-            data = b"".join(r.encode() for r in records)
-            if data:
-                offsets.append(SummaryOffset(opcode, summary_start + size, len(data)))
-                parts.append(data)
-                size += len(data)
-
-        group(Op.SCHEMA, schema_records)
-        group(Op.CHANNEL, channel_records)
-        stats = Statistics(
-            message_count=total,
-            schema_count=len(schema_records),
-            channel_count=len(channel_records),
-            attachment_count=len(self._attachments),
-            metadata_count=len(self._metadata),
-            chunk_count=len(chunk_indexes),
-            message_start_time=start_time,
-            message_end_time=end_time,
-            channel_message_counts=counts,
+        write_tail(
+            f,
+            pos,
+            crc,
+            schema_records,
+            channel_records,
+            counts,
+            (start_time, end_time),
+            chunk_indexes,
+            self._attachments,
+            self._metadata,
         )
-        group(Op.STATISTICS, [stats])
-        group(Op.CHUNK_INDEX, chunk_indexes)
-        group(Op.ATTACHMENT_INDEX, attachment_indexes)
-        group(Op.METADATA_INDEX, metadata_indexes)
-        summary_offset_start = summary_start + size
-        parts.append(b"".join(o.encode() for o in offsets))
-        summary = b"".join(parts)
-        footer_head = struct.pack("<BQQQ", Op.FOOTER, 20, summary_start, summary_offset_start)
-        scrc = zlib.crc32(footer_head, zlib.crc32(summary))
-        f.write(summary)
-        f.write(Footer(summary_start, summary_offset_start, scrc).encode())
-        f.write(MAGIC)
+
+
+def build_chunk(
+    data: bytes,
+    log_time: np.ndarray,
+    rel: np.ndarray,
+    chan: np.ndarray,
+    compression: str,
+    level: int,
+    pos: int,
+) -> tuple[bytes, bytes, ChunkIndex]:
+    """A chunk record of the message records ``data`` (their log times, offsets in ``data`` and
+    channels given), written at file offset ``pos``, its message indexes and its chunk index."""
+    t_lo, t_hi = int(log_time.min()), int(log_time.max())
+    body = compress(compression, data, level, ZSTD_BLOCK)
+    comp = compression.encode()
+    head = struct.pack("<QQQI", t_lo, t_hi, len(data), zlib.crc32(data)) + struct.pack("<I", len(comp))
+    chunk = struct.pack("<BQ", Op.CHUNK, len(head) + len(comp) + 8 + len(body)) + head + comp
+    chunk += struct.pack("<Q", len(body)) + body
+    index_offsets: dict[int, int] = {}
+    index_parts: list[bytes] = []
+    index_start = pos + len(chunk)
+    for cid in np.unique(chan).tolist():
+        sel = chan == cid
+        pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
+        pairs[:, 0] = log_time[sel]
+        pairs[:, 1] = rel[sel]
+        index_offsets[cid] = index_start + sum(len(p) for p in index_parts)
+        index_parts.append(MessageIndex(cid, pairs).encode())
+    index_bytes = b"".join(index_parts)
+    ci = ChunkIndex(
+        message_start_time=t_lo,
+        message_end_time=t_hi,
+        chunk_start_offset=pos,
+        chunk_length=len(chunk),
+        message_index_offsets=index_offsets,
+        message_index_length=len(index_bytes),
+        compression=compression,
+        compressed_size=len(body),
+        uncompressed_size=len(data),
+    )
+    return chunk, index_bytes, ci
+
+
+def write_tail(
+    f: IO[bytes],
+    pos: int,
+    crc: int,
+    schema_records: list[Schema],
+    channel_records: list[Channel],
+    counts: dict[int, int],
+    span: tuple[int, int],
+    chunk_indexes: list[ChunkIndex],
+    attachments: list[tuple[str, str, bytes, int, int]],
+    metadata: list[tuple[str, dict[str, str]]],
+) -> None:
+    """Everything after the last chunk: attachments, metadata, DataEnd with the data section's
+    CRC (``crc`` so far, ``pos`` the offset reached), the full summary and the footer."""
+    attachment_indexes: list[AttachmentIndex] = []
+    metadata_indexes: list[MetadataIndex] = []
+    for name, media, data, at, ct in attachments:
+        rec = Attachment(at, ct, name, media, data, 0).encode()
+        attachment_indexes.append(AttachmentIndex(pos, len(rec), at, ct, len(data), name, media))
+        crc = zlib.crc32(rec, crc)
+        f.write(rec)
+        pos += len(rec)
+    for name, meta in metadata:
+        rec = Metadata(name, meta).encode()
+        metadata_indexes.append(MetadataIndex(pos, len(rec), name))
+        crc = zlib.crc32(rec, crc)
+        f.write(rec)
+        pos += len(rec)
+    f.write(DataEnd(crc).encode())
+    pos += 13
+
+    summary_start = pos
+    parts: list[bytes] = []
+    offsets: list[SummaryOffset] = []
+    size = 0
+
+    def group(opcode: int, records: list[Any]) -> None:
+        nonlocal size
+        data = b"".join(r.encode() for r in records)
+        if data:
+            offsets.append(SummaryOffset(opcode, summary_start + size, len(data)))
+            parts.append(data)
+            size += len(data)
+
+    group(Op.SCHEMA, schema_records)
+    group(Op.CHANNEL, channel_records)
+    stats = Statistics(
+        message_count=sum(counts.values()),
+        schema_count=len(schema_records),
+        channel_count=len(channel_records),
+        attachment_count=len(attachments),
+        metadata_count=len(metadata),
+        chunk_count=len(chunk_indexes),
+        message_start_time=span[0],
+        message_end_time=span[1],
+        channel_message_counts=counts,
+    )
+    group(Op.STATISTICS, [stats])
+    group(Op.CHUNK_INDEX, chunk_indexes)
+    group(Op.ATTACHMENT_INDEX, attachment_indexes)
+    group(Op.METADATA_INDEX, metadata_indexes)
+    summary_offset_start = summary_start + size
+    parts.append(b"".join(o.encode() for o in offsets))
+    summary = b"".join(parts)
+    footer_head = struct.pack("<BQQQ", Op.FOOTER, 20, summary_start, summary_offset_start)
+    scrc = zlib.crc32(footer_head, zlib.crc32(summary))
+    f.write(summary)
+    f.write(Footer(summary_start, summary_offset_start, scrc).encode())
+    f.write(MAGIC)
 
 
 # ====================================================================================== reading

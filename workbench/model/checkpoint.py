@@ -41,6 +41,15 @@ class Policy(nn.Module):
         b = self.get_buffer
         return self.net((x - b("x_mean")) / b("x_std")) * b("y_std") + b("y_mean")
 
+    def normalise_x(self, x: np.ndarray) -> np.ndarray:
+        """Raw windows as the net sees them (for closed-form fits)."""
+        b = self.get_buffer
+        return ((x - b("x_mean").numpy()) / b("x_std").numpy()).astype(np.float32)
+
+    def normalise_y(self, y: np.ndarray) -> np.ndarray:
+        b = self.get_buffer
+        return ((y - b("y_mean").numpy()) / b("y_std").numpy()).astype(np.float32)
+
 
 @dataclass
 class Checkpoint:

@@ -62,10 +62,16 @@ def plan(ckpt: str | Path, preset: str, runs: int, seed_base: int, config: Confi
     return tasks
 
 
-def _episode(task: dict[str, Any]) -> dict[str, Any]:
+def _episode(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, Any]:
     cfg: Config = task["config"]
     sc = preset_scenario(task["preset"], task["index"], cfg, seed=task["seed"])
-    ctl = ExpertController(cfg) if task["driver"] == "expert" else LearnedController(task["ckpt"], cfg)
+    if task["driver"] == "expert":
+        ctl: Any = ExpertController(cfg)
+    else:
+        from workbench.core.files import unpack  # noqa: PLC0415
+
+        ckpt = unpack(ckpt_tar) / "model.pt" if ckpt_tar is not None else task["ckpt"]
+        ctl = LearnedController(ckpt, cfg)
     rec = run(sc, cfg, task["backend"], controller=ctl)
     return {
         "driver": task["driver"],
@@ -80,7 +86,22 @@ def _episode(task: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def _ok(r: dict[str, Any]) -> bool:
+    if r.get("_failed"):
+        raise ModelError(f"a closed-loop episode failed: {r['error']}")
+    return True
+
+
+def _breakdown(rows: list[dict[str, Any]], key: str) -> dict[str, dict[str, int]]:
+    out: dict[str, dict[str, int]] = {}
+    for r in rows:
+        b = out.setdefault(str(r[key]), {"runs": 0, "successes": 0})
+        b["runs"] += 1
+        b["successes"] += r["outcome"] == "success"
+    return dict(sorted(out.items(), key=lambda kv: (len(kv[0]), kv[0])))
+
+
+def summarise(rows: list[dict[str, Any]], dse_critical: float = 7.26) -> dict[str, Any]:
     n = len(rows)
     k = sum(r["outcome"] == "success" for r in rows)
     lo, hi = wilson(k, n)
@@ -99,6 +120,12 @@ def summarise(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "outcomes": outcomes,
         "min_clearance_m": {"min": min(clear), "median": statistics.median(clear)} if clear else None,
         "dse_max": {"max": max(dse), "median": statistics.median(dse)} if dse else None,
+        # DSE margin: max DSE / critical (1 = at the critical value)
+        "dse_margin": {"max": max(dse) / dse_critical, "median": statistics.median(dse) / dse_critical}
+        if dse
+        else None,
+        "by_slope": _breakdown(rows, "slope_kind"),
+        "by_condition": _breakdown(rows, "condition"),
     }
 
 
@@ -111,51 +138,80 @@ def evaluate(
     workers: int = 2,
     config: Config | None = None,
     progress: bool = True,
+    drivers: tuple[str, ...] = DRIVERS,
+    executor: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     cfg = config or Config()
     tasks = plan(ckpt, preset, runs, seed_base, cfg)
     path = str(load(ckpt).path)
+    from workbench.core.files import pack  # noqa: PLC0415
+
+    shared = pack(Path(path).parent, ("model.pt", "model.onnx")) if executor == "ray" else None
     jobs = [
         {**t, "driver": d, "ckpt": path, "preset": preset, "backend": backend, "config": cfg}
         for t in tasks
-        for d in DRIVERS
+        for d in drivers
     ]
     rows: list[dict[str, Any]] = []
-    it = make_executor("local", workers).map_unordered(_episode, jobs)
+    it = (r for r in make_executor(executor, workers, address).map_unordered(_episode, jobs, shared) if _ok(r))
     if progress:
         from tqdm import tqdm  # noqa: PLC0415
 
         it = tqdm(it, total=len(jobs), desc=f"closed loop {preset}", unit="run", leave=False)
     rows.extend(it)
     rows.sort(key=lambda r: (r["index"], r["seed"], r["driver"]))
-    by = {d: [r for r in rows if r["driver"] == d] for d in DRIVERS}
-    return {
+    by = {d: [r for r in rows if r["driver"] == d] for d in drivers}
+    crit = cfg.stability.dse_critical
+    out: dict[str, Any] = {
         "checkpoint": path,
         "preset": preset,
         "backend": backend,
         "seed_base": seed_base,
         "runs": len(tasks),
-        "model": summarise(by["model"]),
-        "expert": summarise(by["expert"]),
+        **{d: summarise(by[d], crit) for d in drivers},
         "episodes": rows,
     }
+    if set(drivers) == set(DRIVERS):
+        model = {(r["index"], r["seed"]): r for r in by["model"]}
+        # runs the expert passes below the critical DSE in which the model goes above it
+        out["model_above_critical_where_expert_below"] = sum(
+            1 for e in by["expert"] if e["dse_max"] <= crit and model[(e["index"], e["seed"])]["dse_max"] > crit
+        )
+    return out
 
 
 def markdown(result: dict[str, Any]) -> str:
     def cell(s: dict[str, Any], key: str, sub: str) -> str:
         return f"{s[key][sub]:.3f}" if s[key] else "-"
 
+    drivers = [d for d in DRIVERS if d in result]
     lines = [
-        "| driver | success | Wilson 95% | collisions | rollovers | other failures | min clearance min / median (m) | DSE max max / median |",
+        "| driver | success | Wilson 95% | collisions | rollovers | other failures | min clearance min / median (m) | DSE margin max / median (DSE / 7.26) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for d in DRIVERS:
+    for d in drivers:
         s = result[d]
         other = s["runs"] - s["successes"] - s["collisions"] - s["rollovers"]
         lines.append(
             f"| {d} | {s['successes']}/{s['runs']} ({100 * s['success_rate']:.1f}%) | "
             f"{100 * s['wilson95'][0]:.1f}-{100 * s['wilson95'][1]:.1f}% | {s['collisions']} | {s['rollovers']} | "
             f"{other} | {cell(s, 'min_clearance_m', 'min')} / {cell(s, 'min_clearance_m', 'median')} | "
-            f"{cell(s, 'dse_max', 'max')} / {cell(s, 'dse_max', 'median')} |"
+            f"{cell(s, 'dse_margin', 'max')} / {cell(s, 'dse_margin', 'median')} |"
         )
+    for key, title in (("by_slope", "slope kind"), ("by_condition", "condition")):
+        groups = sorted({g for d in drivers for g in result[d][key]}, key=lambda g: (len(g), g))
+        lines += ["", f"| {title} | " + " | ".join(drivers) + " |", "|---|" + "---|" * len(drivers)]
+        for g in groups:
+            cells = []
+            for d in drivers:
+                b = result[d][key].get(g)
+                cells.append(f"{b['successes']}/{b['runs']}" if b else "-")
+            lines.append(f"| {g} | " + " | ".join(cells) + " |")
+    if "model_above_critical_where_expert_below" in result:
+        lines += [
+            "",
+            f"Runs the expert passes below the critical DSE and the model drives above it: "
+            f"{result['model_above_critical_where_expert_below']}.",
+        ]
     return "\n".join(lines)

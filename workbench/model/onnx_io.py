@@ -68,3 +68,48 @@ def metadata(path: Path) -> dict[str, Any]:
         except ValueError:
             out[k] = v
     return out
+
+
+def verified_session(ck: Checkpoint, path: Path) -> Any:
+    """A session for the ``model.onnx`` beside a checkpoint, only if it is that checkpoint's export:
+    its metadata must name the same model, features, window, statistics and training runs, and
+    its outputs on a fixed probe input must match the checkpoint's own (torch) to 1e-3 rad/s.
+    ``None`` without onnxruntime; anything else is one ``ModelError`` line."""
+    import numpy as np  # noqa: PLC0415
+
+    from workbench.model.registry import ModelError  # noqa: PLC0415
+
+    try:
+        sess = session(path)
+    except Exception as err:  # onnxruntime raises its own types for a damaged file
+        first = str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__
+        raise ModelError(f"{path}: not a readable ONNX model ({first}); delete it or train again") from None
+    if sess is None:
+        return None
+    meta: dict[str, Any] = {}
+    for k, v in sess.get_modelmeta().custom_metadata_map.items():
+        try:
+            meta[k] = json.loads(v)
+        except ValueError:
+            meta[k] = v
+    want = {"format": "tracked-workbench/onnx", "model": ck.model, "features": ck.features, "window": ck.window}
+    for key in ("train_runs", "seed", "slope_class", "rate_hz"):
+        if key in ck.meta:
+            want[key] = ck.meta[key]
+    for key, value in want.items():
+        if meta.get(key) != value:
+            raise ModelError(
+                f"{path}: this ONNX model is not the export of {ck.path} ({key} differs); delete it or train again"
+            )
+    # the same numbers: a probe window spread around the training statistics
+    mu, sd = ck.stats["x_mean"].numpy(), ck.stats["x_std"].numpy()
+    steps = np.arange(ck.window, dtype=np.float32)[:, None]
+    probe = (mu + sd * np.sin(0.7 * steps + np.arange(mu.size, dtype=np.float32))).astype(np.float32)[None]
+    with torch.inference_mode():
+        ref = ck.policy()(torch.from_numpy(probe)).numpy()
+    got = np.asarray(sess.run(None, {"features": probe})[0])
+    if got.shape != ref.shape or not np.allclose(got, ref, atol=1e-3, rtol=1e-4):
+        raise ModelError(
+            f"{path}: this ONNX model's outputs differ from {ck.path}'s on a probe input; delete it or train again"
+        )
+    return sess

@@ -44,7 +44,7 @@ class LearnedController:
         self.torch_policy: Any = None
         onnx_path = self.ck.path.with_name("model.onnx") if self.ck.path is not None else None
         if engine in ("auto", "onnx") and onnx_path is not None and onnx_path.is_file():
-            self.session = onnx_io.session(onnx_path)
+            self.session = onnx_io.verified_session(self.ck, onnx_path)
         if self.session is None:
             if engine == "onnx":
                 raise ModelError("ONNX inference needs model.onnx beside the checkpoint and onnxruntime installed")

@@ -50,10 +50,27 @@ def interval(values: list[float]) -> dict[str, Any]:
     return {"mean": mean, "ci95": [mean - half, mean + half], "values": v.tolist()}
 
 
-def _job(task: dict[str, Any]) -> dict[str, Any]:
-    m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
+def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
+    """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
+    arrives as bytes and the model folder goes back as bytes."""
+    import tempfile  # noqa: PLC0415
+
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
-    return {k: m[k] for k in keep} | {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"]}
+    if dataset_tar is None:
+        m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
+        return {k: m[k] for k in keep} | {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"]}
+    folder = unpack(dataset_tar)
+    with tempfile.TemporaryDirectory() as d:
+        m = train(folder, task["model"], task["opts"], out=Path(d) / "out", progress=False)
+        files = pack(Path(d) / "out")
+    return {k: m[k] for k in keep} | {
+        "train_seconds": m["train_seconds"],
+        "epochs_run": m["epochs_run"],
+        "files": files,
+        "out": task["out"],
+    }
 
 
 def evaluate(
@@ -65,6 +82,8 @@ def evaluate(
     workers: int = 2,
     out: str | Path | None = None,
     progress: bool = True,
+    executor: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     folder = Path(dataset)
     try:
@@ -91,12 +110,21 @@ def evaluate(
         for m in sorted(models, key=lambda n: SLOW_FIRST.index(n) if n in SLOW_FIRST else len(SLOW_FIRST))
     ]
     t0 = time.perf_counter()
-    it = make_executor("local", workers).map_unordered(_job, tasks)
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
+    shared = pack(folder) if executor == "ray" else None
+    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
     if progress:
         from tqdm import tqdm  # noqa: PLC0415
 
         it = tqdm(it, total=len(tasks), desc="table V", unit="fit")
-    results = list(it)
+    results = []
+    for r in it:
+        if r.get("_failed"):
+            raise ModelError(f"a Table V fit failed: {r['error']}")
+        if "files" in r:
+            unpack(r.pop("files"), r.pop("out"))
+        results.append(r)
     wall = time.perf_counter() - t0
     table: dict[str, dict[str, Any]] = {}
     for c in (*classes, "all"):

@@ -1,10 +1,12 @@
 """Training: one loop for every network (Adam, batch 20, early stopping on the validation runs,
 gradient clipping), closed-form fits for ridge, and nothing to fit for the Table I lookup.
 
-Inputs are the data set's normalised windows; targets are normalised with the training runs'
-statistics too, so the loss (MSE) is in units of the targets' standard deviation. An epoch visits
-every ``stride``-th training window (a fresh seeded offset and order each epoch): neighbouring
-windows at 20 Hz differ by one step, so a stride trades nothing but repetition for speed.
+Normalisation lives in one place, the checkpoint's ``Policy`` (its buffers hold the training
+runs' statistics): windows go in raw (SI units, as the data set stores them), the net sees them
+normalised, drive-wheel speeds come out in rad/s. The loss (MSE) is taken on the targets in units
+of their standard deviation. An epoch visits every ``stride``-th training window (a fresh seeded
+offset and order each epoch): neighbouring windows at 20 Hz differ by one step, so a stride
+trades nothing but repetition for speed.
 """
 
 from __future__ import annotations
@@ -25,7 +27,7 @@ from analysis.dataset import TARGETS, Windows, norm, read_info
 from analysis.frames import AnalysisError
 from workbench.core.config import Config
 from workbench.model import onnx_io, registry
-from workbench.model.checkpoint import Checkpoint, ModelError, check_features, save, versions
+from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, save, versions
 from workbench.model.lookup import LookupConfig
 
 
@@ -41,31 +43,35 @@ class TrainOptions:
     clip: float = 1.0  # gradient norm clip
     stride: int = 1
     threads: int = 1
+    init: dict[str, Any] | None = None  # a state dict to start from (warm start)
 
 
 @dataclass
 class Split:
-    x: np.ndarray  # (N, T, 12) normalised
-    y: np.ndarray  # (N, 2) normalised
-    y_raw: np.ndarray  # (N, 2) rad/s
+    x: np.ndarray  # (N, T, 12) raw features (SI units)
+    y: np.ndarray  # (N, 2) rad/s
     runs: np.ndarray  # run id per window
     slope: np.ndarray  # slope (deg, signed) per window
 
 
 def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[str, Any]]:
     try:
-        w = Windows(folder, slope_class, split)
+        w = Windows(folder, slope_class, split, normalise=False)
     except AnalysisError as err:
         raise ModelError(str(err)) from None
     except (OSError, ValueError, KeyError) as err:
         raise ModelError(f"{folder}: not a data set written by 'workbench dataset export' ({err})") from None
-    stats = w.stats
-    ym, ys = norm(stats, TARGETS)
     x, y = w.arrays()
     k = list(w.info["features"]).index("slope_rad")
-    mu, sd = norm(stats, ["slope_rad"])
-    slope = np.round(np.degrees(x[:, -1, k] * sd[0] + mu[0]), 2) if len(x) else np.zeros(0)
-    return Split(x, (y - ym) / ys, y, w.runs, slope), {"stats": stats, "info": w.info}
+    slope = np.round(np.degrees(x[:, -1, k]), 2) if len(x) else np.zeros(0)
+    return Split(x, y, w.runs, slope), {"stats": w.stats, "info": w.info}
+
+
+def stats_tensors(stats: dict[str, Any], features: list[str]) -> dict[str, torch.Tensor]:
+    """The ``Policy`` buffers from a data set's statistics (a constant column: deviation 1)."""
+    xm, xs = norm(stats, features)
+    ym, ys = norm(stats, TARGETS)
+    return {k: torch.from_numpy(v) for k, v in (("x_mean", xm), ("x_std", xs), ("y_mean", ym), ("y_std", ys))}
 
 
 def torch_windows(w: Windows) -> Any:
@@ -148,21 +154,23 @@ def train(
     feats = list(manifest["features"])
     if len(tr.x) == 0 or len(va.x) == 0:
         raise ModelError(f"{folder}: the {o.slope_class} set has no training or validation windows")
-    xm, xs = norm(stats, feats)
-    ym, ys = norm(stats, TARGETS)
-    st = {k: torch.from_numpy(v) for k, v in (("x_mean", xm), ("x_std", xs), ("y_mean", ym), ("y_std", ys))}
+    st = stats_tensors(stats, feats)
     y_std = st["y_std"].numpy().astype(np.float64)
     mcfg = LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s) if model == "lookup" else spec.config()
     net = registry.build(model, len(feats), len(TARGETS), int(manifest["window"]), mcfg)
+    if o.init is not None:  # warm start (DAgger's rounds): the weights of an earlier fit
+        net.load_state_dict(o.init)
+    wrapped = Policy(net, st)
     history: list[dict[str, float]] = []
     t0 = time.perf_counter()
     best_epoch, epochs_run, fit_info = 0, 0, {}
     if spec.fit == "rule":
         net.calibrate(st["x_mean"], st["x_std"], st["y_mean"], st["y_std"])  # type: ignore[operator]
     elif spec.fit == "closed-form":
-        fit_info = net.fit(tr.x, tr.y, va.x, va.y)  # type: ignore[operator]
+        n_x, n_y = wrapped.normalise_x, wrapped.normalise_y
+        fit_info = net.fit(n_x(tr.x), n_y(tr.y), n_x(va.x), n_y(va.y))  # type: ignore[operator]
     else:
-        best_epoch, epochs_run, history = _fit(net, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
+        best_epoch, epochs_run, history = fit_policy(wrapped, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
     seconds = time.perf_counter() - t0
     net.eval()
     ck = Checkpoint(
@@ -204,12 +212,12 @@ def train(
     }
     per_run: dict[str, float] = {}
     for name, part in (("val", va), ("test", te)):
-        pred = predict(policy, part.x * st["x_std"].numpy() + st["x_mean"].numpy())
-        metrics[name] = scores(pred, part.y_raw, y_std)
+        pred = predict(policy, part.x)
+        metrics[name] = scores(pred, part.y, y_std)
         if name == "test":
             for rid in np.unique(part.runs):
                 m = part.runs == rid
-                per_run[str(rid)] = scores(pred[m], part.y_raw[m], y_std)["are_pct"]
+                per_run[str(rid)] = scores(pred[m], part.y[m], y_std)["are_pct"]
     metrics["test_are_per_run"] = per_run
     metrics["test_slope_per_run"] = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
     metrics["history"] = history
@@ -225,14 +233,17 @@ def train(
     return metrics
 
 
-def _fit(
-    net: nn.Module, tr: Split, va: Split, o: TrainOptions, rng: np.random.Generator, progress: bool, label: str
+def fit_policy(
+    policy: Policy, tr: Split, va: Split, o: TrainOptions, rng: np.random.Generator, progress: bool, label: str
 ) -> tuple[int, int, list[dict[str, float]]]:
+    """Adam on the policy's net, raw windows in and raw speeds out; the loss is the MSE of the
+    speeds in units of their standard deviation; early stopping on the validation windows."""
+    net = policy.net
     opt = torch.optim.Adam(net.parameters(), lr=o.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=o.lr_patience)
     x, y = torch.from_numpy(tr.x), torch.from_numpy(tr.y)
-    xv, yv = va.x, va.y
-    loss_fn = nn.MSELoss()
+    inv_sd = 1.0 / policy.get_buffer("y_std")
+    inv_np = inv_sd.numpy()
     best, best_state, best_epoch, history = math.inf, None, 0, []
     bar = None
     if progress:
@@ -242,20 +253,20 @@ def _fit(
     epoch = 0
     try:
         for epoch in range(1, o.epochs + 1):
-            net.train()
+            policy.train()
             idx = np.arange(int(rng.integers(o.stride)), len(x), o.stride)
             rng.shuffle(idx)
             total = 0.0
             for i in range(0, len(idx), o.batch):
                 b = torch.from_numpy(idx[i : i + o.batch])
                 opt.zero_grad(set_to_none=True)
-                loss = loss_fn(net(x[b]), y[b])
+                loss = (((policy(x[b]) - y[b]) * inv_sd) ** 2).mean()
                 loss.backward()
                 nn.utils.clip_grad_norm_(net.parameters(), o.clip)
                 opt.step()
                 total += loss.item() * len(b)
-            net.eval()
-            val = float(np.mean((predict(net, xv) - yv) ** 2))
+            policy.eval()
+            val = float(np.mean(((predict(policy, va.x) - va.y) * inv_np) ** 2))
             history.append({"epoch": epoch, "train_loss": total / len(idx), "val_loss": val})
             sched.step(val)
             if val < best - 1e-6:
@@ -283,14 +294,11 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> d
     manifest = _info(folder)
     check_features(ck, manifest, str(folder))
     cls = str(ck.meta["slope_class"])
-    part, got = load_split(folder, cls, split)
-    part_stats = got["stats"]
+    part, _ = load_split(folder, cls, split)
     if not len(part.x):
         raise ModelError(f"{folder}: the {cls} set's {split} split has no windows")
-    # the data set's own normalisation is undone; the checkpoint's Policy applies its own
-    mu, sd = norm(part_stats, manifest["features"])
-    pred = predict(ck.policy(), part.x * sd + mu)
-    out = scores(pred, part.y_raw, ck.stats["y_std"].numpy().astype(np.float64))
+    pred = predict(ck.policy(), part.x)  # raw windows: the checkpoint's Policy normalises
+    out = scores(pred, part.y, ck.stats["y_std"].numpy().astype(np.float64))
     return {
         "checkpoint": str(ck.path),
         "model": ck.model,

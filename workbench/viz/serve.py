@@ -72,9 +72,11 @@ def url_for(bind: str, web_port: int, grpc_port: int) -> str:
 
 
 def serve(
-    rrd: Path, bind: str = DEFAULT_BIND, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT
+    rrd: Path | None, bind: str = DEFAULT_BIND, web_port: int = DEFAULT_WEB_PORT, grpc_port: int = DEFAULT_GRPC_PORT
 ) -> tuple[subprocess.Popen[bytes], str]:
-    """Start serving ``rrd``; returns the server process (terminate it to stop) and the URL."""
+    """Start serving ``rrd`` (or, with None, an empty server a live recording connects to at
+    ``rerun+http://BIND:GRPC_PORT/proxy``); returns the server process (terminate it to stop)
+    and the URL."""
     for what, port in (("--port", web_port), ("--grpc-port", grpc_port)):
         if not 1 <= port <= 65535:
             raise ViewError(f"{what} {port}: give a port in 1..65535")
@@ -83,7 +85,7 @@ def serve(
     cmd = [
         _viewer_binary(),
         "--serve-web",
-        str(rrd),
+        *([str(rrd)] if rrd is not None else []),
         "--bind",
         bind,
         "--port",

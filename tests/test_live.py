@@ -1,0 +1,202 @@
+"""workbench live: every sent message is in the MCAP or quarantined, a SIGKILL costs at most the
+last second, a restarted sender is picked up, the alarms fire when they should and only then."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pymavlink")
+
+from workbench.core.config import Config
+from workbench.core.logfile import LogReader
+
+ROOT = Path(__file__).resolve().parent.parent
+SENDER = ROOT / "tests" / "mavlink_sender.py"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def send(port: int, seconds: float, *extra: str) -> dict:
+    p = subprocess.run(
+        [sys.executable, str(SENDER), "127.0.0.1", str(port), str(seconds), *extra],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    return json.loads(p.stdout)
+
+
+def live(port: int, out: Path, seconds: float) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "live",
+            "--source",
+            f"mavlink:udp:127.0.0.1:{port}",
+            "--out",
+            str(out),
+            "--duration",
+            str(seconds),
+            "--quiet",
+            "--json",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def wait_listening(port: int) -> None:
+    """The recorder is up once its UDP port is taken."""
+    for _ in range(100):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                return
+        time.sleep(0.05)
+    raise AssertionError("the recorder never listened")
+
+
+def test_every_sent_message_is_written_or_quarantined(tmp_path: Path) -> None:
+    port, out = free_port(), tmp_path / "rover.mcap"
+    rec = live(port, out, 6.0)
+    wait_listening(port)
+    sent = send(port, 3.0, "--garbage", "7")["sent"]
+    stdout, stderr = rec.communicate(timeout=60)
+    assert rec.returncode == 0, stderr
+    rep = json.loads(stdout)
+    assert rep["arrived"] == {k: v for k, v in sent.items()}  # every datagram's messages arrived
+    assert sum(rep["quarantined"]["BAD_DATA"].values()) == sent["BAD_DATA"] == 7
+    assert rep["not_mapped"] == {"HEARTBEAT": sent["HEARTBEAT"], "ATTITUDE": sent["ATTITUDE"]}
+    assert rep["balanced"]
+    with LogReader(out) as r:
+        topics = {t: i.count for t, i in r.topics().items()}
+        imu = r.read_columns("/imu")
+        meta = r.metadata()["run"]
+        report = json.loads(r.attachments()["integrity_report.json"])
+    # /stability: one per IMU sample but the half-windows at either end (savgol_window 9)
+    assert topics["/imu"] == sent["HIGHRES_IMU"] and topics["/stability"] == sent["HIGHRES_IMU"] - 8
+    assert sum(topics[f"/sonar/{g}"] for g in "abcde") == sent["DISTANCE_SENSOR"]
+    assert topics["/tracks/cmd"] == sent["SERVO_OUTPUT_RAW"] and topics["/gps"] == sent["GLOBAL_POSITION_INT"]
+    assert report["written"]["/imu"] == sent["HIGHRES_IMU"] and meta["live_source"].startswith("mavlink:udp")
+    # FRD -> FLU: the vehicle at rest reads +g up; boot-clock spacing kept (10 ms at 100 Hz)
+    assert np.median(imu["linear_acceleration.z"]) == pytest.approx(9.81)
+    assert np.median(np.diff(imu["log_time"])) == pytest.approx(10_000_000, abs=1000)
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "workbench.cli", "doctor", str(out)], check=False, capture_output=True
+        ).returncode
+        == 0
+    )
+
+
+def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    port, out = free_port(), tmp_path / "cut.mcap"
+    rec = live(port, out, 30.0)
+    wait_listening(port)
+    sender = subprocess.Popen(
+        [sys.executable, str(SENDER), "127.0.0.1", str(port), "5.0"], stdout=subprocess.PIPE, text=True
+    )
+    time.sleep(3.0)
+    killed_at = time.time_ns()
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(timeout=10)
+    sender.wait(timeout=30)
+    part = out.with_name(out.name + ".part")
+    assert part.is_file() and not out.exists()
+    saved = tmp_path / "saved.mcap"
+    p = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "recover", str(part), str(saved)],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert p.returncode == 0, p.stderr
+    with LogReader(saved) as r:
+        t = r.read_columns("/imu")["log_time"]
+    # about 3 s were received before the kill; the file keeps all but the chunk that was open
+    assert t.size >= 100 * (3.0 - 1.0) - 20, t.size
+    assert (killed_at - int(t[-1])) / 1e9 < 1.0 + 0.3
+
+
+def test_a_sender_that_restarts_is_picked_up(tmp_path: Path) -> None:
+    port, out = free_port(), tmp_path / "restart.mcap"
+    rec = live(port, out, 6.0)
+    wait_listening(port)
+    a = send(port, 1.0, "--boot-s", "500")["sent"]
+    time.sleep(0.5)
+    b = send(port, 1.0, "--boot-s", "3")["sent"]  # the vehicle rebooted: its clock starts again
+    stdout, _ = rec.communicate(timeout=60)
+    rep = json.loads(stdout)
+    assert rep["clock"]["restarts"] == 1 and len(rep["clock"]["offsets_s"]) == 2
+    with LogReader(out) as r:
+        t = r.read_columns("/imu")["log_time"]
+    assert t.size == a["HIGHRES_IMU"] + b["HIGHRES_IMU"]
+    assert np.all(np.diff(t) > 0)  # one receive clock across the reboot
+    gap = np.max(np.diff(t)) / 1e9
+    assert 0.3 < gap < 1.5  # the half-second pause, not 497 s
+
+
+def test_alarms_fire_on_a_tip_over_and_not_on_a_calm_drive(tmp_path: Path) -> None:
+    for tip, expect in ((False, 0), (True, 1)):
+        port, out = free_port(), tmp_path / f"tip{tip}.mcap"
+        rec = live(port, out, 5.0)
+        wait_listening(port)
+        send(port, 2.0, *(["--tip"] if tip else []))
+        rep = json.loads(rec.communicate(timeout=60)[0])
+        with LogReader(out) as r:
+            alarms = r.read_columns("/stability/alarm") if "/stability/alarm" in r.topics() else {"level": np.zeros(0)}
+        assert (rep["stability"]["alarms_raised"]["critical"] >= 1) == bool(expect), rep["stability"]
+        assert (alarms["level"].size > 0) == bool(expect)
+        if expect:
+            assert 2 in alarms["level"].tolist() and 1 in alarms["level"].tolist()  # warning, then critical
+
+
+def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -> None:
+    """A replayed physics run: the online DSE is the analysis's Savitzky-Golay DSE, known 4 IMU
+    periods late (40 ms at 100 Hz), stamped at the sample it belongs to: the same numbers at every
+    sample but the first and last half-windows (where the offline filter extrapolates)."""
+    from analysis.stability import stability_series  # noqa: PLC0415
+    from workbench.live.session import run_live  # noqa: PLC0415
+
+    cfg = Config()
+    out = tmp_path / "replay.mcap"
+    rep = run_live(f"replay:{sim_run}@10", out, cfg, status=False)
+    assert rep["stopped_by"] == "end of replay"
+    assert rep["stability"]["lag_s"] == pytest.approx(0.04)
+    with LogReader(out) as r:
+        on = r.read_columns("/stability")
+        n_imu = r.topics()["/imu"].count
+    assert on["log_time"].size == n_imu - (cfg.analysis.savgol_window - 1)
+    frame, _ = stability_series(out, cfg)
+    off = dict(zip(frame["log_time"].to_list(), frame["dse"].to_list(), strict=True))
+    diff = np.array([abs(d - off[int(t)]) for t, d in zip(on["log_time"], on["dse"], strict=True)])
+    assert diff.max() < 1e-9
+
+
+def test_the_sim_source_and_foxglove(tmp_path: Path) -> None:
+    pytest.importorskip("foxglove")
+    from workbench.live.session import run_live  # noqa: PLC0415
+    from workbench.live.sinks import FoxgloveSink  # noqa: PLC0415
+
+    fox = FoxgloveSink("127.0.0.1", 0)
+    with socket.create_connection(("127.0.0.1", fox.port), timeout=5):
+        pass  # the WebSocket server listens on 127.0.0.1
+    rep = run_live("sim:field-1@50", tmp_path / "sim.mcap", Config(), status=False, sinks=[fox])
+    assert rep["written"]["/imu"] > 1000 and "/stability" in fox.channels

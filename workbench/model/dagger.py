@@ -1,0 +1,432 @@
+"""DAgger (and DART) in the simulator: the learned driver meets the states its own errors lead to.
+
+Round 0 is the data set (the expert's own runs). In each round r >= 1 the current model drives
+``episodes`` scenarios of a preset (seeds ``ROLLOUT_SEED_BASE + ...``: never a data set's, never
+``evaluate closed-loop``'s), mixed with the expert: at every control step the expert's command is
+executed with probability ``beta_r = beta0 * decay^(r-1)``, the model's otherwise (seeded). The
+expert runs in shadow on the same observations (its state machine advancing as it would), and
+every visited control step is labelled with its command. The new steps become windows appended to
+the training set (the data set's validation runs stay the validation set), and the model is
+retrained from its last weights. Each round's checkpoint, its data counts and its closed-loop
+score on ``select`` scenarios (seeds ``SELECT_SEED_BASE + i``, used by nothing else) are kept and
+listed in ``metrics.json``; the final model is the last round's. A round's rollouts (every
+step's 12 features and the expert's label, per episode) are kept in ``round-N/episodes.npz``, so
+an interrupted run resumes: called again with the same ``out``, data set and options, it reloads
+the finished rounds (their data and the last weights) and goes on with the next; each round seeds
+its own training and mixing, so a resumed run gives what an uninterrupted one would.
+
+DART (``mode="dart"``): the expert drives every rollout (beta = 1) with Gaussian noise of
+``noise`` rad/s on the commands it executes; labels are its clean commands.
+
+Training in a round uses a larger batch than the paper's 20 (256) at the paper's learning rate
+(the square-root scaling rule diverged), and a stride over the aggregated windows so that a
+round's retraining costs about the same whatever the data grows to.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from sims.campaign import run
+from sims.scenario import preset_scenario, preset_size
+from workbench.core.config import Config
+from workbench.core.controller import Observation, TrackCommand
+from workbench.core.executor import make_executor
+from workbench.core.expert import ExpertController
+from workbench.core.features import FEATURES, TARGETS, observation_features
+from workbench.model import closed_loop, onnx_io, registry
+from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
+from workbench.model.policy import LearnedController
+from workbench.model.train import Split, TrainOptions, fit_policy, load_split, predict, scores, stats_tensors
+
+ROLLOUT_SEED_BASE = 200_000
+SELECT_SEED_BASE = 250_000
+# A round's training: batch 256 (the paper's is 20) at the paper's learning rate 0.005 (scaled
+# by sqrt(256 / 20) = 3.6, to 0.018, the Attention-LSTM diverged within 10 epochs: measured),
+# every 4th window an epoch, early stopping after 6 epochs without progress.
+ROUND_TRAINING = TrainOptions(epochs=40, patience=6, lr=0.005, batch=256, stride=4)
+
+
+@dataclass(frozen=True)
+class DaggerOptions:
+    preset: str = "paper-500"
+    rounds: int = 3
+    episodes: int = 100
+    beta0: float = 0.5
+    decay: float = 0.5
+    mode: str = "dagger"  # dagger | dart
+    noise: float = 0.5  # DART: rad/s on the executed expert command
+    select: int = 40  # closed-loop scenarios scored after every round
+    backend: str = "physics"
+    workers: int = 2
+    seed: int = 0
+    executor: str = "local"
+    address: str | None = None
+    train: TrainOptions = field(default_factory=lambda: ROUND_TRAINING)
+    first_epochs: int = 60  # round 0 trains from scratch: at most this many epochs (patience >= 10)
+
+
+class Mixed:
+    """The learner and the expert on the same observations; one of them drives, both are asked."""
+
+    def __init__(
+        self, learner: LearnedController | None, expert: ExpertController, beta: float, noise: float, seed: int
+    ) -> None:
+        self.learner, self.expert, self.beta, self.noise = learner, expert, beta, noise
+        self.rng = np.random.default_rng([seed, 16])
+        self.course = 0.0
+        self.rows: list[np.ndarray] = []
+        self.labels: list[tuple[float, float]] = []
+        self.learned_steps = 0
+
+    def reset(self, initial_heading: float) -> None:
+        self.course = initial_heading
+        self.expert.reset(initial_heading)
+        if self.learner is not None:
+            self.learner.reset(initial_heading)
+        self.rows, self.labels, self.learned_steps = [], [], 0
+
+    def step(self, obs: Observation) -> TrackCommand:
+        label = self.expert.step(obs)
+        self.rows.append(observation_features(obs, self.course, self.expert_caps))
+        self.labels.append((label.omega_l, label.omega_r))
+        if self.learner is not None:
+            mine = self.learner.step(obs)  # always: the learner keeps its own window
+            if self.rng.random() >= self.beta:
+                self.learned_steps += 1
+                return mine
+        if self.noise > 0.0:
+            nl, nr = self.rng.normal(0.0, self.noise, 2)
+            return TrackCommand(label.omega_l + float(nl), label.omega_r + float(nr), label.decision)
+        return label
+
+    @property
+    def expert_caps(self) -> tuple[float, ...]:
+        return tuple(g.max_range_m for g in self.expert.cfg.sensors.sonar.groups())
+
+
+def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, Any]:
+    from workbench.core.files import unpack  # noqa: PLC0415
+
+    cfg: Config = task["config"]
+    sc = preset_scenario(task["preset"], task["index"], cfg, seed=task["seed"])
+    ckpt = unpack(ckpt_tar) / "model.pt" if ckpt_tar is not None else task["ckpt"]
+    learner = LearnedController(ckpt, cfg) if task["beta"] < 1.0 else None
+    mix = Mixed(learner, ExpertController(cfg), task["beta"], task["noise"], task["seed"])
+    rec = run(sc, cfg, task["backend"], controller=mix)
+    return {
+        "run_id": f"dagger-r{task['round']}-{rec.run_id}",
+        "seed": task["seed"],
+        "slope_kind": sc.slope_kind,
+        "slope_deg": sc.slope_deg,
+        "outcome": rec.outcome,
+        "features": np.asarray(mix.rows, dtype=np.float32),
+        "labels": np.asarray(mix.labels, dtype=np.float32),
+        "learned_steps": mix.learned_steps,
+    }
+
+
+def windows_of(rows: np.ndarray, labels: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """The data set's windows of one run's steps: each window ends at a step >= window - 1."""
+    n = rows.shape[0]
+    if n < window:
+        return np.zeros((0, window, rows.shape[1]), np.float32), np.zeros((0, labels.shape[1]), np.float32)
+    idx = np.arange(window - 1, n)[:, None] + np.arange(1 - window, 1)[None, :]
+    return rows[idx], labels[window - 1 :]
+
+
+def dagger(
+    dataset: str | Path,
+    model: str,
+    out: str | Path,
+    opts: DaggerOptions | None = None,
+    config: Config | None = None,
+    slope_class: str = "pooled",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run DAgger (or DART) from a data set; write every round under ``out`` and return the metrics."""
+    o = opts or DaggerOptions()
+    cfg = config or Config()
+    spec = registry.spec(model)
+    if spec.fit != "gradient":
+        raise ModelError(f"{model} is not trained by gradient descent; DAgger retrains networks only")
+    if o.mode not in ("dagger", "dart"):
+        raise ModelError(f"--mode must be dagger or dart, got {o.mode!r}")
+    if o.rounds < 1 or o.episodes < 1 or not 0.0 <= o.beta0 <= 1.0 or not 0.0 < o.decay <= 1.0:
+        raise ModelError("--rounds and --episodes must be >= 1, --beta in [0, 1] and --beta-decay in (0, 1]")
+    folder, dest = Path(dataset), Path(out)
+    dest.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(max(1, o.train.threads))
+    torch.manual_seed(o.seed)
+    tr, info = load_split(folder, slope_class, "train")
+    va, _ = load_split(folder, slope_class, "val")
+    manifest = info["info"]
+    feats, window = list(manifest["features"]), int(manifest["window"])
+    st = stats_tensors(info["stats"], feats)
+    net = registry.build(model, len(feats), len(TARGETS), window, spec.config())
+    policy = Policy(net, st)
+    y_std = st["y_std"].numpy().astype(np.float64)
+    kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
+    size = preset_size(o.preset)
+    xs, ys, train_runs = [tr.x], [tr.y], list(manifest["sets"][slope_class]["runs"]["train"])
+    rounds: list[dict[str, Any]] = []
+    rounds = _finished(dest, model, o, folder)
+    for entry in rounds:
+        if entry["round"] > 0:
+            for feat, lab, run_id in _episodes(dest / f"round-{entry['round']}" / "episodes.npz"):
+                wx, wy = windows_of(feat, lab, window)
+                xs.append(wx)
+                ys.append(wy)
+                train_runs.append(run_id)
+    last_ckpt = dest / "round-0" / "model.pt"
+    if rounds:
+        last_ckpt = Path(rounds[-1]["checkpoint"])
+        net.load_state_dict(load(last_ckpt).state)
+        if progress:
+            print(f"resuming {dest}: rounds 0..{rounds[-1]['round']} done, going on with round {len(rounds)}")
+    executor = make_executor(o.executor, o.workers, o.address)
+    for r in range(len(rounds), o.rounds + 1):
+        torch.manual_seed(o.seed * 1000 + r)
+        rng = np.random.default_rng([o.seed, r])
+        t0 = time.perf_counter()
+        new: list[dict[str, Any]] = []
+        on_policy: dict[str, float] = {}
+        beta = 1.0
+        if r > 0:
+            beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
+            tasks = _plan(o, r, size, kinds, cfg)
+            jobs = [
+                {
+                    **t,
+                    "ckpt": str(last_ckpt),
+                    "beta": beta,
+                    "noise": o.noise if o.mode == "dart" else 0.0,
+                    "round": r,
+                    "preset": o.preset,
+                    "backend": o.backend,
+                    "config": cfg,
+                }
+                for t in tasks
+            ]
+            from workbench.core.files import pack  # noqa: PLC0415
+
+            shared = pack(last_ckpt.parent, ("model.pt", "model.onnx")) if o.executor == "ray" else None
+            it = executor.map_unordered(_rollout, jobs, shared)
+            if progress:
+                from tqdm import tqdm  # noqa: PLC0415
+
+                it = tqdm(it, total=len(jobs), desc=f"round {r} rollouts", unit="run", leave=False)
+            new = sorted(it, key=lambda e: e["seed"])
+            rdir = dest / f"round-{r}"
+            rdir.mkdir(parents=True, exist_ok=True)
+            _save_episodes(rdir / "episodes.npz", new)
+            fresh = [windows_of(e["features"], e["labels"], window) for e in new]
+            for e, (wx, wy) in zip(new, fresh, strict=True):
+                xs.append(wx)
+                ys.append(wy)
+                train_runs.append(e["run_id"])
+            # The last model's error on the states its own driving led to, before it learns them.
+            policy.eval()
+            if sum(len(f[1]) for f in fresh):
+                on_policy = scores(
+                    predict(policy, np.concatenate([f[0] for f in fresh])), np.concatenate([f[1] for f in fresh]), y_std
+                )
+        rollout_s = time.perf_counter() - t0
+        x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+        agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
+        t1 = time.perf_counter()
+        topt = o.train if r > 0 else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
+        best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
+        train_s = time.perf_counter() - t1
+        policy.eval()
+        val = scores(predict(policy, va.x), va.y, y_std)
+        ck = Checkpoint(
+            model=model,
+            config=registry.config_to_dict(spec.config()),
+            state={k: v.detach().clone() for k, v in net.state_dict().items()},
+            meta={
+                "features": feats,
+                "units": list(manifest["units"]),
+                "targets": list(TARGETS),
+                "window": window,
+                "rate_hz": float(manifest["rate_hz"]),
+                "slope_class": slope_class,
+                "dataset": str(folder.resolve()),
+                "train_runs": list(train_runs),
+                "val_runs": list(manifest["sets"][slope_class]["runs"]["val"]),
+                "test_runs": list(manifest["sets"][slope_class]["runs"]["test"]),
+                "seed": o.seed,
+                "versions": versions(),
+                "dagger": {"mode": o.mode, "round": r, "beta": beta},
+            },
+            stats=st,
+        )
+        rdir = dest / f"round-{r}"
+        rdir.mkdir(parents=True, exist_ok=True)
+        save(ck, rdir / "model.pt")
+        onnx_io.export(ck, rdir / "model.onnx")
+        last_ckpt = rdir / "model.pt"
+        t2 = time.perf_counter()
+        sel = _select(last_ckpt, o, cfg, kinds, size)
+        entry = {
+            "round": r,
+            "beta": beta,
+            "episodes": len(new),
+            "episode_outcomes": _count(e["outcome"] for e in new),
+            "learned_steps": int(sum(e["learned_steps"] for e in new)),
+            "new_windows": int(sum(max(0, len(e["features"]) - window + 1) for e in new)),
+            "train_windows": len(x_all),
+            "epochs_run": epochs,
+            "best_epoch": best_epoch,
+            "val": val,
+            "on_policy_before": on_policy,
+            "rollout_seconds": round(rollout_s, 2),
+            "train_seconds": round(train_s, 2),
+            "select_seconds": round(time.perf_counter() - t2, 2),
+            "select": sel,
+            "checkpoint": str(last_ckpt),
+            "history": history,
+        }
+        rounds.append(entry)
+        _write(dest, model, o, folder, rounds)
+    (dest / "model.pt").write_bytes(last_ckpt.read_bytes())
+    if (last_ckpt.with_name("model.onnx")).is_file():
+        (dest / "model.onnx").write_bytes(last_ckpt.with_name("model.onnx").read_bytes())
+    return _write(dest, model, o, folder, rounds)
+
+
+def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
+    """A round's rollouts, step by step (atomically): features, expert labels, per-episode lengths and ids."""
+    feats = [np.zeros((0, len(FEATURES)), np.float32)] + [e["features"].reshape(-1, len(FEATURES)) for e in episodes]
+    labels = [np.zeros((0, len(TARGETS)), np.float32)] + [e["labels"].reshape(-1, len(TARGETS)) for e in episodes]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with tmp.open("wb") as f:
+        np.savez_compressed(
+            f,
+            features=np.concatenate(feats),
+            labels=np.concatenate(labels),
+            lengths=np.asarray([len(e["features"]) for e in episodes], dtype=np.int64),
+            run_ids=np.asarray([e["run_id"] for e in episodes], dtype=np.str_),
+            seeds=np.asarray([e["seed"] for e in episodes], dtype=np.int64),
+            outcomes=np.asarray([e["outcome"] for e in episodes], dtype=np.str_),
+        )
+    os.replace(tmp, path)
+
+
+def _episodes(path: Path) -> list[tuple[np.ndarray, np.ndarray, str]]:
+    """The episodes ``_save_episodes`` wrote, in order (plain arrays: no pickle)."""
+    if not path.is_file():
+        raise ModelError(f"{path}: a finished round's rollouts are missing; run DAgger again with a fresh --out")
+    with np.load(path, allow_pickle=False) as z:
+        feats, labels, lengths, ids = z["features"], z["labels"], z["lengths"], z["run_ids"]
+    ends = np.cumsum(lengths)
+    if len(ends) and (ends[-1] != len(feats) or len(feats) != len(labels)):
+        raise ModelError(f"{path}: episode lengths do not match the steps stored; run DAgger again with a fresh --out")
+    starts = ends - lengths
+    return [(feats[a:b], labels[a:b], str(i)) for a, b, i in zip(starts, ends, ids, strict=True)]
+
+
+# Options that may change between an interrupted run and its resumption (they do not change results).
+RESUMABLE = ("rounds", "workers", "executor", "address")
+
+
+def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[dict[str, Any]]:
+    """The rounds an earlier run with the same model, data set and options finished under ``dest``."""
+    path = dest / "metrics.json"
+    if not path.is_file():
+        return []
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"{path}: unreadable ({exc}); choose a fresh --out") from exc
+    now = _write_dict(model, o, folder, [], dest)
+    mine, theirs = now["options"], old.get("options", {})
+    differ = sorted(
+        k
+        for k in set(mine) & set(theirs)
+        if k not in RESUMABLE and json.dumps(mine[k], sort_keys=True) != json.dumps(theirs[k], sort_keys=True)
+    )
+    if old.get("model") != model or old.get("dataset") != str(folder) or differ:
+        what = ", ".join(differ) or "model or data set"
+        raise ModelError(
+            f"{dest} holds another DAgger run (different {what}); choose a fresh --out or repeat its options"
+        )
+    done = [r for r in old.get("rounds", []) if Path(r.get("checkpoint", "")).is_file()]
+    return done[: o.rounds + 1]
+
+
+def _plan(o: DaggerOptions, r: int, size: int, kinds: set[str], cfg: Config) -> list[dict[str, Any]]:
+    tasks: list[dict[str, Any]] = []
+    j = 0
+    while len(tasks) < o.episodes and j < 50 * o.episodes:
+        seed = ROLLOUT_SEED_BASE + 10_000 * r + j
+        i = j % size if size > 1 else 0
+        j += 1
+        sc = preset_scenario(o.preset, i, cfg, seed=seed)
+        if sc.slope_kind in kinds:
+            tasks.append({"index": i, "seed": seed})
+    return tasks
+
+
+def _select(ckpt: Path, o: DaggerOptions, cfg: Config, kinds: set[str], size: int) -> dict[str, Any]:
+    """The round's closed-loop score on the selection scenarios (the model alone)."""
+    if o.select <= 0:
+        return {}
+    res = closed_loop.evaluate(
+        ckpt,
+        preset=o.preset,
+        runs=o.select,
+        seed_base=SELECT_SEED_BASE,
+        backend=o.backend,
+        workers=o.workers,
+        config=cfg,
+        progress=False,
+        drivers=("model",),
+        executor=o.executor,
+        address=o.address,
+    )
+    m = res["model"]
+    return {"runs": m["runs"], "successes": m["successes"], "wilson95": m["wilson95"], "outcomes": m["outcomes"]}
+
+
+def _count(items: Any) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for k in items:
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
+def _write(dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]]) -> dict[str, Any]:
+    metrics = _write_dict(model, o, folder, rounds, dest)
+    tmp = dest / f".metrics.json.{os.getpid()}.tmp"
+    tmp.write_text(json.dumps(metrics, indent=1))
+    os.replace(tmp, dest / "metrics.json")
+    return metrics
+
+
+def _write_dict(model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]], dest: Path) -> dict[str, Any]:
+    return {
+        "model": model,
+        "mode": o.mode,
+        "dataset": str(folder),
+        "preset": o.preset,
+        "options": {
+            **{k: v for k, v in o.__dict__.items() if k != "train"},
+            "train": {k: v for k, v in o.train.__dict__.items() if k != "init"},
+        },
+        "rollout_seed_base": ROLLOUT_SEED_BASE,
+        "select_seed_base": SELECT_SEED_BASE,
+        "rounds": rounds,
+        "checkpoint": str(dest / "model.pt"),
+    }
+
+
+__all__ = ["DaggerOptions", "Mixed", "dagger", "load", "windows_of"]
