@@ -53,12 +53,22 @@ def per_task(executor: Any, n: int) -> float:
 
 
 def code_bytes() -> int:
-    """About what ``runtime_env`` ships: the project zipped, without the excluded paths."""
+    """About what ``runtime_env`` ships: the project zipped, without the excluded paths and, as Ray
+    does, without what ``.gitignore`` ignores (the files git lists)."""
     import fnmatch  # noqa: PLC0415
+    import subprocess  # noqa: PLC0415
 
+    listed = subprocess.run(
+        ["git", "ls-files", "--cached", "--others", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    files = [ROOT / f for f in listed.stdout.splitlines()] if listed.returncode == 0 else list(ROOT.rglob("*"))
     buf = io.BytesIO()
     with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
-        for p in ROOT.rglob("*"):
+        for p in files:
             rel = p.relative_to(ROOT).as_posix()
             parts = rel.split("/")
             if any(fnmatch.fnmatch(part, pat) for pat in EXCLUDES for part in parts) or any(

@@ -37,43 +37,32 @@ def settled(st: os.stat_result, age_s: float = 2.0) -> bool:
     return time.time_ns() - st.st_mtime_ns > age_s * 1e9
 
 
-def write_parquet_atomic(frame: Any, path: str | Path) -> Path:
-    """Write a polars frame to ``path`` through a temporary name, renamed only on success."""
+def _atomic(path: str | Path, write: Any) -> Path:
+    """Call ``write(tmp)`` on a temporary name beside ``path``; rename to ``path`` only on success."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
     try:
-        frame.write_parquet(tmp)
+        write(tmp)
         os.replace(tmp, p)
     finally:
         tmp.unlink(missing_ok=True)
     return p
+
+
+def write_parquet_atomic(frame: Any, path: str | Path) -> Path:
+    """Write a polars frame to ``path`` through a temporary name, renamed only on success."""
+    return _atomic(path, frame.write_parquet)
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary name, renamed only on success."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text, encoding="utf-8")
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return p
+    return _atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def write_bytes_atomic(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` through a temporary name, renamed only on success."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_bytes(data)
-        os.replace(tmp, p)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return p
+    return _atomic(path, lambda tmp: tmp.write_bytes(data))
 
 
 def sha256_of_bytes(data: bytes) -> str:

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from workbench.core.config import Config, G
+from workbench.core.frames import quat_rpy
 
 MG = G / 1000.0  # m/s^2 per mG
 
@@ -160,13 +161,4 @@ class Mapper:
 
 def _enu_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
     """ATTITUDE (NED from FRD: roll, pitch, yaw) as an ENU-from-FLU quaternion (x, y, z, w)."""
-    r, p, y = roll, -pitch, math.pi / 2 - yaw
-    cr, sr = math.cos(r / 2), math.sin(r / 2)
-    cp, sp = math.cos(p / 2), math.sin(p / 2)
-    cy, sy = math.cos(y / 2), math.sin(y / 2)
-    return (
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    )
+    return quat_rpy(roll, -pitch, math.pi / 2 - yaw)
