@@ -349,7 +349,10 @@ def test_dagger_rounds_aggregate_on_policy_data_and_keep_every_round(dataset: Pa
     saved = json.loads((tmp_path / "dg" / "metrics.json").read_text())
     assert len(saved["rounds"]) == 3 and all(Path(r["checkpoint"]).is_file() for r in saved["rounds"])
     ck = load(tmp_path / "dg")
-    assert ck.meta["dagger"]["round"] == 2 and any(r.startswith("dagger-r1-") for r in ck.meta["train_runs"])
+    best = max(r["select"]["successes"] for r in rounds)
+    assert rounds[m["chosen_round"]]["select"]["successes"] == best  # the selection scenes choose the model
+    assert ck.meta["dagger"]["round"] == m["chosen_round"]
+    assert any(r.startswith("dagger-r1-") for r in load(tmp_path / "dg" / "round-2").meta["train_runs"])
 
 
 def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_path: Path) -> None:
@@ -366,6 +369,15 @@ def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(ModelError, match=r"holds another DAgger run \(different beta0\)"):
         dagger(dataset, "gru", tmp_path / "cut", replace(opts, beta0=0.9), Config(), "updown", progress=False)
+    # Round 0 from a checkpoint already trained: no training, and the rounds after it as before.
+    first = str(tmp_path / "whole" / "round-0" / "model.pt")
+    init = dagger(dataset, "gru", tmp_path / "init", replace(opts, rounds=1, init=first), Config(), "updown", False)
+    assert init["rounds"][0]["epochs_run"] == 0
+    for r in ("round-0", "round-1"):
+        a, b = load(tmp_path / "whole" / r).state, load(tmp_path / "init" / r).state
+        assert all(torch.equal(a[k], b[k]) for k in a), r
+    with pytest.raises(ModelError, match="the checkpoint is a gru, not a lstm"):
+        dagger(dataset, "lstm", tmp_path / "bad", replace(opts, init=first), Config(), "updown", progress=False)
 
 
 def test_closed_loop_reports_breakdowns_and_the_dse_margin(trained: dict) -> None:

@@ -598,6 +598,7 @@ def cmd_dagger(args: argparse.Namespace, cfg: Config) -> int:
         address=args.address,
         train=dataclasses_replace_threads(topt, args.threads),
         first_epochs=args.first_epochs,
+        init=args.init,
     )
     m = dagger(args.dataset, args.model, args.out, opts, cfg, args.slope_class, progress=not args.json)
     if args.json:
@@ -622,7 +623,10 @@ def cmd_dagger(args: argparse.Namespace, cfg: Config) -> int:
         for r in m["rounds"]
     ]
     print(table(rows))
-    print(f"model: {m['checkpoint']} (every round under {args.out}/round-N, metrics.json lists them)")
+    print(
+        f"model: {m['checkpoint']} (round {m['chosen_round']}, the best on the selection scenarios; "
+        f"every round under {args.out}/round-N, metrics.json lists them)"
+    )
     return 0
 
 
@@ -1228,6 +1232,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=_at_least(1), default=None, help="at most N epochs per round (default 40)")
     p.add_argument(
         "--first-epochs", type=_at_least(1), default=60, metavar="N", help="at most N epochs in round 0 (default 60)"
+    )
+    p.add_argument(
+        "--init",
+        default=None,
+        metavar="CKPT",
+        help="round 0 is this checkpoint (same network trained on --dataset) instead of a new training",
     )
     p.add_argument("--stride", type=_at_least(1), default=None, help="an epoch visits every K-th window (default 4)")
     p.add_argument("--seed", type=_at_least(0), default=0, help="seed of the weights and the mixing (default 0)")

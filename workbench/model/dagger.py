@@ -9,7 +9,8 @@ every visited control step is labelled with its command. The new steps become wi
 the training set (the data set's validation runs stay the validation set), and the model is
 retrained from its last weights. Each round's checkpoint, its data counts and its closed-loop
 score on ``select`` scenarios (seeds ``SELECT_SEED_BASE + i``, used by nothing else) are kept and
-listed in ``metrics.json``; the final model is the last round's. A round's rollouts (every
+listed in ``metrics.json``; the final model (``OUT/model.pt``) is the round with the best
+selection score (``choose``), named in ``metrics.json`` as ``chosen_round``. A round's rollouts (every
 step's 12 features and the expert's label, per episode) are kept in ``round-N/episodes.npz``, so
 an interrupted run resumes: called again with the same ``out``, data set and options, it reloads
 the finished rounds (their data and the last weights) and goes on with the next; each round seeds
@@ -42,6 +43,7 @@ from workbench.core.controller import Observation, TrackCommand
 from workbench.core.executor import make_executor
 from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, observation_features
+from workbench.core.files import write_bytes_atomic
 from workbench.model import closed_loop, onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
 from workbench.model.policy import LearnedController
@@ -72,6 +74,7 @@ class DaggerOptions:
     address: str | None = None
     train: TrainOptions = field(default_factory=lambda: ROUND_TRAINING)
     first_epochs: int = 60  # round 0 trains from scratch: at most this many epochs (patience >= 10)
+    init: str | None = None  # round 0 is this checkpoint (same model, features, window, data set)
 
 
 class Mixed:
@@ -244,7 +247,12 @@ def dagger(
         agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
         t1 = time.perf_counter()
         topt = o.train if r > 0 else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
-        best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
+        if r == 0 and o.init:
+            net.load_state_dict(_initial(Path(o.init), model, feats, window, folder).state)
+            history: list[dict[str, float]] = []
+            best_epoch, epochs = 0, 0
+        else:
+            best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
         train_s = time.perf_counter() - t1
         policy.eval()
         val = scores(predict(policy, va.x), va.y, y_std)
@@ -297,10 +305,21 @@ def dagger(
         }
         rounds.append(entry)
         _write(dest, model, o, folder, rounds)
-    (dest / "model.pt").write_bytes(last_ckpt.read_bytes())
-    if (last_ckpt.with_name("model.onnx")).is_file():
-        (dest / "model.onnx").write_bytes(last_ckpt.with_name("model.onnx").read_bytes())
-    return _write(dest, model, o, folder, rounds)
+    chosen = choose(rounds)
+    best = Path(rounds[chosen]["checkpoint"])
+    write_bytes_atomic(dest / "model.pt", best.read_bytes())
+    if best.with_name("model.onnx").is_file():
+        write_bytes_atomic(dest / "model.onnx", best.with_name("model.onnx").read_bytes())
+    return _write(dest, model, o, folder, rounds, chosen)
+
+
+def choose(rounds: list[dict[str, Any]]) -> int:
+    """The round whose model becomes OUT/model.pt: the best score on the selection scenarios
+    (seeds nothing else uses, so evaluation stays unseen), the later round on a tie; the last
+    round when there was no selection."""
+    if not any(r["select"] for r in rounds):
+        return len(rounds) - 1
+    return max(range(len(rounds)), key=lambda i: (rounds[i]["select"].get("successes", -1), i))
 
 
 def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
@@ -336,6 +355,25 @@ def _episodes(path: Path) -> list[tuple[np.ndarray, np.ndarray, str]]:
 
 # Options that may change between an interrupted run and its resumption (they do not change results).
 RESUMABLE = ("rounds", "workers", "executor", "address")
+
+
+def _initial(path: Path, model: str, feats: list[str], window: int, folder: Path) -> Checkpoint:
+    """A checkpoint round 0 may start from: the same network on the same data set's inputs."""
+    ck = load(path)
+    why = (
+        f"is a {ck.model}, not a {model}"
+        if ck.model != model
+        else f"has a {ck.meta.get('window')}-step window, the data set {window}"
+        if int(ck.meta.get("window", -1)) != window
+        else "has other input features"
+        if list(ck.meta.get("features", [])) != feats
+        else f"was trained on {ck.meta.get('dataset')}, not {folder.resolve()}"
+        if ck.meta.get("dataset") != str(folder.resolve())
+        else ""
+    )
+    if why:
+        raise ModelError(f"--init {path}: the checkpoint {why}; give one trained on this data set, or leave --init out")
+    return ck
 
 
 def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[dict[str, Any]]:
@@ -404,8 +442,10 @@ def _count(items: Any) -> dict[str, int]:
     return out
 
 
-def _write(dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]]) -> dict[str, Any]:
-    metrics = _write_dict(model, o, folder, rounds, dest)
+def _write(
+    dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]], chosen: int | None = None
+) -> dict[str, Any]:
+    metrics = _write_dict(model, o, folder, rounds, dest) | {"chosen_round": chosen}
     tmp = dest / f".metrics.json.{os.getpid()}.tmp"
     tmp.write_text(json.dumps(metrics, indent=1))
     os.replace(tmp, dest / "metrics.json")
