@@ -367,7 +367,7 @@ def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_
     assert [r["train_windows"] for r in resumed["rounds"]] == [r["train_windows"] for r in whole["rounds"]]
     a, b = load(tmp_path / "whole").state, load(tmp_path / "cut").state
     assert all(torch.equal(a[k], b[k]) for k in a)
-    with pytest.raises(ModelError, match=r"holds another DAgger run \(different beta0\)"):
+    with pytest.raises(ModelError, match=r"holds another DAgger run \(different --beta\)"):
         dagger(dataset, "gru", tmp_path / "cut", replace(opts, beta0=0.9), Config(), "updown", progress=False)
     # Round 0 from a checkpoint already trained: no training, and the rounds after it as before.
     first = str(tmp_path / "whole" / "round-0" / "model.pt")

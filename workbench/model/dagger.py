@@ -353,6 +353,8 @@ def _episodes(path: Path) -> list[tuple[np.ndarray, np.ndarray, str]]:
     return [(feats[a:b], labels[a:b], str(i)) for a, b, i in zip(starts, ends, ids, strict=True)]
 
 
+# The command-line flag of each option, for the messages.
+FLAGS = {"beta0": "--beta", "decay": "--beta-decay", "train": "training (--batch, --lr, --epochs, --stride, --threads)"}
 # Options that may change between an interrupted run and its resumption (they do not change results).
 RESUMABLE = ("rounds", "workers", "executor", "address")
 
@@ -393,7 +395,7 @@ def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[di
         if k not in RESUMABLE and json.dumps(mine[k], sort_keys=True) != json.dumps(theirs[k], sort_keys=True)
     )
     if old.get("model") != model or old.get("dataset") != str(folder) or differ:
-        what = ", ".join(differ) or "model or data set"
+        what = ", ".join(FLAGS.get(k, f"--{k.replace('_', '-')}") for k in differ) or "--model or --dataset"
         raise ModelError(
             f"{dest} holds another DAgger run (different {what}); choose a fresh --out or repeat its options"
         )
