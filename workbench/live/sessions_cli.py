@@ -18,7 +18,7 @@ def live_main(args: argparse.Namespace, cfg: Config) -> int:
     try:
         if args.view:
             mode, url = args.view[0], (args.view[1] if len(args.view) > 1 else None)
-            sink = RerunSink(mode, args.out, url, args.bind, args.port, args.grpc_port)
+            sink = RerunSink(mode, args.out, url, args.bind, args.port, args.grpc_port, cfg)
             sinks.append(sink)
             if mode == "serve":
                 print(f"live view: open {sink.url}", flush=True)
