@@ -200,3 +200,32 @@ def test_the_sim_source_and_foxglove(tmp_path: Path) -> None:
         pass  # the WebSocket server listens on 127.0.0.1
     rep = run_live("sim:field-1@50", tmp_path / "sim.mcap", Config(), status=False, sinks=[fox])
     assert rep["written"]["/imu"] > 1000 and "/stability" in fox.channels
+
+
+def test_the_rerun_view_gets_batches_the_vehicle_and_the_critical_line(
+    sim_run: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    pytest.importorskip("rerun")
+    from workbench.live.sinks import RerunSink  # noqa: PLC0415
+    from workbench.live.sources import ReplaySource  # noqa: PLC0415
+
+    sink = RerunSink("serve", "t", grpc_port=free_port(), web_port=free_port(), cfg=Config())
+    sent: dict[str, int] = {}
+    real = sink.rr.send_columns
+
+    def counting(entity: str, **kw: object) -> None:
+        sent[entity] = sent.get(entity, 0) + 1
+        real(entity, **kw)
+
+    monkeypatch.setattr(sink.rr, "send_columns", counting)
+    sink.FLUSH_S = 3600.0  # one batch, at the end
+    rows = ReplaySource(sim_run).rows
+    try:
+        for t, topic, msg in rows:
+            sink.message(topic, t, msg)
+    finally:
+        sink.close()
+    imu = sum(1 for _, topic, _ in rows if topic == "/imu")
+    assert imu > 100 and sent["/plots/attitude/roll/live"] == 1  # one batch, not one call per sample
+    assert sent["/world/live/vehicle"] == 1 and sent["/world/live/trajectory"] == 1
+    assert sent["/plots/dse/critical"] == 1 and sent["/plots/expert/condition/live"] == 1
