@@ -219,8 +219,11 @@ def test_the_rerun_view_gets_batches_the_vehicle_and_the_critical_line(
 
     monkeypatch.setattr(sink.rr, "send_columns", counting)
     sink.FLUSH_S = 3600.0  # one batch, at the end
-    rows = ReplaySource(sim_run).rows
+    src = ReplaySource(sim_run)
+    rows = src.rows
+    assert src.scenario is not None and src.scenario["obstacles"]
     try:
+        sink.scene(src.scenario)
         for t, topic, msg in rows:
             sink.message(topic, t, msg)
     finally:

@@ -111,6 +111,10 @@ def run_live(
 ) -> dict[str, Any]:
     """Record ``spec`` to ``out`` until SIGINT/SIGTERM, ``duration_s`` or the end of a replay."""
     src = source or open_source(spec, cfg)
+    if src.scenario is not None:
+        for s in sinks or []:
+            if hasattr(s, "scene"):
+                s.scene(src.scenario)
     writer = StreamWriter(out)
     online = OnlineStability(cfg)
     clock, tally = Clock(fixed=isinstance(src, ReplaySource)), Tally()

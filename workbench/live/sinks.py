@@ -89,6 +89,13 @@ class RerunSink:
         line = rr.SeriesLines(colors=[CRITICAL_COLOUR], names=[f"critical {crit:.2f}"], widths=[1.5])
         rr.log("/plots/dse/critical", line, static=True, recording=rec)
 
+    def scene(self, scenario: dict[str, Any]) -> None:
+        """The simulator's terrain and obstacles (sim: and replay: sources of simulated runs)."""
+        from workbench.viz.recording import _log_terrain, log_obstacles  # noqa: PLC0415
+
+        _log_terrain(self.rec, scenario, "/world/terrain")
+        log_obstacles(self.rec, scenario, f"/world/{LABEL}/obstacles")
+
     def _scalar(self, path: str, t: int, v: float) -> None:
         ts, vs = self.scalars.setdefault(path, ([], []))
         ts.append(t)

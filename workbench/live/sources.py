@@ -19,6 +19,7 @@ Specs (``workbench live --source``):
 
 from __future__ import annotations
 
+import json
 import math
 import socket
 import struct
@@ -51,6 +52,7 @@ class Packet:
 
 class Source:
     name = "source"
+    scenario: dict[str, Any] | None = None  # the simulator's scenario (terrain, obstacles), where known
 
     def poll(self, timeout_s: float) -> list[Packet]:  # pragma: no cover - interface
         raise NotImplementedError
@@ -250,6 +252,7 @@ class ReplaySource(Source):
         self.name = f"replay:{p}@{speed:g}"
         rows: list[tuple[int, str, dict[str, Any]]] = []
         with LogReader(p) as r:
+            scenario = r.attachments().get("scenario.json")
             for topic, info in r.topics().items():
                 if topic not in TOPIC_BY_NAME or topic in skip or not info.count or topic in ("/tf", "/tf_static"):
                     continue
@@ -260,6 +263,10 @@ class ReplaySource(Source):
                     rows.append((int(t[i]), topic, {k: _py(v[i]) for k, v in cols.items()}))
         rows.sort(key=lambda x: x[0])
         self.rows = rows
+        try:
+            self.scenario = json.loads(scenario) if scenario else None
+        except ValueError:
+            self.scenario = None
         self.speed = speed
         self.k = 0
         self.wall0: int | None = None

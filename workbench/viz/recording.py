@@ -165,6 +165,42 @@ def _range_colour(r: np.ndarray, rmax: float) -> np.ndarray:
     return col
 
 
+def log_obstacles(rec: Any, scenario: dict[str, Any], entity: str) -> None:
+    """A scenario's obstacles (boxes, rocks, trees) on its ground, static, under ``entity``/k."""
+    rr = _rr()
+    for k, ob in enumerate(scenario.get("obstacles", [])):
+        ent = f"{entity}/{k}"
+        h = float(ob.get("height", 1.0))
+        if ob.get("kind") == "tree" or "r" in ob:
+            z = _ground(scenario, float(ob["cx"]), float(ob["cy"]))
+            rr.log(
+                ent,
+                rr.Cylinders3D(
+                    lengths=[h],
+                    radii=[float(ob["r"])],
+                    centers=[[ob["cx"], ob["cy"], z + h / 2]],
+                    colors=[(120, 85, 50)],
+                ),
+                static=True,
+                recording=rec,
+            )
+        else:
+            z = _ground(scenario, float(ob["cx"]), float(ob["cy"]))
+            yaw = float(ob.get("yaw", 0.0))
+            rr.log(
+                ent,
+                rr.Boxes3D(
+                    centers=[[ob["cx"], ob["cy"], z + h / 2]],
+                    half_sizes=[[ob["hx"], ob["hy"], h / 2]],
+                    quaternions=[[0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]],
+                    colors=[(170, 120, 70)],
+                    fill_mode="solid",
+                ),
+                static=True,
+                recording=rec,
+            )
+
+
 def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None:
     rr = _rr()
     d, lab, off = layer.data, layer.label, layer.offset_ns
@@ -172,37 +208,7 @@ def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None
     if terrain and d.scenario is not None:
         _log_terrain(rec, d.scenario, f"{layer.prefix}/world/terrain")
     if d.scenario is not None:
-        for k, ob in enumerate(d.scenario.get("obstacles", [])):
-            ent = f"{base}/obstacles/{k}"
-            h = float(ob.get("height", 1.0))
-            if ob.get("kind") == "tree" or "r" in ob:
-                z = _ground(d.scenario, float(ob["cx"]), float(ob["cy"]))
-                rr.log(
-                    ent,
-                    rr.Cylinders3D(
-                        lengths=[h],
-                        radii=[float(ob["r"])],
-                        centers=[[ob["cx"], ob["cy"], z + h / 2]],
-                        colors=[(120, 85, 50)],
-                    ),
-                    static=True,
-                    recording=rec,
-                )
-            else:
-                z = _ground(d.scenario, float(ob["cx"]), float(ob["cy"]))
-                yaw = float(ob.get("yaw", 0.0))
-                rr.log(
-                    ent,
-                    rr.Boxes3D(
-                        centers=[[ob["cx"], ob["cy"], z + h / 2]],
-                        half_sizes=[[ob["hx"], ob["hy"], h / 2]],
-                        quaternions=[[0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]],
-                        colors=[(170, 120, 70)],
-                        fill_mode="solid",
-                    ),
-                    static=True,
-                    recording=rec,
-                )
+        log_obstacles(rec, d.scenario, f"{base}/obstacles")
     if d.odom is None or not d.odom.height:
         return
     od = d.odom
