@@ -47,6 +47,7 @@ from workbench.core.config import Config, G, signed_slope
 from workbench.core.controller import Controller, Observation
 from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
+from workbench.core.frames import rpy_of_quat
 
 NODES_PER_TRACK = 8
 ARC_DEG = (35.0, 65.0)  # nodes on each end's arc, at these angles from the bottom
@@ -626,10 +627,7 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
 
         if k % every_ctl == 0:
             # what the vehicle knows: the attitude filter's estimate and the encoders' speeds
-            qx, qy, qz, qw = ahrs.q
-            roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-            pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
-            yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+            roll, pitch, yaw = rpy_of_quat(*ahrs.q)
             ranges = (latest[0], latest[1], latest[2], latest[3], latest[4])
             wheels = measured
             obs = Observation(t_ns, ranges, roll, pitch, yaw, slope_signed, last_accel, last_gyro, wheels, last_dse)

@@ -207,12 +207,15 @@ class StepTerrain:
 
 def _grid(fn, size: float, cell: float) -> tuple[np.ndarray, float, float, float]:  # type: ignore[no-untyped-def]
     """Heights on a square grid centred on (size/2 - 5, 0): (heights (n, n) row = y, x0, y0, cell)."""
-    n = int(size / cell) + 1
-    x0, y0 = -5.0, -size / 2
-    xs = x0 + np.arange(n) * cell
-    ys = y0 + np.arange(n) * cell
+    xs, ys = _axes(size, cell)
     h = np.array([[fn(float(x), float(y))[0] for x in xs] for y in ys])
-    return h, x0, y0, cell
+    return h, float(xs[0]), float(ys[0]), cell
+
+
+def _axes(size: float, cell: float) -> tuple[np.ndarray, np.ndarray]:
+    """The x and y coordinates of every terrain grid: from (-5, -size/2), ``cell`` apart."""
+    n = int(size / cell) + 1
+    return -5.0 + np.arange(n) * cell, -size / 2 + np.arange(n) * cell
 
 
 def frame_at(terrain: Terrain, x: float, y: float, heading: float) -> np.ndarray:
@@ -284,10 +287,7 @@ class SpectralTerrain:
 
     def grid(self, size: float = 60.0, cell: float = 0.25) -> tuple[np.ndarray, float, float, float]:
         """Heights for pybullet's heightfield (sonar rays see the rough ground)."""
-        n = int(size / cell) + 1
-        x0, y0 = -5.0, -size / 2
-        xs = x0 + np.arange(n) * cell
-        ys = y0 + np.arange(n) * cell
+        xs, ys = _axes(size, cell)
         _, arr = self._grid
         fx = np.clip((xs - self.x_range[0]) / self.cell, 0, arr.shape[1] - 1.001)
         fy = np.clip((ys - self.y_range[0]) / self.cell, 0, arr.shape[0] - 1.001)
@@ -306,7 +306,7 @@ class SpectralTerrain:
             base_h = gx * xs[None, :] + gy * ys[:, None]
         else:
             base_h = np.array([[self.base.height_normal(float(x), float(y))[0] for x in xs] for y in ys])
-        return base_h + rough, x0, y0, cell
+        return base_h + rough, float(xs[0]), float(ys[0]), cell
 
 
 def rough_grid(t: SpectralTerrain) -> tuple[list[list[float]], np.ndarray]:

@@ -1168,6 +1168,23 @@ def build_parser() -> argparse.ArgumentParser:
         )
         q.add_argument("--address", default=None, help="Ray cluster address to join (default: start a local Ray)")
 
+    def viewer_args(q: argparse.ArgumentParser, bind_when: str, when: str) -> None:
+        """--bind, --port and --grpc-port of a served web viewer (viz/serve.py's defaults)."""
+        q.add_argument(
+            "--bind",
+            default="127.0.0.1",
+            metavar="ADDR",
+            help=f"{bind_when}: address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)",
+        )
+        q.add_argument("--port", type=int, default=9090, metavar="N", help=f"{when}: web viewer port (default 9090)")
+        q.add_argument(
+            "--grpc-port",
+            type=int,
+            default=9876,
+            metavar="N",
+            help=f"{when}: port of the data server the viewer reads (default 9876)",
+        )
+
     def training_args(q: argparse.ArgumentParser) -> None:
         q.add_argument("--epochs", type=_at_least(1), default=2000, metavar="N", help="at most N epochs (paper: 2000)")
         q.add_argument("--lr", type=float, default=0.005, help="Adam's initial learning rate (paper: 0.005)")
@@ -1311,22 +1328,7 @@ def build_parser() -> argparse.ArgumentParser:
     dest.add_argument(
         "--serve-web", action="store_true", help="save it, then serve it to a web browser (blocks until Ctrl-C)"
     )
-    p.add_argument(
-        "--bind",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="with --serve-web: address to listen on (default 127.0.0.1; 0.0.0.0 for every interface)",
-    )
-    p.add_argument(
-        "--port", type=int, default=9090, metavar="N", help="with --serve-web: web viewer port (default 9090)"
-    )
-    p.add_argument(
-        "--grpc-port",
-        type=int,
-        default=9876,
-        metavar="N",
-        help="with --serve-web: port of the data server the viewer reads (default 9876)",
-    )
+    viewer_args(p, "with --serve-web", "with --serve-web")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_view)
 
@@ -1353,18 +1355,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="rerun: spawn (a local viewer), connect URL (a running one), or serve (a web viewer on --bind)",
     )
-    p.add_argument(
-        "--bind",
-        default="127.0.0.1",
-        metavar="ADDR",
-        help="with --view serve / --foxglove: address (default 127.0.0.1)",
-    )
-    p.add_argument(
-        "--port", type=int, default=9090, metavar="N", help="with --view serve: web viewer port (default 9090)"
-    )
-    p.add_argument(
-        "--grpc-port", type=int, default=9876, metavar="N", help="with --view serve: data port (default 9876)"
-    )
+    viewer_args(p, "with --view serve / --foxglove", "with --view serve")
     p.add_argument("--foxglove", action="store_true", help="also serve Foxglove's WebSocket protocol (foxglove-sdk)")
     p.add_argument("--foxglove-port", type=int, default=8765, metavar="N", help="default 8765")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: Ctrl-C)")

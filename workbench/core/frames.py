@@ -57,6 +57,14 @@ def quat_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float
     )
 
 
+def rpy_of_quat(qx: float, qy: float, qz: float, qw: float) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (radians, ZYX) of a unit quaternion: the inverse of ``quat_rpy``."""
+    roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
+    yaw = math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz))
+    return roll, pitch, yaw
+
+
 def sensor_transforms(cfg: Config) -> list[Transform]:
     """base_link -> imu_link and base_link -> sonar_a..e from the configured sensor layout."""
     imu = cfg.sensors.imu

@@ -25,6 +25,7 @@ import numpy as np
 
 from workbench.core import stability
 from workbench.core.config import Config
+from workbench.core.frames import rpy_of_quat
 
 LEVELS = ("clear", "warning", "critical")
 WARN, CLEAR = 0.8, 0.9
@@ -76,9 +77,8 @@ class OnlineStability:
         a = np.array([[float(imu.get(f"linear_acceleration.{k}", 0.0)) for k in "xyzw"[:3]]])
         slope = 0.0
         if st.slope_factor == "literal":
-            qx, qy, qz, qw = (float(imu.get(f"orientation.{k}", 0.0 if k != "w" else 1.0)) for k in "xyzw")
-            roll = math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-            pitch = math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx))))
+            q = (float(imu.get(f"orientation.{k}", 0.0 if k != "w" else 1.0)) for k in "xyzw")
+            roll, pitch, _ = rpy_of_quat(*q)
             slope = math.degrees(max(abs(roll), abs(pitch)))
         j = stability.judge(a, alpha, slope, st, self.cfg.vehicle)
         dse = float(j.dse[0])

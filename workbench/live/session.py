@@ -113,8 +113,7 @@ def run_live(
     src = source or open_source(spec, cfg)
     if src.scenario is not None:
         for s in sinks or []:
-            if hasattr(s, "scene"):
-                s.scene(src.scenario)
+            s.scene(src.scenario)
     writer = StreamWriter(out)
     online = OnlineStability(cfg)
     clock, tally = Clock(fixed=isinstance(src, ReplaySource)), Tally()

@@ -13,6 +13,7 @@ import numpy as np
 from workbench.core import cdr
 from workbench.core.config import Config
 from workbench.core.contract import TOPIC_BY_NAME, schema_text
+from workbench.core.frames import rpy_of_quat
 from workbench.live.online import LEVELS
 from workbench.live.sources import LiveError
 
@@ -135,13 +136,11 @@ class RerunSink:
         if self.t0 is None:
             self.t0 = t
         if topic == "/imu":
-            qx, qy, qz, qw = (float(m.get(f"orientation.{k}", 0.0 if k != "w" else 1.0)) for k in "xyzw")
-            roll = math.degrees(math.atan2(2 * (qw * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy)))
-            pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (qw * qy - qz * qx)))))
-            yaw = math.degrees(math.atan2(2 * (qw * qz + qx * qy), 1 - 2 * (qy * qy + qz * qz)))
-            self._scalar(f"{P}/attitude/roll/{LABEL}", t, roll)
-            self._scalar(f"{P}/attitude/pitch/{LABEL}", t, pitch)
-            self._scalar(f"{P}/heading/yaw/{LABEL}", t, yaw)
+            q = (float(m.get(f"orientation.{k}", 0.0 if k != "w" else 1.0)) for k in "xyzw")
+            roll, pitch, yaw = rpy_of_quat(*q)
+            self._scalar(f"{P}/attitude/roll/{LABEL}", t, math.degrees(roll))
+            self._scalar(f"{P}/attitude/pitch/{LABEL}", t, math.degrees(pitch))
+            self._scalar(f"{P}/heading/yaw/{LABEL}", t, math.degrees(yaw))
             for a in "xyz":
                 self._scalar(f"{P}/rates/{a}/{LABEL}", t, float(m.get(f"angular_velocity.{a}", 0.0)))
                 self._scalar(f"{P}/acceleration/{a}/{LABEL}", t, float(m.get(f"linear_acceleration.{a}", 0.0)))
@@ -216,6 +215,9 @@ class FoxgloveSink:
             schema = self.fg.Schema(name=msgtype, encoding="ros2msg", data=schema_text(msgtype).encode())
             ch = self.channels[topic] = self.fg.Channel(topic, schema=schema, message_encoding="cdr")
         return ch
+
+    def scene(self, scenario: dict[str, Any]) -> None:
+        """Foxglove gets the ROS 2 topics only; the simulator's scene has none."""
 
     def message(self, topic: str, t: int, m: dict[str, Any]) -> None:
         self._channel(topic).log(cdr.encode(TOPIC_BY_NAME[topic].msgtype, m), log_time=t)

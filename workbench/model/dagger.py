@@ -43,7 +43,7 @@ from workbench.core.controller import Observation, TrackCommand
 from workbench.core.executor import make_executor
 from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, observation_features
-from workbench.core.files import write_bytes_atomic
+from workbench.core.files import write_bytes_atomic, write_text_atomic
 from workbench.model import closed_loop, onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
 from workbench.model.policy import LearnedController
@@ -84,6 +84,7 @@ class Mixed:
         self, learner: LearnedController | None, expert: ExpertController, beta: float, noise: float, seed: int
     ) -> None:
         self.learner, self.expert, self.beta, self.noise = learner, expert, beta, noise
+        self.caps = tuple(g.max_range_m for g in expert.cfg.sensors.sonar.groups())
         self.rng = np.random.default_rng([seed, 16])
         self.course = 0.0
         self.rows: list[np.ndarray] = []
@@ -99,7 +100,7 @@ class Mixed:
 
     def step(self, obs: Observation) -> TrackCommand:
         label = self.expert.step(obs)
-        self.rows.append(observation_features(obs, self.course, self.expert_caps))
+        self.rows.append(observation_features(obs, self.course, self.caps))
         self.labels.append((label.omega_l, label.omega_r))
         if self.learner is not None:
             mine = self.learner.step(obs)  # always: the learner keeps its own window
@@ -110,10 +111,6 @@ class Mixed:
             nl, nr = self.rng.normal(0.0, self.noise, 2)
             return TrackCommand(label.omega_l + float(nl), label.omega_r + float(nr), label.decision)
         return label
-
-    @property
-    def expert_caps(self) -> tuple[float, ...]:
-        return tuple(g.max_range_m for g in self.expert.cfg.sensors.sonar.groups())
 
 
 def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, Any]:
@@ -387,8 +384,7 @@ def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[di
         old = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise ModelError(f"{path}: unreadable ({exc}); choose a fresh --out") from exc
-    now = _write_dict(model, o, folder, [], dest)
-    mine, theirs = now["options"], old.get("options", {})
+    mine, theirs = _options(o), old.get("options", {})
     differ = sorted(
         k
         for k in set(mine) & set(theirs)
@@ -447,27 +443,26 @@ def _count(items: Any) -> dict[str, int]:
 def _write(
     dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]], chosen: int | None = None
 ) -> dict[str, Any]:
-    metrics = _write_dict(model, o, folder, rounds, dest) | {"chosen_round": chosen}
-    tmp = dest / f".metrics.json.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(metrics, indent=1))
-    os.replace(tmp, dest / "metrics.json")
-    return metrics
-
-
-def _write_dict(model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]], dest: Path) -> dict[str, Any]:
-    return {
+    metrics = {
         "model": model,
         "mode": o.mode,
         "dataset": str(folder),
         "preset": o.preset,
-        "options": {
-            **{k: v for k, v in o.__dict__.items() if k != "train"},
-            "train": {k: v for k, v in o.train.__dict__.items() if k != "init"},
-        },
+        "options": _options(o),
         "rollout_seed_base": ROLLOUT_SEED_BASE,
         "select_seed_base": SELECT_SEED_BASE,
         "rounds": rounds,
         "checkpoint": str(dest / "model.pt"),
+        "chosen_round": chosen,
+    }
+    write_text_atomic(dest / "metrics.json", json.dumps(metrics, indent=1))
+    return metrics
+
+
+def _options(o: DaggerOptions) -> dict[str, Any]:
+    return {
+        **{k: v for k, v in o.__dict__.items() if k != "train"},
+        "train": {k: v for k, v in o.train.__dict__.items() if k != "init"},
     }
 
 
