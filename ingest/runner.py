@@ -419,7 +419,7 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
 def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
     keep = [{k: v for k, v in r.items() if k not in ("reports", "redone")} for r in rows if r["status"] == "ingested"]
-    return catalog.merge(campaign, keep) if keep else campaign / CATALOG
+    return Path(catalog.merge(campaign, keep)) if keep else campaign / CATALOG
 
 
 def ingest(

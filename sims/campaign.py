@@ -136,6 +136,6 @@ def row_from_file(path: Path) -> dict[str, Any] | None:
     }
 
 
-def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path:
+def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path | str:
     """Add ``rows`` to ``campaign/catalog.parquet`` (rows of the same run id are replaced), atomically."""
     return catalog.merge(campaign, rows)

@@ -7,6 +7,11 @@ leaves nothing partial. Before anything runs, the driver skips the runs whose fi
 sound (it matches the digest the catalogue recorded, or passes ``doctor``); a file that is not
 sound is redone and its row says why. A task that still fails after the executor's retries is
 reported with its reason and left out of the catalogue.
+
+A campaign may also be a URI that every node reaches (``workbench.core.store``: a shared mount
+as ``file://``, ``s3://``, ``gs://``): then each worker writes its run into ``URI/runs/``
+itself (atomically, read back and checked) and sends only its row, and the driver keeps the
+catalogue, so no run crosses the driver's link.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
 from workbench.core.executor import make_executor
 from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic
+from workbench.core.store import Store, is_uri
 
 
 @dataclass(frozen=True)
@@ -38,17 +44,46 @@ class Task:
     digest: str | None = None  # sha256 of the run's file as the catalogue recorded it
 
     @property
-    def path(self) -> Path:
+    def name(self) -> str:
+        """The run's name inside the campaign: ``runs/<run_id>.mcap``."""
         sc = preset_scenario(self.preset, self.index, self.config)
-        return Path(self.campaign) / "runs" / f"{run_id(sc, self.backend)}.mcap"
+        return f"runs/{run_id(sc, self.backend)}.mcap"
+
+    @property
+    def run_id(self) -> str:
+        return self.name[len("runs/") : -len(".mcap")]
+
+    @property
+    def path(self) -> Path:
+        """The run's file in a local campaign."""
+        return Path(self.campaign) / self.name
+
+    @property
+    def location(self) -> str:
+        """Where the run lives: a local path, or the URL in a URI campaign."""
+        return Store(self.campaign).url(self.name) if is_uri(self.campaign) else str(self.path)
 
 
 def finished(task: Task) -> tuple[dict[str, Any] | None, str | None]:
     """The row of a task whose file exists and is sound, else (None, why it must be redone)."""
-    path = task.path
-    if not path.exists():
+    if is_uri(task.campaign):
+        import tempfile  # noqa: PLC0415
+
+        store = Store(task.campaign)
+        if not store.exists(task.name):
+            return None, None
+        with tempfile.TemporaryDirectory() as d:  # the local checks, on a private copy
+            local = Path(d) / Path(task.name).name
+            local.write_bytes(store.read(task.name))
+            row, why = _finished_file(local, task.digest)
+        return ({**row, "path": task.location} if row else None), why
+    if not task.path.exists():
         return None, None
-    sound = task.digest is not None and sha256_of(path) == task.digest
+    return _finished_file(task.path, task.digest)
+
+
+def _finished_file(path: Path, digest: str | None) -> tuple[dict[str, Any] | None, str | None]:
+    sound = digest is not None and sha256_of(path) == digest
     reason = None if sound else check_run(path)
     row = row_from_file(path) if reason is None else None
     if row is not None:
@@ -64,11 +99,14 @@ def simulate_task(task: Task) -> dict[str, Any]:
 
     sc = preset_scenario(task.preset, task.index, task.config)
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / task.path.name
+        path = Path(d) / Path(task.name).name
         row = simulate(sc, path, task.config, task.backend)
         data = path.read_bytes()
     # where the worker ran: which code, and whether it could see the driver's campaign at all
     seen = {"code": str(Path(workbench.__file__).resolve().parent), "saw_campaign": Path(task.campaign).exists()}
+    if is_uri(task.campaign):  # the worker writes the run itself; only the row travels
+        url = Store(task.campaign).put(task.name, data)
+        return {**row, "path": url, "_size": len(data), "_index": task.index, "_worker": seen}
     return {**row, "mcap": data, "_index": task.index, "_worker": seen}
 
 
@@ -90,11 +128,13 @@ def sweep(
         if limit < 1:
             raise ScenarioError(f"--limit must be at least 1, got {limit}")
         n = min(n, limit)
-    root = Path(campaign)
-    (root / "runs").mkdir(parents=True, exist_ok=True)
+    store = Store(str(campaign)) if is_uri(campaign) else None
+    root: str | Path = store.uri if store else Path(campaign)
+    if store is None:
+        (Path(root) / "runs").mkdir(parents=True, exist_ok=True)
     digests = recorded_digests(root)
     tasks = [Task(preset, i, backend, str(root), config) for i in range(n)]
-    tasks = [replace(t, digest=digests.get(t.path.stem)) for t in tasks]
+    tasks = [replace(t, digest=digests.get(t.run_id)) for t in tasks]
     rows: list[dict[str, Any]] = []
     todo: list[Task] = []
     redo: dict[int, str] = {}
@@ -118,24 +158,22 @@ def sweep(
         for res in ex.map_unordered(simulate_task, todo) if ex is not None else []:
             t = by_index[res["_index"]]
             if res.get("_failed"):
-                failures.append({"run_id": t.path.stem, "outcome": "failed", "error": res["error"], "skipped": False})
+                failures.append({"run_id": t.run_id, "outcome": "failed", "error": res["error"], "skipped": False})
                 continue
-            data = res.pop("mcap")
-            if sha256_of_bytes(data) != res["mcap_sha256"]:
-                failures.append(
-                    {
-                        "run_id": t.path.stem,
-                        "outcome": "failed",
-                        "error": "the run's bytes arrived damaged",
-                        "skipped": False,
-                    }
-                )
+            if store is not None:  # the worker wrote it and read it back; the driver checks it is there
+                why = None if store.size(t.name) == res["_size"] else "the run the worker wrote is not in the campaign"
+            else:
+                data = res.pop("mcap")
+                why = None if sha256_of_bytes(data) == res["mcap_sha256"] else "the run's bytes arrived damaged"
+                if why is None:
+                    write_bytes_atomic(t.path, data)
+            if why is not None:
+                failures.append({"run_id": t.run_id, "outcome": "failed", "error": why, "skipped": False})
                 continue
-            write_bytes_atomic(t.path, data)
             row = {k: v for k, v in res.items() if not k.startswith("_")}
             workers_seen.append(res.get("_worker", {}))
             rows.append(
-                {**row, "path": str(t.path), "skipped": False, **({"redone": redo[t.index]} if t.index in redo else {})}
+                {**row, "path": t.location, "skipped": False, **({"redone": redo[t.index]} if t.index in redo else {})}
             )
             bar.update(1)
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))

@@ -393,3 +393,36 @@ def test_closed_loop_reports_breakdowns_and_the_dse_margin(trained: dict) -> Non
     assert "model_above_critical_where_expert_below" in res
     hard = closed_loop(trained["checkpoint"], "hard-300", runs=2, backend="kinematic", workers=1, progress=False)
     assert hard["runs"] == 2 and {e["slope_kind"] for e in hard["episodes"]} <= {"flat", "uphill", "downhill"}
+
+
+def test_tune_chooses_on_validation_and_table_v_takes_the_choice(dataset: Path, tmp_path: Path) -> None:
+    import json  # noqa: PLC0415
+
+    from workbench.model.tune import parse_grid, tune  # noqa: PLC0415
+
+    res = tune(dataset, "bp", parse_grid(["hidden=4,32"]), QUICK, workers=2, out=tmp_path / "t", progress=False)
+    vals = {r["settings"]["hidden"]: r["val_are_pct"] for r in res["trials"]}
+    assert res["best"]["val_are_pct"] == min(vals.values()) and res["set"].startswith("bp:hidden=")
+    for r in res["trials"]:  # no trial keeps a test score to peek at
+        assert "test" not in json.loads((Path(r["folder"]) / "metrics.json").read_text())
+    sizes = {json.loads((Path(r["folder"]) / "metrics.json").read_text())["parameters"] for r in res["trials"]}
+    assert len(sizes) == 2  # the setting reached the network
+    assert "(chosen)" in (tmp_path / "t" / "tune.md").read_text()
+    with pytest.raises(ModelError, match="has no setting 'width'"):
+        tune(dataset, "bp", parse_grid(["width=4"]), QUICK, out=tmp_path / "u", progress=False)
+    with pytest.raises(ModelError, match="KEY=V1,V2"):
+        parse_grid(["hidden"])
+    tv = table_v(
+        dataset,
+        seeds=1,
+        models=("bp",),
+        classes=("updown",),
+        opts=QUICK,
+        out=tmp_path / "tv",
+        progress=False,
+        overrides={"bp": {"hidden": "4", "lr": "0.01"}},
+    )
+    assert (
+        tv["overrides"] == {"bp": {"hidden": "4", "lr": "0.01"}}
+        and "BP (MLP): hidden=4, lr=0.01" in Path(tv["markdown"]).read_text()
+    )

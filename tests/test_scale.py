@@ -137,6 +137,38 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     assert ing[0]["reports"][0]["source_file"] != "" and "rt" not in ing[0]["reports"][0]["source_file"]
 
 
+def test_workers_write_a_uri_campaign_the_driver_keeps_the_catalogue(cluster: dict, tmp_path: Path) -> None:
+    """A campaign on a share both nodes mount (file://): the runs go from the worker straight to
+    it, the driver writes only the catalogue, and the bytes equal a local sweep's."""
+    from sims.sweep import sweep  # noqa: PLC0415
+    from workbench.core import catalog  # noqa: PLC0415
+    from workbench.core.doctor import doctor  # noqa: PLC0415
+
+    share = tmp_path / "share" / "camp"
+    uri = share.as_uri()
+    try:
+        rows = sweep(
+            "paper-500",
+            uri,
+            Config(),
+            backend="kinematic",
+            workers=2,
+            limit=4,
+            executor="ray",
+            address=cluster["address"],
+            progress=False,
+        )
+    finally:
+        ray.shutdown()
+    assert len(rows) == 4 and all(r["outcome"] != "failed" and r["path"].startswith(uri) for r in rows)
+    files = sorted((share / "runs").glob("*.mcap"))
+    assert len(files) == 4 and all(doctor(f).ok for f in files) and not list(share.rglob("*.tmp"))
+    assert sorted(catalog.read(uri)["run_id"].to_list()) == [f.stem for f in files]
+    local = sweep("paper-500", tmp_path / "local", Config(), backend="kinematic", workers=1, limit=4, progress=False)
+    for r in local:
+        assert Path(r["path"]).read_bytes() == (share / "runs" / Path(r["path"]).name).read_bytes()
+
+
 def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) -> None:
     import threading  # noqa: PLC0415
 

@@ -125,3 +125,67 @@ def test_ray_executor_runs_the_same_tasks(tmp_path: Path, config: Config) -> Non
     assert strip == [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in local]
     for r in rows:
         assert Path(r["path"]).read_bytes() == (tmp_path / "local" / "runs" / Path(r["path"]).name).read_bytes()
+
+
+def test_a_uri_campaign_takes_runs_from_the_workers_and_pulls_back(tmp_path: Path, config: Config) -> None:
+    """``--campaign file://...`` (a shared mount): the workers write the runs, the driver the
+    catalogue; the bytes equal a local sweep's; a resume skips; pull checks every digest."""
+    from workbench.core import catalog  # noqa: PLC0415
+    from workbench.core.doctor import doctor  # noqa: PLC0415
+    from workbench.core.store import Store, StoreError  # noqa: PLC0415
+
+    uri = (tmp_path / "shared" / "camp").as_uri()
+    rows = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=3, progress=False)
+    assert [r["path"].startswith(uri + "/runs/") for r in rows] == [True] * 3
+    local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False)
+    shared = tmp_path / "shared" / "camp"
+    for r in local:
+        assert (shared / "runs" / Path(r["path"]).name).read_bytes() == Path(r["path"]).read_bytes()
+    assert not list(shared.rglob("*.tmp"))
+    cat = catalog.read(uri)
+    assert sorted(cat["run_id"].to_list()) == sorted(r["run_id"] for r in rows)
+    again = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=4, progress=False)
+    assert sum(bool(r.get("skipped")) for r in again) == 3 and len(catalog.read(uri)) == 4
+
+    dest = tmp_path / "here"
+    got = catalog.pull(uri, dest, progress=False)
+    assert (got["copied"], got["kept"], got["problems"]) == (4, 0, [])
+    assert all(doctor(f).ok for f in (dest / "runs").glob("*.mcap"))
+    assert all(Path(p).is_relative_to(dest) for p in catalog.read(dest)["path"].to_list())
+    victim = sorted((shared / "runs").glob("*.mcap"))[0]
+    victim.write_bytes(victim.read_bytes()[:-100])  # damaged on the share after the sweep
+    (dest / "runs" / victim.name).unlink()
+    got = catalog.pull(uri, dest, progress=False)
+    assert (got["copied"], got["kept"]) == (0, 3)
+    assert [p["run_id"] for p in got["problems"]] == [victim.stem] and "digest" in got["problems"][0]["reason"]
+    assert not (dest / "runs" / victim.name).exists()
+    redo = sweep("paper-500", uri, config, backend="kinematic", workers=1, limit=4, progress=False)
+    assert [r["run_id"] for r in redo if r.get("redone")] == [victim.stem]  # the sweep redoes it
+
+    store = Store(uri)
+    for bad in ("../escape.mcap", "runs/../../x", "/etc/passwd", ""):
+        with pytest.raises(StoreError, match="not a name inside"):
+            store.put(bad, b"x")
+    with pytest.raises(StoreError, match="campaign URIs may be"):
+        Store("ftp://host/camp")
+
+
+def test_uri_campaigns_in_the_cli(tmp_path: Path) -> None:
+    uri = (tmp_path / "camp").as_uri()
+    wb = [sys.executable, "-m", "workbench.cli"]
+    run = subprocess.run(
+        [*wb, "sim", "sweep", "--preset", "paper-500", "--campaign", uri, "--limit", "2", "--backend", "kinematic"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert run.returncode == 0, run.stderr
+    assert f"catalogue: {uri}/catalog.parquet" in run.stdout and "campaign pull" in run.stdout
+    other = subprocess.run(
+        [*wb, "dataset", "export", "--campaign", uri, "--name", "x"], capture_output=True, text=True, check=False
+    )
+    assert other.returncode != 0 and "campaign pull" in other.stderr and "Traceback" not in other.stderr
+    pulled = subprocess.run(
+        [*wb, "campaign", "pull", uri, str(tmp_path / "here")], capture_output=True, text=True, check=False
+    )
+    assert pulled.returncode == 0 and "2 runs copied" in pulled.stdout, pulled.stderr

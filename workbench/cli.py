@@ -18,6 +18,7 @@ from workbench import __version__
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
 from workbench.core.records import Limits, set_limits
+from workbench.core.store import is_uri
 from workbench.core.text import table, to_json
 
 
@@ -265,7 +266,14 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
     if failed:
         print("\nnot successful:")
         print(table(failed, ["run_id", "outcome", "min_clearance_m", "dse_max", "time_s"]))
-    print(f"\ncatalogue: {Path(args.campaign) / 'catalog.parquet'}")
+    where = (
+        f"{str(args.campaign).rstrip('/')}/catalog.parquet"
+        if is_uri(args.campaign)
+        else Path(args.campaign) / "catalog.parquet"
+    )
+    print(f"\ncatalogue: {where}")
+    if is_uri(args.campaign):
+        print(f"to analyse it here: workbench campaign pull {args.campaign} DIR")
     return 1 if lost else 0
 
 
@@ -549,10 +557,35 @@ def _train_options(args: argparse.Namespace, **extra: Any) -> Any:
     )
 
 
+def _settings(text: str, flag: str) -> dict[str, str]:
+    """``hidden=128,dropout=0.1`` -> ``{"hidden": "128", "dropout": "0.1"}``."""
+    out: dict[str, str] = {}
+    for part in (p.strip() for p in text.split(",")):
+        key, sep, value = part.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise WorkbenchError(f"{flag} {text!r}: write KEY=VALUE[,KEY=VALUE...] (say hidden=128,dropout=0.1)")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _model_sets(items: list[str]) -> dict[str, dict[str, str]]:
+    """``--set attention_lstm:hidden=128,lr=0.002`` (repeatable) -> per-model settings."""
+    out: dict[str, dict[str, str]] = {}
+    for item in items:
+        model, sep, rest = item.partition(":")
+        if not sep or not model.strip():
+            raise WorkbenchError(f"--set {item!r}: write MODEL:KEY=VALUE[,...] (say attention_lstm:hidden=128)")
+        out.setdefault(model.strip(), {}).update(_settings(rest, "--set"))
+    return out
+
+
 def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.table_v import split_overrides  # noqa: PLC0415
     from workbench.model.train import train  # noqa: PLC0415
 
     opts = _train_options(args, slope_class=args.slope_class, seed=args.seed)
+    if args.arch:
+        opts = split_overrides(args.model, _settings(args.arch, "--arch"), opts)
     m = train(args.dataset, args.model, opts, out=args.out, config=cfg, progress=not args.json)
     if args.json:
         print(to_json(m))
@@ -652,6 +685,7 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         progress=not args.json,
         executor=args.executor,
         address=args.address,
+        overrides=_model_sets(args.set),
     )
     if args.json:
         print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
@@ -661,6 +695,46 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         f"\n{len(res['fits'])} fits in {res['wall_s']:.0f} s; wrote {res['markdown']} and {len(res['figures'])} figures"
     )
     return 0
+
+
+def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.tune import parse_grid, tune  # noqa: PLC0415
+
+    res = tune(
+        args.dataset,
+        args.model,
+        parse_grid(args.grid),
+        opts=_train_options(args, slope_class=args.slope_class, seed=args.seed),
+        workers=args.workers,
+        out=args.out,
+        progress=not args.json,
+        executor=args.executor,
+        address=args.address,
+    )
+    if args.json:
+        print(to_json(res))
+        return 0
+    print(Path(res["folder"], "tune.md").read_text().rstrip())
+    print(f"\n{len(res['trials'])} trials in {res['wall_s']:.0f} s; wrote {res['folder']}/tune.md and tune.json")
+    return 0
+
+
+def cmd_campaign_pull(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.catalog import pull  # noqa: PLC0415
+
+    if is_uri(args.dest):
+        raise WorkbenchError(f"{args.dest}: pull into a local folder (the source is the URI)")
+    res = pull(args.uri, args.dest, progress=not args.json)
+    if args.json:
+        print(to_json(res))
+    else:
+        print(
+            f"{res['uri']} -> {res['dest']}: {res['copied']} runs copied ({res['bytes'] / 1e6:.1f} MB), "
+            f"{res['kept']} already there"
+        )
+        for p in res["problems"]:
+            print(f"not copied: {p['run_id']}: {p['reason']}")
+    return 1 if res["problems"] else 0
 
 
 def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
@@ -779,6 +853,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "sim sweep": (
         "workbench sim sweep --preset paper-500 --campaign camp --limit 20 --backend kinematic",
         "workbench sim sweep --preset paper-500 --campaign camp --workers 2   # resumes where it stopped",
+        "workbench sim sweep --preset paper-500 --campaign s3://bucket/camp --executor ray --address HEAD:6379",
     ),
     "ingest": (
         "workbench ingest sample_logs/field-1 --campaign camp",
@@ -815,6 +890,11 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench dagger --dataset camp/datasets/w40 --model attention_lstm --rounds 3 --episodes 100 --out camp/models/dagger-att",
         "workbench dagger --dataset camp/datasets/w40 --model lstm --mode dart --noise 0.5 --out camp/models/dart-lstm",
     ),
+    "tune": (
+        "workbench tune --dataset camp/datasets/w40 --model attention_lstm --grid hidden=64,128 "
+        "--grid dropout=0,0.2 --batch 256 --stride 20",
+    ),
+    "campaign pull": ("workbench campaign pull file:///mnt/shared/camp camp",),
     "evaluate table-v": ("workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",),
     "evaluate dataset": (
         "workbench evaluate dataset --model camp/models/v1-pooled-ridge-s0 --dataset camp/datasets/v1",
@@ -972,7 +1052,13 @@ def build_parser() -> argparse.ArgumentParser:
         parents=[common, vehicle],
     )
     q.add_argument("--preset", required=True, metavar="NAME", help="paper-500, hard-300, field-1, field-2 or field-3")
-    q.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder (created if missing)")
+    q.add_argument(
+        "--campaign",
+        required=True,
+        metavar="DIR|URI",
+        help="campaign folder (created if missing), or a URI every node reaches (file:///mnt/shared/camp, "
+        "s3://bucket/camp): the workers write the runs there, the driver the catalogue",
+    )
     q.add_argument(
         "--backend",
         default="physics",
@@ -1214,8 +1300,41 @@ def build_parser() -> argparse.ArgumentParser:
         "--out", default=None, metavar="DIR", help="default: CAMPAIGN/models/<dataset>-<class>-<model>-s<seed>"
     )
     training_args(p)
+    p.add_argument(
+        "--arch",
+        default=None,
+        metavar="K=V,...",
+        help="the model's settings, say hidden=128,dropout=0.1 (see 'workbench tune')",
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser(
+        "tune",
+        help="choose a network's settings on the validation runs (a grid, one fit per combination)",
+        description="Trains MODEL once for every combination of the --grid values (model settings such as "
+        "hidden, attention, dropout, layers; training options such as lr, batch, patience) and ranks them by "
+        "validation ARE. The test runs play no part: every trial's test scores are dropped. The winner is printed as a --set for "
+        "'evaluate table-v'.",
+        parents=[common],
+    )
+    p.add_argument("--dataset", required=True, metavar="DIR", help="a folder written by 'dataset export'")
+    p.add_argument("--model", required=True, help="a network: attention_lstm, gru, lstm, lstm_cnn, rnn or bp")
+    p.add_argument(
+        "--grid",
+        action="append",
+        required=True,
+        metavar="KEY=V1,V2",
+        help="values to try for one setting (repeat for more settings)",
+    )
+    p.add_argument("--slope-class", default="pooled", choices=("updown", "cross", "pooled"), help="default pooled")
+    p.add_argument("--seed", type=_at_least(0), default=0, help="seed of every trial (default 0)")
+    p.add_argument("--workers", type=_at_least(1), default=2, help="trials in parallel (default 2)")
+    p.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/models/tune-<dataset>-<class>-<model>")
+    training_args(p)
+    cluster_args(p)
+    p.add_argument("--json", action="store_true", help="print JSON")
+    p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser(
         "dagger",
@@ -1275,6 +1394,14 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--workers", type=_at_least(1), default=2, help="fits in parallel, one thread each (default 2)")
     q.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/reports/table-v-<dataset>")
     training_args(q)
+    q.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="MODEL:K=V,...",
+        help="one model's own settings and training options, say attention_lstm:hidden=128,lr=0.002 "
+        "(the printout of 'workbench tune'); repeatable",
+    )
     cluster_args(q)
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_evaluate_table_v)
@@ -1363,6 +1490,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the integrity report as JSON at the end")
     p.set_defaults(func=cmd_live)
 
+    p = sub.add_parser("campaign", help="campaigns on a URI (a shared mount, s3://, gs://)", parents=[common])
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "pull",
+        help="copy a URI campaign into a local folder, every run checked against its catalogue digest",
+        description="'sim sweep --campaign URI' lets the workers write the runs to a URI every node reaches; "
+        "the other tools read a local campaign: pull copies the runs and the catalogue (again: only what is "
+        "new or changed), and names what it could not copy.",
+        parents=[common],
+    )
+    q.add_argument("uri", help="the campaign, say file:///mnt/shared/camp or s3://bucket/camp")
+    q.add_argument("dest", help="a local folder (created if missing)")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_campaign_pull)
+
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=[common])
     p.add_argument("--campaign", required=True, metavar="DIR", help="the campaign to report on")
     p.add_argument("--name", default="report", help="CAMPAIGN/reports/NAME/ (default report)")
@@ -1404,6 +1546,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         set_limits(
             Limits(cfg.logfile.max_chunk_mib << 20, cfg.logfile.max_ratio, cfg.logfile.floor_mib << 20)
         )  # [logfile]: the bounds every MCAP read in this process keeps
+        campaign = getattr(args, "campaign", None)
+        if campaign is not None and is_uri(campaign) and args.func is not cmd_sim_sweep:
+            raise WorkbenchError(
+                f"{campaign}: only 'sim sweep' writes to a URI campaign; copy it here first with "
+                f"'workbench campaign pull {campaign} DIR' and give DIR"
+            )
         return int(args.func(args, cfg))
     except WorkbenchError as err:
         print(f"workbench: error: {err}", file=sys.stderr)

@@ -20,6 +20,7 @@ from typing import Any
 
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import write_parquet_atomic
+from workbench.core.store import Store, is_uri
 
 CATALOG = "catalog.parquet"
 ENUMS = {
@@ -82,9 +83,20 @@ def _typed(frame: Any) -> Any:
 
 
 def read(campaign: str | Path) -> Any:
-    """The catalogue of ``campaign`` in the schema's types (an older one migrated on read)."""
+    """The catalogue of ``campaign`` (a folder, or a URI: ``workbench.core.store``) in the
+    schema's types (an older one migrated on read)."""
     import polars as pl  # noqa: PLC0415
 
+    if is_uri(campaign):
+        import io  # noqa: PLC0415
+
+        store = Store(str(campaign))
+        if not store.exists(CATALOG):
+            raise CatalogError(f"{campaign}: no {CATALOG} (run a sweep into it)")
+        try:
+            return _typed(pl.read_parquet(io.BytesIO(store.read(CATALOG))))
+        except pl.exceptions.PolarsError as err:
+            raise CatalogError(f"{store.url(CATALOG)}: not a readable catalogue ({err})") from err
     path = Path(campaign) / CATALOG
     if not path.exists():
         raise CatalogError(f"{Path(campaign)}: no {CATALOG} (run a sweep or an ingest into it)")
@@ -96,28 +108,51 @@ def read(campaign: str | Path) -> Any:
         ) from err
 
 
-def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path:
+def _merged(old: Any, frame: Any) -> Any:
+    import polars as pl  # noqa: PLC0415
+
+    if old is not None:
+        old = _typed(old)
+        if "run_id" in old.columns and frame.height:
+            old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
+        frame = pl.concat([old, frame], how="diagonal_relaxed")
+    return frame.sort("run_id")
+
+
+def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
     """Add ``rows`` to ``campaign/catalog.parquet``: rows of the same run id are replaced, other
-    rows kept (sweeps and ingests share one catalogue); typed, locked, written atomically."""
+    rows kept (sweeps and ingests share one catalogue); typed, locked, written atomically.
+
+    On a URI campaign the lock is a file in this machine's temporary folder, named after the
+    URI: drivers on one machine never lose each other's rows; the driver is meant to be the
+    only writer of a URI campaign's catalogue (workers write runs, never the catalogue)."""
     import polars as pl  # noqa: PLC0415
     from filelock import FileLock  # noqa: PLC0415
 
-    path = Path(campaign) / CATALOG
-    path.parent.mkdir(parents=True, exist_ok=True)
     frame = (
         _typed(pl.DataFrame(rows, infer_schema_length=None))
         if rows
         else pl.DataFrame({"run_id": []}, schema={"run_id": pl.String})
     )
+    if is_uri(campaign):
+        import hashlib  # noqa: PLC0415
+        import io  # noqa: PLC0415
+        import tempfile  # noqa: PLC0415
+
+        store = Store(str(campaign))
+        key = hashlib.sha256(store.uri.encode()).hexdigest()[:16]
+        with FileLock(str(Path(tempfile.gettempdir()) / f"workbench-catalog-{key}.lock"), timeout=600):
+            old = pl.read_parquet(io.BytesIO(store.read(CATALOG))) if store.exists(CATALOG) else None
+            buf = io.BytesIO()
+            _merged(old, frame).write_parquet(buf)
+            return store.put(CATALOG, buf.getvalue())
+    path = Path(campaign) / CATALOG
+    path.parent.mkdir(parents=True, exist_ok=True)
     # Read, merge and replace under one lock: two writers at once (two ingests, an ingest and a
     # sweep) each see the other's rows.
     with FileLock(str(path.with_name(f".{CATALOG}.lock")), timeout=600):
-        if path.exists():
-            old = _typed(pl.read_parquet(path))
-            if "run_id" in old.columns and frame.height:
-                old = old.filter(~pl.col("run_id").is_in(frame["run_id"].to_list()))
-            frame = pl.concat([old, frame], how="diagonal_relaxed")
-        return write_parquet_atomic(frame.sort("run_id"), path)
+        old = pl.read_parquet(path) if path.exists() else None
+        return write_parquet_atomic(_merged(old, frame), path)
 
 
 def recorded_digests(campaign: str | Path) -> dict[str, str]:
@@ -129,6 +164,45 @@ def recorded_digests(campaign: str | Path) -> dict[str, str]:
     if "mcap_sha256" not in df.columns:
         return {}
     return {r: d for r, d in zip(df["run_id"].to_list(), df["mcap_sha256"].to_list(), strict=True) if d}
+
+
+def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Copy a URI campaign's runs and catalogue into the local folder ``dest``: every run is
+    checked against the digest its catalogue row recorded; a damaged or missing one is not
+    copied and is listed with its reason; runs already in ``dest`` with that digest are kept.
+    The local catalogue's ``path`` column names the local files."""
+    from tqdm import tqdm  # noqa: PLC0415
+
+    from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic  # noqa: PLC0415
+
+    store = Store(uri)
+    frame = read(uri)
+    root = Path(dest)
+    rows, problems, copied, kept, nbytes = [], [], 0, 0, 0
+    for row in tqdm(frame.to_dicts(), desc="pull", unit="run", disable=None if progress else True):
+        path, digest = str(row.get("path") or ""), row.get("mcap_sha256") or row.get("sha256")
+        if not path.startswith(store.uri + "/"):
+            problems.append({"run_id": row["run_id"], "reason": f"its path {path!r} is not inside {store.uri}"})
+            continue
+        name = path[len(store.uri) + 1 :]
+        local = root / name
+        if local.is_file() and digest and sha256_of(local) == digest:
+            kept += 1
+        elif not store.exists(name):
+            problems.append({"run_id": row["run_id"], "reason": f"{path} is missing"})
+            continue
+        else:
+            data = store.read(name)
+            if not digest or sha256_of_bytes(data) != digest:
+                problems.append({"run_id": row["run_id"], "reason": f"{path} does not match its catalogue digest"})
+                continue
+            write_bytes_atomic(local, data)
+            copied += 1
+            nbytes += len(data)
+        rows.append({**row, "path": str(local)})
+    if rows:
+        merge(root, rows)
+    return {"uri": store.uri, "dest": str(root), "copied": copied, "kept": kept, "bytes": nbytes, "problems": problems}
 
 
 # ============================================================================== the filter

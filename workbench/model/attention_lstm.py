@@ -21,6 +21,7 @@ from torch import nn
 class AttentionLSTMConfig:
     hidden: int = 64
     attention: int = 32  # width of both attention scorers
+    dropout: float = 0.0  # on [context; h_T] before the output layer, in training only
 
 
 class AttentionLSTM(nn.Module):
@@ -36,6 +37,7 @@ class AttentionLSTM(nn.Module):
         self.w_d = nn.Linear(h, a)
         self.u_d = nn.Linear(h, a, bias=False)
         self.v_d = nn.Linear(a, 1, bias=False)
+        self.drop = nn.Dropout(cfg.dropout)
         self.out = nn.Linear(2 * h, n_out)
 
     def attend(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -55,7 +57,7 @@ class AttentionLSTM(nn.Module):
         score = self.v_d(torch.tanh(self.w_d(h).unsqueeze(1) + self.u_d(states))).squeeze(2)
         beta = torch.softmax(score, dim=1)
         context = (beta.unsqueeze(2) * states).sum(dim=1)
-        return self.out(torch.cat([context, h], dim=1)), torch.stack(alphas, dim=1), beta
+        return self.out(self.drop(torch.cat([context, h], dim=1))), torch.stack(alphas, dim=1), beta
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return self.attend(x)[0]

@@ -60,6 +60,29 @@ def config_from_dict(name: str, values: dict[str, Any]) -> Any:
     return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in values.items() if k in known})
 
 
+def make_config(name: str, overrides: dict[str, Any] | None = None) -> Any:
+    """The model's config with ``overrides`` (say ``{"hidden": 128}``) checked against its fields
+    and cast to their types; an unknown key or a bad value is one clear error."""
+    cls = spec(name).config
+    if not overrides:
+        return cls()
+    kinds = {f.name: f.type for f in fields(cls)}
+    values: dict[str, Any] = {}
+    for key, raw in overrides.items():
+        if key not in kinds:
+            known = ", ".join(kinds) or "none"
+            raise ModelError(f"{name} has no setting {key!r}; its settings: {known}")
+        kind = str(kinds[key])
+        try:
+            value = float(raw) if "float" in kind else int(raw) if "int" in kind else raw
+        except (TypeError, ValueError):
+            raise ModelError(f"{name}: {key}={raw!r} is not a {kind}") from None
+        if isinstance(value, int | float) and value < 0:
+            raise ModelError(f"{name}: {key}={raw!r} must be >= 0")
+        values[key] = value
+    return cls(**values)
+
+
 def build(name: str, n_in: int, n_out: int, window: int, cfg: Any = None) -> nn.Module:
     s = spec(name)
     return s.build(n_in, n_out, window, cfg if cfg is not None else s.config())

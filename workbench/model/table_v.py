@@ -22,7 +22,7 @@ import numpy as np
 from analysis.dataset import read_info
 from analysis.frames import AnalysisError
 from workbench.core.executor import make_executor
-from workbench.model.registry import NETWORKS, SPECS, ModelError
+from workbench.model.registry import NETWORKS, SPECS, ModelError, make_config
 from workbench.model.train import TrainOptions, models_dir, train
 
 PAPER = {  # Table V of the paper: ARE (%), loss
@@ -60,7 +60,8 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
     if dataset_tar is None:
         m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
-        return {k: m[k] for k in keep} | {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"]}
+        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "trial": task.get("trial")}
+        return {k: m[k] for k in keep} | extra
     folder = unpack(dataset_tar)
     with tempfile.TemporaryDirectory() as d:
         m = train(folder, task["model"], task["opts"], out=Path(d) / "out", progress=False)
@@ -68,6 +69,7 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     return {k: m[k] for k in keep} | {
         "train_seconds": m["train_seconds"],
         "epochs_run": m["epochs_run"],
+        "trial": task.get("trial"),
         "files": files,
         "out": task["out"],
     }
@@ -84,7 +86,10 @@ def evaluate(
     progress: bool = True,
     executor: str = "local",
     address: str | None = None,
+    overrides: dict[str, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
+    """``overrides`` per model: training options (lr, batch, ...) and the model's own settings
+    (hidden, dropout, ...), say the result of ``workbench tune``; the others keep ``opts``."""
     folder = Path(dataset)
     try:
         have = read_info(folder)["sets"]
@@ -96,12 +101,16 @@ def evaluate(
     if seeds < 1:
         raise ModelError("--seeds must be >= 1")
     base = opts or TrainOptions()
+    per_model = {m: split_overrides(m, (overrides or {}).get(m, {}), base) for m in models}
+    for m in overrides or {}:
+        if m not in models:
+            raise ModelError(f"--set {m}: that model is not among --models ({', '.join(models)})")
     root = models_dir(folder) / f"table-v-{folder.name}"
     tasks = [
         {
             "dataset": str(folder),
             "model": m,
-            "opts": TrainOptions(**{**base.__dict__, "slope_class": c, "seed": s}),
+            "opts": TrainOptions(**{**per_model[m].__dict__, "slope_class": c, "seed": s}),
             "out": str(root / f"{c}-{m}-s{s}"),
         }
         for s in range(seeds)
@@ -163,6 +172,7 @@ def evaluate(
         "classes": list(classes),
         "models": list(models),
         "options": {k: v for k, v in base.__dict__.items() if k not in ("slope_class", "seed")},
+        "overrides": {m: v for m, v in (overrides or {}).items() if v},
         "wall_s": round(wall, 1),
         "table": table,
         "paper": {m: {"are_pct": a, "loss": lo} for m, (a, lo) in PAPER.items()},
@@ -180,6 +190,24 @@ def evaluate(
     return result
 
 
+def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> TrainOptions:
+    """``base`` with a model's overrides: keys of TrainOptions change the training, the rest are
+    the model's own settings (checked by ``registry.make_config``)."""
+    import dataclasses  # noqa: PLC0415
+
+    train_keys = {f.name for f in dataclasses.fields(TrainOptions)} - {"slope_class", "seed", "init", "arch"}
+    training: dict[str, Any] = {}
+    for k, v in values.items():
+        if k in train_keys:
+            try:
+                training[k] = float(v) if k == "lr" else int(v)
+            except (TypeError, ValueError):
+                raise ModelError(f"{model}: {k}={v!r} is not a number") from None
+    arch = {k: v for k, v in values.items() if k not in train_keys}
+    make_config(model, arch)  # unknown settings fail here, before any fit starts
+    return dataclasses.replace(base, **training, arch=arch or base.arch)
+
+
 def _fmt(e: dict[str, Any], digits: int) -> str:
     lo, hi = e["ci95"]
     return f"{e['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
@@ -187,6 +215,9 @@ def _fmt(e: dict[str, Any], digits: int) -> str:
 
 def markdown(result: dict[str, Any]) -> str:
     lines = []
+    for m, v in result.get("overrides", {}).items():
+        settings = ", ".join(f"{k}={x}" for k, x in v.items())
+        lines += [f"{SPECS[m].label}: {settings} (the other models: the common options)", ""]
     for c, rows in result["table"].items():
         title = {"updown": "flat, uphill and downhill runs", "cross": "longitudinal (cross) slope runs"}.get(
             c, "all test runs, each scored by its own class's model"

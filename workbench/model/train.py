@@ -44,6 +44,7 @@ class TrainOptions:
     stride: int = 1
     threads: int = 1
     init: dict[str, Any] | None = None  # a state dict to start from (warm start)
+    arch: dict[str, Any] | None = None  # the model's settings beyond its defaults ({"hidden": 128})
 
 
 @dataclass
@@ -156,7 +157,11 @@ def train(
         raise ModelError(f"{folder}: the {o.slope_class} set has no training or validation windows")
     st = stats_tensors(stats, feats)
     y_std = st["y_std"].numpy().astype(np.float64)
-    mcfg = LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s) if model == "lookup" else spec.config()
+    mcfg = (
+        LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s)
+        if model == "lookup"
+        else registry.make_config(model, o.arch)
+    )
     net = registry.build(model, len(feats), len(TARGETS), int(manifest["window"]), mcfg)
     if o.init is not None:  # warm start (DAgger's rounds): the weights of an earlier fit
         net.load_state_dict(o.init)

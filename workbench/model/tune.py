@@ -1,0 +1,147 @@
+"""Choose a model's settings on the validation runs: every combination of a grid, one fit each.
+
+The test runs are not looked at: each trial's test metrics are dropped before anything is
+written, so a tuned Table V (``evaluate table-v --set MODEL:...``) still scores on runs no
+choice has seen. The trial with the lowest validation ARE wins (the paper's metric; the
+validation loss, which early stopping follows, is listed beside it).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from workbench.core.executor import make_executor
+from workbench.model.registry import SPECS, ModelError
+from workbench.model.table_v import _job, split_overrides
+from workbench.model.train import TrainOptions, models_dir
+
+
+def parse_grid(items: list[str]) -> dict[str, list[str]]:
+    """``["hidden=32,64", "lr=0.001,0.005"]`` -> ``{"hidden": ["32", "64"], "lr": [...]}``."""
+    grid: dict[str, list[str]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not sep or not key.strip() or not vals:
+            raise ModelError(f"--grid {item!r}: write KEY=V1,V2,... (say hidden=32,64,128)")
+        if key.strip() in grid:
+            raise ModelError(f"--grid {key.strip()} is given twice; list all its values in one --grid")
+        grid[key.strip()] = vals
+    return grid
+
+
+def tune(
+    dataset: str | Path,
+    model: str,
+    grid: dict[str, list[str]],
+    opts: TrainOptions | None = None,
+    workers: int = 2,
+    out: str | Path | None = None,
+    progress: bool = True,
+    executor: str = "local",
+    address: str | None = None,
+) -> dict[str, Any]:
+    if model not in SPECS or SPECS[model].fit != "gradient":
+        raise ModelError(f"tune {model!r}: only the networks have settings to tune")
+    if not grid:
+        raise ModelError("give at least one --grid KEY=V1,V2,...")
+    base = opts or TrainOptions()
+    folder = Path(dataset)
+    keys = list(grid)
+    trials = [dict(zip(keys, combo, strict=True)) for combo in itertools.product(*(grid[k] for k in keys))]
+    root = Path(out) if out else models_dir(folder) / f"tune-{folder.name}-{base.slope_class}-{model}"
+    tasks: list[dict[str, Any]] = [
+        {
+            "dataset": str(folder),
+            "model": model,
+            "opts": split_overrides(model, t, base),  # bad keys or values fail before any fit
+            "out": str(root / f"trial-{i:02d}"),
+            "trial": i,
+        }
+        for i, t in enumerate(trials)
+    ]
+    t0 = time.perf_counter()
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
+    shared = pack(folder) if executor == "ray" else None
+    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        it = tqdm(it, total=len(tasks), desc=f"tune {model}", unit="trial")
+    done: list[dict[str, Any]] = []
+    for r in it:
+        if r.get("_failed"):
+            raise ModelError(f"a tuning trial failed: {r['error']}")
+        if "files" in r:
+            unpack(r.pop("files"), r.pop("out"))
+        done.append(r)
+    rows: list[dict[str, Any]] = []
+    for task, r in zip(tasks, sorted(done, key=lambda r: r["trial"]), strict=True):
+        rows.append(
+            {
+                "trial": task["trial"],
+                "settings": trials[int(task["trial"])],
+                "val_are_pct": r["val"]["are_pct"],
+                "val_loss": r["val"]["loss"],
+                "epochs_run": r["epochs_run"],
+                "train_seconds": r["train_seconds"],
+                "folder": task["out"],
+            }
+        )
+    best = min(rows, key=lambda r: r["val_are_pct"])
+    result: dict[str, Any] = {
+        "dataset": str(folder),
+        "model": model,
+        "slope_class": base.slope_class,
+        "seed": base.seed,
+        "grid": grid,
+        "options": {k: v for k, v in base.__dict__.items() if k not in ("init", "arch")},
+        "trials": rows,
+        "best": best,
+        "set": f"{model}:" + ",".join(f"{k}={v}" for k, v in best["settings"].items()),
+        "wall_s": round(time.perf_counter() - t0, 1),
+        "note": "chosen on validation runs only; test metrics of the trials are not kept",
+    }
+    root.mkdir(parents=True, exist_ok=True)
+    for name, text in (("tune.json", json.dumps(result, indent=1)), ("tune.md", markdown(result))):
+        tmp = root / f".{name}.{os.getpid()}.tmp"
+        tmp.write_text(text)
+        os.replace(tmp, root / name)
+    for r in rows:  # the trials' own metrics.json hold test scores: strip them, nothing may peek
+        mj = Path(r["folder"]) / "metrics.json"
+        if mj.is_file():
+            m = json.loads(mj.read_text())
+            for k in ("test", "test_are_per_run", "test_slope_per_run"):
+                m.pop(k, None)
+            tmp = mj.with_name(f".metrics.json.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(m, indent=1))
+            os.replace(tmp, mj)
+    result["folder"] = str(root)
+    return result
+
+
+def markdown(result: dict[str, Any]) -> str:
+    keys = list(result["grid"])
+    lines = [
+        f"# Tuning {SPECS[result['model']].label} on {result['dataset']} ({result['slope_class']}, seed "
+        f"{result['seed']})",
+        "",
+        "Chosen by validation ARE; the test runs were not used.",
+        "",
+        "| " + " | ".join([*keys, "val ARE %", "val loss", "epochs", "train s"]) + " |",
+        "|" + "---|" * (len(keys) + 4),
+    ]
+    for r in sorted(result["trials"], key=lambda r: r["val_are_pct"]):
+        mark = " **(chosen)**" if r is result["best"] or r["trial"] == result["best"]["trial"] else ""
+        cells = [str(r["settings"][k]) for k in keys]
+        cells += [f"{r['val_are_pct']:.2f}{mark}", f"{r['val_loss']:.4f}", str(r["epochs_run"])]
+        cells.append(f"{r['train_seconds']:.0f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", f"Use it: `workbench evaluate table-v ... --set {result['set']}`", ""]
+    return "\n".join(lines)
