@@ -200,6 +200,10 @@ def test_the_sim_source_and_foxglove(tmp_path: Path) -> None:
         pass  # the WebSocket server listens on 127.0.0.1
     rep = run_live("sim:field-1@50", tmp_path / "sim.mcap", Config(), status=False, sinks=[fox])
     assert rep["written"]["/imu"] > 1000 and "/stability" in fox.channels
+    from workbench.viz.data import load  # noqa: PLC0415
+
+    run = load(tmp_path / "sim.mcap", Config())  # the recording carries the sim's scene, so `view` draws it
+    assert run.scenario is not None and run.scenario["obstacles"]
 
 
 def test_the_rerun_view_gets_batches_the_vehicle_and_the_critical_line(

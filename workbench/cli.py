@@ -615,6 +615,10 @@ def cmd_dagger(args: argparse.Namespace, cfg: Config) -> int:
             epochs=args.epochs or topt.epochs,
             stride=args.stride or topt.stride,
         )
+    if args.arch:
+        from workbench.model.table_v import split_overrides  # noqa: PLC0415
+
+        topt = split_overrides(args.model, _settings(args.arch, "--arch"), topt)
     opts = DaggerOptions(
         preset=args.preset,
         rounds=args.rounds,
@@ -1376,6 +1380,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="round 0 is this checkpoint (same network trained on --dataset) instead of a new training",
     )
     p.add_argument("--stride", type=_at_least(1), default=None, help="an epoch visits every K-th window (default 4)")
+    p.add_argument(
+        "--arch", default=None, metavar="K=V,...", help="the network's settings, say hidden=128 (see 'workbench tune')"
+    )
     p.add_argument("--seed", type=_at_least(0), default=0, help="seed of the weights and the mixing (default 0)")
     p.add_argument("--out", required=True, metavar="MODELDIR", help="where the rounds and the final model go")
     cluster_args(p)

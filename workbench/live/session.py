@@ -184,6 +184,8 @@ def run_live(
     shown.show(tally, clock, online, force=True)
     report = _report(src, spec, tally, clock, online, stop["why"], time.monotonic() - start)
     writer.add_attachment("integrity_report.json", json.dumps(report, indent=1).encode())
+    if src.scenario is not None:  # a sim: or replay: source knows its terrain and obstacles: `view` draws them
+        writer.add_attachment("scenario.json", json.dumps(src.scenario, indent=1).encode())
     writer.add_metadata(
         "run",
         {

@@ -171,7 +171,8 @@ def dagger(
     manifest = info["info"]
     feats, window = list(manifest["features"]), int(manifest["window"])
     st = stats_tensors(info["stats"], feats)
-    net = registry.build(model, len(feats), len(TARGETS), window, spec.config())
+    mcfg = registry.make_config(model, o.train.arch)  # the network's settings (say those 'tune' chose)
+    net = registry.build(model, len(feats), len(TARGETS), window, mcfg)
     policy = Policy(net, st)
     y_std = st["y_std"].numpy().astype(np.float64)
     kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
@@ -255,7 +256,7 @@ def dagger(
         val = scores(predict(policy, va.x), va.y, y_std)
         ck = Checkpoint(
             model=model,
-            config=registry.config_to_dict(spec.config()),
+            config=registry.config_to_dict(mcfg),
             state={k: v.detach().clone() for k, v in net.state_dict().items()},
             meta={
                 "features": feats,
@@ -462,7 +463,8 @@ def _write(
 def _options(o: DaggerOptions) -> dict[str, Any]:
     return {
         **{k: v for k, v in o.__dict__.items() if k != "train"},
-        "train": {k: v for k, v in o.train.__dict__.items() if k != "init"},
+        # arch only where given: runs written before it existed resume as they were
+        "train": {k: v for k, v in o.train.__dict__.items() if k != "init" and not (k == "arch" and v is None)},
     }
 
 
