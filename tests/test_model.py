@@ -321,9 +321,12 @@ def test_every_network_learns_more_than_a_constant(dataset: Path, tmp_path: Path
 
 
 def test_dagger_rounds_aggregate_on_policy_data_and_keep_every_round(dataset: Path, tmp_path: Path) -> None:
-    # Not asserted, because not reached: closed-loop success rising between rounds 0 and 2 on a toy
-    # this small. Measured (kinematic, 60 runs, LSTM, 30 episodes, 20 selection scenes): 0/20 in
-    # every round for seeds 0, 1 and 2 (see the notes of issue 16).
+    # Not asserted, because not reached: closed-loop success rising between rounds 0 and 2 on a toy.
+    # Measured (kinematic, 60 runs, 20 selection scenes; successes in rounds 0 / 1 / 2, seeds 0, 1, 2):
+    # LSTM, 10-step windows, 30 episodes: 0/0/0 for every seed; BP, 10-step, 40 episodes: 0/3/3,
+    # 1/1/0, 2/3/4; BP, 40-step, 40 episodes: 15/13/11, 14/13/13, 18/16/10. With a window that
+    # drives, DAgger's rounds lower the success here, as they do on paper-500 after round 1
+    # (docs/results/closed-loop.md).
     from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
 
     opts = DaggerOptions(

@@ -70,13 +70,6 @@ class Store:
     def size(self, name: str) -> int:
         return int(self.fs.get_file_info(self._path(name)).size or 0)
 
-    def list(self, folder: str) -> list[str]:
-        sel = self._pafs.FileSelector(self._path(folder), allow_not_found=True)
-        base = self._path(folder)
-        return sorted(
-            f"{folder}/{i.path[len(base) + 1 :]}" for i in self.fs.get_file_info(sel) if i.type.name == "File"
-        )
-
     def read(self, name: str) -> bytes:
         path = self._path(name)
         try:
