@@ -61,15 +61,15 @@ class Task:
     @property
     def location(self) -> str:
         """Where the run lives: a local path, or the URL in a URI campaign."""
-        return Store(self.campaign).url(self.name) if is_uri(self.campaign) else str(self.path)
+        return f"{self.campaign.rstrip('/')}/{self.name}" if is_uri(self.campaign) else str(self.path)
 
 
-def finished(task: Task) -> tuple[dict[str, Any] | None, str | None]:
-    """The row of a task whose file exists and is sound, else (None, why it must be redone)."""
-    if is_uri(task.campaign):
+def finished(task: Task, store: Store | None = None) -> tuple[dict[str, Any] | None, str | None]:
+    """The row of a task whose file exists and is sound, else (None, why it must be redone);
+    ``store``: the task's URI campaign, opened once by the caller."""
+    if store is not None:
         import tempfile  # noqa: PLC0415
 
-        store = Store(task.campaign)
         if not store.exists(task.name):
             return None, None
         with tempfile.TemporaryDirectory() as d:  # the local checks, on a private copy
@@ -139,7 +139,7 @@ def sweep(
     todo: list[Task] = []
     redo: dict[int, str] = {}
     for t in tasks:
-        row, why = finished(t)
+        row, why = finished(t, store)
         if row is not None:
             rows.append(row)
         else:

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import uuid
-from typing import Any
 
 from workbench.core.errors import WorkbenchError
 
@@ -50,9 +49,6 @@ class Store:
         self.base = base.rstrip("/")
         self.local = isinstance(self.fs, pafs.LocalFileSystem)
         self._pafs = pafs
-
-    def __reduce__(self) -> tuple[Any, tuple[str]]:  # workers reopen it from the URI
-        return (Store, (self.uri,))
 
     def _path(self, name: str) -> str:
         parts = name.replace("\\", "/").split("/")

@@ -60,7 +60,7 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
     if dataset_tar is None:
         m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
-        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "trial": task.get("trial")}
+        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "index": task["index"]}
         return {k: m[k] for k in keep} | extra
     folder = unpack(dataset_tar)
     with tempfile.TemporaryDirectory() as d:
@@ -69,10 +69,35 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     return {k: m[k] for k in keep} | {
         "train_seconds": m["train_seconds"],
         "epochs_run": m["epochs_run"],
-        "trial": task.get("trial"),
+        "index": task["index"],
         "files": files,
         "out": task["out"],
     }
+
+
+def run_fits(
+    folder: Path, tasks: list[dict[str, Any]], workers: int, executor: str, address: str | None, label: str | None
+) -> list[dict[str, Any]]:
+    """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
+    model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar."""
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
+    for i, t in enumerate(tasks):
+        t["index"] = i
+    shared = pack(folder) if executor == "ray" else None
+    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
+    if label is not None:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        it = tqdm(it, total=len(tasks), desc=label, unit="fit")
+    results: list[dict[str, Any]] = []
+    for r in it:
+        if r.get("_failed"):
+            raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
+        if "files" in r:
+            unpack(r.pop("files"), r.pop("out"))
+        results.append(r)
+    return sorted(results, key=lambda r: int(r["index"]))
 
 
 def evaluate(
@@ -119,21 +144,7 @@ def evaluate(
         for m in sorted(models, key=lambda n: SLOW_FIRST.index(n) if n in SLOW_FIRST else len(SLOW_FIRST))
     ]
     t0 = time.perf_counter()
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
-
-    shared = pack(folder) if executor == "ray" else None
-    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
-    if progress:
-        from tqdm import tqdm  # noqa: PLC0415
-
-        it = tqdm(it, total=len(tasks), desc="table V", unit="fit")
-    results = []
-    for r in it:
-        if r.get("_failed"):
-            raise ModelError(f"a Table V fit failed: {r['error']}")
-        if "files" in r:
-            unpack(r.pop("files"), r.pop("out"))
-        results.append(r)
+    results = run_fits(folder, tasks, workers, executor, address, "table V" if progress else None)
     wall = time.perf_counter() - t0
     table: dict[str, dict[str, Any]] = {}
     for c in (*classes, "all"):

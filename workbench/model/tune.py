@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
 
-from workbench.core.executor import make_executor
+from workbench.core.files import write_text_atomic
 from workbench.model.registry import SPECS, ModelError
-from workbench.model.table_v import _job, split_overrides
+from workbench.model.table_v import run_fits, split_overrides
 from workbench.model.train import TrainOptions, models_dir
 
 
@@ -61,39 +60,23 @@ def tune(
             "model": model,
             "opts": split_overrides(model, t, base),  # bad keys or values fail before any fit
             "out": str(root / f"trial-{i:02d}"),
-            "trial": i,
         }
         for i, t in enumerate(trials)
     ]
     t0 = time.perf_counter()
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
-
-    shared = pack(folder) if executor == "ray" else None
-    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
-    if progress:
-        from tqdm import tqdm  # noqa: PLC0415
-
-        it = tqdm(it, total=len(tasks), desc=f"tune {model}", unit="trial")
-    done: list[dict[str, Any]] = []
-    for r in it:
-        if r.get("_failed"):
-            raise ModelError(f"a tuning trial failed: {r['error']}")
-        if "files" in r:
-            unpack(r.pop("files"), r.pop("out"))
-        done.append(r)
-    rows: list[dict[str, Any]] = []
-    for task, r in zip(tasks, sorted(done, key=lambda r: r["trial"]), strict=True):
-        rows.append(
-            {
-                "trial": task["trial"],
-                "settings": trials[int(task["trial"])],
-                "val_are_pct": r["val"]["are_pct"],
-                "val_loss": r["val"]["loss"],
-                "epochs_run": r["epochs_run"],
-                "train_seconds": r["train_seconds"],
-                "folder": task["out"],
-            }
-        )
+    done = run_fits(folder, tasks, workers, executor, address, f"tune {model}" if progress else None)
+    rows = [
+        {
+            "trial": i,
+            "settings": settings,
+            "val_are_pct": r["val"]["are_pct"],
+            "val_loss": r["val"]["loss"],
+            "epochs_run": r["epochs_run"],
+            "train_seconds": r["train_seconds"],
+            "folder": task["out"],
+        }
+        for i, (settings, task, r) in enumerate(zip(trials, tasks, done, strict=True))
+    ]
     best = min(rows, key=lambda r: r["val_are_pct"])
     result: dict[str, Any] = {
         "dataset": str(folder),
@@ -108,20 +91,15 @@ def tune(
         "wall_s": round(time.perf_counter() - t0, 1),
         "note": "chosen on validation runs only; test metrics of the trials are not kept",
     }
-    root.mkdir(parents=True, exist_ok=True)
-    for name, text in (("tune.json", json.dumps(result, indent=1)), ("tune.md", markdown(result))):
-        tmp = root / f".{name}.{os.getpid()}.tmp"
-        tmp.write_text(text)
-        os.replace(tmp, root / name)
+    write_text_atomic(root / "tune.json", json.dumps(result, indent=1))
+    write_text_atomic(root / "tune.md", markdown(result))
     for r in rows:  # the trials' own metrics.json hold test scores: strip them, nothing may peek
         mj = Path(r["folder"]) / "metrics.json"
         if mj.is_file():
             m = json.loads(mj.read_text())
             for k in ("test", "test_are_per_run", "test_slope_per_run"):
                 m.pop(k, None)
-            tmp = mj.with_name(f".metrics.json.{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(m, indent=1))
-            os.replace(tmp, mj)
+            write_text_atomic(mj, json.dumps(m, indent=1))
     result["folder"] = str(root)
     return result
 
@@ -138,7 +116,7 @@ def markdown(result: dict[str, Any]) -> str:
         "|" + "---|" * (len(keys) + 4),
     ]
     for r in sorted(result["trials"], key=lambda r: r["val_are_pct"]):
-        mark = " **(chosen)**" if r is result["best"] or r["trial"] == result["best"]["trial"] else ""
+        mark = " **(chosen)**" if r["trial"] == result["best"]["trial"] else ""
         cells = [str(r["settings"][k]) for k in keys]
         cells += [f"{r['val_are_pct']:.2f}{mark}", f"{r['val_loss']:.4f}", str(r["epochs_run"])]
         cells.append(f"{r['train_seconds']:.0f}")
