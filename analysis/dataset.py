@@ -1,4 +1,4 @@
-"""Training data sets: the 12 paper features on a fixed control grid, windows that never cross a run.
+"""Training data sets: the 12 paper features (and any extras) on a fixed control grid, windows that never cross a run.
 
 Per run (read once: every topic from one pass over the file): /sonar/a..e, the slope, roll,
 pitch and yaw (relative to the run's first heading) from /imu, and the specific force, held onto
@@ -31,8 +31,19 @@ import polars as pl
 from analysis.derived import attitude
 from analysis.frames import AnalysisError, align, topic_frames
 from workbench import __version__
-from workbench.core.config import signed_slope
-from workbench.core.features import FEATURE_INFO, FEATURES, TARGET_INFO, TARGETS, UNITS, feature_matrix
+from workbench.core.config import ExpertConfig, signed_slope
+from workbench.core.features import (
+    EXTRA_INFO,
+    EXTRAS,
+    FEATURE_INFO,
+    FEATURES,
+    TARGET_INFO,
+    TARGETS,
+    UNIT_OF,
+    UNITS,
+    echo_memory,
+    feature_matrix,
+)
 from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
 
@@ -43,6 +54,8 @@ SLOPE_CLASSES = {
     "pooled": ("flat", "uphill", "downhill", "cross"),
 }
 SPLITS = ("train", "val", "test")
+# The trigger distance L_T that the echo-memory extras use: the paper's (recorded in info.json).
+TRIGGER_DISTANCE_M = ExpertConfig().trigger_distance_m
 NEEDED = ("/imu", "/tracks/cmd", "/sonar/a", "/sonar/b", "/sonar/c", "/sonar/d", "/sonar/e")
 
 
@@ -57,9 +70,14 @@ def signed_slope_deg(meta: dict[str, str]) -> float:
 
 
 def run_steps(
-    path: Path, rate_hz: float, meta: dict[str, str] | None = None, topics: set[str] | None = None
+    path: Path,
+    rate_hz: float,
+    meta: dict[str, str] | None = None,
+    topics: set[str] | None = None,
+    extras: tuple[str, ...] = (),
+    trigger_distance_m: float = TRIGGER_DISTANCE_M,
 ) -> pl.DataFrame:
-    """The features and targets of one run on its control grid."""
+    """The features (the paper's 12, then ``extras``) and targets of one run on its control grid."""
     if meta is None or topics is None:
         meta, topics = run_meta(path)
     for t in NEEDED:
@@ -104,6 +122,10 @@ def run_steps(
     )
     out = pl.DataFrame({"step": np.arange(g.height, dtype=np.int64), "log_time": g["log_time"]})
     out = out.with_columns([pl.Series(name, x[:, k]) for k, name in enumerate(FEATURES)])
+    if extras:
+        r = g.select(f"r_{grp}" for grp in "abcde").to_numpy()
+        mem = echo_memory(g["log_time"].to_numpy(), r, x[:, FEATURES.index("yaw_rad")], trigger_distance_m)
+        out = out.with_columns([pl.Series(name, mem[:, EXTRAS.index(name)]) for name in extras])
     return out.with_columns(g["omega_l"], g["omega_r"])
 
 
@@ -183,7 +205,7 @@ def norm(stats: dict[str, dict[str, Any]], cols: tuple[str, ...] | list[str]) ->
     return mu, np.where(sd > 0, sd, np.float32(1.0)).astype(np.float32)
 
 
-def _columns() -> dict[str, dict[str, Any]]:
+def _columns(extras: tuple[str, ...] = ()) -> dict[str, dict[str, Any]]:
     cols: dict[str, dict[str, Any]] = {
         "run_id": {
             "dtype": "string",
@@ -214,7 +236,8 @@ def _columns() -> dict[str, dict[str, Any]]:
             "description": "train, val or test (by run)",
         },
     }
-    for role, infos in (("feature", FEATURE_INFO), ("target", TARGET_INFO)):
+    chosen = tuple(f for f in EXTRA_INFO if f.name in extras)
+    for role, infos in (("feature", (*FEATURE_INFO, *chosen)), ("target", TARGET_INFO)):
         for f in infos:
             cols[f.name] = {"dtype": "float64", "shape": [], "unit": f.unit, "role": role, "description": f.description}
     return cols
@@ -228,14 +251,21 @@ def export(
     seed: int = 0,
     fmt: str = "native",
     progress: bool = False,
+    extras: tuple[str, ...] = (),
 ) -> Path:
     """Write ``campaign/datasets/<name>/`` (and, with ``fmt="lerobot"``, a LeRobot v3.0 data set
-    in its ``lerobot/`` folder); return the folder."""
+    in its ``lerobot/`` folder); return the folder. ``extras``: inputs beyond the paper's 12
+    (``workbench.core.features.EXTRAS``), in that order after them."""
     root = Path(campaign)
     if fmt not in ("native", "lerobot"):
         raise AnalysisError(f"--format must be native or lerobot, got {fmt!r}")
     if not name or name != Path(name).name or name.startswith("."):
         raise AnalysisError(f"--name {name!r}: give a plain folder name (no '/' or leading '.')")
+    bad = [e for e in extras if e not in EXTRAS]
+    if bad or len(set(extras)) != len(extras):
+        raise AnalysisError(f"--extras {','.join(extras)}: choose each at most once from {', '.join(EXTRAS)}")
+    extras = tuple(e for e in EXTRAS if e in extras)
+    feats = (*FEATURES, *extras)
     files = sorted((root / "runs").glob("*.mcap"))
     if not files:
         raise AnalysisError(f"{root}: the campaign has no runs (nothing in {root / 'runs'})")
@@ -258,7 +288,7 @@ def export(
         if meta.get("source") != "sim":
             skipped[f.name] = "field run: no expert commands to learn from"
             continue
-        st = run_steps(f, rate_hz, meta, topics)
+        st = run_steps(f, rate_hz, meta, topics, extras)
         if st.height < window:
             raise AnalysisError(
                 f"{f}: {st.height} control steps at {rate_hz:g} Hz, fewer than the {window}-step window"
@@ -288,7 +318,7 @@ def export(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     all_steps = pl.concat(steps).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
-    all_steps = all_steps.select("run_id", "step", "log_time", "split", *FEATURES, *TARGETS)
+    all_steps = all_steps.select("run_id", "step", "log_time", "split", *feats, *TARGETS)
     kinds = {r["run_id"]: r["slope_kind"] for r in runs}
     info: dict[str, Any] = {
         "format": FORMAT,
@@ -296,11 +326,12 @@ def export(
         "synthetic": True,
         "source": "simulated runs of the tracked-vehicle virtual prototype (sims/), driven by the expert controller",
         "workbench_version": __version__,
-        "features": list(FEATURES),
-        "units": list(UNITS),
+        "features": list(feats),
+        "units": [UNIT_OF[f] for f in feats],
+        **({"trigger_distance_m": TRIGGER_DISTANCE_M} if extras else {}),
         "targets": list(TARGETS),
         "target_units": [t.unit for t in TARGET_INFO],
-        "columns": _columns(),
+        "columns": _columns(extras),
         "window": window,
         "rate_hz": rate_hz,
         "alignment": "hold (last sample at or before each grid time), no tolerance",
@@ -323,7 +354,7 @@ def export(
                 )
             part = all_steps.filter(pl.col("run_id").is_in([r for v in ids.values() for r in v]))
             train = part.filter(pl.col("split") == "train")
-            stats = {c: summary_stats(train[c].to_numpy()) for c in (*FEATURES, *TARGETS)}
+            stats = {c: summary_stats(train[c].to_numpy()) for c in (*feats, *TARGETS)}
             (tmp / cls).mkdir()
             paths = {}
             for s in SPLITS:
@@ -344,7 +375,9 @@ def export(
             from analysis.lerobot import write_lerobot  # noqa: PLC0415
 
             pooled = info["sets"]["pooled"]["runs"]
-            write_lerobot(tmp / "lerobot", all_steps, episodes, [r for s in SPLITS for r in pooled[s]], int(rate_hz))
+            write_lerobot(
+                tmp / "lerobot", all_steps, episodes, [r for s in SPLITS for r in pooled[s]], int(rate_hz), feats
+            )
             info["files"]["lerobot"] = "lerobot/"
         (tmp / "info.json").write_text(json.dumps(info, indent=1))
         (tmp / "README.md").write_text(data_card(info, episodes))
@@ -409,7 +442,7 @@ def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
     ]
     if "lerobot" in info["files"]:
         lines += [
-            "`lerobot/` holds the pooled runs as a LeRobot v3.0 data set (`observation.state`: the 12 features,",
+            "`lerobot/` holds the pooled runs as a LeRobot v3.0 data set (`observation.state`: the features above,",
             "`action`: the 2 targets, one episode per run, splits as episode ranges):",
             "`LeRobotDataset('local/<name>', root='lerobot')`.",
             "",
@@ -437,10 +470,11 @@ class Windows:
         self.stats: dict[str, dict[str, Any]] = json.loads((base / files["stats"]).read_text())
         stats = self.stats
         frame = pl.read_parquet(base / files[split])
-        x = frame.select(*FEATURES).cast(pl.Float32).to_numpy(order="c")
+        feats = list(self.info["features"])
+        x = frame.select(*feats).cast(pl.Float32).to_numpy(order="c")
         y = frame.select(*TARGETS).cast(pl.Float32).to_numpy(order="c")
         if normalise:
-            mu, sd = norm(stats, FEATURES)
+            mu, sd = norm(stats, feats)
             x = (x - mu) / sd
         self.x, self.y = x, y
         # Window k ends at step ends[k]; a window never spans two runs.

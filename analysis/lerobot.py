@@ -46,7 +46,14 @@ def _stats(a: np.ndarray) -> dict[str, list[Any]]:
     return {k: (v if isinstance(v, list) else [v]) for k, v in s.items()}
 
 
-def write_lerobot(root: Path, steps: pl.DataFrame, episodes: pl.DataFrame, order: list[str], fps: int) -> None:
+def write_lerobot(
+    root: Path,
+    steps: pl.DataFrame,
+    episodes: pl.DataFrame,
+    order: list[str],
+    fps: int,
+    features: tuple[str, ...] = FEATURES,
+) -> None:
     """Write the runs of ``order`` (their steps from ``steps``) under ``root``."""
     pa, pq = _pa()
     kinds = dict(zip(episodes["run_id"].to_list(), episodes["slope_kind"].to_list(), strict=True))
@@ -59,7 +66,7 @@ def write_lerobot(root: Path, steps: pl.DataFrame, episodes: pl.DataFrame, order
     )
     part = part.sort("episode_index", "step")
     n = part.height
-    state = part.select(FEATURES).to_numpy().astype(np.float32)
+    state = part.select(features).to_numpy().astype(np.float32)
     action = part.select(TARGETS).to_numpy().astype(np.float32)
     frame = part["step"].to_numpy().astype(np.int64)
     ep = part["episode_index"].to_numpy().astype(np.int64)
@@ -151,7 +158,7 @@ def write_lerobot(root: Path, steps: pl.DataFrame, episodes: pl.DataFrame, order
         "data_path": "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet",
         "video_path": None,
         "features": {
-            "observation.state": {"dtype": "float32", "shape": [len(FEATURES)], "names": list(FEATURES)},
+            "observation.state": {"dtype": "float32", "shape": [len(features)], "names": list(features)},
             "action": {"dtype": "float32", "shape": [len(TARGETS)], "names": list(TARGETS)},
             "timestamp": {**scalar, "dtype": "float32"},
             **{k: {**scalar, "dtype": "int64"} for k in ("frame_index", "episode_index", "index", "task_index")},

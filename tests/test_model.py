@@ -5,6 +5,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import pickle
 import subprocess
@@ -20,12 +21,13 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from analysis.dataset import FEATURES, TARGETS, export, run_steps
+from analysis.frames import AnalysisError
 from ingest.simrun import write_sim_run
 from sims.campaign import run
 from sims.scenario import encounter
 from workbench.core.config import TABLE_I, Config
 from workbench.core.expert import ExpertController
-from workbench.core.features import observation_features
+from workbench.core.features import EXTRAS, SINCE_ECHO_CAP_S, EchoMemory, FeatureStream
 from workbench.model import onnx_io, registry
 from workbench.model.checkpoint import ModelError, check_features, load
 from workbench.model.closed_loop import evaluate as closed_loop
@@ -169,29 +171,49 @@ def test_cli_errors_are_one_line(tmp_path: Path) -> None:
 
 
 def test_controller_sees_what_the_data_set_holds(tmp_path: Path) -> None:
-    """No train/serve skew: the features a controller builds equal the exported ones."""
+    """No train/serve skew: the features a controller builds equal the exported ones, the
+    echo-memory extras (history beyond any window) included."""
     cfg = Config()
     caps = tuple(g.max_range_m for g in cfg.sensors.sonar.groups())
+    names = (*FEATURES, *EXTRAS)
+    stream = FeatureStream(names, caps, cfg.expert.trigger_distance_m)
 
     class Spy(ExpertController):
         def reset(self, initial_heading: float) -> None:
             super().reset(initial_heading)
-            self.course0, self.rows = initial_heading, []
+            stream.reset(initial_heading)
+            self.rows = []
 
         def step(self, obs):  # type: ignore[no-untyped-def]
-            self.rows.append((obs.t_ns, observation_features(obs, self.course0, caps)))
+            self.rows.append((obs.t_ns, stream.row(obs)))
             return super().step(obs)
 
     spy = Spy(cfg)
     rec = run(encounter(11, "downhill", 8.0, 3, cfg), cfg, "physics", controller=spy)
-    steps = run_steps(write_sim_run(rec, tmp_path / "r.mcap", cfg), 20.0)
+    steps = run_steps(write_sim_run(rec, tmp_path / "r.mcap", cfg), 20.0, extras=EXTRAS)
     seen = pl.DataFrame(
-        {"log_time": [t for t, _ in spy.rows], **{f: [r[i] for _, r in spy.rows] for i, f in enumerate(FEATURES)}}
+        {"log_time": [t for t, _ in spy.rows], **{f: [r[i] for _, r in spy.rows] for i, f in enumerate(names)}}
     )
     j = steps.join(seen, on="log_time", suffix="_c")
     assert j.height == steps.height > 100
-    for f in FEATURES:
+    for f in names:
         assert np.abs(j[f].to_numpy() - j[f"{f}_c"].to_numpy()).max() < 1e-5, f
+    since = j["since_echo_s"].to_numpy()
+    assert since[0] == SINCE_ECHO_CAP_S and since.min() == 0.0  # no echo at the start, then the obstacle's
+    turned = j["turned_since_echo_rad"].to_numpy()
+    assert np.abs(turned).max() > 0.2  # the return turn after the obstacle shows in it
+
+
+def test_echo_memory_by_hand() -> None:
+    mem = EchoMemory(1.5)
+    far, near = (math.inf,) * 5, (math.inf, 1.2, math.inf, math.inf, math.inf)
+    assert mem.update(0, far, 0.1) == (SINCE_ECHO_CAP_S, 0.0)
+    assert mem.update(1_000_000_000, near, 0.2) == (0.0, 0.0)
+    since, turned = mem.update(3_500_000_000, far, 0.7)
+    assert since == pytest.approx(2.5) and turned == pytest.approx(0.5)
+    assert mem.update(3_600_000_000, (1.5, math.nan, 9, 9, 9), -3.0)[0] == 0.0  # at L_T counts; NaN never
+    since, turned = mem.update(20_000_000_000, far, 3.0)
+    assert since == SINCE_ECHO_CAP_S and turned == pytest.approx(6.0 - 2 * math.pi)  # wrapped
 
 
 def test_closed_loop_and_wilson(trained: dict) -> None:
@@ -326,7 +348,10 @@ def test_dagger_rounds_aggregate_on_policy_data_and_keep_every_round(dataset: Pa
     # LSTM, 10-step windows, 30 episodes: 0/0/0 for every seed; BP, 10-step, 40 episodes: 0/3/3,
     # 1/1/0, 2/3/4; BP, 40-step, 40 episodes: 15/13/11, 14/13/13, 18/16/10. With a window that
     # drives, DAgger's rounds lower the success here, as they do on paper-500 after round 1
-    # (docs/results/closed-loop.md).
+    # (docs/results/closed-loop.md). Again with the toy of closed-loop.md (BP, 40-step, 40 episodes,
+    # 20 selection scenes, seeds 0 / 1 / 2): the paper's 12 inputs 10/2/1, 15/15/1, 15/16/2; with the
+    # echo-memory extras 17/19/16, 17/18/17, 18/18/20: DAgger no longer collapses, but round 2 is not
+    # reliably above round 0.
     from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
 
     opts = DaggerOptions(
@@ -356,6 +381,39 @@ def test_dagger_rounds_aggregate_on_policy_data_and_keep_every_round(dataset: Pa
     assert rounds[m["chosen_round"]]["select"]["successes"] == best  # the selection scenes choose the model
     assert ck.meta["dagger"]["round"] == m["chosen_round"]
     assert any(r.startswith("dagger-r1-") for r in load(tmp_path / "dg" / "round-2").meta["train_runs"])
+
+
+def test_extras_go_from_the_export_through_training_and_dagger_to_the_driver(dataset: Path) -> None:
+    from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
+
+    campaign = dataset.parent.parent
+    with pytest.raises(AnalysisError, match="choose each at most once from since_echo_s"):
+        export(campaign, "bad", window=10, extras=("speed",))
+    ds = export(campaign, "x", window=10, extras=("turned_since_echo_rad", "since_echo_s"))
+    info = json.loads((ds / "info.json").read_text())
+    assert info["features"] == [*FEATURES, *EXTRAS] and info["units"][-2:] == ["s", "rad"]
+    assert info["trigger_distance_m"] == 1.5 and info["columns"]["since_echo_s"]["unit"] == "s"
+    quick = TrainOptions(epochs=1, patience=1, lr=0.005, batch=256, stride=8)
+    opts = DaggerOptions(rounds=1, episodes=2, select=1, backend="kinematic", workers=1, first_epochs=1, train=quick)
+    out = ds.parent / "dg-x"
+    m = dagger(ds, "bp", out, opts, Config(), slope_class="updown", progress=False)
+    with np.load(out / "round-1" / "episodes.npz") as z:
+        assert z["features"].shape[1] == 14 and z["features"][0, 12] == SINCE_ECHO_CAP_S
+    ck = load(out)
+    assert ck.features == [*FEATURES, *EXTRAS] and ck.meta["trigger_distance_m"] == 1.5
+    assert m["rounds"][1]["select"]["runs"] == 1  # the checkpoint with extras drove the selection scene
+    ctl = LearnedController(out)
+    assert ctl.stream.order == list(range(14))
+    with pytest.raises(ModelError, match="has other input features"):
+        dagger(
+            ds.parent / "m",
+            "bp",
+            ds.parent / "dg-y",
+            replace(opts, init=str(out / "model.pt")),
+            Config(),
+            "updown",
+            False,
+        )
 
 
 def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_path: Path) -> None:

@@ -508,6 +508,7 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
         seed=args.seed,
         fmt=args.format,
         progress=not args.json,
+        extras=tuple(e for e in (args.extras or "").split(",") if e),
     )
     info = read_info(out)
     if args.json:
@@ -885,6 +886,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     "dataset export": (
         "workbench dataset export --campaign camp --name v1",
         "workbench dataset export --campaign camp --name v1 --window 10 --rate 20 --format lerobot",
+        "workbench dataset export --campaign camp --name w40x --window 40 --extras since_echo_s,turned_since_echo_rad",
     ),
     "train": (
         "workbench train --dataset camp/datasets/v1 --model attention_lstm",
@@ -1242,6 +1244,12 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--window", type=_at_least(1), default=10, metavar="T", help="steps per window (default 10)")
     q.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="control grid rate (default 20 Hz)")
     q.add_argument("--seed", type=_at_least(0), default=0, help="seed of the train/val/test split (default 0)")
+    q.add_argument(
+        "--extras",
+        metavar="NAME,...",
+        help="inputs beyond the paper's 12: since_echo_s (time since a group last read within L_T) and "
+        "turned_since_echo_rad (heading change since then), the history Algorithm I acts on (default: none)",
+    )
     q.add_argument(
         "--format",
         default="native",

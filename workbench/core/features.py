@@ -6,6 +6,14 @@ so that a model sees the same numbers in training and in closed loop. One unit p
 the name: ranges in m (no echo = the group's maximum range), slope and attitude in rad (yaw
 relative to the course the run started on, wrapped to [-pi, pi)), specific force in base_link in
 m/s^2; the targets are drive-wheel speeds in rad/s.
+
+Beyond the paper's 12, two optional inputs (``EXTRAS``, chosen per data set with ``dataset export
+--extras``) carry the one piece of history that a window of a few seconds cannot hold: when the
+last echo within the trigger distance L_T was and how far the heading has turned since. The
+expert's Algorithm I acts on it (the pass phase runs ``pass_distance_m``, 2.5 m or 2.8 s at v_s,
+after the turn ends, and then turns back), so without it a 2 s window after the echoes are gone
+looks the same whether the expert would still drive straight or return. ``EchoMemory`` computes
+them one observation at a time; ``echo_memory`` runs the same object over a run's arrays.
 """
 
 from __future__ import annotations
@@ -42,8 +50,20 @@ TARGET_INFO: tuple[Feature, ...] = (
     Feature("omega_l", "rad/s", "commanded left drive-wheel speed (the expert's)"),
     Feature("omega_r", "rad/s", "commanded right drive-wheel speed (the expert's)"),
 )
+EXTRA_INFO: tuple[Feature, ...] = (
+    Feature(
+        "since_echo_s",
+        "s",
+        "time since a group last read within the trigger distance L_T, at most 10 s (10 s before the first)",
+    ),
+    Feature("turned_since_echo_rad", "rad", "heading change since that reading, wrapped (0 before the first)"),
+)
+SINCE_ECHO_CAP_S = 10.0
 FEATURES = tuple(f.name for f in FEATURE_INFO)
+EXTRAS = tuple(f.name for f in EXTRA_INFO)
+ALL_FEATURES = FEATURES + EXTRAS
 UNITS = tuple(f.unit for f in FEATURE_INFO)
+UNIT_OF = {f.name: f.unit for f in (*FEATURE_INFO, *EXTRA_INFO)}
 TARGETS = tuple(f.name for f in TARGET_INFO)
 
 
@@ -83,3 +103,57 @@ def observation_features(obs: Observation, course: float, max_ranges: tuple[floa
         np.asarray(obs.yaw - course),
         np.asarray(obs.accel, dtype=np.float64),
     )[0]
+
+
+class EchoMemory:
+    """``EXTRAS`` of one run, one observation at a time (time in ns, yaw in rad, ranges in m)."""
+
+    def __init__(self, trigger_distance_m: float) -> None:
+        self.trigger = float(trigger_distance_m)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t_echo: int | None = None
+        self.yaw_echo = 0.0
+
+    def update(self, t_ns: int, ranges: np.ndarray | tuple[float, ...], yaw: float) -> tuple[float, float]:
+        r = np.asarray(ranges, dtype=np.float64)
+        if bool(np.any(np.isfinite(r) & (r <= self.trigger))):
+            self.t_echo, self.yaw_echo = int(t_ns), float(yaw)
+        if self.t_echo is None:
+            return SINCE_ECHO_CAP_S, 0.0
+        since = min(SINCE_ECHO_CAP_S, (int(t_ns) - self.t_echo) / 1e9)
+        return since, float(wrap(np.asarray(float(yaw) - self.yaw_echo)))
+
+
+def echo_memory(t_ns: np.ndarray, ranges: np.ndarray, yaw: np.ndarray, trigger_distance_m: float) -> np.ndarray:
+    """``(n, 2)`` ``EXTRAS`` over a run's samples in time order, as ``EchoMemory`` gives them at run time."""
+    mem = EchoMemory(trigger_distance_m)
+    r = np.asarray(ranges, dtype=np.float64).reshape(-1, 5)
+    return np.array(
+        [mem.update(int(t), r[k], float(y)) for k, (t, y) in enumerate(zip(t_ns, yaw, strict=True))],
+        dtype=np.float64,
+    ).reshape(-1, 2)
+
+
+class FeatureStream:
+    """The features ``names`` (any of ``ALL_FEATURES``, in that order) of a run's observations, one
+    step at a time: what a learned controller and DAgger's shadow labelling feed a model."""
+
+    def __init__(self, names: list[str] | tuple[str, ...], max_ranges: tuple[float, ...], trigger_distance_m: float):
+        unknown = [f for f in names if f not in ALL_FEATURES]
+        if unknown:
+            raise ValueError(f"unknown features {unknown} (known: {', '.join(ALL_FEATURES)})")
+        self.order = [ALL_FEATURES.index(f) for f in names]
+        self.max_ranges = max_ranges
+        self.memory = EchoMemory(trigger_distance_m)
+        self.course = 0.0
+
+    def reset(self, course: float) -> None:
+        self.course = course
+        self.memory.reset()
+
+    def row(self, obs: Observation) -> np.ndarray:
+        base = observation_features(obs, self.course, self.max_ranges)
+        extra = self.memory.update(obs.t_ns, obs.ranges, float(base[FEATURES.index("yaw_rad")]))
+        return np.concatenate([base, np.asarray(extra)])[self.order]

@@ -11,7 +11,7 @@ retrained from its last weights. Each round's checkpoint, its data counts and it
 score on ``select`` scenarios (seeds ``SELECT_SEED_BASE + i``, used by nothing else) are kept and
 listed in ``metrics.json``; the final model (``OUT/model.pt``) is the round with the best
 selection score (``choose``), named in ``metrics.json`` as ``chosen_round``. A round's rollouts (every
-step's 12 features and the expert's label, per episode) are kept in ``round-N/episodes.npz``, so
+step's input features and the expert's label, per episode) are kept in ``round-N/episodes.npz``, so
 an interrupted run resumes: called again with the same ``out``, data set and options, it reloads
 the finished rounds (their data and the last weights) and goes on with the next; each round seeds
 its own training and mixing, so a resumed run gives what an uninterrupted one would.
@@ -42,12 +42,21 @@ from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
 from workbench.core.executor import make_executor
 from workbench.core.expert import ExpertController
-from workbench.core.features import FEATURES, TARGETS, observation_features
+from workbench.core.features import FEATURES, TARGETS, FeatureStream
 from workbench.core.files import write_bytes_atomic, write_text_atomic
 from workbench.model import closed_loop, onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
 from workbench.model.policy import LearnedController
-from workbench.model.train import Split, TrainOptions, fit_policy, load_split, predict, scores, stats_tensors
+from workbench.model.train import (
+    Split,
+    TrainOptions,
+    fit_policy,
+    input_meta,
+    load_split,
+    predict,
+    scores,
+    stats_tensors,
+)
 
 ROLLOUT_SEED_BASE = 200_000
 SELECT_SEED_BASE = 250_000
@@ -81,18 +90,26 @@ class Mixed:
     """The learner and the expert on the same observations; one of them drives, both are asked."""
 
     def __init__(
-        self, learner: LearnedController | None, expert: ExpertController, beta: float, noise: float, seed: int
+        self,
+        learner: LearnedController | None,
+        expert: ExpertController,
+        beta: float,
+        noise: float,
+        seed: int,
+        features: list[str] | tuple[str, ...] = FEATURES,
+        trigger_distance_m: float | None = None,
     ) -> None:
         self.learner, self.expert, self.beta, self.noise = learner, expert, beta, noise
-        self.caps = tuple(g.max_range_m for g in expert.cfg.sensors.sonar.groups())
+        caps = tuple(g.max_range_m for g in expert.cfg.sensors.sonar.groups())
+        trigger = expert.cfg.expert.trigger_distance_m if trigger_distance_m is None else trigger_distance_m
+        self.stream = FeatureStream(features, caps, trigger)  # the data set's inputs, as it defines them
         self.rng = np.random.default_rng([seed, 16])
-        self.course = 0.0
         self.rows: list[np.ndarray] = []
         self.labels: list[tuple[float, float]] = []
         self.learned_steps = 0
 
     def reset(self, initial_heading: float) -> None:
-        self.course = initial_heading
+        self.stream.reset(initial_heading)
         self.expert.reset(initial_heading)
         if self.learner is not None:
             self.learner.reset(initial_heading)
@@ -100,7 +117,7 @@ class Mixed:
 
     def step(self, obs: Observation) -> TrackCommand:
         label = self.expert.step(obs)
-        self.rows.append(observation_features(obs, self.course, self.caps))
+        self.rows.append(self.stream.row(obs))
         self.labels.append((label.omega_l, label.omega_r))
         if self.learner is not None:
             mine = self.learner.step(obs)  # always: the learner keeps its own window
@@ -120,7 +137,15 @@ def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, A
     sc = preset_scenario(task["preset"], task["index"], cfg, seed=task["seed"])
     ckpt = unpack(ckpt_tar) / "model.pt" if ckpt_tar is not None else task["ckpt"]
     learner = LearnedController(ckpt, cfg) if task["beta"] < 1.0 else None
-    mix = Mixed(learner, ExpertController(cfg), task["beta"], task["noise"], task["seed"])
+    mix = Mixed(
+        learner,
+        ExpertController(cfg),
+        task["beta"],
+        task["noise"],
+        task["seed"],
+        task.get("features", FEATURES),
+        task.get("trigger_distance_m"),
+    )
     rec = run(sc, cfg, task["backend"], controller=mix)
     return {
         "run_id": f"dagger-r{task['round']}-{rec.run_id}",
@@ -214,6 +239,8 @@ def dagger(
                     "preset": o.preset,
                     "backend": o.backend,
                     "config": cfg,
+                    "features": feats,
+                    "trigger_distance_m": manifest.get("trigger_distance_m"),
                 }
                 for t in tasks
             ]
@@ -259,11 +286,7 @@ def dagger(
             config=registry.config_to_dict(mcfg),
             state={k: v.detach().clone() for k, v in net.state_dict().items()},
             meta={
-                "features": feats,
-                "units": list(manifest["units"]),
-                "targets": list(TARGETS),
-                "window": window,
-                "rate_hz": float(manifest["rate_hz"]),
+                **input_meta(manifest),
                 "slope_class": slope_class,
                 "dataset": str(folder.resolve()),
                 "train_runs": list(train_runs),
@@ -322,7 +345,8 @@ def choose(rounds: list[dict[str, Any]]) -> int:
 
 def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
     """A round's rollouts, step by step (atomically): features, expert labels, per-episode lengths and ids."""
-    feats = [np.zeros((0, len(FEATURES)), np.float32)] + [e["features"].reshape(-1, len(FEATURES)) for e in episodes]
+    width = episodes[0]["features"].shape[-1] if episodes else len(FEATURES)
+    feats = [np.zeros((0, width), np.float32)] + [e["features"].reshape(-1, width) for e in episodes]
     labels = [np.zeros((0, len(TARGETS)), np.float32)] + [e["labels"].reshape(-1, len(TARGETS)) for e in episodes]
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     with tmp.open("wb") as f:

@@ -20,12 +20,12 @@ import torch
 
 from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
-from workbench.core.features import FEATURES, observation_features
+from workbench.core.features import ALL_FEATURES, FeatureStream
 from workbench.model import onnx_io
 from workbench.model.checkpoint import Checkpoint, ModelError, load
 
-# What the simulator observes, in the data set's feature order (observation_features follows it).
-KNOWN = FEATURES
+# What the simulator observes: the paper's 12 and the echo-memory extras.
+KNOWN = ALL_FEATURES
 
 
 class LearnedController:
@@ -36,9 +36,10 @@ class LearnedController:
         unknown = [f for f in self.ck.features if f not in KNOWN]
         if unknown:
             raise ModelError(f"the checkpoint wants features {unknown} that the simulator does not observe")
-        self.order = [KNOWN.index(f) for f in self.ck.features]
         cfg = config or Config()
         self.max_ranges = tuple(g.max_range_m for g in cfg.sensors.sonar.groups())
+        trigger = float(self.ck.meta.get("trigger_distance_m", cfg.expert.trigger_distance_m))
+        self.stream = FeatureStream(self.ck.features, self.max_ranges, trigger)
         self.window = self.ck.window
         self.session: Any = None
         self.torch_policy: Any = None
@@ -50,11 +51,10 @@ class LearnedController:
                 raise ModelError("ONNX inference needs model.onnx beside the checkpoint and onnxruntime installed")
             self.torch_policy = self.ck.policy()
         self.engine = "onnx" if self.session is not None else "torch"
-        self.buf: deque[list[float]] = deque(maxlen=self.window)
-        self.course = 0.0
+        self.buf: deque[np.ndarray] = deque(maxlen=self.window)
 
     def reset(self, initial_heading: float) -> None:
-        self.course = initial_heading
+        self.stream.reset(initial_heading)
         self.buf.clear()
 
     def predict(self, x: np.ndarray) -> np.ndarray:
@@ -65,8 +65,7 @@ class LearnedController:
             return np.asarray(self.torch_policy(torch.from_numpy(x)).numpy())
 
     def step(self, obs: Observation) -> TrackCommand:
-        row = observation_features(obs, self.course, self.max_ranges)
-        self.buf.append([float(row[i]) for i in self.order])
+        self.buf.append(self.stream.row(obs))
         while len(self.buf) < self.window:
             self.buf.appendleft(self.buf[0])
         y = self.predict(np.asarray(self.buf, dtype=np.float32)[None])[0]

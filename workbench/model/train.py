@@ -68,6 +68,21 @@ def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[
     return Split(x, y, w.runs, slope), {"stats": w.stats, "info": w.info}
 
 
+def input_meta(manifest: dict[str, Any]) -> dict[str, Any]:
+    """What a checkpoint records of its data set's inputs: features, units, targets, window, rate
+    and, with the echo-memory extras, the trigger distance they were computed with."""
+    meta = {
+        "features": list(manifest["features"]),
+        "units": list(manifest["units"]),
+        "targets": list(TARGETS),
+        "window": int(manifest["window"]),
+        "rate_hz": float(manifest["rate_hz"]),
+    }
+    if "trigger_distance_m" in manifest:
+        meta["trigger_distance_m"] = float(manifest["trigger_distance_m"])
+    return meta
+
+
 def stats_tensors(stats: dict[str, Any], features: list[str]) -> dict[str, torch.Tensor]:
     """The ``Policy`` buffers from a data set's statistics (a constant column: deviation 1)."""
     xm, xs = norm(stats, features)
@@ -183,11 +198,7 @@ def train(
         config=registry.config_to_dict(mcfg),
         state=net.state_dict(),
         meta={
-            "features": feats,
-            "units": list(manifest["units"]),
-            "targets": list(TARGETS),
-            "window": int(manifest["window"]),
-            "rate_hz": float(manifest["rate_hz"]),
+            **input_meta(manifest),
             "slope_class": o.slope_class,
             "dataset": str(folder.resolve()),
             "train_runs": list(manifest["sets"][o.slope_class]["runs"]["train"]),
