@@ -41,6 +41,7 @@ from workbench.core.features import (
     TARGETS,
     UNIT_OF,
     UNITS,
+    YAW,
     echo_memory,
     feature_matrix,
 )
@@ -124,7 +125,7 @@ def run_steps(
     out = out.with_columns([pl.Series(name, x[:, k]) for k, name in enumerate(FEATURES)])
     if extras:
         r = g.select(f"r_{grp}" for grp in "abcde").to_numpy()
-        mem = echo_memory(g["log_time"].to_numpy(), r, x[:, FEATURES.index("yaw_rad")], trigger_distance_m)
+        mem = echo_memory(g["log_time"].to_numpy(), r, x[:, YAW], trigger_distance_m)
         out = out.with_columns([pl.Series(name, mem[:, EXTRAS.index(name)]) for name in extras])
     return out.with_columns(g["omega_l"], g["omega_r"])
 

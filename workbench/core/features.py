@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from workbench.core.controller import Observation
+from workbench.core.expert import detection_mask
+from workbench.core.kinematics import wrap_angle
 
 
 @dataclass(frozen=True)
@@ -62,6 +64,7 @@ SINCE_ECHO_CAP_S = 10.0
 FEATURES = tuple(f.name for f in FEATURE_INFO)
 EXTRAS = tuple(f.name for f in EXTRA_INFO)
 ALL_FEATURES = FEATURES + EXTRAS
+YAW = FEATURES.index("yaw_rad")  # the echo memory turns from the wrapped, course-relative yaw
 UNITS = tuple(f.unit for f in FEATURE_INFO)
 UNIT_OF = {f.name: f.unit for f in (*FEATURE_INFO, *EXTRA_INFO)}
 TARGETS = tuple(f.name for f in TARGET_INFO)
@@ -117,23 +120,19 @@ class EchoMemory:
         self.yaw_echo = 0.0
 
     def update(self, t_ns: int, ranges: np.ndarray | tuple[float, ...], yaw: float) -> tuple[float, float]:
-        r = np.asarray(ranges, dtype=np.float64)
-        if bool(np.any(np.isfinite(r) & (r <= self.trigger))):
+        if detection_mask(list(ranges), self.trigger):  # the expert's own test: NaN and inf never detect
             self.t_echo, self.yaw_echo = int(t_ns), float(yaw)
         if self.t_echo is None:
             return SINCE_ECHO_CAP_S, 0.0
-        since = min(SINCE_ECHO_CAP_S, (int(t_ns) - self.t_echo) / 1e9)
-        return since, float(wrap(np.asarray(float(yaw) - self.yaw_echo)))
+        return min(SINCE_ECHO_CAP_S, (int(t_ns) - self.t_echo) / 1e9), wrap_angle(float(yaw) - self.yaw_echo)
 
 
 def echo_memory(t_ns: np.ndarray, ranges: np.ndarray, yaw: np.ndarray, trigger_distance_m: float) -> np.ndarray:
     """``(n, 2)`` ``EXTRAS`` over a run's samples in time order, as ``EchoMemory`` gives them at run time."""
     mem = EchoMemory(trigger_distance_m)
     r = np.asarray(ranges, dtype=np.float64).reshape(-1, 5)
-    return np.array(
-        [mem.update(int(t), r[k], float(y)) for k, (t, y) in enumerate(zip(t_ns, yaw, strict=True))],
-        dtype=np.float64,
-    ).reshape(-1, 2)
+    rows = [mem.update(int(t), row, float(y)) for t, row, y in zip(t_ns, r, yaw, strict=True)]
+    return np.array(rows, dtype=np.float64).reshape(-1, 2)
 
 
 class FeatureStream:
@@ -155,5 +154,5 @@ class FeatureStream:
 
     def row(self, obs: Observation) -> np.ndarray:
         base = observation_features(obs, self.course, self.max_ranges)
-        extra = self.memory.update(obs.t_ns, obs.ranges, float(base[FEATURES.index("yaw_rad")]))
+        extra = self.memory.update(obs.t_ns, obs.ranges, float(base[YAW]))
         return np.concatenate([base, np.asarray(extra)])[self.order]

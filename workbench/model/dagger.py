@@ -96,13 +96,12 @@ class Mixed:
         beta: float,
         noise: float,
         seed: int,
-        features: list[str] | tuple[str, ...] = FEATURES,
-        trigger_distance_m: float | None = None,
+        features: list[str],
+        trigger_distance_m: float,
     ) -> None:
         self.learner, self.expert, self.beta, self.noise = learner, expert, beta, noise
         caps = tuple(g.max_range_m for g in expert.cfg.sensors.sonar.groups())
-        trigger = expert.cfg.expert.trigger_distance_m if trigger_distance_m is None else trigger_distance_m
-        self.stream = FeatureStream(features, caps, trigger)  # the data set's inputs, as it defines them
+        self.stream = FeatureStream(features, caps, trigger_distance_m)  # the data set's inputs, as it defines them
         self.rng = np.random.default_rng([seed, 16])
         self.rows: list[np.ndarray] = []
         self.labels: list[tuple[float, float]] = []
@@ -143,8 +142,8 @@ def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, A
         task["beta"],
         task["noise"],
         task["seed"],
-        task.get("features", FEATURES),
-        task.get("trigger_distance_m"),
+        task["features"],
+        task["trigger_distance_m"],
     )
     rec = run(sc, cfg, task["backend"], controller=mix)
     return {
@@ -240,7 +239,7 @@ def dagger(
                     "backend": o.backend,
                     "config": cfg,
                     "features": feats,
-                    "trigger_distance_m": manifest.get("trigger_distance_m"),
+                    "trigger_distance_m": float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m)),
                 }
                 for t in tasks
             ]
