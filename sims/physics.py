@@ -19,7 +19,9 @@ length and on its front and rear arcs, with the soil of ``sims/soil.py`` (Table 
 - track arcs: two nodes on each end's arc (around the sprocket and the idler) touch the ground
   only where it rises (a step, a bump), so a step lower than the axle can be climbed;
 - the drive: belt speed = drive-wheel speed x r within V_max and an acceleration limit, and the
-  longitudinal force of each track capped at half the 500 kgf traction force.
+  longitudinal force of each track capped at half the 500 kgf traction force; with ``[vehicle]
+  sprocket_teeth`` set, the belt's speed at the ground follows the sprocket's polygon effect
+  (docs/decisions.md item 19; off by default).
 
 Bullet integrates the chassis (450 kg box) and detects contact with obstacles; gravity is
 Bullet's. The chassis never collides with the ground body, which exists for sonar rays only.
@@ -68,6 +70,7 @@ class TrackState:
     belt: float = 0.0  # belt speed, m/s (positive drives forward)
     jf: list[float] | None = None  # shear displacement along the track, per node (rear .. front)
     jl: list[float] | None = None  # across the track
+    phase: float = 0.0  # where the engaged tooth is, a fraction of one pitch (the polygon effect)
 
 
 def quat_to_matrix(q: tuple[float, float, float, float]) -> list[float]:
@@ -84,6 +87,7 @@ class TrackedVehicle:
         terrain: Terrain,
         pos: tuple[float, float, float],
         orn: tuple[float, float, float, float],
+        phases: tuple[float, float],
     ) -> None:
         v, s = config.vehicle, config.soil
         self.client = client
@@ -131,7 +135,17 @@ class TrackedVehicle:
         self.v_max = v.v_max_mps
         self.a_max = v.max_accel_mps2
         self.f_track_max = 0.5 * v.traction_force_n
-        self.tracks = [TrackState(+1.0, jf=[0.0] * n, jl=[0.0] * n), TrackState(-1.0, jf=[0.0] * n, jl=[0.0] * n)]
+        self.tracks = [
+            TrackState(side, jf=[0.0] * n, jl=[0.0] * n, phase=ph) for side, ph in zip((1.0, -1.0), phases, strict=True)
+        ]
+        # The sprocket's polygon (chordal) effect: a belt on z teeth leaves the sprocket at
+        # omega R cos(theta), theta sweeping [-pi/z, pi/z] once a pitch p = 2 R sin(pi/z); R is
+        # the pitch radius whose mean belt speed is omega r. The two belts start at seeded phases.
+        self.teeth = v.sprocket_teeth
+        tooth = math.pi / self.teeth if self.teeth else 0.0  # half the angle of one tooth
+        self.chord_half = tooth
+        self.chord_mean = math.sin(tooth) / tooth if self.teeth else 1.0
+        self.pitch = 2.0 * self.radius / self.chord_mean * math.sin(tooth)
         self.planar = isinstance(terrain, PlaneTerrain)
         self.last_track_force = [0.0, 0.0]
 
@@ -170,6 +184,11 @@ class TrackedVehicle:
         xs, dxn = self.xs, self.dx
         wx, wy, wz = ang
         for ti, tr in enumerate(self.tracks):
+            belt = tr.belt  # at the ground: with the polygon effect where the sprocket has teeth
+            if self.teeth:
+                tr.phase = (tr.phase + belt * dt / self.pitch) % 1.0
+                theta = (2.0 * tr.phase - 1.0) * self.chord_half
+                belt *= math.cos(theta) / self.chord_mean
             yb = tr.side * self.half_gauge
             zb = -HALF_HEIGHT
             # Node i at body (x_i, yb, zb): world offset r_i = r0 + x_i ex.
@@ -188,7 +207,7 @@ class TrackedVehicle:
             v1 = (wy * ex[2] - wz * ex[1], wz * ex[0] - wx * ex[2], wx * ex[1] - wy * ex[0])
             vn0 = v0[0] * nx + v0[1] * ny + v0[2] * nz
             vn1 = v1[0] * nx + v1[1] * ny + v1[2] * nz
-            vf0 = v0[0] * f0 + v0[1] * f1 + v0[2] * f2 - tr.belt
+            vf0 = v0[0] * f0 + v0[1] * f1 + v0[2] * f2 - belt
             vf1 = v1[0] * f0 + v1[1] * f1 + v1[2] * f2
             vl0 = v0[0] * l0 + v0[1] * l1 + v0[2] * l2
             vl1 = v1[0] * l0 + v1[1] * l1 + v1[2] * l2
@@ -197,7 +216,6 @@ class TrackedVehicle:
             px0, py0, pz0 = pos[0] + r0[0], pos[1] + r0[1], pos[2] + r0[2]
             jf, jl = tr.jf, tr.jl
             assert jf is not None and jl is not None
-            belt = tr.belt
             adv = belt * dt / dxn
             # Viscous shear damping only holds a (nearly) parked track still; a moving belt is
             # damped by the renewal of its soil contact, and extra damping would add traction.
@@ -370,7 +388,15 @@ class World:
         )
         centre = np.array([x, y, z]) + rot[:, 2] * (HALF_HEIGHT - static)
         orn = _quat(rot)
-        self.vehicle = TrackedVehicle(cid, config, terrain, (float(centre[0]), float(centre[1]), float(centre[2])), orn)
+        phases = np.random.default_rng([scenario.seed, 23]).random(2)  # the two belts' tooth phases
+        self.vehicle = TrackedVehicle(
+            cid,
+            config,
+            terrain,
+            (float(centre[0]), float(centre[1]), float(centre[2])),
+            orn,
+            (float(phases[0]), float(phases[1])),
+        )
         pb.setCollisionFilterPair(self.vehicle.body, self.ground, -1, -1, 0, physicsClientId=cid)
         for ob in self.obstacles:
             if pb.getClosestPoints(self.vehicle.body, ob, 0.0, physicsClientId=cid):

@@ -166,3 +166,29 @@ def test_obstacle_on_the_start_pose_is_refused_by_physics(config: Config) -> Non
     sc = Scenario("overlap", 3, "flat", 0.0, 0, (Box(0.3, 0.0, 0.3, 0.3),))
     with pytest.raises(ScenarioError, match="overlaps the start"):
         run_physics(sc, PlaneTerrain(), config)
+
+
+def test_sprocket_polygon_varies_the_belt_speed_at_the_link_passing_frequency(config: Config) -> None:
+    from dataclasses import replace  # noqa: PLC0415
+
+    from workbench.core.config import ConfigError  # noqa: PLC0415
+
+    with pytest.raises(ConfigError, match="sprocket_teeth = 4 must be 0"):
+        replace(config.vehicle, sprocket_teeth=4)
+    toothed = replace(config, vehicle=replace(config.vehicle, sprocket_teeth=11))
+    smooth = drive(config, "flat", 0.0, 5.5, 5.5, 8.0, 0.9)
+    shaken = drive(toothed, "flat", 0.0, 5.5, 5.5, 8.0, 0.9)
+    half = smooth.odom_lin.shape[0] // 2
+    v_smooth = float(np.mean(smooth.odom_lin[half:, 0]))
+    v_shaken = float(np.mean(shaken.odom_lin[half:, 0]))
+    assert v_shaken == pytest.approx(v_smooth, rel=0.002)  # the pitch radius keeps omega r on average
+    ax_smooth = smooth.imu_accel[smooth.imu_accel.shape[0] // 2 :, 0]
+    ax = shaken.imu_accel[shaken.imu_accel.shape[0] // 2 :, 0]
+    assert np.std(ax) > 3.0 * np.std(ax_smooth)
+    # the strongest surge is at the link-passing frequency v / p, p = 2 R sin(pi / z), R = r / mean
+    rate = config.sensors.imu.rate_hz
+    spectrum = np.abs(np.fft.rfft(ax - ax.mean()))
+    f_peak = float(np.fft.rfftfreq(ax.size, 1.0 / rate)[np.argmax(spectrum)])
+    h = math.pi / 11
+    pitch = 2.0 * config.drive_wheel_radius_m / (math.sin(h) / h) * math.sin(h)
+    assert f_peak == pytest.approx(v_shaken / pitch, rel=0.1), (f_peak, v_shaken / pitch)

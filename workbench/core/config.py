@@ -109,6 +109,9 @@ class VehicleConfig:
     max_accel_mps2: float = 1.5
     # Effective track width used by the kinematic model (Eq. 1); None = the paper's D + 2b.
     effective_track_width_m: float | None = None
+    # Not in the paper: teeth of the drive sprocket (rear), for the track's polygon effect in the
+    # physics backend (sims/physics.py); 0 = a smooth belt (no excitation from the track itself).
+    sprocket_teeth: int = 0
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
         "mass_kg": (1.0, 1e5, "kg"),
@@ -124,12 +127,17 @@ class VehicleConfig:
         "ground_pressure_mpa": ((0.0,), 10.0, "MPa"),
         "max_accel_mps2": ((0.0,), 50.0, "m/s^2"),
         "effective_track_width_m": (0.05, 50.0, "m"),
+        "sprocket_teeth": (0, 60, "teeth"),
     }
 
     def __post_init__(self) -> None:
         check_ranges(self)
         if self.gauge_m >= self.body_width_m:
             raise ConfigError(f"gauge_m ({self.gauge_m}) must be smaller than body_width_m ({self.body_width_m})")
+        if self.sprocket_teeth != int(self.sprocket_teeth) or 0 < self.sprocket_teeth < 6:
+            raise ConfigError(
+                f"sprocket_teeth = {self.sprocket_teeth!r} must be 0 (a smooth belt) or a whole number >= 6"
+            )
 
     @property
     def track_width_m(self) -> float:
