@@ -44,6 +44,8 @@ def cluster(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untype
     hidden = tmp_path_factory.mktemp("driver")
     port = _port()
     temp = f"/tmp/rt{os.getpid()}"
+    # Every node and the driver share the session's RAY_AUTH_TOKEN (tests/conftest.py), as a
+    # cluster of Ray 2.61 or later must (docs/scale.md).
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     subprocess.run(
         [

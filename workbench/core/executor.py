@@ -111,6 +111,11 @@ class RayExecutor:
                     )
             except (ConnectionError, ValueError, RuntimeError) as err:
                 where = f"the Ray cluster at {address}" if address else "a local Ray"
+                if "token" in str(err).lower():
+                    raise WorkbenchError(
+                        f"--executor ray: {where} refused this driver's token: copy the head's "
+                        "~/.ray/auth_token here or set RAY_AUTH_TOKEN to it (docs/scale.md)"
+                    ) from None
                 raise WorkbenchError(
                     f"--executor ray: cannot start or join {where} ({str(err).splitlines()[0][:160]})"
                 ) from None
