@@ -481,8 +481,9 @@ def ingest(
         tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
     bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
     bar.update(len(rows))
+    ex = make_executor(executor, workers, address) if tasks else None
     try:
-        for res in make_executor(executor, workers, address).map_unordered(ingest_task, tasks) if tasks else []:
+        for res in ex.map_unordered(ingest_task, tasks) if ex is not None else []:
             if res.get("_failed"):
                 t = tasks[res["_index"]]
                 rows.append(
@@ -512,6 +513,8 @@ def ingest(
             bar.update(1)
     finally:
         bar.close()
+        if ex is not None:
+            ex.close()
     rows.sort(key=lambda r: r["run_id"])
     update_catalog(root, rows)
     return rows

@@ -179,6 +179,8 @@ def sweep(
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
     finally:
         bar.close()
+        if ex is not None:
+            ex.close()
     rows.sort(key=lambda r: r["run_id"])
     write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
     sweep.workers_seen = workers_seen  # type: ignore[attr-defined]  # for the tests and the bench

@@ -19,6 +19,7 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
@@ -51,6 +52,12 @@ class Executor(Protocol):
         self, fn: Callable[..., dict[str, Any]], tasks: list[Any], shared: Any = None
     ) -> Iterator[dict[str, Any]]: ...
 
+    def close(self) -> None: ...
+
+    def __enter__(self) -> Executor: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+
 
 def _with_shared(job: tuple[Callable[..., dict[str, Any]], Any, Any]) -> dict[str, Any]:
     fn, task, shared = job
@@ -61,11 +68,16 @@ class LocalExecutor:
     """A process pool (or the calling process, for one worker).
 
     Workers are spawned, not forked: a fork of a process whose polars or torch thread pools are
-    running can deadlock in the child (seen here: a data set read that never returned).
+    running can deadlock in the child (seen here: a data set read that never returned). The pool
+    starts at the first batch and serves every later one until ``close`` (or the end of a
+    ``with`` block): a spawned worker pays the imports (torch, pybullet: 2-4 s here) once, not
+    once per batch, which DAgger's rollouts and selections between trainings would otherwise pay
+    every round.
     """
 
     def __init__(self, workers: int) -> None:
         self.workers = max(1, workers)
+        self._pool: ProcessPoolExecutor | None = None
 
     def map_unordered(
         self, fn: Callable[..., dict[str, Any]], tasks: list[Any], shared: Any = None
@@ -75,14 +87,33 @@ class LocalExecutor:
             for t in tasks:
                 yield fn(t) if shared is None else fn(t, shared)
             return
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=min(self.workers, len(tasks)), mp_context=ctx) as pool:
-            if shared is None:
-                futures = [pool.submit(fn, t) for t in tasks]
-            else:
-                futures = [pool.submit(_with_shared, (fn, t, shared)) for t in tasks]
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+        pool = self._pool
+        if shared is None:
+            futures = [pool.submit(fn, t) for t in tasks]
+        else:
+            futures = [pool.submit(_with_shared, (fn, t, shared)) for t in tasks]
+        try:
             for fut in as_completed(futures):
                 yield fut.result()
+        except BrokenProcessPool:
+            self.close()  # a worker died: the next batch starts a fresh pool
+            raise
+        finally:
+            for fut in futures:  # a caller that stops early leaves no queued work behind
+                fut.cancel()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def __enter__(self) -> LocalExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class RayExecutor:
@@ -142,6 +173,15 @@ class RayExecutor:
                     refs[done[0]],
                     f"{type(err).__name__} after {self.retries} retries: {str(err).splitlines()[0][:200]}",
                 )
+
+    def close(self) -> None:
+        """Nothing to release: the Ray session stays for the driver's later batches."""
+
+    def __enter__(self) -> RayExecutor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def make_executor(kind: str, workers: int, address: str | None = None) -> Executor:

@@ -18,7 +18,7 @@ from analysis.dataset import SLOPE_CLASSES
 from sims.campaign import run, run_id
 from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
-from workbench.core.executor import make_executor
+from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
 from workbench.model.checkpoint import ModelError, load
 from workbench.model.policy import LearnedController
@@ -141,7 +141,11 @@ def evaluate(
     drivers: tuple[str, ...] = DRIVERS,
     executor: str = "local",
     address: str | None = None,
+    pool: Executor | None = None,
 ) -> dict[str, Any]:
+    """The model and the expert (``drivers``) on scenarios ``seed_base + i`` of ``preset``.
+    ``pool``: an executor to reuse (DAgger's, whose workers are already up); else one is made
+    from ``executor``, ``workers`` and ``address`` for this call."""
     cfg = config or Config()
     tasks = plan(ckpt, preset, runs, seed_base, cfg)
     path = str(load(ckpt).path)
@@ -154,12 +158,17 @@ def evaluate(
         for d in drivers
     ]
     rows: list[dict[str, Any]] = []
-    it = (r for r in make_executor(executor, workers, address).map_unordered(_episode, jobs, shared) if _ok(r))
-    if progress:
-        from tqdm import tqdm  # noqa: PLC0415
+    ex = pool or make_executor(executor, workers, address)
+    try:
+        it = (r for r in ex.map_unordered(_episode, jobs, shared) if _ok(r))
+        if progress:
+            from tqdm import tqdm  # noqa: PLC0415
 
-        it = tqdm(it, total=len(jobs), desc=f"closed loop {preset}", unit="run", leave=False)
-    rows.extend(it)
+            it = tqdm(it, total=len(jobs), desc=f"closed loop {preset}", unit="run", leave=False)
+        rows.extend(it)
+    finally:
+        if pool is None:
+            ex.close()
     rows.sort(key=lambda r: (r["index"], r["seed"], r["driver"]))
     by = {d: [r for r in rows if r["driver"] == d] for d in drivers}
     crit = cfg.stability.dse_critical

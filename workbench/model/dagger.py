@@ -40,7 +40,7 @@ from sims.campaign import run
 from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
-from workbench.core.executor import make_executor
+from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, FeatureStream
 from workbench.core.files import write_bytes_atomic, write_text_atomic
@@ -217,114 +217,116 @@ def dagger(
         net.load_state_dict(load(last_ckpt).state)
         if progress:
             print(f"resuming {dest}: rounds 0..{rounds[-1]['round']} done, going on with round {len(rounds)}")
-    executor = make_executor(o.executor, o.workers, o.address)
-    for r in range(len(rounds), o.rounds + 1):
-        torch.manual_seed(o.seed * 1000 + r)
-        rng = np.random.default_rng([o.seed, r])
-        t0 = time.perf_counter()
-        new: list[dict[str, Any]] = []
-        on_policy: dict[str, float] = {}
-        beta = 1.0
-        if r > 0:
-            beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
-            tasks = _plan(o, r, size, kinds, cfg)
-            jobs = [
-                {
-                    **t,
-                    "ckpt": str(last_ckpt),
-                    "beta": beta,
-                    "noise": o.noise if o.mode == "dart" else 0.0,
-                    "round": r,
-                    "preset": o.preset,
-                    "backend": o.backend,
-                    "config": cfg,
-                    "features": feats,
-                    "trigger_distance_m": float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m)),
-                }
-                for t in tasks
-            ]
-            from workbench.core.files import pack  # noqa: PLC0415
+    with make_executor(o.executor, o.workers, o.address) as executor:  # one pool for every round
+        for r in range(len(rounds), o.rounds + 1):
+            torch.manual_seed(o.seed * 1000 + r)
+            rng = np.random.default_rng([o.seed, r])
+            t0 = time.perf_counter()
+            new: list[dict[str, Any]] = []
+            on_policy: dict[str, float] = {}
+            beta = 1.0
+            if r > 0:
+                beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
+                tasks = _plan(o, r, size, kinds, cfg)
+                jobs = [
+                    {
+                        **t,
+                        "ckpt": str(last_ckpt),
+                        "beta": beta,
+                        "noise": o.noise if o.mode == "dart" else 0.0,
+                        "round": r,
+                        "preset": o.preset,
+                        "backend": o.backend,
+                        "config": cfg,
+                        "features": feats,
+                        "trigger_distance_m": float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m)),
+                    }
+                    for t in tasks
+                ]
+                from workbench.core.files import pack  # noqa: PLC0415
 
-            shared = pack(last_ckpt.parent, ("model.pt", "model.onnx")) if o.executor == "ray" else None
-            it = executor.map_unordered(_rollout, jobs, shared)
-            if progress:
-                from tqdm import tqdm  # noqa: PLC0415
+                shared = pack(last_ckpt.parent, ("model.pt", "model.onnx")) if o.executor == "ray" else None
+                it = executor.map_unordered(_rollout, jobs, shared)
+                if progress:
+                    from tqdm import tqdm  # noqa: PLC0415
 
-                it = tqdm(it, total=len(jobs), desc=f"round {r} rollouts", unit="run", leave=False)
-            new = sorted(it, key=lambda e: e["seed"])
+                    it = tqdm(it, total=len(jobs), desc=f"round {r} rollouts", unit="run", leave=False)
+                new = sorted(it, key=lambda e: e["seed"])
+                rdir = dest / f"round-{r}"
+                rdir.mkdir(parents=True, exist_ok=True)
+                _save_episodes(rdir / "episodes.npz", new)
+                fresh = [windows_of(e["features"], e["labels"], window) for e in new]
+                for e, (wx, wy) in zip(new, fresh, strict=True):
+                    xs.append(wx)
+                    ys.append(wy)
+                    train_runs.append(e["run_id"])
+                # The last model's error on the states its own driving led to, before it learns them.
+                policy.eval()
+                if sum(len(f[1]) for f in fresh):
+                    on_policy = scores(
+                        predict(policy, np.concatenate([f[0] for f in fresh])),
+                        np.concatenate([f[1] for f in fresh]),
+                        y_std,
+                    )
+            rollout_s = time.perf_counter() - t0
+            x_all, y_all = np.concatenate(xs), np.concatenate(ys)
+            agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
+            t1 = time.perf_counter()
+            topt = o.train if r > 0 else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
+            if r == 0 and o.init:
+                net.load_state_dict(_initial(Path(o.init), model, feats, window, folder).state)
+                history: list[dict[str, float]] = []
+                best_epoch, epochs = 0, 0
+            else:
+                best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
+            train_s = time.perf_counter() - t1
+            policy.eval()
+            val = scores(predict(policy, va.x), va.y, y_std)
+            ck = Checkpoint(
+                model=model,
+                config=registry.config_to_dict(mcfg),
+                state={k: v.detach().clone() for k, v in net.state_dict().items()},
+                meta={
+                    **input_meta(manifest),
+                    "slope_class": slope_class,
+                    "dataset": str(folder.resolve()),
+                    "train_runs": list(train_runs),
+                    "val_runs": list(manifest["sets"][slope_class]["runs"]["val"]),
+                    "test_runs": list(manifest["sets"][slope_class]["runs"]["test"]),
+                    "seed": o.seed,
+                    "versions": versions(),
+                    "dagger": {"mode": o.mode, "round": r, "beta": beta},
+                },
+                stats=st,
+            )
             rdir = dest / f"round-{r}"
             rdir.mkdir(parents=True, exist_ok=True)
-            _save_episodes(rdir / "episodes.npz", new)
-            fresh = [windows_of(e["features"], e["labels"], window) for e in new]
-            for e, (wx, wy) in zip(new, fresh, strict=True):
-                xs.append(wx)
-                ys.append(wy)
-                train_runs.append(e["run_id"])
-            # The last model's error on the states its own driving led to, before it learns them.
-            policy.eval()
-            if sum(len(f[1]) for f in fresh):
-                on_policy = scores(
-                    predict(policy, np.concatenate([f[0] for f in fresh])), np.concatenate([f[1] for f in fresh]), y_std
-                )
-        rollout_s = time.perf_counter() - t0
-        x_all, y_all = np.concatenate(xs), np.concatenate(ys)
-        agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
-        t1 = time.perf_counter()
-        topt = o.train if r > 0 else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
-        if r == 0 and o.init:
-            net.load_state_dict(_initial(Path(o.init), model, feats, window, folder).state)
-            history: list[dict[str, float]] = []
-            best_epoch, epochs = 0, 0
-        else:
-            best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
-        train_s = time.perf_counter() - t1
-        policy.eval()
-        val = scores(predict(policy, va.x), va.y, y_std)
-        ck = Checkpoint(
-            model=model,
-            config=registry.config_to_dict(mcfg),
-            state={k: v.detach().clone() for k, v in net.state_dict().items()},
-            meta={
-                **input_meta(manifest),
-                "slope_class": slope_class,
-                "dataset": str(folder.resolve()),
-                "train_runs": list(train_runs),
-                "val_runs": list(manifest["sets"][slope_class]["runs"]["val"]),
-                "test_runs": list(manifest["sets"][slope_class]["runs"]["test"]),
-                "seed": o.seed,
-                "versions": versions(),
-                "dagger": {"mode": o.mode, "round": r, "beta": beta},
-            },
-            stats=st,
-        )
-        rdir = dest / f"round-{r}"
-        rdir.mkdir(parents=True, exist_ok=True)
-        save(ck, rdir / "model.pt")
-        onnx_io.export(ck, rdir / "model.onnx")
-        last_ckpt = rdir / "model.pt"
-        t2 = time.perf_counter()
-        sel = _select(last_ckpt, o, cfg, kinds, size)
-        entry = {
-            "round": r,
-            "beta": beta,
-            "episodes": len(new),
-            "episode_outcomes": _count(e["outcome"] for e in new),
-            "learned_steps": int(sum(e["learned_steps"] for e in new)),
-            "new_windows": int(sum(max(0, len(e["features"]) - window + 1) for e in new)),
-            "train_windows": len(x_all),
-            "epochs_run": epochs,
-            "best_epoch": best_epoch,
-            "val": val,
-            "on_policy_before": on_policy,
-            "rollout_seconds": round(rollout_s, 2),
-            "train_seconds": round(train_s, 2),
-            "select_seconds": round(time.perf_counter() - t2, 2),
-            "select": sel,
-            "checkpoint": str(last_ckpt),
-            "history": history,
-        }
-        rounds.append(entry)
-        _write(dest, model, o, folder, rounds)
+            save(ck, rdir / "model.pt")
+            onnx_io.export(ck, rdir / "model.onnx")
+            last_ckpt = rdir / "model.pt"
+            t2 = time.perf_counter()
+            sel = _select(last_ckpt, o, cfg, kinds, size, executor)
+            entry = {
+                "round": r,
+                "beta": beta,
+                "episodes": len(new),
+                "episode_outcomes": _count(e["outcome"] for e in new),
+                "learned_steps": int(sum(e["learned_steps"] for e in new)),
+                "new_windows": int(sum(max(0, len(e["features"]) - window + 1) for e in new)),
+                "train_windows": len(x_all),
+                "epochs_run": epochs,
+                "best_epoch": best_epoch,
+                "val": val,
+                "on_policy_before": on_policy,
+                "rollout_seconds": round(rollout_s, 2),
+                "train_seconds": round(train_s, 2),
+                "select_seconds": round(time.perf_counter() - t2, 2),
+                "select": sel,
+                "checkpoint": str(last_ckpt),
+                "history": history,
+            }
+            rounds.append(entry)
+            _write(dest, model, o, folder, rounds)
     chosen = choose(rounds)
     best = Path(rounds[chosen]["checkpoint"])
     write_bytes_atomic(dest / "model.pt", best.read_bytes())
@@ -436,7 +438,7 @@ def _plan(o: DaggerOptions, r: int, size: int, kinds: set[str], cfg: Config) -> 
     return tasks
 
 
-def _select(ckpt: Path, o: DaggerOptions, cfg: Config, kinds: set[str], size: int) -> dict[str, Any]:
+def _select(ckpt: Path, o: DaggerOptions, cfg: Config, kinds: set[str], size: int, pool: Executor) -> dict[str, Any]:
     """The round's closed-loop score on the selection scenarios (the model alone)."""
     if o.select <= 0:
         return {}
@@ -450,8 +452,7 @@ def _select(ckpt: Path, o: DaggerOptions, cfg: Config, kinds: set[str], size: in
         config=cfg,
         progress=False,
         drivers=("model",),
-        executor=o.executor,
-        address=o.address,
+        pool=pool,
     )
     m = res["model"]
     return {"runs": m["runs"], "successes": m["successes"], "wilson95": m["wilson95"], "outcomes": m["outcomes"]}

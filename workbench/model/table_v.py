@@ -85,18 +85,19 @@ def run_fits(
     for i, t in enumerate(tasks):
         t["index"] = i
     shared = pack(folder) if executor == "ray" else None
-    it = make_executor(executor, workers, address).map_unordered(_job, tasks, shared)
-    if label is not None:
-        from tqdm import tqdm  # noqa: PLC0415
-
-        it = tqdm(it, total=len(tasks), desc=label, unit="fit")
     results: list[dict[str, Any]] = []
-    for r in it:
-        if r.get("_failed"):
-            raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
-        if "files" in r:
-            unpack(r.pop("files"), r.pop("out"))
-        results.append(r)
+    with make_executor(executor, workers, address) as ex:
+        it = ex.map_unordered(_job, tasks, shared)
+        if label is not None:
+            from tqdm import tqdm  # noqa: PLC0415
+
+            it = tqdm(it, total=len(tasks), desc=label, unit="fit")
+        for r in it:
+            if r.get("_failed"):
+                raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
+            if "files" in r:
+                unpack(r.pop("files"), r.pop("out"))
+            results.append(r)
     return sorted(results, key=lambda r: int(r["index"]))
 
 
