@@ -324,7 +324,7 @@ def test_a_foreign_or_garbage_onnx_never_drives(trained: dict, dataset: Path, tm
 def test_every_network_learns_more_than_a_constant(dataset: Path, tmp_path: Path) -> None:
     """On a small data set each network's validation loss (MSE of the speeds in units of their
     deviation) is well below a constant predictor's (the training mean: about 1). Measured with
-    these settings: 0.37-0.41 against a constant's 1.01 (at 6 epochs of every 3rd window:
+    these settings: 0.35-0.42 against a constant's 1.01 (at 6 epochs of every 3rd window:
     0.28-0.40, at 2.4 times the cost)."""
     from workbench.model.train import load_split  # noqa: PLC0415
 
