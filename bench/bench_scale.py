@@ -126,8 +126,8 @@ def main() -> int:
             overhead_ray = statistics.median(per_task(ex, n_noop) for _ in range(repeat))
         ray_rates[w], run_bytes = throughput("ray", w, runs, repeat)
         ray.shutdown()
-    pool = LocalExecutor(2)
-    overhead_local = statistics.median(per_task(pool, n_noop) for _ in range(repeat))
+    with LocalExecutor(2) as pool:  # its workers are up after the warm-up batch, as Ray's are
+        overhead_local = statistics.median(per_task(pool, n_noop) for _ in range(repeat))
 
     rows = [
         {

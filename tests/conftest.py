@@ -16,6 +16,17 @@ from workbench.core.config import Config
 # it loads) and kept out of ~/.ray, where Ray would otherwise write one.
 os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(16))
 
+# The files that take longest (measured on 2 cores: 1-5 minutes each), first. ``make test`` hands
+# files to two xdist workers in collection order (``--dist loadfile --no-loadscope-reorder``;
+# xdist would otherwise start with the files that hold the most tests), so the long ones start
+# first and the short ones fill in after, instead of one long file running alone at the end.
+SLOW_FIRST = ("test_model.py", "test_readme.py", "test_dagger.py", "test_cli.py", "test_ingest_real.py", "test_twin.py")
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))  # stable: file order kept within
+
 
 @pytest.fixture(scope="session")
 def config() -> Config:

@@ -1,6 +1,8 @@
-"""Scale-out: a Ray cluster whose worker node cannot see the driver's disk runs a sweep and an
-ingest; every run arrives in the driver's campaign, sound, byte-identical to a local run, and a
-killed worker costs a retry, not a run."""
+"""Scale-out: a fresh local Ray sweeps the bytes of a local sweep; a Ray cluster whose worker
+node cannot see the driver's disk runs a sweep and an ingest; every run arrives in the driver's
+campaign, sound, byte-identical to a local run, and a killed worker costs a retry, not a run.
+Every Ray test lives in this file, so that a parallel run (one file per xdist worker) never
+starts two Ray clusters at once."""
 
 from __future__ import annotations
 
@@ -28,13 +30,39 @@ def _can_unshare() -> bool:
     return subprocess.run(["unshare", "-m", "true"], capture_output=True, check=False).returncode == 0
 
 
-pytestmark = pytest.mark.skipif(not _can_unshare(), reason="needs root and unshare -m (a private mount namespace)")
+needs_unshare = pytest.mark.skipif(not _can_unshare(), reason="needs root and unshare -m (a private mount namespace)")
 
 
 def _port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def test_ray_executor_runs_the_same_tasks(tmp_path: Path, config: Config) -> None:
+    """A fresh local Ray (first in this file: before the cluster below exists) gives the bytes of a
+    local sweep."""
+    from sims.sweep import sweep  # noqa: PLC0415
+
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # a fresh local Ray
+    try:
+        rows = sweep(
+            "paper-500",
+            tmp_path / "ray",
+            config,
+            backend="kinematic",
+            workers=2,
+            limit=3,
+            executor="ray",
+            progress=False,
+        )
+        local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False)
+    finally:
+        ray.shutdown()
+    strip = [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in rows]
+    assert strip == [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in local]
+    for r in rows:
+        assert Path(r["path"]).read_bytes() == (tmp_path / "local" / "runs" / Path(r["path"]).name).read_bytes()
 
 
 @pytest.fixture(scope="module")
@@ -95,6 +123,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untype
         shutil.rmtree(temp, ignore_errors=True)
 
 
+@needs_unshare
 def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_path: Path) -> None:
     from ingest.runner import ingest  # noqa: PLC0415
     from sims.sweep import sweep  # noqa: PLC0415
@@ -139,6 +168,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     assert ing[0]["reports"][0]["source_file"] != "" and "rt" not in ing[0]["reports"][0]["source_file"]
 
 
+@needs_unshare
 def test_workers_write_a_uri_campaign_the_driver_keeps_the_catalogue(cluster: dict, tmp_path: Path) -> None:
     """A campaign on a share both nodes mount (file://): the runs go from the worker straight to
     it, the driver writes only the catalogue, and the bytes equal a local sweep's."""
@@ -171,6 +201,7 @@ def test_workers_write_a_uri_campaign_the_driver_keeps_the_catalogue(cluster: di
         assert Path(r["path"]).read_bytes() == (share / "runs" / Path(r["path"]).name).read_bytes()
 
 
+@needs_unshare
 def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) -> None:
     import threading  # noqa: PLC0415
 

@@ -104,29 +104,6 @@ def test_sweep_cli_json(tmp_path: Path) -> None:
     assert out["runs"] == 1 and out["rows"][0]["condition"] == 14
 
 
-def test_ray_executor_runs_the_same_tasks(tmp_path: Path, config: Config) -> None:
-    ray = pytest.importorskip("ray", reason="the optional 'ray' extra is not installed")
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)  # a fresh local Ray
-    try:
-        rows = sweep(
-            "paper-500",
-            tmp_path / "ray",
-            config,
-            backend="kinematic",
-            workers=2,
-            limit=3,
-            executor="ray",
-            progress=False,
-        )
-        local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False)
-    finally:
-        ray.shutdown()
-    strip = [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in rows]
-    assert strip == [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in local]
-    for r in rows:
-        assert Path(r["path"]).read_bytes() == (tmp_path / "local" / "runs" / Path(r["path"]).name).read_bytes()
-
-
 def test_a_uri_campaign_takes_runs_from_the_workers_and_pulls_back(tmp_path: Path, config: Config) -> None:
     """``--campaign file://...`` (a shared mount): the workers write the runs, the driver the
     catalogue; the bytes equal a local sweep's; a resume skips; pull checks every digest."""
