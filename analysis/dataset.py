@@ -60,11 +60,6 @@ TRIGGER_DISTANCE_M = ExpertConfig().trigger_distance_m
 NEEDED = ("/imu", "/tracks/cmd", "/sonar/a", "/sonar/b", "/sonar/c", "/sonar/d", "/sonar/e")
 
 
-def run_meta(path: Path) -> tuple[dict[str, str], set[str]]:
-    with LogReader(path) as r:
-        return r.metadata().get("run", {}), set(r.topics())
-
-
 def signed_slope_deg(meta: dict[str, str]) -> float:
     """The run's slope from its metadata, signed as Table VI signs it (downhill and cross negative)."""
     return signed_slope(meta.get("slope_kind", "flat") or "flat", float(meta.get("slope_deg") or 0.0))
@@ -73,18 +68,22 @@ def signed_slope_deg(meta: dict[str, str]) -> float:
 def run_steps(
     path: Path,
     rate_hz: float,
-    meta: dict[str, str] | None = None,
-    topics: set[str] | None = None,
     extras: tuple[str, ...] = (),
     trigger_distance_m: float = TRIGGER_DISTANCE_M,
+    reader: LogReader | None = None,
+    digest: str | None = None,
 ) -> pl.DataFrame:
-    """The features (the paper's 12, then ``extras``) and targets of one run on its control grid."""
-    if meta is None or topics is None:
-        meta, topics = run_meta(path)
+    """The features (the paper's 12, then ``extras``) and targets of one run on its control grid.
+    ``reader``, ``digest``: the run already open and its sha256 (else the run is opened here)."""
+    if reader is None:
+        with LogReader(path) as opened:
+            return run_steps(path, rate_hz, extras, trigger_distance_m, opened, digest)
+    meta = reader.metadata().get("run", {})
+    topics = set(reader.topics())
     for t in NEEDED:
         if t not in topics:
             raise AnalysisError(f"{path}: the run has no {t} topic, which a data set needs")
-    frames = topic_frames(path, list(NEEDED))
+    frames = topic_frames(path, list(NEEDED), reader=reader, digest=digest)
     imu = attitude(frames["/imu"])
     t0, t1 = int(imu["log_time"][0]), int(imu["log_time"][-1])
     step = round(1e9 / rate_hz)
@@ -282,14 +281,16 @@ def export(
         from tqdm import tqdm  # noqa: PLC0415
 
         bar = tqdm(total=len(files), desc="dataset", unit="run", leave=False)
-    for f in files:
-        meta, topics = run_meta(f)
+    for f in files:  # one hash and one open per run: metadata, then every topic in one pass
+        digest = sha256_of(f)
+        with LogReader(f) as r:
+            meta = r.metadata().get("run", {})
+            st = run_steps(f, rate_hz, extras, reader=r, digest=digest) if meta.get("source") == "sim" else None
         if bar is not None:
             bar.update(1)
-        if meta.get("source") != "sim":
+        if st is None:
             skipped[f.name] = "field run: no expert commands to learn from"
             continue
-        st = run_steps(f, rate_hz, meta, topics, extras)
         if st.height < window:
             raise AnalysisError(
                 f"{f}: {st.height} control steps at {rate_hz:g} Hz, fewer than the {window}-step window"
@@ -304,7 +305,7 @@ def export(
                 "steps": st.height,
                 "outcome": meta.get("outcome", ""),
                 "source": "sim",
-                "sha256": sha256_of(f),
+                "sha256": digest,
             }
         )
         steps.append(st.with_columns(pl.lit(rid).alias("run_id")))

@@ -66,14 +66,19 @@ def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataF
     return frame
 
 
-def topic_frames(path: str | Path, topics: list[str]) -> dict[str, pl.DataFrame]:
+def topic_frames(
+    path: str | Path, topics: list[str], reader: LogReader | None = None, digest: str | None = None
+) -> dict[str, pl.DataFrame]:
     """Several topics of a run, as ``topic_frame`` gives each, from one pass over the file.
 
     Topics share chunks; reading them through one reader that keeps the decompressed chunks
     decodes every chunk once instead of once per topic. Cached topics are read from the cache.
+    ``reader`` and ``digest``: the run already open, and its sha256, for a caller that read its
+    metadata from the same reader (the data set export: one open and one hash per run).
     """
     p = run_file(path)
-    digest = sha256_of(p)
+    if digest is None:
+        digest = sha256_of(p)
     out: dict[str, pl.DataFrame] = {}
     missing = []
     for t in topics:
@@ -83,15 +88,24 @@ def topic_frames(path: str | Path, topics: list[str]) -> dict[str, pl.DataFrame]
         else:
             missing.append((t, key))
     if missing:
-        with LogReader(p) as r, r.keep_chunks():
-            for t, key in missing:
-                if t not in r.topics():
-                    raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
-                try:
-                    out[t] = r.read_frame(t)
-                except ContractError as err:
-                    raise AnalysisError(str(err)) from err
-                write_parquet_atomic(out[t], key)
+        if reader is None:
+            with LogReader(p) as r:
+                return {**out, **_read_missing(p, r, missing)}
+        out.update(_read_missing(p, reader, missing))
+    return out
+
+
+def _read_missing(p: Path, r: LogReader, missing: list[tuple[str, Path]]) -> dict[str, pl.DataFrame]:
+    out: dict[str, pl.DataFrame] = {}
+    with r.keep_chunks():
+        for t, key in missing:
+            if t not in r.topics():
+                raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
+            try:
+                out[t] = r.read_frame(t)
+            except ContractError as err:
+                raise AnalysisError(str(err)) from err
+            write_parquet_atomic(out[t], key)
     return out
 
 

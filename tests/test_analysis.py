@@ -292,3 +292,43 @@ def test_topic_frames_reads_every_chunk_once(sim_run: Path, tmp_path: Path, monk
     assert topic_frames(run, topics)["/imu"].equals(frames["/imu"]) and not calls  # from the cache
     with pytest.raises(AnalysisError, match="no /gps topic"):
         topic_frames(run, ["/gps"])
+
+
+def test_the_export_opens_and_hashes_each_run_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Metadata and every topic a data set needs come from one reader per run, and one sha256
+    serves the topic cache and episodes.parquet (issue 16, item 2)."""
+    from analysis import dataset, frames  # noqa: PLC0415
+    from sims.sweep import sweep  # noqa: PLC0415
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+
+    camp = tmp_path / "c"
+    sweep("paper-500", camp, Config(), backend="kinematic", workers=2, limit=12, progress=False)
+    opened: list[str] = []
+    hashed: list[str] = []
+    decoded: list[tuple[str, int]] = []
+
+    class Counting(LogReader):
+        def __init__(self, path, *a, **k):  # type: ignore[no-untyped-def]
+            opened.append(Path(path).name)
+            super().__init__(path, *a, **k)
+
+    real_hash, real_chunk = dataset.sha256_of, LogReader._decompress_chunk
+
+    def counting_hash(p):  # type: ignore[no-untyped-def]
+        hashed.append(Path(p).name)
+        return real_hash(p)
+
+    def counting_chunk(self, ci):  # type: ignore[no-untyped-def]
+        decoded.append((Path(self.path).name, ci.chunk_start_offset))
+        return real_chunk(self, ci)
+
+    for mod in (dataset, frames):
+        monkeypatch.setattr(mod, "LogReader", Counting)
+        monkeypatch.setattr(mod, "sha256_of", counting_hash)
+    monkeypatch.setattr(LogReader, "_decompress_chunk", counting_chunk)
+    out = dataset.export(camp, "d", window=10)
+    names = sorted(p.name for p in (camp / "runs").glob("*.mcap"))
+    assert sorted(opened) == names and sorted(hashed) == names  # once each
+    assert decoded and len(decoded) == len(set(decoded))  # every chunk decoded once
+    eps = pl.read_parquet(out / "episodes.parquet")
+    assert sorted(eps["sha256"].to_list()) == sorted(real_hash(camp / "runs" / n) for n in names)
