@@ -7,6 +7,7 @@ rebuilt on demand. Times stay integer nanoseconds (``log_time``).
 
 from __future__ import annotations
 
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -88,24 +89,15 @@ def topic_frames(
         else:
             missing.append((t, key))
     if missing:
-        if reader is None:
-            with LogReader(p) as r:
-                return {**out, **_read_missing(p, r, missing)}
-        out.update(_read_missing(p, reader, missing))
-    return out
-
-
-def _read_missing(p: Path, r: LogReader, missing: list[tuple[str, Path]]) -> dict[str, pl.DataFrame]:
-    out: dict[str, pl.DataFrame] = {}
-    with r.keep_chunks():
-        for t, key in missing:
-            if t not in r.topics():
-                raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
-            try:
-                out[t] = r.read_frame(t)
-            except ContractError as err:
-                raise AnalysisError(str(err)) from err
-            write_parquet_atomic(out[t], key)
+        with nullcontext(reader) if reader is not None else LogReader(p) as r, r.keep_chunks():
+            for t, key in missing:
+                if t not in r.topics():
+                    raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
+                try:
+                    out[t] = r.read_frame(t)
+                except ContractError as err:
+                    raise AnalysisError(str(err)) from err
+                write_parquet_atomic(out[t], key)
     return out
 
 

@@ -142,7 +142,7 @@ class RayExecutor:
                     )
             except (ConnectionError, ValueError, RuntimeError) as err:
                 where = f"the Ray cluster at {address}" if address else "a local Ray"
-                if "token" in str(err).lower():
+                if isinstance(err, getattr(ray.exceptions, "AuthenticationError", ())):  # Ray 2.52 and later
                     raise WorkbenchError(
                         f"--executor ray: {where} refused this driver's token: copy the head's "
                         "~/.ray/auth_token here or set RAY_AUTH_TOKEN to it (docs/scale.md)"
