@@ -81,7 +81,7 @@ def run_pandas(d: dict[str, np.ndarray]) -> dict[str, float]:
             "c5": df["wy"].diff() / dt,
         }
     )
-    dse = sum(c[f"c{i}"].abs() * w for i, w in enumerate(WEIGHTS))
+    dse = (c.abs() * list(WEIGHTS)).sum(axis=1, skipna=False)
     out = {f"peak{i}": float(c[f"c{i}"].loc[c[f"c{i}"].abs().idxmax()]) for i in range(6)}
     out["dse"] = float(dse.max())
     out["r"] = float(df["r"].mean())

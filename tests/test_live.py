@@ -236,3 +236,15 @@ def test_the_rerun_view_gets_batches_the_vehicle_and_the_critical_line(
     assert imu > 100 and sent["/plots/attitude/roll/live"] == 1  # one batch, not one call per sample
     assert sent["/world/live/vehicle"] == 1 and sent["/world/live/trajectory"] == 1
     assert sent["/plots/dse/critical"] == 1 and sent["/plots/expert/condition/live"] == 1
+
+
+def test_the_online_slope_weights_are_scipys_savgol() -> None:
+    """The live DSE's differentiator (numpy, so that the first full window does not wait about
+    2 s for scipy.signal to import) gives scipy's Savitzky-Golay derivative coefficients."""
+    from scipy.signal import savgol_coeffs  # noqa: PLC0415
+
+    from workbench.live.online import savgol_slope_weights  # noqa: PLC0415
+
+    for window, order, delta in ((9, 2, 0.01), (9, 3, 0.01), (5, 1, 0.02), (11, 4, 0.005)):
+        want = savgol_coeffs(window, order, deriv=1, delta=delta, use="dot")
+        assert np.allclose(savgol_slope_weights(window, order, delta), want, rtol=1e-7, atol=1e-9 / delta)

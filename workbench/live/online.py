@@ -31,6 +31,15 @@ LEVELS = ("clear", "warning", "critical")
 WARN, CLEAR = 0.8, 0.9
 
 
+def savgol_slope_weights(window: int, order: int, delta_s: float) -> np.ndarray:
+    """Weights that give, dotted with ``window`` evenly spaced samples (oldest first), the first
+    derivative at the middle one of their least-squares polynomial of ``order``: scipy's
+    ``savgol_coeffs(window, order, deriv=1, delta=delta_s, use="dot")``, without importing
+    scipy.signal (about 2 s, which stalled a live stream at its first full window)."""
+    x = (np.arange(window) - window // 2) * delta_s
+    return np.linalg.pinv(np.vander(x, order + 1, increasing=True))[1]
+
+
 @dataclass
 class OnlineStability:
     cfg: Config
@@ -45,10 +54,8 @@ class OnlineStability:
     def _weights(self, dt_ns: int) -> np.ndarray:
         c = self._coeffs.get(dt_ns)
         if c is None:
-            from scipy.signal import savgol_coeffs  # noqa: PLC0415
-
             a = self.cfg.analysis
-            c = savgol_coeffs(a.savgol_window, a.savgol_order, deriv=1, delta=dt_ns / 1e9, use="dot")
+            c = savgol_slope_weights(a.savgol_window, a.savgol_order, dt_ns / 1e9)
             self._coeffs[dt_ns] = c
         return c
 
