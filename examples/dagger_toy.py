@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from analysis.dataset import export
 from sims.sweep import sweep
-from workbench.core.config import Config
+from workbench.core.config import config_from_dict
 from workbench.core.features import EXTRAS
 from workbench.core.text import table
 from workbench.model.closed_loop import evaluate
@@ -39,7 +39,8 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=12, help="expert runs of the clone (default 12)")
     ap.add_argument("--model", default="bp", help="network (default bp)")
     args = ap.parse_args()
-    cfg = Config()
+    # The drive the toy was measured with (the default until 2026-12-21, docs/decisions.md 7).
+    cfg = config_from_dict({"vehicle": {"max_accel_mps2": 1.5}})
     camp = args.out / f"camp-{args.runs}"
     if not (camp / "catalog.parquet").is_file():
         sweep("paper-500", camp, cfg, backend="kinematic", workers=2, limit=args.runs, progress=False)
@@ -62,7 +63,9 @@ def main() -> int:
         out = args.out / f"{args.model}-s{seed}"
         m = dagger(folder, args.model, out, opts, cfg, slope_class="updown", progress=False)
         held = {
-            name: evaluate(path, "paper-500", runs=HELD_OUT, backend="kinematic", progress=False, drivers=("model",))
+            name: evaluate(
+                path, "paper-500", runs=HELD_OUT, backend="kinematic", progress=False, drivers=("model",), config=cfg
+            )
             for name, path in (("r0", out / "round-0"), ("r1", out / "round-1"), ("r2", out / "round-2"), ("out", out))
         }
         rows.append(

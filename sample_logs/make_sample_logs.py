@@ -30,8 +30,10 @@ from sims.scenario import FIELD_PRESETS, preset_scenario  # noqa: E402
 from workbench.core.config import Config, config_from_dict  # noqa: E402
 
 # Field-like perturbations: a firmer, more frictional soil than Table IV (asphalt-like test
-# ramp under dust), noisier and biased sensors, sonar dropouts.
+# ramp under dust), noisier and biased sensors, sonar dropouts; the rig's drive ramps its belts at
+# 1.5 m/s^2 (the logs were made with it, when it was also the simulator's default).
 PERTURBED = {
+    "vehicle": {"max_accel_mps2": 1.5},
     "soil": {"stiffness_n_per_m3": 2.0e6, "cohesion_pa": 2500.0, "friction_angle_deg": 33.0, "shear_modulus_m": 0.015},
     "sensors": {
         "imu": {"accel_noise_std": 0.08, "gyro_noise_std": 0.006, "accel_bias": 0.05, "gyro_bias": 0.002},

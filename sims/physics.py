@@ -133,7 +133,7 @@ class TrackedVehicle:
         self.last_resistance = [0.0, 0.0]
         self.radius = config.drive_wheel_radius_m
         self.v_max = v.v_max_mps
-        self.a_max = v.max_accel_mps2
+        self.a_max = v.belt_accel_mps2
         self.f_track_max = 0.5 * v.traction_force_n
         self.tracks = [
             TrackState(side, jf=[0.0] * n, jl=[0.0] * n, phase=ph) for side, ph in zip((1.0, -1.0), phases, strict=True)

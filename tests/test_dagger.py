@@ -15,7 +15,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from analysis.dataset import export
-from workbench.core.config import Config
+from workbench.core.config import config_from_dict
 from workbench.core.features import EXTRAS
 from workbench.model.checkpoint import load
 from workbench.model.closed_loop import evaluate as closed_loop
@@ -31,8 +31,11 @@ def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> N
     from sims.sweep import sweep  # noqa: PLC0415
     from workbench.model.dagger import DaggerOptions, dagger  # noqa: PLC0415
 
+    # The drive the toy was measured with (1.5 m/s^2, the default until 2026-12-21): with the
+    # traction-bound drive the kinematic clone is no longer weak (15 of 30 at round 0, seed 1).
+    cfg = config_from_dict({"vehicle": {"max_accel_mps2": 1.5}})
     camp = tmp_path / "toy"
-    sweep("paper-500", camp, Config(), backend="kinematic", workers=2, limit=12, progress=False)
+    sweep("paper-500", camp, cfg, backend="kinematic", workers=2, limit=12, progress=False)
     ds = export(camp, "w40x", window=40, rate_hz=20.0, extras=EXTRAS)
     opts = DaggerOptions(
         rounds=2,
@@ -44,7 +47,7 @@ def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> N
         seed=1,
         train=TrainOptions(epochs=10, patience=3, lr=0.005, batch=64, stride=2),
     )
-    m = dagger(ds, "bp", tmp_path / "dg", opts, Config(), slope_class="updown", progress=False)
+    m = dagger(ds, "bp", tmp_path / "dg", opts, cfg, slope_class="updown", progress=False)
     rounds = m["rounds"]
     assert [r["round"] for r in rounds] == [0, 1, 2] and rounds[1]["beta"] == 0.5 and rounds[2]["beta"] == 0.25
     assert rounds[2]["train_windows"] > rounds[1]["train_windows"] > rounds[0]["train_windows"]
@@ -64,7 +67,7 @@ def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> N
     # Learning, on scenes neither the data set, the rollouts nor the selection used.
     held = {
         name: closed_loop(
-            path, "paper-500", runs=30, backend="kinematic", workers=2, progress=False, drivers=("model",)
+            path, "paper-500", runs=30, backend="kinematic", workers=2, progress=False, drivers=("model",), config=cfg
         )
         for name, path in (("round 0", tmp_path / "dg" / "round-0"), ("DAgger", tmp_path / "dg"))
     }

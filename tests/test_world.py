@@ -74,10 +74,12 @@ def _drive_world(config: Config, terrain, commands, seconds: float):  # type: ig
 
 def test_a_second_pass_over_a_rut_sinks_less() -> None:
     """Forward 2 s cuts a rut (compaction resistance about Bekker's 53 N), back over it costs
-    almost nothing: the rut carries the load on its reloading line."""
+    almost nothing: the rut carries the load on its reloading line. The belts ramp at 1.5 m/s^2
+    here: a start at the default T / m cuts a deeper rut (33 mm, 101 N while it goes on; measured
+    2026-12-21), and this test is about the static sinkage."""
     from sims.terrain import PlaneTerrain  # noqa: PLC0415
 
-    cfg = Config()
+    cfg = config_from_dict({"vehicle": {"max_accel_mps2": 1.5}})
     w = 0.9 / cfg.drive_wheel_radius_m
     pos, res, ruts = _drive_world(
         cfg, PlaneTerrain(), lambda t: (w, w) if t < 3.0 else ((-w, -w) if t > 4.0 else (0.0, 0.0)), 7.0
@@ -169,8 +171,9 @@ def field_peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str,
 
 def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> None:
     """The rough ramp (ISO class E, docs/results/table-vi-sim.md): vertical g, pitch and DSE of
-    every preset within 25% of Table VI's ranges; yaw and roll stay below them (the results file
-    says by how much). Slopes carry the paper's signs."""
+    every preset within 25% of Table VI's ranges, and field-2's yaw (the traction-bound drive);
+    the other yaw and roll peaks of seed 0 stay below them (the results file says by how much,
+    and what thirty seeds give). Slopes carry the paper's signs."""
     slopes = [field_peaks[n]["slope angle (deg)"] for n in ("field-1", "field-2", "field-3")]
     assert slopes == [9.0, -7.0, -6.0]
     for name, vals in field_peaks.items():
@@ -181,6 +184,8 @@ def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> Non
             abs(vals["around the x-axis (yaw) (rad/s^2)"]) > 2.0
             and abs(vals["around the y-axis (roll) (rad/s^2)"]) > 2.0
         )
+    lo, hi = PAPER["around the x-axis (yaw) (rad/s^2)"]
+    assert 0.75 * lo <= abs(field_peaks["field-2"]["around the x-axis (yaw) (rad/s^2)"]) <= 1.25 * hi
 
 
 def test_hard_300_is_hard_and_held_out() -> None:

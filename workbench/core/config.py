@@ -105,8 +105,9 @@ class VehicleConfig:
     traction_force_kgf: float = 500.0  # T, main traction force (paper: 500 "Kg")
     max_climb_deg: float = 30.0  # beta_max
     ground_pressure_mpa: float = 0.045  # P (inconsistent with m, see SPEC section 1)
-    # Not in the paper: belt acceleration limit of the drive, m/s^2 (a documented assumption).
-    max_accel_mps2: float = 1.5
+    # The drive's belt acceleration limit, m/s^2; None = the bound Table III's traction force
+    # gives, T / m (10.9 m/s^2): the drive steps to a new speed as fast as its force allows.
+    max_accel_mps2: float | None = None
     # Effective track width used by the kinematic model (Eq. 1); None = the paper's D + 2b.
     effective_track_width_m: float | None = None
     # Not in the paper: teeth of the drive sprocket (rear), for the track's polygon effect in the
@@ -159,6 +160,13 @@ class VehicleConfig:
     @property
     def traction_force_n(self) -> float:
         return self.traction_force_kgf * KGF
+
+    @property
+    def belt_accel_mps2(self) -> float:
+        """The drive's belt acceleration limit in use: the configured one, else T / m."""
+        if self.max_accel_mps2 is not None:
+            return self.max_accel_mps2
+        return self.traction_force_n / self.mass_kg
 
     @property
     def max_climb_rad(self) -> float:
@@ -536,6 +544,7 @@ class Config:
             "drive_wheel_radius_m": self.drive_wheel_radius_m,
             "paper_track_width_m": self.vehicle.paper_track_width_m,
             "kinematic_track_width_m": self.vehicle.kinematic_track_width_m,
+            "belt_accel_mps2": self.vehicle.belt_accel_mps2,
             "dse_critical": self.stability.dse_critical,
         }
         return out

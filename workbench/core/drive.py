@@ -48,7 +48,7 @@ class Drive:
             radius=r,
             width=cfg.vehicle.kinematic_track_width_m,
             w_max=cfg.vehicle.v_max_mps / r,
-            dw_max=cfg.vehicle.max_accel_mps2 / r,
+            dw_max=cfg.vehicle.belt_accel_mps2 / r,
             gain=cfg.drive.gain,
             lag_s=cfg.drive.lag_s,
             slip=cfg.drive.slip,

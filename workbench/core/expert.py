@@ -10,7 +10,8 @@ Algorithm I: ``cruise`` (hold the initial course) -> ``avoid`` (Table I track sp
 heading has turned by theta_m; detections during the turn re-classify and extend it) -> ``pass``
 (straight at v_s for ``pass_distance_m``) -> ``return`` (mirrored turn back to the initial
 course) -> ``cruise``. A detection in any phase re-enters ``avoid``. Closer than
-``stop_distance_m`` the turn keeps Table I's track-speed difference with no common speed (the
+``stop_distance_m`` plus the braking distance (planned with the deceleration of ``_deceleration``)
+the turn keeps Table I's track-speed difference with no common speed (the
 paper's "decelerate along the tangent direction of the obstacle"), i.e. it turns on the spot. The stability judgment of
 Part II scales all track speeds by ``derate_factor`` while the DSE is at or above
 ``derate_fraction`` of its critical value.
@@ -21,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from workbench.core.config import TABLE_I, Config, TableIRow
+from workbench.core.config import TABLE_I, Config, G, TableIRow
 from workbench.core.controller import Decision, Observation, TrackCommand
 from workbench.core.kinematics import steering_angle_deg, wrap_angle
 
@@ -112,6 +113,15 @@ class ExpertController:
         delta = max(-0.5 * e.omega_s, min(0.5 * e.omega_s, delta))
         return e.omega_s - delta, e.omega_s + delta
 
+    def _deceleration(self) -> float:
+        """The deceleration the expert plans its stops with: the drive's limit, or what Coulomb
+        friction on Table IV's soil gives on the steepest slope it is meant for (the DSE's slope
+        limit, 20 deg downhill: g (tan phi cos beta - sin beta) = 1.55 m/s^2), whichever is less."""
+        mu = math.tan(math.radians(self.cfg.soil.friction_angle_deg))
+        beta = math.radians(self.cfg.stability.beta_max_deg)
+        ground = G * (mu * math.cos(beta) - math.sin(beta))
+        return max(0.05 * G, min(self.cfg.vehicle.belt_accel_mps2, ground))
+
     def step(self, obs: Observation) -> TrackCommand:
         e = self.cfg.expert
         dt = 0.0 if self.last_t is None else max(0.0, (obs.t_ns - self.last_t) / 1e9)
@@ -158,7 +168,7 @@ class ExpertController:
             # the stop distance, keep Table I's track-speed difference but drop the common
             # speed, so the chassis turns on the spot at the same yaw rate.
             v = 0.5 * (obs.wheel_speeds[0] + obs.wheel_speeds[1]) * self.cfg.drive_wheel_radius_m
-            braking = v * v / (2.0 * self.cfg.vehicle.max_accel_mps2)
+            braking = v * v / (2.0 * self._deceleration())
             if c.row is not None and min(obs.ranges) < e.stop_distance_m + braking:
                 self.pivot = True
             if self.pivot:
