@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from workbench.core.config import TABLE_I, Config
+from workbench.core.config import TABLE_I, Config, G, config_from_dict
 from workbench.core.controller import Observation
 from workbench.core.expert import DECISIONS, ROW_BY_CONDITION, ExpertController, classify, covering_mask
 
@@ -119,3 +119,15 @@ def test_stability_judgment_derates_speed() -> None:
     hot = _drive(ExpertController(cfg), [([INF] * 5, 0.0)], dse=0.9 * cfg.stability.dse_critical)[0]
     assert calm[1] == pytest.approx(cfg.expert.omega_s)
     assert hot[1] == pytest.approx(cfg.expert.omega_s * cfg.expert.derate_factor)
+
+
+def test_the_expert_plans_its_stops_with_the_lesser_of_drive_and_friction() -> None:
+    """Table III's drive (T / m = 10.9 m/s^2) could stop faster than the soil holds a 20 deg
+    downhill: the expert plans with Coulomb's g (tan 28 deg cos 20 deg - sin 20 deg); a slower
+    drive (the 1.5 m/s^2 of the results before 2026-12-21) is its own limit."""
+    cfg = Config()
+    assert cfg.vehicle.belt_accel_mps2 == pytest.approx(500 * G / 450)
+    friction = G * (math.tan(math.radians(28)) * math.cos(math.radians(20)) - math.sin(math.radians(20)))
+    assert ExpertController(cfg).deceleration == pytest.approx(friction) and friction == pytest.approx(1.546, abs=1e-3)
+    slow = config_from_dict({"vehicle": {"max_accel_mps2": 1.5}})
+    assert ExpertController(slow).deceleration == 1.5

@@ -10,7 +10,7 @@ Algorithm I: ``cruise`` (hold the initial course) -> ``avoid`` (Table I track sp
 heading has turned by theta_m; detections during the turn re-classify and extend it) -> ``pass``
 (straight at v_s for ``pass_distance_m``) -> ``return`` (mirrored turn back to the initial
 course) -> ``cruise``. A detection in any phase re-enters ``avoid``. Closer than
-``stop_distance_m`` plus the braking distance (planned with the deceleration of ``_deceleration``)
+``stop_distance_m`` plus the braking distance (planned with ``deceleration``)
 the turn keeps Table I's track-speed difference with no common speed (the
 paper's "decelerate along the tangent direction of the obstacle"), i.e. it turns on the spot. The stability judgment of
 Part II scales all track speeds by ``derate_factor`` while the DSE is at or above
@@ -84,6 +84,14 @@ class ExpertController:
         self.overhang = (
             max(0.0, 0.5 * self.cfg.vehicle.body_width_m - abs(outer.y_m)) + beam_half + self.cfg.expert.swing_margin_m
         )
+        # The deceleration it plans its stops with: the drive's limit, or what Coulomb friction on
+        # Table IV's soil gives on the steepest slope it is meant for (the DSE's slope limit, 20
+        # deg downhill: g (tan phi cos beta - sin beta) = 1.55 m/s^2), whichever is less (and
+        # never below 0.05 g, for a soil that could not hold the vehicle there).
+        mu = math.tan(math.radians(self.cfg.soil.friction_angle_deg))
+        beta = math.radians(self.cfg.stability.beta_max_deg)
+        ground = G * (mu * math.cos(beta) - math.sin(beta))
+        self.deceleration = max(0.05 * G, min(self.cfg.vehicle.belt_accel_mps2, ground))
         self.reset(0.0)
 
     def reset(self, initial_heading: float) -> None:
@@ -112,15 +120,6 @@ class ExpertController:
         delta = 0.5 * yaw_rate * self.cfg.vehicle.kinematic_track_width_m / radius
         delta = max(-0.5 * e.omega_s, min(0.5 * e.omega_s, delta))
         return e.omega_s - delta, e.omega_s + delta
-
-    def _deceleration(self) -> float:
-        """The deceleration the expert plans its stops with: the drive's limit, or what Coulomb
-        friction on Table IV's soil gives on the steepest slope it is meant for (the DSE's slope
-        limit, 20 deg downhill: g (tan phi cos beta - sin beta) = 1.55 m/s^2), whichever is less."""
-        mu = math.tan(math.radians(self.cfg.soil.friction_angle_deg))
-        beta = math.radians(self.cfg.stability.beta_max_deg)
-        ground = G * (mu * math.cos(beta) - math.sin(beta))
-        return max(0.05 * G, min(self.cfg.vehicle.belt_accel_mps2, ground))
 
     def step(self, obs: Observation) -> TrackCommand:
         e = self.cfg.expert
@@ -168,7 +167,7 @@ class ExpertController:
             # the stop distance, keep Table I's track-speed difference but drop the common
             # speed, so the chassis turns on the spot at the same yaw rate.
             v = 0.5 * (obs.wheel_speeds[0] + obs.wheel_speeds[1]) * self.cfg.drive_wheel_radius_m
-            braking = v * v / (2.0 * self._deceleration())
+            braking = v * v / (2.0 * self.deceleration)
             if c.row is not None and min(obs.ranges) < e.stop_distance_m + braking:
                 self.pivot = True
             if self.pivot:
