@@ -113,7 +113,8 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
             t = gps["log_time"].to_numpy()[ok]
             north = (lat[ok] - lat[ok][0]) * 6_371_000.0
             east = (lon[ok] - lon[ok][0]) * 6_371_000.0 * math.cos(float(lat[ok][0]))
-            ve, vn = derivative(t, east, config.analysis), derivative(t, north, config.analysis)
+            kw = config.analysis.kinematic_window
+            ve, vn = derivative(t, east, config.analysis, kw), derivative(t, north, config.analysis, kw)
             speed, speed_src = (t, np.hypot(ve, vn)), "/gps positions (differentiated)"
 
     if imu is not None and _orientation_valid(imu):
@@ -343,8 +344,8 @@ def compare(
     are = float("nan")
     steady_fraction = 0.0
     if gs is not None and gf is not None:
-        acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis))
-        acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis))
+        acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis, config.analysis.kinematic_window))
+        acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis, config.analysis.kinematic_window))
         accel_lim = 0.15 * config.vehicle.v_max_mps / 2.8  # 0.15 m/s^2 for the paper's vehicle
         steady = (
             np.isfinite(gs) & np.isfinite(gf) & (acc_s < accel_lim) & (acc_f < accel_lim) & (np.abs(gf) > threshold)
@@ -442,7 +443,7 @@ def kinematics_fit(path: str | Path, config: Config, radius: float | None = None
     cov = imu["angular_velocity_covariance"].to_list()[0] if "angular_velocity_covariance" in imu.columns else [0.0]
     if cov and cov[0] == -1:  # the IMU does not measure rates: differentiate the heading
         yaw = np.unwrap(attitude(imu)["yaw"].to_numpy())
-        wz = derivative(ti, yaw, config.analysis)
+        wz = derivative(ti, yaw, config.analysis, config.analysis.kinematic_window)
         rate_source = "derivative of the heading"
     else:
         wz = imu["angular_velocity.z"].to_numpy()

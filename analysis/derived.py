@@ -25,15 +25,17 @@ def segments(t_ns: np.ndarray, gap_factor: float) -> list[tuple[int, int]]:
     return list(itertools.pairwise(bounds))
 
 
-def derivative(t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig) -> np.ndarray:
-    """d(values)/dt per column (values (n,) or (n, k)); NaN where a segment is too short."""
+def derivative(t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig, window: int | None = None) -> np.ndarray:
+    """d(values)/dt per column (values (n,) or (n, k)); NaN where a segment is too short. The
+    window is ``cfg.savgol_window`` (the IMU's angular accelerations and jerk) unless given."""
     v = np.asarray(values, dtype=np.float64)
     out = np.full_like(v, np.nan)
+    win = cfg.savgol_window if window is None else window
     for a, b in segments(np.asarray(t_ns, dtype=np.int64), cfg.gap_factor):
-        if b - a < cfg.savgol_window:
+        if b - a < win:
             continue
         dt = float(np.median(np.diff(t_ns[a:b]))) / 1e9
-        out[a:b] = savgol_filter(v[a:b], cfg.savgol_window, cfg.savgol_order, deriv=1, delta=dt, axis=0)
+        out[a:b] = savgol_filter(v[a:b], win, cfg.savgol_order, deriv=1, delta=dt, axis=0)
     return out
 
 

@@ -140,8 +140,9 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
     the logged /imu with the analysis differentiator (a Savitzky-Golay slope over
     ``[analysis] savgol_window`` samples, gaps respected); ``dse_max_online`` is the **online** DSE
     the vehicle computed while it drove (a 5-sample slope of the gyro at the IMU rate, as logged on
-    /stability; the catalogue's ``dse_max`` and ``sim run`` report this one). The offline
-    differentiator smooths more, so its peaks are a few per cent lower.
+    /stability; the catalogue's ``dse_max`` and ``sim run`` report this one). The default offline
+    differentiator is the vehicle's own 5-sample slope, so the two agree on evenly spaced samples;
+    a longer window smooths more and lowers every peak (docs/results/table-vi-sim.md).
     """
     frame, info = stability_series(path, config)
     ev = events(frame)

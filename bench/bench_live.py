@@ -3,8 +3,8 @@
 Targets, in the issue's order:
 1. delay from a datagram's arrival to the DSE value it completes (and the alarm decision), p50
    and p99, at the paper's rates (IMU at 100 and 200 Hz, five rangefinders at 20 Hz): goal p99
-   <= 20 ms. (The DSE of a sample needs the four samples after it: the Savitzky-Golay window's
-   lag, 40 ms at 100 Hz, comes on top and is stated, not hidden.)
+   <= 20 ms. (The DSE of a sample needs the two samples after it: the Savitzky-Golay window's
+   lag, 20 ms at 100 Hz with the default 5-sample window, comes on top and is stated, not hidden.)
 2. the highest sustained MAVLink rate recorded with no message lost, the recorder pinned to one
    core (the sender on the other): goal >= 5,000 msg/s.
 No peer: no other tool computes a stability index live (peer columns are null).
@@ -142,7 +142,7 @@ def main() -> int:
         return 0
     print(
         "p50: " + ", ".join(f"{k:g} Hz {v['p50']:.3f} ms" for k, v in lat.items()) + "; "
-        f"rates tried (IMU Hz, msg/s offered, none lost): {tried}; Savitzky-Golay lag 40 ms at 100 Hz on top"
+        f"rates tried (IMU Hz, msg/s offered, none lost): {tried}; Savitzky-Golay lag 20 ms at 100 Hz on top"
     )
     print_rows(rows)
     return 0

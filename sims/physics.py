@@ -43,7 +43,7 @@ from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles
 from sims.scenario import Scenario
 from sims.sensors import AttitudeFilter, Encoder
 from sims.soil import SoilLaw
-from sims.terrain import PlaneTerrain, Terrain, frame_at
+from sims.terrain import PlaneTerrain, RoughTerrain, SpectralTerrain, Terrain, frame_at
 from workbench.core import stability
 from workbench.core.config import Config, G, signed_slope
 from workbench.core.controller import Controller, Observation
@@ -62,6 +62,7 @@ SHEAR_DAMPING = 150.0  # N s/m per node, tangential, while a belt is (nearly) st
 ROLLOVER_DEG = 60.0
 CONTACT_MARGIN = 2.0  # m: clearance is measured up to this distance (further = inf)
 STALL_BACK_M = 2.0  # sliding back this far along the course ends the run as a stall
+SETTLE_S = 2.0  # s: on rough ground the parked vehicle comes to rest on the soil before a run starts
 
 
 @dataclass
@@ -402,6 +403,25 @@ class World:
             if pb.getClosestPoints(self.vehicle.body, ob, 0.0, physicsClientId=cid):
                 self.close()
                 raise ScenarioError(f"scenario {scenario.name}: an obstacle overlaps the start pose; move it")
+        if isinstance(terrain, SpectralTerrain | RoughTerrain):
+            self._settle()
+
+    def _settle(self) -> None:
+        """Let the parked vehicle come to rest on uneven ground; the run starts from there.
+
+        The start pose follows the ground's normal at one point and sits at the static sinkage of
+        level ground. On rough ground that leaves parts of the tracks above the soil and parts
+        buried, and a run started there began with the chassis dropping onto the soil: on some
+        class E roughness seeds a roll acceleration of 24 rad/s^2 in the first 0.1 s, judged an
+        instability. On a plane, and on the test ramp's level run-in, that pose already is the
+        static equilibrium, and those runs are left as they were.
+        """
+        cid, veh = self.client, self.vehicle
+        for _ in range(round(SETTLE_S * PHYSICS_HZ)):
+            pos, orn = pb.getBasePositionAndOrientation(veh.body, physicsClientId=cid)
+            lin, ang = pb.getBaseVelocity(veh.body, physicsClientId=cid)
+            veh.step(0.0, 0.0, 1.0 / PHYSICS_HZ, pos, quat_to_matrix(orn), lin, ang)
+            pb.stepSimulation(physicsClientId=cid)
 
     def _ground(self, terrain: Terrain) -> int:
         cid = self.client

@@ -22,12 +22,26 @@ from workbench.core.logfile import LogWriter
 def test_savitzky_golay_is_exact_on_a_quadratic_and_stops_at_gaps(config: Config) -> None:
     t = np.arange(60, dtype=np.int64) * 10_000_000
     t[30:] += 1_000_000_000  # a 1 s gap
-    t[55:] += 1_000_000_000  # and another, leaving a 5-sample segment
+    t[57:] += 1_000_000_000  # and another, leaving a 3-sample segment
     ts = t / 1e9
     d = derivative(t, ts**2, config.analysis)
-    assert segments(t, 3.0) == [(0, 30), (30, 55), (55, 60)]
-    assert np.allclose(d[:30], 2 * ts[:30]) and np.allclose(d[30:55], 2 * ts[30:55])
-    assert np.isnan(d[55:]).all()  # shorter than the 9-sample window: no derivative
+    assert segments(t, 3.0) == [(0, 30), (30, 57), (57, 60)]
+    assert np.allclose(d[:30], 2 * ts[:30]) and np.allclose(d[30:57], 2 * ts[30:57])
+    assert np.isnan(d[57:]).all()  # shorter than the 5-sample window: no derivative
+
+
+def test_the_analysis_differentiates_as_the_vehicle_does() -> None:
+    """The default Savitzky-Golay slope is the simulated vehicle's online 5-sample slope, so the
+    offline DSE and Table VI read the angular accelerations the vehicle judged itself by (with
+    the 9-sample window of before, the field presets' Table VI roll was half the vehicle's)."""
+    from workbench.core.stability import angular_acceleration  # noqa: PLC0415
+
+    cfg = Config().analysis
+    t = np.arange(400, dtype=np.int64) * 10_000_000
+    gyro = np.cumsum(np.random.default_rng(3).normal(0.0, 0.05, (400, 3)), axis=0)
+    h = cfg.savgol_window // 2
+    off, on = derivative(t, gyro, cfg)[h:-h], angular_acceleration(t, gyro)[h:-h]
+    assert np.allclose(off, on, rtol=0.0, atol=1e-9)
 
 
 def test_alignment_strategies() -> None:

@@ -90,8 +90,9 @@ def test_every_sent_message_is_written_or_quarantined(tmp_path: Path) -> None:
         imu = r.read_columns("/imu")
         meta = r.metadata()["run"]
         report = json.loads(r.attachments()["integrity_report.json"])
-    # /stability: one per IMU sample but the half-windows at either end (savgol_window 9)
-    assert topics["/imu"] == sent["HIGHRES_IMU"] and topics["/stability"] == sent["HIGHRES_IMU"] - 8
+    # /stability: one per IMU sample but the half-windows at either end
+    window = Config().analysis.savgol_window
+    assert topics["/imu"] == sent["HIGHRES_IMU"] and topics["/stability"] == sent["HIGHRES_IMU"] - (window - 1)
     assert sum(topics[f"/sonar/{g}"] for g in "abcde") == sent["DISTANCE_SENSOR"]
     assert topics["/tracks/cmd"] == sent["SERVO_OUTPUT_RAW"] and topics["/gps"] == sent["GLOBAL_POSITION_INT"]
     assert report["written"]["/imu"] == sent["HIGHRES_IMU"] and meta["live_source"].startswith("mavlink:udp")
@@ -179,7 +180,7 @@ def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -
     out = tmp_path / "replay.mcap"
     rep = run_live(f"replay:{sim_run}@10", out, cfg, status=False)
     assert rep["stopped_by"] == "end of replay"
-    assert rep["stability"]["lag_s"] == pytest.approx(0.04)
+    assert rep["stability"]["lag_s"] == pytest.approx(0.01 * (cfg.analysis.savgol_window // 2))  # 100 Hz
     with LogReader(out) as r:
         on = r.read_columns("/stability")
         n_imu = r.topics()["/imu"].count

@@ -170,22 +170,50 @@ def field_peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str,
 
 
 def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> None:
-    """The rough ramp (ISO class E, docs/results/table-vi-sim.md): vertical g, pitch and DSE of
-    every preset within 25% of Table VI's ranges, and field-2's yaw (the traction-bound drive);
-    the other yaw and roll peaks of seed 0 stay below them (the results file says by how much,
-    and what thirty seeds give). Slopes carry the paper's signs."""
+    """The rough ramp (ISO class E, docs/results/table-vi-sim.md), seed 0, from a settled start,
+    differentiated as the vehicle does: roll, pitch, vertical g and DSE of every preset within 25%
+    of Table VI's ranges, and the yaw of field-1 and field-2; field-3's yaw is 1% below (the
+    results file says what thirty seeds give). Slopes carry the paper's signs."""
     slopes = [field_peaks[n]["slope angle (deg)"] for n in ("field-1", "field-2", "field-3")]
     assert slopes == [9.0, -7.0, -6.0]
+
+    def inside(name: str, label: str) -> bool:
+        lo, hi = PAPER[label]
+        return 0.75 * lo <= abs(field_peaks[name][label]) <= 1.25 * hi
+
     for name, vals in field_peaks.items():
-        for label in ("z-axis (vertical) (g)", "around the z-axis (pitch) (rad/s^2)", "DSE (max)"):
-            lo, hi = PAPER[label]
-            assert 0.75 * lo <= abs(vals[label]) <= 1.25 * hi, (name, label, vals[label])
-        assert (
-            abs(vals["around the x-axis (yaw) (rad/s^2)"]) > 2.0
-            and abs(vals["around the y-axis (roll) (rad/s^2)"]) > 2.0
-        )
-    lo, hi = PAPER["around the x-axis (yaw) (rad/s^2)"]
-    assert 0.75 * lo <= abs(field_peaks["field-2"]["around the x-axis (yaw) (rad/s^2)"]) <= 1.25 * hi
+        for label in PAPER:
+            if label != "around the x-axis (yaw) (rad/s^2)":
+                assert inside(name, label), (name, label, vals[label])
+    yaw = "around the x-axis (yaw) (rad/s^2)"
+    assert inside("field-1", yaw) and inside("field-2", yaw)
+    assert abs(field_peaks["field-3"][yaw]) > 4.0
+
+
+def test_a_run_on_rough_ground_starts_at_rest_on_the_soil() -> None:
+    """Seed 1 of field-1 placed its start pose 25 mm above where the soil carries it: the run began
+    with the chassis dropping (roll acceleration 24 rad/s^2 in its first 0.1 s, judged an
+    instability). The parked vehicle now settles first, and the run starts from rest."""
+    from scipy.signal import savgol_filter  # noqa: PLC0415
+
+    from sims._bullet import pb  # noqa: PLC0415
+    from sims.campaign import run  # noqa: PLC0415
+    from sims.physics import World  # noqa: PLC0415
+    from sims.scenario import preset_scenario, terrain_for  # noqa: PLC0415
+
+    cfg = Config()
+    sc = preset_scenario("field-1", 0, cfg, seed=1)
+    world = World(sc, terrain_for(sc), cfg)
+    try:
+        lin, ang = pb.getBaseVelocity(world.vehicle.body, physicsClientId=world.client)
+    finally:
+        world.close()
+    assert math.hypot(*lin) < 0.005 and math.hypot(*ang) < 0.005
+    rec = run(sc, cfg, "physics")
+    alpha = savgol_filter(rec.imu_gyro, 9, 2, deriv=1, delta=0.01, axis=0)
+    first = (rec.imu_t - rec.imu_t[0]) < 500_000_000
+    assert np.abs(alpha[first]).max() < 8.0  # 24.4 rad/s^2 (roll) before the vehicle settled
+    assert rec.outcome == "success"
 
 
 def test_hard_300_is_hard_and_held_out() -> None:

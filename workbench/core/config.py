@@ -473,22 +473,29 @@ class ExpertConfig:
 class AnalysisConfig:
     """Derived signals: the Savitzky-Golay differentiator and where a gap breaks a signal."""
 
-    savgol_window: int = 9  # samples (odd)
+    # samples (odd); 5 with order 2 is the simulated vehicle's own online slope (sims/physics.py),
+    # so the offline DSE, Table VI and `workbench live` differentiate as the vehicle does
+    savgol_window: int = 5
     savgol_order: int = 2
+    # samples (odd): derivatives of speed, GPS position and heading when runs are compared
+    # (`analysis.compare`: steady-state detection on its 20 Hz grid, GPS velocity, heading rate)
+    kinematic_window: int = 9
     gap_factor: float = 3.0  # an interval longer than this many median periods is a gap
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
         "savgol_window": (3, 1001, "samples"),
+        "kinematic_window": (3, 1001, "samples"),
         "savgol_order": (1, 10, ""),
         "gap_factor": ((1.0,), 1000.0, "median periods"),
     }
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        if self.savgol_window % 2 == 0:
-            raise ConfigError(f"savgol_window must be an odd integer, got {self.savgol_window}")
-        if not 1 <= self.savgol_order < self.savgol_window:
-            raise ConfigError(f"savgol_order must lie in 1..savgol_window-1, got {self.savgol_order}")
+        for name in ("savgol_window", "kinematic_window"):
+            if getattr(self, name) % 2 == 0:
+                raise ConfigError(f"{name} must be an odd integer, got {getattr(self, name)}")
+            if not 1 <= self.savgol_order < getattr(self, name):
+                raise ConfigError(f"savgol_order must lie in 1..{name}-1, got {self.savgol_order}")
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,9 @@
 """The DSE computed as the IMU samples arrive, and its alarms.
 
 Angular accelerations come from the analysis's own differentiator, a Savitzky-Golay slope over
-``[analysis] savgol_window`` samples (9) of order ``savgol_order``, evaluated at the middle of
-the newest window: the value for sample k is known once sample k + 4 has arrived, a lag of four
-IMU periods (40 ms at 100 Hz), reported in every alarm and in the report. The online DSE of a
+``[analysis] savgol_window`` samples (5) of order ``savgol_order``, evaluated at the middle of
+the newest window: the value for sample k is known once sample k + 2 has arrived, a lag of
+``savgol_window // 2`` IMU periods (20 ms at 100 Hz), reported in every alarm and in the report. The online DSE of a
 recording is therefore the offline one, sample for sample, where the samples are evenly spaced
 (a window with a gap of more than ``gap_factor`` periods is skipped, as the analysis skips it).
 Weights, limits and the axis mapping are the analysis's (``[stability]``). The slope factor is off by default, as in the analysis; a live stream has no
