@@ -471,7 +471,7 @@ class ExpertConfig:
 
 @dataclass(frozen=True)
 class AnalysisConfig:
-    """Derived signals: the Savitzky-Golay differentiator and where a gap breaks a signal."""
+    """Derived signals: the Savitzky-Golay differentiators and where a gap breaks a signal."""
 
     # samples (odd); 5 with order 2 is the simulated vehicle's own online slope (sims/physics.py),
     # so the offline DSE, Table VI and `workbench live` differentiate as the vehicle does
