@@ -108,6 +108,11 @@ class TrackedVehicle:
         n = NODES_PER_TRACK
         self.dx = v.track_contact_length_m / n
         self.xs = [-0.5 * v.track_contact_length_m + (i + 0.5) * self.dx for i in range(n)]
+        # (index, x) of the nodes downstream: front to rear when the belt drives forward
+        self.downstream = (
+            [(i, self.xs[i]) for i in reversed(range(n))],  # belt >= 0
+            [(i, self.xs[i]) for i in range(n)],  # belt < 0
+        )
         self.area = (v.body_width_m - v.gauge_m) * self.dx
         self.half_gauge = 0.5 * v.gauge_m
         self.law = SoilLaw.of(config)
@@ -182,7 +187,7 @@ class TrackedVehicle:
         ku_max = self.ku_max
         ruts = self.ruts
         inv_cell = 1.0 / RUT_CELL
-        xs, dxn = self.xs, self.dx
+        dxn = self.dx
         wx, wy, wz = ang
         for ti, tr in enumerate(self.tracks):
             belt = tr.belt  # at the ground: with the polygon effect where the sprocket has teeth
@@ -227,7 +232,6 @@ class TrackedVehicle:
             mnx = mny = mnz = 0.0  # sum of x_i fnode n_i
             lnx, lny, lnz = nx, ny, nz
             xn = xf = xl = 0.0  # sums of x_i times the node forces
-            n_nodes = len(xs)
             lead, lead_x = 0.0, 0.0  # the leading node's sinkage and position
             planar = self.planar
             ex0, ex1 = ex[0], ex[1]
@@ -239,9 +243,9 @@ class TrackedVehicle:
                 dz0 = (pz0 - h0) * nz
                 gx, gy = (-nx / nz, -ny / nz) if nz > 1e-6 else (0.0, 0.0)
                 dz1 = (ex[2] - gx * ex[0] - gy * ex[1]) * nz
-            for idx in range(n_nodes):
-                i = idx if belt < 0 else n_nodes - 1 - idx  # walk downstream: front to rear when driving forward
-                x = xs[i]
+            moving = belt != 0.0
+            up_f = up_l = 0.0  # the upstream node's shear, as this step left it (none for the first)
+            for idx, (i, x) in enumerate(self.downstream[belt < 0]):
                 if planar:
                     depth = -(dz0 + dz1 * x)
                 else:
@@ -249,14 +253,8 @@ class TrackedVehicle:
                     h, n_loc = self.terrain.height_normal(px, py)
                     depth = (h - pz) * n_loc[2]
                     lnx, lny, lnz = n_loc
-                up_f = 0.0
-                up_l = 0.0
-                if belt >= 0 and i < n_nodes - 1:
-                    up_f, up_l = jf[i + 1], jl[i + 1]
-                elif belt < 0 and i > 0:
-                    up_f, up_l = jf[i - 1], jl[i - 1]
                 if depth <= 0.0:
-                    jf[i] = jl[i] = 0.0
+                    jf[i] = jl[i] = up_f = up_l = 0.0
                     continue
                 vn = vn0 + vn1 * x
                 # Bekker with plastic sinkage: the deepest sinkage this cell has seen
@@ -274,7 +272,7 @@ class TrackedVehicle:
                     lead, lead_x = depth, x
                 fnode = sigma * area - NODE_DAMPING * vn
                 if fnode <= 0.0:
-                    jf[i] = jl[i] = 0.0
+                    jf[i] = jl[i] = up_f = up_l = 0.0
                     continue
                 sf_v = vf0 + vf1 * x
                 sl_v = vl0 + vl1 * x
@@ -283,7 +281,11 @@ class TrackedVehicle:
                 jf[i], jl[i] = jf_i, jl_i
                 # The node stands for the middle of its cell: half-way from the upstream value
                 # (the upwind scheme's j is that of the cell's far end).
-                ef, el = (0.5 * (jf_i + up_f), 0.5 * (jl_i + up_l)) if belt != 0.0 else (jf_i, jl_i)
+                if moving:
+                    ef, el = 0.5 * (jf_i + up_f), 0.5 * (jl_i + up_l)
+                else:
+                    ef, el = jf_i, jl_i
+                up_f, up_l = jf_i, jl_i
                 jm = math.sqrt(ef * ef + el * el)
                 ff = fl = 0.0
                 if jm > 1e-12:
