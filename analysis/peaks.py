@@ -17,7 +17,13 @@ from typing import Any
 import numpy as np
 
 from analysis.stability import stability_series
-from workbench.core.config import Config, G, paper_axes
+from workbench.core.config import TABLE_VI, Config, G, paper_axes
+
+ROW_CHANNELS = ("slope_deg", "a_rx", "a_ry", "a_rz", "a_x", "a_y", "a_z", "dse_max")  # rows()'s order
+# What a run is judged by against Table VI (issue 15): the three angular accelerations, vertical g
+# and the DSE; lateral and forward g are shown beside them, not counted.
+JUDGED = ("a_rx", "a_ry", "a_rz", "a_z", "dse_max")
+BAND = 0.25  # "within 25%": [0.75 x the smallest, 1.25 x the largest] of the three magnitudes
 
 
 def rows(config: Config) -> list[tuple[str, str]]:
@@ -66,6 +72,99 @@ def peaks(path: str | Path, config: Config) -> dict[str, Any]:
         "slope_source": info["slope_source"],
         "axes": mapping_note(config),
     }
+
+
+def paper_band(channel: str) -> tuple[float, float]:
+    """Table VI's range of magnitudes for a channel, widened by ``BAND`` either side."""
+    mags = [abs(v) for v in TABLE_VI[channel]]
+    return (1.0 - BAND) * min(mags), (1.0 + BAND) * max(mags)
+
+
+def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
+    """Runs' Table VI columns beside the paper's: per indicator the paper's three values, the
+    band, the runs' magnitudes (median, min, max) and how many runs fall inside; and how many
+    runs have every judged indicator inside."""
+    labels = [label for label, _ in rows(config)]
+    out_rows = []
+    inside_all = np.ones(len(cols), dtype=bool)
+    for label, ch in zip(labels, ROW_CHANNELS, strict=True):
+        if ch == "slope_deg":
+            continue
+        lo, hi = paper_band(ch)
+        mags = np.array([abs(c["values"][label]) for c in cols], dtype=np.float64)
+        ok = (mags >= lo) & (mags <= hi)  # NaN (not computable) is outside
+        if ch in JUDGED:
+            inside_all &= ok
+        out_rows.append(
+            {
+                "indicator": label,
+                "paper": list(TABLE_VI[ch]),
+                "band": [lo, hi],
+                "median": float(np.nanmedian(mags)) if np.isfinite(mags).any() else float("nan"),
+                "min": float(np.nanmin(mags)) if np.isfinite(mags).any() else float("nan"),
+                "max": float(np.nanmax(mags)) if np.isfinite(mags).any() else float("nan"),
+                "inside": int(ok.sum()),
+                "judged": ch in JUDGED,
+                "runs_inside": [Path(c["run"]).stem for c, k in zip(cols, ok, strict=True) if k],
+            }
+        )
+    return {"runs": len(cols), "rows": out_rows, "all_judged_inside": int(inside_all.sum()), "band": BAND}
+
+
+def paper_md(cmp: dict[str, Any]) -> str:
+    """The comparison as a markdown table."""
+    n = cmp["runs"]
+    lines = [
+        f"| indicator | paper 1 / 2 / 3 | within {BAND:.0%} | runs: median [min-max] | inside |",
+        "|---|---|---|---|---|",
+    ]
+    for r in cmp["rows"]:
+        paper = " / ".join(number(v, 2) for v in r["paper"])
+        band = f"{number(r['band'][0], 2)}-{number(r['band'][1], 2)}"
+        runs = f"{number(r['median'], 2)} [{number(r['min'], 2)}-{number(r['max'], 2)}]"
+        note = "" if r["judged"] else " (not counted)"
+        lines.append(f"| {r['indicator']} | {paper} | {band} | {runs} | {r['inside']}/{n}{note} |")
+    lines += ["", f"Runs with every counted indicator inside: {cmp['all_judged_inside']}/{n}."]
+    return "\n".join(lines)
+
+
+def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> Path:
+    """One panel per judged indicator: each run's magnitude (a dot), the paper's three
+    experiments (numbered), and the within-25% band shaded; written through a temporary name."""
+    import io  # noqa: PLC0415
+
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    from workbench.core.files import write_bytes_atomic  # noqa: PLC0415
+
+    labels = dict(zip(ROW_CHANNELS, [label for label, _ in rows(config)], strict=True))
+    fig, axes = plt.subplots(1, len(JUDGED), figsize=(3.0 * len(JUDGED), 3.6))
+    rng = np.random.default_rng(0)  # horizontal jitter of the dots only
+    for ax, ch in zip(axes, JUDGED, strict=True):
+        lo, hi = paper_band(ch)
+        mags = np.array([abs(c["values"][labels[ch]]) for c in cols], dtype=np.float64)
+        ax.axhspan(lo, hi, color="#009E73", alpha=0.15, label="Table VI +-25%")
+        ax.scatter(rng.uniform(-0.25, 0.25, mags.size), mags, s=14, color="#0072B2", label=f"runs ({mags.size})")
+        for k, v in enumerate(TABLE_VI[ch], start=1):
+            x = 0.25 + 0.1 * k  # side by side: experiments 2 and 3 have nearly the same yaw
+            ax.plot([x], [abs(v)], marker=f"${k}$", markersize=9, color="#D55E00", linestyle="none")
+        inside = int(((mags >= lo) & (mags <= hi)).sum())
+        name, unit = labels[ch].rsplit(" (", 1)
+        ax.set_title(f"{name}\n{inside}/{mags.size} inside", fontsize=9)
+        ax.set_ylabel(f"magnitude ({unit}" if ch != "dse_max" else "DSE (max)", fontsize=8)
+        ax.set_xticks([])
+        ax.set_xlim(-0.6, 0.7)
+        ax.set_ylim(bottom=0.0)
+    axes[0].legend(fontsize=7, loc="lower left")
+    fig.suptitle("Peaks of the runs against the paper's Table VI (numbers: its experiments 1-3)", fontsize=10)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=150)
+    plt.close(fig)
+    return write_bytes_atomic(path, buf.getvalue())
 
 
 def number(v: float, digits: int) -> str:

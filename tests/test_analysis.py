@@ -121,6 +121,57 @@ def test_analyze_cli(sim_run: Path, tmp_path: Path) -> None:
         check=False,
     )
     assert res.returncode == 2 and "no /imu topic" in res.stderr and "Traceback" not in res.stderr
+    fig = tmp_path / "vi.png"
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "analyze",
+            "peaks",
+            str(sim_run),
+            "--paper",
+            "--json",
+            "--plot",
+            str(fig),
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr
+    cmp = json.loads(res.stdout)["paper"]
+    assert cmp["runs"] == 1 and [r["indicator"] for r in cmp["rows"]] == [label for label, _ in rows(Config())][1:]
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and not list(tmp_path.glob(".vi.png*"))
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "analyze", "peaks", str(sim_run), "--paper", "--csv"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 2 and "--paper has no CSV form" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_runs_against_table_vi_count_what_is_inside_its_band() -> None:
+    """The band is 25% beyond the three experiments' magnitudes; a run counts as inside on every
+    judged indicator only when each is inside (lateral and forward g are shown, not counted)."""
+    from analysis.peaks import against_paper, paper_band  # noqa: PLC0415
+
+    cfg = Config()
+    assert paper_band("a_rx") == pytest.approx((0.75 * 7.76, 1.25 * 12.13))
+    assert paper_band("a_z") == pytest.approx((0.75 * 1.32, 1.25 * 1.60))
+    labels = [label for label, _ in rows(cfg)]
+
+    def col(name: str, yaw: float, lateral: float) -> dict[str, object]:
+        vals = dict(zip(labels, [9.0, yaw, 8.0, -9.0, lateral, 0.5, 1.5, 3.0], strict=True))
+        return {"run": f"{name}.mcap", "values": vals}
+
+    cmp = against_paper([col("a", -6.0, 0.5), col("b", 5.0, 0.5), col("c", 14.0, 3.0)], cfg)
+    by = {r["indicator"]: r for r in cmp["rows"]}
+    yaw, lateral = by[labels[1]], by[labels[4]]
+    assert yaw["inside"] == 2 and yaw["runs_inside"] == ["a", "c"] and yaw["median"] == pytest.approx(6.0)
+    assert lateral["inside"] == 2 and not lateral["judged"]
+    assert cmp["all_judged_inside"] == 2  # b's yaw is below; c's lateral g is not counted
 
 
 def test_compare_a_run_with_itself_and_with_its_twin(tmp_path: Path, config: Config) -> None:

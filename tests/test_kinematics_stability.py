@@ -9,10 +9,12 @@ import polars as pl
 import pytest
 
 from analysis.derived import derivative
+from analysis.peaks import ROW_CHANNELS
 from analysis.stability import dse as dse_frame
 from workbench.core import kinematics as k
 from workbench.core import stability as s
 from workbench.core.config import TABLE_I, Config, G, config_from_dict
+from workbench.core.config import TABLE_VI as TABLE_VI_BY_CHANNEL
 
 W = 3.25  # D + 2b
 R = 0.9 / 5.5
@@ -54,11 +56,8 @@ def test_critical_dse_is_726_from_table_ii() -> None:
     assert pytest.approx(7.26) == 0.2 * 1 + 0.2 * 0.8 + 0.1 * 2 + 0.1 * 9 + 0.2 * 13 + 0.2 * 16
 
 
-TABLE_VI = {  # slope, around x, y, z (rad/s^2), x, y, z (g), DSE max
-    1: (9, 7.76, 6.61, 7.98, 0.50, 0.47, 1.60, 3.11),
-    2: (-7, -12.13, 8.11, -12.32, 0.47, -0.39, 1.32, 4.29),
-    3: (-6, -12.10, 11.87, -15.38, 0.70, 0.59, 1.47, 5.63),
-}
+# slope, around x, y, z (rad/s^2), x, y, z (g), DSE max, per experiment
+TABLE_VI = {k + 1: tuple(TABLE_VI_BY_CHANNEL[ch][k] for ch in ROW_CHANNELS) for k in range(3)}
 
 
 def _peaks_as_channels(row: tuple[float, ...]) -> np.ndarray:

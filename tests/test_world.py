@@ -144,13 +144,14 @@ def test_one_axis_convention_and_the_papers_slope_signs() -> None:
     assert (signed_slope("uphill", 9), signed_slope("downhill", 7), signed_slope("cross", 6)) == (9, -7, -6)
 
 
-# Table VI (SPEC section 4): magnitudes over the three experiments, and 25% either side.
+# Table VI (SPEC section 4): the judged rows and their channels (band: 25% either side of the
+# three experiments' magnitudes, analysis.peaks.paper_band)
 PAPER = {
-    "around the x-axis (yaw) (rad/s^2)": (7.76, 12.13),
-    "around the y-axis (roll) (rad/s^2)": (6.61, 11.87),
-    "around the z-axis (pitch) (rad/s^2)": (7.98, 15.38),
-    "z-axis (vertical) (g)": (1.32, 1.60),
-    "DSE (max)": (3.11, 5.63),
+    "around the x-axis (yaw) (rad/s^2)": "a_rx",
+    "around the y-axis (roll) (rad/s^2)": "a_ry",
+    "around the z-axis (pitch) (rad/s^2)": "a_rz",
+    "z-axis (vertical) (g)": "a_z",
+    "DSE (max)": "dse_max",
 }
 
 
@@ -177,9 +178,11 @@ def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> Non
     slopes = [field_peaks[n]["slope angle (deg)"] for n in ("field-1", "field-2", "field-3")]
     assert slopes == [9.0, -7.0, -6.0]
 
+    from analysis.peaks import paper_band  # noqa: PLC0415
+
     def inside(name: str, label: str) -> bool:
-        lo, hi = PAPER[label]
-        return 0.75 * lo <= abs(field_peaks[name][label]) <= 1.25 * hi
+        lo, hi = paper_band(PAPER[label])
+        return lo <= abs(field_peaks[name][label]) <= hi
 
     for name, vals in field_peaks.items():
         for label in PAPER:

@@ -336,22 +336,44 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
-    from analysis.peaks import peaks, table_csv, table_md  # noqa: PLC0415
+    from analysis.peaks import against_paper, paper_md, paper_plot, peaks, table_csv, table_md  # noqa: PLC0415
 
+    if args.paper and args.csv:
+        raise WorkbenchError("--paper has no CSV form: use --paper alone, with --md or with --json")
     cols = [peaks(run, cfg) for run in args.runs]
+    cmp = against_paper(cols, cfg)
     if args.json:
-        print(to_json({"runs": cols}))
+        print(to_json({"runs": cols, **({"paper": cmp} if args.paper else {})}))
     elif args.csv:
         print(table_csv(cols))
     elif args.md:
-        print(table_md(cols))
+        print(paper_md(cmp) if args.paper else table_md(cols))
     else:
-        rows = [
-            {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
-            for label in cols[0]["values"]
-        ]
-        print(table(rows))
-        print(f"axes: {cols[0]['axes']}")
+        if not args.paper or len(cols) <= 6:
+            rows = [
+                {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
+                for label in cols[0]["values"]
+            ]
+            print(table(rows))
+            print(f"axes: {cols[0]['axes']}")
+        if args.paper:
+            print(
+                table(
+                    [
+                        {
+                            "indicator": r["indicator"],
+                            "paper 1/2/3": " / ".join(f"{v:g}" for v in r["paper"]),
+                            "within 25%": f"{r['band'][0]:.2f}-{r['band'][1]:.2f}",
+                            "median [min-max]": f"{r['median']:.2f} [{r['min']:.2f}-{r['max']:.2f}]",
+                            "inside": f"{r['inside']}/{cmp['runs']}" + ("" if r["judged"] else " (not counted)"),
+                        }
+                        for r in cmp["rows"]
+                    ]
+                )
+            )
+            print(f"runs with every counted indicator inside: {cmp['all_judged_inside']}/{cmp['runs']}")
+    if args.plot:
+        print(f"figure: {paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
     return 0
 
 
@@ -869,7 +891,10 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench analyze stability camp/runs/*.mcap",
         "workbench analyze stability run.mcap --json",
     ),
-    "analyze peaks": ("workbench analyze peaks camp/runs/field-1.mcap --md",),
+    "analyze peaks": (
+        "workbench analyze peaks camp/runs/field-1.mcap --md",
+        "workbench analyze peaks seeds/*.mcap --paper --plot table-vi.png",
+    ),
     "analyze compare": (
         "workbench analyze compare twin.mcap tb/runs/turtlebot.mcap --vehicle turtlebot3-burger --window 5",
         "workbench analyze compare field1-sim.mcap camp/runs/field-1-rig.mcap --json",
@@ -1139,6 +1164,15 @@ def build_parser() -> argparse.ArgumentParser:
     fmt.add_argument("--json", action="store_true", help="print JSON")
     fmt.add_argument("--md", action="store_true", help="a markdown table")
     fmt.add_argument("--csv", action="store_true", help="CSV, one column per run")
+    q.add_argument(
+        "--paper",
+        action="store_true",
+        help="beside the paper's Table VI: per indicator its three values, the within-25%% band, the runs' "
+        "median [min-max] and how many runs are inside (with --json: a 'paper' key; with --md: that table)",
+    )
+    q.add_argument(
+        "--plot", metavar="FILE.png", help="a figure of every run's peaks against Table VI's band (one panel each)"
+    )
     q.set_defaults(func=cmd_analyze_peaks)
     q = psub.add_parser(
         "compare",

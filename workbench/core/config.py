@@ -62,6 +62,20 @@ TABLE_I: tuple[TableIRow, ...] = (
     TableIRow(15, (1, 1, 1, 1, 1), -65, 15.6, 5.6, 10.6),
 )
 
+# Table VI: the peaks of the paper's three field experiments (climbing 9 deg, downhill 7 deg,
+# cross slope 6 deg), signed as printed, by the paper's channel (around x = yaw, y = roll, z =
+# pitch; SPEC section 4). What simulated and field runs are compared with, not a parameter.
+TABLE_VI: dict[str, tuple[float, float, float]] = {
+    "slope_deg": (9.0, -7.0, -6.0),
+    "a_rx": (7.76, -12.13, -12.10),
+    "a_ry": (6.61, 8.11, 11.87),
+    "a_rz": (7.98, -12.32, -15.38),
+    "a_x": (0.50, 0.47, 0.70),
+    "a_y": (0.47, -0.39, 0.59),
+    "a_z": (1.60, 1.32, 1.47),
+    "dse_max": (3.11, 4.29, 5.63),
+}
+
 
 def _nonnegative(name: str, value: float) -> None:
     if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
