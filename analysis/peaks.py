@@ -128,9 +128,13 @@ def paper_md(cmp: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+PLOT_FORMATS = ("png", "svg", "pdf")
+
+
 def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> Path:
     """One panel per judged indicator: each run's magnitude (a dot), the paper's three
-    experiments (numbered), and the within-25% band shaded; written through a temporary name."""
+    experiments (numbered), and the within-25% band shaded; written through a temporary name,
+    in the format the name's suffix says (one of ``PLOT_FORMATS``)."""
     import io  # noqa: PLC0415
 
     import matplotlib  # noqa: PLC0415
@@ -162,7 +166,7 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
     fig.suptitle("Peaks of the runs against the paper's Table VI (numbers: its experiments 1-3)", fontsize=10)
     fig.tight_layout()
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=150)
+    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower(), dpi=150)
     plt.close(fig)
     return write_bytes_atomic(path, buf.getvalue())
 

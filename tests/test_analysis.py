@@ -150,6 +150,15 @@ def test_analyze_cli(sim_run: Path, tmp_path: Path) -> None:
         check=False,
     )
     assert res.returncode == 2 and "--paper has no CSV form" in res.stderr and "Traceback" not in res.stderr
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "analyze", "peaks", str(sim_run), "--plot", str(tmp_path / "vi.jpeg")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert (
+        res.returncode == 2 and "name a .png, .svg or .pdf file" in res.stderr and not (tmp_path / "vi.jpeg").exists()
+    )
 
 
 def test_runs_against_table_vi_count_what_is_inside_its_band() -> None:

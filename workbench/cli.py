@@ -336,10 +336,20 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
-    from analysis.peaks import against_paper, paper_md, paper_plot, peaks, table_csv, table_md  # noqa: PLC0415
+    from analysis.peaks import (  # noqa: PLC0415
+        PLOT_FORMATS,
+        against_paper,
+        paper_md,
+        paper_plot,
+        peaks,
+        table_csv,
+        table_md,
+    )
 
     if args.paper and args.csv:
         raise WorkbenchError("--paper has no CSV form: use --paper alone, with --md or with --json")
+    if args.plot and Path(args.plot).suffix.lstrip(".").lower() not in PLOT_FORMATS:
+        raise WorkbenchError(f"--plot {args.plot}: name a .png, .svg or .pdf file")
     cols = [peaks(run, cfg) for run in args.runs]
     cmp = against_paper(cols, cfg)
     if args.json:
@@ -1171,7 +1181,9 @@ def build_parser() -> argparse.ArgumentParser:
         "median [min-max] and how many runs are inside (with --json: a 'paper' key; with --md: that table)",
     )
     q.add_argument(
-        "--plot", metavar="FILE.png", help="a figure of every run's peaks against Table VI's band (one panel each)"
+        "--plot",
+        metavar="FILE.png",
+        help="a figure of every run's peaks against Table VI's band, one panel each (.png, .svg or .pdf)",
     )
     q.set_defaults(func=cmd_analyze_peaks)
     q = psub.add_parser(
