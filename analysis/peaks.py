@@ -111,21 +111,32 @@ def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
     return {"runs": len(cols), "rows": out_rows, "all_judged_inside": int(inside_all.sum()), "band": BAND}
 
 
+def paper_rows(cmp: dict[str, Any]) -> list[dict[str, str]]:
+    """The comparison's rows as text, for a table (plain or markdown)."""
+    n = cmp["runs"]
+    return [
+        {
+            "indicator": r["indicator"],
+            "paper 1 / 2 / 3": " / ".join(number(v, 2) for v in r["paper"]),
+            f"within {BAND:.0%}": f"{number(r['band'][0], 2)}-{number(r['band'][1], 2)}",
+            "runs: median [min-max]": f"{number(r['median'], 2)} [{number(r['min'], 2)}-{number(r['max'], 2)}]",
+            "inside": f"{r['inside']}/{n}" + ("" if r["judged"] else " (not counted)"),
+        }
+        for r in cmp["rows"]
+    ]
+
+
+def paper_summary(cmp: dict[str, Any]) -> str:
+    return f"Runs with every counted indicator inside: {cmp['all_judged_inside']}/{cmp['runs']}."
+
+
 def paper_md(cmp: dict[str, Any]) -> str:
     """The comparison as a markdown table."""
-    n = cmp["runs"]
-    lines = [
-        f"| indicator | paper 1 / 2 / 3 | within {BAND:.0%} | runs: median [min-max] | inside |",
-        "|---|---|---|---|---|",
-    ]
-    for r in cmp["rows"]:
-        paper = " / ".join(number(v, 2) for v in r["paper"])
-        band = f"{number(r['band'][0], 2)}-{number(r['band'][1], 2)}"
-        runs = f"{number(r['median'], 2)} [{number(r['min'], 2)}-{number(r['max'], 2)}]"
-        note = "" if r["judged"] else " (not counted)"
-        lines.append(f"| {r['indicator']} | {paper} | {band} | {runs} | {r['inside']}/{n}{note} |")
-    lines += ["", f"Runs with every counted indicator inside: {cmp['all_judged_inside']}/{n}."]
-    return "\n".join(lines)
+    rows_ = paper_rows(cmp)
+    head = list(rows_[0])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r[k] for k in head) + " |" for r in rows_]
+    return "\n".join([*lines, "", paper_summary(cmp)])
 
 
 PLOT_FORMATS = ("png", "svg", "pdf")

@@ -341,6 +341,8 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
         against_paper,
         paper_md,
         paper_plot,
+        paper_rows,
+        paper_summary,
         peaks,
         table_csv,
         table_md,
@@ -367,21 +369,8 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
             print(table(rows))
             print(f"axes: {cols[0]['axes']}")
         if args.paper:
-            print(
-                table(
-                    [
-                        {
-                            "indicator": r["indicator"],
-                            "paper 1/2/3": " / ".join(f"{v:g}" for v in r["paper"]),
-                            "within 25%": f"{r['band'][0]:.2f}-{r['band'][1]:.2f}",
-                            "median [min-max]": f"{r['median']:.2f} [{r['min']:.2f}-{r['max']:.2f}]",
-                            "inside": f"{r['inside']}/{cmp['runs']}" + ("" if r["judged"] else " (not counted)"),
-                        }
-                        for r in cmp["rows"]
-                    ]
-                )
-            )
-            print(f"runs with every counted indicator inside: {cmp['all_judged_inside']}/{cmp['runs']}")
+            print(table(paper_rows(cmp)))
+            print(paper_summary(cmp))
     if args.plot:
         print(f"figure: {paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
     return 0
