@@ -19,7 +19,7 @@ import numpy as np
 from analysis.stability import stability_series
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
 
-ROW_CHANNELS = ("slope_deg", "a_rx", "a_ry", "a_rz", "a_x", "a_y", "a_z", "dse_max")  # rows()'s order
+ROW_CHANNELS = tuple(TABLE_VI)  # Table VI's rows in the paper's order, by the paper's channel
 # What a run is judged by against Table VI (issue 15): the three angular accelerations, vertical g
 # and the DSE; lateral and forward g are shown beside them, not counted.
 JUDGED = ("a_rx", "a_ry", "a_rz", "a_z", "dse_max")
@@ -29,15 +29,27 @@ BAND = 0.25  # "within 25%": [0.75 x the smallest, 1.25 x the largest] of the th
 def rows(config: Config) -> list[tuple[str, str]]:
     """Table VI's rows (label, source) in the paper's order, from the config's axis mapping."""
     ax = {ch: (src, words) for ch, src, words in paper_axes(config.stability)}
-    out = [("slope angle (deg)", "slope_deg")]
-    for axis, ch in (("x", "a_rx"), ("y", "a_ry"), ("z", "a_rz")):
-        src, words = ax[ch]
-        out.append((f"around the {axis}-axis ({words}) (rad/s^2)", src))
-    for axis, ch in (("x", "a_x"), ("y", "a_y"), ("z", "a_z")):
-        src, words = ax[ch]
-        out.append((f"{axis}-axis ({words}) (g)", src))
-    out.append(("DSE (max)", "dse_max"))
+    out = []
+    for ch in ROW_CHANNELS:
+        if ch in ax:
+            src, words = ax[ch]
+            axis = ch[-1]
+            label = (
+                f"around the {axis}-axis ({words}) (rad/s^2)" if ch.startswith("a_r") else f"{axis}-axis ({words}) (g)"
+            )
+            out.append((label, src))
+        else:
+            out.append(({"slope_deg": "slope angle (deg)", "dse_max": "DSE (max)"}[ch], ch))
     return out
+
+
+def labels_by_channel(config: Config) -> dict[str, str]:
+    """Each Table VI channel's row label."""
+    return dict(zip(ROW_CHANNELS, [label for label, _ in rows(config)], strict=True))
+
+
+def _magnitudes(cols: list[dict[str, Any]], label: str) -> np.ndarray:
+    return np.array([abs(c["values"][label]) for c in cols], dtype=np.float64)
 
 
 def mapping_note(config: Config) -> str:
@@ -84,25 +96,25 @@ def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
     """Runs' Table VI columns beside the paper's: per indicator the paper's three values, the
     band, the runs' magnitudes (median, min, max) and how many runs fall inside; and how many
     runs have every judged indicator inside."""
-    labels = [label for label, _ in rows(config)]
     out_rows = []
     inside_all = np.ones(len(cols), dtype=bool)
-    for label, ch in zip(labels, ROW_CHANNELS, strict=True):
+    for ch, label in labels_by_channel(config).items():
         if ch == "slope_deg":
             continue
         lo, hi = paper_band(ch)
-        mags = np.array([abs(c["values"][label]) for c in cols], dtype=np.float64)
+        mags = _magnitudes(cols, label)
         ok = (mags >= lo) & (mags <= hi)  # NaN (not computable) is outside
         if ch in JUDGED:
             inside_all &= ok
+        some = bool(np.isfinite(mags).any())
         out_rows.append(
             {
                 "indicator": label,
                 "paper": list(TABLE_VI[ch]),
                 "band": [lo, hi],
-                "median": float(np.nanmedian(mags)) if np.isfinite(mags).any() else float("nan"),
-                "min": float(np.nanmin(mags)) if np.isfinite(mags).any() else float("nan"),
-                "max": float(np.nanmax(mags)) if np.isfinite(mags).any() else float("nan"),
+                "median": float(np.nanmedian(mags)) if some else float("nan"),
+                "min": float(np.nanmin(mags)) if some else float("nan"),
+                "max": float(np.nanmax(mags)) if some else float("nan"),
                 "inside": int(ok.sum()),
                 "judged": ch in JUDGED,
                 "runs_inside": [Path(c["run"]).stem for c, k in zip(cols, ok, strict=True) if k],
@@ -155,12 +167,12 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
 
     from workbench.core.files import write_bytes_atomic  # noqa: PLC0415
 
-    labels = dict(zip(ROW_CHANNELS, [label for label, _ in rows(config)], strict=True))
+    labels = labels_by_channel(config)
     fig, axes = plt.subplots(1, len(JUDGED), figsize=(3.0 * len(JUDGED), 3.6))
     rng = np.random.default_rng(0)  # horizontal jitter of the dots only
     for ax, ch in zip(axes, JUDGED, strict=True):
         lo, hi = paper_band(ch)
-        mags = np.array([abs(c["values"][labels[ch]]) for c in cols], dtype=np.float64)
+        mags = _magnitudes(cols, labels[ch])
         ax.axhspan(lo, hi, color="#009E73", alpha=0.15, label="Table VI +-25%")
         ax.scatter(rng.uniform(-0.25, 0.25, mags.size), mags, s=14, color="#0072B2", label=f"runs ({mags.size})")
         for k, v in enumerate(TABLE_VI[ch], start=1):

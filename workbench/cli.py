@@ -360,17 +360,16 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
         print(table_csv(cols))
     elif args.md:
         print(paper_md(cmp) if args.paper else table_md(cols))
+    elif args.paper:
+        print(table(paper_rows(cmp)))
+        print(paper_summary(cmp))
     else:
-        if not args.paper or len(cols) <= 6:
-            rows = [
-                {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
-                for label in cols[0]["values"]
-            ]
-            print(table(rows))
-            print(f"axes: {cols[0]['axes']}")
-        if args.paper:
-            print(table(paper_rows(cmp)))
-            print(paper_summary(cmp))
+        rows = [
+            {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
+            for label in cols[0]["values"]
+        ]
+        print(table(rows))
+        print(f"axes: {cols[0]['axes']}")
     if args.plot:
         print(f"figure: {paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
     return 0
@@ -1166,7 +1165,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument(
         "--paper",
         action="store_true",
-        help="beside the paper's Table VI: per indicator its three values, the within-25%% band, the runs' "
+        help="the runs against the paper's Table VI instead of run by run: per indicator its three values, the within-25%% band, the runs' "
         "median [min-max] and how many runs are inside (with --json: a 'paper' key; with --md: that table)",
     )
     q.add_argument(
