@@ -50,6 +50,12 @@ def rtf_once(cfg: Config, episodes: list[tuple[int, str, float]]) -> float:
     return sim / wall
 
 
+def _timed(cfg: Config, episode: tuple[int, str, float]) -> float:
+    t0 = time.perf_counter()
+    run(encounter(*episode, seed=0, config=cfg), cfg, "physics")
+    return time.perf_counter() - t0
+
+
 def rtf_hard(cfg: Config, indices: list[int]) -> float:
     sim = wall = 0.0
     for i in indices:
@@ -69,6 +75,9 @@ def main() -> int:
     args = ap.parse_args()
     cfg = Config()
     episodes = EPISODES[:3] if args.quick else EPISODES
+    # Once per process: the compiled kernels come from numba's cache (or are compiled) on their
+    # first call. Timed apart, so that the repetitions measure the episodes alone.
+    first = [_timed(cfg, episodes[0]) for _ in range(2)]
     rtfs = [rtf_once(cfg, episodes) for _ in range(args.repeat)]
     hard = [rtf_hard(cfg, [0, 1, 2] if args.quick else [0, 1, 2, 3, 4, 5]) for _ in range(args.repeat)]
     limit = 60 if args.quick else None
@@ -98,9 +107,13 @@ def main() -> int:
         {"metric": sweep_name, "unit": "s", "ours": round(wall, 1), "peer": None, "peer_name": None, "ratio": None},
     ]
     if args.json:
-        print(json.dumps({"rows": out, "sweep_success": f"{ok}/{len(rows)}"}, indent=2))
+        print(json.dumps({"rows": out, "sweep_success": f"{ok}/{len(rows)}", "first_episode_s": first}, indent=2))
         return 0
     print(f"episodes per repetition: {len(episodes)}; median of {args.repeat}; sweep success {ok}/{len(rows)}")
+    print(
+        f"one-time cost per process (importing the physics backend, loading its compiled kernels): the first episode took {first[0]:.2f} s, "
+        f"the same episode again {first[1]:.2f} s"
+    )
     print(f"{'metric':72} {'ours':>8}  unit")
     for r in out:
         print(f"{r['metric']:72} {r['ours']:>8}  {r['unit']}")

@@ -74,6 +74,7 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
     ended = "timeout"
     v_prev = scenario.initial_speed_mps
     slope_signed = frame.signed_slope_deg
+    dse = stability.dse_sampler(cfg.stability, cfg.vehicle)
     k = 0
     for k in range(int(scenario.timeout_s * PHYSICS_HZ) + 1):
         t_ns = SIM_EPOCH_NS + k * dt_ns
@@ -96,7 +97,7 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
             tilt_max = max(tilt_max, abs(roll_i), abs(pitch_i))
             # Online angular acceleration (causal least-squares slope) for the stability judgment.
             alpha_z = stability.slope_of([(h[0] - t_ns) / 1e9 for h in gyro_hist], [h[1] for h in gyro_hist])
-            last_dse = stability.dse_sample(last_accel, (0.0, 0.0, alpha_z), slope_signed, cfg.stability, cfg.vehicle)
+            last_dse = dse(last_accel, (0.0, 0.0, alpha_z), slope_signed)
             dse_max = max(dse_max, last_dse)
 
         for g, grp in enumerate(groups):

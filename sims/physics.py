@@ -25,8 +25,10 @@ length and on its front and rear arcs, with the soil of ``sims/soil.py`` (Table 
 
 Bullet integrates the chassis (450 kg box) and detects contact with obstacles; gravity is
 Bullet's. The chassis never collides with the ground body, which exists for sonar rays only.
-On planes the contact law is linear along a track, so each track is summed in a plain loop over
-its nodes with one force and one torque call per step.
+The node loop is ``sims/contact.py``'s ``soil_step``, compiled with numba (one call a step, then
+one force and one torque call): the same floats as its Python source, at a tenth of the cost.
+On planes it computes the ground itself; elsewhere this module asks the terrain for the height
+and normal under every node first (``sims.terrain.ground_at``).
 """
 
 from __future__ import annotations
@@ -38,12 +40,13 @@ import numpy as np
 
 from ingest.simrun import SimRecord
 from sims._bullet import pb
+from sims.contact import BELT, PHASE, RESISTANCE, TRACK_COLUMNS, RutMap, contact_params, contact_points, soil_step
 from sims.geometry import Box, Circle, quat_from_matrix
 from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
 from sims.scenario import Scenario
-from sims.sensors import AttitudeFilter, Encoder
+from sims.sensors import AttitudeFilter, Encoder, imu_reading, to_body
 from sims.soil import SoilLaw
-from sims.terrain import PlaneTerrain, RoughTerrain, SpectralTerrain, Terrain, frame_at
+from sims.terrain import PlaneTerrain, RoughTerrain, SpectralTerrain, Terrain, frame_at, ground_at
 from workbench.core import stability
 from workbench.core.config import Config, G, signed_slope
 from workbench.core.controller import Controller, Observation
@@ -61,21 +64,14 @@ NODE_DAMPING = 600.0  # N s/m per node, normal
 SHEAR_DAMPING = 150.0  # N s/m per node, tangential, while a belt is (nearly) stopped
 ROLLOVER_DEG = 60.0
 CONTACT_MARGIN = 2.0  # m: clearance is measured up to this distance (further = inf)
+SPHERE_SLACK = 0.2  # m: more than Bullet's collision margins add to a shape
 STALL_BACK_M = 2.0  # sliding back this far along the course ends the run as a stall
 SETTLE_S = 2.0  # s: on rough ground the parked vehicle comes to rest on the soil before a run starts
 
 
-@dataclass
-class TrackState:
-    side: float  # +1 left, -1 right
-    belt: float = 0.0  # belt speed, m/s (positive drives forward)
-    jf: list[float] | None = None  # shear displacement along the track, per node (rear .. front)
-    jl: list[float] | None = None  # across the track
-    phase: float = 0.0  # where the engaged tooth is, a fraction of one pitch (the polygon effect)
-
-
-def quat_to_matrix(q: tuple[float, float, float, float]) -> list[float]:
-    return list(pb.getMatrixFromQuaternion(q))
+def quat_to_matrix(q: tuple[float, float, float, float]) -> tuple[float, ...]:
+    """Row-major world-from-body rotation of a quaternion (x, y, z, w)."""
+    return pb.getMatrixFromQuaternion(q)
 
 
 class TrackedVehicle:
@@ -106,58 +102,92 @@ class TrackedVehicle:
             physicsClientId=client,
         )
         n = NODES_PER_TRACK
-        self.dx = v.track_contact_length_m / n
-        self.xs = [-0.5 * v.track_contact_length_m + (i + 0.5) * self.dx for i in range(n)]
-        # (index, x) of the nodes downstream: front to rear when the belt drives forward
-        self.downstream = (
-            [(i, self.xs[i]) for i in reversed(range(n))],  # belt >= 0
-            [(i, self.xs[i]) for i in range(n)],  # belt < 0
-        )
-        self.area = (v.body_width_m - v.gauge_m) * self.dx
-        self.half_gauge = 0.5 * v.gauge_m
-        self.law = SoilLaw.of(config)
-        self.c = s.cohesion_pa
-        self.tanphi = math.tan(math.radians(s.friction_angle_deg))
-        self.K = s.shear_modulus_m
+        dx = v.track_contact_length_m / n
+        self.xs = np.array([-0.5 * v.track_contact_length_m + (i + 0.5) * dx for i in range(n)])
+        area = (v.body_width_m - v.gauge_m) * dx
+        law = SoilLaw.of(config)
         # arc nodes (x, z above the track bottom, area), front and rear: radius half the track height
         rad = 0.5 * v.track_height_m
         arc_len = rad * math.radians(30.0)
-        self.arcs = [
-            (
-                sgn * (0.5 * v.track_contact_length_m + rad * math.sin(math.radians(a))),
-                rad * (1 - math.cos(math.radians(a))),
-                arc_len * (v.body_width_m - v.gauge_m),
-            )
-            for sgn in (1.0, -1.0)
-            for a in ARC_DEG
-        ]
-        self.ruts: dict[float, float] = {}  # cell key (ix * 1e6 + iy) -> deepest sinkage
-        # The unloading line's slope, capped where the step could no longer integrate it: a
-        # node (its share of the mass on its spring) must oscillate slower than 1 rad per step.
-        dt = 1.0 / PHYSICS_HZ
-        self.ku_max = v.mass_kg / (2 * n) / (dt * dt * self.area)
-        self.last_resistance = [0.0, 0.0]
-        self.radius = config.drive_wheel_radius_m
-        self.v_max = v.v_max_mps
-        self.a_max = v.belt_accel_mps2
-        self.f_track_max = 0.5 * v.traction_force_n
-        self.tracks = [
-            TrackState(side, jf=[0.0] * n, jl=[0.0] * n, phase=ph) for side, ph in zip((1.0, -1.0), phases, strict=True)
-        ]
+        self.arcs = np.array(
+            [
+                (
+                    sgn * (0.5 * v.track_contact_length_m + rad * math.sin(math.radians(a))),
+                    rad * (1 - math.cos(math.radians(a))),
+                    arc_len * (v.body_width_m - v.gauge_m),
+                )
+                for sgn in (1.0, -1.0)
+                for a in ARC_DEG
+            ]
+        )
         # The sprocket's polygon (chordal) effect: a belt on z teeth leaves the sprocket at
         # omega R cos(theta), theta sweeping [-pi/z, pi/z] once a pitch p = 2 R sin(pi/z); R is
         # the pitch radius whose mean belt speed is omega r. The two belts start at seeded phases.
-        self.teeth = v.sprocket_teeth
-        tooth = math.pi / self.teeth if self.teeth else 0.0  # half the angle of one tooth
-        self.chord_half = tooth
-        self.chord_mean = math.sin(tooth) / tooth if self.teeth else 1.0
-        self.pitch = 2.0 * self.radius / self.chord_mean * math.sin(tooth)
+        radius = config.drive_wheel_radius_m
+        teeth = v.sprocket_teeth
+        tooth = math.pi / teeth if teeth else 0.0  # half the angle of one tooth
+        chord_mean = math.sin(tooth) / tooth if teeth else 1.0
+        dt = 1.0 / PHYSICS_HZ
+        gx, gy = terrain.grad if isinstance(terrain, PlaneTerrain) else (0.0, 0.0)
+        self.params = contact_params(
+            radius=radius,
+            v_max=v.v_max_mps,
+            a_max=v.belt_accel_mps2,
+            dx=dx,
+            area=area,
+            half_gauge=0.5 * v.gauge_m,
+            half_height=HALF_HEIGHT,
+            c=s.cohesion_pa,
+            tanphi=math.tan(math.radians(s.friction_angle_deg)),
+            K=s.shear_modulus_m,
+            kb=law.k,
+            nb=law.n,
+            ratio=law.sinkage_ratio,
+            b=law.b,
+            # The unloading line's slope, capped where the step could no longer integrate it: a
+            # node (its share of the mass on its spring) must oscillate slower than 1 rad per step.
+            ku_max=v.mass_kg / (2 * n) / (dt * dt * area),
+            f_track_max=0.5 * v.traction_force_n,
+            teeth=teeth,
+            chord_half=tooth,
+            chord_mean=chord_mean,
+            pitch=2.0 * radius / chord_mean * math.sin(tooth),
+            rut_cell=RUT_CELL,
+            node_damping=NODE_DAMPING,
+            shear_damping=SHEAR_DAMPING,
+            drive_mass=DRIVE_MASS_KG,
+            plane=isinstance(terrain, PlaneTerrain),
+            plane_gx=gx,
+            plane_gy=gy,
+        )
         self.planar = isinstance(terrain, PlaneTerrain)
-        self.last_track_force = [0.0, 0.0]
+        self.half_gauge = 0.5 * v.gauge_m
+        # The state of the two tracks, one row each (left, right; columns in sims.contact): belt
+        # speed at the sprocket (m/s, positive drives forward), the engaged tooth's place in its
+        # pitch, this step's compaction resistance and longitudinal soil force (N), and the
+        # shear displacement per node along and across the track.
+        self.tracks = np.zeros((2, TRACK_COLUMNS + 2 * n))
+        self.tracks[:, PHASE] = phases
+        self.rut_map = RutMap(per_step=2 * n)  # a step adds at most one cell per node
+        self._no_ground = np.zeros((2, 0, 4))
+
+    @property
+    def belts(self) -> np.ndarray:
+        """Belt speeds (m/s), left and right."""
+        return self.tracks[:, BELT]
+
+    @property
+    def last_resistance(self) -> np.ndarray:
+        """Each track's compaction resistance in the last step (N)."""
+        return self.tracks[:, RESISTANCE]
+
+    @property
+    def ruts(self) -> dict[float, float]:
+        """The rut map: cell key (ix * 1e6 + iy) -> the deepest sinkage seen there (m)."""
+        return self.rut_map.as_dict()
 
     def set_belts(self, speed: float) -> None:
-        for tr in self.tracks:
-            tr.belt = speed
+        self.belts[:] = speed
 
     def step(
         self,
@@ -165,207 +195,32 @@ class TrackedVehicle:
         cmd_r: float,
         dt: float,
         pos: tuple[float, ...],
-        rot: list[float],
+        rot: tuple[float, ...],
         lin: tuple[float, ...],
         ang: tuple[float, ...],
     ) -> None:
-        """Apply this step's soil forces for drive-wheel commands (rad/s), given the body state."""
-        r = self.radius
-        dv = self.a_max * dt
-        for tr, cmd in zip(self.tracks, (cmd_l, cmd_r), strict=True):
-            target = max(-self.v_max, min(self.v_max, cmd * r))
-            tr.belt += max(-dv, min(dv, target - tr.belt))
-        # Body axes in the world (rot is row-major world-from-body).
-        ex = (rot[0], rot[3], rot[6])
-        ey = (rot[1], rot[4], rot[7])
-        ez = (rot[2], rot[5], rot[8])
-        fx = fy = fz = 0.0
-        tx = ty = tz = 0.0
-        law, area, c, tanphi, K = self.law, self.area, self.c, self.tanphi, self.K
-        kb, nb, ratio = law.k, law.n, law.sinkage_ratio
-        linear = nb == 1.0
-        ku_max = self.ku_max
-        ruts = self.ruts
-        inv_cell = 1.0 / RUT_CELL
-        dxn = self.dx
-        wx, wy, wz = ang
-        for ti, tr in enumerate(self.tracks):
-            belt = tr.belt  # at the ground: with the polygon effect where the sprocket has teeth
-            if self.teeth:
-                tr.phase = (tr.phase + belt * dt / self.pitch) % 1.0
-                theta = (2.0 * tr.phase - 1.0) * self.chord_half
-                belt *= math.cos(theta) / self.chord_mean
-            yb = tr.side * self.half_gauge
-            zb = -HALF_HEIGHT
-            # Node i at body (x_i, yb, zb): world offset r_i = r0 + x_i ex.
-            r0 = (yb * ey[0] + zb * ez[0], yb * ey[1] + zb * ez[1], yb * ey[2] + zb * ez[2])
-            # Ground normal and tangent basis at the track's middle.
-            mx, my = pos[0] + r0[0], pos[1] + r0[1]
-            _, nrm = self.terrain.height_normal(mx, my)
-            nx, ny, nz = nrm
-            d = ex[0] * nx + ex[1] * ny + ex[2] * nz
-            f0, f1, f2 = ex[0] - d * nx, ex[1] - d * ny, ex[2] - d * nz
-            fn = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2) or 1.0
-            f0, f1, f2 = f0 / fn, f1 / fn, f2 / fn
-            l0, l1, l2 = ny * f2 - nz * f1, nz * f0 - nx * f2, nx * f1 - ny * f0
-            # Node velocity v_i = lin + w x r_i = v0 + x_i (w x ex); project on n, f, l.
-            v0 = (lin[0] + wy * r0[2] - wz * r0[1], lin[1] + wz * r0[0] - wx * r0[2], lin[2] + wx * r0[1] - wy * r0[0])
-            v1 = (wy * ex[2] - wz * ex[1], wz * ex[0] - wx * ex[2], wx * ex[1] - wy * ex[0])
-            vn0 = v0[0] * nx + v0[1] * ny + v0[2] * nz
-            vn1 = v1[0] * nx + v1[1] * ny + v1[2] * nz
-            vf0 = v0[0] * f0 + v0[1] * f1 + v0[2] * f2 - belt
-            vf1 = v1[0] * f0 + v1[1] * f1 + v1[2] * f2
-            vl0 = v0[0] * l0 + v0[1] * l1 + v0[2] * l2
-            vl1 = v1[0] * l0 + v1[1] * l1 + v1[2] * l2
-            vfwd = v0[0] * f0 + v0[1] * f1 + v0[2] * f2  # ground speed of the track along itself
-            # Sinkage: signed distance of each node below the ground, along the normal.
-            px0, py0, pz0 = pos[0] + r0[0], pos[1] + r0[1], pos[2] + r0[2]
-            jf, jl = tr.jf, tr.jl
-            assert jf is not None and jl is not None
-            adv = belt * dt / dxn
-            # Viscous shear damping only holds a (nearly) parked track still; a moving belt is
-            # damped by the renewal of its soil contact, and extra damping would add traction.
-            damp = SHEAR_DAMPING if abs(belt) < 0.05 else 0.0
-            sn = sf = sl = 0.0  # sums of the node forces (n, f, l)
-            # off a plane each node pushes along its own ground normal: the sums of those vectors
-            vnx = vny = vnz = 0.0  # sum of fnode n_i
-            mnx = mny = mnz = 0.0  # sum of x_i fnode n_i
-            lnx, lny, lnz = nx, ny, nz
-            xn = xf = xl = 0.0  # sums of x_i times the node forces
-            lead, lead_x = 0.0, 0.0  # the leading node's sinkage and position
-            planar = self.planar
-            ex0, ex1 = ex[0], ex[1]
-            a = abs(adv)
-            cx0, cy0 = px0 * inv_cell, py0 * inv_cell
-            cex0, cex1 = ex0 * inv_cell, ex1 * inv_cell
-            if planar:
-                h0, _ = self.terrain.height_normal(px0, py0)
-                dz0 = (pz0 - h0) * nz
-                gx, gy = (-nx / nz, -ny / nz) if nz > 1e-6 else (0.0, 0.0)
-                dz1 = (ex[2] - gx * ex[0] - gy * ex[1]) * nz
-            moving = belt != 0.0
-            up_f = up_l = 0.0  # the upstream node's shear, as this step left it (none for the first)
-            for idx, (i, x) in enumerate(self.downstream[belt < 0]):
-                if planar:
-                    depth = -(dz0 + dz1 * x)
-                else:
-                    px, py, pz = px0 + x * ex[0], py0 + x * ex[1], pz0 + x * ex[2]
-                    h, n_loc = self.terrain.height_normal(px, py)
-                    depth = (h - pz) * n_loc[2]
-                    lnx, lny, lnz = n_loc
-                if depth <= 0.0:
-                    jf[i] = jl[i] = up_f = up_l = 0.0
-                    continue
-                vn = vn0 + vn1 * x
-                # Bekker with plastic sinkage: the deepest sinkage this cell has seen
-                cell = (cx0 + x * cex0) // 1.0 * 1e6 + (cy0 + x * cex1) // 1.0
-                zu = ruts.get(cell, 0.0)
-                if depth >= zu:
-                    sigma = kb * depth if linear else kb * depth**nb
-                    ruts[cell] = depth
-                elif ratio > 0.0:
-                    pu = kb * zu if linear else kb * zu**nb
-                    sigma = max(0.0, pu - min(pu / (ratio * zu), ku_max) * (zu - depth))
-                else:
-                    sigma = 0.0
-                if idx == 0:
-                    lead, lead_x = depth, x
-                fnode = sigma * area - NODE_DAMPING * vn
-                if fnode <= 0.0:
-                    jf[i] = jl[i] = up_f = up_l = 0.0
-                    continue
-                sf_v = vf0 + vf1 * x
-                sl_v = vl0 + vl1 * x
-                jf_i = jf[i] + sf_v * dt - a * (jf[i] - up_f)
-                jl_i = jl[i] + sl_v * dt - a * (jl[i] - up_l)
-                jf[i], jl[i] = jf_i, jl_i
-                # The node stands for the middle of its cell: half-way from the upstream value
-                # (the upwind scheme's j is that of the cell's far end).
-                if moving:
-                    ef, el = 0.5 * (jf_i + up_f), 0.5 * (jl_i + up_l)
-                else:
-                    ef, el = jf_i, jl_i
-                up_f, up_l = jf_i, jl_i
-                jm = math.sqrt(ef * ef + el * el)
-                ff = fl = 0.0
-                if jm > 1e-12:
-                    tau = (c + (fnode / area) * tanphi) * (1.0 - math.exp(-jm / K))
-                    scale = -tau * area / jm
-                    ff, fl = scale * ef, scale * el
-                ff -= damp * sf_v
-                fl -= damp * sl_v
-                if planar:
-                    sn += fnode
-                    xn += x * fnode
-                else:
-                    vnx += fnode * lnx
-                    vny += fnode * lny
-                    vnz += fnode * lnz
-                    mnx += x * fnode * lnx
-                    mny += x * fnode * lny
-                    mnz += x * fnode * lnz
-                sf += ff
-                sl += fl
-                xf += x * ff
-                xl += x * fl
-            # Compaction resistance: cutting the rut from the depth ahead of the leading node.
-            if lead > 0.0:
-                xa = lead_x + (RUT_CELL if (belt if abs(belt) > 1e-6 else vfwd) >= 0 else -RUT_CELL)
-                ahead = (cx0 + xa * cex0) // 1.0 * 1e6 + (cy0 + xa * cex1) // 1.0
-                z0 = min(ruts.get(ahead, 0.0), lead)
-                res = law.b * kb * (lead ** (nb + 1.0) - z0 ** (nb + 1.0)) / (nb + 1.0)
-                rf = -res * math.tanh(vfwd / 0.05)
-                sf += rf
-                self.last_resistance[ti] = res
-            # Arc nodes: normal force only, where the ground rises into the track's ends.
-            for ax, az, a_area in self.arcs:
-                if self.planar:
-                    depth = -(dz0 + dz1 * ax) - az * (ez[0] * nx + ez[1] * ny + ez[2] * nz)
-                else:
-                    px = px0 + ax * ex[0] + az * ez[0]
-                    py = py0 + ax * ex[1] + az * ez[1]
-                    pz = pz0 + ax * ex[2] + az * ez[2]
-                    h, n_loc = self.terrain.height_normal(px, py)
-                    depth = (h - pz) * n_loc[2]
-                    lnx, lny, lnz = n_loc
-                if depth <= 0.0:
-                    continue
-                fa = kb * depth * a_area - NODE_DAMPING * (vn0 + vn1 * ax)
-                if fa > 0.0:
-                    if planar:
-                        sn += fa
-                        xn += ax * fa
-                    else:
-                        vnx += fa * lnx
-                        vny += fa * lny
-                        vnz += fa * lnz
-                        mnx += ax * fa * lnx
-                        mny += ax * fa * lny
-                        mnz += ax * fa * lnz
-            # The drive cannot push harder than its share of the traction force.
-            if abs(sf) > self.f_track_max:
-                # ... and where the soil asks for more, the sprocket cannot hold its speed: the
-                # excess decelerates the drive's rotating mass (the encoder sees it)
-                tr.belt -= math.copysign((abs(sf) - self.f_track_max) / DRIVE_MASS_KG * dt, sf)
-                s_cap = self.f_track_max / abs(sf)
-                sf *= s_cap
-                xf *= s_cap
-            self.last_track_force[ti] = sf
-            # Force and torque of this track in the world: F = sn n + sf f + sl l.
-            if planar:
-                vnx, vny, vnz = sn * nx, sn * ny, sn * nz
-                mnx, mny, mnz = xn * nx, xn * ny, xn * nz
-            Fx = vnx + sf * f0 + sl * l0
-            Fy = vny + sf * f1 + sl * l1
-            Fz = vnz + sf * f2 + sl * l2
-            Mx = mnx + xf * f0 + xl * l0
-            My = mny + xf * f1 + xl * l1
-            Mz = mnz + xf * f2 + xl * l2
-            fx, fy, fz = fx + Fx, fy + Fy, fz + Fz
-            # torque = r0 x F + ex x (sum x_i F_i)
-            tx += r0[1] * Fz - r0[2] * Fy + ex[1] * Mz - ex[2] * My
-            ty += r0[2] * Fx - r0[0] * Fz + ex[2] * Mx - ex[0] * Mz
-            tz += r0[0] * Fy - r0[1] * Fx + ex[0] * My - ex[1] * Mx
+        """Apply this step's soil forces for drive-wheel commands (rad/s), given the body state
+        (``rot`` row-major world-from-body)."""
+        if self.planar:
+            ground = self._no_ground
+        else:  # the terrain where the tracks meet it (sims.contact computes the rest)
+            ground = ground_at(self.terrain, contact_points(self.half_gauge, HALF_HEIGHT, pos, rot, self.xs, self.arcs))
+        fx, fy, fz, tx, ty, tz, added = soil_step(
+            self.params,
+            cmd_l,
+            cmd_r,
+            dt,
+            pos,
+            rot,
+            lin,
+            ang,
+            self.tracks,
+            self.xs,
+            self.arcs,
+            self.rut_map.table,
+            ground,
+        )
+        self.rut_map.grew(added)
         pb.applyExternalForce(self.body, -1, (fx, fy, fz), pos, pb.WORLD_FRAME, physicsClientId=self.client)
         pb.applyExternalTorque(self.body, -1, (tx, ty, tz), pb.WORLD_FRAME, physicsClientId=self.client)
 
@@ -382,6 +237,12 @@ class World:
         self.terrain = terrain
         self.ground = self._ground(terrain)
         self.obstacles = [self._obstacle(o, terrain) for o in scenario.obstacles]
+        # Where each obstacle is and how far from that its shape reaches (a bounding sphere):
+        # beyond CONTACT_MARGIN of the vehicle's own sphere it cannot be within the margin.
+        self.obstacle_spheres = [
+            (pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0], _reach(o))
+            for b, o in zip(self.obstacles, scenario.obstacles, strict=True)
+        ]
         x, y, z = terrain.surface_to_world(0.0, 0.0)
         rot = frame_at(terrain, x, y, 0.0)
         static = SoilLaw.of(config).sinkage(
@@ -475,18 +336,18 @@ class World:
             self.client = -1
 
 
+def _reach(ob: Box | Circle) -> float:
+    """Radius of a sphere about the obstacle's centre that holds its shape (a rock's hull lies
+    inside its box)."""
+    if isinstance(ob, Circle):
+        return math.hypot(ob.r, 0.5 * ob.height)
+    return math.sqrt(ob.hx * ob.hx + ob.hy * ob.hy + 0.25 * ob.height * ob.height)
+
+
 def _quat(rot: np.ndarray) -> tuple[float, float, float, float]:
     from sims.geometry import quat_from_matrix  # noqa: PLC0415
 
     return quat_from_matrix(rot)
-
-
-def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
-
-
-def _add(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float]:
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
 @dataclass(frozen=True)
@@ -507,23 +368,6 @@ class Mounting:
             (-sp, cp * sr, cp * cr),
         )
         return Mounting(tuple(r[j][i] for i in range(3) for j in range(3)))
-
-    def apply(self, v: tuple[float, ...]) -> tuple[float, float, float]:
-        m = self.m
-        return (
-            m[0] * v[0] + m[1] * v[1] + m[2] * v[2],
-            m[3] * v[0] + m[4] * v[1] + m[5] * v[2],
-            m[6] * v[0] + m[7] * v[1] + m[8] * v[2],
-        )
-
-
-def _body(v: tuple[float, ...], rot: list[float]) -> tuple[float, float, float]:
-    """World vector -> body frame (rot row-major world-from-body)."""
-    return (
-        rot[0] * v[0] + rot[3] * v[1] + rot[6] * v[2],
-        rot[1] * v[0] + rot[4] * v[1] + rot[7] * v[2],
-        rot[2] * v[0] + rot[5] * v[1] + rot[8] * v[2],
-    )
 
 
 def run_physics(
@@ -577,7 +421,9 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             )
             ray_group.append(g)
     ray_len = [math.dist(f, t) for f, t in zip(froms, tos, strict=True)]
-    sonar_due = sorted(set(every_sonar))
+    # the steps where some group is due, over one period of all their rates
+    period = math.lcm(*every_sonar)
+    sonar_due = [any(j % e == 0 for e in every_sonar) for j in range(period)]
 
     speed0 = scenario.initial_speed_mps
     pos0, orn0 = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
@@ -609,8 +455,13 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     prev_lin = v_init
     prev_ang = (0.0, 0.0, 0.0)
     lever = (imu.x_m, imu.y_m, imu.z_m)
-    mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg)
+    mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m
+    noise = (imu.accel_noise_std, imu.accel_bias, imu.gyro_noise_std, imu.gyro_bias)
+    dse = stability.dse_sampler(cfg.stability, cfg.vehicle)
     start_xy = pos0[:2]
+    veh_reach = math.sqrt(
+        (0.5 * cfg.vehicle.chassis_length_m) ** 2 + (0.5 * cfg.vehicle.body_width_m) ** 2 + HALF_HEIGHT**2
+    )
     k = 0
     for k in range(int(scenario.timeout_s * PHYSICS_HZ) + 1):
         t_ns = SIM_EPOCH_NS + k * dt_ns
@@ -619,23 +470,9 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
         rot = quat_to_matrix(orn)
 
         if k % every_imu == 0:
-            acc_w = ((lin[0] - prev_lin[0]) / dt, (lin[1] - prev_lin[1]) / dt, (lin[2] - prev_lin[2]) / dt + G)
-            fb = _body(acc_w, rot)
-            wb = _body(ang, rot)
-            # Lever arm of the IMU mounting: a = a_c + alpha x r + w x (w x r), in base_link.
-            ab = _body(((ang[0] - prev_ang[0]) / dt, (ang[1] - prev_ang[1]) / dt, (ang[2] - prev_ang[2]) / dt), rot)
-            wxr = _cross(wb, lever)
-            lev = _add(_cross(ab, lever), _cross(wb, wxr))
-            fb = mount.apply(_add(fb, lev))
-            wb = mount.apply(wb)
-            na = rng.normal(0.0, imu.accel_noise_std, 3)
-            nw = rng.normal(0.0, imu.gyro_noise_std, 3)
-            last_accel = (
-                fb[0] + na[0] + imu.accel_bias,
-                fb[1] + na[1] + imu.accel_bias,
-                fb[2] + na[2] + imu.accel_bias,
+            last_accel, last_gyro = imu_reading(
+                lin, prev_lin, ang, prev_ang, rot, dt, G, lever, mount, rng.standard_normal(6), *noise
             )
-            last_gyro = (wb[0] + nw[0] + imu.gyro_bias, wb[1] + nw[1] + imu.gyro_bias, wb[2] + nw[2] + imu.gyro_bias)
             q_est = ahrs.update(last_gyro, last_accel, every_imu * dt)
             rec.imu(t_ns, q_est, last_gyro, last_accel)
             gyro_hist.append((t_ns, last_gyro[0], last_gyro[1], last_gyro[2]))
@@ -654,14 +491,14 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
                     ts, [[h[1] for h in gyro_hist], [h[2] for h in gyro_hist], [h[3] for h in gyro_hist]]
                 )
                 alpha = (a0, a1, a2)
-            last_dse = stability.dse_sample(last_accel, alpha, slope_signed, cfg.stability, cfg.vehicle)
+            last_dse = dse(last_accel, alpha, slope_signed)
             dse_max = max(dse_max, last_dse)
             roll = math.atan2(rot[7], rot[8])
             pitch = -math.asin(max(-1.0, min(1.0, rot[6])))
             tilt_max = max(tilt_max, abs(roll), abs(pitch))
         prev_lin, prev_ang = lin, ang
 
-        if any(k % e == 0 for e in sonar_due):
+        if sonar_due[k % period]:
             hits = pb.rayTestBatch(froms, tos, parentObjectUniqueId=body, parentLinkIndex=-1, physicsClientId=cid)
             best = [math.inf] * 5
             for j, h in enumerate(hits):
@@ -688,8 +525,13 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             measured = (encoders[0].sample(ts_w), encoders[1].sample(ts_w)) if k else measured
             rec.wheels(t_ns, measured[0], measured[1])
         if k % every_odom == 0:
-            rec.odom(t_ns, (pos[0], pos[1], pos[2]), (orn[0], orn[1], orn[2], orn[3]), _body(lin, rot), _body(ang, rot))
-            for ob in world.obstacles:
+            rec.odom(
+                t_ns, (pos[0], pos[1], pos[2]), (orn[0], orn[1], orn[2], orn[3]), to_body(lin, rot), to_body(ang, rot)
+            )
+            for ob, (c, reach) in zip(world.obstacles, world.obstacle_spheres, strict=True):
+                far = reach + veh_reach + CONTACT_MARGIN + SPHERE_SLACK
+                if (pos[0] - c[0]) ** 2 + (pos[1] - c[1]) ** 2 + (pos[2] - c[2]) ** 2 > far * far:
+                    continue  # nothing of it can be within the margin: getClosestPoints finds nothing
                 pts = pb.getClosestPoints(body, ob, CONTACT_MARGIN, physicsClientId=cid)
                 if pts:
                     min_clear = min(min_clear, *(p[8] for p in pts))
@@ -708,8 +550,9 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             break
 
         veh.step(cmd[0], cmd[1], dt, pos, rot, lin, ang)
-        encoders[0].advance(veh.tracks[0].belt / r, dt)
-        encoders[1].advance(veh.tracks[1].belt / r, dt)
+        belt_l, belt_r = veh.belts.tolist()
+        encoders[0].advance(belt_l / r, dt)
+        encoders[1].advance(belt_r / r, dt)
         pb.stepSimulation(physicsClientId=cid)
         path += math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) * dt
 

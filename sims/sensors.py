@@ -9,11 +9,110 @@ a quantised encoder on each drive sprocket.
   that settled at rest before the run).
 - ``Encoder``: the sprocket's angle counted in ``[sensors] encoder_cpr`` counts per revolution;
   a speed sample is the counts since the previous sample over the time between them.
+- ``imu_reading``: what the IMU measures of the chassis's motion (specific force and angular
+  rate at its lever arm, in its mounting frame, with noise and bias).
+
+The per-sample arithmetic is compiled with numba (plain floats, no fast-math: the same floats
+as the Python source, which ``NUMBA_DISABLE_JIT=1`` runs).
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
+from numba import njit
+
+Vec = tuple[float, float, float]
+
+
+@njit(cache=True)
+def to_body(v: tuple[float, ...], rot: tuple[float, ...]) -> Vec:
+    """World vector -> body frame (rot row-major world-from-body)."""
+    return (
+        rot[0] * v[0] + rot[3] * v[1] + rot[6] * v[2],
+        rot[1] * v[0] + rot[4] * v[1] + rot[7] * v[2],
+        rot[2] * v[0] + rot[5] * v[1] + rot[8] * v[2],
+    )
+
+
+@njit(cache=True)
+def _cross(a: tuple[float, ...], b: tuple[float, ...]) -> Vec:
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True)
+def _apply(m: tuple[float, ...], v: tuple[float, ...]) -> Vec:
+    return (
+        m[0] * v[0] + m[1] * v[1] + m[2] * v[2],
+        m[3] * v[0] + m[4] * v[1] + m[5] * v[2],
+        m[6] * v[0] + m[7] * v[1] + m[8] * v[2],
+    )
+
+
+@njit(cache=True)
+def imu_reading(
+    lin: tuple[float, ...],
+    prev_lin: tuple[float, ...],
+    ang: tuple[float, ...],
+    prev_ang: tuple[float, ...],
+    rot: tuple[float, ...],
+    dt: float,
+    g: float,
+    lever: tuple[float, ...],
+    mount: tuple[float, ...],
+    z: np.ndarray,
+    accel_std: float,
+    accel_bias: float,
+    gyro_std: float,
+    gyro_bias: float,
+) -> tuple[Vec, Vec]:
+    """(specific force m/s^2, angular rate rad/s) the IMU reads, from the chassis's world
+    velocities now and one step (``dt``) before, ``rot`` (row-major world-from-body), the
+    lever arm (base_link, m) and the mounting (row-major sensor-from-base_link); ``z`` holds
+    six standard normal draws (accel x, y, z, then gyro), scaled as numpy's ``normal(0, std)``
+    scales them."""
+    acc_w = ((lin[0] - prev_lin[0]) / dt, (lin[1] - prev_lin[1]) / dt, (lin[2] - prev_lin[2]) / dt + g)
+    fb = to_body(acc_w, rot)
+    wb = to_body(ang, rot)
+    # Lever arm of the IMU mounting: a = a_c + alpha x r + w x (w x r), in base_link.
+    ab = to_body(((ang[0] - prev_ang[0]) / dt, (ang[1] - prev_ang[1]) / dt, (ang[2] - prev_ang[2]) / dt), rot)
+    wxr = _cross(wb, lever)
+    c1, c2 = _cross(ab, lever), _cross(wb, wxr)
+    fb = _apply(mount, (fb[0] + (c1[0] + c2[0]), fb[1] + (c1[1] + c2[1]), fb[2] + (c1[2] + c2[2])))
+    wb = _apply(mount, wb)
+    na = (0.0 + accel_std * z[0], 0.0 + accel_std * z[1], 0.0 + accel_std * z[2])
+    nw = (0.0 + gyro_std * z[3], 0.0 + gyro_std * z[4], 0.0 + gyro_std * z[5])
+    accel = (fb[0] + na[0] + accel_bias, fb[1] + na[1] + accel_bias, fb[2] + na[2] + accel_bias)
+    gyro = (wb[0] + nw[0] + gyro_bias, wb[1] + nw[1] + gyro_bias, wb[2] + nw[2] + gyro_bias)
+    return accel, gyro
+
+
+@njit(cache=True)
+def _mahony(
+    q: tuple[float, ...], gyro: tuple[float, ...], accel: tuple[float, ...], gain: float, dt: float
+) -> tuple[float, float, float, float]:
+    x, y, z, w = q
+    ax, ay, az = accel
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    ex = ey = ez = 0.0
+    if norm > 1e-6 and gain > 0.0:
+        ax, ay, az = ax / norm, ay / norm, az / norm
+        # gravity "up" in the body frame from the estimate: third row of R(q)^T
+        vx = 2.0 * (x * z - w * y)
+        vy = 2.0 * (w * x + y * z)
+        vz = w * w - x * x - y * y + z * z
+        ex, ey, ez = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
+    gx = gyro[0] + gain * ex
+    gy = gyro[1] + gain * ey
+    gz = gyro[2] + gain * ez
+    h = 0.5 * dt
+    nw = w - h * (x * gx + y * gy + z * gz)
+    nx = x + h * (w * gx + y * gz - z * gy)
+    ny = y + h * (w * gy - x * gz + z * gx)
+    nz = z + h * (w * gz + x * gy - y * gx)
+    n = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
+    return (nx / n, ny / n, nz / n, nw / n)
 
 
 class AttitudeFilter:
@@ -24,27 +123,7 @@ class AttitudeFilter:
         self.gain = gain
 
     def update(self, gyro: tuple[float, ...], accel: tuple[float, ...], dt: float) -> tuple[float, float, float, float]:
-        x, y, z, w = self.q
-        ax, ay, az = accel
-        norm = math.sqrt(ax * ax + ay * ay + az * az)
-        ex = ey = ez = 0.0
-        if norm > 1e-6 and self.gain > 0.0:
-            ax, ay, az = ax / norm, ay / norm, az / norm
-            # gravity "up" in the body frame from the estimate: third row of R(q)^T
-            vx = 2.0 * (x * z - w * y)
-            vy = 2.0 * (w * x + y * z)
-            vz = w * w - x * x - y * y + z * z
-            ex, ey, ez = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
-        gx = gyro[0] + self.gain * ex
-        gy = gyro[1] + self.gain * ey
-        gz = gyro[2] + self.gain * ez
-        h = 0.5 * dt
-        nw = w - h * (x * gx + y * gy + z * gz)
-        nx = x + h * (w * gx + y * gz - z * gy)
-        ny = y + h * (w * gy - x * gz + z * gx)
-        nz = z + h * (w * gz + x * gy - y * gx)
-        n = math.sqrt(nx * nx + ny * ny + nz * nz + nw * nw)
-        self.q = (nx / n, ny / n, nz / n, nw / n)
+        self.q = _mahony(self.q, gyro, accel, self.gain, dt)
         return self.q
 
 

@@ -3,7 +3,9 @@
 Scenarios place things in *surface coordinates* (u along the initial course, w to the left,
 metres measured on the ground), so an obstacle "5 m ahead" is 5 m ahead on any slope. Each
 terrain maps surface coordinates to the world and answers ``height_normal(x, y)`` in plain
-Python, which the track contact law calls for every node (no ray casts for the ground).
+Python; ``ground_at`` answers it for many points at once (compiled with numba for planes and the
+ISO 8608 ground on them, the same floats), which the track contact law asks for every node (no
+ray casts for the ground).
 
 - ``PlaneTerrain``: flat, or an uphill / downhill / cross slope through the origin.
 - ``RampTerrain``: the paper's test ramp: a flat run-in, then the slope (ramp + test section).
@@ -19,6 +21,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 Vec3 = tuple[float, float, float]
 
@@ -29,17 +32,17 @@ class PlaneTerrain:
     slope_deg: float = 0.0
 
     @functools.cached_property
-    def _grad(self) -> tuple[float, float]:
+    def grad(self) -> tuple[float, float]:
         t = math.tan(math.radians(self.slope_deg))
         return {"uphill": (t, 0.0), "downhill": (-t, 0.0), "cross": (0.0, t)}.get(self.kind, (0.0, 0.0))
 
     def height_normal(self, x: float, y: float) -> tuple[float, Vec3]:
-        gx, gy = self._grad
+        gx, gy = self.grad
         inv = 1.0 / math.sqrt(1.0 + gx * gx + gy * gy)
         return gx * x + gy * y, (-gx * inv, -gy * inv, inv)
 
     def surface_to_world(self, u: float, w: float) -> tuple[float, float, float]:
-        gx, gy = self._grad
+        gx, gy = self.grad
         cx, cy = 1.0 / math.sqrt(1.0 + gx * gx), 1.0 / math.sqrt(1.0 + gy * gy)
         x, y = u * cx, w * cy
         return x, y, gx * x + gy * y
@@ -302,7 +305,7 @@ class SpectralTerrain:
             + arr[j + 1][:, i + 1] * (u[None, :] * v[:, None])
         ) * (inside_y[:, None] & inside_x[None, :])
         if isinstance(self.base, PlaneTerrain):
-            gx, gy = self.base._grad
+            gx, gy = self.base.grad
             base_h = gx * xs[None, :] + gy * ys[:, None]
         else:
             base_h = np.array([[self.base.height_normal(float(x), float(y))[0] for x in xs] for y in ys])
@@ -364,3 +367,51 @@ def profile_psd(h: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 Terrain = PlaneTerrain | RampTerrain | RoughTerrain | StepTerrain | SpectralTerrain
+
+
+def ground_at(terrain: Terrain, pts: np.ndarray) -> np.ndarray:
+    """``height_normal`` at every (x, y) of ``pts`` (shape (..., 2)) as (h, nx, ny, nz) (shape
+    (..., 4)): compiled for planes and for the rough ground on them, in Python for the rest."""
+    flat = pts.reshape(-1, 2)
+    if isinstance(terrain, PlaneTerrain):
+        out = _plane_at(*terrain.grad, flat)
+    elif isinstance(terrain, SpectralTerrain):
+        base = ground_at(terrain.base, flat)
+        out = _rough_at(terrain._grid[1], terrain.x_range[0], terrain.y_range[0], terrain.cell, flat, base)
+    else:
+        out = np.array([(h, *n) for h, n in (terrain.height_normal(x, y) for x, y in flat.tolist())])
+    return out.reshape(*pts.shape[:-1], 4)
+
+
+@njit(cache=True)
+def _plane_at(gx: float, gy: float, pts: np.ndarray) -> np.ndarray:
+    """``PlaneTerrain.height_normal`` at each point."""
+    out = np.empty((pts.shape[0], 4))
+    inv = 1.0 / math.sqrt(1.0 + gx * gx + gy * gy)
+    for k in range(pts.shape[0]):
+        out[k, 0] = gx * pts[k, 0] + gy * pts[k, 1]
+        out[k, 1], out[k, 2], out[k, 3] = -gx * inv, -gy * inv, inv
+    return out
+
+
+@njit(cache=True)
+def _rough_at(rough: np.ndarray, x0: float, y0: float, c: float, pts: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """``SpectralTerrain.height_normal`` at each point, given its base terrain's there."""
+    out = np.empty((pts.shape[0], 4))
+    rows, cols = rough.shape
+    for k in range(pts.shape[0]):
+        x, y = pts[k, 0], pts[k, 1]
+        h0 = base[k, 0]
+        gx, gy = -base[k, 1] / base[k, 3], -base[k, 2] / base[k, 3]
+        fx = (x - x0) / c
+        fy = (y - y0) / c
+        i, j = math.floor(fx), math.floor(fy)
+        if 0 <= i < cols - 1 and 0 <= j < rows - 1:
+            u, v = fx - i, fy - j
+            h00, h10, h01, h11 = rough[j, i], rough[j, i + 1], rough[j + 1, i], rough[j + 1, i + 1]
+            h0 += (1 - u) * (1 - v) * h00 + u * (1 - v) * h10 + (1 - u) * v * h01 + u * v * h11
+            gx += ((1 - v) * (h10 - h00) + v * (h11 - h01)) / c
+            gy += ((1 - u) * (h01 - h00) + u * (h11 - h10)) / c
+        inv = 1.0 / math.sqrt(1.0 + gx * gx + gy * gy)
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = h0, -gx * inv, -gy * inv, inv
+    return out

@@ -65,8 +65,7 @@ def _drive_world(config: Config, terrain, commands, seconds: float):  # type: ig
             veh.step(wl, wr, dt, pos, quat_to_matrix(orn), lin, ang)
             pb.stepSimulation(physicsClientId=cid)
             out.append(pos)
-            res.append(sum(veh.last_resistance))
-            veh.last_resistance = [0.0, 0.0]
+            res.append(float(veh.last_resistance.sum()))
         return np.array(out), np.array(res), dict(veh.ruts)
     finally:
         world.close()

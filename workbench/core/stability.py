@@ -8,6 +8,7 @@ f(beta) = 1 by default ("off", SPEC section 4) or beta / beta_max ("literal" Eq.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +16,7 @@ import numpy as np
 from workbench.core.config import DSE_CHANNELS, G, StabilityConfig, VehicleConfig
 
 _AXIS = {"x": 0, "y": 1, "z": 2}
+Vec3 = tuple[float, float, float]
 
 
 def channels(accel: np.ndarray, alpha: np.ndarray, cfg: StabilityConfig) -> np.ndarray:
@@ -72,21 +74,30 @@ def judge(
     return Judgement(value, terms, factor, value > cfg.dse_critical, over)
 
 
-def dse_sample(
-    accel: tuple[float, float, float],
-    alpha: tuple[float, float, float],
-    slope_deg: float,
-    cfg: StabilityConfig,
-    vehicle: VehicleConfig,
-) -> float:
-    """Eq. (5) for one sample in plain Python (the simulator's online judgment)."""
-    total = 0.0
-    for w, src in zip(cfg.weights, cfg.channel_map, strict=True):
-        axis = _AXIS[src[-1]]
-        total += w * (abs(accel[axis]) / G if src[0] == "a" and src[1] == "c" else abs(alpha[axis]))
-    if cfg.slope_factor == "literal":
-        total *= abs(slope_deg) / vehicle.max_climb_deg
-    return total
+def dse_sampler(cfg: StabilityConfig, vehicle: VehicleConfig) -> Callable[[Vec3, Vec3, float], float]:
+    """Eq. (5) for one sample in plain Python (the simulators' online judgment): a function of
+    (specific force, angular acceleration, slope in degrees) with the channel mapping read once."""
+    terms = tuple(
+        (w, _AXIS[src[-1]], src[0] == "a" and src[1] == "c")
+        for w, src in zip(cfg.weights, cfg.channel_map, strict=True)
+    )
+    literal = cfg.slope_factor == "literal"
+    max_climb = vehicle.max_climb_deg
+
+    def sample(accel: Vec3, alpha: Vec3, slope_deg: float) -> float:
+        total = 0.0
+        for w, axis, is_accel in terms:
+            total += w * (abs(accel[axis]) / G if is_accel else abs(alpha[axis]))
+        if literal:
+            total *= abs(slope_deg) / max_climb
+        return total
+
+    return sample
+
+
+def dse_sample(accel: Vec3, alpha: Vec3, slope_deg: float, cfg: StabilityConfig, vehicle: VehicleConfig) -> float:
+    """Eq. (5) for one sample (``dse_sampler`` for a single call)."""
+    return dse_sampler(cfg, vehicle)(accel, alpha, slope_deg)
 
 
 def slope_of(times_s: list[float], values: list[float]) -> float:
