@@ -44,7 +44,7 @@ from sims.contact import BELT, PHASE, RESISTANCE, TRACK_COLUMNS, RutMap, contact
 from sims.geometry import Box, Circle, quat_from_matrix
 from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
 from sims.scenario import Scenario
-from sims.sensors import AttitudeFilter, Encoder, imu_reading, to_body
+from sims.sensors import AttitudeFilter, Encoder, imu_reading, rays_that_may_hit, to_body
 from sims.soil import SoilLaw
 from sims.terrain import PlaneTerrain, RoughTerrain, SpectralTerrain, Terrain, frame_at, ground_at
 from workbench.core import stability
@@ -64,7 +64,7 @@ NODE_DAMPING = 600.0  # N s/m per node, normal
 SHEAR_DAMPING = 150.0  # N s/m per node, tangential, while a belt is (nearly) stopped
 ROLLOVER_DEG = 60.0
 CONTACT_MARGIN = 2.0  # m: clearance is measured up to this distance (further = inf)
-SPHERE_SLACK = 0.2  # m: more than Bullet's collision margins add to a shape
+SPHERE_SLACK = 0.2  # m: more than Bullet's collision margins add to a shape (clearance queries, rays)
 STALL_BACK_M = 2.0  # sliding back this far along the course ends the run as a stall
 SETTLE_S = 2.0  # s: on rough ground the parked vehicle comes to rest on the soil before a run starts
 
@@ -421,6 +421,11 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             )
             ray_group.append(g)
     ray_len = [math.dist(f, t) for f, t in zip(froms, tos, strict=True)]
+    ray_from, ray_to = np.array(froms), np.array(tos)
+    # Rays that provably hit nothing are not cast (sims.sensors.rays_that_may_hit): on a plane
+    # the ground is known exactly; obstacles by their bounding spheres.
+    plane = world.terrain.grad if isinstance(world.terrain, PlaneTerrain) else (math.nan, math.nan)
+    spheres = np.array([(*c, reach) for c, reach in world.obstacle_spheres]).reshape(-1, 4)
     # the steps where some group is due, over one period of all their rates
     period = math.lcm(*every_sonar)
     sonar_due = [any(j % e == 0 for e in every_sonar) for j in range(period)]
@@ -499,12 +504,20 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
         prev_lin, prev_ang = lin, ang
 
         if sonar_due[k % period]:
-            hits = pb.rayTestBatch(froms, tos, parentObjectUniqueId=body, parentLinkIndex=-1, physicsClientId=cid)
+            cast = np.flatnonzero(rays_that_may_hit(pos, rot, ray_from, ray_to, plane, spheres, SPHERE_SLACK)).tolist()
             best = [math.inf] * 5
-            for j, h in enumerate(hits):
-                if h[0] >= 0:
-                    g = ray_group[j]
-                    best[g] = min(best[g], h[2] * ray_len[j])
+            if cast:
+                hits = pb.rayTestBatch(
+                    [froms[j] for j in cast],
+                    [tos[j] for j in cast],
+                    parentObjectUniqueId=body,
+                    parentLinkIndex=-1,
+                    physicsClientId=cid,
+                )
+                for j, h in zip(cast, hits, strict=True):
+                    if h[0] >= 0:
+                        g = ray_group[j]
+                        best[g] = min(best[g], h[2] * ray_len[j])
             for g, grp in enumerate(groups):
                 if k % every_sonar[g] == 0:
                     latest[g] = sonar_reading(best[g], grp, rng)

@@ -11,6 +11,8 @@ a quantised encoder on each drive sprocket.
   a speed sample is the counts since the previous sample over the time between them.
 - ``imu_reading``: what the IMU measures of the chassis's motion (specific force and angular
   rate at its lever arm, in its mounting frame, with noise and bias).
+- ``rays_that_may_hit``: which sonar rays Bullet needs to cast at all (a ray that provably
+  misses the ground and every obstacle reads "no echo" either way).
 
 The per-sample arithmetic is compiled with numba (plain floats, no fast-math: the same floats
 as the Python source, which ``NUMBA_DISABLE_JIT=1`` runs).
@@ -86,6 +88,57 @@ def imu_reading(
     accel = (fb[0] + na[0] + accel_bias, fb[1] + na[1] + accel_bias, fb[2] + na[2] + accel_bias)
     gyro = (wb[0] + nw[0] + gyro_bias, wb[1] + nw[1] + gyro_bias, wb[2] + nw[2] + gyro_bias)
     return accel, gyro
+
+
+@njit(cache=True)
+def rays_that_may_hit(
+    pos: tuple[float, ...],
+    rot: tuple[float, ...],
+    froms: np.ndarray,
+    tos: np.ndarray,
+    plane: tuple[float, float],
+    spheres: np.ndarray,
+    slack: float,
+) -> np.ndarray:
+    """For rays given in the chassis frame (``froms``, ``tos``: n x 3, as ``rayTestBatch`` takes
+    them with the chassis as parent; ``rot`` row-major world-from-body): False where a ray
+    provably hits nothing, True where it may. A ray misses when both of its ends lie more than
+    ``slack`` above the ground, the plane z = gx x + gy y (``plane`` = (gx, gy); NaN for any
+    other ground, where every ray may hit it), and its segment passes farther than ``slack``
+    outside every obstacle's bounding sphere (``spheres``: m x (x, y, z, radius))."""
+    n = froms.shape[0]
+    out = np.ones(n, dtype=np.bool_)
+    gx, gy = plane
+    if math.isnan(gx):
+        return out
+    inv = 1.0 / math.sqrt(1.0 + gx * gx + gy * gy)
+    for i in range(n):
+        a = to_world(froms[i], pos, rot)
+        b = to_world(tos[i], pos, rot)
+        if (a[2] - gx * a[0] - gy * a[1]) * inv <= slack or (b[2] - gx * b[0] - gy * b[1]) * inv <= slack:
+            continue
+        d = (b[0] - a[0], b[1] - a[1], b[2] - a[2])
+        dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        near = False
+        for s in range(spheres.shape[0]):
+            c = (spheres[s, 0] - a[0], spheres[s, 1] - a[1], spheres[s, 2] - a[2])
+            t = min(1.0, max(0.0, (c[0] * d[0] + c[1] * d[1] + c[2] * d[2]) / dd)) if dd > 0.0 else 0.0
+            e = (c[0] - t * d[0], c[1] - t * d[1], c[2] - t * d[2])
+            if math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]) <= spheres[s, 3] + slack:
+                near = True
+                break
+        out[i] = near
+    return out
+
+
+@njit(cache=True)
+def to_world(v: np.ndarray, pos: tuple[float, ...], rot: tuple[float, ...]) -> Vec:
+    """Body point -> world (rot row-major world-from-body, pos the body's origin)."""
+    return (
+        pos[0] + rot[0] * v[0] + rot[1] * v[1] + rot[2] * v[2],
+        pos[1] + rot[3] * v[0] + rot[4] * v[1] + rot[5] * v[2],
+        pos[2] + rot[6] * v[0] + rot[7] * v[1] + rot[8] * v[2],
+    )
 
 
 @njit(cache=True)

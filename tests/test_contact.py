@@ -1,6 +1,6 @@
 """The compiled soil contact (sims/contact.py): it reads its parameters in the order it is given
 them, its compiled floats are those of its Python source, and its rut map behaves as a dict;
-the episode's shortcut around far obstacles changes nothing."""
+the episode's shortcuts around far obstacles and rays that cannot hit change nothing."""
 
 from __future__ import annotations
 
@@ -95,32 +95,46 @@ def test_the_rut_map_is_a_dict() -> None:
     assert _rut_get(ruts.table, -5e9 + 3.0) == 0.0
 
 
-def test_the_obstacle_spheres_skip_only_the_calls_that_find_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
-    """Clearance is measured where an obstacle's bounding sphere comes within the margin of the
-    vehicle's; with the check off (an infinite slack) every call is made and the record is the same."""
+@pytest.mark.parametrize("scene", ["hard-300", "plane"])
+def test_the_shortcuts_skip_only_queries_that_find_nothing(scene: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Clearance is measured only where an obstacle's bounding sphere comes within the margin of
+    the vehicle's, and on a plane a sonar ray is cast only where it may reach the ground or an
+    obstacle's sphere; with both shortcuts off (an infinite slack) every query is made, and the
+    record is the same."""
     from sims import physics  # noqa: PLC0415
     from sims.campaign import run  # noqa: PLC0415
-    from sims.scenario import preset_scenario  # noqa: PLC0415
+    from sims.scenario import encounter, preset_scenario  # noqa: PLC0415
 
     cfg = Config()
-    sc = preset_scenario("hard-300", 4, cfg)
-    calls = {"n": 0, "found": 0}
-    real = physics.pb.getClosestPoints
+    sc = (
+        preset_scenario("hard-300", 4, cfg) if scene == "hard-300" else encounter(4, "uphill", 12.0, seed=1, config=cfg)
+    )
+    calls = {"closest": 0, "found": 0, "rays": 0, "echoes": 0}
+    closest, rays = physics.pb.getClosestPoints, physics.pb.rayTestBatch
 
-    def counted(*a, **k):  # type: ignore[no-untyped-def]
-        pts = real(*a, **k)
-        calls["n"] += 1
+    def counted_closest(*a, **k):  # type: ignore[no-untyped-def]
+        pts = closest(*a, **k)
+        calls["closest"] += 1
         calls["found"] += bool(pts)
         return pts
 
-    monkeypatch.setattr(physics.pb, "getClosestPoints", counted)
+    def counted_rays(froms, tos, **k):  # type: ignore[no-untyped-def]
+        hits = rays(froms, tos, **k)
+        calls["rays"] += len(froms)
+        calls["echoes"] += sum(h[0] >= 0 for h in hits)
+        return hits
+
+    monkeypatch.setattr(physics.pb, "getClosestPoints", counted_closest)
+    monkeypatch.setattr(physics.pb, "rayTestBatch", counted_rays)
     records = []
     for slack in (physics.SPHERE_SLACK, math.inf):
         monkeypatch.setattr(physics, "SPHERE_SLACK", slack)
-        calls.update(n=0, found=0)
+        calls.update(closest=0, found=0, rays=0, echoes=0)
         rec = run(sc, cfg, "physics")
-        records.append((rec.outcome, rec.metrics, rec.odom_pos.tobytes(), dict(calls)))
-    (out_a, met_a, pos_a, calls_a), (out_b, met_b, pos_b, calls_b) = records
-    assert (out_a, met_a, pos_a) == (out_b, met_b, pos_b)
-    assert calls_a["found"] == calls_b["found"] > 0  # every call that finds a point is still made
-    assert calls_a["n"] < calls_b["n"]
+        records.append((rec.outcome, rec.metrics, rec.odom_pos.tobytes(), [r.tobytes() for r in rec.sonar_range]))
+        records.append(dict(calls))
+    assert records[0] == records[2]
+    short, full = records[1], records[3]
+    assert short["found"] == full["found"] > 0 and short["closest"] < full["closest"]
+    assert short["echoes"] == full["echoes"] > 0  # every ray that finds something is still cast
+    assert (short["rays"] < 0.5 * full["rays"]) if scene == "plane" else (short["rays"] == full["rays"])
