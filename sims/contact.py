@@ -50,8 +50,7 @@ PARAMS = (
     "node_damping",
     "shear_damping",
     "drive_mass",
-    "plane",  # 1: the ground is the plane z = plane_gx x + plane_gy y
-    "plane_gx",
+    "plane_gx",  # the ground, where the caller gives no points: the plane z = gx x + gy y
     "plane_gy",
 )
 BELT, PHASE, RESISTANCE, FORCE = 0, 1, 2, 3  # columns of ``tracks``; the shear follows
@@ -177,10 +176,10 @@ def soil_step(
     """
     (
         radius, v_max, a_max, dx, area, half_gauge, half_height, c, tanphi, K, kb, nb, ratio, b, ku_max, f_track_max,
-        teeth, chord_half, chord_mean, pitch, rut_cell, node_damping, shear_damping, drive_mass, plane, plane_gx, plane_gy,
+        teeth, chord_half, chord_mean, pitch, rut_cell, node_damping, shear_damping, drive_mass, plane_gx, plane_gy,
     ) = p  # fmt: skip
     n, na = xs.shape[0], arcs.shape[0]
-    planar = plane != 0.0
+    planar = ground.shape[1] == 0  # no points given: the ground is the plane
     jf = tracks[:, TRACK_COLUMNS : TRACK_COLUMNS + n]
     jl = tracks[:, TRACK_COLUMNS + n :]
     added = 0

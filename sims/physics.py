@@ -156,7 +156,6 @@ class TrackedVehicle:
             node_damping=NODE_DAMPING,
             shear_damping=SHEAR_DAMPING,
             drive_mass=DRIVE_MASS_KG,
-            plane=isinstance(terrain, PlaneTerrain),
             plane_gx=gx,
             plane_gy=gy,
         )
