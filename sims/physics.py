@@ -86,7 +86,7 @@ class TrackedVehicle:
         orn: tuple[float, float, float, float],
         phases: tuple[float, float],
     ) -> None:
-        v, s = config.vehicle, config.soil
+        v = config.vehicle
         self.client = client
         self.cfg = config
         self.terrain = terrain
@@ -137,9 +137,9 @@ class TrackedVehicle:
             area=area,
             half_gauge=0.5 * v.gauge_m,
             half_height=HALF_HEIGHT,
-            c=s.cohesion_pa,
-            tanphi=math.tan(math.radians(s.friction_angle_deg)),
-            K=s.shear_modulus_m,
+            c=law.c,
+            tanphi=law.tanphi,
+            K=law.K,
             kb=law.k,
             nb=law.n,
             ratio=law.sinkage_ratio,
