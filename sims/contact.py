@@ -11,9 +11,10 @@ The state lives in three float64 arrays that the caller keeps: ``params`` (the c
 the order of ``PARAMS``), ``tracks`` (one row per track, left then right: belt speed, tooth
 phase, this step's compaction resistance and longitudinal force, then the shear displacement
 along and across the track per node, rear .. front) and the rut map (``RutMap``). Ground: on a
-plane the heights and the normal follow from the plane's gradient inside the kernel; on any
-other terrain the caller evaluates the terrain at the points ``contact_points`` gives and passes
-height and normal in (``ground``: track x point x (h, nx, ny, nz)).
+plane the caller passes no points, and the heights and the normal follow from the plane's
+gradient inside the kernel; on any other terrain the caller evaluates the terrain at the points
+``contact_points`` gives and passes height and normal in (``ground``: track x point x (h, nx,
+ny, nz)).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from numba import njit
 
 # The constants of the contact law for one vehicle, soil and ground, in the order of ``params``
-# (SI units). ``soil_step`` unpacks them by these names (tests/test_world.py checks the order).
+# (SI units). ``soil_step`` unpacks them by these names (tests/test_contact.py checks the order).
 PARAMS = (
     "radius",  # drive-wheel radius
     "v_max",  # belt speed limit
