@@ -236,12 +236,16 @@ class World:
         self.terrain = terrain
         self.ground = self._ground(terrain)
         self.obstacles = [self._obstacle(o, terrain) for o in scenario.obstacles]
-        # Where each obstacle is and how far from that its shape reaches (a bounding sphere):
-        # beyond CONTACT_MARGIN of the vehicle's own sphere it cannot be within the margin.
-        self.obstacle_spheres = [
-            (pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0], _reach(o))
-            for b, o in zip(self.obstacles, scenario.obstacles, strict=True)
-        ]
+        # Bounding spheres (centre x, y, z, radius) of the obstacles, and the vehicle's radius
+        # about its centre: the shortcuts of the episode's clearance queries and sonar rays.
+        self.obstacle_spheres = np.array(
+            [
+                (*pb.getBasePositionAndOrientation(b, physicsClientId=cid)[0], _reach(o))
+                for b, o in zip(self.obstacles, scenario.obstacles, strict=True)
+            ]
+        ).reshape(-1, 4)
+        v = config.vehicle
+        self.vehicle_reach = math.sqrt((0.5 * v.chassis_length_m) ** 2 + (0.5 * v.body_width_m) ** 2 + HALF_HEIGHT**2)
         x, y, z = terrain.surface_to_world(0.0, 0.0)
         rot = frame_at(terrain, x, y, 0.0)
         static = SoilLaw.of(config).sinkage(
@@ -424,7 +428,6 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     # Rays that provably hit nothing are not cast (sims.sensors.rays_that_may_hit): on a plane
     # the ground is known exactly; obstacles by their bounding spheres.
     plane = world.terrain.grad if isinstance(world.terrain, PlaneTerrain) else (math.nan, math.nan)
-    spheres = np.array([(*c, reach) for c, reach in world.obstacle_spheres]).reshape(-1, 4)
     # the steps where some group is due, over one period of all their rates
     period = math.lcm(*every_sonar)
     sonar_due = [any(j % e == 0 for e in every_sonar) for j in range(period)]
@@ -438,9 +441,8 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     cmd = (speed0 / r, speed0 / r)
     heading0 = math.atan2(rot0[3], rot0[0])
     r_wb = np.array(rot0).reshape(3, 3)
-    q_sensor = quat_from_matrix(
-        r_wb @ np.array(Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m).reshape(3, 3).T
-    )
+    mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m
+    q_sensor = quat_from_matrix(r_wb @ np.array(mount).reshape(3, 3).T)
     ahrs = AttitudeFilter(q_sensor, imu.ahrs_gain)
     encoders = [Encoder(cfg.sensors.encoder_cpr), Encoder(cfg.sensors.encoder_cpr)]
     measured = (speed0 / r, speed0 / r)
@@ -459,13 +461,14 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
     prev_lin = v_init
     prev_ang = (0.0, 0.0, 0.0)
     lever = (imu.x_m, imu.y_m, imu.z_m)
-    mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m
     noise = (imu.accel_noise_std, imu.accel_bias, imu.gyro_noise_std, imu.gyro_bias)
     dse = stability.dse_sampler(cfg.stability, cfg.vehicle)
     start_xy = pos0[:2]
-    veh_reach = math.sqrt(
-        (0.5 * cfg.vehicle.chassis_length_m) ** 2 + (0.5 * cfg.vehicle.body_width_m) ** 2 + HALF_HEIGHT**2
-    )
+    # Beyond these squared distances between centres an obstacle has nothing within the margin.
+    clearance_from = [
+        (ob, x, y, z, (reach + world.vehicle_reach + CONTACT_MARGIN + SPHERE_SLACK) ** 2)
+        for ob, (x, y, z, reach) in zip(world.obstacles, world.obstacle_spheres.tolist(), strict=True)
+    ]
     k = 0
     for k in range(int(scenario.timeout_s * PHYSICS_HZ) + 1):
         t_ns = SIM_EPOCH_NS + k * dt_ns
@@ -503,7 +506,9 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
         prev_lin, prev_ang = lin, ang
 
         if sonar_due[k % period]:
-            cast = np.flatnonzero(rays_that_may_hit(pos, rot, ray_from, ray_to, plane, spheres, SPHERE_SLACK)).tolist()
+            cast = np.flatnonzero(
+                rays_that_may_hit(pos, rot, ray_from, ray_to, plane, world.obstacle_spheres, SPHERE_SLACK)
+            ).tolist()
             best = [math.inf] * 5
             if cast:
                 hits = pb.rayTestBatch(
@@ -540,10 +545,9 @@ def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> 
             rec.odom(
                 t_ns, (pos[0], pos[1], pos[2]), (orn[0], orn[1], orn[2], orn[3]), to_body(lin, rot), to_body(ang, rot)
             )
-            for ob, (c, reach) in zip(world.obstacles, world.obstacle_spheres, strict=True):
-                far = reach + veh_reach + CONTACT_MARGIN + SPHERE_SLACK
-                if (pos[0] - c[0]) ** 2 + (pos[1] - c[1]) ** 2 + (pos[2] - c[2]) ** 2 > far * far:
-                    continue  # nothing of it can be within the margin: getClosestPoints finds nothing
+            for ob, x, y, z, far2 in clearance_from:
+                if (pos[0] - x) ** 2 + (pos[1] - y) ** 2 + (pos[2] - z) ** 2 > far2:
+                    continue  # getClosestPoints would find nothing
                 pts = pb.getClosestPoints(body, ob, CONTACT_MARGIN, physicsClientId=cid)
                 if pts:
                     min_clear = min(min_clear, *(p[8] for p in pts))
