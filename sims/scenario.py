@@ -9,7 +9,7 @@ obstacle's depth and the lateral placement within those margins, and the initial
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -134,7 +134,9 @@ def encounter(
             kind=kind,
         )
     speed = float(rng.uniform(0.85, 0.95)) * cfg.expert.v_s / 0.9
-    name = name or f"encounter-c{condition:02d}-{slope_kind}-{slope_deg:g}-{ground}"
+    name = name or f"encounter-c{condition:02d}-{slope_kind}-{slope_deg:g}-{ground}" + (
+        f"-{roughness}" if roughness else ""
+    )
     return Scenario(
         name,
         condition,
@@ -294,25 +296,51 @@ def requested(
     *,
     preset: str | None = None,
     condition: int | None = None,
-    slope_kind: str = "flat",
+    slope_kind: str | None = None,
     slope_deg: float | None = None,
     seed: int = 0,
-    ground: str = "plane",
+    ground: str | None = None,
+    roughness: str | None = None,
 ) -> Scenario:
     """The one scenario a user asked for: a preset's run (paper-500: ``seed`` picks run 0..499;
-    a field preset: ``seed`` re-randomises it), or an encounter of a Table I condition (slope
-    default 0 deg on flat ground, else ``DEFAULT_SLOPE_DEG``)."""
+    a field preset: ``seed`` re-randomises it, ``roughness`` replaces its ISO 8608 class), or an
+    encounter of a Table I condition (slope default 0 deg on flat ground, else
+    ``DEFAULT_SLOPE_DEG``; ``roughness`` lays a class over its ground)."""
     if seed < 0:
         raise ScenarioError(f"--seed must be a non-negative integer, got {seed}")
+    if roughness is not None and roughness not in ISO_8608:
+        raise ScenarioError(f"--roughness must be an ISO 8608 class ({', '.join(ISO_8608)}), got {roughness!r}")
     if preset is not None:
         preset_size(preset)  # one clear line for an unknown preset
-        if condition is not None:
-            raise ScenarioError("give either --preset or --condition, not both")
+        shaped = [
+            flag
+            for flag, given in (
+                ("--condition", condition is not None),
+                ("--slope-kind", slope_kind is not None),
+                ("--slope", slope_deg is not None),
+                ("--ground", ground is not None),
+            )
+            if given
+        ]
+        if shaped:
+            raise ScenarioError(
+                f"{', '.join(shaped)}: for an encounter (--condition N); preset {preset} fixes its own scene, "
+                "so give either --preset or --condition"
+            )
         if preset in ("paper-500", "hard-300"):
+            if roughness is not None:
+                raise ScenarioError(
+                    f"--roughness applies to the field presets and to encounters; {preset} fixes its own ground "
+                    "(paper-500 smooth, hard-300 a seeded class B-D)"
+                )
             return preset_scenario(preset, seed, config)
-        return preset_scenario(preset, 0, config, seed=seed)
+        sc = preset_scenario(preset, 0, config, seed=seed)
+        if roughness is None or roughness == sc.roughness:
+            return sc
+        return replace(sc, roughness=roughness, name=f"{preset}-{roughness}-s{seed}")
     if condition is None:
         raise ScenarioError("give --preset NAME, or --condition N with --slope-kind and --slope")
-    slope = slope_deg if slope_deg is not None else (0.0 if slope_kind == "flat" else DEFAULT_SLOPE_DEG)
-    validate_request(condition, slope_kind, slope, seed, config)
-    return encounter(condition, slope_kind, slope, seed, config, ground=ground)
+    kind = slope_kind or "flat"
+    slope = slope_deg if slope_deg is not None else (0.0 if kind == "flat" else DEFAULT_SLOPE_DEG)
+    validate_request(condition, kind, slope, seed, config)
+    return encounter(condition, kind, slope, seed, config, ground=ground or "plane", roughness=roughness or "")

@@ -234,6 +234,25 @@ def test_hard_300_is_hard_and_held_out() -> None:
     assert preset_scenario("hard-300", 5, cfg) == preset_scenario("hard-300", 5, cfg)
 
 
+def test_a_user_picks_the_roughness_of_an_encounter_or_a_field_preset() -> None:
+    from sims.scenario import FIELD_ROUGHNESS, preset_scenario, requested, terrain_for  # noqa: PLC0415
+    from sims.terrain import SpectralTerrain  # noqa: PLC0415
+
+    cfg = Config()
+    # the field preset's own class is the preset itself (same scene, same run id)
+    assert requested(cfg, preset="field-1", seed=2, roughness=FIELD_ROUGHNESS) == preset_scenario(
+        "field-1", 0, cfg, seed=2
+    )
+    other = requested(cfg, preset="field-1", seed=2, roughness="D")
+    assert other.roughness == "D" and other.name == "field-1-D-s2" and other.ground == "ramp"
+    t = terrain_for(other)
+    assert isinstance(t, SpectralTerrain) and t.roughness == "D"
+    enc = requested(cfg, condition=4, slope_kind="uphill", slope_deg=12.0, seed=1, roughness="C")
+    smooth = requested(cfg, condition=4, slope_kind="uphill", slope_deg=12.0, seed=1)
+    assert enc.roughness == "C" and smooth.roughness == "" and enc.name != smooth.name
+    assert enc.obstacles == smooth.obstacles  # the class changes the ground, not the scene
+
+
 def test_a_goal_region_fails_a_run_that_ends_off_the_course_line(tmp_path: Path) -> None:
     from sims.campaign import run  # noqa: PLC0415
     from sims.scenario import encounter  # noqa: PLC0415

@@ -204,6 +204,7 @@ def cmd_sim_run(args: argparse.Namespace, cfg: Config) -> int:
         slope_deg=args.slope,
         seed=args.seed,
         ground=args.ground,
+        roughness=args.roughness,
     )
     for warning in sc.warnings:
         print(f"warning: {warning}", file=sys.stderr)
@@ -1057,7 +1058,6 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--condition", type=int, metavar="N", help="Table I condition 1..15")
     q.add_argument(
         "--slope-kind",
-        default="flat",
         choices=["flat", "uphill", "downhill", "cross"],
         help="with --condition: which way the slope runs (default flat)",
     )
@@ -1066,9 +1066,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument(
         "--ground",
-        default="plane",
         choices=["plane", "ramp", "rough"],
-        help="plane slope, the paper's test ramp, or rough",
+        help="with --condition: a plane slope (default), the paper's test ramp, or a plane with seeded bumps",
+    )
+    q.add_argument(
+        "--roughness",
+        metavar="CLASS",
+        help="ISO 8608 road class A (very good) .. E (very poor), seeded by --seed, with bumps and stones: laid "
+        "over an encounter's ground, or replacing a field preset's class (E); paper-500 and hard-300 keep their own",
     )
     q.add_argument("--seed", type=_at_least(0), default=0, metavar="S", help="randomisation seed (>= 0)")
     q.add_argument("--out", required=True, metavar="FILE.mcap", help="the run file to write")
