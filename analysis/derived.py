@@ -1,6 +1,7 @@
 """Derived signals: angular acceleration and jerk by a Savitzky-Golay differentiator, honest at
-gaps (no derivative across a gap: each gap-free segment is differentiated on its own, and a
-segment shorter than the window gets NaN), and the slope angle from attitude."""
+gaps and ends (no derivative across a gap: each gap-free segment is differentiated on its own, a
+segment shorter than the window gets NaN, and so do the samples at a segment's ends, where no
+window is centred), and the slope angle from attitude."""
 
 from __future__ import annotations
 
@@ -25,17 +26,27 @@ def segments(t_ns: np.ndarray, gap_factor: float) -> list[tuple[int, int]]:
     return list(itertools.pairwise(bounds))
 
 
-def derivative(t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig, window: int | None = None) -> np.ndarray:
+def derivative(
+    t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig, window: int | None = None, *, centred: bool = False
+) -> np.ndarray:
     """d(values)/dt per column (values (n,) or (n, k)); NaN where a segment is too short. The
-    window is ``cfg.savgol_window`` (the IMU's angular accelerations and jerk) unless given."""
+    window is ``cfg.savgol_window`` (the IMU's angular accelerations and jerk) unless given.
+
+    ``centred``: NaN for the first and last ``window // 2`` samples of each segment, where no
+    window is centred on the sample. There the filter extrapolates its polynomial to the
+    window's end, which for window 5, order 2 amplifies the gyro's noise and the last jolt of a
+    run several times: on the field presets the largest roll acceleration of a run was such an
+    end value in 19 runs of 90 (docs/decisions.md item 24). The vehicle's own slope never takes
+    that value (it uses five samples, centred two samples back)."""
     v = np.asarray(values, dtype=np.float64)
     out = np.full_like(v, np.nan)
     win = cfg.savgol_window if window is None else window
+    h = win // 2 if centred else 0
     for a, b in segments(np.asarray(t_ns, dtype=np.int64), cfg.gap_factor):
         if b - a < win:
             continue
         dt = float(np.median(np.diff(t_ns[a:b]))) / 1e9
-        out[a:b] = savgol_filter(v[a:b], win, cfg.savgol_order, deriv=1, delta=dt, axis=0)
+        out[a + h : b - h] = savgol_filter(v[a:b], win, cfg.savgol_order, deriv=1, delta=dt, axis=0)[h : b - a - h]
     return out
 
 
@@ -44,8 +55,8 @@ def with_derivatives(imu: pl.DataFrame, cfg: AnalysisConfig) -> pl.DataFrame:
     t = imu["log_time"].to_numpy()
     gyro = np.column_stack([imu[f"angular_velocity.{a}"].to_numpy() for a in "xyz"])
     acc = np.column_stack([imu[f"linear_acceleration.{a}"].to_numpy() for a in "xyz"])
-    alpha = derivative(t, gyro, cfg)
-    jerk = derivative(t, acc, cfg)
+    alpha = derivative(t, gyro, cfg, centred=True)
+    jerk = derivative(t, acc, cfg, centred=True)
     return imu.with_columns(
         *[pl.Series(f"alpha_{a}", alpha[:, i]) for i, a in enumerate("xyz")],
         *[pl.Series(f"jerk_{a}", jerk[:, i]) for i, a in enumerate("xyz")],

@@ -91,7 +91,7 @@ def encounter(
     """The scripted encounter for ``condition`` on the given slope, randomised by ``seed``.
 
     ``ground`` is "plane" (the slope through the start), "ramp" (the paper's test ramp: flat
-    run-in, ramp, test section) or "rough" (the plane with seeded bumps). ``face_m`` fixes the
+    run-in, a 4 m transition, the slope) or "rough" (the plane with seeded bumps). ``face_m`` fixes the
     distance from the start to the obstacle's face (default: seeded, 4.6-6.6 m).
     """
     cfg = config or Config()
@@ -172,8 +172,9 @@ def terrain_of(slope_kind: str, slope_deg: float, ground: str = "plane", seed: i
 
 # ----------------------------------------------------------------------------- presets
 
-# The paper's field scenarios (SPEC section 6), each on the test ramp: flat run-in 3 m, ramp 5 m,
-# test section 8 m; the obstacle is placed so that the expert steers about 4 s after the start.
+# The paper's field scenarios (SPEC section 6), each on the test ramp: flat run-in 3 m, the slope
+# built up over a 4 m transition, to 16 m; the obstacle is placed so that the expert steers about
+# 4 s after the start (as it does: the ramp itself is not seen, docs/decisions.md item 23).
 FIELD_PRESETS: dict[str, tuple[int, str, float, str]] = {
     "field-1": (4, "uphill", 9.0, "climbing 9 deg, condition 4"),
     "field-2": (14, "downhill", 7.0, "downhill -7 deg, condition 14"),

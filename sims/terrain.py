@@ -8,7 +8,7 @@ ISO 8608 ground on them, the same floats), which the track contact law asks for 
 ray casts for the ground).
 
 - ``PlaneTerrain``: flat, or an uphill / downhill / cross slope through the origin.
-- ``RampTerrain``: the paper's test ramp: a flat run-in, then the slope (ramp + test section).
+- ``RampTerrain``: the paper's test ramp: a flat run-in, a 4 m transition, then the slope.
 - ``RoughTerrain``: a plane with seeded bumps (sum of random sinusoids), for robustness runs.
 - ``SpectralTerrain``: a plane or ramp with ISO 8608 roughness (classes A-E), bumps and stones.
 - ``StepTerrain``: flat ground with one step (step-climbing checks).
@@ -56,18 +56,26 @@ class PlaneTerrain:
 
 @dataclass(frozen=True)
 class RampTerrain:
-    """Flat run-in of ``run_in_m``, then a constant slope (ramp and test section) along +x."""
+    """Flat run-in of ``run_in_m``, a transition of ``transition_m`` over which the slope builds
+    up (a smooth step), then the constant slope (the rest of the ramp and the test section) along
+    +x.
+
+    The paper's ramp has "transition sections" of no stated length. 4 m is the shortest (in
+    0.5 m steps) at which the vehicle's sonar does not take the ramp itself for an obstacle on
+    any of thirty class E roughness seeds, as the paper's vehicle did not (it steered for the
+    obstacle at 4 s, Fig. 15); over 0.5 m every field-1 run turned away from the ramp
+    (docs/decisions.md item 23)."""
 
     kind: str = "uphill"  # uphill | downhill | cross (cross: the test section is tilted sideways)
     slope_deg: float = 9.0
     run_in_m: float = 3.0
     ramp_m: float = 5.0
     test_m: float = 8.0
-    blend_m: float = 0.5  # the slope changes over this length (a kink throws the vehicle)
+    transition_m: float = 4.0
 
     def _slope_at(self, x: float) -> float:
         """Fraction of the full slope reached at horizontal position x (smooth step)."""
-        a = (x - self.run_in_m) / self.blend_m
+        a = (x - self.run_in_m) / self.transition_m
         if a <= 0:
             return 0.0
         if a >= 1:
@@ -81,13 +89,13 @@ class RampTerrain:
             gx, h = 0.0, f * t * y
             gy = f * t
             # d/dx of the blend term (small): included for a consistent normal
-            a = (x - self.run_in_m) / self.blend_m
+            a = (x - self.run_in_m) / self.transition_m
             if 0 < a < 1:
-                gx = 6 * a * (1 - a) / self.blend_m * t * y
+                gx = 6 * a * (1 - a) / self.transition_m * t * y
         else:
             sign = 1.0 if self.kind == "uphill" else -1.0
             # h(x) = sign * t * integral of the smooth step
-            x0, bl = self.run_in_m, self.blend_m
+            x0, bl = self.run_in_m, self.transition_m
             if x <= x0:
                 h, gx = 0.0, 0.0
             elif x >= x0 + bl:

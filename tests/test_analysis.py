@@ -44,6 +44,32 @@ def test_the_analysis_differentiates_as_the_vehicle_does() -> None:
     assert np.allclose(off, on, rtol=0.0, atol=1e-9)
 
 
+def test_the_imu_derivatives_have_no_value_where_no_window_is_centred() -> None:
+    """At a segment's ends Savitzky-Golay extrapolates its quadratic; a jolt in the last sample
+    then reads as a peak no centred window sees (on the field presets, the largest roll of 19
+    runs of 90). The IMU's derivatives leave those samples empty, at every gap too."""
+    from analysis.derived import with_derivatives  # noqa: PLC0415
+
+    cfg = Config().analysis
+    h = cfg.savgol_window // 2
+    t = np.arange(300, dtype=np.int64) * 10_000_000
+    t[150:] += 500_000_000  # a gap: two segments
+    gyro = np.zeros((300, 3))
+    gyro[-1, 0] = 0.05  # a jolt in the very last sample
+    extrapolated = derivative(t, gyro, cfg)
+    assert abs(extrapolated[-1, 0]) > 3.0  # what the ends read without a centred window
+    imu = pl.DataFrame(
+        {"log_time": t}
+        | {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
+        | {f"linear_acceleration.{a}": np.zeros(300) for a in "xyz"}
+    )
+    alpha = with_derivatives(imu, cfg)["alpha_x"].to_numpy()
+    empty = np.isnan(alpha)
+    ends = [0, 1, 148, 149, 150, 151, 298, 299]
+    assert empty[ends].all() and empty.sum() == 4 * h
+    assert np.nanmax(np.abs(alpha)) == pytest.approx(0.05 * 2 / 10 / 0.01)  # the centred windows that hold the jolt
+
+
 def test_alignment_strategies() -> None:
     left = pl.DataFrame({"log_time": [0, 10, 20, 30]})
     right = pl.DataFrame({"log_time": [0, 20, 40], "v": [0.0, 2.0, 4.0]})

@@ -112,7 +112,7 @@ def test_polars_dse_matches_the_array_formula() -> None:
         | {f"angular_velocity.{a}": gyro[:, i] for i, a in enumerate("xyz")}
     )
     out = dse_frame(frame, cfg, slope_deg=12.0)
-    alpha = derivative(t, gyro, cfg.analysis)
+    alpha = derivative(t, gyro, cfg.analysis, centred=True)  # as the IMU frame is differentiated
     ref = s.judge(acc, alpha, 12.0, cfg.stability, cfg.vehicle)
     assert np.allclose(out["dse"].to_numpy(), ref.dse, equal_nan=True)
     assert np.allclose(out["dse_literal"].to_numpy(), ref.dse * 12.0 / 30.0, equal_nan=True)

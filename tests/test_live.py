@@ -4,6 +4,7 @@ last second, a restarted sender is picked up, the alarms fire when they should a
 from __future__ import annotations
 
 import json
+import math
 import signal
 import socket
 import subprocess
@@ -171,8 +172,9 @@ def test_alarms_fire_on_a_tip_over_and_not_on_a_calm_drive(tmp_path: Path) -> No
 
 def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -> None:
     """A replayed physics run: the online DSE is the analysis's Savitzky-Golay DSE, known 4 IMU
-    periods late (40 ms at 100 Hz), stamped at the sample it belongs to: the same numbers at every
-    sample but the first and last half-windows (where the offline filter extrapolates)."""
+    periods late (40 ms at 100 Hz), stamped at the sample it belongs to: the same samples (the
+    offline DSE leaves the first and last half-windows empty, where no window is centred) and the
+    same numbers."""
     from analysis.stability import stability_series  # noqa: PLC0415
     from workbench.live.session import run_live  # noqa: PLC0415
 
@@ -186,7 +188,8 @@ def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -
         n_imu = r.topics()["/imu"].count
     assert on["log_time"].size == n_imu - (cfg.analysis.savgol_window - 1)
     frame, _ = stability_series(out, cfg)
-    off = dict(zip(frame["log_time"].to_list(), frame["dse"].to_list(), strict=True))
+    off = {t: d for t, d in zip(frame["log_time"].to_list(), frame["dse"].to_list(), strict=True) if not math.isnan(d)}
+    assert sorted(off) == sorted(int(t) for t in on["log_time"])
     diff = np.array([abs(d - off[int(t)]) for t, d in zip(on["log_time"], on["dse"], strict=True)])
     assert diff.max() < 1e-9
 

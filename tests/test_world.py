@@ -171,25 +171,38 @@ def field_peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str,
 
 def test_field_presets_table_vi(field_peaks: dict[str, dict[str, float]]) -> None:
     """The rough ramp (ISO class E, docs/results/table-vi-sim.md), seed 0, from a settled start,
-    differentiated as the vehicle does: roll, pitch, vertical g and DSE of every preset within 25%
-    of Table VI's ranges, and the yaw of field-1 and field-2; field-3's yaw is 1% below (the
-    results file says what thirty seeds give). Slopes carry the paper's signs."""
+    differentiated as the vehicle does: yaw, roll, pitch, vertical g and DSE of every preset
+    within 25% of Table VI's ranges (seed 0's draw: over thirty seeds field-1's yaw median is
+    below, as the results file says). Slopes carry the paper's signs."""
     slopes = [field_peaks[n]["slope angle (deg)"] for n in ("field-1", "field-2", "field-3")]
     assert slopes == [9.0, -7.0, -6.0]
 
     from analysis.peaks import paper_band  # noqa: PLC0415
 
-    def inside(name: str, label: str) -> bool:
-        lo, hi = paper_band(PAPER[label])
-        return lo <= abs(field_peaks[name][label]) <= hi
-
     for name, vals in field_peaks.items():
-        for label in PAPER:
-            if label != "around the x-axis (yaw) (rad/s^2)":
-                assert inside(name, label), (name, label, vals[label])
-    yaw = "around the x-axis (yaw) (rad/s^2)"
-    assert inside("field-1", yaw) and inside("field-2", yaw)
-    assert abs(field_peaks["field-3"][yaw]) > 4.0
+        for label, channel in PAPER.items():
+            lo, hi = paper_band(channel)
+            assert lo <= abs(vals[label]) <= hi, (name, label, vals[label])
+
+
+def test_field_1_steers_for_its_obstacle_not_for_the_ramp() -> None:
+    """Over a 0.5 m transition the sonars took the rising ramp for an obstacle and every field-1
+    run turned away from it before its obstacle was near (docs/decisions.md item 23). Now the run
+    without its obstacle never turns, and with it the first turn comes about 4 s after the start,
+    for the D group's obstacle (the paper's experiment 1 steered at 4 s)."""
+    from sims.campaign import run  # noqa: PLC0415
+    from sims.scenario import preset_scenario  # noqa: PLC0415
+    from workbench.core.config import TABLE_I  # noqa: PLC0415
+
+    cfg = Config()
+    sc = preset_scenario("field-1", 0, cfg, seed=1)
+    bare = run(replace(sc, obstacles=()), cfg, "physics")
+    assert "avoid" not in bare.decision_phase
+    rec = run(sc, cfg, "physics")
+    first = rec.decision_phase.index("avoid")
+    t = (rec.decision_t[first] - rec.imu_t[0]) / 1e9
+    assert 3.8 <= t <= 4.6, t
+    assert TABLE_I[int(rec.decision_condition[first]) - 1].pattern[3] == 1  # group D sees it
 
 
 def test_a_run_on_rough_ground_starts_at_rest_on_the_soil() -> None:
