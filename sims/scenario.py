@@ -9,7 +9,7 @@ obstacle's depth and the lateral placement within those margins, and the initial
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -197,14 +197,19 @@ def preset_size(name: str) -> int:
     raise ScenarioError(f"unknown preset {name!r}; known presets: {', '.join(PRESETS)}")
 
 
-def preset_scenario(name: str, index: int = 0, config: Config | None = None, seed: int | None = None) -> Scenario:
-    """Run number ``index`` of a preset (field presets have one run; ``seed`` re-randomises it)."""
+def preset_scenario(
+    name: str, index: int = 0, config: Config | None = None, seed: int | None = None, roughness: str | None = None
+) -> Scenario:
+    """Run number ``index`` of a preset (field presets have one run; ``seed`` re-randomises it,
+    ``roughness`` replaces its ISO 8608 class and, where it differs from the preset's, is named
+    in the run's name; paper-500 and hard-300 fix their own ground)."""
     size = preset_size(name)
     if not 0 <= index < size:
         raise ScenarioError(f"preset {name} has runs 0..{size - 1}, not {index}")
     if name in FIELD_PRESETS:
         cond, kind, slope, _ = FIELD_PRESETS[name]
         s = 0 if seed is None else seed
+        cls = roughness or FIELD_ROUGHNESS
         return encounter(
             cond,
             kind,
@@ -213,9 +218,14 @@ def preset_scenario(name: str, index: int = 0, config: Config | None = None, see
             config,
             ground="ramp",
             face_m=4.0 * 0.9 + 1.5 + 0.6,
-            name=f"{name}-s{s}",
+            name=f"{name}-s{s}" if cls == FIELD_ROUGHNESS else f"{name}-{cls}-s{s}",
             goal_x_m=16.0,
-            roughness=FIELD_ROUGHNESS,
+            roughness=cls,
+        )
+    if roughness is not None:
+        raise ScenarioError(
+            f"--roughness applies to the field presets and to encounters; {name} fixes its own ground "
+            "(paper-500 smooth, hard-300 a seeded class B-D)"
         )
     if name == "hard-300":
         return hard_scenario(index, config or Config(), seed)
@@ -309,8 +319,6 @@ def requested(
     ``DEFAULT_SLOPE_DEG``; ``roughness`` lays a class over its ground)."""
     if seed < 0:
         raise ScenarioError(f"--seed must be a non-negative integer, got {seed}")
-    if roughness is not None and roughness not in ISO_8608:
-        raise ScenarioError(f"--roughness must be an ISO 8608 class ({', '.join(ISO_8608)}), got {roughness!r}")
     if preset is not None:
         preset_size(preset)  # one clear line for an unknown preset
         shaped = [
@@ -329,16 +337,8 @@ def requested(
                 "so give either --preset or --condition"
             )
         if preset in ("paper-500", "hard-300"):
-            if roughness is not None:
-                raise ScenarioError(
-                    f"--roughness applies to the field presets and to encounters; {preset} fixes its own ground "
-                    "(paper-500 smooth, hard-300 a seeded class B-D)"
-                )
-            return preset_scenario(preset, seed, config)
-        sc = preset_scenario(preset, 0, config, seed=seed)
-        if roughness is None or roughness == sc.roughness:
-            return sc
-        return replace(sc, roughness=roughness, name=f"{preset}-{roughness}-s{seed}")
+            return preset_scenario(preset, seed, config, roughness=roughness)
+        return preset_scenario(preset, 0, config, seed=seed, roughness=roughness)
     if condition is None:
         raise ScenarioError("give --preset NAME, or --condition N with --slope-kind and --slope")
     kind = slope_kind or "flat"

@@ -57,8 +57,8 @@ class PlaneTerrain:
 @dataclass(frozen=True)
 class RampTerrain:
     """Flat run-in of ``run_in_m``, a transition of ``transition_m`` over which the slope builds
-    up (a smooth step), then the constant slope (the rest of the ramp and the test section) along
-    +x.
+    up (a smooth step), then the constant slope along +x (the paper's ramp section of 5 m and
+    test section of 8 m end at 16 m, where the field presets' goal line is).
 
     The paper's ramp has "transition sections" of no stated length. 4 m is the shortest (in
     0.5 m steps) at which the vehicle's sonar does not take the ramp itself for an obstacle on
@@ -69,8 +69,6 @@ class RampTerrain:
     kind: str = "uphill"  # uphill | downhill | cross (cross: the test section is tilted sideways)
     slope_deg: float = 9.0
     run_in_m: float = 3.0
-    ramp_m: float = 5.0
-    test_m: float = 8.0
     transition_m: float = 4.0
 
     def _slope_at(self, x: float) -> float:
