@@ -34,6 +34,7 @@ from workbench.core import cdr
 from workbench.core.contract import ATTACHMENT_INTEGRITY, METADATA_INGEST, METADATA_RUN, TOPIC_BY_NAME
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogWriter
+from workbench.core.plausibility import TopicSpan, span_warnings
 
 MAX_EXAMPLES = 20  # quarantined records kept verbatim per topic and reason
 GAP_FACTOR = 5.0
@@ -52,6 +53,7 @@ class ReadOptions:
 
     topics: dict[str, str] = field(default_factory=dict)  # contract topic -> source stream
     imu_mount: str | None = None  # auto (default) | none | "R,P,Y" degrees
+    accel_convention: str | None = None  # auto (default) | specific-force | gravity
 
     def check(self) -> None:
         for contract in self.topics:
@@ -59,9 +61,10 @@ class ReadOptions:
                 raise IngestError(
                     f"--topic {contract}=...: {contract} is not a contract topic (known: {', '.join(sorted(TOPIC_BY_NAME))})"
                 )
-        from ingest.select import parse_mount  # noqa: PLC0415
+        from ingest.select import parse_accel, parse_mount  # noqa: PLC0415
 
         parse_mount(self.imu_mount)
+        parse_accel(self.accel_convention)
 
 
 @dataclass
@@ -139,6 +142,7 @@ class Source:
     raw: dict[str, RawStream] = field(default_factory=dict)
     quarantine: list[tuple[str, str, str]] = field(default_factory=list)  # (topic, where, reason)
     notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # physically implausible findings (also in doctor)
     clock: str = "source"  # which clock the log times come from
     clock_offset_ns: int | None = None  # other clock minus this one, when a second clock exists
     damage: Damage = field(default_factory=Damage)
@@ -435,6 +439,16 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
         "mounting": src.mounting,
         "damage": src.damage.to_dict(),
         "notes": src.notes,
+        "warnings": [
+            *src.warnings,
+            *span_warnings(
+                [
+                    TopicSpan(k, v["written"], v["first_ns"], v["last_ns"])
+                    for k, v in topics.items()
+                    if v["first_ns"] is not None and k != "/tf_static"
+                ]
+            ),
+        ],
         "records_read": sum(v["read"] for v in topics.values()),
         "records_written": sum(written.values()),
         "records_quarantined": len(src.quarantine),

@@ -4,8 +4,10 @@ The log is read by its own framing (0xA3 0x95, a type byte, then a body of the l
 record declares): every type defined by an FMT record is decoded with numpy and written under its
 own name (``/IMU``, ``/ATT``, ``/GPS``, ...) with a message type generated from its FMT (field
 names snake_cased, scaled formats c/C/e/E/L as the scaled value in float64, as pymavlink gives
-them). Both the old format (TimeMS) and the current one (TimeUS) are read; a record without a
-time field takes the time of the last timed record before it. /imu comes from the best of IMU,
+them). Every record is put on the autopilot's boot clock: TimeUS, TimeMS, or, in an old GPS record
+whose TimeMS is GPS time of week, its T (the field inside the span the other types agree on; FMTU
+units are read where the log has them); a record without a time field takes the time of the last
+timed record before it. /imu comes from the best of IMU,
 IMU2, IMU3 (or of the instances of IMU's ``I`` field), in base_link FLU with ATT's attitude;
 /gps from GPS.
 
@@ -184,12 +186,65 @@ def _decode(buf: bytes, f: Format, offsets: list[int]) -> dict[str, np.ndarray]:
     return out
 
 
-def _times(f: Format, cols: dict[str, np.ndarray]) -> np.ndarray | None:
-    if "TimeUS" in cols:
-        return cols["TimeUS"].astype(np.int64) * 1000
-    if "TimeMS" in cols:
-        return cols["TimeMS"].astype(np.int64) * 1_000_000
-    return None
+# Fields that may carry a record's time, with their unit in ns: TimeUS is boot time in every log;
+# TimeMS is boot time except in old GPS records, where it is GPS time of week and ``T`` is boot
+# time. A log's FMTU records (newer logs) name the fields whose unit is seconds ('s').
+TIME_FIELDS = {"TimeUS": 1000, "TimeMS": 1_000_000, "T": 1_000_000, "TimeMs": 1_000_000}
+MULTIPLIERS = {"F": 1e-6, "C": 1e-3, "B": 1e-2, "A": 1e-1, "0": 1.0, "1": 1.0}  # FMTU MultIds -> s
+
+
+def _fmtu_time_fields(
+    formats: dict[int, Format], decoded: dict[int, dict[str, np.ndarray]]
+) -> dict[int, dict[str, int]]:
+    """Per message type, its fields that the log's FMTU records give in seconds (unit 's'), with
+    their scale to ns."""
+    fmtu = next((decoded[t] for t, f in formats.items() if f.name == "FMTU" and t in decoded), None)
+    out: dict[int, dict[str, int]] = {}
+    if fmtu is None or not {"FmtType", "UnitIds", "MultIds"} <= set(fmtu):
+        return out
+    for typ, units, mults in zip(fmtu["FmtType"].tolist(), fmtu["UnitIds"], fmtu["MultIds"], strict=True):
+        f = formats.get(int(typ))
+        if f is None:
+            continue
+        for col, u, m in zip(f.columns, str(units), str(mults), strict=False):
+            if u == "s" and m in MULTIPLIERS:
+                out.setdefault(int(typ), {})[col] = round(MULTIPLIERS[m] * 1e9)
+    return out
+
+
+def _clock_fields(
+    formats: dict[int, Format], decoded: dict[int, dict[str, np.ndarray]]
+) -> tuple[dict[int, tuple[str, np.ndarray]], list[str]]:
+    """The boot-clock time field of every timed message type, and notes on the choices made.
+
+    A type with one time field uses it. A type with several (an old GPS record: TimeMS is GPS time
+    of week, T is boot time) takes the one whose values lie inside the span the other types agree
+    on (the median first and last time of the single-field types)."""
+    units = _fmtu_time_fields(formats, decoded)
+    cands: dict[int, dict[str, np.ndarray]] = {}
+    for typ, cols in decoded.items():
+        fields = {**{k: v for k, v in TIME_FIELDS.items() if k in cols}, **units.get(typ, {})}
+        if fields:
+            cands[typ] = {k: cols[k].astype(np.int64) * scale for k, scale in fields.items() if k in cols}
+    single = [next(iter(c.values())) for c in cands.values() if len(c) == 1 and next(iter(c.values())).size]
+    lo = float(np.median([v.min() for v in single])) if single else None
+    hi = float(np.median([v.max() for v in single])) if single else None
+    chosen: dict[int, tuple[str, np.ndarray]] = {}
+    notes: list[str] = []
+    for typ, c in cands.items():
+        if len(c) == 1 or lo is None or hi is None:
+            name = "TimeUS" if "TimeUS" in c else next(iter(c))
+        else:
+            tol = max(10e9, 0.05 * (hi - lo))
+            inside = {k: float(((v >= lo - tol) & (v <= hi + tol)).mean()) if v.size else 0.0 for k, v in c.items()}
+            name = max(c, key=lambda k: (inside[k], k == "TimeUS"))
+            others = [k for k in c if k != name]
+            notes.append(
+                f"{formats[typ].name}: times from {name} (boot clock: {inside[name]:.0%} inside the log's span); "
+                f"{', '.join(others)} kept as fields (not on the boot clock)"
+            )
+        chosen[typ] = (name, c[name])
+    return chosen, notes
 
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
@@ -205,32 +260,29 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     src = Source(path, NAME, clock="autopilot boot time")
     src.damage = damage
     # Times of every record in file order, so that untimed records can take the last one before.
-    decoded: dict[int, dict[str, np.ndarray]] = {}
-    timed: list[tuple[np.ndarray, np.ndarray]] = []  # (body offsets, times)
-    for typ, offs in bodies.items():
-        f = formats[typ]
-        decoded[typ] = _decode(buf, f, offs)
-        t = _times(f, decoded[typ])
-        if t is not None:
-            timed.append((np.asarray(offs), t))
+    decoded = {typ: _decode(buf, formats[typ], offs) for typ, offs in bodies.items()}
+    clocks, clock_notes = _clock_fields(formats, decoded)
+    src.notes.extend(clock_notes)
+    timed = [(np.asarray(bodies[typ]), t) for typ, (_, t) in clocks.items()]  # (body offsets, times)
     all_off = np.concatenate([o for o, _ in timed]) if timed else np.zeros(0, dtype=np.int64)
     all_t = np.concatenate([t for _, t in timed]) if timed else np.zeros(0, dtype=np.int64)
     order = np.argsort(all_off)
     all_off, all_t = all_off[order], all_t[order]
     if all_t.size:
         all_t = np.maximum.accumulate(all_t)  # "the last timed record before"
-    streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
+    streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], str]] = {}
     for typ, offs in sorted(bodies.items(), key=lambda x: formats[x[0]].name):
         f = formats[typ]
         cols = decoded[typ]
-        t = _times(f, cols)
-        base = "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)"
+        field_name, t = clocks.get(typ, ("", None))
+        base = f"{field_name} (autopilot boot time)"
         if t is None:
             idx = np.searchsorted(all_off, np.asarray(offs), side="right") - 1
-            t = np.where(idx >= 0, all_t[np.clip(idx, 0, max(0, all_t.size - 1))] if all_t.size else 0, 0).astype(
-                np.int64
+            # before the first timed record: that record's time (a log's header, not boot time 0)
+            t = (all_t[np.clip(idx, 0, all_t.size - 1)] if all_t.size else np.zeros(len(offs))).astype(np.int64)
+            base = (
+                "the time of the last timed record before it (the record has no time field; the first one's before it)"
             )
-            base = "the time of the last timed record before it (the record has no time field)"
         names: dict[str, str] = {}
         items = []
         for c, col in zip(f.format, f.columns, strict=True):
@@ -244,7 +296,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         topic = src.source_topic(f.name)
         out = {"log_time": t, **{names[k]: v for k, v in cols.items()}}
         src.add(topic, out, read=len(offs), msgtype=msgtype, source=f.name, kind="source", time_base=base)
-        streams[f.name] = (t, cols)
+        streams[f.name] = (t, cols, base)
     for typ, f in formats.items():
         if typ not in bodies and f.name != "FMT":
             src.not_written.append(
@@ -255,7 +307,13 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         cands.append(_gps(streams["GPS"]))
     if not any(c.contract == "/imu" for c in cands):
         src.notes.append("no IMU records: no /imu (every message type is kept under its own name)")
-    derive(src, cands, getattr(opts, "topics", None), getattr(opts, "imu_mount", None))
+    derive(
+        src,
+        cands,
+        getattr(opts, "topics", None),
+        getattr(opts, "imu_mount", None),
+        getattr(opts, "accel_convention", None),
+    )
     return src
 
 
@@ -271,14 +329,14 @@ def _rot(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
     )
 
 
-def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]) -> list[Candidate]:
+def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], str]]) -> list[Candidate]:
     att = streams.get("ATT")
     out = []
     sets: list[tuple[str, np.ndarray, dict[str, np.ndarray]]] = []
     for name in ("IMU", "IMU2", "IMU3"):
         if name not in streams:
             continue
-        t, cols = streams[name]
+        t, cols, base = streams[name]
         if not all(k in cols for k in ("GyrX", "GyrY", "GyrZ", "AccX", "AccY", "AccZ")):
             continue
         if "I" in cols and np.unique(cols["I"]).size > 1:
@@ -292,19 +350,18 @@ def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray]]]
         acc = np.column_stack([cols[k] for k in ("AccX", "AccY", "AccZ")]).astype(np.float64)
         r = None
         if att is not None and all(k in att[1] for k in ("Roll", "Pitch", "Yaw")):
-            ta, ac = att
+            ta, ac, _ = att
             idx = nearest_before(ta, t)
             r = _rot(*(np.radians(ac[k].astype(np.float64)[idx]) for k in ("Roll", "Pitch", "Yaw")))
         imu_cols = imu_from_frd(t, gyro, acc, r)
         if r is None:
             imu_cols.pop("orientation.w", None)
-        base = "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)"
         out.append(Candidate(name, "/imu", "sensor_msgs/msg/Imu", imu_cols, int(t.size), base))
     return out
 
 
-def _gps(stream: tuple[np.ndarray, dict[str, np.ndarray]]) -> Candidate:
-    t, cols = stream
+def _gps(stream: tuple[np.ndarray, dict[str, np.ndarray], str]) -> Candidate:
+    t, cols, base = stream
     lat = cols.get("Lat", np.zeros(t.size))
     lon = cols.get("Lng", cols.get("Lon", np.zeros(t.size)))
     alt = cols.get("Alt", np.zeros(t.size)).astype(np.float64)
@@ -326,5 +383,5 @@ def _gps(stream: tuple[np.ndarray, dict[str, np.ndarray]]) -> Candidate:
         "sensor_msgs/msg/NavSatFix",
         out,
         int(t.size),
-        "TimeUS (autopilot boot time)" if "TimeUS" in cols else "TimeMS (autopilot boot time)",
+        base,
     )

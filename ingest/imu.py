@@ -15,11 +15,13 @@ where the log has none.
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from workbench.core.config import G
+from workbench.core.plausibility import rest_tilt_warning
 
 VEC = ("angular_velocity", "linear_acceleration")
 APPLY_ABOVE_DEG = 10.0  # auto mounting applies when gravity at rest is further than this from +z
@@ -121,7 +123,8 @@ def matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
 
 
 def estimate_mount(cols: dict[str, Any]) -> dict[str, Any]:
-    """The sensor's rotation to base_link (v_base = R v_sensor) from the log itself."""
+    """The sensor's rotation to base_link (v_base = R v_sensor) from the at-rest accelerometer and
+    the direction of motion (the accelerometer read as specific force)."""
     with np.errstate(all="ignore"):
         return _estimate_mount(cols)
 
@@ -164,6 +167,383 @@ def _estimate_mount(cols: dict[str, Any]) -> dict[str, Any]:
         matrix=r.tolist(),
     )
     return out
+
+
+# ============================================================================== evidence
+
+
+@dataclass
+class YawReference:
+    """A yaw rate of the vehicle from another sensor (odometry, GNSS course), rad/s, world z up."""
+
+    name: str
+    t_ns: np.ndarray
+    rate: np.ndarray
+
+
+MIN_TURN_RAD_S = 0.02  # a reference must turn at least this much (std) to be compared with the gyro
+AGREE_R = 0.5  # |Pearson r| above which two yaw rates are taken to agree (+) or oppose (-)
+
+
+def _unit_quats(cols: dict[str, Any]) -> np.ndarray:
+    n = _n(cols)
+    q = np.column_stack([np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) for a in "xyzw"])
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
+
+
+def _quat_matrices(q: np.ndarray) -> np.ndarray:
+    from ingest.mapping import quat_to_matrix  # noqa: PLC0415
+
+    return quat_to_matrix(q)
+
+
+def body_rates(t_ns: np.ndarray, r_ws: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(midpoint times, body angular rates (n-1, 3)) that an orientation series implies."""
+    dt = np.diff(t_ns).astype(np.float64) / 1e9
+    d = np.einsum("nji,njk->nik", r_ws[:-1], r_ws[1:])  # R_k^T R_k+1
+    w = np.column_stack([d[:, 2, 1] - d[:, 1, 2], d[:, 0, 2] - d[:, 2, 0], d[:, 1, 0] - d[:, 0, 1]]) / 2
+    with np.errstate(all="ignore"):
+        w = w / dt[:, None]
+    w[~(dt > 0)] = np.nan
+    return (t_ns[:-1] + t_ns[1:]) // 2, w
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> float | None:
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 20 or np.std(a[ok]) < 1e-9 or np.std(b[ok]) < 1e-9:
+        return None
+    return round(float(np.corrcoef(a[ok], b[ok])[0, 1]), 3)
+
+
+def _smoothed_at(t_ns: np.ndarray, v: np.ndarray, t_query: np.ndarray, period_s: float) -> np.ndarray:
+    """``v`` averaged over ``period_s`` around each query time (linear between samples)."""
+    if t_ns.size < 2:
+        return np.full(t_query.size, np.nan)
+    dt = max(1e-6, float(np.median(np.diff(t_ns))) / 1e9)
+    k = max(1, round(period_s / dt))
+    vv = np.nan_to_num(v)
+    sm = np.convolve(vv, np.ones(k) / k, mode="same") if k > 1 else vv
+    out = np.interp(t_query, t_ns, sm)
+    out[(t_query < t_ns[0]) | (t_query > t_ns[-1])] = np.nan
+    return out
+
+
+def yaw_correlation(t_ns: np.ndarray, gyro_z: np.ndarray, ref: YawReference) -> float | None:
+    """Pearson r of the gyro's z rate against a reference yaw rate, on the reference's times, where
+    the reference turns enough to say anything (None otherwise)."""
+    ok = np.isfinite(ref.rate)
+    if ok.sum() < 20 or float(np.std(ref.rate[ok])) < MIN_TURN_RAD_S:
+        return None
+    tr = ref.t_ns[ok]
+    period = float(np.median(np.diff(tr))) / 1e9 if tr.size > 1 else 0.1
+    return _corr(_smoothed_at(t_ns, gyro_z, tr, period), ref.rate[ok])
+
+
+def yaw_references(streams: dict[str, dict[str, Any]]) -> list[YawReference]:
+    """The vehicle's yaw rate from the other contract topics of the log: /odom's twist and its pose's
+    heading, and the course of /gps's fixes while the vehicle moves (> 0.3 m/s)."""
+    out: list[YawReference] = []
+    with np.errstate(all="ignore"):
+        odom = streams.get("/odom")
+        if odom is not None and "twist.twist.angular.z" in odom:
+            t = np.asarray(odom["log_time"], dtype=np.int64)
+            out.append(
+                YawReference("/odom twist.angular.z", t, np.asarray(odom["twist.twist.angular.z"], dtype=np.float64))
+            )
+            if all(f"pose.pose.orientation.{a}" in odom for a in "xyzw") and t.size > 2:
+                x, y, z, w = (np.asarray(odom[f"pose.pose.orientation.{a}"], dtype=np.float64) for a in "xyzw")
+                yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+                dt = np.diff(t) / 1e9
+                rate = np.where(dt > 0, np.diff(yaw) / np.where(dt > 0, dt, 1.0), np.nan)
+                if np.nanstd(rate) > 0:
+                    out.append(YawReference("/odom pose heading", (t[:-1] + t[1:]) // 2, rate))
+        gps = streams.get("/gps")
+        if gps is not None and "latitude" in gps and "longitude" in gps:
+            t = np.asarray(gps["log_time"], dtype=np.int64)
+            lat = np.asarray(gps["latitude"], dtype=np.float64)
+            lon = np.asarray(gps["longitude"], dtype=np.float64)
+            ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90)
+            if ok.sum() > 3:
+                t, lat, lon = t[ok], lat[ok], lon[ok]
+                e, nn = enu_of(lat, lon)
+                dt = np.diff(t) / 1e9
+                de, dn = np.diff(e), np.diff(nn)
+                speed = np.hypot(de, dn) / np.where(dt > 0, dt, np.nan)
+                course = np.unwrap(np.arctan2(dn, de))
+                tm = (t[:-1] + t[1:]) // 2
+                rate = np.diff(course) / (np.diff(tm) / 1e9)
+                rate[~((speed[:-1] > 0.3) & (speed[1:] > 0.3))] = np.nan
+                out.append(YawReference("/gps course", tm[1:] // 2 + tm[:-1] // 2, rate))
+    return out
+
+
+EARTH_RADIUS_M = 6378137.0
+
+
+def enu_of(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) of fixes on a local tangent plane at the first fix (equirectangular:
+    well under a centimetre of error over a few kilometres)."""
+    lat0 = math.radians(float(lat_deg[0]))
+    east = np.radians(lon_deg - lon_deg[0]) * EARTH_RADIUS_M * math.cos(lat0)
+    north = np.radians(lat_deg - lat_deg[0]) * EARTH_RADIUS_M
+    return east, north
+
+
+ACCEL_CONVENTIONS = ("auto", "specific-force", "gravity")
+NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])  # a body rotation: 180 deg about x
+
+
+@dataclass
+class MountDecision:
+    """How /imu reached base_link: the accelerometer's sign convention, the mounting rotation, the
+    gyro's z sign and the orientation, each with the evidence it rests on (ingest report)."""
+
+    rest_samples: int = 0
+    found: bool = False  # a phase at rest was found (gravity could be measured)
+    why: str = ""
+    accel_convention: str = "specific force"  # or "gravity (sign inverted)"
+    accel_how: str = "as logged"
+    frames: str = "ENU/FLU (REP-103)"  # or "NED/FRD (converted)"
+    gravity_off_z_deg: float | None = None  # after the accelerometer convention
+    rotation_rpy_deg: list[float] | None = None
+    yaw_from_motion: bool = False
+    applied: str | bool = False
+    gyro_z: str = "as logged"
+    orientation: str = "none in the log"
+    orientation_gravity_deg: float | None = None  # at rest: accelerometer against the orientation's gravity
+    orientation_yaw_r: float | None = None  # orientation's own yaw rate against the gyro z
+    gyro_yaw_r: dict[str, float] = field(default_factory=dict)  # gyro z against each reference
+    rest_tilt_deg: float | None = None  # as written: how far from level the vehicle stands at rest
+    evidence: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
+    c = float(np.dot(a, b) / (np.linalg.norm(a) * np.linalg.norm(b)))
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _orientation_check(cols: dict[str, Any], rest: np.ndarray) -> tuple[float | None, float | None]:
+    """(angle at rest between the accelerometer and the gravity the orientation implies, r of the
+    orientation's own yaw rate against gyro z)."""
+    if not has_orientation(cols):
+        return None, None
+    n = _n(cols)
+    t = np.asarray(cols["log_time"], dtype=np.int64)
+    rm = _quat_matrices(_unit_quats(cols))
+    acc = _vec(cols, "linear_acceleration", n)
+    grav = None
+    if rest.sum() >= 10:
+        pred = np.nanmedian(rm[rest][:, 2, :], axis=0)  # R^T e_z: +z world in the sensor frame
+        grav = round(_angle_deg(np.nanmedian(acc[rest], axis=0), pred), 2)
+    r_yaw = None
+    if n > 20:
+        tm, w = body_rates(t, rm)
+        gz = _vec(cols, "angular_velocity", n)[:, 2]
+        r_yaw = _corr((gz[:-1] + gz[1:]) / 2, w[:, 2]) if np.nanstd(w[:, 2]) > MIN_TURN_RAD_S else None
+    return grav, r_yaw
+
+
+def _gyro_refs(cols: dict[str, Any], refs: list[YawReference]) -> dict[str, float]:
+    n = _n(cols)
+    t = np.asarray(cols["log_time"], dtype=np.int64)
+    gz = _vec(cols, "angular_velocity", n)[:, 2]
+    out = {}
+    for ref in refs:
+        r = yaw_correlation(t, gz, ref)
+        if r is not None:
+            out[ref.name] = r
+    return out
+
+
+def _set_vec(cols: dict[str, Any], key: str, v: np.ndarray) -> None:
+    for i, a in enumerate("xyz"):
+        cols[f"{key}.{a}"] = v[:, i]
+
+
+def decide(
+    cols: dict[str, Any],
+    mode: str,
+    given: np.ndarray | None,
+    accel: str = "auto",
+    refs: list[YawReference] | None = None,
+    ros: bool = True,
+) -> MountDecision:
+    """Bring an Imu's columns to base_link from all the evidence the log has, in place.
+
+    Conventions are told apart from mountings: an accelerometer that reports gravity (it reads
+    -g on z at rest while the logged orientation says level) is negated, not rotated; a sensor
+    whose gyro z opposes the vehicle's yaw rate (odometry, GNSS course) while its accelerometer
+    reads -g is NED/FRD (rotated 180 deg about x, its orientation re-expressed ENU/FLU). Where
+    the evidence disagrees, the decision says so with the numbers; an orientation that contradicts
+    the written gyro or accelerometer is replaced by one estimated from them (never written).
+    ``ros``: the source claims REP-103/145 (a ROS message), which breaks ties towards one flipped
+    sign over a whole foreign frame convention."""
+    with np.errstate(all="ignore"):
+        return _decide(cols, mode, given, accel, refs or [], ros)
+
+
+def _decide(
+    cols: dict[str, Any], mode: str, given: np.ndarray | None, accel: str, refs: list[YawReference], ros: bool
+) -> MountDecision:
+    n = _n(cols)
+    t = np.asarray(cols["log_time"], dtype=np.int64)
+    gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
+    rest = rest_mask(t, gyro, acc)
+    d = MountDecision(rest_samples=int(rest.sum()))
+    had_orientation = has_orientation(cols)
+    grav0, yaw_r0 = _orientation_check(cols, rest)
+    refs_r0 = _gyro_refs(cols, refs)
+    if had_orientation:
+        d.orientation = "logged"
+        if grav0 is not None:
+            d.evidence.append(
+                f"at rest the accelerometer is {grav0:.1f} deg from the gravity the logged orientation implies"
+            )
+        if yaw_r0 is not None:
+            d.evidence.append(f"the logged orientation's yaw rate against gyro z: r = {yaw_r0:+.3f}")
+    for name, r in refs_r0.items():
+        d.evidence.append(f"gyro z against {name}: r = {r:+.3f}")
+    opposed = [k for k, r in refs_r0.items() if r <= -AGREE_R]
+    agreed = [k for k, r in refs_r0.items() if r >= AGREE_R]
+    f = np.nanmedian(acc[rest], axis=0) if rest.sum() >= 10 else None
+    down = f is not None and _angle_deg(f, np.array([0.0, 0.0, 1.0])) > 150.0
+    frd = False
+    if accel != "auto":
+        negate = accel == "gravity"
+        d.accel_how = f"given (--accel-convention {accel})"
+    elif f is None:
+        negate = False
+        d.accel_how = "as logged (no phase at rest to tell)"
+    elif grav0 is not None and grav0 > 150.0:
+        # The orientation and the accelerometer disagree by a sign: either the driver reports
+        # gravity, or the whole sensor is NED/FRD. The vehicle's yaw tells the two apart.
+        frd = (bool(opposed) and not agreed) or (not refs_r0 and not ros)
+        negate = not frd
+        d.accel_how = f"auto: at rest it reads {grav0:.0f} deg from the gravity of the logged orientation" + (
+            f" and gyro z opposes {', '.join(opposed)}: a NED/FRD sensor"
+            if frd
+            else (
+                f" while gyro z agrees with the orientation's own yaw rate (r = {yaw_r0:+.2f})"
+                if yaw_r0 is not None and yaw_r0 >= AGREE_R
+                else " and nothing in the log says the sensor is NED/FRD"
+            )
+            + ": the driver reports gravity, not specific force"
+        )
+    elif down and not had_orientation and agreed and not opposed:
+        negate = True
+        d.accel_how = (
+            f"auto: it reads -g on z at rest while gyro z agrees with {', '.join(agreed)} (an upside-down sensor "
+            "would oppose it): the driver reports gravity, not specific force"
+        )
+    else:
+        negate = False
+        if down and not had_orientation and not refs_r0:
+            d.warnings.append(
+                "/imu: the accelerometer reads -g on z at rest and nothing else in the log (no orientation, no turning "
+                "odometry or GNSS course) tells an upside-down sensor from a driver that reports gravity; taken as "
+                "mounted upside down. If the sensor sits upright: --accel-convention gravity"
+            )
+    if negate:
+        acc = -acc
+        _set_vec(cols, "linear_acceleration", acc)
+        d.accel_convention = "gravity (sign inverted)"
+        d.evidence.append("accelerometer negated: specific force = -reading")
+    if frd:
+        d.frames = "NED/FRD (converted to ENU/FLU)"
+        _set_vec(cols, "angular_velocity", gyro @ FRD_TO_FLU.T)
+        _set_vec(cols, "linear_acceleration", acc @ FRD_TO_FLU.T)
+        if had_orientation:
+            rm = NED_TO_ENU @ _quat_matrices(_unit_quats(cols)) @ FRD_TO_FLU
+            _set_quats(cols, rm)
+    est = _estimate_mount(cols)
+    d.found = bool(est.get("found"))
+    d.why = str(est.get("why", ""))
+    if d.found:
+        d.gravity_off_z_deg = est["gravity_off_z_deg"]
+        d.rotation_rpy_deg = est["rotation_rpy_deg"]
+        d.yaw_from_motion = bool(est["yaw_from_motion"])
+    if mode == "given" and given is not None:
+        apply_mount(cols, given)
+        d.applied = "given by --imu-mount"
+    elif mode == "auto" and d.found and (d.gravity_off_z_deg or 0.0) > APPLY_ABOVE_DEG:
+        apply_mount(cols, np.array(est["matrix"]))
+        d.applied = f"auto: gravity at rest {d.gravity_off_z_deg:.1f} deg from base_link +z (> {APPLY_ABOVE_DEG:g})"
+    elif mode != "auto":
+        d.applied = "not applied (--imu-mount none)"
+    # The gyro's yaw against the vehicle's, once the sensor is in base_link.
+    refs_r = _gyro_refs(cols, refs)
+    d.gyro_yaw_r = refs_r
+    opp = {k: r for k, r in refs_r.items() if r <= -AGREE_R}
+    agr = {k: r for k, r in refs_r.items() if r >= AGREE_R}
+    _, yaw_r = _orientation_check(
+        cols, rest_mask(t, _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n))
+    )
+    if opp and not agr:
+        said = ", ".join(f"{k} (r = {r:+.2f})" for k, r in opp.items())
+        votes = len(opp) + int(yaw_r is not None and yaw_r <= -AGREE_R)
+        if votes >= 2:
+            g = _vec(cols, "angular_velocity", n)
+            g[:, 2] = -g[:, 2]
+            _set_vec(cols, "angular_velocity", g)
+            d.gyro_z = f"inverted: gyro z opposed {said}" + (
+                f" and the orientation's own yaw rate (r = {yaw_r:+.2f})"
+                if yaw_r is not None and yaw_r <= -AGREE_R
+                else ""
+            )
+            d.warnings.append(f"/imu: gyro z is anti-correlated with {said}: its sign was inverted (an inverted axis)")
+        else:
+            d.warnings.append(
+                f"/imu: gyro z is anti-correlated with {said}; one source against another cannot say which is wrong, "
+                "so nothing was changed: check the IMU's z axis and the odometry's sign"
+            )
+    # Never write an orientation that contradicts the written gyro or accelerometer.
+    rest2 = rest_mask(t, _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n))
+    grav, yaw_r = _orientation_check(cols, rest2)
+    d.orientation_gravity_deg, d.orientation_yaw_r = grav, yaw_r
+    bad = []
+    if grav is not None and grav > 30.0:
+        bad.append(f"at rest its gravity is {grav:.0f} deg from the accelerometer's")
+    if yaw_r is not None and yaw_r <= -AGREE_R:
+        bad.append(f"its yaw rate opposes gyro z (r = {yaw_r:+.2f})")
+    if bad:
+        for key in ("orientation.x", "orientation.y", "orientation.z", "orientation.w", "orientation_covariance"):
+            cols.pop(key, None)
+        d.orientation = (
+            "replaced (estimated from gyro and accelerometer): the logged one contradicts them: " + "; ".join(bad)
+        )
+        d.warnings.append(
+            f"/imu: the logged orientation contradicts the written gyro/accelerometer ({'; '.join(bad)}); replaced by an estimate"
+        )
+    elif had_orientation:
+        d.orientation = (
+            "logged"
+            + (", re-expressed ENU/FLU" if frd else "")
+            + (", rotated with the mounting" if d.applied and d.applied != "not applied (--imu-mount none)" else "")
+        )
+    acc2 = _vec(cols, "linear_acceleration", n)
+    if rest2.sum() >= 10:
+        tilt = _angle_deg(np.nanmedian(acc2[rest2], axis=0), np.array([0.0, 0.0, 1.0]))
+        if has_orientation(cols):
+            rz = _quat_matrices(_unit_quats(cols))[rest2][:, 2, 2]
+            tilt = max(tilt, math.degrees(math.acos(max(-1.0, min(1.0, float(np.nanmedian(rz)))))))
+        d.rest_tilt_deg = round(tilt, 2)
+        w = rest_tilt_warning(tilt, "/imu")
+        if w:
+            d.warnings.append(w)
+    return d
+
+
+def _set_quats(cols: dict[str, Any], rm: np.ndarray) -> None:
+    from ingest.mapping import quat_from_matrices  # noqa: PLC0415
+
+    q = quat_from_matrices(rm)
+    for i, a in enumerate("xyzw"):
+        cols[f"orientation.{a}"] = q[:, i]
 
 
 def apply_mount(cols: dict[str, Any], r: np.ndarray) -> None:

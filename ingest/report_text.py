@@ -1,5 +1,6 @@
-"""The ingest report as a terminal shows it, and the short JSON form ``workbench ingest --json``
-prints (the full report is ``integrity/<run>.json`` in the campaign)."""
+"""The ingest report as a terminal shows it, and the JSON form ``workbench ingest --json`` prints:
+every line of the text has its field there (counts, time bases, choices, mounting, notes,
+warnings; tested field by field); the full report is also attached to the run's MCAP."""
 
 from __future__ import annotations
 
@@ -13,7 +14,10 @@ def json_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for r in rows:
         topics = {
-            t: {k: v.get(k) for k in ("kind", "source", "time_base", "read", "written", "quarantined", "reasons")}
+            t: {
+                k: v.get(k)
+                for k in ("kind", "source", "time_base", "read", "written", "quarantined", "reasons", "rate_hz", "gaps")
+            }
             for rep in r["reports"]
             for t, v in rep["topics"].items()
         }
@@ -28,6 +32,10 @@ def json_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "damage": [rep["damage"] for rep in r["reports"]],
                 "choices": [c for rep in r["reports"] for c in rep["choices"]],
                 "not_written": [c for rep in r["reports"] for c in rep["not_written"]],
+                "mounting": [rep.get("mounting") for rep in r["reports"]],
+                "notes": [n for rep in r["reports"] for n in rep["notes"]],
+                "warnings": [w for rep in r["reports"] for w in rep.get("warnings", [])],
+                "redone": r.get("redone"),
             }
         )
     return out
@@ -88,18 +96,40 @@ def report_lines(rep: dict[str, Any]) -> list[str]:
         if c["alternatives"] or c["how"] == "override":
             scores = ", ".join(f"{k} {v['score']:.2f}" for k, v in c["scores"].items())
             out.append(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']}; scores {scores}); {c['hint']}")
-    m = rep.get("mounting")
-    if m and m.get("found"):
-        out.append(
-            f"  imu mounting: gravity at rest {m['gravity_off_z_deg']} deg from +z, rotation {m['rotation_rpy_deg']} deg; "
-            f"applied: {m['applied'] or 'no (within 10 deg of level)'}"
-        )
+    out += mounting_lines(rep.get("mounting"))
     by_reason: dict[str, list[str]] = {}
     for nw in rep.get("not_written", []):
         by_reason.setdefault(nw["reason"], []).append(nw["source"])
     for reason, names in by_reason.items():
         shown = ", ".join(names[:12]) + (f" and {len(names) - 12} more" if len(names) > 12 else "")
         out.append(f"  not written ({reason}): {shown}")
-    for note in rep["notes"][:6]:
+    for note in rep["notes"]:
         out.append(f"  note: {note}")
+    for w in rep.get("warnings", []):
+        out.append(f"  WARNING: {w}")
+    return out
+
+
+def mounting_lines(m: dict[str, Any] | None) -> list[str]:
+    """How /imu reached base_link, as the report prints it (every field of ``ingest.imu.MountDecision``
+    that says something)."""
+    if not m:
+        return []
+    out = []
+    if m.get("found"):
+        out.append(
+            f"  imu mounting: gravity at rest {m['gravity_off_z_deg']} deg from +z, rotation {m['rotation_rpy_deg']} deg; "
+            f"applied: {m['applied'] or 'no (within 10 deg of level)'}"
+        )
+    else:
+        out.append(
+            f"  imu mounting: not estimated ({m.get('why') or 'no phase at rest'}); applied: {m.get('applied') or 'no'}"
+        )
+    out.append(
+        f"  imu conventions: accelerometer {m['accel_convention']} ({m['accel_how']}); frames {m['frames']}; "
+        f"gyro z {m['gyro_z']}; orientation {m['orientation']}"
+        + (f"; at rest {m['rest_tilt_deg']} deg from level" if m.get("rest_tilt_deg") is not None else "")
+    )
+    for e in m.get("evidence", []):
+        out.append(f"  imu evidence: {e}")
     return out

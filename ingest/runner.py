@@ -433,15 +433,17 @@ def ingest(
     progress: bool = True,
     topics: dict[str, str] | None = None,
     imu_mount: str | None = None,
+    accel_convention: str | None = None,
     address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Ingest every run found in ``paths`` into ``campaign``; returns one row per run.
 
     ``topics`` (contract topic -> source stream) overrides the choice of source streams;
-    ``imu_mount`` is auto (default), none, or "R,P,Y" in degrees."""
+    ``imu_mount`` is auto (default), none, or "R,P,Y" in degrees; ``accel_convention`` auto
+    (default), specific-force or gravity."""
     if fmt is not None and fmt not in FORMATS:
         raise IngestError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
-    options = ReadOptions(dict(topics or {}), imu_mount)
+    options = ReadOptions(dict(topics or {}), imu_mount, accel_convention)
     options.check()
     if mapping is not None:
         load_mapping(mapping)  # a bad mapping is one clear error before any work

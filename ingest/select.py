@@ -121,21 +121,26 @@ def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
 
 
 def derive(
-    src: Source, cands: list[Candidate], overrides: dict[str, str] | None = None, imu_mount: str | None = None
+    src: Source,
+    cands: list[Candidate],
+    overrides: dict[str, str] | None = None,
+    imu_mount: str | None = None,
+    accel_convention: str | None = None,
 ) -> None:
-    """Feed every contract topic that has candidates from its chosen source stream."""
+    """Feed every contract topic that has candidates from its chosen source stream (/imu last, so
+    that its mounting can be checked against the odometry's and the GNSS's yaw)."""
     overrides = overrides or {}
     by_contract: dict[str, list[Candidate]] = {}
     for c in cands:
         by_contract.setdefault(c.contract, []).append(c)
-    for contract, items in by_contract.items():
+    for contract, items in sorted(by_contract.items(), key=lambda kv: kv[0] == "/imu"):
         chosen = choose(src, contract, items, overrides.get(contract))
         if chosen is None:
             continue
         cols = dict(chosen.columns)
         modified = False
         if contract == "/imu":
-            modified = mount_and_orient(src, cols, imu_mount)
+            modified = mount_and_orient(src, cols, imu_mount, accel_convention)
         st = src.add(
             contract, cols, read=chosen.read, msgtype=chosen.msgtype, source=chosen.source, time_base=chosen.time_base
         )
@@ -151,31 +156,40 @@ def derive(
         choose(src, contract, [], overrides[contract])
 
 
-def mount_and_orient(src: Source, cols: dict[str, Any], mode_text: str | None) -> bool:
-    """Check the IMU's mounting (applied per ``--imu-mount``) and fill a missing orientation;
-    returns whether the columns changed."""
+def parse_accel(text: str | None) -> str:
+    """``auto`` | ``specific-force`` | ``gravity`` (the driver reports gravity: specific force = -reading)."""
+    value = text or "auto"
+    if value not in imu.ACCEL_CONVENTIONS:
+        raise IngestError(
+            f"--accel-convention {text!r}: use auto, specific-force (REP-145: +g on z at rest, level) or gravity "
+            "(the driver reports gravity: -g on z at rest, level)"
+        )
+    return value
+
+
+def mount_and_orient(src: Source, cols: dict[str, Any], mode_text: str | None, accel_text: str | None = None) -> bool:
+    """Bring /imu to base_link from all the evidence (``ingest.imu.decide``: the accelerometer's
+    convention, the mounting per ``--imu-mount``, the gyro's sign, the orientation) and fill a
+    missing orientation; returns whether the columns changed."""
     mode, given = parse_mount(mode_text)
-    est = imu.estimate_mount(cols)
-    applied = False
-    if mode == "given" and given is not None:
-        imu.apply_mount(cols, given)
-        applied = True
-        est["applied"] = "given by --imu-mount"
-    elif mode == "auto" and est.get("found") and est["gravity_off_z_deg"] > imu.APPLY_ABOVE_DEG:
-        imu.apply_mount(cols, np.array(est["matrix"]))
-        applied = True
-        est["applied"] = (
-            f"auto: gravity at rest {est['gravity_off_z_deg']:.1f} deg from base_link +z (> {imu.APPLY_ABOVE_DEG:g})"
-        )
+    refs = imu.yaw_references({k: st.columns for k, st in src.streams.items()})
+    before = {k: cols.get(k) for k in cols}
+    d = imu.decide(cols, mode, given, parse_accel(accel_text), refs)
+    changed = set(cols) != set(before) or any(cols[k] is not before[k] for k in cols)
+    if d.applied and d.applied != "not applied (--imu-mount none)" and d.applied != "given by --imu-mount":
         src.notes.append(
-            f"/imu: the sensor is not level-mounted (gravity at rest {est['gravity_off_z_deg']:.1f} deg from +z): "
-            f"rotated by roll/pitch/yaw {est['rotation_rpy_deg']} deg to base_link; --imu-mount none keeps it as logged"
+            f"/imu: the sensor is not level-mounted (gravity at rest {d.gravity_off_z_deg:.1f} deg from +z): "
+            f"rotated by roll/pitch/yaw {d.rotation_rpy_deg} deg to base_link; --imu-mount none keeps it as logged"
         )
-    else:
-        est["applied"] = False if mode == "auto" else "not applied (--imu-mount none)"
-    est.pop("matrix", None)
-    src.mounting = est
+    if d.accel_convention != "specific force":
+        src.notes.append(
+            f"/imu: {d.accel_how}; the accelerometer was negated (--accel-convention specific-force keeps it as logged)"
+        )
+    if d.frames != "ENU/FLU (REP-103)":
+        src.notes.append(f"/imu: {d.accel_how}; converted to ENU/FLU (rotated 180 deg about x)")
+    src.warnings.extend(d.warnings)
+    src.mounting = d.to_dict()
     note = imu.fill_orientation(cols)
     if note:
         src.notes.append(f"/imu: {note}")
-    return applied or note is not None
+    return changed or note is not None

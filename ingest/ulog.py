@@ -312,6 +312,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             kind="source",
             time_base="timestamp (autopilot boot time)",
         )
+    _logging_span(src, struct.unpack_from("<Q", buf, 8)[0] * 1000)
     src.notes.append(f"{len(u.dropouts)} logger dropouts in all ({sum(u.dropouts)} ms)")
     if u.params:
         src.notes.append(f"{u.params} parameters in the log (not a stream: kept in the source file)")
@@ -321,8 +322,33 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             cands.append(_imu(cols, att[1] if att else None, topic_name))
     if not cands:
         src.notes.append("no sensor_combined topic: no /imu (every logged topic is kept under its own name)")
-    derive(src, cands, getattr(opts, "topics", None), getattr(opts, "imu_mount", None))
+    derive(
+        src,
+        cands,
+        getattr(opts, "topics", None),
+        getattr(opts, "imu_mount", None),
+        getattr(opts, "accel_convention", None),
+    )
     return src
+
+
+def _logging_span(src: Source, start_ns: int) -> None:
+    """Report the logging span (from the header's start time to the last message) and the messages
+    stamped before logging started (kept as logged: their own timestamps)."""
+    last = max((int(np.max(st.columns["log_time"])) for st in src.streams.values() if st.n), default=start_ns)
+    before = {
+        st.source: int((np.asarray(st.columns["log_time"]) < start_ns).sum())
+        for st in src.streams.values()
+        if st.n and (np.asarray(st.columns["log_time"]) < start_ns).any()
+    }
+    src.notes.append(
+        f"logging span {start_ns / 1e9:.3f}..{last / 1e9:.3f} s ({(last - start_ns) / 1e9:.1f} s, from the header's start time)"
+    )
+    if before:
+        shown = ", ".join(f"{k} ({v})" for k, v in sorted(before.items(), key=lambda kv: -kv[1])[:8])
+        src.notes.append(
+            f"{sum(before.values())} messages stamped before logging started, kept with their own timestamps: {shown}"
+        )
 
 
 def _imu(cols: dict[str, np.ndarray], att: dict[str, np.ndarray] | None, name: str) -> Candidate:

@@ -50,7 +50,7 @@ def _mcap_counts(row: dict) -> dict[str, int]:
 def _independent(path: Path) -> dict[str, int]:
     """Records per source stream as another tool counts them."""
     name = path.name
-    if name.startswith("ros2_"):
+    if name.startswith(("ros1_", "ros2_")):
         from rosbags.highlevel import AnyReader  # noqa: PLC0415
 
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:

@@ -155,6 +155,8 @@ def cmd_doctor(args: argparse.Namespace, cfg: Config) -> int:
                 for tp in rep.topics
             ]
             print(table(rows))
+        for w in rep.implausible:
+            print(f"WARNING (implausible): {w}")
         for w in rep.warnings:
             print(f"warning: {w}")
         for p in rep.problems[1:]:
@@ -301,6 +303,7 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         executor=args.executor,
         topics=_topic_overrides(args.topic),
         imu_mount=args.imu_mount,
+        accel_convention=args.accel_convention,
         address=args.address,
     )
     if args.json:
@@ -1150,7 +1153,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the IMU's rotation to base_link: auto (default: found from the at-rest phases, applied when gravity is "
         "more than 10 deg off +z), none (as logged), or roll,pitch,yaw in degrees",
     )
-    p.add_argument("--json", action="store_true", help="per source: output path and per-topic counts")
+    p.add_argument(
+        "--accel-convention",
+        default="auto",
+        choices=["auto", "specific-force", "gravity"],
+        help="what the accelerometer reports: auto (default: from the logged orientation, the gyro against the "
+        "odometry's or GNSS's yaw, and the at-rest reading), specific-force (REP-145: +g on z when level) or "
+        "gravity (-g on z when level: negated on ingest)",
+    )
+    p.add_argument(
+        "--json", action="store_true", help="the whole report per run: counts, mounting, choices, notes, warnings"
+    )
     p.set_defaults(func=cmd_ingest)
 
     p = sub.add_parser("analyze", help="analyses of runs: stability (DSE, events) and Table VI peaks", parents=[common])

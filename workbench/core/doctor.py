@@ -31,8 +31,10 @@ from typing import Any
 import numpy as np
 
 from workbench.core import cdr
+from workbench.core.contract import ATTACHMENT_INTEGRITY
 from workbench.core.errors import LogFileError
 from workbench.core.logfile import LogWriter
+from workbench.core.plausibility import TopicSpan, span_warnings
 from workbench.core.records import (
     COMPRESSIONS,
     FOOTER_SIZE,
@@ -98,6 +100,7 @@ class DoctorReport:
     ok: bool
     problems: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    implausible: list[str] = field(default_factory=list)  # sound, but physically implausible (plausibility)
     notes: list[str] = field(default_factory=list)
     chunks: int = 0
     messages: int = 0
@@ -114,6 +117,11 @@ class DoctorReport:
             return f"{self.path}: {self.problems[0]}{more}"
         dur = (self.end_ns - self.start_ns) / 1e9
         note = f" ({'; '.join(self.notes)})" if self.notes else ""
+        if self.implausible:
+            return (
+                f"{self.path}: sound, but {len(self.implausible)} implausible finding(s): {self.implausible[0]}; "
+                f"{len(self.topics)} topics, {self.messages} messages, {dur:.2f} s"
+            )
         return (
             f"{self.path}: OK, {len(self.topics)} topics, {self.messages} messages, {self.chunks} chunks, {dur:.2f} s"
             f"{note}"
@@ -136,6 +144,7 @@ class _Data:
     message_indexes: dict[int, dict[int, set[int]]] = field(default_factory=dict)
     times: dict[int, list[np.ndarray]] = field(default_factory=dict)  # channel -> log times, in file order
     attachments: dict[int, tuple[int, str]] = field(default_factory=dict)  # offset -> (length, name)
+    integrity_warnings: list[str] = field(default_factory=list)  # from an ingest's integrity report
     metadata: dict[int, tuple[int, str]] = field(default_factory=dict)
     cut_chunk: int | None = None  # a chunk after which the data section ends early
     end: int = 0
@@ -159,6 +168,13 @@ def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
             _cross_check(buf, data, summary, rep)
         _check_message_indexes(data, rep)
         _topic_health(data, rep)
+    rep.implausible.extend(
+        span_warnings(
+            [TopicSpan(t.topic, t.count, t.first_ns, t.last_ns) for t in rep.topics if t.topic != "/tf_static"]
+        )
+    )
+    # what the ingest found (mounting, conventions), once
+    rep.implausible.extend(w for w in dict.fromkeys(data.integrity_warnings) if w not in rep.implausible)
     rep.ok = not rep.problems
     return rep
 
@@ -266,6 +282,8 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
                 if not att.crc_ok():
                     rep.problems.append(f"attachment {att.name!r} at byte {off}: CRC mismatch")
                 d.attachments[off] = (9 + length, att.name)
+                if att.name == ATTACHMENT_INTEGRITY and att.crc_ok() and len(att.data) <= MAX_INTEGRITY_BYTES:
+                    d.integrity_warnings = _integrity_warnings(att.data)
             elif op == Op.METADATA:
                 d.metadata[off] = (9 + length, parse(op, body).name)
             elif op == Op.DATA_END:
@@ -453,6 +471,24 @@ def _topic_health(d: _Data, rep: DoctorReport) -> None:
     rep.messages = sum(tp.count for tp in rep.topics)
     if all_t:
         rep.start_ns, rep.end_ns = min(all_t), max(all_t)
+
+
+MAX_INTEGRITY_BYTES = 64 << 20  # an integrity report larger than this is not read for its warnings
+
+
+def _integrity_warnings(data: bytes) -> list[str]:
+    """The warnings an ingest wrote into its integrity report (one list per source)."""
+    try:
+        reports = json.loads(data)
+    except (ValueError, UnicodeDecodeError):
+        return []
+    if not isinstance(reports, list):
+        return []
+    out = []
+    for rep in reports:
+        if isinstance(rep, dict) and isinstance(rep.get("warnings"), list):
+            out.extend(w for w in rep["warnings"] if isinstance(w, str))
+    return out
 
 
 def check_run(path: str | Path, limits: Limits | None = None) -> str | None:
