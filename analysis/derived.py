@@ -30,7 +30,10 @@ def derivative(
     t_ns: np.ndarray, values: np.ndarray, cfg: AnalysisConfig, window: int | None = None, *, centred: bool = False
 ) -> np.ndarray:
     """d(values)/dt per column (values (n,) or (n, k)); NaN where a segment is too short. The
-    window is ``cfg.savgol_window`` (the IMU's angular accelerations and jerk) unless given.
+    window is given in samples (``window``) or, by default, in seconds: ``[analysis]
+    derivative_window_s`` turned into samples per gap-free segment from its median period
+    (``AnalysisConfig.window_samples``), so the same motion gets the same derivative whatever the
+    logger's rate (the IMU's angular accelerations and jerk).
 
     ``centred``: NaN for the first and last ``window // 2`` samples of each segment, where no
     window is centred on the sample. There the filter extrapolates its polynomial to the
@@ -40,14 +43,23 @@ def derivative(
     that value (it uses five samples, centred two samples back)."""
     v = np.asarray(values, dtype=np.float64)
     out = np.full_like(v, np.nan)
-    win = cfg.savgol_window if window is None else window
-    h = win // 2 if centred else 0
     for a, b in segments(np.asarray(t_ns, dtype=np.int64), cfg.gap_factor):
-        if b - a < win:
+        if b - a < 2:
             continue
         dt = float(np.median(np.diff(t_ns[a:b]))) / 1e9
+        win = cfg.window_samples(dt) if window is None else window
+        if b - a < win:
+            continue
+        h = win // 2 if centred else 0
         out[a + h : b - h] = savgol_filter(v[a:b], win, cfg.savgol_order, deriv=1, delta=dt, axis=0)[h : b - a - h]
     return out
+
+
+def imu_window(t_ns: np.ndarray, cfg: AnalysisConfig) -> tuple[int, float]:
+    """(samples, seconds) of the angular accelerations' window at a log's median IMU period."""
+    dt = float(np.median(np.diff(np.asarray(t_ns, dtype=np.int64)))) / 1e9 if len(t_ns) > 1 else 0.0
+    n = cfg.window_samples(dt)
+    return n, (n - 1) * dt
 
 
 def with_derivatives(imu: pl.DataFrame, cfg: AnalysisConfig) -> pl.DataFrame:

@@ -4,15 +4,20 @@ DSE, with start, duration and peak)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import polars as pl
 
-from analysis.derived import slope_from_attitude, with_derivatives
-from analysis.frames import AnalysisError, topic_frame
+from analysis.derived import imu_window, slope_from_attitude, with_derivatives
+from analysis.frames import AnalysisError, run_file, topic_frame
 from workbench.core.config import DSE_CHANNELS, Config, G
+from workbench.core.contract import ATTACHMENT_INTEGRITY
+from workbench.core.doctor import integrity_warnings
+from workbench.core.errors import WorkbenchError
+from workbench.core.logfile import LogReader
 
 ACCEL = {"x": "linear_acceleration.x", "y": "linear_acceleration.y", "z": "linear_acceleration.z"}
 GYRO = {"x": "angular_velocity.x", "y": "angular_velocity.y", "z": "angular_velocity.z"}
@@ -73,9 +78,10 @@ def run_slope_deg(path: str | Path, imu: pl.DataFrame) -> tuple[float, str]:
 def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[str, object]]:
     """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
     imu = topic_frame(path, "/imu")
-    if imu.height < config.analysis.savgol_window:
+    n_win, span_s = imu_window(imu["log_time"].to_numpy(), config.analysis)
+    if imu.height < n_win:
         raise AnalysisError(
-            f"{path}: /imu has {imu.height} samples, fewer than the {config.analysis.savgol_window}-sample differentiator needs"
+            f"{path}: /imu has {imu.height} samples, fewer than the {n_win}-sample differentiator needs"
         )
     slope, source = run_slope_deg(path, imu)
     frame = dse(imu, config, slope)
@@ -83,13 +89,15 @@ def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, di
     if valid == 0:
         raise AnalysisError(
             f"{path}: no DSE sample can be computed: the /imu samples come in gap-free runs shorter than the "
-            f"{config.analysis.savgol_window}-sample differentiator (or hold no values)"
+            f"{n_win}-sample differentiator (or hold no values)"
         )
     return frame, {
         "slope_deg": slope,
         "slope_source": source,
         "slope_factor": config.stability.slope_factor,
         "dse_samples": valid,
+        "window_samples": n_win,
+        "window_s": span_s,
     }
 
 
@@ -133,16 +141,24 @@ def events(frame: pl.DataFrame) -> pl.DataFrame:
     )
 
 
+SENSITIVITY = (0.5, 1.0, 2.0)  # the derivative window times these, for the verdict's sensitivity
+
+
 def summary(path: str | Path, config: Config) -> dict[str, Any]:
     """What ``analyze stability`` reports of one run.
 
     Two DSEs exist and are labelled as such: ``dse_max`` is the **offline** DSE, computed here from
-    the logged /imu with the analysis differentiator (a Savitzky-Golay slope over
-    ``[analysis] savgol_window`` samples, gaps respected); ``dse_max_online`` is the **online** DSE
-    the vehicle computed while it drove (a 5-sample slope of the gyro at the IMU rate, as logged on
-    /stability; the catalogue's ``dse_max`` and ``sim run`` report this one). The default offline
-    differentiator is the vehicle's own 5-sample slope, so the two agree on evenly spaced samples;
-    a longer window smooths more and lowers every peak (docs/results/table-vi-sim.md).
+    the logged /imu with the analysis differentiator (a Savitzky-Golay slope over ``[analysis]
+    derivative_window_s``, turned into samples at the log's rate, gaps respected);
+    ``dse_max_online`` is the **online** DSE the vehicle computed while it drove (a 5-sample slope
+    of the gyro at the IMU rate, as logged on /stability; the catalogue's ``dse_max`` and ``sim
+    run`` report this one). At 100 Hz the default window is the vehicle's own 5-sample slope, so
+    the two agree on evenly spaced samples; a longer window smooths more and lowers every peak
+    (docs/results/table-vi-sim.md).
+
+    An exceedance shorter than the differentiator's window is flagged (``shorter_than_window``):
+    the window cannot resolve it. ``sensitivity`` gives the DSE maximum at half and twice the
+    window, and a warning says so when the verdict (above or below critical) depends on it.
     """
     frame, info = stability_series(path, config)
     ev = events(frame)
@@ -154,16 +170,56 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
             online = float(np.nanmax(st["dse"].to_numpy()))
     except AnalysisError:
         pass
+    crit = config.stability.dse_critical
+    span = float(info["window_s"])  # type: ignore[arg-type]
+    rows = ev.to_dicts()
+    for r in rows:
+        r["shorter_than_window"] = bool(r["duration_s"] < span)
+    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
+    imu = topic_frame(path, "/imu")
+    sens = []
+    for k in SENSITIVITY:
+        a = replace(config.analysis, derivative_window_s=config.analysis.derivative_window_s * k)
+        c = replace(config, analysis=a)
+        v = dse_max if k == 1.0 else float(np.nanmax(dse(imu, c, float(info["slope_deg"]))["dse"].to_numpy()))  # type: ignore[arg-type]
+        n, w = imu_window(imu["log_time"].to_numpy(), a)
+        sens.append({"window_s": w, "window_samples": n, "dse_max": v, "above_critical": bool(v > crit)})
+    warnings = list(run_warnings(path))
+    if len({x["above_critical"] for x in sens}) > 1:
+        warnings.append(
+            "the verdict depends on the derivative window: DSE max "
+            + ", ".join(f"{x['dse_max']:.2f} at {x['window_s'] * 1e3:.0f} ms" for x in sens)
+            + f" against the critical {crit:.2f}"
+        )
+    crossings = [r for r in rows if r["limit"] == "exceeded"]
+    if crossings and all(r["shorter_than_window"] for r in crossings):
+        warnings.append(
+            f"every crossing of the critical DSE ({len(crossings)}) is shorter than the differentiator's window "
+            f"({span * 1e3:.0f} ms): impulses the window cannot resolve, not a sustained instability"
+        )
     return {
         "run": str(path),
         **info,
         "samples": frame.height,
         "duration_s": (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
-        "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
+        "dse_max": dse_max,
         "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
         "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
         "dse_max_online": online,
-        "differentiator": f"Savitzky-Golay over {config.analysis.savgol_window} samples",
-        "dse_critical": config.stability.dse_critical,
-        "events": ev.to_dicts(),
+        "differentiator": f"Savitzky-Golay over {info['window_samples']} samples ({span * 1e3:.0f} ms)",
+        "dse_critical": crit,
+        "events": rows,
+        "sensitivity": sens,
+        "warnings": warnings,
     }
+
+
+def run_warnings(path: str | Path) -> list[str]:
+    """What the ingest of a field run warned of (its integrity report: mounting, conventions,
+    clocks, spans); empty for a run without one."""
+    try:
+        with LogReader(run_file(path)) as r:
+            data = r.attachments().get(ATTACHMENT_INTEGRITY)
+    except WorkbenchError:
+        return []
+    return integrity_warnings(data) if data else []

@@ -31,7 +31,14 @@ import numpy as np
 
 from workbench import __version__
 from workbench.core import cdr
-from workbench.core.contract import ATTACHMENT_INTEGRITY, METADATA_INGEST, METADATA_RUN, TOPIC_BY_NAME
+from workbench.core.contract import (
+    ANALYSIS_NEEDS,
+    ATTACHMENT_INTEGRITY,
+    METADATA_INGEST,
+    METADATA_RUN,
+    TOPIC_BY_NAME,
+    analyses_missing,
+)
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogWriter
 from workbench.core.plausibility import TopicSpan, span_warnings
@@ -229,35 +236,56 @@ def time_base(receive: np.ndarray, stamps: np.ndarray | None) -> tuple[np.ndarra
 # ============================================================================== screening
 
 
-def order_screen(t: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
-    """Keep the longest strictly increasing run of times; every other record is quarantined as a
+def order_screen(t: np.ndarray, same: Any = None) -> tuple[np.ndarray, list[tuple[int, str]]]:
+    """Keep the longest non-decreasing run of times; every other record is quarantined as a
     duplicate (its time is kept already), an outlier ahead (a single time far ahead of the rest
-    costs that record only) or a step back."""
+    costs that record only) or a step back. Records that share one time are kept unless
+    ``same(i, j)`` says record i repeats record j's content (a true duplicate): several distinct
+    transforms of one /tf burst arrive with one receive time."""
     n = t.size
-    if n < 2 or bool((np.diff(t) > 0).all()):
+    steps = np.diff(t)
+    if n < 2 or bool((steps > 0).all()):
         return np.ones(n, dtype=bool), []
-    tails: list[int] = []  # smallest tail value of an increasing run of each length
-    tails_idx: list[int] = []
-    prev = np.full(n, -1, dtype=np.int64)
-    values = t.tolist()
-    for i, v in enumerate(values):
-        k = bisect.bisect_left(tails, v)
-        if k == len(tails):
-            tails.append(v)
-            tails_idx.append(i)
-        else:
-            tails[k] = v
-            tails_idx[k] = i
-        prev[i] = tails_idx[k - 1] if k > 0 else -1
     keep = np.zeros(n, dtype=bool)
-    i = tails_idx[-1]
-    while i >= 0:
-        keep[i] = True
-        i = int(prev[i])
+    if bool((steps >= 0).all()):
+        keep[:] = True
+    else:
+        tails: list[int] = []  # smallest tail value of a non-decreasing run of each length
+        tails_idx: list[int] = []
+        prev = np.full(n, -1, dtype=np.int64)
+        for i, v in enumerate(t.tolist()):
+            k = bisect.bisect_right(tails, v)
+            if k == len(tails):
+                tails.append(v)
+                tails_idx.append(i)
+            else:
+                tails[k] = v
+                tails_idx[k] = i
+            prev[i] = tails_idx[k - 1] if k > 0 else -1
+        i = tails_idx[-1]
+        while i >= 0:
+            keep[i] = True
+            i = int(prev[i])
+    values = t.tolist()
+    out: list[tuple[int, str]] = []
+    kept_idx = np.nonzero(keep)[0]
+    # equal times among the kept: a repeat of the same content is a duplicate, distinct content stays
+    dup: set[int] = set()
+    group: list[int] = []
+    for i in np.nonzero(keep)[0].tolist():
+        if group and values[group[0]] != values[i]:
+            group = []
+        if group and (same is None or any(same(i, k) for k in group)):
+            keep[i] = False
+            dup.add(i)
+            out.append((i, "duplicate timestamp"))
+        else:
+            group.append(i)
     kept_times = set(t[keep].tolist())
     kept_idx = np.nonzero(keep)[0]
-    out: list[tuple[int, str]] = []
     for i in np.nonzero(~keep)[0].tolist():
+        if i in dup:
+            continue
         v = values[i]
         if v in kept_times:
             out.append((i, "duplicate timestamp"))
@@ -268,7 +296,35 @@ def order_screen(t: np.ndarray) -> tuple[np.ndarray, list[tuple[int, str]]]:
             out.append((i, "timestamp goes backwards"))
         else:
             out.append((i, "outlying timestamp (ahead of the records after it)"))
+    out.sort()
     return keep, out
+
+
+def row_equality(columns: dict[str, Any], payloads: list[bytes] | None, derived: tuple[str, ...] = ()) -> Any:
+    """``same(i, j)``: whether rows i and j of a stream hold the same content (every column but the
+    log and publish times and those the ingest ``derived`` itself, by prefix, such as an estimated
+    orientation; the encoded payloads where a stream has them)."""
+    if payloads is not None:
+        return lambda i, j: payloads[i] == payloads[j]
+    cols = [
+        v
+        for k, v in columns.items()
+        if k not in ("log_time", "publish_time") and not k.startswith(derived or ("\0",)) and isinstance(v, np.ndarray)
+    ]
+    n = int(np.asarray(columns["log_time"]).size)
+    cols = [c for c in cols if c.shape[:1] == (n,)]
+
+    def same(i: int, j: int) -> bool:
+        for c in cols:
+            a, b = c[i], c[j]
+            if isinstance(a, np.ndarray):
+                if a.shape != b.shape or not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
+                    return False
+            elif not (a == b or (isinstance(a, float) and a != a and b != b)):
+                return False
+        return True
+
+    return same
 
 
 def _select(columns: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
@@ -288,7 +344,9 @@ def _reject_many(src: Source, topic: str, idx: list[int], reason: str) -> None:
         src.reject(topic, "", reason)
 
 
-def _time_checks(src: Source, topic: str, t: np.ndarray, stamps: np.ndarray | None, order: bool = True) -> np.ndarray:
+def _time_checks(
+    src: Source, topic: str, t: np.ndarray, stamps: np.ndarray | None, order: bool = True, same: Any = None
+) -> np.ndarray:
     """Times a ROS 2 stamp can hold, then (with ``order``) the order screen; returns the records
     to keep. Source streams are kept in full: their time problems are counted, not dropped."""
     keep = np.ones(t.size, dtype=bool)
@@ -307,7 +365,7 @@ def _time_checks(src: Source, topic: str, t: np.ndarray, stamps: np.ndarray | No
                 "kept": "a source stream is kept whole; MCAP orders it by time",
             }
         return keep
-    ok, rejected = order_screen(t[keep])
+    ok, rejected = order_screen(t[keep], None if same is None else (lambda i, j: same(int(idx[i]), int(idx[j]))))
     by_reason: dict[str, list[int]] = {}
     for j, reason in rejected:
         by_reason.setdefault(reason, []).append(int(idx[j]))
@@ -338,12 +396,16 @@ def screen(src: Source) -> None:
             _reject_many(src, topic, np.nonzero(bad)[0].tolist(), f"non-finite value in {name}")
             keep &= ~bad
         stamps = st.columns.get("header.stamp")
+        rows = np.nonzero(keep)[0]
+        estimated = topic == "/imu" and bool((src.mounting or {}).get("orientation_estimated"))
+        eq = row_equality(st.columns, st.payloads, ("orientation",) if estimated else ())
         sub = _time_checks(
             src,
             topic,
             t[keep],
             stamps[keep] if isinstance(stamps, np.ndarray) and stamps.shape == t.shape else None,
             order=st.kind == "contract",
+            same=lambda i, j: eq(int(rows[i]), int(rows[j])),
         )
         keep[np.nonzero(keep)[0][~sub]] = False
         if not keep.all():
@@ -443,7 +505,7 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
             *src.warnings,
             *span_warnings(
                 [
-                    TopicSpan(k, v["written"], v["first_ns"], v["last_ns"])
+                    TopicSpan(k, int(v["written"]), int(v["first_ns"]), int(v["last_ns"]))  # type: ignore[call-overload]
                     for k, v in topics.items()
                     if v["first_ns"] is not None and k != "/tf_static"
                 ]
@@ -486,6 +548,16 @@ def write_run(
                         f"{src.path}: topic {topic} also comes from another file of this run; map it once"
                     )
                 raws[topic] = raw
+    contract = sorted(t for t in streams if t in TOPIC_BY_NAME and t != "/tf_static")
+    missing = analyses_missing(set(contract))
+    if missing and reports:
+        reports[0]["notes"].append(
+            ("nothing to analyse: " if len(missing) == len(ANALYSIS_NEEDS) else "")
+            + f"contract topics: {', '.join(contract) or 'none'} ({'; '.join(missing)}); every source stream is kept; "
+            "map one with --topic CONTRACT=SOURCE"
+        )
+    for r in reports:
+        r["contract_topics"] = contract
     if not streams and not raws:
         quarantined = sum(r["records_quarantined"] for r in reports)
         raise IngestError(f"{sources[0][0].path}: no usable records ({quarantined} quarantined); nothing written")

@@ -342,7 +342,7 @@ def _orientation_check(cols: dict[str, Any], rest: np.ndarray) -> tuple[float | 
         grav = round(_angle_deg(np.nanmedian(acc[rest], axis=0), pred), 2)
     r_yaw = None
     if n > 20:
-        tm, w = body_rates(t, rm)
+        _tm, w = body_rates(t, rm)
         gz = _vec(cols, "angular_velocity", n)[:, 2]
         r_yaw = _corr((gz[:-1] + gz[1:]) / 2, w[:, 2]) if np.nanstd(w[:, 2]) > MIN_TURN_RAD_S else None
     return grav, r_yaw

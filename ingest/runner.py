@@ -390,6 +390,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         "records_quarantined": sum(r["records_quarantined"] for r in reports),
         "balanced": all(balanced(r) for r in reports),
         "start_ns": min(first) if first else None,
+        "contract_topics": ",".join(sorted({t for r in reports for t in r.get("contract_topics", [])})),
         **{k: v for k, v in run.meta.items() if k != "synthetic"},
         "synthetic": run.meta.get("synthetic") == "true",
         "reports": reports,

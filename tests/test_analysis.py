@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 from analysis.derived import derivative, segments
 from analysis.frames import AnalysisError, align, cache_dir, topic_frame
 from analysis.peaks import peaks, rows
-from analysis.stability import events, stability_series
+from analysis.stability import events, stability_series, summary
 from workbench.core.config import Config
 from workbench.core.logfile import LogWriter
 
@@ -39,7 +40,7 @@ def test_the_analysis_differentiates_as_the_vehicle_does() -> None:
     cfg = Config().analysis
     t = np.arange(400, dtype=np.int64) * 10_000_000
     gyro = np.cumsum(np.random.default_rng(3).normal(0.0, 0.05, (400, 3)), axis=0)
-    h = cfg.savgol_window // 2
+    h = cfg.window_samples(0.01) // 2
     off, on = derivative(t, gyro, cfg)[h:-h], angular_acceleration(t, gyro)[h:-h]
     assert np.allclose(off, on, rtol=0.0, atol=1e-9)
 
@@ -51,7 +52,7 @@ def test_the_imu_derivatives_have_no_value_where_no_window_is_centred() -> None:
     from analysis.derived import with_derivatives  # noqa: PLC0415
 
     cfg = Config().analysis
-    h = cfg.savgol_window // 2
+    h = cfg.window_samples(0.01) // 2
     t = np.arange(300, dtype=np.int64) * 10_000_000
     t[150:] += 500_000_000  # a gap: two segments
     gyro = np.zeros((300, 3))
@@ -432,3 +433,50 @@ def test_the_export_opens_and_hashes_each_run_once(tmp_path: Path, monkeypatch: 
     assert decoded and len(decoded) == len(set(decoded))  # every chunk decoded once
     eps = pl.read_parquet(out / "episodes.parquet")
     assert sorted(eps["sha256"].to_list()) == sorted(real_hash(camp / "runs" / n) for n in names)
+
+
+def _one_motion(path: Path, hz: int, seed: int) -> None:
+    """One motion sampled at ``hz``: a turn, roll and pitch bumps of 40-50 ms, a 6 Hz roll
+    vibration, a jolt on z and a start and stop, with 0.003 rad/s of gyro noise."""
+    n = int(10 * hz)
+    t_ns = (np.arange(n) * (1e9 / hz)).astype(np.int64)
+    t = t_ns / 1e9
+    bumps = lambda at, a, s: sum(a * sign * np.exp(-0.5 * ((t - tb) / s) ** 2) for tb, sign in at)  # noqa: E731
+    wz = 0.8 * (np.tanh((t - 3) / 0.15) - np.tanh((t - 6) / 0.15)) / 2
+    wx = bumps(((2.0, 1), (4.1, -1), (7.3, 1)), 0.25, 0.04) + 0.01 * np.sin(2 * np.pi * 6 * t)
+    wy = bumps(((1.5, -1), (5.2, 1), (8.0, -1)), 0.3, 0.05)
+    rng = np.random.default_rng(seed)
+    with LogWriter(path) as w:
+        w.write_columns(
+            "/imu",
+            t_ns,
+            {
+                "angular_velocity.x": wx + rng.normal(0, 0.003, n),
+                "angular_velocity.y": wy + rng.normal(0, 0.003, n),
+                "angular_velocity.z": wz + rng.normal(0, 0.003, n),
+                "linear_acceleration.x": (np.tanh((t - 1) / 0.3) - np.tanh((t - 8) / 0.3)) / 2,
+                "linear_acceleration.z": 9.80665 + 2.0 * np.exp(-0.5 * ((t - 4.1) / 0.04) ** 2),
+                "orientation.w": 1.0,
+            },
+        )
+
+
+def test_the_derivatives_do_not_depend_on_the_loggers_rate(tmp_path: Path, config: Config) -> None:
+    """The same motion logged at 50, 100 and 250 Hz gives the same DSE and Table VI angular
+    accelerations (within 10%): the differentiator's window is in seconds (0.04 s: 3, 5 and 11
+    samples). With the 5 samples of before at every rate, the DSE spread 0.79-1.04 (31%)."""
+    cols = {}
+    for hz in (50, 100, 250):
+        _one_motion(tmp_path / f"m{hz}.mcap", hz, hz)
+        cols[hz] = peaks(tmp_path / f"m{hz}.mcap", config)["values"]
+    for label in [lb for lb, _ in rows(config) if "rad/s^2" in lb or lb == "DSE (max)"]:
+        mags = [abs(cols[hz][label]) for hz in cols]
+        assert max(mags) <= 1.10 * min(mags), (label, mags)
+    fixed = [
+        peaks(tmp_path / f"m{hz}.mcap", replace(config, analysis=replace(config.analysis, derivative_window_s=4 / hz)))
+        for hz in (50, 250)
+    ]
+    assert fixed[1]["values"]["DSE (max)"] > 1.2 * fixed[0]["values"]["DSE (max)"]  # why it matters
+    s = summary(tmp_path / "m250.mcap", config)
+    assert s["window_samples"] == 11 and s["window_s"] == pytest.approx(0.04)
+    assert [x["window_samples"] for x in s["sensitivity"]] == [5, 11, 21]

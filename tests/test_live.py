@@ -92,7 +92,7 @@ def test_every_sent_message_is_written_or_quarantined(tmp_path: Path) -> None:
         meta = r.metadata()["run"]
         report = json.loads(r.attachments()["integrity_report.json"])
     # /stability: one per IMU sample but the half-windows at either end
-    window = Config().analysis.savgol_window
+    window = Config().analysis.window_samples(0.01)
     assert topics["/imu"] == sent["HIGHRES_IMU"] and topics["/stability"] == sent["HIGHRES_IMU"] - (window - 1)
     assert sum(topics[f"/sonar/{g}"] for g in "abcde") == sent["DISTANCE_SENSOR"]
     assert topics["/tracks/cmd"] == sent["SERVO_OUTPUT_RAW"] and topics["/gps"] == sent["GLOBAL_POSITION_INT"]
@@ -182,11 +182,11 @@ def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -
     out = tmp_path / "replay.mcap"
     rep = run_live(f"replay:{sim_run}@10", out, cfg, status=False)
     assert rep["stopped_by"] == "end of replay"
-    assert rep["stability"]["lag_s"] == pytest.approx(0.01 * (cfg.analysis.savgol_window // 2))  # 100 Hz
+    assert rep["stability"]["lag_s"] == pytest.approx(0.01 * (cfg.analysis.window_samples(0.01) // 2))  # 100 Hz
     with LogReader(out) as r:
         on = r.read_columns("/stability")
         n_imu = r.topics()["/imu"].count
-    assert on["log_time"].size == n_imu - (cfg.analysis.savgol_window - 1)
+    assert on["log_time"].size == n_imu - (cfg.analysis.window_samples(0.01) - 1)
     frame, _ = stability_series(out, cfg)
     off = {t: d for t, d in zip(frame["log_time"].to_list(), frame["dse"].to_list(), strict=True) if not math.isnan(d)}
     assert sorted(off) == sorted(int(t) for t in on["log_time"])

@@ -58,6 +58,7 @@ SCHEMA: dict[str, str] = {
     "start_ns": "Int64",
     "twin": "String",
     "synthetic": "Boolean",  # a field run made by a simulator (the sample rig logs)
+    "contract_topics": "String",  # an ingested run's contract topics, comma-separated (what it can be analysed for)
 }
 MAX_FILTER = 2000  # characters
 

@@ -487,17 +487,20 @@ class ExpertConfig:
 class AnalysisConfig:
     """Derived signals: the Savitzky-Golay differentiators and where a gap breaks a signal."""
 
-    # samples (odd); 5 with order 2 is the simulated vehicle's own online slope (sims/physics.py),
-    # so the offline DSE, Table VI and `workbench live` differentiate as the vehicle does
-    savgol_window: int = 5
+    # seconds spanned by the angular accelerations' Savitzky-Golay window (first to last sample),
+    # turned into an odd number of samples per log from its measured rate (``window_samples``):
+    # 0.04 s is the simulated vehicle's own 5-sample slope at 100 Hz (sims/physics.py), so the
+    # offline DSE, Table VI and `workbench live` differentiate as the vehicle does, and a 250 Hz
+    # or 50 Hz logger gets the same bandwidth (11 or 3 samples; docs/decisions.md item 25)
+    derivative_window_s: float = 0.04
     savgol_order: int = 2
     # samples (odd): derivatives of speed, GPS position and heading when runs are compared
-    # (`analysis.compare`: steady-state detection on its 20 Hz grid, GPS velocity, heading rate)
+    # (`analysis.compare`: steady-state detection on its own 20 Hz grid, GPS velocity, heading rate)
     kinematic_window: int = 9
     gap_factor: float = 3.0  # an interval longer than this many median periods is a gap
 
     RANGES: typing.ClassVar[dict[str, tuple[Any, float, str]]] = {
-        "savgol_window": (3, 1001, "samples"),
+        "derivative_window_s": ((0.0,), 10.0, "s"),
         "kinematic_window": (3, 1001, "samples"),
         "savgol_order": (1, 10, ""),
         "gap_factor": ((1.0,), 1000.0, "median periods"),
@@ -505,11 +508,22 @@ class AnalysisConfig:
 
     def __post_init__(self) -> None:
         check_ranges(self)
-        for name in ("savgol_window", "kinematic_window"):
-            if getattr(self, name) % 2 == 0:
-                raise ConfigError(f"{name} must be an odd integer, got {getattr(self, name)}")
-            if not 1 <= self.savgol_order < getattr(self, name):
-                raise ConfigError(f"savgol_order must lie in 1..{name}-1, got {self.savgol_order}")
+        if self.kinematic_window % 2 == 0:
+            raise ConfigError(f"kinematic_window must be an odd integer, got {self.kinematic_window}")
+        if not 1 <= self.savgol_order < self.kinematic_window:
+            raise ConfigError(f"savgol_order must lie in 1..kinematic_window-1, got {self.savgol_order}")
+        if self.savgol_order > 4:
+            raise ConfigError(f"savgol_order must lie in 1..4 for the angular accelerations, got {self.savgol_order}")
+
+    def window_samples(self, period_s: float) -> int:
+        """The odd number of samples whose span is closest to ``derivative_window_s`` at this sample
+        period (at least the fewest the polynomial order allows: order + 1, made odd)."""
+        least = self.savgol_order + 1
+        least += 1 - least % 2
+        if not (period_s > 0 and math.isfinite(period_s)):
+            return least
+        half = round(self.derivative_window_s / (2 * period_s))
+        return int(max(least, 2 * half + 1))
 
 
 @dataclass(frozen=True)

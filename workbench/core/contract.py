@@ -203,3 +203,17 @@ def schema_text(msgtype: str) -> str:
     from workbench.core.cdr import schema_bundle  # noqa: PLC0415 - cdr reads these definitions
 
     return schema_bundle(msgtype)
+
+
+# What each analysis needs of the log contract (any one topic of a tuple does): an ingest of a log
+# that has none of them says so, and the catalogue lists the contract topics every run has.
+ANALYSIS_NEEDS: dict[str, tuple[str, ...]] = {
+    "analyze stability / peaks (DSE, Table VI)": ("/imu",),
+    "analyze compare / kinematics, twin fit (motion)": ("/odom", "/tracks/state", "/gps"),
+    "twin replay / fit (commands)": ("/cmd_vel", "/tracks/cmd"),
+}
+
+
+def analyses_missing(topics: set[str]) -> list[str]:
+    """The analyses a run with these contract topics cannot do, each with what it needs."""
+    return [f"{name} needs {' or '.join(need)}" for name, need in ANALYSIS_NEEDS.items() if not set(need) & topics]

@@ -283,7 +283,7 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
                     rep.problems.append(f"attachment {att.name!r} at byte {off}: CRC mismatch")
                 d.attachments[off] = (9 + length, att.name)
                 if att.name == ATTACHMENT_INTEGRITY and att.crc_ok() and len(att.data) <= MAX_INTEGRITY_BYTES:
-                    d.integrity_warnings = _integrity_warnings(att.data)
+                    d.integrity_warnings = integrity_warnings(att.data)
             elif op == Op.METADATA:
                 d.metadata[off] = (9 + length, parse(op, body).name)
             elif op == Op.DATA_END:
@@ -476,7 +476,7 @@ def _topic_health(d: _Data, rep: DoctorReport) -> None:
 MAX_INTEGRITY_BYTES = 64 << 20  # an integrity report larger than this is not read for its warnings
 
 
-def _integrity_warnings(data: bytes) -> list[str]:
+def integrity_warnings(data: bytes) -> list[str]:
     """The warnings an ingest wrote into its integrity report (one list per source)."""
     try:
         reports = json.loads(data)
@@ -484,7 +484,7 @@ def _integrity_warnings(data: bytes) -> list[str]:
         return []
     if not isinstance(reports, list):
         return []
-    out = []
+    out: list[str] = []
     for rep in reports:
         if isinstance(rep, dict) and isinstance(rep.get("warnings"), list):
             out.extend(w for w in rep["warnings"] if isinstance(w, str))

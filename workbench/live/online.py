@@ -1,9 +1,10 @@
 """The DSE computed as the IMU samples arrive, and its alarms.
 
 Angular accelerations come from the analysis's own differentiator, a Savitzky-Golay slope over
-``[analysis] savgol_window`` samples (5) of order ``savgol_order``, evaluated at the middle of
-the newest window: the value for sample k is known once sample k + 2 has arrived, a lag of
-``savgol_window // 2`` IMU periods (20 ms at 100 Hz), reported in every alarm and in the report. The online DSE of a
+``[analysis] derivative_window_s`` (0.04 s: 5 samples at 100 Hz, 11 at 250 Hz, from the stream's
+measured period) of order ``savgol_order``, evaluated at the middle of the newest window: at
+100 Hz the value for sample k is known once sample k + 2 has arrived, a lag of half the window
+(20 ms), reported in every alarm and in the report. The online DSE of a
 recording is therefore the offline one, sample for sample, where the samples are evenly spaced
 (a window with a gap of more than ``gap_factor`` periods is skipped, as the analysis skips it).
 Weights, limits and the axis mapping are the analysis's (``[stability]``). The slope factor is off by default, as in the analysis; a live stream has no
@@ -49,32 +50,35 @@ class OnlineStability:
     last: float = 0.0
     raised: dict[str, int] = field(default_factory=lambda: {"warning": 0, "critical": 0})
     lag_s: float = 0.0
-    _coeffs: dict[int, np.ndarray] = field(default_factory=dict)
+    _coeffs: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
 
-    def _weights(self, dt_ns: int) -> np.ndarray:
-        c = self._coeffs.get(dt_ns)
+    def _weights(self, window: int, dt_ns: int) -> np.ndarray:
+        c = self._coeffs.get((window, dt_ns))
         if c is None:
-            a = self.cfg.analysis
-            c = savgol_slope_weights(a.savgol_window, a.savgol_order, dt_ns / 1e9)
-            self._coeffs[dt_ns] = c
+            c = savgol_slope_weights(window, self.cfg.analysis.savgol_order, dt_ns / 1e9)
+            self._coeffs[(window, dt_ns)] = c
         return c
 
     def update(self, t_ns: int, imu: dict[str, Any]) -> tuple[dict[str, Any] | None, dict[str, Any] | None]:
-        """The /stability message of the sample ``savgol_window // 2`` before this one (None until
-        a full, gap-free window has arrived), and an alarm message when the level changes."""
-        win = self.cfg.analysis.savgol_window
+        """The /stability message of the sample half a window before this one (None until a full,
+        gap-free window has arrived), and an alarm message when the level changes. The window's
+        samples follow from ``derivative_window_s`` and the stream's median period."""
         self.hist.append((t_ns, imu))
+        recent = np.array([h[0] for h in list(self.hist)[-9:]], dtype=np.int64)
+        if recent.size < 3:
+            return None, None
+        dt = int(np.median(np.diff(recent)))
+        win = self.cfg.analysis.window_samples(dt / 1e9)
         while len(self.hist) > win:
             self.hist.popleft()
         if len(self.hist) < win:
             return None, None
         t = np.array([h[0] for h in self.hist], dtype=np.int64)
         d = np.diff(t)
-        dt = int(np.median(d))
         if dt <= 0 or d.max() > self.cfg.analysis.gap_factor * dt:
             return None, None
         gyro = np.array([[float(h[1].get(f"angular_velocity.{k}", 0.0)) for k in "xyz"] for h in self.hist])
-        alpha = (self._weights(dt) @ gyro)[None, :]
+        alpha = (self._weights(win, int(np.median(d))) @ gyro)[None, :]
         t_mid, mid = self.hist[win // 2]
         self.lag_s = (t_ns - t_mid) / 1e9
         return self._judge(t_mid, mid, alpha)

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from analysis.derived import attitude, with_derivatives
+from analysis.derived import attitude, imu_window, with_derivatives
 from analysis.frames import AnalysisError, topic_frames
 from analysis.stability import stability_series
 from workbench.core.config import Config
@@ -106,7 +106,7 @@ def load(path: str | Path, config: Config) -> RunData:
     if "/imu" in topics:
         imu = frames["/imu"]
         d.imu = attitude(imu)
-        if imu.height >= config.analysis.savgol_window:
+        if imu.height >= imu_window(imu["log_time"].to_numpy(), config.analysis)[0]:
             d.imu = with_derivatives(d.imu, config.analysis)
             d.dse = stability_series(p, config)[0]
         else:
