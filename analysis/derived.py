@@ -57,7 +57,8 @@ def derivative(
 
 def imu_window(t_ns: np.ndarray, cfg: AnalysisConfig) -> tuple[int, float]:
     """(samples, seconds) of the angular accelerations' window at a log's median IMU period."""
-    dt = float(np.median(np.diff(np.asarray(t_ns, dtype=np.int64)))) / 1e9 if len(t_ns) > 1 else 0.0
+    steps = np.diff(np.asarray(t_ns, dtype=np.int64)).astype(np.float64)
+    dt = float(np.median(steps)) / 1e9 if steps.size else 0.0
     n = cfg.window_samples(dt)
     return n, (n - 1) * dt
 

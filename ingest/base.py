@@ -320,7 +320,7 @@ def row_equality(columns: dict[str, Any], payloads: list[bytes] | None, derived:
             if isinstance(a, np.ndarray):
                 if a.shape != b.shape or not np.array_equal(a, b, equal_nan=a.dtype.kind == "f"):
                     return False
-            elif not (a == b or (isinstance(a, float) and a != a and b != b)):
+            elif not (a == b or (isinstance(a, float) and math.isnan(a) and math.isnan(b))):
                 return False
         return True
 
@@ -405,7 +405,7 @@ def screen(src: Source) -> None:
             t[keep],
             stamps[keep] if isinstance(stamps, np.ndarray) and stamps.shape == t.shape else None,
             order=st.kind == "contract",
-            same=lambda i, j: eq(int(rows[i]), int(rows[j])),
+            same=lambda i, j, eq=eq, rows=rows: eq(int(rows[i]), int(rows[j])),
         )
         keep[np.nonzero(keep)[0][~sub]] = False
         if not keep.all():

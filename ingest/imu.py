@@ -483,10 +483,18 @@ def _decide(
     _, yaw_r = _orientation_check(
         cols, rest_mask(t, _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n))
     )
+    if opp and agr:
+        d.warnings.append(
+            "/imu: the yaw references disagree about the gyro's z sign: "
+            + ", ".join(f"{k} r = {r:+.2f}" for k, r in refs_r.items())
+            + "; nothing was changed: check the odometry's and the IMU's signs"
+        )
     if opp and not agr:
         said = ", ".join(f"{k} (r = {r:+.2f})" for k, r in opp.items())
-        votes = len(opp) + int(yaw_r is not None and yaw_r <= -AGREE_R)
-        if votes >= 2:
+        # independent sources: the odometry (twist and pose are one), the GNSS, the orientation
+        against = {k.split()[0] for k in opp} | ({"orientation"} if yaw_r is not None and yaw_r <= -AGREE_R else set())
+        backs = yaw_r is not None and yaw_r >= AGREE_R
+        if len(against) >= 2 and not backs:
             g = _vec(cols, "angular_velocity", n)
             g[:, 2] = -g[:, 2]
             _set_vec(cols, "angular_velocity", g)

@@ -96,6 +96,8 @@ def report_lines(rep: dict[str, Any]) -> list[str]:
         if c["alternatives"] or c["how"] == "override":
             scores = ", ".join(f"{k} {v['score']:.2f}" for k, v in c["scores"].items())
             out.append(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']}; scores {scores}); {c['hint']}")
+        else:
+            out.append(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']})")
     out += mounting_lines(rep.get("mounting"))
     by_reason: dict[str, list[str]] = {}
     for nw in rep.get("not_written", []):

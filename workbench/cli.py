@@ -332,10 +332,19 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
             f"slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
         )
         print(
-            table(r["events"], ["limit", "start_s", "duration_s", "peak", "samples"])
+            table(r["events"], ["limit", "start_s", "duration_s", "peak", "samples", "shorter_than_window"])
             if r["events"]
             else "  no limit crossed"
         )
+        print(
+            "  window sensitivity: "
+            + ", ".join(
+                f"{x['window_s'] * 1e3:.0f} ms ({x['window_samples']} samples): DSE max {x['dse_max']:.3f}"
+                for x in r["sensitivity"]
+            )
+        )
+        for w in r["warnings"]:
+            print(f"  WARNING: {w}")
     return 0
 
 
