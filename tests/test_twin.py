@@ -286,3 +286,31 @@ def test_turtlebot_twin_reaches_the_papers_numbers_on_held_out_data(tmp_path: Pa
     h = res["held_out"]["fitted"]
     assert h["heading_error_deg"]["median"] <= 2.0 and h["speed_are_pct"] <= 6.5
     assert h["speed_are_pct"] < res["held_out"]["nominal"]["speed_are_pct"]
+
+
+def test_a_fit_that_does_not_beat_the_nominal_twin_is_not_taken() -> None:
+    from workbench.twin import fitted_is_better  # noqa: PLC0415
+
+    nominal = {"yaw_rate_rmse_rad_s": 0.10, "heading_error_deg": {"median": 17.5, "p90": 29.0}}
+    worse = {"yaw_rate_rmse_rad_s": 0.12, "heading_error_deg": {"median": 27.9, "p90": 88.0}}
+    better = {"yaw_rate_rmse_rad_s": 0.05, "heading_error_deg": {"median": 9.0, "p90": 20.0}}
+    ok, why = fitted_is_better(nominal, worse)
+    assert not ok and "27.9 fitted against 17.5 nominal" in why
+    assert fitted_is_better(nominal, better)[0]
+    empty = {"yaw_rate_rmse_rad_s": None, "heading_error_deg": {"median": None, "p90": None}}
+    assert fitted_is_better(empty, empty) == (False, "no held-out window to score either twin on")
+
+
+def test_without_a_measured_speed_gain_and_width_are_not_both_fitted() -> None:
+    from types import SimpleNamespace  # noqa: PLC0415
+
+    from workbench.twin import identifiable  # noqa: PLC0415
+
+    warnings: list[str] = []
+    no_speed = [SimpleNamespace(speed_source=None)]
+    got = identifiable(["lag_s", "gain", "effective_track_width_m"], no_speed, warnings)  # type: ignore[arg-type]
+    assert got == ["lag_s", "gain"] and "cannot separate gain" in warnings[0]
+    warnings.clear()
+    with_speed = [SimpleNamespace(speed_source="/odom twist")]
+    got = identifiable(["gain", "effective_track_width_m"], with_speed, warnings)  # type: ignore[arg-type]
+    assert got == ["gain", "effective_track_width_m"] and not warnings

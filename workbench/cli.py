@@ -486,7 +486,10 @@ def cmd_twin_fit(args: argparse.Namespace, cfg: Config) -> int:
     params = [p.strip() for p in args.params.split(",")] if args.params else None
     res = fit(args.runs, cfg, args.backend, params, args.train_fraction, args.window)
     fitted = res.pop("config")
-    write_text_atomic(args.out, vehicle_toml(fitted, res))
+    nominal = res.pop("nominal_config")
+    use_fitted = res["fitted_better"] or args.force
+    res["written"] = "fitted" if use_fitted else "nominal (the fit did not beat it; --force writes the fitted values)"
+    write_text_atomic(args.out, vehicle_toml(fitted if use_fitted else nominal, res))
     res["out"] = str(args.out)
     if args.json:
         print(to_json(res))
@@ -526,7 +529,11 @@ def cmd_twin_fit(args: argparse.Namespace, cfg: Config) -> int:
         )
     print(f"\nscored on the rest of each run in {res['window_s']:g} s windows:")
     print(table(rows))
-    print(f"\nwrote {args.out}; replay with: workbench twin replay RUN.mcap --vehicle {args.out} --out TWIN.mcap")
+    print(f"verdict: {'fitted twin better' if res['fitted_better'] else 'fitted twin NOT better'} ({res['verdict']})")
+    print(
+        f"\nwrote {args.out} ({res['written']}); replay with: workbench twin replay RUN.mcap --vehicle {args.out} "
+        "--out TWIN.mcap"
+    )
     return 0
 
 
@@ -1286,6 +1293,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="what to fit: kinematic lag_s, gain, slip, effective_track_width_m (default lag_s,gain,"
         "effective_track_width_m); physics stiffness_n_per_m3, cohesion_pa, friction_angle_deg, shear_modulus_m "
         "(default shear_modulus_m,friction_angle_deg)",
+    )
+    q.add_argument(
+        "--force",
+        action="store_true",
+        help="write the fitted values even when the fitted twin is not better than the nominal one on the held-out windows",
     )
     q.add_argument(
         "--train-fraction", type=float, default=0.6, metavar="F", help="fit on the first F of each run (default 0.6)"

@@ -206,8 +206,12 @@ def fit(
     names = list(params or DEFAULT_PARAMS[backend])
     if len(set(names)) != len(names) or not names:
         raise FitError("--params: give distinct parameter names, e.g. lag_s,gain,effective_track_width_m")
-    keys = [param_key(n, backend) for n in names]
+    for n in names:
+        param_key(n, backend)  # an unknown name is refused before any work
     logs = [load(p, cfg, train_fraction) for p in paths]
+    warnings: list[str] = []
+    names = identifiable(names, logs, warnings)
+    keys = [param_key(n, backend) for n in names]
     x0 = np.array([_value(cfg, k) for k in keys])
     lo, hi = np.array([_bounds(n, k) for n, k in zip(names, keys, strict=True)]).T
     nominal = x0.copy()
@@ -248,7 +252,6 @@ def fit(
     )
     m, p = sol.fun.size, len(names)
     ci: list[list[float] | None] = [None] * p
-    warnings: list[str] = []
     try:
         jtj = sol.jac.T @ sol.jac
         s2 = 2.0 * float(sol.cost) / max(1, m - p) * _widening(sol.fun)
@@ -271,10 +274,15 @@ def fit(
             "the physics twin's cost surface is rugged (contact events): the intervals are local, from the "
             "curvature at the solution, and understate the error"
         )
-    for n, v in zip(names, sol.x, strict=True):
+    for n, v, iv in zip(names, sol.x, ci, strict=True):
         lo_b, hi_b = _bounds(n, param_key(n, backend))
         if min(v - lo_b, hi_b - v) <= 1e-6 * (hi_b - lo_b):
             warnings.append(f"{n} = {v:.4g} sits on its bound [{lo_b:g}, {hi_b:g}]")
+        elif iv is not None and (iv[0] <= 0.0 <= iv[1] or iv[0] <= lo_b or iv[1] >= hi_b):
+            what = "zero" if iv[0] <= 0.0 <= iv[1] else "its bound"
+            warnings.append(
+                f"{n}: its 95% interval [{iv[0]:.3g}, {iv[1]:.3g}] contains {what}: the data do not pin it down"
+            )
     fitted = with_values(cfg, keys, sol.x)
     out: dict[str, Any] = {
         "runs": [str(p) for p in paths],
@@ -303,8 +311,49 @@ def fit(
             "fitted": held_out(paths, fitted, backend, logs, window_s),
         },
     }
+    better, why = fitted_is_better(out["held_out"]["nominal"], out["held_out"]["fitted"])
+    out["fitted_better"] = better
+    out["verdict"] = why
+    if not better:
+        warnings.append(
+            f"the fitted twin is not better than the nominal one on the held-out windows ({why}): "
+            "the nominal values are kept as the result (twin fit --force writes the fitted ones)"
+        )
     out["config"] = fitted
+    out["nominal_config"] = cfg
     return out
+
+
+def identifiable(names: list[str], logs: list[LogData], warnings: list[str]) -> list[str]:
+    """The parameters these logs can identify: without a measured speed (odometry, wheel speeds or
+    GNSS) yaw rate alone sees gain / width as one ratio, so the width is fixed at its nominal value."""
+    if "gain" in names and "effective_track_width_m" in names and not any(log.speed_source for log in logs):
+        warnings.append(
+            "no measured speed in the log (no /odom, /tracks/state or /gps): yaw rate alone cannot separate gain "
+            "from effective_track_width_m (it sees their ratio); the width is kept at its nominal value"
+        )
+        names = [n for n in names if n != "effective_track_width_m"]
+    return names
+
+
+def fitted_is_better(nominal: dict[str, Any], fitted: dict[str, Any]) -> tuple[bool, str]:
+    """Whether the fitted twin beats the nominal one on the held-out windows: its yaw-rate RMSE
+    lower and its heading error median and p90 no worse (by 1%)."""
+    parts = []
+    ok = True
+    for name, a, b in (
+        ("yaw-rate RMSE", nominal["yaw_rate_rmse_rad_s"], fitted["yaw_rate_rmse_rad_s"]),
+        ("heading error median", nominal["heading_error_deg"]["median"], fitted["heading_error_deg"]["median"]),
+        ("heading error p90", nominal["heading_error_deg"]["p90"], fitted["heading_error_deg"]["p90"]),
+    ):
+        if a is None or b is None:
+            continue
+        worse = b > a * 1.01 if name != "yaw-rate RMSE" else b >= a
+        ok = ok and not worse
+        parts.append(f"{name} {b:.3g} fitted against {a:.3g} nominal")
+    if not parts:
+        return False, "no held-out window to score either twin on"
+    return ok, "; ".join(parts)
 
 
 def held_out(
@@ -358,6 +407,10 @@ def vehicle_toml(cfg: Config, result: dict[str, Any]) -> str:
         c = p["ci95"]
         interval = f"95% CI {c[0]:.4g} .. {c[1]:.4g}" if c else "no interval"
         lines.append(f"#   {name} = {p['value']:.5g} ({interval}; nominal {p['nominal']:.5g})")
+    if "written" in result:
+        lines.append(f"# values written: {result['written']}; {result.get('verdict', '')}")
+    for w in result.get("warnings", []):
+        lines.append(f"# warning: {w}")
     for which in ("nominal", "fitted"):
         h = result["held_out"][which]
         med = h["heading_error_deg"]["median"]
