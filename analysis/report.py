@@ -39,6 +39,7 @@ from workbench.core import catalog
 from workbench.core.config import DSE_CHANNELS, Config
 from workbench.core.contract import ATTACHMENT_INTEGRITY, ATTACHMENT_SCENARIO
 from workbench.core.errors import WorkbenchError
+from workbench.core.frames import enu_of
 from workbench.core.logfile import LogReader
 
 KINDS = ("flat", "uphill", "downhill", "cross")
@@ -139,9 +140,8 @@ def _fig_paths(runs: list[tuple[Path, dict[str, str]]], path: Path) -> str:
     seen: set[str] = set()
     without: list[str] = []
     for p, meta in runs:
-        try:
-            od = topic_frame(p, "/odom")
-        except AnalysisError:
+        xy = _track(p)
+        if xy is None:
             without.append(p.stem)
             continue
         field = meta.get("source") == "field"
@@ -150,8 +150,8 @@ def _fig_paths(runs: list[tuple[Path, dict[str, str]]], path: Path) -> str:
         label = outcome if outcome not in seen else None
         seen.add(outcome)
         ax.plot(
-            od["pose.pose.position.x"].to_numpy(),
-            od["pose.pose.position.y"].to_numpy(),
+            xy[0],
+            xy[1],
             lw=1.2 if field else 0.8,
             ls="--" if field else "-",
             color=colour,
@@ -173,8 +173,27 @@ def _fig_paths(runs: list[tuple[Path, dict[str, str]]], path: Path) -> str:
     ax.set_title(f"trajectories of {len(runs)} runs (top view, to scale)")
     ax.legend(fontsize=7, loc="best")
     _save(fig, path)
-    note = f"; no odometry, so no trajectory: {', '.join(without)}" if without else ""
-    return f"Trajectories with the obstacles (top view, equal axes; field runs dashed){note}"
+    note = f"; no odometry or GNSS, so no trajectory: {', '.join(without)}" if without else ""
+    return (
+        "Trajectories with the obstacles (top view, equal axes; field runs dashed; a run without odometry "
+        f"is drawn from its GNSS fixes, east and north of its first fix){note}"
+    )
+
+
+def _track(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
+    """x, y of a run: /odom's position, else /gps on a local ENU plane at the first fix."""
+    try:
+        od = topic_frame(p, "/odom")
+        return od["pose.pose.position.x"].to_numpy(), od["pose.pose.position.y"].to_numpy()
+    except AnalysisError:
+        pass
+    try:
+        g = topic_frame(p, "/gps")
+    except AnalysisError:
+        return None
+    lat, lon = g["latitude"].to_numpy(), g["longitude"].to_numpy()
+    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & ((lat != 0) | (lon != 0))
+    return enu_of(lat[ok], lon[ok]) if ok.sum() >= 2 else None
 
 
 def _fig_compare(sim: Path, field: Path, path: Path) -> str:
@@ -367,7 +386,7 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
                 f"{c['speed_sources']['sim']} on the simulation).{paper}",
             ]
         sections += _run_sections(root, _per_run(runs, cat, config), config, tmp, figures)
-        sections += _index(root, runs, cat, tmp)
+        sections += _index(root, runs, cat, tmp, field_dse)
         md = [*sections, "", "## Figures", ""] + [f"![{cap}]({fn})" for fn, cap in figures]
         (tmp / "report.md").write_text("\n".join(md) + "\n")
         (tmp / "report.html").write_text(_html(sections, figures, tmp))
@@ -396,9 +415,10 @@ def _run_sections(
             sections.append(f"No DSE: {err}")
             continue
         dmax = float(np.nanmax(frame["dse"].to_numpy()))
-        what = m.get("outcome") or "field run"
+        what = "field run" if m.get("source") == "field" else f"simulated, {m.get('outcome') or 'no outcome'}"
+        sections += _ingest_lines(p)
         sections.append(
-            f"{'field run' if m.get('source') == 'field' else 'simulated'}, {what}; DSE max {number(dmax, 2)} "
+            f"{what}; DSE max {number(dmax, 2)} "
             f"({number(100 * dmax / crit, 0)}% of critical {crit:.2f}); slope {number(float(str(info['slope_deg'])), 1)} deg "
             f"from {info['slope_source']}."
         )
@@ -418,13 +438,42 @@ def _run_sections(
     return sections
 
 
-def _index(root: Path, runs: list[tuple[Path, dict[str, str]]], cat: pl.DataFrame, tmp: Path) -> list[str]:
-    """Every run with links to its rerun recording and its integrity report (copied beside)."""
+def _ingest_lines(p: Path) -> list[str]:
+    """How a field run's IMU reached base_link and what its ingest warned of (integrity report)."""
+    with LogReader(p) as r:
+        data = r.attachments().get(ATTACHMENT_INTEGRITY)
+    if not data:
+        return []
+    try:
+        reports = json.loads(data)
+    except ValueError:
+        return []
+    out = []
+    for rep in reports if isinstance(reports, list) else []:
+        m = rep.get("mounting") if isinstance(rep, dict) else None
+        if isinstance(m, dict) and "accel_convention" in m:
+            out.append(
+                f"IMU as ingested: accelerometer {m['accel_convention']} ({m['accel_how']}); frames {m['frames']}; "
+                f"gyro z {m['gyro_z']}; orientation {m['orientation']}; mounting rotation "
+                f"{m['applied'] or 'none (within 10 deg of level)'}."
+            )
+            out.append("")
+        for w in rep.get("warnings", []) if isinstance(rep, dict) else []:
+            out += [f"**Warning:** {w}", ""]
+    return out
+
+
+def _index(
+    root: Path, runs: list[tuple[Path, dict[str, str]]], cat: pl.DataFrame, tmp: Path, field_dse: dict[str, float]
+) -> list[str]:
+    """Every run with links to its rerun recording and its integrity report (copied beside); a field
+    run's DSE maximum is the offline one where the catalogue has none."""
     dse = (
         dict(zip(cat["run_id"].to_list(), cat["dse_max"].to_list(), strict=True))
         if cat.height and "dse_max" in cat.columns
         else {}
     )
+    dse = {k: v for k, v in dse.items() if v is not None} | {k: v for k, v in field_dse.items() if dse.get(k) is None}
     lines = [
         "",
         "## Index of runs",

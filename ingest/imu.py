@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from workbench.core.config import G
+from workbench.core.frames import enu_of
 from workbench.core.plausibility import rest_tilt_warning
 
 VEC = ("angular_velocity", "linear_acceleration")
@@ -275,18 +276,6 @@ def yaw_references(streams: dict[str, dict[str, Any]]) -> list[YawReference]:
                 rate[~((speed[:-1] > 0.3) & (speed[1:] > 0.3))] = np.nan
                 out.append(YawReference("/gps course", tm[1:] // 2 + tm[:-1] // 2, rate))
     return out
-
-
-EARTH_RADIUS_M = 6378137.0
-
-
-def enu_of(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """East and north (m) of fixes on a local tangent plane at the first fix (equirectangular:
-    well under a centimetre of error over a few kilometres)."""
-    lat0 = math.radians(float(lat_deg[0]))
-    east = np.radians(lon_deg - lon_deg[0]) * EARTH_RADIUS_M * math.cos(lat0)
-    north = np.radians(lat_deg - lat_deg[0]) * EARTH_RADIUS_M
-    return east, north
 
 
 ACCEL_CONVENTIONS = ("auto", "specific-force", "gravity")

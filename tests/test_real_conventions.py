@@ -258,3 +258,37 @@ def test_dataflash_topics_share_the_imus_boot_clock(tmp_path: Path) -> None:
     rep = doctor(row["path"])
     assert rep.ok and not rep.implausible
     assert (rep.end_ns - rep.start_ns) / 1e9 == pytest.approx(20.5, abs=0.1)
+
+
+@needs
+def test_the_viewer_draws_the_gnss_track_with_short_legends(wet: dict, tmp_path: Path) -> None:
+    pytest.importorskip("rerun")
+    from rerun.chunk import RrdReader  # noqa: PLC0415
+
+    from workbench.viz.recording import build_run, save  # noqa: PLC0415
+
+    rec, bp, notes, runs = build_run(wet["path"], Config())
+    assert any("GNSS track" in n for n in notes)
+    views = [v.name for v in bp.root_container.contents[1].contents]
+    assert "DSE (critical 7.26)" in views and not [v for v in views if "track speeds" in v or "expert" in v]
+    out = save(rec, bp, tmp_path / "w.rrd")
+    ents: dict[str, list] = {}
+    for chunk in RrdReader(out).store().stream().to_chunks():
+        ents.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    lab = runs[0].run_id.replace(".", "_")
+    traj = f"/world/{lab}/trajectory"
+    assert traj in ents and f"/world/{lab}/vehicle" in ents
+    roll = [
+        v[0]
+        for b in ents[f"/plots/attitude/roll/{lab}"]
+        if "Scalars:scalars" in b.schema.names
+        for v in b.column("Scalars:scalars").to_pylist()
+    ]
+    assert max(abs(x) for x in roll) < 10  # upright: no flip between +-180
+    names = [
+        n
+        for b in ents[f"/plots/attitude/roll/{lab}"]
+        if "SeriesLines:names" in b.schema.names
+        for n in b.column("SeriesLines:names").to_pylist()
+    ]
+    assert names and all(runs[0].run_id not in str(n) for n in names)  # a one-run view: short legends

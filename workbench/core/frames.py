@@ -129,3 +129,15 @@ def parse_static(table: dict[str, Any], where: str) -> list[Transform]:
         x, y, z = (float(v) for v in xyz)
         out.append(Transform(parent, child, (x, y, z), quat_rpy(*(math.radians(float(a)) for a in rpy))))
     return out
+
+
+EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
+
+
+def enu_of(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """East and north (m) of fixes on a local tangent plane at the first fix (equirectangular:
+    well under a centimetre of error over a few kilometres)."""
+    lat0 = math.radians(float(lat_deg[0]))
+    east = np.radians(lon_deg - lon_deg[0]) * EARTH_RADIUS_M * math.cos(lat0)
+    north = np.radians(lat_deg - lat_deg[0]) * EARTH_RADIUS_M
+    return east, north

@@ -17,6 +17,7 @@ from analysis.stability import stability_series
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
 from workbench.core.errors import WorkbenchError
+from workbench.core.frames import enu_of
 from workbench.core.logfile import LogReader
 
 
@@ -70,6 +71,27 @@ def _pose(frame: pl.DataFrame, position: str, orientation: str) -> pl.DataFrame:
     )
 
 
+def _gps_pose(gps: pl.DataFrame, imu: pl.DataFrame | None) -> pl.DataFrame | None:
+    """log_time, x, y, z, qx, qy, qz, qw from /gps fixes (east, north, up from the first valid fix),
+    the orientation the IMU's at each fix (identity without an IMU)."""
+    lat, lon = gps["latitude"].to_numpy(), gps["longitude"].to_numpy()
+    alt = gps["altitude"].to_numpy() if "altitude" in gps.columns else np.zeros(lat.size)
+    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180) & ((lat != 0) | (lon != 0))
+    if ok.sum() < 2:
+        return None
+    t = gps["log_time"].to_numpy()[ok]
+    east, north = enu_of(lat[ok], lon[ok])
+    up = np.nan_to_num(alt[ok] - alt[ok][0])
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (t.size, 1))
+    if imu is not None and imu.height and all(f"orientation.{a}" in imu.columns for a in "xyzw"):
+        ti = imu["log_time"].to_numpy()
+        k = np.clip(np.searchsorted(ti, t), 0, ti.size - 1)
+        q = np.column_stack([imu[f"orientation.{a}"].to_numpy()[k] for a in "xyzw"])
+    return pl.DataFrame(
+        {"log_time": t, "x": east, "y": north, "z": up, "qx": q[:, 0], "qy": q[:, 1], "qz": q[:, 2], "qw": q[:, 3]}
+    )
+
+
 def load(path: str | Path, config: Config) -> RunData:
     """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
     p = Path(path)
@@ -97,7 +119,16 @@ def load(path: str | Path, config: Config) -> RunData:
     # One pass over the file for every topic shown (and into the analysis cache, which the DSE reads).
     wanted = [
         t
-        for t in ("/imu", "/odom", "/stability", *SONAR_TOPICS, "/tracks/cmd", "/tracks/state", "/expert/decision")
+        for t in (
+            "/imu",
+            "/odom",
+            "/stability",
+            "/gps",
+            *SONAR_TOPICS,
+            "/tracks/cmd",
+            "/tracks/state",
+            "/expert/decision",
+        )
         if t in topics
     ]
     if "/odom" not in topics and "/tf" in topics:
@@ -117,8 +148,14 @@ def load(path: str | Path, config: Config) -> RunData:
         d.odom = _pose(frames["/odom"], "pose.pose.position", "pose.pose.orientation")
     elif "/tf" in topics:
         d.odom = _pose(frames["/tf"], "transforms.0.transform.translation", "transforms.0.transform.rotation")
+    elif "/gps" in topics and (gps := _gps_pose(frames["/gps"], d.imu)) is not None:
+        d.odom = gps
+        d.notes.append(
+            "no /odom or /tf: the trajectory is the GNSS track on a local ENU plane at the first fix"
+            + (" (attitude from /imu)" if d.imu is not None else " (no attitude: the vehicle is drawn level)")
+        )
     else:
-        d.notes.append("no /odom or /tf: the 3D view has no vehicle pose or trajectory (the plots are complete)")
+        d.notes.append("no /odom, /tf or /gps: the 3D view has no vehicle pose or trajectory (the plots are complete)")
     for t in SONAR_TOPICS:
         if t in topics:
             d.sonar[t[-1]] = frames[t].select("log_time", "range", "max_range")

@@ -40,6 +40,7 @@ class Layer:
     palette: tuple[tuple[int, int, int], ...]
     offset_ns: int  # run_time = log_time - offset_ns
     prefix: str = ""  # entity subtree of the run in a campaign recording
+    legend: str | None = None  # what each series' name ends with (None: the label; "" in a one-run view)
 
 
 def _rr() -> Any:
@@ -73,14 +74,15 @@ def _constant(rec: Any, entity: str, value: float, t0: int, t1: int, offset: int
 
 def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
     d, lab, pal, off = layer.data, layer.label, layer.palette, layer.offset_ns
-    who = f" ({lab})"
+    who = f" ({lab})" if layer.legend is None else layer.legend
     P = f"{layer.prefix}/plots"
     paper = {src: (ch, words) for ch, src, words in paper_axes(cfg.stability)}  # one axis convention
     if d.imu is not None:
         t = d.imu["log_time"].to_numpy()
         # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
-        for i, a in enumerate(("roll", "pitch")):
-            _series(rec, f"{P}/attitude/{a}/{lab}", t, np.degrees(d.imu[a].to_numpy()), off, pal[i], f"{a} deg{who}")
+        for i, a in enumerate(("roll", "pitch")):  # unwrapped: a roll near 180 deg does not flip sides
+            ang = np.degrees(np.unwrap(np.nan_to_num(d.imu[a].to_numpy())))
+            _series(rec, f"{P}/attitude/{a}/{lab}", t, ang, off, pal[i], f"{a} deg{who}")
         yaw = np.degrees(np.unwrap(d.imu["yaw"].to_numpy()))
         _series(rec, f"{P}/heading/yaw/{lab}", t, yaw, off, pal[2], f"yaw deg{who}")
         for i, a in enumerate("xyz"):
@@ -330,7 +332,11 @@ def _so_far() -> Any:
     return rrb.VisibleTimeRanges([rrb.VisibleTimeRange("run_time", start=start, end=end)])
 
 
-def blueprint(title: str, labels: list[str], with_comparison: bool = False, prefix: str = "") -> Any:
+def blueprint(
+    title: str, labels: list[str], with_comparison: bool = False, prefix: str = "", runs: list[RunData] | None = None
+) -> Any:
+    """The layout: the 3D scene, the text views and one plot per quantity that some run has
+    (``runs``; every plot when not given)."""
     import rerun.blueprint as rrb  # noqa: PLC0415
 
     world = f"{prefix}/world"
@@ -341,17 +347,26 @@ def blueprint(title: str, labels: list[str], with_comparison: bool = False, pref
         overrides={f"{world}/{lab}/trajectory": [_so_far()] for lab in labels},
     )
     p = f"{prefix}/plots"
-    plots = [
-        rrb.TimeSeriesView(origin=f"{p}/attitude", name="roll, pitch (deg)"),
-        rrb.TimeSeriesView(origin=f"{p}/heading", name="yaw (deg, unwrapped)"),
-        rrb.TimeSeriesView(origin=f"{p}/rates", name="angular rates (rad/s)"),
-        rrb.TimeSeriesView(origin=f"{p}/angular_acceleration", name="angular acceleration (rad/s^2)"),
-        rrb.TimeSeriesView(origin=f"{p}/acceleration", name="specific force (m/s^2)"),
-        rrb.TimeSeriesView(origin=f"{p}/dse", name="DSE (critical 7.26)"),
-        rrb.TimeSeriesView(origin=f"{p}/tracks", name="track speeds, cmd and measured (rad/s)"),
-        rrb.TimeSeriesView(origin=f"{p}/expert", name="expert condition"),
+    have = {
+        "imu": runs is None or any(r.imu is not None for r in runs),
+        "dse": runs is None or any(r.dse is not None for r in runs),
+        "tracks": runs is None or any(r.tracks_cmd is not None or r.tracks_state is not None for r in runs),
+        "expert": runs is None or any(r.decision is not None for r in runs),
+    }
+    views = [
+        ("imu", "attitude", "roll, pitch (deg, unwrapped)"),
+        ("imu", "heading", "yaw (deg, unwrapped)"),
+        ("imu", "rates", "angular rates (rad/s)"),
+        ("imu", "angular_acceleration", "angular acceleration (rad/s^2)"),
+        ("imu", "acceleration", "specific force (m/s^2)"),
+        ("dse", "dse", "DSE (critical 7.26)"),
+        ("tracks", "tracks", "track speeds, cmd and measured (rad/s)"),
+        ("expert", "expert", "expert condition"),
     ]
-    side: list[Any] = [rrb.TextLogView(origin=f"{prefix}/expert", name="expert phase")]
+    plots = [rrb.TimeSeriesView(origin=f"{p}/{o}", name=n) for need, o, n in views if have[need]]
+    side: list[Any] = [
+        rrb.TextLogView(origin=f"{prefix}/expert", name="expert phase, notes" if have["expert"] else "notes")
+    ]
     if with_comparison:
         side.insert(0, rrb.TextDocumentView(origin=f"{prefix}/comparison", name="virtual vs real"))
     return rrb.Blueprint(
@@ -417,7 +432,7 @@ def build_run(
     rr = _rr()
     main = load(path, config)
     runs = [main]
-    layers = [Layer(main, safe_name(main.run_id), PALETTES[0], main.t0)]
+    layers = [Layer(main, safe_name(main.run_id), PALETTES[0], main.t0, legend="" if compare is None else None)]
     notes = [f"{main.run_id}: {n}" for n in main.notes]
     text = None
     if compare is not None:
@@ -440,7 +455,8 @@ def build_run(
     if notes:
         rr.log("/expert/notes", rr.TextLog("\n".join(notes), level="WARN"), static=True, recording=rec)
     title = main.run_id if compare is None else f"{main.run_id} vs {runs[1].run_id}"
-    return rec, blueprint(title, [ly.label for ly in layers], with_comparison=compare is not None), notes, runs
+    bp = blueprint(title, [ly.label for ly in layers], with_comparison=compare is not None, runs=runs)
+    return rec, bp, notes, runs
 
 
 def build_campaign(
