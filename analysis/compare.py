@@ -37,6 +37,7 @@ from scipy import stats
 from analysis.derived import attitude, derivative
 from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import Config
+from workbench.core.frames import enu_of
 from workbench.core.logfile import LogReader
 
 GRID_HZ = 20.0
@@ -87,7 +88,8 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
     r = radius if radius is not None else config.drive_wheel_radius_m
     try:
         with LogReader(p) as rd:
-            topics = {t for t, info in rd.topics().items() if info.count}
+            types = {t: info.msgtype for t, info in rd.topics().items() if info.count}
+            topics = set(types)
             meta = rd.metadata().get("run", {})
     except FileNotFoundError:
         raise AnalysisError(f"{p}: no such run file") from None
@@ -105,14 +107,15 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
         if vel.shape[1] >= 2:
             speed = (tr["log_time"].to_numpy(), 0.5 * (vel[:, 0] + vel[:, 1]) * r)
             speed_src = f"/tracks/state wheel speeds x {r:.4g} m (no slip seen)"
+    elif (gv := gnss_velocity(p, types)) is not None:
+        speed, speed_src = (gv[0], np.hypot(gv[1], gv[2])), f"{gv[3]} (GNSS velocity)"
     elif "/gps" in topics:
         gps = topic_frame(p, "/gps")
-        lat, lon = np.radians(gps["latitude"].to_numpy()), np.radians(gps["longitude"].to_numpy())
+        lat, lon = gps["latitude"].to_numpy(), gps["longitude"].to_numpy()
         ok = np.isfinite(lat) & np.isfinite(lon)
         if ok.sum() >= 10:
             t = gps["log_time"].to_numpy()[ok]
-            north = (lat[ok] - lat[ok][0]) * 6_371_000.0
-            east = (lon[ok] - lon[ok][0]) * 6_371_000.0 * math.cos(float(lat[ok][0]))
+            east, north = enu_of(lat[ok], lon[ok])
             kw = config.analysis.kinematic_window
             ve, vn = derivative(t, east, config.analysis, kw), derivative(t, north, config.analysis, kw)
             speed, speed_src = (t, np.hypot(ve, vn)), "/gps positions (differentiated)"
@@ -140,6 +143,89 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
     else:  # pragma: no cover - one of the two exists (checked above)
         yaw_rate, rate_src = None, None
     return Run(p, meta, speed, speed_src, heading, head_src, yaw_rate, rate_src, tilt)
+
+
+GNSS_WORDS = ("gps", "gnss", "navsat", "fix")
+VELOCITY_TYPES = {
+    "geometry_msgs/msg/TwistWithCovarianceStamped": "twist.twist.linear",
+    "geometry_msgs/msg/TwistStamped": "twist.linear",
+}
+
+
+def gnss_velocity(path: Path, types: dict[str, str]) -> tuple[np.ndarray, np.ndarray, np.ndarray, str] | None:
+    """(t, east, north velocity, topic) of a GNSS receiver's velocity stream (a Twist(WithCovariance)
+    Stamped whose name says GNSS and velocity, e.g. /gps/fix_velocity: ENU by the NavSat drivers)."""
+    for topic, mt in sorted(types.items()):
+        name = topic.lower()
+        if mt in VELOCITY_TYPES and any(w in name for w in GNSS_WORDS) and "vel" in name:
+            f = topic_frame(path, topic)
+            pre = VELOCITY_TYPES[mt]
+            return f["log_time"].to_numpy(), f[f"{pre}.x"].to_numpy(), f[f"{pre}.y"].to_numpy(), topic
+    return None
+
+
+def gnss_heading(path: Path, types: dict[str, str]) -> tuple[np.ndarray, np.ndarray, str] | None:
+    """(t, yaw rad, topic) of a GNSS heading stream: a sensor_msgs/Imu whose name says GNSS and
+    heading (a moving-base receiver's orientation, e.g. /gps/navheading)."""
+    for topic, mt in sorted(types.items()):
+        name = topic.lower()
+        if mt == "sensor_msgs/msg/Imu" and topic != "/imu" and "heading" in name and any(w in name for w in GNSS_WORDS):
+            f = topic_frame(path, topic)
+            x, y, z, w = (f[f"orientation.{a}"].to_numpy() for a in "xyzw")
+            return f["log_time"].to_numpy(), np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)), topic
+    return None
+
+
+@dataclass
+class FieldMotion:
+    """How a field run moved by its own sensors: speed from the best source, and the IMU's heading
+    set beside a second heading source (GNSS heading, else GNSS course while moving)."""
+
+    speed_source: str | None
+    speed_max_m_s: float | None
+    speed_median_m_s: float | None
+    moving_fraction: float | None  # of the speed samples above 0.05 m/s
+    distance_m: float | None
+    heading_source: str | None  # the second heading source
+    heading_offset_deg: float | None  # its circular mean difference to the IMU's yaw
+    heading_rms_deg: float | None  # the RMS of the rest
+    heading_samples: int = 0
+
+
+def field_motion(path: str | Path, config: Config) -> FieldMotion:
+    p = Path(path)
+    with LogReader(p) as rd:
+        types = {t: info.msgtype for t, info in rd.topics().items() if info.count}
+    run = read_run(p, config)
+    out = FieldMotion(run.speed_source, None, None, None, None, None, None, None)
+    if run.speed is not None:
+        t, v = run.speed
+        ok = np.isfinite(v)
+        if ok.sum() >= 2:
+            tt, vv = t[ok].astype(np.float64) / 1e9, np.abs(v[ok])
+            out.speed_max_m_s = float(vv.max())
+            out.speed_median_m_s = float(np.median(vv))
+            out.moving_fraction = float((vv > 0.05).mean())
+            out.distance_m = float(np.sum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)))
+    second = gnss_heading(p, types)
+    if second is None and (gv := gnss_velocity(p, types)) is not None:
+        moving = np.hypot(gv[1], gv[2]) > 0.3
+        if moving.sum() >= 5:
+            second = (gv[0][moving], np.arctan2(gv[2][moving], gv[1][moving]), f"{gv[3]} course (moving > 0.3 m/s)")
+    if second is not None and run.heading_source == "/imu orientation":
+        th, yaw2, src = second
+        t1, yaw1 = run.heading
+        inside = (th >= t1[0]) & (th <= t1[-1])
+        if inside.sum() >= 5:
+            y1 = np.interp(th[inside].astype(np.float64), t1.astype(np.float64), yaw1)
+            d = np.angle(np.exp(1j * (yaw2[inside] - y1)))
+            off = float(np.angle(np.mean(np.exp(1j * d))))
+            rest = np.angle(np.exp(1j * (d - off)))
+            out.heading_source = src
+            out.heading_offset_deg = math.degrees(off)
+            out.heading_rms_deg = math.degrees(float(np.sqrt(np.mean(rest**2))))
+            out.heading_samples = int(inside.sum())
+    return out
 
 
 def link(a: Run, b: Run) -> str | None:

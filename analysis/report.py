@@ -30,7 +30,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import polars as pl
 
-from analysis.compare import compare
+from analysis.compare import compare, field_motion
 from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
 from analysis.peaks import number, peaks
@@ -417,6 +417,8 @@ def _run_sections(
         dmax = float(np.nanmax(frame["dse"].to_numpy()))
         what = "field run" if m.get("source") == "field" else f"simulated, {m.get('outcome') or 'no outcome'}"
         sections += _ingest_lines(p)
+        if m.get("source") == "field":
+            sections += _motion_lines(p, config)
         sections.append(
             f"{what}; DSE max {number(dmax, 2)} "
             f"({number(100 * dmax / crit, 0)}% of critical {crit:.2f}); slope {number(float(str(info['slope_deg'])), 1)} deg "
@@ -436,6 +438,29 @@ def _run_sections(
         except (AnalysisError, WorkbenchError) as err:
             sections.append(f"No figure: {err}")
     return sections
+
+
+def _motion_lines(p: Path, config: Config) -> list[str]:
+    """A field run's motion by its own sensors: speed (GNSS velocity where there is no odometry)
+    and the IMU's heading against a second heading source."""
+    try:
+        fm = field_motion(p, config)
+    except (AnalysisError, WorkbenchError) as err:
+        return [f"Motion: not measured ({err}).", ""]
+    out = []
+    if fm.speed_source is not None and fm.speed_max_m_s is not None:
+        out.append(
+            f"Motion from {fm.speed_source}: speed max {fm.speed_max_m_s:.2f} m/s, median {fm.speed_median_m_s:.2f} m/s, "
+            f"moving (> 0.05 m/s) {100 * (fm.moving_fraction or 0):.0f}% of the time, {fm.distance_m:.1f} m in all."
+        )
+    else:
+        out.append("Motion: no speed source (no /odom, /tracks/state or GNSS).")
+    if fm.heading_source is not None:
+        out.append(
+            f"Heading: the IMU's yaw against {fm.heading_source} ({fm.heading_samples} samples): offset "
+            f"{fm.heading_offset_deg:+.1f} deg, then {fm.heading_rms_deg:.1f} deg RMS apart."
+        )
+    return [*out, ""]
 
 
 def _ingest_lines(p: Path) -> list[str]:

@@ -292,3 +292,14 @@ def test_the_viewer_draws_the_gnss_track_with_short_legends(wet: dict, tmp_path:
         for n in b.column("SeriesLines:names").to_pylist()
     ]
     assert names and all(runs[0].run_id not in str(n) for n in names)  # a one-run view: short legends
+
+
+@needs
+def test_gnss_speed_and_heading_are_the_tracked_robots_second_opinion(wet: dict) -> None:
+    from analysis.compare import field_motion  # noqa: PLC0415
+
+    fm = field_motion(wet["path"], Config())
+    assert fm.speed_source == "/gps/fix_velocity (GNSS velocity)"
+    assert fm.speed_max_m_s is not None and 0.2 < fm.speed_max_m_s < 0.5
+    assert fm.heading_source == "/gps/navheading" and fm.heading_samples == 110
+    assert fm.heading_rms_deg is not None and fm.heading_rms_deg < 5.0  # the two headings agree once offset
