@@ -228,6 +228,67 @@ def field_motion(path: str | Path, config: Config) -> FieldMotion:
     return out
 
 
+def vehicle_fit(path: str | Path, config: Config, radius: float | None = None) -> list[str]:
+    """Warnings where the vehicle description does not fit the log: its wheel radius turns the
+    logged wheel speeds (/tracks/state) or commands (/tracks/cmd) into speeds far from the measured
+    one (/odom or GNSS), or its motion threshold lies above every speed the log commands."""
+    p = Path(path)
+    r = radius if radius is not None else config.drive_wheel_radius_m
+    with LogReader(p) as rd:
+        types = {t: info.msgtype for t, info in rd.topics().items() if info.count}
+    run = read_run(p, config, r)
+    out: list[str] = []
+    name = config.drive.vehicle
+    measured = run.speed if run.speed_source and not run.speed_source.startswith("/tracks/state") else None
+    for topic in ("/tracks/state", "/tracks/cmd"):
+        if topic not in types or measured is None:
+            continue
+        f = topic_frame(p, topic)
+        t = f["log_time"].to_numpy()
+        m = np.interp(t.astype(np.float64), measured[0].astype(np.float64), measured[1])
+
+        def ratio_of(v: np.ndarray, m: np.ndarray = m) -> float | None:
+            wheel = 0.5 * (v[:, 0] + v[:, 1]) * r
+            ok = np.isfinite(wheel) & np.isfinite(m) & (np.abs(m) > 0.02) & (np.abs(wheel) > 1e-6)
+            return float(np.median(wheel[ok] / m[ok])) if ok.sum() >= 20 else None
+
+        vel = np.asarray(np.stack(f["velocity"].to_list()), dtype=np.float64).reshape(f.height, -1)
+        ratio = ratio_of(vel) if vel.shape[1] >= 2 else None
+        if ratio is None or 0.7 <= ratio <= 1.4:
+            continue
+        by_pos = None
+        if "position" in f.columns and f.height > 2:
+            pos = np.asarray(np.stack(f["position"].to_list()), dtype=np.float64).reshape(f.height, -1)
+            if pos.shape[1] >= 2:
+                dt = np.diff(t).astype(np.float64)[:, None] / 1e9
+                rate = np.vstack(
+                    [np.diff(pos, axis=0) / np.where(dt > 0, dt, np.nan), np.full((1, pos.shape[1]), np.nan)]
+                )
+                by_pos = ratio_of(rate)
+        if by_pos is not None and 0.7 <= by_pos <= 1.4:
+            out.append(
+                f"{topic}: its velocity field is not the wheels' rad/s (x {r:.4g} m it gives {ratio:.2f}x the measured "
+                f"speed, {run.speed_source}), while the rate of its positions fits ({by_pos:.2f}x): the log's own "
+                "convention; analyses that take speed from the wheels will be off by that factor"
+            )
+        else:
+            out.append(
+                f"the vehicle description does not fit this log: {topic} x {name}'s wheel radius {r:.4g} m gives "
+                f"{ratio:.2f}x the measured speed ({run.speed_source}); give the vehicle that made it with --vehicle "
+                "(a shipped name or a description FILE)"
+            )
+    if "/cmd_vel" in types:
+        c = topic_frame(p, "/cmd_vel")["twist.linear.x"].to_numpy()
+        top = float(np.nanmax(np.abs(c))) if np.isfinite(c).any() else 0.0
+        if 0 < top < motion_threshold(config):
+            out.append(
+                f"the log commands at most {top:.3g} m/s, below {name}'s motion threshold {motion_threshold(config):g} "
+                "m/s (a tenth of its top speed): the speeds compare as standing still; give the vehicle that made it "
+                "with --vehicle"
+            )
+    return out
+
+
 def link(a: Run, b: Run) -> str | None:
     """How the metadata of two runs say they belong together, or None."""
     ida, idb = a.meta.get("run_id", ""), b.meta.get("run_id", "")
@@ -440,9 +501,21 @@ def compare(
         if steady.any():
             ms, mf = _mean_1s(gs), _mean_1s(gf)
             are = float(np.nanmean(np.abs(ms[steady] - mf[steady]) / np.abs(mf[steady]))) * 100
+        else:
+            top = float(np.nanmax(np.abs(gf[sl]))) if np.isfinite(gf[sl]).any() else 0.0
+            warnings.append(
+                f"no steady-state speed ARE: the run never holds a steady speed above {threshold:g} m/s (its top "
+                f"speed {top:.3g} m/s; {config.drive.vehicle}'s threshold, a tenth of its top speed, capped at 0.2): "
+                "give the vehicle that made the log with --vehicle"
+            )
         steady_fraction = float(steady[sl].mean())
         if a.speed_source != b.speed_source:
             warnings.append(f"the speeds come from different sources: {a.speed_source} against {b.speed_source}")
+    else:
+        warnings.append(
+            f"no speed ARE: {'the twin' if gs is None else 'the run'} has no speed source (no /odom, /tracks/state or GNSS)"
+        )
+    warnings += vehicle_fit(field, config, radius)
     ok_h = np.isfinite(hs[sl]) & np.isfinite(hf[sl])
     channels = {"heading_deg": _errors(np.degrees(hs[sl]), np.degrees(hf[sl]))}
     if gs is not None and gf is not None:

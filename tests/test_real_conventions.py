@@ -303,3 +303,27 @@ def test_gnss_speed_and_heading_are_the_tracked_robots_second_opinion(wet: dict)
     assert fm.speed_max_m_s is not None and 0.2 < fm.speed_max_m_s < 0.5
     assert fm.heading_source == "/gps/navheading" and fm.heading_samples == 110
     assert fm.heading_rms_deg is not None and fm.heading_rms_deg < 5.0  # the two headings agree once offset
+
+
+TB3 = FIELD / "ros2_turtlebot3_burger_cmdvel"
+
+
+@pytest.mark.skipif(not TB3.is_dir(), reason="../shared/field_logs is not in this checkout")
+def test_a_vehicle_description_that_does_not_fit_the_log_is_named(tmp_path: Path) -> None:
+    """The TurtleBot3 bag read with the paper's tracked vehicle (the default): its wheel speeds and
+    its commands do not fit, and the speed ARE that cannot be computed says why."""
+    from analysis.compare import compare, vehicle_fit  # noqa: PLC0415
+    from workbench.core.config import vehicle_config  # noqa: PLC0415
+    from workbench.twin import write_twin  # noqa: PLC0415
+
+    row = _one(tmp_path, TB3)
+    paper = vehicle_fit(row["path"], Config())
+    assert any("does not fit this log" in w and "--vehicle" in w for w in paper)
+    assert any("below paper-tracked's motion threshold" in w for w in paper)
+    tb3 = vehicle_fit(row["path"], vehicle_config("turtlebot3-burger"))
+    # with its own vehicle only the log's own convention is left: JointState velocity is not rad/s
+    assert len(tb3) == 1 and "velocity field is not the wheels' rad/s" in tb3[0]
+    twin = tmp_path / "twin.mcap"
+    write_twin(row["path"], Config(), twin, "kinematic")
+    res = compare(twin, row["path"], Config())
+    assert math.isnan(res["speed_are_pct"]) and any("no steady-state speed ARE" in w for w in res["warnings"])

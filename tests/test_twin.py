@@ -314,3 +314,78 @@ def test_without_a_measured_speed_gain_and_width_are_not_both_fitted() -> None:
     with_speed = [SimpleNamespace(speed_source="/odom twist")]
     got = identifiable(["gain", "effective_track_width_m"], with_speed, warnings)  # type: ignore[arg-type]
     assert got == ["gain", "effective_track_width_m"] and not warnings
+
+
+def _command_log(path: Path, gain_first: float, gain_rest: float, seconds: float = 60.0) -> Path:
+    """/cmd_vel turn-rate steps with an IMU whose yaw rate follows them at ``gain_first`` times the
+    command for the first 60% of the log and ``gain_rest`` after (0.1 s lag); no odometry."""
+    t0 = 1_800_000_000 * 10**9
+    tc = t0 + np.arange(int(seconds * 10), dtype=np.int64) * 100_000_000
+    wz = np.repeat(np.resize([0.0, 0.3, 0.0, -0.3, 0.15, -0.15], tc.size // 20 + 1), 20)[: tc.size]
+    ti = t0 + np.arange(int(seconds * 50), dtype=np.int64) * 20_000_000
+    cmd_at = wz[np.clip(np.searchsorted(tc, ti - 100_000_000, side="right") - 1, 0, tc.size - 1)]
+    gain = np.where(ti < t0 + int(0.6 * seconds * 1e9), gain_first, gain_rest)
+    rng = np.random.default_rng(2)
+    with LogWriter(path) as w:
+        w.add_metadata("run", {"run_id": path.stem, "source": "field"})
+        w.write_columns(
+            "/cmd_vel",
+            tc,
+            {"header.frame_id": "base_link", "twist.linear.x": np.full(tc.size, 0.5), "twist.angular.z": wz},
+        )
+        w.write_columns(
+            "/imu",
+            ti,
+            {
+                "orientation.w": 1.0,
+                "angular_velocity.z": gain * cmd_at + rng.normal(0, 0.005, ti.size),
+                "linear_acceleration.z": 9.80665,
+            },
+        )
+    return path
+
+
+def test_without_odometry_only_what_yaw_rate_identifies_is_fitted(tmp_path: Path) -> None:
+    from workbench.twin import fit  # noqa: PLC0415
+
+    log = _command_log(tmp_path / "c.mcap", 0.8, 0.8)
+    res = fit([log], Config(), "kinematic")
+    assert set(res["params"]) == {"lag_s", "gain"}  # the width is not fitted: yaw rate sees gain / width
+    assert any("cannot separate gain" in w for w in res["warnings"])
+    assert res["params"]["gain"]["value"] == pytest.approx(0.8, rel=0.05)
+    assert res["fitted_better"]
+
+
+def test_a_fit_that_cannot_help_keeps_the_nominal_twin_and_says_why(tmp_path: Path) -> None:
+    """The vehicle turns at half its command while it is fitted and as commanded afterwards: the
+    fitted twin is worse on the held-out windows, so the nominal values are written."""
+    log = _command_log(tmp_path / "c.mcap", 0.5, 1.0)
+    out = tmp_path / "fitted.toml"
+    res = subprocess.run(
+        [sys.executable, "-m", "workbench.cli", "twin", "fit", str(log), "--params", "gain", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "fitted twin NOT better" in res.stdout and "not better than the nominal one" in res.stderr
+    text = out.read_text()
+    assert "values written: nominal" in text and "gain = 1.0" in text.replace("gain = 1\n", "gain = 1.0\n")
+    forced = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "workbench.cli",
+            "twin",
+            "fit",
+            str(log),
+            "--params",
+            "gain",
+            "--out",
+            str(out),
+            "--force",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert "(fitted)" in forced.stdout and "values written: fitted" in out.read_text()

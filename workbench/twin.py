@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.compare import compare, read_run
+from analysis.compare import compare, read_run, vehicle_fit
 from sims.record import PHYSICS_HZ
 from sims.twin import read_drive, write_twin
 from workbench.core.config import Config, SoilConfig, config_from_dict
@@ -209,7 +209,7 @@ def fit(
     for n in names:
         param_key(n, backend)  # an unknown name is refused before any work
     logs = [load(p, cfg, train_fraction) for p in paths]
-    warnings: list[str] = []
+    warnings: list[str] = list(dict.fromkeys(w for p in paths for w in vehicle_fit(p, cfg)))
     names = identifiable(names, logs, warnings)
     keys = [param_key(n, backend) for n in names]
     x0 = np.array([_value(cfg, k) for k in keys])
@@ -338,7 +338,7 @@ def identifiable(names: list[str], logs: list[LogData], warnings: list[str]) -> 
 
 def fitted_is_better(nominal: dict[str, Any], fitted: dict[str, Any]) -> tuple[bool, str]:
     """Whether the fitted twin beats the nominal one on the held-out windows: its yaw-rate RMSE
-    lower and its heading error median and p90 no worse (by 1%)."""
+    lower and its heading error median and p90 no worse (by more than 5% and 1 deg)."""
     parts = []
     ok = True
     for name, a, b in (
@@ -348,7 +348,8 @@ def fitted_is_better(nominal: dict[str, Any], fitted: dict[str, Any]) -> tuple[b
     ):
         if a is None or b is None:
             continue
-        worse = b > a * 1.01 if name != "yaw-rate RMSE" else b >= a
+        # a heading error may grow by 5% and 1 deg (windows of a few tenths of a degree are noise)
+        worse = b > a * 1.05 + 1.0 if name != "yaw-rate RMSE" else b >= a
         ok = ok and not worse
         parts.append(f"{name} {b:.3g} fitted against {a:.3g} nominal")
     if not parts:
