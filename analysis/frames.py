@@ -14,7 +14,7 @@ import numpy as np
 import polars as pl
 
 from workbench.core.errors import ContractError, WorkbenchError
-from workbench.core.files import sha256_of, write_parquet_atomic
+from workbench.core.files import path_problem, sha256_of, write_parquet_atomic
 from workbench.core.logfile import LogReader
 
 ANALYSIS_VERSION = "1"
@@ -37,11 +37,12 @@ def _cache_key(path: Path, digest: str, topic: str) -> Path:
 def run_file(path: str | Path) -> Path:
     """``path`` as a run file, or one clear error saying what to give instead."""
     p = Path(path)
+    problem = path_problem(p, folder_ok=True)
+    if problem is not None:
+        raise AnalysisError(f"{p}: {'no such run file' if problem == 'no such file or folder' else problem}")
     if p.is_dir():
         hint = f" (e.g. {p / 'runs'}/*.mcap)" if (p / "runs").is_dir() else " (its *.mcap files)"
         raise AnalysisError(f"{p}: is a folder; give the run files{hint}")
-    if not p.is_file():
-        raise AnalysisError(f"{p}: no such run file")
     return p
 
 

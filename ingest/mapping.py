@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -46,6 +45,7 @@ from ingest.base import IngestError, Source, time_base
 from workbench.core.config import G
 from workbench.core.contract import MSGDEFS, TOPIC_BY_NAME
 from workbench.core.errors import ContractError
+from workbench.core.files import read_toml
 from workbench.core.frames import Transform, parse_static
 
 UNITS: dict[str, float] = {
@@ -322,13 +322,7 @@ def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
 
 def load_mapping(path: str | Path) -> Mapping:
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise IngestError(f"{p}: cannot read the mapping ({err.strerror})") from err
-    except tomllib.TOMLDecodeError as err:
-        raise IngestError(f"{p}: the mapping is not valid TOML ({err})") from err
-    return parse_mapping(table, str(p))
+    return parse_mapping(read_toml(p, "mapping", IngestError), str(p))
 
 
 # ------------------------------------------------------------------------ applying a mapping

@@ -36,6 +36,7 @@ def json_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "notes": [n for rep in r["reports"] for n in rep["notes"]],
                 "warnings": [w for rep in r["reports"] for w in rep.get("warnings", [])],
                 "redone": r.get("redone"),
+                "id_note": r.get("id_note"),
             }
         )
     return out
@@ -53,6 +54,8 @@ def render(rows: list[dict[str, Any]]) -> str:
             continue
         if r.get("redone"):
             lines.append(f"{r['run_id']}: re-ingested, the earlier output could not be trusted ({r['redone']})")
+        if r.get("id_note"):
+            lines.append(f"WARNING: {r['id_note']}")
         lines.append(f"\n{r['run_id']} -> {r['path']}")
         for rep in r["reports"]:
             lines += report_lines(rep)

@@ -28,10 +28,11 @@ from ingest.base import IngestError, ReadOptions, Source, balanced, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
 from workbench.core.catalog import CATALOG, recorded_digests
+from workbench.core.config import TABLE_I
 from workbench.core.doctor import check_run
 from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.executor import make_executor
-from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic
+from workbench.core.files import path_problem, read_toml, sha256_of, sha256_of_bytes, write_bytes_atomic
 from workbench.core.frames import Transform, parse_static, tf_columns
 
 INGESTER_VERSION = "ingest/1"
@@ -46,6 +47,7 @@ FORMATS: dict[str, ModuleType] = {
 MAPPINGS_DIR = Path(__file__).with_name("mappings")
 SKIP_SUFFIXES = {".toml", ".md", ".json", ".py", ".sh", ".yaml", ".yml", ".png", ".pdf"}
 MAX_FILE_BYTES = 8 << 30  # bound on what one source may be
+MAX_CLOCK_OFFSET_S = 1e9  # a manifest clock offset beyond ~31 years cannot hold on a ROS 2 time (int32 s)
 
 
 def detect(path: Path) -> str:
@@ -117,11 +119,24 @@ def check_run_id(run_id: str, where: str) -> str:
     return run_id
 
 
+def _is_dir(p: Path) -> bool:
+    try:
+        return p.is_dir()
+    except OSError:
+        return False
+
+
 def _inside(folder: Path, name: str, what: str, mf: Path) -> Path:
     """``folder/name`` if it resolves (symlinks included) inside ``folder``, else an error."""
-    if not isinstance(name, str) or not name or Path(name).is_absolute():
-        raise IngestError(f"{mf}: {what} {name!r} must be a path relative to the manifest's folder")
-    p = (folder / name).resolve()
+    if not isinstance(name, str) or not name or "\0" in name or Path(name).is_absolute():
+        raise IngestError(
+            f"{mf}: {what} {name!r} must be a path relative to the manifest's folder"
+            + (" (it holds a NUL byte)" if isinstance(name, str) and "\0" in name else "")
+        )
+    try:
+        p = (folder / name).resolve()
+    except (OSError, RuntimeError) as err:  # a symlink loop
+        raise IngestError(f"{mf}: {what} {name!r} cannot be resolved ({err}): a symlink loop?") from err
     if not p.is_relative_to(folder.resolve()):
         raise IngestError(f"{mf}: {what} {name!r} leads outside the manifest's folder; only files inside it are read")
     return p
@@ -143,10 +158,7 @@ def _resolve_mapping(name: str, base: Path, mf: Path) -> str:
 
 def _manifest(folder: Path) -> RunSpec:
     mf = folder / "manifest.toml"
-    try:
-        table = tomllib.loads(mf.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as err:
-        raise IngestError(f"{mf}: not a readable manifest ({err})") from err
+    table = read_toml(mf, "manifest", IngestError)
     extra = sorted(set(table) - MANIFEST_KEYS)
     if extra:
         raise IngestError(f"{mf}: unknown key '{extra[0]}' (known: {', '.join(sorted(MANIFEST_KEYS))})")
@@ -161,8 +173,9 @@ def _manifest(folder: Path) -> RunSpec:
         if bad:
             raise IngestError(f"{mf}: file[{i}] has an unknown key '{bad[0]}' (known: {', '.join(sorted(FILE_KEYS))})")
         p = _inside(folder, f["path"], f"file[{i}] path", mf)
-        if not p.is_file():
-            raise IngestError(f"{mf}: file[{i}] names {f['path']!r}, which is not a file in {folder}")
+        problem = path_problem(p)
+        if problem is not None:
+            raise IngestError(f"{mf}: file[{i}] names {f['path']!r}, which {problem.removeprefix('is ')}")
         fmt = f.get("format")
         if fmt is not None and fmt not in FORMATS:
             raise IngestError(f"{mf}: file[{i}] format {fmt!r} is unknown (known: {', '.join(FORMATS)})")
@@ -171,19 +184,18 @@ def _manifest(folder: Path) -> RunSpec:
             isinstance(offset, bool)
             or not isinstance(offset, int | float)
             or not math.isfinite(offset)
-            or abs(offset) > 1e10
+            or abs(offset) > MAX_CLOCK_OFFSET_S
         ):
-            raise IngestError(f"{mf}: file[{i}] clock_offset_s must be a finite number of seconds, got {offset!r}")
+            raise IngestError(
+                f"{mf}: file[{i}] clock_offset_s must be a finite number of seconds within "
+                f"+-{MAX_CLOCK_OFFSET_S:g}, got {offset!r}"
+            )
         mapping = _resolve_mapping(f["mapping"], folder, mf) if "mapping" in f else None
         if mapping is None and fmt in (None, "csv", "mat"):
             shipped = shipped_mapping(p)
             mapping = str(shipped) if shipped else None
         files.append(FileSpec(str(p), fmt, mapping, float(offset)))
-    meta = {
-        k: (str(v).lower() if isinstance(v, bool) else str(v))
-        for k, v in table.items()
-        if k in ("scenario", "condition", "slope_kind", "slope_deg", "twin", "synthetic", "ground")
-    }
+    meta = _manifest_meta(table, mf)
     run_id = check_run_id(table.get("run_id", folder.name), str(mf))
     raw_tf = table.get("static_tf", {})
     try:
@@ -191,6 +203,38 @@ def _manifest(folder: Path) -> RunSpec:
     except ContractError as err:
         raise IngestError(f"{mf}: {err}") from err
     return RunSpec(run_id, tuple(files), meta, tuple(static))
+
+
+def _manifest_meta(table: dict[str, Any], mf: Path) -> dict[str, str]:
+    """The run's metadata from a manifest, each value checked by type and range (one line naming
+    the key otherwise): condition an integer of Table I, slope_kind one of the catalogue's kinds,
+    slope_deg finite within +-90, synthetic a boolean, the names short text."""
+    out: dict[str, str] = {}
+    conditions = sorted(row.condition for row in TABLE_I)
+    for key in ("scenario", "condition", "slope_kind", "slope_deg", "twin", "synthetic", "ground", "description"):
+        if key not in table:
+            continue
+        v = table[key]
+        if key == "condition":
+            if isinstance(v, bool) or not isinstance(v, int) or v not in conditions:
+                raise IngestError(
+                    f"{mf}: condition must be an integer of Table I ({conditions[0]}..{conditions[-1]}), got {v!r}"
+                )
+        elif key == "slope_deg":
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or abs(v) > 90:
+                raise IngestError(f"{mf}: slope_deg must be a finite number of degrees within +-90, got {v!r}")
+        elif key == "synthetic":
+            if not isinstance(v, bool):
+                raise IngestError(f"{mf}: synthetic must be true or false, got {v!r}")
+        elif key == "slope_kind":
+            kinds = [k for k in catalog.ENUMS["slope_kind"] if k]
+            if v not in kinds:
+                raise IngestError(f"{mf}: slope_kind must be one of {', '.join(kinds)}, got {v!r}")
+        elif not isinstance(v, str) or len(v) > 512 or "\0" in v:
+            raise IngestError(f"{mf}: {key} must be text of at most 512 characters, got {str(v)[:40]!r}")
+        if key != "description":
+            out[key] = str(v).lower() if isinstance(v, bool) else str(v)
+    return out
 
 
 def _run_id(path: Path) -> str:
@@ -206,13 +250,21 @@ def _ros2_bag_folder(p: Path) -> list[Path] | None:
     return files or None
 
 
-def discover(paths: list[str], fmt: str | None = None, mapping: str | None = None) -> list[RunSpec]:
-    """The runs in ``paths`` (files and folders)."""
+def discover(
+    paths: list[str], fmt: str | None = None, mapping: str | None = None, refused: list[tuple[str, str]] | None = None
+) -> list[RunSpec]:
+    """The runs in ``paths`` (files and folders). A path given that is not a regular file or folder
+    (a named pipe, a device, a socket, a symlink loop, a NUL byte) is an error; one found inside a
+    folder is left out and listed in ``refused`` with its reason, never opened."""
     runs: list[RunSpec] = []
     for raw in paths:
+        problem = path_problem(raw, folder_ok=True)
+        if problem is not None:
+            if refused is None:
+                raise IngestError(f"{raw}: {problem}")
+            refused.append((str(raw), problem))
+            continue
         p = Path(raw)
-        if not p.exists():
-            raise IngestError(f"{p}: no such file or folder")
         if p.is_dir():
             if (p / "manifest.toml").is_file():
                 runs.append(_manifest(p))
@@ -222,7 +274,11 @@ def discover(paths: list[str], fmt: str | None = None, mapping: str | None = Non
                 runs.append(RunSpec(_run_id(p), (FileSpec(str(bag[0]), fmt or "rosbag", mapping),)))
                 continue
             subs = sorted(x for x in p.iterdir() if not x.name.startswith("."))
-            runs += discover([str(x) for x in subs if x.is_dir() or x.suffix not in SKIP_SUFFIXES], fmt, mapping)
+            inner = refused if refused is not None else []
+            runs += discover([str(x) for x in subs if x.suffix not in SKIP_SUFFIXES or _is_dir(x)], fmt, mapping, inner)
+            if refused is None:
+                for name, why in inner:
+                    raise IngestError(f"{name}: {why} (inside {p}; remove it or give the other files)")
             continue
         m = mapping or (str(shipped_mapping(p)) if shipped_mapping(p) else None)
         runs.append(RunSpec(_run_id(p), (FileSpec(str(p), fmt, m),)))
@@ -231,6 +287,9 @@ def discover(paths: list[str], fmt: str | None = None, mapping: str | None = Non
 
 def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source, str]:
     path = Path(spec.path)
+    problem = path_problem(path)
+    if problem is not None:
+        raise IngestError(f"{path}: {problem}")
     size = path.stat().st_size
     if size > MAX_FILE_BYTES:
         raise IngestError(f"{path}: {size} bytes is above the {MAX_FILE_BYTES >> 30} GiB bound for one source")
@@ -397,6 +456,52 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
     }
 
 
+DUPLICATE_ID_RULES = ("refuse", "suffix", "replace")
+
+
+def _sources_by_id(campaign: Path) -> dict[str, str]:
+    """run id -> the sha256 of its sources, of every run the campaign's catalogue holds."""
+    if not (campaign / CATALOG).exists():
+        return {}
+    df = catalog.read(campaign)
+    if "sha256" not in df.columns:
+        return {}
+    return {str(a): str(b or "") for a, b in zip(df["run_id"].to_list(), df["sha256"].to_list(), strict=True)}
+
+
+def _unique_id(
+    r: RunSpec, key: str, taken: dict[str, str], existing: dict[str, str], rule: str
+) -> tuple[RunSpec | None, dict[str, Any] | None]:
+    """The run under an id no other run has (in this command or in the campaign from other
+    sources): refused (an error row), suffixed (``-2``, ``-3``, ...) or, for a campaign's run only,
+    replaced, as ``rule`` says. Returns (the run or None, the error row or a {"warning"})."""
+    rid = r.run_id
+    here = rid in taken and taken[rid] != key
+    there = rid in existing and existing[rid] != key and not (rid in taken and taken[rid] == key)
+    if not here and not there:
+        return r, None
+    where = "another run of this ingest" if here else f"a run already in the campaign (sources {existing[rid][:12]}...)"
+    if rule == "replace" and not here:
+        return r, {"warning": f"run id {rid} replaces {where} (--on-duplicate-id replace)"}
+    if rule in ("suffix", "replace"):
+        k = 2
+        while f"{rid}-{k}" in taken or f"{rid}-{k}" in existing:
+            k += 1
+        new = f"{rid}-{k}"
+        return replace(r, run_id=new), {"warning": f"run id {rid} is taken by {where}: written as {new}"}
+    return None, {
+        "run_id": rid,
+        "source": "field",
+        "path": "",
+        "status": "error",
+        "error": (
+            f"{r.files[0].path}: run id {rid!r} is taken by {where}; nothing of this run was written. Give it "
+            "another run_id (its manifest), or --on-duplicate-id suffix (written as ID-2) or replace"
+        ),
+        "reports": [],
+    }
+
+
 def _dir_sha(p: Path) -> str:
     import hashlib  # noqa: PLC0415
 
@@ -419,7 +524,11 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
 
 def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
-    keep = [{k: v for k, v in r.items() if k not in ("reports", "redone")} for r in rows if r["status"] == "ingested"]
+    keep = [
+        {k: v for k, v in r.items() if k not in ("reports", "redone", "id_note")}
+        for r in rows
+        if r["status"] == "ingested"
+    ]
     return Path(catalog.merge(campaign, keep)) if keep else campaign / CATALOG
 
 
@@ -436,6 +545,7 @@ def ingest(
     imu_mount: str | None = None,
     accel_convention: str | None = None,
     address: str | None = None,
+    on_duplicate_id: str = "refuse",
 ) -> list[dict[str, Any]]:
     """Ingest every run found in ``paths`` into ``campaign``; returns one row per run.
 
@@ -448,22 +558,53 @@ def ingest(
     options.check()
     if mapping is not None:
         load_mapping(mapping)  # a bad mapping is one clear error before any work
-    runs = discover(paths, fmt, mapping)
-    if not runs:
+    refused: list[tuple[str, str]] = []
+    for raw in paths:  # a path the user named must be one: a one-line error
+        problem = path_problem(raw, folder_ok=True)
+        if problem is not None:
+            raise IngestError(f"{raw}: {problem}")
+    runs = discover(paths, fmt, mapping, refused)
+    if not runs and not refused:
         raise IngestError(f"no files to ingest in {', '.join(paths)}")
     root = Path(campaign)
     runs_dir = (root / "runs").resolve()
+    if on_duplicate_id not in DUPLICATE_ID_RULES:
+        raise IngestError(f"--on-duplicate-id {on_duplicate_id!r}: choose {', '.join(DUPLICATE_ID_RULES)}")
     (root / "runs").mkdir(parents=True, exist_ok=True)
     known = _known_hashes(root)
     digests = recorded_digests(root)
-    rows: list[dict[str, Any]] = []
+    existing = _sources_by_id(root)
+    rows: list[dict[str, Any]] = [
+        {
+            "run_id": Path(name).name,
+            "source": "field",
+            "path": "",
+            "status": "error",
+            "error": f"{name}: {why}; not read",
+            "reports": [],
+        }
+        for name, why in refused
+    ]
     tasks: list[IngestTask] = []
     outs: dict[str, Path] = {}
+    taken: dict[str, str] = {}  # run id -> its sources' sha256 in this command
+    id_notes: dict[str, str] = {}  # run id -> how it came to have that id
     for r in runs:
+        check_run_id(r.run_id, r.files[0].path)
+        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in r.files]
+        key = ",".join(shas)
+        named, clash = _unique_id(r, key, taken, existing, on_duplicate_id)
+        if named is None:
+            assert clash is not None
+            rows.append(clash)
+            continue
+        r = named
+        taken[r.run_id] = key
         out = runs_dir / f"{check_run_id(r.run_id, r.files[0].path)}.mcap"
         if out.resolve().parent != runs_dir:
             raise IngestError(f"{r.files[0].path}: run id {r.run_id!r} leads outside the campaign")
-        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in r.files]
+        if clash is not None:
+            id_notes[r.run_id] = clash["warning"]
         redone = None
         if all(h in known for h in shas) and out.exists():
             digest = digests.get(r.run_id)
@@ -518,6 +659,9 @@ def ingest(
         bar.close()
         if ex is not None:
             ex.close()
+    for row in rows:
+        if row["run_id"] in id_notes:
+            row["id_note"] = id_notes[row["run_id"]]
     rows.sort(key=lambda r: r["run_id"])
     update_catalog(root, rows)
     return rows

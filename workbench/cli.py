@@ -305,6 +305,7 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         imu_mount=args.imu_mount,
         accel_convention=args.accel_convention,
         address=args.address,
+        on_duplicate_id=args.on_duplicate_id,
     )
     if args.json:
         print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
@@ -1176,6 +1177,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the accelerometer reports: auto (default: from the logged orientation, the gyro against the "
         "odometry's or GNSS's yaw, and the at-rest reading), specific-force (REP-145: +g on z when level) or "
         "gravity (-g on z when level: negated on ingest)",
+    )
+    p.add_argument(
+        "--on-duplicate-id",
+        default="refuse",
+        choices=["refuse", "suffix", "replace"],
+        help="a run whose id another run has (in this ingest, or in the campaign from other sources): refuse it "
+        "(default: an error, nothing of it written), suffix it (ID-2, ID-3, ...) or replace the campaign's run",
     )
     p.add_argument(
         "--json", action="store_true", help="the whole report per run: counts, mounting, choices, notes, warnings"

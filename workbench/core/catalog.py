@@ -135,6 +135,9 @@ def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
         if rows
         else pl.DataFrame({"run_id": []}, schema={"run_id": pl.String})
     )
+    dup = frame.filter(pl.col("run_id").is_duplicated())["run_id"].unique().to_list() if frame.height else []
+    if dup:
+        raise CatalogError(f"{campaign}: two new rows for run id {dup[0]!r}; a run id names one run (nothing written)")
     if is_uri(campaign):
         import hashlib  # noqa: PLC0415
         import io  # noqa: PLC0415

@@ -11,7 +11,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -19,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.core.errors import ConfigError
+from workbench.core.files import read_toml
 
 G = 9.80665  # standard gravity, m/s^2 (the paper's "g")
 KGF = G  # one kilogram-force in newtons
@@ -680,14 +680,7 @@ def load_config(path: str | Path | None, base: Config | None = None) -> Config:
 
 
 def _load_toml(p: Path, base: Config) -> Config:
-    try:
-        text = p.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(f"{p}: cannot read the configuration file ({err.strerror})") from err
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{p}: not valid TOML ({err}); fix the syntax at that place") from err
+    table = read_toml(p, "configuration file", ConfigError)
     try:
         return config_from_dict(table, base)
     except ConfigError as err:

@@ -33,6 +33,7 @@ import numpy as np
 from workbench.core import cdr
 from workbench.core.contract import ATTACHMENT_INTEGRITY
 from workbench.core.errors import LogFileError
+from workbench.core.files import path_problem
 from workbench.core.logfile import LogWriter
 from workbench.core.plausibility import TopicSpan, span_warnings
 from workbench.core.records import (
@@ -157,6 +158,11 @@ def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
     """Validate one MCAP file end to end; ``report.ok`` is True only for a sound file."""
     p = Path(path)
     limits = limits or default_limits()
+    problem = path_problem(p)
+    if problem is not None:
+        rep = DoctorReport(str(p), 0, ok=False)
+        rep.problems.append(problem)
+        return rep
     with _mapped(p) as buf:
         rep = DoctorReport(str(p), len(buf), ok=False)
         go_on, footer = _check_framing(buf, rep)
@@ -739,6 +745,9 @@ def recover(src: str | Path, dst: str | Path, limits: Limits | None = None) -> R
     """Salvage every sound message of ``src`` into a new, fully indexed file at ``dst``."""
     sp, dp = Path(src), Path(dst)
     limits = limits or default_limits()
+    problem = path_problem(sp)
+    if problem is not None:
+        raise LogFileError(f"{sp}: {problem}")
     with _mapped(sp) as buf:
         if not len(buf):
             raise LogFileError(f"{sp}: empty file, nothing to recover")

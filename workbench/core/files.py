@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -105,3 +107,64 @@ def unpack(data: bytes, dest: str | Path | None = None) -> Path:
     if dest is None:
         _UNPACKED[key] = root
     return root
+
+
+def path_problem(path: str | Path, *, folder_ok: bool = False) -> str | None:
+    """Why ``path`` is not a file to read (or, with ``folder_ok``, a folder), before any read: a
+    NUL byte in the name, a symlink loop, nothing there, a named pipe (a read would wait forever),
+    a device or a socket; None when it is a regular file (or folder)."""
+    text = os.fspath(path)
+    if "\0" in text:
+        return "the path holds a NUL byte: no file can have that name"
+    try:
+        st = os.stat(text)
+    except OSError as err:
+        if err.errno == errno.ELOOP:
+            return "a symlink loop (the link leads back to itself)"
+        if err.errno == errno.ENAMETOOLONG:
+            return "the path is longer than the system allows"
+        if err.errno in (errno.ENOENT, errno.ENOTDIR):
+            return "no such file or folder"
+        return f"cannot be read ({err.strerror})"
+    mode = st.st_mode
+    if stat.S_ISREG(mode) or (folder_ok and stat.S_ISDIR(mode)):
+        return None
+    if stat.S_ISDIR(mode):
+        return "is a folder, not a file"
+    if stat.S_ISFIFO(mode):
+        return "is a named pipe (FIFO), not a file: reading it would wait for a writer; copy the data to a file"
+    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
+        return "is a device, not a file"
+    if stat.S_ISSOCK(mode):
+        return "is a socket, not a file"
+    return "is not a regular file"
+
+
+MAX_TOML_BYTES = 16 << 20  # a configuration, manifest or mapping larger than this is not one
+
+
+def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
+    """A TOML file as a table, or one ``error`` naming the file and what is wrong: not a regular
+    file, too large, not UTF-8 (with the byte offset), not TOML (with the place), nested too deep."""
+    import tomllib  # noqa: PLC0415
+
+    problem = path_problem(path)
+    if problem is not None:
+        raise error(f"{path}: {problem}")
+    try:
+        size = os.stat(path).st_size
+        if size > MAX_TOML_BYTES:
+            raise error(f"{path}: {size} bytes is too large for a {what} (at most {MAX_TOML_BYTES >> 20} MiB)")
+        data = Path(path).read_bytes()
+    except OSError as err:
+        raise error(f"{path}: cannot read the {what} ({err.strerror})") from err
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise error(f"{path}: the {what} is not UTF-8 text (byte {err.start}); save it as UTF-8") from err
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise error(f"{path}: not valid TOML ({err}); fix the syntax at that place") from err
+    except RecursionError as err:
+        raise error(f"{path}: the {what} nests arrays or tables too deep to read") from err

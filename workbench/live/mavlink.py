@@ -58,6 +58,27 @@ class Mapper:
             return int(ms) * 1_000_000
         return None
 
+    def check(self, msg: Any) -> str | None:
+        """Why a message's values cannot be used (a non-finite or out-of-range field), or None.
+        A message that fails is quarantined with this reason, never converted."""
+        kind = msg.get_type()
+        limits = VALUE_LIMITS.get(kind)
+        if limits is None:
+            return None
+        for name, bound in limits.items():
+            v = getattr(msg, name, None)
+            if v is None:
+                continue
+            try:
+                x = float(v)
+            except (TypeError, ValueError):
+                return f"{name} is not a number"
+            if not math.isfinite(x):
+                return f"non-finite {name} ({x})"
+            if abs(x) > bound:
+                return f"{name} out of range ({x:g}, |{name}| <= {bound:g})"
+        return None
+
     def convert(self, msg: Any) -> list[tuple[str, dict[str, Any]]]:
         """The contract messages (topic, flat fields) for one MAVLink message; [] for none."""
         kind = msg.get_type()
@@ -142,6 +163,8 @@ class Mapper:
     def _wheels(self, msg: Any) -> list[tuple[str, dict[str, Any]]]:
         n = int(msg.count)
         dist = [float(d) for d in msg.distance[: max(2, n)]]
+        if not all(math.isfinite(d) for d in dist[:2]):
+            return []
         last, self.wheels = self.wheels, (int(msg.time_usec), dist)
         if last is None or msg.time_usec <= last[0]:
             return []
@@ -157,6 +180,21 @@ class Mapper:
             pwm = float(getattr(msg, f"servo{ch}_raw", 0) or 0)
             out.append(0.0 if pwm == 0 else max(-1.0, min(1.0, (pwm - 1500.0) / self.live.pwm_full_us)) * w_max)
         return [("/tracks/cmd", {"name": ["left", "right"], "velocity": out})]
+
+
+# Per message, the fields a converted value comes from and the largest magnitude each may have
+# (physical bounds with a wide margin: a value beyond them is a corrupt packet, not a motion).
+_IMU = {"xacc": 2e3, "yacc": 2e3, "zacc": 2e3, "xgyro": 1e2, "ygyro": 1e2, "zgyro": 1e2}
+_SCALED = {"xacc": 2e5, "yacc": 2e5, "zacc": 2e5, "xgyro": 1e5, "ygyro": 1e5, "zgyro": 1e5}  # mG, mrad/s
+VALUE_LIMITS: dict[str, dict[str, float]] = {
+    "HIGHRES_IMU": _IMU,
+    "SCALED_IMU": _SCALED,
+    "SCALED_IMU2": _SCALED,
+    "SCALED_IMU3": _SCALED,
+    "ATTITUDE": {"roll": 2 * math.pi, "pitch": 2 * math.pi, "yaw": 4 * math.pi},
+    "GLOBAL_POSITION_INT": {"lat": 90e7, "lon": 180e7, "alt": 1e8},
+    "WHEEL_DISTANCE": {"time_usec": 2**63},
+}
 
 
 def _enu_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:

@@ -78,8 +78,8 @@ class MavlinkSource(Source):
             from pymavlink.dialects.v20 import ardupilotmega as mav  # noqa: PLC0415
         except ImportError:
             raise LiveError("a MAVLink source needs pymavlink: pip install pymavlink") from None
-        self.parser = mav.MAVLink(None)
-        self.parser.robust_parsing = True
+        self._mav = mav
+        self.parser = self._new_parser()
         self.mapper = Mapper(cfg, live or LiveMap())
         self.sock: socket.socket | None = None
         self.port: Any = None
@@ -121,10 +121,34 @@ class MavlinkSource(Source):
                 out.append((time.time_ns(), data))
         return out
 
+    def _new_parser(self) -> Any:
+        parser = self._mav.MAVLink(None)
+        parser.robust_parsing = True
+        return parser
+
     def poll(self, timeout_s: float) -> list[Packet]:
         packets: list[Packet] = []
         for recv, data in self._read(timeout_s):
-            for msg in self.parser.parse_buffer(data) or []:
+            if self.sock is not None:
+                # UDP: a datagram holds whole packets; a parser of its own, so that one bad datagram
+                # (truncated, garbage claiming a length) costs only itself (~6 us a datagram)
+                self.parser = self._new_parser()
+            try:
+                msgs = self.parser.parse_buffer(data) or []
+            except Exception as err:
+                packets.append(Packet(recv, None, "BAD_DATA", error=f"malformed MAVLink ({type(err).__name__})"))
+                self.parser = self._new_parser()
+                continue
+            if self.sock is not None and self.parser.buf_len() > 0:
+                packets.append(
+                    Packet(
+                        recv,
+                        None,
+                        "BAD_DATA",
+                        error=f"malformed MAVLink (a truncated packet, {self.parser.buf_len()} bytes at a datagram's end)",
+                    )
+                )
+            for msg in msgs:
                 kind = msg.get_type()
                 if kind.startswith("UNKNOWN_"):  # an id this dialect lacks: its CRC cannot be checked
                     packets.append(
@@ -138,6 +162,10 @@ class MavlinkSource(Source):
                             recv, None, "BAD_DATA", error=f"malformed MAVLink ({reason}, {len(msg.get_msgbuf())} bytes)"
                         )
                     )
+                    continue
+                bad = self.mapper.check(msg)
+                if bad is not None:
+                    packets.append(Packet(recv, None, kind, error=f"invalid values ({bad})"))
                     continue
                 boot = self.mapper.boot_ns(msg)
                 converted = self.mapper.convert(msg)

@@ -1,0 +1,252 @@
+"""The third hostile-input round (issue 36): inputs an attacker or a careless user gives. Every
+case ends in a one-line error or a quarantined record with its reason, never a traceback, a hang
+or a lost run. docs/security.md lists what each input can and cannot do."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import polars as pl
+import pytest
+
+from ingest.base import IngestError
+from ingest.runner import ingest
+from workbench.core.config import Config
+
+CSV_MAP = (
+    'format = "csv"\n[time]\ncolumn = "t"\nunit = "s"\n[[topic]]\nname = "/imu"\n[topic.fields]\n'
+    '"linear_acceleration.z" = "az"\n"angular_velocity.z" = "wz"\n'
+)
+
+
+def _run_folder(root: Path, name: str, run_id: str, rows: int = 200, extra: str = "") -> Path:
+    d = root / name
+    d.mkdir(parents=True)
+    (d / "map.toml").write_text(CSV_MAP)
+    seed = sum(map(ord, name))  # different data per folder: different sha256
+    (d / "imu.csv").write_text(
+        "t,az,wz\n" + "\n".join(f"{i * 0.01:.2f},9.8,{0.001 * ((i + seed) % 11):.3f}" for i in range(rows)) + "\n"
+    )
+    (d / "manifest.toml").write_text(f'run_id = "{run_id}"\n{extra}[[file]]\npath = "imu.csv"\nmapping = "map.toml"\n')
+    return d
+
+
+def _workbench(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "workbench.cli", *args], capture_output=True, text=True, timeout=120, check=False
+    )
+
+
+# ------------------------------------------------------------------ 1. a run id names one run
+
+
+def test_a_duplicate_run_id_in_one_command_is_refused_and_loses_nothing(tmp_path: Path) -> None:
+    a, b = _run_folder(tmp_path, "a", "same"), _run_folder(tmp_path, "b", "same")
+    rows = ingest([str(a), str(b)], tmp_path / "camp", progress=False)
+    ok = [r for r in rows if r["status"] == "ingested"]
+    bad = [r for r in rows if r["status"] == "error"]
+    assert len(ok) == 1 and len(bad) == 1 and "is taken by another run of this ingest" in bad[0]["error"]
+    cat = pl.read_parquet(tmp_path / "camp" / "catalog.parquet")
+    assert cat.filter(pl.col("run_id") == "same").height == 1
+    both = ingest([str(a), str(b)], tmp_path / "camp2", progress=False, on_duplicate_id="suffix")
+    assert sorted(r["run_id"] for r in both) == ["same", "same-2"] and all(r["status"] == "ingested" for r in both)
+    assert any("written as same-2" in (r.get("id_note") or "") for r in both)
+    cat2 = pl.read_parquet(tmp_path / "camp2" / "catalog.parquet")
+    assert cat2["run_id"].n_unique() == cat2.height == 2 and cat2["sha256"].n_unique() == 2
+
+
+def test_a_duplicate_run_id_across_commands_is_refused_unless_asked(tmp_path: Path) -> None:
+    a, b = _run_folder(tmp_path, "a", "same"), _run_folder(tmp_path, "b", "same")
+    camp = tmp_path / "camp"
+    assert ingest([str(a)], camp, progress=False)[0]["status"] == "ingested"
+    first = (camp / "runs" / "same.mcap").read_bytes()
+    res = _workbench("ingest", str(b), "--campaign", str(camp))
+    assert res.returncode == 1 and "Traceback" not in res.stderr and "already in the campaign" in res.stdout
+    assert (camp / "runs" / "same.mcap").read_bytes() == first  # the first run's data is still there
+    assert ingest([str(a)], camp, progress=False)[0]["status"] == "skipped"  # the same sources: no clash
+    rep = ingest([str(b)], camp, progress=False, on_duplicate_id="replace")[0]
+    assert rep["status"] == "ingested" and "replaces" in rep["id_note"]
+    cat = pl.read_parquet(camp / "catalog.parquet")
+    assert cat.filter(pl.col("run_id") == "same").height == 1
+
+
+# ------------------------------------------------------------------ 8-10. paths, files, manifests
+
+
+def test_a_path_with_a_nul_byte_is_refused_by_the_api(tmp_path: Path) -> None:
+    """A shell cannot pass a NUL byte; a script can."""
+    from workbench.core.doctor import doctor  # noqa: PLC0415
+
+    p = str(tmp_path / "x.mcap") + "\0evil"
+    with pytest.raises(IngestError, match="NUL byte"):
+        ingest([p], tmp_path / "camp", progress=False)
+    assert "NUL byte" in doctor(p).problems[0]
+
+
+@pytest.mark.parametrize("kind", ["fifo", "loop"])
+def test_non_files_are_refused_before_any_read(tmp_path: Path, kind: str) -> None:
+    p = tmp_path / "x.bin"
+    if kind == "fifo":
+        os.mkfifo(p)
+        why = "named pipe"
+    else:
+        (tmp_path / "l2").symlink_to(tmp_path / "x.bin")
+        p.symlink_to(tmp_path / "l2")
+        why = "symlink loop"
+    for cmd in (
+        ["ingest", str(p), "--campaign", str(tmp_path / "c")],
+        ["doctor", str(p)],
+        ["analyze", "stability", str(p)],
+    ):
+        res = _workbench(*cmd)  # a FIFO would hang here (timeout 120 s) if anything opened it
+        assert res.returncode != 0 and why in res.stderr + res.stdout, (cmd, res.stderr)
+        assert "Traceback" not in res.stderr
+
+
+def test_a_fifo_inside_a_folder_is_listed_not_opened(tmp_path: Path) -> None:
+    d = _run_folder(tmp_path, "runs", "r1").parent
+    os.mkfifo(d / "pipe.bin")
+    rows = ingest([str(d)], tmp_path / "camp", progress=False)
+    assert any(r["status"] == "ingested" for r in rows)
+    assert any(r["status"] == "error" and "named pipe" in r["error"] for r in rows)
+
+
+@pytest.mark.parametrize(
+    ("extra", "key"),
+    [
+        ("condition = 99999999999999999\n", "condition"),
+        ('condition = "x; DROP TABLE"\n', "condition"),
+        ("slope_deg = nan\n", "slope_deg"),
+        ('slope_kind = "sideways"\n', "slope_kind"),
+        ('synthetic = "yes"\n', "synthetic"),
+    ],
+)
+def test_manifest_metadata_is_checked_by_type_and_range(tmp_path: Path, extra: str, key: str) -> None:
+    d = _run_folder(tmp_path, "m", "m1", extra=extra)
+    with pytest.raises(IngestError, match=key):
+        ingest([str(d)], tmp_path / "camp", progress=False)
+
+
+@pytest.mark.parametrize("offset", ["1e10", "-9.9e9", "inf"])
+def test_a_huge_clock_offset_is_one_line(tmp_path: Path, offset: str) -> None:
+    d = _run_folder(tmp_path, "m", "m1")
+    text = (d / "manifest.toml").read_text().replace('path = "imu.csv"', f'path = "imu.csv"\nclock_offset_s = {offset}')
+    (d / "manifest.toml").write_text(text)
+    res = _workbench("ingest", str(d), "--campaign", str(tmp_path / "c"))
+    assert res.returncode == 2 and "clock_offset_s" in res.stderr and "Traceback" not in res.stderr
+
+
+def test_a_manifest_path_with_a_nul_byte_is_one_line(tmp_path: Path) -> None:
+    d = _run_folder(tmp_path, "m", "m1")
+    (d / "manifest.toml").write_text('run_id = "m1"\n[[file]]\npath = "imu.csv\\u0000x"\nmapping = "map.toml"\n')
+    with pytest.raises(IngestError, match="NUL"):
+        ingest([str(d)], tmp_path / "camp", progress=False)
+
+
+@pytest.mark.parametrize(
+    ("content", "said"),
+    [(b'x = "\xff\xfe"\n', "not UTF-8"), (b"a = " + b"[" * 5000 + b"]" * 5000 + b"\n", "too deep")],
+)
+def test_a_config_file_that_is_not_toml_text_is_one_line(tmp_path: Path, content: bytes, said: str) -> None:
+    p = tmp_path / "c.toml"
+    p.write_bytes(content)
+    res = _workbench("--config", str(p), "config", "show")
+    assert res.returncode == 2 and said in res.stderr and "Traceback" not in res.stderr
+
+
+# ------------------------------------------------------------------ 2-3. live MAVLink
+
+
+class _Datagrams:
+    """Stands in for a UDP socket: ``poll`` reads the datagrams given, one at a time."""
+
+    def __init__(self, datagrams: list[bytes]) -> None:
+        self.left = list(datagrams)
+
+    def close(self) -> None:
+        pass
+
+
+def _udp_source(datagrams: list[bytes]):  # type: ignore[no-untyped-def]
+    from workbench.live.sources import MavlinkSource  # noqa: PLC0415
+
+    src = MavlinkSource(Config())
+    fake = _Datagrams(datagrams)
+    src.sock = fake  # type: ignore[assignment]
+    src._read = lambda timeout_s: [(1, fake.left.pop(0))] if fake.left else []  # type: ignore[method-assign]
+    return src
+
+
+def _valid(n: int, seed: int) -> list[tuple[str, bytes]]:
+    mav = pytest.importorskip("pymavlink.dialects.v20.ardupilotmega")
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    rng = np.random.default_rng(seed)
+    out = []
+    for k in range(n):
+        if k % 3 == 0:
+            msg = mav.MAVLink_attitude_message(k, *rng.normal(0, 0.2, 3).tolist(), 0.0, 0.0, 0.0)
+            out.append(("ATTITUDE", msg.pack(m)))
+        else:
+            acc, gyr = rng.normal(0, 1, 3), rng.normal(0, 0.1, 3)
+            msg = mav.MAVLink_highres_imu_message(k * 1000, *acc, *gyr, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0)
+            out.append(("HIGHRES_IMU", msg.pack(m)))
+    return out
+
+
+def test_live_udp_fuzz_every_valid_packet_is_written() -> None:
+    """Thousands of datagrams: valid ones among random, truncated, byte-flipped ones and garbage
+    that starts with a MAVLink magic byte and claims a length. Each bad datagram costs only
+    itself: every valid packet comes out, and every bad one is counted as malformed."""
+    rng = np.random.default_rng(36)
+    valid = _valid(3000, 1)
+    datagrams: list[bytes] = []
+    bad = 0
+    for _, data in valid:
+        datagrams.append(data)
+        r = rng.random()
+        if r < 0.3:
+            kind = rng.integers(4)
+            if kind == 0:
+                junk = rng.integers(0, 256, int(rng.integers(1, 300)), dtype=np.uint8).tobytes()
+            elif kind == 1:
+                junk = data[: int(rng.integers(1, len(data) - 1))]  # truncated
+            elif kind == 2:
+                b = bytearray(data)
+                b[int(rng.integers(1, len(b)))] ^= 1 << int(rng.integers(8))  # one flipped bit
+                junk = bytes(b)
+            else:
+                junk = (
+                    bytes([0xFE if rng.random() < 0.5 else 0xFD, 255])
+                    + rng.integers(0, 256, int(rng.integers(0, 40)), dtype=np.uint8).tobytes()
+                )
+            datagrams.append(junk)
+            bad += 1
+    src = _udp_source(datagrams)
+    got: dict[str, int] = {}
+    errors = 0
+    for _ in range(len(datagrams)):
+        for p in src.poll(0.0):
+            if p.error is not None:
+                errors += 1
+            else:
+                got[p.kind] = got.get(p.kind, 0) + 1
+    want = {k: sum(1 for kk, _ in valid if kk == k) for k in ("ATTITUDE", "HIGHRES_IMU")}
+    assert got.get("ATTITUDE", 0) == want["ATTITUDE"] and got.get("HIGHRES_IMU", 0) == want["HIGHRES_IMU"], (got, want)
+    assert errors >= bad * 0.9  # nearly every bad datagram is reported (a random one may hold nothing framed)
+
+
+def test_an_attitude_with_an_infinite_roll_is_quarantined_not_a_crash() -> None:
+    mav = pytest.importorskip("pymavlink.dialects.v20.ardupilotmega")
+    m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = _valid(6, 2)
+    inf = mav.MAVLink_attitude_message(5, float("inf"), 0.0, 0.0, 0.0, 0.0, 0.0).pack(m)
+    nan = mav.MAVLink_highres_imu_message(9, float("nan"), 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F, 0).pack(m)
+    src = _udp_source([good[0][1], inf, nan, *[d for _, d in good[1:]]])
+    packets = [p for _ in range(8) for p in src.poll(0.0)]
+    errs = [p.error for p in packets if p.error]
+    assert any("non-finite roll" in e for e in errs) and any("non-finite xacc" in e for e in errs)
+    assert sum(1 for p in packets if p.error is None) == len(good)
