@@ -47,7 +47,7 @@ FORMATS: dict[str, ModuleType] = {
 MAPPINGS_DIR = Path(__file__).with_name("mappings")
 SKIP_SUFFIXES = {".toml", ".md", ".json", ".py", ".sh", ".yaml", ".yml", ".png", ".pdf"}
 MAX_FILE_BYTES = 8 << 30  # bound on what one source may be
-MAX_CLOCK_OFFSET_S = 1e9  # a manifest clock offset beyond ~31 years cannot hold on a ROS 2 time (int32 s)
+MAX_CLOCK_OFFSET_S = float(2**31 - 1)  # a ROS 2 time holds int32 seconds: no offset can be larger
 
 
 def detect(path: Path) -> str:

@@ -93,7 +93,7 @@ def test_a_field_only_campaign_gets_per_run_figures(tmp_path: Path) -> None:
     pngs = sorted(p.name for p in out.glob("*.png"))
     assert {"run-field-1-rig.png", "run-field-2-rig.png", "run-field-3-rig.png", "dse.png", "paths.png"} <= set(pngs)
     md = (out / "report.md").read_text()
-    assert "DSE max" in md and "no odometry, so no trajectory" in md
+    assert "DSE max" in md and "no odometry or GNSS, so no trajectory" in md
     if CHROMIUM is not None:
         assert _browser_check(out / "report.html", tmp_path / "profile") == len(pngs)
 

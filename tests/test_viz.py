@@ -108,7 +108,7 @@ def test_compare_overlays_two_runs_and_logs_the_errors(physics_run: Path, tmp_pa
     ingest([str(ROOT / "sample_logs" / "field-1")], field, progress=False)
     rig = next((field / "runs").glob("*.mcap"))
     rec, bp, notes, runs = build_run(physics_run, Config(), compare=rig)
-    assert any("no /odom or /tf" in n for n in notes)
+    assert any("no /odom, /tf or /gps" in n for n in notes)
     ents, _ = read_back(save(rec, bp, tmp_path / "c.rrd"))
     a, b = runs[0].run_id, runs[1].run_id
     assert f"/plots/dse/index/{a}" in ents and f"/plots/dse/index/{b}" in ents
