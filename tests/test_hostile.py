@@ -250,3 +250,165 @@ def test_an_attitude_with_an_infinite_roll_is_quarantined_not_a_crash() -> None:
     errs = [p.error for p in packets if p.error]
     assert any("non-finite roll" in e for e in errs) and any("non-finite xacc" in e for e in errs)
     assert sum(1 for p in packets if p.error is None) == len(good)
+
+
+# ------------------------------------------------------------------ 7. the filter
+
+
+def _catalogue() -> pl.DataFrame:
+    return pl.DataFrame(
+        {
+            "run_id": ["a", "b", "c", "d", "e"],
+            "condition": [1, 4, None, 15, 4],
+            "slope_deg": [0.0, 9.0, -7.5, None, 6.25],
+            "start_ns": [1_700_000_000_123_456_789, 5, -(2**63), 2**63 - 1, None],
+            "source": ["sim", "field", "sim", "sim", None],
+        },
+        schema={
+            "run_id": pl.String,
+            "condition": pl.Int64,
+            "slope_deg": pl.Float64,
+            "start_ns": pl.Int64,
+            "source": pl.String,
+        },
+    )
+
+
+def test_integer_literals_stay_integers() -> None:
+    from workbench.core import catalog  # noqa: PLC0415
+
+    cat = _catalogue()
+    assert catalog.where(cat, "start_ns >= 1700000000123456789")["run_id"].to_list() == ["a", "d"]
+    assert catalog.where(cat, "start_ns = 1700000000123456789")["run_id"].to_list() == ["a"]
+    assert catalog.where(cat, "abs(-9223372036854775808) > 0").height == 5
+    assert catalog.where(cat, "abs(start_ns) > 9223372036854775806")["run_id"].to_list() == ["c", "d"]
+    assert catalog.where(cat, "round(slope_deg, -1) = 10")["run_id"].to_list() == ["b", "e"]
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "round(slope_deg, 99999999999999999999) > 0",
+        "round(slope_deg, 'a') > 0",
+        "round(slope_deg, 40) > 0",
+        "condition IN (1, 'a')",
+        "condition = 'x'",
+        "source > 3",
+        "start_ns = 99999999999999999999",
+        "abs(source) > 1",
+        "slope_deg = 1e400",
+    ],
+)
+def test_filter_arguments_are_checked_before_polars_sees_them(text: str) -> None:
+    from workbench.core import catalog  # noqa: PLC0415
+
+    with pytest.raises(catalog.CatalogError) as err:
+        catalog.where(_catalogue(), text)
+    assert "\n" not in str(err.value)
+
+
+def _reference(node: tuple, row: dict):  # type: ignore[type-arg, no-untyped-def]
+    """SQL's three-valued evaluation of a generated filter on one row (None is NULL)."""
+    op = node[0]
+    if op == "col":
+        return row[node[1]]
+    if op == "lit":
+        return node[1]
+    if op in ("and", "or"):
+        a, b = _reference(node[1], row), _reference(node[2], row)
+        if op == "and":
+            return False if a is False or b is False else None if a is None or b is None else True
+        return True if a is True or b is True else None if a is None or b is None else False
+    if op == "not":
+        a = _reference(node[1], row)
+        return None if a is None else not a
+    if op == "isnull":
+        return _reference(node[1], row) is None
+    if op == "in":
+        a = _reference(node[1], row)
+        return None if a is None else a in node[2]
+    a, b = _reference(node[1], row), _reference(node[2], row)
+    if a is None or b is None:
+        return None
+    ops = {
+        "=": lambda: a == b,
+        "<>": lambda: a != b,
+        "<": lambda: a < b,
+        "<=": lambda: a <= b,
+        ">": lambda: a > b,
+        ">=": lambda: a >= b,
+        "+": lambda: a + b,
+        "-": lambda: a - b,
+        "*": lambda: a * b,
+    }
+    return ops[op]()
+
+
+def _sql(node: tuple) -> str:  # type: ignore[type-arg]
+    op = node[0]
+    if op == "col":
+        return node[1]
+    if op == "lit":
+        v = node[1]
+        return "NULL" if v is None else f"'{v}'" if isinstance(v, str) else repr(v)
+    if op in ("and", "or"):
+        return f"({_sql(node[1])} {op.upper()} {_sql(node[2])})"
+    if op == "not":
+        return f"NOT ({_sql(node[1])})"
+    if op == "isnull":
+        return f"{_sql(node[1])} IS NULL"
+    if op == "in":
+        return f"{_sql(node[1])} IN ({', '.join(repr(v) if not isinstance(v, str) else repr(v) for v in node[2])})"
+    return f"({_sql(node[1])} {op} {_sql(node[2])})"
+
+
+def test_generated_filters_never_trace_back_and_match_sql() -> None:
+    """Filters generated over the catalogue's columns: each is evaluated, or refused with one
+    CatalogError line, and what it selects equals SQL's three-valued evaluation row by row."""
+    hyp = pytest.importorskip("hypothesis")
+    st = hyp.strategies
+    from workbench.core import catalog  # noqa: PLC0415
+
+    ints = st.one_of(st.integers(-20, 20), st.sampled_from([2**63 - 1, -(2**63), 1_700_000_000_123_456_789]))
+    nums = st.one_of(ints, st.sampled_from([0.0, 9.0, -7.5, 6.25, 2.5]))
+    num_term = st.one_of(
+        st.sampled_from([("col", "condition"), ("col", "slope_deg"), ("col", "start_ns")]),
+        nums.map(lambda v: ("lit", v)),
+    )
+    num_expr = st.recursive(
+        num_term,
+        lambda inner: st.tuples(st.sampled_from(["+", "-", "*"]), inner, inner).filter(
+            lambda t: not (t[0] == "*" and (t[1][0] in "+-*" or t[2][0] in "+-*"))  # a product of products is a float
+        ),
+        max_leaves=3,
+    )
+    str_term = st.one_of(st.just(("col", "source")), st.sampled_from(["sim", "field", "x"]).map(lambda v: ("lit", v)))
+    comparison = st.one_of(
+        st.tuples(st.sampled_from(["=", "<>", "<", "<=", ">", ">="]), num_expr, num_expr),
+        st.tuples(st.sampled_from(["=", "<>"]), str_term, str_term),
+        st.tuples(st.just("isnull"), st.sampled_from([("col", "condition"), ("col", "source"), ("col", "slope_deg")])),
+        st.tuples(st.just("in"), st.just(("col", "condition")), st.lists(st.integers(0, 16), min_size=1, max_size=4)),
+    )
+    condition = st.recursive(
+        comparison,
+        lambda inner: st.one_of(
+            st.tuples(st.sampled_from(["and", "or"]), inner, inner), st.tuples(st.just("not"), inner)
+        ),
+        max_leaves=4,
+    )
+    cat = _catalogue()
+    rows = cat.to_dicts()
+
+    @hyp.settings(max_examples=300, deadline=None, database=None, derandomize=True)
+    @hyp.given(condition)
+    def check(tree: tuple) -> None:  # type: ignore[type-arg]
+        text = _sql(tree)
+        try:
+            got = catalog.where(cat, text)["run_id"].to_list()
+        except catalog.CatalogError as err:
+            assert "\n" not in str(err)
+            return
+        want = [r["run_id"] for r in rows if _reference(tree, r) is True]
+        assert got == want, text
+
+    check()

@@ -216,15 +216,26 @@ ALLOWED = (
     "comparisons (= <> != < <= > >=), AND, OR, NOT, IN (...), BETWEEN, LIKE, IS [NOT] NULL, "
     f"+ - * /, and {', '.join(FUNCTIONS)}"
 )
+INT64 = (-(2**63), 2**63 - 1)
+MAX_ROUND_DIGITS = 18  # round(x, d): |d| at most this (a float has about 16 significant digits)
 
 
 def where(frame: Any, text: str) -> Any:
-    """The rows of a catalogue ``frame`` that satisfy the filter ``text`` (see the module doc)."""
-    return frame.filter(filter_expr(text, list(frame.columns)))
+    """The rows of a catalogue ``frame`` that satisfy the filter ``text`` (see the module doc);
+    anything polars cannot evaluate is one CatalogError line."""
+    import polars as pl  # noqa: PLC0415
+
+    expr = filter_expr(text, dict(frame.schema))
+    try:
+        return frame.filter(expr)
+    except (pl.exceptions.PolarsError, OverflowError, TypeError, ValueError) as err:
+        first = (str(err).splitlines() or [type(err).__name__])[0][:200]
+        raise CatalogError(f"--filter {text[:80]!r} cannot be evaluated on the catalogue ({first})") from err
 
 
-def filter_expr(text: str, columns: list[str]) -> Any:
-    """The polars expression of a filter over ``columns``, or one CatalogError line."""
+def filter_expr(text: str, columns: list[str] | dict[str, Any]) -> Any:
+    """The polars expression of a filter over ``columns`` (names, or names and dtypes: with dtypes,
+    integer arithmetic is checked against 64-bit overflow), or one CatalogError line."""
     import sqlglot  # noqa: PLC0415
     from sqlglot import exp  # noqa: PLC0415
 
@@ -237,11 +248,14 @@ def filter_expr(text: str, columns: list[str]) -> Any:
     except (sqlglot.errors.ParseError, sqlglot.errors.TokenError) as err:
         first = str(err).splitlines()[0] if str(err) else "syntax error"
         raise CatalogError(f'--filter does not parse ({first}); write a condition such as "slope_deg > 5"') from err
+    except RecursionError as err:
+        raise CatalogError("--filter nests too deep") from err
     if not isinstance(tree, exp.Condition) or isinstance(tree, exp.Query):
         raise CatalogError(
             f"--filter must be a condition over catalogue columns, not a {type(tree).__name__} ({ALLOWED})"
         )
-    return _expr(tree, set(columns), 0)
+    schema = columns if isinstance(columns, dict) else dict.fromkeys(columns)
+    return _expr(tree, schema, 0)[0]
 
 
 def _like(pattern: str) -> str:
@@ -251,55 +265,100 @@ def _like(pattern: str) -> str:
     return "".join(out) + "$"
 
 
-def _expr(node: Any, columns: set[str], depth: int) -> Any:
+def _kind(dtype: Any) -> str:
+    """int, float, str, bool or any (unknown) for a polars dtype."""
+    if dtype is None:
+        return "any"
+    if dtype.is_integer():
+        return "int"
+    if dtype.is_float():
+        return "float"
+    name = str(dtype)
+    return "str" if name in ("String", "Utf8") else "bool" if name == "Boolean" else "any"
+
+
+def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
+    """(polars expression, kind: int | float | str | bool | null | any) of one filter node."""
     import polars as pl  # noqa: PLC0415
     from sqlglot import exp  # noqa: PLC0415
 
     if depth > 64:
         raise CatalogError("--filter nests too deep")
-    e = lambda n: _expr(n, columns, depth + 1)  # noqa: E731
-    binary = {
+
+    def e(n: Any) -> tuple[Any, str]:
+        return _expr(n, schema, depth + 1)
+
+    compare = {
         exp.EQ: lambda a, b: a == b,
         exp.NEQ: lambda a, b: a != b,
         exp.GT: lambda a, b: a > b,
         exp.GTE: lambda a, b: a >= b,
         exp.LT: lambda a, b: a < b,
         exp.LTE: lambda a, b: a <= b,
-        exp.And: lambda a, b: a & b,
-        exp.Or: lambda a, b: a | b,
+    }
+    arith = {
         exp.Add: lambda a, b: a + b,
         exp.Sub: lambda a, b: a - b,
         exp.Mul: lambda a, b: a * b,
         exp.Div: lambda a, b: a / b,
     }
-    for kind, fn in binary.items():
+    for kind, fn in compare.items():
         if type(node) is kind:
-            return fn(e(node.this), e(node.expression))
+            (a, ka), (b, kb) = e(node.this), e(node.expression)
+            _comparable(ka, kb, node)
+            return fn(a, b), "bool"
+    for kind, fn in arith.items():
+        if type(node) is kind:
+            (a, ka), (b, kb) = e(node.this), e(node.expression)
+            for k in (ka, kb):
+                if k in ("str", "bool"):
+                    raise CatalogError(f"--filter: {node.sql()[:60]}: arithmetic takes numbers, not {k} values")
+            if kind is exp.Div:
+                return a.cast(pl.Float64) / b.cast(pl.Float64), "float"
+            if ka == "int" and kb == "int":
+                # exact in 128 bits (no silent 64-bit wrap-around); a product of products as floats
+                nested = any(isinstance(x, exp.Mul) for x in (node.this, node.expression)) and kind is exp.Mul
+                if not nested:
+                    return fn(a.cast(pl.Int128), b.cast(pl.Int128)), "int"
+                return fn(a.cast(pl.Float64), b.cast(pl.Float64)), "float"
+            return fn(a, b), "float" if "float" in (ka, kb) else "any"
+    if type(node) is exp.And or type(node) is exp.Or:
+        (a, _), (b, _) = e(node.this), e(node.expression)
+        return (a & b if type(node) is exp.And else a | b), "bool"
     if isinstance(node, exp.Paren):
         return e(node.this)
     if isinstance(node, exp.Not):
-        return ~e(node.this)
+        return ~e(node.this)[0], "bool"
     if isinstance(node, exp.Neg):
-        return -e(node.this)
+        if isinstance(node.this, exp.Literal) and not node.this.is_string:
+            value = _literal(node)
+            return pl.lit(value, dtype=pl.Int64 if isinstance(value, int) else pl.Float64), _lit_kind(value)
+        a, ka = e(node.this)
+        if ka == "int":
+            return pl.lit(0, dtype=pl.Int128) - a.cast(pl.Int128), "int"
+        return -a, ka
     if isinstance(node, exp.Column):
         if node.table:
             raise CatalogError(f"--filter: {node.sql()} names a table; name catalogue columns only")
         name = node.name
-        if name not in columns:
-            raise CatalogError(f"--filter: no catalogue column {name!r} (columns: {', '.join(sorted(columns))})")
-        return pl.col(name)
+        if name not in schema:
+            raise CatalogError(f"--filter: no catalogue column {name!r} (columns: {', '.join(sorted(schema))})")
+        return pl.col(name), _kind(schema[name])
     if isinstance(node, exp.Boolean):
-        return pl.lit(bool(node.this))
+        return pl.lit(bool(node.this)), "bool"
     if isinstance(node, exp.Null):
-        return pl.lit(None)
+        return pl.lit(None), "null"
     if isinstance(node, exp.Literal):
-        if node.is_string:
-            return pl.lit(str(node.this))
-        value = float(node.this)
-        return pl.lit(int(value) if value.is_integer() and "." not in str(node.this) else value)
+        value = _literal(node)
+        if isinstance(value, str):
+            return pl.lit(value), "str"
+        return pl.lit(value, dtype=pl.Int64 if isinstance(value, int) else pl.Float64), _lit_kind(value)
     if isinstance(node, exp.Between):
-        v = e(node.this)
-        return (v >= e(node.args["low"])) & (v <= e(node.args["high"]))
+        v, kv = e(node.this)
+        (lo, kl), (hi, kh) = e(node.args["low"]), e(node.args["high"])
+        _comparable(kv, kl, node)
+        _comparable(kv, kh, node)
+        return (v >= lo) & (v <= hi), "bool"
     if isinstance(node, exp.In):
         if node.args.get("query") or node.args.get("unnest") or node.args.get("field"):
             raise CatalogError("--filter: IN takes a list of values, not a query")
@@ -308,40 +367,115 @@ def _expr(node: Any, columns: set[str], depth: int) -> Any:
             if not isinstance(item, exp.Literal | exp.Neg):
                 raise CatalogError(f"--filter: IN takes literal values, got {item.sql()}")
             values.append(_literal(item))
-        return e(node.this).is_in(values)
+        v, kv = e(node.this)
+        kinds = {_lit_kind(x) if not isinstance(x, str) else "str" for x in values}
+        if "str" in kinds and len(kinds) > 1:
+            raise CatalogError(f"--filter: IN mixes text and numbers ({node.sql()[:60]}); give one kind of value")
+        for k in kinds:
+            _comparable(kv, k, node)
+
+        def among(expr: Any, items: list[Any], dtype: Any) -> Any:
+            return expr.cast(dtype).is_in(pl.lit(pl.Series(items, dtype=dtype)).implode())
+
+        if kinds == {"int"}:
+            return among(v, values, pl.Int128), "bool"
+        if kinds <= {"int", "float"}:
+            return among(v, [float(x) for x in values], pl.Float64), "bool"
+        return among(v, values, pl.String), "bool"
     if isinstance(node, exp.Like | exp.ILike):
         pat = node.expression
         if not (isinstance(pat, exp.Literal) and pat.is_string):
             raise CatalogError("--filter: LIKE takes a quoted pattern")
         flags = "(?i)" if isinstance(node, exp.ILike) else ""
-        return e(node.this).cast(pl.String).str.contains(flags + _like(str(pat.this)))
+        return e(node.this)[0].cast(pl.String).str.contains(flags + _like(str(pat.this))), "bool"
     if isinstance(node, exp.Is):
         if not isinstance(node.expression, exp.Null):
             raise CatalogError("--filter: IS takes NULL (IS NULL, IS NOT NULL)")
-        return e(node.this).is_null()
+        return e(node.this)[0].is_null(), "bool"
     if isinstance(node, exp.Lower):
-        return e(node.this).cast(pl.String).str.to_lowercase()
+        return e(node.this)[0].cast(pl.String).str.to_lowercase(), "str"
     if isinstance(node, exp.Upper):
-        return e(node.this).cast(pl.String).str.to_uppercase()
-    if isinstance(node, exp.Abs):
-        return e(node.this).abs()
+        return e(node.this)[0].cast(pl.String).str.to_uppercase(), "str"
     if isinstance(node, exp.Length):
-        return e(node.this).cast(pl.String).str.len_chars()
+        return e(node.this)[0].cast(pl.String).str.len_chars().cast(pl.Int64), "int"
+    if isinstance(node, exp.Abs):
+        a, ka = e(node.this)
+        _numeric(ka, "abs", node)
+        return (a.cast(pl.Int128).abs(), "int") if ka == "int" else (a.abs(), ka)
     if isinstance(node, exp.Round):
+        a, ka = e(node.this)
+        _numeric(ka, "round", node)
         digits = node.args.get("decimals")
-        return e(node.this).round(int(_literal(digits)) if digits is not None else 0)
+        d = 0
+        if digits is not None:
+            if not isinstance(digits, exp.Literal | exp.Neg) or isinstance(_literal(digits), str | float):
+                raise CatalogError(
+                    f"--filter: round's second argument is a whole number of decimals, got {digits.sql()[:40]}"
+                )
+            d = int(_literal(digits))
+            if abs(d) > MAX_ROUND_DIGITS:
+                raise CatalogError(f"--filter: round to {d} decimals: give -{MAX_ROUND_DIGITS}..{MAX_ROUND_DIGITS}")
+        x = a.cast(pl.Float64)  # SQL's rounding: halves away from zero
+        if d >= 0:
+            return x.round(d, mode="half_away_from_zero"), "float"
+        scale = float(10 ** (-d))
+        return (x / scale).round(0, mode="half_away_from_zero") * scale, "float"
     name = node.sql() if len(node.sql()) < 60 else type(node).__name__
     raise CatalogError(f"--filter: {name} is not allowed (allowed: {ALLOWED})")
 
 
+def _lit_kind(value: Any) -> str:
+    return "int" if isinstance(value, int) and not isinstance(value, bool) else "float"
+
+
+def _numeric(kind: str, fn: str, node: Any) -> None:
+    if kind in ("str", "bool"):
+        raise CatalogError(f"--filter: {fn}() takes a number, not a {kind} value ({node.sql()[:60]})")
+
+
+def _comparable(a: str, b: str, node: Any) -> None:
+    """Numbers compare with numbers and text with text (NULL and unknown with anything)."""
+    num = {"int", "float"}
+    if {a, b} & {"null", "any"}:
+        return
+    if (a in num) != (b in num) or (a == "str") != (b == "str"):
+        raise CatalogError(f"--filter: {node.sql()[:60]} compares a {a} with a {b} value")
+
+
 def _literal(node: Any) -> Any:
+    """The value of a literal: text, an exact integer (64-bit, refused beyond) or a finite float."""
+    import math  # noqa: PLC0415
+
     from sqlglot import exp  # noqa: PLC0415
 
     if isinstance(node, exp.Neg):
-        return -_literal(node.this)
+        inner = node.this
+        if isinstance(inner, exp.Literal) and not inner.is_string:
+            text = str(inner.this).strip()
+            if re.fullmatch(r"[0-9]+", text):
+                return _int64(-int(text), node)
+        value = _literal(inner)
+        if isinstance(value, str):
+            raise CatalogError(f"--filter: -{node.this.sql()} negates text")
+        return -value
     if isinstance(node, exp.Literal):
         if node.is_string:
             return str(node.this)
-        value = float(node.this)
-        return int(value) if value.is_integer() and "." not in str(node.this) else value
-    raise CatalogError(f"--filter: {node.sql()} is not a literal value")
+        text = str(node.this).strip()
+        if re.fullmatch(r"[0-9]+", text):
+            return _int64(int(text), node)
+        try:
+            value = float(text)
+        except ValueError as err:
+            raise CatalogError(f"--filter: {text[:40]!r} is not a number") from err
+        if not math.isfinite(value):
+            raise CatalogError(f"--filter: {text[:40]!r} is not a finite number")
+        return value
+    raise CatalogError(f"--filter: {node.sql()[:60]} is not a literal value")
+
+
+def _int64(value: int, node: Any) -> int:
+    lo, hi = INT64
+    if not lo <= value <= hi:
+        raise CatalogError(f"--filter: {node.sql()[:40]} is outside the 64-bit integers the catalogue holds")
+    return value
