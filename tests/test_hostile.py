@@ -358,7 +358,7 @@ def _sql(node: tuple) -> str:  # type: ignore[type-arg]
     if op == "isnull":
         return f"{_sql(node[1])} IS NULL"
     if op == "in":
-        return f"{_sql(node[1])} IN ({', '.join(repr(v) if not isinstance(v, str) else repr(v) for v in node[2])})"
+        return f"{_sql(node[1])} IN ({', '.join(repr(v) for v in node[2])})"
     return f"({_sql(node[1])} {op} {_sql(node[2])})"
 
 
