@@ -448,3 +448,39 @@ def test_tune_chooses_on_validation_and_table_v_takes_the_choice(dataset: Path, 
         tv["overrides"] == {"bp": {"hidden": "4", "lr": "0.01"}}
         and "BP (MLP): hidden=4, lr=0.01" in Path(tv["markdown"]).read_text()
     )
+
+
+def test_degenerate_normalisation_and_a_lying_onnx_are_refused(trained: dict, tmp_path: Path) -> None:
+    """A checkpoint whose statistics hold NaN or a zero deviation (no model.onnx beside it), and a
+    foreign ONNX graph that carries the real export's metadata: one line each, never a drive."""
+    import shutil  # noqa: PLC0415
+
+    import onnx  # noqa: PLC0415
+    from onnx import TensorProto, helper  # noqa: PLC0415
+
+    own = Path(trained["checkpoint"]).parent
+    raw = torch.load(own / "model.pt", map_location="cpu", weights_only=True)
+    for key, value, said in (("x_std", float("nan"), "NaN"), ("y_std", 0.0, "zero or negative deviation")):
+        bad = tmp_path / key
+        bad.mkdir()
+        stats = {k: v.clone() for k, v in raw["stats"].items()}
+        stats[key][0] = value
+        torch.save({**raw, "stats": stats}, bad / "model.pt")
+        with pytest.raises(ModelError, match=said):
+            load(bad / "model.pt")
+    liar = tmp_path / "liar"
+    shutil.copytree(own, liar)
+    real = onnx.load(str(own / "model.onnx"))
+    graph = helper.make_graph(
+        [helper.make_node("Identity", ["x"], ["y"])],
+        "foreign",
+        [helper.make_tensor_value_info("x", TensorProto.FLOAT, [1, 2])],
+        [helper.make_tensor_value_info("y", TensorProto.FLOAT, [1, 2])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    for prop in real.metadata_props:
+        model.metadata_props.add(key=prop.key, value=prop.value)
+    onnx.save(model, str(liar / "model.onnx"))
+    with pytest.raises(ModelError, match="graph does not match its metadata"):
+        LearnedController(liar / "model.pt")

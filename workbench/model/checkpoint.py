@@ -134,6 +134,7 @@ def load(path: str | Path) -> Checkpoint:
         n = len(ck.meta["features"])
         if ck.stats["x_mean"].shape != (n,) or ck.window < 1:
             raise ValueError("statistics and features disagree")
+        _check_numbers(ck, p)
         ck.net()  # the state dict must fit the model it names
     except ModelError:
         raise
@@ -142,6 +143,24 @@ def load(path: str | Path) -> Checkpoint:
             f"{p}: a damaged workbench checkpoint ({type(err).__name__}: {str(err)[:120]}); retrain it"
         ) from None
     return ck
+
+
+MIN_STD = 1e-12  # a normalisation deviation at or below this divides by (almost) zero
+
+
+def _check_numbers(ck: Checkpoint, p: Path) -> None:
+    """Refuse a checkpoint whose normalisation or weights hold NaN or infinity, or whose deviations
+    are zero or negative (training writes 1 for a constant column): such a model answers NaN, or
+    drives on numbers that mean nothing, with no other sign."""
+    for k, v in ck.stats.items():
+        t = torch.as_tensor(v)
+        if not bool(torch.isfinite(t).all()):
+            raise ModelError(f"{p}: its normalisation {k} holds NaN or infinite values; retrain it")
+        if k.endswith("_std") and bool((t <= MIN_STD).any()):
+            raise ModelError(f"{p}: its normalisation {k} has a zero or negative deviation; retrain it")
+    for name, w in ck.state.items():
+        if isinstance(w, torch.Tensor) and w.is_floating_point() and not bool(torch.isfinite(w).all()):
+            raise ModelError(f"{p}: its weights {name} hold NaN or infinite values; retrain it")
 
 
 def check_features(ck: Checkpoint, manifest: dict[str, Any], where: str) -> None:

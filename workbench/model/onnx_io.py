@@ -105,9 +105,29 @@ def verified_session(ck: Checkpoint, path: Path) -> Any:
     mu, sd = ck.stats["x_mean"].numpy(), ck.stats["x_std"].numpy()
     steps = np.arange(ck.window, dtype=np.float32)[:, None]
     probe = (mu + sd * np.sin(0.7 * steps + np.arange(mu.size, dtype=np.float32))).astype(np.float32)[None]
+    inputs, outputs = sess.get_inputs(), sess.get_outputs()
+    shape = list(inputs[0].shape) if len(inputs) == 1 else []
+    if len(inputs) != 1 or inputs[0].name != "features" or len(outputs) != 1 or len(shape) != 3:
+        names = ", ".join(f"{i.name}{list(i.shape)}" for i in inputs)
+        raise ModelError(
+            f"{path}: its graph does not match its metadata (inputs {names or 'none'}, {len(outputs)} outputs; the "
+            "export has one input 'features' [batch, window, features] and one output); delete it or train again"
+        )
+    for got_dim, want_dim in zip(shape[1:], (ck.window, len(ck.features)), strict=True):
+        if isinstance(got_dim, int) and got_dim != want_dim:
+            raise ModelError(
+                f"{path}: its input is {shape}, the checkpoint's windows are [batch, {ck.window}, {len(ck.features)}]; "
+                "delete it or train again"
+            )
     with torch.inference_mode():
         ref = ck.policy()(torch.from_numpy(probe)).numpy()
-    got = np.asarray(sess.run(None, {"features": probe})[0])
+    try:
+        got = np.asarray(sess.run(None, {"features": probe})[0])
+    except Exception as err:  # onnxruntime's own error types for a graph that cannot run on the probe
+        first = str(err).strip().splitlines()[0][:160] if str(err).strip() else type(err).__name__
+        raise ModelError(
+            f"{path}: this ONNX model does not run on the checkpoint's inputs ({first}); delete it"
+        ) from None
     if got.shape != ref.shape or not np.allclose(got, ref, atol=1e-3, rtol=1e-4):
         raise ModelError(
             f"{path}: this ONNX model's outputs differ from {ck.path}'s on a probe input; delete it or train again"
