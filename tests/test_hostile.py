@@ -412,3 +412,60 @@ def test_generated_filters_never_trace_back_and_match_sql() -> None:
         assert got == want, text
 
     check()
+
+
+# ------------------------------------------------------------------ 4. recover checks what the summary says
+
+
+def _imu_log(path: Path, n: int = 600, compression: str | None = None) -> Path:
+    from workbench.core.logfile import LogWriter  # noqa: PLC0415
+
+    t = np.arange(n, dtype=np.int64) * 10_000_000
+    kw = {"compression": compression} if compression else {}
+    with LogWriter(path, **kw) as w:  # type: ignore[arg-type]
+        w.write_columns("/imu", t, {"linear_acceleration.z": 9.8 + 0.001 * np.arange(n), "orientation.w": 1.0})
+    return path
+
+
+def test_recover_takes_names_from_the_data_when_the_summary_lies(tmp_path: Path) -> None:
+    import struct  # noqa: PLC0415
+    import zlib  # noqa: PLC0415
+
+    from workbench.core.doctor import doctor, recover  # noqa: PLC0415
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+    from workbench.core.records import read_footer  # noqa: PLC0415
+
+    data = bytearray(_imu_log(tmp_path / "a.mcap").read_bytes())
+    footer = read_footer(bytes(data))
+    at = data.index(b"\x04\x00\x00\x00/imu", footer.summary_start)
+    data[at + 4 : at + 8] = b"/evl"  # the summary renames the topic ...
+    struct.pack_into("<I", data, len(data) - 12, zlib.crc32(bytes(data[footer.summary_start : len(data) - 12])))
+    lied = tmp_path / "lied.mcap"
+    lied.write_bytes(bytes(data))  # ... and its CRC is recomputed: it verifies
+    assert not doctor(lied).ok
+    rep = recover(lied, tmp_path / "saved.mcap")
+    assert any("differs from the data section's" in n and "/evl" in n for n in rep.notes)
+    assert doctor(tmp_path / "saved.mcap").ok
+    with LogReader(tmp_path / "saved.mcap") as r:
+        assert {t: i.count for t, i in r.topics().items()} == {"/imu": 600}
+
+
+def test_a_chunk_whose_records_length_lies_is_read_by_its_crc(tmp_path: Path) -> None:
+    import struct  # noqa: PLC0415
+
+    from workbench.core.doctor import recover  # noqa: PLC0415
+    from workbench.core.logfile import LogReader  # noqa: PLC0415
+    from workbench.core.records import Op  # noqa: PLC0415
+
+    data = bytearray(_imu_log(tmp_path / "a.mcap", compression="zstd").read_bytes())
+    pos = 8
+    while data[pos] != Op.CHUNK:
+        pos += 9 + struct.unpack_from("<Q", data, pos + 1)[0]
+    (n,) = struct.unpack_from("<I", data, pos + 9 + 28)
+    struct.pack_into("<Q", data, pos + 9 + 32 + n, 2**60)  # the first chunk's records-length field
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    rep = recover(bad, tmp_path / "saved.mcap")
+    assert any("records-length field is corrupt" in n for n in rep.notes)
+    with LogReader(tmp_path / "saved.mcap") as r:
+        assert r.topics()["/imu"].count == 600

@@ -542,6 +542,31 @@ class _Salvage:
         self.lost_known: dict[int, int] = {}
         self.attachments: list[tuple[str, str, bytes, int, int]] = []
         self.metadata: list[tuple[str, dict[str, str]]] = []
+        self.hinted: set[tuple[str, int]] = set()  # ("schema" | "channel", id) taken from the summary only
+
+    def add(self, record: Schema | Channel, hint: bool = False) -> None:
+        """A schema or channel: the summary's are hints, the data section's win where they differ
+        (a summary may lie with a valid CRC); the disagreement is reported."""
+        what = "schema" if isinstance(record, Schema) else "channel"
+        table: dict[int, Any] = self.schemas if isinstance(record, Schema) else self.channels
+        key = (what, record.id)
+        old = table.get(record.id)
+        if hint:
+            if old is None:
+                table[record.id] = record
+                self.hinted.add(key)
+            return
+        if old is not None and key in self.hinted:
+            self.hinted.discard(key)
+            if old != record:
+                name = (lambda r: r.topic) if what == "channel" else (lambda r: r.name)
+                self.rep.notes.append(
+                    f"the summary's {what} {record.id} ({name(old)!r}) differs from the data section's "
+                    f"({name(record)!r}): the data section's is kept"
+                )
+                table[record.id] = record
+            return
+        table.setdefault(record.id, record)
 
     def message(self, cid: int, seq: int, lt: int, pt: int, data: bytes) -> None:
         key = (cid, seq, lt, hashlib.blake2b(data, digest_size=16).digest())
@@ -569,9 +594,9 @@ class _Salvage:
     def inner(self, records: bytes, where: str, torn: bool) -> None:
         found = scan_chunk(records, where, complete=not torn)
         for sch in found.schemas:
-            self.schemas.setdefault(sch.id, sch)
+            self.add(sch)
         for chan in found.channels:
-            self.channels.setdefault(chan.id, chan)
+            self.add(chan)
         kept = rejected = 0
         for i in range(found.channel.size):
             o, n = int(found.offset[i]), int(found.length[i])
@@ -604,13 +629,31 @@ def _hints(buf: Any) -> tuple[dict[int, int], Summary | None, int]:
     return hints, summary if summary_crc_ok(buf, footer) else None, footer.summary_start
 
 
-def _chunk_at(buf: Any, pos: int, record_len: int, limits: Limits) -> tuple[ChunkHeader, bytes] | None:
-    """The chunk at ``pos`` if it parses, decompresses within bounds and passes its CRC."""
+def _chunk_at(
+    buf: Any, pos: int, record_len: int, limits: Limits, notes: list[str] | None = None
+) -> tuple[ChunkHeader, bytes] | None:
+    """The chunk at ``pos`` if it parses, decompresses within bounds and passes its CRC. With
+    ``notes``, a chunk whose records-length field is corrupt is still read from the bytes its
+    record holds when those pass the CRC (the note says so)."""
+    got = _chunk_read(buf, pos, record_len, limits, lenient=False)
+    if got is None and notes is not None:
+        got = _chunk_read(buf, pos, record_len, limits, lenient=True)
+        if got is not None and got[0].uncompressed_crc:
+            notes.append(
+                f"chunk at byte {pos}: its records-length field is corrupt; read from the {got[0].records_length} "
+                "bytes its record holds (CRC verified)"
+            )
+        elif got is not None:
+            got = None  # without a CRC, bytes whose length field lies are not trusted
+    return got
+
+
+def _chunk_read(buf: Any, pos: int, record_len: int, limits: Limits, lenient: bool) -> tuple[ChunkHeader, bytes] | None:
     if pos + record_len > len(buf) or buf[pos] != Op.CHUNK:
         return None
     where = f"chunk at byte {pos}"
     try:
-        head = ChunkHeader.parse(buf, pos + 9, record_len - 9, where)
+        head = ChunkHeader.parse(buf, pos + 9, record_len - 9, where, lenient=lenient)
         if head.compression not in COMPRESSIONS:
             return None
         data = decompress(
@@ -758,9 +801,9 @@ def recover(src: str | Path, dst: str | Path, limits: Limits | None = None) -> R
         hints, summary, end = _hints(buf)
         if summary is not None:
             for sch in summary.schemas.values():
-                s.schemas.setdefault(sch.id, sch)
+                s.add(sch, hint=True)
             for chan in summary.channels.values():
-                s.channels.setdefault(chan.id, chan)
+                s.add(chan, hint=True)
         _salvage_data(buf, end, hints, s, limits)
         expected = summary.statistics.channel_message_counts if summary and summary.statistics else None
     if expected is None:
@@ -807,7 +850,7 @@ def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits
             pos = nxt
             continue
         if op == Op.CHUNK:
-            got = _chunk_at(buf, pos, 9 + length, limits)
+            got = _chunk_at(buf, pos, 9 + length, limits, rep.notes)
             if got is None:
                 _count_lost(buf, pos, 9 + length, end, s)
             else:
@@ -816,12 +859,8 @@ def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits
             continue
         body = buf[pos + 9 : body_end]
         try:
-            if op == Op.SCHEMA:
-                sch = parse(op, body)
-                s.schemas.setdefault(sch.id, sch)
-            elif op == Op.CHANNEL:
-                chan = parse(op, body)
-                s.channels.setdefault(chan.id, chan)
+            if op == Op.SCHEMA or op == Op.CHANNEL:
+                s.add(parse(op, body))
             elif op == Op.MESSAGE:
                 cid, seq, lt, pt = struct.unpack_from("<HIQQ", body, 0)
                 if chunked and rep.skipped:

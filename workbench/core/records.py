@@ -309,7 +309,9 @@ class ChunkHeader:
     records_length: int
 
     @staticmethod
-    def parse(buf: Any, body_start: int, body_length: int, where: str) -> ChunkHeader:
+    def parse(buf: Any, body_start: int, body_length: int, where: str, lenient: bool = False) -> ChunkHeader:
+        """The header; ``lenient``: a records-length field that does not fit the record is replaced
+        by the bytes the record holds (a caller then verifies them by their CRC)."""
         c = _Cursor(buf, f"{where}: chunk", body_start, body_start + body_length)
         start, end, usize, ucrc = c.u64(), c.u64(), c.u64(), c.u32()
         n = c.u32()
@@ -319,6 +321,9 @@ class ChunkHeader:
         comp = bytes(buf[c.pos : c.pos + n]).decode("ascii", "replace")
         c.pos += n
         rlen = c.u64()
+        rest = body_start + body_length - c.pos
+        if lenient and rlen != rest:
+            rlen = rest
         c._need(rlen)
         return ChunkHeader(start, end, usize, ucrc, comp, c.pos, rlen)
 
