@@ -859,7 +859,7 @@ def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits
             continue
         body = buf[pos + 9 : body_end]
         try:
-            if op == Op.SCHEMA or op == Op.CHANNEL:
+            if op in (Op.SCHEMA, Op.CHANNEL):
                 s.add(parse(op, body))
             elif op == Op.MESSAGE:
                 cid, seq, lt, pt = struct.unpack_from("<HIQQ", body, 0)
