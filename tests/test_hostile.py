@@ -469,3 +469,49 @@ def test_a_chunk_whose_records_length_lies_is_read_by_its_crc(tmp_path: Path) ->
     assert any("records-length field is corrupt" in n for n in rep.notes)
     with LogReader(tmp_path / "saved.mcap") as r:
         assert r.topics()["/imu"].count == 600
+
+
+# ------------------------------------------------------------------ 5. bombs inside the old bounds
+
+BOMB = """
+import resource, sys, time
+from workbench.cli import main
+t = time.perf_counter()
+try:
+    rc = main(sys.argv[1:])
+except SystemExit as e:
+    rc = e.code
+print("RESULT", rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024, round(time.perf_counter() - t, 2))
+"""
+
+
+def test_a_bomb_inside_the_size_bounds_stays_inside_the_memory_budget(tmp_path: Path) -> None:
+    """One zstd chunk declaring 1 GiB from 1 MiB (exactly the 1024x ratio bound), three times in
+    one file: doctor, analyze stability and recover end in seconds, each under the memory budget."""
+    import struct  # noqa: PLC0415
+
+    import zstandard  # noqa: PLC0415
+
+    from workbench.core.records import MAGIC, Op  # noqa: PLC0415
+
+    body = zstandard.ZstdCompressor(level=1).compress(np.random.default_rng(0).bytes(1 << 20))
+    out = bytearray(MAGIC) + struct.pack("<BQ", Op.HEADER, 8) + struct.pack("<II", 0, 0)
+    for _ in range(3):
+        head = struct.pack("<QQQI", 0, 0, 1 << 30, 0) + struct.pack("<I", 4) + b"zstd" + struct.pack("<Q", len(body))
+        out += struct.pack("<BQ", Op.CHUNK, len(head) + len(body)) + head + body
+    out += struct.pack("<BQI", Op.DATA_END, 4, 0) + struct.pack("<BQQQI", Op.FOOTER, 20, 0, 0, 0) + MAGIC
+    bomb = tmp_path / "bomb.mcap"
+    bomb.write_bytes(bytes(out))
+    for args in (
+        ["doctor", str(bomb)],
+        ["analyze", "stability", str(bomb)],
+        ["recover", str(bomb), str(tmp_path / "s.mcap")],
+    ):
+        res = subprocess.run(
+            [sys.executable, "-c", BOMB, *args], capture_output=True, text=True, timeout=120, check=False
+        )
+        line = next(x for x in res.stdout.splitlines() if x.startswith("RESULT"))
+        _, rc, rss_mb, seconds = line.split()
+        assert "Traceback" not in res.stderr, res.stderr
+        assert int(rss_mb) < 512 and float(seconds) < 30, (args, line)
+        assert "memory budget" in res.stdout + res.stderr, (args, res.stdout[-300:], res.stderr[-300:])

@@ -1640,7 +1640,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         cfg = load_config(args.config, vehicle_config(getattr(args, "vehicle", None)))
         set_limits(
-            Limits(cfg.logfile.max_chunk_mib << 20, cfg.logfile.max_ratio, cfg.logfile.floor_mib << 20)
+            Limits(
+                cfg.logfile.max_chunk_mib << 20,
+                cfg.logfile.max_ratio,
+                cfg.logfile.floor_mib << 20,
+                cfg.logfile.max_memory_mib << 20,
+            )
         )  # [logfile]: the bounds every MCAP read in this process keeps
         campaign = getattr(args, "campaign", None)
         if campaign is not None and is_uri(campaign) and args.func is not cmd_sim_sweep:

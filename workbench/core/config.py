@@ -530,14 +530,21 @@ class AnalysisConfig:
 class LogFileConfig:
     """Bounds on what an MCAP file may make a reader allocate (``workbench.core.records.Limits``):
     a chunk may declare at most ``max_chunk_mib`` uncompressed, and at most ``max_ratio`` times its
-    compressed size unless that is below ``floor_mib``."""
+    compressed size unless that is below ``floor_mib``; at most ``max_memory_mib`` of decompressed
+    chunks are held at once (one chunk above it is refused before it is decompressed)."""
 
     max_chunk_mib: int = 1024
     max_ratio: int = 1024
     floor_mib: int = 16
+    max_memory_mib: int = 256  # the memory budget: decompressed chunks one reader may hold at once
 
     def __post_init__(self) -> None:
-        for name, hi in (("max_chunk_mib", 1 << 16), ("max_ratio", 1 << 20), ("floor_mib", 1 << 16)):
+        for name, hi in (
+            ("max_chunk_mib", 1 << 16),
+            ("max_ratio", 1 << 20),
+            ("floor_mib", 1 << 16),
+            ("max_memory_mib", 1 << 16),
+        ):
             value = getattr(self, name)
             if not (isinstance(value, int) and 1 <= value <= hi):
                 raise ConfigError(f"{name} must be an integer in [1, {hi}], got {value!r}")

@@ -852,7 +852,7 @@ def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits
         if op == Op.CHUNK:
             got = _chunk_at(buf, pos, 9 + length, limits, rep.notes)
             if got is None:
-                _count_lost(buf, pos, 9 + length, end, s)
+                _count_lost(buf, pos, 9 + length, end, s, limits)
             else:
                 s.inner(got[1], f"chunk at byte {pos}", torn=False)
             pos = body_end
@@ -889,9 +889,16 @@ def _salvage_data(buf: Any, end: int, hints: dict[int, int], s: _Salvage, limits
         )
 
 
-def _count_lost(buf: Any, pos: int, record_len: int, end: int, s: _Salvage) -> None:
+def _count_lost(buf: Any, pos: int, record_len: int, end: int, s: _Salvage, limits: Limits | None = None) -> None:
     """A chunk that fails its checks: its messages are dropped; its message indexes say how many."""
-    s.rep.notes.append(f"chunk at byte {pos} does not decompress or fails its CRC; its messages are dropped")
+    why = "it does not decompress or fails its CRC"
+    if limits is not None and buf[pos] == Op.CHUNK:
+        try:
+            head = ChunkHeader.parse(buf, pos + 9, record_len - 9, f"chunk at byte {pos}", lenient=True)
+            limits.check(head.uncompressed_size, head.records_length, head.compression, f"chunk at byte {pos}")
+        except RecordError as err:
+            why = str(err).removeprefix(f"chunk at byte {pos}: ")
+    s.rep.notes.append(f"chunk at byte {pos}: {why}; its messages are dropped")
     q = pos + record_len
     while q + 15 <= end and buf[q] == Op.MESSAGE_INDEX:
         (ilen,) = struct.unpack_from("<Q", buf, q + 1)

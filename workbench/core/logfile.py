@@ -838,12 +838,13 @@ class LogReader:
 
     # -- messages --------------------------------------------------------------------------
     @contextlib.contextmanager
-    def keep_chunks(self, max_bytes: int = 1 << 30) -> Iterator[None]:
+    def keep_chunks(self, max_bytes: int | None = None) -> Iterator[None]:
         """Within the block, each chunk is decompressed once for every topic read (up to
-        ``max_bytes`` of them kept): topics are interleaved in chunks, so reading several topics
-        one by one would otherwise decompress every chunk once per topic."""
+        ``max_bytes`` of them kept, by default the memory budget of ``[logfile] max_memory_mib``):
+        topics are interleaved in chunks, so reading several topics one by one would otherwise
+        decompress every chunk once per topic."""
         self._kept = {}
-        self._kept_room = max_bytes
+        self._kept_room = self.limits.max_memory_bytes if max_bytes is None else max_bytes
         try:
             yield
         finally:

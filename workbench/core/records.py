@@ -76,12 +76,15 @@ class Limits:
 
     A chunk's declared uncompressed size must be at most ``max_chunk_bytes`` and at most
     ``max_ratio`` times its compressed size (or ``floor_bytes``, whichever is larger): zstd and
-    lz4 reach ratios of a few hundred on real logs, a decompression bomb declares far more.
+    lz4 reach ratios of a few hundred on real logs, a decompression bomb declares far more. And
+    at most ``max_memory_bytes``, the memory budget: a bomb inside the other bounds (1 GiB at
+    1024x) is refused before any allocation, and a reader that keeps chunks keeps at most that.
     """
 
     max_chunk_bytes: int = 1 << 30
     max_ratio: int = 1024
     floor_bytes: int = 16 << 20
+    max_memory_bytes: int = 256 << 20  # what one reader may hold of decompressed chunks at once
 
     def check(self, declared: int, compressed: int, compression: str, where: str) -> None:
         if declared > self.max_chunk_bytes:
@@ -94,6 +97,12 @@ class Limits:
                 f"{where}: chunk declares {declared} bytes from {compressed} compressed "
                 f"({declared / max(1, compressed):.0f}x), above the {self.max_ratio}x bound: a decompression bomb "
                 "or a corrupt header ([logfile] max_ratio raises it)"
+            )
+        if declared > self.max_memory_bytes:
+            raise RecordError(
+                f"{where}: chunk declares {declared} bytes uncompressed, above the memory budget of "
+                f"{self.max_memory_bytes >> 20} MiB: not decompressed ([logfile] max_memory_mib raises it; writers "
+                "use chunks of a few MiB)"
             )
 
 
