@@ -511,7 +511,7 @@ def test_a_bomb_inside_the_size_bounds_stays_inside_the_memory_budget(tmp_path: 
             [sys.executable, "-c", BOMB, *args], capture_output=True, text=True, timeout=120, check=False
         )
         line = next(x for x in res.stdout.splitlines() if x.startswith("RESULT"))
-        _, rc, rss_mb, seconds = line.split()
+        _, _rc, rss_mb, seconds = line.split()
         assert "Traceback" not in res.stderr, res.stderr
         assert int(rss_mb) < 512 and float(seconds) < 30, (args, line)
         assert "memory budget" in res.stdout + res.stderr, (args, res.stdout[-300:], res.stderr[-300:])
