@@ -515,3 +515,69 @@ def test_a_bomb_inside_the_size_bounds_stays_inside_the_memory_budget(tmp_path: 
         assert "Traceback" not in res.stderr, res.stderr
         assert int(rss_mb) < 512 and float(seconds) < 30, (args, line)
         assert "memory budget" in res.stdout + res.stderr, (args, res.stdout[-300:], res.stderr[-300:])
+
+
+# ------------------------------------------------------------------ 6. Ctrl-C stops long commands
+
+
+def _interrupt_after(args: list[str], seconds: float, ready: str | None = None) -> tuple[int, str, float]:
+    """Start ``workbench ARGS`` in its own session, wait (for ``ready`` on stdout, or ``seconds``),
+    send SIGINT as a terminal's Ctrl-C does, and return (exit code, stderr, seconds to stop)."""
+    import signal  # noqa: PLC0415
+    import time  # noqa: PLC0415
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "workbench.cli", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        if ready is not None:
+            assert proc.stdout is not None
+            line = proc.stdout.readline()
+            assert ready in line, line + (proc.stderr.read() if proc.stderr and proc.poll() is not None else "")
+        time.sleep(seconds)
+        assert proc.poll() is None, "the command ended before it was interrupted"
+        t = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=30)
+        took = time.monotonic() - t
+        err = proc.stderr.read() if proc.stderr else ""
+        return proc.returncode, err, took
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_ctrl_c_stops_serve_web_and_frees_its_ports(tmp_path: Path) -> None:
+    import socket  # noqa: PLC0415
+
+    pytest.importorskip("rerun")
+    from sims.campaign import simulate_encounter  # noqa: PLC0415
+
+    run = tmp_path / "runs" / "r.mcap"
+    run.parent.mkdir()
+    simulate_encounter(4, "flat", 0.0, 1, run, Config(), backend="kinematic")
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(int(s.getsockname()[1]))
+    rc, err, took = _interrupt_after(
+        ["view", str(run), "--serve-web", "--port", str(ports[0]), "--grpc-port", str(ports[1])], 1.0, ready="open http"
+    )
+    assert rc == 0 and "Traceback" not in err and took < 15, (rc, err, took)
+    for port in ports:
+        with socket.socket() as s:
+            assert s.connect_ex(("127.0.0.1", port)) != 0, f"port {port} is still served"
+
+
+def test_ctrl_c_stops_a_sweep_and_its_workers(tmp_path: Path) -> None:
+    camp = tmp_path / "camp"
+    args = ["sim", "sweep", "--preset", "paper-500", "--campaign", str(camp), "--workers", "2", "--backend", "physics"]
+    rc, err, took = _interrupt_after(args, 8.0)
+    assert rc == 130 and "interrupted" in err and "Traceback" not in err and took < 20, (rc, err[-400:], took)
+    done = len(list((camp / "runs").glob("*.mcap"))) if (camp / "runs").is_dir() else 0
+    assert done < 500  # it stopped; a resumed sweep completes what is left (tests/test_sweep.py)

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
@@ -64,6 +64,13 @@ def _with_shared(job: tuple[Callable[..., dict[str, Any]], Any, Any]) -> dict[st
     return fn(task, shared)
 
 
+def _worker_signals() -> None:
+    """A pool worker ignores Ctrl-C: the driver handles it and stops the workers."""
+    import signal  # noqa: PLC0415
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class LocalExecutor:
     """A process pool (or the calling process, for one worker).
 
@@ -88,21 +95,43 @@ class LocalExecutor:
                 yield fn(t) if shared is None else fn(t, shared)
             return
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"), initializer=_worker_signals
+            )
         pool = self._pool
         if shared is None:
             futures = [pool.submit(fn, t) for t in tasks]
         else:
             futures = [pool.submit(_with_shared, (fn, t, shared)) for t in tasks]
         try:
-            for fut in as_completed(futures):
-                yield fut.result()
+            pending = set(futures)
+            while pending:
+                # a bounded wait: Ctrl-C reaches this thread within a second even where a native
+                # library's thread took the signal (its handler runs at the next bytecode)
+                done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+                for fut in done:
+                    yield fut.result()
         except BrokenProcessPool:
             self.close()  # a worker died: the next batch starts a fresh pool
+            raise
+        except KeyboardInterrupt:
+            self.terminate()  # Ctrl-C: the workers stop now, not after their tasks
             raise
         finally:
             for fut in futures:  # a caller that stops early leaves no queued work behind
                 fut.cancel()
+
+    def terminate(self) -> None:
+        """Stop every worker at once (an interrupt); the next batch starts a fresh pool."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        procs = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)  # first: no queued task is handed out again
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            proc.join(timeout=10)
 
     def close(self) -> None:
         if self._pool is not None:

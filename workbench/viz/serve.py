@@ -133,7 +133,8 @@ def serve_until_interrupted(
     proc, url = serve(rrd, bind, web_port, grpc_port)
     print(f"serving {rrd}: open {url} (Ctrl-C stops)", flush=True)
     try:
-        proc.wait()
+        while proc.poll() is None:  # a bounded wait: Ctrl-C runs its handler within 0.2 s (a
+            time.sleep(0.2)  # blocking wait never returns when a native thread took the signal)
     except KeyboardInterrupt:
         pass
     finally:
