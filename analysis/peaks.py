@@ -16,8 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from analysis.stability import stability_series
+from analysis.stability import run_warnings, stability_series
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
+from workbench.core.plausibility import MAX_REST_TILT_DEG
 
 ROW_CHANNELS = tuple(TABLE_VI)  # Table VI's rows in the paper's order, by the paper's channel
 # What a run is judged by against Table VI (issue 15): the three angular accelerations, vertical g
@@ -78,11 +79,18 @@ def peaks(path: str | Path, config: Config) -> dict[str, Any]:
         "accel_z": _signed_peak(imu["linear_acceleration.z"].to_numpy() / G),
         "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
     }
+    warnings = run_warnings(path)
+    if abs(vals["slope_deg"]) > MAX_REST_TILT_DEG:
+        warnings.append(
+            f"the slope from {info['slope_source']} is {vals['slope_deg']:.1f} deg: no ground vehicle drives there; "
+            "check the IMU's mounting and conventions (workbench ingest --imu-mount, --accel-convention)"
+        )
     return {
         "run": str(path),
         "values": {label: vals[key] for label, key in rows(config)},
         "slope_source": info["slope_source"],
         "axes": mapping_note(config),
+        "warnings": warnings,
     }
 
 

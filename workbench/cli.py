@@ -384,6 +384,10 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
         ]
         print(table(rows))
         print(f"axes: {cols[0]['axes']}")
+    if not args.json:
+        for c in cols:
+            for w in c["warnings"]:
+                print(f"WARNING: {Path(c['run']).stem}: {w}", file=sys.stderr)
     if args.plot:
         print(f"figure: {paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
     return 0
