@@ -336,8 +336,7 @@ def _command_log(path: Path, gain_first: float, gain_rest: float, seconds: float
         w.write_columns(
             "/imu",
             ti,
-            {
-                "orientation.w": 1.0,
+            {  # no orientation: the heading is the integrated gyro
                 "angular_velocity.z": gain * cmd_at + rng.normal(0, 0.005, ti.size),
                 "linear_acceleration.z": 9.80665,
             },
