@@ -307,13 +307,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         cands.append(_gps(streams["GPS"]))
     if not any(c.contract == "/imu" for c in cands):
         src.notes.append("no IMU records: no /imu (every message type is kept under its own name)")
-    derive(
-        src,
-        cands,
-        getattr(opts, "topics", None),
-        getattr(opts, "imu_mount", None),
-        getattr(opts, "accel_convention", None),
-    )
+    derive(src, cands, opts)
     return src
 
 

@@ -409,7 +409,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
                 if not any(c.contract == contract for c in mine):
                     mine.extend(_as(src, bt, contract, lt, pt, base, offset))
         cands.extend(mine)
-    derive(src, cands, overrides, getattr(opts, "imu_mount", None), getattr(opts, "accel_convention", None))
+    derive(src, cands, opts, overrides)
     if not src.raw and not src.streams:
         raise IngestError(f"{path}: the bag holds no messages")
     return src

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from ingest import imu
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, ReadOptions, Source
 
 OVERRIDE_HINT = 'override: workbench ingest --topic {c}=SOURCE, or "SOURCE" = "{c}" in the [topics] table of a mapping'
 
@@ -121,15 +121,12 @@ def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
 
 
 def derive(
-    src: Source,
-    cands: list[Candidate],
-    overrides: dict[str, str] | None = None,
-    imu_mount: str | None = None,
-    accel_convention: str | None = None,
+    src: Source, cands: list[Candidate], opts: ReadOptions | None = None, overrides: dict[str, str] | None = None
 ) -> None:
     """Feed every contract topic that has candidates from its chosen source stream (/imu last, so
-    that its mounting can be checked against the odometry's and the GNSS's yaw)."""
-    overrides = overrides or {}
+    that its mounting can be checked against the odometry's and the GNSS's yaw). ``overrides``
+    (contract topic -> source stream) default to ``opts.topics``."""
+    overrides = dict((getattr(opts, "topics", None) if overrides is None else overrides) or {})
     by_contract: dict[str, list[Candidate]] = {}
     for c in cands:
         by_contract.setdefault(c.contract, []).append(c)
@@ -140,7 +137,7 @@ def derive(
         cols = dict(chosen.columns)
         modified = False
         if contract == "/imu":
-            modified = mount_and_orient(src, cols, imu_mount, accel_convention)
+            modified = mount_and_orient(src, cols, opts)
         st = src.add(
             contract, cols, read=chosen.read, msgtype=chosen.msgtype, source=chosen.source, time_base=chosen.time_base
         )
@@ -167,11 +164,12 @@ def parse_accel(text: str | None) -> str:
     return value
 
 
-def mount_and_orient(src: Source, cols: dict[str, Any], mode_text: str | None, accel_text: str | None = None) -> bool:
+def mount_and_orient(src: Source, cols: dict[str, Any], opts: ReadOptions | None = None) -> bool:
     """Bring /imu to base_link from all the evidence (``ingest.imu.decide``: the accelerometer's
     convention, the mounting per ``--imu-mount``, the gyro's sign, the orientation) and fill a
     missing orientation; returns whether the columns changed."""
-    mode, given = parse_mount(mode_text)
+    mode, given = parse_mount(getattr(opts, "imu_mount", None))
+    accel_text = getattr(opts, "accel_convention", None)
     refs = imu.yaw_references({k: st.columns for k, st in src.streams.items()})
     before = {k: cols.get(k) for k in cols}
     d = imu.decide(cols, mode, given, parse_accel(accel_text), refs)

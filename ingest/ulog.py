@@ -322,13 +322,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             cands.append(_imu(cols, att[1] if att else None, topic_name))
     if not cands:
         src.notes.append("no sensor_combined topic: no /imu (every logged topic is kept under its own name)")
-    derive(
-        src,
-        cands,
-        getattr(opts, "topics", None),
-        getattr(opts, "imu_mount", None),
-        getattr(opts, "accel_convention", None),
-    )
+    derive(src, cands, opts)
     return src
 
 

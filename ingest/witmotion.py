@@ -202,7 +202,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     if stream.n:
         from ingest.select import mount_and_orient  # noqa: PLC0415
 
-        mount_and_orient(src, stream.columns, getattr(opts, "imu_mount", None), getattr(opts, "accel_convention", None))
+        mount_and_orient(src, stream.columns, opts)
     return src
 
 
