@@ -20,7 +20,16 @@ os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(16))
 # files to two xdist workers in collection order (``--dist loadfile --no-loadscope-reorder``;
 # xdist would otherwise start with the files that hold the most tests), so the long ones start
 # first and the short ones fill in after, instead of one long file running alone at the end.
-SLOW_FIRST = ("test_model.py", "test_readme.py", "test_dagger.py", "test_cli.py", "test_ingest_real.py", "test_twin.py")
+SLOW_FIRST = (
+    "test_model.py",
+    "test_readme.py",
+    "test_dagger.py",
+    "test_cli.py",
+    "test_ingest_real.py",
+    "test_viewer_browser.py",
+    "test_twin.py",
+    "test_hostile.py",
+)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:

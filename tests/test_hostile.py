@@ -481,7 +481,12 @@ try:
     rc = main(sys.argv[1:])
 except SystemExit as e:
     rc = e.code
-print("RESULT", rc, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss // 1024, round(time.perf_counter() - t, 2))
+# VmHWM: the peak since exec (ru_maxrss carries the test runner's own peak over fork and exec)
+try:
+    hwm = next(int(x.split()[1]) for x in open("/proc/self/status") if x.startswith("VmHWM"))
+except (OSError, StopIteration):
+    hwm = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print("RESULT", rc, hwm // 1024, round(time.perf_counter() - t, 2))
 """
 
 

@@ -73,14 +73,21 @@ def test_the_web_viewer_shows_the_tracked_robot(tmp_path: Path) -> None:
             page = browser.new_page(viewport={"width": 1600, "height": 1000})
             page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
             page.goto(url)
-            time.sleep(40)  # the WebAssembly viewer on a software rasteriser, 2 cores
-            page.screenshot(path=str(shot))
+            # the WebAssembly viewer on a software rasteriser (2 cores): about a minute until the
+            # picture stops changing; screenshots until two in a row agree
+            stds: list[float] = []
+            start = time.monotonic()
+            while time.monotonic() - start < 180:
+                time.sleep(3)
+                page.screenshot(path=str(shot), timeout=150_000)
+                stds.append(float(np.asarray(Image.open(shot).convert("L"), dtype=np.float64).std()))
+                if len(stds) >= 2 and stds[-1] > 20 and abs(stds[-1] - stds[-2]) < 0.5:
+                    break
             browser.close()
     finally:
         proc.terminate()
         proc.wait(timeout=10)
-    img = np.asarray(Image.open(shot).convert("L"), dtype=np.float64)
-    assert img.std() > 10, "the screenshot is blank"
+    assert stds and stds[-1] > 20, f"the viewer never rendered (image spread {stds})"
     assert not [e for e in errors if "panic" in e.lower() or ("error" in e.lower() and "favicon" not in e.lower())], (
         errors
     )

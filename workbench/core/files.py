@@ -150,7 +150,7 @@ def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, 
 
     problem = path_problem(path)
     if problem is not None:
-        raise error(f"{path}: {problem}")
+        raise error(f"{path}: cannot read the {what}: {problem}")
     try:
         size = os.stat(path).st_size
         if size > MAX_TOML_BYTES:
