@@ -26,7 +26,17 @@ def main() -> int:
     ap.add_argument("--tip", action="store_true", help="tip over after half the time (large angular accelerations)")
     ap.add_argument("--rate", type=float, default=100.0, help="IMU rate, Hz")
     ap.add_argument("--burst", action="store_true", help="no pacing: as fast as possible (rate test)")
+    ap.add_argument(
+        "--fuzz",
+        type=float,
+        default=0.0,
+        help="after each valid datagram, with this probability, a hostile one: random bytes, a truncated "
+        "packet, a flipped bit, or garbage that starts with a MAVLink magic byte and claims a length (seeded)",
+    )
     a = ap.parse_args()
+    import random  # noqa: PLC0415
+
+    rng = random.Random(36)
     m = mav.MAVLink(None, srcSystem=1, srcComponent=1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sent: dict[str, int] = {}
@@ -35,8 +45,24 @@ def main() -> int:
     garbage_every = max(1, n // a.garbage) if a.garbage else 0
 
     def send(msg: object, kind: str) -> None:
-        sock.sendto(msg.pack(m), (a.host, a.port))  # type: ignore[attr-defined]
+        data = msg.pack(m)  # type: ignore[attr-defined]
+        sock.sendto(data, (a.host, a.port))
         sent[kind] = sent.get(kind, 0) + 1
+        if a.fuzz and rng.random() < a.fuzz:
+            sock.sendto(hostile(data), (a.host, a.port))
+            sent["FUZZ"] = sent.get("FUZZ", 0) + 1
+
+    def hostile(data: bytes) -> bytes:
+        kind = rng.randrange(4)
+        if kind == 0:
+            return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+        if kind == 1:
+            return data[: rng.randrange(1, len(data) - 1)]
+        if kind == 2:
+            b = bytearray(data)
+            b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
+            return bytes(b)
+        return bytes([rng.choice([0xFE, 0xFD]), 255]) + bytes(rng.randrange(256) for _ in range(rng.randrange(40)))
 
     wz = 0.0
     for k in range(n):

@@ -74,6 +74,24 @@ def wait_listening(port: int) -> None:
     raise AssertionError("the recorder never listened")
 
 
+def test_live_fuzz_every_valid_packet_is_written(tmp_path: Path) -> None:
+    """A vehicle that sends, after each of its packets, a hostile datagram half of the time
+    (random bytes, truncated packets, flipped bits, garbage claiming a MAVLink length): every
+    valid packet arrives and every IMU sample is in the MCAP (issue 36: one parser per datagram)."""
+    port, out = free_port(), tmp_path / "fuzz.mcap"
+    rec = live(port, out, 7.0)
+    wait_listening(port)
+    sent = send(port, 4.0, "--rate", "200", "--fuzz", "0.5")["sent"]
+    stdout, stderr = rec.communicate(timeout=60)
+    assert rec.returncode == 0, stderr
+    rep = json.loads(stdout)
+    valid = {k: v for k, v in sent.items() if k != "FUZZ"}
+    assert sent["FUZZ"] > 1000 and sum(valid.values()) > 2000
+    assert {k: rep["arrived"].get(k, 0) for k in valid} == valid  # every valid packet, none lost
+    with LogReader(out) as r:
+        assert r.topics()["/imu"].count == sent["HIGHRES_IMU"]
+
+
 def test_every_sent_message_is_written_or_quarantined(tmp_path: Path) -> None:
     port, out = free_port(), tmp_path / "rover.mcap"
     rec = live(port, out, 6.0)
