@@ -44,10 +44,19 @@ def rest_mask(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray) -> np.ndarray:
     wn = np.linalg.norm(gyro, axis=1)
     an = np.linalg.norm(acc, axis=1)
     win = max(3, min(n, round(0.5 / max(1e-3, float(np.median(np.diff(t))) / 1e9))))
-    kernel = np.ones(win) / win
-    mean = np.convolve(an, kernel, mode="same")
-    var = np.convolve((an - mean) ** 2, kernel, mode="same")
+    mean = _moving_mean(an, win)
+    var = _moving_mean((an - mean) ** 2, win)
     return (wn < 0.05) & (np.abs(an - G) < 0.6) & (np.sqrt(var) < 0.15)
+
+
+def _moving_mean(v: np.ndarray, win: int) -> np.ndarray:
+    """``np.convolve(v, ones(win) / win, mode="same")`` by a cumulative sum: O(n), not O(n win)
+    (sample i averages v[i - win // 2 .. i + (win - 1) // 2], zeros beyond the ends)."""
+    c = np.concatenate([[0.0], np.cumsum(np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0))])
+    i = np.arange(v.size)
+    hi = np.minimum(v.size, i + (win - 1) // 2 + 1)
+    lo = np.maximum(0, i - win // 2)
+    return (c[hi] - c[lo]) / win
 
 
 def score(cols: dict[str, Any], time_problems: int = 0) -> dict[str, float]:
@@ -130,11 +139,11 @@ def estimate_mount(cols: dict[str, Any]) -> dict[str, Any]:
         return _estimate_mount(cols)
 
 
-def _estimate_mount(cols: dict[str, Any]) -> dict[str, Any]:
+def _estimate_mount(cols: dict[str, Any], rest: np.ndarray | None = None) -> dict[str, Any]:
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
     gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
-    rest = rest_mask(t, gyro, acc)
+    rest = rest_mask(t, gyro, acc) if rest is None else rest
     out: dict[str, Any] = {"rest_samples": int(rest.sum())}
     if rest.sum() < 10:
         out.update(found=False, why="no phase at rest (little rotation, specific force near g) to find gravity in")
@@ -182,6 +191,7 @@ class YawReference:
     rate: np.ndarray
 
 
+CHECK_PAIRS = 20_000  # samples an orientation check looks at, at most
 MIN_TURN_RAD_S = 0.02  # a reference must turn at least this much (std) to be compared with the gyro
 AGREE_R = 0.5  # |Pearson r| above which two yaw rates are taken to agree (+) or oppose (-)
 
@@ -323,17 +333,25 @@ def _orientation_check(cols: dict[str, Any], rest: np.ndarray) -> tuple[float | 
         return None, None
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    rm = _quat_matrices(_unit_quats(cols))
+    q = _unit_quats(cols)
     acc = _vec(cols, "linear_acceleration", n)
+    # at most CHECK_PAIRS samples (and pairs of neighbours): a correlation and a median need no more
+    step = max(1, n // CHECK_PAIRS)
     grav = None
-    if rest.sum() >= 10:
-        pred = np.nanmedian(rm[rest][:, 2, :], axis=0)  # R^T e_z: +z world in the sensor frame
-        grav = round(_angle_deg(np.nanmedian(acc[rest], axis=0), pred), 2)
+    at_rest = np.nonzero(rest)[0][::step]
+    if at_rest.size >= 10:
+        pred = np.nanmedian(_quat_matrices(q[at_rest])[:, 2, :], axis=0)  # R^T e_z: +z world, sensor frame
+        grav = round(_angle_deg(np.nanmedian(acc[at_rest], axis=0), pred), 2)
     r_yaw = None
     if n > 20:
-        _tm, w = body_rates(t, rm)
+        k = np.arange(0, n - 1, step)
+        rm = _quat_matrices(q[np.concatenate([k, k + 1])])
+        pairs = np.stack([rm[: k.size], rm[k.size :]], axis=1).reshape(-1, 3, 3)
+        tt = np.stack([t[k], t[k + 1]], axis=1).reshape(-1)
+        _tm, w = body_rates(tt, pairs)
+        w = w[::2]  # each pair's own rate (the odd rows join one pair to the next)
         gz = _vec(cols, "angular_velocity", n)[:, 2]
-        r_yaw = _corr((gz[:-1] + gz[1:]) / 2, w[:, 2]) if np.nanstd(w[:, 2]) > MIN_TURN_RAD_S else None
+        r_yaw = _corr((gz[k] + gz[k + 1]) / 2, w[:, 2]) if np.nanstd(w[:, 2]) > MIN_TURN_RAD_S else None
     return grav, r_yaw
 
 
@@ -449,7 +467,7 @@ def _decide(
         if had_orientation:
             rm = NED_TO_ENU @ _quat_matrices(_unit_quats(cols)) @ FRD_TO_FLU
             _set_quats(cols, rm)
-    est = _estimate_mount(cols)
+    est = _estimate_mount(cols, rest)
     d.found = bool(est.get("found"))
     d.why = str(est.get("why", ""))
     if d.found:
@@ -469,9 +487,9 @@ def _decide(
     d.gyro_yaw_r = refs_r
     opp = {k: r for k, r in refs_r.items() if r <= -AGREE_R}
     agr = {k: r for k, r in refs_r.items() if r >= AGREE_R}
-    _, yaw_r = _orientation_check(
-        cols, rest_mask(t, _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n))
-    )
+    yaw_r = None
+    if opp:  # the orientation's own vote, only where the gyro is in question
+        _, yaw_r = _orientation_check(cols, rest)
     if opp and agr:
         d.warnings.append(
             "/imu: the yaw references disagree about the gyro's z sign: "
@@ -499,7 +517,7 @@ def _decide(
                 "so nothing was changed: check the IMU's z axis and the odometry's sign"
             )
     # Never write an orientation that contradicts the written gyro or accelerometer.
-    rest2 = rest_mask(t, _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n))
+    rest2 = rest  # the phases at rest depend on the vectors' norms, which no step above changes
     grav, yaw_r = _orientation_check(cols, rest2)
     d.orientation_gravity_deg, d.orientation_yaw_r = grav, yaw_r
     bad = []
