@@ -366,22 +366,18 @@ class LogWriter:
             lt = np.concatenate([b.log_time for _, b in batches])
             lengths = np.concatenate([b.lengths for _, b in batches])
             chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
-            slices: list[memoryview] = []
-            for _, b in batches:
-                view = memoryview(b.records)
-                ends = np.cumsum(b.lengths)
-                starts = ends - b.lengths
-                slices.extend(view[s:e] for s, e in zip(starts.tolist(), ends.tolist(), strict=True))
+            # every batch's records in one buffer; a message is (start, length) in it
+            records = np.frombuffer(b"".join(b.records for _, b in batches), dtype=np.uint8)
+            starts = np.cumsum(lengths) - lengths
             order = np.argsort(lt, kind="stable")
-            lt, lengths, chan = lt[order], lengths[order], chan[order]
+            lt, lengths, chan, starts = lt[order], lengths[order], chan[order], starts[order]
             start_time, end_time = int(lt[0]), int(lt[-1])
             cum = np.cumsum(lengths)
             # Cut chunks at chunk_size bytes of records.
             bounds = np.searchsorted(cum, np.arange(self._chunk_size, int(cum[-1]), self._chunk_size), side="left") + 1
             bounds = np.unique(np.concatenate([[0], bounds, [total]]))
-            order_list = order.tolist()
             for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
-                data = b"".join([slices[i] for i in order_list[a:b]])
+                data = _messages_of(records, starts[a:b], lengths[a:b])
                 rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
                 chunk, index_bytes, ci = build_chunk(data, lt[a:b], rel, chan[a:b], self._compression, self._level, pos)
                 emit(chunk)
@@ -400,6 +396,17 @@ class LogWriter:
             self._attachments,
             self._metadata,
         )
+
+
+def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> bytes:
+    """The messages at ``starts`` (with ``lengths``) of ``records``, back to back: one slice where
+    they lie in order already (one topic, or topics written in time order), else one gather."""
+    s0 = int(starts[0])
+    total = int(lengths.sum())
+    if starts.size == 1 or bool((starts[1:] == starts[:-1] + lengths[:-1]).all()):
+        return records[s0 : s0 + total].tobytes()
+    within = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return records[np.repeat(starts, lengths) + within].tobytes()
 
 
 def build_chunk(
