@@ -27,7 +27,7 @@ confidence interval; W is reported next to the paper's D + 2b and checked agains
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +37,7 @@ from scipy import stats
 from analysis.derived import attitude, derivative
 from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import Config
-from workbench.core.frames import enu_of
+from workbench.core.frames import enu_of, valid_fixes, yaw_of_quats
 from workbench.core.logfile import LogReader
 
 GRID_HZ = 20.0
@@ -64,6 +64,7 @@ class Run:
     yaw_rate: tuple[np.ndarray, np.ndarray] | None
     yaw_rate_source: str | None
     tilt: tuple[np.ndarray, np.ndarray, np.ndarray] | None  # t, roll, pitch (rad) from the IMU's orientation
+    types: dict[str, str] = field(default_factory=dict)  # topic -> message type, of every topic with messages
 
     @property
     def synthetic(self) -> bool:
@@ -112,7 +113,7 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
     elif "/gps" in topics:
         gps = topic_frame(p, "/gps")
         lat, lon = gps["latitude"].to_numpy(), gps["longitude"].to_numpy()
-        ok = np.isfinite(lat) & np.isfinite(lon)
+        ok = valid_fixes(lat, lon)
         if ok.sum() >= 10:
             t = gps["log_time"].to_numpy()[ok]
             east, north = enu_of(lat[ok], lon[ok])
@@ -126,8 +127,8 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
         head_src = "/imu orientation"
         tilt = (imu["log_time"].to_numpy(), att["roll"].to_numpy(), att["pitch"].to_numpy())
     elif od is not None:
-        x, y, z, w = (od[f"pose.pose.orientation.{a}"].to_numpy() for a in "xyzw")
-        heading = (od["log_time"].to_numpy(), np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
+        yaw = yaw_of_quats(*(od[f"pose.pose.orientation.{a}"].to_numpy() for a in "xyzw"))
+        heading = (od["log_time"].to_numpy(), np.unwrap(yaw))
         head_src, tilt = "/odom orientation", None
     else:
         assert imu is not None
@@ -142,7 +143,7 @@ def read_run(path: str | Path, config: Config, radius: float | None = None, spee
         yaw_rate, rate_src = (od["log_time"].to_numpy(), od["twist.twist.angular.z"].to_numpy()), "/odom twist"
     else:  # pragma: no cover - one of the two exists (checked above)
         yaw_rate, rate_src = None, None
-    return Run(p, meta, speed, speed_src, heading, head_src, yaw_rate, rate_src, tilt)
+    return Run(p, meta, speed, speed_src, heading, head_src, yaw_rate, rate_src, tilt, types)
 
 
 GNSS_WORDS = ("gps", "gnss", "navsat", "fix")
@@ -171,8 +172,7 @@ def gnss_heading(path: Path, types: dict[str, str]) -> tuple[np.ndarray, np.ndar
         name = topic.lower()
         if mt == "sensor_msgs/msg/Imu" and topic != "/imu" and "heading" in name and any(w in name for w in GNSS_WORDS):
             f = topic_frame(path, topic)
-            x, y, z, w = (f[f"orientation.{a}"].to_numpy() for a in "xyzw")
-            return f["log_time"].to_numpy(), np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)), topic
+            return f["log_time"].to_numpy(), yaw_of_quats(*(f[f"orientation.{a}"].to_numpy() for a in "xyzw")), topic
     return None
 
 
@@ -194,9 +194,8 @@ class FieldMotion:
 
 def field_motion(path: str | Path, config: Config) -> FieldMotion:
     p = Path(path)
-    with LogReader(p) as rd:
-        types = {t: info.msgtype for t, info in rd.topics().items() if info.count}
     run = read_run(p, config)
+    types = run.types
     out = FieldMotion(run.speed_source, None, None, None, None, None, None, None)
     if run.speed is not None:
         t, v = run.speed
@@ -228,15 +227,13 @@ def field_motion(path: str | Path, config: Config) -> FieldMotion:
     return out
 
 
-def vehicle_fit(path: str | Path, config: Config, radius: float | None = None) -> list[str]:
-    """Warnings where the vehicle description does not fit the log: its wheel radius turns the
-    logged wheel speeds (/tracks/state) or commands (/tracks/cmd) into speeds far from the measured
-    one (/odom or GNSS), or its motion threshold lies above every speed the log commands."""
-    p = Path(path)
+def vehicle_fit(run: Run, config: Config, radius: float | None = None) -> list[str]:
+    """Warnings where the vehicle description does not fit a run (``read_run``'s): its wheel radius
+    turns the logged wheel speeds (/tracks/state) or commands (/tracks/cmd) into speeds far from
+    the measured one (/odom or GNSS), or its motion threshold lies above every speed the log
+    commands."""
+    p, types = run.path, run.types
     r = radius if radius is not None else config.drive_wheel_radius_m
-    with LogReader(p) as rd:
-        types = {t: info.msgtype for t, info in rd.topics().items() if info.count}
-    run = read_run(p, config, r)
     out: list[str] = []
     name = config.drive.vehicle
     measured = run.speed if run.speed_source and not run.speed_source.startswith("/tracks/state") else None
@@ -515,7 +512,7 @@ def compare(
         warnings.append(
             f"no speed ARE: {'the twin' if gs is None else 'the run'} has no speed source (no /odom, /tracks/state or GNSS)"
         )
-    warnings += vehicle_fit(field, config, radius)
+    warnings += vehicle_fit(b, config, radius)
     ok_h = np.isfinite(hs[sl]) & np.isfinite(hf[sl])
     channels = {"heading_deg": _errors(np.degrees(hs[sl]), np.degrees(hf[sl]))}
     if gs is not None and gf is not None:

@@ -34,12 +34,13 @@ from analysis.compare import compare, field_motion
 from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
 from analysis.peaks import number, peaks
-from analysis.stability import stability_series
+from analysis.stability import run_integrity, stability_series
 from workbench.core import catalog
 from workbench.core.config import DSE_CHANNELS, Config
 from workbench.core.contract import ATTACHMENT_INTEGRITY, ATTACHMENT_SCENARIO
+from workbench.core.doctor import integrity_reports
 from workbench.core.errors import WorkbenchError
-from workbench.core.frames import enu_of
+from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
 
 KINDS = ("flat", "uphill", "downhill", "cross")
@@ -192,7 +193,7 @@ def _track(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
     except AnalysisError:
         return None
     lat, lon = g["latitude"].to_numpy(), g["longitude"].to_numpy()
-    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & ((lat != 0) | (lon != 0))
+    ok = valid_fixes(lat, lon)
     return enu_of(lat[ok], lon[ok]) if ok.sum() >= 2 else None
 
 
@@ -465,17 +466,9 @@ def _motion_lines(p: Path, config: Config) -> list[str]:
 
 def _ingest_lines(p: Path) -> list[str]:
     """How a field run's IMU reached base_link and what its ingest warned of (integrity report)."""
-    with LogReader(p) as r:
-        data = r.attachments().get(ATTACHMENT_INTEGRITY)
-    if not data:
-        return []
-    try:
-        reports = json.loads(data)
-    except ValueError:
-        return []
     out = []
-    for rep in reports if isinstance(reports, list) else []:
-        m = rep.get("mounting") if isinstance(rep, dict) else None
+    for rep in integrity_reports(run_integrity(p)):
+        m = rep.get("mounting")
         if isinstance(m, dict) and "accel_convention" in m:
             out.append(
                 f"IMU as ingested: accelerometer {m['accel_convention']} ({m['accel_how']}); frames {m['frames']}; "
@@ -483,7 +476,7 @@ def _ingest_lines(p: Path) -> list[str]:
                 f"{m['applied'] or 'none (within 10 deg of level)'}."
             )
             out.append("")
-        for w in rep.get("warnings", []) if isinstance(rep, dict) else []:
+        for w in rep.get("warnings", []):
             out += [f"**Warning:** {w}", ""]
     return out
 
@@ -498,7 +491,7 @@ def _index(
         if cat.height and "dse_max" in cat.columns
         else {}
     )
-    dse = {k: v for k, v in dse.items() if v is not None} | {k: v for k, v in field_dse.items() if dse.get(k) is None}
+    dse = {**field_dse, **{k: v for k, v in dse.items() if v is not None}}
     lines = [
         "",
         "## Index of runs",

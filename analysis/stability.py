@@ -214,12 +214,16 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
     }
 
 
+def run_integrity(path: str | Path) -> bytes:
+    """The integrity report an ingest attached to a field run (b"" for a run without one)."""
+    try:
+        with LogReader(run_file(path)) as r:
+            return r.attachments().get(ATTACHMENT_INTEGRITY, b"")
+    except WorkbenchError:
+        return b""
+
+
 def run_warnings(path: str | Path) -> list[str]:
     """What the ingest of a field run warned of (its integrity report: mounting, conventions,
     clocks, spans); empty for a run without one."""
-    try:
-        with LogReader(run_file(path)) as r:
-            data = r.attachments().get(ATTACHMENT_INTEGRITY)
-    except WorkbenchError:
-        return []
-    return integrity_warnings(data) if data else []
+    return integrity_warnings(run_integrity(path))

@@ -150,6 +150,7 @@ class Source:
     quarantine: list[tuple[str, str, str]] = field(default_factory=list)  # (topic, where, reason)
     notes: list[str] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)  # physically implausible findings (also in doctor)
+    derived: dict[str, tuple[str, ...]] = field(default_factory=dict)  # topic -> column prefixes the ingest computed
     clock: str = "source"  # which clock the log times come from
     clock_offset_ns: int | None = None  # other clock minus this one, when a second clock exists
     damage: Damage = field(default_factory=Damage)
@@ -268,7 +269,6 @@ def order_screen(t: np.ndarray, same: Any = None) -> tuple[np.ndarray, list[tupl
             i = int(prev[i])
     values = t.tolist()
     out: list[tuple[int, str]] = []
-    kept_idx = np.nonzero(keep)[0]
     # equal times among the kept: a repeat of the same content is a duplicate, distinct content stays
     dup: set[int] = set()
     group: list[int] = []
@@ -397,8 +397,7 @@ def screen(src: Source) -> None:
             keep &= ~bad
         stamps = st.columns.get("header.stamp")
         rows = np.nonzero(keep)[0]
-        estimated = topic == "/imu" and bool((src.mounting or {}).get("orientation_estimated"))
-        eq = row_equality(st.columns, st.payloads, ("orientation",) if estimated else ())
+        eq = row_equality(st.columns, st.payloads, src.derived.get(topic, ()))
         sub = _time_checks(
             src,
             topic,

@@ -4,9 +4,10 @@ where the log has none.
 - ``score``: a stream's score on its data (gravity magnitude at rest near 9.81 m/s^2, gyro and
   accelerometer not constant, rate, fewest time problems), so that the best of several IMU streams
   feeds /imu.
-- ``estimate_mount``: the sensor's rotation to base_link from the at-rest phases (specific force
-  points along base_link +z there) and, where the vehicle drives straight, the direction of
-  motion; ``apply_mount`` rotates the vectors and the orientation.
+- ``decide``: /imu brought to base_link from all the evidence the log has (the accelerometer's
+  sign convention, NED/FRD, the mounting rotation from the at-rest phases and the direction of
+  motion, the gyro's z sign, an orientation that contradicts them); ``apply_mount`` rotates the
+  vectors and the orientation.
 - ``fill_orientation``: an orientation from gyro and accelerometer by imufusion's AHRS (x-io
   Fusion) where the log has none (no field, a zero quaternion, or orientation_covariance[0] = -1
   as REP-145 marks "not estimated"), so that (0, 0, 0, 0) never reaches an analysis.
@@ -21,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from workbench.core.config import G
-from workbench.core.frames import enu_of
+from workbench.core.frames import enu_of, valid_fixes, yaw_of_quats
 from workbench.core.plausibility import rest_tilt_warning
 
 VEC = ("angular_velocity", "linear_acceleration")
@@ -132,18 +133,11 @@ def matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
     return math.atan2(float(r[2, 1]), float(r[2, 2])), pitch, math.atan2(float(r[1, 0]), float(r[0, 0]))
 
 
-def estimate_mount(cols: dict[str, Any]) -> dict[str, Any]:
-    """The sensor's rotation to base_link (v_base = R v_sensor) from the at-rest accelerometer and
-    the direction of motion (the accelerometer read as specific force)."""
-    with np.errstate(all="ignore"):
-        return _estimate_mount(cols)
-
-
-def _estimate_mount(cols: dict[str, Any], rest: np.ndarray | None = None) -> dict[str, Any]:
+def _estimate_mount(cols: dict[str, Any], rest: np.ndarray) -> dict[str, Any]:
+    """The sensor's rotation to base_link (v_base = R v_sensor) from the accelerometer at rest
+    (read as specific force) and the direction of motion."""
     n = _n(cols)
-    t = np.asarray(cols["log_time"], dtype=np.int64)
     gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
-    rest = rest_mask(t, gyro, acc) if rest is None else rest
     out: dict[str, Any] = {"rest_samples": int(rest.sum())}
     if rest.sum() < 10:
         out.update(found=False, why="no phase at rest (little rotation, specific force near g) to find gravity in")
@@ -232,8 +226,7 @@ def _smoothed_at(t_ns: np.ndarray, v: np.ndarray, t_query: np.ndarray, period_s:
         return np.full(t_query.size, np.nan)
     dt = max(1e-6, float(np.median(np.diff(t_ns))) / 1e9)
     k = max(1, round(period_s / dt))
-    vv = np.nan_to_num(v)
-    sm = np.convolve(vv, np.ones(k) / k, mode="same") if k > 1 else vv
+    sm = _moving_mean(v, k)
     out = np.interp(t_query, t_ns, sm)
     out[(t_query < t_ns[0]) | (t_query > t_ns[-1])] = np.nan
     return out
@@ -262,8 +255,9 @@ def yaw_references(streams: dict[str, dict[str, Any]]) -> list[YawReference]:
                 YawReference("/odom twist.angular.z", t, np.asarray(odom["twist.twist.angular.z"], dtype=np.float64))
             )
             if all(f"pose.pose.orientation.{a}" in odom for a in "xyzw") and t.size > 2:
-                x, y, z, w = (np.asarray(odom[f"pose.pose.orientation.{a}"], dtype=np.float64) for a in "xyzw")
-                yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+                yaw = np.unwrap(
+                    yaw_of_quats(*(np.asarray(odom[f"pose.pose.orientation.{a}"], dtype=np.float64) for a in "xyzw"))
+                )
                 dt = np.diff(t) / 1e9
                 rate = np.where(dt > 0, np.diff(yaw) / np.where(dt > 0, dt, 1.0), np.nan)
                 if np.nanstd(rate) > 0:
@@ -273,7 +267,7 @@ def yaw_references(streams: dict[str, dict[str, Any]]) -> list[YawReference]:
             t = np.asarray(gps["log_time"], dtype=np.int64)
             lat = np.asarray(gps["latitude"], dtype=np.float64)
             lon = np.asarray(gps["longitude"], dtype=np.float64)
-            ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90)
+            ok = valid_fixes(lat, lon)
             if ok.sum() > 3:
                 t, lat, lon = t[ok], lat[ok], lon[ok]
                 e, nn = enu_of(lat, lon)
@@ -289,6 +283,8 @@ def yaw_references(streams: dict[str, dict[str, Any]]) -> list[YawReference]:
 
 
 ACCEL_CONVENTIONS = ("auto", "specific-force", "gravity")
+GIVEN = "given by --imu-mount"  # MountDecision.applied, besides "auto: ..." and False
+NOT_APPLIED = "not applied (--imu-mount none)"
 NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])  # a body rotation: 180 deg about x
 
@@ -378,7 +374,6 @@ def decide(
     given: np.ndarray | None,
     accel: str = "auto",
     refs: list[YawReference] | None = None,
-    ros: bool = True,
 ) -> MountDecision:
     """Bring an Imu's columns to base_link from all the evidence the log has, in place.
 
@@ -388,14 +383,14 @@ def decide(
     reads -g is NED/FRD (rotated 180 deg about x, its orientation re-expressed ENU/FLU). Where
     the evidence disagrees, the decision says so with the numbers; an orientation that contradicts
     the written gyro or accelerometer is replaced by one estimated from them (never written).
-    ``ros``: the source claims REP-103/145 (a ROS message), which breaks ties towards one flipped
-    sign over a whole foreign frame convention."""
+    With nothing to tell the two apart, one flipped sign is taken over a whole foreign frame
+    convention: a ROS message claims REP-103/145, and the autopilot readers convert FRD already."""
     with np.errstate(all="ignore"):
-        return _decide(cols, mode, given, accel, refs or [], ros)
+        return _decide(cols, mode, given, accel, refs or [])
 
 
 def _decide(
-    cols: dict[str, Any], mode: str, given: np.ndarray | None, accel: str, refs: list[YawReference], ros: bool
+    cols: dict[str, Any], mode: str, given: np.ndarray | None, accel: str, refs: list[YawReference]
 ) -> MountDecision:
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
@@ -429,7 +424,7 @@ def _decide(
     elif grav0 is not None and grav0 > 150.0:
         # The orientation and the accelerometer disagree by a sign: either the driver reports
         # gravity, or the whole sensor is NED/FRD. The vehicle's yaw tells the two apart.
-        frd = (bool(opposed) and not agreed) or (not refs_r0 and not ros)
+        frd = bool(opposed) and not agreed
         negate = not frd
         d.accel_how = f"auto: at rest it reads {grav0:.0f} deg from the gravity of the logged orientation" + (
             f" and gyro z opposes {', '.join(opposed)}: a NED/FRD sensor"
@@ -476,12 +471,12 @@ def _decide(
         d.yaw_from_motion = bool(est["yaw_from_motion"])
     if mode == "given" and given is not None:
         apply_mount(cols, given)
-        d.applied = "given by --imu-mount"
+        d.applied = GIVEN
     elif mode == "auto" and d.found and (d.gravity_off_z_deg or 0.0) > APPLY_ABOVE_DEG:
         apply_mount(cols, np.array(est["matrix"]))
         d.applied = f"auto: gravity at rest {d.gravity_off_z_deg:.1f} deg from base_link +z (> {APPLY_ABOVE_DEG:g})"
     elif mode != "auto":
-        d.applied = "not applied (--imu-mount none)"
+        d.applied = NOT_APPLIED
     # The gyro's yaw against the vehicle's, once the sensor is in base_link.
     refs_r = _gyro_refs(cols, refs)
     d.gyro_yaw_r = refs_r
@@ -517,8 +512,8 @@ def _decide(
                 "so nothing was changed: check the IMU's z axis and the odometry's sign"
             )
     # Never write an orientation that contradicts the written gyro or accelerometer.
-    rest2 = rest  # the phases at rest depend on the vectors' norms, which no step above changes
-    grav, yaw_r = _orientation_check(cols, rest2)
+    # (the phases at rest depend on the vectors' norms, which no step above changes)
+    grav, yaw_r = _orientation_check(cols, rest)
     d.orientation_gravity_deg, d.orientation_yaw_r = grav, yaw_r
     bad = []
     if grav is not None and grav > 30.0:
@@ -538,13 +533,12 @@ def _decide(
         d.orientation = (
             "logged"
             + (", re-expressed ENU/FLU" if frd else "")
-            + (", rotated with the mounting" if d.applied and d.applied != "not applied (--imu-mount none)" else "")
+            + (", rotated with the mounting" if d.applied and d.applied != NOT_APPLIED else "")
         )
-    acc2 = _vec(cols, "linear_acceleration", n)
-    if rest2.sum() >= 10:
-        tilt = _angle_deg(np.nanmedian(acc2[rest2], axis=0), np.array([0.0, 0.0, 1.0]))
+    if rest.sum() >= 10:
+        tilt = _angle_deg(np.nanmedian(_vec(cols, "linear_acceleration", n)[rest], axis=0), np.array([0.0, 0.0, 1.0]))
         if has_orientation(cols):
-            rz = _quat_matrices(_unit_quats(cols))[rest2][:, 2, 2]
+            rz = _quat_matrices(_unit_quats(cols)[rest])[:, 2, 2]
             tilt = max(tilt, math.degrees(math.acos(max(-1.0, min(1.0, float(np.nanmedian(rz)))))))
         d.rest_tilt_deg = round(tilt, 2)
         w = rest_tilt_warning(tilt, "/imu")
@@ -570,15 +564,7 @@ def apply_mount(cols: dict[str, Any], r: np.ndarray) -> None:
             for i, a in enumerate("xyz"):
                 cols[f"{key}.{a}"] = v[:, i]
     if has_orientation(cols):
-        from ingest.mapping import quat_from_matrices, quat_to_matrix  # noqa: PLC0415
-
-        q = np.column_stack(
-            [np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) for a in "xyzw"]
-        )
-        rm = quat_to_matrix(q / np.linalg.norm(q, axis=1, keepdims=True)) @ r.T
-        q2 = quat_from_matrices(rm)
-        for i, a in enumerate("xyzw"):
-            cols[f"orientation.{a}"] = q2[:, i]
+        _set_quats(cols, _quat_matrices(_unit_quats(cols)) @ r.T)
 
 
 def has_orientation(cols: dict[str, Any]) -> bool:

@@ -174,7 +174,7 @@ def mount_and_orient(src: Source, cols: dict[str, Any], opts: ReadOptions | None
     before = {k: cols.get(k) for k in cols}
     d = imu.decide(cols, mode, given, parse_accel(accel_text), refs)
     changed = set(cols) != set(before) or any(cols[k] is not before[k] for k in cols)
-    if d.applied and d.applied not in {"not applied (--imu-mount none)", "given by --imu-mount"}:
+    if d.applied and d.applied not in {imu.NOT_APPLIED, imu.GIVEN}:
         src.notes.append(
             f"/imu: the sensor is not level-mounted (gravity at rest {d.gravity_off_z_deg:.1f} deg from +z): "
             f"rotated by roll/pitch/yaw {d.rotation_rpy_deg} deg to base_link; --imu-mount none keeps it as logged"
@@ -188,7 +188,7 @@ def mount_and_orient(src: Source, cols: dict[str, Any], opts: ReadOptions | None
     src.warnings.extend(d.warnings)
     src.mounting = d.to_dict()
     note = imu.fill_orientation(cols)
-    src.mounting["orientation_estimated"] = note is not None
     if note:
         src.notes.append(f"/imu: {note}")
+        src.derived["/imu"] = ("orientation",)  # computed here: not compared when duplicates are screened
     return changed or note is not None

@@ -312,15 +312,16 @@ TB3 = FIELD / "ros2_turtlebot3_burger_cmdvel"
 def test_a_vehicle_description_that_does_not_fit_the_log_is_named(tmp_path: Path) -> None:
     """The TurtleBot3 bag read with the paper's tracked vehicle (the default): its wheel speeds and
     its commands do not fit, and the speed ARE that cannot be computed says why."""
-    from analysis.compare import compare, vehicle_fit  # noqa: PLC0415
+    from analysis.compare import compare, read_run, vehicle_fit  # noqa: PLC0415
     from workbench.core.config import vehicle_config  # noqa: PLC0415
     from workbench.twin import write_twin  # noqa: PLC0415
 
     row = _one(tmp_path, TB3)
-    paper = vehicle_fit(row["path"], Config())
+    paper = vehicle_fit(read_run(row["path"], Config()), Config())
     assert any("does not fit this log" in w and "--vehicle" in w for w in paper)
     assert any("below paper-tracked's motion threshold" in w for w in paper)
-    tb3 = vehicle_fit(row["path"], vehicle_config("turtlebot3-burger"))
+    tb3_cfg = vehicle_config("turtlebot3-burger")
+    tb3 = vehicle_fit(read_run(row["path"], tb3_cfg), tb3_cfg)
     # with its own vehicle only the log's own convention is left: JointState velocity is not rad/s
     assert len(tb3) == 1 and "velocity field is not the wheels' rad/s" in tb3[0]
     twin = tmp_path / "twin.mcap"

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.compare import compare, read_run, vehicle_fit
+from analysis.compare import Run, compare, read_run, vehicle_fit
 from sims.record import PHYSICS_HZ
 from sims.twin import read_drive, write_twin
 from workbench.core.config import Config, SoilConfig, config_from_dict
@@ -89,6 +89,7 @@ class LogData:
     t_speed: np.ndarray | None
     speed: np.ndarray | None  # measured centre speed, m/s
     speed_source: str | None
+    run: Run  # what the comparison read of the log (its topics, sources)
 
     @property
     def speed_of_wheels(self) -> bool:
@@ -119,6 +120,7 @@ def load(path: str | Path, cfg: Config, train_fraction: float) -> LogData:
         speed[0] if speed is not None else None,
         speed[1] if speed is not None else None,
         run.speed_source,
+        run,
     )
 
 
@@ -209,7 +211,7 @@ def fit(
     for n in names:
         param_key(n, backend)  # an unknown name is refused before any work
     logs = [load(p, cfg, train_fraction) for p in paths]
-    warnings: list[str] = list(dict.fromkeys(w for p in paths for w in vehicle_fit(p, cfg)))
+    warnings: list[str] = list(dict.fromkeys(w for log in logs for w in vehicle_fit(log.run, cfg)))
     names = identifiable(names, logs, warnings)
     keys = [param_key(n, backend) for n in names]
     x0 = np.array([_value(cfg, k) for k in keys])

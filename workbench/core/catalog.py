@@ -14,6 +14,7 @@ read_parquet, a subquery, repeat, ...) is refused with one line; no SQL engine e
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 from typing import Any
@@ -235,7 +236,7 @@ def where(frame: Any, text: str) -> Any:
 
 def filter_expr(text: str, columns: list[str] | dict[str, Any]) -> Any:
     """The polars expression of a filter over ``columns`` (names, or names and dtypes: with dtypes,
-    integer arithmetic is checked against 64-bit overflow), or one CatalogError line."""
+    every argument's kind is checked before polars sees it), or one CatalogError line."""
     import sqlglot  # noqa: PLC0415
     from sqlglot import exp  # noqa: PLC0415
 
@@ -444,8 +445,6 @@ def _comparable(a: str, b: str, node: Any) -> None:
 
 def _literal(node: Any) -> Any:
     """The value of a literal: text, an exact integer (64-bit, refused beyond) or a finite float."""
-    import math  # noqa: PLC0415
-
     from sqlglot import exp  # noqa: PLC0415
 
     if isinstance(node, exp.Neg):

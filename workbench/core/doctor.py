@@ -482,19 +482,24 @@ def _topic_health(d: _Data, rep: DoctorReport) -> None:
 MAX_INTEGRITY_BYTES = 64 << 20  # an integrity report larger than this is not read for its warnings
 
 
-def integrity_warnings(data: bytes) -> list[str]:
-    """The warnings an ingest wrote into its integrity report (one list per source)."""
+def integrity_reports(data: bytes) -> list[dict[str, Any]]:
+    """An ingest's integrity report (one table per source); [] for bytes that are not one."""
     try:
         reports = json.loads(data)
     except (ValueError, UnicodeDecodeError):
         return []
-    if not isinstance(reports, list):
-        return []
-    out: list[str] = []
-    for rep in reports:
-        if isinstance(rep, dict) and isinstance(rep.get("warnings"), list):
-            out.extend(w for w in rep["warnings"] if isinstance(w, str))
-    return out
+    return [rep for rep in reports if isinstance(rep, dict)] if isinstance(reports, list) else []
+
+
+def integrity_warnings(data: bytes) -> list[str]:
+    """The warnings an ingest wrote into its integrity report."""
+    return [
+        w
+        for rep in integrity_reports(data)
+        if isinstance(rep.get("warnings"), list)
+        for w in rep["warnings"]
+        if isinstance(w, str)
+    ]
 
 
 def check_run(path: str | Path, limits: Limits | None = None) -> str | None:
@@ -559,10 +564,10 @@ class _Salvage:
         if old is not None and key in self.hinted:
             self.hinted.discard(key)
             if old != record:
-                name = (lambda r: r.topic) if what == "channel" else (lambda r: r.name)
+                label = "topic" if what == "channel" else "name"
                 self.rep.notes.append(
-                    f"the summary's {what} {record.id} ({name(old)!r}) differs from the data section's "
-                    f"({name(record)!r}): the data section's is kept"
+                    f"the summary's {what} {record.id} ({getattr(old, label)!r}) differs from the data section's "
+                    f"({getattr(record, label)!r}): the data section's is kept"
                 )
                 table[record.id] = record
             return

@@ -141,3 +141,20 @@ def enu_of(lat_deg: np.ndarray, lon_deg: np.ndarray) -> tuple[np.ndarray, np.nda
     east = np.radians(lon_deg - lon_deg[0]) * EARTH_RADIUS_M * math.cos(lat0)
     north = np.radians(lat_deg - lat_deg[0]) * EARTH_RADIUS_M
     return east, north
+
+
+def yaw_of_quats(x: np.ndarray, y: np.ndarray, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Yaw (rad, ZYX) of arrays of quaternion components: ``rpy_of_quat``'s yaw, vectorised."""
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def valid_fixes(lat_deg: np.ndarray, lon_deg: np.ndarray) -> np.ndarray:
+    """Which GNSS fixes are positions: finite, in range, and not the 0/0 a receiver without a fix sends."""
+    with np.errstate(invalid="ignore"):
+        return (
+            np.isfinite(lat_deg)
+            & np.isfinite(lon_deg)
+            & (np.abs(lat_deg) <= 90)
+            & (np.abs(lon_deg) <= 180)
+            & ((lat_deg != 0) | (lon_deg != 0))
+        )

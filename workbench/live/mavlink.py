@@ -193,7 +193,6 @@ VALUE_LIMITS: dict[str, dict[str, float]] = {
     "SCALED_IMU3": _SCALED,
     "ATTITUDE": {"roll": 2 * math.pi, "pitch": 2 * math.pi, "yaw": 4 * math.pi},
     "GLOBAL_POSITION_INT": {"lat": 90e7, "lon": 180e7, "alt": 1e8},
-    "WHEEL_DISTANCE": {"time_usec": 2**63},
 }
 
 

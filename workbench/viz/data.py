@@ -17,7 +17,7 @@ from analysis.stability import stability_series
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
 from workbench.core.errors import WorkbenchError
-from workbench.core.frames import enu_of
+from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
 
 
@@ -76,7 +76,7 @@ def _gps_pose(gps: pl.DataFrame, imu: pl.DataFrame | None) -> pl.DataFrame | Non
     the orientation the IMU's at each fix (identity without an IMU)."""
     lat, lon = gps["latitude"].to_numpy(), gps["longitude"].to_numpy()
     alt = gps["altitude"].to_numpy() if "altitude" in gps.columns else np.zeros(lat.size)
-    ok = np.isfinite(lat) & np.isfinite(lon) & (np.abs(lat) <= 90) & (np.abs(lon) <= 180) & ((lat != 0) | (lon != 0))
+    ok = valid_fixes(lat, lon)
     if ok.sum() < 2:
         return None
     t = gps["log_time"].to_numpy()[ok]
