@@ -36,7 +36,8 @@ class Connection:
 @dataclass
 class Bag:
     connections: dict[int, Connection] = field(default_factory=dict)
-    messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)  # conn -> (time ns, raw)
+    # conn -> (time ns, raw), in the order of the file (not necessarily of time)
+    messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
     damage: Damage = field(default_factory=Damage)
     indexed_counts: dict[int, int] = field(default_factory=dict)  # from the bag's own index, where it survives
 
@@ -143,35 +144,35 @@ def _template(header: bytes) -> tuple[int, int, int] | None:
 
 def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
     """Connections and messages of a chunk's records; returns the messages found. Message
-    records whose header has the layout of one seen before are read without parsing it again
-    (the op value and the field names at their places are checked)."""
+    records whose header has the layout of one seen before are read without parsing it again:
+    one unpack gives the conn, time and data length and the bytes that must be there (the op
+    value, ``conn=`` and ``time=``), which are checked."""
     pos, n, found = 0, len(records), 0
-    layouts: dict[int, tuple[int, int, int]] = {}
+    layouts: dict[int, _Layout] = {}
     unpack = struct.unpack_from
+    messages = bag.messages
     while pos < n:
         if pos + 4 <= n:
             (hlen,) = unpack("<I", records, pos)
             lay = layouts.get(hlen)
             if lay is not None and pos + 8 + hlen <= n:
-                h = pos + 4
-                op_at, conn_at, time_at = lay
+                v = lay.struct.unpack_from(records, pos)
+                start = pos + 8 + hlen
+                dlen = v[lay.dlen]
                 if (
-                    records[h + op_at] == OP_MSG
-                    and records[h + conn_at - 5 : h + conn_at] == b"conn="
-                    and records[h + time_at - 5 : h + time_at] == b"time="
+                    v[lay.op] == b"\x02"
+                    and v[lay.conn_name] == b"conn="
+                    and v[lay.time_name] == b"time="
+                    and start + dlen <= n
                 ):
-                    (dlen,) = unpack("<I", records, h + hlen)
-                    start = h + hlen + 4
-                    if start + dlen <= n:
-                        (cid,) = unpack("<I", records, h + conn_at)
-                        sec, nsec = unpack("<II", records, h + time_at)
-                        items = bag.messages.get(cid)
-                        if items is None:
-                            items = bag.messages[cid] = []
-                        items.append((sec * 1_000_000_000 + nsec, records[start : start + dlen]))
-                        found += 1
-                        pos = start + dlen
-                        continue
+                    cid = v[lay.conn]
+                    items = messages.get(cid)
+                    if items is None:
+                        items = messages[cid] = []
+                    items.append((v[lay.sec] * 1_000_000_000 + v[lay.sec + 1], records[start : start + dlen]))
+                    found += 1
+                    pos = start + dlen
+                    continue
         rec = _record(records, pos, n)
         if rec is None:
             if not partial:
@@ -185,14 +186,53 @@ def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
                 bag.connections.setdefault(conn.id, conn)
         elif op == OP_MSG and len(fields.get("conn", b"")) == 4 and len(fields.get("time", b"")) == 8:
             (cid,) = struct.unpack("<I", fields["conn"])
-            bag.messages.setdefault(cid, []).append((_time(fields["time"]), records[start : start + dlen]))
+            messages.setdefault(cid, []).append((_time(fields["time"]), records[start : start + dlen]))
             found += 1
             hlen = struct.unpack_from("<I", records, pos)[0]
-            lay = _template(records[pos + 4 : pos + 4 + hlen])
-            if lay is not None:
-                layouts[hlen] = lay
+            spots = _template(records[pos + 4 : pos + 4 + hlen])
+            known = _Layout.of(hlen, *spots) if spots is not None else None
+            if known is not None:
+                layouts[hlen] = known
         pos = nxt
     return found
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """One struct that reads a message record (from its start) whose header has a known layout,
+    and where its values lie: conn, sec (nsec follows), data length, and the op value and
+    ``conn=`` and ``time=`` names to check."""
+
+    struct: struct.Struct
+    conn: int
+    sec: int
+    dlen: int
+    op: int
+    conn_name: int
+    time_name: int
+
+    @staticmethod
+    def of(hlen: int, op_at: int, conn_at: int, time_at: int) -> _Layout | None:
+        # offsets from the record's start (the header follows its 4-byte length)
+        spots = sorted(
+            [
+                (4 + conn_at, "I", "conn"),
+                (4 + time_at, "II", "sec"),
+                (4 + hlen, "I", "dlen"),
+                (4 + op_at, "c", "op"),
+                (4 + conn_at - 5, "5s", "conn_name"),
+                (4 + time_at - 5, "5s", "time_name"),
+            ]
+        )
+        fmt, at, k, where = "<", 0, 0, {}
+        for off, code, key in spots:
+            if off < at:
+                return None  # fields that overlap: parsed record by record
+            fmt += f"{off - at}x{code}" if off > at else code
+            at = off + struct.calcsize("<" + code)
+            where[key] = k
+            k += len(code) if code == "II" else 1
+        return _Layout(struct.Struct(fmt), **where)
 
 
 def _resync(buf: bytes, pos: int) -> int | None:
@@ -307,10 +347,6 @@ def read_bag(path: Path) -> Bag:
     else:
         d.records_lost_estimated = sum(r["estimated_records"] or 0 for r in d.skipped) if mean else None
         d.estimate_basis = "skipped bytes / mean bytes per message of the sound chunks" if mean else None
-    for cid, items in bag.messages.items():
-        if any(items[i][0] > items[i + 1][0] for i in range(len(items) - 1)):
-            items.sort(key=lambda x: x[0])
-        bag.messages[cid] = items
     return bag
 
 

@@ -22,6 +22,7 @@ import sqlite3
 import struct
 import tempfile
 from dataclasses import dataclass, field
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -88,7 +89,8 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
             )
     for topic, cids in sorted(by_topic.items()):
         conn = bag.connections[cids[0]]
-        items = sorted((m for c in cids for m in bag.messages.get(c, [])), key=lambda m: m[0])
+        parts = [bag.messages.get(c, []) for c in cids]
+        t, raws = _in_time_order(parts[0] if len(parts) == 1 else [m for p in parts for m in p])
         known, reason = True, ""
         try:
             cdr.register_ros1(conn.msgtype, conn.msgdef)
@@ -97,22 +99,53 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
             known, reason = False, f"its ROS 1 definition does not parse ({err})"
         if not known and not reason:
             reason = f"no usable definition of {conn.msgtype} in the bag"
-        t = np.array([m[0] for m in items], dtype=np.int64)
         payloads: list[bytes] = []
         keep = np.ones(t.size, dtype=bool)
         if known:
-            payloads, bad = _ros1_to_cdr(conn.msgtype, [m[1] for m in items])
+            payloads, bad = _ros1_to_cdr(conn.msgtype, raws)
             for i in bad:
                 keep[i] = False
                 src.reject(src.source_topic(topic), f"t={t[i]}", f"does not decode as ROS 1 {conn.msgtype}")
             payloads = [p for p, k in zip(payloads, keep.tolist(), strict=True) if k]
         else:
-            payloads = [m[1] for m in items]
-        bt = BagTopic(topic, conn.msgtype, known, t[keep], payloads, len(items), reason, {"md5sum": conn.md5})
+            payloads = raws
+        bt = BagTopic(topic, conn.msgtype, known, t[keep], payloads, len(raws), reason, {"md5sum": conn.md5})
         if not known:
             bt.metadata["encoding_note"] = "ROS 1 serialisation (not CDR): no definition to convert it with"
         out.append(bt)
     return out
+
+
+def _in_time_order(items: list[tuple[int, bytes]]) -> tuple[np.ndarray, list[bytes]]:
+    """Times and payloads of (time, payload) pairs, stably sorted by time."""
+    if not items:
+        return np.zeros(0, dtype=np.int64), []
+    t = np.fromiter(map(itemgetter(0), items), dtype=np.int64, count=len(items))
+    raws = list(map(itemgetter(1), items))
+    if t.size > 1 and bool((t[1:] < t[:-1]).any()):
+        order = np.argsort(t, kind="stable")
+        return t[order], [raws[i] for i in order.tolist()]
+    return t, raws
+
+
+def by_size(payloads: list[bytes]) -> list[tuple[int, list[int] | None]]:
+    """The payloads' indices grouped by length: (size, indices), indices None when every
+    payload has that one size."""
+    lens = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+    if lens.size == 0:
+        return []
+    if bool((lens == lens[0]).all()):
+        return [(int(lens[0]), None)]
+    sizes, inverse = np.unique(lens, return_inverse=True)
+    order = np.argsort(inverse, kind="stable")
+    bounds = np.cumsum(np.bincount(inverse, minlength=sizes.size))[:-1]
+    return [(int(s), g.tolist()) for s, g in zip(sizes.tolist(), np.split(order, bounds), strict=True)]
+
+
+def split_rows(rows: np.ndarray) -> list[bytes]:
+    """The rows of an (n, size) uint8 array as n bytes objects."""
+    buf, size = rows.tobytes(), rows.shape[1]
+    return [buf[i : i + size] for i in range(0, len(buf), size)]
 
 
 def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[list[bytes], list[int]]:
@@ -120,17 +153,19 @@ def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[list[bytes], list[int
     messages share a layout); indices of the messages that do not decode."""
     out: list[bytes] = [b""] * len(raws)
     bad: list[int] = []
-    by_size: dict[int, list[int]] = {}
-    for i, r in enumerate(raws):
-        by_size.setdefault(len(r), []).append(i)
-    for size, idx in by_size.items():
+    for size, group in by_size(raws):
+        idx = list(range(len(raws))) if group is None else group
         if len(idx) >= 8 and size:
-            rows = np.frombuffer(b"".join(raws[i] for i in idx), dtype=np.uint8).reshape(len(idx), size)
+            joined = b"".join(raws) if group is None else b"".join(raws[i] for i in idx)
+            rows = np.frombuffer(joined, dtype=np.uint8).reshape(len(idx), size)
             try:
                 enc = cdr.ros1_rows_to_cdr(msgtype, rows)
-                conv = [bytes(r) for r in enc] if isinstance(enc, np.ndarray) else enc
-                for i, c in zip(idx, conv, strict=True):
-                    out[i] = c
+                conv = split_rows(enc) if isinstance(enc, np.ndarray) else enc
+                if group is None:
+                    out = list(conv)
+                else:
+                    for i, c in zip(idx, conv, strict=True):
+                        out[i] = c
                 continue
             except (cdr.CdrError, WorkbenchError, ValueError, struct.error):
                 pass
@@ -250,12 +285,9 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
 
 def decode_payloads(msgtype: str, payloads: list[bytes]) -> dict[str, Any]:
     """CDR payloads of one type as columns, in order (grouped by size for the numpy path)."""
-    by_size: dict[int, list[int]] = {}
-    for i, p in enumerate(payloads):
-        by_size.setdefault(len(p), []).append(i)
-    if len(by_size) == 1:
-        size = next(iter(by_size))
-        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), size)
+    groups = by_size(payloads)
+    if len(groups) == 1:
+        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), groups[0][0])
         return cdr.decode_blocks(msgtype, [rows])
     return cdr.decode_many(msgtype, payloads)
 
@@ -271,10 +303,15 @@ def _stamps(msgtype: str, payloads: list[bytes]) -> np.ndarray | None:
     else:
         return None
     out = np.zeros(len(payloads), dtype=np.int64)
-    for i, p in enumerate(payloads):
-        if len(p) >= at + 8:
-            sec, nsec = struct.unpack_from("<iI", p, at)
-            out[i] = sec * 1_000_000_000 + nsec
+    for size, group in by_size(payloads):
+        if size < at + 8:
+            continue  # too short to hold a stamp: 0
+        rows = np.frombuffer(
+            b"".join(payloads) if group is None else b"".join(payloads[i] for i in group), dtype=np.uint8
+        ).reshape(-1, size)
+        sec = rows[:, at : at + 4].copy().view("<i4")[:, 0].astype(np.int64)
+        nsec = rows[:, at + 4 : at + 8].copy().view("<u4")[:, 0].astype(np.int64)
+        out[slice(None) if group is None else np.asarray(group)] = sec * 1_000_000_000 + nsec
     return out
 
 

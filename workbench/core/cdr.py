@@ -651,6 +651,14 @@ def _row(columns: dict[str, Any], i: int, n: int) -> dict[str, Any]:
     return out
 
 
+def _one_value(values: list[Any]) -> bool:
+    """Whether every value equals the first (hashed where the values hash)."""
+    try:
+        return len(set(values)) == 1
+    except TypeError:
+        return all(v == values[0] for v in values)
+
+
 def _is_per_row(value: Any, n: int) -> bool:
     return isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n
 
@@ -685,7 +693,7 @@ def encode_columns(msgtype: str, n: int, columns: dict[str, Any]) -> np.ndarray 
     # A per-row string column that holds one value everywhere is still one layout.
     for name in variable:
         col = columns[name]
-        if all(v == col[0] for v in col):
+        if _one_value(col.tolist() if isinstance(col, np.ndarray) else list(col)):
             continue
         return [encode(msgtype, _row(columns, i, n)) for i in range(n)]
     rows = np.tile(np.frombuffer(template, dtype=np.uint8), (n, 1))

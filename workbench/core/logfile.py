@@ -405,8 +405,13 @@ def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -
     total = int(lengths.sum())
     if starts.size == 1 or bool((starts[1:] == starts[:-1] + lengths[:-1]).all()):
         return records[s0 : s0 + total].tobytes()
-    within = np.arange(total, dtype=np.int64) - np.repeat(np.cumsum(lengths) - lengths, lengths)
-    return records[np.repeat(starts, lengths) + within].tobytes()
+    # runs of records that lie back to back (one topic between two of another's) are one slice each
+    ends = starts + lengths
+    cut = np.flatnonzero(starts[1:] != ends[:-1]) + 1
+    run_start = starts[np.concatenate(([0], cut))].tolist()
+    run_end = ends[np.concatenate((cut - 1, [starts.size - 1]))].tolist()
+    view = memoryview(records.data)
+    return b"".join([view[a:b] for a, b in zip(run_start, run_end, strict=True)])
 
 
 def build_chunk(
