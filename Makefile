@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint typecheck pytest bench bench-quick clean
+.PHONY: setup demo test lint typecheck results-check pytest bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -34,7 +34,11 @@ PYTEST_WORKERS ?= 2
 pytest: $(STAMP)
 	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile --no-loadscope-reorder
 
-test: lint typecheck pytest
+# every document in docs/results/ current or marked historical (fast: no run is made)
+results-check: $(STAMP)
+	$(BIN)/workbench results check
+
+test: lint typecheck results-check pytest
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py

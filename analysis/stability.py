@@ -4,6 +4,8 @@ DSE, with start, duration and peak)."""
 
 from __future__ import annotations
 
+import json
+
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -150,10 +152,13 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
     Two DSEs exist and are labelled as such: ``dse_max`` is the **offline** DSE, computed here from
     the logged /imu with the analysis differentiator (a Savitzky-Golay slope over ``[analysis]
     derivative_window_s``, turned into samples at the log's rate, gaps respected);
-    ``dse_max_online`` is the **online** DSE the vehicle computed while it drove (a 5-sample slope
-    of the gyro at the IMU rate, as logged on /stability; the catalogue's ``dse_max`` and ``sim
-    run`` report this one). At 100 Hz the default window is the vehicle's own 5-sample slope, so
-    the two agree on evenly spaced samples; a longer window smooths more and lowers every peak
+    ``dse_max_logged`` is the maximum of the run's /stability topic (the simulator writes there
+    the same 5-sample slope, centred on each IMU sample, so at 100 Hz it equals ``dse_max`` on evenly
+    spaced samples; ``live`` writes its online estimate); ``dse_max_online`` (simulated runs) is
+    the on-board estimate the simulator's loop judged while it drove: the same 5-sample slopes,
+    each paired with the newest sample's specific force (a trailing window, no future samples).
+    A simulated run's catalogue ``dse_max`` is the larger of those two, the value its outcome was
+    judged on; ``dse_max_from`` says which. A longer window smooths more and lowers every peak
     (docs/results/table-vi-sim.md).
 
     An exceedance shorter than the differentiator's window is flagged (``shorter_than_window``):
@@ -163,13 +168,14 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
     frame, info = stability_series(path, config)
     ev = events(frame)
     t = frame["log_time"].to_numpy()
-    online = None
+    logged = None
     try:
         st = topic_frame(path, "/stability")
         if st.height and np.isfinite(st["dse"].to_numpy()).any():
-            online = float(np.nanmax(st["dse"].to_numpy()))
+            logged = float(np.nanmax(st["dse"].to_numpy()))
     except AnalysisError:
         pass
+    online = _run_metric(path, "dse_max_online")
     crit = config.stability.dse_critical
     span = float(info["window_s"])  # type: ignore[arg-type]
     rows = ev.to_dicts()
@@ -205,13 +211,31 @@ def summary(path: str | Path, config: Config) -> dict[str, Any]:
         "dse_max": dse_max,
         "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
         "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
+        "dse_max_logged": logged,
         "dse_max_online": online,
+        "dse_max_from": None
+        if logged is None or online is None
+        else ("the on-board (trailing) estimate" if online > logged else "the logged /stability"),
         "differentiator": f"Savitzky-Golay over {info['window_samples']} samples ({span * 1e3:.0f} ms)",
         "dse_critical": crit,
         "events": rows,
         "sensitivity": sens,
         "warnings": warnings,
     }
+
+
+def _run_metric(path: str | Path, key: str) -> float | None:
+    """One of a simulated run's metrics (its ``run`` metadata), None where the run has none."""
+    try:
+        with LogReader(run_file(path)) as r:
+            raw = r.metadata().get("run", {}).get("metrics")
+    except WorkbenchError:
+        return None
+    try:
+        value = json.loads(raw).get(key) if raw else None
+    except (json.JSONDecodeError, AttributeError):
+        return None
+    return float(value) if isinstance(value, int | float) else None
 
 
 def run_integrity(path: str | Path) -> bytes:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tomllib
 from dataclasses import replace
 from pathlib import Path
 
@@ -28,13 +29,15 @@ from ingest.witmotion import encode  # noqa: E402
 from sims.campaign import run  # noqa: E402
 from sims.scenario import FIELD_PRESETS, preset_scenario  # noqa: E402
 from workbench.core.config import Config, config_from_dict  # noqa: E402
+from workbench.results import fingerprint  # noqa: E402
 
 # Field-like perturbations: a firmer, more frictional soil than Table IV (asphalt-like test
-# ramp under dust), noisier and biased sensors, sonar dropouts; the rig's drive ramps its belts at
-# 1.5 m/s^2 (the logs were made with it, when it was also the simulator's default).
+# ramp under dust), noisier and biased sensors, sonar dropouts. Everything else (the vehicle, its
+# drive) is the simulator's default, so that a twin on the default configuration differs from the
+# rig log by these perturbations only (the demo's self-consistency check).
+GROUND = Path(__file__).resolve().parent / "rig-ground.toml"  # the soil, in one place
 PERTURBED = {
-    "vehicle": {"max_accel_mps2": 1.5},
-    "soil": {"stiffness_n_per_m3": 2.0e6, "cohesion_pa": 2500.0, "friction_angle_deg": 33.0, "shear_modulus_m": 0.015},
+    "soil": tomllib.loads(GROUND.read_text())["soil"],
     "sensors": {
         "imu": {"accel_noise_std": 0.08, "gyro_noise_std": 0.006, "accel_bias": 0.05, "gyro_bias": 0.002},
         "sonar": {g: {"noise_std_m": 0.02, "dropout_prob": 0.03} for g in "abcde"},
@@ -164,6 +167,11 @@ def main() -> int:
     args = ap.parse_args()
     for i, name in enumerate(FIELD_PRESETS):
         write_run(name, Path(args.out), seed=100 + i)
+    # the simulator these logs were made with: 'workbench results check' fails when it changes
+    fp = fingerprint(Config())
+    (Path(args.out) / "FINGERPRINT").write_text(
+        f"{fp}\n# the simulator fingerprint (workbench/results.py) these logs were made with\n"
+    )
     return 0
 
 

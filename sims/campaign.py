@@ -30,6 +30,8 @@ CATALOG_COLUMNS = (
     "outcome",
     "min_clearance_m",
     "dse_max",
+    "dse_max_logged",
+    "dse_max_online",
     "time_s",
     "path_length_m",
     "path",

@@ -196,6 +196,11 @@ class Recorder:
         )
         rec.metrics = {
             **Outcome(rec.outcome, ep.min_clearance_m, dse_top, ep.time_s, ep.path_length_m).metrics(),
+            # the two estimates dse_max is the larger of: the /stability topic's (every IMU sample,
+            # the centred differentiator 'analyze stability' uses) and the on-board one the loop
+            # judged as it ran (the same samples, a trailing window: no future samples)
+            "dse_max_logged": round(float(j.dse.max()) if j.dse.size else 0.0, 6),
+            "dse_max_online": round(float(ep.dse_max_online), 6),
             "lateral_m": round(float(ep.lateral_m), 6),
         }
         return rec

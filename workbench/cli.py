@@ -325,11 +325,13 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json({"runs": out}))
         return 0
     for r in out:
-        online = r["dse_max_online"]
+        logged, online = r["dse_max_logged"], r["dse_max_online"]
+        onboard = "" if online is None else f"; on-board (trailing window) {online:.3f}"
+        judged = f" (the catalogue's dse_max: {r['dse_max_from']})" if r["dse_max_from"] else ""
         print(
             f"{r['run']}: offline DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, "
             f"literal {r['dse_literal_max']:.3f}; {r['differentiator']}) vs critical {r['dse_critical']:.2f}; "
-            f"online (the vehicle's, /stability) {'-' if online is None else f'{online:.3f}'}; "
+            f"logged (/stability) {'-' if logged is None else f'{logged:.3f}'}{onboard}{judged}; "
             f"slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
         )
         print(
@@ -802,10 +804,17 @@ def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
 def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.model import closed_loop  # noqa: PLC0415
 
+    if args.again and not args.test:
+        raise WorkbenchError("--again only goes with --test (a second look at the test set)")
+    if args.test and args.seed_base != closed_loop.SELECTION_SEED_BASE:
+        raise WorkbenchError("--test has its own seeds; leave out --seed-base")
+    from sims.scenario import preset_size  # noqa: PLC0415
+
+    runs = args.runs if args.runs is not None else (preset_size(args.preset) if args.test else 100)
     res = closed_loop.evaluate(
         args.model,
         preset=args.preset,
-        runs=args.runs,
+        runs=runs,
         seed_base=args.seed_base,
         backend=args.backend,
         workers=args.workers,
@@ -813,13 +822,20 @@ def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
         progress=not args.json,
         executor=args.executor,
         address=args.address,
+        test=args.test,
+        again=args.again,
     )
     if args.json:
         print(to_json(res))
         return 0
+    which = f"the {res['scenes']} set" if res["scenes"] != "other" else "other scenes"
     print(
-        f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), seeds {res['seed_base']}+index, model vs expert"
+        f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), {which}: seeds {res['seed_base']}+index, "
+        "model vs expert"
     )
+    if "test_set" in res:
+        ts = res["test_set"]
+        print(f"test set use {ts['use']} of this model" + (" (a second look, --again)" if ts["again"] else ""))
     print(closed_loop.markdown(res))
     return 0
 
@@ -1518,10 +1534,26 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
     q.add_argument("--preset", required=True, help="paper-500, hard-300, field-1, field-2 or field-3")
-    q.add_argument("--runs", type=_at_least(1), default=100, metavar="N", help="scenarios to drive (default 100)")
     q.add_argument(
-        "--seed-base", type=_at_least(0), default=100_000, help="scenario i gets seed BASE+i (default 100000)"
+        "--runs",
+        type=_at_least(1),
+        default=None,
+        metavar="N",
+        help="scenarios to drive (default 100; with --test every scene of the test set)",
     )
+    q.add_argument(
+        "--seed-base",
+        type=_at_least(0),
+        default=100_000,
+        help="scenario i gets seed BASE+i (default 100000: the selection set, where choices are made)",
+    )
+    q.add_argument(
+        "--test",
+        action="store_true",
+        help="the test set instead: every scene of paper-500 (seeds 500000+) or hard-300 (600000+), "
+        "once per model (recorded in the model's folder, test-set.json)",
+    )
+    q.add_argument("--again", action="store_true", help="with --test: score a model the test set has seen (stated)")
     q.add_argument(
         "--backend", default="physics", choices=("physics", "kinematic"), help="simulator backend (default physics)"
     )
@@ -1627,6 +1659,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     q.add_argument("--out", default="workbench-layout.json", metavar="FILE", help="default: workbench-layout.json")
     q.set_defaults(func=cmd_export_layout)
+
+    from workbench import results_cli  # noqa: PLC0415 - its own module: flags beside handlers
+
+    results_cli.register(sub, common)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

@@ -15,14 +15,15 @@ Every file is checked with ``doctor``; outcomes are printed as tables.
 
 from __future__ import annotations
 
+import math
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
-from analysis.compare import compare
 from analysis.dataset import export
 from analysis.peaks import peaks, table_md
 from analysis.report import write_report
@@ -37,6 +38,78 @@ from workbench.viz.data import ViewError
 
 SLOPES = (("flat", 0.0), ("uphill", 9.0), ("downhill", 7.0), ("cross", 6.0))
 SAMPLE_LOGS = Path(__file__).resolve().parents[1] / "sample_logs"
+
+
+RIG_GROUND = SAMPLE_LOGS / "rig-ground.toml"  # the soil the rig logs were made on
+# What the self-consistency check allows: the rig logs differ from a twin on their own ground by
+# their sensor noise only (sample_logs/README.md): speed within 1%, no lag beyond one 20 Hz grid
+# step, and a heading error within what the rig gyro's bias integrates to over the run plus 1 deg.
+RIG_GYRO_BIAS = 0.002  # rad/s, as sample_logs/make_sample_logs.py gives the rig's IMU
+MAX_SPEED_ARE_PCT, MAX_LAG_S, HEADING_SLACK_DEG = 1.0, 0.05, 1.0
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """One rig log against its twin (its own commands replayed on its own ground), and against the
+    nominal twin (Table IV soil) for scale."""
+
+    scenario: str
+    speed_are_pct: float
+    heading_max_error_deg: float
+    lag_s: float
+    allowed_heading_deg: float
+    nominal_heading_max_error_deg: float | None
+    twin: str
+
+    @property
+    def agrees(self) -> bool:
+        return (
+            self.speed_are_pct <= MAX_SPEED_ARE_PCT
+            and abs(self.lag_s) <= MAX_LAG_S
+            and self.heading_max_error_deg <= self.allowed_heading_deg
+        )
+
+    def row(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario,
+            "speed ARE %": round(self.speed_are_pct, 3),
+            "heading max error deg": round(self.heading_max_error_deg, 2),
+            "allowed deg": round(self.allowed_heading_deg, 2),
+            "lag s": self.lag_s,
+            "on Table IV soil: heading deg": "-"
+            if self.nominal_heading_max_error_deg is None
+            else round(self.nominal_heading_max_error_deg, 1),
+            "agrees": "yes" if self.agrees else "NO",
+        }
+
+
+def self_consistency(rig: dict[str, str], out: Path, config: Config) -> list[Consistency]:
+    """Each rig log against a twin that replays its commands on the rig's ground (physics): the
+    self-consistency check of the demo, with its tolerances."""
+    from sims.twin import write_twin  # noqa: PLC0415
+    from workbench.core.config import load_config  # noqa: PLC0415
+    from workbench.twin import compare_twin  # noqa: PLC0415
+
+    ground = load_config(str(RIG_GROUND), config)
+    rows = []
+    for name in sorted(rig):
+        twin = out / f"{name}-rig-twin.mcap"
+        write_twin(rig[name], ground, twin, "physics")
+        both = compare_twin(str(twin), rig[name], ground)
+        c, nominal = both["twin"], both["nominal"]
+        allowed = math.degrees(RIG_GYRO_BIAS * float(c["overlap_s"])) + HEADING_SLACK_DEG
+        rows.append(
+            Consistency(
+                name,
+                float(c["speed_are_pct"]),
+                float(c["heading_max_error_deg"]),
+                float(c["lag_s"]),
+                allowed,
+                None if nominal is None else float(nominal["heading_max_error_deg"]),
+                str(twin),
+            )
+        )
+    return rows
 
 
 def _check(rows: list[dict[str, Any]]) -> list[str]:
@@ -149,23 +222,17 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         "check: the rig logs are made by this simulator, so agreement is expected, not a validation); a data set"
     )
     rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in ingested if r["status"] == "ingested"}
-    twins = {r["scenario"].rsplit("-s", 1)[0]: r["path"] for r in field_rows}
     cols = [peaks(rig[name], config) for name in sorted(rig)]
     if cols:
         print(table_md(cols))
-    comp = []
-    for name in sorted(set(rig) & set(twins)):
-        c = compare(twins[name], rig[name], config)
-        comp.append(
-            {
-                "scenario": name,
-                "check": "self-consistency" if not c["real_reference"] else "virtual vs real",
-                "speed ARE %": c["speed_are_pct"],
-                "heading max error deg": c["heading_max_error_deg"],
-                "lag s": c["lag_s"],
-            }
-        )
-    print(table(comp))
+    consistency = self_consistency(rig, out / "field" / "twins", config)
+    print(
+        f"  each rig log's commands replayed on its own ground ({RIG_GROUND.name}); allowed: speed ARE <= "
+        f"{MAX_SPEED_ARE_PCT:g}%, |lag| <= {MAX_LAG_S:g} s, heading error <= the rig gyro's bias over the run + "
+        f"{HEADING_SLACK_DEG:g} deg; the last column is the nominal twin (Table IV soil), for scale"
+    )
+    print(table([c.row() for c in consistency]))
+    twins = {c.scenario: c.twin for c in consistency}
     ds = export(out / "physics", "demo")
     print(f"data set: {ds} (see its README.md and info.json)")
     rep = write_report(out / "field", config)
@@ -194,5 +261,8 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     print(f"\n{ok}/{len(sims)} simulated runs succeeded; doctor: {len(every) - len(bad)}/{len(every)} files sound")
     for verdict in bad:
         print(f"  {verdict}")
+    disagree = [c.scenario for c in consistency if not c.agrees]
+    if disagree:
+        print(f"self-consistency: {', '.join(disagree)} disagree with their twins beyond the rig's noise (table in 5/7)")
     print(f"Catalogues: {out}/*/catalog.parquet. Open any run in rerun or Foxglove, e.g. {field_rows[0]['path']}")
-    return 0 if not bad else 1
+    return 0 if not bad and not disagree else 1

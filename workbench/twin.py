@@ -429,6 +429,13 @@ def vehicle_toml(cfg: Config, result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _same_value(a: Any, b: Any) -> bool:
+    """Equal configuration values: numbers to 1e-12 relative, anything else (None, text) exactly."""
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return abs(float(a) - float(b)) <= 1e-12 * max(1.0, abs(float(b)))
+    return bool(a == b)
+
+
 def compare_twin(
     twin: str | Path,
     run: str | Path,
@@ -464,9 +471,7 @@ def compare_twin(
     backend = meta.get("backend", "kinematic")
     if backend == "physics":
         soil = json.loads(meta.get("soil", "{}"))
-        same = same and all(
-            abs(float(soil.get(k, v)) - v) <= 1e-12 * max(1.0, abs(v)) for k, v in asdict(base.soil).items()
-        )
+        same = same and all(_same_value(soil.get(k, v), v) for k, v in asdict(base.soil).items())
     if same:
         out["nominal_note"] = f"the twin is the nominal {base.drive.vehicle} twin"
         out["nominal"] = res

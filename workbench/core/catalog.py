@@ -42,7 +42,9 @@ SCHEMA: dict[str, str] = {
     "seed": "Int64",
     "outcome": "String",
     "min_clearance_m": "Float64",
-    "dse_max": "Float64",
+    "dse_max": "Float64",  # a simulated run: the larger of the two below, what its outcome was judged on
+    "dse_max_logged": "Float64",  # the /stability topic's maximum (what 'analyze stability' reports)
+    "dse_max_online": "Float64",  # the on-board estimate's maximum during the run (trailing window)
     "time_s": "Float64",
     "path_length_m": "Float64",
     "lateral_m": "Float64",

@@ -9,8 +9,9 @@ class's scenarios.
 
 from __future__ import annotations
 
-import math
+import json
 import statistics
+import time
 from pathlib import Path
 from typing import Any
 
@@ -20,21 +21,19 @@ from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
 from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
+from workbench.core.files import write_text_atomic
+from workbench.core.stats import wilson
 from workbench.model.checkpoint import ModelError, load
 from workbench.model.policy import LearnedController
 
 DRIVERS = ("model", "expert")
 
-
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n``."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = k / n
-    d = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / d
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, mid - half), min(1.0, mid + half))
+# The 200 scenes every variant was ranked on so far (seeds 100,000 + i) are the selection set: the
+# default. The test set is fresh seeds that nothing chose anything on: every scene of the preset,
+# scored once per model (``test=True``); each use is recorded beside the checkpoint.
+SELECTION_SEED_BASE = 100_000
+TEST_SEED_BASE = {"paper-500": 500_000, "hard-300": 600_000}
+TEST_LEDGER = "test-set.json"
 
 
 def plan(ckpt: str | Path, preset: str, runs: int, seed_base: int, config: Config) -> list[dict[str, Any]]:
@@ -142,11 +141,29 @@ def evaluate(
     executor: str = "local",
     address: str | None = None,
     pool: Executor | None = None,
+    test: bool = False,
+    again: bool = False,
 ) -> dict[str, Any]:
     """The model and the expert (``drivers``) on scenarios ``seed_base + i`` of ``preset``.
     ``pool``: an executor to reuse (DAgger's, whose workers are already up); else one is made
-    from ``executor``, ``workers`` and ``address`` for this call."""
+    from ``executor``, ``workers`` and ``address`` for this call. ``test``: the first ``runs``
+    scenes of the preset's test set (``TEST_SEED_BASE``; the CLI gives all of them), refused when
+    the model met that test set before unless ``again``; the use is recorded beside the checkpoint
+    and in the result."""
     cfg = config or Config()
+    ledger: list[dict[str, Any]] = []
+    if test:
+        if preset not in TEST_SEED_BASE:
+            raise ModelError(f"the test set has scenes of {', '.join(TEST_SEED_BASE)} only, not {preset}")
+        seed_base, runs = TEST_SEED_BASE[preset], min(runs, preset_size(preset))
+        ledger = test_uses(ckpt)
+        before = [u for u in ledger if u["preset"] == preset]
+        if before and not again:
+            raise ModelError(
+                f"this model was scored on the {preset} test set already ({before[-1]['date']}: "
+                f"{before[-1]['successes']}/{before[-1]['runs']}); the test set is used once. Choose on the "
+                "selection set (no test option); a second look needs the again option, and its result says so"
+            )
     tasks = plan(ckpt, preset, runs, seed_base, cfg)
     path = str(load(ckpt).path)
     from workbench.core.files import pack  # noqa: PLC0415
@@ -181,6 +198,19 @@ def evaluate(
         **{d: summarise(by[d], crit) for d in drivers},
         "episodes": rows,
     }
+    out["scenes"] = "test" if test else ("selection" if seed_base == SELECTION_SEED_BASE else "other")
+    if test:
+        use = {
+            "preset": preset,
+            "seed_base": seed_base,
+            "runs": len(tasks),
+            "successes": out["model"]["successes"] if "model" in out else None,
+            "date": time.strftime("%Y-%m-%d", time.gmtime()),
+            "again": again,
+        }
+        ledger.append(use)
+        write_text_atomic(Path(path).parent / TEST_LEDGER, json.dumps(ledger, indent=1) + "\n")
+        out["test_set"] = {"use": sum(u["preset"] == preset for u in ledger), "again": again}
     if set(drivers) == set(DRIVERS):
         model = {(r["index"], r["seed"]): r for r in by["model"]}
         # runs the expert passes below the critical DSE in which the model goes above it
@@ -188,6 +218,20 @@ def evaluate(
             1 for e in by["expert"] if e["dse_max"] <= crit and model[(e["index"], e["seed"])]["dse_max"] > crit
         )
     return out
+
+
+def test_uses(ckpt: str | Path) -> list[dict[str, Any]]:
+    """Every time the model at ``ckpt`` was scored on a test set (its folder's ledger)."""
+    p = Path(str(load(ckpt).path)).parent / TEST_LEDGER
+    if not p.is_file():
+        return []
+    try:
+        uses = json.loads(p.read_text())
+    except json.JSONDecodeError as err:
+        raise ModelError(f"{p}: not a test-set ledger ({err}); restore it from the model's copy") from None
+    if not isinstance(uses, list):
+        raise ModelError(f"{p}: not a test-set ledger (a list of uses)")
+    return uses
 
 
 def markdown(result: dict[str, Any]) -> str:

@@ -1,0 +1,122 @@
+"""The results pipeline: documents made from specs, a check that fails on a stale one, the sample
+rig logs as a result (reproducible, fingerprinted), the demo's self-consistency check."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from workbench import results
+from workbench.core.config import Config
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture
+def tree(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A results folder of its own: one spec, its JSON, a README with a results block."""
+    res = tmp_path / "docs" / "results"
+    specs = res / "specs"
+    specs.mkdir(parents=True)
+    (specs / "demo-doc.toml").write_text('title = "t"\n[[step]]\nname = "s"\nrun = "config show --json"\n')
+    (specs / "demo-doc.md").write_text(
+        "# A document\n\n{{ steps.s.count }} runs, {{ steps.s.share:.2f }} share.\n\n{{ steps.s.rows | table }}\n"
+    )
+    (specs / "README.md").write_text("The count: {{ demo-doc.steps.s.count }} (docs/results/demo-doc.md).\n")
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{results.README_BEGIN}\nold\n{results.README_END}\n")
+    for name, value in (("RESULTS", res), ("SPECS", specs), ("README", readme)):
+        monkeypatch.setattr(results, name, value)
+    monkeypatch.setattr(results, "_sample_logs_problem", lambda: None)
+    fp = results.fingerprint(Config())
+    meta = {"commit": "abc", "fingerprint": fp, "date": "2026-12-22", "machine": "m", "wall_s": 61.0}
+    meta["steps"] = [{"step": "s", "command": "config show --json", "wall_s": 1.0}]
+    data = {"name": "demo-doc", "meta": meta, "steps": {"s": {"count": 1234, "share": 0.5, "rows": [{"a": 1}]}}}
+    (res / "demo-doc.json").write_text(json.dumps(data))
+    return tmp_path
+
+
+def test_a_rendered_document_is_current_and_a_stale_one_fails(tree: Path) -> None:
+    res = tree / "docs" / "results"
+    results.render()
+    doc = (res / "demo-doc.md").read_text()
+    assert "1,234 runs, 0.50 share." in doc and "| a |" in doc and "wall time 1 min 1 s" in doc
+    assert "The count: 1,234" in (tree / "README.md").read_text()
+    rep = results.check()
+    assert rep.ok, rep.problems
+    assert rep.current == [str(res / "demo-doc.md")]
+
+    # made with another fingerprint: fails, and says what to do
+    data = json.loads((res / "demo-doc.json").read_text())
+    data["meta"]["fingerprint"] = "0" * 16
+    (res / "demo-doc.json").write_text(json.dumps(data))
+    results.render(["demo-doc"])
+    rep = results.check()
+    assert not rep.ok
+    assert any("today's is" in p.problem and "results run demo-doc" in p.problem for p in rep.problems)
+
+    # marked historical: passes (the README block may not quote it, though)
+    old = (res / "demo-doc.md").read_text().split("\n", 1)[1]
+    (res / "demo-doc.md").write_text("<!-- results: historical (another simulator) -->\n" + old)
+    rep = results.check()
+    assert [p.document for p in rep.problems] == ["README.md"]
+    assert "not current" in rep.problems[0].problem
+
+
+def test_a_hand_edited_document_or_readme_block_fails(tree: Path) -> None:
+    res = tree / "docs" / "results"
+    results.render()
+    doc = res / "demo-doc.md"
+    doc.write_text(doc.read_text().replace("1,234 runs", "1,235 runs"))
+    rep = results.check()
+    assert [p.document for p in rep.problems] == [str(doc)]
+    assert any("differs from what its JSON renders" in p.problem for p in rep.problems)
+    results.render()
+    readme = tree / "README.md"
+    readme.write_text(readme.read_text().replace("1,234", "1,300"))
+    assert any(p.document == "README.md" for p in results.check().problems)
+    (res / "loose.md").write_text("# no header\n")
+    assert any("no '<!-- results" in p.problem for p in results.check().problems)
+
+
+def test_the_fingerprint_follows_the_simulator_config() -> None:
+    base = results.fingerprint(Config())
+    from workbench.core.config import config_from_dict  # noqa: PLC0415
+
+    assert results.fingerprint(config_from_dict({"soil": {"cohesion_pa": 1.0}})) != base
+    assert results.fingerprint(config_from_dict({"analysis": {"derivative_window_s": 0.08}})) == base
+    assert results.fingerprint(Config()) == base
+
+
+def test_the_sample_logs_are_what_their_script_makes_today(tmp_path: Path) -> None:
+    subprocess.run(
+        [sys.executable, str(ROOT / "sample_logs" / "make_sample_logs.py"), "--out", str(tmp_path)],
+        check=True,
+        capture_output=True,
+    )
+    made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
+    assert made, "the script wrote nothing"
+    for rel in made:
+        want = hashlib.sha256((ROOT / "sample_logs" / rel).read_bytes()).hexdigest()
+        assert hashlib.sha256((tmp_path / rel).read_bytes()).hexdigest() == want, rel
+
+
+def test_the_demo_self_consistency_check_agrees_on_every_preset(tmp_path: Path) -> None:
+    from ingest.runner import ingest  # noqa: PLC0415
+    from workbench.demo import SAMPLE_LOGS, self_consistency  # noqa: PLC0415
+
+    shutil.copytree(SAMPLE_LOGS, tmp_path / "logs")
+    rows = ingest([str(tmp_path / "logs")], tmp_path / "camp", progress=False)
+    rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in rows if r["status"] == "ingested"}
+    assert sorted(rig) == ["field-1", "field-2", "field-3"]
+    checks = self_consistency(rig, tmp_path / "twins", Config())
+    for c in checks:
+        assert c.agrees, c.row()
+        # the nominal twin (Table IV soil) is further off: the check would see a soil change
+        assert c.nominal_heading_max_error_deg is not None and c.nominal_heading_max_error_deg > 2 * c.heading_max_error_deg

@@ -1,0 +1,590 @@
+"""Results that rerun themselves: each document in ``docs/results/`` made from a spec.
+
+A spec, ``docs/results/specs/NAME.toml``, lists the workbench commands that produce a document's
+numbers (each run with ``--json``; ``{work}`` (this spec's folder), ``{root}`` (the folder every spec
+shares), ``{workers}``, ``{executor}`` and ``{address}`` are filled in), and ``docs/results/specs/NAME.md`` is the document's text with ``{{ path }}``
+placeholders into what the commands printed (``{{ path:.3f }}`` formats a number, ``{{ path |
+table }}`` writes a list of rows as a markdown table, ``{{ path | count key=value }}`` counts
+rows). Derived summaries (``[derive]``) add what a document needs beyond the commands' own JSON
+(success counts with their Wilson interval, tables by condition and slope kind).
+
+``workbench results run NAME`` runs the commands (resumable: a step already done with the same
+command and fingerprint is kept) and writes ``docs/results/NAME.json`` with the commit, the
+fingerprint, date, machine and wall time; ``workbench results render`` writes the documents from
+their JSON; ``workbench results check`` fails when a document is not what its JSON renders to,
+when its fingerprint is not today's (unless it is marked historical), or when the README's
+results block is not the one the current JSON renders.
+
+The fingerprint is a digest of what determines a simulated number: the simulator's code (``sims/``
+and the core modules it runs: expert, drive, controller, stability, kinematics, configuration, the
+run writer) and the effective vehicle, drive, soil, sensor, stability and expert configuration. A
+spec may name input files (field logs) whose bytes join it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import re
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from workbench.core.config import Config
+from workbench.core.errors import WorkbenchError
+from workbench.core.files import read_toml, sha256_of, write_text_atomic
+from workbench.core.stats import wilson
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "docs" / "results"
+SPECS = RESULTS / "specs"
+README = ROOT / "README.md"
+README_BEGIN, README_END = "<!-- results:begin -->", "<!-- results:end -->"
+
+# What determines a simulated number (docs/results/README.md says so too).
+SIMULATOR_CODE = (
+    "sims/*.py",
+    "workbench/core/config.py",
+    "workbench/core/controller.py",
+    "workbench/core/drive.py",
+    "workbench/core/expert.py",
+    "workbench/core/kinematics.py",
+    "workbench/core/stability.py",
+    "ingest/simrun.py",
+)
+CONFIG_SECTIONS = ("vehicle", "drive", "soil", "sensors", "stability", "expert")
+HEADER = re.compile(r"<!-- results: (?P<kind>current|historical)(?P<rest>[^>]*)-->")
+PLACEHOLDER = re.compile(r"\{\{\s*(?P<path>[\w.\-\[\]]+)\s*(?::(?P<fmt>[^|}]+))?\s*(?:\|\s*(?P<filter>[^}]+))?\}\}")
+
+
+class ResultsError(WorkbenchError):
+    """A spec that does not parse, a step that failed, a document that is not current."""
+
+
+@dataclass(frozen=True)
+class Step:
+    name: str
+    argv: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    title: str
+    steps: tuple[Step, ...]
+    derive: dict[str, str]  # summary name -> "deriver step"
+    inputs: tuple[str, ...] = ()  # files whose bytes join the fingerprint
+    config: str | None = None  # a --config file every step runs with
+
+
+@dataclass(frozen=True)
+class Finding:
+    document: str
+    problem: str
+
+
+@dataclass
+class CheckReport:
+    current: list[str] = field(default_factory=list)
+    historical: list[str] = field(default_factory=list)
+    problems: list[Finding] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "ok": self.ok,
+            "current": self.current,
+            "historical": self.historical,
+            "problems": [{"document": p.document, "problem": p.problem} for p in self.problems],
+        }
+
+
+# ------------------------------------------------------------------------------ fingerprint
+
+
+def _rel(path: Path) -> str:
+    """A path as the repository names it (relative to its root where it lies inside)."""
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
+def code_files(patterns: tuple[str, ...] = SIMULATOR_CODE) -> list[Path]:
+    return sorted({p for pat in patterns for p in ROOT.glob(pat) if p.is_file()})
+
+
+def fingerprint(config: Config, inputs: tuple[str, ...] = ()) -> str:
+    """The digest (16 hex digits) of the simulator's code, its configuration and ``inputs``."""
+    h = hashlib.sha256()
+    for p in code_files():
+        h.update(p.relative_to(ROOT).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    conf = config.to_dict()
+    h.update(json.dumps({k: conf.get(k) for k in CONFIG_SECTIONS}, sort_keys=True, default=str).encode())
+    for name in inputs:
+        path = Path(name).expanduser()
+        h.update(name.encode() + b"\0" + (sha256_of(path).encode() if path.is_file() else b"missing"))
+    return h.hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------ specs
+
+
+def spec_names() -> list[str]:
+    return sorted(p.stem for p in SPECS.glob("*.toml"))
+
+
+def load_spec(name: str) -> Spec:
+    path = SPECS / f"{name}.toml"
+    if not path.is_file():
+        known = ", ".join(spec_names()) or "none"
+        raise ResultsError(f"no results spec {_rel(path)} (specs: {known})")
+    raw = read_toml(path, "results spec", ResultsError)
+    steps = []
+    for i, s in enumerate(raw.get("step", [])):
+        if not isinstance(s, dict) or not isinstance(s.get("name"), str) or not isinstance(s.get("run"), str):
+            raise ResultsError(f"{path}: step {i + 1} needs a name and a run command (a string)")
+        steps.append(Step(s["name"], tuple(shlex.split(s["run"]))))
+    if not steps:
+        raise ResultsError(f"{path}: a spec needs at least one [[step]]")
+    derive = raw.get("derive", {})
+    if not isinstance(derive, dict) or not all(isinstance(v, str) for v in derive.values()):
+        raise ResultsError(f'{path}: [derive] maps a summary name to "DERIVER STEP"')
+    for key, value in derive.items():
+        kind, _, step = value.partition(" ")
+        if kind not in DERIVERS or step not in {s.name for s in steps}:
+            raise ResultsError(
+                f"{path}: [derive] {key} = {value!r}: derivers are {', '.join(DERIVERS)}, steps "
+                f"{', '.join(s.name for s in steps)}"
+            )
+    return Spec(
+        name,
+        str(raw.get("title", name)),
+        tuple(steps),
+        dict(derive),
+        tuple(str(x) for x in raw.get("inputs", [])),
+        raw.get("config"),
+    )
+
+
+def spec_config(spec: Spec) -> Config:
+    from workbench.core.config import load_config  # noqa: PLC0415 - the one config reader
+
+    return load_config(str(ROOT / spec.config)) if spec.config else Config()
+
+
+# ------------------------------------------------------------------------------ derived summaries
+
+
+def sweep_summary(out: dict[str, Any]) -> dict[str, Any]:
+    """A sweep's success with its interval, by condition and slope kind, per slope kind, and its
+    failures (from ``sim sweep --json``)."""
+    from sims.sweep import summary  # noqa: PLC0415
+
+    rows = out["rows"]
+    n, ok = len(rows), sum(r["outcome"] == "success" for r in rows)
+    lo, hi = wilson(ok, n)
+    kinds = []
+    for kind in ("flat", "uphill", "downhill", "cross"):
+        sel = [r for r in rows if r["slope_kind"] == kind]
+        if not sel:
+            continue
+        clear = sorted(float(r["min_clearance_m"]) for r in sel)
+        dse = sorted(float(r["dse_max"]) for r in sel)
+        slopes = [abs(float(r["slope_deg"])) for r in sel]
+        kinds.append(
+            {
+                "slope kind": kind,
+                "runs": len(sel),
+                "success": f"{sum(r['outcome'] == 'success' for r in sel)}/{len(sel)}",
+                "slopes (deg)": f"{min(slopes):.1f}-{max(slopes):.1f}",
+                "min clearance worst / median (m)": f"{clear[0]:.3f} / {clear[len(clear) // 2]:.3f}",
+                "DSE max worst / median": f"{dse[-1]:.2f} / {dse[len(dse) // 2]:.2f}",
+            }
+        )
+    failures = [
+        {
+            "run": r["run_id"],
+            "outcome": r["outcome"],
+            "condition": r["condition"],
+            "slope kind": r["slope_kind"],
+            "slope (deg)": round(abs(float(r["slope_deg"])), 1),
+            "min clearance (m)": round(float(r["min_clearance_m"]), 3),
+        }
+        for r in sorted(rows, key=lambda r: r["run_id"])
+        if r["outcome"] != "success"
+    ]
+    return {
+        "runs": n,
+        "success": ok,
+        "success_pct": round(100 * ok / max(1, n), 1),
+        "wilson_lo_pct": round(100 * lo, 1),
+        "wilson_hi_pct": round(100 * hi, 1),
+        "by_condition": summary(rows),
+        "by_kind": kinds,
+        "failures": failures,
+        "dse_max": round(max((float(r["dse_max"]) for r in rows), default=0.0), 3),
+        "simulated_s": round(sum(float(r["time_s"]) for r in rows)),
+    }
+
+
+def closed_loop_summary(out: dict[str, Any]) -> dict[str, Any]:
+    """The model's and the expert's rows of ``evaluate closed-loop --json`` as one table."""
+    rows = []
+    for driver in ("model", "expert"):
+        s = out.get(driver)
+        if not s:
+            continue
+        lo, hi = s["wilson95"]
+        rows.append(
+            {
+                "driver": driver,
+                "success": f"{s['successes']}/{s['runs']}",
+                "Wilson 95%": f"{100 * lo:.1f}-{100 * hi:.1f}%",
+                "collisions": s["collisions"],
+                "other failures": s["runs"] - s["successes"] - s["collisions"],
+                "DSE margin max": f"{s['dse_margin']['max']:.3f}" if s.get("dse_margin") else "-",
+            }
+        )
+    return {"table": rows, "above_critical_where_expert_below": out.get("model_above_critical_where_expert_below")}
+
+
+def dagger_summary(out: dict[str, Any]) -> dict[str, Any]:
+    """DAgger's rounds (``dagger --json``) as a table, and the round it handed out."""
+    rows = [
+        {
+            "round": r["round"],
+            "beta": r.get("beta"),
+            "train windows": r.get("train_windows"),
+            "epochs run (best)": f"{r.get('epochs_run')} ({r.get('best_epoch')})",
+            "validation loss": f"{r['val']['loss']:.4f}" if r.get("val") else "-",
+            "selection success": f"{r['select']['successes']}/{r['select']['runs']}" if r.get("select") else "-",
+        }
+        for r in out.get("rounds", [])
+    ]
+    return {"table": rows, "chosen_round": out.get("chosen_round")}
+
+
+DERIVERS = {"sweep": sweep_summary, "closed_loop": closed_loop_summary, "dagger": dagger_summary}
+
+
+# ------------------------------------------------------------------------------ run
+
+
+def _commit() -> str:
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, check=False
+        )
+    except OSError:
+        return "unknown (no git)"
+    sha = head.stdout.strip() or "unknown"
+    return sha + (" with uncommitted changes" if dirty.stdout.strip() else "")
+
+
+def _machine() -> str:
+    return f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"
+
+
+def _argv(step: Step, spec: Spec, work: Path, workers: int, executor: str, address: str | None) -> list[str]:
+    fill = {
+        "work": str(work),
+        "root": str(work.parent),  # shared by every spec: campaigns two documents use are made once
+        "workers": str(workers),
+        "executor": executor,
+        "address": address or "",
+    }
+    argv = [a.format(**fill) for a in step.argv]
+    if spec.config:
+        argv = ["--config", str(ROOT / spec.config), *argv]
+    return argv
+
+
+def run(
+    name: str,
+    work: str | Path,
+    *,
+    workers: int = 2,
+    executor: str = "local",
+    address: str | None = None,
+    fresh: bool = False,
+    progress: bool = True,
+) -> Path:
+    """Run a spec's steps (each step's JSON kept in ``work/NAME/``, so a run resumes) and write
+    ``docs/results/NAME.json``; returns its path."""
+    spec = load_spec(name)
+    fp = fingerprint(spec_config(spec), spec.inputs)
+    folder = Path(work).expanduser() / name
+    folder.mkdir(parents=True, exist_ok=True)
+    steps: dict[str, Any] = {}
+    timing = []
+    t_all = time.monotonic()
+    for step in spec.steps:
+        argv = _argv(step, spec, folder, workers, executor, address)
+        done = folder / f"{step.name}.json"
+        if done.is_file() and not fresh:
+            kept = json.loads(done.read_text())
+            if kept.get("argv") == argv and kept.get("fingerprint") == fp:
+                if progress:
+                    print(f"{name}/{step.name}: already done ({kept['wall_s']:.0f} s), kept", file=sys.stderr)
+                steps[step.name] = kept["output"]
+                timing.append({"step": step.name, "command": _shown(argv), "wall_s": kept["wall_s"]})
+                continue
+        if progress:
+            print(f"{name}/{step.name}: workbench {_shown(argv)}", file=sys.stderr)
+        t0 = time.monotonic()
+        # stdout is the step's JSON; its messages and progress (stderr) reach the user as they come
+        proc = subprocess.run(
+            [sys.executable, "-m", "workbench", *argv],
+            stdout=subprocess.PIPE,
+            stderr=None if progress else subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            check=False,
+        )
+        wall = round(time.monotonic() - t0, 1)
+        try:
+            output = json.loads(proc.stdout)
+        except json.JSONDecodeError:
+            said = (proc.stderr or "").strip().splitlines()
+            raise ResultsError(
+                f"{name}/{step.name}: 'workbench {_shown(argv)}' exited {proc.returncode} without JSON"
+                f" ({said[-1] if said else 'its messages are above'}); fix it and run 'workbench results run "
+                f"{name}' again (finished steps are kept)"
+            ) from None
+        write_text_atomic(done, json.dumps({"argv": argv, "fingerprint": fp, "wall_s": wall, "output": output}))
+        steps[step.name] = output
+        timing.append({"step": step.name, "command": _shown(argv), "wall_s": wall})
+    derived = {}
+    for key, value in spec.derive.items():
+        kind, _, step_name = value.partition(" ")
+        derived[key] = DERIVERS[kind](steps[step_name])
+    result = {
+        "name": name,
+        "title": spec.title,
+        "meta": {
+            "commit": _commit(),
+            "fingerprint": fp,
+            "date": datetime.now(UTC).strftime("%Y-%m-%d"),
+            "machine": _machine(),
+            "wall_s": round(time.monotonic() - t_all, 1),
+            "steps": timing,
+        },
+        **derived,
+        "steps": steps,
+    }
+    return write_text_atomic(RESULTS / f"{name}.json", json.dumps(result, indent=1, sort_keys=False) + "\n")
+
+
+def _shown(argv: list[str]) -> str:
+    return " ".join(shlex.quote(a) for a in argv)
+
+
+# ------------------------------------------------------------------------------ render
+
+
+def _lookup(data: Any, path: str) -> Any:
+    cur = data
+    for part in re.findall(r"[^.\[\]]+", path):
+        if isinstance(cur, list):
+            cur = cur[int(part)]
+        elif isinstance(cur, dict) and part in cur:
+            cur = cur[part]
+        else:
+            raise KeyError(path)
+    return cur
+
+
+def _table(rows: list[dict[str, Any]]) -> str:
+    if not rows:
+        return "(none)"
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(r.get(c, "")) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def fill(template: str, data: dict[str, Any], where: str) -> str:
+    """The template with every placeholder replaced from ``data``."""
+
+    def one(m: re.Match[str]) -> str:
+        try:
+            value = _lookup(data, m["path"])
+        except (KeyError, IndexError, ValueError):
+            raise ResultsError(f"{where}: {{{{ {m['path']} }}}} is not in the results JSON") from None
+        filt = (m["filter"] or "").strip()
+        if filt == "table":
+            return _table(value)
+        if filt.startswith("count"):
+            key, _, want = filt.removeprefix("count").strip().partition("=")
+            return str(sum(str(r.get(key)) == want for r in value))
+        if m["fmt"]:
+            return format(value, m["fmt"].strip())
+        return f"{value:,}" if isinstance(value, int) and not isinstance(value, bool) else str(value)
+
+    return PLACEHOLDER.sub(one, template)
+
+
+def _duration(s: float) -> str:
+    m, sec = divmod(round(s), 60)
+    h, m = divmod(m, 60)
+    return f"{h} h {m} min" if h else (f"{m} min {sec} s" if m else f"{sec} s")
+
+
+def render_text(name: str) -> str:
+    """What ``docs/results/NAME.md`` must say, from its template and JSON."""
+    data_path, template = RESULTS / f"{name}.json", SPECS / f"{name}.md"
+    if not data_path.is_file():
+        raise ResultsError(f"no {_rel(data_path)}: run 'workbench results run {name}' first")
+    data = json.loads(data_path.read_text())
+    meta = data["meta"]
+    body = fill(template.read_text(), data, _rel(template))
+    head = (
+        f"<!-- results: current {name} fingerprint={meta['fingerprint']} -->\n"
+        f"<!-- made by 'workbench results run {name}' and 'workbench results render'; edit "
+        f"docs/results/specs/{name}.md, not this file -->\n"
+    )
+    made = (
+        f"> **Current.** Made by `workbench results run {name}` on commit {meta['commit']}, simulator "
+        f"fingerprint `{meta['fingerprint']}`, {meta['date']}, {meta['machine']}, wall time "
+        f"{_duration(meta['wall_s'])}. Commands:\n>\n"
+        + "\n".join(f"> - `workbench {s['command']}` ({_duration(s['wall_s'])})" for s in meta["steps"])
+        + "\n"
+    )
+    first, _, rest = body.partition("\n")
+    return f"{head}{first}\n\n{made}{rest}"
+
+
+def render(names: list[str] | None = None) -> list[Path]:
+    """Write each named document (default: every spec's) and the README's results block."""
+    out = []
+    for name in names or spec_names():
+        out.append(write_text_atomic(RESULTS / f"{name}.md", render_text(name)))
+    readme = README.read_text()
+    block = readme_block()
+    if block is not None:
+        new = _replace_block(readme, block)
+        if new != readme:
+            out.append(write_text_atomic(README, new))
+    return out
+
+
+def readme_block() -> str | None:
+    """The README's results block as the current JSON renders it (``specs/README.md``)."""
+    template = SPECS / "README.md"
+    if not template.is_file():
+        return None
+    data = {p.stem: json.loads(p.read_text()) for p in RESULTS.glob("*.json") if (SPECS / f"{p.stem}.toml").is_file()}
+    return fill(template.read_text(), data, "docs/results/specs/README.md").strip()
+
+
+def _replace_block(readme: str, block: str) -> str:
+    a, b = readme.find(README_BEGIN), readme.find(README_END)
+    if a < 0 or b < a:
+        raise ResultsError(f"README.md has no {README_BEGIN} ... {README_END} block for the results")
+    return readme[: a + len(README_BEGIN)] + "\n" + block + "\n" + readme[b:]
+
+
+# ------------------------------------------------------------------------------ check
+
+
+def check() -> CheckReport:
+    """Every document in docs/results/ current (its JSON renders to it, its fingerprint today's)
+    or marked historical; the README's results block what the current JSON renders."""
+    rep = CheckReport()
+    today: dict[str, str] = {}
+    for doc in sorted(RESULTS.glob("*.md")):
+        if doc.name == "README.md":
+            continue  # what the folder is, not a result
+        text = doc.read_text()
+        m = HEADER.search(text.split("\n", 3)[0] if text else "")
+        rel = _rel(doc)
+        if m is None:
+            rep.problems.append(Finding(rel, "no '<!-- results: current|historical -->' header on its first line"))
+            continue
+        if m["kind"] == "historical":
+            rep.historical.append(rel)
+            continue
+        parts = dict(re.findall(r"(\w+)=(\S+)", m["rest"]))
+        name = m["rest"].split()[0] if m["rest"].split() else ""
+        if not (SPECS / f"{name}.toml").is_file():
+            rep.problems.append(Finding(rel, f"marked current but there is no spec docs/results/specs/{name}.toml"))
+            continue
+        if name not in today:
+            spec = load_spec(name)
+            today[name] = fingerprint(spec_config(spec), spec.inputs)
+        if parts.get("fingerprint") != today[name]:
+            rep.problems.append(
+                Finding(
+                    rel,
+                    f"made with fingerprint {parts.get('fingerprint')}, today's is {today[name]}: run "
+                    f"'workbench results run {name}' and 'workbench results render', or mark it historical",
+                )
+            )
+            continue
+        try:
+            want = render_text(name)
+        except ResultsError as err:
+            rep.problems.append(Finding(rel, str(err)))
+            continue
+        if want != text:
+            rep.problems.append(
+                Finding(rel, "differs from what its JSON renders: edit its template and run 'workbench results render'")
+            )
+            continue
+        rep.current.append(rel)
+    sample = _sample_logs_problem()
+    if sample:
+        rep.problems.append(Finding("sample_logs/FINGERPRINT", sample))
+    readme = README.read_text()
+    if README_BEGIN in readme:
+        block = readme_block()
+        a, b = readme.find(README_BEGIN) + len(README_BEGIN), readme.find(README_END)
+        if block is None or readme[a:b].strip() != block:
+            rep.problems.append(
+                Finding(
+                    "README.md", "its results block is not what the current JSON renders: 'workbench results render'"
+                )
+            )
+        stale = [n for n in re.findall(r"docs/results/([\w\-]+)\.md", readme[a:b]) if _doc_kind(n) != "current"]
+        for n in sorted(set(stale)):
+            rep.problems.append(
+                Finding("README.md", f"its results block quotes docs/results/{n}.md, which is not current")
+            )
+    return rep
+
+
+def _sample_logs_problem() -> str | None:
+    """Why the sample rig logs no longer match today's simulator (None when they do)."""
+    path = ROOT / "sample_logs" / "FINGERPRINT"
+    if not (ROOT / "sample_logs").is_dir():
+        return None
+    made = path.read_text().split()[0] if path.is_file() and path.read_text().strip() else None
+    today = fingerprint(Config())
+    if made != today:
+        return (
+            f"the sample rig logs were made with simulator fingerprint {made}, today's is {today}: "
+            "run 'python sample_logs/make_sample_logs.py' and commit the logs"
+        )
+    return None
+
+
+def _doc_kind(name: str) -> str | None:
+    path = RESULTS / f"{name}.md"
+    if not path.is_file():
+        return None
+    m = HEADER.search(path.read_text().split("\n", 1)[0])
+    return m["kind"] if m else None
+
+
+__all__ = ["CheckReport", "ResultsError", "check", "fingerprint", "load_spec", "render", "run", "spec_names"]
