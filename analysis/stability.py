@@ -5,7 +5,6 @@ DSE, with start, duration and peak)."""
 from __future__ import annotations
 
 import json
-
 from dataclasses import replace
 from pathlib import Path
 from typing import Any

@@ -119,4 +119,7 @@ def test_the_demo_self_consistency_check_agrees_on_every_preset(tmp_path: Path) 
     for c in checks:
         assert c.agrees, c.row()
         # the nominal twin (Table IV soil) is further off: the check would see a soil change
-        assert c.nominal_heading_max_error_deg is not None and c.nominal_heading_max_error_deg > 2 * c.heading_max_error_deg
+        assert (
+            c.nominal_heading_max_error_deg is not None
+            and c.nominal_heading_max_error_deg > 2 * c.heading_max_error_deg
+        )

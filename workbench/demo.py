@@ -263,6 +263,8 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         print(f"  {verdict}")
     disagree = [c.scenario for c in consistency if not c.agrees]
     if disagree:
-        print(f"self-consistency: {', '.join(disagree)} disagree with their twins beyond the rig's noise (table in 5/7)")
+        print(
+            f"self-consistency: {', '.join(disagree)} disagree with their twins beyond the rig's noise (table in 5/7)"
+        )
     print(f"Catalogues: {out}/*/catalog.parquet. Open any run in rerun or Foxglove, e.g. {field_rows[0]['path']}")
     return 0 if not bad and not disagree else 1
