@@ -17,6 +17,9 @@ APPS = {
     "workbench.live",
     "workbench.twin",
     "workbench.interop",
+    "workbench.results",
+    "workbench.results_cli",
+    "workbench.mcap_cli",
 }
 FORBIDDEN = {
     "workbench/core": {"sims", "ingest", "analysis", "pybullet", "torch", *APPS},

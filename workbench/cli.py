@@ -1660,8 +1660,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="workbench-layout.json", metavar="FILE", help="default: workbench-layout.json")
     q.set_defaults(func=cmd_export_layout)
 
-    from workbench import results_cli  # noqa: PLC0415 - its own module: flags beside handlers
+    from workbench import mcap_cli, results_cli  # noqa: PLC0415 - their own modules: flags beside handlers
 
+    mcap_cli.register(sub, common)
     results_cli.register(sub, common)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])

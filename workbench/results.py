@@ -221,9 +221,13 @@ def sweep_summary(out: dict[str, Any]) -> dict[str, Any]:
         for r in sorted(rows, key=lambda r: r["run_id"])
         if r["outcome"] != "success"
     ]
+    outcomes: dict[str, int] = {}
+    for r in rows:
+        outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
     return {
         "runs": n,
         "success": ok,
+        "outcomes": [{"outcome": k, "runs": v} for k, v in sorted(outcomes.items(), key=lambda kv: -kv[1])],
         "success_pct": round(100 * ok / max(1, n), 1),
         "wilson_lo_pct": round(100 * lo, 1),
         "wilson_hi_pct": round(100 * hi, 1),
@@ -328,7 +332,6 @@ def run(
     folder.mkdir(parents=True, exist_ok=True)
     steps: dict[str, Any] = {}
     timing = []
-    t_all = time.monotonic()
     for step in spec.steps:
         argv = _argv(step, spec, folder, workers, executor, address)
         done = folder / f"{step.name}.json"
@@ -377,7 +380,7 @@ def run(
             "fingerprint": fp,
             "date": datetime.now(UTC).strftime("%Y-%m-%d"),
             "machine": _machine(),
-            "wall_s": round(time.monotonic() - t_all, 1),
+            "wall_s": round(sum(t["wall_s"] for t in timing), 1),  # every step's, resumed ones included
             "steps": timing,
         },
         **derived,
@@ -471,7 +474,11 @@ def render(names: list[str] | None = None) -> list[Path]:
     for name in names or spec_names():
         out.append(write_text_atomic(RESULTS / f"{name}.md", render_text(name)))
     readme = README.read_text()
-    block = readme_block()
+    try:
+        block = readme_block()
+    except ResultsError as err:  # a document it quotes is not made yet: the README stays as it is
+        print(f"README.md not rendered: {err}", file=sys.stderr)
+        block = None
     if block is not None:
         new = _replace_block(readme, block)
         if new != readme:

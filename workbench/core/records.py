@@ -636,6 +636,9 @@ def scan_chunk(records: Any, where: str, *, complete: bool = True) -> ChunkMessa
     pos, n = 0, len(records)
     arr = np.frombuffer(records, dtype=np.uint8)
     unpack = struct.unpack_from
+    # Runs of equal-size records are found with numpy; where topics interleave, runs are short and
+    # the check costs more than it saves, so after a short run the next records are framed one by one.
+    probe, plain = 16, 0
     while pos + 9 <= n:  # framing only: the fields of messages are gathered with numpy below
         op, length = unpack("<BQ", records, pos)
         if pos + 9 + length > n:
@@ -648,12 +651,17 @@ def scan_chunk(records: Any, where: str, *, complete: bool = True) -> ChunkMessa
                 break
             stride = 9 + length
             nxt = pos + stride
-            if nxt + 9 <= n and records[nxt] == op and unpack("<Q", records, nxt + 1)[0] == length:
-                k_max = min(4096, (n - pos) // stride)
+            if plain:
+                plain -= 1
+            elif nxt + 9 <= n and records[nxt] == op and unpack("<Q", records, nxt + 1)[0] == length:
+                k_max = min(probe, (n - pos) // stride)
                 idx = pos + np.arange(k_max, dtype=np.int64) * stride
                 heads = arr[idx[:, None] + np.arange(9)]
                 same = (heads[:, 0] == op) & (np.ascontiguousarray(heads[:, 1:]).view("<u8")[:, 0] == length)
                 k = int(np.argmin(same)) if not same.all() else k_max
+                probe = min(4096, probe * 4) if k == k_max else 16
+                if k < 16:
+                    plain = 64
                 runs.append(idx[:k])
                 pos += k * stride
                 continue
