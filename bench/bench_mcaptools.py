@@ -69,6 +69,7 @@ def peer_copy(srcs: list[Path], out: Path, keep: Callable[[str, int], bool] = la
                     if not keep(ch.topic, msg.log_time):
                         continue
                     if ch.topic not in chans:
+                        assert schema is not None
                         key = (schema.name, schema.data)
                         if key not in schemas:
                             schemas[key] = w.register_schema(schema.name, schema.encoding, schema.data)

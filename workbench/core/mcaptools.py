@@ -25,7 +25,7 @@ import os
 import re
 import struct
 import zlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -664,7 +664,7 @@ def _stream(inputs: list[_Input], maps: list[dict[int, int]], sel: Selection, wh
 
 
 def merge(
-    paths: list[str | Path],
+    paths: Sequence[str | Path],
     out: str | Path,
     *,
     shifts_ns: list[int] | None = None,
