@@ -516,6 +516,64 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
     }
 
 
+def join_sources(pieces: list[Source]) -> Source:
+    """The pieces of one split recording as one source: each topic's rows in the pieces' order
+    (per-row columns and payloads concatenated; a constant kept from the first piece), counts,
+    quarantine, notes and damage added up."""
+    first = pieces[0]
+    out = Source(first.path, first.format, clock=first.clock)
+    out.mounting, out.static_tf, out.derived = first.mounting, first.static_tf, dict(first.derived)
+    for src in pieces:
+        for topic, st in src.streams.items():
+            have = out.streams.get(topic)
+            if have is None:
+                out.streams[topic] = Stream(**{**st.__dict__, "columns": dict(st.columns)})
+                continue
+            n0, n1 = have.n, st.n
+            cols: dict[str, Any] = {}
+            for key, value in have.columns.items():
+                other = st.columns.get(key)
+                per_row = isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n0
+                if per_row and isinstance(other, np.ndarray) and other.ndim == value.ndim and other.shape[0] == n1:
+                    cols[key] = np.concatenate([value, other])
+                elif per_row:
+                    raise IngestError(f"{src.path}: topic {topic} has no column {key} like the pieces before it")
+                else:
+                    cols[key] = value  # a constant for every row
+            have.columns = cols
+            have.read += st.read
+            if have.payloads is not None:
+                have.payloads = have.payloads + list(st.payloads or [])
+        for topic, raw in src.raw.items():
+            had = out.raw.get(topic)
+            if had is None:
+                out.raw[topic] = RawStream(**{**raw.__dict__, "payloads": list(raw.payloads)})
+                continue
+            had.log_time = np.concatenate([had.log_time, raw.log_time])
+            had.publish_time = np.concatenate([had.publish_time, raw.publish_time])
+            had.payloads = had.payloads + raw.payloads
+            had.read += raw.read
+        out.quarantine += src.quarantine
+        out.notes += [n for n in src.notes if n not in out.notes]
+        out.warnings += [w for w in src.warnings if w not in out.warnings]
+        out.choices += [c for c in src.choices if c not in out.choices]
+        out.not_written += [w for w in src.not_written if w not in out.not_written]
+        for k, v in src.time_problems.items():
+            out.time_problems.setdefault(k, v)
+        d, e = out.damage, src.damage
+        d.bytes_total += e.bytes_total
+        d.bytes_scanned += e.bytes_scanned
+        d.records_scanned += e.records_scanned
+        d.skipped += e.skipped
+        d.notes += e.notes
+        d.truncated = d.truncated or e.truncated
+        if d.records_lost_estimated is not None and e.records_lost_estimated is not None:
+            d.records_lost_estimated += e.records_lost_estimated
+        else:
+            d.records_lost_estimated = None
+    return out
+
+
 def balanced(rep: dict[str, Any]) -> bool:
     """Every record read was either written or quarantined."""
     return all(v["read"] == v["written"] + v["quarantined"] for v in rep["topics"].values())

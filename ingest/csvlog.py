@@ -69,6 +69,15 @@ def _names(header: list[str]) -> list[str]:
     return out
 
 
+def header_of(path: Path) -> list[str]:
+    """The first non-empty line of a CSV file, split by its delimiter (comma, tab or semicolon)."""
+    with open(path, "rb") as f:
+        text, _ = decode_text(f.read(8192))
+    first = next((ln for ln in text.splitlines() if ln.strip()), "")
+    delim = max((",", "\t", ";"), key=first.count)
+    return next(csv.reader([first[:2000]], delimiter=delim), [])
+
+
 def closest_mapping(header: list[str]) -> tuple[str, float] | None:
     """The shipped mapping whose columns best match a header (name, share of its columns found)."""
     best: tuple[str, float] | None = None

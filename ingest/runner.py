@@ -24,7 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
-from ingest.base import IngestError, ReadOptions, Source, balanced, write_run
+from ingest.base import IngestError, ReadOptions, Source, balanced, join_sources, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
 from workbench.core.catalog import CATALOG, recorded_digests
@@ -79,10 +79,16 @@ def shipped_mapping(path: Path) -> Path | None:
 
 @dataclass(frozen=True)
 class FileSpec:
-    path: str
+    path: str  # the file (with parts: the first piece)
     format: str | None = None
     mapping: str | None = None
     clock_offset_s: float = 0.0
+    parts: tuple[str, ...] = ()  # the pieces of one split recording, in order (read as one source)
+    clock_drift_ppm: float = 0.0  # t = t_file + offset + drift * 1e-6 * (t_file - the file's first time)
+
+    @property
+    def files(self) -> tuple[str, ...]:
+        return self.parts or (self.path,)
 
 
 @dataclass(frozen=True)
@@ -297,16 +303,62 @@ def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source
     fmt = spec.format or (mp.format if mp and mp.format in FORMATS and mp.format != "csv" else None) or detect(path)
     if fmt not in FORMATS:
         raise IngestError(f"{path}: unknown format {fmt!r} (known: {', '.join(FORMATS)})")
-    src = FORMATS[fmt].read(path, mp, opts)
+    pieces = []
+    for name in spec.files:
+        piece = Path(name)
+        problem = path_problem(piece)
+        if problem is not None:
+            raise IngestError(f"{piece}: {problem}")
+        pieces.append(FORMATS[fmt].read(piece, mp, opts))
+    src = join_sources(pieces) if len(pieces) > 1 else pieces[0]
+    if len(pieces) > 1:
+        src.notes.append(f"the {len(pieces)} pieces of one split recording, read in order: " + ", ".join(spec.files))
     if mp is not None:
         src.static_tf = mp.static_tf
-    if spec.clock_offset_s:
+    if spec.clock_offset_s or spec.clock_drift_ppm:
         shift = int(Decimal(repr(spec.clock_offset_s)) * 10**9)  # exact: a float has 256 ns steps at 1.8e18
+        origin = _first_time(src)
+
+        def moved(t: Any) -> np.ndarray:
+            t = np.asarray(t, dtype=np.int64)
+            drift = np.round((t - origin).astype(np.float64) * spec.clock_drift_ppm * 1e-6).astype(np.int64)
+            return t + shift + drift
+
         for st in src.streams.values():
-            st.columns["log_time"] = np.asarray(st.columns["log_time"], dtype=np.int64) + shift
-        src.notes.append(f"clock offset {spec.clock_offset_s:+.3f} s applied (from the manifest)")
+            st.columns["log_time"] = moved(st.columns["log_time"])
+        for raw in src.raw.values():  # the source streams kept as they are move with them
+            raw.log_time = moved(raw.log_time)
+        drift_txt = f", drift {spec.clock_drift_ppm:+.3f} ppm" if spec.clock_drift_ppm else ""
+        src.notes.append(
+            f"clock offset {spec.clock_offset_s:+.6f} s{drift_txt} applied (from the manifest or runs file)"
+        )
         src.clock_offset_ns = shift
-    return src, sha256_of(path)
+    return src, ",".join(sha256_of(Path(f)) for f in spec.files)
+
+
+def _first_time(src: Source) -> int:
+    firsts = [int(np.min(st.columns["log_time"])) for st in src.streams.values() if st.n]
+    firsts += [int(r.log_time.min()) for r in src.raw.values() if r.n]
+    return min(firsts) if firsts else 0
+
+
+def _namespace_repeats(sources: list[tuple[Source, str]]) -> None:
+    """In a run planned from a test day, a topic that a later recording has again (a logger's
+    /imu beside the robot's) is written under the recording's name (/<file stem>/imu), as a
+    source stream: both are kept, the first recording's stays the contract topic."""
+    seen: set[str] = set()
+    for src, _ in sources:
+        stem = "".join(c if c.isalnum() or c in "_-" else "_" for c in src.path.stem) or "file"
+        for table in (src.streams, src.raw):
+            for topic in [t for t in table if t in seen]:
+                item = table.pop(topic)
+                new = f"/{stem}{topic}"
+                item.topic = new
+                if hasattr(item, "kind"):
+                    item.kind = "source"
+                table[new] = item  # type: ignore[assignment]
+                src.notes.append(f"{topic}: another recording of this run has it too; written as {new}")
+        seen |= {t for t, st in src.streams.items() if st.n} | {t for t, r in src.raw.items() if r.n}
 
 
 def add_frames(sources: list[tuple[Source, str]], static_tf: tuple[Transform, ...]) -> None:
@@ -367,6 +419,10 @@ def ship(run: RunSpec) -> tuple[tuple[tuple[tuple[str, bytes], ...], bytes | Non
     out = []
     for f in run.files:
         p = Path(f.path)
+        if f.parts:  # the pieces by name, beside each other
+            files = tuple((Path(x).name, Path(x).read_bytes()) for x in f.parts)
+            out.append((files, Path(f.mapping).read_bytes() if f.mapping else None))
+            continue
         files = (
             tuple((str(q.relative_to(p)), q.read_bytes()) for q in sorted(p.rglob("*")) if q.is_file())
             if p.is_dir()
@@ -394,6 +450,12 @@ def _materialise(task: IngestTask, tmp: Path) -> tuple[RunSpec, dict[str, str]]:
             mp_path.write_bytes(mapping)
             mp = str(mp_path)
             names[mp] = f.mapping
+        if f.parts:
+            parts = tuple(str(base / Path(x).name) for x in f.parts)
+            for copy, orig in zip(parts, f.parts, strict=True):
+                names[copy] = orig
+            specs.append(replace(f, path=parts[0], parts=parts, mapping=mp))
+            continue
         specs.append(replace(f, path=str(base), mapping=mp))
         names[str(base)] = f.path
     return replace(task.run, files=tuple(specs)), names
@@ -412,11 +474,13 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
                 text = text.replace(copy, orig)
             return text
 
-        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in run.files]
+        shas = [_spec_sha(f) for f in run.files]
         out = tmp / task.out_name
         row: dict[str, Any] = {"run_id": run.run_id, "source": "field", "sha256": ",".join(shas)}
         try:
             sources = [read_source(f, task.options) for f in run.files]
+            if run.meta.get("grouped_by"):  # a planned run: one topic from two recordings is kept twice
+                _namespace_repeats(sources)
             add_frames(sources, run.static_tf)
             reports = write_run(sources, out, run.run_id, INGESTER_VERSION, run.meta)
         except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
@@ -502,6 +566,11 @@ def _unique_id(
     }
 
 
+def _spec_sha(f: FileSpec) -> str:
+    """The sha256 of a file spec's bytes (a folder: of its files; pieces: each, joined)."""
+    return ",".join(sha256_of(Path(x)) if Path(x).is_file() else _dir_sha(Path(x)) for x in f.files)
+
+
 def _dir_sha(p: Path) -> str:
     import hashlib  # noqa: PLC0415
 
@@ -546,8 +615,11 @@ def ingest(
     accel_convention: str | None = None,
     address: str | None = None,
     on_duplicate_id: str = "refuse",
+    runs: list[RunSpec] | None = None,
+    refused: list[tuple[str, str]] | None = None,
 ) -> list[dict[str, Any]]:
-    """Ingest every run found in ``paths`` into ``campaign``; returns one row per run.
+    """Ingest every run found in ``paths`` (or the ``runs`` given: a test day's plan, a runs
+    file) into ``campaign``; returns one row per run; ``refused`` (path, why) become error rows.
 
     ``topics`` (contract topic -> source stream) overrides the choice of source streams;
     ``imu_mount`` is auto (default), none, or "R,P,Y" in degrees; ``accel_convention`` auto
@@ -558,12 +630,12 @@ def ingest(
     options.check()
     if mapping is not None:
         load_mapping(mapping)  # a bad mapping is one clear error before any work
-    refused: list[tuple[str, str]] = []
+    refused = list(refused or [])
     for raw in paths:  # a path the user named must be one: a one-line error
         problem = path_problem(raw, folder_ok=True)
         if problem is not None:
             raise IngestError(f"{raw}: {problem}")
-    runs = discover(paths, fmt, mapping, refused)
+    runs = [*(runs or []), *(discover(paths, fmt, mapping, refused) if paths else [])]
     if not runs and not refused:
         raise IngestError(f"no files to ingest in {', '.join(paths)}")
     root = Path(campaign)
@@ -591,7 +663,7 @@ def ingest(
     id_notes: dict[str, str] = {}  # run id -> how it came to have that id
     for r in runs:
         check_run_id(r.run_id, r.files[0].path)
-        shas = [sha256_of(Path(f.path)) if Path(f.path).is_file() else _dir_sha(Path(f.path)) for f in r.files]
+        shas = [_spec_sha(f) for f in r.files]
         key = ",".join(shas)
         named, clash = _unique_id(r, key, taken, existing, on_duplicate_id)
         if named is None:

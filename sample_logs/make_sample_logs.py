@@ -14,6 +14,7 @@ same bytes.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tomllib
 from dataclasses import replace
@@ -168,10 +169,11 @@ def main() -> int:
     for i, name in enumerate(FIELD_PRESETS):
         write_run(name, Path(args.out), seed=100 + i)
     # the simulator these logs were made with: 'workbench results check' fails when it changes
-    fp = fingerprint(Config())
-    (Path(args.out) / "FINGERPRINT").write_text(
-        f"{fp}\n# the simulator fingerprint (workbench/results.py) these logs were made with\n"
-    )
+    made_with = {
+        "fingerprint": fingerprint(Config()),
+        "what": "the simulator fingerprint (workbench/results.py) these logs were made with",
+    }
+    (Path(args.out) / "fingerprint.json").write_text(json.dumps(made_with, indent=1) + "\n")
     return 0
 
 

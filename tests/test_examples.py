@@ -63,3 +63,18 @@ def test_scripting_api(small_campaign: Path) -> None:
         open_campaign(small_campaign / "runs")
     with pytest.raises(AnalysisError, match="no such run"):
         open_run(small_campaign / "nope.mcap")
+
+
+def test_test_day_example(tmp_path: Path) -> None:
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "test_day.py"), str(tmp_path / "day")],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "robot_0.mcap, robot_1.mcap" in res.stdout and "logger.csv" in res.stdout
+    assert "clock offset +42.500 s" in res.stdout, res.stdout
+    assert "no motion to align on" in res.stdout  # the parked vehicle, refused with its reason
+    camp = tmp_path / "campaign" / "runs"
+    assert (camp / "field-robot.mcap").is_file() and (camp / "field-parked.mcap").is_file()

@@ -17,6 +17,7 @@ from typing import Any
 from workbench import __version__
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
+from workbench.core.files import write_text_atomic
 from workbench.core.records import Limits, set_limits
 from workbench.core.store import is_uri
 from workbench.core.text import table, to_json
@@ -291,12 +292,42 @@ def _topic_overrides(items: list[str] | None) -> dict[str, str]:
 
 
 def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
+    from ingest import testday  # noqa: PLC0415
     from ingest.report_text import json_rows, render  # noqa: PLC0415
     from ingest.runner import ingest  # noqa: PLC0415
 
+    if not args.paths and not args.runs:
+        raise WorkbenchError("give the files or folders to ingest (or --runs RUNS.toml)")
+    if args.runs and args.dry_run:
+        raise WorkbenchError("--dry-run proposes a runs file; --runs ingests one: give one of them")
+    planned: list[Any] = []
+    refused: list[tuple[str, str]] = []
+    paths = list(args.paths)
+    if args.runs:
+        planned, paths = testday.load_runs(args.runs), []
+    elif not args.one_run_per_file:
+        planned, paths, refused, plans = testday.day_runs(paths)
+        if args.dry_run:
+            for pl in plans:
+                out = pl.folder / "runs.toml"
+                write_text_atomic(out, testday.runs_toml(pl))
+                if not args.json:
+                    print(testday.plan_text(pl))
+                    print(f"wrote {out}: edit it, then 'workbench ingest {pl.folder} --runs {out} --campaign DIR'")
+            if args.json:
+                print(to_json({"plans": [pl.to_json() for pl in plans], "not_planned": paths}))
+            elif not plans:
+                print("nothing to plan: --dry-run plans folders without a manifest.toml")
+            return 0
+    elif args.dry_run:
+        raise WorkbenchError("--dry-run plans the runs of a folder; it does not go with --one-run-per-file")
+    if args.campaign is None:
+        raise WorkbenchError("--campaign DIR is needed to ingest (only --dry-run goes without it)")
     rows = ingest(
-        args.paths,
+        paths,
         args.campaign,
+        runs=planned,
+        refused=refused,
         fmt=None if args.format == "auto" else args.format,
         mapping=args.mapping,
         workers=args.workers,
@@ -1158,11 +1189,27 @@ def build_parser() -> argparse.ArgumentParser:
         "ingest",
         help="field logs (CSV, ROS bags, ULog, DataFlash, WitMotion, .mat) into contract MCAP",
         description="Ingest files or folders into DIR/runs/*.mcap with an integrity report per source. "
-        "A folder with a manifest.toml is one run of several files.",
+        "A folder with a manifest.toml is one run of several files. A folder without one is a test day: "
+        "split recordings are joined, files grouped into runs by the motion they share, their clocks "
+        "aligned (--dry-run shows the plan and writes it as FOLDER/runs.toml; --runs FILE takes it back).",
         parents=[common],
     )
-    p.add_argument("paths", nargs="+", metavar="PATH", help="files or folders")
-    p.add_argument("--campaign", required=True, metavar="DIR", help="campaign folder the runs go into")
+    p.add_argument("paths", nargs="*", metavar="PATH", help="files or folders")
+    p.add_argument("--campaign", metavar="DIR", help="campaign folder the runs go into (not needed with --dry-run)")
+    p.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="plan the runs of each folder without a manifest: print them, each file with its reason, and write "
+        "FOLDER/runs.toml (nothing is ingested)",
+    )
+    p.add_argument(
+        "--runs", metavar="RUNS.toml", help="ingest the runs of a runs file (as --dry-run wrote it, or edited)"
+    )
+    p.add_argument(
+        "--one-run-per-file",
+        action="store_true",
+        help="no test-day plan: every file of a folder without a manifest is a run of its own",
+    )
     p.add_argument("--format", default="auto", help="auto (detect) or csv, ulog, dataflash, rosbag, mat, witmotion")
     p.add_argument(
         "--mapping", metavar="FILE", help="TOML mapping (default: a shipped one whose source pattern matches)"
@@ -1664,6 +1711,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     mcap_cli.register(sub, common)
     results_cli.register(sub, common)
+    EXAMPLES.update(mcap_cli.EXAMPLES | results_cli.EXAMPLES)
 
     p = sub.add_parser("demo", help="run the main job: a campaign of runs, checked with doctor", parents=[common])
     p.add_argument("--out", default="demo_out", metavar="DIR", help="campaign folder (default: demo_out)")

@@ -155,6 +155,28 @@ def _select_args(q: argparse.ArgumentParser) -> None:
     q.add_argument("--end-ns", type=int, metavar="NS", help="up to (not including) this log time (integer ns)")
 
 
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "mcap info": ("workbench mcap info run.mcap", "workbench mcap info a.mcap b.mcap --json"),
+    "mcap filter": (
+        "workbench mcap filter run.mcap -o imu.mcap --topic /imu",
+        "workbench mcap filter run.mcap -o part.mcap --regex '^/sonar' --from 10 --to 20",
+    ),
+    "mcap merge": (
+        "workbench mcap merge rec_0.mcap rec_1.mcap rec_2.mcap -o rec.mcap",
+        "workbench mcap merge robot.mcap logger.mcap -o both.mcap --shift logger.mcap=-42.5",
+    ),
+    "mcap split": (
+        "workbench mcap split run.mcap --out-dir pieces --every 60",
+        "workbench mcap split run.mcap --out-dir pieces --max-mb 100",
+    ),
+    "mcap cat": (
+        "workbench mcap cat run.mcap --topic /imu --to 1 | head",
+        "workbench mcap cat run.mcap --topic /odom --format csv -o odom.csv",
+        "workbench mcap cat run.mcap --topic /imu --format parquet -o imu.parquet",
+    ),
+}
+
+
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
         "mcap",
@@ -164,13 +186,13 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     msub = p.add_subparsers(dest="mcap_command", metavar="ACTION", required=True)
     q = msub.add_parser("info", help="topics, counts, rates, time range, size per topic", parents=[common])
-    q.add_argument("files", nargs="+", metavar="FILE.mcap")
+    q.add_argument("files", nargs="+", metavar="FILE.mcap", help="MCAP files")
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_info)
 
     q = msub.add_parser("filter", help="topics by name or regex and a time range, to a new file", parents=[common])
-    q.add_argument("file", metavar="IN.mcap")
-    q.add_argument("-o", "--out", required=True, metavar="OUT.mcap")
+    q.add_argument("file", metavar="IN.mcap", help="the file to filter")
+    q.add_argument("-o", "--out", required=True, metavar="OUT.mcap", help="the new file")
     _select_args(q)
     q.add_argument("--compression", default="zstd", choices=["zstd", "lz4", ""], help="of rewritten chunks")
     q.add_argument("--json", action="store_true", help="print JSON")
@@ -181,8 +203,8 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="several files into one in log-time order (schemas and channels once, attachments and metadata kept)",
         parents=[common],
     )
-    q.add_argument("files", nargs="+", metavar="IN.mcap")
-    q.add_argument("-o", "--out", required=True, metavar="OUT.mcap")
+    q.add_argument("files", nargs="+", metavar="IN.mcap", help="the files to merge (any order)")
+    q.add_argument("-o", "--out", required=True, metavar="OUT.mcap", help="the merged file")
     q.add_argument(
         "--shift",
         action="append",
@@ -196,12 +218,12 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     q.set_defaults(func=cmd_merge)
 
     q = msub.add_parser("split", help="a file cut by time or by size (OUT_DIR/<name>_<k>.mcap)", parents=[common])
-    q.add_argument("file", metavar="IN.mcap")
-    q.add_argument("--out-dir", required=True, metavar="DIR")
+    q.add_argument("file", metavar="IN.mcap", help="the file to split")
+    q.add_argument("--out-dir", required=True, metavar="DIR", help="where the pieces go")
     how = q.add_mutually_exclusive_group(required=True)
     how.add_argument("--every", type=float, metavar="S", help="a new piece every S seconds of log time")
     how.add_argument("--max-mb", type=float, metavar="MB", help="a new piece when one reaches MB of messages")
-    q.add_argument("--compression", default="zstd", choices=["zstd", "lz4", ""])
+    q.add_argument("--compression", default="zstd", choices=["zstd", "lz4", ""], help="of the pieces' chunks")
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_split)
 
@@ -210,7 +232,7 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
         help="messages as ndjson or CSV (flat field names, integer-ns times), or one topic to Parquet",
         parents=[common],
     )
-    q.add_argument("file", metavar="IN.mcap")
+    q.add_argument("file", metavar="IN.mcap", help="the file to print")
     _select_args(q)
     q.add_argument("--format", default="ndjson", choices=["ndjson", "csv", "parquet"], help="default ndjson")
     q.add_argument("-o", "--out", metavar="FILE", help="write here (default: standard output; parquet needs it)")

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import platform
 import re
@@ -82,6 +83,7 @@ class Spec:
     derive: dict[str, str]  # summary name -> "deriver step"
     inputs: tuple[str, ...] = ()  # files whose bytes join the fingerprint
     config: str | None = None  # a --config file every step runs with
+    code: tuple[str, ...] = ()  # more code (globs) whose text joins the fingerprint
 
 
 @dataclass(frozen=True)
@@ -121,10 +123,11 @@ def code_files(patterns: tuple[str, ...] = SIMULATOR_CODE) -> list[Path]:
     return sorted({p for pat in patterns for p in ROOT.glob(pat) if p.is_file()})
 
 
-def fingerprint(config: Config, inputs: tuple[str, ...] = ()) -> str:
-    """The digest (16 hex digits) of the simulator's code, its configuration and ``inputs``."""
+def fingerprint(config: Config, inputs: tuple[str, ...] = (), code: tuple[str, ...] = ()) -> str:
+    """The digest (16 hex digits) of the simulator's code (and ``code``), its configuration and
+    ``inputs``."""
     h = hashlib.sha256()
-    for p in code_files():
+    for p in code_files((*SIMULATOR_CODE, *code)):
         h.update(p.relative_to(ROOT).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
     conf = config.to_dict()
     h.update(json.dumps({k: conf.get(k) for k in CONFIG_SECTIONS}, sort_keys=True, default=str).encode())
@@ -171,7 +174,12 @@ def load_spec(name: str) -> Spec:
         dict(derive),
         tuple(str(x) for x in raw.get("inputs", [])),
         raw.get("config"),
+        tuple(str(x) for x in raw.get("code", [])),
     )
+
+
+def spec_fingerprint(spec: Spec) -> str:
+    return fingerprint(spec_config(spec), tuple(str((ROOT / i).resolve()) for i in spec.inputs), spec.code)
 
 
 def spec_config(spec: Spec) -> Config:
@@ -257,7 +265,23 @@ def closed_loop_summary(out: dict[str, Any]) -> dict[str, Any]:
                 "DSE margin max": f"{s['dse_margin']['max']:.3f}" if s.get("dse_margin") else "-",
             }
         )
-    return {"table": rows, "above_critical_where_expert_below": out.get("model_above_critical_where_expert_below")}
+    goal = "-"
+    m, e = out.get("model"), out.get("expert")
+    if m and e:
+        n = int(out["runs"])
+        gap = 100.0 * (e["successes"] - m["successes"]) / max(1, n)
+        allowed = math.ceil(wilson(int(e["collisions"]), n)[1] * n)
+        met = gap <= 2.0 and m["collisions"] <= allowed
+        goal = (
+            f"{'met' if met else 'missed'}: success {gap:+.1f} points from the expert's (at most 2), "
+            f"{m['collisions']} collisions against at most {allowed} (the expert's {e['collisions']} and its "
+            "Wilson interval's upper end)"
+        )
+    return {
+        "table": rows,
+        "above_critical_where_expert_below": out.get("model_above_critical_where_expert_below"),
+        "goal": goal,
+    }
 
 
 def dagger_summary(out: dict[str, Any]) -> dict[str, Any]:
@@ -301,6 +325,9 @@ def _machine() -> str:
 
 
 def _argv(step: Step, spec: Spec, work: Path, workers: int, executor: str, address: str | None) -> list[str]:
+    if step.argv and step.argv[0] == "python":
+        fill_py = {"work": str(work), "root": str(work.parent), "workers": str(workers)}
+        return [a.format(**fill_py) for a in step.argv]
     fill = {
         "work": str(work),
         "root": str(work.parent),  # shared by every spec: campaigns two documents use are made once
@@ -327,7 +354,7 @@ def run(
     """Run a spec's steps (each step's JSON kept in ``work/NAME/``, so a run resumes) and write
     ``docs/results/NAME.json``; returns its path."""
     spec = load_spec(name)
-    fp = fingerprint(spec_config(spec), spec.inputs)
+    fp = spec_fingerprint(spec)
     folder = Path(work).expanduser() / name
     folder.mkdir(parents=True, exist_ok=True)
     steps: dict[str, Any] = {}
@@ -344,11 +371,13 @@ def run(
                 timing.append({"step": step.name, "command": _shown(argv), "wall_s": kept["wall_s"]})
                 continue
         if progress:
-            print(f"{name}/{step.name}: workbench {_shown(argv)}", file=sys.stderr)
+            print(f"{name}/{step.name}: {_shown(argv)}", file=sys.stderr)
         t0 = time.monotonic()
         # stdout is the step's JSON; its messages and progress (stderr) reach the user as they come
+        # a step is a workbench command, or "python SCRIPT ..." (a script of this repository)
+        cmd = [sys.executable, *argv[1:]] if argv[0] == "python" else [sys.executable, "-m", "workbench", *argv]
         proc = subprocess.run(
-            [sys.executable, "-m", "workbench", *argv],
+            cmd,
             stdout=subprocess.PIPE,
             stderr=None if progress else subprocess.PIPE,
             text=True,
@@ -528,8 +557,7 @@ def check() -> CheckReport:
             rep.problems.append(Finding(rel, f"marked current but there is no spec docs/results/specs/{name}.toml"))
             continue
         if name not in today:
-            spec = load_spec(name)
-            today[name] = fingerprint(spec_config(spec), spec.inputs)
+            today[name] = spec_fingerprint(load_spec(name))
         if parts.get("fingerprint") != today[name]:
             rep.problems.append(
                 Finding(
@@ -552,7 +580,7 @@ def check() -> CheckReport:
         rep.current.append(rel)
     sample = _sample_logs_problem()
     if sample:
-        rep.problems.append(Finding("sample_logs/FINGERPRINT", sample))
+        rep.problems.append(Finding("sample_logs/fingerprint.json", sample))
     readme = README.read_text()
     if README_BEGIN in readme:
         block = readme_block()
@@ -573,10 +601,13 @@ def check() -> CheckReport:
 
 def _sample_logs_problem() -> str | None:
     """Why the sample rig logs no longer match today's simulator (None when they do)."""
-    path = ROOT / "sample_logs" / "FINGERPRINT"
+    path = ROOT / "sample_logs" / "fingerprint.json"
     if not (ROOT / "sample_logs").is_dir():
         return None
-    made = path.read_text().split()[0] if path.is_file() and path.read_text().strip() else None
+    try:
+        made = json.loads(path.read_text()).get("fingerprint") if path.is_file() else None
+    except (json.JSONDecodeError, AttributeError):
+        made = None
     today = fingerprint(Config())
     if made != today:
         return (

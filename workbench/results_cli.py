@@ -53,6 +53,16 @@ def cmd_check(args: argparse.Namespace, cfg: Config) -> int:
     return 0 if rep.ok else 1
 
 
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "results run": (
+        "workbench results run expert-paper-500",
+        "workbench results run all --executor ray --address auto",
+    ),
+    "results render": ("workbench results render", "workbench results render closed-loop-test"),
+    "results check": ("workbench results check", "workbench results check --json"),
+}
+
+
 def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = sub.add_parser(
         "results",

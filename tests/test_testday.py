@@ -1,0 +1,122 @@
+"""A test day without a manifest: recordings joined, runs found, clocks aligned (ingest/testday.py,
+workbench/core/clocksync.py), and `workbench ingest FOLDER --dry-run / --runs`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ingest.testday import load_runs, plan, run_specs, runs_toml
+from workbench.core.clocksync import Signal, align
+from workbench.core.config import Config
+from workbench.core.logfile import LogReader
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "bench"))
+
+from testday import make_day, score  # noqa: E402
+
+
+def _signal(t0_s: float, n: int, rate: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    t = (t0_s + np.arange(n) / rate) * 1e9
+    v = np.convolve(rng.normal(size=n + 200), np.ones(100) / 100, "same")[100:-100] * 4
+    return t.astype(np.int64), v
+
+
+@pytest.mark.parametrize(("offset_s", "ppm"), [(0.05, 0.0), (-3.2, 60.0), (590.0, -100.0)])
+def test_an_offset_and_a_drift_are_found(offset_s: float, ppm: float) -> None:
+    t, v = _signal(1_700_000_000, 30_000, 100.0)  # 300 s at 100 Hz
+    ref = Signal(t, v, "ref", float(v.std()))
+    # another clock, sampled at 50 Hz: t_ref = t_other + offset + drift (t_other - its start)
+    sel = slice(1000, 29000, 2)
+    t_true = t[sel]
+    origin = t_true[0] - offset_s * 1e9
+    t_other = (origin + (t_true - origin - offset_s * 1e9) / (1 + ppm * 1e-6)).astype(np.int64)
+    other = Signal(t_other, v[sel] + np.random.default_rng(1).normal(0, 0.01, t_true.size), "other", 1.0)
+    res = align(ref, other)
+    assert res.ok, res.reason
+    assert abs(res.offset_ns / 1e9 - offset_s) < 0.002
+    assert abs(res.drift_ppm - ppm) < 10
+    assert np.abs(res.apply(t_other) - t_true).max() < 5e6  # within 5 ms everywhere
+
+
+def test_refusals_say_why() -> None:
+    t, v = _signal(1_700_000_000, 20_000, 100.0)
+    moving = Signal(t, v, "gyro", float(v.std()))
+    still = np.random.default_rng(2).normal(0, 0.001, t.size)
+    res = align(moving, Signal(t, still, "parked", float(still.std())))
+    assert not res.ok and "no motion" in res.reason and "parked" in res.reason
+    _, w = _signal(1_700_000_000, 20_000, 100.0, seed=9)  # another vehicle's motion
+    res = align(moving, Signal(t, w, "another", float(w.std())))
+    assert not res.ok and "no shared motion" in res.reason
+    wave = np.sin(2 * np.pi * np.arange(t.size) / 100 / 4.0)  # a 4 s period: every 4 s fits
+    res = align(Signal(t, wave, "a", 1.0), Signal(t + 1_500_000_000, wave, "b", 1.0))
+    assert not res.ok and ("periodic" in res.reason or "no clear offset" in res.reason)
+
+
+@pytest.fixture(scope="module")
+def day(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
+    d = tmp_path_factory.mktemp("day") / "day"
+    truths = make_day(d, 1, Config(), runs=3)  # two robots, the TurtleBot3 where the real logs are
+    return d, truths
+
+
+def test_a_test_day_is_planned_right(day: tuple[Path, list]) -> None:
+    folder, truths = day
+    res = score(folder, truths)
+    assert not res["wrong"], res["wrong"]
+    assert res["offsets"] and all(o["error_ms"] <= o["tolerance_ms"] for o in res["offsets"]), res["offsets"]
+    assert res["at_rest_refused"] and "no motion" in res["at_rest_reason"]
+    # runs.toml says the same as the plan, and reads back to the same runs
+    p = plan(folder)
+    (folder / "runs.toml").write_text(runs_toml(p))
+    back = load_runs(folder / "runs.toml")
+    want = run_specs(p)
+    assert [r.run_id for r in back] == [r.run_id for r in want]
+    for a, b in zip(back, want, strict=True):
+        assert [f.files for f in a.files] == [f.files for f in b.files]
+        assert [round(f.clock_offset_s, 9) for f in a.files] == [round(f.clock_offset_s, 9) for f in b.files]
+
+
+def test_ingest_a_day_from_the_command_line(day: tuple[Path, list], tmp_path: Path) -> None:
+    src, _ = day
+    folder = tmp_path / "day"
+    shutil.copytree(src, folder)
+    (folder / "runs.toml").unlink(missing_ok=True)
+
+    def wb(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "workbench", *args], capture_output=True, text=True, check=False)
+
+    dry = wb("ingest", str(folder), "--dry-run", "--json")
+    assert dry.returncode == 0, dry.stderr
+    planned = json.loads(dry.stdout)["plans"][0]
+    assert (folder / "runs.toml").is_file()
+    robot = next(r for r in planned["runs"] if r["run_id"] == "field-robot-a")
+    assert len(robot["files"]) == 2 and "follows" in robot["files"][1]["reason"]
+    run = wb("ingest", str(folder), "--runs", str(folder / "runs.toml"), "--campaign", str(tmp_path / "c"), "--json")
+    rows = {r["run_id"]: r for r in json.loads(run.stdout)["runs"]}
+    assert rows["field-robot-a"]["status"] == "ingested", rows["field-robot-a"]
+    with LogReader(tmp_path / "c" / "runs" / "field-robot-a.mcap") as r:
+        topics = r.topics()
+        assert "/robot-a-logger/imu" in topics and "/imu" in topics
+        a, b = r.read_columns("/imu"), r.read_columns("/robot-a-logger/imu")
+    # the logger's IMU on the robot's clock: the same yaw rate at the same times
+    za = np.interp(b["log_time"], a["log_time"], a["angular_velocity.z"])
+    assert np.corrcoef(za, b["angular_velocity.z"])[0, 1] > 0.99
+    # the logger recorded every second IMU sample: its first one is the robot's first, to 5 ms
+    assert abs(int(b["log_time"][0]) - int(a["log_time"][0])) < 5_000_000
+    bad = wb("ingest", str(folder), "--dry-run", "--runs", str(folder / "runs.toml"))
+    assert bad.returncode != 0 and "one of them" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_a_manifest_folder_inside_a_day_keeps_its_manifest(tmp_path: Path) -> None:
+    shutil.copytree(ROOT / "sample_logs" / "field-1", tmp_path / "day" / "rig")
+    p = plan(tmp_path / "day")
+    assert p.manual == [tmp_path / "day" / "rig"] and not p.runs
