@@ -352,8 +352,12 @@ def _load(
     renamed = bool((out_chan[keep] != chan[keep]).any())
     o, out_chan, lt, pt, ln = o[keep], out_chan[keep], lt[keep], pt[keep], ln[keep] + 31
     base = np.frombuffer(records, dtype=np.uint8)
-    batch = _Batch(base, out_chan.astype(np.uint16), lt, o, ln).take(np.arange(o.size))
+    batch = _Batch(base, out_chan.astype(np.uint16), lt, o, ln)
     shifted = src.shift_ns != 0
+    # a copy of the kept records where they change (a chunk's bytes are read-only) or where they
+    # lie in the mapped file itself (top-level messages: the map is closed when the tool ends)
+    if renamed or shifted or isinstance(records, mmap.mmap):
+        batch = batch.take(np.arange(o.size))
     if renamed or shifted:
         _rewrite(
             batch.records,
@@ -441,15 +445,23 @@ class _Out:
     def flush(self) -> None:
         if not self.pending:
             return
-        b = _concat(self.pending)
-        self.pending, self.pending_bytes = [], 0
+        pending, self.pending, self.pending_bytes = self.pending, [], 0
+        # the pending messages' records back to back, gathered once from each batch
+        records = b"".join(_messages_of(p.records, p.start, p.length) for p in pending if p.log.size)
+        length = np.concatenate([p.length for p in pending])
+        log = np.concatenate([p.log for p in pending])
+        chan = np.concatenate([p.chan for p in pending])
+        start = np.cumsum(length) - length
+        b = _Batch(np.frombuffer(records, dtype=np.uint8), chan, log, start, length)
         cum = np.cumsum(b.length)
         bounds = np.searchsorted(cum, np.arange(self.chunk_size, int(cum[-1]), self.chunk_size), side="left") + 1
         bounds = np.unique(np.concatenate([[0], bounds, [b.log.size]]))
         for a, z in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
-            data = _messages_of(b.records, b.start[a:z], b.length[a:z])
-            rel = np.cumsum(b.length[a:z]) - b.length[a:z]
-            chunk, index_bytes, ci = build_chunk(data, b.log[a:z], rel, b.chan[a:z], self.compression, 1, self.pos)
+            s0, s1 = int(b.start[a]), int(b.start[z - 1] + b.length[z - 1])
+            rel = b.start[a:z] - s0
+            chunk, index_bytes, ci = build_chunk(
+                records[s0:s1], b.log[a:z], rel, b.chan[a:z], self.compression, 1, self.pos
+            )
             self._emit(chunk)
             self._emit(index_bytes)
             self.chunks.append(ci)
@@ -634,7 +646,10 @@ def _stream(inputs: list[_Input], maps: list[dict[int, int]], sel: Selection, wh
     for k, piece in enumerate(pieces):
         if held.log.size:
             ready = held.log < piece.start
-            if ready.any():
+            if ready.all() and bool((np.diff(held.log) >= 0).all()):
+                yield held  # all of it, in order already: as it is
+                held = _Batch.empty()
+            elif ready.any():
                 order = np.flatnonzero(ready)
                 yield held.take(order[np.argsort(held.log[order], kind="stable")])
                 held = held.take(np.flatnonzero(~ready))
@@ -660,7 +675,7 @@ def _stream(inputs: list[_Input], maps: list[dict[int, int]], sel: Selection, wh
         if batch.log.size:
             held = _concat([held, batch]) if held.log.size else batch
     if held.log.size:
-        yield held.take(np.argsort(held.log, kind="stable"))
+        yield held if bool((np.diff(held.log) >= 0).all()) else held.take(np.argsort(held.log, kind="stable"))
 
 
 def merge(
@@ -863,16 +878,24 @@ def info(path: str | Path) -> FileInfo:
 # ------------------------------------------------------------------------------ cat
 
 
+WINDOW_BYTES = 32 << 20  # decompressed records a window of cat holds (memory stays near this)
+
+
 def _windows(path: Path, sel: Selection) -> list[tuple[int, int]]:
-    """Log-time windows [a, b) of about one chunk each, covering the selection."""
+    """Log-time windows [a, b) of about ``WINDOW_BYTES`` of chunk records each, covering the selection."""
     with LogReader(path) as r:
-        starts = sorted({ci.message_start_time for ci in r.index.summary.chunk_indexes})
+        chunks = sorted(r.index.summary.chunk_indexes, key=lambda c: c.message_start_time)
         lo, hi = r.index.start_ns, r.index.end_ns + 1
     if sel.start_ns is not None:
         lo = max(lo, sel.start_ns)
     if sel.end_ns is not None:
         hi = min(hi, sel.end_ns)
-    cuts = [t for t in starts if lo < t < hi][::4]  # about four chunks a window
+    cuts, held = [], 0
+    for ci in chunks:
+        if held >= WINDOW_BYTES and lo < ci.message_start_time < hi:
+            cuts.append(ci.message_start_time)
+            held = 0
+        held += ci.uncompressed_size
     edges = [lo, *cuts, hi]
     return [(a, b) for a, b in itertools.pairwise(edges) if b > a]
 
