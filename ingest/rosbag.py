@@ -32,6 +32,7 @@ from ingest.base import Damage, IngestError, RawStream, Source, time_base
 from ingest.mapping import Mapping
 from ingest.select import Candidate, derive
 from workbench.core import cdr
+from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import WorkbenchError
 
 NAME = "rosbag"
@@ -319,6 +320,11 @@ def _candidates(
     src: Source, bt: BagTopic, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None, sonar: dict[str, str]
 ) -> list[Candidate]:
     contract = CONTRACT_OF_TYPE.get(bt.msgtype) or sonar.get(bt.name)
+    named = TOPIC_BY_NAME.get(bt.name)
+    if named is not None and named.msgtype == bt.msgtype:
+        # a topic named as a contract topic of its type is that topic: /tracks/cmd (commands, a
+        # JointState) is not the measured /tracks/state its type alone would make it
+        contract = bt.name
     if bt.name in ("/tf", "/tf_static") and bt.msgtype == "tf2_msgs/msg/TFMessage":
         contract = bt.name
     if contract is None or not bt.known or not bt.payloads:
@@ -455,7 +461,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
 def _as(
     src: Source, bt: BagTopic, contract: str, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None
 ) -> list[Candidate]:
-    from workbench.core.contract import TOPIC_BY_NAME  # noqa: PLC0415
 
     spec = TOPIC_BY_NAME.get(contract)
     if spec is None or spec.msgtype != bt.msgtype:

@@ -297,7 +297,13 @@ def dagger_summary(out: dict[str, Any]) -> dict[str, Any]:
         }
         for r in out.get("rounds", [])
     ]
-    return {"table": rows, "chosen_round": out.get("chosen_round")}
+    first = (out.get("rounds") or [{}])[0]
+    return {
+        "table": rows,
+        "chosen_round": out.get("chosen_round"),
+        "first_epochs": first.get("epochs_run"),
+        "first_best_epoch": first.get("best_epoch"),
+    }
 
 
 DERIVERS = {"sweep": sweep_summary, "closed_loop": closed_loop_summary, "dagger": dagger_summary}
