@@ -252,8 +252,8 @@ def test_twin_fit_cli_writes_a_vehicle_replay_reads(tmp_path: Path) -> None:
 
 def test_physics_fit_recovers_the_rig_soil(tmp_path: Path) -> None:
     """make_sample_logs.py drove the rig on a firmer soil (K = 15 mm where Table IV has 25 mm).
-    With the other soil values and the rig's drive known, the fit from Table IV's K finds it within 25%: the physics
-    twin's cost surface is rugged below that scale (see docs/results/twin-turtlebot3.md)."""
+    With the other soil values known (the rig's drive is the simulator's default), the fit from Table IV's K finds it
+    within 25%: the physics twin's cost surface is rugged below that scale (see docs/results/twin-turtlebot3.md)."""
     from ingest.runner import ingest  # noqa: PLC0415
     from workbench.twin import fit  # noqa: PLC0415
 
@@ -264,9 +264,7 @@ def test_physics_fit_recovers_the_rig_soil(tmp_path: Path) -> None:
         sys.path.remove(str(ROOT / "sample_logs"))
     soil = PERTURBED["soil"]
     rows = ingest([str(ROOT / "sample_logs" / "field-1")], tmp_path, progress=False)
-    known = config_from_dict(
-        {"vehicle": PERTURBED["vehicle"], "soil": {k: v for k, v in soil.items() if k != "shear_modulus_m"}}
-    )
+    known = config_from_dict({"soil": {k: v for k, v in soil.items() if k != "shear_modulus_m"}})
     res = fit([rows[0]["path"]], known, "physics", ["shear_modulus_m"])
     got = res["params"]["shear_modulus_m"]["value"]
     assert got == pytest.approx(soil["shear_modulus_m"], rel=0.25)
