@@ -5,7 +5,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint typecheck results-check pytest bench bench-quick clean
+.PHONY: setup demo test test-fast lint typecheck results-check pytest bench bench-quick clean
 
 setup: $(STAMP)
 
@@ -39,6 +39,12 @@ results-check: $(STAMP)
 	$(BIN)/workbench results check
 
 test: lint typecheck results-check pytest
+
+# The quick inner loop: lint, types and the tests not marked slow (tests/conftest.py NOT_FAST).
+test-fast: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/mypy
+	$(BIN)/pytest -n $(PYTEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py

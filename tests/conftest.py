@@ -32,9 +32,27 @@ SLOW_FIRST = (
 )
 
 
+# Left out of ``make test-fast`` (the quick inner loop): the files above, and these, which build
+# campaigns, train, start clusters or run the simulator for minutes.
+NOT_FAST = (
+    *SLOW_FIRST,
+    "test_testday.py",
+    "test_examples.py",
+    "test_scale.py",
+    "test_sweep.py",
+    "test_live.py",
+    "test_results.py",
+    "test_report.py",
+    "test_analysis.py",
+)
+
+
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     rank = {name: i for i, name in enumerate(SLOW_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))  # stable: file order kept within
+    for item in items:
+        if item.path.name in NOT_FAST:
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.fixture(scope="session")
