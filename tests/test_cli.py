@@ -217,3 +217,14 @@ def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     recs = sorted(p.name for p in (tmp_path / "demo" / "recordings").glob("*.rrd"))
     assert recs == ["field-1-sim-vs-rig.rrd", "field-2-sim-vs-rig.rrd", "field-3-sim-vs-rig.rrd", "physics-sweep.rrd"]
     assert "open one with: rerun " in out
+
+
+def test_the_command_reference_is_current() -> None:
+    from workbench.cli import reference  # noqa: PLC0415
+
+    have = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    made = f"made with Python {sys.version_info.major}.{sys.version_info.minor},"
+    if made not in have:
+        pytest.skip("docs/cli.md was made with another Python, whose argparse wraps help otherwise")
+    want = reference()
+    assert have == want, "docs/cli.md is stale: python -m workbench.cli --reference > docs/cli.md"

@@ -1721,6 +1721,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def reference() -> str:
+    """docs/cli.md: every command's --help, in the parser's order (a test keeps the file current)."""
+    import os  # noqa: PLC0415
+
+    os.environ["COLUMNS"] = "100"  # the same wrapping wherever it is made
+    lines = [
+        "# Command reference",
+        "",
+        "Every command's `--help`, generated from the parser: `python -m workbench.cli --reference > docs/cli.md`",
+        f"(`tests/test_cli.py` fails when this file is not what the parser says; made with Python "
+        f"{sys.version_info.major}.{sys.version_info.minor}, whose argparse wraps it so).",
+        "",
+    ]
+
+    def walk(parser: argparse.ArgumentParser, path: str) -> None:
+        lines.extend([f"## `{path}`", "", "```text", parser.format_help().rstrip(), "```", ""])
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    walk(sub, f"{path} {name}")
+
+    walk(build_parser(), "workbench")
+    return "\n".join(lines).rstrip() + "\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import signal  # noqa: PLC0415
     import threading  # noqa: PLC0415
@@ -1729,6 +1754,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Ctrl-C stops every command, also one started where SIGINT was ignored (a shell's
         # background job, a service manager): Python then installs no handler of its own
         signal.signal(signal.SIGINT, signal.default_int_handler)
+    if list(argv if argv is not None else sys.argv[1:]) == ["--reference"]:
+        sys.stdout.write(reference())
+        return 0
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
