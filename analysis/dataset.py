@@ -47,6 +47,7 @@ from workbench.core.features import (
 )
 from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
+from workbench.core.stats import summary_stats
 
 __all__ = ["FEATURES", "TARGETS", "UNITS", "Windows", "export", "read_info", "run_steps"]
 SLOPE_CLASSES = {
@@ -175,26 +176,6 @@ def read_info(folder: str | Path) -> dict[str, Any]:
 
 
 FORMAT = "tracked-workbench-dataset/2"
-QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
-
-
-def summary_stats(v: np.ndarray) -> dict[str, Any]:
-    """min, max, mean, std (sample), count and the 1/10/50/90/99th percentiles of ``v``
-    (``(n,)`` or ``(n, k)``: then lists of k), as both data set formats store them."""
-    a = np.asarray(v, dtype=np.float64)
-    if a.shape[0] == 0:
-        return {"count": 0}
-    sd = np.std(a, axis=0, ddof=1) if a.shape[0] > 1 else np.zeros(a.shape[1:])
-    out: dict[str, Any] = {
-        "min": np.min(a, axis=0),
-        "max": np.max(a, axis=0),
-        "mean": np.mean(a, axis=0),
-        "std": sd,
-        "count": a.shape[0],
-    }
-    for q in QUANTILES:
-        out[f"q{round(q * 100):02d}"] = np.quantile(a, q, axis=0)
-    return {k: (x.tolist() if isinstance(x, np.ndarray) else x) for k, x in out.items()}
 
 
 def norm(stats: dict[str, dict[str, Any]], cols: tuple[str, ...] | list[str]) -> tuple[np.ndarray, np.ndarray]:

@@ -18,6 +18,7 @@ import polars as pl
 
 from analysis.frames import AnalysisError
 from workbench.core.features import FEATURES, TARGETS
+from workbench.core.stats import summary_stats
 
 CODEBASE_VERSION = "v3.0"
 TASKS = {
@@ -40,8 +41,6 @@ def _pa() -> Any:
 
 
 def _stats(a: np.ndarray) -> dict[str, list[Any]]:
-    from analysis.dataset import summary_stats  # noqa: PLC0415
-
     s = summary_stats(a.reshape(a.shape[0], -1))
     return {k: (v if isinstance(v, list) else [v]) for k, v in s.items()}
 

@@ -35,7 +35,7 @@ from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.reader import read_ros2_messages  # noqa: E402
 from mcap_ros2.writer import Writer as Ros2Writer  # noqa: E402
 
-from workbench.core.contract import schema_text  # noqa: E402
+from workbench.core.cdr import schema_text  # noqa: E402
 from workbench.core.doctor import doctor  # noqa: E402
 from workbench.core.logfile import LogReader, LogWriter  # noqa: E402
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from ingest.imu import ACCEL_CONVENTIONS
 from workbench import __version__
 from workbench.core import cdr
 from workbench.core.contract import (
@@ -42,6 +43,7 @@ from workbench.core.contract import (
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogWriter
 from workbench.core.plausibility import TopicSpan, span_warnings
+from workbench.core.rotations import matrix_from_rpy
 
 MAX_EXAMPLES = 20  # quarantined records kept verbatim per topic and reason
 GAP_FACTOR = 5.0
@@ -68,10 +70,32 @@ class ReadOptions:
                 raise IngestError(
                     f"--topic {contract}=...: {contract} is not a contract topic (known: {', '.join(sorted(TOPIC_BY_NAME))})"
                 )
-        from ingest.select import parse_accel, parse_mount  # noqa: PLC0415
-
         parse_mount(self.imu_mount)
         parse_accel(self.accel_convention)
+
+
+def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
+    """``auto`` | ``none`` | ``R,P,Y`` (degrees: the sensor's roll, pitch, yaw in base_link)."""
+    if text is None or text == "auto":
+        return "auto", None
+    if text == "none":
+        return "none", None
+    try:
+        r, p, y = (math.radians(float(x)) for x in text.split(","))
+    except ValueError as err:
+        raise IngestError(f"--imu-mount {text!r}: use auto, none or R,P,Y in degrees (e.g. 0,0,90)") from err
+    return "given", matrix_from_rpy(r, p, y)
+
+
+def parse_accel(text: str | None) -> str:
+    """``auto`` | ``specific-force`` | ``gravity`` (the driver reports gravity: specific force = -reading)."""
+    value = text or "auto"
+    if value not in ACCEL_CONVENTIONS:
+        raise IngestError(
+            f"--accel-convention {text!r}: use auto, specific-force (REP-145: +g on z at rest, level) or gravity "
+            "(the driver reports gravity: -g on z at rest, level)"
+        )
+    return value
 
 
 @dataclass

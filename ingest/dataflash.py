@@ -30,6 +30,7 @@ from ingest.base import Damage, IngestError, Source
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
+from workbench.core.rotations import matrices_from_rpy
 
 NAME = "dataflash"
 HEAD = b"\xa3\x95"
@@ -311,18 +312,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     return src
 
 
-def _rot(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
-    return np.stack(
-        [
-            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
-            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
-            np.stack([-sp, cp * sr, cp * cr], -1),
-        ],
-        1,
-    )
-
-
 def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], str]]) -> list[Candidate]:
     att = streams.get("ATT")
     out = []
@@ -346,7 +335,7 @@ def _imu_candidates(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], 
         if att is not None and all(k in att[1] for k in ("Roll", "Pitch", "Yaw")):
             ta, ac, _ = att
             idx = nearest_before(ta, t)
-            r = _rot(*(np.radians(ac[k].astype(np.float64)[idx]) for k in ("Roll", "Pitch", "Yaw")))
+            r = matrices_from_rpy(*(np.radians(ac[k].astype(np.float64)[idx]) for k in ("Roll", "Pitch", "Yaw")))
         imu_cols = imu_from_frd(t, gyro, acc, r)
         if r is None:
             imu_cols.pop("orientation.w", None)

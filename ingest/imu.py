@@ -24,6 +24,7 @@ import numpy as np
 from workbench.core.config import G
 from workbench.core.frames import enu_of, valid_fixes, yaw_of_quats
 from workbench.core.plausibility import rest_tilt_warning
+from workbench.core.rotations import matrix_from_rpy, quat_from_matrices, quat_to_matrix
 
 VEC = ("angular_velocity", "linear_acceleration")
 APPLY_ABOVE_DEG = 10.0  # auto mounting applies when gravity at rest is further than this from +z
@@ -110,24 +111,6 @@ def _rot_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.eye(3) + vx + vx @ vx * (1 / (1 + c))
 
 
-def rpy_matrix(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
 def matrix_rpy(r: np.ndarray) -> tuple[float, float, float]:
     pitch = -math.asin(max(-1.0, min(1.0, float(r[2, 0]))))
     return math.atan2(float(r[2, 1]), float(r[2, 2])), pitch, math.atan2(float(r[1, 0]), float(r[0, 0]))
@@ -161,7 +144,7 @@ def _estimate_mount(cols: dict[str, Any], rest: np.ndarray) -> dict[str, Any]:
                 axis = -axis
             yaw = -math.atan2(float(axis[1]), float(axis[0]))
     if yaw is not None:
-        r = rpy_matrix(0.0, 0.0, yaw) @ r
+        r = matrix_from_rpy(0.0, 0.0, yaw) @ r
     roll, pitch, yaw_all = matrix_rpy(r)
     out.update(
         found=True,
@@ -197,7 +180,6 @@ def _unit_quats(cols: dict[str, Any]) -> np.ndarray:
 
 
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
-    from ingest.mapping import quat_to_matrix  # noqa: PLC0415
 
     return quat_to_matrix(q)
 
@@ -548,7 +530,6 @@ def _decide(
 
 
 def _set_quats(cols: dict[str, Any], rm: np.ndarray) -> None:
-    from ingest.mapping import quat_from_matrices  # noqa: PLC0415
 
     q = quat_from_matrices(rm)
     for i, a in enumerate("xyzw"):

@@ -47,6 +47,7 @@ from workbench.core.contract import MSGDEFS, TOPIC_BY_NAME
 from workbench.core.errors import ContractError
 from workbench.core.files import read_toml
 from workbench.core.frames import Transform, parse_static
+from workbench.core.rotations import matrix_from_rpy, quat_from_euler, quat_from_matrices, quat_to_matrix
 
 UNITS: dict[str, float] = {
     "": 1.0,
@@ -355,52 +356,6 @@ def parse_times(values: list[str] | np.ndarray, unit: str) -> tuple[np.ndarray, 
     return out, ok
 
 
-def _rotation(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(roll),
-        math.sin(roll),
-        math.cos(pitch),
-        math.sin(pitch),
-        math.cos(yaw),
-        math.sin(yaw),
-    )
-    return np.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def quat_from_euler(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
-    """(n, 4) x, y, z, w quaternions from ZYX Euler angles (rad)."""
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.column_stack(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ]
-    )
-
-
-def quat_to_matrix(q: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) rotation matrices from (n, 4) x, y, z, w quaternions."""
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
-        ],
-        axis=1,
-    )
-
-
 def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[float, float, float], where: str) -> None:
     """Rotate an Imu's vectors (and orientation) into base_link, in place.
 
@@ -414,7 +369,7 @@ def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[floa
     for k in vec_keys:  # a component the source lacks is zero
         for a in "xyz":
             cols.setdefault(f"{k}.{a}", np.zeros(n))
-    mount = _rotation(*(math.radians(a) for a in rotation_deg))
+    mount = matrix_from_rpy(*(math.radians(a) for a in rotation_deg))
     if convention in BODY_TO_FLU:
         rot = BODY_TO_FLU[convention] @ mount
         for k in vec_keys:
@@ -594,60 +549,6 @@ def imu_from_frd(
     else:
         cols["orientation.w"] = 1.0
     return cols
-
-
-def quat_from_matrices(r: np.ndarray) -> np.ndarray:
-    """(n, 4) x, y, z, w from (n, 3, 3) rotation matrices (Shepperd's method, vectorised)."""
-    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
-    cand = np.stack([tr, r[:, 0, 0], r[:, 1, 1], r[:, 2, 2]], axis=1)
-    k = np.argmax(cand, axis=1)
-    q = np.zeros((r.shape[0], 4))
-    for case in range(4):
-        m = k == case
-        if not m.any():
-            continue
-        rr = r[m]
-        if case == 0:
-            s = np.sqrt(1.0 + tr[m]) * 2
-            q[m] = np.column_stack(
-                [
-                    (rr[:, 2, 1] - rr[:, 1, 2]) / s,
-                    (rr[:, 0, 2] - rr[:, 2, 0]) / s,
-                    (rr[:, 1, 0] - rr[:, 0, 1]) / s,
-                    0.25 * s,
-                ]
-            )
-        elif case == 1:
-            s = np.sqrt(1.0 + rr[:, 0, 0] - rr[:, 1, 1] - rr[:, 2, 2]) * 2
-            q[m] = np.column_stack(
-                [
-                    0.25 * s,
-                    (rr[:, 0, 1] + rr[:, 1, 0]) / s,
-                    (rr[:, 0, 2] + rr[:, 2, 0]) / s,
-                    (rr[:, 2, 1] - rr[:, 1, 2]) / s,
-                ]
-            )
-        elif case == 2:
-            s = np.sqrt(1.0 + rr[:, 1, 1] - rr[:, 0, 0] - rr[:, 2, 2]) * 2
-            q[m] = np.column_stack(
-                [
-                    (rr[:, 0, 1] + rr[:, 1, 0]) / s,
-                    0.25 * s,
-                    (rr[:, 1, 2] + rr[:, 2, 1]) / s,
-                    (rr[:, 0, 2] - rr[:, 2, 0]) / s,
-                ]
-            )
-        else:
-            s = np.sqrt(1.0 + rr[:, 2, 2] - rr[:, 0, 0] - rr[:, 1, 1]) * 2
-            q[m] = np.column_stack(
-                [
-                    (rr[:, 0, 2] + rr[:, 2, 0]) / s,
-                    (rr[:, 1, 2] + rr[:, 2, 1]) / s,
-                    0.25 * s,
-                    (rr[:, 1, 0] - rr[:, 0, 1]) / s,
-                ]
-            )
-    return q
 
 
 def nearest_before(t_src: np.ndarray, t_query: np.ndarray) -> np.ndarray:

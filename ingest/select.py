@@ -6,14 +6,13 @@ its mounting checked and, where the log has none, an orientation (``ingest.imu``
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ingest import imu
-from ingest.base import IngestError, ReadOptions, Source
+from ingest.base import IngestError, ReadOptions, Source, parse_accel, parse_mount
 
 OVERRIDE_HINT = 'override: workbench ingest --topic {c}=SOURCE, or "SOURCE" = "{c}" in the [topics] table of a mapping'
 
@@ -107,19 +106,6 @@ def choose(src: Source, contract: str, cands: list[Candidate], override: str | N
     return chosen
 
 
-def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
-    """``auto`` | ``none`` | ``R,P,Y`` (degrees: the sensor's roll, pitch, yaw in base_link)."""
-    if text is None or text == "auto":
-        return "auto", None
-    if text == "none":
-        return "none", None
-    try:
-        r, p, y = (math.radians(float(x)) for x in text.split(","))
-    except ValueError as err:
-        raise IngestError(f"--imu-mount {text!r}: use auto, none or R,P,Y in degrees (e.g. 0,0,90)") from err
-    return "given", imu.rpy_matrix(r, p, y)
-
-
 def derive(
     src: Source, cands: list[Candidate], opts: ReadOptions | None = None, overrides: dict[str, str] | None = None
 ) -> None:
@@ -151,17 +137,6 @@ def derive(
             src.reject(contract, "", "in the file but lost to damaged bytes (no decoder could read it)")
     for contract in set(overrides) - set(by_contract):
         choose(src, contract, [], overrides[contract])
-
-
-def parse_accel(text: str | None) -> str:
-    """``auto`` | ``specific-force`` | ``gravity`` (the driver reports gravity: specific force = -reading)."""
-    value = text or "auto"
-    if value not in imu.ACCEL_CONVENTIONS:
-        raise IngestError(
-            f"--accel-convention {text!r}: use auto, specific-force (REP-145: +g on z at rest, level) or gravity "
-            "(the driver reports gravity: -g on z at rest, level)"
-        )
-    return value
 
 
 def mount_and_orient(src: Source, cols: dict[str, Any], opts: ReadOptions | None = None) -> bool:

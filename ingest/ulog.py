@@ -25,9 +25,10 @@ from typing import Any
 import numpy as np
 
 from ingest.base import Damage, IngestError, Source
-from ingest.mapping import Mapping, imu_from_frd, nearest_before, quat_to_matrix
+from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
+from workbench.core.rotations import quat_to_matrix
 
 NAME = "ulog"
 MAGIC = b"ULog\x01\x12\x35"

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from ingest.base import IngestError, Source
-from ingest.mapping import Mapping, quat_from_euler, to_base_link
+from ingest.mapping import Mapping, to_base_link
+from workbench.core.rotations import quat_from_euler
 
 NAME = "witmotion"
 PACKET = 11

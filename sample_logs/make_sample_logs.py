@@ -25,11 +25,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from ingest.mapping import quat_to_matrix  # noqa: E402
 from ingest.witmotion import encode  # noqa: E402
 from sims.campaign import run  # noqa: E402
 from sims.scenario import FIELD_PRESETS, preset_scenario  # noqa: E402
 from workbench.core.config import Config, config_from_dict  # noqa: E402
+from workbench.core.rotations import quat_to_matrix  # noqa: E402
 from workbench.results import fingerprint  # noqa: E402
 
 # Field-like perturbations: a firmer, more frictional soil than Table IV (asphalt-like test

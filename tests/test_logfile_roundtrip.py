@@ -13,7 +13,8 @@ from mcap_ros2.reader import read_ros2_messages
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from workbench.core import cdr
-from workbench.core.contract import MSGDEFS, TOPICS, schema_text
+from workbench.core.cdr import schema_text
+from workbench.core.contract import MSGDEFS, TOPICS
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.logfile import LogReader, LogWriter
 

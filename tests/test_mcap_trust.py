@@ -28,7 +28,7 @@ from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
 from workbench.core import cdr
-from workbench.core.contract import schema_text
+from workbench.core.cdr import schema_text
 from workbench.core.doctor import doctor, recover
 from workbench.core.errors import LogFileError
 from workbench.core.logfile import LogReader, LogWriter

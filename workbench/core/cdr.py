@@ -715,3 +715,10 @@ def encode_columns(msgtype: str, n: int, columns: dict[str, Any]) -> np.ndarray 
                 raise ContractError(f"{msgtype}.{leaf.name} needs shape (n, {leaf.shape}), got {arr.shape}")
             rec[leaf.name] = arr
     return rows
+
+
+def schema_text(msgtype: str) -> str:
+    """The ros2msg schema of ``msgtype``: its definition, then each dependency after a separator."""
+    if msgtype not in MSGDEFS:
+        raise KeyError(msgtype)
+    return schema_bundle(msgtype)

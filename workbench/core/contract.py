@@ -196,15 +196,6 @@ def resolve_type(name: str, pkg: str) -> str:
     return name
 
 
-def schema_text(msgtype: str) -> str:
-    """The ros2msg schema of ``msgtype``: its definition, then each dependency after a separator."""
-    if msgtype not in MSGDEFS:
-        raise KeyError(msgtype)
-    from workbench.core.cdr import schema_bundle  # noqa: PLC0415 - cdr reads these definitions
-
-    return schema_bundle(msgtype)
-
-
 # What each analysis needs of the log contract (any one topic of a tuple does): an ingest of a log
 # that has none of them says so, and the catalogue lists the contract topics every run has.
 ANALYSIS_NEEDS: dict[str, tuple[str, ...]] = {

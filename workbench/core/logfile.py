@@ -32,7 +32,8 @@ import numpy as np
 
 from workbench import __version__
 from workbench.core import cdr
-from workbench.core.contract import TOPIC_BY_NAME, schema_text
+from workbench.core.cdr import schema_text
+from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.files import settled
 from workbench.core.frames import qos_profile

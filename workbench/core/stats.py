@@ -3,6 +3,11 @@
 from __future__ import annotations
 
 import math
+from typing import Any
+
+import numpy as np
+
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)  # the percentiles a data set's stats give
 
 
 def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -14,3 +19,22 @@ def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     mid = (p + z * z / (2 * n)) / d
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
     return (max(0.0, mid - half), min(1.0, mid + half))
+
+
+def summary_stats(v: np.ndarray) -> dict[str, Any]:
+    """min, max, mean, std (sample), count and the 1/10/50/90/99th percentiles of ``v``
+    (``(n,)`` or ``(n, k)``: then lists of k), as both data set formats store them."""
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape[0] == 0:
+        return {"count": 0}
+    sd = np.std(a, axis=0, ddof=1) if a.shape[0] > 1 else np.zeros(a.shape[1:])
+    out: dict[str, Any] = {
+        "min": np.min(a, axis=0),
+        "max": np.max(a, axis=0),
+        "mean": np.mean(a, axis=0),
+        "std": sd,
+        "count": a.shape[0],
+    }
+    for q in QUANTILES:
+        out[f"q{round(q * 100):02d}"] = np.quantile(a, q, axis=0)
+    return {k: (x.tolist() if isinstance(x, np.ndarray) else x) for k, x in out.items()}

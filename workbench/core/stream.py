@@ -24,7 +24,8 @@ from typing import IO, Any
 import numpy as np
 
 from workbench.core import cdr
-from workbench.core.contract import TOPIC_BY_NAME, schema_text
+from workbench.core.cdr import schema_text
+from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.frames import qos_profile
 from workbench.core.logfile import LIBRARY, MAGIC, build_chunk, write_tail

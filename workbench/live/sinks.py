@@ -11,8 +11,9 @@ from typing import Any
 import numpy as np
 
 from workbench.core import cdr
+from workbench.core.cdr import schema_text
 from workbench.core.config import Config
-from workbench.core.contract import TOPIC_BY_NAME, schema_text
+from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.frames import rpy_of_quat
 from workbench.live.online import LEVELS
 from workbench.live.sources import LiveError

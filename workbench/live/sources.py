@@ -232,7 +232,7 @@ class WitmotionSource(Source):
                 acc = [v * w.ACC_SCALE * w.G for v in a[:3]]
                 gyro = [math.radians(v * w.GYRO_SCALE) for v in g[:3]]
                 roll, pitch, yaw = (math.radians(v * w.ANGLE_SCALE) for v in e[:3])
-                from ingest.mapping import quat_from_euler  # noqa: PLC0415
+                from workbench.core.rotations import quat_from_euler  # noqa: PLC0415
 
                 q = quat_from_euler(np.array([roll]), np.array([pitch]), np.array([yaw]))[0].tolist()
                 out.append(
