@@ -123,3 +123,13 @@ def test_the_demo_self_consistency_check_agrees_on_every_preset(tmp_path: Path) 
             c.nominal_heading_max_error_deg is not None
             and c.nominal_heading_max_error_deg > 2 * c.heading_max_error_deg
         )
+
+
+def test_inputs_absent_here_are_a_note_not_a_failure(tree: Path) -> None:
+    specs = tree / "docs" / "results" / "specs"
+    toml = specs / "demo-doc.toml"
+    toml.write_text('inputs = ["no/such/field-log.bag"]\n' + toml.read_text())
+    results.render()
+    rep = results.check()
+    assert rep.ok, rep.problems
+    assert any("not here" in n.problem for n in rep.notes)

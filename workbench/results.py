@@ -81,7 +81,7 @@ class Spec:
     title: str
     steps: tuple[Step, ...]
     derive: dict[str, str]  # summary name -> "deriver step"
-    inputs: tuple[str, ...] = ()  # files whose bytes join the fingerprint
+    inputs: tuple[str, ...] = ()  # input files (their digest is checked where they are present)
     config: str | None = None  # a --config file every step runs with
     code: tuple[str, ...] = ()  # more code (globs) whose text joins the fingerprint
 
@@ -97,6 +97,7 @@ class CheckReport:
     current: list[str] = field(default_factory=list)
     historical: list[str] = field(default_factory=list)
     problems: list[Finding] = field(default_factory=list)
+    notes: list[Finding] = field(default_factory=list)  # what could not be checked here, and why
 
     @property
     def ok(self) -> bool:
@@ -108,6 +109,7 @@ class CheckReport:
             "current": self.current,
             "historical": self.historical,
             "problems": [{"document": p.document, "problem": p.problem} for p in self.problems],
+            "notes": [{"document": p.document, "note": p.problem} for p in self.notes],
         }
 
 
@@ -123,17 +125,25 @@ def code_files(patterns: tuple[str, ...] = SIMULATOR_CODE) -> list[Path]:
     return sorted({p for pat in patterns for p in ROOT.glob(pat) if p.is_file()})
 
 
-def fingerprint(config: Config, inputs: tuple[str, ...] = (), code: tuple[str, ...] = ()) -> str:
-    """The digest (16 hex digits) of the simulator's code (and ``code``), its configuration and
-    ``inputs``."""
+def fingerprint(config: Config, code: tuple[str, ...] = ()) -> str:
+    """The digest (16 hex digits) of the simulator's code (and ``code``) and its configuration."""
     h = hashlib.sha256()
     for p in code_files((*SIMULATOR_CODE, *code)):
         h.update(p.relative_to(ROOT).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
     conf = config.to_dict()
     h.update(json.dumps({k: conf.get(k) for k in CONFIG_SECTIONS}, sort_keys=True, default=str).encode())
+    return h.hexdigest()[:16]
+
+
+def inputs_digest(inputs: tuple[str, ...]) -> str | None:
+    """The digest of a spec's input files (paths as the spec names them, relative to the
+    repository), or None where one is absent (a checkout without ../shared/field_logs)."""
+    h = hashlib.sha256()
     for name in inputs:
-        path = Path(name).expanduser()
-        h.update(name.encode() + b"\0" + (sha256_of(path).encode() if path.is_file() else b"missing"))
+        path = ROOT / name
+        if not path.is_file():
+            return None
+        h.update(name.encode() + b"\0" + sha256_of(path).encode() + b"\0")
     return h.hexdigest()[:16]
 
 
@@ -179,7 +189,7 @@ def load_spec(name: str) -> Spec:
 
 
 def spec_fingerprint(spec: Spec) -> str:
-    return fingerprint(spec_config(spec), tuple(str((ROOT / i).resolve()) for i in spec.inputs), spec.code)
+    return fingerprint(spec_config(spec), spec.code)
 
 
 def spec_config(spec: Spec) -> Config:
@@ -361,6 +371,10 @@ def run(
     ``docs/results/NAME.json``; returns its path."""
     spec = load_spec(name)
     fp = spec_fingerprint(spec)
+    ins = inputs_digest(spec.inputs) if spec.inputs else None
+    if spec.inputs and ins is None:
+        missing = [i for i in spec.inputs if not (ROOT / i).is_file()]
+        raise ResultsError(f"{name}: its inputs are not here ({', '.join(missing)}); run it where they are")
     folder = Path(work).expanduser() / name
     folder.mkdir(parents=True, exist_ok=True)
     steps: dict[str, Any] = {}
@@ -413,6 +427,7 @@ def run(
         "meta": {
             "commit": _commit(),
             "fingerprint": fp,
+            "inputs": ins,
             "date": datetime.now(UTC).strftime("%Y-%m-%d"),
             "machine": _machine(),
             "wall_s": round(sum(t["wall_s"] for t in timing), 1),  # every step's, resumed ones included
@@ -488,7 +503,9 @@ def render_text(name: str) -> str:
     meta = data["meta"]
     body = fill(template.read_text(), data, _rel(template))
     head = (
-        f"<!-- results: current {name} fingerprint={meta['fingerprint']} -->\n"
+        f"<!-- results: current {name} fingerprint={meta['fingerprint']}"
+        + (f" inputs={meta['inputs']}" if meta.get("inputs") else "")
+        + " -->\n"
         f"<!-- made by 'workbench results run {name}' and 'workbench results render'; edit "
         f"docs/results/specs/{name}.md, not this file -->\n"
     )
@@ -564,6 +581,19 @@ def check() -> CheckReport:
             continue
         if name not in today:
             today[name] = spec_fingerprint(load_spec(name))
+        spec = load_spec(name)
+        if spec.inputs:
+            have = inputs_digest(spec.inputs)
+            if have is None:
+                rep.notes.append(Finding(rel, "its input files are not here: their digest is not checked"))
+            elif parts.get("inputs") != have:
+                rep.problems.append(
+                    Finding(
+                        rel,
+                        f"made from inputs {parts.get('inputs')}, these are {have}: run 'workbench results run {name}'",
+                    )
+                )
+                continue
         if parts.get("fingerprint") != today[name]:
             rep.problems.append(
                 Finding(

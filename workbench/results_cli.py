@@ -48,6 +48,8 @@ def cmd_check(args: argparse.Namespace, cfg: Config) -> int:
         return 0 if rep.ok else 1
     for f in rep.problems:
         print(f"{f.document}: {f.problem}")
+    for f in rep.notes:
+        print(f"note: {f.document}: {f.problem}")
     verdict = "OK" if rep.ok else f"{len(rep.problems)} problem(s)"
     print(f"results: {verdict}; {len(rep.current)} current, {len(rep.historical)} historical")
     return 0 if rep.ok else 1
