@@ -120,3 +120,46 @@ def test_a_manifest_folder_inside_a_day_keeps_its_manifest(tmp_path: Path) -> No
     shutil.copytree(ROOT / "sample_logs" / "field-1", tmp_path / "day" / "rig")
     p = plan(tmp_path / "day")
     assert p.manual == [tmp_path / "day" / "rig"] and not p.runs
+
+
+def _ros1_piece(path: Path, t0_s: float, n: int) -> None:
+    """A ROS 1 bag of n /imu messages at 100 Hz from t0_s, as `rosbag record --split` writes pieces."""
+    from rosbags.rosbag1 import Writer  # noqa: PLC0415
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    imu_t, hdr_t, time_t = T["sensor_msgs/msg/Imu"], T["std_msgs/msg/Header"], T["builtin_interfaces/msg/Time"]
+    vec, quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
+    z9 = np.zeros(9)
+    with Writer(path) as w:
+        conn = w.add_connection("/imu", imu_t.__msgtype__, typestore=ts)
+        for i in range(n):
+            t = int((t0_s + i / 100) * 1e9)
+            msg = imu_t(
+                header=hdr_t(seq=i, stamp=time_t(sec=t // 10**9, nanosec=t % 10**9), frame_id="imu"),
+                orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
+                orientation_covariance=z9,
+                angular_velocity=vec(x=0.0, y=0.0, z=float(np.sin(i / 50))),
+                angular_velocity_covariance=z9,
+                linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
+                linear_acceleration_covariance=z9,
+            )
+            w.write(conn, t, bytes(ts.serialize_ros1(msg, imu_t.__msgtype__)))
+
+
+def test_ros1_split_bags_become_one_recording_and_a_gap_keeps_them_apart(tmp_path: Path) -> None:
+    day = tmp_path / "day"
+    day.mkdir()
+    _ros1_piece(day / "drive_2024-07-26-19-52-18_0.bag", 1_721_000_000.0, 1000)  # 10 s
+    _ros1_piece(day / "drive_2024-07-26-19-52-18_1.bag", 1_721_000_010.0, 1000)  # right after
+    _ros1_piece(day / "drive_2024-07-26-19-52-18_2.bag", 1_721_000_500.0, 1000)  # 8 minutes later
+    p = plan(day)
+    groups = sorted(sorted(x.name for x in f.recording.files) for r in p.runs for f in r.files)
+    assert groups == [
+        ["drive_2024-07-26-19-52-18_0.bag", "drive_2024-07-26-19-52-18_1.bag"],
+        ["drive_2024-07-26-19-52-18_2.bag"],
+    ], groups
+    joined = next(f for r in p.runs for f in r.files if len(f.recording.files) == 2)
+    assert "2 pieces of one split recording" in joined.reason
+    assert joined.recording.source is not None and joined.recording.source.streams["/imu"].n == 2000
