@@ -20,12 +20,13 @@ import itertools
 import math
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, Source, join_sources
 from ingest.csvlog import closest_mapping, header_of
 from ingest.runner import (
     FORMATS,
@@ -57,16 +58,17 @@ class Recording:
     files: list[Path]
     format: str
     reason: str
-    label: str  # what the run is named after: the file's stem, the split's stem, the bag folder's name
+    name: str  # what the run is named after: the file's stem, the split's stem, the bag folder's name
     source: Source | None = None
     start_ns: int = 0
     end_ns: int = 0
     topics: frozenset[str] = frozenset()
     mapping: str | None = None
 
-    @property
-    def name(self) -> str:
-        return self.label
+    @cached_property
+    def signals(self) -> list[Signal]:
+        """Its yaw-rate signals (``motion``), found once."""
+        return motion(self.source) if self.source is not None else []
 
     @property
     def epoch(self) -> bool:
@@ -189,8 +191,19 @@ def _read(files: list[Path], reason: str, label: str) -> Recording:
     mapping, how = _mapping(files[0], fmt)
     if how:
         reason = f"{reason}, read with the {how}"
-    spec = FileSpec(str(files[0]), fmt, mapping, parts=tuple(str(f) for f in files))
-    src, _ = read_source(spec)
+    src, _ = read_source(FileSpec(str(files[0]), fmt, mapping, parts=tuple(str(f) for f in files)))
+    return _recording(files, fmt, reason, label, src, mapping)
+
+
+def _bag(pieces: list[Path], label: str) -> Recording:
+    """A rosbag2 folder's storage files, as one recording."""
+    if len(pieces) == 1:
+        return _read(pieces, "a rosbag2 recording", label)
+    return _read(pieces, f"a rosbag2 recording of {len(pieces)} files, in its metadata.yaml's order", label)
+
+
+def _recording(files: list[Path], fmt: str, reason: str, label: str, src: Source, mapping: str | None) -> Recording:
+    """A recording of what ``src`` holds: its time range and contract topics."""
     times = [
         (int(np.min(st.columns["log_time"])), int(np.max(st.columns["log_time"])))
         for st in src.streams.values()
@@ -198,7 +211,7 @@ def _read(files: list[Path], reason: str, label: str) -> Recording:
     ] + [(int(r.log_time.min()), int(r.log_time.max())) for r in src.raw.values() if r.n]
     start, end = (min(a for a, _ in times), max(b for _, b in times)) if times else (0, 0)
     topics = frozenset(t for t, st in src.streams.items() if st.n and st.kind == "contract" and t != "/tf_static")
-    return Recording(files, fmt, reason, label, src, start, end, topics, spec.mapping)
+    return Recording(files, fmt, reason, label, src, start, end, topics, mapping)
 
 
 def recordings(folder: Path, manual: list[Path] | None = None) -> tuple[list[Recording], list[tuple[str, str]]]:
@@ -207,13 +220,8 @@ def recordings(folder: Path, manual: list[Path] | None = None) -> tuple[list[Rec
     loose, bags, refused = _files(folder, manual if manual is not None else [])
     out: list[Recording] = []
     for pieces in bags:
-        label = pieces[0].parent.name
         try:
-            out.append(
-                _read(pieces, f"a rosbag2 recording of {len(pieces)} files, in its metadata.yaml's order", label)
-                if len(pieces) > 1
-                else _read(pieces, "a rosbag2 recording", label)
-            )
+            out.append(_bag(pieces, pieces[0].parent.name))
         except IngestError as err:
             refused.append((str(pieces[0].parent), str(err)))
     singles: list[Recording] = []
@@ -264,7 +272,12 @@ def _joined(chain: list[Recording], stem: str) -> Recording:
         f"{len(files)} pieces of one split recording ({stem}_<k>): each starts where the one before ended "
         f"(gaps {', '.join(f'{(b.start_ns - a.end_ns) / 1e9:.3f}' for a, b in itertools.pairwise(chain))} s)"
     )
-    return _read(files, reason, stem)
+    first = chain[0]
+    how = first.reason.partition(", read with ")[2]
+    if how:
+        reason = f"{reason}, read with {how}"
+    sources = [r.source for r in chain if r.source is not None]
+    return _recording(files, first.format, reason, stem, join_sources(sources), first.mapping)
 
 
 # ------------------------------------------------------------------------------ motion
@@ -311,10 +324,9 @@ def motion(src: Source) -> list[Signal]:
 
 def _best(ref: Recording, other: Recording, tried: list[dict[str, Any]]) -> Alignment | None:
     """The best alignment of ``other`` to ``ref`` over every pair of their signals (None: refused)."""
-    assert ref.source is not None and other.source is not None
     best: Alignment | None = None
-    for a in motion(ref.source):
-        for b in motion(other.source):
+    for a in ref.signals:
+        for b in other.signals:
             res = align(a, b, MAX_OFFSET_S)
             tried.append({"reference": ref.name, "other": other.name, **res.to_json()})
             if res.ok and (best is None or res.r > best.r):
@@ -336,8 +348,7 @@ def plan(folder: str | Path) -> Plan:
     root = Path(folder)
     manual: list[Path] = []
     if (root / "metadata.yaml").is_file():  # the folder is one rosbag2 recording
-        pieces = _bag_order(root)
-        recs = [_read(pieces, f"a rosbag2 recording of {len(pieces)} file(s), in its metadata.yaml's order", root.name)]
+        recs = [_bag(_bag_order(root), root.name)]
         refused: list[tuple[str, str]] = []
     else:
         recs, refused = recordings(root, manual)
@@ -390,7 +401,7 @@ def plan(folder: str | Path) -> Plan:
             rest = [a for a in mine if "no motion to align" in a["reason"] and a["reason"].startswith(a["signal"])]
             first = rest[0] if rest else max(mine, key=lambda a: a["correlation"])
             why += f" ({first['reason']})"
-        if rec.source is None or not motion(rec.source):
+        if not rec.signals:
             why += " (no yaw-rate signal to align it by)"
         runs.append(PlannedRun(rid, [PlannedFile(rec, 0, 0.0, f"{rec.reason}; {why}")]))
         leads.append(rec)

@@ -29,20 +29,17 @@ def _shift(value: str) -> tuple[str, int]:
     return path, _seconds_ns(secs)
 
 
-def _selection(args: argparse.Namespace, first_ns: int) -> mt.Selection:
-    start = args.start_ns if args.start_ns is not None else None
-    end = args.end_ns if args.end_ns is not None else None
-    if args.from_s is not None:
-        start = first_ns + args.from_s
-    if args.to_s is not None:
-        end = first_ns + args.to_s
+def _selection(args: argparse.Namespace, paths: list[str]) -> mt.Selection:
+    start, end = args.start_ns, args.end_ns
+    if args.from_s is not None or args.to_s is not None:
+        first_ns = mt.first_time(paths)  # --from/--to count from the first message (the files' index)
+        if args.from_s is not None:
+            start = first_ns + args.from_s
+        if args.to_s is not None:
+            end = first_ns + args.to_s
     if start is not None and end is not None and end <= start:
         raise mt.McapToolError("the time range is empty: the end must come after the start")
     return mt.Selection(tuple(args.topic or ()), args.regex, start, end)
-
-
-def _first_ns(paths: list[str]) -> int:
-    return min(mt.info(p).start_ns for p in paths) if paths else 0
 
 
 def _report(rep: mt.ToolReport, as_json: bool, verb: str) -> int:
@@ -89,7 +86,7 @@ def cmd_info(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_filter(args: argparse.Namespace, cfg: Config) -> int:
-    sel = _selection(args, _first_ns([args.file]))
+    sel = _selection(args, [args.file])
     return _report(mt.filter_file(args.file, args.out, sel, compression=args.compression), args.json, "kept")
 
 
@@ -98,7 +95,7 @@ def cmd_merge(args: argparse.Namespace, cfg: Config) -> int:
     unknown = set(shifts) - set(args.files)
     if unknown:
         raise mt.McapToolError(f"--shift names {', '.join(sorted(unknown))}, which is not among the files to merge")
-    sel = _selection(args, _first_ns(args.files))
+    sel = _selection(args, args.files)
     rep = mt.merge(
         args.files,
         args.out,
@@ -121,7 +118,7 @@ def cmd_split(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_cat(args: argparse.Namespace, cfg: Config) -> int:
-    sel = _selection(args, _first_ns([args.file]))
+    sel = _selection(args, [args.file])
     if args.format == "parquet":
         if not args.out or len(sel.topics) != 1 or args.regex:
             raise mt.McapToolError(

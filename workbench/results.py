@@ -341,9 +341,6 @@ def _machine() -> str:
 
 
 def _argv(step: Step, spec: Spec, work: Path, workers: int, executor: str, address: str | None) -> list[str]:
-    if step.argv and step.argv[0] == "python":
-        fill_py = {"work": str(work), "root": str(work.parent), "workers": str(workers)}
-        return [a.format(**fill_py) for a in step.argv]
     fill = {
         "work": str(work),
         "root": str(work.parent),  # shared by every spec: campaigns two documents use are made once
@@ -352,7 +349,7 @@ def _argv(step: Step, spec: Spec, work: Path, workers: int, executor: str, addre
         "address": address or "",
     }
     argv = [a.format(**fill) for a in step.argv]
-    if spec.config:
+    if spec.config and argv[:1] != ["python"]:  # a workbench command takes the spec's configuration
         argv = ["--config", str(ROOT / spec.config), *argv]
     return argv
 
@@ -561,7 +558,6 @@ def check() -> CheckReport:
     """Every document in docs/results/ current (its JSON renders to it, its fingerprint today's)
     or marked historical; the README's results block what the current JSON renders."""
     rep = CheckReport()
-    today: dict[str, str] = {}
     for doc in sorted(RESULTS.glob("*.md")):
         if doc.name == "README.md":
             continue  # what the folder is, not a result
@@ -579,9 +575,8 @@ def check() -> CheckReport:
         if not (SPECS / f"{name}.toml").is_file():
             rep.problems.append(Finding(rel, f"marked current but there is no spec docs/results/specs/{name}.toml"))
             continue
-        if name not in today:
-            today[name] = spec_fingerprint(load_spec(name))
         spec = load_spec(name)
+        today = spec_fingerprint(spec)
         if spec.inputs:
             have = inputs_digest(spec.inputs)
             if have is None:
@@ -594,11 +589,11 @@ def check() -> CheckReport:
                     )
                 )
                 continue
-        if parts.get("fingerprint") != today[name]:
+        if parts.get("fingerprint") != today:
             rep.problems.append(
                 Finding(
                     rel,
-                    f"made with fingerprint {parts.get('fingerprint')}, today's is {today[name]}: run "
+                    f"made with fingerprint {parts.get('fingerprint')}, today's is {today}: run "
                     f"'workbench results run {name}' and 'workbench results render', or mark it historical",
                 )
             )

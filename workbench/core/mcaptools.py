@@ -392,7 +392,6 @@ class _Out:
         self.span: list[int] = []
         self.pending: list[_Batch] = []
         self.pending_bytes = 0
-        self.bytes_written = 0
         self._emit(MAGIC)
         self._emit(Header(profile="ros2", library=LIBRARY).encode())
         self._emit(b"".join(s.encode() for s in schemas))
@@ -494,7 +493,6 @@ class _Out:
         except BaseException:
             self.abort()
             raise
-        self.bytes_written = self.path.stat().st_size
         return self.path
 
     def abort(self) -> None:
@@ -822,6 +820,18 @@ def split(
 # ------------------------------------------------------------------------------ info
 
 
+def first_time(paths: Sequence[str | Path]) -> int:
+    """The earliest log time of the files (from their indexes: no chunk is read)."""
+    starts = []
+    for p in paths:
+        src = _open(p)
+        try:
+            starts.append(src.index.start_ns)
+        finally:
+            src.close()
+    return min(starts) if starts else 0
+
+
 def info(path: str | Path) -> FileInfo:
     """Topics (type, count, rate, first and last time, bytes of their messages), the time range,
     size, chunks and compression, attachments and metadata of one file. Message bytes come from a
@@ -1012,6 +1022,7 @@ __all__ = [
     "ToolReport",
     "cat",
     "filter_file",
+    "first_time",
     "info",
     "merge",
     "split",
