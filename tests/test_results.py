@@ -69,6 +69,44 @@ def test_a_rendered_document_is_current_and_a_stale_one_fails(tree: Path) -> Non
     assert "not current" in rep.problems[0].problem
 
 
+def test_another_fingerprint_with_the_same_behaviour_stays_current(tree: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    res = tree / "docs" / "results"
+    eq = res / "equivalence.json"
+    monkeypatch.setattr(results, "EQUIVALENCE", eq)
+    data = json.loads((res / "demo-doc.json").read_text())
+    today = data["meta"]["fingerprint"]
+    data["meta"]["fingerprint"] = "1" * 16  # made by yesterday's code
+    (res / "demo-doc.json").write_text(json.dumps(data))
+    results.render()
+
+    def record(*pairs: tuple[str, str]) -> None:
+        eq.write_text(json.dumps({"entries": [{"fingerprint": f, "digest": d} for f, d in pairs]}))
+
+    record(("1" * 16, "aaaa"))  # only yesterday's recorded: stale
+    assert not results.check().ok
+    record(("1" * 16, "aaaa"), (today, "bbbb"))  # both, different runs: stale
+    assert not results.check().ok
+    record(("1" * 16, "aaaa"), (today, "aaaa"))  # both, the same runs: current, with a note saying why
+    rep = results.check()
+    assert rep.ok, rep.problems
+    assert any("runs the same" in n.problem and "aaaa" in n.problem for n in rep.notes)
+    eq.write_text("{not json")
+    with pytest.raises(results.ResultsError, match="equivalence"):
+        results.check()
+
+
+def test_the_recorded_behaviour_digest_is_what_todays_simulator_does() -> None:
+    """docs/results/equivalence.json cannot claim what the code does not do: today's fingerprint,
+    where it is recorded, has the digest today's runs give."""
+    from workbench.behaviour import behaviour_digest  # noqa: PLC0415
+
+    known = results.equivalences()
+    today = results.fingerprint(Config())
+    if today not in known:
+        pytest.skip("today's simulator fingerprint is not recorded (no document relies on its equivalence)")
+    assert behaviour_digest(2).digest == known[today]
+
+
 def test_a_hand_edited_document_or_readme_block_fails(tree: Path) -> None:
     res = tree / "docs" / "results"
     results.render()

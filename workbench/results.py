@@ -48,6 +48,7 @@ RESULTS = ROOT / "docs" / "results"
 SPECS = RESULTS / "specs"
 README = ROOT / "README.md"
 README_BEGIN, README_END = "<!-- results:begin -->", "<!-- results:end -->"
+EQUIVALENCE = RESULTS / "equivalence.json"  # simulator fingerprints whose runs are the same (workbench/behaviour.py)
 
 # What determines a simulated number (docs/results/README.md says so too).
 SIMULATOR_CODE = (
@@ -145,6 +146,63 @@ def inputs_digest(inputs: tuple[str, ...]) -> str | None:
             return None
         h.update(name.encode() + b"\0" + sha256_of(path).encode() + b"\0")
     return h.hexdigest()[:16]
+
+
+# ------------------------------------------------------------------------------ equivalence
+
+
+def equivalences() -> dict[str, str]:
+    """Simulator fingerprint -> behaviour digest, as ``results equivalence`` recorded them."""
+    if not EQUIVALENCE.is_file():
+        return {}
+    try:
+        entries = json.loads(EQUIVALENCE.read_text()).get("entries", [])
+        return {str(e["fingerprint"]): str(e["digest"]) for e in entries}
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError) as err:
+        raise ResultsError(f"{_rel(EQUIVALENCE)}: not an equivalence record ({err}); restore it from git") from None
+
+
+def same_behaviour(made: str | None, today: str) -> str | None:
+    """The behaviour digest both fingerprints share (None where either is unrecorded or they differ)."""
+    known = equivalences()
+    if made is None or made not in known or known.get(today) != known[made]:
+        return None
+    return known[made]
+
+
+def record_equivalence(workers: int = 2, progress: bool = True) -> dict[str, Any]:
+    """Digest today's simulator (workbench/behaviour.py) and record it under today's fingerprint."""
+    from workbench.behaviour import CANON, behaviour_digest  # noqa: PLC0415 - runs the simulator
+
+    today = fingerprint(Config())
+    t0 = time.perf_counter()
+    bd = behaviour_digest(workers, (lambda line: print(line, file=sys.stderr)) if progress else None)
+    known = equivalences()
+    if today in known and known[today] != bd.digest:
+        raise ResultsError(
+            f"{_rel(EQUIVALENCE)} records digest {known[today]} for fingerprint {today}, today's runs give "
+            f"{bd.digest}: the simulator is not deterministic, or the record was edited by hand"
+        )
+    data = json.loads(EQUIVALENCE.read_text()) if EQUIVALENCE.is_file() else {}
+    entries = [e for e in data.get("entries", []) if e.get("fingerprint") != today]
+    entry = {
+        "fingerprint": today,
+        "digest": bd.digest,
+        "commit": _commit(),
+        "date": datetime.now(UTC).strftime("%Y-%m-%d"),
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    entries.append(entry)
+    body = {
+        "about": "simulator fingerprints (workbench/results.py) with the behaviour digest of the runs "
+        "workbench/behaviour.py lists; equal digests: the code changed, no run did ('workbench results equivalence')",
+        "runs": [c.name for c in CANON],
+        "entries": entries,
+        "last": bd.to_json(),
+    }
+    write_text_atomic(EQUIVALENCE, json.dumps(body, indent=1) + "\n")
+    shares = sorted(f for f, d in equivalences().items() if d == bd.digest and f != today)
+    return {**entry, "runs": len(CANON), "same_as": shares}
 
 
 # ------------------------------------------------------------------------------ specs
@@ -589,12 +647,23 @@ def check() -> CheckReport:
                     )
                 )
                 continue
-        if parts.get("fingerprint") != today:
+        made = parts.get("fingerprint")
+        shared = None if made == today or spec.code or spec.config else same_behaviour(made, today)
+        if shared:
+            rep.notes.append(
+                Finding(
+                    rel,
+                    f"made with fingerprint {parts.get('fingerprint')}; today's code ({today}) runs the same "
+                    f"(behaviour digest {shared}, {_rel(EQUIVALENCE)})",
+                )
+            )
+        elif parts.get("fingerprint") != today:
             rep.problems.append(
                 Finding(
                     rel,
                     f"made with fingerprint {parts.get('fingerprint')}, today's is {today}: run "
-                    f"'workbench results run {name}' and 'workbench results render', or mark it historical",
+                    f"'workbench results run {name}' and 'workbench results render', or mark it historical "
+                    "(a change that leaves every run as it was: 'workbench results equivalence')",
                 )
             )
             continue
@@ -640,7 +709,7 @@ def _sample_logs_problem() -> str | None:
     except (json.JSONDecodeError, AttributeError):
         made = None
     today = fingerprint(Config())
-    if made != today:
+    if made != today and not same_behaviour(made, today):
         return (
             f"the sample rig logs were made with simulator fingerprint {made}, today's is {today}: "
             "run 'python sample_logs/make_sample_logs.py' and commit the logs"
@@ -656,4 +725,16 @@ def _doc_kind(name: str) -> str | None:
     return m["kind"] if m else None
 
 
-__all__ = ["CheckReport", "ResultsError", "check", "fingerprint", "load_spec", "render", "run", "spec_names"]
+__all__ = [
+    "CheckReport",
+    "ResultsError",
+    "check",
+    "equivalences",
+    "fingerprint",
+    "load_spec",
+    "record_equivalence",
+    "render",
+    "run",
+    "same_behaviour",
+    "spec_names",
+]

@@ -55,6 +55,19 @@ def cmd_check(args: argparse.Namespace, cfg: Config) -> int:
     return 0 if rep.ok else 1
 
 
+def cmd_equivalence(args: argparse.Namespace, cfg: Config) -> int:
+    res = results.record_equivalence(args.workers, progress=not args.json)
+    if args.json:
+        print(json.dumps(res, indent=1))
+        return 0
+    same = f"; the same runs as fingerprint(s) {', '.join(res['same_as'])}" if res["same_as"] else ""
+    print(
+        f"simulator fingerprint {res['fingerprint']}: behaviour digest {res['digest']} over {res['runs']} runs "
+        f"({res['wall_s']:.0f} s){same}; recorded in {results.EQUIVALENCE.relative_to(results.ROOT)}"
+    )
+    return 0
+
+
 EXAMPLES: dict[str, tuple[str, ...]] = {
     "results run": (
         "workbench results run expert-paper-500",
@@ -62,6 +75,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     ),
     "results render": ("workbench results render", "workbench results render closed-loop-test"),
     "results check": ("workbench results check", "workbench results check --json"),
+    "results equivalence": ("workbench results equivalence", "workbench results equivalence --workers 2 --json"),
 }
 
 
@@ -101,3 +115,14 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_check)
+    q = rsub.add_parser(
+        "equivalence",
+        help="digest what today's simulator writes on a fixed set of runs and record it with today's fingerprint",
+        description="After a change to the simulator's code that should change no run (a refactor): run the fixed "
+        "set of workbench/behaviour.py and record its digest under today's fingerprint in "
+        "docs/results/equivalence.json. Documents made with a fingerprint of the same digest stay current.",
+        parents=[common],
+    )
+    q.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N", help="runs in parallel")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=cmd_equivalence)
