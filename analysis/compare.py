@@ -561,7 +561,7 @@ def compare(
     if window_s is not None:
         steps = round(window_s * GRID_HZ)
         if steps < 2:
-            raise AnalysisError(f"--window {window_s:g}: give at least {2 / GRID_HZ:g} s")
+            raise AnalysisError(f" {window_s:g}: give at least {2 / GRID_HZ:g} s", param="window")
         out["windows"] = window_errors(hf, hs, gf, gs, steps, threshold, first)
     return out
 

@@ -48,6 +48,7 @@ from workbench.core.features import (
 from workbench.core.files import sha256_of
 from workbench.core.logfile import LogReader
 from workbench.core.stats import summary_stats
+from workbench.core.store import local_campaign
 
 __all__ = ["FEATURES", "TARGETS", "UNITS", "Windows", "export", "read_info", "run_steps"]
 SLOPE_CLASSES = {
@@ -237,23 +238,25 @@ def export(
     """Write ``campaign/datasets/<name>/`` (and, with ``fmt="lerobot"``, a LeRobot v3.0 data set
     in its ``lerobot/`` folder); return the folder. ``extras``: inputs beyond the paper's 12
     (``workbench.core.features.EXTRAS``), in that order after them."""
-    root = Path(campaign)
+    root = Path(local_campaign(campaign))
     if fmt not in ("native", "lerobot"):
-        raise AnalysisError(f"--format must be native or lerobot, got {fmt!r}")
+        raise AnalysisError(f" must be native or lerobot, got {fmt!r}", param="format")
     if not name or name != Path(name).name or name.startswith("."):
-        raise AnalysisError(f"--name {name!r}: give a plain folder name (no '/' or leading '.')")
+        raise AnalysisError(f" {name!r}: give a plain folder name (no '/' or leading '.')", param="name")
     bad = [e for e in extras if e not in EXTRAS]
     if bad or len(set(extras)) != len(extras):
-        raise AnalysisError(f"--extras {','.join(extras)}: choose each at most once from {', '.join(EXTRAS)}")
+        raise AnalysisError(f" {','.join(extras)}: choose each at most once from {', '.join(EXTRAS)}", param="extras")
     extras = tuple(e for e in EXTRAS if e in extras)
     feats = (*FEATURES, *extras)
     files = sorted((root / "runs").glob("*.mcap"))
     if not files:
         raise AnalysisError(f"{root}: the campaign has no runs (nothing in {root / 'runs'})")
     if window < 1 or not 0 < rate_hz <= 1000:
-        raise AnalysisError(f"--window must be >= 1 step and --rate in (0, 1000] Hz, got {window} and {rate_hz}")
+        raise AnalysisError(
+            f" must be >= 1 step and --rate in (0, 1000] Hz, got {window} and {rate_hz}", param="window"
+        )
     if fmt == "lerobot" and rate_hz != round(rate_hz):
-        raise AnalysisError(f"--rate {rate_hz:g}: LeRobot data sets need a whole number of frames per second")
+        raise AnalysisError(f" {rate_hz:g}: LeRobot data sets need a whole number of frames per second", param="rate")
     runs = []
     steps = []
     skipped: dict[str, str] = {}

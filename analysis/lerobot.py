@@ -36,7 +36,7 @@ def _pa() -> Any:
         import pyarrow as pa  # noqa: PLC0415
         import pyarrow.parquet as pq  # noqa: PLC0415
     except ImportError:
-        raise AnalysisError("--format lerobot needs pyarrow: pip install pyarrow") from None
+        raise AnalysisError(" lerobot needs pyarrow: pip install pyarrow", param="format") from None
     return pa, pq
 
 

@@ -42,6 +42,7 @@ from workbench.core.doctor import integrity_reports
 from workbench.core.errors import WorkbenchError
 from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
+from workbench.core.store import local_campaign
 
 KINDS = ("flat", "uphill", "downhill", "cross")
 OKABE_ITO = ("#0072B2", "#E69F00", "#009E73", "#CC79A7", "#56B4E9", "#D55E00", "#F0E442", "#000000")
@@ -307,7 +308,7 @@ def _per_run(
 
 def write_report(campaign: str | Path, config: Config, name: str = "report") -> Path:
     """Write ``campaign/reports/<name>/`` and return its folder."""
-    root = Path(campaign)
+    root = Path(local_campaign(campaign))
     runs = _runs(root) if (root / "runs").is_dir() else []
     if not runs:
         raise AnalysisError(f"{root}: the campaign has no runs to report on")
@@ -604,7 +605,7 @@ def _img(folder: Path, fn: str, cap: str) -> str:
     return f'<figure><img alt="{html.escape(cap)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(cap)}</figcaption></figure>'
 
 
-def summary(folder: Path) -> dict[str, Any]:
+def report_summary(folder: Path) -> dict[str, Any]:
     return {
         "report_md": str(folder / "report.md"),
         "report_html": str(folder / "report.html"),

@@ -145,7 +145,7 @@ def events(frame: pl.DataFrame) -> pl.DataFrame:
 SENSITIVITY = (0.5, 1.0, 2.0)  # the derivative window times these, for the verdict's sensitivity
 
 
-def summary(path: str | Path, config: Config) -> dict[str, Any]:
+def stability_summary(path: str | Path, config: Config) -> dict[str, Any]:
     """What ``analyze stability`` reports of one run.
 
     Two DSEs exist and are labelled as such: ``dse_max`` is the **offline** DSE, computed here from

@@ -95,7 +95,7 @@ def throughput(kind: str, workers: int, runs: int, repeat: int) -> tuple[float, 
                 limit=runs,
                 executor=kind,
                 progress=False,
-            )
+            ).rows
             rates.append(runs / (time.perf_counter() - t0))
             assert all(r["outcome"] != "failed" for r in rows)
             sizes.append(statistics.mean(Path(r["path"]).stat().st_size for r in rows))

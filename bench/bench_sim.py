@@ -83,7 +83,7 @@ def main() -> int:
     limit = 60 if args.quick else None
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        rows = sweep("paper-500", d, cfg, backend="physics", workers=2, limit=limit, progress=False)
+        rows = sweep("paper-500", d, cfg, backend="physics", workers=2, limit=limit, progress=False).rows
         wall = time.perf_counter() - t0
     ok = sum(r["outcome"] == "success" for r in rows)
     sweep_name = f"paper-500{' (first 60 runs)' if limit else ''} wall time, 2 workers"

@@ -68,7 +68,8 @@ class ReadOptions:
         for contract in self.topics:
             if contract not in TOPIC_BY_NAME:
                 raise IngestError(
-                    f"--topic {contract}=...: {contract} is not a contract topic (known: {', '.join(sorted(TOPIC_BY_NAME))})"
+                    f" {contract}=...: {contract} is not a contract topic (known: {', '.join(sorted(TOPIC_BY_NAME))})",
+                    param="topic",
                 )
         parse_mount(self.imu_mount)
         parse_accel(self.accel_convention)
@@ -83,7 +84,7 @@ def parse_mount(text: str | None) -> tuple[str, np.ndarray | None]:
     try:
         r, p, y = (math.radians(float(x)) for x in text.split(","))
     except ValueError as err:
-        raise IngestError(f"--imu-mount {text!r}: use auto, none or R,P,Y in degrees (e.g. 0,0,90)") from err
+        raise IngestError(f" {text!r}: use auto, none or R,P,Y in degrees (e.g. 0,0,90)", param="imu_mount") from err
     return "given", matrix_from_rpy(r, p, y)
 
 
@@ -92,8 +93,9 @@ def parse_accel(text: str | None) -> str:
     value = text or "auto"
     if value not in ACCEL_CONVENTIONS:
         raise IngestError(
-            f"--accel-convention {text!r}: use auto, specific-force (REP-145: +g on z at rest, level) or gravity "
-            "(the driver reports gravity: -g on z at rest, level)"
+            f" {text!r}: use auto, specific-force (REP-145: +g on z at rest, level) or gravity "
+            "(the driver reports gravity: -g on z at rest, level)",
+            param="accel_convention",
         )
     return value
 

@@ -34,6 +34,7 @@ from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.executor import make_executor
 from workbench.core.files import path_problem, read_toml, sha256_of, sha256_of_bytes, write_bytes_atomic
 from workbench.core.frames import Transform, parse_static, tf_columns
+from workbench.core.store import local_campaign
 
 INGESTER_VERSION = "ingest/1"
 FORMATS: dict[str, ModuleType] = {
@@ -624,6 +625,7 @@ def ingest(
     ``topics`` (contract topic -> source stream) overrides the choice of source streams;
     ``imu_mount`` is auto (default), none, or "R,P,Y" in degrees; ``accel_convention`` auto
     (default), specific-force or gravity."""
+    local_campaign(campaign)
     if fmt is not None and fmt not in FORMATS:
         raise IngestError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
     options = ReadOptions(dict(topics or {}), imu_mount, accel_convention)
@@ -641,7 +643,7 @@ def ingest(
     root = Path(campaign)
     runs_dir = (root / "runs").resolve()
     if on_duplicate_id not in DUPLICATE_ID_RULES:
-        raise IngestError(f"--on-duplicate-id {on_duplicate_id!r}: choose {', '.join(DUPLICATE_ID_RULES)}")
+        raise IngestError(f" {on_duplicate_id!r}: choose {', '.join(DUPLICATE_ID_RULES)}", param="on_duplicate_id")
     (root / "runs").mkdir(parents=True, exist_ok=True)
     known = _known_hashes(root)
     digests = recorded_digests(root)

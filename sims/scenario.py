@@ -224,8 +224,9 @@ def preset_scenario(
         )
     if roughness is not None:
         raise ScenarioError(
-            f"--roughness applies to the field presets and to encounters; {name} fixes its own ground "
-            "(paper-500 smooth, hard-300 a seeded class B-D)"
+            f" applies to the field presets and to encounters; {name} fixes its own ground "
+            "(paper-500 smooth, hard-300 a seeded class B-D)",
+            param="roughness",
         )
     if name == "hard-300":
         return hard_scenario(index, config or Config(), seed)
@@ -318,7 +319,7 @@ def requested(
     encounter of a Table I condition (slope default 0 deg on flat ground, else
     ``DEFAULT_SLOPE_DEG``; ``roughness`` lays a class over its ground)."""
     if seed < 0:
-        raise ScenarioError(f"--seed must be a non-negative integer, got {seed}")
+        raise ScenarioError(f" must be a non-negative integer, got {seed}", param="seed")
     if preset is not None:
         preset_size(preset)  # one clear line for an unknown preset
         shaped = [

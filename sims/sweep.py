@@ -17,7 +17,7 @@ catalogue, so no run crosses the driver's link.
 from __future__ import annotations
 
 import sys
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +110,53 @@ def simulate_task(task: Task) -> dict[str, Any]:
     return {**row, "mcap": data, "_index": task.index, "_worker": seen}
 
 
+@dataclass(frozen=True)
+class SweepResult:
+    """What a sweep did: the runs of the catalogue (done now or before), the tasks that failed
+    after the executor's retries (left out of the catalogue), and where the workers ran."""
+
+    preset: str
+    campaign: str
+    runs: list[dict[str, Any]]  # catalogue rows, sorted by run id; "skipped" / "redone" say how each came
+    failed: list[dict[str, Any]]  # run_id, outcome "failed", error
+    workers_seen: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def skipped(self) -> int:
+        return sum(bool(r.get("skipped")) for r in self.runs)
+
+    @property
+    def success(self) -> int:
+        return sum(r["outcome"] == "success" for r in self.runs)
+
+    @property
+    def not_successful(self) -> list[dict[str, Any]]:
+        return [r for r in self.runs if r["outcome"] != "success"]
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        """Every run and every failed task."""
+        return self.runs + self.failed
+
+    @property
+    def catalogue(self) -> str:
+        return (
+            f"{self.campaign.rstrip('/')}/catalog.parquet"
+            if is_uri(self.campaign)
+            else str(Path(self.campaign) / "catalog.parquet")
+        )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "campaign": self.campaign,
+            "runs": len(self.runs),
+            "skipped": self.skipped,
+            "success": self.success,
+            "rows": self.runs,
+            "failed_tasks": self.failed,
+        }
+
+
 def sweep(
     preset: str,
     campaign: str | Path,
@@ -121,12 +168,14 @@ def sweep(
     executor: str = "local",
     address: str | None = None,
     progress: bool = True,
-) -> list[dict[str, Any]]:
-    """Run (or resume) a preset into ``campaign``; returns one row per run, sorted by run id."""
+) -> SweepResult:
+    """Run (or resume) a preset into ``campaign``: every run of the catalogue, and the tasks that failed."""
     n = preset_size(preset)
+    if workers < 1:
+        raise ScenarioError(f"workers must be at least 1, got {workers}")
     if limit is not None:
         if limit < 1:
-            raise ScenarioError(f"--limit must be at least 1, got {limit}")
+            raise ScenarioError(f"limit must be at least 1, got {limit}")
         n = min(n, limit)
     store = Store(str(campaign)) if is_uri(campaign) else None
     root: str | Path = store.uri if store else Path(campaign)
@@ -183,11 +232,10 @@ def sweep(
             ex.close()
     rows.sort(key=lambda r: r["run_id"])
     write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
-    sweep.workers_seen = workers_seen  # type: ignore[attr-defined]  # for the tests and the bench
-    return rows + failures
+    return SweepResult(preset, str(root), rows, failures, workers_seen)
 
 
-def summary(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def success_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Success counts by condition (rows) and slope kind (columns), with totals."""
     kinds = ("flat", "uphill", "downhill", "cross")
     out = []

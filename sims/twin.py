@@ -277,7 +277,9 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def write_twin(path: str | Path, cfg: Config, out: str | Path, backend: str = "kinematic") -> dict[str, Any]:
-    """Replay the run at ``path`` and write the twin's contract MCAP to ``out``."""
+    """Replay the run at ``path`` and write the twin's contract MCAP to ``out`` (never over the run)."""
+    if Path(out).resolve() == Path(path).resolve():
+        raise TwinError(f"{out}: the twin must not overwrite the run it replays; give another file")
     rec, log = replay(path, cfg, backend)
     dest = write_sim_run(rec, out, cfg)
     return {

@@ -15,7 +15,7 @@ import pytest
 from analysis.derived import derivative, segments
 from analysis.frames import AnalysisError, align, cache_dir, topic_frame
 from analysis.peaks import peaks, rows
-from analysis.stability import events, stability_series, summary
+from analysis.stability import events, stability_series, stability_summary
 from workbench.core.config import Config
 from workbench.core.logfile import LogWriter
 
@@ -477,6 +477,6 @@ def test_the_derivatives_do_not_depend_on_the_loggers_rate(tmp_path: Path, confi
         for hz in (50, 250)
     ]
     assert fixed[1]["values"]["DSE (max)"] > 1.2 * fixed[0]["values"]["DSE (max)"]  # why it matters
-    s = summary(tmp_path / "m250.mcap", config)
+    s = stability_summary(tmp_path / "m250.mcap", config)
     assert s["window_samples"] == 11 and s["window_s"] == pytest.approx(0.04)
     assert [x["window_samples"] for x in s["sensitivity"]] == [5, 11, 21]

@@ -18,8 +18,6 @@ APPS = {
     "workbench.twin",
     "workbench.interop",
     "workbench.results",
-    "workbench.results_cli",
-    "workbench.mcap_cli",
 }
 FORBIDDEN = {
     "workbench/core": {"sims", "ingest", "analysis", "pybullet", "torch", *APPS},

@@ -326,17 +326,17 @@ def test_resume_redoes_a_run_whose_chunk_fails_its_crc(tmp_path: Path) -> None:
     from workbench.core.config import Config  # noqa: PLC0415
 
     camp = tmp_path / "camp"
-    rows = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False)
+    rows = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False).rows
     run = Path(rows[0]["path"])
     data = bytearray(run.read_bytes())
     start, _, _ = layout(bytes(data))[1]
     data[start + 200] ^= 0xFF  # inside the compressed records of the second chunk
     run.write_bytes(bytes(data))
     assert not doctor(run).ok
-    again = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False)
+    again = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False).rows
     assert not again[0]["skipped"] and "chunk at byte" in again[0]["redone"], again[0].get("redone")
     assert doctor(run).ok
-    third = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False)
+    third = sweep("paper-500", camp, Config(), backend="kinematic", limit=1, progress=False).rows
     assert third[0]["skipped"]
 
 

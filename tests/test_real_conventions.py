@@ -16,7 +16,7 @@ from rosbags.rosbag1 import Writer as Bag1
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from analysis.peaks import peaks
-from analysis.stability import summary
+from analysis.stability import stability_summary
 from ingest.report_text import json_rows, report_lines
 from ingest.runner import ingest
 from workbench.core.config import Config, G
@@ -62,7 +62,7 @@ def test_the_tracked_robot_is_upright_and_its_accelerometer_reports_gravity(wet:
 
 @needs
 def test_no_stability_event_while_the_tracked_robot_stands(wet: dict) -> None:
-    s = summary(wet["path"], Config())
+    s = stability_summary(wet["path"], Config())
     assert s["window_samples"] == 11 and s["window_s"] == pytest.approx(0.04, abs=1e-3)  # 250 Hz
     assert s["dse_max"] < s["dse_critical"]
     assert not [e for e in s["events"] if e["limit"] == "exceeded"]
@@ -234,7 +234,7 @@ def test_a_gyro_against_the_odometry_is_a_warning(tmp_path: Path) -> None:
     assert m["gyro_z"] == "as logged"
     rep2 = doctor(row["path"])
     assert rep2.ok and any("anti-correlated" in w for w in rep2.implausible) and "OK" not in rep2.verdict
-    assert any("anti-correlated" in w for w in summary(row["path"], Config())["warnings"])
+    assert any("anti-correlated" in w for w in stability_summary(row["path"], Config())["warnings"])
 
 
 def test_a_tf_burst_loses_nothing_and_a_true_duplicate_is_quarantined(tmp_path: Path) -> None:

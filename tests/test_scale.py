@@ -55,8 +55,10 @@ def test_ray_executor_runs_the_same_tasks(tmp_path: Path, config: Config) -> Non
             limit=3,
             executor="ray",
             progress=False,
-        )
-        local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False)
+        ).rows
+        local = sweep(
+            "paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False
+        ).rows
     finally:
         ray.shutdown()
     strip = [{k: v for k, v in r.items() if k not in ("path", "skipped")} for r in rows]
@@ -133,7 +135,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     camp = cluster["hidden"] / "camp"
     cfg = Config()
     try:
-        rows = sweep(
+        res = sweep(
             "paper-500",
             camp,
             cfg,
@@ -144,7 +146,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
             address=cluster["address"],
             progress=False,
         )
-        seen = list(sweep.workers_seen)  # type: ignore[attr-defined]
+        rows, seen = res.rows, res.workers_seen
         ing = ingest(
             [str(ROOT / "sample_logs" / "field-1"), str(ROOT / "sample_logs" / "field-2")],
             camp,
@@ -162,7 +164,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     assert len(files) == 6 and all(doctor(f).ok for f in files)
     cat = catalog.read(camp)
     assert sorted(cat["run_id"].to_list()) == sorted(f.stem for f in files)
-    local = sweep("paper-500", tmp_path / "local", cfg, backend="kinematic", workers=1, limit=4, progress=False)
+    local = sweep("paper-500", tmp_path / "local", cfg, backend="kinematic", workers=1, limit=4, progress=False).rows
     for r in local:
         assert Path(r["path"]).read_bytes() == (camp / "runs" / Path(r["path"]).name).read_bytes()
     assert ing[0]["reports"][0]["source_file"] != "" and "rt" not in ing[0]["reports"][0]["source_file"]
@@ -189,14 +191,16 @@ def test_workers_write_a_uri_campaign_the_driver_keeps_the_catalogue(cluster: di
             executor="ray",
             address=cluster["address"],
             progress=False,
-        )
+        ).rows
     finally:
         ray.shutdown()
     assert len(rows) == 4 and all(r["outcome"] != "failed" and r["path"].startswith(uri) for r in rows)
     files = sorted((share / "runs").glob("*.mcap"))
     assert len(files) == 4 and all(doctor(f).ok for f in files) and not list(share.rglob("*.tmp"))
     assert sorted(catalog.read(uri)["run_id"].to_list()) == [f.stem for f in files]
-    local = sweep("paper-500", tmp_path / "local", Config(), backend="kinematic", workers=1, limit=4, progress=False)
+    local = sweep(
+        "paper-500", tmp_path / "local", Config(), backend="kinematic", workers=1, limit=4, progress=False
+    ).rows
     for r in local:
         assert Path(r["path"]).read_bytes() == (share / "runs" / Path(r["path"]).name).read_bytes()
 
@@ -230,7 +234,7 @@ def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) 
             executor="ray",
             address=cluster["address"],
             progress=False,
-        )
+        ).rows
     finally:
         ray.shutdown()
         t.join()

@@ -11,7 +11,7 @@ import polars as pl
 import pytest
 
 from sims.scenario import FIELD_PRESETS, preset_scenario, preset_size
-from sims.sweep import summary, sweep
+from sims.sweep import success_table, sweep
 from workbench.core.config import Config
 from workbench.core.errors import ScenarioError
 
@@ -34,10 +34,10 @@ def test_field_presets_are_the_papers_scenarios(config: Config) -> None:
 
 
 def test_sweep_resumes_and_skips_finished_runs(tmp_path: Path, config: Config) -> None:
-    rows = sweep("paper-500", tmp_path, config, backend="kinematic", workers=1, limit=3, progress=False)
+    rows = sweep("paper-500", tmp_path, config, backend="kinematic", workers=1, limit=3, progress=False).rows
     assert [r["skipped"] for r in rows] == [False] * 3
     first = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "runs").iterdir()}
-    rows = sweep("paper-500", tmp_path, config, backend="kinematic", workers=2, limit=5, progress=False)
+    rows = sweep("paper-500", tmp_path, config, backend="kinematic", workers=2, limit=5, progress=False).rows
     assert sum(r["skipped"] for r in rows) == 3
     assert all((tmp_path / "runs" / n).stat().st_mtime_ns == t for n, t in first.items())
     cat = pl.read_parquet(tmp_path / "catalog.parquet")
@@ -53,7 +53,7 @@ def test_sweep_resumes_and_skips_finished_runs(tmp_path: Path, config: Config) -
         "min_clearance_m",
     }
     assert not list(tmp_path.glob("**/*.tmp"))
-    table = summary(rows)
+    table = success_table(rows)
     assert table[-1]["condition"] == "all"
 
 
@@ -75,7 +75,9 @@ def test_a_killed_sweep_leaves_nothing_partial(tmp_path: Path) -> None:
         from workbench.core.doctor import doctor  # noqa: PLC0415
 
         assert doctor(p).ok, p
-    rows = sweep("paper-500", tmp_path, Config(), backend="physics", workers=1, limit=len(runs) + 1, progress=False)
+    rows = sweep(
+        "paper-500", tmp_path, Config(), backend="physics", workers=1, limit=len(runs) + 1, progress=False
+    ).rows
     assert sum(r["skipped"] for r in rows) == len(runs)
 
 
@@ -112,16 +114,16 @@ def test_a_uri_campaign_takes_runs_from_the_workers_and_pulls_back(tmp_path: Pat
     from workbench.core.store import Store, StoreError  # noqa: PLC0415
 
     uri = (tmp_path / "shared" / "camp").as_uri()
-    rows = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=3, progress=False)
+    rows = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=3, progress=False).rows
     assert [r["path"].startswith(uri + "/runs/") for r in rows] == [True] * 3
-    local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False)
+    local = sweep("paper-500", tmp_path / "local", config, backend="kinematic", workers=1, limit=3, progress=False).rows
     shared = tmp_path / "shared" / "camp"
     for r in local:
         assert (shared / "runs" / Path(r["path"]).name).read_bytes() == Path(r["path"]).read_bytes()
     assert not list(shared.rglob("*.tmp"))
     cat = catalog.read(uri)
     assert sorted(cat["run_id"].to_list()) == sorted(r["run_id"] for r in rows)
-    again = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=4, progress=False)
+    again = sweep("paper-500", uri, config, backend="kinematic", workers=2, limit=4, progress=False).rows
     assert sum(bool(r.get("skipped")) for r in again) == 3 and len(catalog.read(uri)) == 4
 
     dest = tmp_path / "here"
@@ -136,7 +138,7 @@ def test_a_uri_campaign_takes_runs_from_the_workers_and_pulls_back(tmp_path: Pat
     assert (got["copied"], got["kept"]) == (0, 3)
     assert [p["run_id"] for p in got["problems"]] == [victim.stem] and "digest" in got["problems"][0]["reason"]
     assert not (dest / "runs" / victim.name).exists()
-    redo = sweep("paper-500", uri, config, backend="kinematic", workers=1, limit=4, progress=False)
+    redo = sweep("paper-500", uri, config, backend="kinematic", workers=1, limit=4, progress=False).rows
     assert [r["run_id"] for r in redo if r.get("redone")] == [victim.stem]  # the sweep redoes it
 
     store = Store(uri)

@@ -30,7 +30,7 @@ from analysis.report import write_report
 from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
-from sims.sweep import summary, sweep
+from sims.sweep import success_table, sweep
 from workbench.core.config import Config
 from workbench.core.doctor import doctor
 from workbench.core.text import table
@@ -160,14 +160,14 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     workers = os.cpu_count() or 1
     n_physics = 15 if quick else 60
     print(f"1/7 physics sweep: the first {n_physics} runs of paper-500 on {workers} workers -> {out / 'physics'}")
-    physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics)
+    physics = sweep("paper-500", out / "physics", config, backend="physics", workers=workers, limit=n_physics).rows
     bad = _check(physics)
-    print(table(summary(physics)))
+    print(table(success_table(physics)))
 
     print(f"\n2/7 field scenarios on the test ramp -> {out / 'field'}")
     field_rows = []
     for name in FIELD_PRESETS:
-        field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False)
+        field_rows += sweep(name, out / "field", config, backend="physics", workers=1, progress=False).rows
     bad += _check(field_rows)
     for r in field_rows:
         r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]

@@ -262,7 +262,7 @@ def spec_config(spec: Spec) -> Config:
 def sweep_summary(out: dict[str, Any]) -> dict[str, Any]:
     """A sweep's success with its interval, by condition and slope kind, per slope kind, and its
     failures (from ``sim sweep --json``)."""
-    from sims.sweep import summary  # noqa: PLC0415
+    from sims.sweep import success_table  # noqa: PLC0415
 
     rows = out["rows"]
     n, ok = len(rows), sum(r["outcome"] == "success" for r in rows)
@@ -307,7 +307,7 @@ def sweep_summary(out: dict[str, Any]) -> dict[str, Any]:
         "success_pct": round(100 * ok / max(1, n), 1),
         "wilson_lo_pct": round(100 * lo, 1),
         "wilson_hi_pct": round(100 * hi, 1),
-        "by_condition": summary(rows),
+        "by_condition": success_table(rows),
         "by_kind": kinds,
         "failures": failures,
         "dse_max": round(max((float(r["dse_max"]) for r in rows), default=0.0), 3),
@@ -662,8 +662,12 @@ def check() -> CheckReport:
                 Finding(
                     rel,
                     f"made with fingerprint {parts.get('fingerprint')}, today's is {today}: run "
-                    f"'workbench results run {name}' and 'workbench results render', or mark it historical "
-                    "(a change that leaves every run as it was: 'workbench results equivalence')",
+                    f"'workbench results run {name}' and 'workbench results render', or mark it historical"
+                    + (
+                        ""
+                        if spec.code or spec.config
+                        else " (a change that leaves every run as it was: 'workbench results equivalence')"
+                    ),
                 )
             )
             continue

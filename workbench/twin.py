@@ -28,6 +28,7 @@ from sims.twin import read_drive, write_twin
 from workbench.core.config import Config, SoilConfig, config_from_dict
 from workbench.core.drive import BOUNDS, PARAMS, Drive
 from workbench.core.errors import WorkbenchError
+from workbench.core.files import write_text_atomic
 
 SOIL_PARAMS = {f.name: f"soil.{f.name}" for f in fields(SoilConfig)}
 DEFAULT_PARAMS = {
@@ -45,9 +46,9 @@ def param_key(name: str, backend: str) -> str:
     """The config key a parameter lives under (``drive.lag_s``, ``soil.shear_modulus_m``, ...)."""
     table = PARAMS if backend == "kinematic" else {**SOIL_PARAMS, **PARAMS}
     if name not in table:
-        raise FitError(f"--params: {name!r} is not a {backend} twin parameter; choose from {', '.join(table)}")
+        raise FitError(f": {name!r} is not a {backend} twin parameter; choose from {', '.join(table)}", param="params")
     if backend == "physics" and name in PARAMS and name != "effective_track_width_m":
-        raise FitError(f"--params: {name} is a kinematic actuator parameter; the physics twin fits soil values")
+        raise FitError(f": {name} is a kinematic actuator parameter; the physics twin fits soil values", param="params")
     return table[name]
 
 
@@ -198,16 +199,16 @@ def fit(
     from scipy.optimize import least_squares  # noqa: PLC0415
 
     if backend not in DEFAULT_PARAMS:
-        raise FitError(f"--backend {backend!r}: choose kinematic or physics")
+        raise FitError(f" {backend!r}: choose kinematic or physics", param="backend")
     if backend == "physics" and cfg.drive.kind != "tracked":
         raise FitError(
             f"the physics twin models tracked vehicles; {cfg.drive.vehicle} is {cfg.drive.kind}: use --backend kinematic"
         )
     if not 0.1 <= train_fraction <= 0.9:
-        raise FitError(f"--train-fraction {train_fraction:g}: give a fraction in [0.1, 0.9]")
+        raise FitError(f" {train_fraction:g}: give a fraction in [0.1, 0.9]", param="train_fraction")
     names = list(params or DEFAULT_PARAMS[backend])
     if len(set(names)) != len(names) or not names:
-        raise FitError("--params: give distinct parameter names, e.g. lag_s,gain,effective_track_width_m")
+        raise FitError(": give distinct parameter names, e.g. lag_s,gain,effective_track_width_m", param="params")
     for n in names:
         param_key(n, backend)  # an unknown name is refused before any work
     logs = [load(p, cfg, train_fraction) for p in paths]
@@ -389,6 +390,28 @@ def held_out(
         "yaw_rate_rmse_rad_s": float(np.mean(rates)) if rates else None,
         "windows": len(heads),
     }
+
+
+def fit_and_write(
+    paths: list[str | Path],
+    cfg: Config,
+    out: str | Path,
+    backend: str = "kinematic",
+    params: list[str] | None = None,
+    train_fraction: float = 0.6,
+    window_s: float = 5.0,
+    force: bool = False,
+) -> dict[str, Any]:
+    """:func:`fit`, then write the vehicle description to ``out``: the fitted values only where
+    the fitted twin beat the nominal one on the held-out windows (or ``force``), else the nominal
+    ones (a fit worse than the prior is never written silently: ``written`` says which)."""
+    res = fit(paths, cfg, backend, params, train_fraction, window_s)
+    fitted, nominal = res.pop("config"), res.pop("nominal_config")
+    use_fitted = bool(res["fitted_better"] or force)
+    res["written"] = "fitted" if use_fitted else "nominal (the fit did not beat it; --force writes the fitted values)"
+    write_text_atomic(out, vehicle_toml(fitted if use_fitted else nominal, res))
+    res["out"] = str(out)
+    return res
 
 
 def vehicle_toml(cfg: Config, result: dict[str, Any]) -> str:

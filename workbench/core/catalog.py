@@ -233,7 +233,7 @@ def where(frame: Any, text: str) -> Any:
         return frame.filter(expr)
     except (pl.exceptions.PolarsError, OverflowError, TypeError, ValueError) as err:
         first = (str(err).splitlines() or [type(err).__name__])[0][:200]
-        raise CatalogError(f"--filter {text[:80]!r} cannot be evaluated on the catalogue ({first})") from err
+        raise CatalogError(f" {text[:80]!r} cannot be evaluated on the catalogue ({first})", param="filter") from err
 
 
 def filter_expr(text: str, columns: list[str] | dict[str, Any]) -> Any:
@@ -243,19 +243,23 @@ def filter_expr(text: str, columns: list[str] | dict[str, Any]) -> Any:
     from sqlglot import exp  # noqa: PLC0415
 
     if not isinstance(text, str) or not text.strip():
-        raise CatalogError("--filter is empty: give a condition such as \"condition = 4 AND outcome <> 'success'\"")
+        raise CatalogError(
+            " is empty: give a condition such as \"condition = 4 AND outcome <> 'success'\"", param="filter"
+        )
     if len(text) > MAX_FILTER:
-        raise CatalogError(f"--filter is longer than {MAX_FILTER} characters")
+        raise CatalogError(f" is longer than {MAX_FILTER} characters", param="filter")
     try:
         tree = sqlglot.parse_one(text)
     except (sqlglot.errors.ParseError, sqlglot.errors.TokenError) as err:
         first = str(err).splitlines()[0] if str(err) else "syntax error"
-        raise CatalogError(f'--filter does not parse ({first}); write a condition such as "slope_deg > 5"') from err
+        raise CatalogError(
+            f' does not parse ({first}); write a condition such as "slope_deg > 5"', param="filter"
+        ) from err
     except RecursionError as err:
-        raise CatalogError("--filter nests too deep") from err
+        raise CatalogError(" nests too deep", param="filter") from err
     if not isinstance(tree, exp.Condition) or isinstance(tree, exp.Query):
         raise CatalogError(
-            f"--filter must be a condition over catalogue columns, not a {type(tree).__name__} ({ALLOWED})"
+            f" must be a condition over catalogue columns, not a {type(tree).__name__} ({ALLOWED})", param="filter"
         )
     schema = columns if isinstance(columns, dict) else dict.fromkeys(columns)
     return _expr(tree, schema, 0)[0]
@@ -286,7 +290,7 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
     from sqlglot import exp  # noqa: PLC0415
 
     if depth > 64:
-        raise CatalogError("--filter nests too deep")
+        raise CatalogError(" nests too deep", param="filter")
 
     def e(n: Any) -> tuple[Any, str]:
         return _expr(n, schema, depth + 1)
@@ -315,7 +319,7 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
             (a, ka), (b, kb) = e(node.this), e(node.expression)
             for k in (ka, kb):
                 if k in ("str", "bool"):
-                    raise CatalogError(f"--filter: {node.sql()[:60]}: arithmetic takes numbers, not {k} values")
+                    raise CatalogError(f": {node.sql()[:60]}: arithmetic takes numbers, not {k} values", param="filter")
             if kind is exp.Div:
                 return a.cast(pl.Float64) / b.cast(pl.Float64), "float"
             if ka == "int" and kb == "int":
@@ -342,10 +346,10 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
         return -a, ka
     if isinstance(node, exp.Column):
         if node.table:
-            raise CatalogError(f"--filter: {node.sql()} names a table; name catalogue columns only")
+            raise CatalogError(f": {node.sql()} names a table; name catalogue columns only", param="filter")
         name = node.name
         if name not in schema:
-            raise CatalogError(f"--filter: no catalogue column {name!r} (columns: {', '.join(sorted(schema))})")
+            raise CatalogError(f": no catalogue column {name!r} (columns: {', '.join(sorted(schema))})", param="filter")
         return pl.col(name), _kind(schema[name])
     if isinstance(node, exp.Boolean):
         return pl.lit(bool(node.this)), "bool"
@@ -364,16 +368,18 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
         return (v >= lo) & (v <= hi), "bool"
     if isinstance(node, exp.In):
         if node.args.get("query") or node.args.get("unnest") or node.args.get("field"):
-            raise CatalogError("--filter: IN takes a list of values, not a query")
+            raise CatalogError(": IN takes a list of values, not a query", param="filter")
         values = []
         for item in node.expressions:
             if not isinstance(item, exp.Literal | exp.Neg):
-                raise CatalogError(f"--filter: IN takes literal values, got {item.sql()}")
+                raise CatalogError(f": IN takes literal values, got {item.sql()}", param="filter")
             values.append(_literal(item))
         v, kv = e(node.this)
         kinds = {_lit_kind(x) if not isinstance(x, str) else "str" for x in values}
         if "str" in kinds and len(kinds) > 1:
-            raise CatalogError(f"--filter: IN mixes text and numbers ({node.sql()[:60]}); give one kind of value")
+            raise CatalogError(
+                f": IN mixes text and numbers ({node.sql()[:60]}); give one kind of value", param="filter"
+            )
         for k in kinds:
             _comparable(kv, k, node)
 
@@ -388,12 +394,12 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
     if isinstance(node, exp.Like | exp.ILike):
         pat = node.expression
         if not (isinstance(pat, exp.Literal) and pat.is_string):
-            raise CatalogError("--filter: LIKE takes a quoted pattern")
+            raise CatalogError(": LIKE takes a quoted pattern", param="filter")
         flags = "(?i)" if isinstance(node, exp.ILike) else ""
         return e(node.this)[0].cast(pl.String).str.contains(flags + _like(str(pat.this))), "bool"
     if isinstance(node, exp.Is):
         if not isinstance(node.expression, exp.Null):
-            raise CatalogError("--filter: IS takes NULL (IS NULL, IS NOT NULL)")
+            raise CatalogError(": IS takes NULL (IS NULL, IS NOT NULL)", param="filter")
         return e(node.this)[0].is_null(), "bool"
     if isinstance(node, exp.Lower):
         return e(node.this)[0].cast(pl.String).str.to_lowercase(), "str"
@@ -413,18 +419,20 @@ def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
         if digits is not None:
             if not isinstance(digits, exp.Literal | exp.Neg) or isinstance(_literal(digits), str | float):
                 raise CatalogError(
-                    f"--filter: round's second argument is a whole number of decimals, got {digits.sql()[:40]}"
+                    f": round's second argument is a whole number of decimals, got {digits.sql()[:40]}", param="filter"
                 )
             d = int(_literal(digits))
             if abs(d) > MAX_ROUND_DIGITS:
-                raise CatalogError(f"--filter: round to {d} decimals: give -{MAX_ROUND_DIGITS}..{MAX_ROUND_DIGITS}")
+                raise CatalogError(
+                    f": round to {d} decimals: give -{MAX_ROUND_DIGITS}..{MAX_ROUND_DIGITS}", param="filter"
+                )
         x = a.cast(pl.Float64)  # SQL's rounding: halves away from zero
         if d >= 0:
             return x.round(d, mode="half_away_from_zero"), "float"
         scale = float(10 ** (-d))
         return (x / scale).round(0, mode="half_away_from_zero") * scale, "float"
     name = node.sql() if len(node.sql()) < 60 else type(node).__name__
-    raise CatalogError(f"--filter: {name} is not allowed (allowed: {ALLOWED})")
+    raise CatalogError(f": {name} is not allowed (allowed: {ALLOWED})", param="filter")
 
 
 def _lit_kind(value: Any) -> str:
@@ -433,7 +441,7 @@ def _lit_kind(value: Any) -> str:
 
 def _numeric(kind: str, fn: str, node: Any) -> None:
     if kind in ("str", "bool"):
-        raise CatalogError(f"--filter: {fn}() takes a number, not a {kind} value ({node.sql()[:60]})")
+        raise CatalogError(f": {fn}() takes a number, not a {kind} value ({node.sql()[:60]})", param="filter")
 
 
 def _comparable(a: str, b: str, node: Any) -> None:
@@ -442,7 +450,7 @@ def _comparable(a: str, b: str, node: Any) -> None:
     if {a, b} & {"null", "any"}:
         return
     if (a in num) != (b in num) or (a == "str") != (b == "str"):
-        raise CatalogError(f"--filter: {node.sql()[:60]} compares a {a} with a {b} value")
+        raise CatalogError(f": {node.sql()[:60]} compares a {a} with a {b} value", param="filter")
 
 
 def _literal(node: Any) -> Any:
@@ -457,7 +465,7 @@ def _literal(node: Any) -> Any:
                 return _int64(-int(text), node)
         value = _literal(inner)
         if isinstance(value, str):
-            raise CatalogError(f"--filter: -{node.this.sql()} negates text")
+            raise CatalogError(f": -{node.this.sql()} negates text", param="filter")
         return -value
     if isinstance(node, exp.Literal):
         if node.is_string:
@@ -468,15 +476,15 @@ def _literal(node: Any) -> Any:
         try:
             value = float(text)
         except ValueError as err:
-            raise CatalogError(f"--filter: {text[:40]!r} is not a number") from err
+            raise CatalogError(f": {text[:40]!r} is not a number", param="filter") from err
         if not math.isfinite(value):
-            raise CatalogError(f"--filter: {text[:40]!r} is not a finite number")
+            raise CatalogError(f": {text[:40]!r} is not a finite number", param="filter")
         return value
-    raise CatalogError(f"--filter: {node.sql()[:60]} is not a literal value")
+    raise CatalogError(f": {node.sql()[:60]} is not a literal value", param="filter")
 
 
 def _int64(value: int, node: Any) -> int:
     lo, hi = INT64
     if not lo <= value <= hi:
-        raise CatalogError(f"--filter: {node.sql()[:40]} is outside the 64-bit integers the catalogue holds")
+        raise CatalogError(f": {node.sql()[:40]} is outside the 64-bit integers the catalogue holds", param="filter")
     return value

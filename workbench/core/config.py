@@ -671,7 +671,9 @@ def vehicle_config(spec: str | Path | None, base: Config | None = None) -> Confi
     text = str(spec)
     p = VEHICLES_DIR / f"{text}.toml" if text in vehicles() else Path(text)
     if not p.is_file():
-        raise ConfigError(f"--vehicle {text}: no such vehicle; give a TOML file or one of: {', '.join(vehicles())}")
+        raise ConfigError(
+            f" {text}: no such vehicle; give a TOML file or one of: {', '.join(vehicles())}", param="vehicle"
+        )
     cfg = _load_toml(p, base or Config())
     if text in vehicles() and cfg.drive.vehicle != text:
         raise ConfigError(f"{p}: [drive] vehicle = {cfg.drive.vehicle!r} does not name the file; fix the file")

@@ -152,7 +152,9 @@ class RayExecutor:
         try:
             import ray  # noqa: PLC0415 - optional extra
         except ImportError as err:
-            raise WorkbenchError("--executor ray needs the 'ray' extra: pip install 'tracked-workbench[ray]'") from err
+            raise WorkbenchError(
+                " ray needs the 'ray' extra: pip install 'tracked-workbench[ray]'", param="executor"
+            ) from err
         self.ray = ray
         self.retries = retries
         if not ray.is_initialized():
@@ -173,11 +175,12 @@ class RayExecutor:
                 where = f"the Ray cluster at {address}" if address else "a local Ray"
                 if isinstance(err, getattr(ray.exceptions, "AuthenticationError", ())):  # Ray 2.52 and later
                     raise WorkbenchError(
-                        f"--executor ray: {where} refused this driver's token: copy the head's "
-                        "~/.ray/auth_token here or set RAY_AUTH_TOKEN to it (docs/scale.md)"
+                        f" ray: {where} refused this driver's token: copy the head's "
+                        "~/.ray/auth_token here or set RAY_AUTH_TOKEN to it (docs/scale.md)",
+                        param="executor",
                     ) from None
                 raise WorkbenchError(
-                    f"--executor ray: cannot start or join {where} ({str(err).splitlines()[0][:160]})"
+                    f" ray: cannot start or join {where} ({str(err).splitlines()[0][:160]})", param="executor"
                 ) from None
 
     def map_unordered(

@@ -32,6 +32,17 @@ def is_uri(location: object) -> bool:
     return "://" in str(location)
 
 
+def local_campaign(campaign: str | os.PathLike[str]) -> str | os.PathLike[str]:
+    """``campaign`` when it is a local folder; a URI campaign is refused with what to do (only a
+    sweep writes to a URI: the other tools read a pulled copy)."""
+    if is_uri(campaign):
+        raise StoreError(
+            f"{campaign}: only 'sim sweep' writes to a URI campaign; copy it here first with "
+            f"'workbench campaign pull {campaign} DIR' and give DIR"
+        )
+    return campaign
+
+
 class Store:
     """``uri`` opened once; names inside it are relative (``runs/<id>.mcap``) and never climb out."""
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -53,7 +54,9 @@ class RerunSink:
             self.rec.spawn(default_blueprint=bp)
         elif mode == "connect":
             if not url:
-                raise LiveError("--view connect needs a URL, e.g. --view connect rerun+http://127.0.0.1:9876/proxy")
+                raise LiveError(
+                    " connect needs a URL, e.g. --view connect rerun+http://127.0.0.1:9876/proxy", param="view"
+                )
             self.rec.connect_grpc(url, default_blueprint=bp)
         elif mode == "serve":
             from workbench.viz.serve import serve  # noqa: PLC0415
@@ -62,7 +65,7 @@ class RerunSink:
             host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
             self.rec.connect_grpc(f"rerun+http://{host}:{grpc_port}/proxy", default_blueprint=bp)
         else:
-            raise LiveError(f"--view {mode!r}: use spawn, connect URL or serve")
+            raise LiveError(f" {mode!r}: use spawn, connect URL or serve", param="view")
         self.t0: int | None = None
         self.scalars: dict[str, tuple[list[int], list[float]]] = {}
         self.poses: tuple[list[int], list[list[float]], list[list[float]]] = ([], [], [])
@@ -197,13 +200,13 @@ class FoxgloveSink:
         try:
             import foxglove  # noqa: PLC0415
         except ImportError:
-            raise LiveError("--foxglove needs foxglove-sdk: pip install 'tracked-workbench[live]'") from None
+            raise LiveError(" needs foxglove-sdk: pip install 'tracked-workbench[live]'", param="foxglove") from None
         self.fg = foxglove
         try:
             self.server = foxglove.start_server(name="tracked-workbench live", host=bind, port=port)
         except Exception as err:  # the SDK raises its own error types
             raise LiveError(
-                f"--foxglove: cannot serve on {bind}:{port} ({err}); choose another --foxglove-port"
+                f": cannot serve on {bind}:{port} ({err}); choose another --foxglove-port", param="foxglove"
             ) from None
         self.channels: dict[str, Any] = {}
         self.port = self.server.port
@@ -232,4 +235,30 @@ class FoxgloveSink:
         self.server.stop()
 
 
-__all__ = ["LEVELS", "FoxgloveSink", "RerunSink"]
+def open_sinks(
+    config: Config,
+    out: str | Path,
+    view: list[str] | None = None,
+    bind: str = "127.0.0.1",
+    port: int = 9090,
+    grpc_port: int = 9876,
+    foxglove_port: int | None = None,
+) -> list[RerunSink | FoxgloveSink]:
+    """The viewers a live session feeds: rerun (``view``: ``["spawn"]``, ``["connect", URL]`` or
+    ``["serve"]``) and Foxglove's WebSocket (``foxglove_port``); all or none (one that fails
+    closes those already open)."""
+    sinks: list[RerunSink | FoxgloveSink] = []
+    try:
+        if view:
+            url = view[1] if len(view) > 1 else None
+            sinks.append(RerunSink(view[0], str(out), url, bind, port, grpc_port, config))
+        if foxglove_port is not None:
+            sinks.append(FoxgloveSink(bind, foxglove_port))
+    except BaseException:
+        for s in sinks:
+            s.close()
+        raise
+    return sinks
+
+
+__all__ = ["LEVELS", "FoxgloveSink", "RerunSink", "open_sinks"]

@@ -91,7 +91,7 @@ class MavlinkSource(Source):
                 self.sock.bind(udp)
             except OSError as err:
                 raise LiveError(
-                    f"--source {self.name}: cannot listen there ({err.strerror}); choose another port"
+                    f" {self.name}: cannot listen there ({err.strerror}); choose another port", param="source"
                 ) from None
         elif serial is not None:
             self.name = f"mavlink:serial:{serial[0]}:{serial[1]}"
@@ -274,9 +274,9 @@ class ReplaySource(Source):
 
         p = Path(path)
         if not p.is_file():
-            raise LiveError(f"--source replay:{p}: no such run file")
+            raise LiveError(f" replay:{p}: no such run file", param="source")
         if not speed > 0:
-            raise LiveError(f"--source replay:{p}@{speed}: the speed must be positive")
+            raise LiveError(f" replay:{p}@{speed}: the speed must be positive", param="source")
         self.name = f"replay:{p}@{speed:g}"
         rows: list[tuple[int, str, dict[str, Any]]] = []
         with LogReader(p) as r:
@@ -368,6 +368,7 @@ def open_source(spec: str, cfg: Config) -> Source:
     except ValueError:
         pass
     raise LiveError(
-        f"--source {spec!r}: use mavlink:udp:HOST:PORT, mavlink:serial:DEV:BAUD, witmotion:DEV:BAUD, "
-        "sim:PRESET[@SPEED] or replay:RUN.mcap[@SPEED]"
+        f" {spec!r}: use mavlink:udp:HOST:PORT, mavlink:serial:DEV:BAUD, witmotion:DEV:BAUD, "
+        "sim:PRESET[@SPEED] or replay:RUN.mcap[@SPEED]",
+        param="source",
     )

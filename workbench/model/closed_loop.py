@@ -131,8 +131,8 @@ def summarise(rows: list[dict[str, Any]], dse_critical: float = 7.26) -> dict[st
 def evaluate(
     ckpt: str | Path,
     preset: str = "paper-500",
-    runs: int = 100,
-    seed_base: int = 100_000,
+    runs: int | None = None,
+    seed_base: int | None = None,
     backend: str = "physics",
     workers: int = 2,
     config: Config | None = None,
@@ -146,16 +146,22 @@ def evaluate(
 ) -> dict[str, Any]:
     """The model and the expert (``drivers``) on scenarios ``seed_base + i`` of ``preset``.
     ``pool``: an executor to reuse (DAgger's, whose workers are already up); else one is made
-    from ``executor``, ``workers`` and ``address`` for this call. ``test``: the first ``runs``
-    scenes of the preset's test set (``TEST_SEED_BASE``; the CLI gives all of them), refused when
-    the model met that test set before unless ``again``; the use is recorded beside the checkpoint
-    and in the result."""
+    from ``executor``, ``workers`` and ``address`` for this call. ``runs`` defaults to 100
+    scenes from ``seed_base`` (default the selection set, ``SELECTION_SEED_BASE``). ``test``: the
+    first ``runs`` scenes (default all) of the preset's test set (``TEST_SEED_BASE``, its own
+    seeds), refused when the model met that test set before unless ``again``; the use is
+    recorded beside the checkpoint and in the result."""
     cfg = config or Config()
     ledger: list[dict[str, Any]] = []
+    if again and not test:
+        raise ModelError(": only goes with the test set (a second look at it)", param="again")
+    if test and seed_base is not None:
+        raise ModelError(": the test set has its own seeds; leave it out", param="seed_base")
     if test:
         if preset not in TEST_SEED_BASE:
             raise ModelError(f"the test set has scenes of {', '.join(TEST_SEED_BASE)} only, not {preset}")
-        seed_base, runs = TEST_SEED_BASE[preset], min(runs, preset_size(preset))
+        seed_base = TEST_SEED_BASE[preset]
+        runs = preset_size(preset) if runs is None else min(runs, preset_size(preset))
         ledger = test_uses(ckpt)
         before = [u for u in ledger if u["preset"] == preset]
         if before and not again:
@@ -164,6 +170,8 @@ def evaluate(
                 f"{before[-1]['successes']}/{before[-1]['runs']}); the test set is used once. Choose on the "
                 "selection set (no test option); a second look needs the again option, and its result says so"
             )
+    runs = 100 if runs is None else runs
+    seed_base = SELECTION_SEED_BASE if seed_base is None else seed_base
     tasks = plan(ckpt, preset, runs, seed_base, cfg)
     path = str(load(ckpt).path)
     from workbench.core.files import pack  # noqa: PLC0415

@@ -183,9 +183,9 @@ def dagger(
     if spec.fit != "gradient":
         raise ModelError(f"{model} is not trained by gradient descent; DAgger retrains networks only")
     if o.mode not in ("dagger", "dart"):
-        raise ModelError(f"--mode must be dagger or dart, got {o.mode!r}")
+        raise ModelError(f" must be dagger or dart, got {o.mode!r}", param="mode")
     if o.rounds < 1 or o.episodes < 1 or not 0.0 <= o.beta0 <= 1.0 or not 0.0 < o.decay <= 1.0:
-        raise ModelError("--rounds and --episodes must be >= 1, --beta in [0, 1] and --beta-decay in (0, 1]")
+        raise ModelError(" and --episodes must be >= 1, --beta in [0, 1] and --beta-decay in (0, 1]", param="rounds")
     folder, dest = Path(dataset), Path(out)
     dest.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(max(1, o.train.threads))
@@ -397,7 +397,9 @@ def _initial(path: Path, model: str, feats: list[str], window: int, folder: Path
         else ""
     )
     if why:
-        raise ModelError(f"--init {path}: the checkpoint {why}; give one trained on this data set, or leave --init out")
+        raise ModelError(
+            f" {path}: the checkpoint {why}; give one trained on this data set, or leave --init out", param="init"
+        )
     return ck
 
 

@@ -125,12 +125,12 @@ def evaluate(
     if not classes:
         raise ModelError(f"{folder}: none of the slope classes {', '.join(CLASSES)} is in the data set")
     if seeds < 1:
-        raise ModelError("--seeds must be >= 1")
+        raise ModelError(" must be >= 1", param="seeds")
     base = opts or TrainOptions()
     per_model = {m: split_overrides(m, (overrides or {}).get(m, {}), base) for m in models}
     for m in overrides or {}:
         if m not in models:
-            raise ModelError(f"--set {m}: that model is not among --models ({', '.join(models)})")
+            raise ModelError(f" {m}: that model is not among --models ({', '.join(models)})", param="set")
     root = models_dir(folder) / f"table-v-{folder.name}"
     tasks = [
         {

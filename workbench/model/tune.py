@@ -27,9 +27,9 @@ def parse_grid(items: list[str]) -> dict[str, list[str]]:
         key, sep, values = item.partition("=")
         vals = [v.strip() for v in values.split(",") if v.strip()]
         if not sep or not key.strip() or not vals:
-            raise ModelError(f"--grid {item!r}: write KEY=V1,V2,... (say hidden=32,64,128)")
+            raise ModelError(f" {item!r}: write KEY=V1,V2,... (say hidden=32,64,128)", param="grid")
         if key.strip() in grid:
-            raise ModelError(f"--grid {key.strip()} is given twice; list all its values in one --grid")
+            raise ModelError(f" {key.strip()} is given twice; list all its values in one --grid", param="grid")
         grid[key.strip()] = vals
     return grid
 

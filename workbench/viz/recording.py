@@ -19,6 +19,7 @@ import polars as pl
 
 from workbench.core import catalog
 from workbench.core.config import Config, G, paper_axes
+from workbench.core.store import local_campaign
 from workbench.viz.data import RunData, ViewError, load, safe_name
 
 APP_ID = "tracked-workbench"
@@ -466,7 +467,7 @@ def build_campaign(
     rr = _rr()
     import rerun.blueprint as rrb  # noqa: PLC0415
 
-    folder = Path(root)
+    folder = Path(local_campaign(root))
     files = sorted((folder / "runs").glob("*.mcap"))
     if not files:
         raise ViewError(f"{folder}: no runs (nothing in {folder / 'runs'})")
@@ -477,11 +478,11 @@ def build_campaign(
         except catalog.CatalogError as err:
             raise ViewError(str(err)) from None
         except pl.exceptions.PolarsError as err:  # e.g. comparing text with a number
-            raise ViewError(f"--filter {expr!r}: {str(err).splitlines()[0][:160]}") from None
+            raise ViewError(f" {expr!r}: {str(err).splitlines()[0][:160]}", param="filter") from None
         keep = set(chosen["run_id"].to_list())
         files = [f for f in files if f.stem in keep]
         if not files:
-            raise ViewError(f"--filter {expr!r} selects none of the {cat.height} runs")
+            raise ViewError(f" {expr!r} selects none of the {cat.height} runs", param="filter")
     rec = _stream(rr, f"campaign-{folder.name}")
     rr.log("/runs", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, recording=rec)  # REP-103 (FLU)
     runs, notes, tabs = [], [], []
@@ -534,7 +535,7 @@ def build(
     if (run is None) == (campaign is None):
         raise ViewError("give one RUN.mcap or --campaign DIR (see 'workbench view --help')")
     if expr and not campaign:
-        raise ViewError("--filter selects runs of a --campaign; add --campaign DIR")
+        raise ViewError(" selects runs of a --campaign; add --campaign DIR", param="filter")
     if campaign is not None:
         rec, bp, notes, runs = build_campaign(campaign, config, expr)
         return rec, bp, notes, runs, Path(campaign) / "recordings" / f"campaign{'-filtered' if expr else ''}.rrd"

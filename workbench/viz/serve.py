@@ -38,12 +38,12 @@ def _viewer_binary() -> str:
 
     spec = importlib.util.find_spec("rerun_cli")
     if spec is None or not spec.submodule_search_locations:
-        raise ViewError("--serve-web needs the rerun CLI: pip install 'tracked-workbench[viz]'")
+        raise ViewError(" needs the rerun CLI: pip install 'tracked-workbench[viz]'", param="serve_web")
     exe = Path(next(iter(spec.submodule_search_locations))) / (
         "rerun.exe" if sys.platform.startswith("win") else "rerun"
     )
     if not exe.is_file():
-        raise ViewError(f"--serve-web: the rerun binary is missing ({exe}); reinstall rerun-sdk")
+        raise ViewError(f": the rerun binary is missing ({exe}); reinstall rerun-sdk", param="serve_web")
     return str(exe)
 
 

@@ -8,6 +8,7 @@ import os
 from typing import Any
 
 from workbench import results
+from workbench.cli.options import Parents
 from workbench.core.config import Config
 
 
@@ -79,7 +80,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 }
 
 
-def register(sub: Any, common: argparse.ArgumentParser) -> None:
+def register(sub: Any, parents: Parents) -> None:
+    common = parents.common
     p = sub.add_parser(
         "results",
         help="the documents of docs/results/: run their specs, render them, check they are current",

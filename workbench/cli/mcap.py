@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from workbench.cli.options import Parents
 from workbench.core import mcaptools as mt
 from workbench.core.config import Config
 from workbench.core.text import table
@@ -174,7 +175,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 }
 
 
-def register(sub: Any, common: argparse.ArgumentParser) -> None:
+def register(sub: Any, parents: Parents) -> None:
+    common = parents.common
     p = sub.add_parser(
         "mcap",
         help="MCAP files as they are: info, filter, merge, split, cat (any valid MCAP, streaming)",

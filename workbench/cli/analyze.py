@@ -1,0 +1,245 @@
+"""``analyze stability|peaks|compare|kinematics``: the analyses of runs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from workbench.cli.options import Parents, json_flag
+from workbench.core.config import Config
+from workbench.core.errors import WorkbenchError
+from workbench.core.text import table, to_json
+
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "analyze stability": (
+        "workbench analyze stability camp/runs/*.mcap",
+        "workbench analyze stability run.mcap --json",
+    ),
+    "analyze peaks": (
+        "workbench analyze peaks camp/runs/field-1.mcap --md",
+        "workbench analyze peaks seeds/*.mcap --paper --plot table-vi.png",
+    ),
+    "analyze compare": (
+        "workbench analyze compare twin.mcap tb/runs/turtlebot.mcap --vehicle turtlebot3-burger --window 5",
+        "workbench analyze compare field1-sim.mcap camp/runs/field-1-rig.mcap --json",
+    ),
+    "analyze kinematics": ("workbench analyze kinematics camp/runs/field-1.mcap --wheel-radius 1",),
+}
+
+
+def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.stability import stability_summary  # noqa: PLC0415
+
+    out = [stability_summary(run, cfg) for run in args.runs]
+    if args.json:
+        print(to_json({"runs": out}))
+        return 0
+    for r in out:
+        logged, online = r["dse_max_logged"], r["dse_max_online"]
+        onboard = "" if online is None else f"; on-board (trailing window) {online:.3f}"
+        judged = f" (the catalogue's dse_max: {r['dse_max_from']})" if r["dse_max_from"] else ""
+        print(
+            f"{r['run']}: offline DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, "
+            f"literal {r['dse_literal_max']:.3f}; {r['differentiator']}) vs critical {r['dse_critical']:.2f}; "
+            f"logged (/stability) {'-' if logged is None else f'{logged:.3f}'}{onboard}{judged}; "
+            f"slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
+        )
+        events = ["limit", "start_s", "duration_s", "peak", "samples", "shorter_than_window"]
+        print(table(r["events"], events) if r["events"] else "  no limit crossed")
+        print(
+            "  window sensitivity: "
+            + ", ".join(
+                f"{x['window_s'] * 1e3:.0f} ms ({x['window_samples']} samples): DSE max {x['dse_max']:.3f}"
+                for x in r["sensitivity"]
+            )
+        )
+        for w in r["warnings"]:
+            print(f"  WARNING: {w}")
+    return 0
+
+
+def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis import peaks as pk  # noqa: PLC0415
+
+    if args.paper and args.csv:
+        raise WorkbenchError("--paper has no CSV form: use --paper alone, with --md or with --json")
+    if args.plot and Path(args.plot).suffix.lstrip(".").lower() not in pk.PLOT_FORMATS:
+        raise WorkbenchError(f"--plot {args.plot}: name a .png, .svg or .pdf file")
+    cols = [pk.peaks(run, cfg) for run in args.runs]
+    cmp = pk.against_paper(cols, cfg)
+    if args.json:
+        print(to_json({"runs": cols, **({"paper": cmp} if args.paper else {})}))
+    elif args.csv:
+        print(pk.table_csv(cols))
+    elif args.md:
+        print(pk.paper_md(cmp) if args.paper else pk.table_md(cols))
+    elif args.paper:
+        print(table(pk.paper_rows(cmp)))
+        print(pk.paper_summary(cmp))
+    else:
+        rows = [
+            {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
+            for label in cols[0]["values"]
+        ]
+        print(table(rows))
+        print(f"axes: {cols[0]['axes']}")
+    if not args.json:
+        for c in cols:
+            for w in c["warnings"]:
+                print(f"WARNING: {Path(c['run']).stem}: {w}", file=sys.stderr)
+    if args.plot:
+        print(f"figure: {pk.paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
+    return 0
+
+
+def _compare_row(label: str, r: dict[str, Any]) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "": label,
+        "speed ARE % (steady)": r["speed_are_pct"],
+        "heading max err deg": r["heading_max_error_deg"],
+        "yaw rate RMSE rad/s": r["yaw_rate_rmse_rad_s"],
+    }
+    if "windows" in r:
+        wdw = r["windows"]
+        row |= {
+            f"{wdw['window_s']:g} s windows": wdw["windows"],
+            "heading err median deg": wdw["heading_error_deg"]["median"],
+            "p90": wdw["heading_error_deg"]["p90"],
+            "speed ARE % median": wdw["speed_are_pct"],
+        }
+    return row
+
+
+def cmd_analyze_compare(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.twin import compare_twin  # noqa: PLC0415
+
+    both = compare_twin(args.sim, args.field, cfg, window_s=args.window, strict=args.strict, radius=args.wheel_radius)
+    if args.json:
+        print(to_json(both))
+        return 0
+    res = both["twin"]
+    for w in res["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
+    print(
+        f"{res['label']}: twin {res['sim']} against {res['field']}" + (f" ({res['linked']})" if res["linked"] else "")
+    )
+    print(f"{res['alignment']}; lag {res['lag_s']:+.2f} s, overlap {res['overlap_s']:.1f} s")
+    src = res["speed_sources"]
+    print(f"speed from {src['sim']} (twin) and {src['field']} (run); heading from {res['heading_sources']['field']}")
+    rows = [_compare_row(label, r) for label, r in (("twin", res), ("nominal twin", both["nominal"])) if r is not None]
+    if res["paper_speed_are_pct"] is not None:
+        rows.append(
+            {
+                "": "paper (Fig. 13)",
+                "speed ARE % (steady)": res["paper_speed_are_pct"],
+                "heading max err deg": res["paper_heading_max_error_deg"],
+            }
+        )
+    print(table(rows))
+    if both["nominal_note"]:
+        print(both["nominal_note"])
+    print(table([{"channel": k, **v} for k, v in res["channels"].items()]))
+    return 0
+
+
+def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.compare import kinematics_fit  # noqa: PLC0415
+
+    rows = [kinematics_fit(run, cfg, args.wheel_radius) for run in args.runs]
+    if args.json:
+        print(to_json({"runs": rows}))
+        return 0
+    for r in rows:
+        ci = f"95% CI {r['ci95_m'][0]:.3f}-{r['ci95_m'][1]:.3f}" if r["ci95_m"] else "no finite 95% CI"
+        icr = (
+            f"ICR offset {r['icr_x_m']:+.3f} m (95% CI {r['icr_x_ci95_m'][0]:+.3f} to {r['icr_x_ci95_m'][1]:+.3f})"
+            if r["icr_x_m"] is not None
+            else f"ICR offset not estimated ({r['icr_note']})"
+        )
+        print(
+            f"{r['run']}: effective track width {r['effective_width_m']:.3f} m ({ci}), "
+            f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
+            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}; {icr}"
+        )
+        for w in r["warnings"]:
+            print(f"  warning: {w}")
+    return 0
+
+
+def register(sub: Any, parents: Parents) -> None:
+    common = parents.plain()
+    p = sub.add_parser("analyze", help="analyses of runs: stability (DSE, events) and Table VI peaks", parents=common)
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "stability", help="DSE per sample (both slope-factor modes) and limit crossings", parents=common
+    )
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
+    json_flag(q)
+    q.set_defaults(func=cmd_analyze_stability)
+
+    q = psub.add_parser("peaks", help="the paper's Table VI for each run", parents=common)
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
+    fmt = q.add_mutually_exclusive_group()
+    fmt.add_argument("--json", action="store_true", help="print JSON")
+    fmt.add_argument("--md", action="store_true", help="a markdown table")
+    fmt.add_argument("--csv", action="store_true", help="CSV, one column per run")
+    q.add_argument(
+        "--paper",
+        action="store_true",
+        help="the runs against the paper's Table VI instead of run by run: per indicator its three values, the "
+        "within-25%% band, the runs' median [min-max] and how many runs are inside (with --json: a 'paper' key; "
+        "with --md: that table)",
+    )
+    q.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="a figure of every run's peaks against Table VI's band, one panel each (.png, .svg or .pdf)",
+    )
+    q.set_defaults(func=cmd_analyze_peaks)
+
+    q = psub.add_parser(
+        "compare",
+        help="a twin against a run (Fig. 13): speed, heading, yaw rate, attitude; open-loop windows",
+        description="Compare a twin (best: one 'twin replay' made of the run) with the run. Speed comes from "
+        "the ground truth each run has (/odom twist, wheel speeds through the radius, or GPS), never from "
+        "commands. With --window the heading restarts from the run's at each window start.",
+        parents=parents.simulating(),
+    )
+    q.add_argument("sim", metavar="TWIN.mcap", help="the twin (or any simulated run)")
+    q.add_argument("field", metavar="RUN.mcap", help="the run it is checked against")
+    q.add_argument(
+        "--window",
+        type=float,
+        default=None,
+        metavar="S",
+        help="also score open-loop windows of S seconds: median and p90 of the end-of-window heading error, "
+        "speed ARE per window",
+    )
+    q.add_argument(
+        "--strict", action="store_true", help="refuse runs whose metadata do not link them (default: a warning)"
+    )
+    q.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="m per rad of /tracks/state (default: the drive wheel's)",
+    )
+    json_flag(q)
+    q.set_defaults(func=cmd_analyze_compare)
+
+    q = psub.add_parser(
+        "kinematics", help="fit the effective track width from track speeds and yaw rate", parents=parents.simulating()
+    )
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
+    q.add_argument(
+        "--wheel-radius",
+        type=float,
+        default=None,
+        metavar="M",
+        help="m per unit of /tracks/state velocity (1 for m/s logs)",
+    )
+    json_flag(q)
+    q.set_defaults(func=cmd_analyze_kinematics)

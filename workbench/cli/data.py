@@ -1,0 +1,137 @@
+"""``dataset export``, ``report`` and ``campaign pull``: what a campaign becomes."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from workbench.cli.options import Parents, at_least, json_flag
+from workbench.core.config import Config
+from workbench.core.errors import WorkbenchError
+from workbench.core.store import is_uri
+from workbench.core.text import table, to_json
+
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "dataset export": (
+        "workbench dataset export --campaign camp --name v1",
+        "workbench dataset export --campaign camp --name v1 --window 10 --rate 20 --format lerobot",
+        "workbench dataset export --campaign camp --name w40x --window 40 --extras since_echo_s,turned_since_echo_rad",
+    ),
+    "report": ("workbench report --campaign camp",),
+    "campaign pull": ("workbench campaign pull file:///mnt/shared/camp camp",),
+}
+
+
+def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.dataset import export, read_info  # noqa: PLC0415
+
+    out = export(
+        args.campaign,
+        args.name,
+        window=args.window,
+        rate_hz=args.rate,
+        seed=args.seed,
+        fmt=args.format,
+        progress=not args.json,
+        extras=tuple(e for e in (args.extras or "").split(",") if e),
+    )
+    info = read_info(out)
+    if args.json:
+        print(to_json({"dataset": str(out), **{k: v for k, v in info.items() if k != "columns"}}))
+        return 0
+    print(
+        f"data set {out}: {len(info['sources'])} simulated runs, window {info['window']} steps at {info['rate_hz']:g} Hz"
+        + (f"; {len(info['not_used'])} field runs not used (no expert commands)" if info["not_used"] else "")
+    )
+    rows = [
+        {
+            "set": k,
+            **{f"{s} runs": len(v["runs"][s]) for s in ("train", "val", "test")},
+            **{f"{s} windows": v["windows"][s] for s in ("train", "val", "test")},
+        }
+        for k, v in info["sets"].items()
+    ]
+    print(table(rows))
+    print(f"columns, units and files: {out / 'info.json'}; data card: {out / 'README.md'}")
+    if "lerobot" in info["files"]:
+        print(f"LeRobot v3.0 data set: {out / 'lerobot'}")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
+    from analysis.report import report_summary, write_report  # noqa: PLC0415
+
+    out = report_summary(write_report(args.campaign, cfg, args.name))
+    if args.json:
+        print(to_json(out))
+    else:
+        print(f"wrote {out['report_md']} and {out['report_html']} ({len(out['figures'])} figures)")
+    return 0
+
+
+def cmd_campaign_pull(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.catalog import pull  # noqa: PLC0415
+
+    if is_uri(args.dest):
+        raise WorkbenchError(f"{args.dest}: pull into a local folder (the source is the URI)")
+    res = pull(args.uri, args.dest, progress=not args.json)
+    if args.json:
+        print(to_json(res))
+        return 1 if res["problems"] else 0
+    print(
+        f"{res['uri']} -> {res['dest']}: {res['copied']} runs copied ({res['bytes'] / 1e6:.1f} MB), "
+        f"{res['kept']} already there"
+    )
+    for p in res["problems"]:
+        print(f"not copied: {p['run_id']}: {p['reason']}")
+    return 1 if res["problems"] else 0
+
+
+def register(sub: Any, parents: Parents) -> None:
+    common = parents.plain()
+    p = sub.add_parser("dataset", help="training data sets from a campaign", parents=common)
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "export", help="windows of the 12 features and the expert's track speeds, split by run", parents=common
+    )
+    q.add_argument("--campaign", required=True, metavar="DIR", help="a campaign with simulated runs")
+    q.add_argument("--name", required=True, help="the data set's folder name under CAMPAIGN/datasets/")
+    q.add_argument("--window", type=at_least(1), default=10, metavar="T", help="steps per window (default 10)")
+    q.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="control grid rate (default 20 Hz)")
+    q.add_argument("--seed", type=at_least(0), default=0, help="seed of the train/val/test split (default 0)")
+    q.add_argument(
+        "--extras",
+        metavar="NAME,...",
+        help="inputs beyond the paper's 12: since_echo_s (time since a group last read within L_T) and "
+        "turned_since_echo_rad (heading change since then), the history Algorithm I acts on (default: none)",
+    )
+    q.add_argument(
+        "--format",
+        default="native",
+        choices=("native", "lerobot"),
+        help="native (parquet, info.json, episodes.parquet, data card; default), or lerobot: the same plus a "
+        "LeRobot v3.0 data set in DIR/lerobot/",
+    )
+    json_flag(q)
+    q.set_defaults(func=cmd_dataset_export)
+
+    p = sub.add_parser("campaign", help="campaigns on a URI (a shared mount, s3://, gs://)", parents=common)
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "pull",
+        help="copy a URI campaign into a local folder, every run checked against its catalogue digest",
+        description="'sim sweep --campaign URI' lets the workers write the runs to a URI every node reaches; "
+        "the other tools read a local campaign: pull copies the runs and the catalogue (again: only what is "
+        "new or changed), and names what it could not copy.",
+        parents=common,
+    )
+    q.add_argument("uri", help="the campaign, say file:///mnt/shared/camp or s3://bucket/camp")
+    q.add_argument("dest", help="a local folder (created if missing)")
+    json_flag(q)
+    q.set_defaults(func=cmd_campaign_pull)
+
+    p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=common)
+    p.add_argument("--campaign", required=True, metavar="DIR", help="the campaign to report on")
+    p.add_argument("--name", default="report", help="CAMPAIGN/reports/NAME/ (default report)")
+    json_flag(p)
+    p.set_defaults(func=cmd_report)

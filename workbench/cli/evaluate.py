@@ -1,0 +1,172 @@
+"""``evaluate table-v|dataset|closed-loop``: learned models scored open-loop and in the simulator."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from workbench.cli.model import train_options
+from workbench.cli.options import Parents, at_least, backend, cluster, dataset, json_flag, settings, training
+from workbench.core.config import Config
+from workbench.core.errors import WorkbenchError
+from workbench.core.text import table, to_json
+
+EXAMPLES: dict[str, tuple[str, ...]] = {
+    "evaluate table-v": ("workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",),
+    "evaluate dataset": (
+        "workbench evaluate dataset --model camp/models/v1-pooled-ridge-s0 --dataset camp/datasets/v1",
+    ),
+    "evaluate closed-loop": (
+        "workbench evaluate closed-loop --model camp/models/v1-pooled-ridge-s0 --preset paper-500 --runs 50",
+    ),
+}
+
+
+def _model_sets(items: list[str]) -> dict[str, dict[str, str]]:
+    """``--set attention_lstm:hidden=128,lr=0.002`` (repeatable) -> per-model settings."""
+    out: dict[str, dict[str, str]] = {}
+    for item in items:
+        model, sep, rest = item.partition(":")
+        if not sep or not model.strip():
+            raise WorkbenchError(f"--set {item!r}: write MODEL:KEY=VALUE[,...] (say attention_lstm:hidden=128)")
+        out.setdefault(model.strip(), {}).update(settings(rest, "--set"))
+    return out
+
+
+def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model import table_v  # noqa: PLC0415
+
+    res = table_v.evaluate(
+        args.dataset,
+        seeds=args.seeds,
+        models=tuple(args.models.split(",")) if args.models else tuple(table_v.SPECS),
+        classes=tuple(args.classes.split(",")),
+        opts=train_options(args),
+        workers=args.workers,
+        out=args.out,
+        progress=not args.json,
+        executor=args.executor,
+        address=args.address,
+        overrides=_model_sets(args.set),
+    )
+    if args.json:
+        print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
+        return 0
+    print(Path(res["markdown"]).read_text().split("![")[0].rstrip())
+    print(
+        f"\n{len(res['fits'])} fits in {res['wall_s']:.0f} s; wrote {res['markdown']} and {len(res['figures'])} figures"
+    )
+    return 0
+
+
+def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model.train import score  # noqa: PLC0415
+
+    res = score(args.model, args.dataset, args.split)
+    if args.json:
+        print(to_json(res))
+        return 0
+    print(f"{res['model']} on {res['dataset']} ({res['slope_class']}, {res['split']}: {res['windows']} windows)")
+    print(table([{k: res[k] for k in ("are_pct", "loss", "mae", "rmse")}]))
+    return 0
+
+
+def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.model import closed_loop  # noqa: PLC0415
+
+    res = closed_loop.evaluate(
+        args.model,
+        preset=args.preset,
+        runs=args.runs,
+        seed_base=args.seed_base,
+        backend=args.backend,
+        workers=args.workers,
+        config=cfg,
+        progress=not args.json,
+        executor=args.executor,
+        address=args.address,
+        test=args.test,
+        again=args.again,
+    )
+    if args.json:
+        print(to_json(res))
+        return 0
+    which = f"the {res['scenes']} set" if res["scenes"] != "other" else "other scenes"
+    print(
+        f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), {which}: seeds {res['seed_base']}+index, "
+        "model vs expert"
+    )
+    if "test_set" in res:
+        ts = res["test_set"]
+        print(f"test set use {ts['use']} of this model" + (" (a second look, --again)" if ts["again"] else ""))
+    print(closed_loop.markdown(res))
+    return 0
+
+
+def register(sub: Any, parents: Parents) -> None:
+    p = sub.add_parser(
+        "evaluate", help="Table V comparison and closed-loop evaluation of learned models", parents=parents.plain()
+    )
+    psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    q = psub.add_parser(
+        "table-v", help="every model on the same splits and seeds, per slope class", parents=parents.plain()
+    )
+    dataset(q)
+    q.add_argument("--seeds", type=at_least(1), default=3, metavar="N", help="seeds 0..N-1 per model (default 3)")
+    q.add_argument("--models", default=None, help="comma-separated subset (default: all eight)")
+    q.add_argument("--classes", default="updown,cross", help="slope classes (default updown,cross, as the paper)")
+    q.add_argument("--workers", type=at_least(1), default=2, help="fits in parallel, one thread each (default 2)")
+    q.add_argument("--out", default=None, metavar="DIR", help="default: CAMPAIGN/reports/table-v-<dataset>")
+    training(q)
+    q.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="MODEL:K=V,...",
+        help="one model's own settings and training options, say attention_lstm:hidden=128,lr=0.002 "
+        "(the printout of 'workbench tune'); repeatable",
+    )
+    cluster(q)
+    json_flag(q)
+    q.set_defaults(func=cmd_evaluate_table_v)
+
+    q = psub.add_parser("dataset", help="score a trained checkpoint on a data set's split", parents=parents.plain())
+    q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder)")
+    dataset(q)
+    q.add_argument("--split", default="test", choices=("train", "val", "test"), help="default test")
+    json_flag(q)
+    q.set_defaults(func=cmd_evaluate_dataset)
+
+    q = psub.add_parser(
+        "closed-loop",
+        help="a checkpoint drives the simulator; the expert drives the same seeds",
+        parents=parents.simulating(),
+    )
+    q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
+    q.add_argument("--preset", required=True, help="paper-500, hard-300, field-1, field-2 or field-3")
+    q.add_argument(
+        "--runs",
+        type=at_least(1),
+        default=None,
+        metavar="N",
+        help="scenarios to drive (default 100; with --test every scene of the test set)",
+    )
+    q.add_argument(
+        "--seed-base",
+        type=at_least(0),
+        default=None,
+        help="scenario i gets seed BASE+i (default 100000: the selection set, where choices are made)",
+    )
+    q.add_argument(
+        "--test",
+        action="store_true",
+        help="the test set instead: every scene of paper-500 (seeds 500000+) or hard-300 (600000+), "
+        "once per model (recorded in the model's folder, test-set.json)",
+    )
+    q.add_argument("--again", action="store_true", help="with --test: score a model the test set has seen (stated)")
+    backend(q, text="simulator backend (default physics)")
+    q.add_argument("--workers", type=at_least(1), default=2, help="scenarios in parallel (default 2)")
+    cluster(q)
+    json_flag(q)
+    q.set_defaults(func=cmd_evaluate_closed_loop)
