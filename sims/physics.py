@@ -35,21 +35,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from ingest.simrun import SimRecord
 from sims._bullet import pb
 from sims.contact import BELT, PHASE, RESISTANCE, TRACK_COLUMNS, RutMap, contact_params, contact_points, soil_step
+from sims.episode import run_episode
 from sims.geometry import Box, Circle, quat_from_matrix
-from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, Episode, Recorder, cone_angles, every, sonar_reading
+from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, cone_angles
 from sims.scenario import Scenario
 from sims.sensors import AttitudeFilter, Encoder, imu_reading, rays_that_may_hit, to_body
 from sims.soil import SoilLaw
 from sims.terrain import PlaneTerrain, RoughTerrain, SpectralTerrain, Terrain, frame_at, ground_at
 from workbench.core import stability
 from workbench.core.config import Config, G, signed_slope
-from workbench.core.controller import Controller, Observation
+from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
 from workbench.core.expert import ExpertController
 from workbench.core.frames import rpy_of_quat
@@ -381,201 +383,193 @@ def run_physics(
     ctl = controller or ExpertController(cfg)
     world = World(scenario, terrain, cfg)
     try:
-        return _episode(world, scenario, cfg, ctl)
+        return run_episode(PhysicsBackend(world, scenario, cfg), scenario, cfg, ctl, ROLLOVER_DEG)
     finally:
         world.close()
 
 
-def _episode(world: World, scenario: Scenario, cfg: Config, ctl: Controller) -> SimRecord:
-    cid = world.client
-    veh = world.vehicle
-    body = veh.body
-    rng = np.random.default_rng([scenario.seed, scenario.condition, 11])
-    dt = 1.0 / PHYSICS_HZ
-    dt_ns = 1_000_000_000 // PHYSICS_HZ
-    r = cfg.drive_wheel_radius_m
-    groups = cfg.sensors.sonar.groups()
-    imu = cfg.sensors.imu
-    every_imu = every(imu.rate_hz)
-    every_sonar = [every(g.rate_hz) for g in groups]
-    every_wheel = every(cfg.sensors.wheel_rate_hz)
-    every_odom = every(cfg.sensors.odom_rate_hz)
-    every_ctl = every(cfg.expert.control_rate_hz)
-    # Sonar rays in the chassis frame (constant inputs): starts just outside the front face.
-    froms: list[list[float]] = []
-    tos: list[list[float]] = []
-    ray_group: list[int] = []
-    for g, grp in enumerate(groups):
-        # A cone: a horizontal fan across the beam width, plus its upper and lower edges.
-        half = math.radians(0.5 * grp.beam_width_deg)
-        dirs = [(a, 0.0) for a in cone_angles(grp, RAYS_PER_CONE)] + [
-            (math.radians(grp.yaw_deg), e) for e in (-half, half)
+class PhysicsBackend:
+    """The pybullet prototype as an episode backend (sims/episode.py): the chassis and belts on
+    soil, sensors from its state (an IMU with an attitude filter, sprocket encoders, sonar cones
+    cast as rays), clearance from Bullet's closest points."""
+
+    rollover_deg: float | None = ROLLOVER_DEG
+    stall_back_m: float | None = STALL_BACK_M
+
+    def __init__(self, world: World, scenario: Scenario, cfg: Config) -> None:
+        self.world, self.cid, self.veh, self.body = world, world.client, world.vehicle, world.vehicle.body
+        self.rng = np.random.default_rng([scenario.seed, scenario.condition, 11])
+        self.r = cfg.drive_wheel_radius_m
+        self.groups = cfg.sensors.sonar.groups()
+        imu = cfg.sensors.imu
+        self._rays(cfg)
+        # Rays that provably hit nothing are not cast (sims.sensors.rays_that_may_hit): on a plane
+        # the ground is known exactly; obstacles by their bounding spheres.
+        self.plane = world.terrain.grad if isinstance(world.terrain, PlaneTerrain) else (math.nan, math.nan)
+        speed0 = scenario.initial_speed_mps
+        pos0, orn0 = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
+        rot0 = quat_to_matrix(orn0)
+        v_init = (rot0[0] * speed0, rot0[3] * speed0, rot0[6] * speed0)
+        pb.resetBaseVelocity(self.body, v_init, (0, 0, 0), physicsClientId=self.cid)
+        self.veh.set_belts(speed0)
+        self.heading0 = math.atan2(rot0[3], rot0[0])
+        r_wb = np.array(rot0).reshape(3, 3)
+        self.mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m
+        self.ahrs = AttitudeFilter(quat_from_matrix(r_wb @ np.array(self.mount).reshape(3, 3).T), imu.ahrs_gain)
+        self.encoders = [Encoder(cfg.sensors.encoder_cpr), Encoder(cfg.sensors.encoder_cpr)]
+        self.measured = (speed0 / self.r, speed0 / self.r)
+        self.slope_signed = _signed_slope(world.terrain)
+        self.gyro_hist: list[tuple[int, float, float, float]] = []
+        self.lin: tuple[float, ...] = v_init
+        self.ang: tuple[float, ...] = (0.0, 0.0, 0.0)
+        self.lever = (imu.x_m, imu.y_m, imu.z_m)
+        self.noise = (imu.accel_noise_std, imu.accel_bias, imu.gyro_noise_std, imu.gyro_bias)
+        self.start_xy = pos0[:2]
+        self.t_ns = SIM_EPOCH_NS - 1_000_000_000 // PHYSICS_HZ
+        # Beyond these squared distances between centres an obstacle has nothing within the margin.
+        self.near = [
+            (ob, x, y, z, (reach + world.vehicle_reach + CONTACT_MARGIN + SPHERE_SLACK) ** 2)
+            for ob, (x, y, z, reach) in zip(world.obstacles, world.obstacle_spheres.tolist(), strict=True)
         ]
-        sx, sy, sz = max(grp.x_m, 0.5 * cfg.vehicle.chassis_length_m) + 0.02, grp.y_m, grp.z_m - HALF_HEIGHT
-        reach = grp.max_range_m * 1.05
-        for yaw_a, elev in dirs:
-            froms.append([sx, sy, sz])
-            tos.append(
-                [
-                    sx + reach * math.cos(elev) * math.cos(yaw_a),
-                    sy + reach * math.cos(elev) * math.sin(yaw_a),
-                    sz + reach * math.sin(elev),
-                ]
-            )
-            ray_group.append(g)
-    ray_len = [math.dist(f, t) for f, t in zip(froms, tos, strict=True)]
-    ray_from, ray_to = np.array(froms), np.array(tos)
-    # Rays that provably hit nothing are not cast (sims.sensors.rays_that_may_hit): on a plane
-    # the ground is known exactly; obstacles by their bounding spheres.
-    plane = world.terrain.grad if isinstance(world.terrain, PlaneTerrain) else (math.nan, math.nan)
-    # the steps where some group is due, over one period of all their rates
-    period = math.lcm(*every_sonar)
-    sonar_due = [any(j % e == 0 for e in every_sonar) for j in range(period)]
 
-    speed0 = scenario.initial_speed_mps
-    pos0, orn0 = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-    rot0 = quat_to_matrix(orn0)
-    v_init = (rot0[0] * speed0, rot0[3] * speed0, rot0[6] * speed0)
-    pb.resetBaseVelocity(body, v_init, (0, 0, 0), physicsClientId=cid)
-    veh.set_belts(speed0)
-    cmd = (speed0 / r, speed0 / r)
-    heading0 = math.atan2(rot0[3], rot0[0])
-    r_wb = np.array(rot0).reshape(3, 3)
-    mount = Mounting.of(imu.roll_deg, imu.pitch_deg, imu.yaw_deg).m
-    q_sensor = quat_from_matrix(r_wb @ np.array(mount).reshape(3, 3).T)
-    ahrs = AttitudeFilter(q_sensor, imu.ahrs_gain)
-    encoders = [Encoder(cfg.sensors.encoder_cpr), Encoder(cfg.sensors.encoder_cpr)]
-    measured = (speed0 / r, speed0 / r)
-    ctl.reset(heading0)
-    slope_signed = _signed_slope(world.terrain)
-
-    rec = Recorder(groups)
-    latest = [math.inf] * 5
-    gyro_hist: list[tuple[int, float, float, float]] = []
-    last_accel = (0.0, 0.0, G)
-    last_gyro = (0.0, 0.0, 0.0)
-    last_dse = dse_max = tilt_max = 0.0
-    min_clear = math.inf
-    path = 0.0
-    ended = "timeout"
-    prev_lin = v_init
-    prev_ang = (0.0, 0.0, 0.0)
-    lever = (imu.x_m, imu.y_m, imu.z_m)
-    noise = (imu.accel_noise_std, imu.accel_bias, imu.gyro_noise_std, imu.gyro_bias)
-    dse = stability.dse_sampler(cfg.stability, cfg.vehicle)
-    start_xy = pos0[:2]
-    # Beyond these squared distances between centres an obstacle has nothing within the margin.
-    clearance_from = [
-        (ob, x, y, z, (reach + world.vehicle_reach + CONTACT_MARGIN + SPHERE_SLACK) ** 2)
-        for ob, (x, y, z, reach) in zip(world.obstacles, world.obstacle_spheres.tolist(), strict=True)
-    ]
-    k = 0
-    for k in range(int(scenario.timeout_s * PHYSICS_HZ) + 1):
-        t_ns = SIM_EPOCH_NS + k * dt_ns
-        pos, orn = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-        lin, ang = pb.getBaseVelocity(body, physicsClientId=cid)
-        rot = quat_to_matrix(orn)
-
-        if k % every_imu == 0:
-            last_accel, last_gyro = imu_reading(
-                lin, prev_lin, ang, prev_ang, rot, dt, G, lever, mount, rng.standard_normal(6), *noise
-            )
-            q_est = ahrs.update(last_gyro, last_accel, every_imu * dt)
-            rec.imu(t_ns, q_est, last_gyro, last_accel)
-            gyro_hist.append((t_ns, last_gyro[0], last_gyro[1], last_gyro[2]))
-            del gyro_hist[:-5]
-            if len(gyro_hist) == 5:  # evenly spaced samples: the least-squares slope's fixed weights
-                h0, h1, _, h3, h4 = gyro_hist
-                inv = 1e9 / (10.0 * (h4[0] - h0[0]) / 4.0)
-                alpha = (
-                    (2.0 * (h4[1] - h0[1]) + h3[1] - h1[1]) * inv,
-                    (2.0 * (h4[2] - h0[2]) + h3[2] - h1[2]) * inv,
-                    (2.0 * (h4[3] - h0[3]) + h3[3] - h1[3]) * inv,
+    def _rays(self, cfg: Config) -> None:
+        """Sonar rays in the chassis frame (constant): a horizontal fan across each cone's beam
+        width plus its upper and lower edges, starting just outside the front face."""
+        froms: list[list[float]] = []
+        tos: list[list[float]] = []
+        self.ray_group: list[int] = []
+        for g, grp in enumerate(self.groups):
+            half = math.radians(0.5 * grp.beam_width_deg)
+            dirs = [(a, 0.0) for a in cone_angles(grp, RAYS_PER_CONE)] + [
+                (math.radians(grp.yaw_deg), e) for e in (-half, half)
+            ]
+            sx, sy, sz = max(grp.x_m, 0.5 * cfg.vehicle.chassis_length_m) + 0.02, grp.y_m, grp.z_m - HALF_HEIGHT
+            reach = grp.max_range_m * 1.05
+            for yaw_a, elev in dirs:
+                froms.append([sx, sy, sz])
+                tos.append(
+                    [
+                        sx + reach * math.cos(elev) * math.cos(yaw_a),
+                        sy + reach * math.cos(elev) * math.sin(yaw_a),
+                        sz + reach * math.sin(elev),
+                    ]
                 )
-            else:
-                ts = [(h[0] - t_ns) / 1e9 for h in gyro_hist]
-                a0, a1, a2 = stability.slopes_of(
-                    ts, [[h[1] for h in gyro_hist], [h[2] for h in gyro_hist], [h[3] for h in gyro_hist]]
-                )
-                alpha = (a0, a1, a2)
-            last_dse = dse(last_accel, alpha, slope_signed)
-            dse_max = max(dse_max, last_dse)
-            roll = math.atan2(rot[7], rot[8])
-            pitch = -math.asin(max(-1.0, min(1.0, rot[6])))
-            tilt_max = max(tilt_max, abs(roll), abs(pitch))
-        prev_lin, prev_ang = lin, ang
+                self.ray_group.append(g)
+        self.froms, self.tos = froms, tos
+        self.ray_len = [math.dist(f, t) for f, t in zip(froms, tos, strict=True)]
+        self.ray_from, self.ray_to = np.array(froms), np.array(tos)
 
-        if sonar_due[k % period]:
-            cast = np.flatnonzero(
-                rays_that_may_hit(pos, rot, ray_from, ray_to, plane, world.obstacle_spheres, SPHERE_SLACK)
-            ).tolist()
-            best = [math.inf] * 5
-            if cast:
-                hits = pb.rayTestBatch(
-                    [froms[j] for j in cast],
-                    [tos[j] for j in cast],
-                    parentObjectUniqueId=body,
-                    parentLinkIndex=-1,
-                    physicsClientId=cid,
-                )
-                for j, h in zip(cast, hits, strict=True):
-                    if h[0] >= 0:
-                        g = ray_group[j]
-                        best[g] = min(best[g], h[2] * ray_len[j])
-            for g, grp in enumerate(groups):
-                if k % every_sonar[g] == 0:
-                    latest[g] = sonar_reading(best[g], grp, rng)
-                    rec.sonar(g, t_ns, latest[g])
+    def sense(self) -> None:
+        self.t_ns += 1_000_000_000 // PHYSICS_HZ
+        self.prev_lin, self.prev_ang = self.lin, self.ang
+        self.pos, self.orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
+        self.lin, self.ang = pb.getBaseVelocity(self.body, physicsClientId=self.cid)
+        self.rot = quat_to_matrix(self.orn)
 
-        if k % every_ctl == 0:
-            # what the vehicle knows: the attitude filter's estimate and the encoders' speeds
-            roll, pitch, yaw = rpy_of_quat(*ahrs.q)
-            ranges = (latest[0], latest[1], latest[2], latest[3], latest[4])
-            wheels = measured
-            obs = Observation(t_ns, ranges, roll, pitch, yaw, slope_signed, last_accel, last_gyro, wheels, last_dse)
-            out = ctl.step(obs)
-            cmd = (out.omega_l, out.omega_r)
-            rec.command(t_ns, out, ranges)
-
-        if k % every_wheel == 0:
-            ts_w = k * dt
-            measured = (encoders[0].sample(ts_w), encoders[1].sample(ts_w)) if k else measured
-            rec.wheels(t_ns, measured[0], measured[1])
-        if k % every_odom == 0:
-            rec.odom(
-                t_ns, (pos[0], pos[1], pos[2]), (orn[0], orn[1], orn[2], orn[3]), to_body(lin, rot), to_body(ang, rot)
+    def imu(self, dt_s: float) -> tuple[Any, Any, Any, Any, float]:
+        rot, t_ns = self.rot, self.t_ns
+        accel, gyro = imu_reading(
+            self.lin,
+            self.prev_lin,
+            self.ang,
+            self.prev_ang,
+            rot,
+            1.0 / PHYSICS_HZ,
+            G,
+            self.lever,
+            self.mount,
+            self.rng.standard_normal(6),
+            *self.noise,
+        )
+        q_est = self.ahrs.update(gyro, accel, dt_s)
+        hist = self.gyro_hist
+        hist.append((t_ns, gyro[0], gyro[1], gyro[2]))
+        del hist[:-5]
+        if len(hist) == 5:  # evenly spaced samples: the least-squares slope's fixed weights
+            h0, h1, _, h3, h4 = hist
+            inv = 1e9 / (10.0 * (h4[0] - h0[0]) / 4.0)
+            alpha = (
+                (2.0 * (h4[1] - h0[1]) + h3[1] - h1[1]) * inv,
+                (2.0 * (h4[2] - h0[2]) + h3[2] - h1[2]) * inv,
+                (2.0 * (h4[3] - h0[3]) + h3[3] - h1[3]) * inv,
             )
-            for ob, x, y, z, far2 in clearance_from:
-                if (pos[0] - x) ** 2 + (pos[1] - y) ** 2 + (pos[2] - z) ** 2 > far2:
-                    continue  # getClosestPoints would find nothing
-                pts = pb.getClosestPoints(body, ob, CONTACT_MARGIN, physicsClientId=cid)
-                if pts:
-                    min_clear = min(min_clear, *(p[8] for p in pts))
-            if min_clear <= 0.0:
-                ended = "collision"
-                break
-            if math.degrees(tilt_max) > ROLLOVER_DEG:
-                ended = "rollover"
-                break
-        progress = (pos[0] - start_xy[0]) * math.cos(heading0) + (pos[1] - start_xy[1]) * math.sin(heading0)
-        if progress >= scenario.goal_x_m:
-            ended = "success"
-            break
-        if progress < -STALL_BACK_M:
-            ended = "stall"
-            break
+        else:
+            ts = [(h[0] - t_ns) / 1e9 for h in hist]
+            a0, a1, a2 = stability.slopes_of(ts, [[h[1] for h in hist], [h[2] for h in hist], [h[3] for h in hist]])
+            alpha = (a0, a1, a2)
+        roll = math.atan2(rot[7], rot[8])
+        pitch = -math.asin(max(-1.0, min(1.0, rot[6])))
+        return q_est, gyro, accel, alpha, max(abs(roll), abs(pitch))
 
-        veh.step(cmd[0], cmd[1], dt, pos, rot, lin, ang)
-        belt_l, belt_r = veh.belts.tolist()
-        encoders[0].advance(belt_l / r, dt)
-        encoders[1].advance(belt_r / r, dt)
-        pb.stepSimulation(physicsClientId=cid)
-        path += math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) * dt
+    def sonar(self, due: list[int]) -> list[float]:
+        cast = np.flatnonzero(
+            rays_that_may_hit(
+                self.pos, self.rot, self.ray_from, self.ray_to, self.plane, self.world.obstacle_spheres, SPHERE_SLACK
+            )
+        ).tolist()
+        best = [math.inf] * 5
+        if cast:
+            hits = pb.rayTestBatch(
+                [self.froms[j] for j in cast],
+                [self.tos[j] for j in cast],
+                parentObjectUniqueId=self.body,
+                parentLinkIndex=-1,
+                physicsClientId=self.cid,
+            )
+            for j, h in zip(cast, hits, strict=True):
+                if h[0] >= 0:
+                    g = self.ray_group[j]
+                    best[g] = min(best[g], h[2] * self.ray_len[j])
+        return best
 
-    pos, _ = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
-    lateral = -(pos[0] - start_xy[0]) * math.sin(heading0) + (pos[1] - start_xy[1]) * math.cos(heading0)
-    ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path, lateral)
-    return rec.finish(scenario, cfg, slope_signed, ep, ROLLOVER_DEG)
+    def attitude(self) -> tuple[float, float, float]:
+        return rpy_of_quat(*self.ahrs.q)  # the attitude filter's estimate
+
+    def wheel_speeds(self) -> tuple[float, float]:
+        return self.measured  # the encoders' last sample
+
+    def sample_wheels(self, k: int) -> tuple[float, float]:
+        ts_w = k * (1.0 / PHYSICS_HZ)
+        if k:
+            self.measured = (self.encoders[0].sample(ts_w), self.encoders[1].sample(ts_w))
+        return self.measured
+
+    def odom(self) -> tuple[Any, Any, Any, Any]:
+        pos, orn, rot = self.pos, self.orn, self.rot
+        return (
+            (pos[0], pos[1], pos[2]),
+            (orn[0], orn[1], orn[2], orn[3]),
+            to_body(self.lin, rot),
+            to_body(self.ang, rot),
+        )
+
+    def clearance(self) -> float:
+        pos, out = self.pos, math.inf
+        for ob, x, y, z, far2 in self.near:
+            if (pos[0] - x) ** 2 + (pos[1] - y) ** 2 + (pos[2] - z) ** 2 > far2:
+                continue  # getClosestPoints would find nothing
+            pts = pb.getClosestPoints(self.body, ob, CONTACT_MARGIN, physicsClientId=self.cid)
+            if pts:
+                out = min(out, *(p[8] for p in pts))
+        return out
+
+    def progress(self) -> float:
+        (x0, y0), pos = self.start_xy, self.pos
+        return (pos[0] - x0) * math.cos(self.heading0) + (pos[1] - y0) * math.sin(self.heading0)
+
+    def advance(self, cmd: tuple[float, float], dt_s: float) -> float:
+        lin = self.lin
+        self.veh.step(cmd[0], cmd[1], dt_s, self.pos, self.rot, lin, self.ang)
+        belt_l, belt_r = self.veh.belts.tolist()
+        self.encoders[0].advance(belt_l / self.r, dt_s)
+        self.encoders[1].advance(belt_r / self.r, dt_s)
+        pb.stepSimulation(physicsClientId=self.cid)
+        return math.sqrt(lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2) * dt_s
+
+    def lateral(self) -> float:
+        pos, _ = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
+        (x0, y0) = self.start_xy
+        return -(pos[0] - x0) * math.sin(self.heading0) + (pos[1] - y0) * math.cos(self.heading0)
 
 
 def _signed_slope(terrain: Terrain) -> float:

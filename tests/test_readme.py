@@ -1,5 +1,6 @@
-"""The README's command examples, run as a user would run them: every line of its first
-``.venv/bin/workbench`` block, in order, in an empty folder beside ``sample_logs/``."""
+"""The README's tour and every guide page, run as a user would run them: every
+``.venv/bin/workbench`` line of a page's ``sh`` blocks, in order, in an empty folder beside
+``sample_logs/`` (one folder per page, so each page stands on its own)."""
 
 from __future__ import annotations
 
@@ -9,33 +10,50 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
+PAGES = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs" / "guide").glob("*.md"))]
+
+# what a page's commands must have made, beyond exit code 0
+MADE = {
+    "docs/guide/learning.md": ("camp/datasets/ds/lerobot/meta/info.json", "camp/models/dagger-gru/metrics.json"),
+    "docs/guide/live.md": ("ros2/workbench_msgs/package.xml", "layout.json", "live.mcap"),
+    "docs/guide/analysis.md": ("camp/reports/report/report.html", "vi.png", "run.rrd"),
+    "docs/guide/field-logs.md": ("saved.mcap", "imu.mcap", "pieces/field1_2.mcap"),
+    "docs/guide/simulation.md": ("k-fitted.toml", "rig-twin.mcap"),
+    "README.md": ("field1.rrd", "camp/datasets/ds/info.json"),
+}
 
 
-def readme_commands() -> list[list[str]]:
-    text = (ROOT / "README.md").read_text()
-    block = text.split("## What you can do today", 1)[1].split("```sh", 1)[1].split("```", 1)[0]
+def page_commands(page: str) -> list[list[str]]:
+    text = (ROOT / page).read_text()
     out = []
-    for line in block.splitlines():
-        line = re.sub(r"\s+#.*$", "", line).strip()
-        if line.startswith(".venv/bin/workbench"):
-            out.append(shlex.split(line)[1:])
+    for block in re.findall(r"```sh\n(.*?)```", text, flags=re.S):
+        for line in block.splitlines():
+            line = re.sub(r"\s+#.*$", "", line).strip()
+            if line.startswith(".venv/bin/workbench"):
+                out.append(shlex.split(line)[1:])
     return out
 
 
-def test_readme_lists_the_commands() -> None:
-    cmds = readme_commands()
-    assert len(cmds) >= 20
+def test_the_pages_show_every_command() -> None:
     from workbench.cli import build_parser  # noqa: PLC0415
 
-    shown = {c[0] for c in cmds if not c[0].startswith("-")}
+    shown = {c[0] for page in PAGES for c in page_commands(page) if not c[0].startswith("-")}
     commands = next(a for a in build_parser()._actions if hasattr(a, "choices") and a.choices)
     assert set(commands.choices) - shown <= {"demo"}  # demo runs in test_cli
+    assert len(page_commands("README.md")) >= 8
+    assert len((ROOT / "README.md").read_text().splitlines()) <= 150
+    for page in PAGES[1:]:
+        assert page_commands(page), f"{page} has no commands a test runs"
+        assert f"]({page})" in (ROOT / "README.md").read_text(), f"the README does not point to {page}"
 
 
-def test_every_readme_example_runs(tmp_path: Path) -> None:
+@pytest.mark.parametrize("page", PAGES)
+def test_every_command_of_a_page_runs(page: str, tmp_path: Path) -> None:
     (tmp_path / "sample_logs").symlink_to(ROOT / "sample_logs")
-    for argv in readme_commands():
+    for argv in page_commands(page):
         p = subprocess.run(
             [sys.executable, "-m", "workbench.cli", *argv],
             cwd=tmp_path,
@@ -44,8 +62,7 @@ def test_every_readme_example_runs(tmp_path: Path) -> None:
             text=True,
             timeout=600,
         )
-        assert p.returncode == 0, f"workbench {shlex.join(argv)}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
+        assert p.returncode == 0, f"{page}: workbench {shlex.join(argv)}\n{p.stdout[-2000:]}\n{p.stderr[-2000:]}"
         assert "Traceback" not in p.stderr, argv
-    assert (tmp_path / "camp" / "datasets" / "ds" / "lerobot" / "meta" / "info.json").is_file()
-    assert (tmp_path / "ros2" / "workbench_msgs" / "package.xml").is_file()
-    assert (tmp_path / "camp" / "reports" / "report" / "report.html").is_file()
+    for made in MADE.get(page, ()):
+        assert (tmp_path / made).is_file(), f"{page}: no {made}"

@@ -79,8 +79,11 @@ def test_another_fingerprint_with_the_same_behaviour_stays_current(tree: Path, m
     (res / "demo-doc.json").write_text(json.dumps(data))
     results.render()
 
-    def record(*pairs: tuple[str, str]) -> None:
-        eq.write_text(json.dumps({"entries": [{"fingerprint": f, "digest": d} for f, d in pairs]}))
+    from workbench.behaviour import canon_id  # noqa: PLC0415
+
+    def record(*pairs: tuple[str, str], canon: str = canon_id()) -> None:
+        entries = [{"fingerprint": f, "digest": d, "canon": canon} for f, d in pairs]
+        eq.write_text(json.dumps({"canon": canon, "entries": entries}))
 
     record(("1" * 16, "aaaa"))  # only yesterday's recorded: stale
     assert not results.check().ok
@@ -90,6 +93,8 @@ def test_another_fingerprint_with_the_same_behaviour_stays_current(tree: Path, m
     rep = results.check()
     assert rep.ok, rep.problems
     assert any("runs the same" in n.problem and "aaaa" in n.problem for n in rep.notes)
+    record(("1" * 16, "aaaa"), (today, "aaaa"), canon="another list of runs")  # not comparable: stale
+    assert not results.check().ok
     eq.write_text("{not json")
     with pytest.raises(results.ResultsError, match="equivalence"):
         results.check()
@@ -141,8 +146,13 @@ def test_the_sample_logs_are_what_their_script_makes_today(tmp_path: Path) -> No
     made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
     assert made, "the script wrote nothing"
     for rel in made:
+        if rel == Path("fingerprint.json"):
+            continue  # which code made them: today's, or one that runs the same (below)
         want = hashlib.sha256((ROOT / "sample_logs" / rel).read_bytes()).hexdigest()
         assert hashlib.sha256((tmp_path / rel).read_bytes()).hexdigest() == want, rel
+    kept = json.loads((ROOT / "sample_logs" / "fingerprint.json").read_text())["fingerprint"]
+    today = json.loads((tmp_path / "fingerprint.json").read_text())["fingerprint"]
+    assert kept == today or results.same_behaviour(kept, today), (kept, today)
 
 
 def test_the_demo_self_consistency_check_agrees_on_every_preset(tmp_path: Path) -> None:

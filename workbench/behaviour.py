@@ -57,6 +57,10 @@ CANON: tuple[Canon, ...] = (
     Canon("hard-300 #0", preset="hard-300", seed=0),
     Canon("hard-300 #150", preset="hard-300", seed=150),
     Canon("hard-300 #299", preset="hard-300", seed=299),
+    Canon("hard-300 #13 (a collision)", preset="hard-300", seed=13),
+    Canon("hard-300 #260 (a timeout)", preset="hard-300", seed=260),
+    Canon("hard-300 #13 kinematic", backend="kinematic", preset="hard-300", seed=13),
+    Canon("paper-500 #103 (a collision)", preset="paper-500", seed=103),
     Canon("hard-300 #150 kinematic", backend="kinematic", preset="hard-300", seed=150),
     Canon("field-1", preset="field-1", twin="kinematic"),
     Canon("field-2", preset="field-2", twin="physics"),
@@ -67,6 +71,11 @@ CANON: tuple[Canon, ...] = (
     Canon("paper-500 #5, probe driver", preset="paper-500", seed=5, probe=True),
     Canon("paper-500 #5, probe driver, kinematic", backend="kinematic", preset="paper-500", seed=5, probe=True),
 )
+
+
+def canon_id() -> str:
+    """A digest of :data:`CANON` itself: digests of another list of runs are not comparable."""
+    return hashlib.sha256(repr(CANON).encode()).hexdigest()[:12]
 
 
 class Probe:
@@ -154,4 +163,4 @@ def behaviour_digest(workers: int = 2, progress: Callable[[str], None] | None = 
     return BehaviourDigest(h.hexdigest()[:16], tuple((c.name, d) for c, d in zip(CANON, digests, strict=True)))
 
 
-__all__ = ["CANON", "BehaviourDigest", "Canon", "Probe", "behaviour_digest", "run_one"]
+__all__ = ["CANON", "BehaviourDigest", "Canon", "Probe", "behaviour_digest", "canon_id", "run_one"]

@@ -151,15 +151,25 @@ def inputs_digest(inputs: tuple[str, ...]) -> str | None:
 # ------------------------------------------------------------------------------ equivalence
 
 
+def _canon_id() -> str:
+    """Which fixed runs the digests are of (an entry made with another list is not comparable)."""
+    from workbench.behaviour import canon_id  # noqa: PLC0415 - the simulator's imports only when needed
+
+    return canon_id()
+
+
 def equivalences() -> dict[str, str]:
-    """Simulator fingerprint -> behaviour digest, as ``results equivalence`` recorded them."""
+    """Simulator fingerprint -> behaviour digest, as ``results equivalence`` recorded them over
+    today's list of fixed runs."""
     if not EQUIVALENCE.is_file():
         return {}
     try:
-        entries = json.loads(EQUIVALENCE.read_text()).get("entries", [])
-        return {str(e["fingerprint"]): str(e["digest"]) for e in entries}
+        data = json.loads(EQUIVALENCE.read_text())
+        entries = data.get("entries", [])
+        known = {str(e["fingerprint"]): str(e["digest"]) for e in entries if e.get("canon") == data.get("canon")}
     except (json.JSONDecodeError, AttributeError, KeyError, TypeError) as err:
         raise ResultsError(f"{_rel(EQUIVALENCE)}: not an equivalence record ({err}); restore it from git") from None
+    return known if data.get("canon") == _canon_id() else {}
 
 
 def same_behaviour(made: str | None, today: str) -> str | None:
@@ -170,25 +180,87 @@ def same_behaviour(made: str | None, today: str) -> str | None:
     return known[made]
 
 
-def record_equivalence(workers: int = 2, progress: bool = True) -> dict[str, Any]:
-    """Digest today's simulator (workbench/behaviour.py) and record it under today's fingerprint."""
+_PROBE = """
+import json, sys
+from workbench._behaviour_probe import behaviour_digest
+from workbench.core.config import Config
+from workbench.results import fingerprint
+d = behaviour_digest(int(sys.argv[1]))
+print(json.dumps({"fingerprint": fingerprint(Config()), "digest": d.digest}))
+"""
+
+
+def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
+    """(fingerprint, digest, commit) of the simulator at ``commit``: today's fixed runs on that
+    commit's code, in a temporary git worktree."""
+    import shutil  # noqa: PLC0415
+    import tempfile  # noqa: PLC0415
+
+    try:
+        full = subprocess.run(
+            ["git", "-C", str(ROOT), "rev-parse", "--verify", f"{commit}^{{commit}}"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        raise ResultsError(
+            f"{commit}: not a commit of this repository (give a hash from git log)", param="at"
+        ) from None
+    tmp = Path(tempfile.mkdtemp(prefix="workbench-at-"))
+    tree = tmp / "tree"
+    try:
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), full], capture_output=True, check=True
+        )
+        if not (tree / "workbench" / "results.py").is_file():
+            raise ResultsError(
+                f"{commit}: has no workbench/results.py, so its documents carry no fingerprint", param="at"
+            )
+        shutil.copy(ROOT / "workbench" / "behaviour.py", tree / "workbench" / "_behaviour_probe.py")
+        env = {**os.environ, "PYTHONPATH": str(tree)}
+        p = subprocess.run(
+            [sys.executable, "-c", _PROBE, str(workers)], cwd=tree, env=env, capture_output=True, text=True, check=False
+        )
+        if p.returncode != 0:
+            last = (p.stderr.strip().splitlines() or ["no output"])[-1]
+            raise ResultsError(f"{commit}: its simulator could not run the fixed runs ({last})", param="at")
+        out = json.loads(p.stdout.strip().splitlines()[-1])
+        return str(out["fingerprint"]), str(out["digest"]), full[:12]
+    finally:
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True, check=False
+        )
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def record_equivalence(workers: int = 2, progress: bool = True, at: str | None = None) -> dict[str, Any]:
+    """Digest the simulator (workbench/behaviour.py's fixed runs) and record it under its
+    fingerprint: today's code, or the code at commit ``at`` (the commit a document was made at)."""
     from workbench.behaviour import CANON, behaviour_digest  # noqa: PLC0415 - runs the simulator
 
-    today = fingerprint(Config())
     t0 = time.perf_counter()
-    bd = behaviour_digest(workers, (lambda line: print(line, file=sys.stderr)) if progress else None)
+    last: dict[str, Any] | None = None
+    if at is None:
+        fp = fingerprint(Config())
+        bd = behaviour_digest(workers, (lambda line: print(line, file=sys.stderr)) if progress else None)
+        digest, commit, last = bd.digest, _commit(), bd.to_json()
+    else:
+        fp, digest, commit = _digest_at(at, workers)
     known = equivalences()
-    if today in known and known[today] != bd.digest:
+    if fp in known and known[fp] != digest:
         raise ResultsError(
-            f"{_rel(EQUIVALENCE)} records digest {known[today]} for fingerprint {today}, today's runs give "
-            f"{bd.digest}: the simulator is not deterministic, or the record was edited by hand"
+            f"{_rel(EQUIVALENCE)} records digest {known[fp]} for fingerprint {fp}, the runs give "
+            f"{digest}: the simulator is not deterministic, or the record was edited by hand"
         )
     data = json.loads(EQUIVALENCE.read_text()) if EQUIVALENCE.is_file() else {}
-    entries = [e for e in data.get("entries", []) if e.get("fingerprint") != today]
+    canon = _canon_id()
+    entries = [e for e in data.get("entries", []) if e.get("canon") == canon and e.get("fingerprint") != fp]
     entry = {
-        "fingerprint": today,
-        "digest": bd.digest,
-        "commit": _commit(),
+        "fingerprint": fp,
+        "digest": digest,
+        "canon": canon,
+        "commit": commit,
         "date": datetime.now(UTC).strftime("%Y-%m-%d"),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
@@ -196,12 +268,13 @@ def record_equivalence(workers: int = 2, progress: bool = True) -> dict[str, Any
     body = {
         "about": "simulator fingerprints (workbench/results.py) with the behaviour digest of the runs "
         "workbench/behaviour.py lists; equal digests: the code changed, no run did ('workbench results equivalence')",
+        "canon": canon,
         "runs": [c.name for c in CANON],
         "entries": entries,
-        "last": bd.to_json(),
+        "last": last if last is not None else data.get("last"),
     }
     write_text_atomic(EQUIVALENCE, json.dumps(body, indent=1) + "\n")
-    shares = sorted(f for f, d in equivalences().items() if d == bd.digest and f != today)
+    shares = sorted(f for f, d in equivalences().items() if d == digest and f != fp)
     return {**entry, "runs": len(CANON), "same_as": shares}
 
 

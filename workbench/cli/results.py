@@ -57,7 +57,7 @@ def cmd_check(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_equivalence(args: argparse.Namespace, cfg: Config) -> int:
-    res = results.record_equivalence(args.workers, progress=not args.json)
+    res = results.record_equivalence(args.workers, progress=not args.json, at=args.at)
     if args.json:
         print(json.dumps(res, indent=1))
         return 0
@@ -76,7 +76,10 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     ),
     "results render": ("workbench results render", "workbench results render closed-loop-test"),
     "results check": ("workbench results check", "workbench results check --json"),
-    "results equivalence": ("workbench results equivalence", "workbench results equivalence --workers 2 --json"),
+    "results equivalence": (
+        "workbench results equivalence",
+        "workbench results equivalence --at 8bb6487   # the code a document was made with",
+    ),
 }
 
 
@@ -126,5 +129,11 @@ def register(sub: Any, parents: Parents) -> None:
         parents=[common],
     )
     q.add_argument("--workers", type=int, default=os.cpu_count() or 1, metavar="N", help="runs in parallel")
+    q.add_argument(
+        "--at",
+        metavar="COMMIT",
+        help="the simulator at this commit instead of today's (a document's commit, from its header): the same "
+        "fixed runs on that code, in a temporary git worktree",
+    )
     q.add_argument("--json", action="store_true", help="print JSON")
     q.set_defaults(func=cmd_equivalence)
