@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +43,7 @@ from workbench.core.features import (
     echo_memory,
     feature_matrix,
 )
-from workbench.core.files import sha256_of
+from workbench.core.files import atomic_folder, sha256_of
 from workbench.core.logfile import LogReader
 from workbench.core.stats import summary_stats
 from workbench.core.store import local_campaign
@@ -300,34 +298,31 @@ def export(
     split = _split(runs, seed)
     episodes = pl.DataFrame(runs).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
     out = root / "datasets" / name
-    tmp = out.with_name(f".{name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    all_steps = pl.concat(steps).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
-    all_steps = all_steps.select("run_id", "step", "log_time", "split", *feats, *TARGETS)
-    kinds = {r["run_id"]: r["slope_kind"] for r in runs}
-    info: dict[str, Any] = {
-        "format": FORMAT,
-        "name": name,
-        "synthetic": True,
-        "source": "simulated runs of the tracked-vehicle virtual prototype (sims/), driven by the expert controller",
-        "workbench_version": __version__,
-        "features": list(feats),
-        "units": [UNIT_OF[f] for f in feats],
-        **({"trigger_distance_m": TRIGGER_DISTANCE_M} if extras else {}),
-        "targets": list(TARGETS),
-        "target_units": [t.unit for t in TARGET_INFO],
-        "columns": _columns(extras),
-        "window": window,
-        "rate_hz": rate_hz,
-        "alignment": "hold (last sample at or before each grid time), no tolerance",
-        "seed": seed,
-        "files": {"episodes": "episodes.parquet", "card": "README.md", "sets": {}},
-        "sources": {r["run_id"]: r["sha256"] for r in runs},
-        "not_used": skipped,
-        "sets": {},
-    }
-    try:
+    with atomic_folder(out) as tmp:
+        all_steps = pl.concat(steps).with_columns(pl.col("run_id").replace_strict(split).alias("split"))
+        all_steps = all_steps.select("run_id", "step", "log_time", "split", *feats, *TARGETS)
+        kinds = {r["run_id"]: r["slope_kind"] for r in runs}
+        info: dict[str, Any] = {
+            "format": FORMAT,
+            "name": name,
+            "synthetic": True,
+            "source": "simulated runs of the tracked-vehicle virtual prototype (sims/), driven by the expert controller",
+            "workbench_version": __version__,
+            "features": list(feats),
+            "units": [UNIT_OF[f] for f in feats],
+            **({"trigger_distance_m": TRIGGER_DISTANCE_M} if extras else {}),
+            "targets": list(TARGETS),
+            "target_units": [t.unit for t in TARGET_INFO],
+            "columns": _columns(extras),
+            "window": window,
+            "rate_hz": rate_hz,
+            "alignment": "hold (last sample at or before each grid time), no tolerance",
+            "seed": seed,
+            "files": {"episodes": "episodes.parquet", "card": "README.md", "sets": {}},
+            "sources": {r["run_id"]: r["sha256"] for r in runs},
+            "not_used": skipped,
+            "sets": {},
+        }
         episodes.write_parquet(tmp / "episodes.parquet")
         for cls, allowed in SLOPE_CLASSES.items():
             ids = {s: sorted(r for r, sp in split.items() if sp == s and kinds[r] in allowed) for s in SPLITS}
@@ -367,11 +362,6 @@ def export(
             info["files"]["lerobot"] = "lerobot/"
         (tmp / "info.json").write_text(json.dumps(info, indent=1))
         (tmp / "README.md").write_text(data_card(info, episodes))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 

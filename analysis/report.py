@@ -18,8 +18,6 @@ import base64
 import html
 import json
 import math
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +38,7 @@ from workbench.core.config import DSE_CHANNELS, Config
 from workbench.core.contract import ATTACHMENT_INTEGRITY, ATTACHMENT_SCENARIO
 from workbench.core.doctor import integrity_reports
 from workbench.core.errors import WorkbenchError
+from workbench.core.files import atomic_folder
 from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
 from workbench.core.store import local_campaign
@@ -313,13 +312,11 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
     if not runs:
         raise AnalysisError(f"{root}: the campaign has no runs to report on")
     out = root / "reports" / name
-    tmp = out.with_name(f".{name}.{os.getpid()}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    (tmp / "integrity").mkdir(parents=True)
-    crit = config.stability.dse_critical
-    figures: list[tuple[str, str]] = []
-    sections: list[str] = [f"# Campaign report: {root.name}", ""]
-    try:
+    with atomic_folder(out) as tmp:
+        (tmp / "integrity").mkdir(parents=True)
+        crit = config.stability.dse_critical
+        figures: list[tuple[str, str]] = []
+        sections: list[str] = [f"# Campaign report: {root.name}", ""]
         sim = [(p, m) for p, m in runs if m.get("source") == "sim"]
         field = [(p, m) for p, m in runs if m.get("source") == "field"]
         sections.append(f"{len(runs)} runs: {len(sim)} simulated, {len(field)} from the field.")
@@ -392,11 +389,6 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
         md = [*sections, "", "## Figures", ""] + [f"![{cap}]({fn})" for fn, cap in figures]
         (tmp / "report.md").write_text("\n".join(md) + "\n")
         (tmp / "report.html").write_text(_html(sections, figures, tmp))
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return out
 
 

@@ -11,6 +11,7 @@ bytes that are not packets are skipped and counted.
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -29,18 +30,68 @@ ANGLE_SCALE = 180.0 / 32768.0  # deg per count
 G = 9.80665
 
 
+@dataclass(frozen=True)
+class Frame:
+    """What the byte stream holds at ``offset``: a packet (``values`` set), a packet that fails
+    its checksum or names no known kind (``why``), a run of bytes outside packets, or a packet
+    cut by the end of a capture."""
+
+    offset: int
+    length: int
+    kind: int | None = None
+    values: tuple[int, ...] | None = None
+    why: str = ""  # "" | "checksum" | "kind" | "outside" | "truncated"
+
+
+def frames(buf: bytes | bytearray, final: bool = True) -> tuple[list[Frame], int]:
+    """The one WitMotion framer (ingest and ``workbench live`` both read through it): the frames
+    of ``buf`` and how many bytes they cover. A bad packet costs one byte (the stream
+    resynchronises on the next 0x55). With ``final`` False (a live stream) the bytes after the
+    last whole frame are left for the next call; with ``final`` a cut last packet is a
+    ``truncated`` frame."""
+    out: list[Frame] = []
+    i, n = 0, len(buf)
+    while i < n:
+        if buf[i] != 0x55:
+            j = buf.find(b"\x55", i + 1)
+            j = n if j < 0 else j
+            if not final and n - i < PACKET:
+                break
+            out.append(Frame(i, j - i, why="outside"))
+            i = j
+            continue
+        if n - i < PACKET:
+            if final:
+                out.append(Frame(i, n - i, why="truncated"))
+                i = n
+            break
+        pkt = bytes(buf[i : i + PACKET])
+        kind = pkt[1]
+        if not 0x50 <= kind <= 0x5A:
+            out.append(Frame(i, 1, kind, why="kind"))
+            i += 1
+        elif sum(pkt[:10]) & 0xFF != pkt[10]:
+            out.append(Frame(i, 1, kind, why="checksum"))
+            i += 1
+        else:
+            out.append(Frame(i, PACKET, kind, struct.unpack("<hhhh", pkt[2:10])))
+            i += PACKET
+    return out, i
+
+
+def time_ns(frame_bytes: bytes) -> int | None:
+    """The device time of a 0x50 packet (YY MM DD hh mm ss ms_lo ms_hi), ns (None: not a date)."""
+    yy, mo, dd, hh, mi, ss = frame_bytes[2:8]
+    ms = frame_bytes[8] | (frame_bytes[9] << 8)
+    try:
+        return int(datetime(2000 + yy, mo, dd, hh, mi, ss, tzinfo=UTC).timestamp()) * 1_000_000_000 + ms * 1_000_000
+    except ValueError:
+        return None
+
+
 def sniff(head: bytes) -> bool:
     """At least three checksummed packets in the first bytes."""
-    good = 0
-    i = head.find(b"\x55")
-    while 0 <= i <= len(head) - PACKET and good < 3:
-        pkt = head[i : i + PACKET]
-        if 0x50 <= pkt[1] <= 0x5A and sum(pkt[:10]) & 0xFF == pkt[10]:
-            good += 1
-            i += PACKET
-        else:
-            i = head.find(b"\x55", i + 1)
-    return good >= 3
+    return sum(f.values is not None for f in frames(head, final=False)[0]) >= 3
 
 
 def _packet(kind: int, values: tuple[int, ...]) -> bytes:
@@ -81,65 +132,45 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     skipped = 0
     skip_from: int | None = None  # start of the current run of bytes outside packets
     others: list[tuple[int | None, int, tuple[int, ...]]] = []  # packets of other kinds: (time, kind, values)
-    i = 0
     n = len(data)
     cur: dict[int, tuple[int, ...]] | None = None
     cur_bad = ""
-    while i < n:
-        if data[i] != 0x55 or i + PACKET > n:
-            if data[i] == 0x55 and i + PACKET > n and n - i < PACKET:
-                src.damage.truncated = f"the capture ends inside a packet at byte {i} ({n - i} of its {PACKET} bytes)"
-                break
-            skip_from = i if skip_from is None else skip_from
-            skipped += 1
-            i += 1
-            continue
-        pkt = data[i : i + PACKET]
-        kind = pkt[1]
-        if not 0x50 <= kind <= 0x5A:
-            skip_from = i if skip_from is None else skip_from
-            skipped += 1
-            i += 1
-            continue
-        if sum(pkt[:10]) & 0xFF != pkt[10]:
-            # A corrupt packet: its sample cannot be trusted. Resynchronise on the next 0x55.
-            if kind in (0x51, 0x52, 0x53):
+
+    def close() -> None:
+        if cur is not None:
+            samples.append(cur)
+            bad.append(cur_bad)
+            times.append(current_time)
+
+    for f in frames(data)[0]:
+        kind, i = f.kind, f.offset
+        if f.why == "truncated":
+            src.damage.truncated = f"the capture ends inside a packet at byte {i} ({n - i} of its {PACKET} bytes)"
+            break
+        if f.values is None:
+            # A corrupt packet: its sample cannot be trusted (the framer resynchronises on the next 0x55)
+            if f.why == "checksum" and kind in (0x51, 0x52, 0x53):
                 if kind == 0x51 or cur is None:
-                    if cur is not None:
-                        samples.append(cur)
-                        bad.append(cur_bad)
-                        times.append(current_time)
+                    close()
                     cur, cur_bad = {}, f"bad checksum in 0x{kind:02x} packet@{i}"
                 elif not cur_bad:
                     cur_bad = f"bad checksum in 0x{kind:02x} packet@{i}"
             skip_from = i if skip_from is None else skip_from
-            skipped += 1
-            i += 1
+            skipped += f.length
             continue
         if skip_from is not None:
             src.damage.skip(skip_from, i, "bytes outside valid packets")
             skip_from = None
         src.damage.records_scanned += 1
-        vals = struct.unpack("<hhhh", pkt[2:10])
         if kind == 0x50:
-            yy, mo, dd, hh, mi, ss = pkt[2], pkt[3], pkt[4], pkt[5], pkt[6], pkt[7]
-            ms = pkt[8] | (pkt[9] << 8)
-            try:
-                stamp = datetime(2000 + yy, mo, dd, hh, mi, ss, tzinfo=UTC)
-                current_time = int(stamp.timestamp()) * 1_000_000_000 + ms * 1_000_000
-            except ValueError:
-                current_time = None
+            current_time = time_ns(data[i : i + PACKET])
         elif kind == 0x51:
-            if cur is not None:
-                samples.append(cur)
-                bad.append(cur_bad)
-                times.append(current_time)
-            cur, cur_bad = {0x51: vals}, ""
+            close()
+            cur, cur_bad = {0x51: f.values}, ""
         elif kind in (0x52, 0x53) and cur is not None:
-            cur[kind] = vals
-        elif kind > 0x53:
-            others.append((current_time, kind, vals))
-        i += PACKET
+            cur[kind] = f.values
+        elif kind is not None and kind > 0x53:
+            others.append((current_time, kind, f.values))
     if skip_from is not None:
         src.damage.skip(skip_from, n, "bytes outside valid packets")
     src.damage.bytes_total = src.damage.bytes_scanned = n
@@ -147,10 +178,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         rng["estimated_records"] = rng["bytes"] // (4 * PACKET)  # a sample is four packets
     src.damage.records_lost_estimated = sum(r["estimated_records"] for r in src.damage.skipped)
     src.damage.estimate_basis = "skipped bytes / 44 bytes per sample (four packets)"
-    if cur is not None:
-        samples.append(cur)
-        bad.append(cur_bad)
-        times.append(current_time)
+    close()
     if not samples:
         raise IngestError(f"{path}: no WitMotion packets found (is this a WitMotion capture?)")
     # Times: the device clock (the 0x50 packet that closes each sample), else a fixed period.

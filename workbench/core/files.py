@@ -5,7 +5,10 @@ from __future__ import annotations
 import errno
 import hashlib
 import os
+import shutil
 import stat
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -39,17 +42,42 @@ def settled(st: os.stat_result, age_s: float = 2.0) -> bool:
     return time.time_ns() - st.st_mtime_ns > age_s * 1e9
 
 
-def _atomic(path: str | Path, write: Any) -> Path:
-    """Call ``write(tmp)`` on a temporary name beside ``path``; rename to ``path`` only on success."""
+@contextmanager
+def atomic_file(path: str | Path) -> Iterator[Path]:
+    """The one atomic writer: yields a temporary name beside ``path`` to write; renamed to
+    ``path`` when the block ends without an error, removed either way."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
     try:
-        write(tmp)
+        yield tmp
         os.replace(tmp, p)
     finally:
         tmp.unlink(missing_ok=True)
-    return p
+
+
+@contextmanager
+def atomic_folder(path: str | Path) -> Iterator[Path]:
+    """:func:`atomic_file` for a folder: yields an empty temporary folder beside ``path``; on
+    success it replaces ``path`` (an older one is removed), on failure it is removed."""
+    out = Path(path)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _atomic(path: str | Path, write: Any) -> Path:
+    """Call ``write(tmp)`` on a temporary name beside ``path``; rename to ``path`` only on success."""
+    with atomic_file(path) as tmp:
+        write(tmp)
+    return Path(path)
 
 
 def write_parquet_atomic(frame: Any, path: str | Path) -> Path:

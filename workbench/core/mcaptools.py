@@ -33,7 +33,7 @@ from typing import IO, Any
 import numpy as np
 
 from workbench.core.errors import WorkbenchError
-from workbench.core.files import path_problem
+from workbench.core.files import atomic_file, path_problem
 from workbench.core.logfile import (
     DEFAULT_CHUNK_SIZE,
     LIBRARY,
@@ -988,30 +988,26 @@ def to_parquet(path: str | Path, topic: str, out: str | Path, selection: Selecti
 
     sel = selection or Selection()
     p, dest = Path(path), Path(out)
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
     writer = None
     rows = 0
-    try:
-        with LogReader(p) as r:
-            if topic not in r.topics():
-                raise McapToolError(f"{p}: no topic {topic!r} (topics: {', '.join(sorted(r.topics()))})")
-            for a, b in _windows(p, sel):
-                table = r.read_frame(topic, a, b).to_arrow()
-                if not table.num_rows:
-                    continue
-                if writer is None:
-                    writer = pq.ParquetWriter(tmp, table.schema, compression="zstd")
-                writer.write_table(table)
-                rows += table.num_rows
-        if writer is None:
-            raise McapToolError(f"{p}: topic {topic} has no message in the selection")
-        writer.close()
-        writer = None
-        os.replace(tmp, dest)
-    finally:
-        if writer is not None:
-            writer.close()
-        tmp.unlink(missing_ok=True)
+    with atomic_file(dest) as tmp:
+        try:
+            with LogReader(p) as r:
+                if topic not in r.topics():
+                    raise McapToolError(f"{p}: no topic {topic!r} (topics: {', '.join(sorted(r.topics()))})")
+                for a, b in _windows(p, sel):
+                    table = r.read_frame(topic, a, b).to_arrow()
+                    if not table.num_rows:
+                        continue
+                    if writer is None:
+                        writer = pq.ParquetWriter(tmp, table.schema, compression="zstd")
+                    writer.write_table(table)
+                    rows += table.num_rows
+            if writer is None:
+                raise McapToolError(f"{p}: topic {topic} has no message in the selection")
+        finally:
+            if writer is not None:
+                writer.close()  # before the rename
     return rows
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import socket
-import struct
 import tempfile
 import time
 from dataclasses import dataclass
@@ -211,48 +210,43 @@ class WitmotionSource(Source):
     def feed(self, data: bytes, recv: int) -> list[Packet]:
         w, out = self.w, []
         self.buf += data
-        i = 0
-        while len(self.buf) - i >= w.PACKET:
-            if self.buf[i] != 0x55:
-                j = self.buf.find(b"\x55", i + 1)
-                skipped = (j if j >= 0 else len(self.buf)) - i
-                out.append(Packet(recv, None, "witmotion", error=f"{skipped} bytes outside packets"))
-                i = j if j >= 0 else len(self.buf)
+        found, used = w.frames(self.buf, final=False)
+        for f in found:
+            if f.why == "outside":
+                out.append(Packet(recv, None, "witmotion", error=f"{f.length} bytes outside packets"))
                 continue
-            pkt = bytes(self.buf[i : i + w.PACKET])
-            if sum(pkt[:10]) & 0xFF != pkt[10] or not 0x50 <= pkt[1] <= 0x5A:
-                out.append(Packet(recv, None, "witmotion", error=f"bad checksum in a 0x{pkt[1]:02x} packet"))
-                i += 1
+            if f.values is None or f.kind is None:
+                out.append(Packet(recv, None, "witmotion", error=f"bad checksum in a 0x{f.kind or 0:02x} packet"))
                 continue
-            i += w.PACKET
-            vals = struct.unpack("<hhhh", pkt[2:10])
-            self.cur[pkt[1]] = vals
-            if pkt[1] == 0x53 and 0x51 in self.cur and 0x52 in self.cur:
-                a, g, e = self.cur[0x51], self.cur[0x52], vals
-                acc = [v * w.ACC_SCALE * w.G for v in a[:3]]
-                gyro = [math.radians(v * w.GYRO_SCALE) for v in g[:3]]
-                roll, pitch, yaw = (math.radians(v * w.ANGLE_SCALE) for v in e[:3])
-                from workbench.core.rotations import quat_from_euler  # noqa: PLC0415
-
-                q = quat_from_euler(np.array([roll]), np.array([pitch]), np.array([yaw]))[0].tolist()
-                out.append(
-                    Packet(
-                        recv,
-                        None,
-                        "witmotion",
-                        "/imu",
-                        {
-                            "header.frame_id": "imu_link",
-                            **{f"linear_acceleration.{k}": acc[n] for n, k in enumerate("xyz")},
-                            **{f"angular_velocity.{k}": gyro[n] for n, k in enumerate("xyz")},
-                            **{f"orientation.{k}": q[n] for n, k in enumerate("xyzw")},
-                            "orientation_covariance": [0.0] * 9,
-                        },
-                    )
-                )
+            self.cur[f.kind] = f.values
+            if f.kind == 0x53 and 0x51 in self.cur and 0x52 in self.cur:
+                out.append(self._imu(recv, self.cur[0x51], self.cur[0x52], f.values))
                 self.cur = {}
-        del self.buf[:i]
+        del self.buf[:used]
         return out
+
+    def _imu(self, recv: int, a: tuple[int, ...], g: tuple[int, ...], e: tuple[int, ...]) -> Packet:
+        """One /imu sample from the counts of a 0x51, 0x52 and 0x53 packet."""
+        from workbench.core.rotations import quat_from_euler  # noqa: PLC0415
+
+        w = self.w
+        acc = [v * w.ACC_SCALE * w.G for v in a[:3]]
+        gyro = [math.radians(v * w.GYRO_SCALE) for v in g[:3]]
+        roll, pitch, yaw = (math.radians(v * w.ANGLE_SCALE) for v in e[:3])
+        q = quat_from_euler(np.array([roll]), np.array([pitch]), np.array([yaw]))[0].tolist()
+        return Packet(
+            recv,
+            None,
+            "witmotion",
+            "/imu",
+            {
+                "header.frame_id": "imu_link",
+                **{f"linear_acceleration.{k}": acc[n] for n, k in enumerate("xyz")},
+                **{f"angular_velocity.{k}": gyro[n] for n, k in enumerate("xyz")},
+                **{f"orientation.{k}": q[n] for n, k in enumerate("xyzw")},
+                "orientation_covariance": [0.0] * 9,
+            },
+        )
 
     def poll(self, timeout_s: float) -> list[Packet]:
         self.port.timeout = timeout_s

@@ -9,7 +9,6 @@ set's) to raw drive-wheel speeds (rad/s); the ONNX export is of a ``Policy``.
 
 from __future__ import annotations
 
-import os
 import platform
 import zipfile
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from workbench.core.files import atomic_file
 from workbench.model import registry
 from workbench.model.registry import ModelError
 
@@ -92,9 +92,8 @@ def save(ck: Checkpoint, path: Path) -> Path:
         "stats": {k: v.detach().cpu().clone() for k, v in ck.stats.items()},
         "meta": ck.meta,
     }
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

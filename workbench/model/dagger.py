@@ -27,7 +27,6 @@ round's retraining costs about the same whatever the data grows to.
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -43,7 +42,7 @@ from workbench.core.controller import Observation, TrackCommand
 from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, FeatureStream
-from workbench.core.files import write_bytes_atomic, write_text_atomic
+from workbench.core.files import atomic_file, write_bytes_atomic, write_text_atomic
 from workbench.model import closed_loop, onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
 from workbench.model.policy import LearnedController
@@ -349,8 +348,7 @@ def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
     width = episodes[0]["features"].shape[-1] if episodes else len(FEATURES)
     feats = [np.zeros((0, width), np.float32)] + [e["features"].reshape(-1, width) for e in episodes]
     labels = [np.zeros((0, len(TARGETS)), np.float32)] + [e["labels"].reshape(-1, len(TARGETS)) for e in episodes]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with tmp.open("wb") as f:
+    with atomic_file(path) as tmp, tmp.open("wb") as f:
         np.savez_compressed(
             f,
             features=np.concatenate(feats),
@@ -360,7 +358,6 @@ def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
             seeds=np.asarray([e["seed"] for e in episodes], dtype=np.int64),
             outcomes=np.asarray([e["outcome"] for e in episodes], dtype=np.str_),
         )
-    os.replace(tmp, path)
 
 
 def _episodes(path: Path) -> list[tuple[np.ndarray, np.ndarray, str]]:

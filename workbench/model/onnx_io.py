@@ -4,13 +4,13 @@ ONNX Runtime sessions pinned to one thread."""
 from __future__ import annotations
 
 import json
-import os
 import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from workbench.core.files import atomic_file
 from workbench.model.checkpoint import Checkpoint
 
 
@@ -22,8 +22,7 @@ def export(ck: Checkpoint, path: Path) -> Path | None:
         return None
     policy = ck.policy()
     x = torch.zeros(1, ck.window, len(ck.features))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with warnings.catch_warnings():
+    with atomic_file(path) as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the TorchScript exporter announces its successor
         torch.onnx.export(
             policy,
@@ -34,13 +33,12 @@ def export(ck: Checkpoint, path: Path) -> Path | None:
             output_names=["omega"],
             dynamic_axes={"features": {0: "batch"}, "omega": {0: "batch"}},
         )
-    proto = onnx.load(str(tmp))
-    meta = {"format": "tracked-workbench/onnx", "model": ck.model, "config": ck.config, **ck.meta}
-    for k, v in meta.items():
-        entry = proto.metadata_props.add()
-        entry.key, entry.value = k, v if isinstance(v, str) else json.dumps(v)
-    onnx.save(proto, str(tmp))
-    os.replace(tmp, path)
+        proto = onnx.load(str(tmp))
+        meta = {"format": "tracked-workbench/onnx", "model": ck.model, "config": ck.config, **ck.meta}
+        for k, v in meta.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = k, v if isinstance(v, str) else json.dumps(v)
+        onnx.save(proto, str(tmp))
     return path
 
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ import numpy as np
 from analysis.dataset import read_info
 from analysis.frames import AnalysisError
 from workbench.core.executor import make_executor
+from workbench.core.files import write_text_atomic
 from workbench.model.registry import NETWORKS, SPECS, ModelError, make_config
 from workbench.model.train import TrainOptions, models_dir, train
 
@@ -194,11 +194,9 @@ def evaluate(
     }
     result["figures"] = figures(result, dest)
     md = dest / "table-v.md"
-    tmp = md.with_name(f".{md.name}.{os.getpid()}.tmp")
-    tmp.write_text(markdown(result))
-    os.replace(tmp, md)
+    write_text_atomic(md, markdown(result))
     result["markdown"] = str(md)
-    (dest / "table-v.json").write_text(json.dumps(result, indent=1))
+    write_text_atomic(dest / "table-v.json", json.dumps(result, indent=1))
     return result
 
 

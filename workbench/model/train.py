@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from torch import nn
 from analysis.dataset import TARGETS, Windows, norm, read_info
 from analysis.frames import AnalysisError
 from workbench.core.config import Config
+from workbench.core.files import write_text_atomic
 from workbench.model import onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, save, versions
 from workbench.model.lookup import LookupConfig
@@ -243,9 +243,7 @@ def train(
     onnx_path = onnx_io.export(ck, dest / "model.onnx")
     metrics["checkpoint"] = str(dest / "model.pt")
     metrics["onnx"] = str(onnx_path) if onnx_path else None
-    tmp = dest / f".metrics.json.{os.getpid()}.tmp"
-    tmp.write_text(json.dumps(metrics, indent=1))
-    os.replace(tmp, dest / "metrics.json")
+    write_text_atomic(dest / "metrics.json", json.dumps(metrics, indent=1))
     return metrics
 
 

@@ -9,7 +9,6 @@ shifted so that the analysis' alignment puts its start of motion and lag on the 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ import polars as pl
 
 from workbench.core import catalog
 from workbench.core.config import Config, G, paper_axes
+from workbench.core.files import atomic_file
 from workbench.core.store import local_campaign
 from workbench.viz.data import RunData, ViewError, load, safe_name
 
@@ -550,13 +550,8 @@ def build(
 def save(rec: Any, bp: Any, out: str | Path) -> Path:
     """Write ``out`` (.rrd, blueprint stored in it) atomically: a temporary name, then a rename."""
     dest = Path(out)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    tmp = dest.with_name(f".{dest.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_file(dest) as tmp:
         rec.save(str(tmp), default_blueprint=bp)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, dest)
-    finally:
-        tmp.unlink(missing_ok=True)
     return dest
