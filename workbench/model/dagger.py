@@ -44,14 +44,14 @@ from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, FeatureStream
 from workbench.core.files import atomic_file, write_bytes_atomic, write_text_atomic
 from workbench.model import closed_loop, onnx_io, registry
-from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save, versions
+from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save
 from workbench.model.policy import LearnedController
 from workbench.model.train import (
     Split,
     TrainOptions,
     fit_policy,
-    input_meta,
     load_split,
+    make_checkpoint,
     predict,
     scores,
     stats_tensors,
@@ -281,22 +281,17 @@ def dagger(
             train_s = time.perf_counter() - t1
             policy.eval()
             val = scores(predict(policy, va.x), va.y, y_std)
-            ck = Checkpoint(
-                model=model,
-                config=registry.config_to_dict(mcfg),
-                state={k: v.detach().clone() for k, v in net.state_dict().items()},
-                meta={
-                    **input_meta(manifest),
-                    "slope_class": slope_class,
-                    "dataset": str(folder.resolve()),
-                    "train_runs": list(train_runs),
-                    "val_runs": list(manifest["sets"][slope_class]["runs"]["val"]),
-                    "test_runs": list(manifest["sets"][slope_class]["runs"]["test"]),
-                    "seed": o.seed,
-                    "versions": versions(),
-                    "dagger": {"mode": o.mode, "round": r, "beta": beta},
-                },
-                stats=st,
+            ck = make_checkpoint(
+                model,
+                mcfg,
+                {k: v.detach().clone() for k, v in net.state_dict().items()},
+                manifest,
+                folder,
+                slope_class,
+                o.seed,
+                st,
+                list(train_runs),
+                dagger={"mode": o.mode, "round": r, "beta": beta},
             )
             rdir = dest / f"round-{r}"
             rdir.mkdir(parents=True, exist_ok=True)

@@ -68,6 +68,41 @@ def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[
     return Split(x, y, w.runs, slope), {"stats": w.stats, "info": w.info}
 
 
+def make_checkpoint(
+    model: str,
+    mcfg: Any,
+    state: dict[str, Any],
+    manifest: dict[str, Any],
+    folder: Path,
+    slope_class: str,
+    seed: int,
+    stats: dict[str, Any],
+    train_runs: list[str] | None = None,
+    **extra: Any,
+) -> Checkpoint:
+    """The one checkpoint builder (``train`` and ``dagger``): the network's settings and weights,
+    its data set's inputs and splits (``train_runs`` where they grew beyond the data set's), the
+    seed and the library versions; ``extra`` joins the metadata (say ``dagger={...}``)."""
+    runs = manifest["sets"][slope_class]["runs"]
+    return Checkpoint(
+        model=model,
+        config=registry.config_to_dict(mcfg),
+        state=state,
+        meta={
+            **input_meta(manifest),
+            "slope_class": slope_class,
+            "dataset": str(folder.resolve()),
+            "train_runs": list(runs["train"] if train_runs is None else train_runs),
+            "val_runs": list(runs["val"]),
+            "test_runs": list(runs["test"]),
+            "seed": seed,
+            "versions": versions(),
+            **extra,
+        },
+        stats=stats,
+    )
+
+
 def input_meta(manifest: dict[str, Any]) -> dict[str, Any]:
     """What a checkpoint records of its data set's inputs: features, units, targets, window, rate
     and, with the echo-memory extras, the trigger distance they were computed with."""
@@ -193,22 +228,7 @@ def train(
         best_epoch, epochs_run, history = fit_policy(wrapped, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
     seconds = time.perf_counter() - t0
     net.eval()
-    ck = Checkpoint(
-        model=model,
-        config=registry.config_to_dict(mcfg),
-        state=net.state_dict(),
-        meta={
-            **input_meta(manifest),
-            "slope_class": o.slope_class,
-            "dataset": str(folder.resolve()),
-            "train_runs": list(manifest["sets"][o.slope_class]["runs"]["train"]),
-            "val_runs": list(manifest["sets"][o.slope_class]["runs"]["val"]),
-            "test_runs": list(manifest["sets"][o.slope_class]["runs"]["test"]),
-            "seed": o.seed,
-            "versions": versions(),
-        },
-        stats=st,
-    )
+    ck = make_checkpoint(model, mcfg, net.state_dict(), manifest, folder, o.slope_class, o.seed, st)
     policy = ck.policy()
     metrics: dict[str, Any] = {
         "model": model,
