@@ -418,6 +418,32 @@ def window_errors(
     }
 
 
+def _steady_are(
+    gs: np.ndarray, gf: np.ndarray, tg: np.ndarray, first: int, threshold: float, config: Config, warnings: list[str]
+) -> tuple[float, float]:
+    """Fig. 13's speed error: the mean absolute relative error of 1 s means where both runs hold
+    a steady speed above the motion threshold (from grid step ``first``), and the fraction of the
+    compared span that is steady; a warning says why there is none."""
+    sl = slice(first, gs.size)
+    acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis, config.analysis.kinematic_window))
+    acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis, config.analysis.kinematic_window))
+    accel_lim = 0.15 * config.vehicle.v_max_mps / 2.8  # 0.15 m/s^2 for the paper's vehicle
+    steady = np.isfinite(gs) & np.isfinite(gf) & (acc_s < accel_lim) & (acc_f < accel_lim) & (np.abs(gf) > threshold)
+    steady[:first] = False
+    are = float("nan")
+    if steady.any():
+        ms, mf = _mean_1s(gs), _mean_1s(gf)
+        are = float(np.nanmean(np.abs(ms[steady] - mf[steady]) / np.abs(mf[steady]))) * 100
+    else:
+        top = float(np.nanmax(np.abs(gf[sl]))) if np.isfinite(gf[sl]).any() else 0.0
+        warnings.append(
+            f"no steady-state speed ARE: the run never holds a steady speed above {threshold:g} m/s (its top "
+            f"speed {top:.3g} m/s; {config.drive.vehicle}'s threshold, a tenth of its top speed, capped at 0.2): "
+            "give the vehicle that made the log with --vehicle"
+        )
+    return are, float(steady[sl].mean())
+
+
 def compare(
     sim: str | Path,
     field: str | Path,
@@ -485,27 +511,9 @@ def compare(
             raise AnalysisError(f"{field}: nothing left to compare after {from_ns} ns")
     sl = slice(first, n)
     tg = (np.arange(n) / GRID_HZ * 1e9).astype(np.int64)
-    are = float("nan")
-    steady_fraction = 0.0
+    are, steady_fraction = float("nan"), 0.0
     if gs is not None and gf is not None:
-        acc_s = np.abs(derivative(tg, np.nan_to_num(gs), config.analysis, config.analysis.kinematic_window))
-        acc_f = np.abs(derivative(tg, np.nan_to_num(gf), config.analysis, config.analysis.kinematic_window))
-        accel_lim = 0.15 * config.vehicle.v_max_mps / 2.8  # 0.15 m/s^2 for the paper's vehicle
-        steady = (
-            np.isfinite(gs) & np.isfinite(gf) & (acc_s < accel_lim) & (acc_f < accel_lim) & (np.abs(gf) > threshold)
-        )
-        steady[:first] = False
-        if steady.any():
-            ms, mf = _mean_1s(gs), _mean_1s(gf)
-            are = float(np.nanmean(np.abs(ms[steady] - mf[steady]) / np.abs(mf[steady]))) * 100
-        else:
-            top = float(np.nanmax(np.abs(gf[sl]))) if np.isfinite(gf[sl]).any() else 0.0
-            warnings.append(
-                f"no steady-state speed ARE: the run never holds a steady speed above {threshold:g} m/s (its top "
-                f"speed {top:.3g} m/s; {config.drive.vehicle}'s threshold, a tenth of its top speed, capped at 0.2): "
-                "give the vehicle that made the log with --vehicle"
-            )
-        steady_fraction = float(steady[sl].mean())
+        are, steady_fraction = _steady_are(gs, gf, tg, first, threshold, config, warnings)
         if a.speed_source != b.speed_source:
             warnings.append(f"the speeds come from different sources: {a.speed_source} against {b.speed_source}")
     else:

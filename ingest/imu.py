@@ -371,30 +371,19 @@ def decide(
         return _decide(cols, mode, given, accel, refs or [])
 
 
-def _decide(
-    cols: dict[str, Any], mode: str, given: np.ndarray | None, accel: str, refs: list[YawReference]
-) -> MountDecision:
-    n = _n(cols)
-    t = np.asarray(cols["log_time"], dtype=np.int64)
-    gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
-    rest = rest_mask(t, gyro, acc)
-    d = MountDecision(rest_samples=int(rest.sum()))
-    had_orientation = has_orientation(cols)
-    grav0, yaw_r0 = _orientation_check(cols, rest)
-    refs_r0 = _gyro_refs(cols, refs)
-    if had_orientation:
-        d.orientation = "logged"
-        if grav0 is not None:
-            d.evidence.append(
-                f"at rest the accelerometer is {grav0:.1f} deg from the gravity the logged orientation implies"
-            )
-        if yaw_r0 is not None:
-            d.evidence.append(f"the logged orientation's yaw rate against gyro z: r = {yaw_r0:+.3f}")
-    for name, r in refs_r0.items():
-        d.evidence.append(f"gyro z against {name}: r = {r:+.3f}")
-    opposed = [k for k, r in refs_r0.items() if r <= -AGREE_R]
-    agreed = [k for k, r in refs_r0.items() if r >= AGREE_R]
-    f = np.nanmedian(acc[rest], axis=0) if rest.sum() >= 10 else None
+def _accel_convention(
+    d: MountDecision,
+    accel: str,
+    f: np.ndarray | None,
+    grav0: float | None,
+    yaw_r0: float | None,
+    opposed: list[str],
+    agreed: list[str],
+    had_orientation: bool,
+    any_refs: bool,
+) -> tuple[bool, bool]:
+    """(negate the accelerometer, the sensor is NED/FRD): what the accelerometer reports, from
+    the flag, the reading at rest, the logged orientation and the gyro's yaw against the vehicle's."""
     down = f is not None and _angle_deg(f, np.array([0.0, 0.0, 1.0])) > 150.0
     frd = False
     if accel != "auto":
@@ -426,40 +415,18 @@ def _decide(
         )
     else:
         negate = False
-        if down and not had_orientation and not refs_r0:
+        if down and not had_orientation and not any_refs:
             d.warnings.append(
                 "/imu: the accelerometer reads -g on z at rest and nothing else in the log (no orientation, no turning "
                 "odometry or GNSS course) tells an upside-down sensor from a driver that reports gravity; taken as "
                 "mounted upside down. If the sensor sits upright: --accel-convention gravity"
             )
-    if negate:
-        acc = -acc
-        _set_vec(cols, "linear_acceleration", acc)
-        d.accel_convention = "gravity (sign inverted)"
-        d.evidence.append("accelerometer negated: specific force = -reading")
-    if frd:
-        d.frames = "NED/FRD (converted to ENU/FLU)"
-        _set_vec(cols, "angular_velocity", gyro @ FRD_TO_FLU.T)
-        _set_vec(cols, "linear_acceleration", acc @ FRD_TO_FLU.T)
-        if had_orientation:
-            rm = NED_TO_ENU @ _quat_matrices(_unit_quats(cols)) @ FRD_TO_FLU
-            _set_quats(cols, rm)
-    est = _estimate_mount(cols, rest)
-    d.found = bool(est.get("found"))
-    d.why = str(est.get("why", ""))
-    if d.found:
-        d.gravity_off_z_deg = est["gravity_off_z_deg"]
-        d.rotation_rpy_deg = est["rotation_rpy_deg"]
-        d.yaw_from_motion = bool(est["yaw_from_motion"])
-    if mode == "given" and given is not None:
-        apply_mount(cols, given)
-        d.applied = GIVEN
-    elif mode == "auto" and d.found and (d.gravity_off_z_deg or 0.0) > APPLY_ABOVE_DEG:
-        apply_mount(cols, np.array(est["matrix"]))
-        d.applied = f"auto: gravity at rest {d.gravity_off_z_deg:.1f} deg from base_link +z (> {APPLY_ABOVE_DEG:g})"
-    elif mode != "auto":
-        d.applied = NOT_APPLIED
-    # The gyro's yaw against the vehicle's, once the sensor is in base_link.
+    return negate, frd
+
+
+def _gyro_sign(d: MountDecision, cols: dict[str, Any], refs: list[YawReference], rest: np.ndarray, n: int) -> None:
+    """The gyro's yaw against the vehicle's, once the sensor is in base_link: inverted only
+    where two independent sources oppose it and none backs it."""
     refs_r = _gyro_refs(cols, refs)
     d.gyro_yaw_r = refs_r
     opp = {k: r for k, r in refs_r.items() if r <= -AGREE_R}
@@ -493,8 +460,13 @@ def _decide(
                 f"/imu: gyro z is anti-correlated with {said}; one source against another cannot say which is wrong, "
                 "so nothing was changed: check the IMU's z axis and the odometry's sign"
             )
-    # Never write an orientation that contradicts the written gyro or accelerometer.
-    # (the phases at rest depend on the vectors' norms, which no step above changes)
+
+
+def _check_orientation(
+    d: MountDecision, cols: dict[str, Any], rest: np.ndarray, had_orientation: bool, frd: bool
+) -> None:
+    """Never write an orientation that contradicts the written gyro or accelerometer (the phases
+    at rest depend on the vectors' norms, which no step before changes)."""
     grav, yaw_r = _orientation_check(cols, rest)
     d.orientation_gravity_deg, d.orientation_yaw_r = grav, yaw_r
     bad = []
@@ -517,6 +489,10 @@ def _decide(
             + (", re-expressed ENU/FLU" if frd else "")
             + (", rotated with the mounting" if d.applied and d.applied != NOT_APPLIED else "")
         )
+
+
+def _rest_tilt(d: MountDecision, cols: dict[str, Any], rest: np.ndarray, n: int) -> None:
+    """The tilt at rest of what is written (a warning where a vehicle at rest could not be so)."""
     if rest.sum() >= 10:
         tilt = _angle_deg(np.nanmedian(_vec(cols, "linear_acceleration", n)[rest], axis=0), np.array([0.0, 0.0, 1.0]))
         if has_orientation(cols):
@@ -526,6 +502,63 @@ def _decide(
         w = rest_tilt_warning(tilt, "/imu")
         if w:
             d.warnings.append(w)
+
+
+def _decide(
+    cols: dict[str, Any], mode: str, given: np.ndarray | None, accel: str, refs: list[YawReference]
+) -> MountDecision:
+    n = _n(cols)
+    t = np.asarray(cols["log_time"], dtype=np.int64)
+    gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
+    rest = rest_mask(t, gyro, acc)
+    d = MountDecision(rest_samples=int(rest.sum()))
+    had_orientation = has_orientation(cols)
+    grav0, yaw_r0 = _orientation_check(cols, rest)
+    refs_r0 = _gyro_refs(cols, refs)
+    if had_orientation:
+        d.orientation = "logged"
+        if grav0 is not None:
+            d.evidence.append(
+                f"at rest the accelerometer is {grav0:.1f} deg from the gravity the logged orientation implies"
+            )
+        if yaw_r0 is not None:
+            d.evidence.append(f"the logged orientation's yaw rate against gyro z: r = {yaw_r0:+.3f}")
+    for name, r in refs_r0.items():
+        d.evidence.append(f"gyro z against {name}: r = {r:+.3f}")
+    opposed = [k for k, r in refs_r0.items() if r <= -AGREE_R]
+    agreed = [k for k, r in refs_r0.items() if r >= AGREE_R]
+    f = np.nanmedian(acc[rest], axis=0) if rest.sum() >= 10 else None
+    negate, frd = _accel_convention(d, accel, f, grav0, yaw_r0, opposed, agreed, had_orientation, bool(refs_r0))
+    if negate:
+        acc = -acc
+        _set_vec(cols, "linear_acceleration", acc)
+        d.accel_convention = "gravity (sign inverted)"
+        d.evidence.append("accelerometer negated: specific force = -reading")
+    if frd:
+        d.frames = "NED/FRD (converted to ENU/FLU)"
+        _set_vec(cols, "angular_velocity", gyro @ FRD_TO_FLU.T)
+        _set_vec(cols, "linear_acceleration", acc @ FRD_TO_FLU.T)
+        if had_orientation:
+            rm = NED_TO_ENU @ _quat_matrices(_unit_quats(cols)) @ FRD_TO_FLU
+            _set_quats(cols, rm)
+    est = _estimate_mount(cols, rest)
+    d.found = bool(est.get("found"))
+    d.why = str(est.get("why", ""))
+    if d.found:
+        d.gravity_off_z_deg = est["gravity_off_z_deg"]
+        d.rotation_rpy_deg = est["rotation_rpy_deg"]
+        d.yaw_from_motion = bool(est["yaw_from_motion"])
+    if mode == "given" and given is not None:
+        apply_mount(cols, given)
+        d.applied = GIVEN
+    elif mode == "auto" and d.found and (d.gravity_off_z_deg or 0.0) > APPLY_ABOVE_DEG:
+        apply_mount(cols, np.array(est["matrix"]))
+        d.applied = f"auto: gravity at rest {d.gravity_off_z_deg:.1f} deg from base_link +z (> {APPLY_ABOVE_DEG:g})"
+    elif mode != "auto":
+        d.applied = NOT_APPLIED
+    _gyro_sign(d, cols, refs, rest, n)
+    _check_orientation(d, cols, rest, had_orientation, frd)
+    _rest_tilt(d, cols, rest, n)
     return d
 
 

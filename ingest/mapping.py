@@ -216,6 +216,49 @@ def _field(path: str, fw: str, target: str, spec: Any) -> FieldMap:
     )
 
 
+def _parse_time(path: str, time: dict[str, Any]) -> tuple[Any, str | None, str, int]:
+    """[time]: period_s, column, unit and start_ns, checked."""
+    period = time.get("period_s")
+    if period is not None and (not _finite(period) or not 0 < period <= MAX_PERIOD_S):
+        raise _err(path, "time.period_s", f"must be a number of seconds in (0, {MAX_PERIOD_S:g}], got {period!r}")
+    column = time.get("column")
+    if column is not None:
+        column = _column(path, "time.column", column)
+    unit = time.get("unit", "s")
+    if not isinstance(unit, str) or unit not in (*TIME_UNITS, "iso8601"):
+        raise _err(path, "time.unit", f"unknown time unit {unit!r} (use ns, us, ms, s or iso8601)")
+    start_ns = time.get("start_ns", 0)
+    if isinstance(start_ns, bool) or not isinstance(start_ns, int) or not 0 <= start_ns < 2**62:
+        raise _err(path, "time.start_ns", f"must be a non-negative integer of nanoseconds, got {start_ns!r}")
+    return period, column, unit, start_ns
+
+
+def _parse_topic(path: str, where: str, t: Any) -> TopicMap:
+    """One [[topic]] table: its name, type, fields and constants, checked."""
+    if not isinstance(t, dict):
+        raise _err(path, where, "must be a table")
+    extra = sorted(set(t) - {"name", "type", "fields", "constants"})
+    if extra:
+        raise _err(path, f"{where}.{extra[0]}", "unknown key (known: constants, fields, name, type)")
+    name = t.get("name")
+    if not isinstance(name, str) or not re.fullmatch(r"(/[A-Za-z0-9_]+)+", name):
+        raise _err(path, f"{where}.name", f"each topic needs a name like /imu or /sonar/rear, got {name!r}")
+    msgtype = t.get("type") or (TOPIC_BY_NAME[name].msgtype if name in TOPIC_BY_NAME else None)
+    if msgtype is None:
+        raise _err(path, f"{where}.type", f"{name} is not a contract topic: give its message type")
+    if not isinstance(msgtype, str) or msgtype not in MSGDEFS:
+        raise _err(path, f"{where}.type", f"unknown message type {msgtype!r} (known: {', '.join(sorted(MSGDEFS))})")
+    fdefs = t.get("fields", {})
+    if not isinstance(fdefs, dict):
+        raise _err(path, f"{where}.fields", "must be a table")
+    fields = [_field(path, f"{where}.fields.{target}", target, spec) for target, spec in fdefs.items()]
+    consts = t.get("constants", {})
+    if not isinstance(consts, dict):
+        raise _err(path, f"{where}.constants", "must be a table")
+    constants = {k: _constant(path, f"{where}.constants.{k}", v) for k, v in consts.items()}
+    return TopicMap(name, msgtype, tuple(fields), constants)
+
+
 def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
     """Check every key and value of a mapping (one line naming the key for anything wrong)."""
     unknown = set(table) - TOP_KEYS
@@ -240,18 +283,7 @@ def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
     delim = csv.get("delimiter")
     if delim is not None and not (isinstance(delim, str) and len(delim) == 1 and delim not in '"\r\n'):
         raise _err(path, "csv.delimiter", f'must be one character (e.g. "," or "\\t"), got {delim!r}')
-    period = time.get("period_s")
-    if period is not None and (not _finite(period) or not 0 < period <= MAX_PERIOD_S):
-        raise _err(path, "time.period_s", f"must be a number of seconds in (0, {MAX_PERIOD_S:g}], got {period!r}")
-    column = time.get("column")
-    if column is not None:
-        column = _column(path, "time.column", column)
-    unit = time.get("unit", "s")
-    if not isinstance(unit, str) or unit not in (*TIME_UNITS, "iso8601"):
-        raise _err(path, "time.unit", f"unknown time unit {unit!r} (use ns, us, ms, s or iso8601)")
-    start_ns = time.get("start_ns", 0)
-    if isinstance(start_ns, bool) or not isinstance(start_ns, int) or not 0 <= start_ns < 2**62:
-        raise _err(path, "time.start_ns", f"must be a non-negative integer of nanoseconds, got {start_ns!r}")
+    period, column, unit, start_ns = _parse_time(path, time)
     if period is None and column is None and fmt in ("csv", "mat"):
         raise _err(path, "time", 'give column = "..." or period_s = ...')
     for key in ("sec", "nsec"):
@@ -266,31 +298,7 @@ def parse_mapping(table: dict[str, Any], path: str = "<mapping>") -> Mapping:
     raw_topics = table.get("topic", [])
     if not isinstance(raw_topics, list):
         raise _err(path, "topic", "must be an array of tables ([[topic]])")
-    topics = []
-    for i, t in enumerate(raw_topics):
-        where = f"topic[{i}]"
-        if not isinstance(t, dict):
-            raise _err(path, where, "must be a table")
-        extra = sorted(set(t) - {"name", "type", "fields", "constants"})
-        if extra:
-            raise _err(path, f"{where}.{extra[0]}", "unknown key (known: constants, fields, name, type)")
-        name = t.get("name")
-        if not isinstance(name, str) or not re.fullmatch(r"(/[A-Za-z0-9_]+)+", name):
-            raise _err(path, f"{where}.name", f"each topic needs a name like /imu or /sonar/rear, got {name!r}")
-        msgtype = t.get("type") or (TOPIC_BY_NAME[name].msgtype if name in TOPIC_BY_NAME else None)
-        if msgtype is None:
-            raise _err(path, f"{where}.type", f"{name} is not a contract topic: give its message type")
-        if not isinstance(msgtype, str) or msgtype not in MSGDEFS:
-            raise _err(path, f"{where}.type", f"unknown message type {msgtype!r} (known: {', '.join(sorted(MSGDEFS))})")
-        fdefs = t.get("fields", {})
-        if not isinstance(fdefs, dict):
-            raise _err(path, f"{where}.fields", "must be a table")
-        fields = [_field(path, f"{where}.fields.{target}", target, spec) for target, spec in fdefs.items()]
-        consts = t.get("constants", {})
-        if not isinstance(consts, dict):
-            raise _err(path, f"{where}.constants", "must be a table")
-        constants = {k: _constant(path, f"{where}.constants.{k}", v) for k, v in consts.items()}
-        topics.append(TopicMap(name, msgtype, tuple(fields), constants))
+    topics = [_parse_topic(path, f"topic[{i}]", t) for i, t in enumerate(raw_topics)]
     if not topics and fmt in ("csv", "mat"):
         raise _err(path, "topic", f"a {fmt} mapping needs at least one [[topic]]")
     tmap = table.get("topics", {})
@@ -394,6 +402,49 @@ def to_base_link(cols: dict[str, Any], convention: str, rotation_deg: tuple[floa
             cols[f"{k}.{a}"] = body[:, i]
 
 
+def _field_values(
+    fm: FieldMap, table: dict[str, Any], n_rows: int, t: np.ndarray, ok: np.ndarray, why: np.ndarray
+) -> np.ndarray:
+    """One field's values in SI units from its columns (numbers, or list cells of a fixed
+    length; a no-echo band becomes inf; a derivative where the mapping asks for one). A cell
+    that is not a number marks its row not ``ok``, with the reason in ``why``."""
+    parts = []
+    for c in fm.columns:
+        vals = np.full(n_rows, np.nan)
+        if fm.list_len:
+            arr = np.full((n_rows, fm.list_len), np.nan)
+            for i, cell in enumerate(table[c]):
+                items = str(cell).strip().strip("[]()").replace(";", ",").split(",")
+                try:
+                    v = [float(x) for x in items if x.strip()]
+                except ValueError:
+                    v = []
+                if len(v) == fm.list_len:
+                    arr[i] = v
+                elif ok[i]:
+                    ok[i] = False
+                    why[i] = f"list cell {c} does not hold {fm.list_len} numbers"
+            parts.append(arr * fm.unit * fm.scale)
+            continue
+        for i, cell in enumerate(table[c]):
+            try:
+                vals[i] = float(cell)
+            except (TypeError, ValueError):
+                if ok[i]:
+                    ok[i] = False
+                    why[i] = f"column {c} is not a number"
+        if fm.no_echo is not None:
+            lo, hi = fm.no_echo
+            vals = np.where((vals >= lo) & (vals <= hi), np.inf, vals)
+        parts.append(vals * fm.unit * fm.scale)
+    value = parts[0] if len(parts) == 1 and not fm.list_len else np.column_stack(parts) if not fm.list_len else parts[0]
+    if fm.derivative:
+        dt = np.diff(t).astype(np.float64) / 1e9
+        d = np.diff(value, axis=0) / np.where(dt > 0, dt, np.nan).reshape(-1, *([1] * (value.ndim - 1)))
+        value = np.concatenate([d[:1] * 0.0, d]) if d.size else value * 0.0
+    return value
+
+
 def apply(
     mapping: Mapping,
     table: dict[str, list[str]] | dict[str, Any],
@@ -444,46 +495,7 @@ def apply(
         reasons_t = why
         attitude: dict[str, np.ndarray] = {}
         for fm in tm.fields:
-            parts = []
-            for c in fm.columns:
-                vals = np.full(n_rows, np.nan)
-                if fm.list_len:
-                    arr = np.full((n_rows, fm.list_len), np.nan)
-                    for i, cell in enumerate(table[c]):
-                        items = str(cell).strip().strip("[]()").replace(";", ",").split(",")
-                        try:
-                            v = [float(x) for x in items if x.strip()]
-                        except ValueError:
-                            v = []
-                        if len(v) == fm.list_len:
-                            arr[i] = v
-                        elif ok[i]:
-                            ok[i] = False
-                            reasons_t[i] = f"list cell {c} does not hold {fm.list_len} numbers"
-                    parts.append(arr * fm.unit * fm.scale)
-                    continue
-                for i, cell in enumerate(table[c]):
-                    try:
-                        vals[i] = float(cell)
-                    except (TypeError, ValueError):
-                        if ok[i]:
-                            ok[i] = False
-                            reasons_t[i] = f"column {c} is not a number"
-                if fm.no_echo is not None:
-                    lo, hi = fm.no_echo
-                    vals = np.where((vals >= lo) & (vals <= hi), np.inf, vals)
-                parts.append(vals * fm.unit * fm.scale)
-            value = (
-                parts[0]
-                if len(parts) == 1 and not fm.list_len
-                else np.column_stack(parts)
-                if not fm.list_len
-                else parts[0]
-            )
-            if fm.derivative:
-                dt = np.diff(t).astype(np.float64) / 1e9
-                d = np.diff(value, axis=0) / np.where(dt > 0, dt, np.nan).reshape(-1, *([1] * (value.ndim - 1)))
-                value = np.concatenate([d[:1] * 0.0, d]) if d.size else value * 0.0
+            value = _field_values(fm, table, n_rows, t, ok, reasons_t)
             if fm.target.startswith("attitude."):
                 attitude[fm.target.split(".", 1)[1]] = value
             else:

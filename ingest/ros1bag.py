@@ -336,7 +336,14 @@ def read_bag(path: Path) -> Bag:
     d.bytes_scanned = pos if d.truncated is None else end
     if index_pos is not None and index_pos > 0 and not chunk_infos:
         d.notes.append("the bag's index section is missing: re-indexed from its chunks")
-    # Messages the skipped ranges held: the bag's own index where it survives, else by size.
+    _estimate_lost(d, chunk_infos, chunk_sizes, sound_chunks)
+    return bag
+
+
+def _estimate_lost(
+    d: Damage, chunk_infos: list[tuple[int, int]], chunk_sizes: list[tuple[int, int]], sound_chunks: set[int]
+) -> None:
+    """The messages the skipped ranges held: the bag's own index where it survives, else by size."""
     lost_exact = sum(n for cpos, n in chunk_infos if cpos not in sound_chunks)
     mean = (sum(b for b, _ in chunk_sizes) / max(1, sum(n for _, n in chunk_sizes))) if chunk_sizes else None
     for rng in d.skipped:
@@ -347,7 +354,6 @@ def read_bag(path: Path) -> Bag:
     else:
         d.records_lost_estimated = sum(r["estimated_records"] or 0 for r in d.skipped) if mean else None
         d.estimate_basis = "skipped bytes / mean bytes per message of the sound chunks" if mean else None
-    return bag
 
 
 def _torn_chunk(buf: bytes, pos: int) -> tuple[str, int, int] | None:

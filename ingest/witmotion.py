@@ -11,7 +11,7 @@ bytes that are not packets are skipped and counted.
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -116,32 +116,31 @@ def encode(t_ns: np.ndarray, acc_ms2: np.ndarray, gyro_rads: np.ndarray, angle_r
     return bytes(out)
 
 
-def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
-    if not data:
-        raise IngestError(f"{path}: empty file, nothing to ingest")
-    src = Source(path, NAME, clock="witmotion 0x50 time")
-    period_ns = round((mapping.period_s if mapping and mapping.period_s else 0.01) * 1e9)
-    samples: list[dict[int, tuple[int, ...]]] = []
-    bad: list[str] = []  # per sample: "" or the reason
-    times: list[int | None] = []
+@dataclass
+class _Scan:
+    """A capture's samples (the 0x51, 0x52, 0x53 packets between two 0x51s), each with the
+    reason it cannot be trusted ("" if it can) and the time of the 0x50 packet before it."""
+
+    samples: list[dict[int, tuple[int, ...]]] = field(default_factory=list)
+    bad: list[str] = field(default_factory=list)
+    times: list[int | None] = field(default_factory=list)
+    others: list[tuple[int | None, int, tuple[int, ...]]] = field(default_factory=list)  # (time, kind, values)
+    skipped: int = 0  # bytes outside valid packets
+
+    def close(self, cur: dict[int, tuple[int, ...]] | None, why: str, t: int | None) -> None:
+        if cur is not None:
+            self.samples.append(cur)
+            self.bad.append(why)
+            self.times.append(t)
+
+
+def _scan(data: bytes, src: Source) -> _Scan:
+    """Walk the frames of a whole capture into samples, counting the damage on ``src``."""
+    out, n = _Scan(), len(data)
     current_time: int | None = None
-    skipped = 0
     skip_from: int | None = None  # start of the current run of bytes outside packets
-    others: list[tuple[int | None, int, tuple[int, ...]]] = []  # packets of other kinds: (time, kind, values)
-    n = len(data)
     cur: dict[int, tuple[int, ...]] | None = None
     cur_bad = ""
-
-    def close() -> None:
-        if cur is not None:
-            samples.append(cur)
-            bad.append(cur_bad)
-            times.append(current_time)
-
     for f in frames(data)[0]:
         kind, i = f.kind, f.offset
         if f.why == "truncated":
@@ -151,12 +150,12 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             # A corrupt packet: its sample cannot be trusted (the framer resynchronises on the next 0x55)
             if f.why == "checksum" and kind in (0x51, 0x52, 0x53):
                 if kind == 0x51 or cur is None:
-                    close()
+                    out.close(cur, cur_bad, current_time)
                     cur, cur_bad = {}, f"bad checksum in 0x{kind:02x} packet@{i}"
                 elif not cur_bad:
                     cur_bad = f"bad checksum in 0x{kind:02x} packet@{i}"
             skip_from = i if skip_from is None else skip_from
-            skipped += f.length
+            out.skipped += f.length
             continue
         if skip_from is not None:
             src.damage.skip(skip_from, i, "bytes outside valid packets")
@@ -165,12 +164,12 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         if kind == 0x50:
             current_time = time_ns(data[i : i + PACKET])
         elif kind == 0x51:
-            close()
+            out.close(cur, cur_bad, current_time)
             cur, cur_bad = {0x51: f.values}, ""
         elif kind in (0x52, 0x53) and cur is not None:
             cur[kind] = f.values
         elif kind is not None and kind > 0x53:
-            others.append((current_time, kind, f.values))
+            out.others.append((current_time, kind, f.values))
     if skip_from is not None:
         src.damage.skip(skip_from, n, "bytes outside valid packets")
     src.damage.bytes_total = src.damage.bytes_scanned = n
@@ -178,37 +177,31 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         rng["estimated_records"] = rng["bytes"] // (4 * PACKET)  # a sample is four packets
     src.damage.records_lost_estimated = sum(r["estimated_records"] for r in src.damage.skipped)
     src.damage.estimate_basis = "skipped bytes / 44 bytes per sample (four packets)"
-    close()
-    if not samples:
-        raise IngestError(f"{path}: no WitMotion packets found (is this a WitMotion capture?)")
-    # Times: the device clock (the 0x50 packet that closes each sample), else a fixed period.
-    have_time = any(x is not None for x in times)
-    t = np.array([x if (have_time and x is not None) else k * period_ns for k, x in enumerate(times)], dtype=np.int64)
-    if not have_time:
-        src.clock = "fixed period"
-    keep = np.zeros(len(samples), dtype=bool)
-    acc = np.zeros((len(samples), 3))
-    gyro = np.zeros((len(samples), 3))
-    ang = np.zeros((len(samples), 3))
-    for k, s in enumerate(samples):
-        if bad[k]:
-            reason, _, byte = bad[k].partition("@")
+    out.close(cur, cur_bad, current_time)
+    return out
+
+
+def _imu_columns(scan: _Scan, have_time: bool, src: Source) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """The trusted samples in SI units (which ones, and their /imu columns less the times); the
+    others quarantined on ``src`` with their reason."""
+    n = len(scan.samples)
+    keep = np.zeros(n, dtype=bool)
+    acc, gyro, ang = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
+    for k, s in enumerate(scan.samples):
+        if scan.bad[k]:
+            reason, _, byte = scan.bad[k].partition("@")
             src.reject("/imu", f"sample {k} (byte {byte})", reason)
         elif not all(p in s for p in (0x51, 0x52, 0x53)):
             src.reject("/imu", f"sample {k}", "incomplete sample (missing packets)")
-        elif have_time and times[k] is None:
+        elif have_time and scan.times[k] is None:
             src.reject("/imu", f"sample {k}", "no valid time packet before it")
         else:
             keep[k] = True
             acc[k] = np.array(s[0x51][:3]) * ACC_SCALE * G
             gyro[k] = np.radians(np.array(s[0x52][:3]) * GYRO_SCALE)
             ang[k] = np.radians(np.array(s[0x53][:3]) * ANGLE_SCALE)
-    if skipped:
-        src.notes.append(f"{skipped} bytes outside valid packets were skipped")
     q = quat_from_euler(ang[keep, 0], ang[keep, 1], ang[keep, 2])
     cols = {
-        "log_time": t[keep],
-        "header.stamp": t[keep],
         "orientation.x": q[:, 0],
         "orientation.y": q[:, 1],
         "orientation.z": q[:, 2],
@@ -220,13 +213,39 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         "linear_acceleration.y": acc[keep, 1],
         "linear_acceleration.z": acc[keep, 2],
     }
+    return keep, cols
+
+
+def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
+    try:
+        data = path.read_bytes()
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not data:
+        raise IngestError(f"{path}: empty file, nothing to ingest")
+    src = Source(path, NAME, clock="witmotion 0x50 time")
+    period_ns = round((mapping.period_s if mapping and mapping.period_s else 0.01) * 1e9)
+    scan = _scan(data, src)
+    if not scan.samples:
+        raise IngestError(f"{path}: no WitMotion packets found (is this a WitMotion capture?)")
+    # Times: the device clock (the 0x50 packet that closes each sample), else a fixed period.
+    have_time = any(x is not None for x in scan.times)
+    t = np.array(
+        [x if (have_time and x is not None) else k * period_ns for k, x in enumerate(scan.times)], dtype=np.int64
+    )
+    if not have_time:
+        src.clock = "fixed period"
+    keep, imu = _imu_columns(scan, have_time, src)
+    if scan.skipped:
+        src.notes.append(f"{scan.skipped} bytes outside valid packets were skipped")
+    cols = {"log_time": t[keep], "header.stamp": t[keep], **imu}
     convention = mapping.convention if mapping else "flu"
     rotation = mapping.rotation_deg if mapping else (0.0, 0.0, 0.0)
     if keep.any():
         to_base_link(cols, convention, rotation, str(path))
-    src.add("/imu", cols, read=len(samples), source="packets 0x51 (acceleration), 0x52 (rate), 0x53 (angle)")
-    if others:
-        _keep_others(src, others, t[0] if t.size else 0, period_ns)
+    src.add("/imu", cols, read=len(scan.samples), source="packets 0x51 (acceleration), 0x52 (rate), 0x53 (angle)")
+    if scan.others:
+        _keep_others(src, scan.others, t[0] if t.size else 0, period_ns)
     stream = src.streams["/imu"]
     if stream.n:
         from ingest.select import mount_and_orient  # noqa: PLC0415

@@ -154,7 +154,7 @@ def contact_points(
 
 
 @njit(cache=True)
-def soil_step(
+def soil_step(  # noqa: C901, PLR0912, PLR0915 - a compiled kernel: one numba loop over every track node
     p: np.ndarray,
     cmd_l: float,
     cmd_r: float,

@@ -284,7 +284,7 @@ def _kind(dtype: Any) -> str:
     return "str" if name in ("String", "Utf8") else "bool" if name == "Boolean" else "any"
 
 
-def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:
+def _expr(node: Any, schema: dict[str, Any], depth: int) -> tuple[Any, str]:  # noqa: C901, PLR0912, PLR0915 - a dispatch table: one branch per SQL node kind the filter allows
     """(polars expression, kind: int | float | str | bool | null | any) of one filter node."""
     import polars as pl  # noqa: PLC0415
     from sqlglot import exp  # noqa: PLC0415

@@ -49,7 +49,9 @@ from workbench.core.records import (
     Op,
     RecordError,
     Schema,
+    Statistics,
     Summary,
+    chunk_data,
     crc_of,
     decompress,
     default_limits,
@@ -223,82 +225,18 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
     last_chunk: int | None = None
     crc_bad = 0
     for op, off, length in w.records:
-        where = f"chunk at byte {off}"
         if op == Op.CHUNK:
             last_chunk = off
-            try:
-                head = ChunkHeader.parse(buf, off + 9, length, where)
-                d.chunks[off] = (9 + length, head)
-                plain = decompress(
-                    head.compression,
-                    buf[head.records_start : head.records_start + head.records_length],
-                    head.uncompressed_size,
-                    where,
-                    limits,
-                )
-            except RecordError as err:
-                rep.problems.append(str(err))
-                continue
-            if head.uncompressed_crc and zlib.crc32(plain) != head.uncompressed_crc:
-                crc_bad += 1
-                rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
-                continue
-            found = scan_chunk(plain, where)
-            if found.error:
-                rep.problems.append(found.error)
-            for sch in found.schemas:
-                _add_schema(d, sch, rep)
-            for chan in found.channels:
-                _add_channel(d, chan, rep)
-            outside = (found.log_time < head.message_start_time) | (found.log_time > head.message_end_time)
-            if outside.any():
-                rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
-            per: dict[int, set[int]] = {}
-            for cid in np.unique(found.channel).tolist():
-                sel = found.channel == cid
-                per[cid] = set(found.offset[sel].tolist())
-                d.times.setdefault(cid, []).append(found.log_time[sel])
-            d.chunk_messages[off] = per
+            crc_bad += _check_chunk(buf, off, length, d, rep, limits)
             continue
         body = buf[off + 9 : off + 9 + length]
         if op == Op.MESSAGE_INDEX:
-            if last_chunk is None:
-                rep.problems.append(f"message index at byte {off} follows no chunk")
-                continue
-            try:
-                mi = parse(op, body)
-            except RecordError as err:
-                rep.problems.append(f"record at byte {off}: {err}")
-                continue
-            d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = set(mi.entries[:, 1].tolist())
+            _add_message_index(body, off, last_chunk, d, rep)
             continue
         last_chunk = None
+        seen_data_end |= op == Op.DATA_END  # a malformed one is a problem of its own, not a missing one
         try:
-            if op == Op.MESSAGE:
-                if length < MIN_BODY[Op.MESSAGE]:
-                    raise RecordError("message record shorter than its header")
-                cid, _, lt = struct.unpack_from("<HIQ", buf, off + 9)
-                d.times.setdefault(cid, []).append(np.array([lt], dtype=np.uint64).astype(np.int64))
-            elif op == Op.SCHEMA:
-                _add_schema(d, parse(op, body), rep)
-            elif op == Op.CHANNEL:
-                _add_channel(d, parse(op, body), rep)
-            elif op == Op.ATTACHMENT:
-                att = parse(op, body)
-                if not att.crc_ok():
-                    rep.problems.append(f"attachment {att.name!r} at byte {off}: CRC mismatch")
-                d.attachments[off] = (9 + length, att.name)
-                if att.name == ATTACHMENT_INTEGRITY and att.crc_ok() and len(att.data) <= MAX_INTEGRITY_BYTES:
-                    d.integrity_warnings = integrity_warnings(att.data)
-            elif op == Op.METADATA:
-                d.metadata[off] = (9 + length, parse(op, body).name)
-            elif op == Op.DATA_END:
-                seen_data_end = True
-                dcrc = parse(op, body).data_section_crc
-                if dcrc and crc_of(buf, 0, off) != dcrc:
-                    rep.problems.append("data section CRC mismatch: bytes before the summary are corrupt")
-            elif op in (Op.FOOTER, Op.HEADER) and off != 8:
-                raise RecordError(f"a {Op(op).name.title()} record inside the data section")
+            _check_record(buf, op, off, length, body, d, rep)
         except RecordError as err:
             rep.problems.append(f"record at byte {off} (opcode 0x{op:02x}): {err}")
     if w.error and last_chunk is not None:
@@ -311,6 +249,79 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
     rep.attachments = [name for _, name in d.attachments.values()]
     rep.metadata = [name for _, name in d.metadata.values()]
     return d
+
+
+def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, limits: Limits) -> int:
+    """One chunk: its header, decompression (within ``limits``), CRC, records and time range;
+    1 when its CRC fails."""
+    where = f"chunk at byte {off}"
+    try:
+        head = ChunkHeader.parse(buf, off + 9, length, where)
+        d.chunks[off] = (9 + length, head)
+        plain = chunk_data(buf, head, where, limits)
+    except RecordError as err:
+        rep.problems.append(str(err))
+        return 0
+    if head.uncompressed_crc and zlib.crc32(plain) != head.uncompressed_crc:
+        rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
+        return 1
+    found = scan_chunk(plain, where)
+    if found.error:
+        rep.problems.append(found.error)
+    for sch in found.schemas:
+        _add_schema(d, sch, rep)
+    for chan in found.channels:
+        _add_channel(d, chan, rep)
+    outside = (found.log_time < head.message_start_time) | (found.log_time > head.message_end_time)
+    if outside.any():
+        rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
+    per: dict[int, set[int]] = {}
+    for cid in np.unique(found.channel).tolist():
+        sel = found.channel == cid
+        per[cid] = set(found.offset[sel].tolist())
+        d.times.setdefault(cid, []).append(found.log_time[sel])
+    d.chunk_messages[off] = per
+    return 0
+
+
+def _add_message_index(body: Any, off: int, last_chunk: int | None, d: _Data, rep: DoctorReport) -> None:
+    if last_chunk is None:
+        rep.problems.append(f"message index at byte {off} follows no chunk")
+        return
+    try:
+        mi = parse(Op.MESSAGE_INDEX, body)
+    except RecordError as err:
+        rep.problems.append(f"record at byte {off}: {err}")
+        return
+    d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = set(mi.entries[:, 1].tolist())
+
+
+def _check_record(buf: Any, op: int, off: int, length: int, body: Any, d: _Data, rep: DoctorReport) -> None:
+    """A record outside chunks (a RecordError when it is malformed)."""
+    if op == Op.MESSAGE:
+        if length < MIN_BODY[Op.MESSAGE]:
+            raise RecordError("message record shorter than its header")
+        cid, _, lt = struct.unpack_from("<HIQ", buf, off + 9)
+        d.times.setdefault(cid, []).append(np.array([lt], dtype=np.uint64).astype(np.int64))
+    elif op == Op.SCHEMA:
+        _add_schema(d, parse(op, body), rep)
+    elif op == Op.CHANNEL:
+        _add_channel(d, parse(op, body), rep)
+    elif op == Op.ATTACHMENT:
+        att = parse(op, body)
+        if not att.crc_ok():
+            rep.problems.append(f"attachment {att.name!r} at byte {off}: CRC mismatch")
+        d.attachments[off] = (9 + length, att.name)
+        if att.name == ATTACHMENT_INTEGRITY and att.crc_ok() and len(att.data) <= MAX_INTEGRITY_BYTES:
+            d.integrity_warnings = integrity_warnings(att.data)
+    elif op == Op.METADATA:
+        d.metadata[off] = (9 + length, parse(op, body).name)
+    elif op == Op.DATA_END:
+        dcrc = parse(op, body).data_section_crc
+        if dcrc and crc_of(buf, 0, off) != dcrc:
+            rep.problems.append("data section CRC mismatch: bytes before the summary are corrupt")
+    elif op in (Op.FOOTER, Op.HEADER) and off != 8:
+        raise RecordError(f"a {Op(op).name.title()} record inside the data section")
 
 
 def _add_schema(d: _Data, sch: Schema, rep: DoctorReport) -> None:
@@ -341,6 +352,15 @@ def _check_summary(buf: Any, footer: Footer | None, rep: DoctorReport) -> Summar
 
 def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
     """The summary against the data section: every claim it makes must hold."""
+    _check_records(d, s, rep)
+    if s.statistics is not None:
+        _check_statistics(d, s.statistics, rep)
+    _check_chunk_indexes(buf, d, s, rep)
+    _check_other_indexes(buf, d, s, rep)
+
+
+def _check_records(d: _Data, s: Summary, rep: DoctorReport) -> None:
+    """The summary's schemas and channels are the data section's."""
     used_schemas = {c.schema_id for cid, c in d.channels.items() if cid in d.times}
     idle: list[str] = []
     for sid, sch in s.schemas.items():
@@ -360,32 +380,38 @@ def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
                 idle.append(chan.topic)  # declared in the summary only, with no messages: valid
     if idle:
         rep.notes.append(f"channels without messages declared in the summary only: {', '.join(sorted(idle))}")
+
+
+def _check_statistics(d: _Data, st: Statistics, rep: DoctorReport) -> None:
+    """The statistics record's counts and time range are what the data section holds."""
     counted = {cid: int(sum(t.size for t in ts)) for cid, ts in d.times.items()}
     total = sum(counted.values())
-    st = s.statistics
-    if st is not None:
-        if st.message_count != total:
-            rep.problems.append(f"statistics say {st.message_count} messages, the data section holds {total}")
-        if st.channel_message_counts or total:
-            for cid in sorted(set(st.channel_message_counts) | set(counted)):
-                want, got = st.channel_message_counts.get(cid, 0), counted.get(cid, 0)
-                if want != got:
-                    topic = d.channels[cid].topic if cid in d.channels else f"channel {cid}"
-                    rep.problems.append(f"statistics say {want} messages on {topic}, the data section holds {got}")
-        for what, want, got in (
-            ("chunks", st.chunk_count, len(d.chunks)),
-            ("attachments", st.attachment_count, len(d.attachments)),
-            ("metadata records", st.metadata_count, len(d.metadata)),
-            ("channels", st.channel_count, len(d.channels)),
-            ("schemas", st.schema_count, len(d.schemas)),
-        ):
+    if st.message_count != total:
+        rep.problems.append(f"statistics say {st.message_count} messages, the data section holds {total}")
+    if st.channel_message_counts or total:
+        for cid in sorted(set(st.channel_message_counts) | set(counted)):
+            want, got = st.channel_message_counts.get(cid, 0), counted.get(cid, 0)
             if want != got:
-                rep.problems.append(f"statistics say {want} {what}, the data section holds {got}")
-        if total:
-            lo = min(int(t.min()) for ts in d.times.values() for t in ts if t.size)
-            hi = max(int(t.max()) for ts in d.times.values() for t in ts if t.size)
-            if (st.message_start_time, st.message_end_time) != (lo, hi):
-                rep.problems.append("statistics' message time range differs from the messages'")
+                topic = d.channels[cid].topic if cid in d.channels else f"channel {cid}"
+                rep.problems.append(f"statistics say {want} messages on {topic}, the data section holds {got}")
+    for what, want, got in (
+        ("chunks", st.chunk_count, len(d.chunks)),
+        ("attachments", st.attachment_count, len(d.attachments)),
+        ("metadata records", st.metadata_count, len(d.metadata)),
+        ("channels", st.channel_count, len(d.channels)),
+        ("schemas", st.schema_count, len(d.schemas)),
+    ):
+        if want != got:
+            rep.problems.append(f"statistics say {want} {what}, the data section holds {got}")
+    if total:
+        lo = min(int(t.min()) for ts in d.times.values() for t in ts if t.size)
+        hi = max(int(t.max()) for ts in d.times.values() for t in ts if t.size)
+        if (st.message_start_time, st.message_end_time) != (lo, hi):
+            rep.problems.append("statistics' message time range differs from the messages'")
+
+
+def _check_chunk_indexes(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
+    """Every chunk index points at a chunk whose header, time range and channels it states."""
     for ci in s.chunk_indexes:
         found = d.chunks.get(ci.chunk_start_offset)
         if found is None or found[0] != ci.chunk_length:
@@ -412,6 +438,10 @@ def _cross_check(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
         rep.problems.append(
             f"the summary indexes {len(s.chunk_indexes)} chunks, the data section holds {len(d.chunks)}"
         )
+
+
+def _check_other_indexes(buf: Any, d: _Data, s: Summary, rep: DoctorReport) -> None:
+    """Attachment and metadata indexes, and the summary offsets, point where their records lie."""
     for ai in s.attachment_indexes:
         if d.attachments.get(ai.offset) != (ai.length, ai.name):
             rep.problems.append(f"attachment index {ai.name!r} points at byte {ai.offset}, where it does not lie")

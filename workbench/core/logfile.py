@@ -619,17 +619,12 @@ def _walk_data(buf: Any, end: int, path: Path) -> tuple[Summary, dict[int, list[
     return s, loose, loose_times
 
 
-def index_file(buf: Any, path: Path, limits: Limits, validate_crcs: bool) -> FileIndex:
-    """The index of a valid MCAP file held in ``buf`` (bytes or an mmap)."""
-    size = len(buf)
-    footer = read_footer(buf)
-    if footer is None:
-        raise LogFileError(
-            f"{path}: truncated MCAP file (no footer and closing magic); run 'workbench recover {path} OUT.mcap'"
-        )
-    data_end = footer.summary_start if footer.summary_start else size - 8 - FOOTER_SIZE
+def _trusted_summary(
+    buf: Any, footer: Footer, data_end: int, path: Path, validate_crcs: bool
+) -> tuple[Summary, tuple[Summary, dict[int, list[int]], list[int]] | None]:
+    """The summary section (empty where there is none), refused when its CRC fails or, without
+    a CRC, when its schemas or channels disagree with the data section's; and that walk, if made."""
     s = Summary()
-    sources: dict[str, str] = {}
     if footer.summary_start:
         if validate_crcs and summary_crc_ok(buf, footer) is False:
             raise LogFileError(f"{path}: summary CRC mismatch, the summary is corrupt; run 'workbench recover'")
@@ -654,6 +649,56 @@ def index_file(buf: Any, path: Path, limits: Limits, validate_crcs: bool) -> Fil
                         f"{path}: the summary's {what} {key} disagrees with the data section's "
                         "(and no summary CRC was written); run 'workbench doctor' then 'workbench recover'"
                     )
+    return s, walked
+
+
+def _index_counts(buf: Any, s: Summary, loose: dict[int, list[int]], path: Path) -> dict[int, int]:
+    """Messages per channel from the chunks' message indexes (16 bytes an entry) and the
+    messages outside chunks."""
+    counts = {cid: len(offs) for cid, offs in loose.items()}
+    for ci in s.chunk_indexes:
+        for cid, off in ci.message_index_offsets.items():
+            if off + 15 > len(buf):
+                raise LogFileError(f"{path}: a message index points past the end of the file (offset {off})")
+            (blen,) = struct.unpack_from("<I", buf, off + 11)
+            counts[cid] = counts.get(cid, 0) + blen // 16
+    return counts
+
+
+def _scan_counts(
+    buf: Any, s: Summary, loose: dict[int, list[int]], path: Path, limits: Limits, validate_crcs: bool
+) -> dict[int, int]:
+    """Messages per channel by decompressing every chunk (its schemas and channels join ``s``)."""
+    scanned: dict[int, int] = {cid: len(offs) for cid, offs in loose.items()}
+    for ci in s.chunk_indexes:
+        where = f"{path}: chunk at byte {ci.chunk_start_offset}"
+        try:
+            data = chunk_records(buf, ci.chunk_start_offset, ci.chunk_length - 9, where, limits, validate_crcs)
+        except RecordError as err:
+            raise LogFileError(f"{err}; run 'workbench recover'") from err
+        found = scan_chunk(data, where)
+        if found.error:
+            raise LogFileError(f"{found.error}; run 'workbench recover'")
+        for sch in found.schemas:
+            s.schemas.setdefault(sch.id, sch)
+        for chan in found.channels:
+            s.channels.setdefault(chan.id, chan)
+        for cid, n in zip(*np.unique(found.channel, return_counts=True), strict=True):
+            scanned[int(cid)] = scanned.get(int(cid), 0) + int(n)
+    return scanned
+
+
+def index_file(buf: Any, path: Path, limits: Limits, validate_crcs: bool) -> FileIndex:
+    """The index of a valid MCAP file held in ``buf`` (bytes or an mmap)."""
+    size = len(buf)
+    footer = read_footer(buf)
+    if footer is None:
+        raise LogFileError(
+            f"{path}: truncated MCAP file (no footer and closing magic); run 'workbench recover {path} OUT.mcap'"
+        )
+    data_end = footer.summary_start if footer.summary_start else size - 8 - FOOTER_SIZE
+    sources: dict[str, str] = {}
+    s, walked = _trusted_summary(buf, footer, data_end, path, validate_crcs)
     stats = s.statistics
     referenced = set(stats.channel_message_counts) if stats else set()
     for ci in s.chunk_indexes:
@@ -692,32 +737,11 @@ def index_file(buf: Any, path: Path, limits: Limits, validate_crcs: bool) -> Fil
         counts = dict(stats.channel_message_counts)
         sources["counts"] = "statistics"
     elif s.chunk_indexes and all(ci.message_index_offsets for ci in s.chunk_indexes):
-        counts = {cid: len(offs) for cid, offs in loose.items()}
-        for ci in s.chunk_indexes:
-            for cid, off in ci.message_index_offsets.items():
-                if off + 15 > size:
-                    raise LogFileError(f"{path}: a message index points past the end of the file (offset {off})")
-                (blen,) = struct.unpack_from("<I", buf, off + 11)
-                counts[cid] = counts.get(cid, 0) + blen // 16
+        counts = _index_counts(buf, s, loose, path)
         sources["counts"] = "message indexes"
     missing_channels = bool(referenced - set(s.channels)) or (not s.channels and bool(s.chunk_indexes))
     if counts is None or missing_channels:
-        scanned: dict[int, int] = {cid: len(offs) for cid, offs in loose.items()}
-        for ci in s.chunk_indexes:
-            where = f"{path}: chunk at byte {ci.chunk_start_offset}"
-            try:
-                data = chunk_records(buf, ci.chunk_start_offset, ci.chunk_length - 9, where, limits, validate_crcs)
-            except RecordError as err:
-                raise LogFileError(f"{err}; run 'workbench recover'") from err
-            found = scan_chunk(data, where)
-            if found.error:
-                raise LogFileError(f"{found.error}; run 'workbench recover'")
-            for sch in found.schemas:
-                s.schemas.setdefault(sch.id, sch)
-            for chan in found.channels:
-                s.channels.setdefault(chan.id, chan)
-            for cid, n in zip(*np.unique(found.channel, return_counts=True), strict=True):
-                scanned[int(cid)] = scanned.get(int(cid), 0) + int(n)
+        scanned = _scan_counts(buf, s, loose, path, limits, validate_crcs)
         if counts is None:
             counts = scanned
             sources["counts"] = "scan"

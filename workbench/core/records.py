@@ -788,16 +788,21 @@ def compress(compression: str, data: bytes, level: int = 3, block: int = 16 * 10
     raise LogFileError(f"unsupported compression {compression!r} (use zstd, lz4 or '')")
 
 
-def chunk_records(buf: Any, offset: int, length: int, where: str, limits: Limits, validate_crc: bool = True) -> bytes:
-    """The decompressed records of the Chunk record at ``offset`` (body ``length``), CRC-checked."""
-    head = ChunkHeader.parse(buf, offset + 9, length, where)
-    data = decompress(
+def chunk_data(buf: Any, head: ChunkHeader, where: str, limits: Limits) -> bytes:
+    """The decompressed records of the chunk ``head`` heads (within ``limits``; not CRC-checked)."""
+    return decompress(
         head.compression,
         buf[head.records_start : head.records_start + head.records_length],
         head.uncompressed_size,
         where,
         limits,
     )
+
+
+def chunk_records(buf: Any, offset: int, length: int, where: str, limits: Limits, validate_crc: bool = True) -> bytes:
+    """The decompressed records of the Chunk record at ``offset`` (body ``length``), CRC-checked."""
+    head = ChunkHeader.parse(buf, offset + 9, length, where)
+    data = chunk_data(buf, head, where, limits)
     if validate_crc and head.uncompressed_crc and zlib.crc32(data) != head.uncompressed_crc:
         raise RecordError(f"{where}: CRC mismatch, the chunk is corrupt")
     return data

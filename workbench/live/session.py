@@ -98,6 +98,63 @@ class Status:
         sys.stderr.flush()
 
 
+@dataclass
+class _Take:
+    """What happens to each packet of a live session: counted, placed on the receive clock,
+    written (or quarantined with its reason), the DSE updated on every IMU sample and the
+    viewers fed."""
+
+    writer: StreamWriter
+    online: OnlineStability
+    clock: Clock
+    tally: Tally
+    sinks: list[Any]
+    status: bool
+    latency: list[float] | None
+    first_ns: int | None = None
+
+    def packet(self, p: Any) -> None:
+        tally = self.tally
+        tally.count(tally.read, p.kind)
+        if p.error is not None:
+            tally.quarantined.setdefault(p.kind, {})
+            tally.count(tally.quarantined[p.kind], p.error.split(" (")[0].split(", ")[0])
+            return
+        if p.topic is None:
+            tally.count(tally.not_mapped, p.kind)
+            return
+        t = self.clock.place(p)
+        assert p.message is not None
+        if t < tally.order.get(p.topic, -1):  # out of order on its topic: quarantined
+            tally.quarantined.setdefault(p.kind, {})
+            tally.count(tally.quarantined[p.kind], f"time before the previous {p.topic} message")
+            return
+        tally.order[p.topic] = t
+        self.first_ns = t if self.first_ns is None else min(self.first_ns, t)
+        self.writer.write(p.topic, t, {**p.message, "header.stamp": t} if "header.frame_id" in p.message else p.message)
+        tally.count(tally.written, p.topic)
+        if p.topic == "/imu":
+            self.imu(t, p)
+        for s in self.sinks:
+            s.message(p.topic, t, p.message)
+
+    def imu(self, t: int, p: Any) -> None:
+        st, alarm = self.online.update(t, p.message)
+        if st is not None:
+            self.writer.write("/stability", int(st["header.stamp"]), st)
+            self.tally.count(self.tally.written, "/stability")
+        if alarm is not None:
+            self.writer.write("/stability/alarm", t, alarm)
+            self.tally.count(self.tally.written, "/stability/alarm")
+            if self.status:
+                sys.stderr.write(f"\nALARM {LEVELS[alarm['level']]}: {alarm['text']}\n")
+        if self.latency is not None:
+            self.latency.append((time.time_ns() - p.recv_ns) / 1e6)
+        for s in self.sinks:
+            if st is not None:
+                s.stability(int(st["header.stamp"]), st, alarm)
+
+
 def run_live(
     spec: str,
     out: str | Path,
@@ -117,6 +174,7 @@ def run_live(
     writer = StreamWriter(out)
     online = OnlineStability(cfg)
     clock, tally = Clock(fixed=isinstance(src, ReplaySource)), Tally()
+    take = _Take(writer, online, clock, tally, list(sinks or []), status, latency)
     shown = Status(status)
     stop = {"why": ""}
 
@@ -125,7 +183,6 @@ def run_live(
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     start = time.monotonic()
-    first_ns: int | None = None
     try:
         while not stop["why"]:
             if duration_s is not None and time.monotonic() - start >= duration_s:
@@ -135,43 +192,7 @@ def run_live(
                 stop["why"] = "end of replay"
                 break
             for p in src.poll(0.05):
-                tally.count(tally.read, p.kind)
-                if p.error is not None:
-                    tally.quarantined.setdefault(p.kind, {})
-                    tally.count(tally.quarantined[p.kind], p.error.split(" (")[0].split(", ")[0])
-                    continue
-                if p.topic is None:
-                    tally.count(tally.not_mapped, p.kind)
-                    continue
-                t = clock.place(p)
-                assert p.message is not None
-                if t < tally.order.get(p.topic, -1):  # out of order on its topic: quarantined
-                    tally.quarantined.setdefault(p.kind, {})
-                    tally.count(tally.quarantined[p.kind], f"time before the previous {p.topic} message")
-                    continue
-                tally.order[p.topic] = t
-                first_ns = t if first_ns is None else min(first_ns, t)
-                writer.write(
-                    p.topic, t, {**p.message, "header.stamp": t} if "header.frame_id" in p.message else p.message
-                )
-                tally.count(tally.written, p.topic)
-                if p.topic == "/imu":
-                    st, alarm = online.update(t, p.message)
-                    if st is not None:
-                        writer.write("/stability", int(st["header.stamp"]), st)
-                        tally.count(tally.written, "/stability")
-                    if alarm is not None:
-                        writer.write("/stability/alarm", t, alarm)
-                        tally.count(tally.written, "/stability/alarm")
-                        if status:
-                            sys.stderr.write(f"\nALARM {LEVELS[alarm['level']]}: {alarm['text']}\n")
-                    if latency is not None:
-                        latency.append((time.time_ns() - p.recv_ns) / 1e6)
-                    for s in sinks or []:
-                        if st is not None:
-                            s.stability(int(st["header.stamp"]), st, alarm)
-                for s in sinks or []:
-                    s.message(p.topic, t, p.message)
+                take.packet(p)
             if writer.due():
                 writer.flush()
             shown.show(tally, clock, online)
@@ -192,7 +213,7 @@ def run_live(
             "run_id": Path(out).stem,
             "source": "field",
             "live_source": src.name,
-            "start_ns": str(first_ns or 0),
+            "start_ns": str(take.first_ns or 0),
             "stopped_by": stop["why"],
         },
     )

@@ -201,15 +201,8 @@ def dagger(
     kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
     size = preset_size(o.preset)
     xs, ys, train_runs = [tr.x], [tr.y], list(manifest["sets"][slope_class]["runs"]["train"])
-    rounds: list[dict[str, Any]] = []
     rounds = _finished(dest, model, o, folder)
-    for entry in rounds:
-        if entry["round"] > 0:
-            for feat, lab, run_id in _episodes(dest / f"round-{entry['round']}" / "episodes.npz"):
-                wx, wy = windows_of(feat, lab, window)
-                xs.append(wx)
-                ys.append(wy)
-                train_runs.append(run_id)
+    _resume(dest, rounds, window, xs, ys, train_runs)
     last_ckpt = dest / "round-0" / "model.pt"
     if rounds:
         last_ckpt = Path(rounds[-1]["checkpoint"])
@@ -226,31 +219,10 @@ def dagger(
             beta = 1.0
             if r > 0:
                 beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
-                tasks = _plan(o, r, size, kinds, cfg)
-                jobs = [
-                    {
-                        **t,
-                        "ckpt": str(last_ckpt),
-                        "beta": beta,
-                        "noise": o.noise if o.mode == "dart" else 0.0,
-                        "round": r,
-                        "preset": o.preset,
-                        "backend": o.backend,
-                        "config": cfg,
-                        "features": feats,
-                        "trigger_distance_m": float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m)),
-                    }
-                    for t in tasks
-                ]
-                from workbench.core.files import pack  # noqa: PLC0415
-
-                shared = pack(last_ckpt.parent, ("model.pt", "model.onnx")) if o.executor == "ray" else None
-                it = executor.map_unordered(_rollout, jobs, shared)
-                if progress:
-                    from tqdm import tqdm  # noqa: PLC0415
-
-                    it = tqdm(it, total=len(jobs), desc=f"round {r} rollouts", unit="run", leave=False)
-                new = sorted(it, key=lambda e: e["seed"])
+                trigger = float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m))
+                new = _rollouts(
+                    o, r, beta, last_ckpt, _plan(o, r, size, kinds, cfg), cfg, feats, trigger, executor, progress
+                )
                 rdir = dest / f"round-{r}"
                 rdir.mkdir(parents=True, exist_ok=True)
                 _save_episodes(rdir / "episodes.npz", new)
@@ -271,12 +243,11 @@ def dagger(
             x_all, y_all = np.concatenate(xs), np.concatenate(ys)
             agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
             t1 = time.perf_counter()
-            topt = o.train if r > 0 else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
-            if r == 0 and o.init:
+            if r == 0 and o.init:  # round 0 is a given checkpoint
                 net.load_state_dict(_initial(Path(o.init), model, feats, window, folder).state)
-                history: list[dict[str, float]] = []
-                best_epoch, epochs = 0, 0
+                best_epoch, epochs, history = 0, 0, list[dict[str, float]]()
             else:
+                topt = o.train if r else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
                 best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
             train_s = time.perf_counter() - t1
             policy.eval()
@@ -293,11 +264,7 @@ def dagger(
                 list(train_runs),
                 dagger={"mode": o.mode, "round": r, "beta": beta},
             )
-            rdir = dest / f"round-{r}"
-            rdir.mkdir(parents=True, exist_ok=True)
-            save(ck, rdir / "model.pt")
-            onnx_io.export(ck, rdir / "model.onnx")
-            last_ckpt = rdir / "model.pt"
+            last_ckpt = _save_round(dest / f"round-{r}", ck)
             t2 = time.perf_counter()
             sel = _select(last_ckpt, o, cfg, kinds, size, executor)
             entry = {
@@ -327,6 +294,72 @@ def dagger(
     if best.with_name("model.onnx").is_file():
         write_bytes_atomic(dest / "model.onnx", best.with_name("model.onnx").read_bytes())
     return _write(dest, model, o, folder, rounds, chosen)
+
+
+def _save_round(rdir: Path, ck: Checkpoint) -> Path:
+    """A round's checkpoint and its ONNX export, under ``rdir``; the checkpoint's path."""
+    rdir.mkdir(parents=True, exist_ok=True)
+    save(ck, rdir / "model.pt")
+    onnx_io.export(ck, rdir / "model.onnx")
+    return rdir / "model.pt"
+
+
+def _resume(
+    dest: Path,
+    rounds: list[dict[str, Any]],
+    window: int,
+    xs: list[np.ndarray],
+    ys: list[np.ndarray],
+    train_runs: list[str],
+) -> None:
+    """The windows of the finished rounds' rollouts, added to the aggregate (a resumed run)."""
+    for entry in rounds:
+        if entry["round"] > 0:
+            for feat, lab, run_id in _episodes(dest / f"round-{entry['round']}" / "episodes.npz"):
+                wx, wy = windows_of(feat, lab, window)
+                xs.append(wx)
+                ys.append(wy)
+                train_runs.append(run_id)
+
+
+def _rollouts(
+    o: DaggerOptions,
+    r: int,
+    beta: float,
+    ckpt: Path,
+    tasks: list[dict[str, Any]],
+    cfg: Config,
+    feats: list[str],
+    trigger_distance_m: float,
+    executor: Any,
+    progress: bool,
+) -> list[dict[str, Any]]:
+    """Round ``r``'s rollouts: the model of ``ckpt`` drives (mixed with the expert by ``beta``,
+    or the noisy expert for DART) on ``tasks``, every step labelled by the expert; by seed."""
+    from workbench.core.files import pack  # noqa: PLC0415 - only a Ray pool ships the checkpoint
+
+    jobs = [
+        {
+            **t,
+            "ckpt": str(ckpt),
+            "beta": beta,
+            "noise": o.noise if o.mode == "dart" else 0.0,
+            "round": r,
+            "preset": o.preset,
+            "backend": o.backend,
+            "config": cfg,
+            "features": feats,
+            "trigger_distance_m": trigger_distance_m,
+        }
+        for t in tasks
+    ]
+    shared = pack(ckpt.parent, ("model.pt", "model.onnx")) if o.executor == "ray" else None
+    it = executor.map_unordered(_rollout, jobs, shared)
+    if progress:
+        from tqdm import tqdm  # noqa: PLC0415
+
+        it = tqdm(it, total=len(jobs), desc=f"round {r} rollouts", unit="run", leave=False)
+    return sorted(it, key=lambda e: e["seed"])
 
 
 def choose(rounds: list[dict[str, Any]]) -> int:

@@ -92,6 +92,22 @@ def _gps_pose(gps: pl.DataFrame, imu: pl.DataFrame | None) -> pl.DataFrame | Non
     )
 
 
+def _trajectory(d: RunData, topics: set[str], frames: dict[str, Any]) -> None:
+    """The vehicle's pose for the 3D view: /odom, else /tf, else the GNSS track (a note says which)."""
+    if "/odom" in topics:
+        d.odom = _pose(frames["/odom"], "pose.pose.position", "pose.pose.orientation")
+    elif "/tf" in topics:
+        d.odom = _pose(frames["/tf"], "transforms.0.transform.translation", "transforms.0.transform.rotation")
+    elif "/gps" in topics and (gps := _gps_pose(frames["/gps"], d.imu)) is not None:
+        d.odom = gps
+        d.notes.append(
+            "no /odom or /tf: the trajectory is the GNSS track on a local ENU plane at the first fix"
+            + (" (attitude from /imu)" if d.imu is not None else " (no attitude: the vehicle is drawn level)")
+        )
+    else:
+        d.notes.append("no /odom, /tf or /gps: the 3D view has no vehicle pose or trajectory (the plots are complete)")
+
+
 def load(path: str | Path, config: Config) -> RunData:
     """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
     p = Path(path)
@@ -144,18 +160,7 @@ def load(path: str | Path, config: Config) -> RunData:
             d.notes.append(f"/imu has {imu.height} samples: too few for angular accelerations and the DSE")
     else:
         d.notes.append("no /imu: no attitude, acceleration or DSE plots")
-    if "/odom" in topics:
-        d.odom = _pose(frames["/odom"], "pose.pose.position", "pose.pose.orientation")
-    elif "/tf" in topics:
-        d.odom = _pose(frames["/tf"], "transforms.0.transform.translation", "transforms.0.transform.rotation")
-    elif "/gps" in topics and (gps := _gps_pose(frames["/gps"], d.imu)) is not None:
-        d.odom = gps
-        d.notes.append(
-            "no /odom or /tf: the trajectory is the GNSS track on a local ENU plane at the first fix"
-            + (" (attitude from /imu)" if d.imu is not None else " (no attitude: the vehicle is drawn level)")
-        )
-    else:
-        d.notes.append("no /odom, /tf or /gps: the 3D view has no vehicle pose or trajectory (the plots are complete)")
+    _trajectory(d, topics, frames)
     for t in SONAR_TOPICS:
         if t in topics:
             d.sonar[t[-1]] = frames[t].select("log_time", "range", "max_range")
