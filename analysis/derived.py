@@ -38,9 +38,8 @@ def derivative(
     ``centred``: NaN for the first and last ``window // 2`` samples of each segment, where no
     window is centred on the sample. There the filter extrapolates its polynomial to the
     window's end, which for window 5, order 2 amplifies the gyro's noise and the last jolt of a
-    run several times: on the field presets the largest roll acceleration of a run was such an
-    end value in 19 runs of 90 (docs/decisions.md item 24). The vehicle's own slope never takes
-    that value (it uses five samples, centred two samples back)."""
+    run several times (how often that set a run's peak: docs/decisions.md item 24). The
+    vehicle's own slope never takes that value (it uses five samples, centred two samples back)."""
     v = np.asarray(values, dtype=np.float64)
     out = np.full_like(v, np.nan)
     for a, b in segments(np.asarray(t_ns, dtype=np.int64), cfg.gap_factor):

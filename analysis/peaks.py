@@ -1,6 +1,6 @@
 """The paper's Table VI for a run: slope, signed peak angular accelerations and accelerations, DSE max.
 
-Axis naming is the paper's (SPEC section 4), through ``[stability] channel_map``, the same
+Axis naming is the paper's (docs/spec.md section 4), through ``[stability] channel_map``, the same
 mapping the DSE uses: paper x is base_link y (lateral), y is base_link x (forward), z is z; and
 "around x" is the heading (yaw, about base_link z), "around y" roll (about x), "around z" pitch
 (about y), as the paper's own text for experiment 3 reads its Table VI ("yaw -12.1, roll 11.8").

@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from bench._table import print_rows  # noqa: E402
-from sims.twin import write_twin  # noqa: E402
+from sims.replay import write_twin  # noqa: E402
 from workbench.core.config import config_from_dict, vehicle_config  # noqa: E402
 from workbench.core.logfile import LogWriter  # noqa: E402
 from workbench.twin import fit  # noqa: E402

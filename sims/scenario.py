@@ -172,7 +172,7 @@ def terrain_of(slope_kind: str, slope_deg: float, ground: str = "plane", seed: i
 
 # ----------------------------------------------------------------------------- presets
 
-# The paper's field scenarios (SPEC section 6), each on the test ramp: flat run-in 3 m, the slope
+# The paper's field scenarios (docs/spec.md section 6), each on the test ramp: flat run-in 3 m, the slope
 # built up over a 4 m transition, to 16 m; the obstacle is placed so that the expert steers about
 # 4 s after the start (as it does: the ramp itself is not seen, docs/decisions.md item 23).
 FIELD_PRESETS: dict[str, tuple[int, str, float, str]] = {

@@ -116,7 +116,7 @@ def test_table_vi_of_a_simulated_run(sim_run: Path, config: Config) -> None:
     assert [label for label, _ in rows(config)] == list(vals)
     assert vals["slope angle (deg)"] == pytest.approx(-6.0)  # cross slope, signed as Table VI's exp 3
     assert 0.9 < vals["z-axis (vertical) (g)"] < 2.0
-    # the paper's reading (SPEC section 4): around x is the heading (yaw)
+    # the paper's reading (docs/spec.md section 4): around x is the heading (yaw)
     assert "around the x-axis (yaw) (rad/s^2)" in vals and "around the z-axis (pitch) (rad/s^2)" in vals
     assert 0 < vals["DSE (max)"] < config.stability.dse_critical
 

@@ -35,7 +35,7 @@ def _sim(tmp_path: Path, cfg: Config, backend: str, index: int = 7, name: str = 
 
 @pytest.mark.parametrize("backend", ["kinematic", "physics"])
 def test_replay_of_a_simulated_run_reproduces_it(tmp_path: Path, backend: str) -> None:
-    from sims.twin import write_twin  # noqa: PLC0415
+    from sims.replay import write_twin  # noqa: PLC0415
 
     cfg = Config()
     run = _sim(tmp_path, cfg, backend)
@@ -112,7 +112,7 @@ def test_speed_never_comes_from_commands(tmp_path: Path) -> None:
     """Commanded 1.2 m/s, true 1.0 m/s: the twin follows the commands, so the comparison must
     show the 20% it really is, from /odom, not 0% from the commands."""
     from analysis.compare import compare  # noqa: PLC0415
-    from sims.twin import write_twin  # noqa: PLC0415
+    from sims.replay import write_twin  # noqa: PLC0415
 
     log = _field_log(tmp_path / "rig.mcap", 1.2, 1.0)
     cfg = Config()
@@ -179,7 +179,7 @@ def test_kinematics_fit_says_when_it_is_unsure(tmp_path: Path) -> None:
 
 
 def test_vehicles_as_data(tmp_path: Path) -> None:
-    from sims.twin import replay  # noqa: PLC0415
+    from sims.replay import replay  # noqa: PLC0415
     from workbench.core.config import vehicles  # noqa: PLC0415
 
     assert {"paper-tracked", "turtlebot3-burger"} <= set(vehicles())

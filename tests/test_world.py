@@ -143,7 +143,7 @@ def test_one_axis_convention_and_the_papers_slope_signs() -> None:
     assert (signed_slope("uphill", 9), signed_slope("downhill", 7), signed_slope("cross", 6)) == (9, -7, -6)
 
 
-# Table VI (SPEC section 4): the judged rows and their channels (band: 25% either side of the
+# Table VI (docs/spec.md section 4): the judged rows and their channels (band: 25% either side of the
 # three experiments' magnitudes, analysis.peaks.paper_band)
 PAPER = {
     "around the x-axis (yaw) (rad/s^2)": "a_rx",

@@ -120,7 +120,11 @@ def run_one(canon: Canon, config: Config | None = None) -> str:
     from ingest.simrun import write_sim_run  # noqa: PLC0415
     from sims.campaign import run  # noqa: PLC0415 - pybullet only when a digest is made
     from sims.scenario import requested  # noqa: PLC0415
-    from sims.twin import write_twin  # noqa: PLC0415
+
+    try:
+        from sims.replay import write_twin  # noqa: PLC0415
+    except ImportError:  # the code of an older commit ('results equivalence --at'): it was sims/twin.py
+        from sims.twin import write_twin  # type: ignore[no-redef]  # noqa: PLC0415
 
     cfg = config or Config()
     sc = requested(

@@ -86,7 +86,7 @@ class Consistency:
 def self_consistency(rig: dict[str, str], out: Path, config: Config) -> list[Consistency]:
     """Each rig log against a twin that replays its commands on the rig's ground (physics): the
     self-consistency check of the demo, with its tolerances."""
-    from sims.twin import write_twin  # noqa: PLC0415
+    from sims.replay import write_twin  # noqa: PLC0415
     from workbench.core.config import load_config  # noqa: PLC0415
     from workbench.twin import compare_twin  # noqa: PLC0415
 

@@ -4,7 +4,7 @@
 kinematic backend; soil values for the physics backend) with ``scipy.optimize.least_squares`` on
 the first ``train_fraction`` of each run: the residuals are the twin's yaw rate and centre speed
 against the log's (each scaled by the log's own spread), the twin being the replay of the log's
-commands (``sims.twin``). The kinematic twin is evaluated through ``workbench.core.drive``
+commands (``sims.replay``). The kinematic twin is evaluated through ``workbench.core.drive``
 directly (the same operations as the kinematic backend, so a fit takes seconds); the physics twin
 is a replay of the training part per evaluation, compared on 1 s means (its response to soil
 values is rugged at small scales), started from the best point of a coarse grid. Parameters come with 95% intervals from the Jacobian at the
@@ -24,7 +24,7 @@ import numpy as np
 
 from analysis.compare import Run, compare, read_run, vehicle_fit
 from sims.record import PHYSICS_HZ
-from sims.twin import read_drive, write_twin
+from sims.replay import read_drive, write_twin
 from workbench.core.config import Config, SoilConfig, config_from_dict
 from workbench.core.drive import BOUNDS, PARAMS, Drive
 from workbench.core.errors import WorkbenchError
@@ -134,7 +134,7 @@ def _predict_kinematic(cfg: Config, log: LogData) -> tuple[np.ndarray, np.ndarra
 
 
 def _predict_physics(cfg: Config, log: LogData) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    from sims.twin import replay  # noqa: PLC0415
+    from sims.replay import replay  # noqa: PLC0415
 
     rec, _ = replay(log.path, cfg, "physics", until_ns=log.split_ns)
     v_wheels = np.interp(

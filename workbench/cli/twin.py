@@ -23,7 +23,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 
 
 def cmd_twin_replay(args: argparse.Namespace, cfg: Config) -> int:
-    from sims.twin import write_twin  # noqa: PLC0415
+    from sims.replay import write_twin  # noqa: PLC0415
 
     res = write_twin(args.run, cfg, args.out, args.backend)
     if args.json:

@@ -64,7 +64,7 @@ TABLE_I: tuple[TableIRow, ...] = (
 
 # Table VI: the peaks of the paper's three field experiments (climbing 9 deg, downhill 7 deg,
 # cross slope 6 deg), signed as printed, by the paper's channel (around x = yaw, y = roll, z =
-# pitch; SPEC section 4). What simulated and field runs are compared with, not a parameter.
+# pitch; docs/spec.md section 4). What simulated and field runs are compared with, not a parameter.
 TABLE_VI: dict[str, tuple[float, float, float]] = {
     "slope_deg": (9.0, -7.0, -6.0),
     "a_rx": (7.76, -12.13, -12.10),
@@ -118,7 +118,7 @@ class VehicleConfig:
     reduction_ratio: float = 100.0  # i
     traction_force_kgf: float = 500.0  # T, main traction force (paper: 500 "Kg")
     max_climb_deg: float = 30.0  # beta_max
-    ground_pressure_mpa: float = 0.045  # P (inconsistent with m, see SPEC section 1)
+    ground_pressure_mpa: float = 0.045  # P (inconsistent with m, see docs/spec.md section 1)
     # The drive's belt acceleration limit, m/s^2; None = the bound Table III's traction force
     # gives, T / m (10.9 m/s^2): the drive steps to a new speed as fast as its force allows.
     max_accel_mps2: float | None = None
@@ -356,7 +356,7 @@ class SensorConfig:
         check_ranges(self)
 
 
-# The six DSE channels in the paper's order, with the paper's names (SPEC section 4).
+# The six DSE channels in the paper's order, with the paper's names (docs/spec.md section 4).
 DSE_CHANNELS = ("a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz")
 # What each base_link source is called in words (the paper's axes are mapped onto these by
 # [stability] channel_map, the one place the convention lives).
@@ -371,7 +371,7 @@ SOURCE_NAMES = {
 
 
 def signed_slope(kind: str, slope_deg: float) -> float:
-    """A slope with the sign the paper's Table VI gives it (SPEC section 4): climbing positive,
+    """A slope with the sign the paper's Table VI gives it (docs/spec.md section 4): climbing positive,
     downhill negative, and a cross slope negative (experiment 3: -6 deg) for the terrain's
     sideways tilt; flat is 0."""
     if kind == "flat":
@@ -408,7 +408,7 @@ class StabilityConfig:
         "alpha_x",
         "alpha_y",
     )
-    # "off": weighted sum of |channels| (the project's default, SPEC section 4);
+    # "off": weighted sum of |channels| (the project's default, docs/spec.md section 4);
     # "literal": multiplied by beta / beta_max as Eq. (5) is printed.
     slope_factor: str = "off"
 

@@ -3,7 +3,7 @@
 DSE(t) = f(beta) * sum_k w_k |c_k(t)|, with the six channels c_k in the paper's order
 (a_x lateral, a_y forward, a_z vertical in g; a_rx yaw, a_ry roll, a_rz pitch angular
 acceleration in rad/s^2) taken from base_link through ``StabilityConfig.channel_map``.
-f(beta) = 1 by default ("off", SPEC section 4) or beta / beta_max ("literal" Eq. 5).
+f(beta) = 1 by default ("off", docs/spec.md section 4) or beta / beta_max ("literal" Eq. 5).
 """
 
 from __future__ import annotations
