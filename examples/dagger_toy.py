@@ -7,7 +7,7 @@ one 40-step data set on the 14 inputs (the paper's 12 and the echo memory, docs/
 18), then for each seed two DAgger rounds (30 episodes a round, 20 selection scenes, the updown
 class) and a closed-loop evaluation of round 0, of each later round and of the model DAgger hands
 out, on 30 held-out scenes (seeds 100000+, the model driving alone). The test
-`tests/test_model.py::test_dagger_improves_a_weak_clone_and_keeps_every_round` runs seed 1 of
+`tests/apps/test_model.py::test_dagger_improves_a_weak_clone_and_keeps_every_round` runs seed 1 of
 this toy. 2.5-3.5 minutes a seed on 2 cores.
 """
 

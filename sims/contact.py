@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 # The constants of the contact law for one vehicle, soil and ground, in the order of ``params``
-# (SI units). ``soil_step`` unpacks them by these names (tests/test_contact.py checks the order).
+# (SI units). ``soil_step`` unpacks them by these names (tests/sims/test_contact.py checks the order).
 PARAMS = (
     "radius",  # drive-wheel radius
     "v_max",  # belt speed limit

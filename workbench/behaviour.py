@@ -8,7 +8,7 @@ both backends, rough ground, a non-expert controller and twin replays. ``workben
 equivalence`` records today's code fingerprint with its digest in ``docs/results/
 equivalence.json``; ``results check`` then accepts a document made with another fingerprint
 when both fingerprints are recorded there with the same digest (the code changed, the runs did
-not), and says so. ``tests/test_results.py`` recomputes today's digest, so a record cannot claim
+not), and says so. ``tests/apps/test_results.py`` recomputes today's digest, so a record cannot claim
 what the code does not do.
 """
 

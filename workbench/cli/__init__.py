@@ -65,7 +65,7 @@ def reference() -> str:
         "# Command reference",
         "",
         "Every command's `--help`, generated from the parser: `python -m workbench.cli --reference > docs/cli.md`",
-        f"(`tests/test_cli.py` fails when this file is not what the parser says; made with Python "
+        f"(`tests/apps/test_cli.py` fails when this file is not what the parser says; made with Python "
         f"{sys.version_info.major}.{sys.version_info.minor}, whose argparse wraps it so).",
         "",
     ]

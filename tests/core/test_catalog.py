@@ -12,7 +12,7 @@ from sims.sweep import sweep
 from workbench.core import catalog
 from workbench.core.config import Config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_sims_and_ingest_share_one_typed_catalogue_and_the_readme_filter_works(tmp_path: Path) -> None:

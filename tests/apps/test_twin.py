@@ -14,7 +14,7 @@ from workbench.core.config import Config, config_from_dict, vehicle_config
 from workbench.core.errors import ConfigError
 from workbench.core.logfile import LogReader, LogWriter
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FIELD = ROOT.parent / "shared" / "field_logs"
 TURTLEBOT = FIELD / "ros2_turtlebot3_burger_cmdvel"
 

@@ -16,7 +16,7 @@ from ingest.runner import ingest
 from sims.sweep import sweep
 from workbench.core.config import Config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 

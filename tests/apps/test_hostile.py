@@ -585,4 +585,4 @@ def test_ctrl_c_stops_a_sweep_and_its_workers(tmp_path: Path) -> None:
     rc, err, took = _interrupt_after(args, 8.0)
     assert rc == 130 and "interrupted" in err and "Traceback" not in err and took < 20, (rc, err[-400:], took)
     done = len(list((camp / "runs").glob("*.mcap"))) if (camp / "runs").is_dir() else 0
-    assert done < 500  # it stopped; a resumed sweep completes what is left (tests/test_sweep.py)
+    assert done < 500  # it stopped; a resumed sweep completes what is left (tests/sims/test_sweep.py)

@@ -58,7 +58,7 @@ def test_sweep_resumes_and_skips_finished_runs(tmp_path: Path, config: Config) -
 
 
 def test_a_killed_sweep_leaves_nothing_partial(tmp_path: Path) -> None:
-    root = str(Path(__file__).resolve().parents[1])
+    root = str(Path(__file__).resolve().parents[2])
     code = (
         f"import sys; sys.path.insert(0, {root!r})\n"
         "from sims.sweep import sweep\nfrom workbench.core.config import Config\n"

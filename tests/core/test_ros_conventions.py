@@ -17,7 +17,7 @@ from workbench.core.contract import TOPICS
 from workbench.core.frames import IMU_FRAME, SONAR_FRAMES
 from workbench.interop import foxglove_layout, package_files
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _decoded(path: Path) -> dict[str, list]:  # type: ignore[type-arg]

@@ -23,7 +23,7 @@ from ingest.witmotion import encode
 from workbench.core.doctor import doctor
 from workbench.core.logfile import LogReader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIELD = ROOT.parent / "shared" / "field_logs"
 needs_field_logs = pytest.mark.skipif(not FIELD.is_dir(), reason="../shared/field_logs is not in this checkout")
 

@@ -34,7 +34,7 @@ from workbench.core.errors import LogFileError
 from workbench.core.logfile import LogReader, LogWriter
 from workbench.core.records import MAGIC, Op
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 N_IMU, N_SONAR = 3000, 600
 
 

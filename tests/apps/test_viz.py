@@ -22,7 +22,7 @@ from workbench.core.config import Config
 from workbench.viz.data import ViewError, dse_max, load
 from workbench.viz.recording import build_campaign, build_run, save
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 # rerun warns (and ignores the setting) on a blueprint it cannot apply: that is a failure here
 pytestmark = pytest.mark.filterwarnings("error::rerun.error_utils.RerunWarning")
 

@@ -20,7 +20,7 @@ ray = pytest.importorskip("ray", reason="the optional 'ray' extra is not install
 
 from workbench.core.config import Config  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 RAY = Path(sys.executable).with_name("ray")
 
 

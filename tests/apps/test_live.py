@@ -20,7 +20,7 @@ pytest.importorskip("pymavlink")
 from workbench.core.config import Config
 from workbench.core.logfile import LogReader
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 SENDER = ROOT / "tests" / "mavlink_sender.py"
 
 

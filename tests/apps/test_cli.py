@@ -222,7 +222,7 @@ def test_demo_quick(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_the_command_reference_is_current() -> None:
     from workbench.cli import reference  # noqa: PLC0415
 
-    have = (Path(__file__).resolve().parents[1] / "docs" / "cli.md").read_text()
+    have = (Path(__file__).resolve().parents[2] / "docs" / "cli.md").read_text()
     made = f"made with Python {sys.version_info.major}.{sys.version_info.minor},"
     if made not in have:
         pytest.skip("docs/cli.md was made with another Python, whose argparse wraps help otherwise")

@@ -17,7 +17,7 @@ from workbench.core.clocksync import Signal, align
 from workbench.core.config import Config
 from workbench.core.logfile import LogReader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "bench"))
 
 from testday import make_day, score  # noqa: E402

@@ -13,7 +13,7 @@ from analysis.frames import AnalysisError
 from sims.sweep import sweep
 from workbench.core.config import Config
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

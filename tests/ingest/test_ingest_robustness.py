@@ -14,7 +14,7 @@ from ingest.runner import ingest
 from ingest.witmotion import encode
 from workbench.core.doctor import doctor
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIELD = ROOT.parent / "shared" / "field_logs"
 CASES: dict[str, int] = {}
 

@@ -24,7 +24,7 @@ from workbench.core.doctor import doctor
 from workbench.core.frames import rpy_of_quat
 from workbench.core.logfile import LogReader
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FIELD = ROOT.parent / "shared" / "field_logs"
 WET = FIELD / "ros1_tracked_wetexplorer_2024-07-26-19-52-18.bag"
 COPTER = FIELD / "dataflash_arducopter_joeydouglas_2014-10-18_21-12-23.bin"
