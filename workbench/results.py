@@ -447,7 +447,65 @@ def dagger_summary(out: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-DERIVERS = {"sweep": sweep_summary, "closed_loop": closed_loop_summary, "dagger": dagger_summary}
+def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
+    """``evaluate table-v --json`` as tables: per slope class every model by test ARE with its
+    interval and the paper's value; what tuning tried and chose; how the fits stopped."""
+    from workbench.model.registry import SPECS  # noqa: PLC0415 - the models' names (torch) only when a run is summarised
+
+    def fmt(e: dict[str, Any], digits: int) -> str:
+        lo, hi = e["ci95"]
+        return f"{e['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+    tuning = out.get("tuning") or {}
+    tables = {}
+    for cls, rows in out["table"].items():
+        tables[cls] = [
+            {
+                "model": SPECS[m].label,
+                "ARE % [95% CI]": fmt(e["are_pct"], 2),
+                "loss": fmt(e["loss"], 3),
+                "paper ARE %": out["paper"].get(m, {}).get("are_pct", "-"),
+                "paper loss": out["paper"].get(m, {}).get("loss", "-"),
+                "chosen setting": tuning[m]["set"].split(":", 1)[1] if m in tuning else "-",
+            }
+            for m, e in sorted(rows.items(), key=lambda kv: kv[1]["are_pct"]["mean"])
+        ]
+    tried = [
+        {
+            "network": SPECS[m].label,
+            **{
+                ", ".join(f"{k}={v}" for k, v in tr["settings"].items()): f"{tr['val_are_pct']:.2f}"
+                for tr in t["trials"]
+            },
+            "chosen": t["set"].split(":", 1)[1],
+        }
+        for m, t in tuning.items()
+    ]
+    nets = [f for f in out["fits"] if f["model"] in tuning or not tuning]
+    epochs = [f["epochs_run"] for f in nets]
+    pooled = out["table"].get("all") or next(iter(out["table"].values()))
+    order = [m for m, _ in sorted(pooled.items(), key=lambda kv: kv[1]["are_pct"]["mean"]) if m in tuning or not tuning]
+    return {
+        "tables": tables,
+        "best": SPECS[order[0]].label if order else "-",
+        "attention_rank": order.index("attention_lstm") + 1 if "attention_lstm" in order else "-",
+        "networks": len(order),
+        "tuning": tried,
+        "fits": len(out["fits"]),
+        "capped": out.get("capped", 0),
+        "epochs_min": min(epochs) if epochs else 0,
+        "epochs_max": max(epochs) if epochs else 0,
+        "wall_s": out["wall_s"],
+        "tuning_wall_s": round(sum(t["wall_s"] for t in tuning.values()), 1),
+    }
+
+
+DERIVERS = {
+    "sweep": sweep_summary,
+    "closed_loop": closed_loop_summary,
+    "dagger": dagger_summary,
+    "table_v": table_v_summary,
+}
 
 
 # ------------------------------------------------------------------------------ run

@@ -13,7 +13,10 @@ from workbench.core.errors import WorkbenchError
 from workbench.core.text import table, to_json
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
-    "evaluate table-v": ("workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",),
+    "evaluate table-v": (
+        "workbench evaluate table-v --dataset camp/datasets/v1 --seeds 3 --workers 2",
+        "workbench evaluate table-v --dataset camp/datasets/v1 --tune-grid hidden=32,64,128 --stride 20",
+    ),
     "evaluate dataset": (
         "workbench evaluate dataset --model camp/models/v1-pooled-ridge-s0 --dataset camp/datasets/v1",
     ),
@@ -36,6 +39,7 @@ def _model_sets(items: list[str]) -> dict[str, dict[str, str]]:
 
 def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.model import table_v  # noqa: PLC0415
+    from workbench.model.tune import parse_grid  # noqa: PLC0415
 
     res = table_v.evaluate(
         args.dataset,
@@ -49,6 +53,7 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         executor=args.executor,
         address=args.address,
         overrides=_model_sets(args.set),
+        tune_grid=parse_grid(args.tune_grid) if args.tune_grid else None,
     )
     if args.json:
         print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
@@ -126,6 +131,14 @@ def register(sub: Any, parents: Parents) -> None:
         metavar="MODEL:K=V,...",
         help="one model's own settings and training options, say attention_lstm:hidden=128,lr=0.002 "
         "(the printout of 'workbench tune'); repeatable",
+    )
+    q.add_argument(
+        "--tune-grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="first tune every network with this same grid on the validation runs (pooled, seed 0; as "
+        "'workbench tune'), then fit each with its winner: one equal tuning budget (repeatable)",
     )
     cluster(q)
     json_flag(q)

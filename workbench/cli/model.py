@@ -52,7 +52,7 @@ def train_options(args: argparse.Namespace, **extra: Any) -> Any:
 
 
 def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
-    from workbench.model.table_v import split_overrides  # noqa: PLC0415
+    from workbench.model.fits import split_overrides  # noqa: PLC0415
     from workbench.model.train import train  # noqa: PLC0415
 
     opts = train_options(args, slope_class=args.slope_class, seed=args.seed)
@@ -98,7 +98,7 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
 def _round_training(args: argparse.Namespace) -> Any:
     """DAgger's per-round training options: its defaults, with the flags given."""
     from workbench.model.dagger import ROUND_TRAINING  # noqa: PLC0415
-    from workbench.model.table_v import split_overrides  # noqa: PLC0415
+    from workbench.model.fits import split_overrides  # noqa: PLC0415
 
     t = ROUND_TRAINING
     t = dataclasses.replace(

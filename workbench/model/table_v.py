@@ -20,10 +20,11 @@ import numpy as np
 
 from analysis.dataset import read_info
 from analysis.frames import AnalysisError
-from workbench.core.executor import make_executor
 from workbench.core.files import write_text_atomic
-from workbench.model.registry import NETWORKS, SPECS, ModelError, make_config
-from workbench.model.train import TrainOptions, models_dir, train
+from workbench.model.fits import run_fits, split_overrides
+from workbench.model.registry import NETWORKS, SPECS, ModelError
+from workbench.model.train import TrainOptions, models_dir
+from workbench.model.tune import tune
 
 PAPER = {  # Table V of the paper: ARE (%), loss
     "gru": (21.77, 0.053),
@@ -50,57 +51,6 @@ def interval(values: list[float]) -> dict[str, Any]:
     return {"mean": mean, "ci95": [mean - half, mean + half], "values": v.tolist()}
 
 
-def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
-    """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
-    arrives as bytes and the model folder goes back as bytes."""
-    import tempfile  # noqa: PLC0415
-
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
-
-    keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
-    if dataset_tar is None:
-        m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
-        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "index": task["index"]}
-        return {k: m[k] for k in keep} | extra
-    folder = unpack(dataset_tar)
-    with tempfile.TemporaryDirectory() as d:
-        m = train(folder, task["model"], task["opts"], out=Path(d) / "out", progress=False)
-        files = pack(Path(d) / "out")
-    return {k: m[k] for k in keep} | {
-        "train_seconds": m["train_seconds"],
-        "epochs_run": m["epochs_run"],
-        "index": task["index"],
-        "files": files,
-        "out": task["out"],
-    }
-
-
-def run_fits(
-    folder: Path, tasks: list[dict[str, Any]], workers: int, executor: str, address: str | None, label: str | None
-) -> list[dict[str, Any]]:
-    """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
-    model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar."""
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
-
-    for i, t in enumerate(tasks):
-        t["index"] = i
-    shared = pack(folder) if executor == "ray" else None
-    results: list[dict[str, Any]] = []
-    with make_executor(executor, workers, address) as ex:
-        it = ex.map_unordered(_job, tasks, shared)
-        if label is not None:
-            from tqdm import tqdm  # noqa: PLC0415
-
-            it = tqdm(it, total=len(tasks), desc=label, unit="fit")
-        for r in it:
-            if r.get("_failed"):
-                raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
-            if "files" in r:
-                unpack(r.pop("files"), r.pop("out"))
-            results.append(r)
-    return sorted(results, key=lambda r: int(r["index"]))
-
-
 def evaluate(
     dataset: str | Path,
     seeds: int = 3,
@@ -113,9 +63,13 @@ def evaluate(
     executor: str = "local",
     address: str | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
+    tune_grid: dict[str, list[str]] | None = None,
 ) -> dict[str, Any]:
     """``overrides`` per model: training options (lr, batch, ...) and the model's own settings
-    (hidden, dropout, ...), say the result of ``workbench tune``; the others keep ``opts``."""
+    (hidden, dropout, ...), say the result of ``workbench tune``; the others keep ``opts``.
+    ``tune_grid``: every network is first tuned on the validation runs with this same grid and
+    the same options (``workbench.model.tune``, the pooled runs, seed 0; test runs unseen), and
+    its winner is its override (what ``overrides`` sets for a network wins over it)."""
     folder = Path(dataset)
     try:
         have = read_info(folder)["sets"]
@@ -127,6 +81,9 @@ def evaluate(
     if seeds < 1:
         raise ModelError(" must be >= 1", param="seeds")
     base = opts or TrainOptions()
+    tuning: dict[str, Any] = {}
+    if tune_grid:
+        overrides, tuning = _tuned(folder, models, tune_grid, base, overrides, workers, executor, address, progress)
     per_model = {m: split_overrides(m, (overrides or {}).get(m, {}), base) for m in models}
     for m in overrides or {}:
         if m not in models:
@@ -191,6 +148,8 @@ def evaluate(
         "per_run_are": {m: {rid: float(np.mean(v)) for rid, v in d.items()} for m, d in per_run.items()},
         "run_slope_deg": slopes,
         "fits": [{k: r[k] for k in ("model", "slope_class", "seed", "epochs_run", "train_seconds")} for r in results],
+        "capped": sum(r["model"] in NETWORKS and r["epochs_run"] >= per_model[r["model"]].epochs for r in results),
+        "tuning": tuning,
     }
     result["figures"] = figures(result, dest)
     md = dest / "table-v.md"
@@ -200,22 +159,44 @@ def evaluate(
     return result
 
 
-def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> TrainOptions:
-    """``base`` with a model's overrides: keys of TrainOptions change the training, the rest are
-    the model's own settings (checked by ``registry.make_config``)."""
-    import dataclasses  # noqa: PLC0415
-
-    train_keys = {f.name for f in dataclasses.fields(TrainOptions)} - {"slope_class", "seed", "init", "arch"}
-    training: dict[str, Any] = {}
-    for k, v in values.items():
-        if k in train_keys:
-            try:
-                training[k] = float(v) if k == "lr" else int(v)
-            except (TypeError, ValueError):
-                raise ModelError(f"{model}: {k}={v!r} is not a number") from None
-    arch = {k: v for k, v in values.items() if k not in train_keys}
-    make_config(model, arch)  # unknown settings fail here, before any fit starts
-    return dataclasses.replace(base, **training, arch=arch or base.arch)
+def _tuned(
+    folder: Path,
+    models: tuple[str, ...],
+    grid: dict[str, list[str]],
+    base: TrainOptions,
+    overrides: dict[str, dict[str, Any]] | None,
+    workers: int,
+    executor: str,
+    address: str | None,
+    progress: bool,
+) -> tuple[dict[str, dict[str, Any]], dict[str, Any]]:
+    """Every network of ``models`` tuned with the same ``grid`` and options on the validation
+    runs: (the overrides with each winner, what each tuning tried and chose)."""
+    cls = "pooled" if "pooled" in read_info(folder)["sets"] else CLASSES[0]
+    out = {m: dict(v) for m, v in (overrides or {}).items()}
+    tuning: dict[str, Any] = {}
+    for m in models:
+        if m not in NETWORKS:
+            continue
+        res = tune(
+            folder,
+            m,
+            grid,
+            TrainOptions(**{**base.__dict__, "slope_class": cls, "seed": 0}),
+            workers,
+            models_dir(folder) / f"table-v-tune-{folder.name}-{m}",
+            progress,
+            executor,
+            address,
+        )
+        out[m] = {**res["best"]["settings"], **out.get(m, {})}
+        tuning[m] = {
+            "set": res["set"],
+            "slope_class": cls,
+            "trials": [{k: t[k] for k in ("settings", "val_are_pct", "val_loss", "epochs_run")} for t in res["trials"]],
+            "wall_s": res["wall_s"],
+        }
+    return out, tuning
 
 
 def _fmt(e: dict[str, Any], digits: int) -> str:
@@ -225,6 +206,8 @@ def _fmt(e: dict[str, Any], digits: int) -> str:
 
 def markdown(result: dict[str, Any]) -> str:
     lines = []
+    for m, t in (result.get("tuning") or {}).items():
+        lines += [f"{SPECS[m].label} tuned on the {t['slope_class']} validation runs: {t['set'].split(':', 1)[1]}", ""]
     for m, v in result.get("overrides", {}).items():
         settings = ", ".join(f"{k}={x}" for k, x in v.items())
         lines += [f"{SPECS[m].label}: {settings} (the other models: the common options)", ""]

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from workbench.core.files import write_text_atomic
+from workbench.model.fits import run_fits, split_overrides
 from workbench.model.registry import SPECS, ModelError
-from workbench.model.table_v import run_fits, split_overrides
 from workbench.model.train import TrainOptions, models_dir
 
 

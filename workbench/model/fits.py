@@ -1,0 +1,82 @@
+"""Training many models at once: one ``train`` per task on the executor (Table V, tuning),
+and a model's settings and training options from ``KEY=VALUE`` overrides."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+from workbench.core.executor import make_executor
+from workbench.model.registry import ModelError, make_config
+from workbench.model.train import TrainOptions, train
+
+
+def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
+    """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
+    arrives as bytes and the model folder goes back as bytes."""
+    import tempfile  # noqa: PLC0415
+
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
+    keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
+    if dataset_tar is None:
+        m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
+        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "index": task["index"]}
+        return {k: m[k] for k in keep} | extra
+    folder = unpack(dataset_tar)
+    with tempfile.TemporaryDirectory() as d:
+        m = train(folder, task["model"], task["opts"], out=Path(d) / "out", progress=False)
+        files = pack(Path(d) / "out")
+    return {k: m[k] for k in keep} | {
+        "train_seconds": m["train_seconds"],
+        "epochs_run": m["epochs_run"],
+        "index": task["index"],
+        "files": files,
+        "out": task["out"],
+    }
+
+
+def run_fits(
+    folder: Path, tasks: list[dict[str, Any]], workers: int, executor: str, address: str | None, label: str | None
+) -> list[dict[str, Any]]:
+    """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
+    model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar."""
+    from workbench.core.files import pack, unpack  # noqa: PLC0415
+
+    for i, t in enumerate(tasks):
+        t["index"] = i
+    shared = pack(folder) if executor == "ray" else None
+    results: list[dict[str, Any]] = []
+    with make_executor(executor, workers, address) as ex:
+        it = ex.map_unordered(_job, tasks, shared)
+        if label is not None:
+            from tqdm import tqdm  # noqa: PLC0415
+
+            it = tqdm(it, total=len(tasks), desc=label, unit="fit")
+        for r in it:
+            if r.get("_failed"):
+                raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
+            if "files" in r:
+                unpack(r.pop("files"), r.pop("out"))
+            results.append(r)
+    return sorted(results, key=lambda r: int(r["index"]))
+
+
+def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> TrainOptions:
+    """``base`` with a model's overrides: keys of TrainOptions change the training, the rest are
+    the model's own settings (checked by ``registry.make_config``)."""
+    train_keys = {f.name for f in dataclasses.fields(TrainOptions)} - {"slope_class", "seed", "init", "arch"}
+    training: dict[str, Any] = {}
+    for k, v in values.items():
+        if k in train_keys:
+            try:
+                training[k] = float(v) if k == "lr" else int(v)
+            except (TypeError, ValueError):
+                raise ModelError(f"{model}: {k}={v!r} is not a number") from None
+    arch = {k: v for k, v in values.items() if k not in train_keys}
+    make_config(model, arch)  # unknown settings fail here, before any fit starts
+    return dataclasses.replace(base, **training, arch=arch or base.arch)
+
+
+__all__ = ["run_fits", "split_overrides"]
