@@ -488,6 +488,8 @@ def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
     return {
         "tables": tables,
         "best": SPECS[order[0]].label if order else "-",
+        "best_are_pct": fmt(pooled[order[0]]["are_pct"], 2) if order else "-",
+        "attention_are_pct": fmt(pooled["attention_lstm"]["are_pct"], 2) if "attention_lstm" in pooled else "-",
         "attention_rank": order.index("attention_lstm") + 1 if "attention_lstm" in order else "-",
         "networks": len(order),
         "tuning": tried,
