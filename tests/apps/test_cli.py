@@ -228,3 +228,28 @@ def test_the_command_reference_is_current() -> None:
         pytest.skip("docs/cli.md was made with another Python, whose argparse wraps help otherwise")
     want = reference()
     assert have == want, "docs/cli.md is stale: python -m workbench.cli --reference > docs/cli.md"
+
+
+def test_the_rules_hold_for_a_script_too(tmp_path: Path, sim_run: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """What the CLI refuses, the API refuses (a script never meets the CLI), and an error about
+    one parameter names it in the API and shows the flag in the CLI."""
+    from analysis.dataset import export  # noqa: PLC0415
+    from sims.replay import TwinError, write_twin  # noqa: PLC0415
+    from workbench.core.config import Config  # noqa: PLC0415
+    from workbench.core.doctor import recover  # noqa: PLC0415
+    from workbench.core.errors import LogFileError, WorkbenchError  # noqa: PLC0415
+    from workbench.core.store import StoreError  # noqa: PLC0415
+    from workbench.model.closed_loop import evaluate  # noqa: PLC0415
+
+    with pytest.raises(LogFileError, match="must not be the input"):
+        recover(sim_run, sim_run)
+    with pytest.raises(TwinError, match="must not overwrite the run it replays"):
+        write_twin(sim_run, Config(), sim_run)
+    with pytest.raises(StoreError, match="only 'sim sweep' writes to a URI campaign"):
+        export("s3://bucket/camp", "ds")
+    with pytest.raises(WorkbenchError) as err:
+        evaluate(tmp_path / "no-model", again=True)
+    assert err.value.param == "again" and str(err.value).startswith("again:")
+    code = main(["evaluate", "closed-loop", "--model", str(tmp_path), "--preset", "paper-500", "--again"])
+    assert code == 2
+    assert "error: --again: only goes with the test set" in capsys.readouterr().err

@@ -822,6 +822,8 @@ def _torn(buf: Any, pos: int, stop: int, s: _Salvage, limits: Limits) -> None:
 def recover(src: str | Path, dst: str | Path, limits: Limits | None = None) -> RecoveryReport:
     """Salvage every sound message of ``src`` into a new, fully indexed file at ``dst``."""
     sp, dp = Path(src), Path(dst)
+    if sp.resolve() == dp.resolve():
+        raise LogFileError(f"{dp}: the output must not be the input file; choose another name")
     limits = limits or default_limits()
     problem = path_problem(sp)
     if problem is not None:
