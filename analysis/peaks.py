@@ -16,8 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from analysis.derived import with_derivatives
+from analysis.frames import topic_frame
 from analysis.stability import run_warnings, stability_series
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
+from workbench.core.files import write_bytes_atomic
 from workbench.core.plausibility import MAX_REST_TILT_DEG
 
 ROW_CHANNELS = tuple(TABLE_VI)  # Table VI's rows in the paper's order, by the paper's channel
@@ -64,8 +67,6 @@ def _signed_peak(v: np.ndarray) -> float:
 
 def peaks(path: str | Path, config: Config) -> dict[str, Any]:
     """Table VI's column for one run."""
-    from analysis.derived import with_derivatives  # noqa: PLC0415
-    from analysis.frames import topic_frame  # noqa: PLC0415
 
     frame, info = stability_series(path, config)
     imu = with_derivatives(topic_frame(path, "/imu"), config.analysis)
@@ -172,8 +173,6 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    from workbench.core.files import write_bytes_atomic  # noqa: PLC0415
 
     labels = labels_by_channel(config)
     fig, axes = plt.subplots(1, len(JUDGED), figsize=(3.0 * len(JUDGED), 3.6))

@@ -25,10 +25,11 @@ import numpy as np
 from analysis.compare import Run, compare, read_run, vehicle_fit
 from sims.record import PHYSICS_HZ
 from sims.replay import read_drive, write_twin
-from workbench.core.config import Config, SoilConfig, config_from_dict
+from workbench.core.config import Config, SoilConfig, config_from_dict, vehicle_config, vehicles
 from workbench.core.drive import BOUNDS, PARAMS, Drive
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import write_text_atomic
+from workbench.core.logfile import LogReader
 
 SOIL_PARAMS = {f.name: f"soil.{f.name}" for f in fields(SoilConfig)}
 DEFAULT_PARAMS = {
@@ -471,9 +472,6 @@ def compare_twin(
     """``analyze compare``: the twin against the run, and beside it the nominal (un-fitted) twin
     of the same vehicle, replayed here, when the twin was made with other parameters."""
     import json  # noqa: PLC0415
-
-    from workbench.core.config import vehicle_config, vehicles  # noqa: PLC0415
-    from workbench.core.logfile import LogReader  # noqa: PLC0415
 
     with LogReader(twin) as r:
         meta = r.metadata().get("run", {})

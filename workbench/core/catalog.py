@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.core.errors import WorkbenchError
-from workbench.core.files import write_parquet_atomic
+from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic, write_parquet_atomic
 from workbench.core.store import Store, is_uri
 
 CATALOG = "catalog.parquet"
@@ -179,8 +179,6 @@ def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
     copied and is listed with its reason; runs already in ``dest`` with that digest are kept.
     The local catalogue's ``path`` column names the local files."""
     from tqdm import tqdm  # noqa: PLC0415
-
-    from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic  # noqa: PLC0415
 
     store = Store(uri)
     frame = read(uri)

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from workbench.core.config import GROUPS, Config
+from workbench.core.errors import ContractError
 
 MAP, ODOM, BASE = "map", "odom", "base_link"
 IMU_FRAME = "imu_link"
@@ -104,7 +105,6 @@ def tf_columns(transforms: list[Transform], t_ns: int) -> dict[str, Any]:
 
 def parse_static(table: dict[str, Any], where: str) -> list[Transform]:
     """Transforms given as a table (``[static_tf.<child>]`` with parent, xyz, rpy_deg)."""
-    from workbench.core.errors import ContractError  # noqa: PLC0415
 
     out = []
     for child, spec in table.items():

@@ -21,7 +21,7 @@ from sims.scenario import preset_scenario, preset_size
 from workbench.core.config import Config
 from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
-from workbench.core.files import write_text_atomic
+from workbench.core.files import pack, unpack, write_text_atomic
 from workbench.core.stats import wilson
 from workbench.model.checkpoint import ModelError, load
 from workbench.model.policy import LearnedController
@@ -67,8 +67,6 @@ def _episode(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, A
     if task["driver"] == "expert":
         ctl: Any = ExpertController(cfg)
     else:
-        from workbench.core.files import unpack  # noqa: PLC0415
-
         ckpt = unpack(ckpt_tar) / "model.pt" if ckpt_tar is not None else task["ckpt"]
         ctl = LearnedController(ckpt, cfg)
     rec = run(sc, cfg, task["backend"], controller=ctl)
@@ -174,7 +172,6 @@ def evaluate(
     seed_base = SELECTION_SEED_BASE if seed_base is None else seed_base
     tasks = plan(ckpt, preset, runs, seed_base, cfg)
     path = str(load(ckpt).path)
-    from workbench.core.files import pack  # noqa: PLC0415
 
     shared = pack(Path(path).parent, ("model.pt", "model.onnx")) if executor == "ray" else None
     jobs = [

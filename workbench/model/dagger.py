@@ -42,7 +42,7 @@ from workbench.core.controller import Observation, TrackCommand
 from workbench.core.executor import Executor, make_executor
 from workbench.core.expert import ExpertController
 from workbench.core.features import FEATURES, TARGETS, FeatureStream
-from workbench.core.files import atomic_file, write_bytes_atomic, write_text_atomic
+from workbench.core.files import atomic_file, pack, unpack, write_bytes_atomic, write_text_atomic
 from workbench.model import closed_loop, onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, load, save
 from workbench.model.policy import LearnedController
@@ -129,7 +129,6 @@ class Mixed:
 
 
 def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, Any]:
-    from workbench.core.files import unpack  # noqa: PLC0415
 
     cfg: Config = task["config"]
     sc = preset_scenario(task["preset"], task["index"], cfg, seed=task["seed"])
@@ -336,7 +335,6 @@ def _rollouts(
 ) -> list[dict[str, Any]]:
     """Round ``r``'s rollouts: the model of ``ckpt`` drives (mixed with the expert by ``beta``,
     or the noisy expert for DART) on ``tasks``, every step labelled by the expert; by seed."""
-    from workbench.core.files import pack  # noqa: PLC0415 - only a Ray pool ships the checkpoint
 
     jobs = [
         {

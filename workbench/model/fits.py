@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from workbench.core.executor import make_executor
+from workbench.core.files import pack, unpack
 from workbench.model.registry import ModelError, make_config
 from workbench.model.train import TrainOptions, train
 
@@ -16,8 +17,6 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
     arrives as bytes and the model folder goes back as bytes."""
     import tempfile  # noqa: PLC0415
-
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
 
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
     if dataset_tar is None:
@@ -42,7 +41,6 @@ def run_fits(
 ) -> list[dict[str, Any]]:
     """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
     model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar."""
-    from workbench.core.files import pack, unpack  # noqa: PLC0415
 
     for i, t in enumerate(tasks):
         t["index"] = i

@@ -12,6 +12,7 @@ import torch
 
 from workbench.core.files import atomic_file
 from workbench.model.checkpoint import Checkpoint
+from workbench.model.registry import ModelError
 
 
 def export(ck: Checkpoint, path: Path) -> Path | None:
@@ -74,8 +75,6 @@ def verified_session(ck: Checkpoint, path: Path) -> Any:
     its outputs on a fixed probe input must match the checkpoint's own (torch) to 1e-3 rad/s.
     ``None`` without onnxruntime; anything else is one ``ModelError`` line."""
     import numpy as np  # noqa: PLC0415
-
-    from workbench.model.registry import ModelError  # noqa: PLC0415
 
     try:
         sess = session(path)

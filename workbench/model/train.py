@@ -27,7 +27,7 @@ from analysis.frames import AnalysisError
 from workbench.core.config import Config
 from workbench.core.files import write_text_atomic
 from workbench.model import onnx_io, registry
-from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, save, versions
+from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, load, save, versions
 from workbench.model.lookup import LookupConfig
 
 
@@ -321,7 +321,6 @@ def fit_policy(
 
 def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> dict[str, Any]:
     """Score a trained checkpoint on a split of a data set (its features must match)."""
-    from workbench.model.checkpoint import load  # noqa: PLC0415
 
     ck = load(checkpoint)
     folder = Path(dataset)

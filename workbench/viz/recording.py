@@ -18,6 +18,7 @@ import polars as pl
 
 from workbench.core import catalog
 from workbench.core.config import Config, G, paper_axes
+from workbench.core.errors import WorkbenchError
 from workbench.core.files import atomic_file
 from workbench.core.store import local_campaign
 from workbench.viz.data import RunData, ViewError, load, safe_name
@@ -384,7 +385,6 @@ def blueprint(
 def _aligned_offset(main: RunData, other: RunData, cfg: Config) -> tuple[int, dict[str, Any] | None, str | None]:
     """run_time offset of ``other`` from the analysis' comparison, and the comparison itself."""
     from analysis.compare import compare  # noqa: PLC0415
-    from workbench.core.errors import WorkbenchError  # noqa: PLC0415
 
     try:
         res = compare(main.path, other.path, cfg)
