@@ -493,7 +493,7 @@ def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
         "attention_rank": order.index("attention_lstm") + 1 if "attention_lstm" in order else "-",
         "networks": len(order),
         "tuning": tried,
-        "fits": len(out["fits"]),
+        "fits": len(nets),  # the networks' fits (ridge and the lookup have no epochs)
         "capped": out.get("capped", 0),
         "epochs_min": min(epochs) if epochs else 0,
         "epochs_max": max(epochs) if epochs else 0,
