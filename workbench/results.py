@@ -750,90 +750,99 @@ def check() -> CheckReport:
     or marked historical; the README's results block what the current JSON renders."""
     rep = CheckReport()
     for doc in sorted(RESULTS.glob("*.md")):
-        if doc.name == "README.md":
-            continue  # what the folder is, not a result
-        text = doc.read_text()
-        m = HEADER.search(text.split("\n", 3)[0] if text else "")
-        rel = _rel(doc)
-        if m is None:
-            rep.problems.append(Finding(rel, "no '<!-- results: current|historical -->' header on its first line"))
-            continue
-        if m["kind"] == "historical":
-            rep.historical.append(rel)
-            continue
-        parts = dict(re.findall(r"(\w+)=(\S+)", m["rest"]))
-        name = m["rest"].split()[0] if m["rest"].split() else ""
-        if not (SPECS / f"{name}.toml").is_file():
-            rep.problems.append(Finding(rel, f"marked current but there is no spec docs/results/specs/{name}.toml"))
-            continue
-        spec = load_spec(name)
-        today = spec_fingerprint(spec)
-        if spec.inputs:
-            have = inputs_digest(spec.inputs)
-            if have is None:
-                rep.notes.append(Finding(rel, "its input files are not here: their digest is not checked"))
-            elif parts.get("inputs") != have:
-                rep.problems.append(
-                    Finding(
-                        rel,
-                        f"made from inputs {parts.get('inputs')}, these are {have}: run 'workbench results run {name}'",
-                    )
-                )
-                continue
-        made = parts.get("fingerprint")
-        shared = None if made == today or spec.code or spec.config else same_behaviour(made, today)
-        if shared:
-            rep.notes.append(
-                Finding(
-                    rel,
-                    f"made with fingerprint {parts.get('fingerprint')}; today's code ({today}) runs the same "
-                    f"(behaviour digest {shared}, {_rel(EQUIVALENCE)})",
-                )
-            )
-        elif parts.get("fingerprint") != today:
-            rep.problems.append(
-                Finding(
-                    rel,
-                    f"made with fingerprint {parts.get('fingerprint')}, today's is {today}: run "
-                    f"'workbench results run {name}' and 'workbench results render', or mark it historical"
-                    + (
-                        ""
-                        if spec.code or spec.config
-                        else " (a change that leaves every run as it was: 'workbench results equivalence')"
-                    ),
-                )
-            )
-            continue
-        try:
-            want = render_text(name)
-        except ResultsError as err:
-            rep.problems.append(Finding(rel, str(err)))
-            continue
-        if want != text:
-            rep.problems.append(
-                Finding(rel, "differs from what its JSON renders: edit its template and run 'workbench results render'")
-            )
-            continue
-        rep.current.append(rel)
+        if doc.name != "README.md":  # the folder's README says what it is, it is not a result
+            _check_document(doc, rep)
     sample = _sample_logs_problem()
     if sample:
         rep.problems.append(Finding("sample_logs/fingerprint.json", sample))
-    readme = README.read_text()
-    if README_BEGIN in readme:
-        block = readme_block()
-        a, b = readme.find(README_BEGIN) + len(README_BEGIN), readme.find(README_END)
-        if block is None or readme[a:b].strip() != block:
-            rep.problems.append(
-                Finding(
-                    "README.md", "its results block is not what the current JSON renders: 'workbench results render'"
-                )
-            )
-        stale = [n for n in re.findall(r"docs/results/([\w\-]+)\.md", readme[a:b]) if _doc_kind(n) != "current"]
-        for n in sorted(set(stale)):
-            rep.problems.append(
-                Finding("README.md", f"its results block quotes docs/results/{n}.md, which is not current")
-            )
+    _check_readme(rep)
     return rep
+
+
+def _check_document(doc: Path, rep: CheckReport) -> None:
+    """One document: historical, or current with today's inputs, fingerprint (or the same
+    behaviour) and exactly what its JSON renders."""
+    text = doc.read_text()
+    m = HEADER.search(text.split("\n", 3)[0] if text else "")
+    rel = _rel(doc)
+    if m is None:
+        rep.problems.append(Finding(rel, "no '<!-- results: current|historical -->' header on its first line"))
+        return
+    if m["kind"] == "historical":
+        rep.historical.append(rel)
+        return
+    parts = dict(re.findall(r"(\w+)=(\S+)", m["rest"]))
+    name = m["rest"].split()[0] if m["rest"].split() else ""
+    if not (SPECS / f"{name}.toml").is_file():
+        rep.problems.append(Finding(rel, f"marked current but there is no spec docs/results/specs/{name}.toml"))
+        return
+    spec = load_spec(name)
+    problem = _inputs_problem(spec, parts, rel, rep) or _fingerprint_problem(spec, parts, rel, rep)
+    if problem is None:
+        try:
+            problem = (
+                None
+                if render_text(name) == text
+                else "differs from what its JSON renders: edit its template and run 'workbench results render'"
+            )
+        except ResultsError as err:
+            problem = str(err)
+    if problem is not None:
+        rep.problems.append(Finding(rel, problem))
+    else:
+        rep.current.append(rel)
+
+
+def _inputs_problem(spec: Spec, parts: dict[str, str], rel: str, rep: CheckReport) -> str | None:
+    if not spec.inputs:
+        return None
+    have = inputs_digest(spec.inputs)
+    if have is None:
+        rep.notes.append(Finding(rel, "its input files are not here: their digest is not checked"))
+        return None
+    if parts.get("inputs") != have:
+        return f"made from inputs {parts.get('inputs')}, these are {have}: run 'workbench results run {spec.name}'"
+    return None
+
+
+def _fingerprint_problem(spec: Spec, parts: dict[str, str], rel: str, rep: CheckReport) -> str | None:
+    """None when the document was made with today's fingerprint, or with one whose runs today's
+    code gives the same (a note says so); else what to do."""
+    today, made = spec_fingerprint(spec), parts.get("fingerprint")
+    own_code = bool(spec.code or spec.config)
+    shared = None if made == today or own_code else same_behaviour(made, today)
+    if shared:
+        rep.notes.append(
+            Finding(
+                rel,
+                f"made with fingerprint {made}; today's code ({today}) runs the same "
+                f"(behaviour digest {shared}, {_rel(EQUIVALENCE)})",
+            )
+        )
+        return None
+    if made == today:
+        return None
+    return (
+        f"made with fingerprint {made}, today's is {today}: run 'workbench results run {spec.name}' and "
+        "'workbench results render', or mark it historical"
+        + ("" if own_code else " (a change that leaves every run as it was: 'workbench results equivalence')")
+    )
+
+
+def _check_readme(rep: CheckReport) -> None:
+    """The README's results block is what the current JSON renders, and quotes current documents only."""
+    readme = README.read_text()
+    if README_BEGIN not in readme:
+        return
+    block = readme_block()
+    a, b = readme.find(README_BEGIN) + len(README_BEGIN), readme.find(README_END)
+    if block is None or readme[a:b].strip() != block:
+        rep.problems.append(
+            Finding("README.md", "its results block is not what the current JSON renders: 'workbench results render'")
+        )
+    stale = [n for n in re.findall(r"docs/results/([\w\-]+)\.md", readme[a:b]) if _doc_kind(n) != "current"]
+    for n in sorted(set(stale)):
+        rep.problems.append(Finding("README.md", f"its results block quotes docs/results/{n}.md, which is not current"))
 
 
 def _sample_logs_problem() -> str | None:
