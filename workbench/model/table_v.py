@@ -104,29 +104,7 @@ def evaluate(
     t0 = time.perf_counter()
     results = run_fits(folder, tasks, workers, executor, address, "table V" if progress else None)
     wall = time.perf_counter() - t0
-    table: dict[str, dict[str, Any]] = {}
-    for c in (*classes, "all"):
-        table[c] = {}
-        for m in models:
-            runs = [r for r in results if r["model"] == m and (c == "all" or r["slope_class"] == c)]
-            entry: dict[str, Any] = {}
-            for k in METRICS:
-                if c == "all":
-                    per_seed = []
-                    for s in range(seeds):
-                        rs = [r for r in runs if r["seed"] == s]
-                        w = np.array([r["test_windows"] for r in rs], dtype=np.float64)
-                        v = np.array([r["test"][k] for r in rs])
-                        # RMSE pools as a root of the weighted mean square
-                        per_seed.append(
-                            float(np.sqrt(np.average(v**2, weights=w)))
-                            if k == "rmse"
-                            else float(np.average(v, weights=w))
-                        )
-                    entry[k] = interval(per_seed)
-                else:
-                    entry[k] = interval([r["test"][k] for r in sorted(runs, key=lambda r: r["seed"])])
-            table[c][m] = entry
+    table = _table(results, models, classes, seeds)
     per_run: dict[str, dict[str, list[float]]] = {}
     slopes: dict[str, float] = {}
     for r in results:
@@ -157,6 +135,37 @@ def evaluate(
     result["markdown"] = str(md)
     write_text_atomic(dest / "table-v.json", json.dumps(result, indent=1))
     return result
+
+
+def _table(
+    results: list[dict[str, Any]], models: tuple[str, ...], classes: tuple[str, ...], seeds: int
+) -> dict[str, dict[str, Any]]:
+    """Per class (and "all": every test run scored by its own class's model, windows pooled)
+    and model: each metric's mean and interval over the seeds."""
+    table: dict[str, dict[str, Any]] = {}
+    for c in (*classes, "all"):
+        table[c] = {}
+        for m in models:
+            runs = [r for r in results if r["model"] == m and (c == "all" or r["slope_class"] == c)]
+            entry: dict[str, Any] = {}
+            for k in METRICS:
+                if c == "all":
+                    per_seed = []
+                    for s in range(seeds):
+                        rs = [r for r in runs if r["seed"] == s]
+                        w = np.array([r["test_windows"] for r in rs], dtype=np.float64)
+                        v = np.array([r["test"][k] for r in rs])
+                        # RMSE pools as a root of the weighted mean square
+                        per_seed.append(
+                            float(np.sqrt(np.average(v**2, weights=w)))
+                            if k == "rmse"
+                            else float(np.average(v, weights=w))
+                        )
+                    entry[k] = interval(per_seed)
+                else:
+                    entry[k] = interval([r["test"][k] for r in sorted(runs, key=lambda r: r["seed"])])
+            table[c][m] = entry
+    return table
 
 
 def _tuned(
