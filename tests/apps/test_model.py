@@ -484,3 +484,24 @@ def test_degenerate_normalisation_and_a_lying_onnx_are_refused(trained: dict, tm
     onnx.save(model, str(liar / "model.onnx"))
     with pytest.raises(ModelError, match="graph does not match its metadata"):
         LearnedController(liar / "model.pt")
+
+
+def test_the_test_set_is_scored_once_unless_asked_again(dataset: Path, tmp_path: Path) -> None:
+    import shutil  # noqa: PLC0415
+
+    from workbench.model.closed_loop import TEST_LEDGER, TEST_SEED_BASE  # noqa: PLC0415
+
+    m = train(dataset, "ridge", QUICK, out=tmp_path / "ridge", progress=False)
+    ckpt = Path(m["checkpoint"])
+    res = closed_loop(ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True)
+    assert res["scenes"] == "test" and res["seed_base"] == TEST_SEED_BASE["paper-500"]
+    assert res["test_set"] == {"use": 1, "again": False}
+    with pytest.raises(ModelError, match="test set is used once"):
+        closed_loop(ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True)
+    again = closed_loop(
+        ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True, again=True
+    )
+    assert again["test_set"] == {"use": 2, "again": True}
+    ledger = json.loads((ckpt.parent / TEST_LEDGER).read_text())
+    assert [u["again"] for u in ledger] == [False, True] and ledger[0]["runs"] == 2
+    shutil.rmtree(tmp_path / "ridge")

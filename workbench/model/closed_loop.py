@@ -179,19 +179,7 @@ def evaluate(
         for t in tasks
         for d in drivers
     ]
-    rows: list[dict[str, Any]] = []
-    ex = pool or make_executor(executor, workers, address)
-    try:
-        it = (r for r in ex.map_unordered(_episode, jobs, shared) if _ok(r))
-        if progress:
-            from tqdm import tqdm  # noqa: PLC0415
-
-            it = tqdm(it, total=len(jobs), desc=f"closed loop {preset}", unit="run", leave=False)
-        rows.extend(it)
-    finally:
-        if pool is None:
-            ex.close()
-    rows.sort(key=lambda r: (r["index"], r["seed"], r["driver"]))
+    rows = _drive(jobs, shared, pool, executor, workers, address, f"closed loop {preset}" if progress else None)
     by = {d: [r for r in rows if r["driver"] == d] for d in drivers}
     crit = cfg.stability.dse_critical
     out: dict[str, Any] = {
@@ -205,17 +193,7 @@ def evaluate(
     }
     out["scenes"] = "test" if test else ("selection" if seed_base == SELECTION_SEED_BASE else "other")
     if test:
-        use = {
-            "preset": preset,
-            "seed_base": seed_base,
-            "runs": len(tasks),
-            "successes": out["model"]["successes"] if "model" in out else None,
-            "date": time.strftime("%Y-%m-%d", time.gmtime()),
-            "again": again,
-        }
-        ledger.append(use)
-        write_text_atomic(Path(path).parent / TEST_LEDGER, json.dumps(ledger, indent=1) + "\n")
-        out["test_set"] = {"use": sum(u["preset"] == preset for u in ledger), "again": again}
+        out["test_set"] = _record_use(Path(path).parent, ledger, out, again)
     if set(drivers) == set(DRIVERS):
         model = {(r["index"], r["seed"]): r for r in by["model"]}
         # runs the expert passes below the critical DSE in which the model goes above it
@@ -223,6 +201,47 @@ def evaluate(
             1 for e in by["expert"] if e["dse_max"] <= crit and model[(e["index"], e["seed"])]["dse_max"] > crit
         )
     return out
+
+
+def _drive(
+    jobs: list[dict[str, Any]],
+    shared: bytes | None,
+    pool: Executor | None,
+    executor: str,
+    workers: int,
+    address: str | None,
+    label: str | None,
+) -> list[dict[str, Any]]:
+    """Every episode of ``jobs`` on ``pool`` (or an executor made for them), in scene order."""
+    rows: list[dict[str, Any]] = []
+    ex = pool or make_executor(executor, workers, address)
+    try:
+        it = (r for r in ex.map_unordered(_episode, jobs, shared) if _ok(r))
+        if label is not None:
+            from tqdm import tqdm  # noqa: PLC0415
+
+            it = tqdm(it, total=len(jobs), desc=label, unit="run", leave=False)
+        rows.extend(it)
+    finally:
+        if pool is None:
+            ex.close()
+    return sorted(rows, key=lambda r: (r["index"], r["seed"], r["driver"]))
+
+
+def _record_use(folder: Path, ledger: list[dict[str, Any]], out: dict[str, Any], again: bool) -> dict[str, Any]:
+    """The test set's use, added to the model's ledger (test-set.json beside the checkpoint)."""
+    ledger.append(
+        {
+            "preset": out["preset"],
+            "seed_base": out["seed_base"],
+            "runs": out["runs"],
+            "successes": out["model"]["successes"] if "model" in out else None,
+            "date": time.strftime("%Y-%m-%d", time.gmtime()),
+            "again": again,
+        }
+    )
+    write_text_atomic(folder / TEST_LEDGER, json.dumps(ledger, indent=1) + "\n")
+    return {"use": sum(u["preset"] == out["preset"] for u in ledger), "again": again}
 
 
 def test_uses(ckpt: str | Path) -> list[dict[str, Any]]:
