@@ -171,6 +171,35 @@ def models_dir(dataset: Path) -> Path:
     return dataset.parent.parent / "models" if dataset.parent.name == "datasets" else dataset / "models"
 
 
+def _check_options(o: TrainOptions) -> None:
+    for name, value, ok in (
+        ("epochs", o.epochs, o.epochs >= 1),
+        ("batch", o.batch, o.batch >= 1),
+        ("stride", o.stride, o.stride >= 1),
+        ("patience", o.patience, o.patience >= 1),
+        ("lr", o.lr, o.lr > 0 and math.isfinite(o.lr)),
+        ("threads", o.threads, o.threads >= 1),
+    ):
+        if not ok:
+            raise ModelError(f" {value}: must be {'> 0' if name == 'lr' else '>= 1'}", param=name)
+
+
+def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> dict[str, Any]:
+    """The validation and test scores, and the test ARE of every run with its slope."""
+    out: dict[str, Any] = {}
+    per_run: dict[str, float] = {}
+    for name, part in (("val", va), ("test", te)):
+        pred = predict(policy, part.x)
+        out[name] = scores(pred, part.y, y_std)
+        if name == "test":
+            for rid in np.unique(part.runs):
+                m = part.runs == rid
+                per_run[str(rid)] = scores(pred[m], part.y[m], y_std)["are_pct"]
+    out["test_are_per_run"] = per_run
+    out["test_slope_per_run"] = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
+    return out
+
+
 def train(
     dataset: str | Path,
     model: str,
@@ -185,16 +214,7 @@ def train(
     spec = registry.spec(model)
     folder = Path(dataset)
     _info(folder)
-    for flag, value, ok in (
-        ("--epochs", o.epochs, o.epochs >= 1),
-        ("--batch", o.batch, o.batch >= 1),
-        ("--stride", o.stride, o.stride >= 1),
-        ("--patience", o.patience, o.patience >= 1),
-        ("--lr", o.lr, o.lr > 0 and math.isfinite(o.lr)),
-        ("--threads", o.threads, o.threads >= 1),
-    ):
-        if not ok:
-            raise ModelError(f"{flag} {value}: must be {'> 0' if flag == '--lr' else '>= 1'}")
+    _check_options(o)
     torch.set_num_threads(max(1, o.threads))
     torch.manual_seed(o.seed)
     rng = np.random.default_rng(o.seed)
@@ -246,16 +266,7 @@ def train(
         **({"fit": fit_info} if fit_info else {}),
         "options": o.__dict__,
     }
-    per_run: dict[str, float] = {}
-    for name, part in (("val", va), ("test", te)):
-        pred = predict(policy, part.x)
-        metrics[name] = scores(pred, part.y, y_std)
-        if name == "test":
-            for rid in np.unique(part.runs):
-                m = part.runs == rid
-                per_run[str(rid)] = scores(pred[m], part.y[m], y_std)["are_pct"]
-    metrics["test_are_per_run"] = per_run
-    metrics["test_slope_per_run"] = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
+    metrics |= _held_out_scores(policy, va, te, y_std)
     metrics["history"] = history
     dest = Path(out) if out else models_dir(folder) / f"{folder.name}-{o.slope_class}-{model}-s{o.seed}"
     dest.mkdir(parents=True, exist_ok=True)
