@@ -11,6 +11,7 @@ bytes that are not packets are skipped and counted.
 from __future__ import annotations
 
 import struct
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -43,43 +44,40 @@ class Frame:
     why: str = ""  # "" | "checksum" | "kind" | "outside" | "truncated"
 
 
-def frames(buf: bytes | bytearray, final: bool = True) -> tuple[list[Frame], int]:
+def frames(buf: bytes | bytearray, final: bool = True) -> Iterator[Frame]:
     """The one WitMotion framer (ingest and ``workbench live`` both read through it): the frames
-    of ``buf`` and how many bytes they cover. A bad packet costs one byte (the stream
-    resynchronises on the next 0x55). With ``final`` False (a live stream) the bytes after the
-    last whole frame are left for the next call; with ``final`` a cut last packet is a
-    ``truncated`` frame."""
-    out: list[Frame] = []
+    of ``buf``, one after another from byte 0 (the last one's end is how many bytes they cover).
+    A bad packet costs one byte (the stream resynchronises on the next 0x55). With ``final``
+    False (a live stream) the bytes after the last whole frame are left for the next call; with
+    ``final`` a cut last packet is a ``truncated`` frame."""
     i, n = 0, len(buf)
     while i < n:
         if buf[i] != 0x55:
             j = buf.find(b"\x55", i + 1)
             j = n if j < 0 else j
             if not final and n - i < PACKET:
-                break
-            out.append(Frame(i, j - i, why="outside"))
+                return
+            yield Frame(i, j - i, why="outside")
             i = j
             continue
         if n - i < PACKET:
             if final:
-                out.append(Frame(i, n - i, why="truncated"))
-                i = n
-            break
+                yield Frame(i, n - i, why="truncated")
+            return
         pkt = bytes(buf[i : i + PACKET])
         kind = pkt[1]
         if not 0x50 <= kind <= 0x5A:
-            out.append(Frame(i, 1, kind, why="kind"))
+            yield Frame(i, 1, kind, why="kind")
             i += 1
         elif sum(pkt[:10]) & 0xFF != pkt[10]:
-            out.append(Frame(i, 1, kind, why="checksum"))
+            yield Frame(i, 1, kind, why="checksum")
             i += 1
         else:
-            out.append(Frame(i, PACKET, kind, struct.unpack("<hhhh", pkt[2:10])))
+            yield Frame(i, PACKET, kind, struct.unpack("<hhhh", pkt[2:10]))
             i += PACKET
-    return out, i
 
 
-def time_ns(frame_bytes: bytes) -> int | None:
+def packet_time_ns(frame_bytes: bytes) -> int | None:
     """The device time of a 0x50 packet (YY MM DD hh mm ss ms_lo ms_hi), ns (None: not a date)."""
     yy, mo, dd, hh, mi, ss = frame_bytes[2:8]
     ms = frame_bytes[8] | (frame_bytes[9] << 8)
@@ -91,7 +89,12 @@ def time_ns(frame_bytes: bytes) -> int | None:
 
 def sniff(head: bytes) -> bool:
     """At least three checksummed packets in the first bytes."""
-    return sum(f.values is not None for f in frames(head, final=False)[0]) >= 3
+    good = 0
+    for f in frames(head, final=False):
+        good += f.values is not None
+        if good >= 3:
+            return True
+    return False
 
 
 def _packet(kind: int, values: tuple[int, ...]) -> bytes:
@@ -141,7 +144,7 @@ def _scan(data: bytes, src: Source) -> _Scan:
     skip_from: int | None = None  # start of the current run of bytes outside packets
     cur: dict[int, tuple[int, ...]] | None = None
     cur_bad = ""
-    for f in frames(data)[0]:
+    for f in frames(data):
         kind, i = f.kind, f.offset
         if f.why == "truncated":
             src.damage.truncated = f"the capture ends inside a packet at byte {i} ({n - i} of its {PACKET} bytes)"
@@ -162,7 +165,7 @@ def _scan(data: bytes, src: Source) -> _Scan:
             skip_from = None
         src.damage.records_scanned += 1
         if kind == 0x50:
-            current_time = time_ns(data[i : i + PACKET])
+            current_time = packet_time_ns(data[i : i + PACKET])
         elif kind == 0x51:
             out.close(cur, cur_bad, current_time)
             cur, cur_bad = {0x51: f.values}, ""

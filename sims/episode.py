@@ -33,15 +33,16 @@ class Backend(Protocol):
     rng: np.random.Generator  # the run's seeded noise
     slope_signed: float  # the ground's slope with Table VI's sign, deg
     heading0: float  # the course to keep and return to, rad
-    rollover_deg: float | None  # the tilt that ends a run (None: this backend never checks it)
+    rollover_deg: float  # the run's rollover limit (recorded with the run)
+    ends_on_rollover: bool  # whether a tilt beyond it ends the run (a plane cannot tip the kinematic vehicle)
     stall_back_m: float | None  # sliding back this far ends a run (None: never)
 
     def sense(self) -> None:
         """Read the state of this step (pose, velocities)."""
 
-    def imu(self, dt_s: float) -> tuple[Quat, Vec3, Vec3, Vec3, float]:
-        """One IMU sample ``dt_s`` after the last: (orientation, gyro, specific force, the online
-        angular accelerations, the tilt in rad)."""
+    def imu(self, t_ns: int, dt_s: float) -> tuple[Quat, Vec3, Vec3, Vec3, float]:
+        """The IMU sample at ``t_ns``, ``dt_s`` after the last: (orientation, gyro, specific force,
+        the online angular accelerations, the tilt in rad)."""
         ...
 
     def sonar(self, due: list[int]) -> list[float]:
@@ -83,9 +84,8 @@ class Backend(Protocol):
         ...
 
 
-def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controller, rollover_deg: float) -> SimRecord:
-    """Drive ``scenario`` with ``ctl`` on ``backend``; ``rollover_deg`` is recorded as the run's
-    rollover limit."""
+def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controller) -> SimRecord:
+    """Drive ``scenario`` with ``ctl`` on ``backend``."""
     dt = 1.0 / PHYSICS_HZ
     dt_ns = 1_000_000_000 // PHYSICS_HZ
     groups = cfg.sensors.sonar.groups()
@@ -94,6 +94,9 @@ def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controll
     every_wheel = every(cfg.sensors.wheel_rate_hz)
     every_odom = every(cfg.sensors.odom_rate_hz)
     every_ctl = every(cfg.expert.control_rate_hz)
+    # the sonar groups due at each step, over one period of all their rates
+    period = math.lcm(*every_sonar)
+    sonar_due = [[g for g, e in enumerate(every_sonar) if j % e == 0] for j in range(period)]
     dse = stability.dse_sampler(cfg.stability, cfg.vehicle)
     w0 = scenario.initial_speed_mps / cfg.drive_wheel_radius_m
     cmd = (w0, w0)
@@ -111,12 +114,12 @@ def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controll
         t_ns = SIM_EPOCH_NS + k * dt_ns
         backend.sense()
         if k % every_imu == 0:
-            q, gyro, accel, alpha, tilt = backend.imu(every_imu * dt)
+            q, gyro, accel, alpha, tilt = backend.imu(t_ns, every_imu * dt)
             rec.imu(t_ns, q, gyro, accel)
             last_dse = dse(accel, alpha, backend.slope_signed)
             dse_max = max(dse_max, last_dse)
             tilt_max = max(tilt_max, tilt)
-        due = [g for g in range(len(groups)) if k % every_sonar[g] == 0]
+        due = sonar_due[k % period]
         if due:
             best = backend.sonar(due)
             for g in due:
@@ -139,7 +142,7 @@ def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controll
             if min_clear <= 0.0:
                 ended = "collision"
                 break
-            if backend.rollover_deg is not None and math.degrees(tilt_max) > backend.rollover_deg:
+            if backend.ends_on_rollover and math.degrees(tilt_max) > backend.rollover_deg:
                 ended = "rollover"
                 break
         progress = backend.progress()
@@ -151,7 +154,7 @@ def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controll
             break
         path += backend.advance(cmd, dt)
     ep = Episode(ended, min_clear, dse_max, math.degrees(tilt_max), k * dt, path, backend.lateral())
-    return rec.finish(scenario, cfg, backend.slope_signed, ep, rollover_deg)
+    return rec.finish(scenario, cfg, backend.slope_signed, ep, backend.rollover_deg)
 
 
 __all__ = ["Backend", "run_episode"]

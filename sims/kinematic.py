@@ -19,7 +19,7 @@ import numpy as np
 from ingest.simrun import SimRecord
 from sims.episode import run_episode
 from sims.geometry import clearance, euler_zyx, footprint, quat_from_matrix, ray_distance
-from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, cone_angles
+from sims.record import PHYSICS_HZ, cone_angles
 from sims.scenario import Scenario
 from workbench.core import stability
 from workbench.core.config import Config, G
@@ -37,7 +37,8 @@ class KinematicBackend:
     """The Eq. (1) model as an episode backend (sims/episode.py): the chassis follows the drive
     wheels through the actuator model on a tilted plane; sensors are geometric, with seeded noise."""
 
-    rollover_deg: float | None = None  # a plane tilts the vehicle by its slope only
+    rollover_deg = ROLLOVER_DEG
+    ends_on_rollover = False  # a plane tilts the vehicle by its slope only
     stall_back_m: float | None = None
     heading0 = 0.0
 
@@ -58,14 +59,12 @@ class KinematicBackend:
         self.gyro_hist: deque[tuple[int, float]] = deque(maxlen=5)
         self.v_prev = scenario.initial_speed_mps
         self.slope_signed = self.frame.signed_slope_deg
-        self.t_ns = SIM_EPOCH_NS - 1_000_000_000 // PHYSICS_HZ
 
     def sense(self) -> None:
-        self.t_ns += 1_000_000_000 // PHYSICS_HZ
         self.rot = self.frame.rotation(self.theta)
         self.v, self.yaw_rate = self.drive.motion(self.wl, self.wr)
 
-    def imu(self, dt_s: float) -> tuple[Any, Any, Any, Any, float]:
+    def imu(self, t_ns: int, dt_s: float) -> tuple[Any, Any, Any, Any, float]:
         rot, v, yaw_rate, imu, rng = self.rot, self.v, self.yaw_rate, self.imu_cfg, self.rng
         accel_world = (v - self.v_prev) / (1.0 / PHYSICS_HZ) * rot[:, 0] + v * yaw_rate * rot[:, 1]
         f_body = (
@@ -74,11 +73,11 @@ class KinematicBackend:
         gyro = np.array([0.0, 0.0, yaw_rate]) + rng.normal(0.0, imu.gyro_noise_std, 3) + imu.gyro_bias
         accel = (float(f_body[0]), float(f_body[1]), float(f_body[2]))
         gyro_t = (float(gyro[0]), float(gyro[1]), float(gyro[2]))
-        self.gyro_hist.append((self.t_ns, gyro_t[2]))
+        self.gyro_hist.append((t_ns, gyro_t[2]))
         roll, pitch, _ = euler_zyx(rot)
         # the online angular acceleration: a causal least-squares slope
         hist = self.gyro_hist
-        alpha_z = stability.slope_of([(h[0] - self.t_ns) / 1e9 for h in hist], [h[1] for h in hist])
+        alpha_z = stability.slope_of([(h[0] - t_ns) / 1e9 for h in hist], [h[1] for h in hist])
         return quat_from_matrix(rot), gyro_t, accel, (0.0, 0.0, alpha_z), max(abs(roll), abs(pitch))
 
     def sonar(self, due: list[int]) -> list[float]:
@@ -135,4 +134,4 @@ def run_kinematic(scenario: Scenario, config: Config | None = None, controller: 
     """Run one closed-loop episode and return its record (nothing is written here)."""
     cfg = config or Config()
     backend = KinematicBackend(scenario, cfg)
-    return run_episode(backend, scenario, cfg, controller or ExpertController(cfg), ROLLOVER_DEG)
+    return run_episode(backend, scenario, cfg, controller or ExpertController(cfg))

@@ -44,7 +44,7 @@ from sims._bullet import pb
 from sims.contact import BELT, PHASE, RESISTANCE, TRACK_COLUMNS, RutMap, contact_params, contact_points, soil_step
 from sims.episode import run_episode
 from sims.geometry import Box, Circle, quat_from_matrix
-from sims.record import PHYSICS_HZ, SIM_EPOCH_NS, cone_angles
+from sims.record import PHYSICS_HZ, cone_angles
 from sims.scenario import Scenario
 from sims.sensors import AttitudeFilter, Encoder, imu_reading, rays_that_may_hit, to_body
 from sims.soil import SoilLaw
@@ -256,7 +256,7 @@ class World:
             / (2 * (config.vehicle.body_width_m - config.vehicle.gauge_m) * config.vehicle.track_contact_length_m)
         )
         centre = np.array([x, y, z]) + rot[:, 2] * (HALF_HEIGHT - static)
-        orn = _quat(rot)
+        orn = quat_from_matrix(rot)
         phases = np.random.default_rng([scenario.seed, 23]).random(2)  # the two belts' tooth phases
         self.vehicle = TrackedVehicle(
             cid,
@@ -333,7 +333,7 @@ class World:
                 pb.GEOM_BOX, halfExtents=[ob.hx, ob.hy, 0.5 * ob.height], physicsClientId=cid
             )
         centre = np.array([x, y, z]) + rot[:, 2] * 0.5 * ob.height
-        return pb.createMultiBody(0, shape, -1, centre.tolist(), _quat(rot), physicsClientId=cid)
+        return pb.createMultiBody(0, shape, -1, centre.tolist(), quat_from_matrix(rot), physicsClientId=cid)
 
     def close(self) -> None:
         if self.client >= 0:
@@ -347,12 +347,6 @@ def _reach(ob: Box | Circle) -> float:
     if isinstance(ob, Circle):
         return math.hypot(ob.r, 0.5 * ob.height)
     return math.sqrt(ob.hx * ob.hx + ob.hy * ob.hy + 0.25 * ob.height * ob.height)
-
-
-def _quat(rot: np.ndarray) -> tuple[float, float, float, float]:
-    from sims.geometry import quat_from_matrix  # noqa: PLC0415
-
-    return quat_from_matrix(rot)
 
 
 @dataclass(frozen=True)
@@ -383,7 +377,7 @@ def run_physics(
     ctl = controller or ExpertController(cfg)
     world = World(scenario, terrain, cfg)
     try:
-        return run_episode(PhysicsBackend(world, scenario, cfg), scenario, cfg, ctl, ROLLOVER_DEG)
+        return run_episode(PhysicsBackend(world, scenario, cfg), scenario, cfg, ctl)
     finally:
         world.close()
 
@@ -393,7 +387,8 @@ class PhysicsBackend:
     soil, sensors from its state (an IMU with an attitude filter, sprocket encoders, sonar cones
     cast as rays), clearance from Bullet's closest points."""
 
-    rollover_deg: float | None = ROLLOVER_DEG
+    rollover_deg = ROLLOVER_DEG
+    ends_on_rollover = True
     stall_back_m: float | None = STALL_BACK_M
 
     def __init__(self, world: World, scenario: Scenario, cfg: Config) -> None:
@@ -425,7 +420,6 @@ class PhysicsBackend:
         self.lever = (imu.x_m, imu.y_m, imu.z_m)
         self.noise = (imu.accel_noise_std, imu.accel_bias, imu.gyro_noise_std, imu.gyro_bias)
         self.start_xy = pos0[:2]
-        self.t_ns = SIM_EPOCH_NS - 1_000_000_000 // PHYSICS_HZ
         # Beyond these squared distances between centres an obstacle has nothing within the margin.
         self.near = [
             (ob, x, y, z, (reach + world.vehicle_reach + CONTACT_MARGIN + SPHERE_SLACK) ** 2)
@@ -460,14 +454,13 @@ class PhysicsBackend:
         self.ray_from, self.ray_to = np.array(froms), np.array(tos)
 
     def sense(self) -> None:
-        self.t_ns += 1_000_000_000 // PHYSICS_HZ
         self.prev_lin, self.prev_ang = self.lin, self.ang
         self.pos, self.orn = pb.getBasePositionAndOrientation(self.body, physicsClientId=self.cid)
         self.lin, self.ang = pb.getBaseVelocity(self.body, physicsClientId=self.cid)
         self.rot = quat_to_matrix(self.orn)
 
-    def imu(self, dt_s: float) -> tuple[Any, Any, Any, Any, float]:
-        rot, t_ns = self.rot, self.t_ns
+    def imu(self, t_ns: int, dt_s: float) -> tuple[Any, Any, Any, Any, float]:
+        rot = self.rot
         accel, gyro = imu_reading(
             self.lin,
             self.prev_lin,

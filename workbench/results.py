@@ -450,7 +450,7 @@ def dagger_summary(out: dict[str, Any]) -> dict[str, Any]:
 def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
     """``evaluate table-v --json`` as tables: per slope class every model by test ARE with its
     interval and the paper's value; what tuning tried and chose; how the fits stopped."""
-    from workbench.model.registry import SPECS  # noqa: PLC0415 - the models' names (torch) only when a run is summarised
+    from workbench.model.registry import NETWORKS, SPECS  # noqa: PLC0415 - the models' names (torch) only when a run is summarised
 
     def fmt(e: dict[str, Any], digits: int) -> str:
         lo, hi = e["ci95"]
@@ -481,10 +481,10 @@ def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
         }
         for m, t in tuning.items()
     ]
-    nets = [f for f in out["fits"] if f["model"] in tuning or not tuning]
+    nets = [f for f in out["fits"] if f["model"] in NETWORKS]
     epochs = [f["epochs_run"] for f in nets]
     pooled = out["table"].get("all") or next(iter(out["table"].values()))
-    order = [m for m, _ in sorted(pooled.items(), key=lambda kv: kv[1]["are_pct"]["mean"]) if m in tuning or not tuning]
+    order = [m for m, _ in sorted(pooled.items(), key=lambda kv: kv[1]["are_pct"]["mean"]) if m in NETWORKS]
     return {
         "tables": tables,
         "best": SPECS[order[0]].label if order else "-",

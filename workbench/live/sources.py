@@ -210,8 +210,9 @@ class WitmotionSource(Source):
     def feed(self, data: bytes, recv: int) -> list[Packet]:
         w, out = self.w, []
         self.buf += data
-        found, used = w.frames(self.buf, final=False)
-        for f in found:
+        used = 0  # the frames run on from byte 0: the last one's end is what they cover
+        for f in w.frames(self.buf, final=False):
+            used = f.offset + f.length
             if f.why == "outside":
                 out.append(Packet(recv, None, "witmotion", error=f"{f.length} bytes outside packets"))
                 continue

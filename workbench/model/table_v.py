@@ -215,11 +215,11 @@ def _fmt(e: dict[str, Any], digits: int) -> str:
 
 def markdown(result: dict[str, Any]) -> str:
     lines = []
-    for m, t in (result.get("tuning") or {}).items():
-        lines += [f"{SPECS[m].label} tuned on the {t['slope_class']} validation runs: {t['set'].split(':', 1)[1]}", ""]
+    tuning = result.get("tuning") or {}
     for m, v in result.get("overrides", {}).items():
         settings = ", ".join(f"{k}={x}" for k, x in v.items())
-        lines += [f"{SPECS[m].label}: {settings} (the other models: the common options)", ""]
+        how = f"tuned on the {tuning[m]['slope_class']} validation runs" if m in tuning else "given"
+        lines += [f"{SPECS[m].label}: {settings} ({how}; the other models: the common options)", ""]
     for c, rows in result["table"].items():
         title = {"updown": "flat, uphill and downhill runs", "cross": "longitudinal (cross) slope runs"}.get(
             c, "all test runs, each scored by its own class's model"
