@@ -129,7 +129,7 @@ def run_episode(backend: Backend, scenario: Scenario, cfg: Config, ctl: Controll
         if k % every_ctl == 0:
             roll, pitch, yaw = backend.attitude()
             ranges = (latest[0], latest[1], latest[2], latest[3], latest[4])
-            slope = math.degrees(float(signed_slope_rad(*onboard_slope(roll, pitch))))  # on board, not the terrain's
+            slope = math.degrees(signed_slope_rad(*onboard_slope(roll, pitch)))  # on board, not the terrain's
             obs = Observation(t_ns, ranges, roll, pitch, yaw, slope, accel, gyro, backend.wheel_speeds(), last_dse)
             out = ctl.step(obs)
             cmd = (out.omega_l, out.omega_r)

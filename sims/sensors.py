@@ -70,7 +70,7 @@ def imu_reading(
     z: np.ndarray,
     accel_std: float,
     gyro_std: float,
-    bias: np.ndarray,
+    bias: tuple[float, ...],
 ) -> tuple[Vec, Vec]:
     """(specific force m/s^2, angular rate rad/s) the IMU reads, from the chassis's world
     velocities now and one step (``dt``) before, ``rot`` (row-major world-from-body), the
@@ -116,11 +116,29 @@ class ImuNoise:
         self.offset = np.array([imu.accel_bias] * 3 + [imu.gyro_bias] * 3)
         self.wander = np.zeros((len(BIAS_CORRELATION_S), 6))
 
-    def bias(self, z: np.ndarray) -> np.ndarray:
+    def bias(self, z: np.ndarray) -> tuple[float, ...]:
         """This sample's six biases (accel x, y, z, then gyro) after one step of the wander,
         driven by ``DRAWS`` standard normal draws ``z`` (six per process)."""
-        self.wander = self.decay * self.wander + self.drive * z.reshape(self.wander.shape)
-        return self.offset + self.wander.sum(axis=0)
+        return _wander_step(self.wander, self.decay, self.drive, self.offset, z)
+
+
+@njit(cache=True)
+def _wander_step(
+    wander: np.ndarray, decay: np.ndarray, drive: np.ndarray, offset: np.ndarray, z: np.ndarray
+) -> tuple[float, float, float, float, float, float]:
+    """One step of the Gauss-Markov processes (``wander``: processes x 6, updated in place) and
+    the six biases they and ``offset`` give; the processes summed in order, as numpy's sum over
+    the first axis adds them."""
+    n = wander.shape[0]
+    out = np.empty(6)
+    for j in range(6):
+        total = 0.0
+        for p in range(n):
+            w = decay[p, 0] * wander[p, j] + drive[p, j] * z[p * 6 + j]
+            wander[p, j] = w
+            total = w if p == 0 else total + w
+        out[j] = offset[j] + total
+    return out[0], out[1], out[2], out[3], out[4], out[5]
 
 
 @njit(cache=True)

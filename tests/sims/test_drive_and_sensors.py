@@ -134,3 +134,19 @@ def test_the_drivers_slope_is_estimated_on_board(kind: str, deg: float) -> None:
                 world.close()
             late = np.array(ctl.slopes[len(ctl.slopes) // 2 :])
             assert np.abs(late - nominal).max() < tol, (cfg is firm, speed, late.min(), late.max())
+
+
+def test_the_on_board_slope_is_one_rule_for_a_sample_and_for_a_column() -> None:
+    """A control step's float form and a data set's array form give the same numbers, bit for
+    bit (the episode loop takes the first, dataset export the second)."""
+    from workbench.core.features import onboard_slope, signed_slope_rad  # noqa: PLC0415
+
+    rng = np.random.default_rng(3)
+    roll, pitch = rng.normal(0.0, 0.2, 500), rng.normal(0.0, 0.2, 500)
+    roll[:3], pitch[:3] = (0.1, -0.1, 0.0), (0.1, 0.1, 0.0)  # ties: along wins
+    column = signed_slope_rad(*onboard_slope(roll, pitch))
+    one = [signed_slope_rad(*onboard_slope(float(r), float(p))) for r, p in zip(roll, pitch, strict=True)]
+    assert all(isinstance(v, float) for v in one)
+    assert np.array_equal(column, np.array(one))
+    assert signed_slope_rad(*onboard_slope(0.0, -0.2)) == pytest.approx(0.2)  # nose up: climbing
+    assert signed_slope_rad(*onboard_slope(0.3, 0.0)) == pytest.approx(-0.3)  # cross: negative

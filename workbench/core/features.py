@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 
@@ -78,17 +79,31 @@ def wrap(angle: np.ndarray) -> np.ndarray:
     return (np.asarray(angle, dtype=np.float64) + math.pi) % (2 * math.pi) - math.pi
 
 
-def onboard_slope(roll: np.ndarray | float, pitch: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+@overload
+def onboard_slope(roll: float, pitch: float) -> tuple[float, float]: ...
+@overload
+def onboard_slope(roll: np.ndarray, pitch: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+def onboard_slope(roll: np.ndarray | float, pitch: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
     """The ground's inclination as the vehicle estimates it from its attitude filter (rad): the
     slope along its heading (climbing positive: the nose up, REP-103 pitch negative) and across
-    it (the left side up positive: roll positive). The vehicle sits on the ground it measures."""
+    it (the left side up positive: roll positive). The vehicle sits on the ground it measures.
+    Floats in, floats out (a control step's cost); arrays otherwise."""
+    if isinstance(roll, float) and isinstance(pitch, float):
+        return -pitch, roll
     return -np.asarray(pitch, dtype=np.float64), np.asarray(roll, dtype=np.float64)
 
 
-def signed_slope_rad(along: np.ndarray | float, cross: np.ndarray | float) -> np.ndarray:
+@overload
+def signed_slope_rad(along: float, cross: float) -> float: ...
+@overload
+def signed_slope_rad(along: np.ndarray, cross: np.ndarray) -> np.ndarray: ...
+def signed_slope_rad(along: np.ndarray | float, cross: np.ndarray | float) -> np.ndarray | float:
     """One slope with the sign Table VI gives it (``workbench.core.config.signed_slope``): the
     along component where it is the larger, climbing positive and downhill negative; else minus
-    the cross component's magnitude. ``onboard_slope``'s two components keep what this merges."""
+    the cross component's magnitude. ``onboard_slope``'s two components keep what this merges.
+    Floats in, a float out; arrays otherwise."""
+    if isinstance(along, float) and isinstance(cross, float):
+        return along if abs(along) >= abs(cross) else -abs(cross)
     a, c = np.asarray(along, dtype=np.float64), np.asarray(cross, dtype=np.float64)
     return np.where(np.abs(a) >= np.abs(c), a, -np.abs(c))
 
