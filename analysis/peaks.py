@@ -20,8 +20,8 @@ from analysis.derived import with_derivatives
 from analysis.frames import topic_frame
 from analysis.stability import run_warnings, stability_series
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
-from workbench.core.files import write_bytes_atomic
 from workbench.core.plausibility import MAX_REST_TILT_DEG
+from workbench.core.plots import pyplot, save_figure
 
 ROW_CHANNELS = tuple(TABLE_VI)  # Table VI's rows in the paper's order, by the paper's channel
 # What a run is judged by against Table VI (issue 15): the three angular accelerations, vertical g
@@ -273,13 +273,7 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
     """One panel per judged indicator: each run's magnitude (a dot), the paper's three
     experiments (numbered), and the within-25% band shaded; written through a temporary name,
     in the format the name's suffix says (one of ``PLOT_FORMATS``)."""
-    import io  # noqa: PLC0415
-
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
+    plt = pyplot()
     labels = labels_by_channel(config)
     fig, axes = plt.subplots(1, len(JUDGED), figsize=(3.0 * len(JUDGED), 3.6))
     rng = np.random.default_rng(0)  # horizontal jitter of the dots only
@@ -300,11 +294,7 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
         ax.set_ylim(bottom=0.0)
     axes[0].legend(fontsize=7, loc="lower left")
     fig.suptitle("Peaks of the runs against the paper's Table VI (numbers: its experiments 1-3)", fontsize=10)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format=Path(path).suffix.lstrip(".").lower(), dpi=150)
-    plt.close(fig)
-    return write_bytes_atomic(path, buf.getvalue())
+    return save_figure(fig, path, dpi=150)
 
 
 def number(v: float, digits: int) -> str:

@@ -21,10 +21,6 @@ import math
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 import polars as pl
 
@@ -41,6 +37,7 @@ from workbench.core.errors import WorkbenchError
 from workbench.core.files import atomic_folder
 from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
+from workbench.core.plots import pyplot, save_figure
 from workbench.core.store import local_campaign
 
 KINDS = ("flat", "uphill", "downhill", "cross")
@@ -59,9 +56,7 @@ def _runs(root: Path) -> list[tuple[Path, dict[str, str]]]:
 
 
 def _save(fig: Any, path: Path) -> None:
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    save_figure(fig, path, dpi=DPI)
 
 
 # ============================================================================== campaign figures
@@ -78,7 +73,7 @@ def _fig_success(cat: pl.DataFrame, path: Path) -> str:
                 ok = int((sel["outcome"] == "success").sum())
                 grid[i, j] = 100.0 * ok / sel.height
                 text[i][j] = f"{ok}/{sel.height}"
-    fig, ax = plt.subplots(figsize=(5.5, max(3.0, 0.38 * len(conds) + 1.2)))
+    fig, ax = pyplot().subplots(figsize=(5.5, max(3.0, 0.38 * len(conds) + 1.2)))
     im = ax.imshow(grid, vmin=0, vmax=100, cmap="cividis", aspect="auto")
     ax.set_xticks(range(len(KINDS)), KINDS)
     ax.set_yticks(range(len(conds)), [str(c) for c in conds])
@@ -102,7 +97,7 @@ def _fig_success(cat: pl.DataFrame, path: Path) -> str:
 
 
 def _fig_dse(sim: pl.DataFrame, field: dict[str, float], crit: float, path: Path) -> str:
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    fig, ax = pyplot().subplots(figsize=(7.5, 3.6))
     values = [v for v in sim["dse_max"].drop_nulls().to_list() if math.isfinite(v)] if sim.height else []
     values += [v for v in field.values() if math.isfinite(v)]
     hi = max([crit * 1.05, *values]) if values else crit * 1.05
@@ -137,7 +132,7 @@ def _obstacles(path: Path) -> list[dict[str, Any]]:
 def _fig_paths(runs: list[tuple[Path, dict[str, str]]], path: Path) -> str:
     from matplotlib.patches import Circle, Polygon  # noqa: PLC0415
 
-    fig, ax = plt.subplots(figsize=(8, 4.5))
+    fig, ax = pyplot().subplots(figsize=(8, 4.5))
     seen: set[str] = set()
     without: list[str] = []
     for p, meta in runs:
@@ -198,7 +193,7 @@ def _track(p: Path) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def _fig_compare(sim: Path, field: Path, path: Path) -> str:
-    fig, axes = plt.subplots(2, 1, sharex=True, figsize=(7.5, 4.5))
+    fig, axes = pyplot().subplots(2, 1, sharex=True, figsize=(7.5, 4.5))
     for p, label, colour in ((sim, "simulated twin", OKABE_ITO[0]), (field, "field run", OKABE_ITO[7])):
         tr = topic_frame(p, "/tracks/state")
         vel = np.asarray(np.stack(tr["velocity"].to_list()), dtype=float).reshape(tr.height, -1)
@@ -248,7 +243,7 @@ def _fig_run(p: Path, frame: pl.DataFrame, config: Config, path: Path) -> str:
     t = (frame["log_time"].to_numpy() - int(frame["log_time"][0])) / 1e9
     imu = with_derivatives(attitude(topic_frame(p, "/imu")), config.analysis)
     ti = (imu["log_time"].to_numpy() - int(imu["log_time"][0])) / 1e9
-    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(8, 8.4))
+    fig, axes = pyplot().subplots(4, 1, sharex=True, figsize=(8, 8.4))
     ax = axes[0]
     ax.plot(t, frame["dse"].to_numpy(), color=OKABE_ITO[0], lw=1, label="DSE (offline)")
     ax.axhline(crit * NEAR, color=OKABE_ITO[1], ls=":", label=f"{NEAR:.0%} of critical")

@@ -19,6 +19,7 @@ from scipy import signal
 from analysis.compare import read_run
 from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import Config
+from workbench.core.plots import pyplot, save_figure
 
 WINDOW_S = 2.0  # Welch segment length: 0.5 Hz resolution
 PEAKS = 5  # the strongest peaks reported
@@ -127,16 +128,7 @@ def spectrum_rows(specs: list[Spectrum]) -> list[dict[str, str]]:
 
 def spectrum_plot(specs: list[Spectrum], path: str | Path) -> Path:
     """The runs' spectra on one log-scale panel, each run's link-passing frequency dashed."""
-    import io  # noqa: PLC0415
-
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
-    from workbench.core.files import write_bytes_atomic  # noqa: PLC0415
-
-    fig, ax = plt.subplots(figsize=(8.0, 4.0))
+    fig, ax = pyplot().subplots(figsize=(8.0, 4.0))
     for s in specs:
         (line,) = ax.semilogy(s.freqs_hz[1:], s.psd[1:], label=Path(s.run).stem, lw=1.0)
         if s.link_hz is not None:
@@ -145,9 +137,4 @@ def spectrum_plot(specs: list[Spectrum], path: str | Path) -> Path:
     ax.set_ylabel("vertical specific force PSD ((m/s^2)^2/Hz)")
     ax.set_title("Vertical vibration (dashed: links passing at the run's moving speed)")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    out = Path(path)
-    buf = io.BytesIO()
-    fig.savefig(buf, format=out.suffix.lstrip(".") or "png", dpi=110)
-    plt.close(fig)
-    return write_bytes_atomic(out, buf.getvalue())
+    return save_figure(fig, path, dpi=110)

@@ -21,6 +21,7 @@ import numpy as np
 from analysis.dataset import read_info
 from analysis.frames import AnalysisError
 from workbench.core.files import write_text_atomic
+from workbench.core.plots import pyplot, save_figure
 from workbench.model.fits import run_fits, split_overrides
 from workbench.model.registry import NETWORKS, SPECS, ModelError
 from workbench.model.train import TrainOptions, models_dir
@@ -245,11 +246,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 
 def figures(result: dict[str, Any], dest: Path) -> list[str]:
-    import matplotlib  # noqa: PLC0415
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
-
+    plt = pyplot()
     # the paper's six networks; the non-neural floors (ARE near 100% and more) are in the table
     models = [m for m in result["models"] if m in result["per_run_are"] and m in NETWORKS]
     slopes = result["run_slope_deg"]
@@ -272,11 +269,7 @@ def figures(result: dict[str, Any], dest: Path) -> list[str]:
     ax.set_title("Fig. 11: ARE against slope angle")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
-    fig.tight_layout()
-    p = dest / "fig11-are-vs-slope.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    out.append(str(p))
+    out.append(str(save_figure(fig, dest / "fig11-are-vs-slope.png", dpi=120)))
     fig, ax = plt.subplots(figsize=(8, 4.2))
     data = [list(result["per_run_are"][m].values()) for m in models]
     ax.violinplot(data, showmedians=True)
@@ -284,9 +277,5 @@ def figures(result: dict[str, Any], dest: Path) -> list[str]:
     ax.set_ylabel("ARE per test run (%)")
     ax.set_title("Fig. 12: per-run ARE by model")
     ax.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    p = dest / "fig12-are-violin.png"
-    fig.savefig(p, dpi=120)
-    plt.close(fig)
-    out.append(str(p))
+    out.append(str(save_figure(fig, dest / "fig12-are-violin.png", dpi=120)))
     return out
