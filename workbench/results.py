@@ -18,7 +18,9 @@ results block is not the one the current JSON renders.
 The fingerprint is a digest of what determines a simulated number: the simulator's code (``sims/``
 and the core modules it runs: expert, drive, controller, stability, kinematics, configuration, the
 run writer) and the effective vehicle, drive, soil, sensor, stability and expert configuration. A
-spec may name input files (field logs) whose bytes join it.
+spec may name input files (field logs) whose bytes join it, and more code (its analyses) that
+joins it: such a document also keeps the simulator's own fingerprint and its code's digest, and
+stays current across a simulator change that runs the same while its code is as it was.
 """
 
 from __future__ import annotations
@@ -323,6 +325,21 @@ def load_spec(name: str) -> Spec:
 
 def spec_fingerprint(spec: Spec) -> str:
     return fingerprint(spec_config(spec), spec.code)
+
+
+def code_digest(spec: Spec) -> str | None:
+    """The digest of a spec's own code (``code``: its analyses, ingest) apart from the simulator's,
+    or None where it names none. A document keeps it beside its fingerprint, so that a change to
+    the simulator that leaves every run as it was (``results equivalence``) keeps it current
+    while its own code is the same."""
+    if not spec.code:
+        return None
+    h = hashlib.sha256()
+    simulator = set(code_files())
+    for p in code_files(spec.code):
+        if p not in simulator:
+            h.update(p.relative_to(ROOT).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.hexdigest()[:16]
 
 
 def spec_config(spec: Spec) -> Config:
@@ -659,6 +676,11 @@ def run(
         "meta": {
             "commit": _commit(),
             "fingerprint": fp,
+            **(
+                {"simulator": fingerprint(spec_config(spec)), "code": code_digest(spec)}
+                if spec.code and not spec.config
+                else {}
+            ),
             "inputs": ins,
             "date": datetime.now(UTC).strftime("%Y-%m-%d"),
             "machine": _machine(),
@@ -736,7 +758,7 @@ def render_text(name: str) -> str:
     body = fill(template.read_text(), data, _rel(template))
     head = (
         f"<!-- results: current {name} fingerprint={meta['fingerprint']}"
-        + (f" inputs={meta['inputs']}" if meta.get("inputs") else "")
+        + "".join(f" {k}={meta[k]}" for k in ("simulator", "code", "inputs") if meta.get(k))
         + " -->\n"
         f"<!-- made by 'workbench results run {name}' and 'workbench results render'; edit "
         f"docs/results/specs/{name}.md, not this file -->\n"
@@ -854,7 +876,14 @@ def _fingerprint_problem(spec: Spec, parts: dict[str, str], rel: str, rep: Check
     code gives the same (a note says so); else what to do."""
     today, made = spec_fingerprint(spec), parts.get("fingerprint")
     own_code = bool(spec.code or spec.config)
-    shared = None if made == today or own_code else same_behaviour(made, today)
+    if made == today:
+        shared = None
+    elif not own_code:
+        shared = same_behaviour(made, today)
+    elif spec.config is None and parts.get("code") == code_digest(spec):  # its own code as it was
+        shared = same_behaviour(parts.get("simulator"), fingerprint(Config()))
+    else:
+        shared = None
     if shared:
         rep.notes.append(
             Finding(

@@ -181,3 +181,39 @@ def test_inputs_absent_here_are_a_note_not_a_failure(tree: Path) -> None:
     rep = results.check()
     assert rep.ok, rep.problems
     assert any("not here" in n.problem for n in rep.notes)
+
+
+def test_a_spec_with_its_own_code_stays_current_only_while_that_code_is_the_same(
+    tree: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A document whose spec names more code (its analyses) keeps the simulator's fingerprint and
+    its code's digest: a simulator change that runs the same keeps it current while its own code
+    is as it was; an edit of that code makes it stale."""
+    res = tree / "docs" / "results"
+    code = tree / "analysis_code.py"
+    code.write_text("X = 1\n")
+    monkeypatch.setattr(results, "ROOT", tree)
+    spec = res / "specs" / "demo-doc.toml"
+    spec.write_text('title = "t"\ncode = ["analysis_code.py"]\n' + spec.read_text().split("\n", 1)[1])
+    loaded = results.load_spec("demo-doc")
+    data = json.loads((res / "demo-doc.json").read_text())
+    data["meta"].update(
+        fingerprint="2" * 16, simulator="1" * 16, code=results.code_digest(loaded)
+    )  # yesterday's simulator, this code
+    (res / "demo-doc.json").write_text(json.dumps(data))
+    results.render()
+    assert "simulator=1111111111111111 code=" in (res / "demo-doc.md").read_text().split("\n", 1)[0]
+    eq = res / "equivalence.json"
+    monkeypatch.setattr(results, "EQUIVALENCE", eq)
+    from workbench.behaviour import canon_id  # noqa: PLC0415
+
+    entries = [
+        {"fingerprint": f, "digest": "aaaa", "canon": canon_id()} for f in ("1" * 16, results.fingerprint(Config()))
+    ]
+    eq.write_text(json.dumps({"canon": canon_id(), "entries": entries}))
+    rep = results.check()
+    assert rep.ok, rep.problems
+    assert any("runs the same" in n.problem for n in rep.notes)
+    code.write_text("X = 2\n")  # its own code changed: stale
+    rep = results.check()
+    assert not rep.ok and "today's is" in rep.problems[0].problem
