@@ -16,6 +16,7 @@ period and each drift within 10 ppm, and refuse to align the vehicle at rest, wi
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import shutil
 import statistics
@@ -197,6 +198,9 @@ def score(day: Path, truths: list[Truth]) -> dict[str, Any]:
                 where[path.name] = (r.run_id, f)
     lead = {t.run: where[t.name][0] for t in truths if t.run and t.offset_s is None and t.name in where}
     wrong, offsets, drifts, refused_rest = [], [], [], None
+    for a, b in itertools.combinations(sorted(lead), 2):  # two vehicles are two runs
+        if lead[a] == lead[b]:
+            wrong.append(f"{a} and {b}: both in {lead[a]}")
     for t in truths:
         got = where.get(t.name)
         if got is None:

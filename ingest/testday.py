@@ -8,6 +8,8 @@
    its motion lines up with the run's (``workbench.core.clocksync``: yaw rate from a gyro, an
    odometry, the tracks' speed difference or a GNSS course, on each clock); its offset and drift
    to the run's first recording are applied. A recording that lines up with no run starts one.
+   Two recordings of the same set of two or more topics are never joined: each is a vehicle's own
+   log (two robots of one kind driving alike correlate by chance of their similar drives).
    Recordings of one clock that overlap in time with no topic in common (a robot that records
    two bags side by side) join without a shift. Every file's reason is kept.
 3. **runs.toml.** The plan in the manifest's terms, one ``[[run]]`` per run, editable:
@@ -328,7 +330,7 @@ def _best(ref: Recording, other: Recording, tried: list[dict[str, Any]]) -> Alig
     for a in ref.signals:
         for b in other.signals:
             res = align(a, b, MAX_OFFSET_S)
-            tried.append({"reference": ref.name, "other": other.name, **res.to_json()})
+            tried.append({"lead": ref.name, "other": other.name, **res.to_json()})
             if res.ok and (best is None or res.r > best.r):
                 best = res
     return best
@@ -341,6 +343,15 @@ def _side_by_side(a: Recording, b: Recording) -> bool:
     overlap = min(a.end_ns, b.end_ns) - max(a.start_ns, b.start_ns)
     shorter = min(a.end_ns - a.start_ns, b.end_ns - b.start_ns)
     return shorter > 0 and overlap >= 0.5 * shorter
+
+
+def _another_vehicle(lead: Recording, rec: Recording) -> str | None:
+    """Why ``rec`` cannot be a recorder beside ``lead``: both hold the same set of two or more
+    topics, so each is a vehicle's own log (two vehicles of one kind driving alike, or two runs
+    of one), however well their motions correlate; None where it may be."""
+    if len(rec.topics) >= 2 and rec.topics == lead.topics:
+        return f"the same {len(rec.topics)} topics as {lead.name}: another vehicle's log or another run's, not a recorder beside it"
+    return None
 
 
 def plan(folder: str | Path) -> Plan:
@@ -366,6 +377,11 @@ def plan(folder: str | Path) -> Plan:
                 )
                 placed = True
                 break
+            other = _another_vehicle(lead, rec)
+            if other is not None:
+                refusal = Alignment(False, other, "", "").to_json()
+                tried.append({"lead": lead.name, "other": rec.name, **refusal, "another_vehicle": True})
+                continue
             al = _best(lead, rec, tried)
             if al is not None:
                 ci = f" +- {al.offset_ci_ns / 1e6:.1f} ms"
@@ -399,7 +415,8 @@ def plan(folder: str | Path) -> Plan:
         mine = [a for a in tried if a["other"] == rec.name and not a["ok"]]
         if mine:
             rest = [a for a in mine if "no motion to align" in a["reason"] and a["reason"].startswith(a["signal"])]
-            first = rest[0] if rest else max(mine, key=lambda a: a["correlation"])
+            kin = [a for a in mine if a.get("another_vehicle")]
+            first = rest[0] if rest else kin[0] if kin else max(mine, key=lambda a: a["correlation"])
             why += f" ({first['reason']})"
         if not rec.signals:
             why += " (no yaw-rate signal to align it by)"

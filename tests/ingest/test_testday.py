@@ -71,7 +71,7 @@ def day(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list]:
 def test_a_test_day_is_planned_right(day: tuple[Path, list]) -> None:
     folder, truths = day
     res = score(folder, truths)
-    assert not res["wrong"], res["wrong"]
+    assert not res["wrong"], res["wrong"]  # robot-a and robot-b (one kind, one clock, alike drives) apart too
     assert res["offsets"] and all(o["error_ms"] <= o["tolerance_ms"] for o in res["offsets"]), res["offsets"]
     assert res["at_rest_refused"] and "no motion" in res["at_rest_reason"]
     # runs.toml says the same as the plan, and reads back to the same runs
@@ -163,3 +163,15 @@ def test_ros1_split_bags_become_one_recording_and_a_gap_keeps_them_apart(tmp_pat
     joined = next(f for r in p.runs for f in r.files if len(f.recording.files) == 2)
     assert "2 pieces of one split recording" in joined.reason
     assert joined.recording.source is not None and joined.recording.source.streams["/imu"].n == 2000
+
+
+def test_two_logs_of_the_same_topics_are_two_vehicles() -> None:
+    """However well their motions correlate, two recordings of the same set of topics are two
+    vehicles' own logs (or two runs'), never a recorder beside another; a logger of a subset may be."""
+    from ingest.testday import Recording, _another_vehicle  # noqa: PLC0415
+
+    robot = frozenset({"/imu", "/odom", "/tracks/state"})
+    a, b = (Recording([Path(f"{n}.mcap")], "mcap", "", n, topics=robot) for n in ("robot-a", "robot-b"))
+    logger = Recording([Path("logger.csv")], "csv", "", "logger", topics=frozenset({"/imu"}))
+    assert "another vehicle's log" in (_another_vehicle(a, b) or "")
+    assert _another_vehicle(a, logger) is None

@@ -5,7 +5,7 @@ GNSS course rate) are put on one grid, each detrended (a 2 s moving mean removed
 unit variance, and cross-correlated over every lag up to ``max_offset_s`` (FFT, normalised by
 the overlap at each lag). The best lag, refined with a parabola through the peak, is the coarse
 offset; then the overlap is cut into windows, each window's lag is found the same way near the
-coarse one, and a straight line through the window lags gives the offset and the drift, with
+coarse one, and a straight line through the window lags (Huber-weighted: a stray window counts less) gives the offset and the drift, with
 95% intervals from the line's residuals.
 
 It refuses, and says why, where the motion is too weak to time anything (a vehicle at rest), where
@@ -25,12 +25,14 @@ import numpy as np
 GRID_S = 0.01  # the common grid: 100 Hz
 DETREND_S = 2.0  # moving mean removed before correlating
 MIN_OVERLAP_S = 10.0
-MIN_R = 0.3  # below this no lag is believed
+MIN_R = 0.5  # below this no lag is believed (chance matches reached 0.34, true ones 0.98: docs/decisions.md)
 Z_NEEDED = 6.0  # the best correlation must be this many standard errors (1 / sqrt(independent samples)): the best of ~10^5 lags of unrelated signals reaches about 5
 PROMINENCE = 1.5  # and this many times the next peak
 AMBIGUOUS = 0.9  # a second peak this close to the best (and 1 s or more away): periodic
 WINDOW_S = 20.0  # windows for the drift
 CLIP = 5.0  # robust z-scores beyond this are clipped
+HUBER_K = 1.345  # the drift line's Huber threshold, in robust standard deviations (95% efficient)
+HUBER_ROUNDS = 10
 
 
 @dataclass(frozen=True)
@@ -282,14 +284,8 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
             )  # on the other's clock, from its start
     notes = []
     if len(lags) >= 3:
-        x, y = np.array(centres), np.array(lags)
-        A = np.column_stack([np.ones_like(x), x])
-        coef, *_ = np.linalg.lstsq(A, y, rcond=None)
-        res = y - A @ coef
-        dof = max(1, len(y) - 2)
-        s2 = float(res @ res) / dof
-        cov = s2 * np.linalg.inv(A.T @ A)
-        tq = _t95(dof)
+        coef, cov = _robust_line(np.array(centres), np.array(lags))
+        tq = _t95(max(1, len(lags) - 2))
         offset_s, drift = float(coef[0]), float(coef[1])
         off_ci = tq * math.sqrt(max(cov[0, 0], 0.0))
         drift_ci = tq * math.sqrt(max(cov[1, 1], 0.0)) * 1e6
@@ -314,6 +310,28 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
         float(cnt[i] * GRID_S),
         [*notes, f"sign {'+' if sign > 0 else '-'}", f"resolution {floor * 1e3:.1f} ms (half the slower period)"],
     )
+
+
+def _robust_line(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A straight line through the window lags, (intercept, slope) and their covariance, fitted
+    with Huber weights (iteratively reweighted least squares, the scale a median absolute
+    deviation): a window whose lag a stop or a run's boundary pulled off the line (by a few ms)
+    counts less instead of tilting the drift."""
+    A = np.column_stack([np.ones_like(x), x])
+    w = np.ones_like(y)
+    for _ in range(HUBER_ROUNDS):
+        sw = np.sqrt(w)
+        coef, *_ = np.linalg.lstsq(A * sw[:, None], y * sw, rcond=None)
+        res = y - A @ coef
+        scale = 1.4826 * float(np.median(np.abs(res - np.median(res))))
+        if scale <= 0:
+            break
+        u = np.abs(res) / (HUBER_K * scale)
+        w = np.where(u <= 1.0, 1.0, 1.0 / np.maximum(u, 1e-12))
+    res = y - A @ coef
+    dof = max(1, y.size - 2)
+    s2 = float(w @ (res * res)) / dof
+    return coef, s2 * np.linalg.inv(A.T @ (A * w[:, None]))
 
 
 def _refuse(base: Alignment, reason: str) -> Alignment:
