@@ -327,6 +327,28 @@ def spec_fingerprint(spec: Spec) -> str:
     return fingerprint(spec_config(spec), spec.code)
 
 
+def made_with(spec: Spec) -> dict[str, str]:
+    """What a document or a step records of the code that made it: the fingerprint, and for a
+    spec with code of its own the simulator's fingerprint and that code's digest."""
+    fp = spec_fingerprint(spec)
+    if spec.code and not spec.config:
+        return {"fingerprint": fp, "simulator": fingerprint(spec_config(spec)), "code": code_digest(spec) or ""}
+    return {"fingerprint": fp}
+
+
+def runs_the_same(spec: Spec, made: dict[str, Any]) -> str | None:
+    """The behaviour digest that today's code shares with the code ``made`` records (see
+    ``made_with``), or None: the simulator's change runs the same (``results equivalence``), and
+    a spec's own code, where it has some, is unchanged. A spec with its own configuration: None."""
+    if spec.config is not None:
+        return None
+    if not spec.code:
+        return same_behaviour(made.get("fingerprint"), fingerprint(Config()))
+    if made.get("code") != code_digest(spec):
+        return None
+    return same_behaviour(made.get("simulator"), fingerprint(Config()))
+
+
 def code_digest(spec: Spec) -> str | None:
     """The digest of a spec's own code (``code``: its analyses, ingest) apart from the simulator's,
     or None where it names none. A document keeps it beside its fingerprint, so that a change to
@@ -619,7 +641,8 @@ def run(
     """Run a spec's steps (each step's JSON kept in ``work/NAME/``, so a run resumes) and write
     ``docs/results/NAME.json``; returns its path."""
     spec = load_spec(name)
-    fp = spec_fingerprint(spec)
+    made = made_with(spec)
+    fp = made["fingerprint"]
     ins = inputs_digest(spec.inputs) if spec.inputs else None
     if spec.inputs and ins is None:
         missing = [i for i in spec.inputs if not (ROOT / i).is_file()]
@@ -633,9 +656,11 @@ def run(
         done = folder / f"{step.name}.json"
         if done.is_file() and not fresh:
             kept = json.loads(done.read_text())
-            if kept.get("argv") == argv and kept.get("fingerprint") == fp:
+            same = kept.get("fingerprint") == fp or runs_the_same(spec, kept) is not None
+            if kept.get("argv") == argv and same:
                 if progress:
-                    print(f"{name}/{step.name}: already done ({kept['wall_s']:.0f} s), kept", file=sys.stderr)
+                    how = "" if kept.get("fingerprint") == fp else " (by code that runs the same)"
+                    print(f"{name}/{step.name}: already done ({kept['wall_s']:.0f} s), kept{how}", file=sys.stderr)
                 steps[step.name] = kept["output"]
                 timing.append({"step": step.name, "command": _shown(argv), "wall_s": kept["wall_s"]})
                 continue
@@ -663,7 +688,7 @@ def run(
                 f" ({said[-1] if said else 'its messages are above'}); fix it and run 'workbench results run "
                 f"{name}' again (finished steps are kept)"
             ) from None
-        write_text_atomic(done, json.dumps({"argv": argv, "fingerprint": fp, "wall_s": wall, "output": output}))
+        write_text_atomic(done, json.dumps({"argv": argv, **made, "wall_s": wall, "output": output}))
         steps[step.name] = output
         timing.append({"step": step.name, "command": _shown(argv), "wall_s": wall})
     derived = {}
@@ -675,12 +700,7 @@ def run(
         "title": spec.title,
         "meta": {
             "commit": _commit(),
-            "fingerprint": fp,
-            **(
-                {"simulator": fingerprint(spec_config(spec)), "code": code_digest(spec)}
-                if spec.code and not spec.config
-                else {}
-            ),
+            **made,
             "inputs": ins,
             "date": datetime.now(UTC).strftime("%Y-%m-%d"),
             "machine": _machine(),
@@ -876,14 +896,7 @@ def _fingerprint_problem(spec: Spec, parts: dict[str, str], rel: str, rep: Check
     code gives the same (a note says so); else what to do."""
     today, made = spec_fingerprint(spec), parts.get("fingerprint")
     own_code = bool(spec.code or spec.config)
-    if made == today:
-        shared = None
-    elif not own_code:
-        shared = same_behaviour(made, today)
-    elif spec.config is None and parts.get("code") == code_digest(spec):  # its own code as it was
-        shared = same_behaviour(parts.get("simulator"), fingerprint(Config()))
-    else:
-        shared = None
+    shared = None if made == today else runs_the_same(spec, parts)
     if shared:
         rep.notes.append(
             Finding(
