@@ -336,17 +336,15 @@ def made_with(spec: Spec) -> dict[str, str]:
     return {"fingerprint": fp}
 
 
-def runs_the_same(spec: Spec, made: dict[str, Any]) -> str | None:
-    """The behaviour digest that today's code shares with the code ``made`` records (see
-    ``made_with``), or None: the simulator's change runs the same (``results equivalence``), and
-    a spec's own code, where it has some, is unchanged. A spec with its own configuration: None."""
-    if spec.config is not None:
+def runs_the_same(spec: Spec, made: dict[str, Any], today: dict[str, str]) -> str | None:
+    """The behaviour digest that today's code (``today``: ``made_with(spec)``) shares with the
+    code ``made`` records, or None: the simulator's change runs the same (``results
+    equivalence``), and a spec's own code, where it has some, is unchanged. A spec with its own
+    configuration: None."""
+    if spec.config is not None or made.get("code") != today.get("code"):
         return None
-    if not spec.code:
-        return same_behaviour(made.get("fingerprint"), fingerprint(Config()))
-    if made.get("code") != code_digest(spec):
-        return None
-    return same_behaviour(made.get("simulator"), fingerprint(Config()))
+    key = "simulator" if spec.code else "fingerprint"
+    return same_behaviour(made.get(key), today[key])
 
 
 def code_digest(spec: Spec) -> str | None:
@@ -656,7 +654,7 @@ def run(
         done = folder / f"{step.name}.json"
         if done.is_file() and not fresh:
             kept = json.loads(done.read_text())
-            same = kept.get("fingerprint") == fp or runs_the_same(spec, kept) is not None
+            same = kept.get("fingerprint") == fp or runs_the_same(spec, kept, made) is not None
             if kept.get("argv") == argv and same:
                 if progress:
                     how = "" if kept.get("fingerprint") == fp else " (by code that runs the same)"
@@ -894,9 +892,10 @@ def _inputs_problem(spec: Spec, parts: dict[str, str], rel: str, rep: CheckRepor
 def _fingerprint_problem(spec: Spec, parts: dict[str, str], rel: str, rep: CheckReport) -> str | None:
     """None when the document was made with today's fingerprint, or with one whose runs today's
     code gives the same (a note says so); else what to do."""
-    today, made = spec_fingerprint(spec), parts.get("fingerprint")
+    now = made_with(spec)
+    today, made = now["fingerprint"], parts.get("fingerprint")
     own_code = bool(spec.code or spec.config)
-    shared = None if made == today else runs_the_same(spec, parts)
+    shared = None if made == today else runs_the_same(spec, parts, now)
     if shared:
         rep.notes.append(
             Finding(
