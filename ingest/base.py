@@ -49,6 +49,43 @@ MAX_EXAMPLES = 20  # quarantined records kept verbatim per topic and reason
 GAP_FACTOR = 5.0
 MAX_TIME_NS = (2**31 - 1) * 1_000_000_000  # builtin_interfaces/Time holds int32 seconds
 SOURCE_PREFIX = "/source"  # where a source stream goes when its own name is a contract topic's
+# What a log can say of the vehicle it comes from (``Source.vehicle``). Two logs that give one of
+# these with different values come from different vehicles (``ingest.testday`` never joins them).
+MAVLINK_ID = "MAVLink system id"  # SYSID_THISMAV (ArduPilot), MAV_SYS_ID (PX4)
+FC_UUID = "flight controller uuid"  # PX4's sys_uuid
+FC_BOARD = "flight controller board"  # PX4's ver_hw
+ROS_NAMESPACE = "ROS namespace"  # the prefix every frame id (tf_prefix) or every topic of a bag shares
+VEHICLE_IDS = (MAVLINK_ID, FC_UUID, FC_BOARD, ROS_NAMESPACE)
+GLOBAL_TOPICS = frozenset(
+    {"tf", "tf_static", "rosout", "rosout_agg", "parameter_events", "clock", "diagnostics", "robot_description"}
+)
+# First names of topics and frames that name a sensor, a driver or a frame, never a vehicle.
+NOT_A_NAMESPACE = frozenset(
+    {
+        "imu", "gps", "gnss", "fix", "odom", "odometry", "cmd_vel", "scan", "joint_states", "camera",
+        "mavros", "tracks", "sonar", "battery", "sensor", "sensors", "map", "world", "earth", "utm",
+        "base_link", "base_footprint", "velodyne", "lidar", "tf", "navsat", "ekf", "stability",
+    }
+)  # fmt: skip
+
+
+def ros_namespace(topics: list[str], frames: list[str]) -> str | None:
+    """The vehicle's namespace in a ROS log: the first name every frame id shares
+    (``robot1/base_link``, ``robot1/imu_link``: a tf prefix), else the one every topic of two or
+    more shares (``/robot1/imu``, ``/robot1/odom``); None where there is none (one robot, names
+    without a prefix, or a prefix that names a sensor or a driver)."""
+
+    def shared(names: list[str], least: int) -> str | None:
+        parts = [[x for x in n.split("/") if x] for n in names]
+        parts = [p for p in parts if p and p[0] not in GLOBAL_TOPICS]
+        if len(parts) < least or any(len(p) < 2 for p in parts):
+            return None
+        first = {p[0] for p in parts}
+        ns = first.pop() if len(first) == 1 else None
+        return ns if ns is not None and ns.lower() not in NOT_A_NAMESPACE else None
+
+    named = [f for f in frames if f and f.strip("/").lower() not in NOT_A_NAMESPACE]
+    return shared(named, 1) or shared(topics, 2)
 
 
 class IngestError(WorkbenchError):
@@ -185,6 +222,7 @@ class Source:
     mounting: dict[str, Any] | None = None
     time_problems: dict[str, dict[str, Any]] = field(default_factory=dict)  # source stream -> repeats, steps back
     static_tf: tuple[Any, ...] = ()  # sensor frames from the mapping (written as /tf_static)
+    vehicle: dict[str, str] = field(default_factory=dict)  # what the log says of its vehicle (``VEHICLE_IDS``)
 
     def add(
         self,
@@ -524,6 +562,7 @@ def report(src: Source, sha: str, written: dict[str, int]) -> dict[str, Any]:
         "not_written": src.not_written,
         "choices": src.choices,
         "mounting": src.mounting,
+        "vehicle": src.vehicle,
         "damage": src.damage.to_dict(),
         "notes": src.notes,
         "warnings": [
@@ -549,6 +588,7 @@ def join_sources(pieces: list[Source]) -> Source:
     first = pieces[0]
     out = Source(first.path, first.format, clock=first.clock)
     out.mounting, out.static_tf, out.derived = first.mounting, first.static_tf, dict(first.derived)
+    out.vehicle = dict(first.vehicle)
     for src in pieces:
         for topic, st in src.streams.items():
             have = out.streams.get(topic)

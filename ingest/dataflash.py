@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import Damage, IngestError, Source
+from ingest.base import MAVLINK_ID, Damage, IngestError, Source
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
@@ -248,6 +248,16 @@ def _clock_fields(
     return chosen, notes
 
 
+def _param(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], str]], name: str) -> float | None:
+    """A parameter's first logged value (PARM records), None where the log has none."""
+    cols = streams.get("PARM", (None, {}, ""))[1]
+    names, values = cols.get("Name"), cols.get("Value")
+    if names is None or values is None:
+        return None
+    hit = np.flatnonzero(np.asarray(names).astype(str) == name)
+    return float(values[hit[0]]) if hit.size and np.isfinite(values[hit[0]]) else None
+
+
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     try:
         buf = path.read_bytes()
@@ -303,6 +313,9 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             src.not_written.append(
                 {"source": f.name, "type": "", "reason": "defined by an FMT record, no records in the log"}
             )
+    sysid = _param(streams, "SYSID_THISMAV")
+    if sysid is not None:
+        src.vehicle[MAVLINK_ID] = str(int(sysid))
     cands = _imu_candidates(streams)
     if "GPS" in streams:
         cands.append(_gps(streams["GPS"]))

@@ -102,6 +102,8 @@ def report_lines(rep: dict[str, Any]) -> list[str]:
         else:
             out.append(f"  choice: {c['contract']} <- {c['chosen']} ({c['how']})")
     out += mounting_lines(rep.get("mounting"))
+    if rep.get("vehicle"):
+        out.append("  vehicle: " + ", ".join(f"{k} {v}" for k, v in rep["vehicle"].items()))
     by_reason: dict[str, list[str]] = {}
     for nw in rep.get("not_written", []):
         by_reason.setdefault(nw["reason"], []).append(nw["source"])

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import Damage, IngestError, RawStream, Source, time_base
+from ingest.base import ROS_NAMESPACE, Damage, IngestError, RawStream, Source, ros_namespace, time_base
 from ingest.mapping import Mapping
 from ingest.select import Candidate, derive
 from workbench.core import cdr
@@ -455,7 +455,24 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     derive(src, cands, opts, overrides)
     if not src.raw and not src.streams:
         raise IngestError(f"{path}: the bag holds no messages")
+    ns = ros_namespace([bt.name for bt in topics], _frame_ids(src))
+    if ns is not None:
+        src.vehicle[ROS_NAMESPACE] = ns
     return src
+
+
+def _frame_ids(src: Source) -> list[str]:
+    """Every frame id the decoded streams name (headers, child frames, transforms)."""
+    out: set[str] = set()
+    for st in src.streams.values():
+        for key, v in st.columns.items():
+            if not key.endswith("frame_id"):
+                continue
+            if isinstance(v, str):
+                out.add(v)
+            elif isinstance(v, np.ndarray) and v.dtype.kind in "OUS":
+                out.update(str(x) for x in set(v.ravel().tolist()))
+    return sorted(out)
 
 
 def _as(

@@ -8,8 +8,11 @@
    its motion lines up with the run's (``workbench.core.clocksync``: yaw rate from a gyro, an
    odometry, the tracks' speed difference or a GNSS course, on each clock); its offset and drift
    to the run's first recording are applied. A recording that lines up with no run starts one.
-   Two recordings of the same set of two or more topics are never joined: each is a vehicle's own
-   log (two robots of one kind driving alike correlate by chance of their similar drives).
+   Two recordings are never joined where their logs name different vehicles (a MAVLink system
+   id, a flight controller's uuid or board, a ROS namespace of frame ids or topics:
+   ``Source.vehicle``), nor where they hold the same set of two or more topics: each is then a
+   vehicle's own log (two robots of one kind driving alike correlate by chance of their similar
+   drives). The pieces of a split recording give the same ids.
    Recordings of one clock that overlap in time with no topic in common (a robot that records
    two bags side by side) join without a shift. Every file's reason is kept.
 3. **runs.toml.** The plan in the manifest's terms, one ``[[run]]`` per run, editable:
@@ -28,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source, join_sources
+from ingest.base import VEHICLE_IDS, IngestError, Source, join_sources
 from ingest.csvlog import closest_mapping, header_of
 from ingest.runner import (
     FORMATS,
@@ -73,6 +76,11 @@ class Recording:
         return motion(self.source) if self.source is not None else []
 
     @property
+    def source_vehicle(self) -> dict[str, str]:
+        """What the log says of its vehicle (``Source.vehicle``)."""
+        return self.source.vehicle if self.source is not None else {}
+
+    @property
     def epoch(self) -> bool:
         return self.start_ns >= EPOCH_NS
 
@@ -110,6 +118,7 @@ class Plan:
                         {
                             "files": [str(p) for p in f.recording.files],
                             "format": f.recording.format,
+                            "vehicle": f.recording.source_vehicle,
                             "clock_offset_s": f.offset_ns / 1e9,
                             "clock_drift_ppm": f.drift_ppm,
                             "reason": f.reason,
@@ -257,7 +266,7 @@ def _join_splits(singles: list[Recording]) -> list[Recording]:
         for _, r in members[1:]:
             prev = chain[-1]
             gap = (r.start_ns - prev.end_ns) / 1e9
-            if -1.0 <= gap <= MAX_SPLIT_GAP_S and r.topics == prev.topics:
+            if -1.0 <= gap <= MAX_SPLIT_GAP_S and r.topics == prev.topics and _other_ids(prev, r) is None:
                 chain.append(r)
                 continue
             rest.append(_joined(chain, stem))
@@ -345,13 +354,36 @@ def _side_by_side(a: Recording, b: Recording) -> bool:
     return shorter > 0 and overlap >= 0.5 * shorter
 
 
+def _other_ids(a: Recording, b: Recording) -> str | None:
+    """The first vehicle id both logs give with different values (``ingest.base.VEHICLE_IDS``)."""
+    for key in VEHICLE_IDS:
+        x, y = a.source_vehicle.get(key), b.source_vehicle.get(key)
+        if x is not None and y is not None and x != y:
+            return f"its {key} is {y}, {a.name}'s {x}"
+    return None
+
+
 def _another_vehicle(lead: Recording, rec: Recording) -> str | None:
-    """Why ``rec`` cannot be a recorder beside ``lead``: both hold the same set of two or more
-    topics, so each is a vehicle's own log (two vehicles of one kind driving alike, or two runs
-    of one), however well their motions correlate; None where it may be."""
+    """Why ``rec`` cannot be a recorder beside ``lead``: the logs name different vehicles (a
+    MAVLink system id, a flight controller's uuid or board, a ROS namespace), or both hold the
+    same set of two or more topics, so each is a vehicle's own log (two vehicles of one kind
+    driving alike, or two runs of one), however well their motions correlate; None where it may be."""
+    ids = _other_ids(lead, rec)
+    if ids is not None:
+        return f"another vehicle ({ids})"
     if len(rec.topics) >= 2 and rec.topics == lead.topics:
         return f"the same {len(rec.topics)} topics as {lead.name}: another vehicle's log or another run's, not a recorder beside it"
     return None
+
+
+def _same_vehicle(a: Recording, b: Recording) -> str:
+    """The ids both logs give alike, as a clause for a reason ("" where none)."""
+    same = [
+        f"{k} {a.source_vehicle[k]}"
+        for k in VEHICLE_IDS
+        if k in a.source_vehicle and a.source_vehicle.get(k) == b.source_vehicle.get(k)
+    ]
+    return f"; the same {', '.join(same)}" if same else ""
 
 
 def plan(folder: str | Path) -> Plan:
@@ -373,7 +405,12 @@ def plan(folder: str | Path) -> Plan:
         for run, lead in zip(runs, leads, strict=True):
             if _side_by_side(lead, rec):
                 run.files.append(
-                    PlannedFile(rec, 0, 0.0, f"{rec.reason}; recorded beside {lead.name} (one clock, other topics)")
+                    PlannedFile(
+                        rec,
+                        0,
+                        0.0,
+                        f"{rec.reason}; recorded beside {lead.name} (one clock, other topics){_same_vehicle(lead, rec)}",
+                    )
                 )
                 placed = True
                 break
@@ -402,7 +439,8 @@ def plan(folder: str | Path) -> Plan:
                         al.offset_ns,
                         drift_ppm,
                         f"{rec.reason}; its {al.other} follows {lead.name}'s {al.ref} (r = {al.r:.2f}, "
-                        f"{al.overlap_s:.0f} s): clock offset {al.offset_ns / 1e9:+.3f} s{ci}{drift}",
+                        f"{al.overlap_s:.0f} s): clock offset {al.offset_ns / 1e9:+.3f} s{ci}{drift}"
+                        f"{_same_vehicle(lead, rec)}",
                         al,
                     )
                 )
@@ -552,7 +590,8 @@ def plan_text(p: Plan) -> str:
         lines.append(f"  {r.run_id}")
         for f in r.files:
             names = ", ".join(x.name for x in f.recording.files)
-            lines.append(f"    {names} ({f.recording.format}): {f.reason}")
+            ids = ", ".join(f"{k} {v}" for k, v in f.recording.source_vehicle.items())
+            lines.append(f"    {names} ({f.recording.format}{'; ' + ids if ids else ''}): {f.reason}")
     for m in p.manual:
         lines.append(f"  {m}: has a manifest.toml, ingested as it says")
     for path, why in p.unreadable:

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import Damage, IngestError, Source
+from ingest.base import FC_BOARD, FC_UUID, MAVLINK_ID, Damage, IngestError, Source
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
@@ -64,6 +64,8 @@ class ULogFile:
     logging: list[tuple[int, int, str]] = field(default_factory=list)  # (timestamp us, level, text)
     dropouts: list[int] = field(default_factory=list)  # ms, in file order
     params: int = 0
+    info: dict[str, str | float] = field(default_factory=dict)  # 'I' messages: key -> text or number
+    param_values: dict[str, str | float] = field(default_factory=dict)  # 'P' messages (the first value of each)
     damage: Damage = field(default_factory=Damage)
 
 
@@ -82,6 +84,19 @@ def _format(text: str) -> tuple[str, list[tuple[str, str, int]]] | None:
             return None
         fields.append((m.group(1), fname, int(m.group(2)) if m.group(2) else 0))
     return name, fields
+
+
+def _key_value(body: bytes, into: dict[str, str | float]) -> None:
+    """An 'I' or 'P' message's ``type name`` key and its value (text, or a number of a scalar type)."""
+    kl = body[0]
+    typ, _, name = body[1 : 1 + kl].decode("ascii", "replace").partition(" ")
+    value = body[1 + kl :]
+    if not name or name in into:
+        return
+    if typ.startswith("char"):
+        into[name] = value.split(b"\0", 1)[0].decode("utf-8", "replace")
+    elif typ in PRIMITIVE and typ != "bool" and len(value) == np.dtype(PRIMITIVE[typ][0]).itemsize:
+        into[name] = float(np.frombuffer(value, dtype=PRIMITIVE[typ][0])[0])
 
 
 def walk(buf: bytes) -> ULogFile:
@@ -132,8 +147,9 @@ def walk(buf: bytes) -> ULogFile:
             u.logging.append((ts, level, buf[pos + 12 : end].decode("utf-8", "replace")))
         elif typ == ord("O") and size >= 2:
             u.dropouts.append(struct.unpack_from("<H", buf, pos + 3)[0])
-        elif typ == ord("P"):
-            u.params += 1
+        elif typ in (ord("I"), ord("P")) and size >= 2:
+            _key_value(buf[pos + 3 : end], u.info if typ == ord("I") else u.param_values)
+            u.params += typ == ord("P")
         pos = end
     d.bytes_scanned = min(pos, n)
     sizes = [3 + ln + 2 for items in u.data.values() for _, ln in items]
@@ -317,6 +333,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     src.notes.append(f"{len(u.dropouts)} logger dropouts in all ({sum(u.dropouts)} ms)")
     if u.params:
         src.notes.append(f"{u.params} parameters in the log (not a stream: kept in the source file)")
+    src.vehicle.update(vehicle_of(u))
     att = decoded.get(("vehicle_attitude", 0))
     for (name, _), (topic_name, cols) in decoded.items():
         if name == "sensor_combined":
@@ -325,6 +342,19 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         src.notes.append("no sensor_combined topic: no /imu (every logged topic is kept under its own name)")
     derive(src, cands, opts)
     return src
+
+
+def vehicle_of(u: ULogFile) -> dict[str, str]:
+    """What the log says of its vehicle: the MAVLink system id, the flight controller's uuid and board."""
+    out: dict[str, str] = {}
+    sysid = u.param_values.get("MAV_SYS_ID")
+    if isinstance(sysid, float):
+        out[MAVLINK_ID] = str(int(sysid))
+    for key, name in ((FC_UUID, "sys_uuid"), (FC_BOARD, "ver_hw")):
+        v = u.info.get(name)
+        if isinstance(v, str) and v.strip():
+            out[key] = v.strip()
+    return out
 
 
 def _logging_span(src: Source, start_ns: int) -> None:

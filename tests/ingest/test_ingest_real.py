@@ -541,3 +541,30 @@ def test_the_report_is_attached_and_describes_every_stream(tmp_path: Path) -> No
             assert k in v, (topic, k)
     assert {"damage", "choices", "not_written", "mounting"} <= set(rep)
     assert balanced(rep) and math.isfinite(rep["records_read"])
+
+
+@needs_field_logs
+@pytest.mark.parametrize("name", [n for n in LOGS if n.endswith((".ulg", ".bin", ".BIN"))])
+def test_a_flight_controller_log_says_which_vehicle_it_is(name: str) -> None:
+    """The MAVLink system id, the board and (PX4) the uuid, as pyulog and pymavlink read them."""
+    from ingest.base import FC_BOARD, FC_UUID, MAVLINK_ID  # noqa: PLC0415
+    from ingest.runner import FileSpec, read_source  # noqa: PLC0415
+
+    path = FIELD / name
+    src, _ = read_source(FileSpec(str(path), None, None))
+    if name.endswith(".ulg"):
+        from pyulog import ULog  # noqa: PLC0415
+
+        u = ULog(str(path))
+        want = {MAVLINK_ID: str(u.initial_parameters["MAV_SYS_ID"]), FC_BOARD: u.msg_info_dict["ver_hw"]}
+        if "sys_uuid" in u.msg_info_dict:
+            want[FC_UUID] = u.msg_info_dict["sys_uuid"]
+    else:
+        from pymavlink import mavutil  # noqa: PLC0415
+
+        log = mavutil.mavlink_connection(str(path))
+        sysid = None
+        while sysid is None and (m := log.recv_match(type="PARM")) is not None:
+            sysid = m.Value if m.Name == "SYSID_THISMAV" else None
+        want = {MAVLINK_ID: str(int(sysid))}
+    assert src.vehicle == want

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ingest.testday import load_runs, plan, run_specs, runs_toml
+from ingest.testday import load_runs, plan, plan_text, run_specs, runs_toml
 from workbench.core.clocksync import Signal, align
 from workbench.core.config import Config
 from workbench.core.logfile import LogReader
@@ -122,8 +122,10 @@ def test_a_manifest_folder_inside_a_day_keeps_its_manifest(tmp_path: Path) -> No
     assert p.manual == [tmp_path / "day" / "rig"] and not p.runs
 
 
-def _ros1_piece(path: Path, t0_s: float, n: int) -> None:
-    """A ROS 1 bag of n /imu messages at 100 Hz from t0_s, as `rosbag record --split` writes pieces."""
+def _ros1_piece(path: Path, t0_s: float, n: int, topic: str = "/imu", frame: str = "imu") -> None:
+    """A ROS 1 bag of n /imu messages at 100 Hz from t0_s, as `rosbag record --split` writes pieces;
+    the yaw rate is one drive's (the same at the same times in every bag)."""
+    rate = np.convolve(np.random.default_rng(0).normal(size=200_000), np.ones(50) / 50, mode="same")
     from rosbags.rosbag1 import Writer  # noqa: PLC0415
     from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
 
@@ -133,14 +135,14 @@ def _ros1_piece(path: Path, t0_s: float, n: int) -> None:
     vec, quat = T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
     z9 = np.zeros(9)
     with Writer(path) as w:
-        conn = w.add_connection("/imu", imu_t.__msgtype__, typestore=ts)
+        conn = w.add_connection(topic, imu_t.__msgtype__, typestore=ts)
         for i in range(n):
             t = int((t0_s + i / 100) * 1e9)
             msg = imu_t(
-                header=hdr_t(seq=i, stamp=time_t(sec=t // 10**9, nanosec=t % 10**9), frame_id="imu"),
+                header=hdr_t(seq=i, stamp=time_t(sec=t // 10**9, nanosec=t % 10**9), frame_id=frame),
                 orientation=quat(x=0.0, y=0.0, z=0.0, w=1.0),
                 orientation_covariance=z9,
-                angular_velocity=vec(x=0.0, y=0.0, z=float(np.sin(i / 50))),
+                angular_velocity=vec(x=0.0, y=0.0, z=float(rate[round(t0_s * 100 + i) % rate.size])),
                 angular_velocity_covariance=z9,
                 linear_acceleration=vec(x=0.0, y=0.0, z=9.81),
                 linear_acceleration_covariance=z9,
@@ -175,3 +177,29 @@ def test_two_logs_of_the_same_topics_are_two_vehicles() -> None:
     logger = Recording([Path("logger.csv")], "csv", "", "logger", topics=frozenset({"/imu"}))
     assert "another vehicle's log" in (_another_vehicle(a, b) or "")
     assert _another_vehicle(a, logger) is None
+
+
+def test_logs_that_name_different_vehicles_are_never_joined(tmp_path: Path) -> None:
+    """Two robots' bags under their own namespaces (frame ids robot1/..., robot2/...) with the
+    same motion stay two runs, the reason naming both; a second bag of robot1 overlapping the
+    first joins it, the reason saying both name robot1."""
+    from ingest.base import ROS_NAMESPACE, ros_namespace  # noqa: PLC0415
+
+    day = tmp_path / "day"
+    day.mkdir()
+    _ros1_piece(day / "robot1.bag", 1_721_000_000.0, 3000, "/robot1/imu", "robot1/imu_link")
+    _ros1_piece(day / "robot2.bag", 1_721_000_002.5, 3000, "/robot2/imu", "robot2/imu_link")
+    p = plan(day)
+    assert len(p.runs) == 2, plan_text(p)
+    second = p.runs[1].files[0]
+    assert "another vehicle (its ROS namespace is robot" in second.reason, second.reason
+    assert {r.files[0].recording.source_vehicle[ROS_NAMESPACE] for r in p.runs} == {"robot1", "robot2"}
+    (day / "robot2.bag").unlink()
+    _ros1_piece(day / "robot1_logger.bag", 1_721_000_002.5, 3000, "/robot1/imu", "robot1/imu_link")
+    p = plan(day)
+    assert len(p.runs) == 1, plan_text(p)
+    assert "the same ROS namespace robot1" in p.runs[0].files[1].reason, p.runs[0].files[1].reason
+    assert ros_namespace(["/robot1/imu", "/robot1/odom", "/tf"], []) == "robot1"
+    assert ros_namespace(["/imu/data", "/imu/mag"], ["imu_link"]) is None  # a sensor's name, not a vehicle's
+    assert ros_namespace(["/gps/fix", "/imu/data_raw"], ["gps", "imu_link"]) is None
+    assert ros_namespace(["/imu"], ["ugv_2/base_link", "ugv_2/imu_link", "map"]) == "ugv_2"
