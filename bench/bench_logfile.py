@@ -22,11 +22,14 @@ import statistics
 import sys
 import tempfile
 import time
+import zlib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import polars as pl
+import zstandard
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -73,50 +76,133 @@ def ours_read(path: Path) -> tuple[float, pl.DataFrame]:
 
 
 def peer_write(path: Path, t: np.ndarray, cols: dict[str, np.ndarray]) -> float:
-    n = t.size
     start = time.perf_counter()
     with open(path, "wb") as f:
         w = Ros2Writer(f)
         schema = w.register_msgdef("sensor_msgs/msg/Imu", schema_text("sensor_msgs/msg/Imu"))
-        zeros = [0.0] * 9
-        for i in range(n):
+        for i in range(t.size):
             ns = int(t[i])
-            msg = {
-                "header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "base_link"},
-                "orientation": {ax: float(cols[f"orientation.{ax}"][i]) for ax in "xyzw"},
-                "orientation_covariance": zeros,
-                "angular_velocity": {ax: float(cols[f"angular_velocity.{ax}"][i]) for ax in "xyz"},
-                "angular_velocity_covariance": zeros,
-                "linear_acceleration": {ax: float(cols[f"linear_acceleration.{ax}"][i]) for ax in "xyz"},
-                "linear_acceleration_covariance": zeros,
-            }
-            w.write_message("/imu", schema, msg, log_time=ns, publish_time=ns)
+            w.write_message("/imu", schema, _imu_dict(t, cols, i), log_time=ns, publish_time=ns)
         w.finish()
     return time.perf_counter() - start
 
 
 def peer_read(path: Path) -> float:
     start = time.perf_counter()
-    rows: dict[str, list[float]] = {
-        k: [] for k in ("log_time", "header.stamp", "ax", "ay", "az", "wx", "wy", "wz", "qx", "qy", "qz", "qw")
-    }
+    rows: dict[str, list[float]] = {k: [] for k in ("log_time", "header.stamp", *_FIELDS)}
     for m in read_ros2_messages(str(path), topics=["/imu"]):
-        msg = m.ros_msg
-        rows["log_time"].append(m.log_time_ns)
-        rows["header.stamp"].append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
-        la, av, o = msg.linear_acceleration, msg.angular_velocity, msg.orientation
-        rows["ax"].append(la.x)
-        rows["ay"].append(la.y)
-        rows["az"].append(la.z)
-        rows["wx"].append(av.x)
-        rows["wy"].append(av.y)
-        rows["wz"].append(av.z)
-        rows["qx"].append(o.x)
-        rows["qy"].append(o.y)
-        rows["qz"].append(o.z)
-        rows["qw"].append(o.w)
+        _row(rows, m.log_time_ns, m.ros_msg)
     pl.DataFrame(rows)
     return time.perf_counter() - start
+
+
+def _imu_dict(t: np.ndarray, cols: dict[str, Any], i: int) -> dict[str, Any]:
+    ns = int(t[i])
+    zeros = [0.0] * 9
+    return {
+        "header": {"stamp": {"sec": ns // 10**9, "nanosec": ns % 10**9}, "frame_id": "base_link"},
+        "orientation": {ax: float(cols[f"orientation.{ax}"][i]) for ax in "xyzw"},
+        "orientation_covariance": zeros,
+        "angular_velocity": {ax: float(cols[f"angular_velocity.{ax}"][i]) for ax in "xyz"},
+        "angular_velocity_covariance": zeros,
+        "linear_acceleration": {ax: float(cols[f"linear_acceleration.{ax}"][i]) for ax in "xyz"},
+        "linear_acceleration_covariance": zeros,
+    }
+
+
+def fast_write(path: Path, t: np.ndarray, cols: dict[str, np.ndarray]) -> float:
+    """mcap-ros2-support-fast's encoder with small-mcap's writer (zstd, chunked, indexed)."""
+    from mcap_ros2_support_fast import ROS2EncoderFactory  # noqa: PLC0415
+    from small_mcap import McapWriter  # noqa: PLC0415
+
+    start = time.perf_counter()
+    with open(path, "wb") as f:
+        w = McapWriter(f, encoder_factory=ROS2EncoderFactory())
+        w.start(profile="ros2")
+        w.add_schema(1, "sensor_msgs/msg/Imu", "ros2msg", schema_text("sensor_msgs/msg/Imu").encode())
+        w.add_channel(1, "/imu", "cdr", 1)
+        for i in range(t.size):
+            ns = int(t[i])
+            w.add_message_encode(1, ns, _imu_dict(t, cols, i), ns)
+        w.finish()
+    return time.perf_counter() - start
+
+
+def fast_read(path: Path) -> float:
+    """small-mcap's reader with mcap-ros2-support-fast's decoder, into the same polars frame."""
+    from mcap_ros2_support_fast.decoder import DecoderFactory  # noqa: PLC0415
+    from small_mcap import read_message_decoded  # noqa: PLC0415
+
+    start = time.perf_counter()
+    rows: dict[str, list[float]] = {k: [] for k in ("log_time", "header.stamp", *_FIELDS)}
+    with open(path, "rb") as f:
+        for m in read_message_decoded(f, decoder_factories=[DecoderFactory()]):
+            _row(rows, m.message.log_time, m.decoded_message)
+    pl.DataFrame(rows)
+    return time.perf_counter() - start
+
+
+def rosbags_read(path: Path) -> float:
+    """rosbags' CDR deserializer over the mcap package's raw messages, into the same frame."""
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    start = time.perf_counter()
+    rows: dict[str, list[float]] = {k: [] for k in ("log_time", "header.stamp", *_FIELDS)}
+    with open(path, "rb") as f:
+        for _, _, msg in make_reader(f).iter_messages(topics=["/imu"]):
+            _row(rows, msg.log_time, ts.deserialize_cdr(msg.data, "sensor_msgs/msg/Imu"))
+    pl.DataFrame(rows)
+    return time.perf_counter() - start
+
+
+_FIELDS = ("ax", "ay", "az", "wx", "wy", "wz", "qx", "qy", "qz", "qw")
+
+
+def _row(rows: dict[str, list[float]], log_time: int, msg: Any) -> None:
+    rows["log_time"].append(log_time)
+    rows["header.stamp"].append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    la, av, o = msg.linear_acceleration, msg.angular_velocity, msg.orientation
+    for k, v in zip(_FIELDS, (la.x, la.y, la.z, av.x, av.y, av.z, o.x, o.y, o.z, o.w), strict=True):
+        rows[k].append(v)
+
+
+@dataclass
+class Limits:
+    """The physical limits of the file's own chunks, timed alone on this machine in this run
+    (one thread): zstd-1 compressing each chunk's records, decompressing them, and that plus CRC-32."""
+
+    compress_s: float
+    decompress_s: float
+    decompress_crc_s: float
+
+
+def limits(path: Path, repeat: int) -> Limits:
+    with LogReader(path) as r:
+        records = [r._decompress_chunk(ci) for ci in r.index.summary.chunk_indexes]
+    comp = [zstandard.ZstdCompressor(level=1).compress(x) for x in records]
+
+    def timed(fn: Any) -> float:
+        times = []
+        for _ in range(repeat):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+        return statistics.median(times)
+
+    def squash() -> None:
+        c = zstandard.ZstdCompressor(level=1)
+        for x in records:
+            c.compress(x)
+
+    def expand(crc: bool) -> None:
+        d = zstandard.ZstdDecompressor()
+        for x in comp:
+            out = d.decompress(x)
+            if crc:
+                zlib.crc32(out)
+
+    return Limits(timed(squash), timed(lambda: expand(False)), timed(lambda: expand(True)))
 
 
 def big_file(path: Path, megabytes: int) -> Path:
@@ -148,6 +234,10 @@ def peer_check_rate(path: Path) -> float:
     return path.stat().st_size / 1e6 / dt
 
 
+def _median_rate(count: int, fn: Any, path: Path, *args: Any, repeat: int) -> float:
+    return statistics.median(count / fn(path, *args) for _ in range(repeat))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes, under a minute")
@@ -156,55 +246,72 @@ def main() -> int:
     args = ap.parse_args()
     n_ours = 100_000 if args.quick else 1_000_000
     n_peer = 10_000 if args.quick else 100_000
+    rep, rep_peer = args.repeat, 1 if args.quick else 3
     t, cols = imu_data(n_ours)
     tp, colsp = t[:n_peer], {k: (v[:n_peer] if isinstance(v, np.ndarray) else v) for k, v in cols.items()}
-    w_ours, r_ours, w_peer, r_peer = [], [], [], []
     with tempfile.TemporaryDirectory() as d:
         ours_path, peer_path = Path(d) / "ours.mcap", Path(d) / "peer.mcap"
-        for _ in range(args.repeat):
+        w_ours, r_ours = [], []
+        for _ in range(rep):
             w_ours.append(n_ours / ours_write(ours_path, t, cols))
             dt, frame = ours_read(ours_path)
             r_ours.append(n_ours / dt)
             assert frame.height == n_ours
-            w_peer.append(n_peer / peer_write(peer_path, tp, colsp))
-            r_peer.append(n_peer / peer_read(peer_path))
+        lim = limits(ours_path, rep)
+        w_peer = _median_rate(n_peer, peer_write, peer_path, tp, colsp, repeat=rep_peer)
+        w_fast = _median_rate(n_peer, fast_write, peer_path, tp, colsp, repeat=rep_peer)
+        with LogWriter(peer_path) as lw:  # the peers read what ours writes
+            lw.write_columns("/imu", tp, colsp)
+        r_peer = _median_rate(n_peer, peer_read, peer_path, repeat=rep_peer)
+        r_fast = _median_rate(n_peer, fast_read, peer_path, repeat=rep_peer)
+        r_bags = _median_rate(n_peer, rosbags_read, peer_path, repeat=rep_peer)
         size = ours_path.stat().st_size
         big = big_file(Path(d) / "big.mcap", 10 if args.quick else 100)
         big_mb = big.stat().st_size / 1e6
-        d_ours = [doctor_rate(big) for _ in range(3)]
-        d_peer = [peer_check_rate(big) for _ in range(1 if args.quick else 2)]
-    rows = [
-        ("write /imu", statistics.median(w_ours), statistics.median(w_peer), "mcap_ros2.writer.Writer"),
+        d_ours = statistics.median(doctor_rate(big) for _ in range(3))
+        d_peer = statistics.median(peer_check_rate(big) for _ in range(1 if args.quick else 2))
+        d_lim = big_mb / limits(big, 3).decompress_crc_s
+    w, r = statistics.median(w_ours), statistics.median(r_ours)
+    one = "(one thread, the same records)"
+    table: list[tuple[str, str, float, float, str]] = [
+        ("write /imu", "msg/s", w, w_peer, "mcap_ros2.writer.Writer"),
+        ("write /imu", "msg/s", w, w_fast, "mcap-ros2-support-fast + small-mcap writer"),
+        ("write /imu: share of the compression limit", "msg/s", w, n_ours / lim.compress_s, f"zstd-1 alone {one}"),
+        ("read /imu into a polars frame", "msg/s", r, r_peer, "mcap_ros2.reader.read_ros2_messages"),
+        ("read /imu into a polars frame", "msg/s", r, r_fast, "mcap-ros2-support-fast + small-mcap reader"),
+        ("read /imu into a polars frame", "msg/s", r, r_bags, "rosbags deserialize_cdr over mcap.reader"),
+        ("read /imu: share of decompression", "msg/s", r, n_ours / lim.decompress_s, f"zstd decompression alone {one}"),
+        (f"doctor on a {big_mb:.0f} MB file", "MB/s", d_ours, d_peer, "mcap.reader (validate_crcs, every message)"),
         (
-            "read /imu into a polars frame",
-            statistics.median(r_ours),
-            statistics.median(r_peer),
-            "mcap_ros2.reader.read_ros2_messages",
+            f"doctor on a {big_mb:.0f} MB file: share of the limit",
+            "MB/s",
+            d_ours,
+            d_lim,
+            f"zstd decompression + CRC-32 alone {one}",
         ),
     ]
     out = [
-        {"metric": m, "unit": "msg/s", "ours": round(o), "peer": round(p), "peer_name": name, "ratio": round(o / p, 2)}
-        for m, o, p, name in rows
-    ]
-    o, p = statistics.median(d_ours), statistics.median(d_peer)
-    out.append(
         {
-            "metric": f"doctor on a {big_mb:.0f} MB file",
-            "unit": "MB/s",
-            "ours": round(o, 1),
-            "peer": round(p, 1),
-            "peer_name": "mcap.reader (validate_crcs, every message)",
+            "metric": m,
+            "unit": u,
+            "ours": round(o) if u == "msg/s" else round(o, 1),
+            "peer": round(p) if u == "msg/s" else round(p, 1),
+            "peer_name": name,
             "ratio": round(o / p, 2),
         }
-    )
+        for m, u, o, p, name in table
+    ]
     if args.json:
         print(json.dumps({"rows": out}, indent=2))
         return 0
-    print(f"/imu messages: ours {n_ours:,}, peer {n_peer:,}; median of {args.repeat} runs; file {size / 1e6:.1f} MB")
-    print(f"{'metric':34} {'ours msg/s':>12} {'peer msg/s':>12} {'ratio':>7}  peer")
-    for r in out:
-        unit = "" if r["unit"] == "msg/s" else f" {r['unit']}"
-        print(f"{r['metric']:34} {r['ours']:>12,}{unit} {r['peer']:>12,}{unit} {r['ratio']:>6.1f}x  {r['peer_name']}")
+    print(
+        f"/imu messages: ours {n_ours:,}, peers {n_peer:,}; medians of {rep} (peers {rep_peer}) runs; file {size / 1e6:.1f} MB"
+    )
+    print(f"{'metric':48} {'ours':>12} {'peer':>12} {'ratio':>7}  peer")
+    for row in out:
+        print(
+            f"{row['metric']:48} {row['ours']:>12,} {row['peer']:>12,} {row['ratio']:>6.2f}x  {row['peer_name']} ({row['unit']})"
+        )
     return 0
 
 

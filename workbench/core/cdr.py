@@ -424,7 +424,8 @@ class Layout:
     invariant: tuple[tuple[int, int], ...]  # (offset, length) of string and length bytes
     strings: dict[str, Any]  # value of every string leaf in the sample
 
-    def dtype(self) -> np.dtype:
+    def dtype(self, lead: int = 0) -> np.dtype:
+        """The structured dtype of a row (``lead`` bytes before the message, as in a record)."""
         names: list[str] = []
         formats: list[Any] = []
         offsets: list[int] = []
@@ -437,7 +438,8 @@ class Layout:
                 names.append(leaf.name)
                 formats.append((_NUMPY[leaf.kind], leaf.shape) if leaf.shape else _NUMPY[leaf.kind])
                 offsets.append(leaf.offset)
-        return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": self.size})
+        offsets = [o + lead for o in offsets]
+        return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": lead + self.size})
 
     def matches(self, rows: np.ndarray) -> bool:
         """True when every row of ``rows`` (n, size) uint8 shares the invariant bytes of row 0."""
@@ -663,10 +665,11 @@ def _is_per_row(value: Any, n: int) -> bool:
     return isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n
 
 
-def encode_columns(msgtype: str, n: int, columns: dict[str, Any]) -> np.ndarray | list[bytes]:
+def encode_columns(msgtype: str, n: int, columns: dict[str, Any], lead: int = 0) -> np.ndarray | list[bytes]:
     """Encode ``n`` messages from columns (arrays of length n, or constants broadcast to all).
 
-    Returns an (n, size) uint8 array when every message shares one layout, else a list of bytes.
+    Returns an (n, lead + size) uint8 array when every message shares one layout (each message
+    after ``lead`` bytes left for the caller: a record's head), else a list of bytes.
     """
     if n == 0:
         return np.zeros((0, 0), dtype=np.uint8)
@@ -696,8 +699,9 @@ def encode_columns(msgtype: str, n: int, columns: dict[str, Any]) -> np.ndarray 
         if _one_value(col.tolist() if isinstance(col, np.ndarray) else list(col)):
             continue
         return [encode(msgtype, _row(columns, i, n)) for i in range(n)]
-    rows = np.tile(np.frombuffer(template, dtype=np.uint8), (n, 1))
-    rec = rows.view(layout.dtype()).reshape(n)
+    rows = np.empty((n, lead + len(template)), dtype=np.uint8)
+    rows[:, lead:] = np.frombuffer(template, dtype=np.uint8)
+    rec = rows.view(layout.dtype(lead)).reshape(n)
     for leaf in layout.leaves:
         value = columns.get(leaf.name)
         if value is None or leaf.kind in ("string", "strings") or not _is_per_row(value, n):

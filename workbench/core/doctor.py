@@ -21,7 +21,6 @@ import hashlib
 import json
 import mmap
 import struct
-import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
@@ -52,6 +51,7 @@ from workbench.core.records import (
     Statistics,
     Summary,
     chunk_data,
+    crc32,
     crc_of,
     decompress,
     default_limits,
@@ -262,7 +262,7 @@ def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, l
     except RecordError as err:
         rep.problems.append(str(err))
         return 0
-    if head.uncompressed_crc and zlib.crc32(plain) != head.uncompressed_crc:
+    if head.uncompressed_crc and crc32(plain) != head.uncompressed_crc:
         rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
         return 1
     found = scan_chunk(plain, where)
@@ -700,7 +700,7 @@ def _chunk_read(buf: Any, pos: int, record_len: int, limits: Limits, lenient: bo
         )
     except RecordError:
         return None
-    if head.uncompressed_crc and zlib.crc32(data) != head.uncompressed_crc:
+    if head.uncompressed_crc and crc32(data) != head.uncompressed_crc:
         return None
     if not head.uncompressed_crc and scan_chunk(data, where).error:
         return None
@@ -810,7 +810,7 @@ def _torn(buf: Any, pos: int, stop: int, s: _Salvage, limits: Limits) -> None:
         s.rep.notes.append(f"{err}; nothing decoded from it")
         return
     (ucrc,) = struct.unpack_from("<I", buf, pos + 9 + 24)
-    whole = bool(len(plain) == usize and ucrc and zlib.crc32(plain) == ucrc)
+    whole = bool(len(plain) == usize and ucrc and crc32(plain) == ucrc)
     if not whole and stop < len(buf):
         # Cut short by damage, not by the end of the file: its bytes may be damaged too, and no
         # CRC can vouch for a part, so nothing of it is kept.

@@ -15,12 +15,12 @@ goes through ``workbench.core.records``. Times are integer nanoseconds throughou
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import itertools
 import mmap
 import os
 import struct
-import zlib
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -62,6 +62,7 @@ from workbench.core.records import (
     SummaryOffset,
     chunk_records,
     compress,
+    crc32,
     default_limits,
     iter_inner,
     parse,
@@ -75,28 +76,30 @@ from workbench.core.records import (
 # 128 KiB of uncompressed records per chunk: a 1 s range query reads only a few small chunks,
 # while whole-file reads still see zstd ratios close to those of 1 MiB chunks.
 DEFAULT_CHUNK_SIZE = 128 * 1024
-ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside a chunk
+ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside a large chunk
+ZSTD_BLOCKS_ABOVE = 2 * DEFAULT_CHUNK_SIZE  # chunks larger than this are flushed in blocks
+CHUNKS_PER_TASK = 32  # chunks one compression task takes (a task per 128 KiB chunk costs more than it saves)
+ZSTD_LEVEL = 1  # measured (docs/decisions.md item 38): the ratio of level 3 within 5%, 1.5-2x faster
+WRITE_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed at once
 LIBRARY = f"tracked-workbench/{__version__}"
 
 
-def _message_dtype(size: int) -> np.dtype:
+def _head_dtype(width: int) -> np.dtype:
+    """A message record's head, in a row of ``width`` bytes (the message's data after it)."""
     return np.dtype(
-        [
-            ("op", "u1"),
-            ("len", "<u8"),
-            ("ch", "<u2"),
-            ("seq", "<u4"),
-            ("lt", "<u8"),
-            ("pt", "<u8"),
-            ("data", "u1", (size,)),
-        ]
+        {
+            "names": ["op", "len", "ch", "seq", "lt", "pt"],
+            "formats": ["u1", "<u8", "<u2", "<u4", "<u8", "<u8"],
+            "offsets": [0, 1, 9, 11, 15, 23],
+            "itemsize": width,
+        }
     )
 
 
 @dataclass
 class _Batch:
     log_time: np.ndarray  # int64 ns
-    records: bytes  # message records, concatenated
+    records: np.ndarray  # message records, concatenated (uint8)
     lengths: np.ndarray  # record length of each message (bytes)
 
 
@@ -122,7 +125,7 @@ class LogWriter:
         *,
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
-        zstd_level: int = 3,
+        zstd_level: int = ZSTD_LEVEL,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise LogFileError(f"unsupported compression {compression!r} (use 'zstd', 'lz4' or '')")
@@ -201,7 +204,9 @@ class LogWriter:
         sizes = {len(p) for p in data}
         if len(sizes) == 1 and len(data) > 1:  # one size: the records are built in one numpy operation
             size = sizes.pop()
-            data = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
+            rows = np.empty((len(data), MESSAGE_PREFIX + size), dtype=np.uint8)
+            rows[:, MESSAGE_PREFIX:] = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
+            data = rows
         self._add_batch(self._channels[topic], lt, data, publish_time, sequence)
 
     # -- data ------------------------------------------------------------------------------
@@ -221,7 +226,7 @@ class LogWriter:
         if "publish_time" in columns:
             columns = dict(columns)
             publish = np.asarray(columns.pop("publish_time"), dtype=np.int64)
-        payload = cdr.encode_columns(ch.msgtype, n, self._with_frame(topic, columns))
+        payload = cdr.encode_columns(ch.msgtype, n, self._with_frame(topic, columns), lead=MESSAGE_PREFIX)
         self._add_batch(ch, lt, payload, publish)
 
     @staticmethod
@@ -254,18 +259,17 @@ class LogWriter:
             else np.arange(ch.count, ch.count + n, dtype=np.uint64)
         ) & 0xFFFFFFFF
         pt = lt if publish is None else np.asarray(publish, dtype=np.int64)
-        if isinstance(payload, np.ndarray):
-            size = payload.shape[1]
-            rec = np.empty(n, dtype=_message_dtype(size))
-            rec["op"] = Op.MESSAGE
-            rec["len"] = 22 + size
-            rec["ch"] = ch.id
-            rec["seq"] = seq
-            rec["lt"] = lt
-            rec["pt"] = pt
-            rec["data"] = payload
-            lengths = np.full(n, MESSAGE_PREFIX + size, dtype=np.int64)
-            records = rec.tobytes()
+        if isinstance(payload, np.ndarray):  # (n, MESSAGE_PREFIX + size): each message after room for its head
+            width = payload.shape[1]
+            head = payload.view(_head_dtype(width)).reshape(n)
+            head["op"] = Op.MESSAGE
+            head["len"] = width - 9
+            head["ch"] = ch.id
+            head["seq"] = seq
+            head["lt"] = lt
+            head["pt"] = pt
+            lengths = np.full(n, width, dtype=np.int64)
+            records = payload.reshape(-1)  # the rows are the records: no copy
         else:
             parts = []
             for i, data in enumerate(payload):
@@ -274,7 +278,7 @@ class LogWriter:
                 )
                 parts.append(data)
             lengths = np.array([MESSAGE_PREFIX + len(d) for d in payload], dtype=np.int64)
-            records = b"".join(parts)
+            records = np.frombuffer(b"".join(parts), dtype=np.uint8)
         ch.batches.append(_Batch(lt, records, lengths))
         ch.count += n
 
@@ -337,13 +341,13 @@ class LogWriter:
         return self.path
 
     def _write_file(self, f: IO[bytes]) -> None:
-        crc = zlib.crc32(MAGIC)
+        crc = crc32(MAGIC)
         f.write(MAGIC)
         pos = len(MAGIC)
 
         def emit(data: bytes) -> None:
             nonlocal crc, pos
-            crc = zlib.crc32(data, crc)
+            crc = crc32(data, crc)
             f.write(data)
             pos += len(data)
 
@@ -368,7 +372,7 @@ class LogWriter:
             lengths = np.concatenate([b.lengths for _, b in batches])
             chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
             # every batch's records in one buffer; a message is (start, length) in it
-            records = np.frombuffer(b"".join(b.records for _, b in batches), dtype=np.uint8)
+            records = batches[0][1].records if len(batches) == 1 else np.concatenate([b.records for _, b in batches])
             starts = np.cumsum(lengths) - lengths
             order = np.argsort(lt, kind="stable")
             lt, lengths, chan, starts = lt[order], lengths[order], chan[order], starts[order]
@@ -377,13 +381,28 @@ class LogWriter:
             # Cut chunks at chunk_size bytes of records.
             bounds = np.searchsorted(cum, np.arange(self._chunk_size, int(cum[-1]), self._chunk_size), side="left") + 1
             bounds = np.unique(np.concatenate([[0], bounds, [total]]))
-            for a, b in zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True):
-                data = _messages_of(records, starts[a:b], lengths[a:b])
-                rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
-                chunk, index_bytes, ci = build_chunk(data, lt[a:b], rel, chan[a:b], self._compression, self._level, pos)
-                emit(chunk)
-                emit(index_bytes)
-                chunk_indexes.append(ci)
+            spans = list(itertools.pairwise(bounds.tolist()))
+            groups = [spans[i : i + CHUNKS_PER_TASK] for i in range(0, len(spans), CHUNKS_PER_TASK)]
+
+            def squashed(group: list[tuple[int, int]]) -> list[tuple[Any, tuple[bytes, int]]]:
+                out = []
+                for a, b in group:
+                    data = _messages_of(records, starts[a:b], lengths[a:b])
+                    out.append((data, squash(self._compression, data, self._level)))
+                return out
+
+            # Chunks are compressed on a few threads (zstd and CRC-32 release the GIL), a few
+            # groups ahead of the one written, so memory holds only those.
+            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
+                done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, WRITE_THREADS))
+                for (a, b), (data, sq) in zip(spans, done, strict=True):
+                    rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
+                    chunk, index_bytes, ci = build_chunk(
+                        data, lt[a:b], rel, chan[a:b], self._compression, self._level, pos, sq
+                    )
+                    emit(chunk)
+                    emit(index_bytes)
+                    chunk_indexes.append(ci)
 
         write_tail(
             f,
@@ -399,13 +418,32 @@ class LogWriter:
         )
 
 
-def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> bytes:
-    """The messages at ``starts`` (with ``lengths``) of ``records``, back to back: one slice where
+def _ahead(pool: ThreadPoolExecutor, fn: Any, items: list[Any], ahead: int) -> Iterator[Any]:
+    """``fn`` of each item, in order, computed on ``pool`` at most ``ahead`` items in advance."""
+    pending: collections.deque[Any] = collections.deque()
+    for item in items:
+        pending.append(pool.submit(fn, item))
+        if len(pending) > ahead:
+            yield pending.popleft().result()
+    while pending:
+        yield pending.popleft().result()
+
+
+def squash(compression: str, data: Any, level: int) -> tuple[bytes, int]:
+    """A chunk's records compressed (``records.compress``) and their CRC-32. A chunk larger than
+    ``ZSTD_BLOCKS_ABOVE`` is flushed every ``ZSTD_BLOCK`` bytes, so that a cut leaves its first
+    blocks readable; a smaller one is one zstd block (a cut loses at most that chunk)."""
+    block = ZSTD_BLOCK if len(data) > ZSTD_BLOCKS_ABOVE else None
+    return compress(compression, data, level, block), crc32(data)
+
+
+def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> Any:
+    """The messages at ``starts`` (with ``lengths``) of ``records``, back to back: a view where
     they lie in order already (one topic, or topics written in time order), else one gather."""
     s0 = int(starts[0])
     total = int(lengths.sum())
     if starts.size == 1 or bool((starts[1:] == starts[:-1] + lengths[:-1]).all()):
-        return records[s0 : s0 + total].tobytes()
+        return records[s0 : s0 + total].data
     # runs of records that lie back to back (one topic between two of another's) are one slice each
     ends = starts + lengths
     cut = np.flatnonzero(starts[1:] != ends[:-1]) + 1
@@ -416,26 +454,28 @@ def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -
 
 
 def build_chunk(
-    data: bytes,
+    data: Any,
     log_time: np.ndarray,
     rel: np.ndarray,
     chan: np.ndarray,
     compression: str,
     level: int,
     pos: int,
+    squashed: tuple[bytes, int] | None = None,
 ) -> tuple[bytes, bytes, ChunkIndex]:
     """A chunk record of the message records ``data`` (their log times, offsets in ``data`` and
-    channels given), written at file offset ``pos``, its message indexes and its chunk index."""
+    channels given), written at file offset ``pos``, its message indexes and its chunk index;
+    ``squashed`` is ``squash(compression, data, level)`` where it is computed already."""
     t_lo, t_hi = int(log_time.min()), int(log_time.max())
-    body = compress(compression, data, level, ZSTD_BLOCK)
+    body, data_crc = squashed if squashed is not None else squash(compression, data, level)
     comp = compression.encode()
-    head = struct.pack("<QQQI", t_lo, t_hi, len(data), zlib.crc32(data)) + struct.pack("<I", len(comp))
+    head = struct.pack("<QQQI", t_lo, t_hi, len(data), data_crc) + struct.pack("<I", len(comp))
     chunk = struct.pack("<BQ", Op.CHUNK, len(head) + len(comp) + 8 + len(body)) + head + comp
     chunk += struct.pack("<Q", len(body)) + body
     index_offsets: dict[int, int] = {}
     index_parts: list[bytes] = []
     index_start = pos + len(chunk)
-    for cid in np.unique(chan).tolist():
+    for cid in [int(chan[0])] if bool((chan == chan[0]).all()) else np.unique(chan).tolist():
         sel = chan == cid
         pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
         pairs[:, 0] = log_time[sel]
@@ -476,13 +516,13 @@ def write_tail(
     for name, media, data, at, ct in attachments:
         rec = Attachment(at, ct, name, media, data, 0).encode()
         attachment_indexes.append(AttachmentIndex(pos, len(rec), at, ct, len(data), name, media))
-        crc = zlib.crc32(rec, crc)
+        crc = crc32(rec, crc)
         f.write(rec)
         pos += len(rec)
     for name, meta in metadata:
         rec = Metadata(name, meta).encode()
         metadata_indexes.append(MetadataIndex(pos, len(rec), name))
-        crc = zlib.crc32(rec, crc)
+        crc = crc32(rec, crc)
         f.write(rec)
         pos += len(rec)
     f.write(DataEnd(crc).encode())
@@ -522,7 +562,7 @@ def write_tail(
     parts.append(b"".join(o.encode() for o in offsets))
     summary = b"".join(parts)
     footer_head = struct.pack("<BQQQ", Op.FOOTER, 20, summary_start, summary_offset_start)
-    scrc = zlib.crc32(footer_head, zlib.crc32(summary))
+    scrc = crc32(footer_head, crc32(summary))
     f.write(summary)
     f.write(Footer(summary_start, summary_offset_start, scrc).encode())
     f.write(MAGIC)

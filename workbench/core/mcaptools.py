@@ -24,7 +24,6 @@ import mmap
 import os
 import re
 import struct
-import zlib
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +36,7 @@ from workbench.core.files import atomic_file, path_problem
 from workbench.core.logfile import (
     DEFAULT_CHUNK_SIZE,
     LIBRARY,
+    ZSTD_LEVEL,
     FileIndex,
     LogFileError,
     LogReader,
@@ -56,6 +56,7 @@ from workbench.core.records import (
     RecordError,
     Schema,
     chunk_records,
+    crc32,
     default_limits,
     parse,
     scan_chunk,
@@ -398,7 +399,7 @@ class _Out:
         self._emit(b"".join(c.encode() for c in channels))
 
     def _emit(self, data: bytes) -> None:
-        self.crc = zlib.crc32(data, self.crc)
+        self.crc = crc32(data, self.crc)
         self.f.write(data)
         self.pos += len(data)
 
@@ -459,7 +460,7 @@ class _Out:
             s0, s1 = int(b.start[a]), int(b.start[z - 1] + b.length[z - 1])
             rel = b.start[a:z] - s0
             chunk, index_bytes, ci = build_chunk(
-                records[s0:s1], b.log[a:z], rel, b.chan[a:z], self.compression, 1, self.pos
+                records[s0:s1], b.log[a:z], rel, b.chan[a:z], self.compression, ZSTD_LEVEL, self.pos
             )
             self._emit(chunk)
             self._emit(index_bytes)

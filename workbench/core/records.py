@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import struct
 import threading
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -19,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import zstandard
+from isal.isal_zlib import crc32  # zlib's CRC-32, about 3x faster (issue 35: bench/bench_logfile.py)
 
 from workbench.core.errors import LogFileError
 
@@ -340,7 +340,7 @@ class ChunkHeader:
 def encode_chunk(start: int, end: int, records: bytes, compression: str, body: bytes) -> bytes:
     """A Chunk record holding ``body`` (``records`` compressed with ``compression``)."""
     comp = compression.encode()
-    head = struct.pack("<QQQI", start, end, len(records), zlib.crc32(records)) + struct.pack("<I", len(comp)) + comp
+    head = struct.pack("<QQQI", start, end, len(records), crc32(records)) + struct.pack("<I", len(comp)) + comp
     return frame(Op.CHUNK, head + struct.pack("<Q", len(body)) + body)
 
 
@@ -412,7 +412,7 @@ class Attachment:
         return Attachment(lt, ct, name, media, data, c.u32())
 
     def crc_ok(self) -> bool:
-        return not self.crc or zlib.crc32(self._signed()) == self.crc
+        return not self.crc or crc32(self._signed()) == self.crc
 
     def _signed(self) -> bytes:
         return (
@@ -425,7 +425,7 @@ class Attachment:
 
     def encode(self) -> bytes:
         signed = self._signed()
-        return frame(Op.ATTACHMENT, signed + struct.pack("<I", zlib.crc32(signed)))
+        return frame(Op.ATTACHMENT, signed + struct.pack("<I", crc32(signed)))
 
 
 @dataclass(frozen=True)
@@ -768,12 +768,14 @@ def _lz4_bounded(data: bytes, declared: int, where: str, partial: bool) -> bytes
     return bytes(out)
 
 
-def compress(compression: str, data: bytes, level: int = 3, block: int = 16 * 1024) -> bytes:
-    """Compress a chunk's records. zstd is flushed every ``block`` bytes so that a chunk torn by a
-    crash still yields its first blocks."""
+def compress(compression: str, data: Any, level: int = 1, block: int | None = 16 * 1024) -> bytes:
+    """Compress a chunk's records. zstd is flushed every ``block`` bytes (None: in one call) so
+    that a chunk torn by a crash or a cut still yields its first blocks."""
     if compression == "":
-        return data
-    if compression == "zstd":
+        return bytes(data)
+    if compression == "zstd" and block is None:
+        return zstandard.ZstdCompressor(level=level).compress(data)
+    if compression == "zstd" and block is not None:
         cobj = zstandard.ZstdCompressor(level=level).compressobj(size=len(data))
         parts = []
         for i in range(0, len(data), block):
@@ -803,7 +805,7 @@ def chunk_records(buf: Any, offset: int, length: int, where: str, limits: Limits
     """The decompressed records of the Chunk record at ``offset`` (body ``length``), CRC-checked."""
     head = ChunkHeader.parse(buf, offset + 9, length, where)
     data = chunk_data(buf, head, where, limits)
-    if validate_crc and head.uncompressed_crc and zlib.crc32(data) != head.uncompressed_crc:
+    if validate_crc and head.uncompressed_crc and crc32(data) != head.uncompressed_crc:
         raise RecordError(f"{where}: CRC mismatch, the chunk is corrupt")
     return data
 
@@ -848,7 +850,7 @@ def crc_of(buf: Any, start: int, end: int, block: int = 16 << 20) -> int:
     crc = 0
     try:
         for a in range(start, end, block):
-            crc = zlib.crc32(view[a : min(end, a + block)], crc)
+            crc = crc32(view[a : min(end, a + block)], crc)
     finally:
         view.release()
     return crc

@@ -17,7 +17,6 @@ from __future__ import annotations
 import os
 import struct
 import time
-import zlib
 from pathlib import Path
 from typing import IO, Any
 
@@ -28,8 +27,8 @@ from workbench.core.cdr import schema_text
 from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.frames import qos_profile
-from workbench.core.logfile import LIBRARY, MAGIC, build_chunk, write_tail
-from workbench.core.records import Channel, ChunkIndex, Header, Op, Schema
+from workbench.core.logfile import LIBRARY, MAGIC, ZSTD_LEVEL, build_chunk, write_tail
+from workbench.core.records import Channel, ChunkIndex, Header, Op, Schema, crc32
 
 PART = ".part"
 
@@ -70,7 +69,7 @@ class StreamWriter:
         self.closed = False
 
     def _emit(self, data: bytes) -> None:
-        self._crc = zlib.crc32(data, self._crc)
+        self._crc = crc32(data, self._crc)
         self._f.write(data)
         self._pos += len(data)
 
@@ -161,7 +160,7 @@ class StreamWriter:
         lt, chan, length = lt[order], chan[order], length[order]
         data = b"".join(parts[i] for i in order.tolist())
         rel = np.concatenate([[0], np.cumsum(length)[:-1]])
-        chunk, index_bytes, ci = build_chunk(data, lt, rel, chan, self.compression, 3, self._pos)
+        chunk, index_bytes, ci = build_chunk(data, lt, rel, chan, self.compression, ZSTD_LEVEL, self._pos)
         self._emit(chunk)
         self._emit(index_bytes)
         self._f.flush()
