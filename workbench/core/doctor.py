@@ -55,6 +55,7 @@ from workbench.core.records import (
     crc_of,
     decompress,
     default_limits,
+    distinct,
     parse,
     read_footer,
     read_summary,
@@ -276,7 +277,7 @@ def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, l
     if outside.any():
         rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
     per: dict[int, set[int]] = {}
-    for cid in np.unique(found.channel).tolist():
+    for cid in distinct(found.channel):
         sel = found.channel == cid
         per[cid] = set(found.offset[sel].tolist())
         d.times.setdefault(cid, []).append(found.log_time[sel])

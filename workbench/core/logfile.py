@@ -64,6 +64,7 @@ from workbench.core.records import (
     compress,
     crc32,
     default_limits,
+    distinct,
     iter_inner,
     parse,
     read_footer,
@@ -80,7 +81,7 @@ ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside
 ZSTD_BLOCKS_ABOVE = 2 * DEFAULT_CHUNK_SIZE  # chunks larger than this are flushed in blocks
 CHUNKS_PER_TASK = 32  # chunks one compression task takes (a task per 128 KiB chunk costs more than it saves)
 ZSTD_LEVEL = 1  # measured (docs/decisions.md item 38): the ratio of level 3 within 5%, 1.5-2x faster
-WRITE_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed at once
+WRITE_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed (and read) at once
 LIBRARY = f"tracked-workbench/{__version__}"
 
 
@@ -475,7 +476,7 @@ def build_chunk(
     index_offsets: dict[int, int] = {}
     index_parts: list[bytes] = []
     index_start = pos + len(chunk)
-    for cid in [int(chan[0])] if bool((chan == chan[0]).all()) else np.unique(chan).tolist():
+    for cid in distinct(chan):
         sel = chan == cid
         pairs = np.empty((int(sel.sum()), 2), dtype="<u8")
         pairs[:, 0] = log_time[sel]
@@ -1000,16 +1001,24 @@ class LogReader:
             and not (start is not None and ci.message_end_time < start)
             and not (end is not None and ci.message_start_time >= end)
         ]
-        # zstd and crc32 release the GIL: chunks are read and decompressed on a few threads.
-        with ThreadPoolExecutor(max_workers=min(4, os.cpu_count() or 1)) as pool:
-            loaded = (
-                list(pool.map(self._chunk_records, selected))
-                if len(selected) > 8
-                else [self._chunk_records(c) for c in selected]
-            )
+
+        def load(group: list[ChunkIndex]) -> list[tuple[bytes, np.ndarray]]:
+            out = []
+            for ci in group:
+                records = self._chunk_records(ci)
+                out.append((records, self._offsets(ci, info.channel_id, records)))
+            return out
+
+        # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads, in
+        # groups (a task per small chunk costs more than it saves).
+        tasks = [selected[i : i + CHUNKS_PER_TASK] for i in range(0, len(selected), CHUNKS_PER_TASK)]
+        if len(tasks) > 1:
+            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
+                loaded = [x for part in pool.map(load, tasks) for x in part]
+        else:
+            loaded = load(selected)
         sources: list[tuple[str, bytes, np.ndarray]] = []
-        for ci, records in zip(selected, loaded, strict=True):
-            offs = self._offsets(ci, info.channel_id, records)
+        for ci, (records, offs) in zip(selected, loaded, strict=True):
             if offs.size:
                 sources.append((f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs))
         loose = self._loose(info.channel_id)

@@ -610,6 +610,16 @@ def iter_inner(records: Any, where: str) -> Iterator[tuple[int, int, int]]:
         raise RecordError(f"{where}: {n - pos} stray bytes at the end of the chunk")
 
 
+def distinct(values: np.ndarray) -> list[int]:
+    """The distinct values of a small integer array, sorted: one look where all are the same (a
+    chunk of one channel; ``np.unique`` costs about 0.1 ms a call)."""
+    if not values.size:
+        return []
+    if bool((values == values[0]).all()):
+        return [int(values[0])]
+    return [int(v) for v in np.unique(values)]
+
+
 @dataclass
 class ChunkMessages:
     """The messages of one decompressed chunk, as arrays in record order."""
@@ -636,9 +646,10 @@ def scan_chunk(records: Any, where: str, *, complete: bool = True) -> ChunkMessa
     pos, n = 0, len(records)
     arr = np.frombuffer(records, dtype=np.uint8)
     unpack = struct.unpack_from
-    # Runs of equal-size records are found with numpy; where topics interleave, runs are short and
-    # the check costs more than it saves, so after a short run the next records are framed one by one.
-    probe, plain = 16, 0
+    # Runs of equal-size records are found with numpy, the first probe over the whole chunk (one
+    # topic's chunk is one run); where topics interleave, runs are short and the check costs more
+    # than it saves, so after a short run the next records are framed one by one.
+    probe, plain = 4096, 0
     while pos + 9 <= n:  # framing only: the fields of messages are gathered with numpy below
         op, length = unpack("<BQ", records, pos)
         if pos + 9 + length > n:
