@@ -1,15 +1,21 @@
-"""Benchmark: write and read /imu messages with the workbench's columnar MCAP path vs mcap_ros2,
-and check a 100 MB file with ``doctor``.
+"""Benchmark: write and read /imu messages with the workbench's columnar MCAP path, and check a
+100 MB file with ``doctor``, against the peers and against the physical limits, in one run.
 
-Targets (issue 2): write >= 4x ``mcap_ros2.writer.Writer``; read into a polars frame >= 30x
-``mcap_ros2.reader.read_ros2_messages`` (the peer's messages are turned into the same frame).
-Rates are messages per second, medians of several runs. The peers are measured on a smaller
-count in the same run (at ~12k msg/s a million messages would take minutes per repetition);
-a per-message rate does not depend on the count.
+Peers: ``mcap_ros2``'s writer and reader (issue 2's targets: write >= 4x, read into a polars
+frame >= 30x; issue 35's: >= 30x and >= 100x), mcap-ros2-support-fast with small-mcap (a faster
+pure-Python ROS 2 codec), rosbags' CDR deserializer over the ``mcap`` package's reader, and for
+``doctor`` the ``mcap`` package's reader validating CRCs while it iterates every message (the Go
+mcap CLI cannot be installed here). Every peer's messages become the same polars frame.
 
-Issue 12 adds ``doctor`` throughput (MB/s) on a 100 MB file (10 MB with --quick) beside the
-``mcap`` Python package's reader validating CRCs while it iterates every message (the Go mcap
-CLI cannot be installed here: no Go toolchain and no package of it in the registries).
+Limits (issue 35): the file's own chunks, timed alone on one thread in the same run: zstd at
+level 1 compressing each chunk's records (write: goal 70% of it), decompressing them (read into
+polars: goal 50%), decompressing them and their CRC-32 (doctor: goal 50%). The workbench uses two
+threads where it can; the limits are one thread's, as the issue defines them.
+
+Rates are messages per second (doctor: MB/s), medians of several runs. The peers are measured
+on a smaller count (at ~10k msg/s a million messages would take minutes per repetition); a
+per-message rate does not depend on the count. Absolute rates vary 2-3x on shared machines:
+compare the ratios of one run.
 
     python bench/bench_logfile.py [--quick] [--json]
 """

@@ -74,12 +74,13 @@ from workbench.core.records import (
     walk,
 )
 
-# 128 KiB of uncompressed records per chunk: a 1 s range query reads only a few small chunks,
-# while whole-file reads still see zstd ratios close to those of 1 MiB chunks.
-DEFAULT_CHUNK_SIZE = 128 * 1024
+# 1 MiB of uncompressed records per chunk (docs/decisions.md item 38): per-chunk work dominates
+# small chunks; against 128 KiB, a whole read takes half the time, a write 0.8 and a 1 s range
+# query 0.5, at the same compression ratio.
+DEFAULT_CHUNK_SIZE = 1024 * 1024
 ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside a large chunk
 ZSTD_BLOCKS_ABOVE = 2 * DEFAULT_CHUNK_SIZE  # chunks larger than this are flushed in blocks
-CHUNKS_PER_TASK = 32  # chunks one compression task takes (a task per 128 KiB chunk costs more than it saves)
+CHUNKS_PER_TASK = 4  # chunks one thread's task takes (a task per small chunk costs more than it saves)
 ZSTD_LEVEL = 1  # measured (docs/decisions.md item 38): the ratio of level 3 within 5%, 1.5-2x faster
 WRITE_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed (and read) at once
 LIBRARY = f"tracked-workbench/{__version__}"
