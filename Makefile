@@ -56,6 +56,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_twin.py
 	$(BIN)/python bench/bench_live.py
 	$(BIN)/python bench/bench_scale.py
+	$(BIN)/python bench/bench_mcaptools.py
+	$(BIN)/python bench/bench_bigfile.py
 
 bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_logfile.py --quick
@@ -67,6 +69,8 @@ bench-quick: $(STAMP)
 	$(BIN)/python bench/bench_twin.py --quick
 	$(BIN)/python bench/bench_live.py --quick
 	$(BIN)/python bench/bench_scale.py --quick
+	$(BIN)/python bench/bench_mcaptools.py --quick
+	$(BIN)/python bench/bench_bigfile.py --quick
 
 clean:
 	rm -rf $(VENV) demo_out .mypy_cache .ruff_cache .pytest_cache
