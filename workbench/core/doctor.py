@@ -144,8 +144,10 @@ class _Data:
     schemas: dict[int, Schema] = field(default_factory=dict)
     channels: dict[int, Channel] = field(default_factory=dict)
     chunks: dict[int, tuple[int, ChunkHeader]] = field(default_factory=dict)  # offset -> (record length, header)
-    chunk_messages: dict[int, dict[int, set[int]]] = field(default_factory=dict)  # chunk -> channel -> offsets
-    message_indexes: dict[int, dict[int, set[int]]] = field(default_factory=dict)
+    # chunk -> channel -> offsets of its messages, sorted and distinct (arrays: a set of Python ints
+    # is ~70 bytes a message, 0.5 GB for an hour of 1 kHz IMU)
+    chunk_messages: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
+    message_indexes: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
     times: dict[int, list[np.ndarray]] = field(default_factory=dict)  # channel -> log times, in file order
     attachments: dict[int, tuple[int, str]] = field(default_factory=dict)  # offset -> (length, name)
     integrity_warnings: list[str] = field(default_factory=list)  # from an ingest's integrity report
@@ -276,10 +278,10 @@ def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, l
     outside = (found.log_time < head.message_start_time) | (found.log_time > head.message_end_time)
     if outside.any():
         rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
-    per: dict[int, set[int]] = {}
+    per: dict[int, np.ndarray] = {}
     for cid in distinct(found.channel):
         sel = found.channel == cid
-        per[cid] = set(found.offset[sel].tolist())
+        per[cid] = np.unique(found.offset[sel])
         d.times.setdefault(cid, []).append(found.log_time[sel])
     d.chunk_messages[off] = per
     return 0
@@ -294,7 +296,7 @@ def _add_message_index(body: Any, off: int, last_chunk: int | None, d: _Data, re
     except RecordError as err:
         rep.problems.append(f"record at byte {off}: {err}")
         return
-    d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = set(mi.entries[:, 1].tolist())
+    d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = np.unique(mi.entries[:, 1].astype(np.int64))
 
 
 def _check_record(buf: Any, op: int, off: int, length: int, body: Any, d: _Data, rep: DoctorReport) -> None:
@@ -467,7 +469,8 @@ def _check_message_indexes(d: _Data, rep: DoctorReport) -> None:
             if per:
                 rep.warnings.append(f"chunk at byte {coff} has no message index")
             continue
-        if {k: v for k, v in idx.items() if v} != per:
+        listed = {k: v for k, v in idx.items() if v.size}
+        if set(listed) != set(per) or not all(np.array_equal(listed[k], per[k]) for k in per):
             rep.problems.append(f"chunk at byte {coff}: message index does not match the messages it holds")
 
 
