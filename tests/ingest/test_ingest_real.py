@@ -3,6 +3,8 @@ paths contained. Counts are checked against independent readers (rosbags, pyulog
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import math
 import subprocess
@@ -145,36 +147,33 @@ def test_dataflash_with_two_imus_chooses_one_and_keeps_both(tmp_path: Path) -> N
     assert forced["reports"][0]["topics"]["/imu"]["source"] == "IMU2"
 
 
+def _cli(*argv: str) -> tuple[int, str, str]:
+    """``workbench ARGV`` in this process (an exception escaping it fails the test, as a traceback
+    would): exit code, stdout, stderr. In-process: 23 commands at ~1 s of start-up each otherwise."""
+    from workbench.cli import main  # noqa: PLC0415
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return code, out.getvalue(), err.getvalue()
+
+
 @needs_field_logs
 def test_analyses_run_or_say_what_is_missing_on_every_ingested_log(tmp_path: Path) -> None:
     rows = ingest([str(FIELD)], tmp_path / "camp", progress=False)
     assert all(r["status"] == "ingested" for r in rows), [r.get("error") for r in rows]
     for r in rows:
         for cmd in (["analyze", "stability", r["path"]], ["analyze", "peaks", r["path"]]):
-            res = subprocess.run(
-                [sys.executable, "-m", "workbench.cli", *cmd],
-                check=False,
-                capture_output=True,
-                text=True,
-                cwd=ROOT,
-                timeout=120,
-            )
-            assert "Traceback" not in res.stderr, (cmd, res.stderr[-2000:])
-            assert res.returncode in (0, 2), (cmd, res.stderr)
-            if res.returncode == 2:
-                assert len(res.stderr.strip().splitlines()) == 1, res.stderr
-            assert " -0.00 " not in res.stdout and " -0 " not in res.stdout
-    res = subprocess.run(
-        [sys.executable, "-m", "workbench.cli", "analyze", "peaks", str(tmp_path / "camp")],
-        check=False,
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-    )
+            code, out, err = _cli(*cmd)
+            assert code in (0, 2), (cmd, err)
+            if code == 2:
+                assert len(err.strip().splitlines()) == 1, err
+            assert " -0.00 " not in out and " -0 " not in out
+    code, out, err = _cli("analyze", "peaks", str(tmp_path / "camp"))
     # a campaign folder: the runs with an IMU analysed, each other one named with why it was passed over
-    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
-    assert "csv_erle_rover_circles18_5_31_encoder_data" in res.stderr and "no /imu topic" in res.stderr
-    assert "wetexplorer" in res.stdout
+    assert code == 0, err
+    assert "csv_erle_rover_circles18_5_31_encoder_data" in err and "no /imu topic" in err
+    assert "wetexplorer" in out
 
 
 # ------------------------------------------------------------------ ROS 1 bags built here
