@@ -10,9 +10,9 @@ import math
 
 import numpy as np
 import polars as pl
-from scipy.signal import savgol_filter
 
 from workbench.core.config import AnalysisConfig
+from workbench.core.stats import savgol_derivative
 
 
 def segments(t_ns: np.ndarray, gap_factor: float) -> list[tuple[int, int]]:
@@ -50,7 +50,7 @@ def derivative(
         if b - a < win:
             continue
         h = win // 2 if centred else 0
-        out[a + h : b - h] = savgol_filter(v[a:b], win, cfg.savgol_order, deriv=1, delta=dt, axis=0)[h : b - a - h]
+        out[a + h : b - h] = savgol_derivative(v[a:b], win, cfg.savgol_order, dt)[h : b - a - h]
     return out
 
 

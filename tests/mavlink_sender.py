@@ -33,6 +33,7 @@ def main() -> int:
         help="after each valid datagram, with this probability, a hostile one: random bytes, a truncated "
         "packet, a flipped bit, or garbage that starts with a MAVLink magic byte and claims a length (seeded)",
     )
+    ap.add_argument("--say-start", action="store_true", help="print 'sending' when the first message goes out")
     a = ap.parse_args()
     import random  # noqa: PLC0415
 
@@ -42,6 +43,8 @@ def main() -> int:
     sent: dict[str, int] = {}
     n = int(a.seconds * a.rate)
     start = time.perf_counter()
+    if a.say_start:
+        print("sending", flush=True)
     garbage_every = max(1, n // a.garbage) if a.garbage else 0
 
     def send(msg: object, kind: str) -> None:

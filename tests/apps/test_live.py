@@ -131,8 +131,9 @@ def test_sigkill_loses_at_most_the_last_second(tmp_path: Path) -> None:
     rec = live(port, out, 30.0)
     wait_listening(port)
     sender = subprocess.Popen(
-        [sys.executable, str(SENDER), "127.0.0.1", str(port), "5.0"], stdout=subprocess.PIPE, text=True
+        [sys.executable, str(SENDER), "127.0.0.1", str(port), "5.0", "--say-start"], stdout=subprocess.PIPE, text=True
     )
+    assert sender.stdout is not None and sender.stdout.readline().strip() == "sending"  # (its imports take a while)
     time.sleep(3.0)
     killed_at = time.time_ns()
     rec.send_signal(signal.SIGKILL)
@@ -260,13 +261,27 @@ def test_the_rerun_view_gets_batches_the_vehicle_and_the_critical_line(
     assert sent["/plots/dse/critical"] == 1 and sent["/plots/expert/condition/live"] == 1
 
 
-def test_the_online_slope_weights_are_scipys_savgol() -> None:
-    """The live DSE's differentiator (numpy, so that the first full window does not wait about
-    2 s for scipy.signal to import) gives scipy's Savitzky-Golay derivative coefficients."""
-    from scipy.signal import savgol_coeffs  # noqa: PLC0415
+def test_the_savgol_differentiator_is_scipys() -> None:
+    """The differentiator of the analysis and the live DSE (numpy, so that no command waits 2-3 s
+    for scipy.signal to import) gives scipy's Savitzky-Golay derivative, ends included."""
+    from scipy.signal import savgol_coeffs, savgol_filter  # noqa: PLC0415
 
-    from workbench.live.online import savgol_slope_weights  # noqa: PLC0415
+    from workbench.core.stats import savgol_derivative, savgol_weights  # noqa: PLC0415
 
-    for window, order, delta in ((9, 2, 0.01), (9, 3, 0.01), (5, 1, 0.02), (11, 4, 0.005)):
+    rng = np.random.default_rng(3)
+    for window, order, delta in ((9, 2, 0.01), (9, 3, 0.01), (5, 1, 0.02), (11, 4, 0.005), (5, 2, 0.004)):
         want = savgol_coeffs(window, order, deriv=1, delta=delta, use="dot")
-        assert np.allclose(savgol_slope_weights(window, order, delta), want, rtol=1e-7, atol=1e-9 / delta)
+        assert np.allclose(savgol_weights(window, order, delta)[window // 2], want, rtol=1e-7, atol=1e-9 / delta)
+        v = np.cumsum(rng.normal(size=(200, 3)), axis=0)
+        got = savgol_derivative(v, window, order, delta)
+        ref = savgol_filter(v, window, order, deriv=1, delta=delta, axis=0)
+        assert np.allclose(got, ref, rtol=1e-9, atol=1e-9 / delta)
+        assert np.allclose(savgol_derivative(v[:, 0], window, order, delta), ref[:, 0], rtol=1e-9, atol=1e-9 / delta)
+
+
+def test_differentiating_does_not_import_scipy_signal() -> None:
+    """scipy.signal takes 2-3 s to import: neither the analysis's derivatives (which the data set,
+    the closed loop and most analyses import) nor the live DSE may pull it in."""
+    code = "import sys, analysis.dataset, workbench.live.online; print('scipy.signal' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
+    assert out.stdout.strip() == "False"

@@ -55,3 +55,36 @@ def allan_deviation(x: np.ndarray, rate_hz: float, taus_s: np.ndarray) -> np.nda
         t = m / rate_hz
         out[j] = math.sqrt(float(np.sum(d * d)) / (2.0 * t * t * d.size))
     return out
+
+
+def savgol_weights(window: int, order: int, delta_s: float) -> np.ndarray:
+    """(window, window) weights: row j, dotted with ``window`` evenly spaced samples (oldest
+    first, ``delta_s`` apart), gives the first derivative at sample j of their least-squares
+    polynomial of ``order`` (a Savitzky-Golay differentiator; row ``window // 2`` is scipy's
+    ``savgol_coeffs(window, order, deriv=1, delta=delta_s, use="dot")``). Numpy only: scipy.signal
+    takes 2-3 s to import, which every command that differentiates paid."""
+    if window % 2 == 0 or window <= order:
+        raise ValueError(f"a Savitzky-Golay window must be odd and longer than the order, got {window}, {order}")
+    x = (np.arange(window) - window // 2) * delta_s
+    coef = np.linalg.pinv(np.vander(x, order + 1, increasing=True))  # samples -> polynomial coefficients
+    powers = np.arange(1, order + 1)
+    slope = np.zeros((window, order + 1))
+    slope[:, 1:] = powers * x[:, None] ** (powers - 1)  # coefficients -> derivative at each x
+    return np.asarray(slope @ coef)
+
+
+def savgol_derivative(v: np.ndarray, window: int, order: int, delta_s: float) -> np.ndarray:
+    """d(v)/dt along axis 0 of ``v`` ((n,) or (n, k), n >= window): scipy's
+    ``savgol_filter(v, window, order, deriv=1, delta=delta_s, axis=0)`` in its default mode
+    ('interp': the first and last ``window // 2`` samples take the derivative of the polynomial
+    fitted to the first or last window)."""
+    a = np.asarray(v, dtype=np.float64)
+    n, h = a.shape[0], window // 2
+    if n < window:
+        raise ValueError(f"{n} samples are fewer than the window of {window}")
+    w = savgol_weights(window, order, delta_s)
+    out = np.empty_like(a)
+    out[h : n - h] = np.lib.stride_tricks.sliding_window_view(a, window, axis=0) @ w[h]
+    out[:h] = np.tensordot(w[:h], a[:window], axes=(1, 0))
+    out[n - h :] = np.tensordot(w[window - h :], a[n - window :], axes=(1, 0))
+    return out

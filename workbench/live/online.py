@@ -27,18 +27,10 @@ import numpy as np
 from workbench.core import stability
 from workbench.core.config import Config
 from workbench.core.frames import rpy_of_quat
+from workbench.core.stats import savgol_weights
 
 LEVELS = ("clear", "warning", "critical")
 WARN, CLEAR = 0.8, 0.9
-
-
-def savgol_slope_weights(window: int, order: int, delta_s: float) -> np.ndarray:
-    """Weights that give, dotted with ``window`` evenly spaced samples (oldest first), the first
-    derivative at the middle one of their least-squares polynomial of ``order``: scipy's
-    ``savgol_coeffs(window, order, deriv=1, delta=delta_s, use="dot")``, without importing
-    scipy.signal (about 2 s, which stalled a live stream at its first full window)."""
-    x = (np.arange(window) - window // 2) * delta_s
-    return np.linalg.pinv(np.vander(x, order + 1, increasing=True))[1]
 
 
 @dataclass
@@ -55,7 +47,7 @@ class OnlineStability:
     def _weights(self, window: int, dt_ns: int) -> np.ndarray:
         c = self._coeffs.get((window, dt_ns))
         if c is None:
-            c = savgol_slope_weights(window, self.cfg.analysis.savgol_order, dt_ns / 1e9)
+            c = savgol_weights(window, self.cfg.analysis.savgol_order, dt_ns / 1e9)[window // 2]
             self._coeffs[(window, dt_ns)] = c
         return c
 
