@@ -39,6 +39,7 @@ from analysis.frames import AnalysisError, topic_frame
 from workbench.core.config import Config
 from workbench.core.frames import enu_of, valid_fixes, yaw_of_quats
 from workbench.core.logfile import LogReader
+from workbench.core.stats import t95
 
 GRID_HZ = 20.0
 MAX_LAG_S = 3.0
@@ -591,7 +592,7 @@ def _icr_offset(path: str | Path) -> tuple[float | None, list[float] | None, str
     if np.all(x == 0):
         return None, None, "/odom reports no lateral velocity (a wheel odometry cannot see the ICR)"
     m, se = float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(x.size))
-    h = float(stats.t.ppf(0.975, x.size - 1)) * se
+    h = t95(x.size - 1) * se
     return m, [m - h, m + h], None
 
 
@@ -619,7 +620,7 @@ def kinematics_fit(path: str | Path, config: Config, radius: float | None = None
         raise AnalysisError(f"{path}: fewer than 10 turning samples with track speeds and yaw rate")
     res = stats.linregress(dv[ok], w[ok])
     slope, se = float(res.slope), float(res.stderr)
-    tcrit = float(stats.t.ppf(0.975, int(ok.sum()) - 2))
+    tcrit = t95(int(ok.sum()) - 2)
     lo, hi = slope - tcrit * se, slope + tcrit * se
     width = 1.0 / slope if slope else float("inf")
     ci = sorted([1.0 / hi if hi else float("inf"), 1.0 / lo if lo else float("inf")]) if lo * hi > 0 else None

@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.core.stats import t95
+
 GRID_S = 0.01  # the common grid: 100 Hz
 DETREND_S = 2.0  # moving mean removed before correlating
 MIN_OVERLAP_S = 10.0
@@ -285,7 +287,7 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
     notes = []
     if len(lags) >= 3:
         coef, cov = _robust_line(np.array(centres), np.array(lags))
-        tq = _t95(max(1, len(lags) - 2))
+        tq = t95(max(1, len(lags) - 2))
         offset_s, drift = float(coef[0]), float(coef[1])
         off_ci = tq * math.sqrt(max(cov[0, 0], 0.0))
         drift_ci = tq * math.sqrt(max(cov[1, 1], 0.0)) * 1e6
@@ -336,16 +338,6 @@ def _robust_line(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _refuse(base: Alignment, reason: str) -> Alignment:
     return Alignment(False, reason, base.ref, base.other, r=base.r, second_r=base.second_r, overlap_s=base.overlap_s)
-
-
-def _t95(dof: int) -> float:
-    """The two-sided 95% t quantile (scipy where it is, else a close approximation)."""
-    try:
-        from scipy.stats import t as student  # noqa: PLC0415
-
-        return float(student.ppf(0.975, dof))
-    except ImportError:  # pragma: no cover
-        return 1.96 + 2.4 / dof
 
 
 __all__ = ["Alignment", "Signal", "align"]

@@ -88,3 +88,12 @@ def savgol_derivative(v: np.ndarray, window: int, order: int, delta_s: float) ->
     out[:h] = np.tensordot(w[:h], a[:window], axes=(1, 0))
     out[n - h :] = np.tensordot(w[window - h :], a[n - window :], axes=(1, 0))
     return out
+
+
+def t95(dof: int) -> float:
+    """The two-sided 95% quantile of Student's t with ``dof`` degrees of freedom (scipy.special's
+    ``stdtrit``: the same number as ``scipy.stats.t.ppf(0.975, dof)`` without the 2 s of importing
+    scipy.stats)."""
+    from scipy.special import stdtrit  # noqa: PLC0415 - about 1 s to import, for the few callers
+
+    return float(stdtrit(dof, 0.975))

@@ -22,6 +22,7 @@ from analysis.dataset import read_info
 from analysis.frames import AnalysisError
 from workbench.core.files import write_text_atomic
 from workbench.core.plots import pyplot, save_figure
+from workbench.core.stats import t95
 from workbench.model.fits import run_fits, split_overrides
 from workbench.model.registry import NETWORKS, SPECS, ModelError
 from workbench.model.train import TrainOptions, models_dir
@@ -46,9 +47,7 @@ def interval(values: list[float]) -> dict[str, Any]:
     mean = float(v.mean())
     if v.size < 2:
         return {"mean": mean, "ci95": [mean, mean], "values": v.tolist()}
-    from scipy import stats  # noqa: PLC0415
-
-    half = float(stats.t.ppf(0.975, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    half = t95(v.size - 1) * float(v.std(ddof=1)) / math.sqrt(v.size)
     return {"mean": mean, "ci95": [mean - half, mean + half], "values": v.tolist()}
 
 
