@@ -23,6 +23,7 @@ os.environ.setdefault("RAY_AUTH_TOKEN", secrets.token_hex(16))
 SLOW_FIRST = (
     "test_model.py",
     "test_readme.py",
+    "test_guides.py",
     "test_dagger.py",
     "test_cli.py",
     "test_ingest_real.py",

@@ -50,8 +50,18 @@ def test_the_pages_show_every_command() -> None:
         assert f"]({page})" in (ROOT / "README.md").read_text(), f"the README does not point to {page}"
 
 
-@pytest.mark.parametrize("page", PAGES)
+# The pages are run by two files, so that pytest-xdist (--dist loadfile) puts them on both
+# workers: the learning guide and the README here, the other guides in test_guides.py.
+HERE = ["README.md", "docs/guide/learning.md"]
+
+
+@pytest.mark.parametrize("page", HERE)
 def test_every_command_of_a_page_runs(page: str, tmp_path: Path) -> None:
+    run_page(page, tmp_path)
+
+
+def run_page(page: str, tmp_path: Path) -> None:
+    """Every workbench command of ``page``, in order, in ``tmp_path`` (beside ``sample_logs/``)."""
     (tmp_path / "sample_logs").symlink_to(ROOT / "sample_logs")
     for argv in page_commands(page):
         p = subprocess.run(
