@@ -281,7 +281,7 @@ def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, l
     per: dict[int, np.ndarray] = {}
     for cid in distinct(found.channel):
         sel = found.channel == cid
-        per[cid] = np.unique(found.offset[sel])
+        per[cid] = found.offset[sel]  # sorted and distinct already (scan_chunk)
         d.times.setdefault(cid, []).append(found.log_time[sel])
     d.chunk_messages[off] = per
     return 0

@@ -82,7 +82,7 @@ ZSTD_BLOCK = 16 * 1024  # zstd blocks are flushed every 16 KiB of records inside
 ZSTD_BLOCKS_ABOVE = 2 * DEFAULT_CHUNK_SIZE  # chunks larger than this are flushed in blocks
 CHUNKS_PER_TASK = 4  # chunks one thread's task takes (a task per small chunk costs more than it saves)
 ZSTD_LEVEL = 1  # measured (docs/decisions.md item 38): the ratio of level 3 within 5%, 1.5-2x faster
-WRITE_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed (and read) at once
+IO_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed (and read) at once
 LIBRARY = f"tracked-workbench/{__version__}"
 
 
@@ -395,8 +395,8 @@ class LogWriter:
 
             # Chunks are compressed on a few threads (zstd and CRC-32 release the GIL), a few
             # groups ahead of the one written, so memory holds only those.
-            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
-                done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, WRITE_THREADS))
+            with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
+                done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, IO_THREADS))
                 for (a, b), (data, sq) in zip(spans, done, strict=True):
                     rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
                     chunk, index_bytes, ci = build_chunk(
@@ -434,7 +434,7 @@ def _ahead(pool: ThreadPoolExecutor, fn: Any, items: list[Any], ahead: int) -> I
 def squash(compression: str, data: Any, level: int) -> tuple[bytes, int]:
     """A chunk's records compressed (``records.compress``) and their CRC-32. A chunk larger than
     ``ZSTD_BLOCKS_ABOVE`` is flushed every ``ZSTD_BLOCK`` bytes, so that a cut leaves its first
-    blocks readable; a smaller one is one zstd block (a cut loses at most that chunk)."""
+    blocks readable; a smaller one is compressed in one call (a cut loses at most that chunk)."""
     block = ZSTD_BLOCK if len(data) > ZSTD_BLOCKS_ABOVE else None
     return compress(compression, data, level, block), crc32(data)
 
@@ -1014,7 +1014,7 @@ class LogReader:
         # groups (a task per small chunk costs more than it saves).
         tasks = [selected[i : i + CHUNKS_PER_TASK] for i in range(0, len(selected), CHUNKS_PER_TASK)]
         if len(tasks) > 1:
-            with ThreadPoolExecutor(max_workers=WRITE_THREADS) as pool:
+            with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
                 loaded = [x for part in pool.map(load, tasks) for x in part]
         else:
             loaded = load(selected)

@@ -612,7 +612,7 @@ def iter_inner(records: Any, where: str) -> Iterator[tuple[int, int, int]]:
 
 def distinct(values: np.ndarray) -> list[int]:
     """The distinct values of a small integer array, sorted: one look where all are the same (a
-    chunk of one channel; ``np.unique`` costs about 0.1 ms a call)."""
+    chunk of one channel; ``np.unique`` costs about 0.15 ms a call)."""
     if not values.size:
         return []
     if bool((values == values[0]).all()):
@@ -779,14 +779,14 @@ def _lz4_bounded(data: bytes, declared: int, where: str, partial: bool) -> bytes
     return bytes(out)
 
 
-def compress(compression: str, data: Any, level: int = 1, block: int | None = 16 * 1024) -> bytes:
+def compress(compression: str, data: Any, level: int, block: int | None) -> bytes:
     """Compress a chunk's records. zstd is flushed every ``block`` bytes (None: in one call) so
     that a chunk torn by a crash or a cut still yields its first blocks."""
     if compression == "":
         return bytes(data)
-    if compression == "zstd" and block is None:
-        return zstandard.ZstdCompressor(level=level).compress(data)
-    if compression == "zstd" and block is not None:
+    if compression == "zstd":
+        if block is None:
+            return zstandard.ZstdCompressor(level=level).compress(data)
         cobj = zstandard.ZstdCompressor(level=level).compressobj(size=len(data))
         parts = []
         for i in range(0, len(data), block):
