@@ -1,10 +1,13 @@
 """A data set's steps as a LeRobot v3.0 data set (the layout ``LeRobotDataset`` opens).
 
-One episode per run, in split order (train, then val, then test), so the splits are episode
-ranges in ``meta/info.json``. Per frame: ``observation.state`` (the 12 features, float32, named),
-``action`` (the 2 drive-wheel speeds, float32), ``timestamp`` (s from the run's first step),
-``frame_index``, ``episode_index``, ``index`` and ``task_index``; one task per slope kind.
-Written with pyarrow only: LeRobot itself is not needed to write it.
+One LeRobot episode per data set episode, in split order (train, then val, then test), so the
+splits are episode ranges in ``meta/info.json``. Per frame: ``observation.state`` (the features,
+float32, named), ``action`` (the targets, float32, named; a data set without actions has none),
+``timestamp`` (s from the episode's first grid step: a dropped step leaves its gap),
+``frame_index``, ``episode_index``, ``index`` and ``task_index``. The episodes' metadata carry
+where each came from (``workbench/run_id``, ``workbench/episode_id``, ``workbench/start_ns``,
+``workbench/synthetic``), which ``workbench ingest`` reads back. Written with pyarrow only:
+LeRobot itself is not needed to write it.
 """
 
 from __future__ import annotations
@@ -27,7 +30,9 @@ TASKS = {
     "downhill": "avoid obstacles descending a slope",
     "cross": "avoid obstacles across a slope",
 }
-_DATA = "data/chunk-000/file-000.parquet"
+_DATA = "data/chunk-{chunk:03d}/file-{file:03d}.parquet"
+CHUNK_FILES = 1000  # files per chunk folder (LeRobot's chunks_size)
+FILE_MB = 100  # the most one data file holds (LeRobot's data_files_size_in_mb)
 _EPISODES = "meta/episodes/chunk-000/file-000.parquet"
 
 
@@ -41,7 +46,10 @@ def _pa() -> Any:
 
 
 def _stats(a: np.ndarray) -> dict[str, list[Any]]:
-    s = summary_stats(a.reshape(a.shape[0], -1))
+    """A feature's statistics over its complete frames (a masked frame's NaN left out)."""
+    flat = a.reshape(a.shape[0], -1)
+    ok = np.isfinite(flat).all(axis=1) if flat.dtype.kind == "f" else np.ones(flat.shape[0], dtype=bool)
+    s = summary_stats(flat if ok.all() else flat[ok])
     return {k: (v if isinstance(v, list) else [v]) for k, v in s.items()}
 
 
@@ -52,62 +60,85 @@ def write_lerobot(
     order: list[str],
     fps: int,
     features: tuple[str, ...] = FEATURES,
+    targets: tuple[str, ...] = TARGETS,
+    tasks: dict[str, str] | None = None,
+    robot_type: str = "tracked_transport_vehicle",
+    file_mb: float = FILE_MB,
 ) -> None:
-    """Write the runs of ``order`` (their steps from ``steps``) under ``root``."""
+    """Write the episodes of ``order`` (ids of ``episodes``' ``episode_id``, their steps from
+    ``steps``) under ``root``; ``tasks``: each episode's task text (default: by slope kind)."""
     pa, pq = _pa()
-    kinds = dict(zip(episodes["run_id"].to_list(), episodes["slope_kind"].to_list(), strict=True))
-    splits = dict(zip(episodes["run_id"].to_list(), episodes["split"].to_list(), strict=True))
-    task_names = sorted({kinds[r] for r in order}, key=list(TASKS).index)
-    task_index = {k: i for i, k in enumerate(task_names)}
-    part = steps.filter(pl.col("run_id").is_in(order))
-    part = part.join(
-        pl.DataFrame({"run_id": order, "episode_index": np.arange(len(order), dtype=np.int64)}), on="run_id"
-    )
+    rows = {r["episode_id"]: r for r in episodes.iter_rows(named=True)}
+    task_of = tasks or {e: TASKS[rows[e]["slope_kind"]] for e in order}
+    names = list(dict.fromkeys(sorted(task_of[e] for e in order))) if tasks else None
+    if names is None:  # by slope kind, in the paper's order
+        kinds = sorted({rows[e]["slope_kind"] for e in order}, key=list(TASKS).index)
+        names = [TASKS[k] for k in kinds]
+    task_index = {t: i for i, t in enumerate(names)}
+    key = "episode_id" if "episode_id" in steps.columns else "run_id"
+    part = steps.filter(pl.col(key).is_in(order))
+    part = part.join(pl.DataFrame({key: order, "episode_index": np.arange(len(order), dtype=np.int64)}), on=key)
     part = part.sort("episode_index", "step")
     n = part.height
-    state = part.select(features).to_numpy().astype(np.float32)
-    action = part.select(TARGETS).to_numpy().astype(np.float32)
-    frame = part["step"].to_numpy().astype(np.int64)
+    step = part["step"].to_numpy().astype(np.int64)
     ep = part["episode_index"].to_numpy().astype(np.int64)
-    task = np.array([task_index[kinds[r]] for r in part["run_id"].to_list()], dtype=np.int64)
+    starts = np.searchsorted(ep, np.arange(len(order)))
+    first = np.repeat(step[starts], np.diff(np.r_[starts, n])) if n else step
+    frame = np.arange(n, dtype=np.int64) - np.repeat(starts, np.diff(np.r_[starts, n])) if n else step
     cols: dict[str, np.ndarray] = {
-        "observation.state": state,
-        "action": action,
-        "timestamp": (frame / fps).astype(np.float32),
+        "observation.state": part.select(features).to_numpy().astype(np.float32),
+        **({"action": part.select(targets).to_numpy().astype(np.float32)} if targets else {}),
+        "timestamp": ((step - first) / fps).astype(np.float32),
         "frame_index": frame,
         "episode_index": ep,
         "index": np.arange(n, dtype=np.int64),
-        "task_index": task,
+        "task_index": np.array([task_index[task_of[order[e]]] for e in ep.tolist()], dtype=np.int64),
     }
     arrays = {
         k: pa.FixedSizeListArray.from_arrays(pa.array(v.ravel()), v.shape[1]) if v.ndim == 2 else pa.array(v)
         for k, v in cols.items()
     }
-    (root / "data" / "chunk-000").mkdir(parents=True)
-    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
-    pq.write_table(pa.table(arrays), root / _DATA)
-
-    starts = np.searchsorted(ep, np.arange(len(order)))
     ends = np.r_[starts[1:], n]
+    # data files of at most file_mb (whole episodes: a file closes before the episode that would
+    # pass the size), chunks of CHUNK_FILES files, as LeRobot lays them out
+    per_frame = sum(v.itemsize * (v.shape[1] if v.ndim == 2 else 1) for v in cols.values())
+    budget = max(1, int(file_mb * (1 << 20)) // max(per_frame, 1))
+    file_of = np.zeros(len(order), dtype=np.int64)
+    k, used = 0, 0
+    for i, (a, b) in enumerate(zip(starts, ends, strict=True)):
+        if used and used + (b - a) > budget:
+            k, used = k + 1, 0
+        file_of[i], used = k, used + (b - a)
+    table = pa.table(arrays)
+    for f in range(int(file_of.max()) + 1 if len(order) else 1):
+        mine = np.nonzero(file_of == f)[0]
+        lo, hi = (int(starts[mine[0]]), int(ends[mine[-1]])) if mine.size else (0, 0)
+        path = root / _DATA.format(chunk=f // CHUNK_FILES, file=f % CHUNK_FILES)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        pq.write_table(table.slice(lo, hi - lo), path)
+    (root / "meta" / "episodes" / "chunk-000").mkdir(parents=True)
     ep_cols: dict[str, Any] = {
         "episode_index": pa.array(np.arange(len(order), dtype=np.int64)),
-        "tasks": pa.array([[TASKS[kinds[r]]] for r in order], type=pa.list_(pa.string())),
+        "tasks": pa.array([[task_of[e]] for e in order], type=pa.list_(pa.string())),
         "length": pa.array((ends - starts).astype(np.int64)),
-        "data/chunk_index": pa.array(np.zeros(len(order), dtype=np.int64)),
-        "data/file_index": pa.array(np.zeros(len(order), dtype=np.int64)),
+        "data/chunk_index": pa.array(file_of // CHUNK_FILES),
+        "data/file_index": pa.array(file_of % CHUNK_FILES),
         "dataset_from_index": pa.array(starts.astype(np.int64)),
         "dataset_to_index": pa.array(ends.astype(np.int64)),
     }
     per_ep = {k: [_stats(v[a:b]) for a, b in zip(starts, ends, strict=True)] for k, v in cols.items()}
-    for key, rows in per_ep.items():
-        for stat in rows[0]:
-            ep_cols[f"stats/{key}/{stat}"] = pa.array([r[stat] for r in rows])
+    for col, per in per_ep.items():
+        for stat in per[0]:
+            ep_cols[f"stats/{col}/{stat}"] = pa.array([r[stat] for r in per])
     ep_cols["meta/episodes/chunk_index"] = pa.array(np.zeros(len(order), dtype=np.int64))
     ep_cols["meta/episodes/file_index"] = pa.array(np.zeros(len(order), dtype=np.int64))
+    ep_cols["workbench/run_id"] = pa.array([rows[e]["run_id"] for e in order])
+    ep_cols["workbench/episode_id"] = pa.array(list(order))
+    ep_cols["workbench/start_ns"] = pa.array([int(rows[e]["start_ns"]) for e in order], type=pa.int64())
+    ep_cols["workbench/synthetic"] = pa.array([bool(rows[e]["synthetic"]) for e in order])
     pq.write_table(pa.table(ep_cols), root / _EPISODES)
 
     # tasks: a pandas-style frame indexed by the task text, as LeRobot reads it back
-    names = [TASKS[k] for k in task_names]
     pandas_meta = {
         "index_columns": ["__index_level_0__"],
         "column_indexes": [],
@@ -138,19 +169,19 @@ def write_lerobot(
     (root / "meta" / "stats.json").write_text(json.dumps({k: _stats(v) for k, v in cols.items()}, indent=1))
     bounds, i = {}, 0
     for s in ("train", "val", "test"):
-        k = sum(1 for r in order if splits[r] == s)
+        k = sum(1 for e in order if rows[e]["split"] == s)
         if k:
             bounds[s] = f"{i}:{i + k}"
         i += k
     scalar = {"dtype": None, "shape": [1], "names": None}
     info = {
         "codebase_version": CODEBASE_VERSION,
-        "robot_type": "tracked_transport_vehicle",
+        "robot_type": robot_type,
         "total_episodes": len(order),
         "total_frames": n,
         "total_tasks": len(names),
-        "chunks_size": 1000,
-        "data_files_size_in_mb": 100,
+        "chunks_size": CHUNK_FILES,
+        "data_files_size_in_mb": int(file_mb) if file_mb == int(file_mb) else file_mb,
         "video_files_size_in_mb": 200,
         "fps": fps,
         "splits": bounds,
@@ -158,7 +189,7 @@ def write_lerobot(
         "video_path": None,
         "features": {
             "observation.state": {"dtype": "float32", "shape": [len(features)], "names": list(features)},
-            "action": {"dtype": "float32", "shape": [len(TARGETS)], "names": list(TARGETS)},
+            **({"action": {"dtype": "float32", "shape": [len(targets)], "names": list(targets)}} if targets else {}),
             "timestamp": {**scalar, "dtype": "float32"},
             **{k: {**scalar, "dtype": "int64"} for k in ("frame_index", "episode_index", "index", "task_index")},
         },

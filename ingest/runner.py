@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from ingest import csvlog, dataflash, matlab, rosbag, ulog, witmotion
+from ingest import csvlog, dataflash, lerobot, matlab, rosbag, ulog, witmotion
 from ingest.base import IngestError, ReadOptions, Source, balanced, join_sources, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
@@ -86,6 +86,7 @@ class FileSpec:
     clock_offset_s: float = 0.0
     parts: tuple[str, ...] = ()  # the pieces of one split recording, in order (read as one source)
     clock_drift_ppm: float = 0.0  # t = t_file + offset + drift * 1e-6 * (t_file - the file's first time)
+    episode: int | None = None  # a LeRobot data set folder (``path``): which of its episodes
 
     @property
     def files(self) -> tuple[str, ...]:
@@ -276,6 +277,11 @@ def discover(
             if (p / "manifest.toml").is_file():
                 runs.append(_manifest(p))
                 continue
+            if lerobot.is_dataset(p):  # one run per episode
+                for idx, rid, synthetic in lerobot.run_ids(p):
+                    meta = {"synthetic": "true"} if synthetic else {}
+                    runs.append(RunSpec(f"lerobot-{rid}"[:128], (FileSpec(str(p), "lerobot", episode=idx),), meta))
+                continue
             bag = _ros2_bag_folder(p)
             if bag is not None and len(bag) == 1:
                 runs.append(RunSpec(_run_id(p), (FileSpec(str(bag[0]), fmt or "rosbag", mapping),)))
@@ -294,6 +300,8 @@ def discover(
 
 def read_source(spec: FileSpec, opts: ReadOptions | None = None) -> tuple[Source, str]:
     path = Path(spec.path)
+    if spec.format == "lerobot":  # a data set folder and one of its episodes
+        return lerobot.read_episode(path, spec.episode or 0), _dir_sha(path)
     problem = path_problem(path)
     if problem is not None:
         raise IngestError(f"{path}: {problem}")

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from ingest import lerobot
 from ingest.base import VEHICLE_IDS, IngestError, Source, join_sources
 from ingest.csvlog import closest_mapping, header_of
 from ingest.runner import (
@@ -152,7 +153,7 @@ def _files(folder: Path, manual: list[Path]) -> tuple[list[Path], list[list[Path
             refused.append((str(p), problem))
             continue
         if p.is_dir():
-            if (p / "manifest.toml").is_file():
+            if (p / "manifest.toml").is_file() or lerobot.is_dataset(p):
                 manual.append(p)
                 continue
             if (p / "metadata.yaml").is_file():
@@ -593,7 +594,7 @@ def plan_text(p: Plan) -> str:
             ids = ", ".join(f"{k} {v}" for k, v in f.recording.source_vehicle.items())
             lines.append(f"    {names} ({f.recording.format}{'; ' + ids if ids else ''}): {f.reason}")
     for m in p.manual:
-        lines.append(f"  {m}: has a manifest.toml, ingested as it says")
+        lines.append(f"  {m}: has a manifest.toml or is a LeRobot data set, ingested as it says")
     for path, why in p.unreadable:
         lines.append(f"  not read: {path}: {why}")
     return "\n".join(lines)
@@ -609,7 +610,8 @@ def day_runs(paths: list[str]) -> tuple[list[RunSpec], list[str], list[tuple[str
     plans: list[Plan] = []
     for raw in paths:
         p = Path(raw)
-        if p.is_dir() and not (p / "manifest.toml").is_file() and path_problem(p, folder_ok=True) is None:
+        own = (p / "manifest.toml").is_file() or lerobot.is_dataset(p)  # folders that say what their runs are
+        if p.is_dir() and not own and path_problem(p, folder_ok=True) is None:
             pl = plan(p)
             plans.append(pl)
             runs += run_specs(pl)

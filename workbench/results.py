@@ -766,6 +766,11 @@ def _duration(s: float) -> str:
     return f"{h} h {m} min" if h else (f"{m} min {sec} s" if m else f"{sec} s")
 
 
+def _typed(command: str) -> str:
+    """A step's command as a user types it (a workbench command, or a script run with python)."""
+    return command if command.startswith("python ") else f"workbench {command}"
+
+
 def render_text(name: str) -> str:
     """What ``docs/results/NAME.md`` must say, from its template and JSON."""
     data_path, template = RESULTS / f"{name}.json", SPECS / f"{name}.md"
@@ -785,17 +790,24 @@ def render_text(name: str) -> str:
         f"> **Current.** Made by `workbench results run {name}` on commit {meta['commit']}, simulator "
         f"fingerprint `{meta['fingerprint']}`, {meta['date']}, {meta['machine']}, wall time "
         f"{_duration(meta['wall_s'])}. Commands:\n>\n"
-        + "\n".join(f"> - `workbench {s['command']}` ({_duration(s['wall_s'])})" for s in meta["steps"])
+        + "\n".join(f"> - `{_typed(s['command'])}` ({_duration(s['wall_s'])})" for s in meta["steps"])
         + "\n"
     )
     first, _, rest = body.partition("\n")
     return f"{head}{first}\n\n{made}{rest}"
 
 
+def _historical(name: str) -> bool:
+    doc = RESULTS / f"{name}.md"
+    m = HEADER.search(doc.read_text()) if doc.is_file() else None
+    return m is not None and m["kind"] == "historical"
+
+
 def render(names: list[str] | None = None) -> list[Path]:
-    """Write each named document (default: every spec's) and the README's results block."""
+    """Write each named document (default: every spec's but those marked historical, which keep
+    their text until named or re-run) and the README's results block."""
     out = []
-    for name in names or spec_names():
+    for name in names or [n for n in spec_names() if not _historical(n)]:
         out.append(write_text_atomic(RESULTS / f"{name}.md", render_text(name)))
     readme = README.read_text()
     try:

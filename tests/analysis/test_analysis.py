@@ -17,6 +17,7 @@ from analysis.frames import AnalysisError, align, cache_dir, topic_frame
 from analysis.peaks import peaks, rows
 from analysis.stability import events, stability_series, stability_summary
 from workbench.core.config import Config
+from workbench.core.features import FEATURES
 from workbench.core.logfile import LogWriter
 
 
@@ -322,6 +323,32 @@ def test_dataset_export_splits_by_run_and_normalises_from_train(campaign: Path) 
     assert all(run[e - 7] == run[e] for e in w.ends.tolist())  # no window crosses a run
     xb, _ = torch_windows(w)[3]
     assert tuple(xb.shape) == (8, 12)
+
+
+def test_the_expert_spec_is_the_default_and_its_actions_are_the_expert_commands(campaign: Path) -> None:
+    """The default export is the shipped expert spec's; its actions, read by the spec's generic
+    path (/tracks/cmd velocity[0] and [1], held), are what ``run_steps`` computes its own way."""
+    from analysis.dataset import export, run_steps  # noqa: PLC0415
+    from analysis.dataspec import EXPERT_SPEC  # noqa: PLC0415
+
+    a = export(campaign, "by-default", window=8)
+    b = export(campaign, "by-spec", window=8, spec=EXPERT_SPEC)
+    info = json.loads((a / "info.json").read_text())
+    assert info["spec"]["file"] == "shipped: expert.toml" and info["episodes"] == {
+        "total": 60,
+        "real": 0,
+        "synthetic": 60,
+    }
+    for files in info["files"]["sets"].values():
+        for rel in files.values():
+            assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+    train = pl.read_parquet(a / "pooled" / "train.parquet")
+    rid = train["run_id"][0]
+    own = run_steps(campaign / "runs" / f"{rid}.mcap", 20.0)
+    mine = train.filter(pl.col("run_id") == rid)
+    assert mine.height == own.height
+    for c in ("omega_l", "omega_r", *FEATURES):
+        assert np.array_equal(mine[c].to_numpy(), own[c].to_numpy()), c
 
 
 def test_dataset_loads_from_info_alone(campaign: Path) -> None:

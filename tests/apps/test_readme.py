@@ -17,7 +17,12 @@ PAGES = ["README.md", *sorted(str(p.relative_to(ROOT)) for p in (ROOT / "docs" /
 
 # what a page's commands must have made, beyond exit code 0
 MADE = {
-    "docs/guide/learning.md": ("camp/datasets/ds/lerobot/meta/info.json", "camp/models/dagger-gru/metrics.json"),
+    "docs/guide/learning.md": (
+        "camp/datasets/ds/lerobot/meta/info.json",
+        "camp/models/dagger-gru/metrics.json",
+        "rigs/datasets/rig/lerobot/meta/info.json",
+        "back/runs/lerobot-field-1-rig.mcap",
+    ),
     "docs/guide/live.md": ("ros2/workbench_msgs/package.xml", "layout.json", "live.mcap"),
     "docs/guide/analysis.md": ("camp/reports/report/report.html", "vi.png", "vib.png", "run.rrd"),
     "docs/guide/field-logs.md": ("saved.mcap", "imu.mcap", "pieces/field1_2.mcap"),
@@ -63,6 +68,7 @@ def test_every_command_of_a_page_runs(page: str, tmp_path: Path) -> None:
 def run_page(page: str, tmp_path: Path) -> None:
     """Every workbench command of ``page``, in order, in ``tmp_path`` (beside ``sample_logs/``)."""
     (tmp_path / "sample_logs").symlink_to(ROOT / "sample_logs")
+    (tmp_path / "examples").symlink_to(ROOT / "examples")  # the data set specs a page exports with
     for argv in page_commands(page):
         p = subprocess.run(
             [sys.executable, "-m", "workbench.cli", *argv],

@@ -67,6 +67,12 @@ def test_a_rendered_document_is_current_and_a_stale_one_fails(tree: Path) -> Non
     rep = results.check()
     assert [p.document for p in rep.problems] == ["README.md"]
     assert "not current" in rep.problems[0].problem
+    # rendering every document leaves a historical one as it is; naming it renders it
+    marked = (res / "demo-doc.md").read_text()
+    results.render()
+    assert (res / "demo-doc.md").read_text() == marked
+    results.render(["demo-doc"])
+    assert "<!-- results: current demo-doc" in (res / "demo-doc.md").read_text()
 
 
 def test_another_fingerprint_with_the_same_behaviour_stays_current(tree: Path, monkeypatch: pytest.MonkeyPatch) -> None:

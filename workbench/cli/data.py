@@ -16,6 +16,9 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
         "workbench dataset export --campaign camp --name v1",
         "workbench dataset export --campaign camp --name v1 --window 10 --rate 20 --format lerobot",
         "workbench dataset export --campaign camp --name w40x --window 40 --extras since_echo_s,turned_since_echo_rad",
+        "workbench dataset export --campaign field --name tb3 --spec examples/datasets/turtlebot3.toml --format lerobot",
+        "workbench dataset export --campaign field --name quick --observe /odom:twist.twist.linear.x,/imu:angular_velocity.z "
+        "--act /cmd_vel:twist.linear.x,/cmd_vel:twist.angular.z --rate 10 --split-by episode --episode-s 10",
     ),
     "report": ("workbench report --campaign camp",),
     "campaign pull": ("workbench campaign pull file:///mnt/shared/camp camp",),
@@ -25,6 +28,14 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.dataset import export, read_info  # noqa: PLC0415
 
+    spec: Any = args.spec
+    if args.observe or args.act:
+        from analysis.dataspec import flag_spec  # noqa: PLC0415
+
+        if args.spec:
+            raise WorkbenchError("--observe/--act build a spec: give them or --spec, not both")
+        split = lambda v: [x for x in (v or "").split(",") if x.strip()]  # noqa: E731
+        spec = flag_spec(split(args.observe), split(args.act), args.rate, args.split_by, args.episode_s or 0.0)
     out = export(
         args.campaign,
         args.name,
@@ -34,19 +45,41 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
         fmt=args.format,
         progress=not args.json,
         extras=tuple(e for e in (args.extras or "").split(",") if e),
+        spec=spec,
     )
     info = read_info(out)
     if args.json:
-        print(to_json({"dataset": str(out), **{k: v for k, v in info.items() if k != "columns"}}))
+        print(
+            to_json(
+                {
+                    "dataset": str(out),
+                    **{k: v for k, v in info.items() if k != "columns"},
+                    "episode_table": episode_rows(out),
+                }
+            )
+        )
         return 0
+    ep = info["episodes"]
+    kind = "real" if not ep["synthetic"] else "synthetic" if not ep["real"] else "real and synthetic"
     print(
-        f"data set {out}: {len(info['sources'])} simulated runs, window {info['window']} steps at {info['rate_hz']:g} Hz"
-        + (f"; {len(info['not_used'])} field runs not used (no expert commands)" if info["not_used"] else "")
+        f"data set {out} (spec {info['spec']['name']}): {ep['total']} {kind} episodes of {len(info['sources'])} runs, "
+        f"window {info['window']} steps at {info['rate_hz']:g} Hz"
     )
+    miss = info["missing"]
+    if miss["masked"] or miss["dropped"] or any(miss["steps"].values()):
+        per = ", ".join(f"{k} {v}" for k, v in miss["steps"].items() if v)
+        print(f"steps without a sample: {per or 'none'}; {miss['masked']} masked, {miss['dropped']} dropped")
+    reasons: dict[str, list[str]] = {}
+    for run, why in info["not_used"].items():
+        reasons.setdefault(why, []).append(run)
+    for why, names in reasons.items():
+        more = f" and {len(names) - 2} more" if len(names) > 2 else ""
+        print(f"not used: {', '.join(names[:2])}{more}: {why}")
+    unit = "episodes" if "episode_id" in info["columns"] else "runs"
     rows = [
         {
             "set": k,
-            **{f"{s} runs": len(v["runs"][s]) for s in ("train", "val", "test")},
+            **{f"{s} {unit}": len(v["runs"][s]) for s in ("train", "val", "test")},
             **{f"{s} windows": v["windows"][s] for s in ("train", "val", "test")},
         }
         for k, v in info["sets"].items()
@@ -56,6 +89,29 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
     if "lerobot" in info["files"]:
         print(f"LeRobot v3.0 data set: {out / 'lerobot'}")
     return 0
+
+
+def episode_rows(folder: Any) -> list[dict[str, Any]]:
+    """The episodes of a data set as rows: id, split, steps, start (s from its run's first
+    episode), length, steps masked and dropped, real or synthetic."""
+    import polars as pl  # noqa: PLC0415
+
+    eps = pl.read_parquet(folder / "episodes.parquet")
+    first = eps.group_by("run_id").agg(pl.col("start_ns").min().alias("t0"))
+    eps = eps.join(first, on="run_id", how="left", maintain_order="left")
+    return [
+        {
+            "episode": r["episode_id"],
+            "split": r["split"],
+            "steps": r["steps"],
+            "from_s": round((r["start_ns"] - r["t0"]) / 1e9, 2),
+            "length_s": round((r["end_ns"] - r["start_ns"]) / 1e9, 2),
+            "masked": r["masked_steps"],
+            "dropped": r["dropped_steps"],
+            "real": not r["synthetic"],
+        }
+        for r in eps.iter_rows(named=True)
+    ]
 
 
 def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
@@ -92,12 +148,35 @@ def register(sub: Any, parents: Parents) -> None:
     p = sub.add_parser("dataset", help="training data sets from a campaign", parents=common)
     psub = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     q = psub.add_parser(
-        "export", help="windows of the 12 features and the expert's track speeds, split by run", parents=common
+        "export",
+        help="observations and actions of any campaign's runs as a data set spec says (default: the paper's 12 "
+        "inputs and the expert's track speeds of simulated runs)",
+        parents=common,
     )
-    q.add_argument("--campaign", required=True, metavar="DIR", help="a campaign with simulated runs")
+    q.add_argument("--campaign", required=True, metavar="DIR", help="a campaign (simulated or ingested runs)")
     q.add_argument("--name", required=True, help="the data set's folder name under CAMPAIGN/datasets/")
     q.add_argument("--window", type=at_least(1), default=10, metavar="T", help="steps per window (default 10)")
-    q.add_argument("--rate", type=float, default=20.0, metavar="HZ", help="control grid rate (default 20 Hz)")
+    q.add_argument(
+        "--spec",
+        metavar="FILE.toml",
+        help="the data set spec: observations, actions, rate, alignment, episodes, splits (default: the shipped "
+        "expert spec, analysis/specs/expert.toml; examples for real logs in examples/datasets/)",
+    )
+    q.add_argument(
+        "--observe",
+        metavar="TOPIC:FIELD,...",
+        help="the common case without a spec file: observations, each TOPIC:FIELD (an element: FIELD[0]) or a "
+        "derived quantity (attitude.roll, alpha.z, dse, ...), held onto the grid",
+    )
+    q.add_argument("--act", metavar="TOPIC:FIELD,...", help="with --observe: the actions (say /cmd_vel:twist.linear.x)")
+    q.add_argument(
+        "--split-by",
+        default="run",
+        choices=("run", "episode", "day", "vehicle"),
+        help="with --observe: what the train/val/test split keeps together (default run)",
+    )
+    q.add_argument("--episode-s", type=float, metavar="S", help="with --observe: cut runs into episodes of S seconds")
+    q.add_argument("--rate", type=float, default=None, metavar="HZ", help="control grid rate (default: the spec's)")
     q.add_argument("--seed", type=at_least(0), default=0, help="seed of the train/val/test split (default 0)")
     q.add_argument(
         "--extras",

@@ -22,6 +22,8 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     ),
     "evaluate closed-loop": (
         "workbench evaluate closed-loop --model camp/models/v1-pooled-ridge-s0 --preset paper-500 --runs 50",
+        "workbench evaluate closed-loop --model field/models/tb3-pooled-lstm-s0 --twin tb3-fitted.toml "
+        "--dataset field/datasets/tb3",
     ),
 }
 
@@ -73,11 +75,55 @@ def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json(res))
         return 0
     print(f"{res['model']} on {res['dataset']} ({res['slope_class']}, {res['split']}: {res['windows']} windows)")
-    print(table([{k: res[k] for k in ("are_pct", "loss", "mae", "rmse")}]))
+    iv = res["intervals"]
+    rows = [
+        {
+            "score": k,
+            "model": f"{res['scores'][k]:.4g} [{iv[k]['model'][0]:.4g}, {iv[k]['model'][1]:.4g}]",
+            "constant action": f"{res['baseline'][k]:.4g} [{iv[k]['baseline'][0]:.4g}, {iv[k]['baseline'][1]:.4g}]",
+            "better": "yes" if res["better_than_baseline"].get(k) else "no" if k in res["better_than_baseline"] else "",
+        }
+        for k in res["scores"]
+    ]
+    print(table(rows))
+    print(f"95% intervals: {iv['method']}; better: the interval of baseline minus model lies above zero")
+    return 0
+
+
+def cmd_evaluate_twin_loop(args: argparse.Namespace) -> int:
+    from workbench.model import twin_loop  # noqa: PLC0415
+
+    if not args.dataset:
+        raise WorkbenchError("--twin needs --dataset DIR: the data set whose held-out episodes give the start states")
+    res = twin_loop.evaluate(args.model, args.twin, args.dataset, args.split).to_json()
+    if args.json:
+        print(to_json(res))
+        return 0
+    print(
+        f"{res['checkpoint']} drives the twin {res['vehicle']} from the {res['split']} episodes of {res['dataset']} "
+        f"(a {res['window']}-step window of the record first, then the twin's own state, {res['rate_hz']:g} Hz)"
+    )
+    keep = (
+        "episode",
+        "seconds",
+        "path_m",
+        "model_end_m",
+        "model_max_m",
+        "model_max_heading_deg",
+        "replay_end_m",
+        "replay_max_m",
+        "replay_max_heading_deg",
+    )
+    print(table([{k: (round(r[k], 3) if isinstance(r[k], float) else r[k]) for k in keep} for r in res["table"]]))
+    print("model_*: the learned driver in the loop; replay_*: the twin driving the recorded commands (its own floor)")
     return 0
 
 
 def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
+    if args.twin:
+        return cmd_evaluate_twin_loop(args)
+    if not args.preset:
+        raise WorkbenchError("give --preset (the simulator's scenes) or --twin VEHICLE.toml --dataset DIR")
     from workbench.model import closed_loop  # noqa: PLC0415
 
     res = closed_loop.evaluate(
@@ -157,7 +203,15 @@ def register(sub: Any, parents: Parents) -> None:
         parents=parents.simulating(),
     )
     q.add_argument("--model", required=True, metavar="CKPT", help="model.pt (or its folder) from 'workbench train'")
-    q.add_argument("--preset", required=True, help="paper-500, hard-300, field-1, field-2 or field-3")
+    q.add_argument("--preset", help="paper-500, hard-300, field-1, field-2 or field-3")
+    q.add_argument(
+        "--twin",
+        metavar="VEHICLE.toml",
+        help="instead of the simulator's scenes: drive this fitted twin ('twin fit') from the held-out episodes of "
+        "--dataset, and report how far path and heading depart from the recorded runs",
+    )
+    q.add_argument("--dataset", metavar="DIR", help="with --twin: the data set the model was trained on")
+    q.add_argument("--split", default="test", choices=("val", "test"), help="with --twin: the episodes (default test)")
     q.add_argument(
         "--runs",
         type=at_least(1),

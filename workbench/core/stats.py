@@ -97,3 +97,22 @@ def t95(dof: int) -> float:
     from scipy.special import stdtrit  # noqa: PLC0415 - about 1 s to import, for the few callers
 
     return float(stdtrit(dof, 0.975))
+
+
+def block_bootstrap(
+    n: int, block: int, reps: int = 2000, seed: int = 0, groups: np.ndarray | None = None
+) -> np.ndarray:
+    """``reps`` resamples of ``n`` ordered samples (``(reps, n)`` indices), drawn as blocks of
+    ``block`` consecutive samples so that neighbours' correlation stays inside a block (the
+    moving-block bootstrap). ``groups``: a label per sample; no block crosses two."""
+    if n == 0:
+        return np.zeros((reps, 0), dtype=np.int64)
+    g = np.zeros(n, dtype=np.int64) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
+    block = max(1, min(block, n))
+    starts = np.array([i for i in range(n - block + 1) if g[i] == g[i + block - 1]], dtype=np.int64)
+    if starts.size == 0:  # every group shorter than a block: single samples
+        starts, block = np.arange(n, dtype=np.int64), 1
+    k = -(-n // block)
+    rng = np.random.default_rng(seed)
+    idx = (rng.choice(starts, size=(reps, k))[:, :, None] + np.arange(block)[None, None, :]).reshape(reps, -1)
+    return idx[:, :n]

@@ -192,7 +192,7 @@ def dagger(
     va, _ = load_split(folder, slope_class, "val")
     manifest = info["info"]
     feats, window = list(manifest["features"]), int(manifest["window"])
-    st = stats_tensors(info["stats"], feats)
+    st = stats_tensors(info["stats"], feats, list(TARGETS))
     mcfg = registry.make_config(model, o.train.arch)  # the network's settings (say those 'tune' chose)
     net = registry.build(model, len(feats), len(TARGETS), window, mcfg)
     policy = Policy(net, st)

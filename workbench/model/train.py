@@ -22,10 +22,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from analysis.dataset import TARGETS, Windows, norm, read_info
+from analysis.dataset import Windows, norm, read_info
 from analysis.frames import AnalysisError
 from workbench.core.config import Config
+from workbench.core.features import FEATURES
 from workbench.core.files import write_text_atomic
+from workbench.core.stats import block_bootstrap
 from workbench.model import onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, load, save, versions
 from workbench.model.lookup import LookupConfig
@@ -49,10 +51,10 @@ class TrainOptions:
 
 @dataclass
 class Split:
-    x: np.ndarray  # (N, T, 12) raw features (SI units)
-    y: np.ndarray  # (N, 2) rad/s
-    runs: np.ndarray  # run id per window
-    slope: np.ndarray  # slope (deg, signed) per window
+    x: np.ndarray  # (N, T, features) raw features (SI units)
+    y: np.ndarray  # (N, targets): the expert's data sets, drive-wheel speeds in rad/s
+    runs: np.ndarray  # episode (run) id per window
+    slope: np.ndarray  # slope (deg, signed) per window; NaN where the data set has no slope input
 
 
 def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[str, Any]]:
@@ -63,8 +65,11 @@ def load_split(folder: Path, slope_class: str, split: str) -> tuple[Split, dict[
     except (OSError, ValueError, KeyError) as err:
         raise ModelError(f"{folder}: not a data set written by 'workbench dataset export' ({err})") from None
     x, y = w.arrays()
-    k = list(w.info["features"]).index("slope_rad")
-    slope = np.round(np.degrees(x[:, -1, k]), 2) if len(x) else np.zeros(0)
+    feats = list(w.info["features"])
+    if "slope_rad" in feats and len(x):
+        slope = np.round(np.degrees(x[:, -1, feats.index("slope_rad")]), 2)
+    else:
+        slope = np.full(len(x), np.nan)
     return Split(x, y, w.runs, slope), {"stats": w.stats, "info": w.info}
 
 
@@ -109,7 +114,7 @@ def input_meta(manifest: dict[str, Any]) -> dict[str, Any]:
     meta = {
         "features": list(manifest["features"]),
         "units": list(manifest["units"]),
-        "targets": list(TARGETS),
+        "targets": list(manifest["targets"]),
         "window": int(manifest["window"]),
         "rate_hz": float(manifest["rate_hz"]),
     }
@@ -118,15 +123,15 @@ def input_meta(manifest: dict[str, Any]) -> dict[str, Any]:
     return meta
 
 
-def stats_tensors(stats: dict[str, Any], features: list[str]) -> dict[str, torch.Tensor]:
+def stats_tensors(stats: dict[str, Any], features: list[str], targets: list[str]) -> dict[str, torch.Tensor]:
     """The ``Policy`` buffers from a data set's statistics (a constant column: deviation 1)."""
     xm, xs = norm(stats, features)
-    ym, ys = norm(stats, TARGETS)
+    ym, ys = norm(stats, targets)
     return {k: torch.from_numpy(v) for k, v in (("x_mean", xm), ("x_std", xs), ("y_mean", ym), ("y_std", ys))}
 
 
 def torch_windows(w: Windows) -> Any:
-    """A data set's windows as a ``torch.utils.data.Dataset`` of ``(T, 12)`` / ``(2,)`` tensors."""
+    """A data set's windows as a ``torch.utils.data.Dataset`` of ``(T, features)`` / ``(targets,)`` tensors."""
 
     class _Set(torch.utils.data.Dataset):
         def __len__(self) -> int:
@@ -163,7 +168,10 @@ def predict(net: nn.Module, x: np.ndarray, batch: int = 4096) -> np.ndarray:
     with torch.inference_mode():
         for i in range(0, len(x), batch):
             out.append(net(torch.from_numpy(x[i : i + batch])).numpy())
-    return np.concatenate(out) if out else np.zeros((0, len(TARGETS)), dtype=np.float32)
+    if out:
+        return np.concatenate(out)
+    y_mean = dict(net.named_buffers()).get("y_mean")  # a Policy knows its outputs
+    return np.zeros((0, 2 if y_mean is None else int(y_mean.numel())), dtype=np.float32)
 
 
 def models_dir(dataset: Path) -> Path:
@@ -196,7 +204,8 @@ def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> di
                 m = part.runs == rid
                 per_run[str(rid)] = scores(pred[m], part.y[m], y_std)["are_pct"]
     out["test_are_per_run"] = per_run
-    out["test_slope_per_run"] = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
+    slopes = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
+    out["test_slope_per_run"] = {r: (v if np.isfinite(v) else None) for r, v in slopes.items()}
     return out
 
 
@@ -213,7 +222,8 @@ def train(
     cfg = config or Config()
     spec = registry.spec(model)
     folder = Path(dataset)
-    _info(folder)
+    if not _info(folder)["targets"]:
+        raise ModelError(f"{folder}: the data set has no actions (its spec names no [[action]]): nothing to learn")
     _check_options(o)
     torch.set_num_threads(max(1, o.threads))
     torch.manual_seed(o.seed)
@@ -222,17 +232,21 @@ def train(
     va, _ = load_split(folder, o.slope_class, "val")
     te, _ = load_split(folder, o.slope_class, "test")
     manifest, stats = info["info"], info["stats"]
-    feats = list(manifest["features"])
+    feats, targets = list(manifest["features"]), list(manifest["targets"])
     if len(tr.x) == 0 or len(va.x) == 0:
-        raise ModelError(f"{folder}: the {o.slope_class} set has no training or validation windows")
-    st = stats_tensors(stats, feats)
+        raise ModelError(
+            f"{folder}: the {o.slope_class} set has no training or validation windows; export it with a val split"
+        )
+    if model == "lookup" and feats[: len(FEATURES)] != list(FEATURES):
+        raise ModelError(f"{folder}: the Table I lookup needs the paper's 12 inputs; train a network on this data set")
+    st = stats_tensors(stats, feats, targets)
     y_std = st["y_std"].numpy().astype(np.float64)
     mcfg = (
         LookupConfig(cfg.expert.trigger_distance_m, cfg.expert.omega_s)
         if model == "lookup"
         else registry.make_config(model, o.arch)
     )
-    net = registry.build(model, len(feats), len(TARGETS), int(manifest["window"]), mcfg)
+    net = registry.build(model, len(feats), len(targets), int(manifest["window"]), mcfg)
     if o.init is not None:  # warm start (DAgger's rounds): the weights of an earlier fit
         net.load_state_dict(o.init)
     wrapped = Policy(net, st)
@@ -330,8 +344,12 @@ def fit_policy(
     return best_epoch, epoch, history
 
 
-def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> dict[str, Any]:
-    """Score a trained checkpoint on a split of a data set (its features must match)."""
+def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed: int = 0) -> dict[str, Any]:
+    """Score a trained checkpoint on a split of a data set (its features must match), beside the
+    constant-action baseline (every step gets the training split's mean action), with 95%
+    intervals from a moving-block bootstrap over the split's windows (blocks of 2 s, never across
+    an episode): for each score, the model's, the baseline's and the baseline's minus the model's
+    (above zero: the model is better)."""
 
     ck = load(checkpoint)
     folder = Path(dataset)
@@ -342,7 +360,32 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> d
     if not len(part.x):
         raise ModelError(f"{folder}: the {cls} set's {split} split has no windows")
     pred = predict(ck.policy(), part.x)  # raw windows: the checkpoint's Policy normalises
-    out = scores(pred, part.y, ck.stats["y_std"].numpy().astype(np.float64))
+    y_std = ck.stats["y_std"].numpy().astype(np.float64)
+    base = np.broadcast_to(ck.stats["y_mean"].numpy().astype(np.float32), part.y.shape)
+    out = scores(pred, part.y, y_std)
+    targets = list(ck.meta["targets"])
+
+    def named(p: np.ndarray, y: np.ndarray) -> dict[str, float]:
+        s = scores(p, y, y_std)
+        for k, t in enumerate(targets):
+            s[f"mae_{t}"] = float(np.mean(np.abs(p[:, k].astype(np.float64) - y[:, k])))
+        return s
+
+    model_s, base_s = named(pred, part.y), named(base, part.y)
+    idx = block_bootstrap(len(part.y), round(2.0 * float(manifest["rate_hz"])), seed=seed, groups=part.runs)
+    draws: dict[str, list[tuple[float, float]]] = {k: [] for k in model_s}
+    for row in idx:
+        m, b = named(pred[row], part.y[row]), named(base[row], part.y[row])
+        for k, got in draws.items():
+            got.append((m[k], b[k]))
+    intervals = {}
+    for k, v in draws.items():
+        a = np.asarray(v)
+        intervals[k] = {
+            "model": [float(q) for q in np.quantile(a[:, 0], (0.025, 0.975))],
+            "baseline": [float(q) for q in np.quantile(a[:, 1], (0.025, 0.975))],
+            "baseline_minus_model": [float(q) for q in np.quantile(a[:, 1] - a[:, 0], (0.025, 0.975))],
+        }
     return {
         "checkpoint": str(ck.path),
         "model": ck.model,
@@ -350,5 +393,10 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test") -> d
         "slope_class": cls,
         "split": split,
         "windows": len(part.x),
+        "episodes": sorted({str(r) for r in part.runs}),
         **out,
+        "scores": model_s,
+        "baseline": {"name": "constant action (the training split's mean)", **base_s},
+        "intervals": {"method": "moving-block bootstrap, 2 s blocks, 2000 draws, 95%", "seed": seed, **intervals},
+        "better_than_baseline": {k: intervals[k]["baseline_minus_model"][0] > 0 for k in model_s if k != "loss"},
     }
