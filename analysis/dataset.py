@@ -378,6 +378,79 @@ def _spec_info(sp: DatasetSpec) -> dict[str, Any]:
     }
 
 
+def _info(
+    sp: DatasetSpec,
+    name: str,
+    window: int,
+    seed: int,
+    rows: list[dict[str, Any]],
+    episodes_df: pl.DataFrame,
+    skipped: dict[str, str],
+    per_run: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """info.json before its sets and files are added: what the data set is and how it was made."""
+    expert = sp.splits.stratify == "slope"
+    cols = _columns(sp, not sp.episodes.one_per_run, sp.missing == "mask")
+    feats, targets = sp.features, sp.targets
+    synthetic = sum(1 for r in rows if r["synthetic"])
+    streams = (*sp.observations, *sp.actions)
+    return {
+        "format": FORMAT,
+        "name": name,
+        "synthetic": synthetic == len(rows),
+        "source": _source_text(sp, rows),
+        "workbench_version": __version__,
+        "features": list(feats),
+        "units": [cols[f]["unit"] for f in feats],
+        **({"trigger_distance_m": TRIGGER_DISTANCE_M} if any(f in EXTRAS for f in feats) else {}),
+        "targets": list(targets),
+        "target_units": [cols[f]["unit"] for f in targets],
+        "columns": cols,
+        "window": window,
+        "rate_hz": sp.rate_hz,
+        "alignment": "hold (last sample at or before each grid time), no tolerance"
+        if expert
+        else "per stream (columns: align, max_age_s)",
+        "seed": seed,
+        "files": {"episodes": "episodes.parquet", "card": "README.md", "sets": {}},
+        "sources": {rid: v["sha256"] for rid, v in per_run.items()},
+        "not_used": skipped,
+        "sets": {},
+        "spec": _spec_info(sp),
+        "episodes": {"total": len(rows), "real": len(rows) - synthetic, "synthetic": synthetic},
+        "missing": {
+            "rule": sp.missing,
+            "steps": {s.name: sum(v["missing"].get(s.name, 0) for v in per_run.values()) for s in streams},
+            "outside_valid": {
+                s.name: sum(v["outside_valid"].get(s.name, 0) for v in per_run.values()) for s in streams if s.valid
+            },
+            "between_episodes": sum(v["between_episodes"] for v in per_run.values()),
+            "masked": int(episodes_df["masked_steps"].sum()),
+            "dropped": int(episodes_df["dropped_steps"].sum()),
+        },
+    }
+
+
+def _write_set(
+    folder: Path, cls: str, part: pl.DataFrame, sp: DatasetSpec, window: int, sort_by: list[str]
+) -> tuple[dict[str, str], dict[str, int]]:
+    """One set's train/val/test Parquet and its stats.json (from the training split's complete
+    steps); its files and windows per split."""
+    train = part.filter(pl.col("split") == "train")
+    if "valid" in part.columns:
+        train = train.filter(pl.col("valid"))
+    stats = {c: summary_stats(train[c].to_numpy()) for c in (*sp.features, *sp.targets)}
+    (folder / cls).mkdir()
+    paths, windows = {}, {}
+    for s in SPLITS:
+        frame = part.filter(pl.col("split") == s).sort(*sort_by)
+        frame.write_parquet(folder / cls / f"{s}.parquet")
+        paths[s] = f"{cls}/{s}.parquet"
+        windows[s] = int(window_ends(frame, window).size)
+    (folder / cls / "stats.json").write_text(json.dumps(stats, indent=1))
+    return {**paths, "stats": f"{cls}/stats.json"}, windows
+
+
 def _write(
     root: Path,
     name: str,
@@ -394,91 +467,35 @@ def _write(
     """The data set's files from its episodes' rows and steps."""
     expert = sp.splits.stratify == "slope"
     split_eps = not sp.episodes.one_per_run
-    masked = sp.missing == "mask"
     key = "episode_id"
     split = _split(rows, seed) if expert else _split_groups(rows, sp, seed)
     episodes_df = pl.DataFrame(rows).with_columns(pl.col(key).replace_strict(split).alias("split"))
-    feats, targets = sp.features, sp.targets
     order = ["run_id", *(["episode_id"] if split_eps else []), "step", "log_time", "split"]
     all_steps = pl.concat(steps).with_columns(pl.col(key).replace_strict(split).alias("split"))
-    all_steps = all_steps.select(*order, *(["valid"] if masked else []), *feats, *targets)
+    all_steps = all_steps.select(*order, *(["valid"] if sp.missing == "mask" else []), *sp.features, *sp.targets)
     sets: dict[str, tuple[str, ...] | None] = dict(SLOPE_CLASSES) if expert else {"pooled": None}
     kinds = {r[key]: r["slope_kind"] for r in rows}
-    synthetic = [r for r in rows if r["synthetic"]]
+    asked = {"train": 1.0, "val": 1.0 if expert else sp.splits.val, "test": 1.0 if expert else sp.splits.test}
     out = root / "datasets" / name
     with atomic_folder(out) as tmp:
-        info: dict[str, Any] = {
-            "format": FORMAT,
-            "name": name,
-            "synthetic": len(synthetic) == len(rows),
-            "source": _source_text(sp, rows),
-            "workbench_version": __version__,
-            "features": list(feats),
-            "units": [c["unit"] for c in (_columns(sp, split_eps, masked)[f] for f in feats)],
-            **({"trigger_distance_m": TRIGGER_DISTANCE_M} if any(f in EXTRAS for f in feats) else {}),
-            "targets": list(targets),
-            "target_units": [c["unit"] for c in (_columns(sp, split_eps, masked)[f] for f in targets)],
-            "columns": _columns(sp, split_eps, masked),
-            "window": window,
-            "rate_hz": sp.rate_hz,
-            "alignment": "per stream (columns: align, max_age_s)"
-            if not expert
-            else "hold (last sample at or before each grid time), no tolerance",
-            "seed": seed,
-            "files": {"episodes": "episodes.parquet", "card": "README.md", "sets": {}},
-            "sources": {rid: v["sha256"] for rid, v in per_run.items()},
-            "not_used": skipped,
-            "sets": {},
-            "spec": _spec_info(sp),
-            "episodes": {"total": len(rows), "real": len(rows) - len(synthetic), "synthetic": len(synthetic)},
-            "missing": {
-                "rule": sp.missing,
-                "steps": {
-                    s.name: sum(v["missing"].get(s.name, 0) for v in per_run.values())
-                    for s in (*sp.observations, *sp.actions)
-                },
-                "outside_valid": {
-                    s.name: sum(v["outside_valid"].get(s.name, 0) for v in per_run.values())
-                    for s in (*sp.observations, *sp.actions)
-                    if s.valid
-                },
-                "between_episodes": sum(v["between_episodes"] for v in per_run.values()),
-                "masked": int(episodes_df["masked_steps"].sum()),
-                "dropped": int(episodes_df["dropped_steps"].sum()),
-            },
-        }
+        info = _info(sp, name, window, seed, rows, episodes_df, skipped, per_run)
         episodes_df.write_parquet(tmp / "episodes.parquet")
         for cls, allowed in sets.items():
             chosen = [e for e in split if allowed is None or kinds[e] in allowed]
             ids = {s: sorted(e for e in chosen if split[e] == s) for s in SPLITS}
             if not any(ids.values()):
                 continue
-            asked = {"train": 1.0, "val": 1.0 if expert else sp.splits.val, "test": 1.0 if expert else sp.splits.test}
             empty = [s for s in SPLITS if not ids[s] and asked[s] > 0]
             if empty:
+                unit = (
+                    "runs); simulate more runs" if expert else "episodes); record more, or change the spec's [splits]"
+                )
                 raise AnalysisError(
-                    f"{root}: the {cls} data set's {empty[0]} split would be empty ({sum(len(v) for v in ids.values())} "
-                    + (
-                        "runs); simulate more runs"
-                        if expert
-                        else "episodes); record more, or change the spec's [splits]"
-                    )
+                    f"{root}: the {cls} data set's {empty[0]} split would be empty "
+                    f"({sum(len(v) for v in ids.values())} {unit}"
                 )
             part = all_steps.filter(pl.col(key if split_eps else "run_id").is_in(chosen))
-            train = part.filter(pl.col("split") == "train")
-            if masked:
-                train = train.filter(pl.col("valid"))
-            stats = {c: summary_stats(train[c].to_numpy()) for c in (*feats, *targets)}
-            (tmp / cls).mkdir()
-            paths = {}
-            windows = {}
-            for s in SPLITS:
-                frame = part.filter(pl.col("split") == s).sort(*order[: 3 if split_eps else 2])
-                frame.write_parquet(tmp / cls / f"{s}.parquet")
-                paths[s] = f"{cls}/{s}.parquet"
-                windows[s] = int(window_ends(frame, window).size)
-            (tmp / cls / "stats.json").write_text(json.dumps(stats, indent=1))
-            info["files"]["sets"][cls] = {**paths, "stats": f"{cls}/stats.json"}
+            info["files"]["sets"][cls], windows = _write_set(tmp, cls, part, sp, window, order[: 3 if split_eps else 2])
             lens = episodes_df.filter(pl.col(key).is_in(chosen))
             info["sets"][cls] = {
                 "runs": ids,
@@ -491,18 +508,16 @@ def _write(
             pooled = info["sets"]["pooled"]["runs"]
             ordered = [e for s in SPLITS for e in pooled[s]]
             task = sp.task or sp.description or sp.name
-            tasks = None if expert else {e: task for e in ordered}  # the expert's: by slope kind
-            robot = "tracked_transport_vehicle" if expert else sp.robot or "unknown"
             write_lerobot(
                 tmp / "lerobot",
                 all_steps,
                 episodes_df,
                 ordered,
                 int(sp.rate_hz),
-                feats,
-                targets,
-                tasks,
-                robot,
+                sp.features,
+                sp.targets,
+                None if expert else {e: task for e in ordered},  # the expert's tasks: by slope kind
+                "tracked_transport_vehicle" if expert else sp.robot or "unknown",
                 file_mb=lerobot_file_mb,
             )
             info["files"]["lerobot"] = "lerobot/"
@@ -524,41 +539,37 @@ def _source_text(sp: DatasetSpec, rows: list[dict[str, Any]]) -> str:
     return " and ".join(parts) + f", under the spec {sp.name}"
 
 
-def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
-    """A short data card: what the data is, how it was made, its columns and splits, how to load it."""
-    ep = info.get("episodes", {"real": 0, "synthetic": episodes.height})
+def _card_what(info: dict[str, Any], episodes: pl.DataFrame) -> list[str]:
+    """The card's opening: real or synthetic, and from what."""
     if "spec" not in info or info["spec"]["splits"].get("stratify") == "slope":
-        what = [
+        return [
             "**Synthetic.** Every step comes from a simulated run of the tracked transport vehicle's virtual prototype",
             "(pybullet, soil forces of the paper's Table IV), driven by the expert controller (Table I, Algorithm I).",
             "No field data is in it.",
         ]
-    else:
-        label = "Real" if not ep["synthetic"] else "Synthetic" if not ep["real"] else "Real and synthetic"
-        what = [
-            f"**{label}.** {ep['real']} episodes from real logs, {ep['synthetic']} from synthetic runs: {info['source']}.",
-        ]
-        if info["spec"]["description"]:
-            what.append(info["spec"]["description"])
-    unit = "runs" if "episode_id" not in info["columns"] else "episodes"
+    ep = info["episodes"]
+    label = "Real" if not ep["synthetic"] else "Synthetic" if not ep["real"] else "Real and synthetic"
+    what = [
+        f"**{label}.** {ep['real']} episodes from real logs, {ep['synthetic']} from synthetic runs: {info['source']}."
+    ]
+    return what + ([info["spec"]["description"]] if info["spec"]["description"] else [])
+
+
+def _card_made(info: dict[str, Any], episodes: pl.DataFrame) -> list[str]:
+    """How the data set was made: grid, alignment, spec, what was missing, masked and dropped."""
     lines = [
-        f"# Data set `{info['name']}`",
-        "",
-        *what,
-        "",
         f"- {episodes.height} episodes of {episodes['run_id'].n_unique()} runs, control grid {info['rate_hz']:g} Hz, "
         f"window {info['window']} steps, split seed {info['seed']}",
         f"- alignment: {info['alignment']}",
         f"- written by tracked-workbench {info['workbench_version']}; source files and their sha256 in `info.json`",
     ]
     if "spec" in info:
-        sp = info["spec"]
+        sp, miss = info["spec"], info["missing"]
         lines.append(f"- spec: {sp['name']} ({sp['file'] or 'given in code'}); episodes: {sp['episodes']['split_at']}")
-        miss = info["missing"]
         counts = ", ".join(f"{k} {v}" for k, v in miss["steps"].items() if v) or "none"
         lines.append(
-            f"- steps without a usable sample per stream (before {miss['rule']}): {counts}; "
-            f"{miss['masked']} steps masked, {miss['dropped']} dropped, {miss['between_episodes']} in stops or gaps between episodes"
+            f"- steps without a usable sample per stream (before {miss['rule']}): {counts}; {miss['masked']} steps "
+            f"masked, {miss['dropped']} dropped, {miss['between_episodes']} in stops or gaps between episodes"
         )
         if miss.get("outside_valid"):
             lines.append(
@@ -569,22 +580,13 @@ def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
         lines.append(f"- records quarantined at ingest on the spec's topics, in these episodes' runs: {q}")
     if info["not_used"]:
         lines.append(f"- not used: {len(info['not_used'])} (reasons in `info.json` not_used)")
-    lines += [
-        "",
-        "## Columns",
-        "",
-        "| column | role | unit | source | description |",
-        "|---|---|---|---|---|",
-    ]
-    for name, c in info["columns"].items():
-        lines.append(f"| `{name}` | {c['role']} | {c['unit'] or ''} | {c.get('source', '')} | {c['description']} |")
-    lines += [
-        "",
-        f"## Sets and splits ({unit} / steps / windows)",
-        "",
-        "| set | train | val | test |",
-        "|---|---|---|---|",
-    ]
+    return lines
+
+
+def _card_splits(info: dict[str, Any], episodes: pl.DataFrame) -> list[str]:
+    """The sets and splits table, and what a split keeps together."""
+    unit = "runs" if "episode_id" not in info["columns"] else "episodes"
+    lines = [f"## Sets and splits ({unit} / steps / windows)", "", "| set | train | val | test |", "|---|---|---|---|"]
     for cls, v in info["sets"].items():
         cells = [f"{len(v['runs'][s])} / {v['steps'][s]} / {v['windows'][s]}" for s in SPLITS]
         lines.append(f"| {cls} | {' | '.join(cells)} |")
@@ -608,6 +610,16 @@ def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
             "Episodes of one run can lie in different splits: they are separate stretches of one drive, so a held-out "
             "episode is held out in time, not in place or vehicle."
         )
+    return lines
+
+
+def data_card(info: dict[str, Any], episodes: pl.DataFrame) -> str:
+    """A short data card: what the data is, how it was made, its columns and splits, how to load it."""
+    lines = [f"# Data set `{info['name']}`", "", *_card_what(info, episodes), "", *_card_made(info, episodes)]
+    lines += ["", "## Columns", "", "| column | role | unit | source | description |", "|---|---|---|---|---|"]
+    for name, c in info["columns"].items():
+        lines.append(f"| `{name}` | {c['role']} | {c['unit'] or ''} | {c.get('source', '')} | {c['description']} |")
+    lines += ["", *_card_splits(info, episodes)]
     lines += [
         "",
         "## Loading",
