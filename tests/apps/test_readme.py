@@ -22,6 +22,7 @@ MADE = {
         "camp/models/dagger-gru/metrics.json",
         "rigs/datasets/rig/lerobot/meta/info.json",
         "back/runs/lerobot-field-1-rig.mcap",
+        "lerobot.rrd",
     ),
     "docs/guide/live.md": ("ros2/workbench_msgs/package.xml", "layout.json", "live.mcap"),
     "docs/guide/analysis.md": ("camp/reports/report/report.html", "vi.png", "vib.png", "run.rrd"),

@@ -224,3 +224,35 @@ def test_serve_web_serves_the_viewer(physics_run: Path) -> None:
             time.sleep(0.1)
         else:
             pytest.fail(f"port {port} is still served after the command ended")
+
+
+def test_a_run_of_source_streams_only_plays_back_its_numbers(tmp_path: Path) -> None:
+    """A LeRobot data set's episode, ingested, has no contract topic: its numeric fields are plotted."""
+    import polars as pl  # noqa: PLC0415
+
+    from analysis.lerobot import write_lerobot  # noqa: PLC0415
+
+    n = 50
+    steps = pl.DataFrame(
+        {
+            "episode_id": ["ep"] * n,
+            "run_id": ["r"] * n,
+            "step": np.arange(n),
+            "speed": np.linspace(0.0, 1.0, n),
+            "turn": np.sin(np.arange(n) / 5.0),
+        }
+    )
+    episodes = pl.DataFrame(
+        {"episode_id": ["ep"], "run_id": ["r"], "split": ["train"], "start_ns": [10**18], "synthetic": [True]}
+    )
+    write_lerobot(tmp_path / "lr", steps, episodes, ["ep"], 10, ("speed",), ("turn",), {"ep": "drive"}, "toy")
+    rows = ingest([str(tmp_path / "lr")], tmp_path / "camp", progress=False)
+    assert [r["status"] for r in rows] == ["ingested"]
+    run = tmp_path / "camp" / "runs" / "lerobot-ep.mcap"
+    d = load(run, Config())
+    assert set(d.sources) == {"/lerobot/observation/state", "/lerobot/action"}
+    assert any("no contract topics" in note for note in d.notes)
+    rec, bp, _, _ = build_run(run, Config())
+    got, _ = read_back(save(rec, bp, tmp_path / "s.rrd"))
+    speed = next(v for k, v in got.items() if k.endswith("sources/lerobot_observation_state/speed/lerobot-ep"))
+    assert np.allclose(scalars(speed), np.linspace(0.0, 1.0, n), atol=1e-6)

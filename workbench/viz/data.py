@@ -38,6 +38,7 @@ class RunData:
     tracks_cmd: pl.DataFrame | None = None  # log_time, left, right
     tracks_state: pl.DataFrame | None = None
     decision: pl.DataFrame | None = None  # log_time, condition, phase
+    sources: dict[str, pl.DataFrame] = field(default_factory=dict)  # a run without contract topics: topic -> numbers
     notes: list[str] = field(default_factory=list)  # what cannot be shown, and why
 
     @property
@@ -51,7 +52,15 @@ class RunData:
         return max(ends) if ends else 0
 
     def frames(self) -> list[pl.DataFrame]:
-        out = [self.imu, self.odom, self.tracks_cmd, self.tracks_state, self.decision, *self.sonar.values()]
+        out = [
+            self.imu,
+            self.odom,
+            self.tracks_cmd,
+            self.tracks_state,
+            self.decision,
+            *self.sonar.values(),
+            *self.sources.values(),
+        ]
         return [f for f in out if f is not None]
 
 
@@ -174,9 +183,50 @@ def load(path: str | Path, config: Config) -> RunData:
         d.decision = frames["/expert/decision"].select("log_time", "condition", "phase")
     if scenario is None and d.odom is not None:
         d.notes.append("no scenario.json (not a simulated run): terrain and obstacles are unknown, not drawn")
-    if not d.frames():
-        raise ViewError(f"{p}: none of the contract topics is in the file; ingest it first ('workbench ingest')")
+    if not d.frames():  # a run of source streams only (a LeRobot data set's episode, a log no mapping reads)
+        d.sources, skipped = source_series(p, sorted(topics))
+        if not d.sources:
+            raise ViewError(
+                f"{p}: none of the contract topics is in the file, and no source stream with numbers to plot; "
+                "ingest it first ('workbench ingest')"
+            )
+        d.notes.append(
+            f"no contract topics: the numeric fields of {len(d.sources)} source stream(s) are plotted as they are"
+            + (f" ({len(skipped)} not: {', '.join(skipped[:3])})" if skipped else "")
+        )
     return d
+
+
+MAX_SOURCE_TOPICS = 32
+MAX_SOURCE_FIELDS = 24  # per topic (an array field counts each element)
+
+
+def source_series(path: Path, topics: list[str]) -> tuple[dict[str, pl.DataFrame], list[str]]:
+    """Each source stream's numeric fields (an array field's elements as ``name[k]``) as
+    ``log_time`` and float columns, at most ``MAX_SOURCE_TOPICS`` topics of ``MAX_SOURCE_FIELDS``;
+    and the topics that hold none or cannot be decoded."""
+    out: dict[str, pl.DataFrame] = {}
+    skipped: list[str] = []
+    for t in topics[:MAX_SOURCE_TOPICS]:
+        try:
+            frame = topic_frames(path, [t])[t]
+        except (AnalysisError, WorkbenchError):
+            skipped.append(t)
+            continue
+        cols: list[pl.Series] = []
+        for name, dtype in frame.schema.items():
+            if name == "log_time" or name.startswith("header.") or len(cols) >= MAX_SOURCE_FIELDS:
+                continue
+            if dtype.is_numeric():
+                cols.append(frame[name].cast(pl.Float64))
+            elif isinstance(dtype, pl.Array) and dtype.inner.is_numeric():
+                width = min(dtype.size, MAX_SOURCE_FIELDS - len(cols))
+                cols += [frame[name].arr.get(k).cast(pl.Float64).alias(f"{name}[{k}]") for k in range(width)]
+        if cols and frame.height:
+            out[t] = pl.DataFrame([frame["log_time"], *cols])
+        else:
+            skipped.append(t)
+    return out, skipped + topics[MAX_SOURCE_TOPICS:]
 
 
 def safe_name(text: str) -> str:

@@ -100,6 +100,11 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
     if d.dse is not None:
         t = d.dse["log_time"].to_numpy()
         _series(rec, f"{P}/dse/index/{lab}", t, d.dse["dse"].to_numpy(), off, pal[2], f"DSE{who}")
+    for topic, src in d.sources.items():  # a run of source streams only: every numeric field as it is
+        t = src["log_time"].to_numpy()
+        for k, col in enumerate(src.columns[1:]):
+            ent = f"{P}/sources/{safe_name(topic.strip('/'))}/{safe_name(col)}/{lab}"
+            _series(rec, ent, t, src[col].to_numpy(), off, pal[k % len(pal)], f"{topic} {col}{who}")
     for kind, fr in (("cmd", d.tracks_cmd), ("measured", d.tracks_state)):
         if fr is None:
             continue
@@ -354,6 +359,7 @@ def blueprint(
         "dse": runs is None or any(r.dse is not None for r in runs),
         "tracks": runs is None or any(r.tracks_cmd is not None or r.tracks_state is not None for r in runs),
         "expert": runs is None or any(r.decision is not None for r in runs),
+        "sources": runs is not None and any(r.sources for r in runs),
     }
     views = [
         ("imu", "attitude", "roll, pitch (deg, unwrapped)"),
@@ -364,6 +370,7 @@ def blueprint(
         ("dse", "dse", "DSE (critical 7.26)"),
         ("tracks", "tracks", "track speeds, cmd and measured (rad/s)"),
         ("expert", "expert", "expert condition"),
+        ("sources", "sources", "source streams (as logged)"),
     ]
     plots = [rrb.TimeSeriesView(origin=f"{p}/{o}", name=n) for need, o, n in views if have[need]]
     side: list[Any] = [
