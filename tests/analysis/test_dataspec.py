@@ -223,8 +223,8 @@ def test_a_cloned_turtlebot_driver_beats_the_constant_action_and_a_data_set_with
     m = train(ds, "ridge", TrainOptions(), out=tmp_path / "ridge", progress=False)
     res = score(m["checkpoint"], ds)
     for k in ("are_pct", "mae_cmd_wz_radps"):
-        assert res["scores"][k] < res["baseline"][k], k
-        assert res["better_than_baseline"][k], res["intervals"][k]
+        assert res.scores[k] < res.baseline[k], k
+        assert res.better_than_baseline[k], res.intervals[k]
     wx = export(field, "wx-train", spec=EXAMPLES / "wetexplorer.toml")
     with pytest.raises(ModelError, match="no actions"):
         train(wx, "ridge", TrainOptions(), out=tmp_path / "wx", progress=False)

@@ -256,7 +256,7 @@ def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) 
     from workbench.model.train import score  # noqa: PLC0415
 
     again = score(trained["checkpoint"], dataset, "test")
-    assert again["are_pct"] == pytest.approx(trained["test"]["are_pct"], rel=1e-5)
+    assert again.scores["are_pct"] == pytest.approx(trained["test"]["are_pct"], rel=1e-5)
     other = export(dataset.parent.parent, "w8", window=8, rate_hz=20.0)
     with pytest.raises(ModelError, match="windows of 8 steps"):
         score(trained["checkpoint"], other)

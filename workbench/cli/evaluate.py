@@ -70,23 +70,27 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
 def cmd_evaluate_dataset(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.model.train import score  # noqa: PLC0415
 
-    res = score(args.model, args.dataset, args.split)
+    got = score(args.model, args.dataset, args.split)
     if args.json:
-        print(to_json(res))
+        print(to_json(got.to_json()))
         return 0
-    print(f"{res['model']} on {res['dataset']} ({res['slope_class']}, {res['split']}: {res['windows']} windows)")
-    iv = res["intervals"]
+    print(f"{got.model} on {got.dataset} ({got.slope_class}, {got.split}: {got.windows} windows)")
+    better = got.better_than_baseline
+
+    def cell(v: float, iv: tuple[float, float]) -> str:
+        return f"{v:.4g} [{iv[0]:.4g}, {iv[1]:.4g}]"
+
     rows = [
         {
             "score": k,
-            "model": f"{res['scores'][k]:.4g} [{iv[k]['model'][0]:.4g}, {iv[k]['model'][1]:.4g}]",
-            "constant action": f"{res['baseline'][k]:.4g} [{iv[k]['baseline'][0]:.4g}, {iv[k]['baseline'][1]:.4g}]",
-            "better": "yes" if res["better_than_baseline"].get(k) else "no" if k in res["better_than_baseline"] else "",
+            "model": cell(got.scores[k], got.intervals[k].model),
+            "constant action": cell(got.baseline[k], got.intervals[k].baseline),
+            "better": ("yes" if better[k] else "no") if k in better else "",
         }
-        for k in res["scores"]
+        for k in got.scores
     ]
     print(table(rows))
-    print(f"95% intervals: {iv['method']}; better: the interval of baseline minus model lies above zero")
+    print(f"95% intervals: {got.method}; better: the interval of baseline minus model lies above zero")
     return 0
 
 

@@ -344,13 +344,74 @@ def fit_policy(
     return best_epoch, epoch, history
 
 
-def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed: int = 0) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Interval:
+    """95% interval of a score: the model's, the baseline's, and the baseline's minus the model's."""
+
+    model: tuple[float, float]
+    baseline: tuple[float, float]
+    baseline_minus_model: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class DatasetScore:
+    """A checkpoint scored on a data set's split, beside the constant-action baseline."""
+
+    checkpoint: str
+    model: str
+    dataset: str
+    slope_class: str
+    split: str
+    windows: int
+    episodes: tuple[str, ...]
+    scores: dict[str, float]  # are_pct, loss, mae, rmse, mae_<target> per target
+    baseline: dict[str, float]  # the same scores of the constant action
+    intervals: dict[str, Interval]
+    method: str = "moving-block bootstrap, 2 s blocks, 2000 draws, 95%"
+    seed: int = 0
+
+    @property
+    def better_than_baseline(self) -> dict[str, bool]:
+        """Per score (the loss aside): whether the interval of baseline minus model lies above zero."""
+        return {k: v.baseline_minus_model[0] > 0 for k, v in self.intervals.items() if k != "loss"}
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "checkpoint": self.checkpoint,
+            "model": self.model,
+            "dataset": self.dataset,
+            "slope_class": self.slope_class,
+            "split": self.split,
+            "windows": self.windows,
+            "episodes": list(self.episodes),
+            **{k: self.scores[k] for k in ("are_pct", "loss", "mae", "rmse")},
+            "scores": self.scores,
+            "baseline": {"name": "constant action (the training split's mean)", **self.baseline},
+            "intervals": {
+                "method": self.method,
+                "seed": self.seed,
+                **{
+                    k: {f: list(getattr(v, f)) for f in ("model", "baseline", "baseline_minus_model")}
+                    for k, v in self.intervals.items()
+                },
+            },
+            "better_than_baseline": self.better_than_baseline,
+        }
+
+
+def _named_scores(pred: np.ndarray, y: np.ndarray, y_std: np.ndarray, targets: list[str]) -> dict[str, float]:
+    s = scores(pred, y, y_std)
+    for k, t in enumerate(targets):
+        s[f"mae_{t}"] = float(np.mean(np.abs(pred[:, k].astype(np.float64) - y[:, k])))
+    return s
+
+
+def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed: int = 0) -> DatasetScore:
     """Score a trained checkpoint on a split of a data set (its features must match), beside the
     constant-action baseline (every step gets the training split's mean action), with 95%
     intervals from a moving-block bootstrap over the split's windows (blocks of 2 s, never across
     an episode): for each score, the model's, the baseline's and the baseline's minus the model's
     (above zero: the model is better)."""
-
     ck = load(checkpoint)
     folder = Path(dataset)
     manifest = _info(folder)
@@ -362,41 +423,35 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed
     pred = predict(ck.policy(), part.x)  # raw windows: the checkpoint's Policy normalises
     y_std = ck.stats["y_std"].numpy().astype(np.float64)
     base = np.broadcast_to(ck.stats["y_mean"].numpy().astype(np.float32), part.y.shape)
-    out = scores(pred, part.y, y_std)
     targets = list(ck.meta["targets"])
-
-    def named(p: np.ndarray, y: np.ndarray) -> dict[str, float]:
-        s = scores(p, y, y_std)
-        for k, t in enumerate(targets):
-            s[f"mae_{t}"] = float(np.mean(np.abs(p[:, k].astype(np.float64) - y[:, k])))
-        return s
-
-    model_s, base_s = named(pred, part.y), named(base, part.y)
+    model_s = _named_scores(pred, part.y, y_std, targets)
+    base_s = _named_scores(base, part.y, y_std, targets)
     idx = block_bootstrap(len(part.y), round(2.0 * float(manifest["rate_hz"])), seed=seed, groups=part.runs)
     draws: dict[str, list[tuple[float, float]]] = {k: [] for k in model_s}
     for row in idx:
-        m, b = named(pred[row], part.y[row]), named(base[row], part.y[row])
+        m = _named_scores(pred[row], part.y[row], y_std, targets)
+        b = _named_scores(base[row], part.y[row], y_std, targets)
         for k, got in draws.items():
             got.append((m[k], b[k]))
+
+    def q(v: np.ndarray) -> tuple[float, float]:
+        lo, hi = np.quantile(v, (0.025, 0.975))
+        return float(lo), float(hi)
+
     intervals = {}
     for k, v in draws.items():
         a = np.asarray(v)
-        intervals[k] = {
-            "model": [float(q) for q in np.quantile(a[:, 0], (0.025, 0.975))],
-            "baseline": [float(q) for q in np.quantile(a[:, 1], (0.025, 0.975))],
-            "baseline_minus_model": [float(q) for q in np.quantile(a[:, 1] - a[:, 0], (0.025, 0.975))],
-        }
-    return {
-        "checkpoint": str(ck.path),
-        "model": ck.model,
-        "dataset": str(folder),
-        "slope_class": cls,
-        "split": split,
-        "windows": len(part.x),
-        "episodes": sorted({str(r) for r in part.runs}),
-        **out,
-        "scores": model_s,
-        "baseline": {"name": "constant action (the training split's mean)", **base_s},
-        "intervals": {"method": "moving-block bootstrap, 2 s blocks, 2000 draws, 95%", "seed": seed, **intervals},
-        "better_than_baseline": {k: intervals[k]["baseline_minus_model"][0] > 0 for k in model_s if k != "loss"},
-    }
+        intervals[k] = Interval(q(a[:, 0]), q(a[:, 1]), q(a[:, 1] - a[:, 0]))
+    return DatasetScore(
+        str(ck.path),
+        ck.model,
+        str(folder),
+        cls,
+        split,
+        len(part.x),
+        tuple(sorted({str(r) for r in part.runs})),
+        model_s,
+        base_s,
+        intervals,
+        seed=seed,
+    )
