@@ -304,3 +304,25 @@ def test_lerobot_opens_a_real_log_export(field: Path) -> None:
     assert run.returncode == 0, run.stderr[-2000:]
     meta = json.loads((ds / "lerobot" / "meta" / "info.json").read_text())
     assert run.stdout.strip().splitlines()[-1] == f"5 {meta['total_frames']} (2,)"
+
+
+def test_splits_keep_a_run_a_day_or_a_vehicle_together() -> None:
+    from analysis.dataset import _split_groups  # noqa: PLC0415
+
+    rows = [
+        {"run_id": f"r{i}", "episode_id": f"r{i}-e{k}", "day": f"2026-12-{10 + i % 4}", "vehicle": f"v{i % 3}"}
+        for i in range(12)
+        for k in range(3)
+    ]
+    for by, key in (("run", "run_id"), ("day", "day"), ("vehicle", "vehicle"), ("episode", "episode_id")):
+        sp = parse_spec(_spec(splits={"by": by, "val": 0.25, "test": 0.25}))
+        got = _split_groups(rows, sp, seed=3)
+        assert set(got) == {r["episode_id"] for r in rows} and set(got.values()) == {"train", "val", "test"}
+        of: dict[str, set[str]] = {}
+        for r in rows:
+            of.setdefault(r[key], set()).add(got[r["episode_id"]])
+        assert all(len(v) == 1 for v in of.values()), by  # a group is in one split
+        assert got == _split_groups(rows, sp, seed=3)  # the same seed, the same split
+    sp = parse_spec(_spec(splits={"by": "vehicle", "val": 0.5, "test": 0.4}))  # 2 + 1 of 3 vehicles
+    with pytest.raises(AnalysisError, match="cannot give a train split"):
+        _split_groups(rows, sp, seed=0)
