@@ -6,8 +6,9 @@ piece written by ``LogWriter`` and merged with itself at time shifts (``workbenc
 .merge``, which streams). Each stage runs as its own ``workbench`` process; its peak resident
 memory is the process's ``ru_maxrss``. The stages: ``doctor``, ``ingest`` (the MCAP into a
 campaign), ``analyze stability``, ``analyze peaks`` and ``view --save`` (a rerun recording).
-``dataset export`` needs simulated runs with expert commands, which a field log is not (issue 31):
-the stage is run and its answer reported. The reference for time is reading every topic of the
+``dataset export`` (the common case of a field log, flags instead of a spec file: the yaw rate,
+forward specific force and odometry speed as observations, the /cmd_vel twist as actions, 20 Hz,
+one-minute episodes split by episode). The reference for time is reading every topic of the
 file once into columns (``LogReader.read_columns``) in a process of its own.
 
 Rows: each stage's peak RSS against the issue's bound of 1 GB (ratio = ours / bound: at most 1
@@ -117,6 +118,21 @@ def stage(name: str, cmd: list[str]) -> Stage:
     return Stage(name, float(r["s"]), r["kb"] / 1024.0, int(r["rc"]), str(r["said"]))
 
 
+EXPORT = (
+    "--observe",
+    "/imu:angular_velocity.z,/imu:linear_acceleration.x,/odom:twist.twist.linear.x",
+    "--act",
+    "/cmd_vel:twist.linear.x,/cmd_vel:twist.angular.z",
+    "--rate",
+    "20",
+    "--split-by",
+    "episode",
+    "--episode-s",
+    "60",
+    "--json",
+)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 minutes of log instead of an hour (under a minute)")
@@ -144,7 +160,7 @@ def main() -> int:
             stage("analyze stability", [*wb, "analyze", "stability", run, "--json"]),
             stage("analyze peaks", [*wb, "analyze", "peaks", run, "--json"]),
             stage("view --save", [*wb, "view", run, "--save", str(work / "big.rrd")]),
-            stage("dataset export", [*wb, "dataset", "export", "--campaign", str(camp), "--name", "big", "--json"]),
+            stage("dataset export", [*wb, "dataset", "export", "--campaign", str(camp), "--name", "big", *EXPORT]),
         ]
         size_mb = log.stat().st_size / 1e6
     finally:
