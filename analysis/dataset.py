@@ -37,6 +37,7 @@ from analysis.steps import TRIGGER_DISTANCE_M, episodes, run_steps, spec_steps
 from workbench import __version__
 from workbench.core.config import signed_slope
 from workbench.core.contract import ATTACHMENT_INTEGRITY
+from workbench.core.doctor import integrity_reports
 from workbench.core.features import EXTRAS, FEATURES, TARGETS, UNITS
 from workbench.core.files import atomic_folder, sha256_of
 from workbench.core.logfile import LogReader
@@ -113,14 +114,9 @@ def _split_groups(rows: list[dict[str, Any]], spec: DatasetSpec, seed: int) -> d
 
 def _integrity(reader: LogReader) -> tuple[dict[str, int], dict[str, str]]:
     """Per topic, the records ingest quarantined; and what the logs say of the vehicle."""
-    raw = reader.attachments().get(ATTACHMENT_INTEGRITY, b"")
     quarantined: dict[str, int] = {}
     vehicle: dict[str, str] = {}
-    try:
-        reports = json.loads(raw) if raw else []
-    except ValueError:
-        reports = []
-    for rep in reports if isinstance(reports, list) else []:
+    for rep in integrity_reports(reader.attachments().get(ATTACHMENT_INTEGRITY, b"")):
         for topic, v in rep.get("topics", {}).items():
             quarantined[topic] = quarantined.get(topic, 0) + int(v.get("quarantined", 0))
         vehicle |= {str(k): str(v) for k, v in rep.get("vehicle", {}).items()}

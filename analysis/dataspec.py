@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from analysis.frames import AnalysisError
 from workbench.core.features import EXTRA_INFO, FEATURE_INFO, FEATURES, TARGET_INFO, UNIT_OF
+from workbench.core.files import read_toml
 
 SPECS_DIR = Path(__file__).with_name("specs")
 EXPERT_SPEC = SPECS_DIR / "expert.toml"
@@ -141,12 +141,8 @@ class DatasetSpec:
             Stream(e, topic="/imu", derived=f"paper.{e}", unit=UNIT_OF[e], description=DERIVED[f"paper.{e}"][2])
             for e in extras
         )
-        return DatasetSpec(
-            **{
-                **self.__dict__,
-                "observations": (*self.observations, *more),
-                "rate_hz": self.rate_hz if rate_hz is None else rate_hz,
-            }
+        return replace(
+            self, observations=(*self.observations, *more), rate_hz=self.rate_hz if rate_hz is None else rate_hz
         )
 
 
@@ -300,16 +296,7 @@ def parse_spec(table: dict[str, Any], path: str = "<spec>") -> DatasetSpec:
 
 def load_spec(path: str | Path) -> DatasetSpec:
     """The spec in a TOML file (one clear line when the file is missing or malformed)."""
-    p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as err:
-        raise AnalysisError(f"{p}: cannot read the data set spec ({err.strerror}); give a TOML file") from None
-    try:
-        table = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise AnalysisError(f"{p}: not valid TOML ({err}); fix the spec") from None
-    return parse_spec(table, str(p))
+    return parse_spec(read_toml(path, "data set spec", AnalysisError), str(path))
 
 
 def expert_spec() -> DatasetSpec:

@@ -149,8 +149,11 @@ def scan_sectors(frame: pl.DataFrame, n: int) -> np.ndarray:
     return out
 
 
-def _values(frame: pl.DataFrame, s: Stream, path: Path, config: Config) -> pl.DataFrame:
-    """The stream's samples (``log_time`` and its columns) before alignment."""
+def _values(frames: dict[str, pl.DataFrame], s: Stream, path: Path, config: Config) -> pl.DataFrame:
+    """The stream's samples (``log_time`` and its columns) before alignment. A topic's attitude
+    and derivatives are computed once and kept in ``frames`` (keys ``(topic, kind)``), whichever
+    streams of the spec use them."""
+    frame = frames[s.topic]
     t = frame.select("log_time")
     if not s.derived:
         return t.with_columns(_field(frame, s, path).alias(s.name))
@@ -158,11 +161,17 @@ def _values(frame: pl.DataFrame, s: Stream, path: Path, config: Config) -> pl.Da
     if kind.startswith("attitude."):
         if "orientation.w" not in frame.columns:
             raise AnalysisError(f"{path}: {s.topic} has no orientation, which {kind} (stream {s.name}) needs")
-        return t.with_columns(attitude(frame)[kind.split(".")[1]].alias(s.name))
-    if kind.startswith("alpha."):
-        return t.with_columns(with_derivatives(frame, config.analysis)[f"alpha_{kind[-1]}"].alias(s.name))
-    if kind == "dse":
-        return t.with_columns(dse(frame, config)["dse_off"].alias(s.name))
+        key = f"{s.topic} attitude"  # no topic name holds a space
+        if key not in frames:
+            frames[key] = attitude(frame)
+        return t.with_columns(frames[key][kind.split(".")[1]].alias(s.name))
+    if kind.startswith(("alpha.", "dse")):
+        key = f"{s.topic} derivatives"
+        if key not in frames:
+            frames[key] = with_derivatives(frame, config.analysis)
+        if kind == "dse":
+            return t.with_columns(dse(frames[key], config)["dse_off"].alias(s.name))
+        return t.with_columns(frames[key][f"alpha_{kind[-1]}"].alias(s.name))
     if kind == "scan.sectors":
         if "ranges" not in frame.columns:
             raise AnalysisError(f"{path}: {s.topic} is not a LaserScan (no ranges), which scan.sectors needs")
@@ -220,7 +229,7 @@ def spec_steps(path: Path, spec: DatasetSpec, reader: LogReader, digest: str, co
             assert paper is not None
             out = out.with_columns(paper[s.derived.removeprefix("paper.")].alias(s.name))
         else:
-            vals = _values(frames[s.topic], s, path, cfg)
+            vals = _values(frames, s, path, cfg)
             if s.valid is not None:  # a sample outside the valid range is no sample: the grid never uses it
                 inside = pl.all_horizontal(pl.col(c).is_between(*s.valid) for c in s.columns)
                 outside[s.name] = vals.height - int(vals.select(inside.sum()).item())
@@ -267,7 +276,7 @@ def episodes(frame: pl.DataFrame, spec: DatasetSpec, events_ns: np.ndarray | Non
         first = int(np.searchsorted(t, ev[0])) if ev.size else n
         cut[:first] = True
         starts = {int(k) for k in np.searchsorted(t, ev) if k < n}
-    if rule.split_at == "stops":
+    elif rule.split_at == "stops":
         act = frame.select(spec.targets).to_numpy().astype(np.float64)
         still = np.all(np.isfinite(act) & (np.abs(act) <= rule.stop_tolerance), axis=1)
         for a, b in _runs_of(still):

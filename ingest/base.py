@@ -92,6 +92,23 @@ class IngestError(WorkbenchError):
     """A source cannot be ingested at all (unknown format, unreadable, mapping wrong)."""
 
 
+def inside_folder(folder: Path, name: str, what: str, mf: Path, whose: str = "the manifest's folder") -> Path:
+    """``folder/name`` if it resolves (symlinks included) inside ``folder``, else an error naming
+    ``mf`` (the file that named it) and ``whose`` folder it must stay in."""
+    if not isinstance(name, str) or not name or "\0" in name or Path(name).is_absolute():
+        raise IngestError(
+            f"{mf}: {what} {name!r} must be a path relative to {whose}"
+            + (" (it holds a NUL byte)" if isinstance(name, str) and "\0" in name else "")
+        )
+    try:
+        p = (folder / name).resolve()
+    except (OSError, RuntimeError) as err:  # a symlink loop
+        raise IngestError(f"{mf}: {what} {name!r} cannot be resolved ({err}): a symlink loop?") from err
+    if not p.is_relative_to(folder.resolve()):
+        raise IngestError(f"{mf}: {what} {name!r} leads outside {whose}; only files inside it are read")
+    return p
+
+
 @dataclass(frozen=True)
 class ReadOptions:
     """What a user says about a whole ingest: which source stream feeds which contract topic

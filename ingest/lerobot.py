@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import polars as pl
 
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, Source, inside_folder
 
 NAME = "lerobot"
 MAX_WIDTH = 256  # elements of one vector feature
@@ -54,13 +54,6 @@ def _info(root: Path) -> dict[str, Any]:
     return info
 
 
-def _inside(root: Path, rel: str, what: str) -> Path:
-    p = (root / rel).resolve()
-    if not p.is_relative_to(root.resolve()):
-        raise IngestError(f"{root}: {what} {rel!r} leads outside the data set folder; not read")
-    return p
-
-
 def episodes(root: Path) -> pl.DataFrame:
     """The episodes table (every meta/episodes parquet file, in order)."""
     files = sorted((root / "meta" / "episodes").glob("chunk-*/file-*.parquet"))
@@ -77,15 +70,15 @@ def episodes(root: Path) -> pl.DataFrame:
 
 
 def run_ids(root: Path) -> list[tuple[int, str, bool]]:
-    """(episode index, run id, synthetic) of each episode: the workbench's episode id where the
-    data set carries one, else ``lerobot-<folder>-ep<index>``."""
+    """(episode index, name, synthetic) of each episode: the workbench's episode id where the
+    data set carries one, else ``<folder>-ep<index>`` (the runner writes it as ``lerobot-<name>``)."""
     eps = episodes(root)
     own = eps["workbench/episode_id"].to_list() if "workbench/episode_id" in eps.columns else None
     syn = eps["workbench/synthetic"].to_list() if "workbench/synthetic" in eps.columns else None
     stem = re.sub(r"[^A-Za-z0-9_-]+", "_", root.name).strip("_") or "dataset"
     out = []
     for k, idx in enumerate(eps["episode_index"].to_list()):
-        rid = str(own[k]) if own and own[k] else f"lerobot-{stem}-ep{int(idx):06d}"
+        rid = str(own[k]) if own and own[k] else f"{stem}-ep{int(idx):06d}"
         out.append((int(idx), rid, bool(syn[k]) if syn else False))
     return out
 
@@ -117,10 +110,11 @@ def read_episode(root: Path, index: int) -> Source:
         rel = template.format(chunk_index=chunk, file_index=file, episode_chunk=chunk, episode_index=index)
     except (KeyError, IndexError, ValueError) as err:
         raise IngestError(f"{root}: data_path {template!r} cannot be filled in ({err})") from None
-    data = _inside(root, rel, "data_path")
+    data = inside_folder(root, rel, "data_path", root / "meta" / "info.json", "the data set's folder")
     lo, hi = int(ep["dataset_from_index"]), int(ep["dataset_to_index"])
     try:
-        frame = pl.read_parquet(data).filter(pl.col("index").is_between(lo, hi - 1, closed="both"))
+        # only this episode's rows (row groups outside its index range are not read)
+        frame = pl.scan_parquet(data).filter(pl.col("index").is_between(lo, hi - 1, closed="both")).collect()
     except (OSError, pl.exceptions.PolarsError) as err:
         raise IngestError(f"{data}: cannot read the episode's frames ({err})") from None
     frame = frame.filter(pl.col("episode_index") == index).sort("frame_index")

@@ -24,7 +24,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, lerobot, matlab, rosbag, ulog, witmotion
-from ingest.base import IngestError, ReadOptions, Source, balanced, join_sources, write_run
+from ingest.base import IngestError, ReadOptions, Source, balanced, inside_folder, join_sources, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
 from workbench.core.catalog import CATALOG, recorded_digests
@@ -134,27 +134,11 @@ def _is_dir(p: Path) -> bool:
         return False
 
 
-def _inside(folder: Path, name: str, what: str, mf: Path) -> Path:
-    """``folder/name`` if it resolves (symlinks included) inside ``folder``, else an error."""
-    if not isinstance(name, str) or not name or "\0" in name or Path(name).is_absolute():
-        raise IngestError(
-            f"{mf}: {what} {name!r} must be a path relative to the manifest's folder"
-            + (" (it holds a NUL byte)" if isinstance(name, str) and "\0" in name else "")
-        )
-    try:
-        p = (folder / name).resolve()
-    except (OSError, RuntimeError) as err:  # a symlink loop
-        raise IngestError(f"{mf}: {what} {name!r} cannot be resolved ({err}): a symlink loop?") from err
-    if not p.is_relative_to(folder.resolve()):
-        raise IngestError(f"{mf}: {what} {name!r} leads outside the manifest's folder; only files inside it are read")
-    return p
-
-
 def _resolve_mapping(name: str, base: Path, mf: Path) -> str:
     """A mapping named in a manifest: a file inside the manifest's folder, else a shipped one."""
     if not isinstance(name, str) or not name:
         raise IngestError(f"{mf}: a mapping must be named by a string")
-    beside = _inside(base, name, "mapping", mf)
+    beside = inside_folder(base, name, "mapping", mf)
     if beside.is_file():
         return str(beside)
     if "/" not in name and "\\" not in name:
@@ -180,7 +164,7 @@ def _manifest(folder: Path) -> RunSpec:
         bad = sorted(set(f) - FILE_KEYS)
         if bad:
             raise IngestError(f"{mf}: file[{i}] has an unknown key '{bad[0]}' (known: {', '.join(sorted(FILE_KEYS))})")
-        p = _inside(folder, f["path"], f"file[{i}] path", mf)
+        p = inside_folder(folder, f["path"], f"file[{i}] path", mf)
         problem = path_problem(p)
         if problem is not None:
             raise IngestError(f"{mf}: file[{i}] names {f['path']!r}, which {problem.removeprefix('is ')}")

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from ingest import lerobot
-from ingest.base import VEHICLE_IDS, IngestError, Source, join_sources
+from ingest.base import VEHICLE_IDS, IngestError, Source, inside_folder, join_sources
 from ingest.csvlog import closest_mapping, header_of
 from ingest.runner import (
     FORMATS,
@@ -510,7 +510,7 @@ def runs_toml(p: Plan) -> str:
 
 def load_runs(path: str | Path) -> list[RunSpec]:
     """The runs of a runs.toml (as ``runs_toml`` writes it, or as the user edited it)."""
-    from ingest.runner import _inside, _resolve_mapping  # noqa: PLC0415 - the manifest's own path rules
+    from ingest.runner import _resolve_mapping  # noqa: PLC0415 - the manifest's own path rules
 
     rt = Path(path)
     table = read_toml(rt, "runs file", IngestError)
@@ -536,7 +536,7 @@ def load_runs(path: str | Path) -> list[RunSpec]:
             names = f["parts"] if "parts" in f else [f["path"]]
             if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
                 raise IngestError(f"{where}: parts must be a list of paths")
-            paths = [_inside(folder, n, "path", rt) for n in names]
+            paths = [inside_folder(folder, n, "path", rt) for n in names]
             fmt = f.get("format")
             if fmt is not None and fmt not in FORMATS:
                 raise IngestError(f"{where}: format {fmt!r} is unknown (known: {', '.join(FORMATS)})")

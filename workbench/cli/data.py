@@ -34,8 +34,8 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
 
         if args.spec:
             raise WorkbenchError("--observe/--act build a spec: give them or --spec, not both")
-        split = lambda v: [x for x in (v or "").split(",") if x.strip()]  # noqa: E731
-        spec = flag_spec(split(args.observe), split(args.act), args.rate, args.split_by, args.episode_s or 0.0)
+        observe, act = ([x for x in (v or "").split(",") if x.strip()] for v in (args.observe, args.act))
+        spec = flag_spec(observe, act, args.rate, args.split_by, args.episode_s or 0.0)
     out = export(
         args.campaign,
         args.name,

@@ -120,6 +120,8 @@ def cmd_evaluate_twin_loop(args: argparse.Namespace) -> int:
     )
     print(table([{k: (round(r[k], 3) if isinstance(r[k], float) else r[k]) for k in keep} for r in res["table"]]))
     print("model_*: the learned driver in the loop; replay_*: the twin driving the recorded commands (its own floor)")
+    for eid, why in res["skipped"].items():
+        print(f"not driven: {eid}: {why}")
     return 0
 
 

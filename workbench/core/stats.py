@@ -99,20 +99,28 @@ def t95(dof: int) -> float:
     return float(stdtrit(dof, 0.975))
 
 
-def block_bootstrap(
-    n: int, block: int, reps: int = 2000, seed: int = 0, groups: np.ndarray | None = None
+def block_bootstrap_means(
+    values: np.ndarray, block: int, reps: int = 2000, seed: int = 0, groups: np.ndarray | None = None
 ) -> np.ndarray:
-    """``reps`` resamples of ``n`` ordered samples (``(reps, n)`` indices), drawn as blocks of
-    ``block`` consecutive samples so that neighbours' correlation stays inside a block (the
-    moving-block bootstrap). ``groups``: a label per sample; no block crosses two."""
+    """The column means of ``reps`` moving-block resamples of the ordered rows of ``values``
+    (``(n,)`` or ``(n, m)``; ``(reps,)`` or ``(reps, m)`` back): each resample is ``ceil(n /
+    block)`` blocks of ``block`` consecutive rows drawn with replacement, the last cut to make ``n``
+    rows, so that neighbours' correlation stays inside a block. ``groups``: a label per row; no
+    block crosses two. Block sums come from one cumulative sum: memory ``reps x n / block``."""
+    v = np.asarray(values, dtype=np.float64)
+    flat = v.reshape(v.shape[0], -1)
+    n = flat.shape[0]
     if n == 0:
-        return np.zeros((reps, 0), dtype=np.int64)
+        return np.full((reps, *v.shape[1:]), np.nan)
     g = np.zeros(n, dtype=np.int64) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
     block = max(1, min(block, n))
-    starts = np.array([i for i in range(n - block + 1) if g[i] == g[i + block - 1]], dtype=np.int64)
-    if starts.size == 0:  # every group shorter than a block: single samples
+    starts = np.nonzero(g[: n - block + 1] == g[block - 1 :])[0]
+    if starts.size == 0:  # every group shorter than a block: single rows
         starts, block = np.arange(n, dtype=np.int64), 1
     k = -(-n // block)
-    rng = np.random.default_rng(seed)
-    idx = (rng.choice(starts, size=(reps, k))[:, :, None] + np.arange(block)[None, None, :]).reshape(reps, -1)
-    return idx[:, :n]
+    last = n - (k - 1) * block  # rows of the last, cut block
+    c = np.vstack([np.zeros((1, flat.shape[1])), np.cumsum(flat, axis=0)])
+    full, part = c[starts + block] - c[starts], c[starts + last] - c[starts]
+    pick = np.random.default_rng(seed).choice(starts.size, size=(reps, k))
+    out = np.stack([full[pick[:, :-1], j].sum(axis=1) + part[pick[:, -1], j] for j in range(flat.shape[1])], axis=1)
+    return (out / n).reshape(reps, *v.shape[1:])

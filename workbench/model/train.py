@@ -27,7 +27,7 @@ from analysis.frames import AnalysisError
 from workbench.core.config import Config
 from workbench.core.features import FEATURES
 from workbench.core.files import write_text_atomic
-from workbench.core.stats import block_bootstrap
+from workbench.core.stats import block_bootstrap_means
 from workbench.model import onnx_io, registry
 from workbench.model.checkpoint import Checkpoint, ModelError, Policy, check_features, load, save, versions
 from workbench.model.lookup import LookupConfig
@@ -151,16 +151,24 @@ def _info(folder: Path) -> dict[str, Any]:
         raise ModelError(str(err)) from None
 
 
-def scores(pred_raw: np.ndarray, y_raw: np.ndarray, y_std: np.ndarray) -> dict[str, float]:
-    """ARE (%) as the paper defines it, loss (MSE of normalised targets), MAE and RMSE (rad/s)."""
+def per_window(pred_raw: np.ndarray, y_raw: np.ndarray, y_std: np.ndarray) -> dict[str, np.ndarray]:
+    """Per window, the quantities whose means are the scores: ARE (%) as the paper defines it,
+    the loss (squared error of normalised targets), the absolute and the squared error (rad/s),
+    each averaged over the targets."""
     err = pred_raw.astype(np.float64) - y_raw
     denom = np.maximum(np.abs(y_raw), 1e-6)
     return {
-        "are_pct": float(100.0 * np.mean(np.abs(err) / denom)),
-        "loss": float(np.mean((err / y_std) ** 2)),
-        "mae": float(np.mean(np.abs(err))),
-        "rmse": float(np.sqrt(np.mean(err**2))),
+        "are_pct": 100.0 * np.mean(np.abs(err) / denom, axis=1),
+        "loss": np.mean((err / y_std) ** 2, axis=1),
+        "mae": np.mean(np.abs(err), axis=1),
+        "rmse": np.mean(err**2, axis=1),  # its score is the root of the mean
     }
+
+
+def scores(pred_raw: np.ndarray, y_raw: np.ndarray, y_std: np.ndarray) -> dict[str, float]:
+    """ARE (%) as the paper defines it, loss (MSE of normalised targets), MAE and RMSE (rad/s)."""
+    got = {k: float(np.mean(v)) for k, v in per_window(pred_raw, y_raw, y_std).items()}
+    return {**got, "rmse": float(np.sqrt(got["rmse"]))}
 
 
 def predict(net: nn.Module, x: np.ndarray, batch: int = 4096) -> np.ndarray:
@@ -399,11 +407,17 @@ class DatasetScore:
         }
 
 
-def _named_scores(pred: np.ndarray, y: np.ndarray, y_std: np.ndarray, targets: list[str]) -> dict[str, float]:
-    s = scores(pred, y, y_std)
-    for k, t in enumerate(targets):
-        s[f"mae_{t}"] = float(np.mean(np.abs(pred[:, k].astype(np.float64) - y[:, k])))
-    return s
+def _named(pred: np.ndarray, y: np.ndarray, y_std: np.ndarray, targets: list[str]) -> dict[str, np.ndarray]:
+    """``per_window`` and each target's absolute error (``mae_<target>``)."""
+    err = np.abs(pred.astype(np.float64) - y)
+    return {**per_window(pred, y, y_std), **{f"mae_{t}": err[:, k] for k, t in enumerate(targets)}}
+
+
+def _finish(means: np.ndarray, keys: list[str]) -> np.ndarray:
+    """Scores from means of ``_named`` quantities (columns in ``keys`` order): RMSE is a root."""
+    out = np.array(means, dtype=np.float64)
+    out[..., keys.index("rmse")] = np.sqrt(out[..., keys.index("rmse")])
+    return out
 
 
 def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed: int = 0) -> DatasetScore:
@@ -424,24 +438,23 @@ def score(checkpoint: str | Path, dataset: str | Path, split: str = "test", seed
     y_std = ck.stats["y_std"].numpy().astype(np.float64)
     base = np.broadcast_to(ck.stats["y_mean"].numpy().astype(np.float32), part.y.shape)
     targets = list(ck.meta["targets"])
-    model_s = _named_scores(pred, part.y, y_std, targets)
-    base_s = _named_scores(base, part.y, y_std, targets)
-    idx = block_bootstrap(len(part.y), round(2.0 * float(manifest["rate_hz"])), seed=seed, groups=part.runs)
-    draws: dict[str, list[tuple[float, float]]] = {k: [] for k in model_s}
-    for row in idx:
-        m = _named_scores(pred[row], part.y[row], y_std, targets)
-        b = _named_scores(base[row], part.y[row], y_std, targets)
-        for k, got in draws.items():
-            got.append((m[k], b[k]))
+    m, b = _named(pred, part.y, y_std, targets), _named(base, part.y, y_std, targets)
+    keys = list(m)
+    both = np.column_stack([m[k] for k in keys] + [b[k] for k in keys])  # (windows, 2 x scores)
+    point = _finish(both.mean(axis=0).reshape(2, -1), keys)
+    block = round(2.0 * float(manifest["rate_hz"]))
+    draws = _finish(block_bootstrap_means(both, block, seed=seed, groups=part.runs).reshape(-1, 2, len(keys)), keys)
 
     def q(v: np.ndarray) -> tuple[float, float]:
         lo, hi = np.quantile(v, (0.025, 0.975))
         return float(lo), float(hi)
 
-    intervals = {}
-    for k, v in draws.items():
-        a = np.asarray(v)
-        intervals[k] = Interval(q(a[:, 0]), q(a[:, 1]), q(a[:, 1] - a[:, 0]))
+    model_s = {k: float(point[0, i]) for i, k in enumerate(keys)}
+    base_s = {k: float(point[1, i]) for i, k in enumerate(keys)}
+    intervals = {
+        k: Interval(q(draws[:, 0, i]), q(draws[:, 1, i]), q(draws[:, 1, i] - draws[:, 0, i]))
+        for i, k in enumerate(keys)
+    }
     return DatasetScore(
         str(ck.path),
         ck.model,

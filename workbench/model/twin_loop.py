@@ -30,7 +30,8 @@ import torch
 from analysis.dataset import read_info
 from sims.record import PHYSICS_HZ
 from workbench.core.config import vehicle_config
-from workbench.core.drive import Drive, twist_to_wheels
+from workbench.core.drive import Drive
+from workbench.core.kinematics import integrate, inverse
 from workbench.model.checkpoint import ModelError, check_features, load
 
 # (topic, field, element) of an observation -> the twin's quantity
@@ -84,6 +85,7 @@ class TwinLoopResult:
     window: int
     rate_hz: float
     episodes: list[EpisodeLoop]
+    skipped: dict[str, str]  # episode -> why it was not driven
 
     def to_json(self) -> dict[str, Any]:
         rows = [{k: round(v, 4) if isinstance(v, float) else v for k, v in asdict(e).items()} for e in self.episodes]
@@ -111,12 +113,14 @@ def _mapping(names: list[str], columns: dict[str, Any], table: dict[Any, str], w
     return out
 
 
-def _integrate(v: np.ndarray, w: np.ndarray, dt: float, psi0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """Positions ``(n + 1, 2)`` and headings ``(n + 1,)`` from speeds and yaw rates held for ``dt``."""
-    psi = psi0 + np.r_[0.0, np.cumsum(w * dt)]
-    mid = psi[:-1] + 0.5 * w * dt
-    xy = np.vstack([[0.0, 0.0], np.cumsum(np.column_stack([v * np.cos(mid), v * np.sin(mid)]) * dt, axis=0)])
-    return xy, psi
+def _integrate(v: np.ndarray, w: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(n + 1, 2)`` and headings ``(n + 1,)`` from the origin, each step along the arc
+    of its speed and yaw rate held for ``dt`` (``workbench.core.kinematics.integrate``)."""
+    pose = [(0.0, 0.0, 0.0)]
+    for vk, wk in zip(v.tolist(), w.tolist(), strict=True):
+        pose.append(integrate(*pose[-1], vk, wk, dt))
+    a = np.asarray(pose)
+    return a[:, :2], a[:, 2]
 
 
 def _errors(xy: np.ndarray, psi: np.ndarray, ref_xy: np.ndarray, ref_psi: np.ndarray) -> tuple[float, ...]:
@@ -139,10 +143,7 @@ class _Loop:
 
     def wheels_cmd(self, a: np.ndarray) -> tuple[float, float]:
         d = dict(zip(self.act, a.tolist(), strict=True))
-        if "v" in d:
-            c = twist_to_wheels(np.array([d["v"]]), np.array([d["w"]]), self.drive.radius, self.separation)
-            return float(c[0, 0]), float(c[0, 1])
-        return d["wl"], d["wr"]
+        return inverse(d["v"], d["w"], self.drive.radius, self.separation) if "v" in d else (d["wl"], d["wr"])
 
     def run(
         self, x: np.ndarray, commands: np.ndarray | None, window: int, w0: tuple[float, float]
@@ -193,13 +194,24 @@ def evaluate(checkpoint: str | Path, vehicle: str | Path, dataset: str | Path, s
     window = int(info["window"])
     part = pl.read_parquet(folder / info["files"]["sets"]["pooled"][split])
     key = "episode_id" if "episode_id" in part.columns else "run_id"
-    policy = ck.policy()
+    loop = _Loop(ck.policy(), drive, float(cfg.command_separation_m), obs, act, dt, sub)
     out = []
+    skipped: dict[str, str] = {}
     for eid in part[key].unique(maintain_order=True).to_list():
         ep = part.filter(pl.col(key) == eid).sort("step")
         x = ep.select(feats).to_numpy().astype(np.float64)
         y = ep.select(targets).to_numpy().astype(np.float64)
-        if ep.height <= window or not np.isfinite(x).all():
+        why = (
+            f"{ep.height} steps, not more than the {window}-step window"
+            if ep.height <= window
+            else "steps dropped inside it (the record has gaps)"
+            if (np.diff(ep["step"].to_numpy()) != 1).any()
+            else "masked steps (a stream missing)"
+            if not (np.isfinite(x).all() and np.isfinite(y).all())
+            else ""
+        )
+        if why:
+            skipped[str(eid)] = why
             continue
         rec = {q: x[:, obs.index(q)] for q in set(obs)}
         if "v" in rec and "w" in rec:
@@ -211,10 +223,9 @@ def evaluate(checkpoint: str | Path, vehicle: str | Path, dataset: str | Path, s
         if "wl" in rec and "wr" in rec:
             w0 = (float(rec["wl"][k0]), float(rec["wr"][k0]))
         else:  # the wheel speeds that give the recorded motion
-            c = twist_to_wheels(np.array([v_rec[k0]]), np.array([w_rec[k0]]), drive.radius, drive.width)
             keep = max(1e-9, 1.0 - drive.slip)
-            w0 = (float(c[0, 0]) / keep, float(c[0, 1]) / keep)
-        loop = _Loop(policy, drive, float(cfg.command_separation_m), obs, act, dt, sub)
+            wl, wr = inverse(float(v_rec[k0]) / keep, float(w_rec[k0]) / keep, drive.radius, drive.width)
+            w0 = (wl, wr)
         m_xy, m_psi = loop.run(x, None, window, w0)
         r_xy, r_psi = loop.run(x, y, window, w0)
         n = ep.height - 1 - k0
@@ -229,5 +240,6 @@ def evaluate(checkpoint: str | Path, vehicle: str | Path, dataset: str | Path, s
             )
         )
     if not out:
-        raise ModelError(f"{folder}: the {split} split has no episode longer than the {window}-step window")
-    return TwinLoopResult(str(ck.path), str(folder), str(vehicle), split, window, rate, out)
+        why = "; ".join(f"{k}: {v}" for k, v in list(skipped.items())[:3])
+        raise ModelError(f"{folder}: no episode of the {split} split can drive the twin ({why})")
+    return TwinLoopResult(str(ck.path), str(folder), str(vehicle), split, window, rate, out, skipped)

@@ -17,6 +17,7 @@ from analysis.stability import stability_series
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
 from workbench.core.errors import WorkbenchError
+from workbench.core.files import sha256_of
 from workbench.core.frames import enu_of, valid_fixes
 from workbench.core.logfile import LogReader
 
@@ -207,12 +208,15 @@ def source_series(path: Path, topics: list[str]) -> tuple[dict[str, pl.DataFrame
     and the topics that hold none or cannot be decoded."""
     out: dict[str, pl.DataFrame] = {}
     skipped: list[str] = []
-    for t in topics[:MAX_SOURCE_TOPICS]:
-        try:
-            frame = topic_frames(path, [t])[t]
-        except (AnalysisError, WorkbenchError):
-            skipped.append(t)
-            continue
+    digest = sha256_of(path)  # one hash and one open for every topic
+    with LogReader(path) as reader:
+        frames = {}
+        for t in topics[:MAX_SOURCE_TOPICS]:
+            try:
+                frames[t] = topic_frames(path, [t], reader=reader, digest=digest)[t]
+            except (AnalysisError, WorkbenchError):
+                skipped.append(t)
+    for t, frame in frames.items():
         cols: list[pl.Series] = []
         for name, dtype in frame.schema.items():
             if name == "log_time" or name.startswith("header.") or len(cols) >= MAX_SOURCE_FIELDS:
