@@ -473,38 +473,10 @@ def compare(
             )
         warnings.append(msg)
     on_clock = same_clock(a, b)
-    ref_t = b.speed[0] if b.speed is not None else b.heading[0]
-    twin_t = a.speed[0] if a.speed is not None else a.heading[0]
-    if on_clock:
-        s0 = f0 = max(int(ref_t[0]), int(twin_t[0]))
-        n = int((min(int(ref_t[-1]), int(twin_t[-1])) - s0) / 1e9 * GRID_HZ) + 1
-        alignment = f"one clock ({how}): both runs on a {GRID_HZ:g} Hz grid, no lag search"
-    else:
-        if a.speed is None or b.speed is None:
-            raise AnalysisError(
-                f"{(a if a.speed is None else b).path}: no ground truth for speed (/odom, /tracks/state or /gps), "
-                "and the runs share no clock to align them on"
-            )
-        s0, f0 = _start(*a.speed, threshold), _start(*b.speed, threshold)
-        n = int(min(int(a.speed[0][-1]) - s0, int(b.speed[0][-1]) - f0) / 1e9 * GRID_HZ)
-        alignment = (
-            f"linear interpolation onto a {GRID_HZ:g} Hz grid from each run's start of motion, then the "
-            "cross-correlation lag"
-        )
+    s0, f0, n, alignment = _overlap(a, b, on_clock, how, threshold)
     if n < 40:
         raise AnalysisError(f"{sim} / {field}: less than 2 s of overlap to compare")
-    gs = _grid(*a.speed, s0, n) if a.speed is not None else None
-    gf = _grid(*b.speed, f0, n) if b.speed is not None else None
-    hs = _grid(*a.heading, s0, n)
-    hf = _grid(*b.heading, f0, n)
-    hs, hf = hs - hs[np.isfinite(hs)][0], hf - hf[np.isfinite(hf)][0]
-    ws = _grid(*a.yaw_rate, s0, n) if a.yaw_rate is not None else None
-    wf = _grid(*b.yaw_rate, f0, n) if b.yaw_rate is not None else None
-    k = 0
-    if not on_clock and n > 80 and gs is not None and gf is not None:
-        k = _lag(np.concatenate([gs, np.degrees(hs) / 30.0]), np.concatenate([gf, np.degrees(hf) / 30.0]))
-        gf, hf = _shift(gf, k), _shift(hf, k)
-        wf = _shift(wf, k) if wf is not None else None
+    gs, gf, hs, hf, ws, wf, k = _gridded(a, b, s0, f0, n, on_clock)
     first = 0
     if from_ns is not None:
         first = max(0, math.ceil((from_ns - f0) / 1e9 * GRID_HZ))
@@ -529,21 +501,12 @@ def compare(
     if ws is not None and wf is not None:
         channels["yaw_rate_rad_s"] = _errors(ws[sl], wf[sl])
     if a.tilt is not None and b.tilt is not None:
-        for i, name in ((1, "roll_deg"), (2, "pitch_deg")):
-            channels[name] = _errors(
-                np.degrees(_grid(a.tilt[0], a.tilt[i], s0, n))[sl],
-                np.degrees(_shift(_grid(b.tilt[0], b.tilt[i], f0, n), k))[sl],
-            )
+        channels.update(_tilt_errors(a.tilt, b.tilt, s0, f0, n, k, sl))
     real = not b.synthetic
     out: dict[str, Any] = {
         "sim": str(sim),
         "field": str(field),
-        "label": (
-            "virtual vs real"
-            if real
-            else "self-consistency check: a simulation against a run made by a simulator "
-            + ("(a synthetic rig log)" if b.meta.get("source") == "field" else "")
-        ).strip(),
+        "label": _label(b),
         "real_reference": real,
         "linked": how,
         "warnings": warnings,
@@ -573,6 +536,72 @@ def compare(
             raise AnalysisError(f" {window_s:g}: give at least {2 / GRID_HZ:g} s", param="window")
         out["windows"] = window_errors(hf, hs, gf, gs, steps, threshold, first)
     return out
+
+
+Grid = np.ndarray | None
+
+
+def _gridded(
+    a: Run, b: Run, s0: int, f0: int, n: int, on_clock: bool
+) -> tuple[Grid, Grid, np.ndarray, np.ndarray, Grid, Grid, int]:
+    """Speed, heading (from its first value) and yaw rate of twin and run on the grid, and the
+    run's lag ``k`` (steps) where the clocks differ, the run's channels shifted by it."""
+    gs = _grid(*a.speed, s0, n) if a.speed is not None else None
+    gf = _grid(*b.speed, f0, n) if b.speed is not None else None
+    hs = _grid(*a.heading, s0, n)
+    hf = _grid(*b.heading, f0, n)
+    hs, hf = hs - hs[np.isfinite(hs)][0], hf - hf[np.isfinite(hf)][0]
+    ws = _grid(*a.yaw_rate, s0, n) if a.yaw_rate is not None else None
+    wf = _grid(*b.yaw_rate, f0, n) if b.yaw_rate is not None else None
+    k = 0
+    if not on_clock and n > 80 and gs is not None and gf is not None:
+        k = _lag(np.concatenate([gs, np.degrees(hs) / 30.0]), np.concatenate([gf, np.degrees(hf) / 30.0]))
+        gf, hf = _shift(gf, k), _shift(hf, k)
+        wf = _shift(wf, k) if wf is not None else None
+    return gs, gf, hs, hf, ws, wf, k
+
+
+def _label(b: Run) -> str:
+    if not b.synthetic:
+        return "virtual vs real"
+    rig = "(a synthetic rig log)" if b.meta.get("source") == "field" else ""
+    return ("self-consistency check: a simulation against a run made by a simulator " + rig).strip()
+
+
+def _overlap(a: Run, b: Run, on_clock: bool, how: str | None, threshold: float) -> tuple[int, int, int, str]:
+    """Where each run's compared part starts (ns), how many grid steps both have, and how they
+    were aligned: on one clock from the later start, else each from its own start of motion."""
+    if on_clock:
+        ref_t = b.speed[0] if b.speed is not None else b.heading[0]
+        twin_t = a.speed[0] if a.speed is not None else a.heading[0]
+        s0 = max(int(ref_t[0]), int(twin_t[0]))
+        n = int((min(int(ref_t[-1]), int(twin_t[-1])) - s0) / 1e9 * GRID_HZ) + 1
+        return s0, s0, n, f"one clock ({how}): both runs on a {GRID_HZ:g} Hz grid, no lag search"
+    if a.speed is None or b.speed is None:
+        raise AnalysisError(
+            f"{(a if a.speed is None else b).path}: no ground truth for speed (/odom, /tracks/state or /gps), "
+            "and the runs share no clock to align them on"
+        )
+    s0, f0 = _start(*a.speed, threshold), _start(*b.speed, threshold)
+    n = int(min(int(a.speed[0][-1]) - s0, int(b.speed[0][-1]) - f0) / 1e9 * GRID_HZ)
+    how_aligned = (
+        f"linear interpolation onto a {GRID_HZ:g} Hz grid from each run's start of motion, then the "
+        "cross-correlation lag"
+    )
+    return s0, f0, n, how_aligned
+
+
+def _tilt_errors(
+    ta: tuple[np.ndarray, ...], tb: tuple[np.ndarray, ...], s0: int, f0: int, n: int, k: int, sl: slice
+) -> dict[str, dict[str, float]]:
+    """Roll and pitch errors (deg) of the twin against the run, the run shifted by the lag ``k``."""
+    return {
+        name: _errors(
+            np.degrees(_grid(ta[0], ta[i], s0, n))[sl],
+            np.degrees(_shift(_grid(tb[0], tb[i], f0, n), k))[sl],
+        )
+        for i, name in ((1, "roll_deg"), (2, "pitch_deg"))
+    }
 
 
 def _icr_offset(path: str | Path) -> tuple[float | None, list[float] | None, str | None]:

@@ -345,46 +345,64 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
                 )
             )
         figures.append(("paths.png", _fig_paths(sim[:60] + field, tmp / "paths.png")))
-        if tables:
-            cols = list(tables.values())
-            head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
-            table = [head, "|---|" + "---|" * len(cols)] + [
-                f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |"
-                for label in cols[0]["values"]
-            ]
-            sections += ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0]['axes']}."]
-        for p, m in field:
-            twin = next(
-                (sp for sp, sm in sim if m.get("scenario") and sm.get("scenario", "").startswith(m["scenario"])), None
-            )
-            if twin is None:
-                continue
-            try:
-                c = compare(twin, p, config)
-            except AnalysisError as err:
-                sections += ["", f"{p.stem} against {twin.stem}: {err}"]
-                continue
-            fn = f"compare-{p.stem}.png"
-            figures.append((fn, _fig_compare(twin, p, tmp / fn)))
-            paper = (
-                f" The paper reports {c['paper_speed_are_pct']}% and {c['paper_heading_max_error_deg']} deg for its vehicle."
-                if c["paper_speed_are_pct"] is not None
-                else ""
-            )
-            sections += [
-                "",
-                f"### {p.stem} against {twin.stem}: {c['label']}",
-                "",
-                f"Steady-state centre speed error {number(c['speed_are_pct'], 2)}%, maximum heading error "
-                f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c['speed_sources']['field']} on the run, "
-                f"{c['speed_sources']['sim']} on the simulation).{paper}",
-            ]
+        sections += _table_vi_section(tables)
+        sections += _twin_sections(field, sim, config, tmp, figures)
         sections += _run_sections(root, _per_run(runs, cat, config), config, tmp, figures)
         sections += _index(root, runs, cat, tmp, field_dse)
         md = [*sections, "", "## Figures", ""] + [f"![{cap}]({fn})" for fn, cap in figures]
         (tmp / "report.md").write_text("\n".join(md) + "\n")
         (tmp / "report.html").write_text(_html(sections, figures, tmp))
     return out
+
+
+def _table_vi_section(tables: dict[str, dict[str, Any]]) -> list[str]:
+    """Table VI of the field runs side by side (nothing when no field run has one)."""
+    if not tables:
+        return []
+    cols = list(tables.values())
+    head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
+    table = [head, "|---|" + "---|" * len(cols)] + [
+        f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label in cols[0]["values"]
+    ]
+    return ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0]['axes']}."]
+
+
+def _twin_sections(
+    field: list[tuple[Path, dict[str, str]]],
+    sim: list[tuple[Path, dict[str, str]]],
+    config: Config,
+    tmp: Path,
+    figures: list[tuple[str, str]],
+) -> list[str]:
+    """Each field run against the simulated run of its scenario, with a figure."""
+    sections: list[str] = []
+    for p, m in field:
+        twin = next(
+            (sp for sp, sm in sim if m.get("scenario") and sm.get("scenario", "").startswith(m["scenario"])), None
+        )
+        if twin is None:
+            continue
+        try:
+            c = compare(twin, p, config)
+        except AnalysisError as err:
+            sections += ["", f"{p.stem} against {twin.stem}: {err}"]
+            continue
+        fn = f"compare-{p.stem}.png"
+        figures.append((fn, _fig_compare(twin, p, tmp / fn)))
+        paper = (
+            f" The paper reports {c['paper_speed_are_pct']}% and {c['paper_heading_max_error_deg']} deg for its vehicle."
+            if c["paper_speed_are_pct"] is not None
+            else ""
+        )
+        sections += [
+            "",
+            f"### {p.stem} against {twin.stem}: {c['label']}",
+            "",
+            f"Steady-state centre speed error {number(c['speed_are_pct'], 2)}%, maximum heading error "
+            f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c['speed_sources']['field']} on the run, "
+            f"{c['speed_sources']['sim']} on the simulation).{paper}",
+        ]
+    return sections
 
 
 def _run_sections(

@@ -667,27 +667,7 @@ def write_run(
 ) -> list[dict[str, Any]]:
     """Screen the sources of one run ((source, sha256) pairs), write them as one MCAP at ``out``
     (atomically) and return one integrity report per source."""
-    reports = []
-    streams: dict[str, Stream] = {}
-    raws: dict[str, RawStream] = {}
-    for src, sha in sources:
-        screen(src)
-        written = {t: st.n for t, st in src.streams.items() if st.n} | {t: r.n for t, r in src.raw.items() if r.n}
-        reports.append(report(src, sha, written))
-        for topic, st in src.streams.items():
-            if st.n:
-                if topic in streams or topic in raws:
-                    raise IngestError(
-                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
-                    )
-                streams[topic] = st
-        for topic, raw in src.raw.items():
-            if raw.n:
-                if topic in streams or topic in raws:
-                    raise IngestError(
-                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
-                    )
-                raws[topic] = raw
+    reports, streams, raws = _screened(sources)
     contract = sorted(t for t in streams if t in TOPIC_BY_NAME and t != "/tf_static")
     missing = analyses_missing(set(contract))
     if missing and reports:
@@ -703,31 +683,7 @@ def write_run(
         raise IngestError(f"{sources[0][0].path}: no usable records ({quarantined} quarantined); nothing written")
     meta = meta or {}
     with LogWriter(out) as w:
-        for topic, st in streams.items():
-            lt = np.asarray(st.columns["log_time"], dtype=np.int64)
-            if st.payloads is not None:  # the source's own bytes, as they are
-                w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
-                pt = st.columns.get("publish_time")
-                w.write_raw(topic, lt, st.payloads, publish_time=None if pt is None else np.asarray(pt, dtype=np.int64))
-                continue
-            if st.msgtype in cdr.MSGDEFS:
-                w.add_topic(topic, st.msgtype)
-            else:
-                w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
-            w.write_columns(topic, lt, {k: v for k, v in st.columns.items() if k != "log_time"})
-        for topic, raw in raws.items():
-            metadata = dict(raw.metadata)
-            if raw.reason:
-                metadata["workbench_note"] = raw.reason
-            w.add_raw_topic(
-                topic,
-                raw.msgtype,
-                raw.schema.encode(),
-                schema_encoding="ros2msg" if raw.msgtype else "",
-                message_encoding=raw.encoding,
-                metadata=metadata,
-            )
-            w.write_raw(topic, raw.log_time, raw.payloads, publish_time=raw.publish_time)
+        _write_streams(w, streams, raws)
         times = [v["first_ns"] for r in reports for v in r["topics"].values() if v["first_ns"] is not None]
         read = sum(r["records_read"] for r in reports)
         wrote = sum(r["records_written"] for r in reports)
@@ -762,6 +718,65 @@ def write_run(
         )
         w.add_attachment(ATTACHMENT_INTEGRITY, json.dumps(reports, indent=1, default=_json_default).encode())
     return reports
+
+
+def _screened(
+    sources: list[tuple[Source, str]],
+) -> tuple[list[dict[str, Any]], dict[str, Stream], dict[str, RawStream]]:
+    """Each source screened and reported; the run's decoded and raw streams, a topic from one
+    file only."""
+    reports = []
+    streams: dict[str, Stream] = {}
+    raws: dict[str, RawStream] = {}
+    for src, sha in sources:
+        screen(src)
+        written = {t: st.n for t, st in src.streams.items() if st.n} | {t: r.n for t, r in src.raw.items() if r.n}
+        reports.append(report(src, sha, written))
+        for topic, st in src.streams.items():
+            if st.n:
+                if topic in streams or topic in raws:
+                    raise IngestError(
+                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
+                    )
+                streams[topic] = st
+        for topic, raw in src.raw.items():
+            if raw.n:
+                if topic in streams or topic in raws:
+                    raise IngestError(
+                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
+                    )
+                raws[topic] = raw
+    return reports, streams, raws
+
+
+def _write_streams(w: LogWriter, streams: dict[str, Stream], raws: dict[str, RawStream]) -> None:
+    """Every stream into ``w``: decoded ones as columns (or their source's own bytes), raw ones
+    with their schema and a note of why they were kept raw."""
+    for topic, st in streams.items():
+        lt = np.asarray(st.columns["log_time"], dtype=np.int64)
+        if st.payloads is not None:  # the source's own bytes, as they are
+            w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
+            pt = st.columns.get("publish_time")
+            w.write_raw(topic, lt, st.payloads, publish_time=None if pt is None else np.asarray(pt, dtype=np.int64))
+            continue
+        if st.msgtype in cdr.MSGDEFS:
+            w.add_topic(topic, st.msgtype)
+        else:
+            w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
+        w.write_columns(topic, lt, {k: v for k, v in st.columns.items() if k != "log_time"})
+    for topic, raw in raws.items():
+        metadata = dict(raw.metadata)
+        if raw.reason:
+            metadata["workbench_note"] = raw.reason
+        w.add_raw_topic(
+            topic,
+            raw.msgtype,
+            raw.schema.encode(),
+            schema_encoding="ros2msg" if raw.msgtype else "",
+            message_encoding=raw.encoding,
+            metadata=metadata,
+        )
+        w.write_raw(topic, raw.log_time, raw.payloads, publish_time=raw.publish_time)
 
 
 def _json_default(o: Any) -> Any:

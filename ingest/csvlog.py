@@ -22,7 +22,9 @@ from typing import Any
 import numpy as np
 
 from ingest.base import IngestError, Source
-from ingest.mapping import Mapping, apply, parse_times
+from ingest.mapping import Mapping, apply, parse_mapping, parse_times
+from ingest.select import mount_and_orient
+from workbench.core import cdr
 
 NAME = "csv"
 MAX_LINE = 131072  # the csv module's default field limit: a longer line is garbage, not a record
@@ -89,7 +91,6 @@ def closest_mapping(header: list[str]) -> tuple[str, float] | None:
             continue
         if table.get("format") != "csv":
             continue
-        from ingest.mapping import parse_mapping  # noqa: PLC0415
 
         try:
             need = parse_mapping(table, str(m)).columns_needed()
@@ -201,8 +202,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         src.notes.append(f"{n} records in {n_lines} lines (1 header line)")
     stream = src.streams.get("/imu")
     if stream is not None:
-        from ingest.select import mount_and_orient  # noqa: PLC0415
-
         mount_and_orient(src, stream.columns, opts)
     return src
 
@@ -228,7 +227,6 @@ def _keep_unmapped(
     lines: list[int],
 ) -> None:
     """The columns the mapping does not use, as one source stream of float64 or string fields."""
-    from workbench.core import cdr  # noqa: PLC0415
 
     if mapping.period_s is not None:
         t = mapping.start_ns + np.arange(n, dtype=np.int64) * round(mapping.period_s * 1e9)

@@ -21,6 +21,7 @@ import numpy as np
 import polars as pl
 
 from ingest.base import IngestError, Source, inside_folder
+from workbench.core import cdr
 
 NAME = "lerobot"
 MAX_WIDTH = 256  # elements of one vector feature
@@ -96,7 +97,6 @@ def _names(spec: dict[str, Any], width: int) -> list[str]:
 
 def read_episode(root: Path, index: int) -> Source:
     """One episode of the data set at ``root`` as a source: a topic per numeric feature."""
-    from workbench.core import cdr  # noqa: PLC0415
 
     info = _info(root)
     eps = episodes(root)

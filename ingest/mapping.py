@@ -445,19 +445,11 @@ def _field_values(
     return value
 
 
-def apply(
-    mapping: Mapping,
-    table: dict[str, list[str]] | dict[str, Any],
-    src: Source,
-    n_rows: int,
-    row_ok: np.ndarray,
-    *,
-    reasons: list[str] | None = None,
-    lines: list[int] | None = None,
-) -> None:
-    """Turn the named columns of a parsed table into the mapping's topics on ``src``. ``reasons``
-    says why a row that is not ``row_ok`` is unusable, ``lines`` where each row is in the file."""
-    where = [f"line {n}" for n in lines] if lines is not None else [f"row {i + 1}" for i in range(n_rows)]
+def _clocks(
+    mapping: Mapping, table: dict[str, list[str]] | dict[str, Any], n_rows: int, row_ok: np.ndarray, src: Source
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, str, int | None]:
+    """Each row's time (t, readable), header stamp, log and publish times, the time base and the
+    stamps' offset from the log clock."""
     # Time base: the mapping's clock, or the header stamps where they are sane (ingest.base.time_base).
     if mapping.period_s is not None:
         t = mapping.start_ns + np.arange(n_rows, dtype=np.int64) * round(mapping.period_s * 1e9)
@@ -486,6 +478,23 @@ def apply(
             src.notes.append(
                 f"header stamps run {(offset or 0) / 1e9:+.3f} s from the log clock {src.clock}; time base: {base}"
             )
+    return t, t_ok, stamp, log_t, pub_t, base, offset
+
+
+def apply(
+    mapping: Mapping,
+    table: dict[str, list[str]] | dict[str, Any],
+    src: Source,
+    n_rows: int,
+    row_ok: np.ndarray,
+    *,
+    reasons: list[str] | None = None,
+    lines: list[int] | None = None,
+) -> None:
+    """Turn the named columns of a parsed table into the mapping's topics on ``src``. ``reasons``
+    says why a row that is not ``row_ok`` is unusable, ``lines`` where each row is in the file."""
+    where = [f"line {n}" for n in lines] if lines is not None else [f"row {i + 1}" for i in range(n_rows)]
+    t, t_ok, stamp, log_t, pub_t, base, offset = _clocks(mapping, table, n_rows, row_ok, src)
     for tm in mapping.topics:
         cols: dict[str, Any] = {}
         ok = row_ok & t_ok

@@ -15,6 +15,7 @@ import numpy as np
 
 from ingest.base import IngestError, Source
 from ingest.mapping import Mapping, apply
+from workbench.core import cdr
 
 NAME = "mat"
 MAGIC = b"MATLAB 5.0 MAT-file"
@@ -79,7 +80,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
 def _keep_unmapped(src: Source, mapping: Mapping, cols: dict[str, np.ndarray], n: int) -> None:
     """Signals the mapping does not name: those of the mapped signals' length become one source
     stream ``/mat/<file stem>`` on the same clock; others are listed with the reason."""
-    from workbench.core import cdr  # noqa: PLC0415
 
     rest = sorted(c for c in cols if c not in mapping.columns_needed())
     same = [c for c in rest if cols[c].size == n]

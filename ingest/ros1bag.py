@@ -15,6 +15,8 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import lz4.frame
+
 from ingest.base import Damage, IngestError
 
 MAGIC = b"#ROSBAG V2.0\n"
@@ -97,8 +99,6 @@ def _decompress(kind: str, data: bytes, size: int, partial: bool) -> bytes:
                 return b""
             raise IngestError(f"bz2 chunk does not decompress ({err})") from err
     if kind == "lz4":
-        import lz4.frame  # noqa: PLC0415
-
         ldec = lz4.frame.LZ4FrameDecompressor()
         try:
             return bytes(ldec.decompress(data, max_length=size))

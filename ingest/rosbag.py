@@ -30,10 +30,13 @@ import numpy as np
 
 from ingest.base import ROS_NAMESPACE, Damage, IngestError, RawStream, Source, ros_namespace, time_base
 from ingest.mapping import Mapping
+from ingest.ros1bag import read_bag
 from ingest.select import Candidate, derive
 from workbench.core import cdr
 from workbench.core.contract import TOPIC_BY_NAME
+from workbench.core.doctor import doctor, recover
 from workbench.core.errors import WorkbenchError
+from workbench.core.logfile import LogReader
 
 NAME = "rosbag"
 ROS1_MAGIC = b"#ROSBAG V2.0"
@@ -72,7 +75,6 @@ class BagTopic:
 
 
 def _ros1(path: Path, src: Source) -> list[BagTopic]:
-    from ingest.ros1bag import read_bag  # noqa: PLC0415
 
     bag = read_bag(path)
     src.damage = bag.damage
@@ -237,8 +239,6 @@ def _ros2_sqlite(path: Path, src: Source) -> list[BagTopic]:
 
 
 def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
-    from workbench.core.doctor import doctor, recover  # noqa: PLC0415
-    from workbench.core.logfile import LogReader  # noqa: PLC0415
 
     rep = doctor(path)
     tmp = None

@@ -10,9 +10,11 @@ the campaign catalogue already is skipped. Outputs are written atomically.
 from __future__ import annotations
 
 import fnmatch
+import hashlib
 import math
 import re
 import sys
+import tempfile
 import tomllib
 from dataclasses import dataclass, field, replace
 from decimal import Decimal
@@ -456,7 +458,6 @@ def _materialise(task: IngestTask, tmp: Path) -> tuple[RunSpec, dict[str, str]]:
 
 def ingest_task(task: IngestTask) -> dict[str, Any]:
     """On a worker: ingest one run into a private temporary file; return its row and the bytes."""
-    import tempfile  # noqa: PLC0415
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -565,7 +566,6 @@ def _spec_sha(f: FileSpec) -> str:
 
 
 def _dir_sha(p: Path) -> str:
-    import hashlib  # noqa: PLC0415
 
     h = hashlib.sha256()
     for q in sorted(p.rglob("*")):
@@ -624,6 +624,8 @@ def ingest(
     options.check()
     if mapping is not None:
         load_mapping(mapping)  # a bad mapping is one clear error before any work
+    if on_duplicate_id not in DUPLICATE_ID_RULES:
+        raise IngestError(f" {on_duplicate_id!r}: choose {', '.join(DUPLICATE_ID_RULES)}", param="on_duplicate_id")
     refused = list(refused or [])
     for raw in paths:  # a path the user named must be one: a one-line error
         problem = path_problem(raw, folder_ok=True)
@@ -633,13 +635,7 @@ def ingest(
     if not runs and not refused:
         raise IngestError(f"no files to ingest in {', '.join(paths)}")
     root = Path(campaign)
-    runs_dir = (root / "runs").resolve()
-    if on_duplicate_id not in DUPLICATE_ID_RULES:
-        raise IngestError(f" {on_duplicate_id!r}: choose {', '.join(DUPLICATE_ID_RULES)}", param="on_duplicate_id")
     (root / "runs").mkdir(parents=True, exist_ok=True)
-    known = _known_hashes(root)
-    digests = recorded_digests(root)
-    existing = _sources_by_id(root)
     rows: list[dict[str, Any]] = [
         {
             "run_id": Path(name).name,
@@ -651,10 +647,52 @@ def ingest(
         }
         for name, why in refused
     ]
-    tasks: list[IngestTask] = []
-    outs: dict[str, Path] = {}
+    plan = _plan(runs, root, options, on_duplicate_id, executor, rows)
+    bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
+    bar.update(len(rows))
+    ex = make_executor(executor, workers, address) if plan.tasks else None
+    try:
+        for res in ex.map_unordered(ingest_task, plan.tasks) if ex is not None else []:
+            rows.append(_arrived(res, plan))
+            if not res.get("_failed"):
+                bar.update(1)
+    finally:
+        bar.close()
+        if ex is not None:
+            ex.close()
+    for row in rows:
+        if row["run_id"] in plan.id_notes:
+            row["id_note"] = plan.id_notes[row["run_id"]]
+    rows.sort(key=lambda r: r["run_id"])
+    update_catalog(root, rows)
+    return rows
+
+
+@dataclass
+class _Plan:
+    """What an ingest will do: the tasks to run, each run's output and how its id came about."""
+
+    tasks: list[IngestTask] = field(default_factory=list)
+    outs: dict[str, Path] = field(default_factory=dict)
+    id_notes: dict[str, str] = field(default_factory=dict)
+
+
+def _plan(
+    runs: list[RunSpec],
+    root: Path,
+    options: ReadOptions,
+    on_duplicate_id: str,
+    executor: str,
+    rows: list[dict[str, Any]],
+) -> _Plan:
+    """The tasks for ``runs``: a run whose id clashes, or that this campaign holds already (the
+    same sources, the output as recorded), is a row in ``rows`` instead."""
+    runs_dir = (root / "runs").resolve()
+    known = _known_hashes(root)
+    digests = recorded_digests(root)
+    existing = _sources_by_id(root)
+    plan = _Plan()
     taken: dict[str, str] = {}  # run id -> its sources' sha256 in this command
-    id_notes: dict[str, str] = {}  # run id -> how it came to have that id
     for r in runs:
         check_run_id(r.run_id, r.files[0].path)
         shas = [_spec_sha(f) for f in r.files]
@@ -670,7 +708,7 @@ def ingest(
         if out.resolve().parent != runs_dir:
             raise IngestError(f"{r.files[0].path}: run id {r.run_id!r} leads outside the campaign")
         if clash is not None:
-            id_notes[r.run_id] = clash["warning"]
+            plan.id_notes[r.run_id] = clash["warning"]
         redone = None
         if all(h in known for h in shas) and out.exists():
             digest = digests.get(r.run_id)
@@ -687,47 +725,29 @@ def ingest(
                     }
                 )
                 continue
-        outs[r.run_id] = out
-        tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
-    bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
-    bar.update(len(rows))
-    ex = make_executor(executor, workers, address) if tasks else None
-    try:
-        for res in ex.map_unordered(ingest_task, tasks) if ex is not None else []:
-            if res.get("_failed"):
-                t = tasks[res["_index"]]
-                rows.append(
-                    {
-                        "run_id": t.run.run_id,
-                        "source": "field",
-                        "path": str(outs[t.run.run_id]),
-                        "status": "error",
-                        "error": f"the task failed: {res['error']}",
-                        "reports": [],
-                    }
-                )
-                continue
-            out = outs[res["run_id"]]
-            res["path"] = str(out)
-            data = res.pop("mcap", None)
-            if data is not None:
-                if sha256_of_bytes(data) != res["mcap_sha256"]:
-                    res = {
-                        **res,
-                        "status": "error",
-                        "error": f"{out.name}: the run's bytes arrived damaged; ingest again",
-                    }
-                else:
-                    write_bytes_atomic(out, data)
-            rows.append(res)
-            bar.update(1)
-    finally:
-        bar.close()
-        if ex is not None:
-            ex.close()
-    for row in rows:
-        if row["run_id"] in id_notes:
-            row["id_note"] = id_notes[row["run_id"]]
-    rows.sort(key=lambda r: r["run_id"])
-    update_catalog(root, rows)
-    return rows
+        plan.outs[r.run_id] = out
+        plan.tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
+    return plan
+
+
+def _arrived(res: dict[str, Any], plan: _Plan) -> dict[str, Any]:
+    """A task's row: a failed task an error row; a run shipped back as bytes (ray) checked and
+    written beside the others."""
+    if res.get("_failed"):
+        t = plan.tasks[res["_index"]]
+        return {
+            "run_id": t.run.run_id,
+            "source": "field",
+            "path": str(plan.outs[t.run.run_id]),
+            "status": "error",
+            "error": f"the task failed: {res['error']}",
+            "reports": [],
+        }
+    out = plan.outs[res["run_id"]]
+    res["path"] = str(out)
+    data = res.pop("mcap", None)
+    if data is not None:
+        if sha256_of_bytes(data) != res["mcap_sha256"]:
+            return {**res, "status": "error", "error": f"{out.name}: the run's bytes arrived damaged; ingest again"}
+        write_bytes_atomic(out, data)
+    return res

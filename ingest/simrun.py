@@ -97,29 +97,7 @@ def run_metadata(rec: SimRecord, config: Config) -> dict[str, str]:
 def write_sim_run(rec: SimRecord, path: str | Path, config: Config) -> Path:
     """Write ``rec`` as one contract MCAP at ``path`` (atomically) and return the path."""
     with LogWriter(path) as w:
-        n = rec.imu_t.size
-        w.write_columns(
-            "/imu",
-            rec.imu_t,
-            {
-                "header.stamp": rec.imu_t,
-                "orientation.x": rec.imu_quat[:, 0],
-                "orientation.y": rec.imu_quat[:, 1],
-                "orientation.z": rec.imu_quat[:, 2],
-                "orientation.w": rec.imu_quat[:, 3],
-                "angular_velocity.x": rec.imu_gyro[:, 0],
-                "angular_velocity.y": rec.imu_gyro[:, 1],
-                "angular_velocity.z": rec.imu_gyro[:, 2],
-                "linear_acceleration.x": rec.imu_accel[:, 0],
-                "linear_acceleration.y": rec.imu_accel[:, 1],
-                "linear_acceleration.z": rec.imu_accel[:, 2],
-                "orientation_covariance": np.zeros(9),
-                "angular_velocity_covariance": np.zeros(9),
-                "linear_acceleration_covariance": np.zeros(9),
-            }
-            if n
-            else {},
-        )
+        w.write_columns("/imu", rec.imu_t, _imu_columns(rec) if rec.imu_t.size else {})
         for g, topic in enumerate(SONAR_TOPICS):
             t = rec.sonar_t[g]
             lo, hi = rec.sonar_limits[g] if rec.sonar_limits else (0.0, np.inf)
@@ -151,71 +129,11 @@ def write_sim_run(rec: SimRecord, path: str | Path, config: Config) -> Path:
                 },
             )
         t = rec.odom_t
-        pose = {
-            "header.stamp": t,
-            "child_frame_id": BASE,
-            "pose.pose.position.x": rec.odom_pos[:, 0],
-            "pose.pose.position.y": rec.odom_pos[:, 1],
-            "pose.pose.position.z": rec.odom_pos[:, 2],
-            "pose.pose.orientation.x": rec.odom_quat[:, 0],
-            "pose.pose.orientation.y": rec.odom_quat[:, 1],
-            "pose.pose.orientation.z": rec.odom_quat[:, 2],
-            "pose.pose.orientation.w": rec.odom_quat[:, 3],
-            "twist.twist.linear.x": rec.odom_lin[:, 0],
-            "twist.twist.linear.y": rec.odom_lin[:, 1],
-            "twist.twist.linear.z": rec.odom_lin[:, 2],
-            "twist.twist.angular.x": rec.odom_ang[:, 0],
-            "twist.twist.angular.y": rec.odom_ang[:, 1],
-            "twist.twist.angular.z": rec.odom_ang[:, 2],
-        }
-        w.write_columns("/odom", t, pose)
+        w.write_columns("/odom", t, _odom_columns(rec))
         w.write_columns("/tf_static", t[:1], tf_columns(static_transforms(config), int(t[0]) if t.size else 0))
-        w.write_columns(
-            "/tf",
-            t,
-            {
-                "transforms.0.header.stamp": t,
-                "transforms.0.header.frame_id": ODOM,
-                "transforms.0.child_frame_id": "base_link",
-                "transforms.0.transform.translation.x": rec.odom_pos[:, 0],
-                "transforms.0.transform.translation.y": rec.odom_pos[:, 1],
-                "transforms.0.transform.translation.z": rec.odom_pos[:, 2],
-                "transforms.0.transform.rotation.x": rec.odom_quat[:, 0],
-                "transforms.0.transform.rotation.y": rec.odom_quat[:, 1],
-                "transforms.0.transform.rotation.z": rec.odom_quat[:, 2],
-                "transforms.0.transform.rotation.w": rec.odom_quat[:, 3],
-            },
-        )
-        t = rec.decision_t
-        w.write_columns(
-            "/expert/decision",
-            t,
-            {
-                "header.stamp": t,
-                "condition": rec.decision_condition,
-                "group_mask": rec.decision_mask,
-                "theta_m_deg": rec.decision_theta,
-                "omega_l": rec.cmd_speed[:, 0] if rec.cmd_t.size == t.size else np.zeros(t.size),
-                "omega_r": rec.cmd_speed[:, 1] if rec.cmd_t.size == t.size else np.zeros(t.size),
-                "omega_o": rec.cmd_speed.mean(axis=1) if rec.cmd_t.size == t.size else np.zeros(t.size),
-                "heading_target_deg": rec.decision_target,
-                "speed_scale": rec.decision_scale,
-                "ranges": rec.decision_ranges,
-                "phase": np.array(rec.decision_phase, dtype=object),
-            },
-        )
-        t = rec.stab_t
-        cols: dict[str, Any] = {
-            "header.stamp": t,
-            "dse": rec.stab_dse,
-            "terms": rec.stab_terms,
-            "slope_deg": rec.stab_slope,
-            "slope_factor": rec.stab_factor,
-            "exceeded": rec.stab_exceeded,
-        }
-        for k, name in enumerate(("a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz", "beta")):
-            cols[f"over_{name}"] = rec.stab_over[:, k]
-        w.write_columns("/stability", t, cols)
+        w.write_columns("/tf", t, _tf_columns(rec))
+        w.write_columns("/expert/decision", rec.decision_t, _decision_columns(rec))
+        w.write_columns("/stability", rec.stab_t, _stability_columns(rec))
         meta = run_metadata(rec, config)
         w.add_metadata(METADATA_RUN, meta)
         w.add_metadata(
@@ -231,3 +149,91 @@ def write_sim_run(rec: SimRecord, path: str | Path, config: Config) -> Path:
         w.add_attachment(ATTACHMENT_SCENARIO, json.dumps(rec.scenario, sort_keys=True, indent=1).encode())
         w.add_attachment(ATTACHMENT_CONFIG, json.dumps(config.to_dict(), sort_keys=True, indent=1).encode())
     return Path(path)
+
+
+def _imu_columns(rec: SimRecord) -> dict[str, Any]:
+    return {
+        "header.stamp": rec.imu_t,
+        "orientation.x": rec.imu_quat[:, 0],
+        "orientation.y": rec.imu_quat[:, 1],
+        "orientation.z": rec.imu_quat[:, 2],
+        "orientation.w": rec.imu_quat[:, 3],
+        "angular_velocity.x": rec.imu_gyro[:, 0],
+        "angular_velocity.y": rec.imu_gyro[:, 1],
+        "angular_velocity.z": rec.imu_gyro[:, 2],
+        "linear_acceleration.x": rec.imu_accel[:, 0],
+        "linear_acceleration.y": rec.imu_accel[:, 1],
+        "linear_acceleration.z": rec.imu_accel[:, 2],
+        "orientation_covariance": np.zeros(9),
+        "angular_velocity_covariance": np.zeros(9),
+        "linear_acceleration_covariance": np.zeros(9),
+    }
+
+
+def _odom_columns(rec: SimRecord) -> dict[str, Any]:
+    t = rec.odom_t
+    return {
+        "header.stamp": t,
+        "child_frame_id": BASE,
+        "pose.pose.position.x": rec.odom_pos[:, 0],
+        "pose.pose.position.y": rec.odom_pos[:, 1],
+        "pose.pose.position.z": rec.odom_pos[:, 2],
+        "pose.pose.orientation.x": rec.odom_quat[:, 0],
+        "pose.pose.orientation.y": rec.odom_quat[:, 1],
+        "pose.pose.orientation.z": rec.odom_quat[:, 2],
+        "pose.pose.orientation.w": rec.odom_quat[:, 3],
+        "twist.twist.linear.x": rec.odom_lin[:, 0],
+        "twist.twist.linear.y": rec.odom_lin[:, 1],
+        "twist.twist.linear.z": rec.odom_lin[:, 2],
+        "twist.twist.angular.x": rec.odom_ang[:, 0],
+        "twist.twist.angular.y": rec.odom_ang[:, 1],
+        "twist.twist.angular.z": rec.odom_ang[:, 2],
+    }
+
+
+def _tf_columns(rec: SimRecord) -> dict[str, Any]:
+    t = rec.odom_t
+    return {
+        "transforms.0.header.stamp": t,
+        "transforms.0.header.frame_id": ODOM,
+        "transforms.0.child_frame_id": "base_link",
+        "transforms.0.transform.translation.x": rec.odom_pos[:, 0],
+        "transforms.0.transform.translation.y": rec.odom_pos[:, 1],
+        "transforms.0.transform.translation.z": rec.odom_pos[:, 2],
+        "transforms.0.transform.rotation.x": rec.odom_quat[:, 0],
+        "transforms.0.transform.rotation.y": rec.odom_quat[:, 1],
+        "transforms.0.transform.rotation.z": rec.odom_quat[:, 2],
+        "transforms.0.transform.rotation.w": rec.odom_quat[:, 3],
+    }
+
+
+def _decision_columns(rec: SimRecord) -> dict[str, Any]:
+    t = rec.decision_t
+    return {
+        "header.stamp": t,
+        "condition": rec.decision_condition,
+        "group_mask": rec.decision_mask,
+        "theta_m_deg": rec.decision_theta,
+        "omega_l": rec.cmd_speed[:, 0] if rec.cmd_t.size == t.size else np.zeros(t.size),
+        "omega_r": rec.cmd_speed[:, 1] if rec.cmd_t.size == t.size else np.zeros(t.size),
+        "omega_o": rec.cmd_speed.mean(axis=1) if rec.cmd_t.size == t.size else np.zeros(t.size),
+        "heading_target_deg": rec.decision_target,
+        "speed_scale": rec.decision_scale,
+        "ranges": rec.decision_ranges,
+        "phase": np.array(rec.decision_phase, dtype=object),
+    }
+
+
+def _stability_columns(rec: SimRecord) -> dict[str, Any]:
+    t = rec.stab_t
+    cols: dict[str, Any] = {
+        "header.stamp": t,
+        "dse": rec.stab_dse,
+        "terms": rec.stab_terms,
+        "slope_deg": rec.stab_slope,
+        "slope_factor": rec.stab_factor,
+        "exceeded": rec.stab_exceeded,
+    }
+    for k, name in enumerate(("a_x", "a_y", "a_z", "a_rx", "a_ry", "a_rz", "beta")):
+        cols[f"over_{name}"] = rec.stab_over[:, k]
+    return cols

@@ -21,6 +21,8 @@ import numpy as np
 
 from ingest.base import IngestError, Source
 from ingest.mapping import Mapping, to_base_link
+from ingest.select import mount_and_orient
+from workbench.core import cdr
 from workbench.core.rotations import quat_from_euler
 
 NAME = "witmotion"
@@ -251,8 +253,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         _keep_others(src, scan.others, t[0] if t.size else 0, period_ns)
     stream = src.streams["/imu"]
     if stream.n:
-        from ingest.select import mount_and_orient  # noqa: PLC0415
-
         mount_and_orient(src, stream.columns, opts)
     return src
 
@@ -260,7 +260,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
 def _keep_others(src: Source, others: list[tuple[int | None, int, tuple[int, ...]]], t0: int, period_ns: int) -> None:
     """Packets of the kinds the IMU does not use (magnetometer, pressure, GPS, quaternion, ...),
     as they are: kind and the four int16 values, at the time of the last 0x50 packet."""
-    from workbench.core import cdr  # noqa: PLC0415
 
     cdr.define("witmotion_msgs/msg/Packet", [("uint8", "kind"), ("int16[4]", "values")])
     t = np.array([x if x is not None else t0 + k * period_ns for k, (x, _, _) in enumerate(others)], dtype=np.int64)

@@ -25,6 +25,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from ingest.simrun import SimRecord  # noqa: E402
 from ingest.witmotion import encode  # noqa: E402
 from sims.campaign import run  # noqa: E402
 from sims.scenario import FIELD_PRESETS, preset_scenario  # noqa: E402
@@ -61,22 +62,7 @@ def write_run(name: str, out: Path, seed: int) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     t0 = int(rec.imu_t[0])
 
-    # IMU: vectors and attitude in east-north-up (x east, y north, z up). The simulated course
-    # heads north-east; the WitMotion reports world-frame vectors.
-    heading = np.radians(40.0)
-    ch, sh = np.cos(heading), np.sin(heading)
-    world = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])  # ENU from the sim's world
-    r_wb = world @ quat_to_matrix(rec.imu_quat)  # ENU from base_link
-    acc_enu = np.einsum("nij,nj->ni", r_wb, rec.imu_accel)
-    gyro_enu = np.einsum("nij,nj->ni", r_wb, rec.imu_gyro)
-    roll = np.arctan2(r_wb[:, 2, 1], r_wb[:, 2, 2])
-    pitch = -np.arcsin(np.clip(r_wb[:, 2, 0], -1, 1))
-    yaw = np.arctan2(r_wb[:, 1, 0], r_wb[:, 0, 0])
-    t_imu = IMU_EPOCH_NS + (rec.imu_t - t0)
-    stream = bytearray(encode(t_imu, acc_enu, gyro_enu, np.column_stack([roll, pitch, yaw])))
-    for k in range(250, t_imu.size, 700):  # serial line noise: a corrupted byte every 7 s
-        stream[44 * k + 11 + 4] ^= 0x5A
-    (folder / "imu_witmotion.bin").write_bytes(bytes(stream))
+    _imu_file(rec, t0, folder / "imu_witmotion.bin")
 
     # Sonar board: one line per reading cycle, boot milliseconds with jitter, 2% lines lost.
     t_son = rec.sonar_t[0]
@@ -109,9 +95,36 @@ def write_run(name: str, out: Path, seed: int) -> None:
         cmds.append(f"{ts:.3f},{rec.cmd_speed[k, 0]:.4f},{rec.cmd_speed[k, 1]:.4f}")
     (folder / "commands.csv").write_text("\n".join(cmds) + "\n")
 
+    (folder / "manifest.toml").write_text(_manifest(name, seed))
+    print(
+        f"{folder}: {rec.outcome}, {rec.imu_t.size} IMU samples, {len(lines) - 1} sonar lines, {len(rows) - 1} encoder lines"
+    )
+
+
+def _imu_file(rec: SimRecord, t0: int, path: Path) -> None:
+    """The WitMotion's binary stream of the run, with a corrupted byte every 7 s."""
+    # IMU: vectors and attitude in east-north-up (x east, y north, z up). The simulated course
+    # heads north-east; the WitMotion reports world-frame vectors.
+    heading = np.radians(40.0)
+    ch, sh = np.cos(heading), np.sin(heading)
+    world = np.array([[ch, -sh, 0.0], [sh, ch, 0.0], [0.0, 0.0, 1.0]])  # ENU from the sim's world
+    r_wb = world @ quat_to_matrix(rec.imu_quat)  # ENU from base_link
+    acc_enu = np.einsum("nij,nj->ni", r_wb, rec.imu_accel)
+    gyro_enu = np.einsum("nij,nj->ni", r_wb, rec.imu_gyro)
+    roll = np.arctan2(r_wb[:, 2, 1], r_wb[:, 2, 2])
+    pitch = -np.arcsin(np.clip(r_wb[:, 2, 0], -1, 1))
+    yaw = np.arctan2(r_wb[:, 1, 0], r_wb[:, 0, 0])
+    t_imu = IMU_EPOCH_NS + (rec.imu_t - t0)
+    stream = bytearray(encode(t_imu, acc_enu, gyro_enu, np.column_stack([roll, pitch, yaw])))
+    for k in range(250, t_imu.size, 700):  # serial line noise: a corrupted byte every 7 s
+        stream[44 * k + 11 + 4] ^= 0x5A
+    path.write_bytes(bytes(stream))
+
+
+def _manifest(name: str, seed: int) -> str:
+    """The run's manifest: its files, their mappings and clock offsets, the static frames."""
     cond, kind, slope, text = FIELD_PRESETS[name]
-    (folder / "manifest.toml").write_text(
-        f'''# Synthetic field run: {text}. Made by sample_logs/make_sample_logs.py (seed {seed}).
+    return f'''# Synthetic field run: {text}. Made by sample_logs/make_sample_logs.py (seed {seed}).
 # Not a real vehicle: the same simulator under other soil and sensor noise (see README.md).
 run_id = "{name}-rig"
 scenario = "{name}"
@@ -140,12 +153,7 @@ clock_offset_s = {TRACK_OFFSET_S:.3f}  # the logger's clock runs behind the IMU'
 path = "commands.csv"
 mapping = "rig_commands.toml"
 clock_offset_s = {TRACK_OFFSET_S:.3f}  # the same logger
-'''
-        + static_block(Config())
-    )
-    print(
-        f"{folder}: {rec.outcome}, {rec.imu_t.size} IMU samples, {len(lines) - 1} sonar lines, {len(rows) - 1} encoder lines"
-    )
+''' + static_block(Config())
 
 
 def static_block(cfg: Config) -> str:

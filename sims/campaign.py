@@ -14,6 +14,7 @@ from workbench.core.config import Config
 from workbench.core.controller import Controller
 from workbench.core.errors import ScenarioError
 from workbench.core.files import sha256_of
+from workbench.core.logfile import LogReader
 
 BACKENDS = ("physics", "kinematic")
 CATALOG_COLUMNS = (
@@ -111,7 +112,6 @@ def simulate_encounter(
 
 def row_from_file(path: Path) -> dict[str, Any] | None:
     """The catalogue row of a finished run, rebuilt from its MCAP's ``run`` metadata."""
-    from workbench.core.logfile import LogReader  # noqa: PLC0415
 
     try:
         with LogReader(path, validate_crcs=False) as r:

@@ -12,6 +12,8 @@ from functools import cached_property
 
 import numpy as np
 
+from workbench.core.config import signed_slope
+
 SLOPE_KINDS = ("flat", "uphill", "downhill", "cross")
 
 
@@ -166,7 +168,6 @@ class SlopeFrame:
     @property
     def signed_slope_deg(self) -> float:
         """The slope as the paper's Table VI signs it (``workbench.core.config.signed_slope``)."""
-        from workbench.core.config import signed_slope  # noqa: PLC0415
 
         return signed_slope(self.kind, self.slope_deg)
 

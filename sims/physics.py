@@ -77,6 +77,78 @@ def quat_to_matrix(q: tuple[float, float, float, float]) -> tuple[float, ...]:
     return pb.getMatrixFromQuaternion(q)
 
 
+def _arc_nodes(config: Config) -> np.ndarray:
+    """The track's arc nodes (x, z above the track bottom, area), front and rear."""
+    v = config.vehicle
+    rad = 0.5 * v.track_height_m
+    arc_len = rad * math.radians(30.0)
+    return np.array(
+        [
+            (
+                sgn * (0.5 * v.track_contact_length_m + rad * math.sin(math.radians(a))),
+                rad * (1 - math.cos(math.radians(a))),
+                arc_len * (v.body_width_m - v.gauge_m),
+            )
+            for sgn in (1.0, -1.0)
+            for a in ARC_DEG
+        ]
+    )
+
+
+def _contact_params(config: Config, terrain: Terrain, dx: float, area: float) -> np.ndarray:
+    """The contact kernel's constants: the soil law, the drive (motor or rate limit) and the
+    sprocket's polygon."""
+    v = config.vehicle
+    n = NODES_PER_TRACK
+    law = SoilLaw.of(config)
+    # The sprocket's polygon (chordal) effect: a belt on z teeth leaves the sprocket at
+    # omega R cos(theta), theta sweeping [-pi/z, pi/z] once a pitch p = 2 R sin(pi/z); R is
+    # the pitch radius whose mean belt speed is omega r. The two belts start at seeded phases.
+    radius = config.drive_wheel_radius_m
+    teeth = v.sprocket_teeth
+    tooth = math.pi / teeth if teeth else 0.0  # half the angle of one tooth
+    chord_mean = math.sin(tooth) / tooth if teeth else 1.0
+    dt = 1.0 / PHYSICS_HZ
+    motor = Motor.of(config)
+    gx, gy = terrain.grad if isinstance(terrain, PlaneTerrain) else (0.0, 0.0)
+    return contact_params(
+        radius=radius,
+        v_max=v.v_max_mps,
+        a_max=v.belt_accel_mps2,
+        dx=dx,
+        area=area,
+        half_gauge=0.5 * v.gauge_m,
+        half_height=HALF_HEIGHT,
+        c=law.c,
+        tanphi=law.tanphi,
+        K=law.K,
+        kb=law.k,
+        nb=law.n,
+        ratio=law.sinkage_ratio,
+        b=law.b,
+        # The unloading line's slope, capped where the step could no longer integrate it: a
+        # node (its share of the mass on its spring) must oscillate slower than 1 rad per step.
+        ku_max=v.mass_kg / (2 * n) / (dt * dt * area),
+        f_track_max=0.5 * v.traction_force_n,
+        teeth=teeth,
+        chord_half=tooth,
+        chord_mean=chord_mean,
+        pitch=2.0 * radius / chord_mean * math.sin(tooth),
+        rut_cell=RUT_CELL,
+        node_damping=NODE_DAMPING,
+        shear_damping=SHEAR_DAMPING,
+        drive_mass=DRIVE_MASS_KG,
+        plane_gx=gx,
+        plane_gy=gy,
+        motor=1.0 if config.motor.model == "dc" else 0.0,
+        m_eq=motor.m_eq,
+        f_current=motor.force_per_amp * motor.current_limit,
+        f_volt=motor.force_per_amp * motor.voltage / motor.resistance,
+        v_noload=motor.no_load_speed_mps,
+        link_height=v.track_link_height_m if teeth else 0.0,
+    )
+
+
 class TrackedVehicle:
     """The chassis body and the soil forces of its two tracks."""
 
@@ -108,67 +180,8 @@ class TrackedVehicle:
         dx = v.track_contact_length_m / n
         self.xs = np.array([-0.5 * v.track_contact_length_m + (i + 0.5) * dx for i in range(n)])
         area = (v.body_width_m - v.gauge_m) * dx
-        law = SoilLaw.of(config)
-        # arc nodes (x, z above the track bottom, area), front and rear: radius half the track height
-        rad = 0.5 * v.track_height_m
-        arc_len = rad * math.radians(30.0)
-        self.arcs = np.array(
-            [
-                (
-                    sgn * (0.5 * v.track_contact_length_m + rad * math.sin(math.radians(a))),
-                    rad * (1 - math.cos(math.radians(a))),
-                    arc_len * (v.body_width_m - v.gauge_m),
-                )
-                for sgn in (1.0, -1.0)
-                for a in ARC_DEG
-            ]
-        )
-        # The sprocket's polygon (chordal) effect: a belt on z teeth leaves the sprocket at
-        # omega R cos(theta), theta sweeping [-pi/z, pi/z] once a pitch p = 2 R sin(pi/z); R is
-        # the pitch radius whose mean belt speed is omega r. The two belts start at seeded phases.
-        radius = config.drive_wheel_radius_m
-        teeth = v.sprocket_teeth
-        tooth = math.pi / teeth if teeth else 0.0  # half the angle of one tooth
-        chord_mean = math.sin(tooth) / tooth if teeth else 1.0
-        dt = 1.0 / PHYSICS_HZ
-        motor = Motor.of(config)
-        gx, gy = terrain.grad if isinstance(terrain, PlaneTerrain) else (0.0, 0.0)
-        self.params = contact_params(
-            radius=radius,
-            v_max=v.v_max_mps,
-            a_max=v.belt_accel_mps2,
-            dx=dx,
-            area=area,
-            half_gauge=0.5 * v.gauge_m,
-            half_height=HALF_HEIGHT,
-            c=law.c,
-            tanphi=law.tanphi,
-            K=law.K,
-            kb=law.k,
-            nb=law.n,
-            ratio=law.sinkage_ratio,
-            b=law.b,
-            # The unloading line's slope, capped where the step could no longer integrate it: a
-            # node (its share of the mass on its spring) must oscillate slower than 1 rad per step.
-            ku_max=v.mass_kg / (2 * n) / (dt * dt * area),
-            f_track_max=0.5 * v.traction_force_n,
-            teeth=teeth,
-            chord_half=tooth,
-            chord_mean=chord_mean,
-            pitch=2.0 * radius / chord_mean * math.sin(tooth),
-            rut_cell=RUT_CELL,
-            node_damping=NODE_DAMPING,
-            shear_damping=SHEAR_DAMPING,
-            drive_mass=DRIVE_MASS_KG,
-            plane_gx=gx,
-            plane_gy=gy,
-            motor=1.0 if config.motor.model == "dc" else 0.0,
-            m_eq=motor.m_eq,
-            f_current=motor.force_per_amp * motor.current_limit,
-            f_volt=motor.force_per_amp * motor.voltage / motor.resistance,
-            v_noload=motor.no_load_speed_mps,
-            link_height=v.track_link_height_m if teeth else 0.0,
-        )
+        self.arcs = _arc_nodes(config)
+        self.params = _contact_params(config, terrain, dx, area)
         self.planar = isinstance(terrain, PlaneTerrain)
         self.half_gauge = 0.5 * v.gauge_m
         # The state of the two tracks, one row each (left, right; columns in sims.contact): belt

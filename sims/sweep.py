@@ -17,12 +17,14 @@ catalogue, so no run crosses the driver's link.
 from __future__ import annotations
 
 import sys
+import tempfile
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from tqdm import tqdm
 
+import workbench
 from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
 from workbench.core.catalog import recorded_digests
@@ -68,8 +70,6 @@ def finished(task: Task, store: Store | None = None) -> tuple[dict[str, Any] | N
     """The row of a task whose file exists and is sound, else (None, why it must be redone);
     ``store``: the task's URI campaign, opened once by the caller."""
     if store is not None:
-        import tempfile  # noqa: PLC0415
-
         if not store.exists(task.name):
             return None, None
         with tempfile.TemporaryDirectory() as d:  # the local checks, on a private copy
@@ -93,9 +93,6 @@ def _finished_file(path: Path, digest: str | None) -> tuple[dict[str, Any] | Non
 
 def simulate_task(task: Task) -> dict[str, Any]:
     """On a worker: run the scenario into a private temporary file; return its row and bytes."""
-    import tempfile  # noqa: PLC0415
-
-    import workbench  # noqa: PLC0415
 
     sc = preset_scenario(task.preset, task.index, task.config)
     with tempfile.TemporaryDirectory() as d:

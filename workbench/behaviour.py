@@ -23,6 +23,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from ingest.simrun import write_sim_run
 from workbench.core.config import Config
 from workbench.core.controller import Observation, TrackCommand
 from workbench.core.logfile import LogReader
@@ -117,7 +118,6 @@ def _digest_file(path: Path, folder: Path) -> str:
 
 def run_one(canon: Canon, config: Config | None = None) -> str:
     """The digest of one :class:`Canon` run (and of its twin, when it has one)."""
-    from ingest.simrun import write_sim_run  # noqa: PLC0415
     from sims.campaign import run  # noqa: PLC0415 - pybullet only when a digest is made
     from sims.scenario import requested  # noqa: PLC0415
 

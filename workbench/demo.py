@@ -31,7 +31,7 @@ from ingest.runner import ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
 from sims.sweep import success_table, sweep
-from workbench.core.config import Config
+from workbench.core.config import Config, load_config
 from workbench.core.doctor import doctor
 from workbench.core.text import table
 from workbench.viz.data import ViewError
@@ -87,7 +87,6 @@ def self_consistency(rig: dict[str, str], out: Path, config: Config) -> list[Con
     """Each rig log against a twin that replays its commands on the rig's ground (physics): the
     self-consistency check of the demo, with its tolerances."""
     from sims.replay import write_twin  # noqa: PLC0415
-    from workbench.core.config import load_config  # noqa: PLC0415
     from workbench.twin import compare_twin  # noqa: PLC0415
 
     ground = load_config(str(RIG_GROUND), config)
@@ -156,6 +155,55 @@ def _recordings(out: Path, config: Config, twins: dict[str, str], rig: dict[str,
     return made
 
 
+def _kinematic_runs(out: Path, config: Config, quick: bool) -> list[dict[str, Any]]:
+    """Step 3: one kinematic run per expert condition, catalogued and shown."""
+    print(f"\n3/7 kinematic runs, one per condition -> {out / 'kinematic'}")
+    runs_dir = out / "kinematic" / "runs"
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
+    kin_rows = []
+    for i, cond in enumerate(tqdm(conditions, desc="kinematic runs", unit="run", file=sys.stderr)):
+        kind, slope = SLOPES[i % len(SLOPES)]
+        sc = encounter(cond, kind, slope, seed=i, config=config)
+        kin_rows.append(simulate(sc, runs_dir / f"{run_id(sc, 'kinematic')}.mcap", config, "kinematic"))
+    write_catalog(kin_rows, out / "kinematic")
+    print(
+        table(
+            kin_rows,
+            [
+                "run_id",
+                "condition",
+                "slope_kind",
+                "slope_deg",
+                "outcome",
+                "min_clearance_m",
+                "dse_max",
+                "time_s",
+                "doctor",
+            ],
+        )
+    )
+    return kin_rows
+
+
+def _ingest_samples(out: Path) -> list[dict[str, Any]]:
+    """Step 4: the sample rig logs ingested beside their twins, what each kept shown."""
+    print(f"\n4/7 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
+    ingested = ingest([str(SAMPLE_LOGS)], out / "field", progress=False)
+    for r in ingested:
+        if r["status"] != "ingested":
+            print(f"  {r['run_id']}: {r['status']} {r.get('error', '')}")
+            continue
+        print(
+            f"  {r['run_id']} -> {r['path']}: {r['records_read']} records read, {r['records_written']} written, {r['records_quarantined']} quarantined; balanced: {r['balanced']}"
+        )
+        for rep in r["reports"]:
+            topics = ", ".join(f"{t} {v['written']}" for t, v in rep["topics"].items())
+            offset = "" if rep.get("clock_offset_s") is None else f", clock offset {rep['clock_offset_s']:+.3f} s"
+            print(f"    {rep['source_file']} ({rep['format']}{offset}): {topics}")
+    return ingested
+
+
 def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     workers = os.cpu_count() or 1
     n_physics = 15 if quick else 60
@@ -173,47 +221,9 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
         r["scenario_text"] = FIELD_PRESETS[r["scenario"].rsplit("-s", 1)[0]][3]
     print(table(field_rows, ["run_id", "scenario_text", "outcome", "min_clearance_m", "dse_max", "time_s", "doctor"]))
 
-    print(f"\n3/7 kinematic runs, one per condition -> {out / 'kinematic'}")
-    runs_dir = out / "kinematic" / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    conditions = (1, 4, 8, 14, 15) if quick else range(1, 16)
-    kin_rows = []
-    for i, cond in enumerate(tqdm(conditions, desc="kinematic runs", unit="run", file=sys.stderr)):
-        kind, slope = SLOPES[i % len(SLOPES)]
-        sc = encounter(cond, kind, slope, seed=i, config=config)
-        kin_rows.append(simulate(sc, runs_dir / f"{run_id(sc, 'kinematic')}.mcap", config, "kinematic"))
-    write_catalog(kin_rows, out / "kinematic")
+    kin_rows = _kinematic_runs(out, config, quick)
     bad += _check(kin_rows)
-    print(
-        table(
-            kin_rows,
-            [
-                "run_id",
-                "condition",
-                "slope_kind",
-                "slope_deg",
-                "outcome",
-                "min_clearance_m",
-                "dse_max",
-                "time_s",
-                "doctor",
-            ],
-        )
-    )
-
-    print(f"\n4/7 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
-    ingested = ingest([str(SAMPLE_LOGS)], out / "field", progress=False)
-    for r in ingested:
-        if r["status"] != "ingested":
-            print(f"  {r['run_id']}: {r['status']} {r.get('error', '')}")
-            continue
-        print(
-            f"  {r['run_id']} -> {r['path']}: {r['records_read']} records read, {r['records_written']} written, {r['records_quarantined']} quarantined; balanced: {r['balanced']}"
-        )
-        for rep in r["reports"]:
-            topics = ", ".join(f"{t} {v['written']}" for t, v in rep["topics"].items())
-            offset = "" if rep.get("clock_offset_s") is None else f", clock offset {rep['clock_offset_s']:+.3f} s"
-            print(f"    {rep['source_file']} ({rep['format']}{offset}): {topics}")
+    ingested = _ingest_samples(out)
     ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
     bad += _check(ingest_rows)
 

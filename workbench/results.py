@@ -32,15 +32,18 @@ import os
 import platform
 import re
 import shlex
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from workbench.core.config import Config
+from workbench.behaviour import CANON, behaviour_digest, canon_id
+from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import read_toml, sha256_of, write_text_atomic
 from workbench.core.stats import wilson
@@ -157,7 +160,6 @@ def inputs_digest(inputs: tuple[str, ...]) -> str | None:
 
 def _canon_id() -> str:
     """Which fixed runs the digests are of (an entry made with another list is not comparable)."""
-    from workbench.behaviour import canon_id  # noqa: PLC0415 - the simulator's imports only when needed
 
     return canon_id()
 
@@ -197,8 +199,6 @@ print(json.dumps({"fingerprint": fingerprint(Config()), "digest": d.digest}))
 def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
     """(fingerprint, digest, commit) of the simulator at ``commit``: today's fixed runs on that
     commit's code, in a temporary git worktree."""
-    import shutil  # noqa: PLC0415
-    import tempfile  # noqa: PLC0415
 
     try:
         full = subprocess.run(
@@ -241,7 +241,6 @@ def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
 def record_equivalence(workers: int = 2, progress: bool = True, at: str | None = None) -> dict[str, Any]:
     """Digest the simulator (workbench/behaviour.py's fixed runs) and record it under its
     fingerprint: today's code, or the code at commit ``at`` (the commit a document was made at)."""
-    from workbench.behaviour import CANON, behaviour_digest  # noqa: PLC0415 - runs the simulator
 
     t0 = time.perf_counter()
     last: dict[str, Any] | None = None
@@ -363,7 +362,6 @@ def code_digest(spec: Spec) -> str | None:
 
 
 def spec_config(spec: Spec) -> Config:
-    from workbench.core.config import load_config  # noqa: PLC0415 - the one config reader
 
     return load_config(str(ROOT / spec.config)) if spec.config else Config()
 
@@ -640,7 +638,6 @@ def run(
     ``docs/results/NAME.json``; returns its path."""
     spec = load_spec(name)
     made = made_with(spec)
-    fp = made["fingerprint"]
     ins = inputs_digest(spec.inputs) if spec.inputs else None
     if spec.inputs and ins is None:
         missing = [i for i in spec.inputs if not (ROOT / i).is_file()]
@@ -648,45 +645,10 @@ def run(
     folder = Path(work).expanduser() / name
     folder.mkdir(parents=True, exist_ok=True)
     steps: dict[str, Any] = {}
-    timing = []
+    timing: list[dict[str, Any]] = []
     for step in spec.steps:
         argv = _argv(step, spec, folder, workers, executor, address)
-        done = folder / f"{step.name}.json"
-        if done.is_file() and not fresh:
-            kept = json.loads(done.read_text())
-            same = kept.get("fingerprint") == fp or runs_the_same(spec, kept, made) is not None
-            if kept.get("argv") == argv and same:
-                if progress:
-                    how = "" if kept.get("fingerprint") == fp else " (by code that runs the same)"
-                    print(f"{name}/{step.name}: already done ({kept['wall_s']:.0f} s), kept{how}", file=sys.stderr)
-                steps[step.name] = kept["output"]
-                timing.append({"step": step.name, "command": _shown(argv), "wall_s": kept["wall_s"]})
-                continue
-        if progress:
-            print(f"{name}/{step.name}: {_shown(argv)}", file=sys.stderr)
-        t0 = time.monotonic()
-        # stdout is the step's JSON; its messages and progress (stderr) reach the user as they come
-        # a step is a workbench command, or "python SCRIPT ..." (a script of this repository)
-        cmd = [sys.executable, *argv[1:]] if argv[0] == "python" else [sys.executable, "-m", "workbench", *argv]
-        proc = subprocess.run(
-            cmd,
-            stdout=subprocess.PIPE,
-            stderr=None if progress else subprocess.PIPE,
-            text=True,
-            cwd=ROOT,
-            check=False,
-        )
-        wall = round(time.monotonic() - t0, 1)
-        try:
-            output = json.loads(proc.stdout)
-        except json.JSONDecodeError:
-            said = (proc.stderr or "").strip().splitlines()
-            raise ResultsError(
-                f"{name}/{step.name}: 'workbench {_shown(argv)}' exited {proc.returncode} without JSON"
-                f" ({said[-1] if said else 'its messages are above'}); fix it and run 'workbench results run "
-                f"{name}' again (finished steps are kept)"
-            ) from None
-        write_text_atomic(done, json.dumps({"argv": argv, **made, "wall_s": wall, "output": output}))
+        output, wall = _step(name, spec, step.name, argv, folder / f"{step.name}.json", made, fresh, progress)
         steps[step.name] = output
         timing.append({"step": step.name, "command": _shown(argv), "wall_s": wall})
     derived = {}
@@ -709,6 +671,54 @@ def run(
         "steps": steps,
     }
     return write_text_atomic(RESULTS / f"{name}.json", json.dumps(result, indent=1, sort_keys=False) + "\n")
+
+
+def _step(
+    name: str,
+    spec: Spec,
+    step_name: str,
+    argv: list[str],
+    done: Path,
+    made: dict[str, str],
+    fresh: bool,
+    progress: bool,
+) -> tuple[Any, float]:
+    """One step's JSON output and wall time: kept from ``done`` when the same command ran there
+    on this fingerprint (or code that runs the same), else run now and kept there."""
+    if done.is_file() and not fresh:
+        kept = json.loads(done.read_text())
+        same = kept.get("fingerprint") == made["fingerprint"] or runs_the_same(spec, kept, made) is not None
+        if kept.get("argv") == argv and same:
+            if progress:
+                how = "" if kept.get("fingerprint") == made["fingerprint"] else " (by code that runs the same)"
+                print(f"{name}/{step_name}: already done ({kept['wall_s']:.0f} s), kept{how}", file=sys.stderr)
+            return kept["output"], kept["wall_s"]
+    if progress:
+        print(f"{name}/{step_name}: {_shown(argv)}", file=sys.stderr)
+    t0 = time.monotonic()
+    # stdout is the step's JSON; its messages and progress (stderr) reach the user as they come
+    # a step is a workbench command, or "python SCRIPT ..." (a script of this repository)
+    cmd = [sys.executable, *argv[1:]] if argv[0] == "python" else [sys.executable, "-m", "workbench", *argv]
+    proc = subprocess.run(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=None if progress else subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        check=False,
+    )
+    wall = round(time.monotonic() - t0, 1)
+    try:
+        output = json.loads(proc.stdout)
+    except json.JSONDecodeError:
+        said = (proc.stderr or "").strip().splitlines()
+        raise ResultsError(
+            f"{name}/{step_name}: 'workbench {_shown(argv)}' exited {proc.returncode} without JSON"
+            f" ({said[-1] if said else 'its messages are above'}); fix it and run 'workbench results run "
+            f"{name}' again (finished steps are kept)"
+        ) from None
+    write_text_atomic(done, json.dumps({"argv": argv, **made, "wall_s": wall, "output": output}))
+    return output, wall
 
 
 def _shown(argv: list[str]) -> str:

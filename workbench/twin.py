@@ -14,8 +14,11 @@ are replayed and scored on the rest of each run with ``analysis.compare`` in win
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 import tempfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -199,19 +202,7 @@ def fit(
     """Fit ``params`` of the twin on the first part of each run, score both twins on the rest."""
     from scipy.optimize import least_squares  # noqa: PLC0415
 
-    if backend not in DEFAULT_PARAMS:
-        raise FitError(f" {backend!r}: choose kinematic or physics", param="backend")
-    if backend == "physics" and cfg.drive.kind != "tracked":
-        raise FitError(
-            f"the physics twin models tracked vehicles; {cfg.drive.vehicle} is {cfg.drive.kind}: use --backend kinematic"
-        )
-    if not 0.1 <= train_fraction <= 0.9:
-        raise FitError(f" {train_fraction:g}: give a fraction in [0.1, 0.9]", param="train_fraction")
-    names = list(params or DEFAULT_PARAMS[backend])
-    if len(set(names)) != len(names) or not names:
-        raise FitError(": give distinct parameter names, e.g. lag_s,gain,effective_track_width_m", param="params")
-    for n in names:
-        param_key(n, backend)  # an unknown name is refused before any work
+    names = _fit_names(cfg, backend, params, train_fraction)
     logs = [load(p, cfg, train_fraction) for p in paths]
     warnings: list[str] = list(dict.fromkeys(w for log in logs for w in vehicle_fit(log.run, cfg)))
     names = identifiable(names, logs, warnings)
@@ -229,21 +220,7 @@ def fit(
     nominal_cost = float(0.5 * np.sum(f(nominal) ** 2))
     search: list[dict[str, Any]] = []
     if backend == "physics":
-        # The physics twin's response to soil is rugged at small scales (contact events): least
-        # squares alone stops in the first dent. A coarse grid (x0.5 .. x2 of the nominal values)
-        # picks the start, least squares refines it.
-        if len(names) > 2:
-            raise FitError("a physics fit replays the run for every evaluation: fit at most 2 parameters at once")
-        import itertools  # noqa: PLC0415
-
-        best = (nominal_cost, x0)
-        for combo in itertools.product(GRID_FACTORS, repeat=len(names)):
-            x = np.clip(x0 * np.array(combo), lo, hi)
-            c = float(0.5 * np.sum(f(x) ** 2))
-            search.append({"x": dict(zip(names, x.tolist(), strict=True)), "cost": c})
-            if c < best[0]:
-                best = (c, x)
-        x0 = best[1]
+        x0 = _grid_start(f, names, x0, lo, hi, nominal_cost, search)
     sol = least_squares(
         f,
         x0,
@@ -254,39 +231,14 @@ def fit(
         f_scale=1.0,
         max_nfev=200 if backend == "kinematic" else 40,
     )
-    m, p = sol.fun.size, len(names)
-    ci: list[list[float] | None] = [None] * p
-    try:
-        jtj = sol.jac.T @ sol.jac
-        s2 = 2.0 * float(sol.cost) / max(1, m - p) * _widening(sol.fun)
-        cov = np.linalg.inv(jtj) * s2
-        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        half = 1.96 * sd
-        ci = [[float(v - h), float(v + h)] if math.isfinite(h) else None for v, h in zip(sol.x, half, strict=True)]
-        corr = cov / np.outer(sd, sd)
-        for i in range(p):
-            for j in range(i + 1, p):
-                if abs(corr[i, j]) > 0.95:
-                    warnings.append(
-                        f"{names[i]} and {names[j]} trade off (correlation {corr[i, j]:+.2f}): these signals cannot "
-                        "tell them apart; fit one of them, or add a signal that separates them"
-                    )
-    except np.linalg.LinAlgError:
-        warnings.append("the parameters are not identifiable from these signals (singular Jacobian): fit fewer")
+    m = sol.fun.size
+    ci = _intervals(sol, names, warnings)
     if backend == "physics":
         warnings.append(
             "the physics twin's cost surface is rugged (contact events): the intervals are local, from the "
             "curvature at the solution, and understate the error"
         )
-    for n, v, iv in zip(names, sol.x, ci, strict=True):
-        lo_b, hi_b = _bounds(n, param_key(n, backend))
-        if min(v - lo_b, hi_b - v) <= 1e-6 * (hi_b - lo_b):
-            warnings.append(f"{n} = {v:.4g} sits on its bound [{lo_b:g}, {hi_b:g}]")
-        elif iv is not None and (iv[0] <= 0.0 <= iv[1] or iv[0] <= lo_b or iv[1] >= hi_b):
-            what = "zero" if iv[0] <= 0.0 <= iv[1] else "its bound"
-            warnings.append(
-                f"{n}: its 95% interval [{iv[0]:.3g}, {iv[1]:.3g}] contains {what}: the data do not pin it down"
-            )
+    warnings.extend(_pinned_warnings(names, sol.x, ci, backend))
     fitted = with_values(cfg, keys, sol.x)
     out: dict[str, Any] = {
         "runs": [str(p) for p in paths],
@@ -325,6 +277,86 @@ def fit(
         )
     out["config"] = fitted
     out["nominal_config"] = cfg
+    return out
+
+
+def _fit_names(cfg: Config, backend: str, params: list[str] | None, train_fraction: float) -> list[str]:
+    """The parameters to fit, every argument checked before any work."""
+    if backend not in DEFAULT_PARAMS:
+        raise FitError(f" {backend!r}: choose kinematic or physics", param="backend")
+    if backend == "physics" and cfg.drive.kind != "tracked":
+        raise FitError(
+            f"the physics twin models tracked vehicles; {cfg.drive.vehicle} is {cfg.drive.kind}: use --backend kinematic"
+        )
+    if not 0.1 <= train_fraction <= 0.9:
+        raise FitError(f" {train_fraction:g}: give a fraction in [0.1, 0.9]", param="train_fraction")
+    names = list(params or DEFAULT_PARAMS[backend])
+    if len(set(names)) != len(names) or not names:
+        raise FitError(": give distinct parameter names, e.g. lag_s,gain,effective_track_width_m", param="params")
+    for n in names:
+        param_key(n, backend)  # an unknown name is refused before any work
+    return names
+
+
+def _grid_start(
+    f: Callable[[np.ndarray], np.ndarray],
+    names: list[str],
+    x0: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    nominal_cost: float,
+    search: list[dict[str, Any]],
+) -> np.ndarray:
+    """The physics twin's response to soil is rugged at small scales (contact events): least
+    squares alone stops in the first dent. A coarse grid (x0.5 .. x2 of the nominal values) picks
+    the start (each point appended to ``search``), least squares refines it."""
+    if len(names) > 2:
+        raise FitError("a physics fit replays the run for every evaluation: fit at most 2 parameters at once")
+    best = (nominal_cost, x0)
+    for combo in itertools.product(GRID_FACTORS, repeat=len(names)):
+        x = np.clip(x0 * np.array(combo), lo, hi)
+        c = float(0.5 * np.sum(f(x) ** 2))
+        search.append({"x": dict(zip(names, x.tolist(), strict=True)), "cost": c})
+        if c < best[0]:
+            best = (c, x)
+    return best[1]
+
+
+def _intervals(sol: Any, names: list[str], warnings: list[str]) -> list[list[float] | None]:
+    """95% intervals from the Jacobian at the solution (widened for correlated residuals); a pair
+    that trades off, or a singular Jacobian, is a warning."""
+    m, p = sol.fun.size, len(names)
+    ci: list[list[float] | None] = [None] * p
+    try:
+        jtj = sol.jac.T @ sol.jac
+        s2 = 2.0 * float(sol.cost) / max(1, m - p) * _widening(sol.fun)
+        cov = np.linalg.inv(jtj) * s2
+        sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        half = 1.96 * sd
+        ci = [[float(v - h), float(v + h)] if math.isfinite(h) else None for v, h in zip(sol.x, half, strict=True)]
+        corr = cov / np.outer(sd, sd)
+        for i in range(p):
+            for j in range(i + 1, p):
+                if abs(corr[i, j]) > 0.95:
+                    warnings.append(
+                        f"{names[i]} and {names[j]} trade off (correlation {corr[i, j]:+.2f}): these signals cannot "
+                        "tell them apart; fit one of them, or add a signal that separates them"
+                    )
+    except np.linalg.LinAlgError:
+        warnings.append("the parameters are not identifiable from these signals (singular Jacobian): fit fewer")
+    return ci
+
+
+def _pinned_warnings(names: list[str], x: np.ndarray, ci: list[list[float] | None], backend: str) -> list[str]:
+    """A value on its bound, or an interval that holds zero or a bound: the data do not pin it."""
+    out = []
+    for n, v, iv in zip(names, x, ci, strict=True):
+        lo_b, hi_b = _bounds(n, param_key(n, backend))
+        if min(v - lo_b, hi_b - v) <= 1e-6 * (hi_b - lo_b):
+            out.append(f"{n} = {v:.4g} sits on its bound [{lo_b:g}, {hi_b:g}]")
+        elif iv is not None and (iv[0] <= 0.0 <= iv[1] or iv[0] <= lo_b or iv[1] >= hi_b):
+            what = "zero" if iv[0] <= 0.0 <= iv[1] else "its bound"
+            out.append(f"{n}: its 95% interval [{iv[0]:.3g}, {iv[1]:.3g}] contains {what}: the data do not pin it down")
     return out
 
 
@@ -471,7 +503,6 @@ def compare_twin(
 ) -> dict[str, Any]:
     """``analyze compare``: the twin against the run, and beside it the nominal (un-fitted) twin
     of the same vehicle, replayed here, when the twin was made with other parameters."""
-    import json  # noqa: PLC0415
 
     with LogReader(twin) as r:
         meta = r.metadata().get("run", {})

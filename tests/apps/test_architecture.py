@@ -108,3 +108,89 @@ def test_no_import_cycle() -> None:
         if v not in state:
             visit(v)
     assert not cycles, "import cycles (a lazy import hides one too): " + "; ".join(" -> ".join(c) for c in cycles)
+
+
+# The one list of imports that wait for their function (ruff's PLC0415 elsewhere): modules whose
+# import costs time a caller that does not use them should not pay (measured on this machine,
+# `python -c "import X"`: torch 2-7 s, rerun and matplotlib 1-3 s, polars about 1 s, numba,
+# sqlglot, pyarrow, scipy 0.5-0.7 s), optional extras a bare install lacks, and, reached through
+# first-party modules that import them at the top. The command line's handlers import their
+# command's modules when the command runs (workbench/cli/), so `workbench --help` stays quick.
+DEFERRED = {
+    "torch": "2-7 s; the model extra",
+    "onnx": "the model extra",
+    "onnxruntime": "the model extra",
+    "rerun": "1-3 s; the viz extra",
+    "matplotlib": "1-3 s; only when a figure is drawn",
+    "polars": "about 1 s; only for frames",
+    "pyarrow": "about 0.6 s; Parquet and stores",
+    "scipy": "about 0.6 s",
+    "numba": "compiles kernels on import",
+    "sqlglot": "about 0.7 s; the catalogue filter",
+    "tqdm": "progress bars, only on long work",
+    "pybullet": "the physics backend",
+    "ray": "the ray extra",
+    "rosbags": "the ingest extra",
+    "pyulog": "the ingest extra",
+    "pymavlink": "the ingest and live extras",
+    "imufusion": "the ingest extra",
+    "serial": "the live extra",
+    "foxglove": "the live extra",
+}
+
+
+def _top_imports(path: Path, mods: dict[str, Path]) -> set[str]:
+    out: set[str] = set()
+    for node in ast.parse(path.read_text()).body:
+        for n in node.body if isinstance(node, ast.Try) else [node]:
+            if isinstance(n, ast.Import):
+                out.update(a.name for a in n.names)
+            elif isinstance(n, ast.ImportFrom) and n.module and n.level == 0:
+                out.add(n.module)
+                out.update(f"{n.module}.{a.name}" for a in n.names if f"{n.module}.{a.name}" in mods)
+    return out
+
+
+def test_imports_wait_only_for_what_costs_time() -> None:
+    mods: dict[str, Path] = {}
+    for pkg in ("workbench", "ingest", "analysis", "sims"):
+        for p in (ROOT / pkg).rglob("*.py"):
+            mods[".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")] = p
+    memo: dict[str, bool] = {}
+
+    def costly(name: str, seen: frozenset[str] = frozenset()) -> bool:
+        if name.split(".", maxsplit=1)[0] in DEFERRED:
+            return True
+        parts = name.split(".")
+        for i in range(1, len(parts) + 1):  # importing a.b.c runs a and a.b too
+            key = ".".join(parts[:i])
+            if key not in mods or key in seen:
+                continue
+            if key not in memo:
+                memo[key] = any(costly(d, seen | {key}) for d in _top_imports(mods[key], mods))
+            if memo[key]:
+                return True
+        return False
+
+    bad = []
+    for name, p in mods.items():
+        if name.startswith("workbench.cli"):
+            continue
+        tree = ast.parse(p.read_text())
+        guarded = {
+            id(k) for t in ast.walk(tree) if isinstance(t, ast.Try) for k in ast.walk(t)
+        }  # optional, and its fallback
+        for fn in ast.walk(tree):
+            if not isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+                continue
+            for n in ast.walk(fn):
+                if not isinstance(n, ast.Import | ast.ImportFrom) or id(n) in guarded:
+                    continue
+                if isinstance(n, ast.ImportFrom):
+                    sub = f"{n.module}.{n.names[0].name}"
+                    target = sub if sub in mods else str(n.module)
+                else:
+                    target = n.names[0].name
+                if not costly(target):
+                    bad.append(f"{p.relative_to(ROOT)}:{n.lineno} imports {target} in {fn.name}()")
+    assert not bad, "import these at the top (nothing in DEFERRED is behind them): " + "; ".join(bad)

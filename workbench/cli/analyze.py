@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -105,8 +106,6 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
 
 
 def cmd_analyze_vibration(args: argparse.Namespace, cfg: Config) -> int:
-    from dataclasses import asdict  # noqa: PLC0415
-
     from analysis.frames import each_run  # noqa: PLC0415
     from analysis.vibration import spectrum, spectrum_plot, spectrum_rows  # noqa: PLC0415
 

@@ -14,10 +14,15 @@ read_parquet, a subquery, repeat, ...) is refused with one line; no SQL engine e
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
 import re
+import tempfile
 from pathlib import Path
 from typing import Any
+
+from filelock import FileLock
 
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic, write_parquet_atomic
@@ -92,8 +97,6 @@ def read(campaign: str | Path) -> Any:
     import polars as pl  # noqa: PLC0415
 
     if is_uri(campaign):
-        import io  # noqa: PLC0415
-
         store = Store(str(campaign))
         if not store.exists(CATALOG):
             raise CatalogError(f"{campaign}: no {CATALOG} (run a sweep into it)")
@@ -131,7 +134,6 @@ def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
     URI: drivers on one machine never lose each other's rows; the driver is meant to be the
     only writer of a URI campaign's catalogue (workers write runs, never the catalogue)."""
     import polars as pl  # noqa: PLC0415
-    from filelock import FileLock  # noqa: PLC0415
 
     frame = (
         _typed(pl.DataFrame(rows, infer_schema_length=None))
@@ -142,10 +144,6 @@ def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
     if dup:
         raise CatalogError(f"{campaign}: two new rows for run id {dup[0]!r}; a run id names one run (nothing written)")
     if is_uri(campaign):
-        import hashlib  # noqa: PLC0415
-        import io  # noqa: PLC0415
-        import tempfile  # noqa: PLC0415
-
         store = Store(str(campaign))
         key = hashlib.sha256(store.uri.encode()).hexdigest()[:16]
         with FileLock(str(Path(tempfile.gettempdir()) / f"workbench-catalog-{key}.lock"), timeout=600):

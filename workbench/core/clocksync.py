@@ -260,30 +260,7 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
     lo = max(float(ref.t[0]), float(other.t[0]) + lag0 * 1e9)
     hi = min(float(ref.t[-1]), float(other.t[-1]) + lag0 * 1e9)
     span = (hi - lo) / 1e9
-    k = int(span // WINDOW_S)
-    centres, lags = [], []
-    if k >= 3:
-        edges = np.linspace(lo, hi, k + 1)
-        for a_, b_ in itertools.pairwise(edges):
-            sel_r = (ref.t >= a_) & (ref.t < b_)
-            sel_o = (other.t + lag0 * 1e9 >= a_ - 1e9) & (other.t + lag0 * 1e9 < b_ + 1e9)
-            if sel_r.sum() < 20 or sel_o.sum() < 20:
-                continue
-            rw = Signal(ref.t[sel_r], ref.v[sel_r], ref.name, 1.0)
-            ow = Signal(other.t[sel_o] + int(lag0 * 1e9), other.v[sel_o], other.name, 1.0)
-            w0 = int(a_) - int(2e9)
-            wn = int((b_ - a_) / (GRID_S * 1e9)) + int(4 / GRID_S)
-            xa, xma = _grid(rw, w0, wn)
-            xb, xmb = _grid(ow, w0, wn)
-            rr, cc, wl = _xcorr(xa, xma, xb, xmb, int(0.5 / GRID_S))
-            rr = np.where(cc >= 5 / GRID_S, rr * sign, -np.inf)
-            j = int(np.argmax(rr))
-            if not np.isfinite(rr[j]) or rr[j] < MIN_R:
-                continue
-            lags.append(lag0 + (_peak(rr, j) - wl) * GRID_S)
-            centres.append(
-                ((a_ + b_) / 2 - lag0 * 1e9 - float(other.t[0])) / 1e9
-            )  # on the other's clock, from its start
+    centres, lags = _window_lags(ref, other, lag0, sign, lo, hi)
     notes = []
     if len(lags) >= 3:
         coef, cov = _robust_line(np.array(centres), np.array(lags))
@@ -312,6 +289,38 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
         float(cnt[i] * GRID_S),
         [*notes, f"sign {'+' if sign > 0 else '-'}", f"resolution {floor * 1e3:.1f} ms (half the slower period)"],
     )
+
+
+def _window_lags(
+    ref: Signal, other: Signal, lag0: float, sign: float, lo: float, hi: float
+) -> tuple[list[float], list[float]]:
+    """The lag of each WINDOW_S window of the overlap [lo, hi] (ns), searched within 0.5 s of the
+    coarse lag ``lag0`` (s); (window centres on the other's clock from its start, lags), both s."""
+    k = int((hi - lo) / 1e9 // WINDOW_S)
+    centres: list[float] = []
+    lags: list[float] = []
+    if k < 3:
+        return centres, lags
+    edges = np.linspace(lo, hi, k + 1)
+    for a_, b_ in itertools.pairwise(edges):
+        sel_r = (ref.t >= a_) & (ref.t < b_)
+        sel_o = (other.t + lag0 * 1e9 >= a_ - 1e9) & (other.t + lag0 * 1e9 < b_ + 1e9)
+        if sel_r.sum() < 20 or sel_o.sum() < 20:
+            continue
+        rw = Signal(ref.t[sel_r], ref.v[sel_r], ref.name, 1.0)
+        ow = Signal(other.t[sel_o] + int(lag0 * 1e9), other.v[sel_o], other.name, 1.0)
+        w0 = int(a_) - int(2e9)
+        wn = int((b_ - a_) / (GRID_S * 1e9)) + int(4 / GRID_S)
+        xa, xma = _grid(rw, w0, wn)
+        xb, xmb = _grid(ow, w0, wn)
+        rr, cc, wl = _xcorr(xa, xma, xb, xmb, int(0.5 / GRID_S))
+        rr = np.where(cc >= 5 / GRID_S, rr * sign, -np.inf)
+        j = int(np.argmax(rr))
+        if not np.isfinite(rr[j]) or rr[j] < MIN_R:
+            continue
+        lags.append(lag0 + (_peak(rr, j) - wl) * GRID_S)
+        centres.append(((a_ + b_) / 2 - lag0 * 1e9 - float(other.t[0])) / 1e9)  # on the other's clock, from its start
+    return centres, lags
 
 
 def _robust_line(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

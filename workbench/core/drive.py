@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.core.config import Config
+from workbench.core.config import Config, config_from_dict
 from workbench.core.errors import ConfigError
 from workbench.core.motor import drive_accel_bound
 
@@ -109,7 +109,6 @@ def twist_to_wheels(v: np.ndarray, yaw_rate: np.ndarray, radius: float, separati
 
 def apply_params(cfg: Config, values: dict[str, float]) -> Config:
     """``cfg`` with fitted drive parameters in their config sections."""
-    from workbench.core.config import config_from_dict  # noqa: PLC0415
 
     table: dict[str, Any] = {}
     for k, v in values.items():

@@ -17,6 +17,7 @@ dies (a node lost, out of memory) is retried up to ``RETRIES`` times; then its r
 from __future__ import annotations
 
 import multiprocessing
+import signal
 from collections.abc import Callable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -66,7 +67,6 @@ def _with_shared(job: tuple[Callable[..., dict[str, Any]], Any, Any]) -> dict[st
 
 def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C: the driver handles it and stops the workers."""
-    import signal  # noqa: PLC0415
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 

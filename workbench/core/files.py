@@ -4,9 +4,14 @@ from __future__ import annotations
 
 import errno
 import hashlib
+import io
 import os
 import shutil
 import stat
+import tarfile
+import tempfile
+import time
+import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -37,7 +42,6 @@ def settled(st: os.stat_result, age_s: float = 2.0) -> bool:
     """Whether a file was last written ``age_s`` ago or more: only then can a later rewrite not
     keep its size, inode and (coarse, per clock tick) modification time, so a memo keyed on them
     is safe."""
-    import time  # noqa: PLC0415
 
     return time.time_ns() - st.st_mtime_ns > age_s * 1e9
 
@@ -102,8 +106,6 @@ def sha256_of_bytes(data: bytes) -> str:
 def pack(folder: str | Path, names: tuple[str, ...] | None = None) -> bytes:
     """The files of ``folder`` (all, or those ``names``) as one uncompressed tar, for a worker
     that cannot see this disk."""
-    import io  # noqa: PLC0415
-    import tarfile  # noqa: PLC0415
 
     root = Path(folder)
     buf = io.BytesIO()
@@ -121,9 +123,6 @@ _UNPACKED: dict[str, Path] = {}
 def unpack(data: bytes, dest: str | Path | None = None) -> Path:
     """Files packed by ``pack`` under ``dest`` (a fresh temporary folder by default, reused for
     the same bytes within one process); members that would leave it are refused."""
-    import io  # noqa: PLC0415
-    import tarfile  # noqa: PLC0415
-    import tempfile  # noqa: PLC0415
 
     key = sha256_of_bytes(data)
     if dest is None and key in _UNPACKED and _UNPACKED[key].exists():
@@ -174,7 +173,6 @@ MAX_TOML_BYTES = 16 << 20  # a configuration, manifest or mapping larger than th
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
     """A TOML file as a table, or one ``error`` naming the file and what is wrong: not a regular
     file, too large, not UTF-8 (with the byte offset), not TOML (with the place), nested too deep."""
-    import tomllib  # noqa: PLC0415
 
     problem = path_problem(path)
     if problem is not None:

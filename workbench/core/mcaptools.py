@@ -745,77 +745,106 @@ def split(
         raise McapToolError(f"split every {every_s} s: give a positive number of seconds")
     if max_bytes is not None and max_bytes < 1024:
         raise McapToolError(f"split at {max_bytes} bytes: give at least 1 KiB")
-    folder = Path(out_dir)
     src = _open(path)
-    done: list[_Out] = []
-    cur: _Out | None = None
     try:
         schemas, channels, maps, topic_of = _channel_maps([src], Selection())
         atts, metas, notes = _extras([src])
-        size = 0
-
-        def rotate() -> _Out:
-            nonlocal cur, size
-            if cur is not None:
-                first = not done
-                cur.close(atts if first else [], metas if first else [])
-                done.append(cur)
-            name = folder / f"{src.path.stem}_{len(done)}.mcap"
-            cur = _Out(name, schemas, channels, compression, min(chunk_size, max_bytes or chunk_size))
-            size = 0
-            return cur
-
-        t0, k_cur = src.index.start_ns, None
-        for batch in _stream([src], maps, Selection()):
-            if every_s is not None:
-                k = (batch.log - t0) // round(every_s * 1e9)
-                for kk in np.unique(k).tolist():
-                    out = rotate() if kk != k_cur or cur is None else cur
-                    k_cur = kk
-                    out.add(batch.take(np.flatnonzero(k == kk)))
-                continue
-            assert max_bytes is not None
-            a, n = 0, batch.log.size
-            while a < n:
-                out = cur if cur is not None and size < max_bytes else rotate()
-                fits = int(np.searchsorted(np.cumsum(batch.length[a:]), max_bytes - size, side="right"))
-                z = a + max(fits, 1 if size == 0 else 0)
-                if z == a:  # the next message does not fit: a new piece
-                    rotate()
-                    continue
-                part = batch.take(np.arange(a, z))
-                out.add(part)
-                size += int(part.length.sum())
-                a = z
-        if cur is None:
-            rotate()  # an empty file still gives one (empty) piece
-        assert cur is not None
-        first = not done
-        cur.close(atts if first else [], metas if first else [])
-        done.append(cur)
-        cur = None
-    except BaseException:
-        for o in [*done, *([cur] if cur is not None else [])]:
-            o.abort()
-            o.path.unlink(missing_ok=True)
-        raise
+        piece_chunk = min(chunk_size, max_bytes or chunk_size)
+        pieces = _Pieces(Path(out_dir), src.path.stem, schemas, channels, compression, piece_chunk, atts, metas)
+        try:
+            t0, k_cur = src.index.start_ns, None
+            for batch in _stream([src], maps, Selection()):
+                if every_s is not None:
+                    k = (batch.log - t0) // round(every_s * 1e9)
+                    for kk in np.unique(k).tolist():
+                        out = pieces.rotate() if kk != k_cur or pieces.cur is None else pieces.cur
+                        k_cur = kk
+                        out.add(batch.take(np.flatnonzero(k == kk)))
+                else:
+                    assert max_bytes is not None
+                    pieces.add_by_size(batch, max_bytes)
+            pieces.finish()
+        except BaseException:
+            pieces.abort()
+            raise
     finally:
         src.close()
     per_topic: dict[str, int] = {}
     total = 0
-    for o in done:
+    for o in pieces.done:
         for cid, n_ in o.counts.items():
             per_topic[topic_of[cid]] = per_topic.get(topic_of[cid], 0) + n_
             total += n_
     return ToolReport(
-        tuple(str(o.path) for o in done),
+        tuple(str(o.path) for o in pieces.done),
         total,
         per_topic,
         len(atts),
         len(metas),
-        sum(len(o.chunks) for o in done),
+        sum(len(o.chunks) for o in pieces.done),
         tuple(notes),
     )
+
+
+class _Pieces:
+    """The pieces a split writes, ``<stem>_<k>.mcap``: the first keeps the attachments and metadata."""
+
+    def __init__(
+        self,
+        folder: Path,
+        stem: str,
+        schemas: list[Schema],
+        channels: list[Channel],
+        compression: str,
+        chunk_size: int,
+        atts: list[tuple[str, str, bytes, int, int]],
+        metas: list[tuple[str, dict[str, str]]],
+    ) -> None:
+        self.folder, self.stem = folder, stem
+        self.schemas, self.channels, self.compression, self.chunk_size = schemas, channels, compression, chunk_size
+        self.atts, self.metas = atts, metas
+        self.done: list[_Out] = []
+        self.cur: _Out | None = None
+        self.size = 0  # message bytes in the current piece
+
+    def _close_current(self) -> None:
+        if self.cur is not None:
+            first = not self.done
+            self.cur.close(self.atts if first else [], self.metas if first else [])
+            self.done.append(self.cur)
+            self.cur = None
+
+    def rotate(self) -> _Out:
+        self._close_current()
+        name = self.folder / f"{self.stem}_{len(self.done)}.mcap"
+        self.cur = _Out(name, self.schemas, self.channels, self.compression, self.chunk_size)
+        self.size = 0
+        return self.cur
+
+    def add_by_size(self, batch: _Batch, max_bytes: int) -> None:
+        """``batch`` into pieces of at most ``max_bytes`` of messages (at least one message a piece)."""
+        a, n = 0, batch.log.size
+        while a < n:
+            out = self.cur if self.cur is not None and self.size < max_bytes else self.rotate()
+            fits = int(np.searchsorted(np.cumsum(batch.length[a:]), max_bytes - self.size, side="right"))
+            z = a + max(fits, 1 if self.size == 0 else 0)
+            if z == a:  # the next message does not fit: a new piece
+                self.rotate()
+                continue
+            part = batch.take(np.arange(a, z))
+            out.add(part)
+            self.size += int(part.length.sum())
+            a = z
+
+    def finish(self) -> None:
+        if self.cur is None:
+            self.rotate()  # an empty file still gives one (empty) piece
+        self._close_current()
+
+    def abort(self) -> None:
+        for o in [*self.done, *([self.cur] if self.cur is not None else [])]:
+            o.abort()
+            o.path.unlink(missing_ok=True)
 
 
 # ------------------------------------------------------------------------------ info

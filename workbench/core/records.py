@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
 
+import lz4.frame
 import numpy as np
 import zstandard
 from isal.isal_zlib import crc32  # zlib's CRC-32, about 3x faster (issue 35: bench/bench_logfile.py)
@@ -765,7 +766,6 @@ def _zstd_bounded(data: bytes, declared: int, where: str, partial: bool) -> byte
 
 
 def _lz4_bounded(data: bytes, declared: int, where: str, partial: bool) -> bytes:
-    import lz4.frame  # noqa: PLC0415 - only files of other writers use lz4
 
     dec = lz4.frame.LZ4FrameDecompressor()
     try:
@@ -795,8 +795,6 @@ def compress(compression: str, data: Any, level: int, block: int | None) -> byte
         parts.append(cobj.flush())
         return b"".join(parts)
     if compression == "lz4":
-        import lz4.frame  # noqa: PLC0415
-
         return bytes(lz4.frame.compress(data, store_size=True))
     raise LogFileError(f"unsupported compression {compression!r} (use zstd, lz4 or '')")
 

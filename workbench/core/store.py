@@ -15,6 +15,7 @@ tools that read a local campaign (doctor, dataset export, report, view).
 
 from __future__ import annotations
 
+import hashlib
 import os
 import uuid
 
@@ -90,7 +91,6 @@ class Store:
 
     def put(self, name: str, data: bytes) -> str:
         """Write ``data`` under ``name`` atomically and check it by reading it back; returns its URL."""
-        import hashlib  # noqa: PLC0415
 
         path = self._path(name)
         parent = path.rsplit("/", 1)[0]

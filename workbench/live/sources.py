@@ -30,8 +30,13 @@ from typing import Any
 
 import numpy as np
 
+from ingest import witmotion
+from ingest.simrun import write_sim_run
 from workbench.core.config import Config
+from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import WorkbenchError
+from workbench.core.logfile import LogReader
+from workbench.core.rotations import quat_from_euler
 from workbench.live.mavlink import LiveMap, Mapper
 
 
@@ -199,7 +204,6 @@ class WitmotionSource(Source):
     """A WitMotion serial IMU: 0x51/0x52/0x53 packets checked by their checksums."""
 
     def __init__(self, dev: str, baud: int, port: Any = None) -> None:
-        from ingest import witmotion  # noqa: PLC0415 - the same scales and checks as ingest
 
         self.w = witmotion
         self.name = f"witmotion:{dev}:{baud}"
@@ -228,7 +232,6 @@ class WitmotionSource(Source):
 
     def _imu(self, recv: int, a: tuple[int, ...], g: tuple[int, ...], e: tuple[int, ...]) -> Packet:
         """One /imu sample from the counts of a 0x51, 0x52 and 0x53 packet."""
-        from workbench.core.rotations import quat_from_euler  # noqa: PLC0415
 
         w = self.w
         acc = [v * w.ACC_SCALE * w.G for v in a[:3]]
@@ -264,8 +267,6 @@ class ReplaySource(Source):
     def __init__(
         self, path: str | Path, speed: float = 1.0, skip: tuple[str, ...] = ("/stability", "/stability/alarm")
     ) -> None:
-        from workbench.core.contract import TOPIC_BY_NAME  # noqa: PLC0415
-        from workbench.core.logfile import LogReader  # noqa: PLC0415
 
         p = Path(path)
         if not p.is_file():
@@ -328,7 +329,6 @@ def _py(v: Any) -> Any:
 
 def sim_source(preset: str, speed: float, cfg: Config) -> ReplaySource:
     """Run 0 of a preset on the physics prototype, then stream it in real time (or faster)."""
-    from ingest.simrun import write_sim_run  # noqa: PLC0415
     from sims.campaign import run  # noqa: PLC0415
     from sims.scenario import preset_scenario  # noqa: PLC0415
 

@@ -188,103 +188,19 @@ def dagger(
     dest.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(max(1, o.train.threads))
     torch.manual_seed(o.seed)
-    tr, info = load_split(folder, slope_class, "train")
-    va, _ = load_split(folder, slope_class, "val")
-    manifest = info["info"]
-    feats, window = list(manifest["features"]), int(manifest["window"])
-    st = stats_tensors(info["stats"], feats, list(TARGETS))
-    mcfg = registry.make_config(model, o.train.arch)  # the network's settings (say those 'tune' chose)
-    net = registry.build(model, len(feats), len(TARGETS), window, mcfg)
-    policy = Policy(net, st)
-    y_std = st["y_std"].numpy().astype(np.float64)
-    kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
-    size = preset_size(o.preset)
-    xs, ys, train_runs = [tr.x], [tr.y], list(manifest["sets"][slope_class]["runs"]["train"])
+    run_ = _Run.start(model, o, cfg, folder, dest, slope_class)
     rounds = _finished(dest, model, o, folder)
-    _resume(dest, rounds, window, xs, ys, train_runs)
+    _resume(dest, rounds, run_.window, run_.xs, run_.ys, run_.train_runs)
     last_ckpt = dest / "round-0" / "model.pt"
     if rounds:
         last_ckpt = Path(rounds[-1]["checkpoint"])
-        net.load_state_dict(load(last_ckpt).state)
+        run_.net.load_state_dict(load(last_ckpt).state)
         if progress:
             print(f"resuming {dest}: rounds 0..{rounds[-1]['round']} done, going on with round {len(rounds)}")
     with make_executor(o.executor, o.workers, o.address) as executor:  # one pool for every round
         for r in range(len(rounds), o.rounds + 1):
-            torch.manual_seed(o.seed * 1000 + r)
-            rng = np.random.default_rng([o.seed, r])
-            t0 = time.perf_counter()
-            new: list[dict[str, Any]] = []
-            on_policy: dict[str, float] = {}
-            beta = 1.0
-            if r > 0:
-                beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
-                trigger = float(manifest.get("trigger_distance_m", cfg.expert.trigger_distance_m))
-                new = _rollouts(
-                    o, r, beta, last_ckpt, _plan(o, r, size, kinds, cfg), cfg, feats, trigger, executor, progress
-                )
-                rdir = dest / f"round-{r}"
-                rdir.mkdir(parents=True, exist_ok=True)
-                _save_episodes(rdir / "episodes.npz", new)
-                fresh = [windows_of(e["features"], e["labels"], window) for e in new]
-                for e, (wx, wy) in zip(new, fresh, strict=True):
-                    xs.append(wx)
-                    ys.append(wy)
-                    train_runs.append(e["run_id"])
-                # The last model's error on the states its own driving led to, before it learns them.
-                policy.eval()
-                if sum(len(f[1]) for f in fresh):
-                    on_policy = scores(
-                        predict(policy, np.concatenate([f[0] for f in fresh])),
-                        np.concatenate([f[1] for f in fresh]),
-                        y_std,
-                    )
-            rollout_s = time.perf_counter() - t0
-            x_all, y_all = np.concatenate(xs), np.concatenate(ys)
-            agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
-            t1 = time.perf_counter()
-            if r == 0 and o.init:  # round 0 is a given checkpoint
-                net.load_state_dict(_initial(Path(o.init), model, feats, window, folder).state)
-                best_epoch, epochs, history = 0, 0, list[dict[str, float]]()
-            else:
-                topt = o.train if r else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
-                best_epoch, epochs, history = fit_policy(policy, agg, va, topt, rng, progress, f"{model} round {r}")
-            train_s = time.perf_counter() - t1
-            policy.eval()
-            val = scores(predict(policy, va.x), va.y, y_std)
-            ck = make_checkpoint(
-                model,
-                mcfg,
-                {k: v.detach().clone() for k, v in net.state_dict().items()},
-                manifest,
-                folder,
-                slope_class,
-                o.seed,
-                st,
-                list(train_runs),
-                dagger={"mode": o.mode, "round": r, "beta": beta},
-            )
-            last_ckpt = _save_round(dest / f"round-{r}", ck)
-            t2 = time.perf_counter()
-            sel = _select(last_ckpt, o, cfg, kinds, size, executor)
-            entry = {
-                "round": r,
-                "beta": beta,
-                "episodes": len(new),
-                "episode_outcomes": _count(e["outcome"] for e in new),
-                "learned_steps": int(sum(e["learned_steps"] for e in new)),
-                "new_windows": int(sum(max(0, len(e["features"]) - window + 1) for e in new)),
-                "train_windows": len(x_all),
-                "epochs_run": epochs,
-                "best_epoch": best_epoch,
-                "val": val,
-                "on_policy_before": on_policy,
-                "rollout_seconds": round(rollout_s, 2),
-                "train_seconds": round(train_s, 2),
-                "select_seconds": round(time.perf_counter() - t2, 2),
-                "select": sel,
-                "checkpoint": str(last_ckpt),
-                "history": history,
-            }
+            entry = run_.round(r, last_ckpt, executor, progress)
+            last_ckpt = Path(entry["checkpoint"])
             rounds.append(entry)
             _write(dest, model, o, folder, rounds)
     chosen = choose(rounds)
@@ -293,6 +209,142 @@ def dagger(
     if best.with_name("model.onnx").is_file():
         write_bytes_atomic(dest / "model.onnx", best.with_name("model.onnx").read_bytes())
     return _write(dest, model, o, folder, rounds, chosen)
+
+
+@dataclass
+class _Run:
+    """One DAgger run's fixed parts (the network, its data set, the scenes it may draw) and the
+    training set it grows, round by round."""
+
+    model: str
+    o: DaggerOptions
+    cfg: Config
+    folder: Path
+    dest: Path
+    slope_class: str
+    manifest: dict[str, Any]
+    feats: list[str]
+    window: int
+    st: dict[str, torch.Tensor]
+    mcfg: Any
+    net: torch.nn.Module
+    policy: Policy
+    va: Split
+    kinds: set[str]
+    size: int
+    xs: list[np.ndarray]
+    ys: list[np.ndarray]
+    train_runs: list[str]
+
+    @classmethod
+    def start(cls, model: str, o: DaggerOptions, cfg: Config, folder: Path, dest: Path, slope_class: str) -> _Run:
+        tr, info = load_split(folder, slope_class, "train")
+        va, _ = load_split(folder, slope_class, "val")
+        manifest = info["info"]
+        feats, window = list(manifest["features"]), int(manifest["window"])
+        st = stats_tensors(info["stats"], feats, list(TARGETS))
+        mcfg = registry.make_config(model, o.train.arch)  # the network's settings (say those 'tune' chose)
+        net = registry.build(model, len(feats), len(TARGETS), window, mcfg)
+        kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
+        return cls(
+            model, o, cfg, folder, dest, slope_class, manifest, feats, window, st, mcfg, net, Policy(net, st), va,
+            kinds, preset_size(o.preset), [tr.x], [tr.y], list(manifest["sets"][slope_class]["runs"]["train"]),
+        )  # fmt: skip
+
+    @property
+    def y_std(self) -> np.ndarray:
+        return self.st["y_std"].numpy().astype(np.float64)
+
+    def gather(
+        self, r: int, beta: float, last_ckpt: Path, executor: Executor, progress: bool
+    ) -> tuple[list[dict[str, Any]], dict[str, float]]:
+        """Round ``r``'s rollouts by the last model, kept in ``round-r/`` and appended to the
+        training set; the last model's error on the states its own driving led to, before it
+        learns them."""
+        o = self.o
+        trigger = float(self.manifest.get("trigger_distance_m", self.cfg.expert.trigger_distance_m))
+        plan = _plan(o, r, self.size, self.kinds, self.cfg)
+        new = _rollouts(o, r, beta, last_ckpt, plan, self.cfg, self.feats, trigger, executor, progress)
+        rdir = self.dest / f"round-{r}"
+        rdir.mkdir(parents=True, exist_ok=True)
+        _save_episodes(rdir / "episodes.npz", new)
+        fresh = [windows_of(e["features"], e["labels"], self.window) for e in new]
+        for e, (wx, wy) in zip(new, fresh, strict=True):
+            self.xs.append(wx)
+            self.ys.append(wy)
+            self.train_runs.append(e["run_id"])
+        self.policy.eval()
+        on_policy: dict[str, float] = {}
+        if sum(len(f[1]) for f in fresh):
+            on_policy = scores(
+                predict(self.policy, np.concatenate([f[0] for f in fresh])),
+                np.concatenate([f[1] for f in fresh]),
+                self.y_std,
+            )
+        return new, on_policy
+
+    def round(self, r: int, last_ckpt: Path, executor: Executor, progress: bool) -> dict[str, Any]:
+        """Round ``r``: its rollouts (r >= 1), training on everything so far, its checkpoint and
+        its selection score; the round's entry of metrics.json."""
+        o, model = self.o, self.model
+        torch.manual_seed(o.seed * 1000 + r)
+        rng = np.random.default_rng([o.seed, r])
+        t0 = time.perf_counter()
+        new: list[dict[str, Any]] = []
+        on_policy: dict[str, float] = {}
+        beta = 1.0
+        if r > 0:
+            beta = 1.0 if o.mode == "dart" else o.beta0 * o.decay ** (r - 1)
+            new, on_policy = self.gather(r, beta, last_ckpt, executor, progress)
+        rollout_s = time.perf_counter() - t0
+        x_all, y_all = np.concatenate(self.xs), np.concatenate(self.ys)
+        agg = Split(x_all, y_all, np.zeros(len(x_all), dtype=object), np.zeros(len(x_all)))
+        t1 = time.perf_counter()
+        if r == 0 and o.init:  # round 0 is a given checkpoint
+            self.net.load_state_dict(_initial(Path(o.init), model, self.feats, self.window, self.folder).state)
+            best_epoch, epochs, history = 0, 0, list[dict[str, float]]()
+        else:
+            topt = o.train if r else replace(o.train, epochs=o.first_epochs, patience=max(o.train.patience, 10))
+            best_epoch, epochs, history = fit_policy(
+                self.policy, agg, self.va, topt, rng, progress, f"{model} round {r}"
+            )
+        train_s = time.perf_counter() - t1
+        self.policy.eval()
+        val = scores(predict(self.policy, self.va.x), self.va.y, self.y_std)
+        ck = make_checkpoint(
+            model,
+            self.mcfg,
+            {k: v.detach().clone() for k, v in self.net.state_dict().items()},
+            self.manifest,
+            self.folder,
+            self.slope_class,
+            o.seed,
+            self.st,
+            list(self.train_runs),
+            dagger={"mode": o.mode, "round": r, "beta": beta},
+        )
+        ckpt = _save_round(self.dest / f"round-{r}", ck)
+        t2 = time.perf_counter()
+        sel = _select(ckpt, o, self.cfg, self.kinds, self.size, executor)
+        return {
+            "round": r,
+            "beta": beta,
+            "episodes": len(new),
+            "episode_outcomes": _count(e["outcome"] for e in new),
+            "learned_steps": int(sum(e["learned_steps"] for e in new)),
+            "new_windows": int(sum(max(0, len(e["features"]) - self.window + 1) for e in new)),
+            "train_windows": len(x_all),
+            "epochs_run": epochs,
+            "best_epoch": best_epoch,
+            "val": val,
+            "on_policy_before": on_policy,
+            "rollout_seconds": round(rollout_s, 2),
+            "train_seconds": round(train_s, 2),
+            "select_seconds": round(time.perf_counter() - t2, 2),
+            "select": sel,
+            "checkpoint": str(ckpt),
+            "history": history,
+        }
 
 
 def _save_round(rdir: Path, ck: Checkpoint) -> Path:

@@ -4,6 +4,7 @@ and a model's settings and training options from ``KEY=VALUE`` overrides."""
 from __future__ import annotations
 
 import dataclasses
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +17,6 @@ from workbench.model.train import TrainOptions, train
 def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
     """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
     arrives as bytes and the model folder goes back as bytes."""
-    import tempfile  # noqa: PLC0415
 
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
     if dataset_tar is None:

@@ -8,6 +8,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from workbench.core.files import atomic_file
@@ -74,7 +75,6 @@ def verified_session(ck: Checkpoint, path: Path) -> Any:
     its metadata must name the same model, features, window, statistics and training runs, and
     its outputs on a fixed probe input must match the checkpoint's own (torch) to 1e-3 rad/s.
     ``None`` without onnxruntime; anything else is one ``ModelError`` line."""
-    import numpy as np  # noqa: PLC0415
 
     try:
         sess = session(path)

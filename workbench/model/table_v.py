@@ -88,29 +88,12 @@ def evaluate(
     for m in overrides or {}:
         if m not in models:
             raise ModelError(f" {m}: that model is not among --models ({', '.join(models)})", param="set")
-    root = models_dir(folder) / f"table-v-{folder.name}"
-    tasks = [
-        {
-            "dataset": str(folder),
-            "model": m,
-            "opts": TrainOptions(**{**per_model[m].__dict__, "slope_class": c, "seed": s}),
-            "out": str(root / f"{c}-{m}-s{s}"),
-        }
-        for s in range(seeds)
-        for c in classes
-        # the slow networks first, so the pool never waits on one long job at the end
-        for m in sorted(models, key=lambda n: SLOW_FIRST.index(n) if n in SLOW_FIRST else len(SLOW_FIRST))
-    ]
     t0 = time.perf_counter()
+    tasks = _fit_tasks(folder, models, classes, seeds, per_model)
     results = run_fits(folder, tasks, workers, executor, address, "table V" if progress else None)
     wall = time.perf_counter() - t0
     table = _table(results, models, classes, seeds)
-    per_run: dict[str, dict[str, list[float]]] = {}
-    slopes: dict[str, float] = {}
-    for r in results:
-        for rid, are in r["test_are_per_run"].items():
-            per_run.setdefault(r["model"], {}).setdefault(rid, []).append(are)
-            slopes[rid] = r["test_slope_per_run"][rid]
+    per_run, slopes = _per_run(results)
     dest = Path(out) if out else folder.parent.parent / "reports" / f"table-v-{folder.name}"
     dest.mkdir(parents=True, exist_ok=True)
     result: dict[str, Any] = {
@@ -135,6 +118,36 @@ def evaluate(
     result["markdown"] = str(md)
     write_text_atomic(dest / "table-v.json", json.dumps(result, indent=1))
     return result
+
+
+def _fit_tasks(
+    folder: Path, models: tuple[str, ...], classes: tuple[str, ...], seeds: int, per_model: dict[str, TrainOptions]
+) -> list[dict[str, Any]]:
+    """One fit per seed, slope class and network, the slow networks first (so the pool never
+    waits on one long job at the end)."""
+    root = models_dir(folder) / f"table-v-{folder.name}"
+    return [
+        {
+            "dataset": str(folder),
+            "model": m,
+            "opts": TrainOptions(**{**per_model[m].__dict__, "slope_class": c, "seed": s}),
+            "out": str(root / f"{c}-{m}-s{s}"),
+        }
+        for s in range(seeds)
+        for c in classes
+        for m in sorted(models, key=lambda n: SLOW_FIRST.index(n) if n in SLOW_FIRST else len(SLOW_FIRST))
+    ]
+
+
+def _per_run(results: list[dict[str, Any]]) -> tuple[dict[str, dict[str, list[float]]], dict[str, float]]:
+    """Each network's test ARE per run (one value a seed) and each test run's slope."""
+    per_run: dict[str, dict[str, list[float]]] = {}
+    slopes: dict[str, float] = {}
+    for r in results:
+        for rid, are in r["test_are_per_run"].items():
+            per_run.setdefault(r["model"], {}).setdefault(rid, []).append(are)
+            slopes[rid] = r["test_slope_per_run"][rid]
+    return per_run, slopes
 
 
 def _table(

@@ -217,6 +217,30 @@ def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> di
     return out
 
 
+def _fit(
+    how: str,
+    wrapped: Policy,
+    st: dict[str, torch.Tensor],
+    tr: Split,
+    va: Split,
+    o: TrainOptions,
+    rng: np.random.Generator,
+    progress: bool,
+    model: str,
+) -> tuple[int, int, list[dict[str, float]], dict[str, Any]]:
+    """Fit the policy's network as its kind is fitted (a rule calibrated to the data's scales, a
+    closed form, or gradient descent); (best epoch, epochs run, history, the closed form's info)."""
+    net = wrapped.net
+    if how == "rule":
+        net.calibrate(st["x_mean"], st["x_std"], st["y_mean"], st["y_std"])  # type: ignore[operator]
+        return 0, 0, [], {}
+    if how == "closed-form":
+        n_x, n_y = wrapped.normalise_x, wrapped.normalise_y
+        return 0, 0, [], net.fit(n_x(tr.x), n_y(tr.y), n_x(va.x), n_y(va.y))  # type: ignore[operator]
+    best_epoch, epochs_run, history = fit_policy(wrapped, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
+    return best_epoch, epochs_run, history, {}
+
+
 def train(
     dataset: str | Path,
     model: str,
@@ -258,16 +282,8 @@ def train(
     if o.init is not None:  # warm start (DAgger's rounds): the weights of an earlier fit
         net.load_state_dict(o.init)
     wrapped = Policy(net, st)
-    history: list[dict[str, float]] = []
     t0 = time.perf_counter()
-    best_epoch, epochs_run, fit_info = 0, 0, {}
-    if spec.fit == "rule":
-        net.calibrate(st["x_mean"], st["x_std"], st["y_mean"], st["y_std"])  # type: ignore[operator]
-    elif spec.fit == "closed-form":
-        n_x, n_y = wrapped.normalise_x, wrapped.normalise_y
-        fit_info = net.fit(n_x(tr.x), n_y(tr.y), n_x(va.x), n_y(va.y))  # type: ignore[operator]
-    else:
-        best_epoch, epochs_run, history = fit_policy(wrapped, tr, va, o, rng, progress, f"{model} [{o.slope_class}]")
+    best_epoch, epochs_run, history, fit_info = _fit(spec.fit, wrapped, st, tr, va, o, rng, progress, model)
     seconds = time.perf_counter() - t0
     net.eval()
     ck = make_checkpoint(model, mcfg, net.state_dict(), manifest, folder, o.slope_class, o.seed, st)

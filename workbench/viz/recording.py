@@ -80,23 +80,7 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
     P = f"{layer.prefix}/plots"
     paper = {src: (ch, words) for ch, src, words in paper_axes(cfg.stability)}  # one axis convention
     if d.imu is not None:
-        t = d.imu["log_time"].to_numpy()
-        # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
-        for i, a in enumerate(("roll", "pitch")):  # unwrapped: a roll near 180 deg does not flip sides
-            ang = np.degrees(np.unwrap(np.nan_to_num(d.imu[a].to_numpy())))
-            _series(rec, f"{P}/attitude/{a}/{lab}", t, ang, off, pal[i], f"{a} deg{who}")
-        yaw = np.degrees(np.unwrap(d.imu["yaw"].to_numpy()))
-        _series(rec, f"{P}/heading/yaw/{lab}", t, yaw, off, pal[2], f"yaw deg{who}")
-        for i, a in enumerate("xyz"):
-            w = d.imu[f"angular_velocity.{a}"].to_numpy()
-            _series(rec, f"{P}/rates/{a}/{lab}", t, w, off, pal[i], f"omega_{a} rad/s{who}")
-            f = d.imu[f"linear_acceleration.{a}"].to_numpy()
-            ch, words = paper[f"accel_{a}"]
-            _series(rec, f"{P}/acceleration/{a}/{lab}", t, f, off, pal[i], f"{words} ({ch}) m/s^2{who}")
-            if f"alpha_{a}" in d.imu.columns:
-                al = d.imu[f"alpha_{a}"].to_numpy()
-                ch, words = paper[f"alpha_{a}"]
-                _series(rec, f"{P}/angular_acceleration/{a}/{lab}", t, al, off, pal[i], f"{words} ({ch}) rad/s^2{who}")
+        _imu_plots(rec, layer, d.imu, paper, who)
     if d.dse is not None:
         t = d.dse["log_time"].to_numpy()
         _series(rec, f"{P}/dse/index/{lab}", t, d.dse["dse"].to_numpy(), off, pal[2], f"DSE{who}")
@@ -121,49 +105,81 @@ def log_plots(rec: Any, layer: Layer, cfg: Config, limits: bool = True) -> None:
                 f"{kind} {side} rad/s{who}",
             )
     if d.decision is not None and d.decision.height:
-        rr = _rr()
-        t = d.decision["log_time"].to_numpy()
-        _series(
-            rec,
-            f"{P}/expert/condition/{lab}",
-            t,
-            d.decision["condition"].to_numpy().astype(float),
-            off,
-            pal[3],
-            f"condition{who}",
-        )
-        phase = d.decision["phase"].to_list()
-        change = [0] + [i for i in range(1, len(phase)) if phase[i] != phase[i - 1]]
-        cond = d.decision["condition"].to_list()
-        rr.send_columns(
-            f"{layer.prefix}/expert/{lab}",
-            indexes=_times(rr, t[change], off),
-            columns=rr.TextLog.columns(
-                text=[f"phase {phase[i]} (condition {cond[i]})" for i in change], level=["INFO"] * len(change)
-            ),
-            recording=rec,
-        )
+        _decision_plots(rec, layer, d.decision, who)
     if limits:
-        t0, t1 = d.t0, d.t1
-        st = cfg.stability
+        _limit_lines(rec, P, d.t0, d.t1, off, cfg)
+
+
+def _limit_lines(rec: Any, P: str, t0: int, t1: int, off: int, cfg: Config) -> None:
+    """The critical DSE and Table II's limits as constant lines over the run."""
+    st = cfg.stability
+    _constant(
+        rec, f"{P}/dse/critical", st.dse_critical, t0, t1, off, f"critical {st.dse_critical:.2f}", CRITICAL_COLOUR
+    )
+    for name, lim in (("a_x", st.a_x_max_g), ("a_y", st.a_y_max_g), ("a_z", st.a_z_max_g)):
         _constant(
-            rec, f"{P}/dse/critical", st.dse_critical, t0, t1, off, f"critical {st.dse_critical:.2f}", CRITICAL_COLOUR
+            rec, f"{P}/acceleration/limit_{name}", lim * G, t0, t1, off, f"Table II {name} {lim:g} g", LIMIT_COLOUR
         )
-        for name, lim in (("a_x", st.a_x_max_g), ("a_y", st.a_y_max_g), ("a_z", st.a_z_max_g)):
-            _constant(
-                rec, f"{P}/acceleration/limit_{name}", lim * G, t0, t1, off, f"Table II {name} {lim:g} g", LIMIT_COLOUR
-            )
-        for name, lim in (("a_rx", st.a_rx_max), ("a_ry", st.a_ry_max), ("a_rz", st.a_rz_max)):
-            _constant(
-                rec,
-                f"{P}/angular_acceleration/limit_{name}",
-                lim,
-                t0,
-                t1,
-                off,
-                f"Table II {name} ({next(w for c, _, w in paper_axes(st) if c == name)}) {lim:g} rad/s^2",
-                LIMIT_COLOUR,
-            )
+    for name, lim in (("a_rx", st.a_rx_max), ("a_ry", st.a_ry_max), ("a_rz", st.a_rz_max)):
+        _constant(
+            rec,
+            f"{P}/angular_acceleration/limit_{name}",
+            lim,
+            t0,
+            t1,
+            off,
+            f"Table II {name} ({next(w for c, _, w in paper_axes(st) if c == name)}) {lim:g} rad/s^2",
+            LIMIT_COLOUR,
+        )
+
+
+def _imu_plots(rec: Any, layer: Layer, imu: Any, paper: dict[str, tuple[str, str]], who: str) -> None:
+    """Attitude, heading, rates, accelerations and angular accelerations of the IMU."""
+    lab, pal, off, P = layer.label, layer.palette, layer.offset_ns, f"{layer.prefix}/plots"
+    t = imu["log_time"].to_numpy()
+    # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
+    for i, a in enumerate(("roll", "pitch")):  # unwrapped: a roll near 180 deg does not flip sides
+        ang = np.degrees(np.unwrap(np.nan_to_num(imu[a].to_numpy())))
+        _series(rec, f"{P}/attitude/{a}/{lab}", t, ang, off, pal[i], f"{a} deg{who}")
+    yaw = np.degrees(np.unwrap(imu["yaw"].to_numpy()))
+    _series(rec, f"{P}/heading/yaw/{lab}", t, yaw, off, pal[2], f"yaw deg{who}")
+    for i, a in enumerate("xyz"):
+        w = imu[f"angular_velocity.{a}"].to_numpy()
+        _series(rec, f"{P}/rates/{a}/{lab}", t, w, off, pal[i], f"omega_{a} rad/s{who}")
+        f = imu[f"linear_acceleration.{a}"].to_numpy()
+        ch, words = paper[f"accel_{a}"]
+        _series(rec, f"{P}/acceleration/{a}/{lab}", t, f, off, pal[i], f"{words} ({ch}) m/s^2{who}")
+        if f"alpha_{a}" in imu.columns:
+            al = imu[f"alpha_{a}"].to_numpy()
+            ch, words = paper[f"alpha_{a}"]
+            _series(rec, f"{P}/angular_acceleration/{a}/{lab}", t, al, off, pal[i], f"{words} ({ch}) rad/s^2{who}")
+
+
+def _decision_plots(rec: Any, layer: Layer, decision: Any, who: str) -> None:
+    """The expert's condition as a series and its phase changes as a text log."""
+    lab, pal, off, P = layer.label, layer.palette, layer.offset_ns, f"{layer.prefix}/plots"
+    rr = _rr()
+    t = decision["log_time"].to_numpy()
+    _series(
+        rec,
+        f"{P}/expert/condition/{lab}",
+        t,
+        decision["condition"].to_numpy().astype(float),
+        off,
+        pal[3],
+        f"condition{who}",
+    )
+    phase = decision["phase"].to_list()
+    change = [0] + [i for i in range(1, len(phase)) if phase[i] != phase[i - 1]]
+    cond = decision["condition"].to_list()
+    rr.send_columns(
+        f"{layer.prefix}/expert/{lab}",
+        indexes=_times(rr, t[change], off),
+        columns=rr.TextLog.columns(
+            text=[f"phase {phase[i]} (condition {cond[i]})" for i in change], level=["INFO"] * len(change)
+        ),
+        recording=rec,
+    )
 
 
 def _range_colour(r: np.ndarray, rmax: float) -> np.ndarray:
@@ -224,7 +240,6 @@ def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None
     t = od["log_time"].to_numpy()
     pos = od.select("x", "y", "z").to_numpy()
     quat = od.select("qx", "qy", "qz", "qw").to_numpy()
-    v = cfg.vehicle
     colour = layer.palette[2]
     rr.send_columns(
         f"{base}/vehicle",
@@ -232,9 +247,22 @@ def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None
         columns=rr.Transform3D.columns(translation=pos, quaternion=quat),
         recording=rec,
     )
+    _vehicle_model(rec, f"{base}/vehicle", cfg, colour)
+    # The trajectory so far: one point per pose, shown from the start up to the cursor.
+    rr.log(f"{base}/trajectory", rr.Points3D.from_fields(colors=[colour], radii=[0.03]), static=True, recording=rec)
+    rr.send_columns(
+        f"{base}/trajectory", indexes=_times(rr, t, off), columns=rr.Points3D.columns(positions=pos), recording=rec
+    )
+    _sonar_beams(rec, d, cfg, base, off)
+
+
+def _vehicle_model(rec: Any, entity: str, cfg: Config, colour: Any) -> None:
+    """The vehicle's body, tracks and a heading arrow, static, in its own frame."""
+    rr = _rr()
+    v = cfg.vehicle
     hz = v.track_height_m
     rr.log(
-        f"{base}/vehicle/body",
+        f"{entity}/body",
         rr.Boxes3D(
             centers=[[0, 0, hz]],
             half_sizes=[[v.chassis_length_m / 2, v.body_width_m / 2, hz / 2]],
@@ -246,7 +274,7 @@ def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None
     )
     tw = 0.5 * (v.body_width_m - v.gauge_m) or 0.2
     rr.log(
-        f"{base}/vehicle/tracks",
+        f"{entity}/tracks",
         rr.Boxes3D(
             centers=[[0, v.gauge_m / 2, hz / 2], [0, -v.gauge_m / 2, hz / 2]],
             half_sizes=[[v.track_contact_length_m / 2 + 0.1, tw / 2, hz / 2]] * 2,
@@ -256,17 +284,16 @@ def log_scene(rec: Any, layer: Layer, cfg: Config, terrain: bool = True) -> None
         recording=rec,
     )
     rr.log(
-        f"{base}/vehicle/heading",
+        f"{entity}/heading",
         rr.Arrows3D(origins=[[0, 0, 1.6 * hz]], vectors=[[0.9, 0, 0]], colors=[(250, 200, 0)]),
         static=True,
         recording=rec,
     )
-    # The trajectory so far: one point per pose, shown from the start up to the cursor.
-    rr.log(f"{base}/trajectory", rr.Points3D.from_fields(colors=[colour], radii=[0.03]), static=True, recording=rec)
-    rr.send_columns(
-        f"{base}/trajectory", indexes=_times(rr, t, off), columns=rr.Points3D.columns(positions=pos), recording=rec
-    )
-    # Sonar: the beam (centre ray and two edge rays) in base_link, coloured by range, and the hit.
+
+
+def _sonar_beams(rec: Any, d: RunData, cfg: Config, base: str, off: int) -> None:
+    """Sonar: the beam (centre ray and two edge rays) in base_link, coloured by range, and the hit."""
+    rr = _rr()
     for g, grp in zip("abcde", cfg.sensors.sonar.groups(), strict=True):
         fr = d.sonar.get(g)
         if fr is None or not fr.height:

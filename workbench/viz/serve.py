@@ -7,6 +7,10 @@ printed is the one that works from the bound address.
 
 from __future__ import annotations
 
+import ctypes
+import importlib.util
+import os
+import signal
 import socket
 import subprocess
 import sys
@@ -34,7 +38,6 @@ def _free(bind: str, port: int) -> bool:
 
 def _viewer_binary() -> str:
     """The rerun binary that rerun-sdk ships (what ``python -m rerun_cli`` would start)."""
-    import importlib.util  # noqa: PLC0415
 
     spec = importlib.util.find_spec("rerun_cli")
     if spec is None or not spec.submodule_search_locations:
@@ -53,8 +56,6 @@ def _death_signal() -> Any:
     the child only makes one C call before exec."""
     if not sys.platform.startswith("linux"):
         return None
-    import ctypes  # noqa: PLC0415
-    import signal  # noqa: PLC0415
 
     try:
         prctl = ctypes.CDLL(None, use_errno=True).prctl
@@ -124,7 +125,6 @@ def serve_until_interrupted(
 ) -> None:
     """Serve ``rrd``, print the URL that works, and block until Ctrl-C or SIGTERM; the server
     process stops with this one (never left behind holding the ports)."""
-    import signal  # noqa: PLC0415
 
     def stop(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
@@ -144,8 +144,6 @@ def serve_until_interrupted(
 
 def stop_server(proc: subprocess.Popen[bytes]) -> None:
     """Stop a server from ``serve`` and the viewer process it started."""
-    import os  # noqa: PLC0415
-    import signal  # noqa: PLC0415
 
     for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
         try:
