@@ -14,15 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import polars as pl
 
-from analysis.compare import compare, kinematics_fit
+from analysis.compare import KinematicsFit, compare, kinematics_fit
 from analysis.dataset import export
 from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, align, topic_frame
-from analysis.peaks import peaks
+from analysis.peaks import Column, peaks
 from analysis.stability import events, stability_series
 from workbench.core import catalog
 from workbench.core.config import Config
@@ -62,10 +61,10 @@ class Run:
     def events(self) -> pl.DataFrame:
         return events(self.dse())
 
-    def peaks(self) -> dict[str, Any]:
+    def peaks(self) -> Column:
         return peaks(self.path, self.config)
 
-    def kinematics(self, wheel_radius: float | None = None) -> dict[str, Any]:
+    def kinematics(self, wheel_radius: float | None = None) -> KinematicsFit:
         return kinematics_fit(self.path, self.config, wheel_radius)
 
 

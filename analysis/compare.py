@@ -27,7 +27,7 @@ confidence interval; W is reported next to the paper's D + 2b and checked agains
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +50,87 @@ PAPER_HEADING_DEG = 2.0
 def motion_threshold(config: Config) -> float:
     """A vehicle moves once its centre speed passes this: 0.2 m/s, or a tenth of its top speed."""
     return min(0.2, 0.1 * config.vehicle.v_max_mps)
+
+
+@dataclass(frozen=True)
+class Errors:
+    """One channel's errors, twin minus run: RMSE, MAE, the peak (signed) and the lag (s)."""
+
+    rmse: float
+    mae: float
+    peak_error: float
+    lag_s: float
+
+
+@dataclass(frozen=True)
+class Spread:
+    """The median and 90th percentile of a set of errors (None when there are none)."""
+
+    median: float | None
+    p90: float | None
+
+    @classmethod
+    def of(cls, x: list[float]) -> Spread:
+        return cls(float(np.median(x)), float(np.percentile(x, 90))) if x else cls(None, None)
+
+
+@dataclass(frozen=True)
+class WindowErrors:
+    """Open-loop errors over consecutive windows (see ``window_errors``)."""
+
+    windows: int
+    window_s: float
+    heading_error_deg: Spread
+    speed_are_pct: float | None  # the median
+    speed_are_p90_pct: float | None
+    speed_windows: int
+    heading_errors_deg: tuple[float, ...]
+    speed_ares_pct: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class Sources:
+    """Where a quantity came from, in the twin and in the run."""
+
+    sim: str | None
+    field: str | None
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """A twin against a run (``compare``): alignment, the headline errors, per-channel errors and,
+    with ``window_s``, the open-loop windows."""
+
+    sim: str
+    field: str
+    label: str
+    real_reference: bool
+    linked: str | None
+    warnings: tuple[str, ...]
+    start_offset_s: float
+    sim_motion_start_ns: int
+    field_motion_start_ns: int
+    lag_s: float
+    overlap_s: float
+    speed_source: str | None  # the run's
+    speed_sources: Sources
+    heading_sources: Sources
+    yaw_rate_sources: Sources
+    alignment: str
+    steady_fraction: float
+    speed_are_pct: float | None
+    heading_max_error_deg: float
+    yaw_rate_rmse_rad_s: float | None
+    paper_speed_are_pct: float | None
+    paper_heading_max_error_deg: float | None
+    channels: dict[str, Errors]
+    windows: WindowErrors | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        if self.windows is None:
+            del out["windows"]
+        return out
 
 
 @dataclass
@@ -359,17 +440,14 @@ def _mean_1s(v: np.ndarray) -> np.ndarray:
         return np.where(den > 0, num / den, np.nan)
 
 
-def _errors(a: np.ndarray, b: np.ndarray) -> dict[str, float]:
+def _errors(a: np.ndarray, b: np.ndarray) -> Errors:
     ok = np.isfinite(a) & np.isfinite(b)
     e = a[ok] - b[ok]
     if not e.size:
-        return {"rmse": float("nan"), "mae": float("nan"), "peak_error": float("nan"), "lag_s": float("nan")}
-    return {
-        "rmse": float(np.sqrt(np.mean(e * e))),
-        "mae": float(np.mean(np.abs(e))),
-        "peak_error": float(e[np.argmax(np.abs(e))]),
-        "lag_s": _lag(a, b) / GRID_HZ,
-    }
+        return Errors(float("nan"), float("nan"), float("nan"), float("nan"))
+    return Errors(
+        float(np.sqrt(np.mean(e * e))), float(np.mean(np.abs(e))), float(e[np.argmax(np.abs(e))]), _lag(a, b) / GRID_HZ
+    )
 
 
 def window_errors(
@@ -380,7 +458,7 @@ def window_errors(
     window_steps: int,
     threshold: float,
     first: int = 0,
-) -> dict[str, Any]:
+) -> WindowErrors:
     """Open-loop errors over consecutive windows of ``window_steps`` grid steps from ``first``:
     end-of-window heading error (deg, the twin's heading change added to the reference's heading
     at the window start) and speed ARE (%) per window (the relative error of the window's mean
@@ -400,23 +478,10 @@ def window_errors(
             ok = np.isfinite(r) & np.isfinite(s) & (np.abs(r) > threshold)
             if ok.sum() >= 5:  # the window's mean speed: the distance it covers
                 ares.append(abs(float(np.mean(s[ok])) - float(np.mean(r[ok]))) / abs(float(np.mean(r[ok]))) * 100)
-
-    def summary(x: list[float]) -> dict[str, float | None]:
-        if not x:
-            return {"median": None, "p90": None}
-        return {"median": float(np.median(x)), "p90": float(np.percentile(x, 90))}
-
-    sp = summary(ares)
-    return {
-        "windows": len(heads),
-        "window_s": window_steps / GRID_HZ,
-        "heading_error_deg": summary(heads),
-        "speed_are_pct": sp["median"],
-        "speed_are_p90_pct": sp["p90"],
-        "speed_windows": len(ares),
-        "heading_errors_deg": heads,
-        "speed_ares_pct": ares,
-    }
+    sp = Spread.of(ares)
+    return WindowErrors(
+        len(heads), window_steps / GRID_HZ, Spread.of(heads), sp.median, sp.p90, len(ares), tuple(heads), tuple(ares)
+    )
 
 
 def _steady_are(
@@ -454,7 +519,7 @@ def compare(
     window_s: float | None = None,
     strict: bool = False,
     from_ns: int | None = None,
-) -> dict[str, Any]:
+) -> Comparison:
     """``sim`` (a twin) against ``field`` (the reference run); see the module text."""
     b = read_run(field, config, radius)
     wheels = bool(b.speed_source and b.speed_source.startswith("/tracks/state"))
@@ -503,39 +568,40 @@ def compare(
     if a.tilt is not None and b.tilt is not None:
         channels.update(_tilt_errors(a.tilt, b.tilt, s0, f0, n, k, sl))
     real = not b.synthetic
-    out: dict[str, Any] = {
-        "sim": str(sim),
-        "field": str(field),
-        "label": _label(b),
-        "real_reference": real,
-        "linked": how,
-        "warnings": warnings,
-        "start_offset_s": (f0 - s0) / 1e9,
-        "sim_motion_start_ns": int(s0),
-        "field_motion_start_ns": int(f0),
-        "lag_s": k / GRID_HZ,
-        "overlap_s": (n - first) / GRID_HZ,
-        "speed_source": b.speed_source,
-        "speed_sources": {"sim": a.speed_source, "field": b.speed_source},
-        "heading_sources": {"sim": a.heading_source, "field": b.heading_source},
-        "yaw_rate_sources": {"sim": a.yaw_rate_source, "field": b.yaw_rate_source},
-        "alignment": alignment,
-        "steady_fraction": steady_fraction,
-        "speed_are_pct": are if gs is not None and gf is not None else None,
-        "heading_max_error_deg": float(np.max(np.abs(np.degrees(hs[sl][ok_h] - hf[sl][ok_h]))))
-        if ok_h.any()
-        else float("nan"),
-        "yaw_rate_rmse_rad_s": channels["yaw_rate_rad_s"]["rmse"] if "yaw_rate_rad_s" in channels else None,
-        "paper_speed_are_pct": PAPER_SPEED_ARE_PCT if real else None,
-        "paper_heading_max_error_deg": PAPER_HEADING_DEG if real else None,
-        "channels": channels,
-    }
+    windows = None
     if window_s is not None:
         steps = round(window_s * GRID_HZ)
         if steps < 2:
             raise AnalysisError(f" {window_s:g}: give at least {2 / GRID_HZ:g} s", param="window")
-        out["windows"] = window_errors(hf, hs, gf, gs, steps, threshold, first)
-    return out
+        windows = window_errors(hf, hs, gf, gs, steps, threshold, first)
+    return Comparison(
+        sim=str(sim),
+        field=str(field),
+        label=_label(b),
+        real_reference=real,
+        linked=how,
+        warnings=tuple(warnings),
+        start_offset_s=(f0 - s0) / 1e9,
+        sim_motion_start_ns=int(s0),
+        field_motion_start_ns=int(f0),
+        lag_s=k / GRID_HZ,
+        overlap_s=(n - first) / GRID_HZ,
+        speed_source=b.speed_source,
+        speed_sources=Sources(a.speed_source, b.speed_source),
+        heading_sources=Sources(a.heading_source, b.heading_source),
+        yaw_rate_sources=Sources(a.yaw_rate_source, b.yaw_rate_source),
+        alignment=alignment,
+        steady_fraction=steady_fraction,
+        speed_are_pct=are if gs is not None and gf is not None else None,
+        heading_max_error_deg=float(np.max(np.abs(np.degrees(hs[sl][ok_h] - hf[sl][ok_h]))))
+        if ok_h.any()
+        else float("nan"),
+        yaw_rate_rmse_rad_s=channels["yaw_rate_rad_s"].rmse if "yaw_rate_rad_s" in channels else None,
+        paper_speed_are_pct=PAPER_SPEED_ARE_PCT if real else None,
+        paper_heading_max_error_deg=PAPER_HEADING_DEG if real else None,
+        channels=channels,
+        windows=windows,
+    )
 
 
 Grid = np.ndarray | None
@@ -593,7 +659,7 @@ def _overlap(a: Run, b: Run, on_clock: bool, how: str | None, threshold: float) 
 
 def _tilt_errors(
     ta: tuple[np.ndarray, ...], tb: tuple[np.ndarray, ...], s0: int, f0: int, n: int, k: int, sl: slice
-) -> dict[str, dict[str, float]]:
+) -> dict[str, Errors]:
     """Roll and pitch errors (deg) of the twin against the run, the run shifted by the lag ``k``."""
     return {
         name: _errors(
@@ -604,7 +670,7 @@ def _tilt_errors(
     }
 
 
-def _icr_offset(path: str | Path) -> tuple[float | None, list[float] | None, str | None]:
+def _icr_offset(path: str | Path) -> tuple[float | None, tuple[float, float] | None, str | None]:
     """Longitudinal offset of the instantaneous centre of rotation from the centre of mass,
     x_icr = -v_y / yaw_rate on turning samples of /odom; None with the reason where it cannot
     be estimated."""
@@ -622,10 +688,33 @@ def _icr_offset(path: str | Path) -> tuple[float | None, list[float] | None, str
         return None, None, "/odom reports no lateral velocity (a wheel odometry cannot see the ICR)"
     m, se = float(np.mean(x)), float(np.std(x, ddof=1) / math.sqrt(x.size))
     h = t95(x.size - 1) * se
-    return m, [m - h, m + h], None
+    return m, (m - h, m + h), None
 
 
-def kinematics_fit(path: str | Path, config: Config, radius: float | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class KinematicsFit:
+    """``kinematics_fit``: yaw_rate = (v_r - v_l) / W + b fitted on a run's turning samples."""
+
+    run: str
+    icr_x_m: float | None  # the instantaneous centre of rotation ahead of the centre of mass
+    icr_x_ci95_m: tuple[float, float] | None
+    icr_note: str | None  # why there is no ICR estimate
+    samples: int
+    yaw_rate_source: str
+    wheel_radius_m: float
+    effective_width_m: float
+    ci95_m: tuple[float, float] | None  # None: the interval includes infinity
+    yaw_rate_offset_rad_s: float
+    r2: float
+    paper_width_m: float
+    gauge_m: float
+    warnings: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def kinematics_fit(path: str | Path, config: Config, radius: float | None = None) -> KinematicsFit:
     """Fit yaw_rate = (v_r - v_l) / W + b; W with its 95% confidence interval, and warnings
     where the fit is unsure or far from the vehicle."""
     r = radius if radius is not None else config.drive_wheel_radius_m
@@ -667,19 +756,19 @@ def kinematics_fit(path: str | Path, config: Config, radius: float | None = None
         )
     if float(res.rvalue**2) < 0.3:
         warnings.append(f"R^2 {float(res.rvalue**2):.2f}: the track speed difference explains little of the yaw rate")
-    return {
-        "run": str(path),
-        "icr_x_m": icr,
-        "icr_x_ci95_m": icr_ci,
-        "icr_note": icr_why,
-        "samples": int(ok.sum()),
-        "yaw_rate_source": rate_source,
-        "wheel_radius_m": r,
-        "effective_width_m": width,
-        "ci95_m": ci,
-        "yaw_rate_offset_rad_s": float(res.intercept),
-        "r2": float(res.rvalue**2),
-        "paper_width_m": config.vehicle.paper_track_width_m,
-        "gauge_m": gauge,
-        "warnings": warnings,
-    }
+    return KinematicsFit(
+        run=str(path),
+        icr_x_m=icr,
+        icr_x_ci95_m=icr_ci,
+        icr_note=icr_why,
+        samples=int(ok.sum()),
+        yaw_rate_source=rate_source,
+        wheel_radius_m=r,
+        effective_width_m=width,
+        ci95_m=(ci[0], ci[1]) if ci is not None else None,
+        yaw_rate_offset_rad_s=float(res.intercept),
+        r2=float(res.rvalue**2),
+        paper_width_m=config.vehicle.paper_track_width_m,
+        gauge_m=gauge,
+        warnings=tuple(warnings),
+    )

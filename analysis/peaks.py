@@ -11,6 +11,7 @@ in g (gravity included, as in the paper). The slope is signed as Table VI signs 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,13 +51,33 @@ def rows(config: Config) -> list[tuple[str, str]]:
     return out
 
 
+@dataclass(frozen=True)
+class Column:
+    """Table VI's column for one run (``peaks``): each row label's value (signed peaks in g and
+    rad/s^2, the slope in deg, the DSE's maximum), where the slope came from, the axis mapping
+    and the run's warnings."""
+
+    run: str
+    values: dict[str, float]
+    slope_source: str = ""
+    axes: str = ""
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def name(self) -> str:
+        return Path(self.run).stem
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
 def labels_by_channel(config: Config) -> dict[str, str]:
     """Each Table VI channel's row label."""
     return dict(zip(ROW_CHANNELS, [label for label, _ in rows(config)], strict=True))
 
 
-def _magnitudes(cols: list[dict[str, Any]], label: str) -> np.ndarray:
-    return np.array([abs(c["values"][label]) for c in cols], dtype=np.float64)
+def _magnitudes(cols: list[Column], label: str) -> np.ndarray:
+    return np.array([abs(c.values[label]) for c in cols], dtype=np.float64)
 
 
 def mapping_note(config: Config) -> str:
@@ -68,13 +89,13 @@ def _signed_peak(v: np.ndarray) -> float:
     return float(v[np.argmax(np.abs(v))]) if v.size else float("nan")
 
 
-def peaks(path: str | Path, config: Config) -> dict[str, Any]:
+def peaks(path: str | Path, config: Config) -> Column:
     """Table VI's column for one run."""
 
     frame, info = stability_series(path, config)
     imu = with_derivatives(topic_frame(path, "/imu"), config.analysis)
     vals = {
-        "slope_deg": round(float(info["slope_deg"]), 2),  # type: ignore[arg-type]
+        "slope_deg": round(info.slope_deg, 2),
         "alpha_x": _signed_peak(imu["alpha_x"].to_numpy()),
         "alpha_y": _signed_peak(imu["alpha_y"].to_numpy()),
         "alpha_z": _signed_peak(imu["alpha_z"].to_numpy()),
@@ -86,16 +107,16 @@ def peaks(path: str | Path, config: Config) -> dict[str, Any]:
     warnings = run_warnings(path)
     if abs(vals["slope_deg"]) > MAX_REST_TILT_DEG:
         warnings.append(
-            f"the slope from {info['slope_source']} is {vals['slope_deg']:.1f} deg: no ground vehicle drives there; "
+            f"the slope from {info.slope_source} is {vals['slope_deg']:.1f} deg: no ground vehicle drives there; "
             "check the IMU's mounting and conventions (workbench ingest --imu-mount, --accel-convention)"
         )
-    return {
-        "run": str(path),
-        "values": {label: vals[key] for label, key in rows(config)},
-        "slope_source": info["slope_source"],
-        "axes": mapping_note(config),
-        "warnings": warnings,
-    }
+    return Column(
+        str(path),
+        {label: vals[key] for label, key in rows(config)},
+        info.slope_source,
+        mapping_note(config),
+        tuple(warnings),
+    )
 
 
 def paper_band(channel: str) -> tuple[float, float]:
@@ -104,7 +125,7 @@ def paper_band(channel: str) -> tuple[float, float]:
     return (1.0 - BAND) * min(mags), (1.0 + BAND) * max(mags)
 
 
-def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
+def against_paper(cols: list[Column], config: Config) -> dict[str, Any]:
     """Runs' Table VI columns beside the paper's: per indicator the paper's three values, the
     band, the runs' magnitudes (median, min, max) and how many runs fall inside; and how many
     runs have every judged indicator inside."""
@@ -129,7 +150,7 @@ def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
                 "max": float(np.nanmax(mags)) if some else float("nan"),
                 "inside": int(ok.sum()),
                 "judged": ch in JUDGED,
-                "runs_inside": [Path(c["run"]).stem for c, k in zip(cols, ok, strict=True) if k],
+                "runs_inside": [c.name for c, k in zip(cols, ok, strict=True) if k],
             }
         )
     return {
@@ -141,22 +162,22 @@ def against_paper(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
     }
 
 
-def experiment_of(col: dict[str, Any], config: Config) -> int | None:
+def experiment_of(col: Column, config: Config) -> int | None:
     """The Table VI experiment (1-3) whose slope this run's signed slope is, or None."""
-    slope = col["values"][labels_by_channel(config)["slope_deg"]]
+    slope = col.values[labels_by_channel(config)["slope_deg"]]
     for k, paper in enumerate(TABLE_VI["slope_deg"], start=1):
         if math.isfinite(slope) and abs(slope - paper) <= EXPERIMENT_SLOPE_TOL_DEG:
             return k
     return None
 
 
-def per_experiment(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]:
+def per_experiment(cols: list[Column], config: Config) -> dict[str, Any]:
     """Each experiment's runs against that experiment's own Table VI column: per indicator the
     runs' median magnitude, its ratio to the paper's, whether it is within ``BAND`` of it, and
     how many runs peak with the paper's sign; the counted values within (of 5 per experiment
     present) and whether the DSE medians rise from experiment 1 to 3 as the paper's do."""
     labels = labels_by_channel(config)
-    groups: dict[int, list[dict[str, Any]]] = {}
+    groups: dict[int, list[Column]] = {}
     for c in cols:
         k = experiment_of(c, config)
         if k is not None:
@@ -169,7 +190,7 @@ def per_experiment(cols: list[dict[str, Any]], config: Config) -> dict[str, Any]
             if ch == "slope_deg":
                 continue
             paper = TABLE_VI[ch][k - 1]
-            signed = np.array([c["values"][label] for c in runs], dtype=np.float64)
+            signed = np.array([c.values[label] for c in runs], dtype=np.float64)
             med = float(np.nanmedian(np.abs(signed))) if np.isfinite(signed).any() else float("nan")
             ratio = med / abs(paper)
             out.append(
@@ -269,7 +290,7 @@ def paper_md(cmp: dict[str, Any]) -> str:
 PLOT_FORMATS = ("png", "svg", "pdf")
 
 
-def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> Path:
+def paper_plot(cols: list[Column], config: Config, path: str | Path) -> Path:
     """One panel per judged indicator: each run's magnitude (a dot), the paper's three
     experiments (numbered), and the within-25% band shaded; written through a temporary name,
     in the format the name's suffix says (one of ``PLOT_FORMATS``)."""
@@ -297,24 +318,24 @@ def paper_plot(cols: list[dict[str, Any]], config: Config, path: str | Path) -> 
     return save_figure(fig, path, dpi=150)
 
 
-def number(v: float, digits: int) -> str:
+def number(v: float | None, digits: int) -> str:
     """``v`` with ``digits`` decimals: never "-0.00", and "n/a" where a value could not be computed."""
+    if v is None:
+        return "n/a"
     if not math.isfinite(v):
         return "n/a" if math.isnan(v) else ("inf" if v > 0 else "-inf")
     text = f"{v:.{digits}f}"
     return f"{0:.{digits}f}" if float(text) == 0 else text
 
 
-def table_md(cols: list[dict[str, Any]]) -> str:
-    head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
+def table_md(cols: list[Column]) -> str:
+    head = "| indicator | " + " | ".join(c.name for c in cols) + " |"
     sep = "|---|" + "---|" * len(cols)
-    body = [
-        f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label in cols[0]["values"]
-    ]
-    return "\n".join([head, sep, *body, "", f"Axes: {cols[0]['axes']}."])
+    body = [f"| {label} | " + " | ".join(number(c.values[label], 2) for c in cols) + " |" for label in cols[0].values]
+    return "\n".join([head, sep, *body, "", f"Axes: {cols[0].axes}."])
 
 
-def table_csv(cols: list[dict[str, Any]]) -> str:
-    lines = ["indicator," + ",".join(Path(c["run"]).stem for c in cols)]
-    lines += [f"{label}," + ",".join(number(c["values"][label], 4) for c in cols) for label in cols[0]["values"]]
+def table_csv(cols: list[Column]) -> str:
+    lines = ["indicator," + ",".join(c.name for c in cols)]
+    lines += [f"{label}," + ",".join(number(c.values[label], 4) for c in cols) for label in cols[0].values]
     return "\n".join(lines)

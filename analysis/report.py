@@ -27,7 +27,7 @@ import polars as pl
 from analysis.compare import compare, field_motion
 from analysis.derived import attitude, with_derivatives
 from analysis.frames import AnalysisError, topic_frame
-from analysis.peaks import number, peaks
+from analysis.peaks import Column, number, peaks
 from analysis.stability import run_integrity, stability_series
 from workbench.core import catalog
 from workbench.core.config import DSE_CHANNELS, Config
@@ -318,11 +318,11 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
         cat = catalog.read(root) if (root / catalog.CATALOG).exists() else pl.DataFrame()
         simcat = cat.filter(pl.col("source") == "sim") if cat.height and "source" in cat.columns else pl.DataFrame()
         field_dse: dict[str, float] = {}
-        tables: dict[str, dict[str, Any]] = {}
+        tables: dict[str, Column] = {}
         for p, _ in field:
             try:
                 tables[p.stem] = peaks(p, config)
-                field_dse[p.stem] = float(tables[p.stem]["values"]["DSE (max)"])
+                field_dse[p.stem] = float(tables[p.stem].values["DSE (max)"])
             except (AnalysisError, WorkbenchError) as err:
                 sections += ["", f"{p.stem}: no Table VI ({err})"]
         _catalog_dse(root, field_dse)
@@ -355,16 +355,16 @@ def write_report(campaign: str | Path, config: Config, name: str = "report") -> 
     return out
 
 
-def _table_vi_section(tables: dict[str, dict[str, Any]]) -> list[str]:
+def _table_vi_section(tables: dict[str, Column]) -> list[str]:
     """Table VI of the field runs side by side (nothing when no field run has one)."""
     if not tables:
         return []
     cols = list(tables.values())
-    head = "| indicator | " + " | ".join(Path(c["run"]).stem for c in cols) + " |"
+    head = "| indicator | " + " | ".join(c.name for c in cols) + " |"
     table = [head, "|---|" + "---|" * len(cols)] + [
-        f"| {label} | " + " | ".join(number(c["values"][label], 2) for c in cols) + " |" for label in cols[0]["values"]
+        f"| {label} | " + " | ".join(number(c.values[label], 2) for c in cols) + " |" for label in cols[0].values
     ]
-    return ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0]['axes']}."]
+    return ["", "## Table VI of the field runs", "", *table, "", f"Axes: {cols[0].axes}."]
 
 
 def _twin_sections(
@@ -390,17 +390,17 @@ def _twin_sections(
         fn = f"compare-{p.stem}.png"
         figures.append((fn, _fig_compare(twin, p, tmp / fn)))
         paper = (
-            f" The paper reports {c['paper_speed_are_pct']}% and {c['paper_heading_max_error_deg']} deg for its vehicle."
-            if c["paper_speed_are_pct"] is not None
+            f" The paper reports {c.paper_speed_are_pct}% and {c.paper_heading_max_error_deg} deg for its vehicle."
+            if c.paper_speed_are_pct is not None
             else ""
         )
         sections += [
             "",
-            f"### {p.stem} against {twin.stem}: {c['label']}",
+            f"### {p.stem} against {twin.stem}: {c.label}",
             "",
-            f"Steady-state centre speed error {number(c['speed_are_pct'], 2)}%, maximum heading error "
-            f"{number(c['heading_max_error_deg'], 2)} deg (speed from {c['speed_sources']['field']} on the run, "
-            f"{c['speed_sources']['sim']} on the simulation).{paper}",
+            f"Steady-state centre speed error {number(c.speed_are_pct, 2)}%, maximum heading error "
+            f"{number(c.heading_max_error_deg, 2)} deg (speed from {c.speed_sources.field} on the run, "
+            f"{c.speed_sources.sim} on the simulation).{paper}",
         ]
     return sections
 
@@ -428,8 +428,8 @@ def _run_sections(
             sections += _motion_lines(p, config)
         sections.append(
             f"{what}; DSE max {number(dmax, 2)} "
-            f"({number(100 * dmax / crit, 0)}% of critical {crit:.2f}); slope {number(float(str(info['slope_deg'])), 1)} deg "
-            f"from {info['slope_source']}."
+            f"({number(100 * dmax / crit, 0)}% of critical {crit:.2f}); slope {number(info.slope_deg, 1)} deg "
+            f"from {info.slope_source}."
         )
         ev = dse_events(frame, crit)
         if ev:

@@ -5,7 +5,7 @@ DSE, with start, duration and peak)."""
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -76,7 +76,55 @@ def run_slope_deg(path: str | Path, imu: pl.DataFrame) -> tuple[float, str]:
     return slope_from_attitude(imu), "attitude"
 
 
-def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[str, object]]:
+@dataclass(frozen=True)
+class SeriesInfo:
+    """What a run's DSE series (``stability_series``) was computed from."""
+
+    slope_deg: float
+    slope_source: str
+    slope_factor: str
+    dse_samples: int
+    window_samples: int
+    window_s: float
+
+
+@dataclass(frozen=True)
+class WindowSensitivity:
+    """The DSE maximum with another derivative window."""
+
+    window_s: float
+    window_samples: int
+    dse_max: float
+    above_critical: bool
+
+
+@dataclass(frozen=True)
+class StabilitySummary:
+    """What ``analyze stability`` reports of one run (``stability_summary``)."""
+
+    run: str
+    info: SeriesInfo
+    samples: int
+    duration_s: float
+    dse_max: float
+    dse_off_max: float
+    dse_literal_max: float
+    dse_max_logged: float | None
+    dse_max_online: float | None
+    dse_max_from: str | None
+    differentiator: str
+    dse_critical: float
+    events: tuple[dict[str, Any], ...]  # limit, start_s, duration_s, peak, samples, shorter_than_window
+    sensitivity: tuple[WindowSensitivity, ...]
+    warnings: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        info = out.pop("info")
+        return {"run": out.pop("run"), **info, **out}
+
+
+def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, SeriesInfo]:
     """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
     imu = topic_frame(path, "/imu")
     n_win, span_s = imu_window(imu["log_time"].to_numpy(), config.analysis)
@@ -92,14 +140,9 @@ def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, di
             f"{path}: no DSE sample can be computed: the /imu samples come in gap-free runs shorter than the "
             f"{n_win}-sample differentiator (or hold no values)"
         )
-    return frame, {
-        "slope_deg": slope,
-        "slope_source": source,
-        "slope_factor": config.stability.slope_factor,
-        "dse_samples": valid,
-        "window_samples": n_win,
-        "window_s": span_s,
-    }
+    return frame, SeriesInfo(
+        float(slope), str(source), config.stability.slope_factor, int(valid), int(n_win), float(span_s)
+    )
 
 
 def events(frame: pl.DataFrame) -> pl.DataFrame:
@@ -145,7 +188,7 @@ def events(frame: pl.DataFrame) -> pl.DataFrame:
 SENSITIVITY = (0.5, 1.0, 2.0)  # the derivative window times these, for the verdict's sensitivity
 
 
-def stability_summary(path: str | Path, config: Config) -> dict[str, Any]:
+def stability_summary(path: str | Path, config: Config) -> StabilitySummary:
     """What ``analyze stability`` reports of one run.
 
     Two DSEs exist and are labelled as such: ``dse_max`` is the **offline** DSE, computed here from
@@ -176,7 +219,7 @@ def stability_summary(path: str | Path, config: Config) -> dict[str, Any]:
         pass
     online = _run_metric(path, "dse_max_online")
     crit = config.stability.dse_critical
-    span = float(info["window_s"])  # type: ignore[arg-type]
+    span = info.window_s
     rows = ev.to_dicts()
     for r in rows:
         r["shorter_than_window"] = bool(r["duration_s"] < span)
@@ -186,14 +229,14 @@ def stability_summary(path: str | Path, config: Config) -> dict[str, Any]:
     for k in SENSITIVITY:
         a = replace(config.analysis, derivative_window_s=config.analysis.derivative_window_s * k)
         c = replace(config, analysis=a)
-        v = dse_max if k == 1.0 else float(np.nanmax(dse(imu, c, float(info["slope_deg"]))["dse"].to_numpy()))  # type: ignore[arg-type]
+        v = dse_max if k == 1.0 else float(np.nanmax(dse(imu, c, info.slope_deg)["dse"].to_numpy()))
         n, w = imu_window(imu["log_time"].to_numpy(), a)
-        sens.append({"window_s": w, "window_samples": n, "dse_max": v, "above_critical": bool(v > crit)})
+        sens.append(WindowSensitivity(w, n, v, bool(v > crit)))
     warnings = list(run_warnings(path))
-    if len({x["above_critical"] for x in sens}) > 1:
+    if len({x.above_critical for x in sens}) > 1:
         warnings.append(
             "the verdict depends on the derivative window: DSE max "
-            + ", ".join(f"{x['dse_max']:.2f} at {x['window_s'] * 1e3:.0f} ms" for x in sens)
+            + ", ".join(f"{x.dse_max:.2f} at {x.window_s * 1e3:.0f} ms" for x in sens)
             + f" against the critical {crit:.2f}"
         )
     crossings = [r for r in rows if r["limit"] == "exceeded"]
@@ -202,25 +245,25 @@ def stability_summary(path: str | Path, config: Config) -> dict[str, Any]:
             f"every crossing of the critical DSE ({len(crossings)}) is shorter than the differentiator's window "
             f"({span * 1e3:.0f} ms): impulses the window cannot resolve, not a sustained instability"
         )
-    return {
-        "run": str(path),
-        **info,
-        "samples": frame.height,
-        "duration_s": (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
-        "dse_max": dse_max,
-        "dse_off_max": float(np.nanmax(frame["dse_off"].to_numpy())),
-        "dse_literal_max": float(np.nanmax(frame["dse_literal"].to_numpy())),
-        "dse_max_logged": logged,
-        "dse_max_online": online,
-        "dse_max_from": None
+    return StabilitySummary(
+        run=str(path),
+        info=info,
+        samples=frame.height,
+        duration_s=(int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
+        dse_max=dse_max,
+        dse_off_max=float(np.nanmax(frame["dse_off"].to_numpy())),
+        dse_literal_max=float(np.nanmax(frame["dse_literal"].to_numpy())),
+        dse_max_logged=logged,
+        dse_max_online=online,
+        dse_max_from=None
         if logged is None or online is None
         else ("the on-board (trailing) estimate" if online > logged else "the logged /stability"),
-        "differentiator": f"Savitzky-Golay over {info['window_samples']} samples ({span * 1e3:.0f} ms)",
-        "dse_critical": crit,
-        "events": rows,
-        "sensitivity": sens,
-        "warnings": warnings,
-    }
+        differentiator=f"Savitzky-Golay over {info.window_samples} samples ({span * 1e3:.0f} ms)",
+        dse_critical=crit,
+        events=tuple(rows),
+        sensitivity=tuple(sens),
+        warnings=tuple(warnings),
+    )
 
 
 def _run_metric(path: str | Path, key: str) -> float | None:

@@ -95,16 +95,16 @@ def self_consistency(rig: dict[str, str], out: Path, config: Config) -> list[Con
         twin = out / f"{name}-rig-twin.mcap"
         write_twin(rig[name], ground, twin, "physics")
         both = compare_twin(str(twin), rig[name], ground)
-        c, nominal = both["twin"], both["nominal"]
-        allowed = math.degrees(RIG_GYRO_BIAS * float(c["overlap_s"])) + HEADING_SLACK_DEG
+        c, nominal = both.twin, both.nominal
+        allowed = math.degrees(RIG_GYRO_BIAS * c.overlap_s) + HEADING_SLACK_DEG
         rows.append(
             Consistency(
                 name,
-                float(c["speed_are_pct"]),
-                float(c["heading_max_error_deg"]),
-                float(c["lag_s"]),
+                float("nan") if c.speed_are_pct is None else c.speed_are_pct,
+                c.heading_max_error_deg,
+                c.lag_s,
                 allowed,
-                None if nominal is None else float(nominal["heading_max_error_deg"]),
+                None if nominal is None else nominal.heading_max_error_deg,
                 str(twin),
             )
         )

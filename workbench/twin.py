@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis.compare import Run, compare, read_run, vehicle_fit
+from analysis.compare import Comparison, Run, Spread, compare, read_run, vehicle_fit
 from sims.record import PHYSICS_HZ
 from sims.replay import read_drive, write_twin
 from workbench.core.config import Config, SoilConfig, config_from_dict, vehicle_config, vehicles
@@ -405,21 +405,16 @@ def held_out(
             twin = Path(d) / f"twin-{i}.mcap"
             write_twin(p, cfg, twin, backend)
             c = compare(twin, p, cfg, window_s=window_s, from_ns=log.split_ns)
-            heads += c["windows"]["heading_errors_deg"]
-            ares += c["windows"]["speed_ares_pct"]
-            if c["yaw_rate_rmse_rad_s"] is not None:
-                rates.append(c["yaw_rate_rmse_rad_s"])
-
-    def summary(x: list[float]) -> dict[str, float | None]:
-        return (
-            {"median": float(np.median(x)), "p90": float(np.percentile(x, 90))} if x else {"median": None, "p90": None}
-        )
-
-    sp = summary(ares)
+            assert c.windows is not None
+            heads += c.windows.heading_errors_deg
+            ares += c.windows.speed_ares_pct
+            if c.yaw_rate_rmse_rad_s is not None:
+                rates.append(c.yaw_rate_rmse_rad_s)
+    sp = Spread.of(ares)
     return {
-        "heading_error_deg": summary(heads),
-        "speed_are_pct": sp["median"],
-        "speed_are_p90_pct": sp["p90"],
+        "heading_error_deg": asdict(Spread.of(heads)),
+        "speed_are_pct": sp.median,
+        "speed_are_p90_pct": sp.p90,
         "yaw_rate_rmse_rad_s": float(np.mean(rates)) if rates else None,
         "windows": len(heads),
     }
@@ -492,6 +487,23 @@ def _same_value(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+@dataclass(frozen=True)
+class TwinComparison:
+    """``analyze compare``: the twin against the run, and the nominal twin beside it (the same
+    comparison when the twin is the nominal one; None when the twin replays no run)."""
+
+    twin: Comparison
+    nominal: Comparison | None
+    nominal_note: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "twin": self.twin.to_json(),
+            "nominal": None if self.nominal is None else self.nominal.to_json(),
+            "nominal_note": self.nominal_note,
+        }
+
+
 def compare_twin(
     twin: str | Path,
     run: str | Path,
@@ -500,7 +512,7 @@ def compare_twin(
     window_s: float | None = None,
     strict: bool = False,
     radius: float | None = None,
-) -> dict[str, Any]:
+) -> TwinComparison:
     """``analyze compare``: the twin against the run, and beside it the nominal (un-fitted) twin
     of the same vehicle, replayed here, when the twin was made with other parameters."""
 
@@ -513,10 +525,8 @@ def compare_twin(
     # the vehicle the twin names sets the scales (what "moving" means) unless --vehicle said otherwise
     ccfg = base if cfg.drive.vehicle == Config().drive.vehicle else cfg
     res = compare(twin, run, ccfg, radius, window_s=window_s, strict=strict)
-    out: dict[str, Any] = {"twin": res, "nominal": None, "nominal_note": None}
     if not meta.get("replay_of") or meta.get("replay_of") != run_id:
-        out["nominal_note"] = "not a replay of this run: no nominal twin to set beside it"
-        return out
+        return TwinComparison(res, None, "not a replay of this run: no nominal twin to set beside it")
     used = json.loads(meta.get("drive_params", "{}"))
     nominal_params = Drive.of(base).params()
     same = all(abs(float(used.get(k, v)) - v) <= 1e-12 * max(1.0, abs(v)) for k, v in nominal_params.items())
@@ -525,14 +535,10 @@ def compare_twin(
         soil = json.loads(meta.get("soil", "{}"))
         same = same and all(_same_value(soil.get(k, v), v) for k, v in asdict(base.soil).items())
     if same:
-        out["nominal_note"] = f"the twin is the nominal {base.drive.vehicle} twin"
-        out["nominal"] = res
-        return out
+        return TwinComparison(res, res, f"the twin is the nominal {base.drive.vehicle} twin")
     with tempfile.TemporaryDirectory() as d:
         nominal = Path(d) / "nominal.mcap"
         write_twin(run, base, nominal, backend)
-        out["nominal"] = compare(nominal, run, base, radius, window_s=window_s)
-    out["nominal_note"] = (
-        f"nominal: {base.drive.vehicle} as described ({', '.join(f'{k} {v:g}' for k, v in nominal_params.items())})"
-    )
-    return out
+        nominal_res = compare(nominal, run, base, radius, window_s=window_s)
+    described = ", ".join(f"{k} {v:g}" for k, v in nominal_params.items())
+    return TwinComparison(res, nominal_res, f"nominal: {base.drive.vehicle} as described ({described})")

@@ -108,12 +108,12 @@ def test_events_report_each_crossing(tmp_path: Path, config: Config) -> None:
     yaw = ev.filter(pl.col("limit") == "over_a_rx")
     assert yaw.height >= 1 and abs(yaw["peak"].max()) > config.stability.a_rx_max
     assert 0.9 < yaw["start_s"][0] < 1.1
-    assert info["slope_source"] == "attitude" and info["slope_deg"] == pytest.approx(0.0)
+    assert info.slope_source == "attitude" and info.slope_deg == pytest.approx(0.0)
 
 
 def test_table_vi_of_a_simulated_run(sim_run: Path, config: Config) -> None:
     col = peaks(sim_run, config)
-    vals = col["values"]
+    vals = col.values
     assert [label for label, _ in rows(config)] == list(vals)
     assert vals["slope angle (deg)"] == pytest.approx(-6.0)  # cross slope, signed as Table VI's exp 3
     assert 0.9 < vals["z-axis (vertical) (g)"] < 2.0
@@ -192,16 +192,16 @@ def test_analyze_cli(sim_run: Path, tmp_path: Path) -> None:
 def test_runs_against_table_vi_count_what_is_inside_its_band() -> None:
     """The band is 25% beyond the three experiments' magnitudes; a run counts as inside on every
     judged indicator only when each is inside (lateral and forward g are shown, not counted)."""
-    from analysis.peaks import against_paper, paper_band  # noqa: PLC0415
+    from analysis.peaks import Column, against_paper, paper_band  # noqa: PLC0415
 
     cfg = Config()
     assert paper_band("a_rx") == pytest.approx((0.75 * 7.76, 1.25 * 12.13))
     assert paper_band("a_z") == pytest.approx((0.75 * 1.32, 1.25 * 1.60))
     labels = [label for label, _ in rows(cfg)]
 
-    def col(name: str, yaw: float, lateral: float) -> dict[str, object]:
+    def col(name: str, yaw: float, lateral: float) -> Column:
         vals = dict(zip(labels, [9.0, yaw, 8.0, -9.0, lateral, 0.5, 1.5, 3.0], strict=True))
-        return {"run": f"{name}.mcap", "values": vals}
+        return Column(f"{name}.mcap", vals)
 
     cmp = against_paper([col("a", -6.0, 0.5), col("b", 5.0, 0.5), col("c", 14.0, 3.0)], cfg)
     by = {r["indicator"]: r for r in cmp["rows"]}
@@ -215,16 +215,16 @@ def test_runs_against_table_vi_per_experiment_by_their_slope() -> None:
     """A run is one of the paper's experiments by its signed slope (9, -7, -6 deg, within 0.5 deg)
     and is judged against that experiment's own column: medians within 25% of its value, the runs
     that peak with its sign, and whether the DSE medians rise from experiment 1 to 3."""
-    from analysis.peaks import against_paper, experiment_rows, paper_md  # noqa: PLC0415
+    from analysis.peaks import Column, against_paper, experiment_rows, paper_md  # noqa: PLC0415
     from workbench.core.config import TABLE_VI  # noqa: PLC0415
 
     cfg = Config()
     order = ("slope_deg", "a_rx", "a_ry", "a_rz", "a_x", "a_y", "a_z", "dse_max")
     labels = [label for label, _ in rows(cfg)]
 
-    def col(name: str, k: int, scale: dict[str, float]) -> dict[str, object]:
+    def col(name: str, k: int, scale: dict[str, float]) -> Column:
         vals = [TABLE_VI[ch][k] * scale.get(ch, 1.0) for ch in order]
-        return {"run": f"{name}.mcap", "values": dict(zip(labels, vals, strict=True))}
+        return Column(f"{name}.mcap", dict(zip(labels, vals, strict=True)))
 
     cols = [
         col("e1", 0, {"a_rx": 0.5}),  # yaw at half the paper's: outside
@@ -255,29 +255,30 @@ def test_compare_a_run_with_itself_and_with_its_twin(tmp_path: Path, config: Con
     # the smooth ramp: on the preset's rough one the speed is seldom steady
     simulate(replace(preset_scenario("field-1", 0, config), roughness=""), a, config, "physics")
     same = compare(a, a, config)
-    assert same["speed_are_pct"] == pytest.approx(0.0, abs=1e-9) and same["heading_max_error_deg"] == pytest.approx(
+    assert same.speed_are_pct == pytest.approx(0.0, abs=1e-9) and same.heading_max_error_deg == pytest.approx(
         0.0, abs=1e-9
     )
     b = tmp_path / "b.mcap"
     simulate(replace(preset_scenario("field-1", 0, config, seed=1), roughness=""), b, config, "physics")
     twin = compare(a, b, config)
     # another seed: other obstacle, other avoidance; the speeds differ where one run slows to turn
-    assert 0 < twin["speed_are_pct"] < 50 and twin["steady_fraction"] > 0.2
-    assert {"speed_mps", "heading_deg", "yaw_rate_rad_s", "roll_deg", "pitch_deg"} <= set(twin["channels"])
-    assert twin["speed_sources"] == {"sim": "/odom twist", "field": "/odom twist"}
+    assert twin.speed_are_pct is not None and 0 < twin.speed_are_pct < 50 and twin.steady_fraction > 0.2
+    assert {"speed_mps", "heading_deg", "yaw_rate_rad_s", "roll_deg", "pitch_deg"} <= set(twin.channels)
+    assert (twin.speed_sources.sim, twin.speed_sources.field) == ("/odom twist", "/odom twist")
 
 
 def test_kinematics_fit_of_the_physics_prototype(sim_run: Path, config: Config) -> None:
     from analysis.compare import kinematics_fit  # noqa: PLC0415
 
     fit = kinematics_fit(sim_run, config)
-    lo, hi = fit["ci95_m"]
+    assert fit.ci95_m is not None and fit.icr_x_m is not None and fit.icr_x_ci95_m is not None
+    lo, hi = fit.ci95_m
     # emergent from the soil's skid: 1.11 m with the belts' old T / m rate limit, 0.98 m with the
     # motors holding each belt's speed (1.01 m without the sprocket's polygon effect; 2026-12-23)
-    assert 0.9 * config.vehicle.gauge_m < fit["effective_width_m"] < 1.4 * config.vehicle.gauge_m
-    assert lo < fit["effective_width_m"] < hi
-    assert fit["effective_width_m"] < fit["paper_width_m"] / 2
-    assert np.isfinite(fit["icr_x_m"]) and fit["icr_x_ci95_m"][0] <= fit["icr_x_m"] <= fit["icr_x_ci95_m"][1]
+    assert 0.9 * config.vehicle.gauge_m < fit.effective_width_m < 1.4 * config.vehicle.gauge_m
+    assert lo < fit.effective_width_m < hi
+    assert fit.effective_width_m < fit.paper_width_m / 2
+    assert np.isfinite(fit.icr_x_m) and fit.icr_x_ci95_m[0] <= fit.icr_x_m <= fit.icr_x_ci95_m[1]
 
 
 def test_resample_to_a_fixed_grid() -> None:
@@ -530,7 +531,7 @@ def test_the_derivatives_do_not_depend_on_the_loggers_rate(tmp_path: Path, confi
     cols = {}
     for hz in (50, 100, 250):
         _one_motion(tmp_path / f"m{hz}.mcap", hz, hz)
-        cols[hz] = peaks(tmp_path / f"m{hz}.mcap", config)["values"]
+        cols[hz] = peaks(tmp_path / f"m{hz}.mcap", config).values
     for label in [lb for lb, _ in rows(config) if "rad/s^2" in lb or lb == "DSE (max)"]:
         mags = [abs(cols[hz][label]) for hz in cols]
         assert max(mags) <= 1.10 * min(mags), (label, mags)
@@ -538,7 +539,7 @@ def test_the_derivatives_do_not_depend_on_the_loggers_rate(tmp_path: Path, confi
         peaks(tmp_path / f"m{hz}.mcap", replace(config, analysis=replace(config.analysis, derivative_window_s=4 / hz)))
         for hz in (50, 250)
     ]
-    assert fixed[1]["values"]["DSE (max)"] > 1.2 * fixed[0]["values"]["DSE (max)"]  # why it matters
+    assert fixed[1].values["DSE (max)"] > 1.2 * fixed[0].values["DSE (max)"]  # why it matters
     s = stability_summary(tmp_path / "m250.mcap", config)
-    assert s["window_samples"] == 11 and s["window_s"] == pytest.approx(0.04)
-    assert [x["window_samples"] for x in s["sensitivity"]] == [5, 11, 21]
+    assert s.info.window_samples == 11 and s.info.window_s == pytest.approx(0.04)
+    assert [x.window_samples for x in s.sensitivity] == [5, 11, 21]

@@ -59,7 +59,7 @@ def test_scripting_api(small_campaign: Path) -> None:
     assert "/imu" in run.topics() and run.run_id.startswith("field-")
     imu = run.imu()
     assert {"roll", "pitch", "yaw", "alpha_z", "jerk_x"} <= set(imu.columns)
-    assert run.dse()["dse"].max() < 7.26 and run.peaks()["values"]["DSE (max)"] > 0
+    assert run.dse()["dse"].max() < 7.26 and run.peaks().values["DSE (max)"] > 0
     with pytest.raises(AnalysisError, match="not a campaign"):
         open_campaign(small_campaign / "runs")
     with pytest.raises(AnalysisError, match="no such run"):

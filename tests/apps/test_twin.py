@@ -118,11 +118,11 @@ def test_speed_never_comes_from_commands(tmp_path: Path) -> None:
     cfg = Config()
     write_twin(log, cfg, tmp_path / "twin.mcap")
     res = compare(tmp_path / "twin.mcap", log, cfg, window_s=5.0)
-    assert res["speed_sources"] == {"sim": "/odom twist", "field": "/odom twist"}
-    assert res["speed_are_pct"] == pytest.approx(20.0, abs=0.5)
-    assert res["windows"]["speed_are_pct"] == pytest.approx(20.0, abs=1.0)
-    assert res["linked"] and not res["warnings"] and res["real_reference"]
-    assert res["paper_speed_are_pct"] == 6.5  # a real log (not marked synthetic): the paper's numbers beside
+    assert (res.speed_sources.sim, res.speed_sources.field) == ("/odom twist", "/odom twist")
+    assert res.speed_are_pct == pytest.approx(20.0, abs=0.5)
+    assert res.windows is not None and res.windows.speed_are_pct == pytest.approx(20.0, abs=1.0)
+    assert res.linked and not res.warnings and res.real_reference
+    assert res.paper_speed_are_pct == 6.5  # a real log (not marked synthetic): the paper's numbers beside
 
 
 def test_compare_warns_or_refuses_on_unrelated_runs(tmp_path: Path) -> None:
@@ -146,8 +146,8 @@ def test_sample_rig_comparison_is_labelled_a_self_consistency_check(tmp_path: Pa
     sim = tmp_path / "f1.mcap"
     simulate(preset_scenario("field-1", 0, cfg), sim, cfg, "physics")
     res = compare(sim, rows[0]["path"], cfg)
-    assert res["label"].startswith("self-consistency") and not res["real_reference"]
-    assert res["paper_speed_are_pct"] is None and res["linked"]
+    assert res.label.startswith("self-consistency") and not res.real_reference
+    assert res.paper_speed_are_pct is None and res.linked
 
 
 def test_kinematics_fit_says_when_it_is_unsure(tmp_path: Path) -> None:
@@ -166,9 +166,9 @@ def test_kinematics_fit_says_when_it_is_unsure(tmp_path: Path) -> None:
         vel = np.stack(st["velocity"]) * cfg.drive_wheel_radius_m  # m/s
         w.write_columns("/tracks/state", st["log_time"], {"name": ["left", "right"], "velocity": vel})
     fit = kinematics_fit(bad, cfg)
-    assert fit["effective_width_m"] < 0.5 * cfg.vehicle.gauge_m
-    assert any("m/s read as rad/s" in w for w in fit["warnings"])
-    assert fit["icr_x_m"] is None and fit["icr_note"]
+    assert fit.effective_width_m < 0.5 * cfg.vehicle.gauge_m
+    assert any("m/s read as rad/s" in w for w in fit.warnings)
+    assert fit.icr_x_m is None and fit.icr_note
     p = subprocess.run(
         [sys.executable, "-m", "workbench.cli", "analyze", "kinematics", str(bad)],
         capture_output=True,

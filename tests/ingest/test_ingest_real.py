@@ -425,7 +425,7 @@ def test_an_imu_without_orientation_gets_one_and_a_rotated_imu_is_found(tmp_path
     from workbench.core.config import Config  # noqa: PLC0415
 
     col = peaks(row["path"], Config())
-    assert abs(col["values"]["slope angle (deg)"]) < 5
+    assert abs(col.values["slope angle (deg)"]) < 5
     none = _one(tmp_path / "none", p, mapping=str(mp), imu_mount="none")
     assert none["reports"][0]["mounting"]["applied"] == "not applied (--imu-mount none)"
 

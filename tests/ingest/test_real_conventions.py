@@ -55,7 +55,7 @@ def test_the_tracked_robot_is_upright_and_its_accelerometer_reports_gravity(wet:
     assert float(np.median(raw["linear_acceleration.z"])) == pytest.approx(-G, abs=0.3)  # the source, as logged
     q = np.column_stack([raw[f"orientation.{a}"] for a in "xyzw"])
     logged = np.array([rpy_of_quat(*x)[:2] for x in q[:250]])  # the first second: at rest
-    slope = peaks(wet["path"], Config())["values"]["slope angle (deg)"]
+    slope = peaks(wet["path"], Config()).values["slope angle (deg)"]
     assert abs(abs(slope) - float(np.degrees(np.abs(logged).max(axis=0)).max())) < 3.0
     assert doctor(wet["path"]).ok and not doctor(wet["path"]).implausible
 
@@ -63,14 +63,14 @@ def test_the_tracked_robot_is_upright_and_its_accelerometer_reports_gravity(wet:
 @needs
 def test_no_stability_event_while_the_tracked_robot_stands(wet: dict) -> None:
     s = stability_summary(wet["path"], Config())
-    assert s["window_samples"] == 11 and s["window_s"] == pytest.approx(0.04, abs=1e-3)  # 250 Hz
-    assert s["dse_max"] < s["dse_critical"]
-    assert not [e for e in s["events"] if e["limit"] == "exceeded"]
+    assert s.info.window_samples == 11 and s.info.window_s == pytest.approx(0.04, abs=1e-3)  # 250 Hz
+    assert s.dse_max < s.dse_critical
+    assert not [e for e in s.events if e["limit"] == "exceeded"]
     # the Table II limit crossings that remain are impacts of a few samples (at most 20 ms), the
     # ones at rest (the first second) shorter than the window and flagged as such
-    assert all(e["duration_s"] <= 0.021 for e in s["events"])
-    assert all(e["shorter_than_window"] for e in s["events"] if e["start_s"] < 1.0)
-    assert [x["window_samples"] for x in s["sensitivity"]] == [5, 11, 21]
+    assert all(e["duration_s"] <= 0.021 for e in s.events)
+    assert all(e["shorter_than_window"] for e in s.events if e["start_s"] < 1.0)
+    assert [x.window_samples for x in s.sensitivity] == [5, 11, 21]
 
 
 @needs
@@ -234,7 +234,7 @@ def test_a_gyro_against_the_odometry_is_a_warning(tmp_path: Path) -> None:
     assert m["gyro_z"] == "as logged"
     rep2 = doctor(row["path"])
     assert rep2.ok and any("anti-correlated" in w for w in rep2.implausible) and "OK" not in rep2.verdict
-    assert any("anti-correlated" in w for w in stability_summary(row["path"], Config())["warnings"])
+    assert any("anti-correlated" in w for w in stability_summary(row["path"], Config()).warnings)
 
 
 def test_a_tf_burst_loses_nothing_and_a_true_duplicate_is_quarantined(tmp_path: Path) -> None:
@@ -327,7 +327,8 @@ def test_a_vehicle_description_that_does_not_fit_the_log_is_named(tmp_path: Path
     twin = tmp_path / "twin.mcap"
     write_twin(row["path"], Config(), twin, "kinematic")
     res = compare(twin, row["path"], Config())
-    assert math.isnan(res["speed_are_pct"]) and any("no steady-state speed ARE" in w for w in res["warnings"])
+    assert res.speed_are_pct is not None and math.isnan(res.speed_are_pct)
+    assert any("no steady-state speed ARE" in w for w in res.warnings)
 
 
 @needs

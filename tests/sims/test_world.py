@@ -169,7 +169,7 @@ def field_peaks(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str,
     out = {}
     for name in ("field-1", "field-2", "field-3"):
         simulate(preset_scenario(name, 0, cfg), d / f"{name}.mcap", cfg, "physics")
-        out[name] = peaks(d / f"{name}.mcap", cfg)["values"]
+        out[name] = peaks(d / f"{name}.mcap", cfg).values
     return out
 
 

@@ -6,12 +6,15 @@ import argparse
 import sys
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from workbench.cli.options import Parents, json_flag
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
 from workbench.core.text import table, to_json
+
+if TYPE_CHECKING:
+    from analysis.compare import Comparison
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
     "analyze stability": (
@@ -39,28 +42,28 @@ def cmd_analyze_stability(args: argparse.Namespace, cfg: Config) -> int:
 
     out = [stability_summary(run, cfg) for run in args.runs]
     if args.json:
-        print(to_json({"runs": out}))
+        print(to_json({"runs": [r.to_json() for r in out]}))
         return 0
     for r in out:
-        logged, online = r["dse_max_logged"], r["dse_max_online"]
+        logged, online = r.dse_max_logged, r.dse_max_online
         onboard = "" if online is None else f"; on-board (trailing window) {online:.3f}"
-        judged = f" (the catalogue's dse_max: {r['dse_max_from']})" if r["dse_max_from"] else ""
+        judged = f" (the catalogue's dse_max: {r.dse_max_from})" if r.dse_max_from else ""
         print(
-            f"{r['run']}: offline DSE max {r['dse_max']:.3f} ({r['slope_factor']}; off {r['dse_off_max']:.3f}, "
-            f"literal {r['dse_literal_max']:.3f}; {r['differentiator']}) vs critical {r['dse_critical']:.2f}; "
+            f"{r.run}: offline DSE max {r.dse_max:.3f} ({r.info.slope_factor}; off {r.dse_off_max:.3f}, "
+            f"literal {r.dse_literal_max:.3f}; {r.differentiator}) vs critical {r.dse_critical:.2f}; "
             f"logged (/stability) {'-' if logged is None else f'{logged:.3f}'}{onboard}{judged}; "
-            f"slope {r['slope_deg']:.1f} deg from {r['slope_source']}"
+            f"slope {r.info.slope_deg:.1f} deg from {r.info.slope_source}"
         )
         events = ["limit", "start_s", "duration_s", "peak", "samples", "shorter_than_window"]
-        print(table(r["events"], events) if r["events"] else "  no limit crossed")
+        print(table(list(r.events), events) if r.events else "  no limit crossed")
         print(
             "  window sensitivity: "
             + ", ".join(
-                f"{x['window_s'] * 1e3:.0f} ms ({x['window_samples']} samples): DSE max {x['dse_max']:.3f}"
-                for x in r["sensitivity"]
+                f"{x.window_s * 1e3:.0f} ms ({x.window_samples} samples): DSE max {x.dse_max:.3f}"
+                for x in r.sensitivity
             )
         )
-        for w in r["warnings"]:
+        for w in r.warnings:
             print(f"  WARNING: {w}")
     return 0
 
@@ -79,7 +82,7 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
         print(f"WARNING: {line}", file=sys.stderr)
     cmp = pk.against_paper(cols, cfg)
     if args.json:
-        print(to_json({"runs": cols, **({"paper": cmp} if args.paper else {})}))
+        print(to_json({"runs": [c.to_json() for c in cols], **({"paper": cmp} if args.paper else {})}))
     elif args.csv:
         print(pk.table_csv(cols))
     elif args.md:
@@ -90,16 +93,13 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
             print(table(per))
         print(pk.paper_summary(cmp))
     else:
-        rows = [
-            {"indicator": label, **{Path(c["run"]).stem: c["values"][label] for c in cols}}
-            for label in cols[0]["values"]
-        ]
+        rows = [{"indicator": label, **{c.name: c.values[label] for c in cols}} for label in cols[0].values]
         print(table(rows))
-        print(f"axes: {cols[0]['axes']}")
+        print(f"axes: {cols[0].axes}")
     if not args.json:
         for c in cols:
-            for w in c["warnings"]:
-                print(f"WARNING: {Path(c['run']).stem}: {w}", file=sys.stderr)
+            for w in c.warnings:
+                print(f"WARNING: {c.name}: {w}", file=sys.stderr)
     if args.plot:
         print(f"figure: {pk.paper_plot(cols, cfg, args.plot)}", file=sys.stderr if args.json or args.md else sys.stdout)
     return 0
@@ -130,20 +130,20 @@ def cmd_analyze_vibration(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
-def _compare_row(label: str, r: dict[str, Any]) -> dict[str, Any]:
+def _compare_row(label: str, r: Comparison) -> dict[str, Any]:
     row: dict[str, Any] = {
         "": label,
-        "speed ARE % (steady)": r["speed_are_pct"],
-        "heading max err deg": r["heading_max_error_deg"],
-        "yaw rate RMSE rad/s": r["yaw_rate_rmse_rad_s"],
+        "speed ARE % (steady)": r.speed_are_pct,
+        "heading max err deg": r.heading_max_error_deg,
+        "yaw rate RMSE rad/s": r.yaw_rate_rmse_rad_s,
     }
-    if "windows" in r:
-        wdw = r["windows"]
+    if r.windows is not None:
+        wdw = r.windows
         row |= {
-            f"{wdw['window_s']:g} s windows": wdw["windows"],
-            "heading err median deg": wdw["heading_error_deg"]["median"],
-            "p90": wdw["heading_error_deg"]["p90"],
-            "speed ARE % median": wdw["speed_are_pct"],
+            f"{wdw.window_s:g} s windows": wdw.windows,
+            "heading err median deg": wdw.heading_error_deg.median,
+            "p90": wdw.heading_error_deg.p90,
+            "speed ARE % median": wdw.speed_are_pct,
         }
     return row
 
@@ -153,53 +153,51 @@ def cmd_analyze_compare(args: argparse.Namespace, cfg: Config) -> int:
 
     both = compare_twin(args.sim, args.field, cfg, window_s=args.window, strict=args.strict, radius=args.wheel_radius)
     if args.json:
-        print(to_json(both))
+        print(to_json(both.to_json()))
         return 0
-    res = both["twin"]
-    for w in res["warnings"]:
+    res = both.twin
+    for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
-    print(
-        f"{res['label']}: twin {res['sim']} against {res['field']}" + (f" ({res['linked']})" if res["linked"] else "")
-    )
-    print(f"{res['alignment']}; lag {res['lag_s']:+.2f} s, overlap {res['overlap_s']:.1f} s")
-    src = res["speed_sources"]
-    print(f"speed from {src['sim']} (twin) and {src['field']} (run); heading from {res['heading_sources']['field']}")
-    rows = [_compare_row(label, r) for label, r in (("twin", res), ("nominal twin", both["nominal"])) if r is not None]
-    if res["paper_speed_are_pct"] is not None:
+    print(f"{res.label}: twin {res.sim} against {res.field}" + (f" ({res.linked})" if res.linked else ""))
+    print(f"{res.alignment}; lag {res.lag_s:+.2f} s, overlap {res.overlap_s:.1f} s")
+    src = res.speed_sources
+    print(f"speed from {src.sim} (twin) and {src.field} (run); heading from {res.heading_sources.field}")
+    rows = [_compare_row(label, r) for label, r in (("twin", res), ("nominal twin", both.nominal)) if r is not None]
+    if res.paper_speed_are_pct is not None:
         rows.append(
             {
                 "": "paper (Fig. 13)",
-                "speed ARE % (steady)": res["paper_speed_are_pct"],
-                "heading max err deg": res["paper_heading_max_error_deg"],
+                "speed ARE % (steady)": res.paper_speed_are_pct,
+                "heading max err deg": res.paper_heading_max_error_deg,
             }
         )
     print(table(rows))
-    if both["nominal_note"]:
-        print(both["nominal_note"])
-    print(table([{"channel": k, **v} for k, v in res["channels"].items()]))
+    if both.nominal_note:
+        print(both.nominal_note)
+    print(table([{"channel": k, **asdict(v)} for k, v in res.channels.items()]))
     return 0
 
 
 def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.compare import kinematics_fit  # noqa: PLC0415
 
-    rows = [kinematics_fit(run, cfg, args.wheel_radius) for run in args.runs]
+    fits = [kinematics_fit(run, cfg, args.wheel_radius) for run in args.runs]
     if args.json:
-        print(to_json({"runs": rows}))
+        print(to_json({"runs": [f.to_json() for f in fits]}))
         return 0
-    for r in rows:
-        ci = f"95% CI {r['ci95_m'][0]:.3f}-{r['ci95_m'][1]:.3f}" if r["ci95_m"] else "no finite 95% CI"
+    for f in fits:
+        ci = f"95% CI {f.ci95_m[0]:.3f}-{f.ci95_m[1]:.3f}" if f.ci95_m else "no finite 95% CI"
         icr = (
-            f"ICR offset {r['icr_x_m']:+.3f} m (95% CI {r['icr_x_ci95_m'][0]:+.3f} to {r['icr_x_ci95_m'][1]:+.3f})"
-            if r["icr_x_m"] is not None
-            else f"ICR offset not estimated ({r['icr_note']})"
+            f"ICR offset {f.icr_x_m:+.3f} m (95% CI {f.icr_x_ci95_m[0]:+.3f} to {f.icr_x_ci95_m[1]:+.3f})"
+            if f.icr_x_m is not None and f.icr_x_ci95_m is not None
+            else f"ICR offset not estimated ({f.icr_note})"
         )
         print(
-            f"{r['run']}: effective track width {r['effective_width_m']:.3f} m ({ci}), "
-            f"{r['effective_width_m'] / r['gauge_m']:.2f} x gauge; paper D + 2b = {r['paper_width_m']:.2f} m; "
-            f"{r['samples']} samples, R^2 {r['r2']:.2f}, yaw rate from {r['yaw_rate_source']}; {icr}"
+            f"{f.run}: effective track width {f.effective_width_m:.3f} m ({ci}), "
+            f"{f.effective_width_m / f.gauge_m:.2f} x gauge; paper D + 2b = {f.paper_width_m:.2f} m; "
+            f"{f.samples} samples, R^2 {f.r2:.2f}, yaw rate from {f.yaw_rate_source}; {icr}"
         )
-        for w in r["warnings"]:
+        for w in f.warnings:
             print(f"  warning: {w}")
     return 0
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import polars as pl
@@ -22,6 +22,9 @@ from workbench.core.errors import WorkbenchError
 from workbench.core.files import atomic_file
 from workbench.core.store import local_campaign
 from workbench.viz.data import RunData, ViewError, load, safe_name
+
+if TYPE_CHECKING:
+    from analysis.compare import Comparison
 
 APP_ID = "tracked-workbench"
 # Per run: colours for the x/y/z (or left/right) curves; the second run is a lighter family.
@@ -416,7 +419,7 @@ def blueprint(
     )
 
 
-def _aligned_offset(main: RunData, other: RunData, cfg: Config) -> tuple[int, dict[str, Any] | None, str | None]:
+def _aligned_offset(main: RunData, other: RunData, cfg: Config) -> tuple[int, Comparison | None, str | None]:
     """run_time offset of ``other`` from the analysis' comparison, and the comparison itself."""
     from analysis.compare import compare  # noqa: PLC0415
 
@@ -425,11 +428,11 @@ def _aligned_offset(main: RunData, other: RunData, cfg: Config) -> tuple[int, di
     except WorkbenchError as err:
         return other.t0, None, f"the runs could not be aligned ({err}); both start at their first sample"
     # other's sample at (its motion start + lag + x) shows at main's (motion start + x)
-    shift = int(res["sim_motion_start_ns"]) - main.t0
-    return int(res["field_motion_start_ns"]) + round(res["lag_s"] * 1e9) - shift, res, None
+    shift = res.sim_motion_start_ns - main.t0
+    return res.field_motion_start_ns + round(res.lag_s * 1e9) - shift, res, None
 
 
-def _comparison_text(main: Layer, other: Layer, res: dict[str, Any] | None, note: str | None) -> str:
+def _comparison_text(main: Layer, other: Layer, res: Comparison | None, note: str | None) -> str:
     lines = [f"# {main.label} vs {other.label}", ""]
     if res is None:
         return "\n".join([*lines, note or "not compared"])
@@ -437,22 +440,22 @@ def _comparison_text(main: Layer, other: Layer, res: dict[str, Any] | None, note
     def pct(v: Any) -> str:
         return "-" if v is None else f"{v:.2f}%"
 
-    paper = res["paper_speed_are_pct"] is not None
+    paper = res.paper_speed_are_pct is not None
     lines += [
-        f"**{res['label']}**. Alignment: {res['alignment']}; lag {res['lag_s']:.2f} s, overlap {res['overlap_s']:.1f} s.",
+        f"**{res.label}**. Alignment: {res.alignment}; lag {res.lag_s:.2f} s, overlap {res.overlap_s:.1f} s.",
         "",
         "| quantity | ours | paper |" if paper else "| quantity | ours |",
         "|---|---|---|" if paper else "|---|---|",
-        f"| steady-state centre speed ARE ({res['speed_source']}) | {pct(res['speed_are_pct'])} |"
-        + (f" {res['paper_speed_are_pct']}% |" if paper else ""),
-        f"| max heading error | {res['heading_max_error_deg']:.2f} deg |"
-        + (f" {res['paper_heading_max_error_deg']} deg |" if paper else ""),
+        f"| steady-state centre speed ARE ({res.speed_source}) | {pct(res.speed_are_pct)} |"
+        + (f" {res.paper_speed_are_pct}% |" if paper else ""),
+        f"| max heading error | {res.heading_max_error_deg:.2f} deg |"
+        + (f" {res.paper_heading_max_error_deg} deg |" if paper else ""),
         "",
         "| channel | RMSE | MAE | peak error | lag s |",
         "|---|---|---|---|---|",
     ]
-    for name, c in res["channels"].items():
-        lines.append(f"| {name} | {c['rmse']:.3f} | {c['mae']:.3f} | {c['peak_error']:.3f} | {c['lag_s']:.2f} |")
+    for name, c in res.channels.items():
+        lines.append(f"| {name} | {c.rmse:.3f} | {c.mae:.3f} | {c.peak_error:.3f} | {c.lag_s:.2f} |")
     return "\n".join(lines)
 
 
