@@ -70,7 +70,7 @@ def main() -> int:
             t0 = time.perf_counter()
             res = fit([log], nominal, "kinematic", ["lag_s", "gain", "effective_track_width_m"])
             fits.append(time.perf_counter() - t0)
-    p = res["params"]
+    p = res.params
     rows = [
         {
             "metric": "one kinematic replay of a 60 s log (read, run, write the twin's MCAP)",
@@ -93,7 +93,7 @@ def main() -> int:
         print(json.dumps({"rows": rows}, indent=2))
         return 0
     print(
-        f"medians of {repeat}; fitted lag {p['lag_s']['value']:.3f} s (truth 0.15), gain {p['gain']['value']:.3f} (truth 0.9)"
+        f"medians of {repeat}; fitted lag {p['lag_s'].value:.3f} s (truth 0.15), gain {p['gain'].value:.3f} (truth 0.9)"
     )
     print_rows(rows)
     return 0

@@ -19,7 +19,7 @@ import json
 import math
 import tempfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -191,6 +191,69 @@ def _widening(res: np.ndarray) -> float:
     return (1 + rho) / (1 - rho)
 
 
+@dataclass(frozen=True)
+class FitParam:
+    """One fitted parameter: its value, 95% interval (None where it cannot be given), the nominal value."""
+
+    value: float
+    ci95: tuple[float, float] | None
+    nominal: float
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """A twin scored on the held-out part of every run (``held_out``): windows pooled over the runs."""
+
+    heading_error_deg: Spread
+    speed_are_pct: float | None  # the median
+    speed_are_p90_pct: float | None
+    yaw_rate_rmse_rad_s: float | None
+    windows: int
+
+
+@dataclass(frozen=True)
+class FitStats:
+    """How the least squares went: residuals, costs before and after, evaluations, the physics grid."""
+
+    residuals: int
+    cost_nominal: float
+    cost_fitted: float
+    evaluations: int
+    grid: tuple[dict[str, Any], ...]
+    status: str
+    intervals: str
+
+
+@dataclass(frozen=True)
+class TwinFit:
+    """``fit``: the parameters, how well each twin does on the held-out windows, which is better;
+    ``config`` and ``nominal_config`` are the two vehicles (not in the JSON), ``written`` and
+    ``out`` what ``fit_and_write`` wrote."""
+
+    runs: tuple[str, ...]
+    backend: str
+    vehicle: str
+    train_fraction: float
+    window_s: float
+    signals: dict[str, dict[str, str | None]]  # run -> where its yaw rate and speed came from
+    params: dict[str, FitParam]
+    fit: FitStats
+    warnings: tuple[str, ...]
+    held_out: dict[str, HeldOut]  # "nominal" and "fitted"
+    fitted_better: bool
+    verdict: str
+    config: Config
+    nominal_config: Config
+    written: str | None = None
+    out: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        for k in ("config", "nominal_config", *(k for k in ("written", "out") if out[k] is None)):
+            del out[k]
+        return out
+
+
 def fit(
     paths: list[str | Path],
     cfg: Config,
@@ -198,7 +261,7 @@ def fit(
     params: list[str] | None = None,
     train_fraction: float = 0.6,
     window_s: float = 5.0,
-) -> dict[str, Any]:
+) -> TwinFit:
     """Fit ``params`` of the twin on the first part of each run, score both twins on the rest."""
     from scipy.optimize import least_squares  # noqa: PLC0415
 
@@ -240,44 +303,44 @@ def fit(
         )
     warnings.extend(_pinned_warnings(names, sol.x, ci, backend))
     fitted = with_values(cfg, keys, sol.x)
-    out: dict[str, Any] = {
-        "runs": [str(p) for p in paths],
-        "backend": backend,
-        "vehicle": cfg.drive.vehicle,
-        "train_fraction": train_fraction,
-        "window_s": window_s,
-        "signals": {str(log.path): {"yaw_rate": log.rate_source, "speed": log.speed_source} for log in logs},
-        "params": {
-            n: {"value": float(v), "ci95": c, "nominal": float(x)}
-            for n, v, c, x in zip(names, sol.x, ci, nominal, strict=True)
-        },
-        "fit": {
-            "residuals": m,
-            "cost_nominal": nominal_cost,
-            "cost_fitted": float(sol.cost),
-            "evaluations": int(sol.nfev) + len(search) + 1,
-            "grid": search,
-            "status": sol.message,
-            "intervals": "1.96 sd from the Jacobian at the solution, widened by (1+rho)/(1-rho) for the lag-1 "
-            "correlation rho of the residuals",
-        },
-        "warnings": warnings,
-        "held_out": {
-            "nominal": held_out(paths, cfg, backend, logs, window_s),
-            "fitted": held_out(paths, fitted, backend, logs, window_s),
-        },
+    scores = {
+        "nominal": held_out(paths, cfg, backend, logs, window_s),
+        "fitted": held_out(paths, fitted, backend, logs, window_s),
     }
-    better, why = fitted_is_better(out["held_out"]["nominal"], out["held_out"]["fitted"])
-    out["fitted_better"] = better
-    out["verdict"] = why
+    better, why = fitted_is_better(scores["nominal"], scores["fitted"])
     if not better:
         warnings.append(
             f"the fitted twin is not better than the nominal one on the held-out windows ({why}): "
             "the nominal values are kept as the result (twin fit --force writes the fitted ones)"
         )
-    out["config"] = fitted
-    out["nominal_config"] = cfg
-    return out
+    return TwinFit(
+        runs=tuple(str(p) for p in paths),
+        backend=backend,
+        vehicle=cfg.drive.vehicle,
+        train_fraction=train_fraction,
+        window_s=window_s,
+        signals={str(log.path): {"yaw_rate": log.rate_source, "speed": log.speed_source} for log in logs},
+        params={
+            n: FitParam(float(v), None if c is None else (c[0], c[1]), float(x))
+            for n, v, c, x in zip(names, sol.x, ci, nominal, strict=True)
+        },
+        fit=FitStats(
+            residuals=m,
+            cost_nominal=nominal_cost,
+            cost_fitted=float(sol.cost),
+            evaluations=int(sol.nfev) + len(search) + 1,
+            grid=tuple(search),
+            status=str(sol.message),
+            intervals="1.96 sd from the Jacobian at the solution, widened by (1+rho)/(1-rho) for the lag-1 "
+            "correlation rho of the residuals",
+        ),
+        warnings=tuple(warnings),
+        held_out=scores,
+        fitted_better=better,
+        verdict=why,
+        config=fitted,
+        nominal_config=cfg,
+    )
 
 
 def _fit_names(cfg: Config, backend: str, params: list[str] | None, train_fraction: float) -> list[str]:
@@ -372,15 +435,15 @@ def identifiable(names: list[str], logs: list[LogData], warnings: list[str]) -> 
     return names
 
 
-def fitted_is_better(nominal: dict[str, Any], fitted: dict[str, Any]) -> tuple[bool, str]:
+def fitted_is_better(nominal: HeldOut, fitted: HeldOut) -> tuple[bool, str]:
     """Whether the fitted twin beats the nominal one on the held-out windows: its yaw-rate RMSE
     lower and its heading error median and p90 no worse (by more than 5% and 1 deg)."""
     parts = []
     ok = True
     for name, a, b in (
-        ("yaw-rate RMSE", nominal["yaw_rate_rmse_rad_s"], fitted["yaw_rate_rmse_rad_s"]),
-        ("heading error median", nominal["heading_error_deg"]["median"], fitted["heading_error_deg"]["median"]),
-        ("heading error p90", nominal["heading_error_deg"]["p90"], fitted["heading_error_deg"]["p90"]),
+        ("yaw-rate RMSE", nominal.yaw_rate_rmse_rad_s, fitted.yaw_rate_rmse_rad_s),
+        ("heading error median", nominal.heading_error_deg.median, fitted.heading_error_deg.median),
+        ("heading error p90", nominal.heading_error_deg.p90, fitted.heading_error_deg.p90),
     ):
         if a is None or b is None:
             continue
@@ -393,9 +456,7 @@ def fitted_is_better(nominal: dict[str, Any], fitted: dict[str, Any]) -> tuple[b
     return ok, "; ".join(parts)
 
 
-def held_out(
-    paths: list[str | Path], cfg: Config, backend: str, logs: list[LogData], window_s: float
-) -> dict[str, Any]:
+def held_out(paths: list[str | Path], cfg: Config, backend: str, logs: list[LogData], window_s: float) -> HeldOut:
     """Both twins scored on the held-out part of every run: windows pooled over the runs."""
     heads: list[float] = []
     ares: list[float] = []
@@ -411,13 +472,7 @@ def held_out(
             if c.yaw_rate_rmse_rad_s is not None:
                 rates.append(c.yaw_rate_rmse_rad_s)
     sp = Spread.of(ares)
-    return {
-        "heading_error_deg": asdict(Spread.of(heads)),
-        "speed_are_pct": sp.median,
-        "speed_are_p90_pct": sp.p90,
-        "yaw_rate_rmse_rad_s": float(np.mean(rates)) if rates else None,
-        "windows": len(heads),
-    }
+    return HeldOut(Spread.of(heads), sp.median, sp.p90, float(np.mean(rates)) if rates else None, len(heads))
 
 
 def fit_and_write(
@@ -429,20 +484,19 @@ def fit_and_write(
     train_fraction: float = 0.6,
     window_s: float = 5.0,
     force: bool = False,
-) -> dict[str, Any]:
+) -> TwinFit:
     """:func:`fit`, then write the vehicle description to ``out``: the fitted values only where
     the fitted twin beat the nominal one on the held-out windows (or ``force``), else the nominal
     ones (a fit worse than the prior is never written silently: ``written`` says which)."""
     res = fit(paths, cfg, backend, params, train_fraction, window_s)
-    fitted, nominal = res.pop("config"), res.pop("nominal_config")
-    use_fitted = bool(res["fitted_better"] or force)
-    res["written"] = "fitted" if use_fitted else "nominal (the fit did not beat it; --force writes the fitted values)"
-    write_text_atomic(out, vehicle_toml(fitted if use_fitted else nominal, res))
-    res["out"] = str(out)
+    use_fitted = res.fitted_better or force
+    written = "fitted" if use_fitted else "nominal (the fit did not beat it; --force writes the fitted values)"
+    res = replace(res, written=written, out=str(out))
+    write_text_atomic(out, vehicle_toml(res.config if use_fitted else res.nominal_config, res))
     return res
 
 
-def vehicle_toml(cfg: Config, result: dict[str, Any]) -> str:
+def vehicle_toml(cfg: Config, result: TwinFit) -> str:
     """The fitted vehicle as a description ``--vehicle FILE`` reads: [vehicle], [drive], [soil]."""
 
     def value(v: Any) -> str:
@@ -453,22 +507,22 @@ def vehicle_toml(cfg: Config, result: dict[str, Any]) -> str:
         return repr(float(v)) if isinstance(v, float) else str(v)
 
     lines = [
-        f"# Fitted by 'workbench twin fit' ({result['backend']} twin) on:",
-        *[f"#   {r}" for r in result["runs"]],
-        f"# first {result['train_fraction']:.0%} of each run; held out: the rest, in {result['window_s']:g} s windows.",
+        f"# Fitted by 'workbench twin fit' ({result.backend} twin) on:",
+        *[f"#   {r}" for r in result.runs],
+        f"# first {result.train_fraction:.0%} of each run; held out: the rest, in {result.window_s:g} s windows.",
     ]
-    for name, p in result["params"].items():
-        c = p["ci95"]
+    for name, p in result.params.items():
+        c = p.ci95
         interval = f"95% CI {c[0]:.4g} .. {c[1]:.4g}" if c else "no interval"
-        lines.append(f"#   {name} = {p['value']:.5g} ({interval}; nominal {p['nominal']:.5g})")
-    if "written" in result:
-        lines.append(f"# values written: {result['written']}; {result.get('verdict', '')}")
-    for w in result.get("warnings", []):
+        lines.append(f"#   {name} = {p.value:.5g} ({interval}; nominal {p.nominal:.5g})")
+    if result.written is not None:
+        lines.append(f"# values written: {result.written}; {result.verdict}")
+    for w in result.warnings:
         lines.append(f"# warning: {w}")
     for which in ("nominal", "fitted"):
-        h = result["held_out"][which]
-        med = h["heading_error_deg"]["median"]
-        sp = h["speed_are_pct"]
+        h = result.held_out[which]
+        med = h.heading_error_deg.median
+        sp = h.speed_are_pct
         lines.append(
             f"#   held out, {which}: heading error median {'-' if med is None else f'{med:.2f}'} deg, "
             f"speed ARE {'-' if sp is None else f'{sp:.2f}'}%"

@@ -70,13 +70,14 @@ def test_the_fit_recovers_known_drive_parameters(tmp_path: Path) -> None:
     runs = [_sim(tmp_path, made, "kinematic", i, f"r{i}.mcap") for i in (3, 11)]
     res = fit(runs, Config(), "kinematic")
     for name, value in truth.items():
-        got = res["params"][name]
-        assert got["value"] == pytest.approx(value, rel=0.05), (name, got)
-        lo, hi = got["ci95"]
-        assert lo <= value <= hi, (name, got)
-    fitted, nominal = res["held_out"]["fitted"], res["held_out"]["nominal"]
-    assert fitted["heading_error_deg"]["median"] < nominal["heading_error_deg"]["median"]
-    assert fitted["speed_are_pct"] < nominal["speed_are_pct"]
+        got = res.params[name]
+        assert got.value == pytest.approx(value, rel=0.05), (name, got)
+        assert got.ci95 is not None and got.ci95[0] <= value <= got.ci95[1], (name, got)
+    fitted, nominal = res.held_out["fitted"], res.held_out["nominal"]
+    assert fitted.heading_error_deg.median is not None and nominal.heading_error_deg.median is not None
+    assert fitted.heading_error_deg.median < nominal.heading_error_deg.median
+    assert fitted.speed_are_pct is not None and nominal.speed_are_pct is not None
+    assert fitted.speed_are_pct < nominal.speed_are_pct
 
 
 def _field_log(path: Path, commanded: float, true_speed: float, seconds: float = 20.0) -> Path:
@@ -266,10 +267,10 @@ def test_physics_fit_recovers_the_rig_soil(tmp_path: Path) -> None:
     rows = ingest([str(ROOT / "sample_logs" / "field-1")], tmp_path, progress=False)
     known = config_from_dict({"soil": {k: v for k, v in soil.items() if k != "shear_modulus_m"}})
     res = fit([rows[0]["path"]], known, "physics", ["shear_modulus_m"])
-    got = res["params"]["shear_modulus_m"]["value"]
+    got = res.params["shear_modulus_m"].value
     assert got == pytest.approx(soil["shear_modulus_m"], rel=0.25)
     assert abs(got - soil["shear_modulus_m"]) < abs(Config().soil.shear_modulus_m - soil["shear_modulus_m"]) / 2
-    assert res["fit"]["cost_fitted"] < 0.6 * res["fit"]["cost_nominal"]
+    assert res.fit.cost_fitted < 0.6 * res.fit.cost_nominal
 
 
 @pytest.mark.skipif(not TURTLEBOT.is_dir(), reason="../shared/field_logs is not here")
@@ -279,23 +280,25 @@ def test_turtlebot_twin_reaches_the_papers_numbers_on_held_out_data(tmp_path: Pa
 
     rows = ingest([str(TURTLEBOT)], tmp_path, progress=False)
     res = fit([rows[0]["path"]], vehicle_config("turtlebot3-burger"), "kinematic", train_fraction=0.6, window_s=5.0)
-    p = res["params"]
-    assert 0.05 < p["lag_s"]["value"] < 0.3 and 0.8 < p["gain"]["value"] < 1.0  # the log's 0.15 s and 0.9
-    h = res["held_out"]["fitted"]
-    assert h["heading_error_deg"]["median"] <= 2.0 and h["speed_are_pct"] <= 6.5
-    assert h["speed_are_pct"] < res["held_out"]["nominal"]["speed_are_pct"]
+    p = res.params
+    assert 0.05 < p["lag_s"].value < 0.3 and 0.8 < p["gain"].value < 1.0  # the log's 0.15 s and 0.9
+    h, nominal = res.held_out["fitted"], res.held_out["nominal"]
+    assert h.heading_error_deg.median is not None and h.heading_error_deg.median <= 2.0
+    assert h.speed_are_pct is not None and nominal.speed_are_pct is not None
+    assert h.speed_are_pct <= 6.5 and h.speed_are_pct < nominal.speed_are_pct
 
 
 def test_a_fit_that_does_not_beat_the_nominal_twin_is_not_taken() -> None:
-    from workbench.twin import fitted_is_better  # noqa: PLC0415
+    from analysis.compare import Spread  # noqa: PLC0415
+    from workbench.twin import HeldOut, fitted_is_better  # noqa: PLC0415
 
-    nominal = {"yaw_rate_rmse_rad_s": 0.10, "heading_error_deg": {"median": 17.5, "p90": 29.0}}
-    worse = {"yaw_rate_rmse_rad_s": 0.12, "heading_error_deg": {"median": 27.9, "p90": 88.0}}
-    better = {"yaw_rate_rmse_rad_s": 0.05, "heading_error_deg": {"median": 9.0, "p90": 20.0}}
+    nominal = HeldOut(Spread(17.5, 29.0), None, None, 0.10, 10)
+    worse = HeldOut(Spread(27.9, 88.0), None, None, 0.12, 10)
+    better = HeldOut(Spread(9.0, 20.0), None, None, 0.05, 10)
     ok, why = fitted_is_better(nominal, worse)
     assert not ok and "27.9 fitted against 17.5 nominal" in why
     assert fitted_is_better(nominal, better)[0]
-    empty = {"yaw_rate_rmse_rad_s": None, "heading_error_deg": {"median": None, "p90": None}}
+    empty = HeldOut(Spread(None, None), None, None, None, 0)
     assert fitted_is_better(empty, empty) == (False, "no held-out window to score either twin on")
 
 
@@ -347,10 +350,10 @@ def test_without_odometry_only_what_yaw_rate_identifies_is_fitted(tmp_path: Path
 
     log = _command_log(tmp_path / "c.mcap", 0.8, 0.8)
     res = fit([log], Config(), "kinematic")
-    assert set(res["params"]) == {"lag_s", "gain"}  # the width is not fitted: yaw rate sees gain / width
-    assert any("cannot separate gain" in w for w in res["warnings"])
-    assert res["params"]["gain"]["value"] == pytest.approx(0.8, rel=0.05)
-    assert res["fitted_better"]
+    assert set(res.params) == {"lag_s", "gain"}  # the width is not fitted: yaw rate sees gain / width
+    assert any("cannot separate gain" in w for w in res.warnings)
+    assert res.params["gain"].value == pytest.approx(0.8, rel=0.05)
+    assert res.fitted_better
 
 
 def test_a_fit_that_cannot_help_keeps_the_nominal_twin_and_says_why(tmp_path: Path) -> None:

@@ -8,7 +8,6 @@ from typing import Any
 from workbench.cli.options import Parents, at_least, json_flag
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
-from workbench.core.store import is_uri
 from workbench.core.text import table, to_json
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
@@ -128,8 +127,6 @@ def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
 def cmd_campaign_pull(args: argparse.Namespace, cfg: Config) -> int:
     from workbench.core.catalog import pull  # noqa: PLC0415
 
-    if is_uri(args.dest):
-        raise WorkbenchError(f"{args.dest}: pull into a local folder (the source is the URI)")
     res = pull(args.uri, args.dest, progress=not args.json)
     if args.json:
         print(to_json(res))

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from workbench.cli.options import Parents, backend, json_flag
 from workbench.core.config import Config
 from workbench.core.text import table, to_json
+
+if TYPE_CHECKING:
+    from workbench.twin import TwinFit
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
     "twin replay": (
@@ -37,22 +40,19 @@ def cmd_twin_replay(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
-def _held_out_rows(res: dict[str, Any]) -> list[dict[str, Any]]:
-    rows = []
-    for which in ("nominal", "fitted"):
-        h = res["held_out"][which]
-        rows.append(
-            {
-                "held out": which,
-                "windows": h["windows"],
-                "heading err median deg": h["heading_error_deg"]["median"],
-                "p90": h["heading_error_deg"]["p90"],
-                "speed ARE % median": h["speed_are_pct"],
-                "speed ARE % p90": h["speed_are_p90_pct"],
-                "yaw rate RMSE": h["yaw_rate_rmse_rad_s"],
-            }
-        )
-    return rows
+def _held_out_rows(res: TwinFit) -> list[dict[str, Any]]:
+    return [
+        {
+            "held out": which,
+            "windows": h.windows,
+            "heading err median deg": h.heading_error_deg.median,
+            "p90": h.heading_error_deg.p90,
+            "speed ARE % median": h.speed_are_pct,
+            "speed ARE % p90": h.speed_are_p90_pct,
+            "yaw rate RMSE": h.yaw_rate_rmse_rad_s,
+        }
+        for which, h in ((w, res.held_out[w]) for w in ("nominal", "fitted"))
+    ]
 
 
 def cmd_twin_fit(args: argparse.Namespace, cfg: Config) -> int:
@@ -61,29 +61,29 @@ def cmd_twin_fit(args: argparse.Namespace, cfg: Config) -> int:
     params = [p.strip() for p in args.params.split(",")] if args.params else None
     res = fit_and_write(args.runs, cfg, args.out, args.backend, params, args.train_fraction, args.window, args.force)
     if args.json:
-        print(to_json(res))
+        print(to_json(res.to_json()))
         return 0
-    for w in res["warnings"]:
+    for w in res.warnings:
         print(f"warning: {w}", file=sys.stderr)
     print(
-        f"{res['backend']} twin of {res['vehicle']} fitted on the first {res['train_fraction']:.0%} of "
-        f"{len(res['runs'])} run(s) ({res['fit']['residuals']} residuals, {res['fit']['evaluations']} evaluations)"
+        f"{res.backend} twin of {res.vehicle} fitted on the first {res.train_fraction:.0%} of "
+        f"{len(res.runs)} run(s) ({res.fit.residuals} residuals, {res.fit.evaluations} evaluations)"
     )
     rows = [
         {
             "parameter": n,
-            "nominal": p["nominal"],
-            "fitted": p["value"],
-            "95% CI": f"{p['ci95'][0]:.4g} .. {p['ci95'][1]:.4g}" if p["ci95"] else "-",
+            "nominal": p.nominal,
+            "fitted": p.value,
+            "95% CI": f"{p.ci95[0]:.4g} .. {p.ci95[1]:.4g}" if p.ci95 else "-",
         }
-        for n, p in res["params"].items()
+        for n, p in res.params.items()
     ]
     print(table(rows))
-    print(f"\nscored on the rest of each run in {res['window_s']:g} s windows:")
+    print(f"\nscored on the rest of each run in {res.window_s:g} s windows:")
     print(table(_held_out_rows(res)))
-    print(f"verdict: {'fitted twin better' if res['fitted_better'] else 'fitted twin NOT better'} ({res['verdict']})")
+    print(f"verdict: {'fitted twin better' if res.fitted_better else 'fitted twin NOT better'} ({res.verdict})")
     print(
-        f"\nwrote {args.out} ({res['written']}); replay with: workbench twin replay RUN.mcap --vehicle {args.out} "
+        f"\nwrote {args.out} ({res.written}); replay with: workbench twin replay RUN.mcap --vehicle {args.out} "
         "--out TWIN.mcap"
     )
     return 0

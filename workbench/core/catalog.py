@@ -178,6 +178,8 @@ def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
     The local catalogue's ``path`` column names the local files."""
     from tqdm import tqdm  # noqa: PLC0415
 
+    if is_uri(str(dest)):
+        raise CatalogError(f"{dest}: pull into a local folder (the source is the URI)")
     store = Store(uri)
     frame = read(uri)
     root = Path(dest)
