@@ -119,13 +119,103 @@ def peaks(path: str | Path, config: Config) -> Column:
     )
 
 
+@dataclass(frozen=True)
+class BandRow:
+    """One indicator of the runs against the paper's pooled band (``against_paper``)."""
+
+    indicator: str
+    paper: tuple[float, float, float]
+    band: tuple[float, float]
+    median: float
+    min: float
+    max: float
+    inside: int
+    judged: bool
+    runs_inside: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class OwnRow:
+    """One indicator of an experiment's runs against that experiment's own Table VI value."""
+
+    indicator: str
+    channel: str
+    paper: float
+    median: float
+    ratio: float
+    within: bool
+    judged: bool
+    same_sign: int
+
+
+@dataclass(frozen=True)
+class Experiment:
+    experiment: int
+    slope_deg: float
+    runs: int
+    rows: tuple[OwnRow, ...]
+
+
+@dataclass(frozen=True)
+class PerExperiment:
+    """The runs judged experiment by experiment (``per_experiment``)."""
+
+    experiments: tuple[Experiment, ...]
+    within_own: int
+    judged_own: int
+    dse_medians: tuple[float, ...]
+    dse_rises: bool
+    dse_rise_pct: float | None  # experiment 1 to 3, against the paper's 3.11 to 5.63 (+81%)
+    paper_dse_rise_pct: float
+
+
+@dataclass(frozen=True)
+class PaperComparison:
+    """Runs' Table VI columns beside the paper's (``against_paper``): the pooled band and, per
+    experiment, each one's own values."""
+
+    runs: int
+    rows: tuple[BandRow, ...]
+    all_judged_inside: int
+    band: float
+    own: PerExperiment
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        own = out.pop("own")
+        return {**out, **own}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> PaperComparison:
+        """Back from ``to_json`` (a result file; a value JSON could not hold is None there)."""
+        own = PerExperiment(
+            tuple(
+                Experiment(e["experiment"], e["slope_deg"], e["runs"], tuple(OwnRow(**r) for r in e["rows"]))
+                for e in d["experiments"]
+            ),
+            d["within_own"],
+            d["judged_own"],
+            tuple(d["dse_medians"]),
+            d["dse_rises"],
+            d["dse_rise_pct"],
+            d["paper_dse_rise_pct"],
+        )
+        rows = tuple(
+            BandRow(
+                **{**r, "paper": tuple(r["paper"]), "band": tuple(r["band"]), "runs_inside": tuple(r["runs_inside"])}
+            )
+            for r in d["rows"]
+        )
+        return cls(d["runs"], rows, d["all_judged_inside"], d["band"], own)
+
+
 def paper_band(channel: str) -> tuple[float, float]:
     """Table VI's range of magnitudes for a channel, widened by ``BAND`` either side."""
     mags = [abs(v) for v in TABLE_VI[channel]]
     return (1.0 - BAND) * min(mags), (1.0 + BAND) * max(mags)
 
 
-def against_paper(cols: list[Column], config: Config) -> dict[str, Any]:
+def against_paper(cols: list[Column], config: Config) -> PaperComparison:
     """Runs' Table VI columns beside the paper's: per indicator the paper's three values, the
     band, the runs' magnitudes (median, min, max) and how many runs fall inside; and how many
     runs have every judged indicator inside."""
@@ -141,25 +231,19 @@ def against_paper(cols: list[Column], config: Config) -> dict[str, Any]:
             inside_all &= ok
         some = bool(np.isfinite(mags).any())
         out_rows.append(
-            {
-                "indicator": label,
-                "paper": list(TABLE_VI[ch]),
-                "band": [lo, hi],
-                "median": float(np.nanmedian(mags)) if some else float("nan"),
-                "min": float(np.nanmin(mags)) if some else float("nan"),
-                "max": float(np.nanmax(mags)) if some else float("nan"),
-                "inside": int(ok.sum()),
-                "judged": ch in JUDGED,
-                "runs_inside": [c.name for c, k in zip(cols, ok, strict=True) if k],
-            }
+            BandRow(
+                indicator=label,
+                paper=TABLE_VI[ch],
+                band=(lo, hi),
+                median=float(np.nanmedian(mags)) if some else float("nan"),
+                min=float(np.nanmin(mags)) if some else float("nan"),
+                max=float(np.nanmax(mags)) if some else float("nan"),
+                inside=int(ok.sum()),
+                judged=ch in JUDGED,
+                runs_inside=tuple(c.name for c, k in zip(cols, ok, strict=True) if k),
+            )
         )
-    return {
-        "runs": len(cols),
-        "rows": out_rows,
-        "all_judged_inside": int(inside_all.sum()),
-        "band": BAND,
-        **per_experiment(cols, config),
-    }
+    return PaperComparison(len(cols), tuple(out_rows), int(inside_all.sum()), BAND, per_experiment(cols, config))
 
 
 def experiment_of(col: Column, config: Config) -> int | None:
@@ -171,7 +255,7 @@ def experiment_of(col: Column, config: Config) -> int | None:
     return None
 
 
-def per_experiment(cols: list[Column], config: Config) -> dict[str, Any]:
+def per_experiment(cols: list[Column], config: Config) -> PerExperiment:
     """Each experiment's runs against that experiment's own Table VI column: per indicator the
     runs' median magnitude, its ratio to the paper's, whether it is within ``BAND`` of it, and
     how many runs peak with the paper's sign; the counted values within (of 5 per experiment
@@ -182,7 +266,7 @@ def per_experiment(cols: list[Column], config: Config) -> dict[str, Any]:
         k = experiment_of(c, config)
         if k is not None:
             groups.setdefault(k, []).append(c)
-    experiments: list[dict[str, Any]] = []
+    experiments: list[Experiment] = []
     for k in sorted(groups):
         runs = groups[k]
         out = []
@@ -194,86 +278,86 @@ def per_experiment(cols: list[Column], config: Config) -> dict[str, Any]:
             med = float(np.nanmedian(np.abs(signed))) if np.isfinite(signed).any() else float("nan")
             ratio = med / abs(paper)
             out.append(
-                {
-                    "indicator": label,
-                    "channel": ch,
-                    "paper": paper,
-                    "median": med,
-                    "ratio": ratio,
-                    "within": bool(abs(ratio - 1.0) <= BAND),
-                    "judged": ch in JUDGED,
-                    "same_sign": int((np.sign(signed) == math.copysign(1.0, paper)).sum()),
-                }
+                OwnRow(
+                    indicator=label,
+                    channel=ch,
+                    paper=paper,
+                    median=med,
+                    ratio=ratio,
+                    within=bool(abs(ratio - 1.0) <= BAND),
+                    judged=ch in JUDGED,
+                    same_sign=int((np.sign(signed) == math.copysign(1.0, paper)).sum()),
+                )
             )
-        experiments.append({"experiment": k, "slope_deg": TABLE_VI["slope_deg"][k - 1], "runs": len(runs), "rows": out})
-    dse = [next(r["median"] for r in e["rows"] if r["channel"] == "dse_max") for e in experiments]
-    return {
-        "experiments": experiments,
-        "within_own": sum(r["within"] for e in experiments for r in e["rows"] if r["judged"]),
-        "judged_own": sum(r["judged"] for e in experiments for r in e["rows"]),
-        "dse_medians": dse,
-        "dse_rises": len(dse) == 3 and dse[0] < dse[1] < dse[2],
-        # how much: experiment 1 to 3, against the paper's 3.11 to 5.63 (+81%)
-        "dse_rise_pct": 100.0 * (dse[2] / dse[0] - 1.0) if len(dse) == 3 else None,
-        "paper_dse_rise_pct": 100.0 * (TABLE_VI["dse_max"][2] / TABLE_VI["dse_max"][0] - 1.0),
-    }
+        experiments.append(Experiment(k, TABLE_VI["slope_deg"][k - 1], len(runs), tuple(out)))
+    dse = [next(r.median for r in e.rows if r.channel == "dse_max") for e in experiments]
+    return PerExperiment(
+        experiments=tuple(experiments),
+        within_own=sum(r.within for e in experiments for r in e.rows if r.judged),
+        judged_own=sum(r.judged for e in experiments for r in e.rows),
+        dse_medians=tuple(dse),
+        dse_rises=len(dse) == 3 and dse[0] < dse[1] < dse[2],
+        dse_rise_pct=100.0 * (dse[2] / dse[0] - 1.0) if len(dse) == 3 else None,
+        paper_dse_rise_pct=100.0 * (TABLE_VI["dse_max"][2] / TABLE_VI["dse_max"][0] - 1.0),
+    )
 
 
-def paper_rows(cmp: dict[str, Any]) -> list[dict[str, str]]:
+def paper_rows(cmp: PaperComparison) -> list[dict[str, str]]:
     """The comparison's rows as text, for a table (plain or markdown)."""
-    n = cmp["runs"]
+    n = cmp.runs
     return [
         {
-            "indicator": r["indicator"],
-            "paper 1 / 2 / 3": " / ".join(number(v, 2) for v in r["paper"]),
-            f"within {BAND:.0%}": f"{number(r['band'][0], 2)}-{number(r['band'][1], 2)}",
-            "runs: median [min-max]": f"{number(r['median'], 2)} [{number(r['min'], 2)}-{number(r['max'], 2)}]",
-            "inside": f"{r['inside']}/{n}" + ("" if r["judged"] else " (not counted)"),
+            "indicator": r.indicator,
+            "paper 1 / 2 / 3": " / ".join(number(v, 2) for v in r.paper),
+            f"within {BAND:.0%}": f"{number(r.band[0], 2)}-{number(r.band[1], 2)}",
+            "runs: median [min-max]": f"{number(r.median, 2)} [{number(r.min, 2)}-{number(r.max, 2)}]",
+            "inside": f"{r.inside}/{n}" + ("" if r.judged else " (not counted)"),
         }
-        for r in cmp["rows"]
+        for r in cmp.rows
     ]
 
 
-def experiment_rows(cmp: dict[str, Any]) -> list[dict[str, str]]:
+def experiment_rows(cmp: PaperComparison) -> list[dict[str, str]]:
     """The per-experiment comparison as text: one row per indicator, a column per experiment
     (the runs' median magnitude against the paper's signed value, and the runs with its sign)."""
-    exps = cmp["experiments"]
+    exps = cmp.own.experiments
     if not exps:
         return []
     out = []
-    for i, r0 in enumerate(exps[0]["rows"]):
-        row = {"indicator": r0["indicator"] + ("" if r0["judged"] else " (not counted)")}
+    for i, r0 in enumerate(exps[0].rows):
+        row = {"indicator": r0.indicator + ("" if r0.judged else " (not counted)")}
         for e in exps:
-            r = e["rows"][i]
-            mark = "yes" if r["within"] else "no"
-            row[f"exp {e['experiment']} ({e['runs']} runs)"] = (
-                f"{number(r['median'], 2)} vs {number(r['paper'], 2)} = {number(r['ratio'], 2)}x {mark}; "
-                f"sign {r['same_sign']}/{e['runs']}"
+            r = e.rows[i]
+            mark = "yes" if r.within else "no"
+            row[f"exp {e.experiment} ({e.runs} runs)"] = (
+                f"{number(r.median, 2)} vs {number(r.paper, 2)} = {number(r.ratio, 2)}x {mark}; "
+                f"sign {r.same_sign}/{e.runs}"
             )
         out.append(row)
     return out
 
 
-def paper_summary(cmp: dict[str, Any]) -> str:
-    text = f"Runs with every counted indicator inside the band: {cmp['all_judged_inside']}/{cmp['runs']}."
-    if cmp["experiments"]:
-        dse = ", ".join(number(v, 2) for v in cmp["dse_medians"])
+def paper_summary(cmp: PaperComparison) -> str:
+    text = f"Runs with every counted indicator inside the band: {cmp.all_judged_inside}/{cmp.runs}."
+    own = cmp.own
+    if own.experiments:
+        dse = ", ".join(number(v, 2) for v in own.dse_medians)
         paper = ", ".join(number(v, 2) for v in TABLE_VI["dse_max"])
-        rise = cmp["dse_rise_pct"]
+        rise = own.dse_rise_pct
         how = (
             ""
             if rise is None
-            else f", {rise:+.0f}% from experiment 1 to 3 against the paper's {cmp['paper_dse_rise_pct']:+.0f}%"
+            else f", {rise:+.0f}% from experiment 1 to 3 against the paper's {own.paper_dse_rise_pct:+.0f}%"
         )
         text += (
             f" Per experiment (median within {BAND:.0%} of its own Table VI value): "
-            f"{cmp['within_own']}/{cmp['judged_own']} counted values; DSE medians {dse} "
-            f"({'rising' if cmp['dse_rises'] else 'not rising'}{how}; the paper's {paper})."
+            f"{own.within_own}/{own.judged_own} counted values; DSE medians {dse} "
+            f"({'rising' if own.dse_rises else 'not rising'}{how}; the paper's {paper})."
         )
     return text
 
 
-def paper_md(cmp: dict[str, Any]) -> str:
+def paper_md(cmp: PaperComparison) -> str:
     """The comparison as a markdown table."""
     rows_ = paper_rows(cmp)
     head = list(rows_[0])

@@ -542,28 +542,26 @@ def table_v_summary(out: dict[str, Any]) -> dict[str, Any]:
 def table_vi_summary(out: dict[str, Any]) -> dict[str, Any]:
     """``analyze peaks --paper --json`` as tables: the pooled band, each experiment against its
     own Table VI value (medians, ratios, signs), the counts and the DSE trend."""
-    from analysis.peaks import experiment_rows, paper_rows, paper_summary  # noqa: PLC0415
+    from analysis.peaks import PaperComparison, experiment_rows, paper_rows, paper_summary  # noqa: PLC0415
 
-    cmp = out["paper"]
-    judged = [r for e in cmp["experiments"] for r in e["rows"] if r["judged"]]
+    cmp = PaperComparison.from_json(out["paper"])
+    own = cmp.own
+    judged = [r for e in own.experiments for r in e.rows if r.judged]
     return {
-        "runs": cmp["runs"],
+        "runs": cmp.runs,
         "band": paper_rows(cmp),
         "per_experiment": experiment_rows(cmp),
-        "within_own": cmp["within_own"],
-        "judged_own": cmp["judged_own"],
-        "all_judged_inside": cmp["all_judged_inside"],
-        "dse_medians": ", ".join(f"{v:.2f}" for v in cmp["dse_medians"]),
-        "dse_trend": "rising" if cmp["dse_rises"] else "not rising",
-        "dse_rise_pct": "-" if cmp["dse_rise_pct"] is None else f"{cmp['dse_rise_pct']:+.0f}",
-        "paper_dse_rise_pct": f"{cmp['paper_dse_rise_pct']:+.0f}",
+        "within_own": own.within_own,
+        "judged_own": own.judged_own,
+        "all_judged_inside": cmp.all_judged_inside,
+        "dse_medians": ", ".join(f"{v:.2f}" for v in own.dse_medians),
+        "dse_trend": "rising" if own.dse_rises else "not rising",
+        "dse_rise_pct": "-" if own.dse_rise_pct is None else f"{own.dse_rise_pct:+.0f}",
+        "paper_dse_rise_pct": f"{own.paper_dse_rise_pct:+.0f}",
         "same_sign_majority": sum(
-            2 * r["same_sign"] > e["runs"]
-            for e in cmp["experiments"]
-            for r in e["rows"]
-            if r["judged"] and r["channel"] != "dse_max"
+            2 * r.same_sign > e.runs for e in own.experiments for r in e.rows if r.judged and r.channel != "dse_max"
         ),
-        "signed_judged": sum(r["channel"] != "dse_max" for r in judged),
+        "signed_judged": sum(r.channel != "dse_max" for r in judged),
         "summary": paper_summary(cmp),
         "warnings": sum(len(c["warnings"]) for c in out["runs"]),
     }

@@ -204,19 +204,20 @@ def test_runs_against_table_vi_count_what_is_inside_its_band() -> None:
         return Column(f"{name}.mcap", vals)
 
     cmp = against_paper([col("a", -6.0, 0.5), col("b", 5.0, 0.5), col("c", 14.0, 3.0)], cfg)
-    by = {r["indicator"]: r for r in cmp["rows"]}
+    by = {r.indicator: r for r in cmp.rows}
     yaw, lateral = by[labels[1]], by[labels[4]]
-    assert yaw["inside"] == 2 and yaw["runs_inside"] == ["a", "c"] and yaw["median"] == pytest.approx(6.0)
-    assert lateral["inside"] == 2 and not lateral["judged"]
-    assert cmp["all_judged_inside"] == 2  # b's yaw is below; c's lateral g is not counted
+    assert yaw.inside == 2 and yaw.runs_inside == ("a", "c") and yaw.median == pytest.approx(6.0)
+    assert lateral.inside == 2 and not lateral.judged
+    assert cmp.all_judged_inside == 2  # b's yaw is below; c's lateral g is not counted
 
 
 def test_runs_against_table_vi_per_experiment_by_their_slope() -> None:
     """A run is one of the paper's experiments by its signed slope (9, -7, -6 deg, within 0.5 deg)
     and is judged against that experiment's own column: medians within 25% of its value, the runs
     that peak with its sign, and whether the DSE medians rise from experiment 1 to 3."""
-    from analysis.peaks import Column, against_paper, experiment_rows, paper_md  # noqa: PLC0415
+    from analysis.peaks import Column, PaperComparison, against_paper, experiment_rows, paper_md  # noqa: PLC0415
     from workbench.core.config import TABLE_VI  # noqa: PLC0415
+    from workbench.core.text import to_json  # noqa: PLC0415
 
     cfg = Config()
     order = ("slope_deg", "a_rx", "a_ry", "a_rz", "a_x", "a_y", "a_z", "dse_max")
@@ -233,15 +234,17 @@ def test_runs_against_table_vi_per_experiment_by_their_slope() -> None:
         col("flat", 0, {"slope_deg": 0.0}),  # no experiment's slope: the band only
     ]
     cmp = against_paper(cols, cfg)
-    assert cmp["runs"] == 4 and [e["runs"] for e in cmp["experiments"]] == [1, 1, 1]
-    assert (cmp["within_own"], cmp["judged_own"]) == (13, 15)
-    by = {(e["experiment"], r["channel"]): r for e in cmp["experiments"] for r in e["rows"]}
-    assert by[(1, "a_rx")]["ratio"] == pytest.approx(0.5) and not by[(1, "a_rx")]["within"]
-    assert by[(2, "a_ry")]["within"] and by[(2, "a_ry")]["same_sign"] == 0 and by[(1, "a_ry")]["same_sign"] == 1
-    assert cmp["dse_medians"] == pytest.approx([3.11, 4.29, 1.3 * 5.63]) and cmp["dse_rises"]
+    own = cmp.own
+    assert cmp.runs == 4 and [e.runs for e in own.experiments] == [1, 1, 1]
+    assert (own.within_own, own.judged_own) == (13, 15)
+    by = {(e.experiment, r.channel): r for e in own.experiments for r in e.rows}
+    assert by[(1, "a_rx")].ratio == pytest.approx(0.5) and not by[(1, "a_rx")].within
+    assert by[(2, "a_ry")].within and by[(2, "a_ry")].same_sign == 0 and by[(1, "a_ry")].same_sign == 1
+    assert own.dse_medians == pytest.approx([3.11, 4.29, 1.3 * 5.63]) and own.dse_rises
     assert len(experiment_rows(cmp)) == 7 and "13/15 counted values" in paper_md(cmp)
+    assert PaperComparison.from_json(json.loads(to_json(cmp))) == cmp  # a result file reads back the same
     one = against_paper([col("e1", 0, {"dse_max": 2.0}), col("e2", 1, {})], cfg)
-    assert not one["dse_rises"]  # two experiments cannot show the trend
+    assert not one.own.dse_rises  # two experiments cannot show the trend
 
 
 def test_compare_a_run_with_itself_and_with_its_twin(tmp_path: Path, config: Config) -> None:

@@ -82,7 +82,7 @@ def cmd_analyze_peaks(args: argparse.Namespace, cfg: Config) -> int:
         print(f"WARNING: {line}", file=sys.stderr)
     cmp = pk.against_paper(cols, cfg)
     if args.json:
-        print(to_json({"runs": [c.to_json() for c in cols], **({"paper": cmp} if args.paper else {})}))
+        print(to_json({"runs": cols, **({"paper": cmp} if args.paper else {})}))
     elif args.csv:
         print(pk.table_csv(cols))
     elif args.md:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
+from dataclasses import asdict, is_dataclass
 from typing import Any
 
 
@@ -33,7 +34,8 @@ def table(rows: Sequence[dict[str, Any]], columns: Sequence[str] | None = None) 
 
 
 def to_json(obj: Any) -> str:
-    """``obj`` as indented JSON: numpy values as lists, NaN as null, infinities as "inf"/"-inf"."""
+    """``obj`` as indented JSON: a typed result as its ``to_json()`` (another dataclass as its
+    fields), numpy values as lists, NaN as null, infinities as "inf"/"-inf"."""
 
     def default(o: Any) -> Any:
         if hasattr(o, "tolist"):
@@ -43,6 +45,10 @@ def to_json(obj: Any) -> str:
     def clean(o: Any) -> Any:
         if isinstance(o, float) and not math.isfinite(o):
             return None if math.isnan(o) else ("inf" if o > 0 else "-inf")
+        if callable(getattr(o, "to_json", None)) and not isinstance(o, type):
+            return clean(o.to_json())
+        if is_dataclass(o) and not isinstance(o, type):
+            return clean(asdict(o))
         if isinstance(o, dict):
             return {k: clean(v) for k, v in o.items()}
         if isinstance(o, list | tuple):
