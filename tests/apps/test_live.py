@@ -200,8 +200,8 @@ def test_online_dse_agrees_with_the_offline_one(tmp_path: Path, sim_run: Path) -
     cfg = Config()
     out = tmp_path / "replay.mcap"
     rep = run_live(f"replay:{sim_run}@10", out, cfg, status=False)
-    assert rep["stopped_by"] == "end of replay"
-    assert rep["stability"]["lag_s"] == pytest.approx(0.01 * (cfg.analysis.window_samples(0.01) // 2))  # 100 Hz
+    assert rep.stopped_by == "end of replay"
+    assert rep.stability.lag_s == pytest.approx(0.01 * (cfg.analysis.window_samples(0.01) // 2))  # 100 Hz
     with LogReader(out) as r:
         on = r.read_columns("/stability")
         n_imu = r.topics()["/imu"].count
@@ -222,7 +222,7 @@ def test_the_sim_source_and_foxglove(tmp_path: Path) -> None:
     with socket.create_connection(("127.0.0.1", fox.port), timeout=5):
         pass  # the WebSocket server listens on 127.0.0.1
     rep = run_live("sim:field-1@50", tmp_path / "sim.mcap", Config(), status=False, sinks=[fox])
-    assert rep["written"]["/imu"] > 1000 and "/stability" in fox.channels
+    assert rep.written["/imu"] > 1000 and "/stability" in fox.channels
     from workbench.viz.data import load  # noqa: PLC0415
 
     run = load(tmp_path / "sim.mcap", Config())  # the recording carries the sim's scene, so `view` draws it

@@ -128,15 +128,15 @@ def test_a_uri_campaign_takes_runs_from_the_workers_and_pulls_back(tmp_path: Pat
 
     dest = tmp_path / "here"
     got = catalog.pull(uri, dest, progress=False)
-    assert (got["copied"], got["kept"], got["problems"]) == (4, 0, [])
+    assert (got.copied, got.kept, got.problems) == (4, 0, ())
     assert all(doctor(f).ok for f in (dest / "runs").glob("*.mcap"))
     assert all(Path(p).is_relative_to(dest) for p in catalog.read(dest)["path"].to_list())
     victim = sorted((shared / "runs").glob("*.mcap"))[0]
     victim.write_bytes(victim.read_bytes()[:-100])  # damaged on the share after the sweep
     (dest / "runs" / victim.name).unlink()
     got = catalog.pull(uri, dest, progress=False)
-    assert (got["copied"], got["kept"]) == (0, 3)
-    assert [p["run_id"] for p in got["problems"]] == [victim.stem] and "digest" in got["problems"][0]["reason"]
+    assert (got.copied, got.kept) == (0, 3)
+    assert [p.run_id for p in got.problems] == [victim.stem] and "digest" in got.problems[0].reason
     assert not (dest / "runs" / victim.name).exists()
     redo = sweep("paper-500", uri, config, backend="kinematic", workers=1, limit=4, progress=False).rows
     assert [r["run_id"] for r in redo if r.get("redone")] == [victim.stem]  # the sweep redoes it

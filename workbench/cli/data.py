@@ -130,14 +130,11 @@ def cmd_campaign_pull(args: argparse.Namespace, cfg: Config) -> int:
     res = pull(args.uri, args.dest, progress=not args.json)
     if args.json:
         print(to_json(res))
-        return 1 if res["problems"] else 0
-    print(
-        f"{res['uri']} -> {res['dest']}: {res['copied']} runs copied ({res['bytes'] / 1e6:.1f} MB), "
-        f"{res['kept']} already there"
-    )
-    for p in res["problems"]:
-        print(f"not copied: {p['run_id']}: {p['reason']}")
-    return 1 if res["problems"] else 0
+        return 1 if res.problems else 0
+    print(f"{res.uri} -> {res.dest}: {res.copied} runs copied ({res.bytes / 1e6:.1f} MB), {res.kept} already there")
+    for p in res.problems:
+        print(f"not copied: {p.run_id}: {p.reason}")
+    return 1 if res.problems else 0
 
 
 def register(sub: Any, parents: Parents) -> None:

@@ -6,11 +6,14 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from workbench.cli.options import Parents, json_flag, viewer
 from workbench.core.config import Config
 from workbench.core.text import table, to_json
+
+if TYPE_CHECKING:
+    from workbench.live.session import LiveReport
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
     "view": (
@@ -61,19 +64,19 @@ def cmd_view(args: argparse.Namespace, cfg: Config) -> int:
     return 0
 
 
-def _live_report(rep: dict[str, Any]) -> None:
+def _live_report(rep: LiveReport) -> None:
     print(file=sys.stderr)
-    print(f"{rep['output']}: {rep['source']}, {rep['seconds']:.1f} s, stopped by {rep['stopped_by']}")
-    print(table([{"topic": t, "written": n} for t, n in sorted(rep["written"].items())]))
-    q = {k: sum(v.values()) for k, v in rep["quarantined"].items()}
+    print(f"{rep.output}: {rep.source}, {rep.seconds:.1f} s, stopped by {rep.stopped_by}")
+    print(table([{"topic": t, "written": n} for t, n in sorted(rep.written.items())]))
+    q = {k: sum(v.values()) for k, v in rep.quarantined.items()}
     if q:
         print("quarantined: " + ", ".join(f"{k} {n}" for k, n in q.items()))
-    if rep["not_mapped"]:
-        print("not mapped (not written): " + ", ".join(f"{k} {n}" for k, n in rep["not_mapped"].items()))
-    c = rep["clock"]
+    if rep.not_mapped:
+        print("not mapped (not written): " + ", ".join(f"{k} {n}" for k, n in rep.not_mapped.items()))
+    c = rep.clock
     print(
-        f"clock offset {c['offset_s'] if c['offset_s'] is not None else '-'} s, restarts {c['restarts']}; "
-        f"DSE max {rep['stability']['dse_max']:.2f}, alarms {rep['stability']['alarms_raised']}"
+        f"clock offset {c.offset_s if c.offset_s is not None else '-'} s, restarts {c.restarts}; "
+        f"DSE max {rep.stability.dse_max:.2f}, alarms {rep.stability.alarms_raised}"
     )
 
 

@@ -19,6 +19,7 @@ import io
 import math
 import re
 import tempfile
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -171,7 +172,28 @@ def recorded_digests(campaign: str | Path) -> dict[str, str]:
     return {r: d for r, d in zip(df["run_id"].to_list(), df["mcap_sha256"].to_list(), strict=True) if d}
 
 
-def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
+@dataclass(frozen=True)
+class NotPulled:
+    run_id: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class Pulled:
+    """What ``pull`` did: runs copied, runs already there, bytes copied, runs not copied and why."""
+
+    uri: str
+    dest: str
+    copied: int
+    kept: int
+    bytes: int
+    problems: tuple[NotPulled, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def pull(uri: str, dest: str | Path, progress: bool = True) -> Pulled:
     """Copy a URI campaign's runs and catalogue into the local folder ``dest``: every run is
     checked against the digest its catalogue row recorded; a damaged or missing one is not
     copied and is listed with its reason; runs already in ``dest`` with that digest are kept.
@@ -183,23 +205,25 @@ def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
     store = Store(uri)
     frame = read(uri)
     root = Path(dest)
-    rows, problems, copied, kept, nbytes = [], [], 0, 0, 0
+    rows: list[dict[str, Any]] = []
+    problems: list[NotPulled] = []
+    copied, kept, nbytes = 0, 0, 0
     for row in tqdm(frame.to_dicts(), desc="pull", unit="run", disable=None if progress else True):
         path, digest = str(row.get("path") or ""), row.get("mcap_sha256") or row.get("sha256")
         if not path.startswith(store.uri + "/"):
-            problems.append({"run_id": row["run_id"], "reason": f"its path {path!r} is not inside {store.uri}"})
+            problems.append(NotPulled(row["run_id"], f"its path {path!r} is not inside {store.uri}"))
             continue
         name = path[len(store.uri) + 1 :]
         local = root / name
         if local.is_file() and digest and sha256_of(local) == digest:
             kept += 1
         elif not store.exists(name):
-            problems.append({"run_id": row["run_id"], "reason": f"{path} is missing"})
+            problems.append(NotPulled(row["run_id"], f"{path} is missing"))
             continue
         else:
             data = store.read(name)
             if not digest or sha256_of_bytes(data) != digest:
-                problems.append({"run_id": row["run_id"], "reason": f"{path} does not match its catalogue digest"})
+                problems.append(NotPulled(row["run_id"], f"{path} does not match its catalogue digest"))
                 continue
             write_bytes_atomic(local, data)
             copied += 1
@@ -207,7 +231,7 @@ def pull(uri: str, dest: str | Path, progress: bool = True) -> dict[str, Any]:
         rows.append({**row, "path": str(local)})
     if rows:
         merge(root, rows)
-    return {"uri": store.uri, "dest": str(root), "copied": copied, "kept": kept, "bytes": nbytes, "problems": problems}
+    return Pulled(store.uri, str(root), copied, kept, nbytes, tuple(problems))
 
 
 # ============================================================================== the filter

@@ -25,7 +25,7 @@ import math
 import signal
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -155,6 +155,51 @@ class _Take:
                 s.stability(int(st["header.stamp"]), st, alarm)
 
 
+@dataclass(frozen=True)
+class LiveClock:
+    """How the vehicle's clock was put on this machine's: the offset now, every estimate, restarts."""
+
+    offset_s: float | None
+    offsets_s: tuple[float, ...]
+    restarts: int
+    how: str = "vehicle time + min(receive - vehicle) so far; a jump back of more than 1 s restarts the estimate"
+
+
+@dataclass(frozen=True)
+class LiveStability:
+    """The online DSE: its maximum, the alarms raised per level, how far it lags the newest sample."""
+
+    dse_max: float
+    alarms_raised: dict[str, int]
+    lag_s: float
+    derivative: str = "the analysis's Savitzky-Golay slope, at the middle of the newest window (lag_s behind)"
+
+
+@dataclass(frozen=True)
+class LiveReport:
+    """What ``run_live`` recorded: per topic what arrived, was written, quarantined (with the
+    reasons) or not mapped; whether every packet is accounted for; the clock and the alarm."""
+
+    source: str
+    spec: str
+    stopped_by: str
+    seconds: float
+    arrived: dict[str, int]
+    written: dict[str, int]
+    quarantined: dict[str, dict[str, int]]
+    not_mapped: dict[str, int]
+    balanced: bool
+    clock: LiveClock
+    stability: LiveStability
+    output: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        if not self.output:  # the recording's own copy: written before the file is named
+            del out["output"]
+        return out
+
+
 def run_live(
     spec: str,
     out: str | Path,
@@ -165,7 +210,7 @@ def run_live(
     status: bool = True,
     source: Source | None = None,
     latency: list[float] | None = None,
-) -> dict[str, Any]:
+) -> LiveReport:
     """Record ``spec`` to ``out`` until SIGINT/SIGTERM, ``duration_s`` or the end of a replay."""
     src = source or open_source(spec, cfg)
     if src.scenario is not None:
@@ -204,7 +249,7 @@ def run_live(
             s.close()
     shown.show(tally, clock, online, force=True)
     report = _report(src, spec, tally, clock, online, stop["why"], time.monotonic() - start)
-    writer.add_attachment("integrity_report.json", json.dumps(report, indent=1).encode())
+    writer.add_attachment("integrity_report.json", json.dumps(report.to_json(), indent=1).encode())
     if src.scenario is not None:  # a sim: or replay: source knows its terrain and obstacles: `view` draws them
         writer.add_attachment("scenario.json", json.dumps(src.scenario, indent=1).encode())
     writer.add_metadata(
@@ -218,42 +263,34 @@ def run_live(
         },
     )
     path = writer.close()
-    report["output"] = str(path)
-    return report
+    return replace(report, output=str(path))
 
 
 def _report(
     src: Source, spec: str, tally: Tally, clock: Clock, online: OnlineStability, why: str, wall: float
-) -> dict[str, Any]:
+) -> LiveReport:
     quarantined = {k: sum(v.values()) for k, v in tally.quarantined.items()}
     written_from_source = {k: n for k, n in tally.written.items() if k not in ("/stability", "/stability/alarm")}
     arrived = sum(tally.read.values())
     offsets = [*clock.offsets, *([clock.offset] if clock.offset is not None else [])]
-    return {
-        "source": src.name,
-        "spec": spec,
-        "stopped_by": why,
-        "seconds": round(wall, 3),
-        "arrived": tally.read,
-        "written": tally.written,
-        "quarantined": tally.quarantined,
-        "not_mapped": {**tally.not_mapped, **{k: v for k, v in src.unmapped().items() if k not in tally.not_mapped}},
-        # every packet is written (once per contract message), quarantined, or counted as not mapped
-        "balanced": arrived
-        == sum(tally.not_mapped.values()) + sum(quarantined.values()) + _packets_written(tally, written_from_source),
-        "clock": {
-            "offset_s": None if clock.offset is None else clock.offset / 1e9,
-            "offsets_s": [o / 1e9 for o in offsets],
-            "restarts": clock.restarts,
-            "how": "vehicle time + min(receive - vehicle) so far; a jump back of more than 1 s restarts the estimate",
-        },
-        "stability": {
-            "dse_max": online.dse_max,
-            "alarms_raised": online.raised,
-            "derivative": "the analysis's Savitzky-Golay slope, at the middle of the newest window (lag_s behind)",
-            "lag_s": online.lag_s,
-        },
-    }
+    balanced = arrived == sum(tally.not_mapped.values()) + sum(quarantined.values()) + _packets_written(
+        tally, written_from_source
+    )  # every packet is written (once per contract message), quarantined, or counted as not mapped
+    return LiveReport(
+        source=src.name,
+        spec=spec,
+        stopped_by=why,
+        seconds=round(wall, 3),
+        arrived=tally.read,
+        written=tally.written,
+        quarantined=tally.quarantined,
+        not_mapped={**tally.not_mapped, **{k: v for k, v in src.unmapped().items() if k not in tally.not_mapped}},
+        balanced=balanced,
+        clock=LiveClock(
+            None if clock.offset is None else clock.offset / 1e9, tuple(o / 1e9 for o in offsets), clock.restarts
+        ),
+        stability=LiveStability(online.dse_max, online.raised, online.lag_s),
+    )
 
 
 def _packets_written(tally: Tally, written: dict[str, int]) -> int:
