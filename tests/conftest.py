@@ -46,13 +46,22 @@ NOT_FAST = (
     "test_report.py",
     "test_analysis.py",
 )
+# and these tests of quick files, each 10-20 s here: the exhaustive fuzzing and round trips
+NOT_FAST_TESTS = (
+    "test_recover_never_raises_and_never_invents_a_message",
+    "test_every_flipped_bit_is_detected",
+    "test_the_command_table_json_plot_and_a_bad_pitch",
+    "test_every_topic_round_trips_through_rosbags",
+    "test_every_topic_round_trips_through_mcap_ros2",
+    "test_memory_does_not_follow_the_file",
+)
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     rank = {name: i for i, name in enumerate(SLOW_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(SLOW_FIRST)))  # stable: file order kept within
     for item in items:
-        if item.path.name in NOT_FAST:
+        if item.path.name in NOT_FAST or item.name.split("[")[0] in NOT_FAST_TESTS:
             item.add_marker(pytest.mark.slow)
 
 
