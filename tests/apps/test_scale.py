@@ -212,9 +212,11 @@ def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) 
     from sims.sweep import sweep  # noqa: PLC0415
 
     killed = []
+    done = threading.Event()
 
     def kill_one() -> None:
-        for _ in range(200):
+        # until the sweep ends: on a loaded machine the first task may start a minute late
+        while not done.is_set():
             p = subprocess.run(["pkill", "-9", "-f", "ray::simulate_task"], capture_output=True, check=False)
             if p.returncode == 0:
                 killed.append(time.time())
@@ -236,6 +238,7 @@ def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) 
             progress=False,
         ).rows
     finally:
+        done.set()
         ray.shutdown()
         t.join()
     assert killed, "no worker was running a task to kill"
