@@ -42,7 +42,6 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from workbench.behaviour import CANON, behaviour_digest, canon_id
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import read_toml, sha256_of, write_text_atomic
@@ -160,6 +159,7 @@ def inputs_digest(inputs: tuple[str, ...]) -> str | None:
 
 def _canon_id() -> str:
     """Which fixed runs the digests are of (an entry made with another list is not comparable)."""
+    from workbench.behaviour import canon_id  # noqa: PLC0415 - DEFERRED: the fixed runs only when asked
 
     return canon_id()
 
@@ -199,7 +199,6 @@ print(json.dumps({"fingerprint": fingerprint(Config()), "digest": d.digest}))
 def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
     """(fingerprint, digest, commit) of the simulator at ``commit``: today's fixed runs on that
     commit's code, in a temporary git worktree."""
-
     try:
         full = subprocess.run(
             ["git", "-C", str(ROOT), "rev-parse", "--verify", f"{commit}^{{commit}}"],
@@ -241,6 +240,7 @@ def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
 def record_equivalence(workers: int = 2, progress: bool = True, at: str | None = None) -> dict[str, Any]:
     """Digest the simulator (workbench/behaviour.py's fixed runs) and record it under its
     fingerprint: today's code, or the code at commit ``at`` (the commit a document was made at)."""
+    from workbench.behaviour import CANON, behaviour_digest  # noqa: PLC0415 - DEFERRED: runs the simulator
 
     t0 = time.perf_counter()
     last: dict[str, Any] | None = None

@@ -457,7 +457,7 @@ def fitted_is_better(nominal: HeldOut, fitted: HeldOut) -> tuple[bool, str]:
 
 
 def held_out(paths: list[str | Path], cfg: Config, backend: str, logs: list[LogData], window_s: float) -> HeldOut:
-    """Both twins scored on the held-out part of every run: windows pooled over the runs."""
+    """The twin of ``cfg`` scored on the held-out part of every run: windows pooled over the runs."""
     heads: list[float] = []
     ares: list[float] = []
     rates = []
@@ -569,7 +569,6 @@ def compare_twin(
 ) -> TwinComparison:
     """``analyze compare``: the twin against the run, and beside it the nominal (un-fitted) twin
     of the same vehicle, replayed here, when the twin was made with other parameters."""
-
     with LogReader(twin) as r:
         meta = r.metadata().get("run", {})
     with LogReader(run) as r:

@@ -114,7 +114,7 @@ def test_no_import_cycle() -> None:
 # import costs time a caller that does not use them should not pay (measured on this machine,
 # `python -c "import X"`: torch 2-7 s, rerun and matplotlib 1-3 s, polars about 1 s, numba,
 # sqlglot, pyarrow, scipy 0.5-0.7 s), optional extras a bare install lacks, and, reached through
-# first-party modules that import them at the top. The command line's handlers import their
+# first-party modules that import them at the top, or named here. The command line's handlers import their
 # command's modules when the command runs (workbench/cli/), so `workbench --help` stays quick.
 DEFERRED = {
     "torch": "2-7 s; the model extra",
@@ -136,6 +136,9 @@ DEFERRED = {
     "imufusion": "the ingest extra",
     "serial": "the live extra",
     "foxglove": "the live extra",
+    # first-party, named: every command imports workbench.results (its parser lists the specs),
+    # and the fixed runs' process pool and sim writer would add about 34 ms to each start-up
+    "workbench.behaviour": "the simulator's fixed runs, for `results equivalence` and `results check`",
 }
 
 
@@ -159,7 +162,7 @@ def test_imports_wait_only_for_what_costs_time() -> None:
     memo: dict[str, bool] = {}
 
     def costly(name: str, seen: frozenset[str] = frozenset()) -> bool:
-        if name.split(".", maxsplit=1)[0] in DEFERRED:
+        if any(name == d or name.startswith(d + ".") for d in DEFERRED):
             return True
         parts = name.split(".")
         for i in range(1, len(parts) + 1):  # importing a.b.c runs a and a.b too

@@ -67,7 +67,6 @@ def _with_shared(job: tuple[Callable[..., dict[str, Any]], Any, Any]) -> dict[st
 
 def _worker_signals() -> None:
     """A pool worker ignores Ctrl-C: the driver handles it and stops the workers."""
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 

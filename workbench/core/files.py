@@ -42,7 +42,6 @@ def settled(st: os.stat_result, age_s: float = 2.0) -> bool:
     """Whether a file was last written ``age_s`` ago or more: only then can a later rewrite not
     keep its size, inode and (coarse, per clock tick) modification time, so a memo keyed on them
     is safe."""
-
     return time.time_ns() - st.st_mtime_ns > age_s * 1e9
 
 
@@ -106,7 +105,6 @@ def sha256_of_bytes(data: bytes) -> str:
 def pack(folder: str | Path, names: tuple[str, ...] | None = None) -> bytes:
     """The files of ``folder`` (all, or those ``names``) as one uncompressed tar, for a worker
     that cannot see this disk."""
-
     root = Path(folder)
     buf = io.BytesIO()
     with tarfile.open(fileobj=buf, mode="w") as tar:
@@ -123,7 +121,6 @@ _UNPACKED: dict[str, Path] = {}
 def unpack(data: bytes, dest: str | Path | None = None) -> Path:
     """Files packed by ``pack`` under ``dest`` (a fresh temporary folder by default, reused for
     the same bytes within one process); members that would leave it are refused."""
-
     key = sha256_of_bytes(data)
     if dest is None and key in _UNPACKED and _UNPACKED[key].exists():
         return _UNPACKED[key]
@@ -173,7 +170,6 @@ MAX_TOML_BYTES = 16 << 20  # a configuration, manifest or mapping larger than th
 def read_toml(path: str | Path, what: str, error: type[Exception]) -> dict[str, Any]:
     """A TOML file as a table, or one ``error`` naming the file and what is wrong: not a regular
     file, too large, not UTF-8 (with the byte offset), not TOML (with the place), nested too deep."""
-
     problem = path_problem(path)
     if problem is not None:
         raise error(f"{path}: cannot read the {what}: {problem}")

@@ -91,7 +91,6 @@ class Store:
 
     def put(self, name: str, data: bytes) -> str:
         """Write ``data`` under ``name`` atomically and check it by reading it back; returns its URL."""
-
         path = self._path(name)
         parent = path.rsplit("/", 1)[0]
         try:

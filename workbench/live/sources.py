@@ -232,7 +232,6 @@ class WitmotionSource(Source):
 
     def _imu(self, recv: int, a: tuple[int, ...], g: tuple[int, ...], e: tuple[int, ...]) -> Packet:
         """One /imu sample from the counts of a 0x51, 0x52 and 0x53 packet."""
-
         w = self.w
         acc = [v * w.ACC_SCALE * w.G for v in a[:3]]
         gyro = [math.radians(v * w.GYRO_SCALE) for v in g[:3]]

@@ -247,9 +247,26 @@ class _Run:
         net = registry.build(model, len(feats), len(TARGETS), window, mcfg)
         kinds = set(closed_loop.SLOPE_CLASSES.get(slope_class, closed_loop.SLOPE_CLASSES["pooled"]))
         return cls(
-            model, o, cfg, folder, dest, slope_class, manifest, feats, window, st, mcfg, net, Policy(net, st), va,
-            kinds, preset_size(o.preset), [tr.x], [tr.y], list(manifest["sets"][slope_class]["runs"]["train"]),
-        )  # fmt: skip
+            model=model,
+            o=o,
+            cfg=cfg,
+            folder=folder,
+            dest=dest,
+            slope_class=slope_class,
+            manifest=manifest,
+            feats=feats,
+            window=window,
+            st=st,
+            mcfg=mcfg,
+            net=net,
+            policy=Policy(net, st),
+            va=va,
+            kinds=kinds,
+            size=preset_size(o.preset),
+            xs=[tr.x],
+            ys=[tr.y],
+            train_runs=list(manifest["sets"][slope_class]["runs"]["train"]),
+        )
 
     @property
     def y_std(self) -> np.ndarray:

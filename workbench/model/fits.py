@@ -17,7 +17,6 @@ from workbench.model.train import TrainOptions, train
 def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
     """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
     arrives as bytes and the model folder goes back as bytes."""
-
     keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
     if dataset_tar is None:
         m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)

@@ -75,7 +75,6 @@ def verified_session(ck: Checkpoint, path: Path) -> Any:
     its metadata must name the same model, features, window, statistics and training runs, and
     its outputs on a fixed probe input must match the checkpoint's own (torch) to 1e-3 rad/s.
     ``None`` without onnxruntime; anything else is one ``ModelError`` line."""
-
     try:
         sess = session(path)
     except Exception as err:  # onnxruntime raises its own types for a damaged file

@@ -38,7 +38,6 @@ def _free(bind: str, port: int) -> bool:
 
 def _viewer_binary() -> str:
     """The rerun binary that rerun-sdk ships (what ``python -m rerun_cli`` would start)."""
-
     spec = importlib.util.find_spec("rerun_cli")
     if spec is None or not spec.submodule_search_locations:
         raise ViewError(" needs the rerun CLI: pip install 'tracked-workbench[viz]'", param="serve_web")
@@ -144,7 +143,6 @@ def serve_until_interrupted(
 
 def stop_server(proc: subprocess.Popen[bytes]) -> None:
     """Stop a server from ``serve`` and the viewer process it started."""
-
     for sig, wait in ((signal.SIGTERM, 10.0), (signal.SIGKILL, 5.0)):
         try:
             os.killpg(proc.pid, sig)
