@@ -135,9 +135,9 @@ def dagger_round(quick: bool) -> tuple[float, float, float, int]:
             first_epochs=3 if quick else 60,
         )
         m = dagger(ds, "attention_lstm", Path(d) / "dagger", opts, progress=False)
-    r1 = m["rounds"][1]
+    r1 = m.rounds[1]
     torch.set_num_threads(1)
-    return r1["rollout_seconds"] + r1["train_seconds"], r1["rollout_seconds"], r1["train_seconds"], r1["train_windows"]
+    return r1.rollout_seconds + r1.train_seconds, r1.rollout_seconds, r1.train_seconds, r1.train_windows
 
 
 def row(

@@ -71,11 +71,11 @@ def main() -> int:
         rows.append(
             {
                 "seed": seed,
-                "selection r0/r1/r2 (of 20)": "/".join(str(r["select"]["successes"]) for r in m["rounds"]),
+                "selection r0/r1/r2 (of 20)": "/".join(str(r.select["successes"]) for r in m.rounds),
                 f"held-out r0/r1/r2 (of {HELD_OUT})": "/".join(
-                    str(held[k]["model"]["successes"]) for k in ("r0", "r1", "r2")
+                    str(held[k].drivers["model"].successes) for k in ("r0", "r1", "r2")
                 ),
-                "handed out": f"round {m['chosen_round']}: {held['out']['model']['successes']}",
+                "handed out": f"round {m.chosen_round}: {held['out'].drivers['model'].successes}",
                 "seconds": round(time.perf_counter() - t0),
             }
         )

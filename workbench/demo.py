@@ -130,14 +130,14 @@ def _train_models(ds: Path, config: Config, quick: bool) -> list[dict[str, Any]]
         m = train(ds, name, opts, config=config, progress=True)
         rows.append(
             {
-                "model": m["label"],
-                "test ARE %": m["test"]["are_pct"],
-                "test loss": m["test"]["loss"],
-                "test MAE rad/s": m["test"]["mae"],
-                "test RMSE rad/s": m["test"]["rmse"],
-                "epochs": m["epochs_run"],
-                "train s": m["train_seconds"],
-                "checkpoint": m["checkpoint"],
+                "model": m.label,
+                "test ARE %": m.test["are_pct"],
+                "test loss": m.test["loss"],
+                "test MAE rad/s": m.test["mae"],
+                "test RMSE rad/s": m.test["rmse"],
+                "epochs": m.epochs_run,
+                "train s": m.train_seconds,
+                "checkpoint": m.checkpoint,
             }
         )
     return sorted(rows, key=lambda r: r["test ARE %"])

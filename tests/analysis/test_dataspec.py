@@ -221,7 +221,7 @@ def test_a_cloned_turtlebot_driver_beats_the_constant_action_and_a_data_set_with
 
     ds = export(field, "tb3-train", spec=EXAMPLES / "turtlebot3.toml")
     m = train(ds, "ridge", TrainOptions(), out=tmp_path / "ridge", progress=False)
-    res = score(m["checkpoint"], ds)
+    res = score(m.checkpoint, ds)
     for k in ("are_pct", "mae_cmd_wz_radps"):
         assert res.scores[k] < res.baseline[k], k
         assert res.better_than_baseline[k], res.intervals[k]
@@ -239,7 +239,7 @@ def test_a_cloned_driver_drives_the_twin_from_held_out_start_states(field: Path,
 
     ds = export(field, "tb3-twin", spec=EXAMPLES / "turtlebot3-twin.toml")
     m = train(ds, "ridge", TrainOptions(), out=tmp_path / "ridge", progress=False)
-    res = evaluate(m["checkpoint"], "turtlebot3-burger", ds).to_json()
+    res = evaluate(m.checkpoint, "turtlebot3-burger", ds).to_json()
     (row,) = res["table"]
     assert row["steps"] > 50 and row["path_m"] > 0.5
     assert row["replay_end_m"] < 0.25 * row["path_m"]  # the twin replaying the record stays near it
@@ -247,7 +247,7 @@ def test_a_cloned_driver_drives_the_twin_from_held_out_start_states(field: Path,
     full = export(field, "tb3-scan", spec=EXAMPLES / "turtlebot3.toml")
     m2 = train(full, "ridge", TrainOptions(), out=tmp_path / "r2", progress=False)
     with pytest.raises(ModelError, match=r"the twin cannot compute the observation\(s\) accel_x_mps2"):
-        evaluate(m2["checkpoint"], "turtlebot3-burger", full)
+        evaluate(m2.checkpoint, "turtlebot3-burger", full)
 
 
 @needs_field_logs

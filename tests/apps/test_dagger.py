@@ -48,21 +48,22 @@ def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> N
         train=TrainOptions(epochs=10, patience=3, lr=0.005, batch=64, stride=2),
     )
     m = dagger(ds, "bp", tmp_path / "dg", opts, cfg, slope_class="updown", progress=False)
-    rounds = m["rounds"]
-    assert [r["round"] for r in rounds] == [0, 1, 2] and rounds[1]["beta"] == 0.5 and rounds[2]["beta"] == 0.25
-    assert rounds[2]["train_windows"] > rounds[1]["train_windows"] > rounds[0]["train_windows"]
-    assert rounds[1]["learned_steps"] > 0  # the model really drove part of the rollouts
-    assert rounds[2]["learned_steps"] > rounds[1]["learned_steps"]  # and more of them as beta decays
+    rounds = m.rounds
+    assert [r.round for r in rounds] == [0, 1, 2] and rounds[1].beta == 0.5 and rounds[2].beta == 0.25
+    assert rounds[2].train_windows > rounds[1].train_windows > rounds[0].train_windows
+    assert rounds[1].learned_steps > 0  # the model really drove part of the rollouts
+    assert rounds[2].learned_steps > rounds[1].learned_steps  # and more of them as beta decays
     for r in rounds[1:]:
-        assert r["new_windows"] == r["train_windows"] - rounds[r["round"] - 1]["train_windows"]
-        assert np.isfinite(r["on_policy_before"]["loss"]) and sum(r["episode_outcomes"].values()) == 30
-    assert all(r["select"]["runs"] == 20 for r in rounds)
+        assert r.new_windows == r.train_windows - rounds[r.round - 1].train_windows
+        assert np.isfinite(r.on_policy_before["loss"]) and sum(r.episode_outcomes.values()) == 30
+    assert all(r.select["runs"] == 20 for r in rounds)
     saved = json.loads((tmp_path / "dg" / "metrics.json").read_text())
     assert len(saved["rounds"]) == 3 and all(Path(r["checkpoint"]).is_file() for r in saved["rounds"])
     ck = load(tmp_path / "dg")
-    best = max(r["select"]["successes"] for r in rounds)
-    assert rounds[m["chosen_round"]]["select"]["successes"] == best  # the selection scenes choose the model
-    assert ck.meta["dagger"]["round"] == m["chosen_round"]
+    best = max(r.select["successes"] for r in rounds)
+    assert m.chosen_round is not None and rounds[m.chosen_round].select["successes"] == best  # selection chooses
+    assert ck.meta["dagger"]["round"] == m.chosen_round
+    assert saved == json.loads(json.dumps(m.to_json()))
     assert any(r.startswith("dagger-r1-") for r in load(tmp_path / "dg" / "round-2").meta["train_runs"])
     # Learning, on scenes neither the data set, the rollouts nor the selection used.
     held = {
@@ -71,5 +72,5 @@ def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> N
         )
         for name, path in (("round 0", tmp_path / "dg" / "round-0"), ("DAgger", tmp_path / "dg"))
     }
-    before, after = (held[k]["model"]["successes"] for k in ("round 0", "DAgger"))
+    before, after = (held[k].drivers["model"].successes for k in ("round 0", "DAgger"))
     assert after >= before + 5, (before, after)

@@ -35,7 +35,7 @@ from workbench.model.closed_loop import wilson
 from workbench.model.policy import LearnedController
 from workbench.model.table_v import evaluate as table_v
 from workbench.model.table_v import interval
-from workbench.model.train import TrainOptions, train
+from workbench.model.train import Trained, TrainOptions, train
 
 QUICK = TrainOptions(slope_class="updown", epochs=3, stride=5, patience=2)
 
@@ -50,7 +50,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def trained(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
+def trained(dataset: Path, tmp_path_factory: pytest.TempPathFactory) -> Trained:
     return train(dataset, "attention_lstm", QUICK, out=tmp_path_factory.mktemp("att"), progress=False)
 
 
@@ -80,12 +80,12 @@ def test_lookup_is_table_i() -> None:
     assert net(torch.full((1, 10, 12), 5.0))[0].tolist() == pytest.approx([5.5, 5.5])
 
 
-def test_training_writes_a_safe_checkpoint_onnx_and_metrics(trained: dict, dataset: Path) -> None:
+def test_training_writes_a_safe_checkpoint_onnx_and_metrics(trained: Trained, dataset: Path) -> None:
     m = trained
-    folder = Path(m["checkpoint"]).parent
-    assert json.loads((folder / "metrics.json").read_text())["test"] == m["test"]
-    assert 1 <= m["epochs_run"] <= 3 and m["history"] and m["test_windows"] > 0
-    assert set(m["test"]) == {"are_pct", "loss", "mae", "rmse"} and m["test"]["are_pct"] > 0
+    folder = Path(m.checkpoint).parent
+    assert json.loads((folder / "metrics.json").read_text()) == json.loads(json.dumps(m.to_json()))
+    assert 1 <= m.epochs_run <= 3 and m.history and m.test_windows > 0
+    assert set(m.test) == {"are_pct", "loss", "mae", "rmse"} and m.test["are_pct"] > 0
     # plain tensors and values only: the strict loader reads it
     raw = torch.load(folder / "model.pt", weights_only=True)
     assert raw["format"] == "tracked-workbench/checkpoint" and raw["meta"]["features"] == list(FEATURES)
@@ -107,18 +107,18 @@ def test_training_is_deterministic_per_seed(dataset: Path, tmp_path: Path) -> No
     a = train(dataset, "gru", QUICK, out=tmp_path / "a", progress=False)
     b = train(dataset, "gru", QUICK, out=tmp_path / "b", progress=False)
     c = train(dataset, "gru", TrainOptions(**{**QUICK.__dict__, "seed": 1}), out=tmp_path / "c", progress=False)
-    assert a["history"] == b["history"] and a["test"] == b["test"]
-    assert a["history"] != c["history"]
+    assert a.history == b.history and a.test == b.test
+    assert a.history != c.history
 
 
 def test_ridge_beats_the_memoryless_lookup_on_validation(dataset: Path, tmp_path: Path) -> None:
     r = train(dataset, "ridge", QUICK, out=tmp_path / "r", progress=False)
     lk = train(dataset, "lookup", QUICK, out=tmp_path / "l", progress=False)
-    assert r["fit"]["lambda"] in registry.spec("ridge").config().lambdas
-    assert r["val"]["loss"] < lk["val"]["loss"]
+    assert r.fit["lambda"] in registry.spec("ridge").config().lambdas
+    assert r.val["loss"] < lk.val["loss"]
 
 
-def test_hostile_and_broken_checkpoints_give_one_line(trained: dict, tmp_path: Path) -> None:
+def test_hostile_and_broken_checkpoints_give_one_line(trained: Trained, tmp_path: Path) -> None:
     marker = tmp_path / "pwned"
 
     class Payload:
@@ -140,7 +140,7 @@ def test_hostile_and_broken_checkpoints_give_one_line(trained: dict, tmp_path: P
     torch.save({"weights": torch.zeros(3)}, foreign)
     with pytest.raises(ModelError, match="not a workbench checkpoint"):
         load(foreign)
-    good = Path(trained["checkpoint"]).read_bytes()
+    good = Path(trained.checkpoint).read_bytes()
     cut = tmp_path / "cut.pt"
     cut.write_bytes(good[: len(good) // 2])
     with pytest.raises(ModelError):
@@ -149,7 +149,7 @@ def test_hostile_and_broken_checkpoints_give_one_line(trained: dict, tmp_path: P
         z.writestr("hello.txt", "not a model")
     with pytest.raises(ModelError):
         load(cut.with_name("x.zip"))
-    ck = load(trained["checkpoint"])
+    ck = load(trained.checkpoint)
     manifest = {"features": [*FEATURES[:11], "speed"], "targets": list(TARGETS), "window": 10, "rate_hz": 20.0}
     with pytest.raises(ModelError, match="differ from the checkpoint's"):
         check_features(ck, manifest, "data set X")
@@ -216,19 +216,19 @@ def test_echo_memory_by_hand() -> None:
     assert since == SINCE_ECHO_CAP_S and turned == pytest.approx(6.0 - 2 * math.pi)  # wrapped
 
 
-def test_closed_loop_and_wilson(trained: dict) -> None:
+def test_closed_loop_and_wilson(trained: Trained) -> None:
     assert wilson(0, 10) == pytest.approx((0.0, 0.2775), abs=1e-4)
     assert wilson(10, 10) == pytest.approx((0.7225, 1.0), abs=1e-4)
     lo, hi = wilson(45, 50)
     assert lo < 0.9 < hi
-    res = closed_loop(trained["checkpoint"], "paper-500", runs=3, backend="kinematic", workers=1, progress=False)
-    assert res["runs"] == 3 and res["model"]["runs"] == res["expert"]["runs"] == 3
-    used = set(load(trained["checkpoint"]).meta["train_runs"])
-    assert not used & {e["run_id"] for e in res["episodes"]}
-    assert {e["slope_kind"] for e in res["episodes"]} <= {"flat", "uphill", "downhill"}
-    ctl = LearnedController(trained["checkpoint"])
+    res = closed_loop(trained.checkpoint, "paper-500", runs=3, backend="kinematic", workers=1, progress=False)
+    assert res.runs == 3 and res.drivers["model"].runs == res.drivers["expert"].runs == 3
+    used = set(load(trained.checkpoint).meta["train_runs"])
+    assert not used & {e["run_id"] for e in res.episodes}
+    assert {e["slope_kind"] for e in res.episodes} <= {"flat", "uphill", "downhill"}
+    ctl = LearnedController(trained.checkpoint)
     assert ctl.engine == "onnx"
-    assert LearnedController(trained["checkpoint"], engine="torch").engine == "torch"
+    assert LearnedController(trained.checkpoint, engine="torch").engine == "torch"
 
 
 def test_table_v_small(dataset: Path, tmp_path: Path) -> None:
@@ -242,24 +242,25 @@ def test_table_v_small(dataset: Path, tmp_path: Path) -> None:
         out=tmp_path,
         progress=False,
     )
-    row = res["table"]["updown"]["bp"]["are_pct"]
+    row = res.table["updown"]["bp"]["are_pct"]
     assert row["ci95"][0] <= row["mean"] <= row["ci95"][1] and len(row["values"]) == 2
-    assert res["table"]["all"]["ridge"]["mae"]["mean"] == pytest.approx(res["table"]["updown"]["ridge"]["mae"]["mean"])
-    md = Path(res["markdown"]).read_text()
+    assert res.table["all"]["ridge"]["mae"]["mean"] == pytest.approx(res.table["updown"]["ridge"]["mae"]["mean"])
+    assert json.loads((tmp_path / "table-v.json").read_text()) == json.loads(json.dumps(res.to_json()))
+    md = Path(res.markdown).read_text()
     assert "| BP (MLP) |" in md and "34.11" in md
-    for f in res["figures"]:
+    for f in res.figures:
         assert Path(f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert interval([1.0, 2.0, 3.0])["ci95"] == pytest.approx([2 - 2.484, 2 + 2.484], abs=1e-3)
 
 
-def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) -> None:
+def test_scoring_a_checkpoint_checks_the_data_set(trained: Trained, dataset: Path) -> None:
     from workbench.model.train import score  # noqa: PLC0415
 
-    again = score(trained["checkpoint"], dataset, "test")
-    assert again.scores["are_pct"] == pytest.approx(trained["test"]["are_pct"], rel=1e-5)
+    again = score(trained.checkpoint, dataset, "test")
+    assert again.scores["are_pct"] == pytest.approx(trained.test["are_pct"], rel=1e-5)
     other = export(dataset.parent.parent, "w8", window=8, rate_hz=20.0)
     with pytest.raises(ModelError, match="windows of 8 steps"):
-        score(trained["checkpoint"], other)
+        score(trained.checkpoint, other)
     p = subprocess.run(
         [
             sys.executable,
@@ -268,7 +269,7 @@ def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) 
             "evaluate",
             "dataset",
             "--model",
-            trained["checkpoint"],
+            trained.checkpoint,
             "--dataset",
             str(other),
         ],
@@ -279,11 +280,11 @@ def test_scoring_a_checkpoint_checks_the_data_set(trained: dict, dataset: Path) 
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "windows of 8 steps" in p.stderr
 
 
-def test_a_foreign_or_garbage_onnx_never_drives(trained: dict, dataset: Path, tmp_path: Path) -> None:
+def test_a_foreign_or_garbage_onnx_never_drives(trained: Trained, dataset: Path, tmp_path: Path) -> None:
     """model.onnx is checked against the checkpoint beside it before it drives."""
     import shutil  # noqa: PLC0415
 
-    own = Path(trained["checkpoint"]).parent
+    own = Path(trained.checkpoint).parent
     assert LearnedController(own / "model.pt").engine == "onnx"  # its own export passes
     garbage = tmp_path / "garbage"
     shutil.copytree(own, garbage)
@@ -293,7 +294,8 @@ def test_a_foreign_or_garbage_onnx_never_drives(trained: dict, dataset: Path, tm
     other = train(dataset, "gru", QUICK, out=tmp_path / "gru", progress=False)
     foreign = tmp_path / "foreign"
     shutil.copytree(own, foreign)
-    shutil.copy(Path(other["onnx"]), foreign / "model.onnx")
+    assert other.onnx is not None
+    shutil.copy(Path(other.onnx), foreign / "model.onnx")
     with pytest.raises(ModelError, match="not the export of"):
         LearnedController(foreign / "model.pt")
     p = subprocess.run(
@@ -341,7 +343,7 @@ def test_every_network_learns_more_than_a_constant(dataset: Path, tmp_path: Path
             out=tmp_path / name,
             progress=False,
         )
-        assert m["val"]["loss"] < 0.6 * constant, (name, m["val"]["loss"], constant)
+        assert m.val["loss"] < 0.6 * constant, (name, m.val["loss"], constant)
 
 
 def test_extras_go_from_the_export_through_training_and_dagger_to_the_driver(dataset: Path) -> None:
@@ -362,7 +364,7 @@ def test_extras_go_from_the_export_through_training_and_dagger_to_the_driver(dat
         assert z["features"].shape[1] == 14 and z["features"][0, 12] == SINCE_ECHO_CAP_S
     ck = load(out)
     assert ck.features == [*FEATURES, *EXTRAS] and ck.meta["trigger_distance_m"] == 1.5
-    assert m["rounds"][1]["select"]["runs"] == 1  # the checkpoint with extras drove the selection scene
+    assert m.rounds[1].select["runs"] == 1  # the checkpoint with extras drove the selection scene
     ctl = LearnedController(out)
     assert ctl.stream.order == list(range(14))
     with pytest.raises(ModelError, match="has other input features"):
@@ -386,7 +388,7 @@ def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_
     dagger(dataset, "gru", tmp_path / "cut", replace(opts, rounds=1), Config(), slope_class="updown", progress=False)
     assert (tmp_path / "cut" / "round-1" / "episodes.npz").is_file()
     resumed = dagger(dataset, "gru", tmp_path / "cut", opts, Config(), slope_class="updown", progress=False)
-    assert [r["train_windows"] for r in resumed["rounds"]] == [r["train_windows"] for r in whole["rounds"]]
+    assert [r.train_windows for r in resumed.rounds] == [r.train_windows for r in whole.rounds]
     a, b = load(tmp_path / "whole").state, load(tmp_path / "cut").state
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(ModelError, match=r"holds another DAgger run \(different --beta\)"):
@@ -394,7 +396,7 @@ def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_
     # Round 0 from a checkpoint already trained: no training, and the rounds after it as before.
     first = str(tmp_path / "whole" / "round-0" / "model.pt")
     init = dagger(dataset, "gru", tmp_path / "init", replace(opts, rounds=1, init=first), Config(), "updown", False)
-    assert init["rounds"][0]["epochs_run"] == 0
+    assert init.rounds[0].epochs_run == 0
     for r in ("round-0", "round-1"):
         a, b = load(tmp_path / "whole" / r).state, load(tmp_path / "init" / r).state
         assert all(torch.equal(a[k], b[k]) for k in a), r
@@ -402,19 +404,20 @@ def test_an_interrupted_dagger_run_resumes_to_the_same_model(dataset: Path, tmp_
         dagger(dataset, "lstm", tmp_path / "bad", replace(opts, init=first), Config(), "updown", progress=False)
 
 
-def test_closed_loop_reports_breakdowns_and_the_dse_margin(trained: dict) -> None:
+def test_closed_loop_reports_breakdowns_and_the_dse_margin(trained: Trained) -> None:
     from workbench.model.closed_loop import markdown  # noqa: PLC0415
 
-    res = closed_loop(trained["checkpoint"], "paper-500", runs=4, backend="kinematic", workers=1, progress=False)
+    res = closed_loop(trained.checkpoint, "paper-500", runs=4, backend="kinematic", workers=1, progress=False)
     for d in ("model", "expert"):
-        s = res[d]
-        assert sum(b["runs"] for b in s["by_slope"].values()) == 4 == sum(b["runs"] for b in s["by_condition"].values())
-        assert s["dse_margin"]["max"] == pytest.approx(s["dse_max"]["max"] / 7.26)
+        s = res.drivers[d]
+        assert sum(b["runs"] for b in s.by_slope.values()) == 4 == sum(b["runs"] for b in s.by_condition.values())
+        assert s.dse_margin is not None and s.dse_max is not None
+        assert s.dse_margin["max"] == pytest.approx(s.dse_max["max"] / 7.26)
     md = markdown(res)
     assert "DSE margin" in md and "| slope kind |" in md and "| condition |" in md
-    assert "model_above_critical_where_expert_below" in res
-    hard = closed_loop(trained["checkpoint"], "hard-300", runs=2, backend="kinematic", workers=1, progress=False)
-    assert hard["runs"] == 2 and {e["slope_kind"] for e in hard["episodes"]} <= {"flat", "uphill", "downhill"}
+    assert "model_above_critical_where_expert_below" in res.to_json()
+    hard = closed_loop(trained.checkpoint, "hard-300", runs=2, backend="kinematic", workers=1, progress=False)
+    assert hard.runs == 2 and {e["slope_kind"] for e in hard.episodes} <= {"flat", "uphill", "downhill"}
 
 
 def test_tune_chooses_on_validation_and_table_v_takes_the_choice(dataset: Path, tmp_path: Path) -> None:
@@ -423,11 +426,11 @@ def test_tune_chooses_on_validation_and_table_v_takes_the_choice(dataset: Path, 
     from workbench.model.tune import parse_grid, tune  # noqa: PLC0415
 
     res = tune(dataset, "bp", parse_grid(["hidden=4,32"]), QUICK, workers=2, out=tmp_path / "t", progress=False)
-    vals = {r["settings"]["hidden"]: r["val_are_pct"] for r in res["trials"]}
-    assert res["best"]["val_are_pct"] == min(vals.values()) and res["set"].startswith("bp:hidden=")
-    for r in res["trials"]:  # no trial keeps a test score to peek at
-        assert "test" not in json.loads((Path(r["folder"]) / "metrics.json").read_text())
-    sizes = {json.loads((Path(r["folder"]) / "metrics.json").read_text())["parameters"] for r in res["trials"]}
+    vals = {r.settings["hidden"]: r.val_are_pct for r in res.trials}
+    assert res.best.val_are_pct == min(vals.values()) and res.set.startswith("bp:hidden=")
+    for r in res.trials:  # no trial keeps a test score to peek at
+        assert "test" not in json.loads((Path(r.folder) / "metrics.json").read_text())
+    sizes = {json.loads((Path(r.folder) / "metrics.json").read_text())["parameters"] for r in res.trials}
     assert len(sizes) == 2  # the setting reached the network
     assert "(chosen)" in (tmp_path / "t" / "tune.md").read_text()
     with pytest.raises(ModelError, match="has no setting 'width'"):
@@ -445,12 +448,12 @@ def test_tune_chooses_on_validation_and_table_v_takes_the_choice(dataset: Path, 
         overrides={"bp": {"hidden": "4", "lr": "0.01"}},
     )
     assert (
-        tv["overrides"] == {"bp": {"hidden": "4", "lr": "0.01"}}
-        and "BP (MLP): hidden=4, lr=0.01" in Path(tv["markdown"]).read_text()
+        tv.overrides == {"bp": {"hidden": "4", "lr": "0.01"}}
+        and "BP (MLP): hidden=4, lr=0.01" in Path(tv.markdown).read_text()
     )
 
 
-def test_degenerate_normalisation_and_a_lying_onnx_are_refused(trained: dict, tmp_path: Path) -> None:
+def test_degenerate_normalisation_and_a_lying_onnx_are_refused(trained: Trained, tmp_path: Path) -> None:
     """A checkpoint whose statistics hold NaN or a zero deviation (no model.onnx beside it), and a
     foreign ONNX graph that carries the real export's metadata: one line each, never a drive."""
     import shutil  # noqa: PLC0415
@@ -458,7 +461,7 @@ def test_degenerate_normalisation_and_a_lying_onnx_are_refused(trained: dict, tm
     import onnx  # noqa: PLC0415
     from onnx import TensorProto, helper  # noqa: PLC0415
 
-    own = Path(trained["checkpoint"]).parent
+    own = Path(trained.checkpoint).parent
     raw = torch.load(own / "model.pt", map_location="cpu", weights_only=True)
     for key, value, said in (("x_std", float("nan"), "NaN"), ("y_std", 0.0, "zero or negative deviation")):
         bad = tmp_path / key
@@ -492,16 +495,16 @@ def test_the_test_set_is_scored_once_unless_asked_again(dataset: Path, tmp_path:
     from workbench.model.closed_loop import TEST_LEDGER, TEST_SEED_BASE  # noqa: PLC0415
 
     m = train(dataset, "ridge", QUICK, out=tmp_path / "ridge", progress=False)
-    ckpt = Path(m["checkpoint"])
+    ckpt = Path(m.checkpoint)
     res = closed_loop(ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True)
-    assert res["scenes"] == "test" and res["seed_base"] == TEST_SEED_BASE["paper-500"]
-    assert res["test_set"] == {"use": 1, "again": False}
+    assert res.scenes == "test" and res.seed_base == TEST_SEED_BASE["paper-500"]
+    assert res.test_set == {"use": 1, "again": False}
     with pytest.raises(ModelError, match="test set is used once"):
         closed_loop(ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True)
     again = closed_loop(
         ckpt, "paper-500", runs=2, backend="kinematic", workers=1, progress=False, test=True, again=True
     )
-    assert again["test_set"] == {"use": 2, "again": True}
+    assert again.test_set == {"use": 2, "again": True}
     ledger = json.loads((ckpt.parent / TEST_LEDGER).read_text())
     assert [u["again"] for u in ledger] == [False, True] and ledger[0]["runs"] == 2
     shutil.rmtree(tmp_path / "ridge")

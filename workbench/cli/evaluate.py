@@ -58,12 +58,10 @@ def cmd_evaluate_table_v(args: argparse.Namespace, cfg: Config) -> int:
         tune_grid=parse_grid(args.tune_grid) if args.tune_grid else None,
     )
     if args.json:
-        print(to_json({k: v for k, v in res.items() if k not in ("per_run_are", "run_slope_deg")}))
+        print(to_json({k: v for k, v in res.to_json().items() if k not in ("per_run_are", "run_slope_deg")}))
         return 0
-    print(Path(res["markdown"]).read_text().split("![")[0].rstrip())
-    print(
-        f"\n{len(res['fits'])} fits in {res['wall_s']:.0f} s; wrote {res['markdown']} and {len(res['figures'])} figures"
-    )
+    print(Path(res.markdown).read_text().split("![")[0].rstrip())
+    print(f"\n{len(res.fits)} fits in {res.wall_s:.0f} s; wrote {res.markdown} and {len(res.figures)} figures")
     return 0
 
 
@@ -149,13 +147,12 @@ def cmd_evaluate_closed_loop(args: argparse.Namespace, cfg: Config) -> int:
     if args.json:
         print(to_json(res))
         return 0
-    which = f"the {res['scenes']} set" if res["scenes"] != "other" else "other scenes"
+    which = f"the {res.scenes} set" if res.scenes != "other" else "other scenes"
     print(
-        f"{res['runs']} scenarios of {res['preset']} ({res['backend']}), {which}: seeds {res['seed_base']}+index, "
-        "model vs expert"
+        f"{res.runs} scenarios of {res.preset} ({res.backend}), {which}: seeds {res.seed_base}+index, model vs expert"
     )
-    if "test_set" in res:
-        ts = res["test_set"]
+    if res.test_set is not None:
+        ts = res.test_set
         print(f"test set use {ts['use']} of this model" + (" (a second look, --again)" if ts["again"] else ""))
     print(closed_loop.markdown(res))
     return 0

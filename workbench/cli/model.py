@@ -63,13 +63,12 @@ def cmd_train(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json(m))
         return 0
     print(
-        f"{m['label']} on {m['slope_class']} ({m['train_windows']} training windows): "
-        f"{m['epochs_run']} epochs (best {m['best_epoch']}), {m['train_seconds']:.1f} s"
+        f"{m.label} on {m.slope_class} ({m.train_windows} training windows): "
+        f"{m.epochs_run} epochs (best {m.best_epoch}), {m.train_seconds:.1f} s"
     )
-    print(table([{"split": s, **{k: m[s][k] for k in ("are_pct", "loss", "mae", "rmse")}} for s in ("val", "test")]))
-    print(
-        f"checkpoint {m['checkpoint']}" + (f", ONNX {m['onnx']}" if m["onnx"] else " (no onnx package: no ONNX export)")
-    )
+    splits = (("val", m.val), ("test", m.test))
+    print(table([{"split": s, **{k: sc[k] for k in ("are_pct", "loss", "mae", "rmse")}} for s, sc in splits]))
+    print(f"checkpoint {m.checkpoint}" + (f", ONNX {m.onnx}" if m.onnx else " (no onnx package: no ONNX export)"))
     return 0
 
 
@@ -90,8 +89,8 @@ def cmd_tune(args: argparse.Namespace, cfg: Config) -> int:
     if args.json:
         print(to_json(res))
         return 0
-    print(Path(res["folder"], "tune.md").read_text().rstrip())
-    print(f"\n{len(res['trials'])} trials in {res['wall_s']:.0f} s; wrote {res['folder']}/tune.md and tune.json")
+    print(Path(res.folder, "tune.md").read_text().rstrip())
+    print(f"\n{len(res.trials)} trials in {res.wall_s:.0f} s; wrote {res.folder}/tune.md and tune.json")
     return 0
 
 
@@ -135,25 +134,25 @@ def cmd_dagger(args: argparse.Namespace, cfg: Config) -> int:
     )
     m = dagger(args.dataset, args.model, args.out, opts, cfg, args.slope_class, progress=not args.json)
     if args.json:
-        rounds = [{k: v for k, v in r.items() if k != "history"} for r in m["rounds"]]
-        print(to_json({k: v for k, v in m.items() if k != "rounds"} | {"rounds": rounds}))
+        rounds = [{k: v for k, v in r.to_json().items() if k != "history"} for r in m.rounds]
+        print(to_json({k: v for k, v in m.to_json().items() if k != "rounds"} | {"rounds": rounds}))
         return 0
     rows = [
         {
-            "round": r["round"],
-            "beta": r["beta"],
-            "episodes": r["episodes"],
-            "train windows": r["train_windows"],
-            "val loss": r["val"]["loss"],
-            "select success": f"{r['select']['successes']}/{r['select']['runs']}" if r["select"] else "-",
-            "rollout s": r["rollout_seconds"],
-            "train s": r["train_seconds"],
+            "round": r.round,
+            "beta": r.beta,
+            "episodes": r.episodes,
+            "train windows": r.train_windows,
+            "val loss": r.val["loss"],
+            "select success": f"{r.select['successes']}/{r.select['runs']}" if r.select else "-",
+            "rollout s": r.rollout_seconds,
+            "train s": r.train_seconds,
         }
-        for r in m["rounds"]
+        for r in m.rounds
     ]
     print(table(rows))
     print(
-        f"model: {m['checkpoint']} (round {m['chosen_round']}, the best on the selection scenarios; "
+        f"model: {m.checkpoint} (round {m.chosen_round}, the best on the selection scenarios; "
         f"every round under {args.out}/round-N, metrics.json lists them)"
     )
     return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -98,32 +99,86 @@ def _breakdown(rows: list[dict[str, Any]], key: str) -> dict[str, dict[str, int]
     return dict(sorted(out.items(), key=lambda kv: (len(kv[0]), kv[0])))
 
 
-def summarise(rows: list[dict[str, Any]], dse_critical: float = 7.26) -> dict[str, Any]:
+@dataclass(frozen=True)
+class DriverSummary:
+    """One driver's outcomes over the scenes: successes with their Wilson 95% interval, failures
+    by kind, clearance and DSE (``dse_margin``: max DSE / the critical value), per slope kind and
+    condition."""
+
+    runs: int
+    successes: int
+    success_rate: float
+    wilson95: tuple[float, float]
+    collisions: int
+    rollovers: int
+    outcomes: dict[str, int]
+    min_clearance_m: dict[str, float] | None  # min, median
+    dse_max: dict[str, float] | None  # max, median
+    dse_margin: dict[str, float] | None  # max, median
+    by_slope: dict[str, dict[str, int]]  # slope kind -> runs, successes
+    by_condition: dict[str, dict[str, int]]
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "wilson95": list(self.wilson95)}
+
+
+def summarise(rows: list[dict[str, Any]], dse_critical: float = 7.26) -> DriverSummary:
     n = len(rows)
     k = sum(r["outcome"] == "success" for r in rows)
-    lo, hi = wilson(k, n)
     outcomes: dict[str, int] = {}
     for r in rows:
         outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
     clear = [r["min_clearance_m"] for r in rows]
     dse = [r["dse_max"] for r in rows]
-    return {
-        "runs": n,
-        "successes": k,
-        "success_rate": k / n if n else 0.0,
-        "wilson95": [lo, hi],
-        "collisions": outcomes.get("collision", 0),
-        "rollovers": outcomes.get("rollover", 0),
-        "outcomes": outcomes,
-        "min_clearance_m": {"min": min(clear), "median": statistics.median(clear)} if clear else None,
-        "dse_max": {"max": max(dse), "median": statistics.median(dse)} if dse else None,
-        # DSE margin: max DSE / critical (1 = at the critical value)
-        "dse_margin": {"max": max(dse) / dse_critical, "median": statistics.median(dse) / dse_critical}
-        if dse
-        else None,
-        "by_slope": _breakdown(rows, "slope_kind"),
-        "by_condition": _breakdown(rows, "condition"),
-    }
+    return DriverSummary(
+        runs=n,
+        successes=k,
+        success_rate=k / n if n else 0.0,
+        wilson95=wilson(k, n),
+        collisions=outcomes.get("collision", 0),
+        rollovers=outcomes.get("rollover", 0),
+        outcomes=outcomes,
+        min_clearance_m={"min": min(clear), "median": statistics.median(clear)} if clear else None,
+        dse_max={"max": max(dse), "median": statistics.median(dse)} if dse else None,
+        dse_margin={"max": max(dse) / dse_critical, "median": statistics.median(dse) / dse_critical} if dse else None,
+        by_slope=_breakdown(rows, "slope_kind"),
+        by_condition=_breakdown(rows, "condition"),
+    )
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A checkpoint (and the expert) on the scenes ``seed_base + i`` of a preset: each driver's
+    summary, every episode's row, which scene set it was (selection, test or other) and, on the
+    test set, which use of it this was."""
+
+    checkpoint: str
+    preset: str
+    backend: str
+    seed_base: int
+    runs: int
+    drivers: dict[str, DriverSummary]  # "model", "expert" (those that drove)
+    episodes: list[dict[str, Any]]  # per episode and driver: scene, outcome and the run's metrics
+    scenes: str  # selection | test | other
+    test_set: dict[str, Any] | None = None  # {"use": N, "again": bool} on the test set
+    model_above_critical_where_expert_below: int | None = None  # with both drivers
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "checkpoint": self.checkpoint,
+            "preset": self.preset,
+            "backend": self.backend,
+            "seed_base": self.seed_base,
+            "runs": self.runs,
+            **{d: s.to_json() for d, s in self.drivers.items()},
+            "episodes": self.episodes,
+            "scenes": self.scenes,
+        }
+        if self.test_set is not None:
+            out["test_set"] = self.test_set
+        if self.model_above_critical_where_expert_below is not None:
+            out["model_above_critical_where_expert_below"] = self.model_above_critical_where_expert_below
+        return out
 
 
 def evaluate(
@@ -141,7 +196,7 @@ def evaluate(
     pool: Executor | None = None,
     test: bool = False,
     again: bool = False,
-) -> dict[str, Any]:
+) -> ClosedLoop:
     """The model and the expert (``drivers``) on scenarios ``seed_base + i`` of ``preset``.
     ``pool``: an executor to reuse (DAgger's, whose workers are already up); else one is made
     from ``executor``, ``workers`` and ``address`` for this call. ``runs`` defaults to 100
@@ -182,25 +237,19 @@ def evaluate(
     rows = _drive(jobs, shared, pool, executor, workers, address, f"closed loop {preset}" if progress else None)
     by = {d: [r for r in rows if r["driver"] == d] for d in drivers}
     crit = cfg.stability.dse_critical
-    out: dict[str, Any] = {
-        "checkpoint": path,
-        "preset": preset,
-        "backend": backend,
-        "seed_base": seed_base,
-        "runs": len(tasks),
-        **{d: summarise(by[d], crit) for d in drivers},
-        "episodes": rows,
-    }
-    out["scenes"] = "test" if test else ("selection" if seed_base == SELECTION_SEED_BASE else "other")
-    if test:
-        out["test_set"] = _record_use(Path(path).parent, ledger, out, again)
+    scenes = "test" if test else ("selection" if seed_base == SELECTION_SEED_BASE else "other")
+    summaries = {d: summarise(by[d], crit) for d in drivers}
+    above = None
     if set(drivers) == set(DRIVERS):
         model = {(r["index"], r["seed"]): r for r in by["model"]}
         # runs the expert passes below the critical DSE in which the model goes above it
-        out["model_above_critical_where_expert_below"] = sum(
+        above = sum(
             1 for e in by["expert"] if e["dse_max"] <= crit and model[(e["index"], e["seed"])]["dse_max"] > crit
         )
-    return out
+    res = ClosedLoop(path, preset, backend, seed_base, len(tasks), summaries, rows, scenes, None, above)
+    if test:
+        res = replace(res, test_set=_record_use(Path(path).parent, ledger, res, again))
+    return res
 
 
 def _drive(
@@ -228,20 +277,20 @@ def _drive(
     return sorted(rows, key=lambda r: (r["index"], r["seed"], r["driver"]))
 
 
-def _record_use(folder: Path, ledger: list[dict[str, Any]], out: dict[str, Any], again: bool) -> dict[str, Any]:
+def _record_use(folder: Path, ledger: list[dict[str, Any]], res: ClosedLoop, again: bool) -> dict[str, Any]:
     """The test set's use, added to the model's ledger (test-set.json beside the checkpoint)."""
     ledger.append(
         {
-            "preset": out["preset"],
-            "seed_base": out["seed_base"],
-            "runs": out["runs"],
-            "successes": out["model"]["successes"] if "model" in out else None,
+            "preset": res.preset,
+            "seed_base": res.seed_base,
+            "runs": res.runs,
+            "successes": res.drivers["model"].successes if "model" in res.drivers else None,
             "date": time.strftime("%Y-%m-%d", time.gmtime()),
             "again": again,
         }
     )
     write_text_atomic(folder / TEST_LEDGER, json.dumps(ledger, indent=1) + "\n")
-    return {"use": sum(u["preset"] == out["preset"] for u in ledger), "again": again}
+    return {"use": sum(u["preset"] == res.preset for u in ledger), "again": again}
 
 
 def test_uses(ckpt: str | Path) -> list[dict[str, Any]]:
@@ -258,37 +307,38 @@ def test_uses(ckpt: str | Path) -> list[dict[str, Any]]:
     return uses
 
 
-def markdown(result: dict[str, Any]) -> str:
-    def cell(s: dict[str, Any], key: str, sub: str) -> str:
-        return f"{s[key][sub]:.3f}" if s[key] else "-"
+def markdown(result: ClosedLoop) -> str:
+    def cell(v: dict[str, float] | None, sub: str) -> str:
+        return f"{v[sub]:.3f}" if v else "-"
 
-    drivers = [d for d in DRIVERS if d in result]
+    drivers = [d for d in DRIVERS if d in result.drivers]
     lines = [
         "| driver | success | Wilson 95% | collisions | rollovers | other failures | min clearance min / median (m) | DSE margin max / median (DSE / 7.26) |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for d in drivers:
-        s = result[d]
-        other = s["runs"] - s["successes"] - s["collisions"] - s["rollovers"]
+        s = result.drivers[d]
+        other = s.runs - s.successes - s.collisions - s.rollovers
         lines.append(
-            f"| {d} | {s['successes']}/{s['runs']} ({100 * s['success_rate']:.1f}%) | "
-            f"{100 * s['wilson95'][0]:.1f}-{100 * s['wilson95'][1]:.1f}% | {s['collisions']} | {s['rollovers']} | "
-            f"{other} | {cell(s, 'min_clearance_m', 'min')} / {cell(s, 'min_clearance_m', 'median')} | "
-            f"{cell(s, 'dse_margin', 'max')} / {cell(s, 'dse_margin', 'median')} |"
+            f"| {d} | {s.successes}/{s.runs} ({100 * s.success_rate:.1f}%) | "
+            f"{100 * s.wilson95[0]:.1f}-{100 * s.wilson95[1]:.1f}% | {s.collisions} | {s.rollovers} | "
+            f"{other} | {cell(s.min_clearance_m, 'min')} / {cell(s.min_clearance_m, 'median')} | "
+            f"{cell(s.dse_margin, 'max')} / {cell(s.dse_margin, 'median')} |"
         )
     for key, title in (("by_slope", "slope kind"), ("by_condition", "condition")):
-        groups = sorted({g for d in drivers for g in result[d][key]}, key=lambda g: (len(g), g))
+        per = {d: getattr(result.drivers[d], key) for d in drivers}
+        groups = sorted({g for d in drivers for g in per[d]}, key=lambda g: (len(g), g))
         lines += ["", f"| {title} | " + " | ".join(drivers) + " |", "|---|" + "---|" * len(drivers)]
         for g in groups:
             cells = []
             for d in drivers:
-                b = result[d][key].get(g)
+                b = per[d].get(g)
                 cells.append(f"{b['successes']}/{b['runs']}" if b else "-")
             lines.append(f"| {g} | " + " | ".join(cells) + " |")
-    if "model_above_critical_where_expert_below" in result:
+    if result.model_above_critical_where_expert_below is not None:
         lines += [
             "",
             f"Runs the expert passes below the critical DSE and the model drives above it: "
-            f"{result['model_above_critical_where_expert_below']}.",
+            f"{result.model_above_critical_where_expert_below}.",
         ]
     return "\n".join(lines)

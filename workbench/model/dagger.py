@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -165,6 +165,93 @@ def windows_of(rows: np.ndarray, labels: np.ndarray, window: int) -> tuple[np.nd
     return rows[idx], labels[window - 1 :]
 
 
+@dataclass(frozen=True)
+class Round:
+    """One round of DAgger: its rollouts (none in round 0), the fit on everything gathered so
+    far, its validation and selection scores and its checkpoint."""
+
+    round: int
+    beta: float
+    checkpoint: str
+    episodes: int = 0
+    episode_outcomes: dict[str, int] = field(default_factory=dict)
+    learned_steps: int = 0
+    new_windows: int = 0
+    train_windows: int = 0
+    epochs_run: int = 0
+    best_epoch: int = 0
+    val: dict[str, float] = field(default_factory=dict)
+    on_policy_before: dict[str, float] = field(default_factory=dict)  # the last model on the new rollouts
+    rollout_seconds: float = 0.0
+    train_seconds: float = 0.0
+    select_seconds: float = 0.0
+    select: dict[str, Any] = field(default_factory=dict)  # runs, successes, wilson95, outcomes ({}: none)
+    history: list[dict[str, float]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        return {k: out[k] for k in ROUND_KEYS}
+
+    @classmethod
+    def from_json(cls, d: dict[str, Any]) -> Round:
+        """A round of an earlier run's metrics.json (keys it lacks take their defaults)."""
+        return cls(**{k: d[k] for k in ROUND_KEYS if k in d})
+
+
+# metrics.json's order of a round's keys
+ROUND_KEYS = (
+    "round",
+    "beta",
+    "episodes",
+    "episode_outcomes",
+    "learned_steps",
+    "new_windows",
+    "train_windows",
+    "epochs_run",
+    "best_epoch",
+    "val",
+    "on_policy_before",
+    "rollout_seconds",
+    "train_seconds",
+    "select_seconds",
+    "select",
+    "checkpoint",
+    "history",
+)
+
+
+@dataclass(frozen=True)
+class DaggerRun:
+    """A DAgger (or DART) run: its options, every round, and the round handed out as
+    ``checkpoint`` (``chosen_round``; None while rounds are still to come). ``to_json()`` is
+    ``OUT/metrics.json``."""
+
+    model: str
+    mode: str
+    dataset: str
+    preset: str
+    options: dict[str, Any]
+    rounds: tuple[Round, ...]
+    checkpoint: str
+    chosen_round: int | None
+    rollout_seed_base: int = 0
+    select_seed_base: int = 0
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "model": self.model,
+            "mode": self.mode,
+            "dataset": self.dataset,
+            "preset": self.preset,
+            "options": self.options,
+            "rollout_seed_base": self.rollout_seed_base,
+            "select_seed_base": self.select_seed_base,
+            "rounds": [r.to_json() for r in self.rounds],
+            "checkpoint": self.checkpoint,
+            "chosen_round": self.chosen_round,
+        }
+
+
 def dagger(
     dataset: str | Path,
     model: str,
@@ -173,8 +260,8 @@ def dagger(
     config: Config | None = None,
     slope_class: str = "pooled",
     progress: bool = True,
-) -> dict[str, Any]:
-    """Run DAgger (or DART) from a data set; write every round under ``out`` and return the metrics."""
+) -> DaggerRun:
+    """Run DAgger (or DART) from a data set; write every round under ``out`` and return the run."""
     o = opts or DaggerOptions()
     cfg = config or Config()
     spec = registry.spec(model)
@@ -193,18 +280,18 @@ def dagger(
     _resume(dest, rounds, run_.window, run_.xs, run_.ys, run_.train_runs)
     last_ckpt = dest / "round-0" / "model.pt"
     if rounds:
-        last_ckpt = Path(rounds[-1]["checkpoint"])
+        last_ckpt = Path(rounds[-1].checkpoint)
         run_.net.load_state_dict(load(last_ckpt).state)
         if progress:
-            print(f"resuming {dest}: rounds 0..{rounds[-1]['round']} done, going on with round {len(rounds)}")
+            print(f"resuming {dest}: rounds 0..{rounds[-1].round} done, going on with round {len(rounds)}")
     with make_executor(o.executor, o.workers, o.address) as executor:  # one pool for every round
         for r in range(len(rounds), o.rounds + 1):
             entry = run_.round(r, last_ckpt, executor, progress)
-            last_ckpt = Path(entry["checkpoint"])
+            last_ckpt = Path(entry.checkpoint)
             rounds.append(entry)
             _write(dest, model, o, folder, rounds)
     chosen = choose(rounds)
-    best = Path(rounds[chosen]["checkpoint"])
+    best = Path(rounds[chosen].checkpoint)
     write_bytes_atomic(dest / "model.pt", best.read_bytes())
     if best.with_name("model.onnx").is_file():
         write_bytes_atomic(dest / "model.onnx", best.with_name("model.onnx").read_bytes())
@@ -300,7 +387,7 @@ class _Run:
             )
         return new, on_policy
 
-    def round(self, r: int, last_ckpt: Path, executor: Executor, progress: bool) -> dict[str, Any]:
+    def round(self, r: int, last_ckpt: Path, executor: Executor, progress: bool) -> Round:
         """Round ``r``: its rollouts (r >= 1), training on everything so far, its checkpoint and
         its selection score; the round's entry of metrics.json."""
         o, model = self.o, self.model
@@ -343,25 +430,25 @@ class _Run:
         ckpt = _save_round(self.dest / f"round-{r}", ck)
         t2 = time.perf_counter()
         sel = _select(ckpt, o, self.cfg, self.kinds, self.size, executor)
-        return {
-            "round": r,
-            "beta": beta,
-            "episodes": len(new),
-            "episode_outcomes": _count(e["outcome"] for e in new),
-            "learned_steps": int(sum(e["learned_steps"] for e in new)),
-            "new_windows": int(sum(max(0, len(e["features"]) - self.window + 1) for e in new)),
-            "train_windows": len(x_all),
-            "epochs_run": epochs,
-            "best_epoch": best_epoch,
-            "val": val,
-            "on_policy_before": on_policy,
-            "rollout_seconds": round(rollout_s, 2),
-            "train_seconds": round(train_s, 2),
-            "select_seconds": round(time.perf_counter() - t2, 2),
-            "select": sel,
-            "checkpoint": str(ckpt),
-            "history": history,
-        }
+        return Round(
+            round=r,
+            beta=beta,
+            episodes=len(new),
+            episode_outcomes=_count(e["outcome"] for e in new),
+            learned_steps=int(sum(e["learned_steps"] for e in new)),
+            new_windows=int(sum(max(0, len(e["features"]) - self.window + 1) for e in new)),
+            train_windows=len(x_all),
+            epochs_run=epochs,
+            best_epoch=best_epoch,
+            val=val,
+            on_policy_before=on_policy,
+            rollout_seconds=round(rollout_s, 2),
+            train_seconds=round(train_s, 2),
+            select_seconds=round(time.perf_counter() - t2, 2),
+            select=sel,
+            checkpoint=str(ckpt),
+            history=history,
+        )
 
 
 def _save_round(rdir: Path, ck: Checkpoint) -> Path:
@@ -374,7 +461,7 @@ def _save_round(rdir: Path, ck: Checkpoint) -> Path:
 
 def _resume(
     dest: Path,
-    rounds: list[dict[str, Any]],
+    rounds: list[Round],
     window: int,
     xs: list[np.ndarray],
     ys: list[np.ndarray],
@@ -382,8 +469,8 @@ def _resume(
 ) -> None:
     """The windows of the finished rounds' rollouts, added to the aggregate (a resumed run)."""
     for entry in rounds:
-        if entry["round"] > 0:
-            for feat, lab, run_id in _episodes(dest / f"round-{entry['round']}" / "episodes.npz"):
+        if entry.round > 0:
+            for feat, lab, run_id in _episodes(dest / f"round-{entry.round}" / "episodes.npz"):
                 wx, wy = windows_of(feat, lab, window)
                 xs.append(wx)
                 ys.append(wy)
@@ -429,13 +516,13 @@ def _rollouts(
     return sorted(it, key=lambda e: e["seed"])
 
 
-def choose(rounds: list[dict[str, Any]]) -> int:
+def choose(rounds: list[Round]) -> int:
     """The round whose model becomes OUT/model.pt: the best score on the selection scenarios
     (seeds nothing else uses, so evaluation stays unseen), the later round on a tie; the last
     round when there was no selection."""
-    if not any(r["select"] for r in rounds):
+    if not any(r.select for r in rounds):
         return len(rounds) - 1
-    return max(range(len(rounds)), key=lambda i: (rounds[i]["select"].get("successes", -1), i))
+    return max(range(len(rounds)), key=lambda i: (rounds[i].select.get("successes", -1), i))
 
 
 def _save_episodes(path: Path, episodes: list[dict[str, Any]]) -> None:
@@ -495,7 +582,7 @@ def _initial(path: Path, model: str, feats: list[str], window: int, folder: Path
     return ck
 
 
-def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[dict[str, Any]]:
+def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[Round]:
     """The rounds an earlier run with the same model, data set and options finished under ``dest``."""
     path = dest / "metrics.json"
     if not path.is_file():
@@ -515,7 +602,7 @@ def _finished(dest: Path, model: str, o: DaggerOptions, folder: Path) -> list[di
         raise ModelError(
             f"{dest} holds another DAgger run (different {what}); choose a fresh --out or repeat its options"
         )
-    done = [r for r in old.get("rounds", []) if Path(r.get("checkpoint", "")).is_file()]
+    done = [Round.from_json(r) for r in old.get("rounds", []) if Path(r.get("checkpoint", "")).is_file()]
     return done[: o.rounds + 1]
 
 
@@ -548,8 +635,8 @@ def _select(ckpt: Path, o: DaggerOptions, cfg: Config, kinds: set[str], size: in
         drivers=("model",),
         pool=pool,
     )
-    m = res["model"]
-    return {"runs": m["runs"], "successes": m["successes"], "wilson95": m["wilson95"], "outcomes": m["outcomes"]}
+    m = res.drivers["model"]
+    return {"runs": m.runs, "successes": m.successes, "wilson95": list(m.wilson95), "outcomes": m.outcomes}
 
 
 def _count(items: Any) -> dict[str, int]:
@@ -560,22 +647,22 @@ def _count(items: Any) -> dict[str, int]:
 
 
 def _write(
-    dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[dict[str, Any]], chosen: int | None = None
-) -> dict[str, Any]:
-    metrics = {
-        "model": model,
-        "mode": o.mode,
-        "dataset": str(folder),
-        "preset": o.preset,
-        "options": _options(o),
-        "rollout_seed_base": ROLLOUT_SEED_BASE,
-        "select_seed_base": SELECT_SEED_BASE,
-        "rounds": rounds,
-        "checkpoint": str(dest / "model.pt"),
-        "chosen_round": chosen,
-    }
-    write_text_atomic(dest / "metrics.json", json.dumps(metrics, indent=1))
-    return metrics
+    dest: Path, model: str, o: DaggerOptions, folder: Path, rounds: list[Round], chosen: int | None = None
+) -> DaggerRun:
+    run = DaggerRun(
+        model=model,
+        mode=o.mode,
+        dataset=str(folder),
+        preset=o.preset,
+        options=_options(o),
+        rounds=tuple(rounds),
+        checkpoint=str(dest / "model.pt"),
+        chosen_round=chosen,
+        rollout_seed_base=ROLLOUT_SEED_BASE,
+        select_seed_base=SELECT_SEED_BASE,
+    )
+    write_text_atomic(dest / "metrics.json", json.dumps(run.to_json(), indent=1))
+    return run
 
 
 def _options(o: DaggerOptions) -> dict[str, Any]:
@@ -586,4 +673,4 @@ def _options(o: DaggerOptions) -> dict[str, Any]:
     }
 
 
-__all__ = ["DaggerOptions", "Mixed", "dagger", "load", "windows_of"]
+__all__ = ["DaggerOptions", "DaggerRun", "Mixed", "Round", "dagger", "load", "windows_of"]

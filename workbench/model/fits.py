@@ -11,40 +11,34 @@ from typing import Any
 from workbench.core.executor import make_executor
 from workbench.core.files import pack, unpack
 from workbench.model.registry import ModelError, make_config
-from workbench.model.train import TrainOptions, train
+from workbench.model.train import Trained, TrainOptions, train
 
 
 def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, Any]:
-    """One fit. With ``dataset_tar`` (a worker that cannot see the driver's disk) the data set
-    arrives as bytes and the model folder goes back as bytes."""
-    keep = ("model", "slope_class", "seed", "test", "val", "test_windows", "test_are_per_run", "test_slope_per_run")
+    """One fit: ``{"index", "trained"}``. With ``dataset_tar`` (a worker that cannot see the
+    driver's disk) the data set arrives as bytes and the model folder goes back as bytes."""
     if dataset_tar is None:
         m = train(task["dataset"], task["model"], task["opts"], out=task["out"], progress=False)
-        extra = {"train_seconds": m["train_seconds"], "epochs_run": m["epochs_run"], "index": task["index"]}
-        return {k: m[k] for k in keep} | extra
+        return {"index": task["index"], "trained": m}
     folder = unpack(dataset_tar)
     with tempfile.TemporaryDirectory() as d:
         m = train(folder, task["model"], task["opts"], out=Path(d) / "out", progress=False)
         files = pack(Path(d) / "out")
-    return {k: m[k] for k in keep} | {
-        "train_seconds": m["train_seconds"],
-        "epochs_run": m["epochs_run"],
-        "index": task["index"],
-        "files": files,
-        "out": task["out"],
-    }
+    return {"index": task["index"], "trained": m, "files": files, "out": task["out"]}
 
 
 def run_fits(
     folder: Path, tasks: list[dict[str, Any]], workers: int, executor: str, address: str | None, label: str | None
-) -> list[dict[str, Any]]:
+) -> list[Trained]:
     """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
-    model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar."""
+    model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar.
+    A result's ``checkpoint`` names the worker's copy where it ran on Ray; the task's ``out``
+    is where its folder lies here."""
 
     for i, t in enumerate(tasks):
         t["index"] = i
     shared = pack(folder) if executor == "ray" else None
-    results: list[dict[str, Any]] = []
+    results: dict[int, Trained] = {}
     with make_executor(executor, workers, address) as ex:
         it = ex.map_unordered(_job, tasks, shared)
         if label is not None:
@@ -56,8 +50,8 @@ def run_fits(
                 raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
             if "files" in r:
                 unpack(r.pop("files"), r.pop("out"))
-            results.append(r)
-    return sorted(results, key=lambda r: int(r["index"]))
+            results[int(r["index"])] = r["trained"]
+    return [results[i] for i in sorted(results)]
 
 
 def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> TrainOptions:

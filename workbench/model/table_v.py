@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ from workbench.core.plots import pyplot, save_figure
 from workbench.core.stats import t95
 from workbench.model.fits import run_fits, split_overrides
 from workbench.model.registry import NETWORKS, SPECS, ModelError
-from workbench.model.train import TrainOptions, models_dir
+from workbench.model.train import Trained, TrainOptions, models_dir
 from workbench.model.tune import tune
 
 PAPER = {  # Table V of the paper: ARE (%), loss
@@ -51,6 +52,50 @@ def interval(values: list[float]) -> dict[str, Any]:
     return {"mean": mean, "ci95": [mean - half, mean + half], "values": v.tolist()}
 
 
+@dataclass(frozen=True)
+class TableV:
+    """Table V as run: per slope class (and "all") and model, each metric's mean and interval over
+    the seeds (``interval``); the paper's values beside; every fit; the tuning, where asked.
+    ``to_json()`` is the report folder's ``table-v.json``."""
+
+    dataset: str
+    seeds: int
+    classes: tuple[str, ...]
+    models: tuple[str, ...]
+    options: dict[str, Any]  # the common training options
+    overrides: dict[str, dict[str, Any]]  # per model: its own settings (given or tuned)
+    wall_s: float
+    table: dict[str, dict[str, dict[str, dict[str, Any]]]]  # class -> model -> metric -> interval
+    per_run_are: dict[str, dict[str, float]]  # model -> test run -> ARE (mean over seeds)
+    run_slope_deg: dict[str, float | None]  # None: the data set has no slope input
+    fits: tuple[tuple[str, str, int, int, float], ...]  # (model, slope class, seed, epochs run, train s)
+    capped: int  # network fits that stopped at the epoch cap, not by early stopping
+    tuning: dict[str, Any]
+    figures: tuple[str, ...]
+    markdown: str  # the table-v.md written
+
+    def to_json(self) -> dict[str, Any]:
+        keys = ("model", "slope_class", "seed", "epochs_run", "train_seconds")
+        return {
+            "dataset": self.dataset,
+            "seeds": self.seeds,
+            "classes": list(self.classes),
+            "models": list(self.models),
+            "options": self.options,
+            "overrides": self.overrides,
+            "wall_s": self.wall_s,
+            "table": self.table,
+            "paper": {m: {"are_pct": a, "loss": lo} for m, (a, lo) in PAPER.items()},
+            "per_run_are": self.per_run_are,
+            "run_slope_deg": self.run_slope_deg,
+            "fits": [dict(zip(keys, f, strict=True)) for f in self.fits],
+            "capped": self.capped,
+            "tuning": self.tuning,
+            "figures": list(self.figures),
+            "markdown": self.markdown,
+        }
+
+
 def evaluate(
     dataset: str | Path,
     seeds: int = 3,
@@ -64,7 +109,7 @@ def evaluate(
     address: str | None = None,
     overrides: dict[str, dict[str, Any]] | None = None,
     tune_grid: dict[str, list[str]] | None = None,
-) -> dict[str, Any]:
+) -> TableV:
     """``overrides`` per model: training options (lr, batch, ...) and the model's own settings
     (hidden, dropout, ...), say the result of ``workbench tune``; the others keep ``opts``.
     ``tune_grid``: every network is first tuned on the validation runs with this same grid and
@@ -96,27 +141,27 @@ def evaluate(
     per_run, slopes = _per_run(results)
     dest = Path(out) if out else folder.parent.parent / "reports" / f"table-v-{folder.name}"
     dest.mkdir(parents=True, exist_ok=True)
-    result: dict[str, Any] = {
-        "dataset": str(folder),
-        "seeds": seeds,
-        "classes": list(classes),
-        "models": list(models),
-        "options": {k: v for k, v in base.__dict__.items() if k not in ("slope_class", "seed")},
-        "overrides": {m: v for m, v in (overrides or {}).items() if v},
-        "wall_s": round(wall, 1),
-        "table": table,
-        "paper": {m: {"are_pct": a, "loss": lo} for m, (a, lo) in PAPER.items()},
-        "per_run_are": {m: {rid: float(np.mean(v)) for rid, v in d.items()} for m, d in per_run.items()},
-        "run_slope_deg": slopes,
-        "fits": [{k: r[k] for k in ("model", "slope_class", "seed", "epochs_run", "train_seconds")} for r in results],
-        "capped": sum(r["model"] in NETWORKS and r["epochs_run"] >= per_model[r["model"]].epochs for r in results),
-        "tuning": tuning,
-    }
-    result["figures"] = figures(result, dest)
     md = dest / "table-v.md"
+    result = TableV(
+        dataset=str(folder),
+        seeds=seeds,
+        classes=classes,
+        models=models,
+        options={k: v for k, v in base.__dict__.items() if k not in ("slope_class", "seed")},
+        overrides={m: v for m, v in (overrides or {}).items() if v},
+        wall_s=round(wall, 1),
+        table=table,
+        per_run_are={m: {rid: float(np.mean(v)) for rid, v in d.items()} for m, d in per_run.items()},
+        run_slope_deg=slopes,
+        fits=tuple((r.model, r.slope_class, r.seed, r.epochs_run, r.train_seconds) for r in results),
+        capped=sum(r.model in NETWORKS and r.epochs_run >= per_model[r.model].epochs for r in results),
+        tuning=tuning,
+        figures=(),
+        markdown=str(md),
+    )
+    result = replace(result, figures=tuple(figures(result, dest)))
     write_text_atomic(md, markdown(result))
-    result["markdown"] = str(md)
-    write_text_atomic(dest / "table-v.json", json.dumps(result, indent=1))
+    write_text_atomic(dest / "table-v.json", json.dumps(result.to_json(), indent=1))
     return result
 
 
@@ -139,19 +184,19 @@ def _fit_tasks(
     ]
 
 
-def _per_run(results: list[dict[str, Any]]) -> tuple[dict[str, dict[str, list[float]]], dict[str, float]]:
+def _per_run(results: list[Trained]) -> tuple[dict[str, dict[str, list[float]]], dict[str, float | None]]:
     """Each network's test ARE per run (one value a seed) and each test run's slope."""
     per_run: dict[str, dict[str, list[float]]] = {}
-    slopes: dict[str, float] = {}
+    slopes: dict[str, float | None] = {}
     for r in results:
-        for rid, are in r["test_are_per_run"].items():
-            per_run.setdefault(r["model"], {}).setdefault(rid, []).append(are)
-            slopes[rid] = r["test_slope_per_run"][rid]
+        for rid, are in r.test_are_per_run.items():
+            per_run.setdefault(r.model, {}).setdefault(rid, []).append(are)
+            slopes[rid] = r.test_slope_per_run[rid]
     return per_run, slopes
 
 
 def _table(
-    results: list[dict[str, Any]], models: tuple[str, ...], classes: tuple[str, ...], seeds: int
+    results: list[Trained], models: tuple[str, ...], classes: tuple[str, ...], seeds: int
 ) -> dict[str, dict[str, Any]]:
     """Per class (and "all": every test run scored by its own class's model, windows pooled)
     and model: each metric's mean and interval over the seeds."""
@@ -159,15 +204,15 @@ def _table(
     for c in (*classes, "all"):
         table[c] = {}
         for m in models:
-            runs = [r for r in results if r["model"] == m and (c == "all" or r["slope_class"] == c)]
+            runs = [r for r in results if r.model == m and c in ("all", r.slope_class)]
             entry: dict[str, Any] = {}
             for k in METRICS:
                 if c == "all":
                     per_seed = []
                     for s in range(seeds):
-                        rs = [r for r in runs if r["seed"] == s]
-                        w = np.array([r["test_windows"] for r in rs], dtype=np.float64)
-                        v = np.array([r["test"][k] for r in rs])
+                        rs = [r for r in runs if r.seed == s]
+                        w = np.array([r.test_windows for r in rs], dtype=np.float64)
+                        v = np.array([r.test[k] for r in rs])
                         # RMSE pools as a root of the weighted mean square
                         per_seed.append(
                             float(np.sqrt(np.average(v**2, weights=w)))
@@ -176,7 +221,7 @@ def _table(
                         )
                     entry[k] = interval(per_seed)
                 else:
-                    entry[k] = interval([r["test"][k] for r in sorted(runs, key=lambda r: r["seed"])])
+                    entry[k] = interval([r.test[k] for r in sorted(runs, key=lambda r: r.seed)])
             table[c][m] = entry
     return table
 
@@ -211,12 +256,20 @@ def _tuned(
             executor,
             address,
         )
-        out[m] = {**res["best"]["settings"], **out.get(m, {})}
+        out[m] = {**res.best.settings, **out.get(m, {})}
         tuning[m] = {
-            "set": res["set"],
+            "set": res.set,
             "slope_class": cls,
-            "trials": [{k: t[k] for k in ("settings", "val_are_pct", "val_loss", "epochs_run")} for t in res["trials"]],
-            "wall_s": res["wall_s"],
+            "trials": [
+                {
+                    "settings": t.settings,
+                    "val_are_pct": t.val_are_pct,
+                    "val_loss": t.val_loss,
+                    "epochs_run": t.epochs_run,
+                }
+                for t in res.trials
+            ],
+            "wall_s": res.wall_s,
         }
     return out, tuning
 
@@ -226,14 +279,14 @@ def _fmt(e: dict[str, Any], digits: int) -> str:
     return f"{e['mean']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
-def markdown(result: dict[str, Any]) -> str:
+def markdown(result: TableV) -> str:
     lines = []
-    tuning = result.get("tuning") or {}
-    for m, v in result.get("overrides", {}).items():
+    tuning = result.tuning
+    for m, v in result.overrides.items():
         settings = ", ".join(f"{k}={x}" for k, x in v.items())
         how = f"tuned on the {tuning[m]['slope_class']} validation runs" if m in tuning else "given"
         lines += [f"{SPECS[m].label}: {settings} ({how}; the other models: the common options)", ""]
-    for c, rows in result["table"].items():
+    for c, rows in result.table.items():
         title = {"updown": "flat, uphill and downhill runs", "cross": "longitudinal (cross) slope runs"}.get(
             c, "all test runs, each scored by its own class's model"
         )
@@ -253,21 +306,23 @@ def markdown(result: dict[str, Any]) -> str:
             )
         lines.append("")
     alt = ("Fig. 11: ARE against slope angle", "Fig. 12: per-run ARE by model")
-    lines += [f"![{a}]({Path(f).name})" for a, f in zip(alt, result["figures"], strict=False)]
+    lines += [f"![{a}]({Path(f).name})" for a, f in zip(alt, result.figures, strict=False)]
     return "\n".join(lines) + "\n"
 
 
-def figures(result: dict[str, Any], dest: Path) -> list[str]:
+def figures(result: TableV, dest: Path) -> list[str]:
     plt = pyplot()
     # the paper's six networks; the non-neural floors (ARE near 100% and more) are in the table
-    models = [m for m in result["models"] if m in result["per_run_are"] and m in NETWORKS]
-    slopes = result["run_slope_deg"]
+    models = [m for m in result.models if m in result.per_run_are and m in NETWORKS]
+    slopes = result.run_slope_deg
     out = []
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for m in models:
         pts: dict[float, list[float]] = {}
-        for rid, are in result["per_run_are"][m].items():
-            pts.setdefault(round(abs(slopes[rid]) / 2.5) * 2.5, []).append(are)
+        for rid, are in result.per_run_are[m].items():
+            slope = slopes[rid]
+            if slope is not None:
+                pts.setdefault(round(abs(slope) / 2.5) * 2.5, []).append(are)
         xs = sorted(pts)
         ax.plot(
             xs,
@@ -283,7 +338,7 @@ def figures(result: dict[str, Any], dest: Path) -> list[str]:
     ax.legend(fontsize=7, ncol=2)
     out.append(str(save_figure(fig, dest / "fig11-are-vs-slope.png", dpi=120)))
     fig, ax = plt.subplots(figsize=(8, 4.2))
-    data = [list(result["per_run_are"][m].values()) for m in models]
+    data = [list(result.per_run_are[m].values()) for m in models]
     ax.violinplot(data, showmedians=True)
     ax.set_xticks(range(1, len(models) + 1), [SPECS[m].label for m in models], rotation=20, fontsize=8)
     ax.set_ylabel("ARE per test run (%)")

@@ -200,21 +200,79 @@ def _check_options(o: TrainOptions) -> None:
             raise ModelError(f" {value}: must be {'> 0' if name == 'lr' else '>= 1'}", param=name)
 
 
-def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> dict[str, Any]:
+@dataclass(frozen=True)
+class HeldOutScores:
+    """The validation and test scores, and the test ARE and slope of every test run."""
+
+    val: dict[str, float]
+    test: dict[str, float]
+    are_per_run: dict[str, float]
+    slope_per_run: dict[str, float | None]  # None: the data set has no slope input
+
+
+def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> HeldOutScores:
     """The validation and test scores, and the test ARE of every run with its slope."""
-    out: dict[str, Any] = {}
-    per_run: dict[str, float] = {}
-    for name, part in (("val", va), ("test", te)):
-        pred = predict(policy, part.x)
-        out[name] = scores(pred, part.y, y_std)
-        if name == "test":
-            for rid in np.unique(part.runs):
-                m = part.runs == rid
-                per_run[str(rid)] = scores(pred[m], part.y[m], y_std)["are_pct"]
-    out["test_are_per_run"] = per_run
+    val = scores(predict(policy, va.x), va.y, y_std)
+    pred = predict(policy, te.x)
+    per_run = {}
+    for rid in np.unique(te.runs):
+        m = te.runs == rid
+        per_run[str(rid)] = scores(pred[m], te.y[m], y_std)["are_pct"]
     slopes = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
-    out["test_slope_per_run"] = {r: (v if np.isfinite(v) else None) for r, v in slopes.items()}
-    return out
+    return HeldOutScores(
+        val, scores(pred, te.y, y_std), per_run, {r: (v if np.isfinite(v) else None) for r, v in slopes.items()}
+    )
+
+
+@dataclass(frozen=True)
+class Trained:
+    """One fit: what was fitted on what, how long it took, how it scores on the held-out splits,
+    and where its checkpoint lies. ``to_json()`` is the model folder's ``metrics.json``."""
+
+    model: str
+    label: str
+    slope_class: str
+    seed: int
+    dataset: str
+    train_windows: int
+    test_windows: int
+    epochs_run: int
+    best_epoch: int
+    train_seconds: float
+    seconds_per_epoch: float | None
+    parameters: int
+    fit: dict[str, Any]  # a closed form's own information (ridge); empty for the others
+    options: TrainOptions
+    val: dict[str, float]  # are_pct, loss, mae, rmse and per target (``scores``)
+    test: dict[str, float]
+    test_are_per_run: dict[str, float]
+    test_slope_per_run: dict[str, float | None]
+    history: list[dict[str, float]]  # per epoch: train_loss, val_loss
+    checkpoint: str
+    onnx: str | None  # None: no onnx package, no export
+
+    def to_json(self) -> dict[str, Any]:
+        head = {
+            k: getattr(self, k)
+            for k in ("model", "label", "slope_class", "seed", "dataset", "train_windows", "test_windows")
+        }
+        return {
+            **head,
+            "epochs_run": self.epochs_run,
+            "best_epoch": self.best_epoch,
+            "train_seconds": self.train_seconds,
+            "seconds_per_epoch": self.seconds_per_epoch,
+            "parameters": self.parameters,
+            **({"fit": self.fit} if self.fit else {}),
+            "options": self.options.__dict__,
+            "val": self.val,
+            "test": self.test,
+            "test_are_per_run": self.test_are_per_run,
+            "test_slope_per_run": self.test_slope_per_run,
+            "history": self.history,
+            "checkpoint": self.checkpoint,
+            "onnx": self.onnx,
+        }
 
 
 def _fit(
@@ -248,8 +306,9 @@ def train(
     out: str | Path | None = None,
     config: Config | None = None,
     progress: bool = True,
-) -> dict[str, Any]:
-    """Fit ``model`` on a data set; write ``model.pt``, ``model.onnx`` and ``metrics.json`` to ``out``."""
+) -> Trained:
+    """Fit ``model`` on a data set; write ``model.pt``, ``model.onnx`` and ``metrics.json`` (its
+    ``Trained.to_json()``) to ``out``."""
     o = opts or TrainOptions()
     cfg = config or Config()
     spec = registry.spec(model)
@@ -288,32 +347,36 @@ def train(
     net.eval()
     ck = make_checkpoint(model, mcfg, net.state_dict(), manifest, folder, o.slope_class, o.seed, st)
     policy = ck.policy()
-    metrics: dict[str, Any] = {
-        "model": model,
-        "label": spec.label,
-        "slope_class": o.slope_class,
-        "seed": o.seed,
-        "dataset": str(folder),
-        "train_windows": len(tr.x),
-        "test_windows": len(te.x),
-        "epochs_run": epochs_run,
-        "best_epoch": best_epoch,
-        "train_seconds": round(seconds, 3),
-        "seconds_per_epoch": round(seconds / epochs_run, 4) if epochs_run else None,
-        "parameters": int(sum(p.numel() for p in net.parameters())),
-        **({"fit": fit_info} if fit_info else {}),
-        "options": o.__dict__,
-    }
-    metrics |= _held_out_scores(policy, va, te, y_std)
-    metrics["history"] = history
+    held = _held_out_scores(policy, va, te, y_std)
     dest = Path(out) if out else models_dir(folder) / f"{folder.name}-{o.slope_class}-{model}-s{o.seed}"
     dest.mkdir(parents=True, exist_ok=True)
     save(ck, dest / "model.pt")
     onnx_path = onnx_io.export(ck, dest / "model.onnx")
-    metrics["checkpoint"] = str(dest / "model.pt")
-    metrics["onnx"] = str(onnx_path) if onnx_path else None
-    write_text_atomic(dest / "metrics.json", json.dumps(metrics, indent=1))
-    return metrics
+    result = Trained(
+        model=model,
+        label=spec.label,
+        slope_class=o.slope_class,
+        seed=o.seed,
+        dataset=str(folder),
+        train_windows=len(tr.x),
+        test_windows=len(te.x),
+        epochs_run=epochs_run,
+        best_epoch=best_epoch,
+        train_seconds=round(seconds, 3),
+        seconds_per_epoch=round(seconds / epochs_run, 4) if epochs_run else None,
+        parameters=int(sum(p.numel() for p in net.parameters())),
+        fit=fit_info,
+        options=o,
+        val=held.val,
+        test=held.test,
+        test_are_per_run=held.are_per_run,
+        test_slope_per_run=held.slope_per_run,
+        history=history,
+        checkpoint=str(dest / "model.pt"),
+        onnx=str(onnx_path) if onnx_path else None,
+    )
+    write_text_atomic(dest / "metrics.json", json.dumps(result.to_json(), indent=1))
+    return result
 
 
 def fit_policy(
