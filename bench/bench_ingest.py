@@ -145,10 +145,10 @@ def main() -> int:
             t0 = time.perf_counter()
             rows = ingest([str(bag)], dd / f"camp{k}", progress=False)
             ours.append(n_msgs / (time.perf_counter() - t0))
-            assert rows[0]["status"] == "ingested", rows[0]
+            assert rows[0].status == "ingested", rows[0]
             kept = {
                 t: v["written"]
-                for t, v in rows[0]["reports"][0]["topics"].items()
+                for t, v in rows[0].reports[0]["topics"].items()
                 if v["kind"] == "source" or v["source"].endswith("(written as is)")
             }
             assert sum(kept.values()) == n_msgs, kept  # every topic kept
@@ -163,7 +163,7 @@ def main() -> int:
             t0 = time.perf_counter()
             rows = ingest([str(csv)], dd / f"csv{k}", mapping=str(mp), progress=False)
             csv_rates.append(n_csv / (time.perf_counter() - t0))
-            assert rows[0]["status"] == "ingested", rows[0]
+            assert rows[0].status == "ingested", rows[0]
     o, p = statistics.median(ours), statistics.median(peer)
     table = [
         {

@@ -4,12 +4,15 @@ warnings; tested field by field); the full report is also attached to the run's 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from workbench.core.text import table
 
+if TYPE_CHECKING:
+    from ingest.runner import IngestedRun
 
-def json_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+
+def json_rows(rows: list[IngestedRun]) -> list[dict[str, Any]]:
     """Per run: status, output, sources, per-topic counts, damage, choices and what was not written."""
     out = []
     for r in rows:
@@ -18,46 +21,46 @@ def json_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 k: v.get(k)
                 for k in ("kind", "source", "time_base", "read", "written", "quarantined", "reasons", "rate_hz", "gaps")
             }
-            for rep in r["reports"]
+            for rep in r.reports
             for t, v in rep["topics"].items()
         }
         out.append(
             {
-                "run_id": r["run_id"],
-                "status": r["status"],
-                "output": r["path"],
-                "error": r.get("error"),
-                "sources": [rep["source_file"] for rep in r["reports"]],
+                "run_id": r.run_id,
+                "status": r.status,
+                "output": r.path,
+                "error": r.error,
+                "sources": [rep["source_file"] for rep in r.reports],
                 "topics": topics,
-                "damage": [rep["damage"] for rep in r["reports"]],
-                "choices": [c for rep in r["reports"] for c in rep["choices"]],
-                "not_written": [c for rep in r["reports"] for c in rep["not_written"]],
-                "mounting": [rep.get("mounting") for rep in r["reports"]],
-                "notes": [n for rep in r["reports"] for n in rep["notes"]],
-                "warnings": [w for rep in r["reports"] for w in rep.get("warnings", [])],
-                "redone": r.get("redone"),
-                "id_note": r.get("id_note"),
+                "damage": [rep["damage"] for rep in r.reports],
+                "choices": [c for rep in r.reports for c in rep["choices"]],
+                "not_written": [c for rep in r.reports for c in rep["not_written"]],
+                "mounting": [rep.get("mounting") for rep in r.reports],
+                "notes": [n for rep in r.reports for n in rep["notes"]],
+                "warnings": [w for rep in r.reports for w in rep.get("warnings", [])],
+                "redone": r.redone,
+                "id_note": r.id_note,
             }
         )
     return out
 
 
-def render(rows: list[dict[str, Any]]) -> str:
+def render(rows: list[IngestedRun]) -> str:
     """Every run of an ingest: its status, output and each source's report."""
     lines: list[str] = []
     for r in rows:
-        if r["status"] == "error":
-            lines.append(f"{r['run_id']}: error: {r['error']}")
+        if r.status == "error":
+            lines.append(f"{r.run_id}: error: {r.error}")
             continue
-        if r["status"] == "skipped":
-            lines.append(f"{r['run_id']}: already in the campaign (same sha256, output sound), skipped")
+        if r.status == "skipped":
+            lines.append(f"{r.run_id}: already in the campaign (same sha256, output sound), skipped")
             continue
-        if r.get("redone"):
-            lines.append(f"{r['run_id']}: re-ingested, the earlier output could not be trusted ({r['redone']})")
-        if r.get("id_note"):
-            lines.append(f"WARNING: {r['id_note']}")
-        lines.append(f"\n{r['run_id']} -> {r['path']}")
-        for rep in r["reports"]:
+        if r.redone:
+            lines.append(f"{r.run_id}: re-ingested, the earlier output could not be trusted ({r.redone})")
+        if r.id_note:
+            lines.append(f"WARNING: {r.id_note}")
+        lines.append(f"\n{r.run_id} -> {r.path}")
+        for rep in r.reports:
             lines += report_lines(rep)
     return "\n".join(lines)
 

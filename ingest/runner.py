@@ -456,8 +456,58 @@ def _materialise(task: IngestTask, tmp: Path) -> tuple[RunSpec, dict[str, str]]:
     return replace(task.run, files=tuple(specs)), names
 
 
+@dataclass(frozen=True)
+class IngestedRun:
+    """One run of an ingest: ``status`` ingested (written to ``path``), skipped (the campaign
+    holds it already, sources and output as recorded) or error (``error`` says why and what to
+    do; nothing of the run written). ``reports``: each source's integrity report (what every
+    stream came from, read, wrote and quarantined, the damage, the choices); ``meta``: the
+    manifest's or the plan's own keys, catalogue columns beside the counts."""
+
+    run_id: str
+    status: str  # ingested | skipped | error
+    path: str = ""
+    error: str | None = None
+    sha256: str = ""  # the sources' sha256, comma-joined
+    mcap_sha256: str | None = None
+    format: str = ""  # the sources' formats, comma-joined
+    records_read: int = 0
+    records_written: int = 0
+    records_quarantined: int = 0
+    balanced: bool = False  # every source's read = written + quarantined, per stream
+    start_ns: int | None = None
+    contract_topics: str = ""
+    meta: dict[str, str] = field(default_factory=dict)
+    synthetic: bool = False
+    reports: tuple[dict[str, Any], ...] = ()
+    redone: str | None = None  # why an earlier output of the same sources was not trusted
+    id_note: str | None = None  # how the run id came about (suffixed, replacing)
+    source: str = "field"
+
+    def catalog_row(self) -> dict[str, Any]:
+        """The run's row of the campaign's catalogue."""
+        counts = ("format", "records_read", "records_written", "records_quarantined", "balanced", "start_ns")
+        return {
+            "run_id": self.run_id,
+            "source": self.source,
+            "sha256": self.sha256,
+            "mcap_sha256": self.mcap_sha256,
+            "status": self.status,
+            **{k: getattr(self, k) for k in counts},
+            "contract_topics": self.contract_topics,
+            **self.meta,
+            "synthetic": self.synthetic,
+            "path": self.path,
+        }
+
+
+def _error(run_id: str, error: str, path: str = "", sha256: str = "") -> IngestedRun:
+    return IngestedRun(run_id, "error", path, error, sha256)
+
+
 def ingest_task(task: IngestTask) -> dict[str, Any]:
-    """On a worker: ingest one run into a private temporary file; return its row and the bytes."""
+    """On a worker: ingest one run into a private temporary file; ``{"row": IngestedRun}`` and,
+    for a run written, ``"mcap"``: its bytes."""
 
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -468,9 +518,8 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
                 text = text.replace(copy, orig)
             return text
 
-        shas = [_spec_sha(f) for f in run.files]
+        sha = ",".join(_spec_sha(f) for f in run.files)
         out = tmp / task.out_name
-        row: dict[str, Any] = {"run_id": run.run_id, "source": "field", "sha256": ",".join(shas)}
         try:
             sources = [read_source(f, task.options) for f in run.files]
             if run.meta.get("grouped_by"):  # a planned run: one topic from two recordings is kept twice
@@ -480,7 +529,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         except WorkbenchError as err:  # the ingest errors, and data the contract cannot hold
             msg = original(str(err))
             where = task.run.files[0].path
-            return {**row, "status": "error", "error": msg if str(where) in msg else f"{where}: {msg}", "reports": []}
+            return {"row": _error(run.run_id, msg if str(where) in msg else f"{where}: {msg}", sha256=sha)}
         for r in reports:  # the reports name the sources the user gave, not the worker's copies
             for k in ("source_file", "path"):
                 if isinstance(r.get(k), str):
@@ -495,23 +544,24 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         base = starts[0]
         for r, s in zip(reports, starts, strict=True):
             r["start_offset_s"] = (s - base) / 1e9  # type: ignore[operator]
-    return {
-        **row,
-        **({"redone": task.redone} if task.redone else {}),
-        "mcap": data,
-        "mcap_sha256": sha256_of_bytes(data),
-        "status": "ingested",
-        "format": ",".join(r["format"] for r in reports),
-        "records_read": sum(r["records_read"] for r in reports),
-        "records_written": sum(r["records_written"] for r in reports),
-        "records_quarantined": sum(r["records_quarantined"] for r in reports),
-        "balanced": all(balanced(r) for r in reports),
-        "start_ns": min(first) if first else None,
-        "contract_topics": ",".join(sorted({t for r in reports for t in r.get("contract_topics", [])})),
-        **{k: v for k, v in run.meta.items() if k != "synthetic"},
-        "synthetic": run.meta.get("synthetic") == "true",
-        "reports": reports,
-    }
+    row = IngestedRun(
+        run_id=run.run_id,
+        status="ingested",
+        sha256=sha,
+        mcap_sha256=sha256_of_bytes(data),
+        format=",".join(r["format"] for r in reports),
+        records_read=sum(r["records_read"] for r in reports),
+        records_written=sum(r["records_written"] for r in reports),
+        records_quarantined=sum(r["records_quarantined"] for r in reports),
+        balanced=all(balanced(r) for r in reports),
+        start_ns=min(first) if first else None,
+        contract_topics=",".join(sorted({t for r in reports for t in r.get("contract_topics", [])})),
+        meta={k: v for k, v in run.meta.items() if k != "synthetic"},
+        synthetic=run.meta.get("synthetic") == "true",
+        reports=tuple(reports),
+        redone=task.redone,
+    )
+    return {"row": row, "mcap": data}
 
 
 DUPLICATE_ID_RULES = ("refuse", "suffix", "replace")
@@ -529,10 +579,10 @@ def _sources_by_id(campaign: Path) -> dict[str, str]:
 
 def _unique_id(
     r: RunSpec, key: str, taken: dict[str, str], existing: dict[str, str], rule: str
-) -> tuple[RunSpec | None, dict[str, Any] | None]:
+) -> tuple[RunSpec | None, IngestedRun | str | None]:
     """The run under an id no other run has (in this command or in the campaign from other
     sources): refused (an error row), suffixed (``-2``, ``-3``, ...) or, for a campaign's run only,
-    replaced, as ``rule`` says. Returns (the run or None, the error row or a {"warning"})."""
+    replaced, as ``rule`` says. Returns (the run or None, the error row or the warning)."""
     rid = r.run_id
     here = rid in taken and taken[rid] != key
     there = rid in existing and existing[rid] != key and not (rid in taken and taken[rid] == key)
@@ -540,24 +590,18 @@ def _unique_id(
         return r, None
     where = "another run of this ingest" if here else f"a run already in the campaign (sources {existing[rid][:12]}...)"
     if rule == "replace" and not here:
-        return r, {"warning": f"run id {rid} replaces {where} (--on-duplicate-id replace)"}
+        return r, f"run id {rid} replaces {where} (--on-duplicate-id replace)"
     if rule in ("suffix", "replace"):
         k = 2
         while f"{rid}-{k}" in taken or f"{rid}-{k}" in existing:
             k += 1
         new = f"{rid}-{k}"
-        return replace(r, run_id=new), {"warning": f"run id {rid} is taken by {where}: written as {new}"}
-    return None, {
-        "run_id": rid,
-        "source": "field",
-        "path": "",
-        "status": "error",
-        "error": (
-            f"{r.files[0].path}: run id {rid!r} is taken by {where}; nothing of this run was written. Give it "
-            "another run_id (its manifest), or --on-duplicate-id suffix (written as ID-2) or replace"
-        ),
-        "reports": [],
-    }
+        return replace(r, run_id=new), f"run id {rid} is taken by {where}: written as {new}"
+    return None, _error(
+        rid,
+        f"{r.files[0].path}: run id {rid!r} is taken by {where}; nothing of this run was written. Give it "
+        "another run_id (its manifest), or --on-duplicate-id suffix (written as ID-2) or replace",
+    )
 
 
 def _spec_sha(f: FileSpec) -> str:
@@ -584,13 +628,9 @@ def _known_hashes(campaign: Path) -> frozenset[str]:
     return frozenset(h for v in df["sha256"].drop_nulls().to_list() for h in str(v).split(",") if h)
 
 
-def update_catalog(campaign: Path, rows: list[dict[str, Any]]) -> Path:
+def update_catalog(campaign: Path, rows: list[IngestedRun]) -> Path:
     """Add the ingested rows to ``campaign/catalog.parquet`` (replacing rows of the same run id)."""
-    keep = [
-        {k: v for k, v in r.items() if k not in ("reports", "redone", "id_note")}
-        for r in rows
-        if r["status"] == "ingested"
-    ]
+    keep = [r.catalog_row() for r in rows if r.status == "ingested"]
     return Path(catalog.merge(campaign, keep)) if keep else campaign / CATALOG
 
 
@@ -610,7 +650,7 @@ def ingest(
     on_duplicate_id: str = "refuse",
     runs: list[RunSpec] | None = None,
     refused: list[tuple[str, str]] | None = None,
-) -> list[dict[str, Any]]:
+) -> list[IngestedRun]:
     """Ingest every run found in ``paths`` (or the ``runs`` given: a test day's plan, a runs
     file) into ``campaign``; returns one row per run; ``refused`` (path, why) become error rows.
 
@@ -636,17 +676,7 @@ def ingest(
         raise IngestError(f"no files to ingest in {', '.join(paths)}")
     root = Path(campaign)
     (root / "runs").mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = [
-        {
-            "run_id": Path(name).name,
-            "source": "field",
-            "path": "",
-            "status": "error",
-            "error": f"{name}: {why}; not read",
-            "reports": [],
-        }
-        for name, why in refused
-    ]
+    rows = [_error(Path(name).name, f"{name}: {why}; not read") for name, why in refused]
     plan = _plan(runs, root, options, on_duplicate_id, executor, rows)
     bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
     bar.update(len(rows))
@@ -660,10 +690,8 @@ def ingest(
         bar.close()
         if ex is not None:
             ex.close()
-    for row in rows:
-        if row["run_id"] in plan.id_notes:
-            row["id_note"] = plan.id_notes[row["run_id"]]
-    rows.sort(key=lambda r: r["run_id"])
+    rows = [replace(r, id_note=plan.id_notes[r.run_id]) if r.run_id in plan.id_notes else r for r in rows]
+    rows.sort(key=lambda r: r.run_id)
     update_catalog(root, rows)
     return rows
 
@@ -683,7 +711,7 @@ def _plan(
     options: ReadOptions,
     on_duplicate_id: str,
     executor: str,
-    rows: list[dict[str, Any]],
+    rows: list[IngestedRun],
 ) -> _Plan:
     """The tasks for ``runs``: a run whose id clashes, or that this campaign holds already (the
     same sources, the output as recorded), is a row in ``rows`` instead."""
@@ -699,7 +727,7 @@ def _plan(
         key = ",".join(shas)
         named, clash = _unique_id(r, key, taken, existing, on_duplicate_id)
         if named is None:
-            assert clash is not None
+            assert isinstance(clash, IngestedRun)
             rows.append(clash)
             continue
         r = named
@@ -707,47 +735,32 @@ def _plan(
         out = runs_dir / f"{check_run_id(r.run_id, r.files[0].path)}.mcap"
         if out.resolve().parent != runs_dir:
             raise IngestError(f"{r.files[0].path}: run id {r.run_id!r} leads outside the campaign")
-        if clash is not None:
-            plan.id_notes[r.run_id] = clash["warning"]
+        if isinstance(clash, str):
+            plan.id_notes[r.run_id] = clash
         redone = None
         if all(h in known for h in shas) and out.exists():
             digest = digests.get(r.run_id)
             redone = None if digest is not None and sha256_of(out) == digest else check_run(out)
             if redone is None:
-                rows.append(
-                    {
-                        "run_id": r.run_id,
-                        "source": "field",
-                        "path": str(out),
-                        "sha256": ",".join(shas),
-                        "status": "skipped",
-                        "reports": [],
-                    }
-                )
+                rows.append(IngestedRun(r.run_id, "skipped", str(out), sha256=key))
                 continue
         plan.outs[r.run_id] = out
         plan.tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
     return plan
 
 
-def _arrived(res: dict[str, Any], plan: _Plan) -> dict[str, Any]:
+def _arrived(res: dict[str, Any], plan: _Plan) -> IngestedRun:
     """A task's row: a failed task an error row; a run shipped back as bytes (ray) checked and
     written beside the others."""
     if res.get("_failed"):
         t = plan.tasks[res["_index"]]
-        return {
-            "run_id": t.run.run_id,
-            "source": "field",
-            "path": str(plan.outs[t.run.run_id]),
-            "status": "error",
-            "error": f"the task failed: {res['error']}",
-            "reports": [],
-        }
-    out = plan.outs[res["run_id"]]
-    res["path"] = str(out)
-    data = res.pop("mcap", None)
+        return _error(t.run.run_id, f"the task failed: {res['error']}", str(plan.outs[t.run.run_id]))
+    row: IngestedRun = res["row"]
+    out = plan.outs[row.run_id]
+    row = replace(row, path=str(out))
+    data = res.get("mcap")
     if data is not None:
-        if sha256_of_bytes(data) != res["mcap_sha256"]:
-            return {**res, "status": "error", "error": f"{out.name}: the run's bytes arrived damaged; ingest again"}
+        if sha256_of_bytes(data) != row.mcap_sha256:
+            return replace(row, status="error", error=f"{out.name}: the run's bytes arrived damaged; ingest again")
         write_bytes_atomic(out, data)
-    return res
+    return row

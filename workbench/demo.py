@@ -27,7 +27,7 @@ from tqdm import tqdm
 from analysis.dataset import export
 from analysis.peaks import peaks, table_md
 from analysis.report import write_report
-from ingest.runner import ingest
+from ingest.runner import IngestedRun, ingest
 from sims.campaign import run_id, simulate, write_catalog
 from sims.scenario import FIELD_PRESETS, encounter
 from sims.sweep import success_table, sweep
@@ -186,18 +186,19 @@ def _kinematic_runs(out: Path, config: Config, quick: bool) -> list[dict[str, An
     return kin_rows
 
 
-def _ingest_samples(out: Path) -> list[dict[str, Any]]:
+def _ingest_samples(out: Path) -> list[IngestedRun]:
     """Step 4: the sample rig logs ingested beside their twins, what each kept shown."""
     print(f"\n4/7 ingest sample_logs/ (synthetic field-rig logs, beside their twins) -> {out / 'field'}")
     ingested = ingest([str(SAMPLE_LOGS)], out / "field", progress=False)
     for r in ingested:
-        if r["status"] != "ingested":
-            print(f"  {r['run_id']}: {r['status']} {r.get('error', '')}")
+        if r.status != "ingested":
+            print(f"  {r.run_id}: {r.status} {r.error or ''}")
             continue
         print(
-            f"  {r['run_id']} -> {r['path']}: {r['records_read']} records read, {r['records_written']} written, {r['records_quarantined']} quarantined; balanced: {r['balanced']}"
+            f"  {r.run_id} -> {r.path}: {r.records_read} records read, {r.records_written} written, "
+            f"{r.records_quarantined} quarantined; balanced: {r.balanced}"
         )
-        for rep in r["reports"]:
+        for rep in r.reports:
             topics = ", ".join(f"{t} {v['written']}" for t, v in rep["topics"].items())
             offset = "" if rep.get("clock_offset_s") is None else f", clock offset {rep['clock_offset_s']:+.3f} s"
             print(f"    {rep['source_file']} ({rep['format']}{offset}): {topics}")
@@ -224,14 +225,14 @@ def run_demo(out: Path, config: Config, quick: bool = False) -> int:
     kin_rows = _kinematic_runs(out, config, quick)
     bad += _check(kin_rows)
     ingested = _ingest_samples(out)
-    ingest_rows = [{"path": r["path"]} for r in ingested if r["status"] == "ingested"]
+    ingest_rows = [{"path": r.path} for r in ingested if r.status == "ingested"]
     bad += _check(ingest_rows)
 
     print(
         "\n5/7 analysis: Table VI of the rig logs; each rig log against its simulated twin (a self-consistency "
         "check: the rig logs are made by this simulator, so agreement is expected, not a validation); a data set"
     )
-    rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in ingested if r["status"] == "ingested"}
+    rig = {r.run_id.removesuffix("-rig"): r.path for r in ingested if r.status == "ingested"}
     cols = [peaks(rig[name], config) for name in sorted(rig)]
     if cols:
         print(table_md(cols))

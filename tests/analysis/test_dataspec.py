@@ -180,7 +180,7 @@ def field(tmp_path_factory: pytest.TempPathFactory) -> Path:
         *rest,
     ]
     rows = ingest(paths, root / "camp", runs=runs, refused=refused, progress=False)
-    assert all(r["status"] == "ingested" for r in rows), [r.get("error") for r in rows]
+    assert all(r.status == "ingested" for r in rows), [r.error for r in rows]
     return root / "camp"
 
 
@@ -260,7 +260,7 @@ def test_a_lerobot_export_comes_back_through_ingest_within_float32(field: Path, 
     files = sorted((ds / "lerobot" / "data").glob("chunk-*/file-*.parquet"))
     assert len(files) > 1  # data files of at most 20 kB: whole episodes in several files
     rows = ingest([str(ds / "lerobot")], tmp_path / "back", progress=False)
-    assert [r["status"] for r in rows] == ["ingested"] * 5
+    assert [r.status for r in rows] == ["ingested"] * 5
     info = json.loads((ds / "info.json").read_text())
     steps = pl.concat(pl.read_parquet(ds / "pooled" / f"{s}.parquet") for s in ("train", "val", "test"))
     for eid in steps["episode_id"].unique().to_list():

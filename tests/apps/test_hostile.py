@@ -47,14 +47,14 @@ def _workbench(*args: str) -> subprocess.CompletedProcess[str]:
 def test_a_duplicate_run_id_in_one_command_is_refused_and_loses_nothing(tmp_path: Path) -> None:
     a, b = _run_folder(tmp_path, "a", "same"), _run_folder(tmp_path, "b", "same")
     rows = ingest([str(a), str(b)], tmp_path / "camp", progress=False)
-    ok = [r for r in rows if r["status"] == "ingested"]
-    bad = [r for r in rows if r["status"] == "error"]
-    assert len(ok) == 1 and len(bad) == 1 and "is taken by another run of this ingest" in bad[0]["error"]
+    ok = [r for r in rows if r.status == "ingested"]
+    bad = [r for r in rows if r.status == "error"]
+    assert len(ok) == 1 and len(bad) == 1 and "is taken by another run of this ingest" in bad[0].error
     cat = pl.read_parquet(tmp_path / "camp" / "catalog.parquet")
     assert cat.filter(pl.col("run_id") == "same").height == 1
     both = ingest([str(a), str(b)], tmp_path / "camp2", progress=False, on_duplicate_id="suffix")
-    assert sorted(r["run_id"] for r in both) == ["same", "same-2"] and all(r["status"] == "ingested" for r in both)
-    assert any("written as same-2" in (r.get("id_note") or "") for r in both)
+    assert sorted(r.run_id for r in both) == ["same", "same-2"] and all(r.status == "ingested" for r in both)
+    assert any("written as same-2" in (r.id_note or "") for r in both)
     cat2 = pl.read_parquet(tmp_path / "camp2" / "catalog.parquet")
     assert cat2["run_id"].n_unique() == cat2.height == 2 and cat2["sha256"].n_unique() == 2
 
@@ -62,14 +62,14 @@ def test_a_duplicate_run_id_in_one_command_is_refused_and_loses_nothing(tmp_path
 def test_a_duplicate_run_id_across_commands_is_refused_unless_asked(tmp_path: Path) -> None:
     a, b = _run_folder(tmp_path, "a", "same"), _run_folder(tmp_path, "b", "same")
     camp = tmp_path / "camp"
-    assert ingest([str(a)], camp, progress=False)[0]["status"] == "ingested"
+    assert ingest([str(a)], camp, progress=False)[0].status == "ingested"
     first = (camp / "runs" / "same.mcap").read_bytes()
     res = _workbench("ingest", str(b), "--campaign", str(camp))
     assert res.returncode == 1 and "Traceback" not in res.stderr and "already in the campaign" in res.stdout
     assert (camp / "runs" / "same.mcap").read_bytes() == first  # the first run's data is still there
-    assert ingest([str(a)], camp, progress=False)[0]["status"] == "skipped"  # the same sources: no clash
+    assert ingest([str(a)], camp, progress=False)[0].status == "skipped"  # the same sources: no clash
     rep = ingest([str(b)], camp, progress=False, on_duplicate_id="replace")[0]
-    assert rep["status"] == "ingested" and "replaces" in rep["id_note"]
+    assert rep.status == "ingested" and "replaces" in rep.id_note
     cat = pl.read_parquet(camp / "catalog.parquet")
     assert cat.filter(pl.col("run_id") == "same").height == 1
 
@@ -111,8 +111,8 @@ def test_a_fifo_inside_a_folder_is_listed_not_opened(tmp_path: Path) -> None:
     d = _run_folder(tmp_path, "runs", "r1").parent
     os.mkfifo(d / "pipe.bin")
     rows = ingest([str(d)], tmp_path / "camp", progress=False)
-    assert any(r["status"] == "ingested" for r in rows)
-    assert any(r["status"] == "error" and "named pipe" in r["error"] for r in rows)
+    assert any(r.status == "ingested" for r in rows)
+    assert any(r.status == "error" and "named pipe" in r.error for r in rows)
 
 
 @pytest.mark.parametrize(

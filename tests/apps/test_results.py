@@ -167,7 +167,7 @@ def test_the_demo_self_consistency_check_agrees_on_every_preset(tmp_path: Path) 
 
     shutil.copytree(SAMPLE_LOGS, tmp_path / "logs")
     rows = ingest([str(tmp_path / "logs")], tmp_path / "camp", progress=False)
-    rig = {r["run_id"].removesuffix("-rig"): r["path"] for r in rows if r["status"] == "ingested"}
+    rig = {r.run_id.removesuffix("-rig"): r.path for r in rows if r.status == "ingested"}
     assert sorted(rig) == ["field-1", "field-2", "field-3"]
     checks = self_consistency(rig, tmp_path / "twins", Config())
     for c in checks:

@@ -159,7 +159,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     assert len(rows) == 4 and all(r["outcome"] != "failed" for r in rows)
     assert seen and not any(w["saw_campaign"] for w in seen)  # the workers could not see it
     assert not any(w["code"].startswith(str(ROOT)) for w in seen)  # the code came by runtime_env
-    assert [r["status"] for r in ing] == ["ingested", "ingested"]
+    assert [r.status for r in ing] == ["ingested", "ingested"]
     files = sorted((camp / "runs").glob("*.mcap"))
     assert len(files) == 6 and all(doctor(f).ok for f in files)
     cat = catalog.read(camp)
@@ -167,7 +167,7 @@ def test_a_sweep_and_an_ingest_on_workers_that_share_no_disk(cluster: dict, tmp_
     local = sweep("paper-500", tmp_path / "local", cfg, backend="kinematic", workers=1, limit=4, progress=False).rows
     for r in local:
         assert Path(r["path"]).read_bytes() == (camp / "runs" / Path(r["path"]).name).read_bytes()
-    assert ing[0]["reports"][0]["source_file"] != "" and "rt" not in ing[0]["reports"][0]["source_file"]
+    assert ing[0].reports[0]["source_file"] != "" and "rt" not in ing[0].reports[0]["source_file"]
 
 
 @needs_unshare

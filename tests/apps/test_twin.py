@@ -146,7 +146,7 @@ def test_sample_rig_comparison_is_labelled_a_self_consistency_check(tmp_path: Pa
     rows = ingest([str(ROOT / "sample_logs" / "field-1")], tmp_path, progress=False)
     sim = tmp_path / "f1.mcap"
     simulate(preset_scenario("field-1", 0, cfg), sim, cfg, "physics")
-    res = compare(sim, rows[0]["path"], cfg)
+    res = compare(sim, rows[0].path, cfg)
     assert res.label.startswith("self-consistency") and not res.real_reference
     assert res.paper_speed_are_pct is None and res.linked
 
@@ -266,7 +266,7 @@ def test_physics_fit_recovers_the_rig_soil(tmp_path: Path) -> None:
     soil = PERTURBED["soil"]
     rows = ingest([str(ROOT / "sample_logs" / "field-1")], tmp_path, progress=False)
     known = config_from_dict({"soil": {k: v for k, v in soil.items() if k != "shear_modulus_m"}})
-    res = fit([rows[0]["path"]], known, "physics", ["shear_modulus_m"])
+    res = fit([rows[0].path], known, "physics", ["shear_modulus_m"])
     got = res.params["shear_modulus_m"].value
     assert got == pytest.approx(soil["shear_modulus_m"], rel=0.25)
     assert abs(got - soil["shear_modulus_m"]) < abs(Config().soil.shear_modulus_m - soil["shear_modulus_m"]) / 2
@@ -279,7 +279,7 @@ def test_turtlebot_twin_reaches_the_papers_numbers_on_held_out_data(tmp_path: Pa
     from workbench.twin import fit  # noqa: PLC0415
 
     rows = ingest([str(TURTLEBOT)], tmp_path, progress=False)
-    res = fit([rows[0]["path"]], vehicle_config("turtlebot3-burger"), "kinematic", train_fraction=0.6, window_s=5.0)
+    res = fit([rows[0].path], vehicle_config("turtlebot3-burger"), "kinematic", train_fraction=0.6, window_s=5.0)
     p = res.params
     assert 0.05 < p["lag_s"].value < 0.3 and 0.8 < p["gain"].value < 1.0  # the log's 0.15 s and 0.9
     h, nominal = res.held_out["fitted"], res.held_out["nominal"]

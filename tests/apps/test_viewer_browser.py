@@ -51,7 +51,7 @@ def test_the_web_viewer_shows_the_tracked_robot(tmp_path: Path) -> None:
             "-m",
             "workbench.cli",
             "view",
-            row["path"],
+            row.path,
             "--serve-web",
             "--port",
             str(web),

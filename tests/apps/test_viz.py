@@ -247,7 +247,7 @@ def test_a_run_of_source_streams_only_plays_back_its_numbers(tmp_path: Path) -> 
     )
     write_lerobot(tmp_path / "lr", steps, episodes, ["ep"], 10, ("speed",), ("turn",), {"ep": "drive"}, "toy")
     rows = ingest([str(tmp_path / "lr")], tmp_path / "camp", progress=False)
-    assert [r["status"] for r in rows] == ["ingested"]
+    assert [r.status for r in rows] == ["ingested"]
     run = tmp_path / "camp" / "runs" / "lerobot-ep.mcap"
     d = load(run, Config())
     assert set(d.sources) == {"/lerobot/observation/state", "/lerobot/action"}

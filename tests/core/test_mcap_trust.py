@@ -577,13 +577,13 @@ def test_ingest_redoes_a_run_whose_output_is_damaged(tmp_path: Path) -> None:
     )
     camp = tmp_path / "camp"
     first = ingest([str(src)], camp, mapping=str(mp), progress=False)[0]
-    assert first["status"] == "ingested"
-    assert ingest([str(src)], camp, mapping=str(mp), progress=False)[0]["status"] == "skipped"
-    out = Path(first["path"])
+    assert first.status == "ingested"
+    assert ingest([str(src)], camp, mapping=str(mp), progress=False)[0].status == "skipped"
+    out = Path(first.path)
     data = bytearray(out.read_bytes())
     start, _, _ = layout(bytes(data))[0]
     data[start + 120] ^= 0x55
     out.write_bytes(bytes(data))
     again = ingest([str(src)], camp, mapping=str(mp), progress=False)[0]
-    assert again["status"] == "ingested" and "chunk at byte" in again["redone"]
+    assert again.status == "ingested" and "chunk at byte" in again.redone
     assert doctor(out).ok

@@ -71,7 +71,7 @@ def test_a_simulated_run_decodes_in_foxglove_and_its_frames_resolve(sim_run: Pat
 
 def test_an_ingested_rig_run_has_its_sensor_frames(tmp_path: Path) -> None:
     rows = ingest([str(ROOT / "sample_logs" / "field-1")], tmp_path, progress=False)
-    msgs = _decoded(Path(rows[0]["path"]))
+    msgs = _decoded(Path(rows[0].path))
     tree = _tree(msgs)
     assert all(tree[f][0] == "base_link" for f in (*SONAR_FRAMES, IMU_FRAME))
     assert set(msgs) >= {"/imu", "/sonar/a", "/tracks/state", "/tf_static"}

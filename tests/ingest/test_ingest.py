@@ -18,7 +18,7 @@ from scipy.io import savemat
 
 from ingest.base import IngestError, balanced
 from ingest.mapping import parse_mapping
-from ingest.runner import detect, ingest
+from ingest.runner import IngestedRun, detect, ingest
 from ingest.witmotion import encode
 from workbench.core.doctor import doctor
 from workbench.core.logfile import LogReader
@@ -44,14 +44,10 @@ EXPECTED = {  # file -> {topic: messages written}
 }
 
 
-def _topics(rows: list[dict]) -> dict[str, int]:
+def _topics(rows: list[IngestedRun]) -> dict[str, int]:
     """Messages written per contract topic (source streams are checked in test_ingest_real)."""
     return {
-        t: v["written"]
-        for r in rows
-        for rep in r["reports"]
-        for t, v in rep["topics"].items()
-        if v["kind"] == "contract"
+        t: v["written"] for r in rows for rep in r.reports for t, v in rep["topics"].items() if v["kind"] == "contract"
     }
 
 
@@ -59,11 +55,11 @@ def _topics(rows: list[dict]) -> dict[str, int]:
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_every_shared_field_log_ingests_with_its_shipped_mapping(tmp_path: Path, name: str) -> None:
     rows = ingest([str(FIELD / name)], tmp_path, progress=False)
-    assert rows[0]["status"] == "ingested", rows[0].get("error")
+    assert rows[0].status == "ingested", rows[0].error
     assert _topics(rows) == EXPECTED[name]
-    assert rows[0]["balanced"]
-    assert doctor(rows[0]["path"]).ok
-    with LogReader(rows[0]["path"]) as r:
+    assert rows[0].balanced
+    assert doctor(rows[0].path).ok
+    with LogReader(rows[0].path) as r:
         report = json.loads(r.attachments()["integrity_report.json"])
         assert r.metadata()["ingest"]["sha256"] == report[0]["sha256"]
 
@@ -71,28 +67,28 @@ def test_every_shared_field_log_ingests_with_its_shipped_mapping(tmp_path: Path,
 @needs_field_logs
 def test_field_log_details(tmp_path: Path) -> None:
     rows = ingest([str(FIELD)], tmp_path, progress=False)
-    by = {Path(r["reports"][0]["source_file"]).name: r for r in rows}
-    erle = by["csv_erle_rover_circles18_5_31_mavros_imu_data.csv"]["reports"][0]
+    by = {Path(r.reports[0]["source_file"]).name: r for r in rows}
+    erle = by["csv_erle_rover_circles18_5_31_mavros_imu_data.csv"].reports[0]
     assert erle["clock_offset_s"] == pytest.approx(-17428202.06, abs=0.01)  # header stamps vs bag time
-    with LogReader(by["csv_erle_rover_circles18_5_31_mavros_imu_data.csv"]["path"]) as r:
+    with LogReader(by["csv_erle_rover_circles18_5_31_mavros_imu_data.csv"].path) as r:
         imu = r.read_columns("/imu")
     assert float(np.median(imu["linear_acceleration.z"])) == pytest.approx(9.3, abs=0.3)
     assert imu["orientation_covariance"].shape == (1717, 9)
-    ulog = by["ulog_px4_auav_x21__pyulog_sample.ulg"]["reports"][0]
+    ulog = by["ulog_px4_auav_x21__pyulog_sample.ulg"].reports[0]
     assert any("4 logger dropouts" in n for n in ulog["notes"])
-    with LogReader(by["csv_bigwheelbot_garden_10_04_20_Data.txt"]["path"]) as r:
+    with LogReader(by["csv_bigwheelbot_garden_10_04_20_Data.txt"].path) as r:
         sonar = r.read_columns("/sonar/c")
     assert np.isinf(sonar["range"]).any() and np.nanmax(sonar["range"][np.isfinite(sonar["range"])]) < 5.23
     assert np.diff(sonar["log_time"]).tolist() == [300_000_000] * (sonar["log_time"].size - 1)
     again = ingest([str(FIELD)], tmp_path, progress=False)
-    assert all(r["status"] == "skipped" for r in again)
+    assert all(r.status == "skipped" for r in again)
 
 
 def test_sample_logs_ingest_one_mcap_per_run(tmp_path: Path) -> None:
     rows = ingest([str(ROOT / "sample_logs")], tmp_path, progress=False)
-    assert sorted(r["run_id"] for r in rows) == ["field-1-rig", "field-2-rig", "field-3-rig"]
+    assert sorted(r.run_id for r in rows) == ["field-1-rig", "field-2-rig", "field-3-rig"]
     for r in rows:
-        assert r["status"] == "ingested" and r["balanced"]
+        assert r.status == "ingested" and r.balanced
         assert set(_topics([r])) == {
             "/imu",
             "/sonar/a",
@@ -104,10 +100,10 @@ def test_sample_logs_ingest_one_mcap_per_run(tmp_path: Path) -> None:
             "/tracks/cmd",
             "/tf_static",
         }
-        with LogReader(r["path"]) as rd:
+        with LogReader(r.path) as rd:
             imu, sonar = rd.read_columns("/imu"), rd.read_columns("/sonar/c")
             meta = rd.metadata()["run"]
-        assert meta["scenario"] == r["run_id"][:7]
+        assert meta["scenario"] == r.run_id[:7]
         # ENU vectors are back in base_link: gravity on z, little on x while on the flat run-in.
         assert float(np.median(imu["linear_acceleration.z"][:200])) == pytest.approx(9.8, abs=0.2)
         assert abs(float(np.median(imu["linear_acceleration.x"][:200]))) < 0.2
@@ -150,7 +146,7 @@ def test_csv_units_repeats_lists_and_quarantine(tmp_path: Path) -> None:
     lines += ['0.21,1,1,1,"[0,0,0,0,0,0,0,0,0]"']  # a true duplicate
     data, mp = _csv(tmp_path, "\n".join(lines) + "\n", MAP)
     rows = ingest([str(data)], tmp_path / "camp", mapping=str(mp), progress=False)
-    rep = rows[0]["reports"][0]["topics"]["/imu"]
+    rep = rows[0].reports[0]["topics"]["/imu"]
     # The last line repeats the time of a rejected line only, so it is kept.
     assert rep["read"] == 16 and rep["written"] == 11 and rep["quarantined"] == 5
     assert rep["reasons"] == {
@@ -159,8 +155,8 @@ def test_csv_units_repeats_lists_and_quarantine(tmp_path: Path) -> None:
         "malformed line (wrong number of fields)": 1,
         "duplicate timestamp": 2,  # 0.05 repeats a kept time (the first ten rows hold 0.05), 0.21 repeats
     }
-    assert balanced(rows[0]["reports"][0])
-    with LogReader(rows[0]["path"]) as r:
+    assert balanced(rows[0].reports[0])
+    with LogReader(rows[0].path) as r:
         c = r.read_columns("/imu")
     assert c["linear_acceleration.x"][0] == pytest.approx(9.80665)
     assert c["linear_acceleration.y"][0] == pytest.approx(9.80665 / 2)
@@ -186,7 +182,7 @@ def test_time_columns_in_the_usual_forms(tmp_path: Path, unit: str, cells: list[
     mapping = f'format = "csv"\n[time]\ncolumn = "t"\nunit = "{unit}"\n[[topic]]\nname = "/sonar/a"\n[topic.fields]\n"range" = {{ column = "r", unit = "cm" }}\n'
     data, mp = _csv(tmp_path, text, mapping)
     rows = ingest([str(data)], tmp_path / "c", mapping=str(mp), progress=False)
-    with LogReader(rows[0]["path"]) as r:
+    with LogReader(rows[0].path) as r:
         c = r.read_columns("/sonar/a")
     assert c["log_time"].tolist() == expected
     assert c["range"].tolist() == pytest.approx([1.5, 1.5])
@@ -195,7 +191,7 @@ def test_time_columns_in_the_usual_forms(tmp_path: Path, unit: str, cells: list[
 def test_a_mapping_naming_a_missing_column_is_one_clear_error(tmp_path: Path) -> None:
     data, mp = _csv(tmp_path, "t,a\n0,1\n", MAP)
     rows = ingest([str(data)], tmp_path / "camp", mapping=str(mp), progress=False)
-    assert rows[0]["status"] == "error" and "column 'a#2'" in rows[0]["error"]
+    assert rows[0].status == "error" and "column 'a#2'" in rows[0].error
     assert not list((tmp_path / "camp" / "runs").iterdir())
     with pytest.raises(IngestError, match="unknown key"):
         parse_mapping({"format": "csv", "tiem": {}}, "m.toml")
@@ -225,11 +221,11 @@ def test_witmotion_round_trip_and_bad_checksums(tmp_path: Path) -> None:
     mp = tmp_path / "w.toml"
     mp.write_text('format = "witmotion"\n')
     rows = ingest([str(f)], tmp_path / "c", mapping=str(mp), progress=False)
-    rep = rows[0]["reports"][0]["topics"]["/imu"]
+    rep = rows[0].reports[0]["topics"]["/imu"]
     assert rep["read"] == n and rep["written"] == n - 1
     assert rep["reasons"] == {"bad checksum in 0x52 packet": 1}
     assert rep["examples"] == [{"where": "sample 10 (byte 451)", "reason": "bad checksum in 0x52 packet"}]
-    with LogReader(rows[0]["path"]) as r:
+    with LogReader(rows[0].path) as r:
         c = r.read_columns("/imu")
     assert c["linear_acceleration.z"][0] == pytest.approx(9.8, abs=0.005)
     assert c["angular_velocity.z"][0] == pytest.approx(-0.03, abs=0.002)
@@ -291,9 +287,9 @@ def test_ros1_and_ros2_bags_map_by_type(tmp_path: Path) -> None:
             if False
             else ingest([str(path)], tmp_path / f"c-{name}", progress=False)
         )
-        assert rows[0]["status"] == "ingested", rows[0].get("error")
+        assert rows[0].status == "ingested", rows[0].error
         assert _topics(rows) == {"/imu": 20, "/sonar/a": 20}
-        with LogReader(rows[0]["path"]) as r:
+        with LogReader(rows[0].path) as r:
             imu, son = r.read_columns("/imu"), r.read_columns("/sonar/a")
         assert imu["angular_velocity.z"][5] == pytest.approx(0.5)
         assert son["range"][3] == pytest.approx(1.3)
@@ -312,8 +308,8 @@ def test_simulink_mat_export(tmp_path: Path) -> None:
         'format = "mat"\n[time]\ncolumn = "imu.time"\nunit = "s"\n[[topic]]\nname = "/imu"\n[topic.fields]\n"linear_acceleration.x" = "imu.values#1"\n"linear_acceleration.z" = "imu.values#3"\n'
     )
     rows = ingest([str(tmp_path / "sim.mat")], tmp_path / "c", mapping=str(mp), progress=False)
-    assert rows[0]["status"] == "ingested", rows[0].get("error")
-    with LogReader(rows[0]["path"]) as r:
+    assert rows[0].status == "ingested", rows[0].error
+    with LogReader(rows[0].path) as r:
         c = r.read_columns("/imu")
     assert c["log_time"].size == 100 and c["linear_acceleration.z"][7] == pytest.approx(9.8)
 
@@ -365,7 +361,7 @@ def test_a_rotated_imu_is_corrected_by_the_mapping(tmp_path: Path) -> None:
     mapping = 'format = "csv"\n[time]\ncolumn = "t"\nunit = "s"\n[frame]\nconvention = "flu"\nrotation_deg = [0, 0, 90]\n[[topic]]\nname = "/imu"\n[topic.fields]\n"linear_acceleration.x" = "ax"\n"linear_acceleration.y" = "ay"\n'
     data, mp = _csv(tmp_path, text, mapping)
     rows = ingest([str(data)], tmp_path / "c", mapping=str(mp), progress=False)
-    with LogReader(rows[0]["path"]) as r:
+    with LogReader(rows[0].path) as r:
         c = r.read_columns("/imu")
     assert c["linear_acceleration.x"][0] == pytest.approx(0.0, abs=1e-9)
     assert c["linear_acceleration.y"][0] == pytest.approx(1.0)
@@ -390,5 +386,5 @@ def test_a_bag_topic_map_overrides_the_defaults(tmp_path: Path) -> None:
     mp.write_text('format = "rosbag"\n[topics]\n"/us/2" = "/sonar/c"\n')
     rows = ingest([str(path)], tmp_path / "c", mapping=str(mp), progress=False)
     assert _topics(rows) == {"/sonar/a": 5, "/sonar/c": 5}
-    with LogReader(rows[0]["path"]) as r:
+    with LogReader(rows[0].path) as r:
         assert r.read_columns("/sonar/c")["range"][0] == pytest.approx(2.0)

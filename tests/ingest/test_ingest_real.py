@@ -19,7 +19,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from ingest.base import IngestError, balanced
 from ingest.mapping import parse_mapping
-from ingest.runner import ingest
+from ingest.runner import IngestedRun, ingest
 from workbench.core.config import G
 from workbench.core.doctor import doctor
 from workbench.core.logfile import LogReader
@@ -30,19 +30,19 @@ needs_field_logs = pytest.mark.skipif(not FIELD.is_dir(), reason="../shared/fiel
 LOGS = sorted(p.name for p in FIELD.iterdir() if p.suffix != ".md") if FIELD.is_dir() else []
 
 
-def _one(tmp: Path, src: Path, **kw) -> dict:  # type: ignore[no-untyped-def]
+def _one(tmp: Path, src: Path, **kw) -> IngestedRun:  # type: ignore[no-untyped-def]
     rows = ingest([str(src)], tmp / "camp", progress=False, **kw)
     assert len(rows) == 1
-    assert rows[0]["status"] == "ingested", rows[0].get("error")
+    assert rows[0].status == "ingested", rows[0].error
     return rows[0]
 
 
-def _written(row: dict) -> dict[str, int]:
-    return {t: v["written"] for rep in row["reports"] for t, v in rep["topics"].items()}
+def _written(row: IngestedRun) -> dict[str, int]:
+    return {t: v["written"] for rep in row.reports for t, v in rep["topics"].items()}
 
 
-def _mcap_counts(row: dict) -> dict[str, int]:
-    with LogReader(row["path"]) as r:
+def _mcap_counts(row: IngestedRun) -> dict[str, int]:
+    with LogReader(row.path) as r:
         return {t: i.count for t, i in r.topics().items() if i.count}
 
 
@@ -81,9 +81,9 @@ def _independent(path: Path) -> dict[str, int]:
 @pytest.mark.parametrize("name", LOGS)
 def test_every_field_log_keeps_every_stream_counted_independently(tmp_path: Path, name: str) -> None:
     row = _one(tmp_path, FIELD / name)
-    rep = row["reports"][0]
-    assert row["balanced"], {t: (v["read"], v["written"], v["quarantined"]) for t, v in rep["topics"].items()}
-    assert doctor(row["path"]).ok
+    rep = row.reports[0]
+    assert row.balanced, {t: (v["read"], v["written"], v["quarantined"]) for t, v in rep["topics"].items()}
+    assert doctor(row.path).ok
     ours = {
         v["source"].removesuffix(" (written as is)"): v
         for v in rep["topics"].values()
@@ -110,13 +110,13 @@ def test_every_field_log_keeps_every_stream_counted_independently(tmp_path: Path
 @needs_field_logs
 def test_the_turtlebot_bag_keeps_cmd_vel_and_chooses_its_streams(tmp_path: Path) -> None:
     row = _one(tmp_path, FIELD / "ros2_turtlebot3_burger_cmdvel")
-    rep = row["reports"][0]
+    rep = row.reports[0]
     t = rep["topics"]
     assert t["/cmd_vel"]["written"] == 634 and t["/cmd_vel"]["type"] == "geometry_msgs/msg/TwistStamped"
     assert t["/tracks/state"]["source"] == "/joint_states"
     assert t["/imu"]["time_base"].startswith("header stamps")
     assert t["/imu"]["stamp_offset_s"] == pytest.approx(0.77, abs=0.1)  # the IMU's stamps run ahead of the bag
-    with LogReader(row["path"]) as r:
+    with LogReader(row.path) as r:
         names = r.read_columns("/tracks/state")["name"]
         cmd = r.read_columns("/cmd_vel")
     assert list(names[0]) == ["left", "right"]
@@ -132,7 +132,7 @@ def test_a_bag_with_no_contract_topic_ingests(tmp_path: Path) -> None:
 @needs_field_logs
 def test_dataflash_with_two_imus_chooses_one_and_keeps_both(tmp_path: Path) -> None:
     row = _one(tmp_path, FIELD / "dataflash_arducopter_joeydouglas_2014-10-18_21-12-23.bin")
-    rep = row["reports"][0]
+    rep = row.reports[0]
     w = _written(row)
     assert w["/IMU"] == 1025 and w["/IMU2"] == 1024 and w["/GPS"] + rep["topics"]["/GPS"]["quarantined"] == 104
     choice = next(c for c in rep["choices"] if c["contract"] == "/imu")
@@ -144,7 +144,7 @@ def test_dataflash_with_two_imus_chooses_one_and_keeps_both(tmp_path: Path) -> N
         topics={"/imu": "IMU2"},
         progress=False,
     )[0]
-    assert forced["reports"][0]["topics"]["/imu"]["source"] == "IMU2"
+    assert forced.reports[0]["topics"]["/imu"]["source"] == "IMU2"
 
 
 def _cli(*argv: str) -> tuple[int, str, str]:
@@ -161,9 +161,9 @@ def _cli(*argv: str) -> tuple[int, str, str]:
 @needs_field_logs
 def test_analyses_run_or_say_what_is_missing_on_every_ingested_log(tmp_path: Path) -> None:
     rows = ingest([str(FIELD)], tmp_path / "camp", progress=False)
-    assert all(r["status"] == "ingested" for r in rows), [r.get("error") for r in rows]
+    assert all(r.status == "ingested" for r in rows), [r.error for r in rows]
     for r in rows:
-        for cmd in (["analyze", "stability", r["path"]], ["analyze", "peaks", r["path"]]):
+        for cmd in (["analyze", "stability", r.path], ["analyze", "peaks", r.path]):
             code, out, err = _cli(*cmd)
             assert code in (0, 2), (cmd, err)
             if code == 2:
@@ -239,14 +239,14 @@ def make_bag(
 
 def test_the_real_imu_is_chosen_over_a_degenerate_one(tmp_path: Path) -> None:
     row = _one(tmp_path, make_bag(tmp_path / "two.bag"))
-    rep = row["reports"][0]
+    rep = row.reports[0]
     choice = next(c for c in rep["choices"] if c["contract"] == "/imu")
     assert choice["chosen"] == "/sensors/imu_raw" and choice["alternatives"] == ["/a_derived/imu"]
     assert choice["scores"]["/sensors/imu_raw"]["score"] > choice["scores"]["/a_derived/imu"]["score"] + 0.3
     w = _written(row)
     assert w["/imu"] == 2000 and w["/sensors/imu_raw"] == 2000 and w["/a_derived/imu"] == 2000
     assert w["/cmd_vel"] == 400 and w["/source/cmd_vel"] == 400  # Twist converted, and kept as it was
-    with LogReader(row["path"]) as r:
+    with LogReader(row.path) as r:
         assert r.topics()["/cmd_vel"].msgtype == "geometry_msgs/msg/TwistStamped"
         assert float(np.median(r.read_columns("/imu")["linear_acceleration.z"])) == pytest.approx(G, abs=0.1)
         raw = r.read_columns("/sensors/imu_raw")
@@ -255,7 +255,7 @@ def test_the_real_imu_is_chosen_over_a_degenerate_one(tmp_path: Path) -> None:
 
 def test_batched_receive_times_with_distinct_stamps_are_not_duplicates(tmp_path: Path) -> None:
     row = _one(tmp_path, make_bag(tmp_path / "batch.bag", batch_receive=True, degenerate=False))
-    imu = row["reports"][0]["topics"]["/imu"]
+    imu = row.reports[0]["topics"]["/imu"]
     assert imu["quarantined"] == 0 and imu["written"] == 2000
     assert imu["time_base"].startswith("header stamps")
 
@@ -277,7 +277,7 @@ def test_a_cut_or_garbled_ros1_bag_keeps_every_complete_chunk(tmp_path: Path, co
         p = tmp_path / f"{kind}.bag"
         p.write_bytes(damaged)
         row = _one(tmp_path / kind, p)
-        d = row["reports"][0]["damage"]
+        d = row.reports[0]["damage"]
         got = _written(row)["/imu"]
         per_chunk = 16 * 1024 // 300 + 2
         if kind == "cut":
@@ -288,7 +288,7 @@ def test_a_cut_or_garbled_ros1_bag_keeps_every_complete_chunk(tmp_path: Path, co
             assert got >= whole - per_chunk
         else:
             assert got >= whole - per_chunk and (d["truncated"] or d["notes"])
-        assert row["balanced"]
+        assert row.balanced
 
 
 # ------------------------------------------------------------------ ULog, DataFlash, CSV damage
@@ -306,7 +306,7 @@ def test_damaged_autopilot_logs_report_what_was_lost_and_keep_the_rest(tmp_path:
         p = tmp_path / f"{kind}{Path(name).suffix}"
         p.write_bytes(damaged)
         row = _one(tmp_path / kind, p)
-        rep = row["reports"][0]
+        rep = row.reports[0]
         d = rep["damage"]
         got = sum(v for t, v in _written(row).items() if t.upper() == t or not t.startswith("/imu"))
         if kind == "cut":
@@ -318,7 +318,7 @@ def test_damaged_autopilot_logs_report_what_was_lost_and_keep_the_rest(tmp_path:
             assert got >= total - 2, (got, total)  # every intact record kept (the one split by the garbage at most)
         else:
             assert got >= total - 3 * 6, (got, total)
-        assert row["balanced"]
+        assert row.balanced
 
 
 def _flip(data: bytes) -> bytes:
@@ -354,11 +354,11 @@ def test_csv_damage_costs_only_the_damaged_lines(tmp_path: Path) -> None:
         p = tmp_path / f"{kind}.csv"
         p.write_text("\n".join([head, *body]) + "\n")
         row = _one(tmp_path / kind, p, mapping=str(mp))
-        imu = row["reports"][0]["topics"]["/imu"]
+        imu = row.reports[0]["topics"]["/imu"]
         assert imu["written"] == 300, (kind, imu)
         assert imu["quarantined"] == len(body) - 300, (kind, imu)
-        assert row["balanced"]
-        extra = row["reports"][0]["topics"]["/csv/" + kind]
+        assert row.balanced
+        extra = row.reports[0]["topics"]["/csv/" + kind]
         # A source stream keeps every line of the right width with a readable time: the outlier,
         # and the line whose only fault is a quote in a mapped column, stay there (their times
         # counted as time problems).
@@ -375,14 +375,14 @@ def test_csv_text_encodings(tmp_path: Path, encoding: str) -> None:
     p = tmp_path / "enc.csv"
     p.write_bytes("\n".join([head, *_csv_rows()]).encode(encoding) + b"\n")
     row = _one(tmp_path, p, mapping=str(mp))
-    assert row["reports"][0]["topics"]["/imu"]["written"] == 300
+    assert row.reports[0]["topics"]["/imu"]["written"] == 300
 
 
 def test_csv_without_mapping_names_the_closest_shipped_one(tmp_path: Path) -> None:
     p = tmp_path / "mine_imu.csv"
     p.write_text("rosbagTimestamp,header,seq,stamp,secs,nsecs,frame_id,x,y,z,w\n1,2,3,4,5,6,7,8,9,10,11\n")
     rows = ingest([str(p)], tmp_path / "camp", progress=False)
-    err = rows[0]["error"]
+    err = rows[0].error
     assert "rosbagTimestamp, header, seq" in err and "erle_rover" in err and "ingest/mapping.py" in err
     assert "\n" not in err
 
@@ -409,13 +409,13 @@ def test_an_imu_without_orientation_gets_one_and_a_rotated_imu_is_found(tmp_path
     fields = "".join(f'"linear_acceleration.{a}" = "a{a}"\n"angular_velocity.{a}" = "w{a}"\n' for a in "xyz")
     mp.write_text(f'format = "csv"\n[time]\ncolumn = "t"\n[[topic]]\nname = "/imu"\n[topic.fields]\n{fields}')
     row = _one(tmp_path, p, mapping=str(mp))
-    m = row["reports"][0]["mounting"]
+    m = row.reports[0]["mounting"]
     assert m["found"] and m["applied"] and m["gravity_off_z_deg"] == pytest.approx(90, abs=2)
     assert (
         m["rotation_rpy_deg"][0] == pytest.approx(90, abs=3) and m["yaw_from_motion"]
     )  # v_base = R(90, 0, 0) v_sensor
-    assert any("imufusion" in note for note in row["reports"][0]["notes"])
-    with LogReader(row["path"]) as r:
+    assert any("imufusion" in note for note in row.reports[0]["notes"])
+    with LogReader(row.path) as r:
         imu = r.read_columns("/imu")
     q = np.column_stack([imu[f"orientation.{a}"] for a in "xyzw"])
     assert np.all(np.abs(np.linalg.norm(q, axis=1) - 1) < 1e-6)  # never (0, 0, 0, 0)
@@ -424,10 +424,10 @@ def test_an_imu_without_orientation_gets_one_and_a_rotated_imu_is_found(tmp_path
     from analysis.peaks import peaks  # noqa: PLC0415
     from workbench.core.config import Config  # noqa: PLC0415
 
-    col = peaks(row["path"], Config())
+    col = peaks(row.path, Config())
     assert abs(col.values["slope angle (deg)"]) < 5
     none = _one(tmp_path / "none", p, mapping=str(mp), imu_mount="none")
-    assert none["reports"][0]["mounting"]["applied"] == "not applied (--imu-mount none)"
+    assert none.reports[0]["mounting"]["applied"] == "not applied (--imu-mount none)"
 
 
 # ------------------------------------------------------------------ paths, run ids, catalogue, mappings
@@ -484,7 +484,7 @@ def test_a_manifest_entry_picks_a_shipped_mapping_by_file_name(tmp_path: Path) -
     )
     _manifest(run, 'run_id = "enc"\n[[file]]\npath = "x_encoder_data.csv"\n')
     rows = ingest([str(run)], tmp_path / "camp", progress=False)
-    assert rows[0]["status"] == "ingested" and _written(rows[0])["/tracks/state"] == 50
+    assert rows[0].status == "ingested" and _written(rows[0])["/tracks/state"] == 50
 
 
 def test_two_ingests_at_once_lose_no_catalogue_row(tmp_path: Path) -> None:
@@ -533,7 +533,7 @@ def test_every_mapping_value_error_is_one_line_naming_the_key(extra: str, key: s
 
 def test_the_report_is_attached_and_describes_every_stream(tmp_path: Path) -> None:
     row = _one(tmp_path, make_bag(tmp_path / "r.bag"))
-    with LogReader(row["path"]) as r:
+    with LogReader(row.path) as r:
         rep = json.loads(r.attachments()["integrity_report.json"])[0]
     for topic, v in rep["topics"].items():
         for k in ("kind", "source", "type", "time_base", "read", "written", "quarantined", "reasons"):

@@ -58,15 +58,15 @@ def check(tmp: Path, kind: str, data: bytes, mapping: str | None) -> None:
     fmt = None if kind in ("ulog", "dataflash") else kind
     rows = ingest([str(src)], camp, fmt=fmt, mapping=str(mp) if mp else None, progress=False)
     row = rows[0]
-    out = Path(row["path"])
-    if row["status"] == "ingested":
-        assert row["balanced"], row
+    out = Path(row.path)
+    if row.status == "ingested":
+        assert row.balanced, row
         assert doctor(out).ok
         out.unlink()
         (camp / "catalog.parquet").unlink()
     else:
-        assert row["status"] == "error"
-        assert "\n" not in row["error"] and str(src) in row["error"]
+        assert row.status == "error"
+        assert "\n" not in row.error and str(src) in row.error
         assert not out.exists()
     assert not list(camp.glob("runs/.*tmp"))
 

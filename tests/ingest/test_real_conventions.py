@@ -18,7 +18,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from analysis.peaks import peaks
 from analysis.stability import stability_summary
 from ingest.report_text import json_rows, report_lines
-from ingest.runner import ingest
+from ingest.runner import IngestedRun, ingest
 from workbench.core.config import Config, G
 from workbench.core.doctor import doctor
 from workbench.core.frames import rpy_of_quat
@@ -31,38 +31,38 @@ COPTER = FIELD / "dataflash_arducopter_joeydouglas_2014-10-18_21-12-23.bin"
 needs = pytest.mark.skipif(not WET.is_file(), reason="../shared/field_logs is not in this checkout")
 
 
-def _one(tmp: Path, src: Path, **kw) -> dict:  # type: ignore[no-untyped-def]
+def _one(tmp: Path, src: Path, **kw) -> IngestedRun:  # type: ignore[no-untyped-def]
     rows = ingest([str(src)], tmp / "camp", progress=False, **kw)
-    assert rows[0]["status"] == "ingested", rows[0].get("error")
+    assert rows[0].status == "ingested", rows[0].error
     return rows[0]
 
 
 @pytest.fixture(scope="module")
-def wet(tmp_path_factory: pytest.TempPathFactory) -> dict:
+def wet(tmp_path_factory: pytest.TempPathFactory) -> IngestedRun:
     return _one(tmp_path_factory.mktemp("wet"), WET)
 
 
 @needs
-def test_the_tracked_robot_is_upright_and_its_accelerometer_reports_gravity(wet: dict) -> None:
-    m = wet["reports"][0]["mounting"]
+def test_the_tracked_robot_is_upright_and_its_accelerometer_reports_gravity(wet: IngestedRun) -> None:
+    m = wet.reports[0]["mounting"]
     assert m["accel_convention"] == "gravity (sign inverted)" and m["frames"] == "ENU/FLU (REP-103)"
     assert not m["applied"] and m["gravity_off_z_deg"] < 10 and m["orientation"].startswith("logged")
     assert m["orientation_yaw_r"] > 0.9  # the written orientation agrees with the written gyro
-    with LogReader(wet["path"]) as r:
+    with LogReader(wet.path) as r:
         imu = r.read_columns("/imu")
         raw = r.read_columns("/imu/data_raw")
     assert float(np.median(imu["linear_acceleration.z"])) == pytest.approx(G, abs=0.3)
     assert float(np.median(raw["linear_acceleration.z"])) == pytest.approx(-G, abs=0.3)  # the source, as logged
     q = np.column_stack([raw[f"orientation.{a}"] for a in "xyzw"])
     logged = np.array([rpy_of_quat(*x)[:2] for x in q[:250]])  # the first second: at rest
-    slope = peaks(wet["path"], Config()).values["slope angle (deg)"]
+    slope = peaks(wet.path, Config()).values["slope angle (deg)"]
     assert abs(abs(slope) - float(np.degrees(np.abs(logged).max(axis=0)).max())) < 3.0
-    assert doctor(wet["path"]).ok and not doctor(wet["path"]).implausible
+    assert doctor(wet.path).ok and not doctor(wet.path).implausible
 
 
 @needs
-def test_no_stability_event_while_the_tracked_robot_stands(wet: dict) -> None:
-    s = stability_summary(wet["path"], Config())
+def test_no_stability_event_while_the_tracked_robot_stands(wet: IngestedRun) -> None:
+    s = stability_summary(wet.path, Config())
     assert s.info.window_samples == 11 and s.info.window_s == pytest.approx(0.04, abs=1e-3)  # 250 Hz
     assert s.dse_max < s.dse_critical
     assert not [e for e in s.events if e["limit"] == "exceeded"]
@@ -74,8 +74,8 @@ def test_no_stability_event_while_the_tracked_robot_stands(wet: dict) -> None:
 
 
 @needs
-def test_ingest_json_carries_every_line_of_the_text_report(wet: dict) -> None:
-    rep = wet["reports"][0]
+def test_ingest_json_carries_every_line_of_the_text_report(wet: IngestedRun) -> None:
+    rep = wet.reports[0]
     text = "\n".join(report_lines(rep))
     js = json_rows([wet])[0]
     for note in js["notes"]:
@@ -195,22 +195,22 @@ def _bag(path: Path, *, accel_sign: float = 1.0, odom_sign: float = 1.0, n: int 
 
 def test_a_gravity_reporting_accelerometer_is_negated_not_rotated(tmp_path: Path) -> None:
     row = _one(tmp_path, _bag(tmp_path / "g.bag", accel_sign=-1.0))
-    m = row["reports"][0]["mounting"]
+    m = row.reports[0]["mounting"]
     assert m["accel_convention"] == "gravity (sign inverted)" and not m["applied"]
     assert m["gyro_z"] == "as logged" and m["orientation"].startswith("logged")
     assert m["gyro_yaw_r"]["/odom twist.angular.z"] > 0.9
-    with LogReader(row["path"]) as r:
+    with LogReader(row.path) as r:
         imu = r.read_columns("/imu")
     assert float(np.median(imu["linear_acceleration.z"])) == pytest.approx(G, abs=0.1)
     roll = [rpy_of_quat(*(imu[f"orientation.{a}"][i] for a in "xyzw"))[0] for i in range(0, 3000, 100)]
     assert max(abs(x) for x in roll) < 0.01  # upright, as the logged orientation says
     forced = _one(tmp_path / "f", tmp_path / "g.bag", accel_convention="specific-force")
-    fm = forced["reports"][0]["mounting"]
+    fm = forced.reports[0]["mounting"]
     assert fm["accel_how"] == "given (--accel-convention specific-force)"
     # taken as logged, gravity is 180 deg off: the mounting flips it, and the orientation that then
     # contradicts the gyro is replaced, never written as it was
     assert fm["applied"] and fm["orientation"].startswith("replaced")
-    assert any("at rest" in w or "contradicts" in w for w in forced["reports"][0]["warnings"])
+    assert any("at rest" in w or "contradicts" in w for w in forced.reports[0]["warnings"])
 
 
 def test_a_ned_frd_sensor_is_converted_not_negated(tmp_path: Path) -> None:
@@ -218,56 +218,56 @@ def test_a_ned_frd_sensor_is_converted_not_negated(tmp_path: Path) -> None:
     the other way: the signature of a NED/FRD sensor (rotated 180 deg about x), not of a driver
     that reports gravity."""
     row = _one(tmp_path, _bag(tmp_path / "frd.bag", accel_sign=-1.0, odom_sign=-1.0))
-    m = row["reports"][0]["mounting"]
+    m = row.reports[0]["mounting"]
     assert m["frames"] == "NED/FRD (converted to ENU/FLU)" and m["accel_convention"] == "specific force"
     assert m["gyro_yaw_r"]["/odom twist.angular.z"] > 0.9 and m["orientation_yaw_r"] > 0.9
-    assert not [w for w in row["reports"][0]["warnings"] if "gyro" in w]
+    assert not [w for w in row.reports[0]["warnings"] if "gyro" in w]
 
 
 def test_a_gyro_against_the_odometry_is_a_warning(tmp_path: Path) -> None:
     row = _one(tmp_path, _bag(tmp_path / "o.bag", odom_sign=-1.0))
-    rep = row["reports"][0]
+    rep = row.reports[0]
     m = rep["mounting"]
     assert m["gyro_yaw_r"]["/odom twist.angular.z"] < -0.9
     assert any("anti-correlated with /odom" in w for w in rep["warnings"])
     # the logged orientation agrees with the gyro, so one source (odometry) against two: kept
     assert m["gyro_z"] == "as logged"
-    rep2 = doctor(row["path"])
+    rep2 = doctor(row.path)
     assert rep2.ok and any("anti-correlated" in w for w in rep2.implausible) and "OK" not in rep2.verdict
-    assert any("anti-correlated" in w for w in stability_summary(row["path"], Config()).warnings)
+    assert any("anti-correlated" in w for w in stability_summary(row.path, Config()).warnings)
 
 
 def test_a_tf_burst_loses_nothing_and_a_true_duplicate_is_quarantined(tmp_path: Path) -> None:
     row = _one(tmp_path, _bag(tmp_path / "tf.bag", tf_burst=True, n=800))
-    tf = row["reports"][0]["topics"]["/tf"]
+    tf = row.reports[0]["topics"]["/tf"]
     assert tf["read"] == 4 * 20 + 1
     assert tf["written"] == 80 and tf["quarantined"] == 1 and tf["reasons"] == {"duplicate timestamp": 1}
-    with LogReader(row["path"]) as r:
+    with LogReader(row.path) as r:
         assert r.topics()["/tf"].count == 80
 
 
 @pytest.mark.skipif(not COPTER.is_file(), reason="../shared/field_logs is not in this checkout")
 def test_dataflash_topics_share_the_imus_boot_clock(tmp_path: Path) -> None:
     row = _one(tmp_path, COPTER)
-    topics = row["reports"][0]["topics"]
+    topics = row.reports[0]["topics"]
     imu = topics["/imu"]
     for name, v in topics.items():
         if v["first_ns"] is not None:
             assert imu["first_ns"] - 1e9 <= v["first_ns"] and v["last_ns"] <= imu["last_ns"] + 1e9, name
-    assert "GPS: times from T" in " ".join(row["reports"][0]["notes"])
-    rep = doctor(row["path"])
+    assert "GPS: times from T" in " ".join(row.reports[0]["notes"])
+    rep = doctor(row.path)
     assert rep.ok and not rep.implausible
     assert (rep.end_ns - rep.start_ns) / 1e9 == pytest.approx(20.5, abs=0.1)
 
 
 @needs
-def test_the_viewer_draws_the_gnss_track_with_short_legends(wet: dict, tmp_path: Path) -> None:
+def test_the_viewer_draws_the_gnss_track_with_short_legends(wet: IngestedRun, tmp_path: Path) -> None:
     pytest.importorskip("rerun")
     from rerun.chunk import RrdReader  # noqa: PLC0415
 
     from workbench.viz.recording import build_run, save  # noqa: PLC0415
 
-    rec, bp, notes, runs = build_run(wet["path"], Config())
+    rec, bp, notes, runs = build_run(wet.path, Config())
     assert any("GNSS track" in n for n in notes)
     views = [v.name for v in bp.root_container.contents[1].contents]
     assert "DSE (critical 7.26)" in views and not [v for v in views if "track speeds" in v or "expert" in v]
@@ -295,10 +295,10 @@ def test_the_viewer_draws_the_gnss_track_with_short_legends(wet: dict, tmp_path:
 
 
 @needs
-def test_gnss_speed_and_heading_are_the_tracked_robots_second_opinion(wet: dict) -> None:
+def test_gnss_speed_and_heading_are_the_tracked_robots_second_opinion(wet: IngestedRun) -> None:
     from analysis.compare import field_motion  # noqa: PLC0415
 
-    fm = field_motion(wet["path"], Config())
+    fm = field_motion(wet.path, Config())
     assert fm.speed_source == "/gps/fix_velocity (GNSS velocity)"
     assert fm.speed_max_m_s is not None and 0.2 < fm.speed_max_m_s < 0.5
     assert fm.heading_source == "/gps/navheading" and fm.heading_samples == 110
@@ -317,31 +317,31 @@ def test_a_vehicle_description_that_does_not_fit_the_log_is_named(tmp_path: Path
     from workbench.twin import write_twin  # noqa: PLC0415
 
     row = _one(tmp_path, TB3)
-    paper = vehicle_fit(read_run(row["path"], Config()), Config())
+    paper = vehicle_fit(read_run(row.path, Config()), Config())
     assert any("does not fit this log" in w and "--vehicle" in w for w in paper)
     assert any("below paper-tracked's motion threshold" in w for w in paper)
     tb3_cfg = vehicle_config("turtlebot3-burger")
-    tb3 = vehicle_fit(read_run(row["path"], tb3_cfg), tb3_cfg)
+    tb3 = vehicle_fit(read_run(row.path, tb3_cfg), tb3_cfg)
     # with its own vehicle only the log's own convention is left: JointState velocity is not rad/s
     assert len(tb3) == 1 and "velocity field is not the wheels' rad/s" in tb3[0]
     twin = tmp_path / "twin.mcap"
-    write_twin(row["path"], Config(), twin, "kinematic")
-    res = compare(twin, row["path"], Config())
+    write_twin(row.path, Config(), twin, "kinematic")
+    res = compare(twin, row.path, Config())
     assert res.speed_are_pct is not None and math.isnan(res.speed_are_pct)
     assert any("no steady-state speed ARE" in w for w in res.warnings)
 
 
 @needs
-def test_the_tracked_robots_vibration_and_its_link_rate_only_with_a_pitch(wet: dict) -> None:
+def test_the_tracked_robots_vibration_and_its_link_rate_only_with_a_pitch(wet: IngestedRun) -> None:
     """The real tracked log's vertical vibration (docs/results/table-vi-sim.md compares it with the
     simulator's): about 0.6 m/s^2 rms at 250 Hz, its speed from the GNSS velocity; a field log does
     not say its link pitch, so the link-passing rate needs one given."""
     from analysis.vibration import spectrum  # noqa: PLC0415
 
-    s = spectrum(wet["path"], Config())
+    s = spectrum(wet.path, Config())
     assert s.rate_hz == pytest.approx(250.0, rel=0.01) and 0.3 < s.rms_mps2 < 1.0
     assert s.speed_source is not None and "GNSS" in s.speed_source and s.speed_median_mps is not None
     assert s.link_hz is None and any("--link-pitch" in w for w in s.warnings)
     assert len(s.peaks_hz) == 5 and all(0.5 < f < 125.0 for f in s.peaks_hz)
-    given = spectrum(wet["path"], Config(), pitch_m=0.05)
+    given = spectrum(wet.path, Config(), pitch_m=0.05)
     assert given.link_hz == pytest.approx(s.speed_median_mps / 0.05)

@@ -89,7 +89,7 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
     else:
         print(render(rows))
-    errors = [r for r in rows if r["status"] == "error"]
+    errors = [r for r in rows if r.status == "error"]
     if errors and not args.json:
         print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
     return 1 if errors else 0
