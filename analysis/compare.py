@@ -548,9 +548,9 @@ def compare(
         if first >= n - 1:
             raise AnalysisError(f"{field}: nothing left to compare after {from_ns} ns")
     sl = slice(first, n)
-    tg = (np.arange(n) / GRID_HZ * 1e9).astype(np.int64)
     are, steady_fraction = float("nan"), 0.0
     if gs is not None and gf is not None:
+        tg = (np.arange(n) / GRID_HZ * 1e9).astype(np.int64)
         are, steady_fraction = _steady_are(gs, gf, tg, first, threshold, config, warnings)
         if a.speed_source != b.speed_source:
             warnings.append(f"the speeds come from different sources: {a.speed_source} against {b.speed_source}")
@@ -560,13 +560,7 @@ def compare(
         )
     warnings += vehicle_fit(b, config, radius)
     ok_h = np.isfinite(hs[sl]) & np.isfinite(hf[sl])
-    channels = {"heading_deg": _errors(np.degrees(hs[sl]), np.degrees(hf[sl]))}
-    if gs is not None and gf is not None:
-        channels = {"speed_mps": _errors(gs[sl], gf[sl]), **channels}
-    if ws is not None and wf is not None:
-        channels["yaw_rate_rad_s"] = _errors(ws[sl], wf[sl])
-    if a.tilt is not None and b.tilt is not None:
-        channels.update(_tilt_errors(a.tilt, b.tilt, s0, f0, n, k, sl))
+    channels = _channels(a, b, (gs, gf), (hs, hf), (ws, wf), (s0, f0, n, k), sl)
     real = not b.synthetic
     windows = None
     if window_s is not None:
@@ -625,6 +619,28 @@ def _gridded(
         gf, hf = _shift(gf, k), _shift(hf, k)
         wf = _shift(wf, k) if wf is not None else None
     return gs, gf, hs, hf, ws, wf, k
+
+
+def _channels(
+    a: Run,
+    b: Run,
+    speed: tuple[Grid, Grid],
+    heading: tuple[np.ndarray, np.ndarray],
+    yaw_rate: tuple[Grid, Grid],
+    grid: tuple[int, int, int, int],
+    sl: slice,
+) -> dict[str, Errors]:
+    """The error of every channel both have (twin, run) over ``sl`` of the grid: speed, heading,
+    yaw rate, roll and pitch."""
+    (gs, gf), (hs, hf), (ws, wf) = speed, heading, yaw_rate
+    channels = {"heading_deg": _errors(np.degrees(hs[sl]), np.degrees(hf[sl]))}
+    if gs is not None and gf is not None:
+        channels = {"speed_mps": _errors(gs[sl], gf[sl]), **channels}
+    if ws is not None and wf is not None:
+        channels["yaw_rate_rad_s"] = _errors(ws[sl], wf[sl])
+    if a.tilt is not None and b.tilt is not None:
+        channels.update(_tilt_errors(a.tilt, b.tilt, *grid, sl))
+    return channels
 
 
 def _label(b: Run) -> str:

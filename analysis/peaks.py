@@ -91,7 +91,6 @@ def _signed_peak(v: np.ndarray) -> float:
 
 def peaks(path: str | Path, config: Config) -> Column:
     """Table VI's column for one run."""
-
     frame, info = stability_series(path, config)
     imu = with_derivatives(topic_frame(path, "/imu"), config.analysis)
     vals = {

@@ -730,22 +730,18 @@ def _screened(
     raws: dict[str, RawStream] = {}
     for src, sha in sources:
         screen(src)
-        written = {t: st.n for t, st in src.streams.items() if st.n} | {t: r.n for t, r in src.raw.items() if r.n}
-        reports.append(report(src, sha, written))
-        for topic, st in src.streams.items():
-            if st.n:
-                if topic in streams or topic in raws:
-                    raise IngestError(
-                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
-                    )
-                streams[topic] = st
-        for topic, raw in src.raw.items():
-            if raw.n:
-                if topic in streams or topic in raws:
-                    raise IngestError(
-                        f"{src.path}: topic {topic} also comes from another file of this run; map it once"
-                    )
-                raws[topic] = raw
+        kept: list[tuple[str, Stream | RawStream]] = [
+            *((t, st) for t, st in src.streams.items() if st.n),
+            *((t, r) for t, r in src.raw.items() if r.n),
+        ]
+        reports.append(report(src, sha, {t: x.n for t, x in kept}))
+        for topic, x in kept:
+            if topic in streams or topic in raws:
+                raise IngestError(f"{src.path}: topic {topic} also comes from another file of this run; map it once")
+            if isinstance(x, Stream):
+                streams[topic] = x
+            else:
+                raws[topic] = x
     return reports, streams, raws
 
 

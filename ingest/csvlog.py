@@ -227,7 +227,6 @@ def _keep_unmapped(
     lines: list[int],
 ) -> None:
     """The columns the mapping does not use, as one source stream of float64 or string fields."""
-
     if mapping.period_s is not None:
         t = mapping.start_ns + np.arange(n, dtype=np.int64) * round(mapping.period_s * 1e9)
         t_ok = np.ones(n, dtype=bool)

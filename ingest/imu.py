@@ -180,7 +180,6 @@ def _unit_quats(cols: dict[str, Any]) -> np.ndarray:
 
 
 def _quat_matrices(q: np.ndarray) -> np.ndarray:
-
     return quat_to_matrix(q)
 
 
@@ -563,7 +562,6 @@ def _decide(
 
 
 def _set_quats(cols: dict[str, Any], rm: np.ndarray) -> None:
-
     q = quat_from_matrices(rm)
     for i, a in enumerate("xyzw"):
         cols[f"orientation.{a}"] = q[:, i]

@@ -97,7 +97,6 @@ def _names(spec: dict[str, Any], width: int) -> list[str]:
 
 def read_episode(root: Path, index: int) -> Source:
     """One episode of the data set at ``root`` as a source: a topic per numeric feature."""
-
     info = _info(root)
     eps = episodes(root)
     row = eps.filter(pl.col("episode_index") == index)

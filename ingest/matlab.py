@@ -80,7 +80,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
 def _keep_unmapped(src: Source, mapping: Mapping, cols: dict[str, np.ndarray], n: int) -> None:
     """Signals the mapping does not name: those of the mapped signals' length become one source
     stream ``/mat/<file stem>`` on the same clock; others are listed with the reason."""
-
     rest = sorted(c for c in cols if c not in mapping.columns_needed())
     same = [c for c in rest if cols[c].size == n]
     for c in rest:

@@ -75,7 +75,6 @@ class BagTopic:
 
 
 def _ros1(path: Path, src: Source) -> list[BagTopic]:
-
     bag = read_bag(path)
     src.damage = bag.damage
     by_topic: dict[str, list[int]] = {}
@@ -239,7 +238,6 @@ def _ros2_sqlite(path: Path, src: Source) -> list[BagTopic]:
 
 
 def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
-
     rep = doctor(path)
     tmp = None
     read_from = path
@@ -478,7 +476,6 @@ def _frame_ids(src: Source) -> list[str]:
 def _as(
     src: Source, bt: BagTopic, contract: str, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None
 ) -> list[Candidate]:
-
     spec = TOPIC_BY_NAME.get(contract)
     if spec is None or spec.msgtype != bt.msgtype:
         raise IngestError(

@@ -508,7 +508,6 @@ def _error(run_id: str, error: str, path: str = "", sha256: str = "") -> Ingeste
 def ingest_task(task: IngestTask) -> dict[str, Any]:
     """On a worker: ingest one run into a private temporary file; ``{"row": IngestedRun}`` and,
     for a run written, ``"mcap"``: its bytes."""
-
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         run, names = _materialise(task, tmp / "src") if task.shipped is not None else (task.run, {})
@@ -610,7 +609,6 @@ def _spec_sha(f: FileSpec) -> str:
 
 
 def _dir_sha(p: Path) -> str:
-
     h = hashlib.sha256()
     for q in sorted(p.rglob("*")):
         if q.is_file():

@@ -260,7 +260,6 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
 def _keep_others(src: Source, others: list[tuple[int | None, int, tuple[int, ...]]], t0: int, period_ns: int) -> None:
     """Packets of the kinds the IMU does not use (magnetometer, pressure, GPS, quaternion, ...),
     as they are: kind and the four int16 values, at the time of the last 0x50 packet."""
-
     cdr.define("witmotion_msgs/msg/Packet", [("uint8", "kind"), ("int16[4]", "values")])
     t = np.array([x if x is not None else t0 + k * period_ns for k, (x, _, _) in enumerate(others)], dtype=np.int64)
     kind = np.array([k for _, k, _ in others], dtype=np.uint8)

@@ -112,7 +112,6 @@ def simulate_encounter(
 
 def row_from_file(path: Path) -> dict[str, Any] | None:
     """The catalogue row of a finished run, rebuilt from its MCAP's ``run`` metadata."""
-
     try:
         with LogReader(path, validate_crcs=False) as r:
             meta = r.metadata().get("run")

@@ -168,7 +168,6 @@ class SlopeFrame:
     @property
     def signed_slope_deg(self) -> float:
         """The slope as the paper's Table VI signs it (``workbench.core.config.signed_slope``)."""
-
         return signed_slope(self.kind, self.slope_deg)
 
     def rotation(self, theta: float) -> np.ndarray:

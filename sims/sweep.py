@@ -93,7 +93,6 @@ def _finished_file(path: Path, digest: str | None) -> tuple[dict[str, Any] | Non
 
 def simulate_task(task: Task) -> dict[str, Any]:
     """On a worker: run the scenario into a private temporary file; return its row and bytes."""
-
     sc = preset_scenario(task.preset, task.index, task.config)
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / Path(task.name).name

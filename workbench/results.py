@@ -362,7 +362,6 @@ def code_digest(spec: Spec) -> str | None:
 
 
 def spec_config(spec: Spec) -> Config:
-
     return load_config(str(ROOT / spec.config)) if spec.config else Config()
 
 

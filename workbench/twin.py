@@ -270,12 +270,7 @@ def fit(
     warnings: list[str] = list(dict.fromkeys(w for log in logs for w in vehicle_fit(log.run, cfg)))
     names = identifiable(names, logs, warnings)
     keys = [param_key(n, backend) for n in names]
-    x0 = np.array([_value(cfg, k) for k in keys])
-    lo, hi = np.array([_bounds(n, k) for n, k in zip(names, keys, strict=True)]).T
-    nominal = x0.copy()
-    # a lag of exactly 0 is a corner of the model (no derivative there): start a little above it
-    x0 = np.array([max(v, 0.05) if n == "lag_s" else v for n, v in zip(names, x0, strict=True)])
-    x0 = np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))
+    nominal, x0, lo, hi = _start(cfg, names, keys)
 
     def f(x: np.ndarray) -> np.ndarray:
         return _residuals(with_values(cfg, keys, x), logs, backend, "train")
@@ -341,6 +336,15 @@ def fit(
         config=fitted,
         nominal_config=cfg,
     )
+
+
+def _start(cfg: Config, names: list[str], keys: list[str]) -> tuple[np.ndarray, ...]:
+    """(the nominal values, the search's start inside the bounds, the lower and upper bounds)."""
+    nominal = np.array([_value(cfg, k) for k in keys])
+    lo, hi = np.array([_bounds(n, k) for n, k in zip(names, keys, strict=True)]).T
+    # a lag of exactly 0 is a corner of the model (no derivative there): start a little above it
+    x0 = np.array([max(v, 0.05) if n == "lag_s" else v for n, v in zip(names, nominal, strict=True)])
+    return nominal, np.clip(x0, lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo)), lo, hi
 
 
 def _fit_names(cfg: Config, backend: str, params: list[str] | None, train_fraction: float) -> list[str]:

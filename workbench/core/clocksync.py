@@ -235,25 +235,9 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
     base = Alignment(False, "", ref.name, other.name, r=abs(best), second_r=second, overlap_s=float(cnt[i] * GRID_S))
     # how many independent samples the overlap holds: its length over the signals' correlation time
     n_eff = float(cnt[i]) / max(_decorrelation(a, ma), _decorrelation(b, mb))
-    need_r = max(MIN_R, Z_NEEDED / math.sqrt(max(n_eff, 1.0)))
-    if abs(best) < need_r:
-        return _refuse(
-            base,
-            f"no shared motion: the best correlation is {abs(best):.2f} at any offset, below the {need_r:.2f} "
-            f"that {n_eff:.0f} independent samples of overlap need",
-        )
-    if second > 0 and abs(best) < PROMINENCE * second:
-        return _refuse(
-            base,
-            f"no clear offset: the best correlation {abs(best):.2f} is less than {PROMINENCE:g} times the next "
-            f"peak's {second:.2f}",
-        )
-    if second > AMBIGUOUS * abs(best):
-        return _refuse(
-            base,
-            f"periodic motion: a lag 1 s or more away correlates {second:.2f} against the best {abs(best):.2f}, "
-            "so the offset is ambiguous",
-        )
+    doubt = _doubt(abs(best), second, n_eff)
+    if doubt is not None:
+        return _refuse(base, doubt)
     sign = 1.0 if best > 0 else -1.0
     lag0 = (_peak(score, i) - max_lag) * GRID_S  # other shifted by +lag matches ref
     # the drift: window lags near the coarse one
@@ -289,6 +273,28 @@ def _align(ref: Signal, other: Signal, max_offset_s: float) -> Alignment:
         float(cnt[i] * GRID_S),
         [*notes, f"sign {'+' if sign > 0 else '-'}", f"resolution {floor * 1e3:.1f} ms (half the slower period)"],
     )
+
+
+def _doubt(best: float, second: float, n_eff: float) -> str | None:
+    """Why a correlation peak of ``best`` (the next peak ``second``, over ``n_eff`` independent
+    samples) gives no offset to trust; None where it does."""
+    need_r = max(MIN_R, Z_NEEDED / math.sqrt(max(n_eff, 1.0)))
+    if best < need_r:
+        return (
+            f"no shared motion: the best correlation is {best:.2f} at any offset, below the {need_r:.2f} "
+            f"that {n_eff:.0f} independent samples of overlap need"
+        )
+    if second > 0 and best < PROMINENCE * second:
+        return (
+            f"no clear offset: the best correlation {best:.2f} is less than {PROMINENCE:g} times the next "
+            f"peak's {second:.2f}"
+        )
+    if second > AMBIGUOUS * best:
+        return (
+            f"periodic motion: a lag 1 s or more away correlates {second:.2f} against the best {best:.2f}, "
+            "so the offset is ambiguous"
+        )
+    return None
 
 
 def _window_lags(

@@ -109,7 +109,6 @@ def twist_to_wheels(v: np.ndarray, yaw_rate: np.ndarray, radius: float, separati
 
 def apply_params(cfg: Config, values: dict[str, float]) -> Config:
     """``cfg`` with fitted drive parameters in their config sections."""
-
     table: dict[str, Any] = {}
     for k, v in values.items():
         if k not in PARAMS:

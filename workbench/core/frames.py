@@ -105,7 +105,6 @@ def tf_columns(transforms: list[Transform], t_ns: int) -> dict[str, Any]:
 
 def parse_static(table: dict[str, Any], where: str) -> list[Transform]:
     """Transforms given as a table (``[static_tf.<child>]`` with parent, xyz, rpy_deg)."""
-
     out = []
     for child, spec in table.items():
         w = f"{where}.{child}"

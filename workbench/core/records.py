@@ -766,7 +766,6 @@ def _zstd_bounded(data: bytes, declared: int, where: str, partial: bool) -> byte
 
 
 def _lz4_bounded(data: bytes, declared: int, where: str, partial: bool) -> bytes:
-
     dec = lz4.frame.LZ4FrameDecompressor()
     try:
         out = dec.decompress(data, max_length=declared + 1)

@@ -204,7 +204,6 @@ class WitmotionSource(Source):
     """A WitMotion serial IMU: 0x51/0x52/0x53 packets checked by their checksums."""
 
     def __init__(self, dev: str, baud: int, port: Any = None) -> None:
-
         self.w = witmotion
         self.name = f"witmotion:{dev}:{baud}"
         self.port = port if port is not None else _open_serial(dev, baud)
@@ -266,7 +265,6 @@ class ReplaySource(Source):
     def __init__(
         self, path: str | Path, speed: float = 1.0, skip: tuple[str, ...] = ("/stability", "/stability/alarm")
     ) -> None:
-
         p = Path(path)
         if not p.is_file():
             raise LiveError(f" replay:{p}: no such run file", param="source")

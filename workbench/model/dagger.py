@@ -129,7 +129,6 @@ class Mixed:
 
 
 def _rollout(task: dict[str, Any], ckpt_tar: bytes | None = None) -> dict[str, Any]:
-
     cfg: Config = task["config"]
     sc = preset_scenario(task["preset"], task["index"], cfg, seed=task["seed"])
     ckpt = unpack(ckpt_tar) / "model.pt" if ckpt_tar is not None else task["ckpt"]
@@ -491,7 +490,6 @@ def _rollouts(
 ) -> list[dict[str, Any]]:
     """Round ``r``'s rollouts: the model of ``ckpt`` drives (mixed with the expert by ``beta``,
     or the noisy expert for DART) on ``tasks``, every step labelled by the expert; by seed."""
-
     jobs = [
         {
             **t,

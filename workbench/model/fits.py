@@ -34,7 +34,6 @@ def run_fits(
     model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar.
     A result's ``checkpoint`` names the worker's copy where it ran on Ray; the task's ``out``
     is where its folder lies here."""
-
     for i, t in enumerate(tasks):
         t["index"] = i
     shared = pack(folder) if executor == "ray" else None
