@@ -72,9 +72,14 @@ def run(
 
 
 def catalog_row(rec: SimRecord, path: Path) -> dict[str, Any]:
-    sc = rec.scenario
+    return _row(rec.run_id, rec.scenario, rec.outcome, rec.metrics, path)
+
+
+def _row(run_id: str, sc: dict[str, Any], outcome: str, metrics: dict[str, Any], path: Path) -> dict[str, Any]:
+    """A run's catalogue row from its scenario's fields (the record's, or its file's ``run``
+    metadata), its outcome and metrics."""
     return {
-        "run_id": rec.run_id,
+        "run_id": run_id,
         "source": "sim",
         "backend": sc.get("backend", ""),
         "scenario": sc["name"],
@@ -84,8 +89,8 @@ def catalog_row(rec: SimRecord, path: Path) -> dict[str, Any]:
         "ground": sc.get("ground", "plane"),
         "roughness": sc.get("roughness", ""),
         "seed": int(sc["seed"]),
-        "outcome": rec.outcome,
-        **rec.metrics,
+        "outcome": outcome,
+        **metrics,
         "path": str(path),
     }
 
@@ -120,21 +125,7 @@ def row_from_file(path: Path) -> dict[str, Any] | None:
     if not meta:
         return None
     metrics = json.loads(meta.get("metrics", "{}"))
-    return {
-        "run_id": meta["run_id"],
-        "source": "sim",
-        "backend": meta.get("backend", ""),
-        "scenario": meta["scenario"],
-        "condition": int(meta["condition"]),
-        "slope_kind": meta["slope_kind"],
-        "slope_deg": float(meta["slope_deg"]),
-        "ground": meta.get("ground", "plane"),
-        "roughness": meta.get("roughness", ""),
-        "seed": int(meta["seed"]),
-        "outcome": meta["outcome"],
-        **metrics,
-        "path": str(path),
-    }
+    return _row(meta["run_id"], {**meta, "name": meta["scenario"]}, meta["outcome"], metrics, path)
 
 
 def write_catalog(rows: list[dict[str, Any]], campaign: str | Path) -> Path | str:

@@ -564,6 +564,15 @@ def test_bounded_decompression_refuses_a_size_beyond_the_declared(tmp_path: Path
     with pytest.raises(RecordError, match="above the bound"):
         decompress("", bytes(10), 10, "chunk", Limits(max_chunk_bytes=5))
     print(textwrap.shorten(str(Limits()), 80))
+    # a configuration's [logfile] bounds hold for one block (the CLI's command), then the ones before
+    from workbench.core.records import default_limits, limits_in_force  # noqa: PLC0415
+
+    before = default_limits()
+    with limits_in_force(Limits.of(1, 1024, 1, 1)):
+        assert default_limits().max_memory_bytes == 1 << 20
+        with pytest.raises(RecordError, match="above the bound of 1048576 bytes"):
+            decompress("zstd", zstandard.ZstdCompressor().compress(bytes(2 << 20)), 2 << 20, "chunk at byte 9")
+    assert default_limits() == before
 
 
 def test_ingest_redoes_a_run_whose_output_is_damaged(tmp_path: Path) -> None:

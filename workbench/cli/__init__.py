@@ -21,7 +21,7 @@ from workbench.cli import analyze, basics, data, evaluate, ingest, mcap, model, 
 from workbench.cli.options import ExamplesHelp, Parents, Parser
 from workbench.core.config import load_config, vehicle_config
 from workbench.core.errors import WorkbenchError
-from workbench.core.records import Limits, set_limits
+from workbench.core.records import Limits, limits_in_force
 
 # in the order `workbench --help` lists them
 GROUPS = (basics, sim, ingest, analyze, twin, data, model, evaluate, view, mcap, results)
@@ -98,9 +98,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         cfg = load_config(args.config, vehicle_config(getattr(args, "vehicle", None)))
         lf = cfg.logfile
-        # [logfile]: the bounds every MCAP read in this process keeps
-        set_limits(Limits(lf.max_chunk_mib << 20, lf.max_ratio, lf.floor_mib << 20, lf.max_memory_mib << 20))
-        return int(args.func(args, cfg))
+        # [logfile]: the bounds every MCAP read of this command keeps
+        with limits_in_force(Limits.of(lf.max_chunk_mib, lf.max_ratio, lf.floor_mib, lf.max_memory_mib)):
+            return int(args.func(args, cfg))
     except WorkbenchError as err:
         print(f"workbench: error: {_flag(err)}", file=sys.stderr)
         return err.exit_code

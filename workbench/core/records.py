@@ -12,6 +12,7 @@ from __future__ import annotations
 import struct
 import threading
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Any
@@ -87,6 +88,11 @@ class Limits:
     floor_bytes: int = 16 << 20
     max_memory_bytes: int = 256 << 20  # what one reader may hold of decompressed chunks at once
 
+    @classmethod
+    def of(cls, max_chunk_mib: int, max_ratio: int, floor_mib: int, max_memory_mib: int) -> Limits:
+        """The bounds of a configuration's ``[logfile]`` section (sizes in MiB)."""
+        return cls(max_chunk_mib << 20, max_ratio, floor_mib << 20, max_memory_mib << 20)
+
     def check(self, declared: int, compressed: int, compression: str, where: str) -> None:
         if declared > self.max_chunk_bytes:
             raise RecordError(
@@ -110,11 +116,17 @@ class Limits:
 DEFAULT_LIMITS = Limits()
 
 
-def set_limits(limits: Limits) -> None:
-    """Make ``limits`` the default of every reader in this process (the CLI applies the
-    configuration's ``[logfile]`` section this way)."""
-    global DEFAULT_LIMITS  # noqa: PLW0603 - one process-wide setting, like numpy's print options
-    DEFAULT_LIMITS = limits
+@contextmanager
+def limits_in_force(limits: Limits) -> Iterator[None]:
+    """Within the block, ``limits`` are the default of every reader of this process (its
+    threads too), and the previous ones after it: the CLI applies the configuration's
+    ``[logfile]`` section to one command this way. A reader given ``limits`` keeps its own."""
+    global DEFAULT_LIMITS  # noqa: PLW0603 - threads read it too, which a context variable would not reach
+    before, DEFAULT_LIMITS = DEFAULT_LIMITS, limits
+    try:
+        yield
+    finally:
+        DEFAULT_LIMITS = before
 
 
 def default_limits() -> Limits:
