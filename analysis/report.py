@@ -18,6 +18,7 @@ import base64
 import html
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -610,10 +611,21 @@ def _img(folder: Path, fn: str, cap: str) -> str:
     return f'<figure><img alt="{html.escape(cap)}" src="data:image/png;base64,{data}"><figcaption>{html.escape(cap)}</figcaption></figure>'
 
 
-def report_summary(folder: Path) -> dict[str, Any]:
-    return {
-        "report_md": str(folder / "report.md"),
-        "report_html": str(folder / "report.html"),
-        "figures": sorted(p.name for p in folder.glob("*.png")),
-        "integrity_reports": sorted(p.name for p in (folder / "integrity").glob("*.json")),
-    }
+@dataclass(frozen=True)
+class ReportFiles:
+    """What ``write_report`` wrote: the report as Markdown and HTML, its figures and the
+    integrity reports of the campaign's field runs (file names in the report's folder)."""
+
+    report_md: str
+    report_html: str
+    figures: tuple[str, ...]
+    integrity_reports: tuple[str, ...]
+
+
+def report_summary(folder: Path) -> ReportFiles:
+    return ReportFiles(
+        str(folder / "report.md"),
+        str(folder / "report.html"),
+        tuple(sorted(p.name for p in folder.glob("*.png"))),
+        tuple(sorted(p.name for p in (folder / "integrity").glob("*.json"))),
+    )

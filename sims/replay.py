@@ -276,24 +276,40 @@ def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def write_twin(path: str | Path, cfg: Config, out: str | Path, backend: str = "kinematic") -> dict[str, Any]:
+@dataclass(frozen=True)
+class Twin:
+    """A twin written: where, of which run, driven by how many of its commands over how long."""
+
+    twin: str
+    run_id: str
+    replay_of: str
+    commands: str  # the commands' source stream
+    commands_count: int
+    start_ns: int
+    duration_s: float
+    vehicle: str
+    backend: str
+    drive_params: dict[str, Any]
+
+
+def write_twin(path: str | Path, cfg: Config, out: str | Path, backend: str = "kinematic") -> Twin:
     """Replay the run at ``path`` and write the twin's contract MCAP to ``out`` (never over the run)."""
     if Path(out).resolve() == Path(path).resolve():
         raise TwinError(f"{out}: the twin must not overwrite the run it replays; give another file")
     rec, log = replay(path, cfg, backend)
     dest = write_sim_run(rec, out, cfg)
-    return {
-        "twin": str(dest),
-        "run_id": rec.run_id,
-        "replay_of": log.run_id,
-        "commands": log.source,
-        "commands_count": int(log.t_ns.size),
-        "start_ns": log.start_ns,
-        "duration_s": (log.end_ns - log.start_ns) / 1e9,
-        "vehicle": cfg.drive.vehicle,
-        "backend": backend,
-        "drive_params": Drive.of(cfg).params(),
-    }
+    return Twin(
+        twin=str(dest),
+        run_id=rec.run_id,
+        replay_of=log.run_id,
+        commands=log.source,
+        commands_count=int(log.t_ns.size),
+        start_ns=log.start_ns,
+        duration_s=(log.end_ns - log.start_ns) / 1e9,
+        vehicle=cfg.drive.vehicle,
+        backend=backend,
+        drive_params=Drive.of(cfg).params(),
+    )
 
 
-__all__ = ["BACKENDS", "LogDrive", "ReplayController", "TwinError", "read_drive", "replay", "write_twin"]
+__all__ = ["BACKENDS", "LogDrive", "ReplayController", "Twin", "TwinError", "read_drive", "replay", "write_twin"]

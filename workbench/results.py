@@ -37,7 +37,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -237,7 +237,25 @@ def _digest_at(commit: str, workers: int) -> tuple[str, str, str]:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def record_equivalence(workers: int = 2, progress: bool = True, at: str | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class Equivalence:
+    """One entry of the equivalence record: the simulator's fingerprint and the behaviour digest
+    of the fixed runs on that code, and the other fingerprints that run the same."""
+
+    fingerprint: str
+    digest: str
+    canon: str
+    commit: str
+    date: str
+    wall_s: float
+    runs: int
+    same_as: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {**asdict(self), "same_as": list(self.same_as)}
+
+
+def record_equivalence(workers: int = 2, progress: bool = True, at: str | None = None) -> Equivalence:
     """Digest the simulator (workbench/behaviour.py's fixed runs) and record it under its
     fingerprint: today's code, or the code at commit ``at`` (the commit a document was made at)."""
     from workbench.behaviour import CANON, behaviour_digest  # noqa: PLC0415 - DEFERRED: runs the simulator
@@ -259,14 +277,8 @@ def record_equivalence(workers: int = 2, progress: bool = True, at: str | None =
     data = json.loads(EQUIVALENCE.read_text()) if EQUIVALENCE.is_file() else {}
     canon = _canon_id()
     entries = [e for e in data.get("entries", []) if e.get("canon") == canon and e.get("fingerprint") != fp]
-    entry = {
-        "fingerprint": fp,
-        "digest": digest,
-        "canon": canon,
-        "commit": commit,
-        "date": datetime.now(UTC).strftime("%Y-%m-%d"),
-        "wall_s": round(time.perf_counter() - t0, 1),
-    }
+    date, wall = datetime.now(UTC).strftime("%Y-%m-%d"), round(time.perf_counter() - t0, 1)
+    entry = {"fingerprint": fp, "digest": digest, "canon": canon, "commit": commit, "date": date, "wall_s": wall}
     entries.append(entry)
     body = {
         "about": "simulator fingerprints (workbench/results.py) with the behaviour digest of the runs "
@@ -278,7 +290,7 @@ def record_equivalence(workers: int = 2, progress: bool = True, at: str | None =
     }
     write_text_atomic(EQUIVALENCE, json.dumps(body, indent=1) + "\n")
     shares = sorted(f for f, d in equivalences().items() if d == digest and f != fp)
-    return {**entry, "runs": len(CANON), "same_as": shares}
+    return Equivalence(fp, digest, canon, commit, date, wall, len(CANON), tuple(shares))
 
 
 # ------------------------------------------------------------------------------ specs

@@ -40,7 +40,7 @@ def test_replay_of_a_simulated_run_reproduces_it(tmp_path: Path, backend: str) -
     cfg = Config()
     run = _sim(tmp_path, cfg, backend)
     res = write_twin(run, cfg, tmp_path / "twin.mcap", backend)
-    assert res["commands"].startswith("/tracks/cmd")
+    assert res.commands.startswith("/tracks/cmd") and res.twin == str(tmp_path / "twin.mcap")
     a, b = _odom(run), _odom(tmp_path / "twin.mcap")
     n = min(a["log_time"].size, b["log_time"].size)
     assert n > 0.95 * a["log_time"].size
@@ -51,7 +51,7 @@ def test_replay_of_a_simulated_run_reproduces_it(tmp_path: Path, backend: str) -
         assert np.abs(a[key][:n] - b[key][:n]).max() <= (0.0 if backend == "kinematic" else 1e-6), key
     with LogReader(tmp_path / "twin.mcap") as r:
         meta = r.metadata()["run"]
-    assert meta["replay_of"] == res["replay_of"] and meta["vehicle"] == "paper-tracked"
+    assert meta["replay_of"] == res.replay_of and meta["vehicle"] == "paper-tracked"
 
 
 def test_the_fit_recovers_known_drive_parameters(tmp_path: Path) -> None:

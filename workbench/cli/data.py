@@ -120,7 +120,7 @@ def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
     if args.json:
         print(to_json(out))
     else:
-        print(f"wrote {out['report_md']} and {out['report_html']} ({len(out['figures'])} figures)")
+        print(f"wrote {out.report_md} and {out.report_html} ({len(out.figures)} figures)")
     return 0
 
 

@@ -59,12 +59,12 @@ def cmd_check(args: argparse.Namespace, cfg: Config) -> int:
 def cmd_equivalence(args: argparse.Namespace, cfg: Config) -> int:
     res = results.record_equivalence(args.workers, progress=not args.json, at=args.at)
     if args.json:
-        print(json.dumps(res, indent=1))
+        print(json.dumps(res.to_json(), indent=1))
         return 0
-    same = f"; the same runs as fingerprint(s) {', '.join(res['same_as'])}" if res["same_as"] else ""
+    same = f"; the same runs as fingerprint(s) {', '.join(res.same_as)}" if res.same_as else ""
     print(
-        f"simulator fingerprint {res['fingerprint']}: behaviour digest {res['digest']} over {res['runs']} runs "
-        f"({res['wall_s']:.0f} s){same}; recorded in {results.EQUIVALENCE.relative_to(results.ROOT)}"
+        f"simulator fingerprint {res.fingerprint}: behaviour digest {res.digest} over {res.runs} runs "
+        f"({res.wall_s:.0f} s){same}; recorded in {results.EQUIVALENCE.relative_to(results.ROOT)}"
     )
     return 0
 

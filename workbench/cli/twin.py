@@ -33,10 +33,10 @@ def cmd_twin_replay(args: argparse.Namespace, cfg: Config) -> int:
         print(to_json(res))
         return 0
     print(
-        f"{res['twin']}: {res['backend']} twin of {res['replay_of']} ({res['vehicle']}), {res['duration_s']:.1f} s "
-        f"driven by {res['commands_count']} commands from {res['commands']}"
+        f"{res.twin}: {res.backend} twin of {res.replay_of} ({res.vehicle}), {res.duration_s:.1f} s "
+        f"driven by {res.commands_count} commands from {res.commands}"
     )
-    print(f"compare it: workbench analyze compare {res['twin']} {args.run} --window 5")
+    print(f"compare it: workbench analyze compare {res.twin} {args.run} --window 5")
     return 0
 
 
