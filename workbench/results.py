@@ -606,8 +606,12 @@ def _commit() -> str:
         head = subprocess.run(
             ["git", "rev-parse", "--short=12", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=False
         )
+        # the documents a run writes are not the code that made them: a change there leaves it clean
         dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, check=False
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)docs/results"],
+            cwd=ROOT,
+            capture_output=True,
+            check=False,
         )
     except OSError:
         return "unknown (no git)"
