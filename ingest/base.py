@@ -657,6 +657,22 @@ def join_sources(pieces: list[Source]) -> Source:
     return out
 
 
+def file_bytes(path: Path, head: int | None = None, empty_ok: bool = False) -> bytes:
+    """A source's bytes (its first ``head`` bytes where given), or one line saying it cannot be
+    read, or (unless ``empty_ok``: the reader says what is missing) that it is empty."""
+    try:
+        if head is None:
+            data = path.read_bytes()
+        else:
+            with open(path, "rb") as f:
+                data = f.read(head)
+    except OSError as err:
+        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    if not data and not empty_ok:
+        raise IngestError(f"{path}: empty file, nothing to ingest")
+    return data
+
+
 def balanced(rep: dict[str, Any]) -> bool:
     """Every record read was either written or quarantined."""
     return all(v["read"] == v["written"] + v["quarantined"] for v in rep["topics"].values())

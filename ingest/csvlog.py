@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, Source, file_bytes
 from ingest.mapping import Mapping, apply, parse_mapping, parse_times
 from ingest.select import mount_and_orient
 from workbench.core import cdr
@@ -141,10 +141,7 @@ def _split(text: str, delim: str) -> tuple[list[tuple[int, list[str] | None, str
 
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
-    try:
-        raw = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    raw = file_bytes(path, empty_ok=True)  # a file of blanks is empty too: checked as text below
     text, encoding = decode_text(raw)
     if not text.strip():
         raise IngestError(f"{path}: empty file, nothing to ingest")

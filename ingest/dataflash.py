@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import MAVLINK_ID, Damage, IngestError, Source
+from ingest.base import MAVLINK_ID, Damage, IngestError, Source, file_bytes
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
@@ -259,12 +259,7 @@ def _param(streams: dict[str, tuple[np.ndarray, dict[str, np.ndarray], str]], na
 
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
-    try:
-        buf = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
-    if not buf:
-        raise IngestError(f"{path}: empty file, nothing to ingest")
+    buf = file_bytes(path)
     formats, bodies, damage = walk(buf)
     if not formats:
         raise IngestError(f"{path}: no FMT record: not a DataFlash log")

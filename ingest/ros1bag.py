@@ -17,7 +17,7 @@ from pathlib import Path
 
 import lz4.frame
 
-from ingest.base import Damage, IngestError
+from ingest.base import Damage, IngestError, file_bytes
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -260,10 +260,7 @@ def _resync(buf: bytes, pos: int) -> int | None:
 
 def read_bag(path: Path) -> Bag:
     """Every connection and complete message of a ROS 1 bag, with what damage cost."""
-    try:
-        buf = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    buf = file_bytes(path, empty_ok=True)
     if not buf.startswith(MAGIC):
         raise IngestError(f"{path}: not a ROS 1 bag (no '#ROSBAG V2.0' line)")
     bag = Bag()

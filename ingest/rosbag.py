@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import ROS_NAMESPACE, Damage, IngestError, RawStream, Source, ros_namespace, time_base
+from ingest.base import ROS_NAMESPACE, Damage, IngestError, RawStream, Source, file_bytes, ros_namespace, time_base
 from ingest.mapping import Mapping
 from ingest.ros1bag import read_bag
 from ingest.select import Candidate, derive
@@ -387,11 +387,7 @@ def _tracks(cols: dict[str, Any]) -> dict[str, Any] | None:
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
     src = Source(path, NAME, clock="bag receive time")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(16)
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    head = file_bytes(path, 16, empty_ok=True)
     try:
         if head.startswith(ROS1_MAGIC):
             topics = _ros1(path, src)

@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ingest import csvlog, dataflash, lerobot, matlab, rosbag, ulog, witmotion
-from ingest.base import IngestError, ReadOptions, Source, balanced, inside_folder, join_sources, write_run
+from ingest.base import IngestError, ReadOptions, Source, balanced, file_bytes, inside_folder, join_sources, write_run
 from ingest.mapping import Mapping, load_mapping
 from workbench.core import catalog
 from workbench.core.catalog import CATALOG, recorded_digests
@@ -55,13 +55,7 @@ MAX_CLOCK_OFFSET_S = float(2**31 - 1)  # a ROS 2 time holds int32 seconds: no of
 
 def detect(path: Path) -> str:
     """The format of ``path`` from its first bytes (and, for text, its structure)."""
-    try:
-        with open(path, "rb") as f:
-            head = f.read(8192)
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
-    if not head:
-        raise IngestError(f"{path}: empty file, nothing to ingest")
+    head = file_bytes(path, 8192)
     for name, mod in FORMATS.items():
         if mod.sniff(head):
             return name

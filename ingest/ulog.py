@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import FC_BOARD, FC_UUID, MAVLINK_ID, Damage, IngestError, Source
+from ingest.base import FC_BOARD, FC_UUID, MAVLINK_ID, Damage, IngestError, Source, file_bytes
 from ingest.mapping import Mapping, imu_from_frd, nearest_before
 from ingest.select import Candidate, derive
 from workbench.core import cdr
@@ -270,10 +270,7 @@ def decode(buf: bytes, u: ULogFile, mid: int) -> dict[str, np.ndarray]:
 
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
-    try:
-        buf = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
+    buf = file_bytes(path, empty_ok=True)
     if not buf.startswith(MAGIC) or len(buf) < 16:
         raise IngestError(f"{path}: not a ULog file (bad magic bytes)")
     u = walk(buf)

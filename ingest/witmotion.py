@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import IngestError, Source
+from ingest.base import IngestError, Source, file_bytes
 from ingest.mapping import Mapping, to_base_link
 from ingest.select import mount_and_orient
 from workbench.core import cdr
@@ -222,12 +222,7 @@ def _imu_columns(scan: _Scan, have_time: bool, src: Source) -> tuple[np.ndarray,
 
 
 def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
-    try:
-        data = path.read_bytes()
-    except OSError as err:
-        raise IngestError(f"{path}: cannot read ({err.strerror})") from err
-    if not data:
-        raise IngestError(f"{path}: empty file, nothing to ingest")
+    data = file_bytes(path)
     src = Source(path, NAME, clock="witmotion 0x50 time")
     period_ns = round((mapping.period_s if mapping and mapping.period_s else 0.01) * 1e9)
     scan = _scan(data, src)
