@@ -15,9 +15,11 @@ from typing import TypeVar
 import numpy as np
 import polars as pl
 
+from workbench.core.catalog import local_copy
 from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.files import path_problem, sha256_of, write_parquet_atomic
 from workbench.core.logfile import LogReader
+from workbench.core.store import is_uri
 
 ANALYSIS_VERSION = "1"
 STRATEGIES = ("hold", "nearest", "linear")
@@ -40,8 +42,9 @@ def _cache_key(path: Path, digest: str, topic: str) -> Path:
 
 
 def run_file(path: str | Path) -> Path:
-    """``path`` as a run file, or one clear error saying what to give instead."""
-    p = Path(path)
+    """``path`` as a run file (a run on a URI: its checked copy, ``catalog.local_copy``), or one
+    clear error saying what to give instead."""
+    p = local_copy(path)[0] if is_uri(path) else Path(path)
     problem = path_problem(p, folder_ok=True)
     if problem is not None:
         raise AnalysisError(f"{p}: {'no such run file' if problem == 'no such file or folder' else problem}")
@@ -51,17 +54,16 @@ def run_file(path: str | Path) -> Path:
     return p
 
 
-def run_files(paths: list[str] | list[Path]) -> list[Path]:
-    """Run files from run files and campaign folders (a folder with ``runs/``: its runs, sorted)."""
-    return [p for p, _ in campaign_runs(paths)]
-
-
-def campaign_runs(paths: list[str] | list[Path]) -> list[tuple[Path, bool]]:
-    """``run_files`` with, for each run, whether it came from a campaign folder (an analysis may
-    pass over a folder's run that lacks what it needs, saying so; a run named is analysed or refused)."""
+def campaign_runs(paths: list[str] | list[Path], notes: list[str]) -> list[tuple[Path, bool]]:
+    """The run files of run files and campaign folders (a folder with ``runs/``: its runs,
+    sorted), each with whether it came from a campaign folder (an analysis may
+    pass over a folder's run that lacks what it needs, saying so; a run named is analysed or refused).
+    A campaign or run on a URI is read from its checked copy (``catalog.local_copy``); a run of it
+    that could not be copied is a line in ``notes``."""
     out: list[tuple[Path, bool]] = []
     for path in paths:
-        p = Path(path)
+        p, missing = local_copy(path)
+        notes.extend(f"{m.run_id}: not analysed: {m.reason}" for m in missing)
         if (p / "runs").is_dir():
             out.extend((r, True) for r in sorted((p / "runs").glob("*.mcap")))
         else:
@@ -75,7 +77,7 @@ def each_run(paths: list[str] | list[Path], analyse: Callable[[Path], T]) -> tup
     campaign none of whose runs can be analysed."""
     done: list[T] = []
     passed: list[str] = []
-    for run, from_folder in campaign_runs(paths):
+    for run, from_folder in campaign_runs(paths, passed):
         try:
             done.append(analyse(run))
         except AnalysisError as err:

@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shlex
 import subprocess
@@ -74,6 +75,7 @@ def run_page(page: str, tmp_path: Path) -> None:
         p = subprocess.run(
             [sys.executable, "-m", "workbench.cli", *argv],
             cwd=tmp_path,
+            env={**os.environ, "WORKBENCH_CACHE": str(tmp_path / "cache")},  # a URI's copies: here, not in ~
             check=False,
             capture_output=True,
             text=True,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -168,3 +169,42 @@ def test_uri_campaigns_in_the_cli(tmp_path: Path) -> None:
         [*wb, "campaign", "pull", uri, str(tmp_path / "here")], capture_output=True, text=True, check=False
     )
     assert pulled.returncode == 0 and "2 runs copied" in pulled.stdout, pulled.stderr
+
+
+def test_the_reading_tools_take_a_uri_campaign_as_it_is(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """doctor, analyze and view read a URI campaign (or one of its runs) without a pull: from a
+    copy in the cache, each run checked against its catalogue digest; a damaged one is named."""
+    from analysis.frames import each_run  # noqa: PLC0415
+    from workbench.core import catalog  # noqa: PLC0415
+    from workbench.core.doctor import doctor  # noqa: PLC0415
+
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path / "cache"))
+    uri = (tmp_path / "share" / "camp").as_uri()
+    rows = sweep("paper-500", uri, Config(), backend="kinematic", workers=1, limit=3, progress=False).rows
+    first = sorted(r["path"] for r in rows)[0]
+    env = {**os.environ, "WORKBENCH_CACHE": str(tmp_path / "cache")}
+    wb = [sys.executable, "-m", "workbench.cli"]
+    doc = subprocess.run([*wb, "doctor", first, "--json"], capture_output=True, text=True, check=False, env=env)
+    assert doc.returncode == 0, doc.stderr
+    assert json.loads(doc.stdout)["path"] == first
+    peaks = subprocess.run(
+        [*wb, "analyze", "peaks", uri, "--json"], capture_output=True, text=True, check=False, env=env
+    )
+    assert peaks.returncode == 0, peaks.stderr
+    stab = subprocess.run([*wb, "analyze", "stability", first], capture_output=True, text=True, check=False, env=env)
+    assert stab.returncode == 0 and "Traceback" not in stab.stderr, stab.stderr
+    copy, missing = catalog.local_copy(uri)
+    assert missing == () and sorted(p.name for p in (copy / "runs").glob("*.mcap")) == sorted(
+        Path(r["path"]).name for r in rows
+    )
+    victim = tmp_path / "share" / "camp" / "runs" / Path(first).name
+    victim.write_bytes(victim.read_bytes()[:-100])  # damaged on the share after the sweep
+    (copy / "runs" / victim.name).unlink()
+    done, passed = each_run([uri], lambda run: run.name)
+    assert len(done) == 2 and len(passed) == 1 and victim.stem in passed[0] and "digest" in passed[0]
+    rep = doctor(first)  # the object itself, not the cache's sound copy of it
+    assert not rep.ok and "does not match its catalogue digest" in rep.problems[0]
+    bad = subprocess.run([*wb, "doctor", first], capture_output=True, text=True, check=False, env=env)
+    assert bad.returncode == 1 and "digest" in bad.stdout and "Traceback" not in bad.stderr
+    with pytest.raises(catalog.CatalogError, match="no such run"):
+        catalog.local_copy(uri + "/runs/nothing.mcap")

@@ -204,7 +204,12 @@ def cmd_analyze_kinematics(args: argparse.Namespace, cfg: Config) -> int:
 
 def _runs_or_campaigns(q: argparse.ArgumentParser) -> None:
     """The positional runs of an analysis that takes campaign folders too (``analysis.frames.each_run``)."""
-    q.add_argument("runs", nargs="+", metavar="RUN.mcap|CAMPAIGN", help="run files, or campaign folders (their runs)")
+    q.add_argument(
+        "runs",
+        nargs="+",
+        metavar="RUN.mcap|CAMPAIGN",
+        help="run files, or campaign folders (their runs); a URI of either is read from a checked copy in the cache",
+    )
 
 
 def register(sub: Any, parents: Parents) -> None:
@@ -214,7 +219,7 @@ def register(sub: Any, parents: Parents) -> None:
     q = psub.add_parser(
         "stability", help="DSE per sample (both slope-factor modes) and limit crossings", parents=common
     )
-    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files")
+    q.add_argument("runs", nargs="+", metavar="RUN.mcap", help="one or more run files (or their URIs)")
     json_flag(q)
     q.set_defaults(func=cmd_analyze_stability)
 

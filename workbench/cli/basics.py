@@ -184,7 +184,9 @@ def register(sub: Any, parents: Parents) -> None:
     q.set_defaults(func=cmd_stability_limits)
 
     p = sub.add_parser("doctor", help="validate an MCAP file (exit 0 only when sound)", parents=common)
-    p.add_argument("file", metavar="FILE.mcap", help="the MCAP file to check")
+    p.add_argument(
+        "file", metavar="FILE.mcap", help="the MCAP file to check (or a run on a URI: the object itself is read)"
+    )
     json_flag(p, "print the full report as JSON")
     p.set_defaults(func=cmd_doctor)
 

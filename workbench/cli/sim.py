@@ -86,7 +86,10 @@ def cmd_sim_sweep(args: argparse.Namespace, cfg: Config) -> int:
         print(table(res.not_successful, ["run_id", "outcome", "min_clearance_m", "dse_max", "time_s"]))
     print(f"\ncatalogue: {res.catalogue}")
     if is_uri(args.campaign):
-        print(f"to analyse it here: workbench campaign pull {args.campaign} DIR")
+        print(
+            f"read it as it is: workbench analyze peaks {args.campaign}; workbench view --campaign {args.campaign}; "
+            f"to export or report from it: workbench campaign pull {args.campaign} DIR"
+        )
     return 1 if res.failed else 0
 
 

@@ -135,7 +135,12 @@ def register(sub: Any, parents: Parents) -> None:
     p.add_argument(
         "--compare", metavar="OTHER.mcap", help="lay a second run over the first, aligned as 'analyze compare' aligns"
     )
-    p.add_argument("--campaign", metavar="DIR", help="every run of a campaign in one recording, one subtree per run")
+    p.add_argument(
+        "--campaign",
+        metavar="DIR|URI",
+        help="every run of a campaign (a folder, or a URI read from a checked copy in the cache) in one recording, "
+        "one subtree per run",
+    )
     p.add_argument(
         "--filter",
         metavar="EXPR",

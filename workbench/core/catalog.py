@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import io
 import math
+import os
 import re
 import tempfile
 from dataclasses import asdict, dataclass
@@ -232,6 +233,49 @@ def pull(uri: str, dest: str | Path, progress: bool = True) -> Pulled:
     if rows:
         merge(root, rows)
     return Pulled(store.uri, str(root), copied, kept, nbytes, tuple(problems))
+
+
+def cache_root() -> Path:
+    """Where runs read from a URI are kept between commands: ``$WORKBENCH_CACHE``, else
+    ``~/.cache/workbench``."""
+    return Path(os.environ.get("WORKBENCH_CACHE") or Path.home() / ".cache" / "workbench")
+
+
+def local_copy(location: str | Path, progress: bool = False, fresh: bool = False) -> tuple[Path, tuple[NotPulled, ...]]:
+    """A local path to read ``location`` from, and what could not be copied.
+
+    A local path is itself. A URI campaign (``s3://bucket/camp``) is its copy in the cache, made
+    and kept by ``pull``: every run checked against its catalogue digest, runs already there and
+    sound not read again. A URI of one run (``.../runs/NAME.mcap``) is that file in the cache,
+    checked against its campaign's catalogue row where the campaign has a catalogue (else copied
+    as it is: its own CRCs are what a reader checks); ``fresh``: read from the store even where
+    the cache holds its catalogued bytes (doctor checks the object itself)."""
+    if not is_uri(location):
+        return Path(location), ()
+    uri = str(location).rstrip("/")
+    dest = cache_root() / "campaigns" / hashlib.sha256(uri.encode()).hexdigest()[:16]
+    if not uri.endswith(".mcap"):
+        pulled = pull(uri, dest, progress)
+        return dest, pulled.problems
+    import polars as pl  # noqa: PLC0415
+
+    head, _, name = uri.rpartition("/")
+    campaign, runs = (head.rpartition("/")[0], "runs/") if head.endswith("/runs") else (head, "")
+    store = Store(campaign)
+    if not store.exists(runs + name):
+        raise CatalogError(f"{uri}: no such run")
+    digest = None
+    if store.exists(CATALOG):
+        rows = read(campaign).filter(pl.col("path") == uri)
+        if rows.height:
+            digest = rows["mcap_sha256"][0] if "mcap_sha256" in rows.columns else None
+    local = cache_root() / "runs" / hashlib.sha256(uri.encode()).hexdigest()[:16] / name
+    if fresh or not (local.is_file() and digest and sha256_of(local) == digest):
+        data = store.read(runs + name)
+        if digest and sha256_of_bytes(data) != digest:
+            raise CatalogError(f"{uri} does not match its catalogue digest: damaged; sweep or ingest it again")
+        write_bytes_atomic(local, data)
+    return local, ()
 
 
 # ============================================================================== the filter

@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from workbench.core import cdr
+from workbench.core import catalog, cdr
 from workbench.core.contract import ATTACHMENT_INTEGRITY
 from workbench.core.errors import LogFileError
 from workbench.core.files import path_problem
@@ -63,6 +63,7 @@ from workbench.core.records import (
     summary_crc_ok,
     walk,
 )
+from workbench.core.store import is_uri
 
 GAP_FACTOR = 5.0  # a gap is an interval longer than this many median periods
 
@@ -160,7 +161,19 @@ class _Data:
 
 
 def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
-    """Validate one MCAP file end to end; ``report.ok`` is True only for a sound file."""
+    """Validate one MCAP file end to end; ``report.ok`` is True only for a sound file. A run on a
+    URI is validated in its copy (``catalog.local_copy``, checked against its catalogue digest)."""
+    if is_uri(path):
+        try:
+            local = catalog.local_copy(path, fresh=True)[0]
+        except catalog.CatalogError as err:
+            rep = DoctorReport(str(path), 0, ok=False)
+            rep.problems.append(str(err))
+            return rep
+        rep = doctor(local, limits)
+        rep.path = str(path)
+        rep.notes.append(f"read from its copy {local}")
+        return rep
     p = Path(path)
     limits = limits or default_limits()
     problem = path_problem(p)

@@ -9,8 +9,10 @@ completes, so it is written under its final key. Every write is read back and it
 compared before the run counts.
 
 A local folder stays a plain path (the default); ``workbench campaign pull URI DIR`` copies a
-URI campaign into a local folder, checking every run against the catalogue's digest, for the
-tools that read a local campaign (doctor, dataset export, report, view).
+URI campaign into a local folder, checking every run against the catalogue's digest. The tools
+that only read (``doctor``, ``analyze``, ``view``) take a URI campaign or run as it is and read
+it from such a copy in the cache (``catalog.local_copy``); those that write into a campaign
+(``ingest``, ``dataset export``, ``report``) want a local one.
 """
 
 from __future__ import annotations
@@ -35,11 +37,11 @@ def is_uri(location: object) -> bool:
 
 def local_campaign(campaign: str | os.PathLike[str]) -> str | os.PathLike[str]:
     """``campaign`` when it is a local folder; a URI campaign is refused with what to do (only a
-    sweep writes to a URI: the other tools read a pulled copy)."""
+    sweep writes to a URI; doctor, analyze and view read one as it is)."""
     if is_uri(campaign):
         raise StoreError(
-            f"{campaign}: only 'sim sweep' writes to a URI campaign; copy it here first with "
-            f"'workbench campaign pull {campaign} DIR' and give DIR"
+            f"{campaign}: only 'sim sweep' writes to a URI campaign (doctor, analyze and view read it as it is); "
+            f"copy it here first with 'workbench campaign pull {campaign} DIR' and give DIR"
         )
     return campaign
 

@@ -14,6 +14,7 @@ import polars as pl
 from analysis.derived import attitude, imu_window, with_derivatives
 from analysis.frames import AnalysisError, topic_frames
 from analysis.stability import stability_series
+from workbench.core import catalog
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
 from workbench.core.errors import WorkbenchError
@@ -119,8 +120,9 @@ def _trajectory(d: RunData, topics: set[str], frames: dict[str, Any]) -> None:
 
 
 def load(path: str | Path, config: Config) -> RunData:
-    """Read a run for playback; an unreadable file is a ``ViewError``, a missing topic a note."""
-    p = Path(path)
+    """Read a run for playback (a run on a URI: its checked copy, ``catalog.local_copy``); an
+    unreadable file is a ``ViewError``, a missing topic a note."""
+    p = catalog.local_copy(path)[0]
     if p.is_dir():
         hint = f"--campaign {p}" if (p / "runs").is_dir() else "one of its .mcap files, or --campaign CAMPAIGN"
         raise ViewError(f"{p}: is a folder; give {hint}")

@@ -20,7 +20,6 @@ from workbench.core import catalog
 from workbench.core.config import Config, G, paper_axes
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import atomic_file
-from workbench.core.store import local_campaign
 from workbench.viz.data import RunData, ViewError, load, safe_name
 
 if TYPE_CHECKING:
@@ -504,7 +503,7 @@ def build_campaign(
     rr = _rr()
     import rerun.blueprint as rrb  # noqa: PLC0415
 
-    folder = Path(local_campaign(root))
+    folder, missing = catalog.local_copy(root, progress=True)  # a URI campaign: its checked copy
     files = sorted((folder / "runs").glob("*.mcap"))
     if not files:
         raise ViewError(f"{folder}: no runs (nothing in {folder / 'runs'})")
@@ -520,9 +519,10 @@ def build_campaign(
         files = [f for f in files if f.stem in keep]
         if not files:
             raise ViewError(f" {expr!r} selects none of the {cat.height} runs", param="filter")
-    rec = _stream(rr, f"campaign-{folder.name}")
+    rec = _stream(rr, f"campaign-{str(root).rstrip('/').rsplit('/', 1)[-1]}")
     rr.log("/runs", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, recording=rec)  # REP-103 (FLU)
-    runs, notes, tabs = [], [], []
+    runs, tabs = [], []
+    notes = [f"{m.run_id}: not shown: {m.reason}" for m in missing]
     from tqdm import tqdm  # noqa: PLC0415
 
     for f in tqdm(files, desc="recording runs", unit="run", leave=False, disable=len(files) < 5):
