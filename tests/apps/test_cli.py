@@ -245,7 +245,7 @@ def test_the_rules_hold_for_a_script_too(tmp_path: Path, sim_run: Path, capsys: 
         recover(sim_run, sim_run)
     with pytest.raises(TwinError, match="must not overwrite the run it replays"):
         write_twin(sim_run, Config(), sim_run)
-    with pytest.raises(StoreError, match="only 'sim sweep' writes to a URI campaign"):
+    with pytest.raises(StoreError, match=r"written through its local copy: 'with catalog.staged\(URI\) as DIR'"):
         export("s3://bucket/camp", "ds")
     with pytest.raises(WorkbenchError) as err:
         evaluate(tmp_path / "no-model", again=True)

@@ -161,14 +161,40 @@ def test_uri_campaigns_in_the_cli(tmp_path: Path) -> None:
     )
     assert run.returncode == 0, run.stderr
     assert f"catalogue: {uri}/catalog.parquet" in run.stdout and "campaign pull" in run.stdout
+    env = {**os.environ, "WORKBENCH_CACHE": str(tmp_path / "cache")}
     other = subprocess.run(
-        [*wb, "dataset", "export", "--campaign", uri, "--name", "x"], capture_output=True, text=True, check=False
+        [*wb, "dataset", "export", "--campaign", uri, "--name", "x"],
+        capture_output=True,
+        text=True,
+        check=False,
+        env=env,
+    )  # two runs: too few for a test split; nothing of it reaches the store
+    last = other.stderr.strip().splitlines()[-1]  # after the progress bars: one line naming the URI
+    assert other.returncode == 2 and last.startswith(f"workbench: error: {uri}: ") and "Traceback" not in other.stderr
+    assert not (tmp_path / "camp" / "datasets").exists()
+    field = Path(__file__).resolve().parents[2] / "sample_logs" / "field-1"
+    ing = subprocess.run(
+        [*wb, "ingest", str(field), "--campaign", uri, "--json"], capture_output=True, text=True, check=False, env=env
     )
-    assert other.returncode != 0 and "campaign pull" in other.stderr and "Traceback" not in other.stderr
+    assert ing.returncode == 0, ing.stderr
+    assert json.loads(ing.stdout)["runs"][0]["output"] == f"{uri}/runs/field-1-rig.mcap"
+    assert (tmp_path / "camp" / "runs" / "field-1-rig.mcap").is_file()
+    from workbench.core import catalog  # noqa: PLC0415
+
+    cat = catalog.read(uri)
+    assert sorted(cat["run_id"].to_list())[0] == "field-1-rig" and cat.height == 3
+    assert set(cat["path"].to_list()) == {f"{uri}/runs/{r}.mcap" for r in cat["run_id"].to_list()}
+    again = subprocess.run(
+        [*wb, "ingest", str(field), "--campaign", uri], capture_output=True, text=True, check=False, env=env
+    )
+    assert again.returncode == 0 and "skipped" in again.stdout, again.stderr  # the store's catalogue knows it
+    rep = subprocess.run([*wb, "report", "--campaign", uri], capture_output=True, text=True, check=False, env=env)
+    assert rep.returncode == 0 and f"written to {uri}/reports/" in rep.stdout, rep.stderr
+    assert list((tmp_path / "camp" / "reports").glob("*/report.md"))
     pulled = subprocess.run(
         [*wb, "campaign", "pull", uri, str(tmp_path / "here")], capture_output=True, text=True, check=False
     )
-    assert pulled.returncode == 0 and "2 runs copied" in pulled.stdout, pulled.stderr
+    assert pulled.returncode == 0 and "3 runs copied" in pulled.stdout, pulled.stderr  # the ingested one too
 
 
 def test_the_reading_tools_take_a_uri_campaign_as_it_is(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

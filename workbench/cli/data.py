@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from workbench.cli.options import Parents, at_least, json_flag
+from workbench.core.catalog import staged
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
+from workbench.core.store import is_uri
 from workbench.core.text import table, to_json
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
@@ -35,29 +38,33 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
             raise WorkbenchError("--observe/--act build a spec: give them or --spec, not both")
         observe, act = ([x for x in (v or "").split(",") if x.strip()] for v in (args.observe, args.act))
         spec = flag_spec(observe, act, args.rate, args.split_by, args.episode_s or 0.0)
-    out = export(
-        args.campaign,
-        args.name,
-        window=args.window,
-        rate_hz=args.rate,
-        seed=args.seed,
-        fmt=args.format,
-        progress=not args.json,
-        extras=tuple(e for e in (args.extras or "").split(",") if e),
-        spec=spec,
-    )
-    info = read_info(out)
+    with staged(args.campaign, progress=not args.json) as campaign:  # a URI campaign: through its copy
+        out = export(
+            campaign,
+            args.name,
+            window=args.window,
+            rate_hz=args.rate,
+            seed=args.seed,
+            fmt=args.format,
+            progress=not args.json,
+            extras=tuple(e for e in (args.extras or "").split(",") if e),
+            spec=spec,
+        )
+        info, episodes = read_info(out), episode_rows(out)
     if args.json:
         print(
             to_json(
                 {
                     "dataset": str(out),
+                    **({"uri": f"{args.campaign.rstrip('/')}/datasets/{out.name}"} if is_uri(args.campaign) else {}),
                     **{k: v for k, v in info.items() if k != "columns"},
-                    "episode_table": episode_rows(out),
+                    "episode_table": episodes,
                 }
             )
         )
         return 0
+    if is_uri(args.campaign):
+        print(f"written to {args.campaign.rstrip('/')}/datasets/{out.name} (through its copy here)")
     ep = info["episodes"]
     kind = "real" if not ep["synthetic"] else "synthetic" if not ep["real"] else "real and synthetic"
     print(
@@ -116,7 +123,10 @@ def episode_rows(folder: Any) -> list[dict[str, Any]]:
 def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.report import report_summary, write_report  # noqa: PLC0415
 
-    out = report_summary(write_report(args.campaign, cfg, args.name))
+    with staged(args.campaign) as campaign:  # a URI campaign: through its copy, the report uploaded
+        out = report_summary(write_report(campaign, cfg, args.name))
+    if is_uri(args.campaign) and not args.json:
+        print(f"written to {args.campaign.rstrip('/')}/{Path(out.report_md).parent.relative_to(campaign)}")
     if args.json:
         print(to_json(out))
     else:
@@ -147,7 +157,12 @@ def register(sub: Any, parents: Parents) -> None:
         "inputs and the expert's track speeds of simulated runs)",
         parents=common,
     )
-    q.add_argument("--campaign", required=True, metavar="DIR", help="a campaign (simulated or ingested runs)")
+    q.add_argument(
+        "--campaign",
+        required=True,
+        metavar="DIR|URI",
+        help="a campaign (simulated or ingested runs; a URI is written through a checked copy)",
+    )
     q.add_argument("--name", required=True, help="the data set's folder name under CAMPAIGN/datasets/")
     q.add_argument("--window", type=at_least(1), default=10, metavar="T", help="steps per window (default 10)")
     q.add_argument(
@@ -204,7 +219,9 @@ def register(sub: Any, parents: Parents) -> None:
     q.set_defaults(func=cmd_campaign_pull)
 
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=common)
-    p.add_argument("--campaign", required=True, metavar="DIR", help="the campaign to report on")
+    p.add_argument(
+        "--campaign", required=True, metavar="DIR|URI", help="the campaign to report on (a URI: the report goes to it)"
+    )
     p.add_argument("--name", default="report", help="CAMPAIGN/reports/NAME/ (default report)")
     json_flag(p)
     p.set_defaults(func=cmd_report)

@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from workbench.cli.options import Parents, cluster, json_flag, workers
+from workbench.core.catalog import staged
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import write_text_atomic
+from workbench.core.store import is_uri
 from workbench.core.text import to_json
+
+if TYPE_CHECKING:
+    from ingest.runner import IngestedRun
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
     "ingest": (
@@ -51,7 +58,6 @@ def _dry_run(plans: list[Any], paths: list[str], as_json: bool) -> int:
 def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
     from ingest import testday  # noqa: PLC0415
     from ingest.report_text import json_rows, render  # noqa: PLC0415
-    from ingest.runner import ingest  # noqa: PLC0415
 
     if not args.paths and not args.runs:
         raise WorkbenchError("give the files or folders to ingest (or --runs RUNS.toml)")
@@ -70,9 +76,31 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
             return _dry_run(plans, paths, args.json)
     if args.campaign is None:
         raise WorkbenchError("--campaign DIR is needed to ingest (only --dry-run goes without it)")
-    rows = ingest(
+    with staged(args.campaign, progress=not args.json) as campaign:  # a URI campaign: through its copy
+        rows = _ingest(args, paths, campaign, planned, refused)
+    if is_uri(args.campaign):  # the runs as the store names them
+        uri = str(args.campaign).rstrip("/")
+        rows = [
+            replace(r, path=f"{uri}/{Path(r.path).relative_to(campaign).as_posix()}") if r.path else r for r in rows
+        ]
+    if args.json:
+        print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
+    else:
+        print(render(rows))
+    errors = [r for r in rows if r.status == "error"]
+    if errors and not args.json:
+        print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
+    return 1 if errors else 0
+
+
+def _ingest(
+    args: argparse.Namespace, paths: list[str], campaign: Path, planned: list[Any], refused: list[Any]
+) -> list[IngestedRun]:
+    from ingest.runner import ingest  # noqa: PLC0415
+
+    return ingest(
         paths,
-        args.campaign,
+        campaign,
         runs=planned,
         refused=refused,
         fmt=None if args.format == "auto" else args.format,
@@ -85,14 +113,6 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
         address=args.address,
         on_duplicate_id=args.on_duplicate_id,
     )
-    if args.json:
-        print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
-    else:
-        print(render(rows))
-    errors = [r for r in rows if r.status == "error"]
-    if errors and not args.json:
-        print(f"\n{len(errors)} of {len(rows)} runs could not be ingested", file=sys.stderr)
-    return 1 if errors else 0
 
 
 def register(sub: Any, parents: Parents) -> None:
@@ -106,7 +126,9 @@ def register(sub: Any, parents: Parents) -> None:
         parents=parents.plain(),
     )
     p.add_argument("paths", nargs="*", metavar="PATH", help="files or folders")
-    p.add_argument("--campaign", metavar="DIR", help="campaign folder the runs go into (not needed with --dry-run)")
+    p.add_argument(
+        "--campaign", metavar="DIR|URI", help="campaign folder (or URI) the runs go into (not needed with --dry-run)"
+    )
     p.add_argument(
         "--dry-run",
         action="store_true",

@@ -20,6 +20,8 @@ import math
 import os
 import re
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -253,7 +255,7 @@ def local_copy(location: str | Path, progress: bool = False, fresh: bool = False
     if not is_uri(location):
         return Path(location), ()
     uri = str(location).rstrip("/")
-    dest = cache_root() / "campaigns" / hashlib.sha256(uri.encode()).hexdigest()[:16]
+    dest = _cache_folder(uri)
     if not uri.endswith(".mcap"):
         pulled = pull(uri, dest, progress)
         return dest, pulled.problems
@@ -276,6 +278,61 @@ def local_copy(location: str | Path, progress: bool = False, fresh: bool = False
             raise CatalogError(f"{uri} does not match its catalogue digest: damaged; sweep or ingest it again")
         write_bytes_atomic(local, data)
     return local, ()
+
+
+@contextmanager
+def staged(campaign: str | Path, progress: bool = False) -> Iterator[Path]:
+    """A local folder to write ``campaign`` through: a local campaign is itself; a URI campaign is
+    its checked copy in the cache (``local_copy``; an empty one for a campaign not yet made), and
+    when the block ends without an error, every file it added or changed there goes to the URI
+    (each written atomically and read back, ``Store.put``) and the catalogue rows of the runs it
+    holds join the URI's catalogue (``merge``, paths on the URI). A tool that writes into a
+    campaign (ingest, dataset export, report) writes into a URI one this way."""
+    if not is_uri(campaign):
+        yield Path(campaign)
+        return
+    uri = str(campaign).rstrip("/")
+    store = Store(uri)
+    local = local_copy(uri, progress)[0] if store.exists(CATALOG) else _cache_folder(uri)
+    local.mkdir(parents=True, exist_ok=True)
+    before = _file_digests(local)
+    try:
+        yield local
+    except WorkbenchError as err:  # say the campaign as the user gave it, not its copy
+        err.args = tuple(str(a).replace(str(local), uri) for a in err.args)
+        err.rest = err.rest.replace(str(local), uri)
+        raise
+    changed = [rel for rel, digest in _file_digests(local).items() if before.get(rel) != digest]
+    uploaded = set()
+    for rel in sorted(changed):
+        if rel == CATALOG or rel.startswith(("cache/", ".")) or rel.endswith((".lock", ".tmp")):
+            continue  # the catalogue is merged below; the analysis caches and locks stay here
+        store.put(rel, (local / rel).read_bytes())
+        uploaded.add(rel)
+    if (local / CATALOG).is_file():
+        rows = [
+            {**r, "path": store.url(Path(r["path"]).relative_to(local).as_posix())}
+            for r in read(local).to_dicts()
+            if r.get("path")
+            and Path(r["path"]).is_relative_to(local)
+            and Path(r["path"]).relative_to(local).as_posix() in uploaded
+        ]
+        if rows:
+            merge(uri, rows)
+
+
+def _cache_folder(uri: str) -> Path:
+    return cache_root() / "campaigns" / hashlib.sha256(uri.encode()).hexdigest()[:16]
+
+
+def _file_digests(root: Path) -> dict[str, tuple[int, int]]:
+    """Every file under ``root`` with its size and modification time: what a block changed."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        if p.is_file():
+            st = p.stat()
+            out[p.relative_to(root).as_posix()] = (st.st_size, st.st_mtime_ns)
+    return out
 
 
 # ============================================================================== the filter

@@ -12,7 +12,8 @@ A local folder stays a plain path (the default); ``workbench campaign pull URI D
 URI campaign into a local folder, checking every run against the catalogue's digest. The tools
 that only read (``doctor``, ``analyze``, ``view``) take a URI campaign or run as it is and read
 it from such a copy in the cache (``catalog.local_copy``); those that write into a campaign
-(``ingest``, ``dataset export``, ``report``) want a local one.
+(``ingest``, ``dataset export``, ``report``) write into that copy and send what they added to
+the URI when they succeed (``catalog.staged``).
 """
 
 from __future__ import annotations
@@ -36,12 +37,13 @@ def is_uri(location: object) -> bool:
 
 
 def local_campaign(campaign: str | os.PathLike[str]) -> str | os.PathLike[str]:
-    """``campaign`` when it is a local folder; a URI campaign is refused with what to do (only a
-    sweep writes to a URI; doctor, analyze and view read one as it is)."""
+    """``campaign`` when it is a local folder; a URI campaign is refused with what to do (a stage
+    that writes into a campaign writes a URI one through its local copy, ``catalog.staged``, as
+    the command line does)."""
     if is_uri(campaign):
         raise StoreError(
-            f"{campaign}: only 'sim sweep' writes to a URI campaign (doctor, analyze and view read it as it is); "
-            f"copy it here first with 'workbench campaign pull {campaign} DIR' and give DIR"
+            f"{campaign}: a URI campaign is written through its local copy: 'with catalog.staged(URI) as DIR' "
+            f"and give DIR (the workbench commands do), or copy it with 'workbench campaign pull {campaign} DIR'"
         )
     return campaign
 
