@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import Any
 
 from workbench.cli.options import Parents, at_least, json_flag
-from workbench.core.catalog import staged
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
 from workbench.core.store import is_uri
@@ -29,6 +28,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
 
 def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.dataset import export, read_info  # noqa: PLC0415
+    from workbench.core.catalog import staged  # noqa: PLC0415
 
     spec: Any = args.spec
     if args.observe or args.act:
@@ -122,6 +122,7 @@ def episode_rows(folder: Any) -> list[dict[str, Any]]:
 
 def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.report import report_summary, write_report  # noqa: PLC0415
+    from workbench.core.catalog import staged  # noqa: PLC0415
 
     with staged(args.campaign) as campaign:  # a URI campaign: through its copy, the report uploaded
         out = report_summary(write_report(campaign, cfg, args.name))

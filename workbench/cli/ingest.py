@@ -9,7 +9,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from workbench.cli.options import Parents, cluster, json_flag, workers
-from workbench.core.catalog import staged
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import write_text_atomic
@@ -58,6 +57,7 @@ def _dry_run(plans: list[Any], paths: list[str], as_json: bool) -> int:
 def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
     from ingest import testday  # noqa: PLC0415
     from ingest.report_text import json_rows, render  # noqa: PLC0415
+    from workbench.core.catalog import staged  # noqa: PLC0415
 
     if not args.paths and not args.runs:
         raise WorkbenchError("give the files or folders to ingest (or --runs RUNS.toml)")
