@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import sys
 import tempfile
+import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,13 @@ class Task:
     def location(self) -> str:
         """Where the run lives: a local path, or the URL in a URI campaign."""
         return f"{self.campaign.rstrip('/')}/{self.name}" if is_uri(self.campaign) else str(self.path)
+
+
+# The catalogue is written every this many finished runs or seconds, whichever comes first, and
+# when the sweep ends or is interrupted: a driver killed in between loses the rows of at most
+# that many runs, whose files a resumed sweep checks (doctor) instead of comparing digests.
+CATALOG_EVERY_RUNS = 100
+CATALOG_EVERY_S = 30.0
 
 
 def finished(task: Task, store: Store | None = None) -> tuple[dict[str, Any] | None, str | None]:
@@ -199,6 +207,7 @@ def sweep(
         total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=None if progress else True
     )
     bar.update(len(rows))
+    flushed, last_flush = 0, time.monotonic()
     try:
         for res in ex.map_unordered(simulate_task, todo) if ex is not None else []:
             t = by_index[res["_index"]]
@@ -222,13 +231,25 @@ def sweep(
             )
             bar.update(1)
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
+            if len(rows) - flushed >= CATALOG_EVERY_RUNS or time.monotonic() - last_flush >= CATALOG_EVERY_S:
+                _write_rows(rows, root)  # a driver killed later resumes from digests, not doctor
+                flushed, last_flush = len(rows), time.monotonic()
     finally:
         bar.close()
         if ex is not None:
             ex.close()
+        _write_rows(rows, root)  # also when interrupted: the runs done are in the catalogue
     rows.sort(key=lambda r: r["run_id"])
-    write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
     return SweepResult(preset, str(root), rows, failures, workers_seen)
+
+
+def _write_rows(rows: list[dict[str, Any]], root: str | Path) -> None:
+    write_catalog(
+        sorted(
+            ({k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows), key=lambda r: r["run_id"]
+        ),
+        root,
+    )
 
 
 def success_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

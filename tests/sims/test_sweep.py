@@ -234,3 +234,35 @@ def test_the_reading_tools_take_a_uri_campaign_as_it_is(tmp_path: Path, monkeypa
     assert bad.returncode == 1 and "digest" in bad.stdout and "Traceback" not in bad.stderr
     with pytest.raises(catalog.CatalogError, match="no such run"):
         catalog.local_copy(uri + "/runs/nothing.mcap")
+
+
+def test_the_catalogue_is_written_as_runs_finish_and_when_a_sweep_is_stopped(
+    tmp_path: Path, config: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every CATALOG_EVERY_RUNS finished runs, and on Ctrl-C: a stopped (or killed) driver's
+    runs are in the catalogue, so the resumed sweep compares digests instead of re-checking."""
+    import sims.sweep as sw  # noqa: PLC0415
+    from workbench.core import catalog  # noqa: PLC0415
+
+    writes: list[int] = []
+    real_write, real_task = sw.write_catalog, sw.simulate_task
+
+    def counting(rows: list[dict], root: object) -> object:
+        writes.append(len(rows))
+        return real_write(rows, root)
+
+    def stops_at_the_fourth(task: sw.Task) -> dict:
+        if task.index == 3:
+            raise KeyboardInterrupt
+        return real_task(task)
+
+    monkeypatch.setattr(sw, "CATALOG_EVERY_RUNS", 2)
+    monkeypatch.setattr(sw, "write_catalog", counting)
+    monkeypatch.setattr(sw, "simulate_task", stops_at_the_fourth)
+    with pytest.raises(KeyboardInterrupt):
+        sweep("paper-500", tmp_path / "camp", config, backend="kinematic", workers=1, limit=6, progress=False)
+    assert writes == [2, 3]  # after two runs, then the third when stopped
+    assert catalog.read(tmp_path / "camp")["run_id"].to_list() == [f"paper-500-00{i}-s{i}-kinematic" for i in range(3)]
+    monkeypatch.setattr(sw, "simulate_task", real_task)
+    res = sweep("paper-500", tmp_path / "camp", config, backend="kinematic", workers=1, limit=6, progress=False)
+    assert res.skipped == 3 and len(res.runs) == 6 and not any(r.get("redone") for r in res.runs)
