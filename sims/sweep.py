@@ -28,7 +28,7 @@ from tqdm import tqdm
 import workbench
 from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
-from workbench.core.catalog import recorded_digests
+from workbench.core.catalog import CATALOG, ROWS, recorded_digests
 from workbench.core.config import Config
 from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
@@ -67,9 +67,10 @@ class Task:
         return f"{self.campaign.rstrip('/')}/{self.name}" if is_uri(self.campaign) else str(self.path)
 
 
-# The catalogue is written every this many finished runs or seconds, whichever comes first, and
-# when the sweep ends or is interrupted: a driver killed in between loses the rows of at most
-# that many runs, whose files a resumed sweep checks (doctor) instead of comparing digests.
+# The catalogue gets the rows of the runs finished since it was last written every this many
+# runs or seconds, whichever comes first, and when the sweep ends or is interrupted: a driver
+# killed in between loses the rows of at most that many runs, whose files a resumed sweep checks
+# (doctor) instead of comparing digests.
 CATALOG_EVERY_RUNS = 100
 CATALOG_EVERY_S = 30.0
 
@@ -144,11 +145,8 @@ class SweepResult:
 
     @property
     def catalogue(self) -> str:
-        return (
-            f"{self.campaign.rstrip('/')}/catalog.parquet"
-            if is_uri(self.campaign)
-            else str(Path(self.campaign) / "catalog.parquet")
-        )
+        """Where the catalogue lies: a local campaign's file, a URI campaign's row objects."""
+        return f"{self.campaign.rstrip('/')}/{ROWS}/" if is_uri(self.campaign) else str(Path(self.campaign) / CATALOG)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -232,13 +230,13 @@ def sweep(
             bar.update(1)
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
             if len(rows) - flushed >= CATALOG_EVERY_RUNS or time.monotonic() - last_flush >= CATALOG_EVERY_S:
-                _write_rows(rows, root)  # a driver killed later resumes from digests, not doctor
+                _write_rows(rows[flushed:], root)  # a driver killed later resumes from digests, not doctor
                 flushed, last_flush = len(rows), time.monotonic()
     finally:
         bar.close()
         if ex is not None:
             ex.close()
-        _write_rows(rows, root)  # also when interrupted: the runs done are in the catalogue
+        _write_rows(rows[flushed:], root)  # also when interrupted: the runs done are in the catalogue
     rows.sort(key=lambda r: r["run_id"])
     return SweepResult(preset, str(root), rows, failures, workers_seen)
 

@@ -160,7 +160,7 @@ def test_uri_campaigns_in_the_cli(tmp_path: Path) -> None:
         check=False,
     )
     assert run.returncode == 0, run.stderr
-    assert f"catalogue: {uri}/catalog.parquet" in run.stdout and "campaign pull" in run.stdout
+    assert f"catalogue: {uri}/catalog.d/" in run.stdout and "campaign pull" in run.stdout
     env = {**os.environ, "WORKBENCH_CACHE": str(tmp_path / "cache")}
     other = subprocess.run(
         [*wb, "dataset", "export", "--campaign", uri, "--name", "x"],
@@ -261,8 +261,35 @@ def test_the_catalogue_is_written_as_runs_finish_and_when_a_sweep_is_stopped(
     monkeypatch.setattr(sw, "simulate_task", stops_at_the_fourth)
     with pytest.raises(KeyboardInterrupt):
         sweep("paper-500", tmp_path / "camp", config, backend="kinematic", workers=1, limit=6, progress=False)
-    assert writes == [2, 3]  # after two runs, then the third when stopped
+    assert writes == [2, 1]  # the first two runs, then the third when stopped
     assert catalog.read(tmp_path / "camp")["run_id"].to_list() == [f"paper-500-00{i}-s{i}-kinematic" for i in range(3)]
     monkeypatch.setattr(sw, "simulate_task", real_task)
     res = sweep("paper-500", tmp_path / "camp", config, backend="kinematic", workers=1, limit=6, progress=False)
     assert res.skipped == 3 and len(res.runs) == 6 and not any(r.get("redone") for r in res.runs)
+
+
+def test_writers_at_once_lose_no_row_of_a_uri_catalogue(tmp_path: Path) -> None:
+    """Each write of a URI campaign's catalogue is an object of its own (no read-modify-write,
+    so no lock an object store must honour): eight writers at once, every row kept; a later row
+    of a run replaces an earlier one; a catalogue.parquet of an earlier version is its base."""
+    from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+    from workbench.core import catalog  # noqa: PLC0415
+    from workbench.core.store import Store  # noqa: PLC0415
+
+    uri = (tmp_path / "camp").as_uri()
+    base = pl.DataFrame({"run_id": ["old-0"], "source": ["sim"], "outcome": ["success"]})
+    (tmp_path / "camp").mkdir()
+    base.write_parquet(tmp_path / "camp" / "catalog.parquet")
+
+    def write(k: int) -> None:
+        catalog.merge(uri, [{"run_id": f"w{k}-{i}", "source": "sim", "outcome": "success"} for i in range(5)])
+
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(write, range(8)))
+    got = catalog.read(uri)
+    assert got.height == 41 and got["run_id"].to_list() == sorted(got["run_id"].to_list())
+    catalog.merge(uri, [{"run_id": "w3-1", "source": "sim", "outcome": "collision"}])
+    again = catalog.read(uri)
+    assert again.height == 41 and again.filter(pl.col("run_id") == "w3-1")["outcome"].to_list() == ["collision"]
+    assert len(Store(uri).names(catalog.ROWS)) == 9 and catalog.has_catalogue(uri)

@@ -19,7 +19,8 @@ import io
 import math
 import os
 import re
-import tempfile
+import time
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -33,6 +34,7 @@ from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic,
 from workbench.core.store import Store, is_uri
 
 CATALOG = "catalog.parquet"
+ROWS = "catalog.d"  # a URI campaign's catalogue rows, one object per write (``merge``)
 ENUMS = {
     "source": ("sim", "field"),
     "slope_kind": ("flat", "uphill", "downhill", "cross", ""),
@@ -102,12 +104,17 @@ def read(campaign: str | Path) -> Any:
 
     if is_uri(campaign):
         store = Store(str(campaign))
-        if not store.exists(CATALOG):
+        names = _catalogue_objects(store)
+        if not names:
             raise CatalogError(f"{campaign}: no {CATALOG} (run a sweep into it)")
-        try:
-            return _typed(pl.read_parquet(io.BytesIO(store.read(CATALOG))))
-        except pl.exceptions.PolarsError as err:
-            raise CatalogError(f"{store.url(CATALOG)}: not a readable catalogue ({err})") from err
+        frames = []
+        for name in names:
+            try:
+                frames.append(_typed(pl.read_parquet(io.BytesIO(store.read(name)))))
+            except pl.exceptions.PolarsError as err:
+                raise CatalogError(f"{store.url(name)}: not a readable catalogue ({err})") from err
+        rows = pl.concat(frames, how="diagonal_relaxed")  # a later write of a run replaces an earlier one
+        return _typed(rows.unique("run_id", keep="last", maintain_order=True).sort("run_id"))
     path = Path(campaign) / CATALOG
     if not path.exists():
         raise CatalogError(f"{Path(campaign)}: no {CATALOG} (run a sweep or an ingest into it)")
@@ -117,6 +124,18 @@ def read(campaign: str | Path) -> Any:
         raise CatalogError(
             f"{path}: not a readable catalogue ({err}); delete it and run the sweep or ingest again"
         ) from err
+
+
+def _catalogue_objects(store: Store) -> list[str]:
+    """A URI campaign's catalogue: ``catalog.parquet`` (written by an earlier version, or kept as
+    a base) and then every row set written since, in the order they were written."""
+    return [*([CATALOG] if store.exists(CATALOG) else []), *store.names(ROWS)]
+
+
+def has_catalogue(campaign: str | Path) -> bool:
+    if is_uri(campaign):
+        return bool(_catalogue_objects(Store(str(campaign))))
+    return (Path(campaign) / CATALOG).is_file()
 
 
 def _merged(old: Any, frame: Any) -> Any:
@@ -134,9 +153,11 @@ def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
     """Add ``rows`` to ``campaign/catalog.parquet``: rows of the same run id are replaced, other
     rows kept (sweeps and ingests share one catalogue); typed, locked, written atomically.
 
-    On a URI campaign the lock is a file in this machine's temporary folder, named after the
-    URI: drivers on one machine never lose each other's rows; the driver is meant to be the
-    only writer of a URI campaign's catalogue (workers write runs, never the catalogue)."""
+    On a URI campaign no object is ever rewritten: the rows go to a new object of their own,
+    ``catalog.d/<time ns>-<random>.parquet``, and ``read`` takes every such object in order (a
+    later row of a run replacing an earlier one). Writers on any machines, at once, lose no row
+    and need no lock an object store would have to honour (none is needed: each writes only
+    its own new key)."""
     import polars as pl  # noqa: PLC0415
 
     frame = (
@@ -149,12 +170,11 @@ def merge(campaign: str | Path, rows: list[dict[str, Any]]) -> Path | str:
         raise CatalogError(f"{campaign}: two new rows for run id {dup[0]!r}; a run id names one run (nothing written)")
     if is_uri(campaign):
         store = Store(str(campaign))
-        key = hashlib.sha256(store.uri.encode()).hexdigest()[:16]
-        with FileLock(str(Path(tempfile.gettempdir()) / f"workbench-catalog-{key}.lock"), timeout=600):
-            old = pl.read_parquet(io.BytesIO(store.read(CATALOG))) if store.exists(CATALOG) else None
-            buf = io.BytesIO()
-            _merged(old, frame).write_parquet(buf)
-            return store.put(CATALOG, buf.getvalue())
+        if not frame.height:
+            return store.url(ROWS)
+        buf = io.BytesIO()
+        frame.sort("run_id").write_parquet(buf)
+        return store.put(f"{ROWS}/{time.time_ns():020d}-{uuid.uuid4().hex[:12]}.parquet", buf.getvalue())
     path = Path(campaign) / CATALOG
     path.parent.mkdir(parents=True, exist_ok=True)
     # Read, merge and replace under one lock: two writers at once (two ingests, an ingest and a
@@ -267,7 +287,7 @@ def local_copy(location: str | Path, progress: bool = False, fresh: bool = False
     if not store.exists(runs + name):
         raise CatalogError(f"{uri}: no such run")
     digest = None
-    if store.exists(CATALOG):
+    if has_catalogue(campaign):
         rows = read(campaign).filter(pl.col("path") == uri)
         if rows.height:
             digest = rows["mcap_sha256"][0] if "mcap_sha256" in rows.columns else None
@@ -293,7 +313,7 @@ def staged(campaign: str | Path, progress: bool = False) -> Iterator[Path]:
         return
     uri = str(campaign).rstrip("/")
     store = Store(uri)
-    local = local_copy(uri, progress)[0] if store.exists(CATALOG) else _cache_folder(uri)
+    local = local_copy(uri, progress)[0] if has_catalogue(uri) else _cache_folder(uri)
     local.mkdir(parents=True, exist_ok=True)
     before = _file_digests(local)
     try:

@@ -2,8 +2,8 @@
 ``gs://bucket/camp``), through ``pyarrow.fs``.
 
 Workers of a sweep write their runs straight into ``URI/runs/`` and send the driver only the
-run's catalogue row and digest; the driver keeps the catalogue (``URI/catalog.parquet``). A
-write is atomic either way: on a file system (a shared mount) the bytes go to a temporary name
+run's catalogue row and digest; the driver keeps the catalogue (``URI/catalog.d/``: each write
+an object of its own, ``catalog.merge``). A write is atomic either way: on a file system (a shared mount) the bytes go to a temporary name
 that is renamed on success; on an object store an object becomes visible only when its upload
 completes, so it is written under its final key. Every write is read back and its sha256
 compared before the run counts.
@@ -78,6 +78,15 @@ class Store:
     def exists(self, name: str) -> bool:
         info = self.fs.get_file_info(self._path(name))
         return bool(info.type == self._pafs.FileType.File)
+
+    def names(self, folder: str) -> list[str]:
+        """The names of the files directly inside ``folder`` (relative to the campaign), sorted."""
+        sel = self._pafs.FileSelector(self._path(folder), allow_not_found=True)
+        try:
+            infos = self.fs.get_file_info(sel)
+        except OSError as err:
+            raise StoreError(f"{self.url(folder)}: cannot list it ({str(err).splitlines()[0]})") from None
+        return sorted(f"{folder}/{i.base_name}" for i in infos if i.type == self._pafs.FileType.File)
 
     def size(self, name: str) -> int:
         return int(self.fs.get_file_info(self._path(name)).size or 0)
