@@ -45,6 +45,7 @@ NOT_FAST = (
     "test_results.py",
     "test_report.py",
     "test_analysis.py",
+    "test_store_s3.py",
 )
 # and these tests of quick files, each 10-20 s here: the exhaustive fuzzing and round trips
 NOT_FAST_TESTS = (
