@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -116,7 +117,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untype
         else:
             pytest.fail("the worker node never joined")
         ray.shutdown()
-        yield {"address": address, "hidden": hidden}
+        yield {"address": address, "hidden": hidden, "node_pid": worker.pid}
     finally:
         if ray.is_initialized():
             ray.shutdown()
@@ -205,6 +206,23 @@ def test_workers_write_a_uri_campaign_the_driver_keeps_the_catalogue(cluster: di
         assert Path(r["path"]).read_bytes() == (share / "runs" / Path(r["path"]).name).read_bytes()
 
 
+def _descendants(root: int) -> list[int]:
+    """Every process below ``root`` (from /proc), nearest first."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (OSError, IndexError):
+            continue
+        children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    out, todo = [], [root]
+    while todo:
+        kids = children.get(todo.pop(0), [])
+        out += kids
+        todo += kids
+    return out
+
+
 @needs_unshare
 def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) -> None:
     import threading  # noqa: PLC0415
@@ -215,12 +233,18 @@ def test_a_killed_worker_costs_a_retry_not_a_run(cluster: dict, tmp_path: Path) 
     done = threading.Event()
 
     def kill_one() -> None:
-        # until the sweep ends: on a loaded machine the first task may start a minute late
+        # until the sweep ends: on a loaded machine the first task may start a minute late. Only
+        # a task of the worker node is killed (a `pkill -f` matched other processes here too)
         while not done.is_set():
-            p = subprocess.run(["pkill", "-9", "-f", "ray::simulate_task"], capture_output=True, check=False)
-            if p.returncode == 0:
-                killed.append(time.time())
-                return
+            for pid in _descendants(cluster["node_pid"]):
+                try:
+                    title = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")[0]
+                except OSError:
+                    continue
+                if title.startswith(b"ray::simulate_task"):
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(time.time())
+                    return
             time.sleep(0.05)
 
     t = threading.Thread(target=kill_one)
