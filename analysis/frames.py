@@ -19,7 +19,6 @@ from workbench.core.catalog import local_copy
 from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.files import path_problem, sha256_of, write_parquet_atomic
 from workbench.core.logfile import LogReader
-from workbench.core.store import is_uri
 
 ANALYSIS_VERSION = "1"
 STRATEGIES = ("hold", "nearest", "linear")
@@ -44,7 +43,7 @@ def _cache_key(path: Path, digest: str, topic: str) -> Path:
 def run_file(path: str | Path) -> Path:
     """``path`` as a run file (a run on a URI: its checked copy, ``catalog.local_copy``), or one
     clear error saying what to give instead."""
-    p = local_copy(path)[0] if is_uri(path) else Path(path)
+    p = local_copy(path)[0]
     problem = path_problem(p, folder_ok=True)
     if problem is not None:
         raise AnalysisError(f"{p}: {'no such run file' if problem == 'no such file or folder' else problem}")

@@ -242,12 +242,7 @@ def sweep(
 
 
 def _write_rows(rows: list[dict[str, Any]], root: str | Path) -> None:
-    write_catalog(
-        sorted(
-            ({k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows), key=lambda r: r["run_id"]
-        ),
-        root,
-    )
+    write_catalog([{k: v for k, v in r.items() if k not in ("skipped", "redone")} for r in rows], root)
 
 
 def success_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:

@@ -9,7 +9,6 @@ from typing import Any
 from workbench.cli.options import Parents, at_least, json_flag
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
-from workbench.core.store import is_uri
 from workbench.core.text import table, to_json
 
 EXAMPLES: dict[str, tuple[str, ...]] = {
@@ -38,9 +37,9 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
             raise WorkbenchError("--observe/--act build a spec: give them or --spec, not both")
         observe, act = ([x for x in (v or "").split(",") if x.strip()] for v in (args.observe, args.act))
         spec = flag_spec(observe, act, args.rate, args.split_by, args.episode_s or 0.0)
-    with staged(args.campaign, progress=not args.json) as campaign:  # a URI campaign: through its copy
+    with staged(args.campaign, progress=not args.json) as st:  # a URI campaign: through its copy
         out = export(
-            campaign,
+            st.local,
             args.name,
             window=args.window,
             rate_hz=args.rate,
@@ -56,15 +55,15 @@ def cmd_dataset_export(args: argparse.Namespace, cfg: Config) -> int:
             to_json(
                 {
                     "dataset": str(out),
-                    **({"uri": f"{args.campaign.rstrip('/')}/datasets/{out.name}"} if is_uri(args.campaign) else {}),
+                    **({"uri": st.url(out)} if st.uri else {}),
                     **{k: v for k, v in info.items() if k != "columns"},
                     "episode_table": episodes,
                 }
             )
         )
         return 0
-    if is_uri(args.campaign):
-        print(f"written to {args.campaign.rstrip('/')}/datasets/{out.name} (through its copy here)")
+    if st.uri:
+        print(f"written to {st.url(out)} (through its copy here)")
     ep = info["episodes"]
     kind = "real" if not ep["synthetic"] else "synthetic" if not ep["real"] else "real and synthetic"
     print(
@@ -124,10 +123,10 @@ def cmd_report(args: argparse.Namespace, cfg: Config) -> int:
     from analysis.report import report_summary, write_report  # noqa: PLC0415
     from workbench.core.catalog import staged  # noqa: PLC0415
 
-    with staged(args.campaign) as campaign:  # a URI campaign: through its copy, the report uploaded
-        out = report_summary(write_report(campaign, cfg, args.name))
-    if is_uri(args.campaign) and not args.json:
-        print(f"written to {args.campaign.rstrip('/')}/{Path(out.report_md).parent.relative_to(campaign)}")
+    with staged(args.campaign) as st:  # a URI campaign: through its copy, the report uploaded
+        out = report_summary(write_report(st.local, cfg, args.name))
+    if st.uri and not args.json:
+        print(f"written to {st.url(Path(out.report_md).parent)}")
     if args.json:
         print(to_json(out))
     else:

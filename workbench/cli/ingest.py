@@ -12,7 +12,6 @@ from workbench.cli.options import Parents, cluster, json_flag, workers
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import write_text_atomic
-from workbench.core.store import is_uri
 from workbench.core.text import to_json
 
 if TYPE_CHECKING:
@@ -76,13 +75,9 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
             return _dry_run(plans, paths, args.json)
     if args.campaign is None:
         raise WorkbenchError("--campaign DIR is needed to ingest (only --dry-run goes without it)")
-    with staged(args.campaign, progress=not args.json) as campaign:  # a URI campaign: through its copy
-        rows = _ingest(args, paths, campaign, planned, refused)
-    if is_uri(args.campaign):  # the runs as the store names them
-        uri = str(args.campaign).rstrip("/")
-        rows = [
-            replace(r, path=f"{uri}/{Path(r.path).relative_to(campaign).as_posix()}") if r.path else r for r in rows
-        ]
+    with staged(args.campaign, progress=not args.json) as st:  # a URI campaign: through its copy
+        rows = _ingest(args, paths, st.local, planned, refused)
+    rows = [replace(r, path=st.url(r.path)) if r.path else r for r in rows]  # the runs where they landed
     if args.json:
         print(to_json({"campaign": str(args.campaign), "runs": json_rows(rows)}))
     else:

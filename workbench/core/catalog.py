@@ -287,7 +287,7 @@ def local_copy(location: str | Path, progress: bool = False, fresh: bool = False
     if not store.exists(runs + name):
         raise CatalogError(f"{uri}: no such run")
     digest = None
-    if has_catalogue(campaign):
+    if _catalogue_objects(store):
         rows = read(campaign).filter(pl.col("path") == uri)
         if rows.height:
             digest = rows["mcap_sha256"][0] if "mcap_sha256" in rows.columns else None
@@ -300,8 +300,21 @@ def local_copy(location: str | Path, progress: bool = False, fresh: bool = False
     return local, ()
 
 
+@dataclass(frozen=True)
+class Staging:
+    """Where a command writes a campaign (``local``) and where that lands (``uri``; None: the
+    campaign is local, written in place)."""
+
+    local: Path
+    uri: str | None = None
+
+    def url(self, path: str | Path) -> str:
+        """Where ``path`` (a file or folder inside ``local``) lands."""
+        return str(path) if self.uri is None else f"{self.uri}/{Path(path).relative_to(self.local).as_posix()}"
+
+
 @contextmanager
-def staged(campaign: str | Path, progress: bool = False) -> Iterator[Path]:
+def staged(campaign: str | Path, progress: bool = False) -> Iterator[Staging]:
     """A local folder to write ``campaign`` through: a local campaign is itself; a URI campaign is
     its checked copy in the cache (``local_copy``; an empty one for a campaign not yet made), and
     when the block ends without an error, every file it added or changed there goes to the URI
@@ -309,15 +322,16 @@ def staged(campaign: str | Path, progress: bool = False) -> Iterator[Path]:
     holds join the URI's catalogue (``merge``, paths on the URI). A tool that writes into a
     campaign (ingest, dataset export, report) writes into a URI one this way."""
     if not is_uri(campaign):
-        yield Path(campaign)
+        yield Staging(Path(campaign))
         return
     uri = str(campaign).rstrip("/")
     store = Store(uri)
-    local = local_copy(uri, progress)[0] if has_catalogue(uri) else _cache_folder(uri)
+    local = local_copy(uri, progress)[0] if _catalogue_objects(store) else _cache_folder(uri)
     local.mkdir(parents=True, exist_ok=True)
+    st = Staging(local, uri)
     before = _file_digests(local)
     try:
-        yield local
+        yield st
     except WorkbenchError as err:  # say the campaign as the user gave it, not its copy
         err.args = tuple(str(a).replace(str(local), uri) for a in err.args)
         err.rest = err.rest.replace(str(local), uri)
@@ -328,14 +342,12 @@ def staged(campaign: str | Path, progress: bool = False) -> Iterator[Path]:
         if rel == CATALOG or rel.startswith(("cache/", ".")) or rel.endswith((".lock", ".tmp")):
             continue  # the catalogue is merged below; the analysis caches and locks stay here
         store.put(rel, (local / rel).read_bytes())
-        uploaded.add(rel)
+        uploaded.add(st.url(local / rel))
     if (local / CATALOG).is_file():
         rows = [
-            {**r, "path": store.url(Path(r["path"]).relative_to(local).as_posix())}
+            {**r, "path": st.url(r["path"])}
             for r in read(local).to_dicts()
-            if r.get("path")
-            and Path(r["path"]).is_relative_to(local)
-            and Path(r["path"]).relative_to(local).as_posix() in uploaded
+            if r.get("path") and Path(r["path"]).is_relative_to(local) and st.url(r["path"]) in uploaded
         ]
         if rows:
             merge(uri, rows)

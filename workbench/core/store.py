@@ -3,9 +3,9 @@
 
 Workers of a sweep write their runs straight into ``URI/runs/`` and send the driver only the
 run's catalogue row and digest; the driver keeps the catalogue (``URI/catalog.d/``: each write
-an object of its own, ``catalog.merge``). A write is atomic either way: on a file system (a shared mount) the bytes go to a temporary name
-that is renamed on success; on an object store an object becomes visible only when its upload
-completes, so it is written under its final key. Every write is read back and its sha256
+an object of its own, ``catalog.merge``). A write is atomic either way: on a file system (a
+shared mount) the bytes go to a temporary name that is renamed on success; on an object store
+an object becomes visible only when its upload completes, so it is written under its final key. Every write is read back and its sha256
 compared before the run counts.
 
 A local folder stays a plain path (the default); ``workbench campaign pull URI DIR`` copies a

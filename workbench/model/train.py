@@ -214,14 +214,14 @@ def _held_out_scores(policy: Any, va: Split, te: Split, y_std: np.ndarray) -> He
     """The validation and test scores, and the test ARE of every run with its slope."""
     val = scores(predict(policy, va.x), va.y, y_std)
     pred = predict(policy, te.x)
-    per_run = {}
+    per_run: dict[str, float] = {}
+    slopes: dict[str, float | None] = {}
     for rid in np.unique(te.runs):
         m = te.runs == rid
         per_run[str(rid)] = scores(pred[m], te.y[m], y_std)["are_pct"]
-    slopes = {str(r): float(te.slope[te.runs == r][0]) for r in np.unique(te.runs)}
-    return HeldOutScores(
-        val, scores(pred, te.y, y_std), per_run, {r: (v if np.isfinite(v) else None) for r, v in slopes.items()}
-    )
+        slope = float(te.slope[m][0])
+        slopes[str(rid)] = slope if np.isfinite(slope) else None
+    return HeldOutScores(val, scores(pred, te.y, y_std), per_run, slopes)
 
 
 @dataclass(frozen=True)

@@ -519,7 +519,7 @@ def build_campaign(
         files = [f for f in files if f.stem in keep]
         if not files:
             raise ViewError(f" {expr!r} selects none of the {cat.height} runs", param="filter")
-    rec = _stream(rr, f"campaign-{str(root).rstrip('/').rsplit('/', 1)[-1]}")
+    rec = _stream(rr, f"campaign-{Path(str(root)).name}")  # a URI's last part too
     rr.log("/runs", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True, recording=rec)  # REP-103 (FLU)
     runs, tabs = [], []
     notes = [f"{m.run_id}: not shown: {m.reason}" for m in missing]
