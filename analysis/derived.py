@@ -62,17 +62,20 @@ def imu_window(t_ns: np.ndarray, cfg: AnalysisConfig) -> tuple[int, float]:
     return n, (n - 1) * dt
 
 
-def with_derivatives(imu: pl.DataFrame, cfg: AnalysisConfig) -> pl.DataFrame:
-    """Add alpha_x/y/z (rad/s^2, from the gyro) and jerk_x/y/z (m/s^3, from the accelerometer)."""
+def with_derivatives(imu: pl.DataFrame, cfg: AnalysisConfig, *, jerk: bool = True) -> pl.DataFrame:
+    """Add alpha_x/y/z (rad/s^2, from the gyro) and, with ``jerk``, jerk_x/y/z (m/s^3, from the
+    accelerometer)."""
     t = imu["log_time"].to_numpy()
     gyro = np.column_stack([imu[f"angular_velocity.{a}"].to_numpy() for a in "xyz"])
-    acc = np.column_stack([imu[f"linear_acceleration.{a}"].to_numpy() for a in "xyz"])
     alpha = derivative(t, gyro, cfg, centred=True)
-    jerk = derivative(t, acc, cfg, centred=True)
-    return imu.with_columns(
-        *[pl.Series(f"alpha_{a}", alpha[:, i]) for i, a in enumerate("xyz")],
-        *[pl.Series(f"jerk_{a}", jerk[:, i]) for i, a in enumerate("xyz")],
-    )
+    del gyro
+    cols = [pl.Series(f"alpha_{a}", alpha[:, i]) for i, a in enumerate("xyz")]
+    del alpha
+    if jerk:
+        acc = np.column_stack([imu[f"linear_acceleration.{a}"].to_numpy() for a in "xyz"])
+        j = derivative(t, acc, cfg, centred=True)
+        cols += [pl.Series(f"jerk_{a}", j[:, i]) for i, a in enumerate("xyz")]
+    return imu.with_columns(*cols)
 
 
 def attitude(imu: pl.DataFrame) -> pl.DataFrame:

@@ -7,7 +7,8 @@ rebuilt on demand. Times stay integer nanoseconds (``log_time``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import hashlib
+from collections.abc import Callable, Mapping, Sequence
 from contextlib import nullcontext
 from pathlib import Path
 from typing import TypeVar
@@ -35,9 +36,27 @@ def cache_dir(path: Path) -> Path:
     return path.parent.parent / "cache" if path.parent.name == "runs" else path.parent / ".cache"
 
 
-def _cache_key(path: Path, digest: str, topic: str) -> Path:
-    """The parquet cache file of one topic of a run: keyed by the file's content and our version."""
-    return cache_dir(path) / f"{digest[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}.parquet"
+def _cache_key(path: Path, digest: str, topic: str, fields: Sequence[str] | None = None) -> Path:
+    """The parquet cache file of one topic of a run (or of its ``fields``): keyed by the file's
+    content and our version."""
+    part = "" if fields is None else "-" + hashlib.sha256("\0".join(fields).encode()).hexdigest()[:12]
+    return cache_dir(path) / f"{digest[:32]}-v{ANALYSIS_VERSION}-{topic.strip('/').replace('/', '.')}{part}.parquet"
+
+
+def _cached(path: Path, digest: str, topic: str, fields: Sequence[str] | None) -> pl.DataFrame | None:
+    """The topic (or its ``fields``) from the cache, None where it has neither it nor the whole topic."""
+    key = _cache_key(path, digest, topic, fields)
+    if key.exists():
+        return pl.read_parquet(key)
+    whole = _cache_key(path, digest, topic)
+    if fields is None or not whole.exists():
+        return None
+    names = [
+        c
+        for c in pl.read_parquet_schema(whole)
+        if c == "log_time" or any(c == f or c.startswith(f + ".") for f in fields)
+    ]
+    return pl.read_parquet(whole, columns=names)
 
 
 def run_file(path: str | Path) -> Path:
@@ -91,21 +110,29 @@ def each_run(paths: list[str] | list[Path], analyse: Callable[[Path], T]) -> tup
     return done, passed
 
 
-def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataFrame:
-    """One topic of a run as a frame (fixed arrays as Array columns), cached as parquet."""
+def topic_frame(
+    path: str | Path, topic: str, *, cache: bool = True, fields: Sequence[str] | None = None
+) -> pl.DataFrame:
+    """One topic of a run as a frame (fixed arrays as Array columns), cached as parquet.
+
+    ``fields``: only these and ``log_time`` (a field's name or a prefix: ``"orientation"``), read
+    and kept without the topic's other fields (a long log's /imu has 37 numbers a message; the DSE
+    needs 10)."""
     p = run_file(path)
     key = None
     if cache:
-        key = _cache_key(p, sha256_of(p), topic)
-        if key.exists():
-            return pl.read_parquet(key)
+        digest = sha256_of(p)
+        hit = _cached(p, digest, topic, fields)
+        if hit is not None:
+            return hit
+        key = _cache_key(p, digest, topic, fields)
     with LogReader(p) as r:
         if topic not in r.topics():
             raise AnalysisError(
                 f"{p}: the run has no {topic} topic, which this analysis needs (topics: {', '.join(sorted(r.topics()))})"
             )
         try:
-            frame = r.read_frame(topic)
+            frame = r.read_frame(topic, fields=fields)
         except ContractError as err:
             raise AnalysisError(str(err)) from err
     if key is not None:
@@ -114,12 +141,17 @@ def topic_frame(path: str | Path, topic: str, *, cache: bool = True) -> pl.DataF
 
 
 def topic_frames(
-    path: str | Path, topics: list[str], reader: LogReader | None = None, digest: str | None = None
+    path: str | Path,
+    topics: list[str],
+    reader: LogReader | None = None,
+    digest: str | None = None,
+    fields: Mapping[str, Sequence[str]] | None = None,
 ) -> dict[str, pl.DataFrame]:
     """Several topics of a run, as ``topic_frame`` gives each, from one pass over the file.
 
     Topics share chunks; reading them through one reader that keeps the decompressed chunks
     decodes every chunk once instead of once per topic. Cached topics are read from the cache.
+    ``fields``: per topic, only these fields (as ``topic_frame``'s); a topic not in it is read whole.
     ``reader`` and ``digest``: the run already open, and its sha256, for a caller that read its
     metadata from the same reader (the data set export: one open and one hash per run).
     """
@@ -128,19 +160,20 @@ def topic_frames(
         digest = sha256_of(p)
     out: dict[str, pl.DataFrame] = {}
     missing = []
+    wanted = fields or {}
     for t in topics:
-        key = _cache_key(p, digest, t)
-        if key.exists():
-            out[t] = pl.read_parquet(key)
+        hit = _cached(p, digest, t, wanted.get(t))
+        if hit is not None:
+            out[t] = hit
         else:
-            missing.append((t, key))
+            missing.append((t, _cache_key(p, digest, t, wanted.get(t))))
     if missing:
         with nullcontext(reader) if reader is not None else LogReader(p) as r, r.keep_chunks():
             for t, key in missing:
                 if t not in r.topics():
                     raise AnalysisError(f"{p}: the run has no {t} topic, which this analysis needs")
                 try:
-                    out[t] = r.read_frame(t)
+                    out[t] = r.read_frame(t, fields=wanted.get(t))
                 except ContractError as err:
                     raise AnalysisError(str(err)) from err
                 write_parquet_atomic(out[t], key)

@@ -19,7 +19,7 @@ import numpy as np
 
 from analysis.derived import with_derivatives
 from analysis.frames import topic_frame
-from analysis.stability import run_warnings, stability_series
+from analysis.stability import IMU_FIELDS, run_warnings, stability_series
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
 from workbench.core.plausibility import MAX_REST_TILT_DEG
 from workbench.core.plots import pyplot, save_figure
@@ -92,7 +92,9 @@ def _signed_peak(v: np.ndarray) -> float:
 def peaks(path: str | Path, config: Config) -> Column:
     """Table VI's column for one run."""
     frame, info = stability_series(path, config)
-    imu = with_derivatives(topic_frame(path, "/imu"), config.analysis)
+    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
+    del frame  # a long log's series is large: the peaks below need the IMU's columns only
+    imu = with_derivatives(topic_frame(path, "/imu", fields=IMU_FIELDS), config.analysis, jerk=False)
     vals = {
         "slope_deg": round(info.slope_deg, 2),
         "alpha_x": _signed_peak(imu["alpha_x"].to_numpy()),
@@ -101,7 +103,7 @@ def peaks(path: str | Path, config: Config) -> Column:
         "accel_x": _signed_peak(imu["linear_acceleration.x"].to_numpy() / G),
         "accel_y": _signed_peak(imu["linear_acceleration.y"].to_numpy() / G),
         "accel_z": _signed_peak(imu["linear_acceleration.z"].to_numpy() / G),
-        "dse_max": float(np.nanmax(frame["dse"].to_numpy())),
+        "dse_max": dse_max,
     }
     warnings = run_warnings(path)
     if abs(vals["slope_deg"]) > MAX_REST_TILT_DEG:

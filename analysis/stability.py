@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import polars as pl
+import polars.selectors as cs
 
 from analysis.derived import imu_window, slope_from_attitude, with_derivatives
 from analysis.frames import AnalysisError, run_file, topic_frame
@@ -22,6 +23,7 @@ from workbench.core.logfile import LogReader
 
 ACCEL = {"x": "linear_acceleration.x", "y": "linear_acceleration.y", "z": "linear_acceleration.z"}
 GYRO = {"x": "angular_velocity.x", "y": "angular_velocity.y", "z": "angular_velocity.z"}
+IMU_FIELDS = ("orientation", "angular_velocity", "linear_acceleration")  # what the DSE reads of /imu
 
 
 def channel_exprs(config: Config) -> list[pl.Expr]:
@@ -42,11 +44,10 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
     """
     st = config.stability
     if "alpha_x" not in imu.columns:
-        imu = with_derivatives(imu, config.analysis)
+        imu = with_derivatives(imu, config.analysis, jerk=False)
     slope = slope_deg if isinstance(slope_deg, pl.Expr) else pl.lit(float(slope_deg))
     base = imu.select(pl.col("log_time"), *channel_exprs(config), slope.alias("slope_deg"))
-    weighted = pl.sum_horizontal([pl.col(n).abs() * w for n, w in zip(DSE_CHANNELS, st.weights, strict=True)])
-    literal = weighted * (pl.col("slope_deg").abs() / config.vehicle.max_climb_deg)
+    weighted, literal = _modes(config)
     out = base.with_columns(dse_off=weighted, dse_literal=literal)
     out = out.with_columns(dse=pl.col("dse_literal") if st.slope_factor == "literal" else pl.col("dse_off"))
     # polars orders NaN above every number: a flag is raised only on a value that exists.
@@ -59,6 +60,25 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
         exceeded=(pl.col("dse") > st.dse_critical) & pl.col("dse").is_not_nan(),
         over_beta=(pl.col("slope_deg").abs() > st.beta_max_deg) & pl.col("slope_deg").is_not_nan(),
     )
+
+
+def _modes(config: Config) -> tuple[pl.Expr, pl.Expr]:
+    """Eq. (5) over the channels ``a_x .. a_rz`` and ``slope_deg``: without and with the slope factor."""
+    weighted = pl.sum_horizontal(
+        [pl.col(n).abs() * w for n, w in zip(DSE_CHANNELS, config.stability.weights, strict=True)]
+    )
+    return weighted, weighted * (pl.col("slope_deg").abs() / config.vehicle.max_climb_deg)
+
+
+def dse_values(imu: pl.DataFrame, config: Config, slope_deg: float) -> np.ndarray:
+    """``dse(imu, config, slope_deg)["dse"]``, computing that column alone (a long log's series
+    is large: the window sensitivity needs only its peak, the viewer only its values)."""
+    if "alpha_x" not in imu.columns:
+        imu = with_derivatives(imu, config.analysis, jerk=False)
+    base = imu.select(*channel_exprs(config), pl.lit(float(slope_deg)).alias("slope_deg"))
+    del imu
+    weighted, literal = _modes(config)
+    return base.select(literal if config.stability.slope_factor == "literal" else weighted).to_series().to_numpy()
 
 
 LIMIT_FLAGS = ("over_a_x", "over_a_y", "over_a_z", "over_a_rx", "over_a_ry", "over_a_rz", "over_beta", "exceeded")
@@ -126,13 +146,14 @@ class StabilitySummary:
 
 def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, SeriesInfo]:
     """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
-    imu = topic_frame(path, "/imu")
+    imu = topic_frame(path, "/imu", fields=IMU_FIELDS)
     n_win, span_s = imu_window(imu["log_time"].to_numpy(), config.analysis)
     if imu.height < n_win:
         raise AnalysisError(
             f"{path}: /imu has {imu.height} samples, fewer than the {n_win}-sample differentiator needs"
         )
     slope, source = run_slope_deg(path, imu)
+    imu = imu.drop(cs.starts_with("orientation."))  # the DSE has no use for attitude: a long log's columns go
     frame = dse(imu, config, slope)
     valid = int(frame["dse"].is_not_nan().sum())
     if valid == 0:
@@ -210,6 +231,11 @@ def stability_summary(path: str | Path, config: Config) -> StabilitySummary:
     frame, info = stability_series(path, config)
     ev = events(frame)
     t = frame["log_time"].to_numpy()
+    samples, duration_s = frame.height, (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0
+    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
+    dse_off_max = float(np.nanmax(frame["dse_off"].to_numpy()))
+    dse_literal_max = float(np.nanmax(frame["dse_literal"].to_numpy()))
+    del frame, t  # a long log's series is large: the window sensitivity below makes its own
     logged = None
     try:
         st = topic_frame(path, "/stability")
@@ -223,13 +249,12 @@ def stability_summary(path: str | Path, config: Config) -> StabilitySummary:
     rows = ev.to_dicts()
     for r in rows:
         r["shorter_than_window"] = bool(r["duration_s"] < span)
-    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
-    imu = topic_frame(path, "/imu")
+    imu = topic_frame(path, "/imu", fields=IMU_FIELDS).drop(cs.starts_with("orientation."))
     sens = []
     for k in SENSITIVITY:
         a = replace(config.analysis, derivative_window_s=config.analysis.derivative_window_s * k)
         c = replace(config, analysis=a)
-        v = dse_max if k == 1.0 else float(np.nanmax(dse(imu, c, info.slope_deg)["dse"].to_numpy()))
+        v = dse_max if k == 1.0 else float(np.nanmax(dse_values(imu, c, info.slope_deg)))
         n, w = imu_window(imu["log_time"].to_numpy(), a)
         sens.append(WindowSensitivity(w, n, v, bool(v > crit)))
     warnings = list(run_warnings(path))
@@ -248,11 +273,11 @@ def stability_summary(path: str | Path, config: Config) -> StabilitySummary:
     return StabilitySummary(
         run=str(path),
         info=info,
-        samples=frame.height,
-        duration_s=(int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0,
+        samples=samples,
+        duration_s=duration_s,
         dse_max=dse_max,
-        dse_off_max=float(np.nanmax(frame["dse_off"].to_numpy())),
-        dse_literal_max=float(np.nanmax(frame["dse_literal"].to_numpy())),
+        dse_off_max=dse_off_max,
+        dse_literal_max=dse_literal_max,
         dse_max_logged=logged,
         dse_max_online=online,
         dse_max_from=None

@@ -149,6 +149,27 @@ def scan_sectors(frame: pl.DataFrame, n: int) -> np.ndarray:
     return out
 
 
+STREAM_FIELDS = {"attitude.": ("orientation",), "alpha.": ("angular_velocity", "linear_acceleration")}
+
+
+def _fields(streams: list[Stream], topics: set[str]) -> dict[str, list[str]]:
+    """Of each of ``topics``, the fields ``streams`` read (a topic with a stream that needs more:
+    a scan's sectors, or the paper's features, which the caller leaves out of ``topics``, is read
+    whole)."""
+    out: dict[str, list[str]] = {}
+    whole: set[str] = set()
+    for s in streams:
+        derived = "alpha." if s.derived == "dse" else s.derived
+        names = (
+            (s.field,) if not s.derived else next((v for k, v in STREAM_FIELDS.items() if derived.startswith(k)), None)
+        )
+        if names is None:
+            whole.add(s.topic)
+        else:
+            out.setdefault(s.topic, []).extend(n for n in names if n not in out.get(s.topic, []))
+    return {t: f for t, f in out.items() if t in topics and t not in whole}
+
+
 def _values(frames: dict[str, pl.DataFrame], s: Stream, path: Path, config: Config) -> pl.DataFrame:
     """The stream's samples (``log_time`` and its columns) before alignment. A topic's attitude
     and derivatives are computed once and kept in ``frames`` (keys ``(topic, kind)``), whichever
@@ -206,7 +227,14 @@ def spec_steps(path: Path, spec: DatasetSpec, reader: LogReader, digest: str, co
     if event and event not in have:
         raise AnalysisError(f"{path}: the run has no {event} topic, whose messages the spec's episodes start at")
     wanted = {s.topic for s in own} | (set(NEEDED) & have if spec.paper else set()) | ({event} if event else set())
-    frames = topic_frames(path, sorted(wanted), reader=reader, digest=digest)  # one pass over the file
+    # one pass over the file, reading of each topic only the fields the streams use
+    frames = topic_frames(
+        path,
+        sorted(wanted),
+        reader=reader,
+        digest=digest,
+        fields=_fields(own, wanted - set(NEEDED) if spec.paper else wanted),
+    )
     step = round(1e9 / spec.rate_hz)
     paper = None
     if spec.paper:

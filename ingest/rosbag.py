@@ -21,6 +21,7 @@ from __future__ import annotations
 import sqlite3
 import struct
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -282,10 +283,26 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
 # ------------------------------------------------------------------------------ decoding
 
 
+SLICE_BYTES = 64 * 1024 * 1024  # payloads decoded at a time (a long log's topic is not joined whole)
+
+
+def _slices(payloads: list[bytes], size: int) -> Iterator[tuple[int, np.ndarray]]:
+    """Equal-size payloads as (first index, rows (m, size) uint8), ``SLICE_BYTES`` at a time."""
+    step = max(1, SLICE_BYTES // max(size, 1))
+    for a in range(0, len(payloads), step):
+        part = payloads[a : a + step]
+        yield a, np.frombuffer(b"".join(part), dtype=np.uint8).reshape(len(part), size)
+
+
 def decode_payloads(msgtype: str, payloads: list[bytes]) -> dict[str, Any]:
-    """CDR payloads of one type as columns, in order (grouped by size for the numpy path)."""
+    """CDR payloads of one type as columns, in order (grouped by size for the numpy path; one
+    size is decoded ``SLICE_BYTES`` at a time)."""
     groups = by_size(payloads)
     if len(groups) == 1:
+        parts = [cdr.decode_blocks(msgtype, [rows]) for _, rows in _slices(payloads, groups[0][0])]
+        joined = cdr.concat_columns(parts)
+        if joined is not None:
+            return joined
         rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), groups[0][0])
         return cdr.decode_blocks(msgtype, [rows])
     return cdr.decode_many(msgtype, payloads)
@@ -305,12 +322,11 @@ def _stamps(msgtype: str, payloads: list[bytes]) -> np.ndarray | None:
     for size, group in by_size(payloads):
         if size < at + 8:
             continue  # too short to hold a stamp: 0
-        rows = np.frombuffer(
-            b"".join(payloads) if group is None else b"".join(payloads[i] for i in group), dtype=np.uint8
-        ).reshape(-1, size)
-        sec = rows[:, at : at + 4].copy().view("<i4")[:, 0].astype(np.int64)
-        nsec = rows[:, at + 4 : at + 8].copy().view("<u4")[:, 0].astype(np.int64)
-        out[slice(None) if group is None else np.asarray(group)] = sec * 1_000_000_000 + nsec
+        idx = np.arange(len(payloads)) if group is None else np.asarray(group)
+        for a, rows in _slices(payloads if group is None else [payloads[i] for i in group], size):
+            sec = rows[:, at : at + 4].copy().view("<i4")[:, 0].astype(np.int64)
+            nsec = rows[:, at + 4 : at + 8].copy().view("<u4")[:, 0].astype(np.int64)
+            out[idx[a : a + rows.shape[0]]] = sec * 1_000_000_000 + nsec
     return out
 
 

@@ -256,3 +256,34 @@ def test_a_run_of_source_streams_only_plays_back_its_numbers(tmp_path: Path) -> 
     got, _ = read_back(save(rec, bp, tmp_path / "s.rrd"))
     speed = next(v for k, v in got.items() if k.endswith("sources/lerobot_observation_state/speed/lerobot-ep"))
     assert np.allclose(scalars(speed), np.linspace(0.0, 1.0, n), atol=1e-6)
+
+
+def test_a_long_series_is_cut_to_each_time_buckets_min_and_max(tmp_path: Path) -> None:
+    """An hour-long log is not sent sample by sample: each plotted series keeps at most
+    ``PLOT_POINTS``, every time bucket's smallest and largest, so single-sample spikes stay."""
+    from workbench.core.logfile import LogWriter  # noqa: PLC0415
+    from workbench.viz.recording import PLOT_POINTS, min_max_buckets  # noqa: PLC0415
+
+    rng = np.random.default_rng(3)
+    n = 120_000  # two minutes at 1 kHz
+    t = 1_000_000_000 + np.arange(n, dtype=np.int64) * 1_000_000
+    az = 9.81 + rng.normal(0, 0.2, n)
+    spikes = rng.choice(n, 40, replace=False)
+    az[spikes[:20]] += 30.0
+    az[spikes[20:]] -= 30.0
+    tt, vv = min_max_buckets(t, az)
+    assert vv.size <= PLOT_POINTS and np.all(np.diff(tt) > 0)
+    assert set(tt.tolist()) >= set(t[spikes].tolist())  # every spike, up and down, is kept
+    assert min_max_buckets(t[:5000], az[:5000])[1].size == 5000  # a short series is sent whole
+    run = tmp_path / "runs" / "long.mcap"
+    with LogWriter(run) as w:
+        w.write_columns(
+            "/imu",
+            t,
+            {"header.stamp": t, "orientation.w": np.ones(n), "linear_acceleration.z": az},
+        )
+    rec, bp, _, _ = build_run(run, Config())
+    series, _ = read_back(save(rec, bp, tmp_path / "long.rrd"))
+    [ent] = [e for e in series if e.endswith("/acceleration/z/long")]
+    sent = scalars(series[ent])
+    assert sent.size <= PLOT_POINTS and sent.max() == az.max() and sent.min() == az.min()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -12,9 +13,10 @@ from mcap.reader import make_reader
 from mcap_ros2.reader import read_ros2_messages
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-from workbench.core import cdr
+from workbench.core import cdr, logfile
 from workbench.core.cdr import schema_text
 from workbench.core.contract import MSGDEFS, TOPICS
+from workbench.core.doctor import doctor
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.logfile import LogReader, LogWriter
 
@@ -237,3 +239,80 @@ def test_cdr_rejects_payloads_that_do_not_decode() -> None:
     for bad in (good[:10], b"\x01\x00\x00\x00" + good[4:], good[:12] + b"\xff\xff\xff\x7f" + good[16:]):
         with pytest.raises(cdr.CdrError):
             cdr.decode("sensor_msgs/msg/Range", bad)
+
+
+def _topic_columns(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    with LogReader(path) as r:
+        return {t: r.read_columns(t) for t, info in sorted(r.topics().items()) if info.message_encoding == "cdr"}
+
+
+def _equal_columns(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> bool:
+    return list(a) == list(b) and all(
+        [str(x) for x in a[k]] == [str(x) for x in b[k]] if a[k].dtype == object else np.array_equal(a[k], b[k])
+        for k in a
+    )
+
+
+def test_a_writer_over_its_buffer_writes_as_it_goes_and_loses_nothing(tmp_path: Path, sim_run: Path) -> None:
+    """A writer holding more than ``max_buffer_bytes`` writes its messages out as chunks before it
+    closes (bounded memory for a long log); every reader sees the same messages as from a writer
+    that held them all, each topic in log-time order."""
+    rng = np.random.default_rng(7)
+    n = 20_000
+    t = np.arange(n, dtype=np.int64) * 1_000_000 + 5
+    imu = {"header.stamp": t, "angular_velocity.z": rng.normal(size=n), "linear_acceleration.z": rng.normal(size=n)}
+    odom_t = t[::20]
+    paths = {}
+    for name, budget in (("held", 1 << 30), ("spilled", 64 * 1024)):
+        p = tmp_path / f"{name}.mcap"
+        w = LogWriter(p, max_buffer_bytes=budget)
+        for a in range(0, n, 5_000):  # /imu in four batches, /odom and a raw topic between them
+            w.write_columns("/imu", t[a : a + 5_000], {k: v[a : a + 5_000] for k, v in imu.items()})
+            if a == 0:
+                w.write_columns("/odom", odom_t, {"header.stamp": odom_t, "twist.twist.linear.x": np.ones(odom_t.size)})
+        w.add_raw_topic("/raw", "", b"", message_encoding="json")
+        w.write_raw("/raw", t[::100], [b'{"i": %d}' % i for i in range(t[::100].size)])
+        assert (p.with_name(f".{p.name}.{os.getpid()}.tmp").exists()) == (name == "spilled")
+        w.close()
+        paths[name] = p
+    held, spilled = _topic_columns(paths["held"]), _topic_columns(paths["spilled"])
+    assert list(held) == list(spilled) == ["/imu", "/odom"]
+    for topic in ("/imu", "/odom"):
+        assert _equal_columns(held[topic], spilled[topic])
+    with LogReader(paths["spilled"]) as r:
+        assert len(r.index.summary.chunk_indexes) > 4
+        lt, raw = r.raw_messages("/raw")
+    assert raw == [b'{"i": %d}' % i for i in range(t[::100].size)] and lt.tolist() == t[::100].tolist()
+    by_topic: dict[str, list[int]] = {}
+    with open(paths["spilled"], "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            by_topic.setdefault(channel.topic, []).append(message.log_time)
+    assert by_topic["/imu"] == t.tolist() and by_topic["/odom"] == odom_t.tolist()
+    rep = doctor(paths["spilled"])
+    assert rep.ok and not rep.warnings, (rep.problems, rep.warnings)
+    # a run the simulator wrote, copied through a writer that spills every few chunks: the same
+    copy = tmp_path / "copy.mcap"
+    with LogReader(sim_run) as r, LogWriter(copy, max_buffer_bytes=32 * 1024) as w:
+        for topic, info in r.topics().items():
+            w.add_raw_topic(topic, info.msgtype, r.schema(topic).data if r.schema(topic) else b"")
+            lt, payloads = r.raw_messages(topic)
+            w.write_raw(topic, lt, payloads)
+    original, copied = _topic_columns(sim_run), _topic_columns(copy)
+    assert list(original) == list(copied)
+    assert all(_equal_columns(original[k], copied[k]) for k in original)
+
+
+def test_column_reads_in_batches_and_by_field_equal_one_read(sim_run: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A topic decoded a few chunks at a time gives what one decode of the whole topic gives, and
+    a read of some fields gives exactly those columns of it."""
+
+    whole = _topic_columns(sim_run)
+    monkeypatch.setattr(logfile, "READ_BATCH_BYTES", 4096)
+    batched = _topic_columns(sim_run)
+    assert list(whole) == list(batched)
+    for topic in whole:
+        assert _equal_columns(whole[topic], batched[topic]), topic
+    with LogReader(sim_run) as r:
+        some = r.read_columns("/imu", fields=["orientation", "linear_acceleration.z", "no_such"])
+    assert list(some) == ["log_time", *[f"orientation.{a}" for a in "xyzw"], "linear_acceleration.z"]
+    assert all(np.array_equal(some[k], whole["/imu"][k]) for k in some)

@@ -86,7 +86,30 @@ def _flag(err: WorkbenchError) -> str:
     return err.shown_as("--" + err.param.replace("_", "-")) if err.param else str(err)
 
 
+MMAP_THRESHOLD_BYTES = 1024 * 1024
+
+
+def _return_freed_buffers() -> None:
+    """Have glibc serve buffers of 1 MiB and more by mmap, so that memory freed is given back.
+
+    glibc raises its mmap threshold each time a mapped buffer is freed (up to 32 MiB), after
+    which a long log's chunk and batch buffers come from its heaps and stay resident once freed:
+    reading an hour of 1 kHz /imu peaked at 0.90 GB of RSS for 0.53 GB in use, 0.65-0.69 GB with
+    a fixed threshold, at the same speed (docs/decisions.md item 42). Elsewhere (another C
+    library) nothing changes."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes  # noqa: PLC0415 - only here
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, MMAP_THRESHOLD_BYTES)  # M_MMAP_THRESHOLD
+    except (OSError, AttributeError):
+        return
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    _return_freed_buffers()
     if threading.current_thread() is threading.main_thread():
         # Ctrl-C stops every command, also one started where SIGINT was ignored (a shell's
         # background job, a service manager): Python then installs no handler of its own

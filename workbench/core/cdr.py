@@ -620,6 +620,39 @@ def decode_blocks(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) ->
     return decode_many(msgtype, [r.tobytes() for b in blocks for r in b])
 
 
+def concat_columns(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray] | None:
+    """Columns decoded a slice of messages at a time, end to end, each slice's arrays freed as it
+    is copied (memory holds the result and one column more). None where the slices differ in
+    fields, shapes or types, or in the one string of a field (what one decode of every message
+    gives then is another layout: the caller decodes them as one)."""
+    first = parts[0]
+    for c in parts[1:]:
+        if list(c) != list(first) or any(
+            c[k].shape[1:] != first[k].shape[1:]
+            or c[k].dtype != first[k].dtype
+            or ((c[k].strides == (0,)) != (first[k].strides == (0,)))
+            or (c[k].strides == (0,) and c[k].size and first[k].size and c[k][0] != first[k][0])
+            for k in c
+        ):
+            return None
+    if len(parts) == 1:
+        return first
+    n = sum(next(iter(c.values())).shape[0] for c in parts) if first else 0
+    out: dict[str, np.ndarray] = {}
+    for k in list(first):
+        if first[k].strides == (0,):  # one string on every row: still a view
+            out[k] = np.broadcast_to(first[k][:1].copy(), (n,))
+            continue
+        col = np.empty((n, *first[k].shape[1:]), dtype=first[k].dtype)
+        pos = 0
+        for c in parts:
+            v = c.pop(k)
+            col[pos : pos + v.shape[0]] = v
+            pos += v.shape[0]
+        out[k] = col
+    return out
+
+
 def decode_many(msgtype: str, payloads: list[bytes]) -> dict[str, np.ndarray]:
     """Decode payloads of any layouts into columns (per message; slow path)."""
     flats = [decode(msgtype, p) for p in payloads]
@@ -661,7 +694,8 @@ def _one_value(values: list[Any]) -> bool:
         return all(v == values[0] for v in values)
 
 
-def _is_per_row(value: Any, n: int) -> bool:
+def per_row(value: Any, n: int) -> bool:
+    """Whether a column of ``encode_columns`` holds one value per message (else one for all)."""
     return isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == n
 
 
@@ -680,9 +714,7 @@ def encode_columns(msgtype: str, n: int, columns: dict[str, Any], lead: int = 0)
     if unknown:
         raise ContractError(f"{msgtype} has no field {unknown[0]!r} (fields: {', '.join(sorted(known))})")
     variable = [
-        leaf.name
-        for leaf in layout.leaves
-        if leaf.kind in ("string", "strings") and _is_per_row(columns.get(leaf.name), n)
+        leaf.name for leaf in layout.leaves if leaf.kind in ("string", "strings") and per_row(columns.get(leaf.name), n)
     ]
     ragged = [
         leaf.name
@@ -704,7 +736,7 @@ def encode_columns(msgtype: str, n: int, columns: dict[str, Any], lead: int = 0)
     rec = rows.view(layout.dtype(lead)).reshape(n)
     for leaf in layout.leaves:
         value = columns.get(leaf.name)
-        if value is None or leaf.kind in ("string", "strings") or not _is_per_row(value, n):
+        if value is None or leaf.kind in ("string", "strings") or not per_row(value, n):
             continue  # constants are already in the template
         if leaf.kind == "time":
             ns = np.asarray(value, dtype=np.int64)

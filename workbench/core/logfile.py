@@ -21,7 +21,7 @@ import itertools
 import mmap
 import os
 import struct
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -83,6 +83,10 @@ ZSTD_BLOCKS_ABOVE = 2 * DEFAULT_CHUNK_SIZE  # chunks larger than this are flushe
 CHUNKS_PER_TASK = 4  # chunks one thread's task takes (a task per small chunk costs more than it saves)
 ZSTD_LEVEL = 1  # measured (docs/decisions.md item 38): the ratio of level 3 within 5%, 1.5-2x faster
 IO_THREADS = min(4, os.cpu_count() or 1)  # chunks compressed (and read) at once
+READ_BATCH_BYTES = 64 * 1024 * 1024  # decompressed records a column read decodes at a time
+WRITE_BUFFER_BYTES = 256 * 1024 * 1024  # records a writer holds before it writes them as chunks
+WRITE_SLICE_BYTES = 64 * 1024 * 1024  # payloads write_raw turns into records at a time
+WRITE_SLICE_ROWS = 100_000  # messages write_columns encodes at a time
 LIBRARY = f"tracked-workbench/{__version__}"
 
 
@@ -128,6 +132,7 @@ class LogWriter:
         chunk_size: int = DEFAULT_CHUNK_SIZE,
         compression: str = "zstd",
         zstd_level: int = ZSTD_LEVEL,
+        max_buffer_bytes: int = WRITE_BUFFER_BYTES,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise LogFileError(f"unsupported compression {compression!r} (use 'zstd', 'lz4' or '')")
@@ -141,6 +146,9 @@ class LogWriter:
         self._metadata: list[tuple[str, dict[str, str]]] = []
         self._attachments: list[tuple[str, str, bytes, int, int]] = []
         self._closed = False
+        self._max_buffer = max_buffer_bytes
+        self._buffered = 0  # bytes of records in the channels' batches
+        self._out: _Output | None = None  # the temporary file, from the first flush
 
     # -- declaration -----------------------------------------------------------------------
     def _schema_id(self, name: str, encoding: str, data: bytes) -> int:
@@ -196,20 +204,30 @@ class LogWriter:
         publish_time: np.ndarray | None = None,
         sequence: np.ndarray | None = None,
     ) -> None:
-        """Write already encoded payloads of a channel declared with ``add_raw_topic`` (by key)."""
+        """Write already encoded payloads of a channel declared with ``add_raw_topic`` (by key),
+        ``WRITE_SLICE_BYTES`` of them at a time (a long log's topic is not copied whole)."""
         if topic not in self._channels:
             raise ContractError(f"{topic!r} must be declared with add_raw_topic first")
         lt = np.asarray(log_time, dtype=np.int64)
         if not lt.size:
             return
-        data: np.ndarray | list[bytes] = list(payloads)
-        sizes = {len(p) for p in data}
-        if len(sizes) == 1 and len(data) > 1:  # one size: the records are built in one numpy operation
-            size = sizes.pop()
-            rows = np.empty((len(data), MESSAGE_PREFIX + size), dtype=np.uint8)
-            rows[:, MESSAGE_PREFIX:] = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
-            data = rows
-        self._add_batch(self._channels[topic], lt, data, publish_time, sequence)
+        ends = np.cumsum([len(p) for p in payloads], dtype=np.int64)
+        cuts = np.searchsorted(ends, np.arange(WRITE_SLICE_BYTES, int(ends[-1]), WRITE_SLICE_BYTES), side="right")
+        for a, b in itertools.pairwise([0, *np.unique(cuts[(cuts > 0) & (cuts < lt.size)]).tolist(), lt.size]):
+            data: np.ndarray | list[bytes] = list(payloads[a:b])
+            sizes = {len(p) for p in data}
+            if len(sizes) == 1 and len(data) > 1:  # one size: the records are built in one numpy operation
+                size = sizes.pop()
+                rows = np.empty((len(data), MESSAGE_PREFIX + size), dtype=np.uint8)
+                rows[:, MESSAGE_PREFIX:] = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
+                data = rows
+            self._add_batch(
+                self._channels[topic],
+                lt[a:b],
+                data,
+                None if publish_time is None else np.asarray(publish_time)[a:b],
+                None if sequence is None else np.asarray(sequence)[a:b],
+            )
 
     # -- data ------------------------------------------------------------------------------
     def write_columns(self, topic: str, log_time: np.ndarray, columns: dict[str, Any]) -> None:
@@ -228,8 +246,12 @@ class LogWriter:
         if "publish_time" in columns:
             columns = dict(columns)
             publish = np.asarray(columns.pop("publish_time"), dtype=np.int64)
-        payload = cdr.encode_columns(ch.msgtype, n, self._with_frame(topic, columns), lead=MESSAGE_PREFIX)
-        self._add_batch(ch, lt, payload, publish)
+        columns = self._with_frame(topic, columns)
+        for a in range(0, n, WRITE_SLICE_ROWS):  # a long log's topic is encoded a slice at a time
+            b = min(n, a + WRITE_SLICE_ROWS)
+            part = columns if (a, b) == (0, n) else {k: v[a:b] if cdr.per_row(v, n) else v for k, v in columns.items()}
+            payload = cdr.encode_columns(ch.msgtype, b - a, part, lead=MESSAGE_PREFIX)
+            self._add_batch(ch, lt[a:b], payload, None if publish is None else publish[a:b])
 
     @staticmethod
     def _with_frame(topic: str, columns: dict[str, Any]) -> dict[str, Any]:
@@ -283,6 +305,9 @@ class LogWriter:
             records = np.frombuffer(b"".join(parts), dtype=np.uint8)
         ch.batches.append(_Batch(lt, records, lengths))
         ch.count += n
+        self._buffered += records.size
+        if self._buffered > self._max_buffer:
+            self._flush()
 
     def add_metadata(self, name: str, data: dict[str, str]) -> None:
         bad = [k for k, v in data.items() if not isinstance(k, str) or not isinstance(v, str)]
@@ -317,7 +342,7 @@ class LogWriter:
     def abort(self) -> None:
         """Drop everything; nothing is left at the destination."""
         self._closed = True
-        self._tmp.unlink(missing_ok=True)
+        self._drop()
 
     def close(self) -> Path:
         if self._closed:
@@ -330,94 +355,133 @@ class LogWriter:
                 payload = [cdr.encode(ch.msgtype, m) for _, m in ch.pending]
                 ch.pending = []
                 self._add_batch(ch, lt, payload)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            with open(self._tmp, "wb") as f:
-                self._write_file(f)
-                f.flush()
-                os.fsync(f.fileno())
+            self._flush()
+            assert self._out is not None
+            o = self._out
+            write_tail(
+                o.f,
+                o.pos,
+                o.crc,
+                self._schema_records(),
+                self._channel_records(),
+                {ch.id: ch.count for ch in self._channels.values()},
+                o.span,
+                o.chunk_indexes,
+                self._attachments,
+                self._metadata,
+            )
+            o.f.flush()
+            os.fsync(o.f.fileno())
+            o.f.close()
             os.replace(self._tmp, self.path)
         except BaseException:
-            self._tmp.unlink(missing_ok=True)
+            self._drop()
             raise
         return self.path
 
-    def _write_file(self, f: IO[bytes]) -> None:
-        crc = crc32(MAGIC)
-        f.write(MAGIC)
-        pos = len(MAGIC)
+    def _drop(self) -> None:
+        if self._out is not None:
+            self._out.f.close()
+        self._tmp.unlink(missing_ok=True)
 
-        def emit(data: bytes) -> None:
-            nonlocal crc, pos
-            crc = crc32(data, crc)
-            f.write(data)
-            pos += len(data)
+    def _schema_records(self) -> list[Schema]:
+        return [Schema(sid, n, e, d) for (n, e, d), sid in sorted(self._schemas.items(), key=lambda x: x[1])]
 
-        schema_records = [
-            Schema(sid, name, enc, data) for (name, enc, data), sid in sorted(self._schemas.items(), key=lambda x: x[1])
-        ]
-        channel_records = [
-            Channel(ch.id, ch.schema_id, ch.topic, ch.message_encoding, ch.metadata) for ch in self._channels.values()
-        ]
-        emit(Header(profile="ros2", library=LIBRARY).encode())
-        emit(b"".join(r.encode() for r in schema_records))
-        emit(b"".join(r.encode() for r in channel_records))
+    def _channel_records(self) -> list[Channel]:
+        return [Channel(c.id, c.schema_id, c.topic, c.message_encoding, c.metadata) for c in self._channels.values()]
 
-        # All messages of all topics, merged in log-time order.
+    def _flush(self) -> None:
+        """Write the buffered messages of every topic as chunks, merged in log-time order (the
+        file's header and the schemas and channels not written yet first), and forget them.
+
+        At ``close``, and whenever more than ``max_buffer_bytes`` of records are buffered: a log
+        written in several flushes has chunks whose times overlap (each flush's are in order),
+        which every MCAP reader takes (they order messages by the chunk and message indexes).
+        """
+        if self._out is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            f = open(self._tmp, "wb")  # noqa: SIM115 - closed by close() or _drop()
+            self._out = _Output(f)
+            self._out.emit(MAGIC, first=True)
+            self._out.emit(Header(profile="ros2", library=LIBRARY).encode())
+        o = self._out
+        schemas = [r for r in self._schema_records() if r.id not in o.declared_schemas]
+        channels = [r for r in self._channel_records() if r.id not in o.declared_channels]
+        if schemas or not o.declared_schemas:
+            o.emit(b"".join(r.encode() for r in schemas))
+        if channels or not o.declared_channels:
+            o.emit(b"".join(r.encode() for r in channels))
+        o.declared_schemas.update(r.id for r in schemas)
+        o.declared_channels.update(r.id for r in channels)
         batches = [(ch, b) for ch in self._channels.values() for b in ch.batches]
-        chunk_indexes: list[ChunkIndex] = []
-        counts = {ch.id: ch.count for ch in self._channels.values()}
-        total = sum(counts.values())
-        start_time = end_time = 0
-        if total:
-            lt = np.concatenate([b.log_time for _, b in batches])
-            lengths = np.concatenate([b.lengths for _, b in batches])
-            chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
-            # every batch's records in one buffer; a message is (start, length) in it
-            records = batches[0][1].records if len(batches) == 1 else np.concatenate([b.records for _, b in batches])
-            starts = np.cumsum(lengths) - lengths
-            order = np.argsort(lt, kind="stable")
-            lt, lengths, chan, starts = lt[order], lengths[order], chan[order], starts[order]
-            start_time, end_time = int(lt[0]), int(lt[-1])
-            cum = np.cumsum(lengths)
-            # Cut chunks at chunk_size bytes of records.
-            bounds = np.searchsorted(cum, np.arange(self._chunk_size, int(cum[-1]), self._chunk_size), side="left") + 1
-            bounds = np.unique(np.concatenate([[0], bounds, [total]]))
-            spans = list(itertools.pairwise(bounds.tolist()))
-            groups = [spans[i : i + CHUNKS_PER_TASK] for i in range(0, len(spans), CHUNKS_PER_TASK)]
+        for ch in self._channels.values():
+            ch.batches = []
+        self._buffered = 0
+        if batches:
+            self._write_chunks(o, batches)
 
-            def squashed(group: list[tuple[int, int]]) -> list[tuple[Any, tuple[bytes, int]]]:
-                out = []
-                for a, b in group:
-                    data = _messages_of(records, starts[a:b], lengths[a:b])
-                    out.append((data, squash(self._compression, data, self._level)))
-                return out
-
-            # Chunks are compressed on a few threads (zstd and CRC-32 release the GIL), a few
-            # groups ahead of the one written, so memory holds only those.
-            with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
-                done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, IO_THREADS))
-                for (a, b), (data, sq) in zip(spans, done, strict=True):
-                    rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
-                    chunk, index_bytes, ci = build_chunk(
-                        data, lt[a:b], rel, chan[a:b], self._compression, self._level, pos, sq
-                    )
-                    emit(chunk)
-                    emit(index_bytes)
-                    chunk_indexes.append(ci)
-
-        write_tail(
-            f,
-            pos,
-            crc,
-            schema_records,
-            channel_records,
-            counts,
-            (start_time, end_time),
-            chunk_indexes,
-            self._attachments,
-            self._metadata,
+    def _write_chunks(self, o: _Output, batches: list[tuple[_Channel, _Batch]]) -> None:
+        lt = np.concatenate([b.log_time for _, b in batches])
+        lengths = np.concatenate([b.lengths for _, b in batches])
+        chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
+        # every batch's records in one buffer; a message is (start, length) in it
+        records = batches[0][1].records if len(batches) == 1 else np.concatenate([b.records for _, b in batches])
+        del batches
+        starts = np.cumsum(lengths) - lengths
+        order = np.argsort(lt, kind="stable")
+        lt, lengths, chan, starts = lt[order], lengths[order], chan[order], starts[order]
+        total = int(lt.size)
+        o.span = (
+            (int(lt[0]), int(lt[-1]))
+            if not o.chunk_indexes
+            else (min(o.span[0], int(lt[0])), max(o.span[1], int(lt[-1])))
         )
+        cum = np.cumsum(lengths)
+        # Cut chunks at chunk_size bytes of records.
+        bounds = np.searchsorted(cum, np.arange(self._chunk_size, int(cum[-1]), self._chunk_size), side="left") + 1
+        bounds = np.unique(np.concatenate([[0], bounds, [total]]))
+        spans = list(itertools.pairwise(bounds.tolist()))
+        groups = [spans[i : i + CHUNKS_PER_TASK] for i in range(0, len(spans), CHUNKS_PER_TASK)]
+
+        def squashed(group: list[tuple[int, int]]) -> list[tuple[Any, tuple[bytes, int]]]:
+            out = []
+            for a, b in group:
+                data = _messages_of(records, starts[a:b], lengths[a:b])
+                out.append((data, squash(self._compression, data, self._level)))
+            return out
+
+        # Chunks are compressed on a few threads (zstd and CRC-32 release the GIL), a few
+        # groups ahead of the one written, so memory holds only those.
+        with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
+            done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, IO_THREADS))
+            for (a, b), (data, sq) in zip(spans, done, strict=True):
+                rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
+                chunk, index_bytes, ci = build_chunk(
+                    data, lt[a:b], rel, chan[a:b], self._compression, self._level, o.pos, sq
+                )
+                o.emit(chunk)
+                o.emit(index_bytes)
+                o.chunk_indexes.append(ci)
+
+
+@dataclass
+class _Output:
+    """The file a ``LogWriter`` writes, as far as it got: where it is, the data section's CRC so
+    far, what it declared and the chunks it wrote."""
+
+    f: IO[bytes]
+    pos: int = 0
+    crc: int = 0
+    span: tuple[int, int] = (0, 0)
+    declared_schemas: set[int] = field(default_factory=set)
+    declared_channels: set[int] = field(default_factory=set)
+    chunk_indexes: list[ChunkIndex] = field(default_factory=list)
+
+    def emit(self, data: bytes, first: bool = False) -> None:
+        self.crc = crc32(data) if first else crc32(data, self.crc)
+        self.f.write(data)
+        self.pos += len(data)
 
 
 def _ahead(pool: ThreadPoolExecutor, fn: Any, items: list[Any], ahead: int) -> Iterator[Any]:
@@ -983,16 +1047,17 @@ class LogReader:
         span = os.pread(self._file.fileno(), last + 9 + last_len - first, first)
         return span, np.asarray(offs, dtype=np.int64) - first
 
-    def payloads(
-        self, topic: str, start: int | None = None, end: int | None = None
-    ) -> tuple[np.ndarray, list[tuple[np.ndarray, list[np.ndarray]]]]:
-        """Sorted log times and payload groups [(positions in those times, blocks of rows (m, size))]."""
+    def _batches(
+        self, topic: str, start: int | None, end: int | None, batch_bytes: int | None
+    ) -> Iterator[tuple[np.ndarray, dict[int, list[tuple[int, np.ndarray]]]]]:
+        """The messages of ``topic`` in [start, end), a batch of chunks at a time (about
+        ``batch_bytes`` of decompressed records each; None: one batch), in the order the chunks are
+        read (by start time; the data section's loose messages last): each batch's log times and its
+        payload groups {size: [(position of the block's first message in the batch, rows (m, size))]}.
+        """
         info = self.topics().get(topic)
         if info is None:
             raise ContractError(f"{self.path}: no topic {topic!r} (topics: {', '.join(sorted(self.topics()))})")
-        times: list[np.ndarray] = []
-        groups: dict[int, list[tuple[int, np.ndarray, np.ndarray]]] = {}
-        n_total = 0
         selected = [
             ci
             for ci in sorted(
@@ -1002,6 +1067,15 @@ class LogReader:
             and not (start is not None and ci.message_end_time < start)
             and not (end is not None and ci.message_start_time >= end)
         ]
+        batches: list[list[ChunkIndex]] = [[]]
+        room = batch_bytes
+        for ci in selected:
+            if room is not None and batches[-1] and room < ci.uncompressed_size:
+                batches.append([])
+                room = batch_bytes
+            batches[-1].append(ci)
+            if room is not None:
+                room -= ci.uncompressed_size
 
         def load(group: list[ChunkIndex]) -> list[tuple[bytes, np.ndarray]]:
             out = []
@@ -1010,34 +1084,46 @@ class LogReader:
                 out.append((records, self._offsets(ci, info.channel_id, records)))
             return out
 
-        # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads, in
-        # groups (a task per small chunk costs more than it saves).
-        tasks = [selected[i : i + CHUNKS_PER_TASK] for i in range(0, len(selected), CHUNKS_PER_TASK)]
-        if len(tasks) > 1:
-            with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
-                loaded = [x for part in pool.map(load, tasks) for x in part]
-        else:
-            loaded = load(selected)
-        sources: list[tuple[str, bytes, np.ndarray]] = []
-        for ci, (records, offs) in zip(selected, loaded, strict=True):
-            if offs.size:
-                sources.append((f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs))
         loose = self._loose(info.channel_id)
-        if loose is not None:
-            sources.append((f"{self.path}: data section", loose[0], loose[1]))
-        for where, records, offs in sources:
-            for size, sel, lt, rows in _gather(records, offs, info.channel_id, where):
-                keep = np.ones(lt.size, dtype=bool)
-                if start is not None:
-                    keep &= lt >= start
-                if end is not None:
-                    keep &= lt < end
-                if not keep.all():
-                    sel, lt, rows = sel[keep], lt[keep], rows[keep]
-                groups.setdefault(size, []).append((n_total, sel, rows))
-                times.append(lt)
-                n_total += lt.size
-        all_t = np.concatenate(times) if times else np.zeros(0, dtype=np.int64)
+        for k, batch in enumerate(batches):
+            # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads,
+            # in groups (a task per small chunk costs more than it saves).
+            tasks = [batch[i : i + CHUNKS_PER_TASK] for i in range(0, len(batch), CHUNKS_PER_TASK)]
+            if len(tasks) > 1:
+                with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
+                    loaded = [x for part in pool.map(load, tasks) for x in part]
+            else:
+                loaded = load(batch)
+            sources = [
+                (f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
+                for ci, (records, offs) in zip(batch, loaded, strict=True)
+                if offs.size
+            ]
+            del loaded
+            if loose is not None and k == len(batches) - 1:
+                sources.append((f"{self.path}: data section", loose[0], loose[1]))
+            times: list[np.ndarray] = []
+            groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+            n = 0
+            for where, records, offs in sources:
+                for size, sel, lt, rows in _gather(records, offs, info.channel_id, where):
+                    keep = np.ones(lt.size, dtype=bool)
+                    if start is not None:
+                        keep &= lt >= start
+                    if end is not None:
+                        keep &= lt < end
+                    if not keep.all():
+                        sel, lt, rows = sel[keep], lt[keep], rows[keep]
+                    groups.setdefault(size, []).append((n, rows))
+                    times.append(lt)
+                    n += lt.size
+            yield (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
+
+    def payloads(
+        self, topic: str, start: int | None = None, end: int | None = None
+    ) -> tuple[np.ndarray, list[tuple[np.ndarray, list[np.ndarray]]]]:
+        """Sorted log times and payload groups [(positions in those times, blocks of rows (m, size))]."""
+        all_t, groups = next(self._batches(topic, start, end, None))
         order = np.argsort(all_t, kind="stable")
         sorted_already = bool((order == np.arange(order.size)).all())
         rank = order if sorted_already else np.empty_like(order)
@@ -1045,8 +1131,8 @@ class LogReader:
             rank[order] = np.arange(order.size)
         merged = []
         for parts in groups.values():
-            idx = np.concatenate([base + np.arange(rows.shape[0]) for base, _, rows in parts])
-            merged.append((rank[idx], [p[2] for p in parts]))
+            idx = np.concatenate([base + np.arange(rows.shape[0]) for base, rows in parts])
+            merged.append((rank[idx], [p[1] for p in parts]))
         return all_t[order], merged
 
     def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
@@ -1060,25 +1146,60 @@ class LogReader:
                 out[i] = r.tobytes()
         return lt, out
 
-    def read_columns(self, topic: str, start: int | None = None, end: int | None = None) -> dict[str, np.ndarray]:
-        """Every message of ``topic`` in [start, end) as columns; ``log_time`` first (int64 ns)."""
+    def read_columns(
+        self,
+        topic: str,
+        start: int | None = None,
+        end: int | None = None,
+        fields: Sequence[str] | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Every message of ``topic`` in [start, end) as columns; ``log_time`` first (int64 ns).
+
+        ``fields``: only these (a field's name, or a prefix of names: ``"orientation"`` for its
+        four; a field the topic lacks is not there, as in a read of every field). The file is decoded ``READ_BATCH_BYTES`` of chunks at a time and each batch cut to
+        ``fields`` at once, so memory holds the columns asked for and one batch, not the topic's
+        every field and every chunk.
+        """
         info = self.topics().get(topic)
         if info is not None and info.message_encoding != "cdr":
             raise ContractError(
                 f"{self.path}: topic {topic} is encoded as {info.message_encoding!r}; only CDR topics decode to columns"
             )
-        lt, groups = self.payloads(topic, start, end)
-        msgtype = self.topics()[topic].msgtype
-        if groups and not cdr.known(msgtype):
-            schema = self.schema(topic)
-            if schema is None or schema.encoding != "ros2msg":
-                raise ContractError(f"{self.path}: topic {topic} has no ros2msg schema to decode it with")
-            cdr.register_schema(msgtype, schema.data.decode("utf-8", "replace"))
-        out: dict[str, np.ndarray] = {"log_time": lt}
-        if not groups:
-            return out
+        msgtype = self.topics()[topic].msgtype if info is not None else ""
+        parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+        for lt, groups in self._batches(topic, start, end, READ_BATCH_BYTES):
+            if groups and not cdr.known(msgtype):
+                schema = self.schema(topic)
+                if schema is None or schema.encoding != "ros2msg":
+                    raise ContractError(f"{self.path}: topic {topic} has no ros2msg schema to decode it with")
+                cdr.register_schema(msgtype, schema.data.decode("utf-8", "replace"))
+            if lt.size:
+                parts.append((lt, _wanted(self._decoded(topic, msgtype, lt.size, groups), fields)))
+        joined = _joined(parts)
+        if joined is None:  # batches decoded to different layouts: decode the topic as one
+            lt, groups = next(self._batches(topic, start, end, None))
+            joined = _joined([(lt, _wanted(self._decoded(topic, msgtype, lt.size, groups), fields))])
+            assert joined is not None
+        lt_all, cols = joined
+        order = np.argsort(lt_all, kind="stable")
+        if not bool((order == np.arange(order.size)).all()):
+            lt_all = lt_all[order]
+            for k in cols:  # one column at a time: memory holds one more, not a copy of them all
+                cols[k] = cols[k][order]
+        return {"log_time": lt_all, **cols}
+
+    def _decoded(
+        self, topic: str, msgtype: str, n: int, groups: dict[int, list[tuple[int, np.ndarray]]]
+    ) -> dict[str, np.ndarray]:
+        """One batch's payload groups as columns, its messages in the batch's order."""
         try:
-            decoded = [(idx, cdr.decode_blocks(msgtype, blocks)) for idx, blocks in groups]
+            decoded = [
+                (
+                    np.concatenate([base + np.arange(rows.shape[0]) for base, rows in parts]),
+                    cdr.decode_blocks(msgtype, [r for _, r in parts]),
+                )
+                for parts in groups.values()
+            ]
         except cdr.CdrError as err:
             raise LogFileError(f"{self.path}: topic {topic}: {err}") from err
         keys = list(decoded[0][1])
@@ -1087,30 +1208,31 @@ class LogReader:
             for _, d in decoded
             for k in keys
         )
-        if len(decoded) == 1 and decoded[0][0].size == lt.size and (decoded[0][0] == np.arange(lt.size)).all():
-            out.update(decoded[0][1])
-            return out
+        if len(decoded) == 1 and decoded[0][0].size == n and (decoded[0][0] == np.arange(n)).all():
+            return decoded[0][1]
+        out: dict[str, np.ndarray] = {}
         if len(decoded) == 1 or same:
             for k in keys:
-                col = np.empty((lt.size, *decoded[0][1][k].shape[1:]), dtype=decoded[0][1][k].dtype)
+                col = np.empty((n, *decoded[0][1][k].shape[1:]), dtype=decoded[0][1][k].dtype)
                 for idx, d in decoded:
                     col[idx] = d[k]
                 out[k] = col
             return out
         # Layouts differ between messages: decode every payload on its own, in order.
-        payloads: list[bytes] = [b""] * lt.size
-        for idx, blocks in groups:
-            rows = [r for b in blocks for r in b]
-            for i, r in zip(idx.tolist(), rows, strict=True):
-                payloads[i] = r.tobytes()
-        out.update(cdr.decode_many(msgtype, payloads))
-        return out
+        payloads: list[bytes] = [b""] * n
+        for parts in groups.values():
+            for base, rows in parts:
+                for i, r in enumerate(rows):
+                    payloads[base + i] = r.tobytes()
+        return cdr.decode_many(msgtype, payloads)
 
-    def read_frame(self, topic: str, start: int | None = None, end: int | None = None) -> Any:
+    def read_frame(
+        self, topic: str, start: int | None = None, end: int | None = None, fields: Sequence[str] | None = None
+    ) -> Any:
         """``read_columns`` as a polars DataFrame (fixed arrays become Array columns)."""
         import polars as pl  # noqa: PLC0415 - polars is only needed for frames
 
-        cols = self.read_columns(topic, start, end)
+        cols = self.read_columns(topic, start, end, fields)
         series = []
         for name, col in cols.items():
             if col.dtype.kind == "U" and col.size and (col.strides == (0,) or (col == col[0]).all()):
@@ -1132,6 +1254,32 @@ class LogReader:
             else:
                 series.append(pl.Series(name, col))
         return pl.DataFrame(series)
+
+
+def _wanted(cols: dict[str, np.ndarray], fields: Sequence[str] | None) -> dict[str, np.ndarray]:
+    """The columns named by ``fields`` (a name or a prefix of names; one the topic lacks gives
+    none, as a read of every field would not have it either), each its own array, so that the
+    batch's other columns are freed (a float column is a row of a block of several)."""
+    if fields is None:
+        return cols
+    out: dict[str, np.ndarray] = {}
+    for k, v in cols.items():  # in the message's order, as a read of every field gives them
+        if any(k == f or k.startswith(f + ".") for f in fields):
+            out[k] = v if v.base is None or v.strides == (0,) else v.copy()
+    return out
+
+
+def _joined(
+    parts: list[tuple[np.ndarray, dict[str, np.ndarray]]],
+) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+    """The batches' times and columns end to end (``cdr.concat_columns``); None where the batches
+    decoded to different fields, shapes, types or strings (the caller decodes the topic as one)."""
+    if not parts:
+        return np.zeros(0, dtype=np.int64), {}
+    cols = cdr.concat_columns([c for _, c in parts])
+    if cols is None:
+        return None
+    return (np.concatenate([t for t, _ in parts]) if len(parts) > 1 else parts[0][0]), cols
 
 
 def _equal_length_arrays(col: np.ndarray) -> bool:

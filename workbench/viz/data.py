@@ -13,7 +13,7 @@ import polars as pl
 
 from analysis.derived import attitude, imu_window, with_derivatives
 from analysis.frames import AnalysisError, topic_frames
-from analysis.stability import stability_series
+from analysis.stability import IMU_FIELDS, dse_values, run_slope_deg
 from workbench.core import catalog
 from workbench.core.config import Config
 from workbench.core.contract import SONAR_TOPICS
@@ -161,13 +161,15 @@ def load(path: str | Path, config: Config) -> RunData:
     ]
     if "/odom" not in topics and "/tf" in topics:
         wanted.append("/tf")
-    frames = topic_frames(p, wanted)
+    frames = topic_frames(p, wanted, fields={"/imu": IMU_FIELDS})
     if "/imu" in topics:
         imu = frames["/imu"]
         d.imu = attitude(imu)
         if imu.height >= imu_window(imu["log_time"].to_numpy(), config.analysis)[0]:
-            d.imu = with_derivatives(d.imu, config.analysis)
-            d.dse = stability_series(p, config)[0]
+            d.imu = with_derivatives(d.imu, config.analysis, jerk=False)
+            # the DSE from the columns at hand (a second read of a long log's /imu would double them)
+            slope, _ = run_slope_deg(p, imu)
+            d.dse = pl.DataFrame({"log_time": imu["log_time"], "dse": dse_values(d.imu, config, slope)})
         else:
             d.notes.append(f"/imu has {imu.height} samples: too few for angular accelerations and the DSE")
     else:

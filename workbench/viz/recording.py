@@ -63,13 +63,34 @@ def _times(rr: Any, t: np.ndarray, offset: int) -> list[Any]:
     ]
 
 
+PLOT_POINTS = 20_000  # most points a plotted series sends; longer ones keep each time bucket's min and max
+
+
+def min_max_buckets(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
+    """A series of more than ``points`` samples cut to about ``points``: the time span in
+    ``points // 2`` equal buckets, and of each bucket its smallest and its largest sample, in time
+    order. A spike stays as high as it was (plain subsampling would miss most of them); a series
+    of at most ``points`` is returned as it is. ``t`` sorted, ``v`` finite."""
+    if v.size <= points:
+        return t, v
+    t = np.asarray(t, dtype=np.int64)
+    width = max(1, -(-(int(t[-1]) - int(t[0])) // (points // 2)))
+    bucket = np.minimum((t - t[0]) // width, points // 2 - 1)  # the last sample in the last bucket
+    order = np.lexsort((v, bucket))  # by bucket, then value: a bucket's first is its min, its last its max
+    first = np.flatnonzero(np.r_[True, bucket[order][1:] != bucket[order][:-1]])
+    last = np.r_[first[1:] - 1, order.size - 1]
+    keep = np.unique(np.concatenate([order[first], order[last]]))
+    return t[keep], v[keep]
+
+
 def _series(rec: Any, entity: str, t: np.ndarray, v: np.ndarray, offset: int, colour: Any, name: str) -> None:
     rr = _rr()
     ok = np.isfinite(v)
     if not ok.any():
         return
+    tt, vv = min_max_buckets(t[ok], v[ok])
     rr.log(entity, rr.SeriesLines(colors=[colour], names=[name], widths=[1.5]), static=True, recording=rec)
-    rr.send_columns(entity, indexes=_times(rr, t[ok], offset), columns=rr.Scalars.columns(scalars=v[ok]), recording=rec)
+    rr.send_columns(entity, indexes=_times(rr, tt, offset), columns=rr.Scalars.columns(scalars=vv), recording=rec)
 
 
 def _constant(rec: Any, entity: str, value: float, t0: int, t1: int, offset: int, name: str, colour: Any) -> None:
