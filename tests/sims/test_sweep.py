@@ -293,3 +293,51 @@ def test_writers_at_once_lose_no_row_of_a_uri_catalogue(tmp_path: Path) -> None:
     again = catalog.read(uri)
     assert again.height == 41 and again.filter(pl.col("run_id") == "w3-1")["outcome"].to_list() == ["collision"]
     assert len(Store(uri).names(catalog.ROWS)) == 9 and catalog.has_catalogue(uri)
+
+
+def test_compacting_a_uri_catalogue_while_writers_write_loses_no_row(tmp_path: Path) -> None:
+    """``campaign compact`` merges the catalogue objects into one without a lock: writers,
+    readers and other compactions at once keep every row, and a later row of a run still wins."""
+    from concurrent.futures import ThreadPoolExecutor  # noqa: PLC0415
+
+    from workbench.core import catalog  # noqa: PLC0415
+    from workbench.core.store import Store  # noqa: PLC0415
+
+    uri = (tmp_path / "camp").as_uri()
+    (tmp_path / "camp").mkdir()
+    pl.DataFrame({"run_id": ["old-0"], "source": ["sim"], "outcome": ["success"]}).write_parquet(
+        tmp_path / "camp" / "catalog.parquet"
+    )
+    for k in range(6):
+        catalog.merge(uri, [{"run_id": f"a{k}", "source": "sim", "outcome": "success"}])
+    catalog.merge(uri, [{"run_id": "a2", "source": "sim", "outcome": "collision"}])
+    before = catalog.read(uri)
+    res = catalog.compact(uri)
+    assert (res.merged, res.removed, res.rows) == (8, 8, 7)
+    assert Store(uri).names(catalog.ROWS) == [res.into.removeprefix(uri + "/")]
+    assert not Store(uri).exists(catalog.CATALOG)
+    assert catalog.read(uri).equals(before)
+    assert catalog.compact(uri).merged == 0  # one object: nothing to do
+
+    def write(k: int) -> None:
+        for i in range(10):
+            catalog.merge(uri, [{"run_id": f"w{k}-{i}", "source": "sim", "outcome": "success"}])
+
+    def squash(_: int) -> None:
+        for _ in range(10):
+            catalog.compact(uri)
+            catalog.read(uri)
+
+    with ThreadPoolExecutor(8) as pool:
+        list(pool.map(lambda j: write(j) if j < 5 else squash(j), range(8)))
+    got = catalog.read(uri)
+    assert got.height == 7 + 50 and got.filter(pl.col("run_id") == "a2")["outcome"].to_list() == ["collision"]
+    out = subprocess.run(
+        [sys.executable, "-m", "workbench", "campaign", "compact", uri, "--json"],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["rows"] == 57 and len(Store(uri).names(catalog.ROWS)) == 1
+    assert catalog.read(uri).equals(got)

@@ -22,6 +22,7 @@ EXAMPLES: dict[str, tuple[str, ...]] = {
     ),
     "report": ("workbench report --campaign camp",),
     "campaign pull": ("workbench campaign pull file:///mnt/shared/camp camp",),
+    "campaign compact": ("workbench campaign compact s3://bucket/camp",),
 }
 
 
@@ -147,6 +148,19 @@ def cmd_campaign_pull(args: argparse.Namespace, cfg: Config) -> int:
     return 1 if res.problems else 0
 
 
+def cmd_campaign_compact(args: argparse.Namespace, cfg: Config) -> int:
+    from workbench.core.catalog import compact  # noqa: PLC0415
+
+    res = compact(args.uri)
+    if args.json:
+        print(to_json(res))
+    elif res.into is None or not res.merged:
+        print(f"{res.uri}: {res.rows} catalogue rows in one object already; nothing to compact")
+    else:
+        print(f"{res.uri}: {res.merged} catalogue objects ({res.rows} rows) merged into {res.into}")
+    return 0
+
+
 def register(sub: Any, parents: Parents) -> None:
     common = parents.plain()
     p = sub.add_parser("dataset", help="training data sets from a campaign", parents=common)
@@ -217,6 +231,17 @@ def register(sub: Any, parents: Parents) -> None:
     q.add_argument("dest", help="a local folder (created if missing)")
     json_flag(q)
     q.set_defaults(func=cmd_campaign_pull)
+    q = psub.add_parser(
+        "compact",
+        help="merge a URI campaign's catalogue objects (catalog.d/) into one, without a lock",
+        description="Every write to a URI campaign's catalogue is an object of its own (catalog.d/), so that "
+        "writers at once lose no row; a long sweep leaves one per 100 runs. compact merges them into one "
+        "object and removes the merged ones; a sweep, an ingest or another compact may run meanwhile.",
+        parents=common,
+    )
+    q.add_argument("uri", help="the campaign, say file:///mnt/shared/camp or s3://bucket/camp")
+    json_flag(q)
+    q.set_defaults(func=cmd_campaign_compact)
 
     p = sub.add_parser("report", help="report.md and a self-contained report.html with figures", parents=common)
     p.add_argument(

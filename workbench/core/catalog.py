@@ -31,7 +31,7 @@ from filelock import FileLock
 
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import sha256_of, sha256_of_bytes, write_bytes_atomic, write_parquet_atomic
-from workbench.core.store import Store, is_uri
+from workbench.core.store import Store, StoreError, is_uri
 
 CATALOG = "catalog.parquet"
 ROWS = "catalog.d"  # a URI campaign's catalogue rows, one object per write (``merge``)
@@ -104,15 +104,9 @@ def read(campaign: str | Path) -> Any:
 
     if is_uri(campaign):
         store = Store(str(campaign))
-        names = _catalogue_objects(store)
+        names, frames = _uri_rows(store)
         if not names:
             raise CatalogError(f"{campaign}: no {CATALOG} (run a sweep into it)")
-        frames = []
-        for name in names:
-            try:
-                frames.append(_typed(pl.read_parquet(io.BytesIO(store.read(name)))))
-            except pl.exceptions.PolarsError as err:
-                raise CatalogError(f"{store.url(name)}: not a readable catalogue ({err})") from err
         rows = pl.concat(frames, how="diagonal_relaxed")  # a later write of a run replaces an earlier one
         return _typed(rows.unique("run_id", keep="last", maintain_order=True).sort("run_id"))
     path = Path(campaign) / CATALOG
@@ -130,6 +124,69 @@ def _catalogue_objects(store: Store) -> list[str]:
     """A URI campaign's catalogue: ``catalog.parquet`` (written by an earlier version, or kept as
     a base) and then every row set written since, in the order they were written."""
     return [*([CATALOG] if store.exists(CATALOG) else []), *store.names(ROWS)]
+
+
+def _uri_rows(store: Store, tries: int = 3) -> tuple[list[str], list[Any]]:
+    """A URI campaign's catalogue objects and their rows, in order. An object removed between the
+    listing and its read was compacted (``compact`` writes the object holding its rows before it
+    removes any): the folder is listed again."""
+    import polars as pl  # noqa: PLC0415
+
+    for attempt in range(tries):
+        names = _catalogue_objects(store)
+        frames = []
+        try:
+            for name in names:
+                try:
+                    frames.append(_typed(pl.read_parquet(io.BytesIO(store.read(name)))))
+                except pl.exceptions.PolarsError as err:
+                    raise CatalogError(f"{store.url(name)}: not a readable catalogue ({err})") from err
+        except StoreError:
+            if attempt == tries - 1 or all(store.exists(n) for n in names):
+                raise
+            continue
+        return names, frames
+    raise AssertionError("unreachable")  # pragma: no cover
+
+
+@dataclass(frozen=True)
+class Compacted:
+    """What ``compact`` did to a URI campaign's catalogue."""
+
+    uri: str
+    merged: int  # objects whose rows went into one
+    removed: int  # of those, removed by this call (another compaction may have removed the rest)
+    rows: int
+    into: str | None  # the object holding them, None where there was nothing to compact
+
+
+def compact(campaign: str) -> Compacted:
+    """Merge a URI campaign's catalogue objects (``catalog.parquet`` and ``catalog.d/``) into one.
+
+    No lock, like every write of a URI catalogue: the merged rows go to a new object first, named
+    after the newest object merged (so it sorts where that one did: an object written meanwhile,
+    by its later time, still sorts after it), and only then are the merged objects removed. A
+    reader that meets a removed object lists again (``read``); two compactions at once each write
+    all they listed, the later-named one holding the rows of the other's, so no row is lost.
+    """
+    import polars as pl  # noqa: PLC0415
+
+    if not is_uri(campaign):
+        raise CatalogError(f"{campaign}: not a URI campaign; a local catalogue is one file already")
+    store = Store(str(campaign))
+    names, frames = _uri_rows(store)
+    if len(names) < 2:
+        return Compacted(store.uri, 0, 0, sum(f.height for f in frames), names[0] if names else None)
+    rows = pl.concat(frames, how="diagonal_relaxed").unique("run_id", keep="last", maintain_order=True)
+    rows = _typed(rows.sort("run_id"))
+    newest = next((n for n in reversed(names) if n.startswith(ROWS + "/")), None)
+    stem = Path(newest).stem if newest else f"{0:020d}"
+    into = f"{ROWS}/{stem}c{uuid.uuid4().hex[:8]}.parquet"  # sorts after the newest (a 'c' after its stem, not a '.')
+    buf = io.BytesIO()
+    rows.write_parquet(buf)
+    store.put(into, buf.getvalue())
+    removed = sum(store.delete(n) for n in names)
+    return Compacted(store.uri, len(names), removed, rows.height, store.url(into))
 
 
 def has_catalogue(campaign: str | Path) -> bool:

@@ -80,13 +80,19 @@ class Store:
         return bool(info.type == self._pafs.FileType.File)
 
     def names(self, folder: str) -> list[str]:
-        """The names of the files directly inside ``folder`` (relative to the campaign), sorted."""
+        """The names of the files directly inside ``folder`` (relative to the campaign), sorted,
+        without those being written."""
         sel = self._pafs.FileSelector(self._path(folder), allow_not_found=True)
         try:
             infos = self.fs.get_file_info(sel)
         except OSError as err:
             raise StoreError(f"{self.url(folder)}: cannot list it ({str(err).splitlines()[0]})") from None
-        return sorted(f"{folder}/{i.base_name}" for i in infos if i.type == self._pafs.FileType.File)
+        # a name starting with '.' is a file being written on a shared mount (``put``): not there yet
+        return sorted(
+            f"{folder}/{i.base_name}"
+            for i in infos
+            if i.type == self._pafs.FileType.File and not i.base_name.startswith(".")
+        )
 
     def size(self, name: str) -> int:
         return int(self.fs.get_file_info(self._path(name)).size or 0)
@@ -101,6 +107,18 @@ class Store:
                 return bytes(f.read())
         except OSError as err:
             raise StoreError(f"{self.url(name)}: cannot read it ({str(err).splitlines()[0]})") from None
+
+    def delete(self, name: str) -> bool:
+        """Remove ``name``; False where it was gone already (another process removed it)."""
+        try:
+            self.fs.delete_file(self._path(name))
+        except FileNotFoundError:
+            return False
+        except OSError as err:
+            if not self.exists(name):
+                return False
+            raise StoreError(f"{self.url(name)}: cannot delete it ({str(err).splitlines()[0]})") from None
+        return True
 
     def put(self, name: str, data: bytes) -> str:
         """Write ``data`` under ``name`` atomically and check it by reading it back; returns its URL."""
