@@ -673,19 +673,31 @@ def ingest(
     bar = tqdm(total=len(runs), desc="ingest", unit="run", file=sys.stderr, disable=None if progress else True)
     bar.update(len(rows))
     ex = make_executor(executor, workers, address) if plan.tasks else None
+    flushes = catalog.Flushes()
     try:
         for res in ex.map_unordered(ingest_task, plan.tasks) if ex is not None else []:
             rows.append(_arrived(res, plan))
             if not res.get("_failed"):
                 bar.update(1)
+            if flushes.due(len(rows)):  # a killed ingest keeps the runs it wrote: they are skipped when it is redone
+                update_catalog(root, [_noted(r, plan) for r in rows[flushes.done :]])
+                flushes.wrote(len(rows))
+    except BaseException:
+        update_catalog(root, [_noted(r, plan) for r in rows[flushes.done :]])  # stopped: the runs done are kept
+        raise
     finally:
         bar.close()
         if ex is not None:
             ex.close()
-    rows = [replace(r, id_note=plan.id_notes[r.run_id]) if r.run_id in plan.id_notes else r for r in rows]
+    rows = [_noted(r, plan) for r in rows]
     rows.sort(key=lambda r: r.run_id)
     update_catalog(root, rows)
     return rows
+
+
+def _noted(row: IngestedRun, plan: _Plan) -> IngestedRun:
+    """The row with the note on how its run id came about, where it has one."""
+    return replace(row, id_note=plan.id_notes[row.run_id]) if row.run_id in plan.id_notes else row
 
 
 @dataclass

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import sys
 import tempfile
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from tqdm import tqdm
 import workbench
 from sims.campaign import row_from_file, run_id, simulate, write_catalog
 from sims.scenario import preset_scenario, preset_size
-from workbench.core.catalog import CATALOG, ROWS, recorded_digests
+from workbench.core.catalog import CATALOG, ROWS, Flushes, recorded_digests
 from workbench.core.config import Config
 from workbench.core.doctor import check_run
 from workbench.core.errors import ScenarioError
@@ -65,14 +64,6 @@ class Task:
     def location(self) -> str:
         """Where the run lives: a local path, or the URL in a URI campaign."""
         return f"{self.campaign.rstrip('/')}/{self.name}" if is_uri(self.campaign) else str(self.path)
-
-
-# The catalogue gets the rows of the runs finished since it was last written every this many
-# runs or seconds, whichever comes first, and when the sweep ends or is interrupted: a driver
-# killed in between loses the rows of at most that many runs, whose files a resumed sweep checks
-# (doctor) instead of comparing digests.
-CATALOG_EVERY_RUNS = 100
-CATALOG_EVERY_S = 30.0
 
 
 def finished(task: Task, store: Store | None = None) -> tuple[dict[str, Any] | None, str | None]:
@@ -205,7 +196,7 @@ def sweep(
         total=len(tasks), desc=f"{preset} ({backend})", unit="run", file=sys.stderr, disable=None if progress else True
     )
     bar.update(len(rows))
-    flushed, last_flush = 0, time.monotonic()
+    flushes = Flushes()
     try:
         for res in ex.map_unordered(simulate_task, todo) if ex is not None else []:
             t = by_index[res["_index"]]
@@ -229,14 +220,14 @@ def sweep(
             )
             bar.update(1)
             bar.set_postfix(ok=sum(r["outcome"] == "success" for r in rows))
-            if len(rows) - flushed >= CATALOG_EVERY_RUNS or time.monotonic() - last_flush >= CATALOG_EVERY_S:
-                _write_rows(rows[flushed:], root)  # a driver killed later resumes from digests, not doctor
-                flushed, last_flush = len(rows), time.monotonic()
+            if flushes.due(len(rows)):
+                _write_rows(rows[flushes.done :], root)  # a driver killed later resumes from digests, not doctor
+                flushes.wrote(len(rows))
     finally:
         bar.close()
         if ex is not None:
             ex.close()
-        _write_rows(rows[flushed:], root)  # also when interrupted: the runs done are in the catalogue
+        _write_rows(rows[flushes.done :], root)  # also when interrupted: the runs done are in the catalogue
     rows.sort(key=lambda r: r["run_id"])
     return SweepResult(preset, str(root), rows, failures, workers_seen)
 

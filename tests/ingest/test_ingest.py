@@ -388,3 +388,29 @@ def test_a_bag_topic_map_overrides_the_defaults(tmp_path: Path) -> None:
     assert _topics(rows) == {"/sonar/a": 5, "/sonar/c": 5}
     with LogReader(rows[0].path) as r:
         assert r.read_columns("/sonar/c")["range"][0] == pytest.approx(2.0)
+
+
+def test_a_stopped_ingest_keeps_the_runs_it_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The catalogue gets the runs ingested every FLUSH_EVERY_RUNS (and when the ingest is
+    stopped), so an ingest killed half way through a test day is redone from where it was."""
+    import ingest.runner as runner  # noqa: PLC0415
+    from workbench.core import catalog  # noqa: PLC0415
+
+    real = runner.ingest_task
+    done: list[str] = []
+
+    def stops_at_the_third(task: runner.IngestTask) -> dict:
+        if len(done) == 2:
+            raise KeyboardInterrupt
+        done.append(task.run.run_id)
+        return real(task)
+
+    monkeypatch.setattr(catalog, "FLUSH_EVERY_RUNS", 1)
+    monkeypatch.setattr(runner, "ingest_task", stops_at_the_third)
+    with pytest.raises(KeyboardInterrupt):
+        ingest([str(ROOT / "sample_logs")], tmp_path, progress=False)
+    assert sorted(catalog.read(tmp_path)["run_id"].to_list()) == sorted(done)
+    monkeypatch.setattr(runner, "ingest_task", real)
+    rows = ingest([str(ROOT / "sample_logs")], tmp_path, progress=False)
+    assert sorted(r.run_id for r in rows if r.status == "skipped") == sorted(done)
+    assert len([r for r in rows if r.status == "ingested"]) == 1

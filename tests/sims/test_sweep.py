@@ -239,7 +239,7 @@ def test_the_reading_tools_take_a_uri_campaign_as_it_is(tmp_path: Path, monkeypa
 def test_the_catalogue_is_written_as_runs_finish_and_when_a_sweep_is_stopped(
     tmp_path: Path, config: Config, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """Every CATALOG_EVERY_RUNS finished runs, and on Ctrl-C: a stopped (or killed) driver's
+    """Every FLUSH_EVERY_RUNS finished runs, and on Ctrl-C: a stopped (or killed) driver's
     runs are in the catalogue, so the resumed sweep compares digests instead of re-checking."""
     import sims.sweep as sw  # noqa: PLC0415
     from workbench.core import catalog  # noqa: PLC0415
@@ -256,7 +256,7 @@ def test_the_catalogue_is_written_as_runs_finish_and_when_a_sweep_is_stopped(
             raise KeyboardInterrupt
         return real_task(task)
 
-    monkeypatch.setattr(sw, "CATALOG_EVERY_RUNS", 2)
+    monkeypatch.setattr(catalog, "FLUSH_EVERY_RUNS", 2)
     monkeypatch.setattr(sw, "write_catalog", counting)
     monkeypatch.setattr(sw, "simulate_task", stops_at_the_fourth)
     with pytest.raises(KeyboardInterrupt):

@@ -35,6 +35,28 @@ from workbench.core.store import Store, StoreError, is_uri
 
 CATALOG = "catalog.parquet"
 ROWS = "catalog.d"  # a URI campaign's catalogue rows, one object per write (``merge``)
+# A long command (a sweep, an ingest) writes the rows of the runs finished since it last wrote
+# them every this many runs or seconds, whichever comes first, and when it ends or is stopped: a
+# driver killed in between loses the rows of at most that many runs, which a resumed command
+# checks (doctor, or reads again) instead of comparing digests.
+FLUSH_EVERY_RUNS = 100
+FLUSH_EVERY_S = 30.0
+
+
+class Flushes:
+    """When a long command writes its catalogue rows (``FLUSH_EVERY_RUNS``, ``FLUSH_EVERY_S``)."""
+
+    def __init__(self) -> None:
+        self.done = 0  # rows written so far
+        self._last = time.monotonic()
+
+    def due(self, rows: int) -> bool:
+        return rows - self.done >= FLUSH_EVERY_RUNS or time.monotonic() - self._last >= FLUSH_EVERY_S
+
+    def wrote(self, rows: int) -> None:
+        self.done, self._last = rows, time.monotonic()
+
+
 ENUMS = {
     "source": ("sim", "field"),
     "slope_kind": ("flat", "uphill", "downhill", "cross", ""),
