@@ -393,7 +393,7 @@ def test_a_bag_topic_map_overrides_the_defaults(tmp_path: Path) -> None:
 def test_a_stopped_ingest_keeps_the_runs_it_wrote(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The catalogue gets the runs ingested every FLUSH_EVERY_RUNS (and when the ingest is
     stopped), so an ingest killed half way through a test day is redone from where it was."""
-    import ingest.runner as runner  # noqa: PLC0415
+    from ingest import runner  # noqa: PLC0415
     from workbench.core import catalog  # noqa: PLC0415
 
     real = runner.ingest_task
