@@ -19,7 +19,7 @@ import polars as pl
 from workbench.core.catalog import local_copy
 from workbench.core.errors import ContractError, WorkbenchError
 from workbench.core.files import path_problem, sha256_of, write_parquet_atomic
-from workbench.core.logfile import LogReader
+from workbench.core.logfile import LogReader, in_fields
 
 ANALYSIS_VERSION = "1"
 STRATEGIES = ("hold", "nearest", "linear")
@@ -51,11 +51,7 @@ def _cached(path: Path, digest: str, topic: str, fields: Sequence[str] | None) -
     whole = _cache_key(path, digest, topic)
     if fields is None or not whole.exists():
         return None
-    names = [
-        c
-        for c in pl.read_parquet_schema(whole)
-        if c == "log_time" or any(c == f or c.startswith(f + ".") for f in fields)
-    ]
+    names = [c for c in pl.read_parquet_schema(whole) if c == "log_time" or in_fields(c, fields)]
     return pl.read_parquet(whole, columns=names)
 
 

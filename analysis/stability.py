@@ -43,10 +43,7 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
     (times |beta| / beta_max), ``dse`` (the configured mode), ``exceeded`` and ``over_<limit>``.
     """
     st = config.stability
-    if "alpha_x" not in imu.columns:
-        imu = with_derivatives(imu, config.analysis, jerk=False)
-    slope = slope_deg if isinstance(slope_deg, pl.Expr) else pl.lit(float(slope_deg))
-    base = imu.select(pl.col("log_time"), *channel_exprs(config), slope.alias("slope_deg"))
+    base = _channels(imu, config, slope_deg, pl.col("log_time"))
     weighted, literal = _modes(config)
     out = base.with_columns(dse_off=weighted, dse_literal=literal)
     out = out.with_columns(dse=pl.col("dse_literal") if st.slope_factor == "literal" else pl.col("dse_off"))
@@ -62,6 +59,15 @@ def dse(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr = 0.0) -> 
     )
 
 
+def _channels(imu: pl.DataFrame, config: Config, slope_deg: float | pl.Expr, *keep: pl.Expr) -> pl.DataFrame:
+    """``keep``, the six channels and ``slope_deg`` of an /imu frame (its angular accelerations
+    computed where it has none)."""
+    if "alpha_x" not in imu.columns:
+        imu = with_derivatives(imu, config.analysis, jerk=False)
+    slope = slope_deg if isinstance(slope_deg, pl.Expr) else pl.lit(float(slope_deg))
+    return imu.select(*keep, *channel_exprs(config), slope.alias("slope_deg"))
+
+
 def _modes(config: Config) -> tuple[pl.Expr, pl.Expr]:
     """Eq. (5) over the channels ``a_x .. a_rz`` and ``slope_deg``: without and with the slope factor."""
     weighted = pl.sum_horizontal(
@@ -73,12 +79,9 @@ def _modes(config: Config) -> tuple[pl.Expr, pl.Expr]:
 def dse_values(imu: pl.DataFrame, config: Config, slope_deg: float) -> np.ndarray:
     """``dse(imu, config, slope_deg)["dse"]``, computing that column alone (a long log's series
     is large: the window sensitivity needs only its peak, the viewer only its values)."""
-    if "alpha_x" not in imu.columns:
-        imu = with_derivatives(imu, config.analysis, jerk=False)
-    base = imu.select(*channel_exprs(config), pl.lit(float(slope_deg)).alias("slope_deg"))
-    del imu
     weighted, literal = _modes(config)
-    return base.select(literal if config.stability.slope_factor == "literal" else weighted).to_series().to_numpy()
+    mode = literal if config.stability.slope_factor == "literal" else weighted
+    return _channels(imu, config, slope_deg).select(mode).to_series().to_numpy()
 
 
 LIMIT_FLAGS = ("over_a_x", "over_a_y", "over_a_z", "over_a_rx", "over_a_ry", "over_a_rz", "over_beta", "exceeded")

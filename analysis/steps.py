@@ -149,25 +149,31 @@ def scan_sectors(frame: pl.DataFrame, n: int) -> np.ndarray:
     return out
 
 
-STREAM_FIELDS = {"attitude.": ("orientation",), "alpha.": ("angular_velocity", "linear_acceleration")}
+# the fields of its topic a derived stream reads (by the start of its name)
+STREAM_FIELDS = {
+    "attitude.": ("orientation",),
+    "alpha.": ("angular_velocity", "linear_acceleration"),
+    "dse": ("angular_velocity", "linear_acceleration"),
+}
 
 
 def _fields(streams: list[Stream], topics: set[str]) -> dict[str, list[str]]:
     """Of each of ``topics``, the fields ``streams`` read (a topic with a stream that needs more:
     a scan's sectors, or the paper's features, which the caller leaves out of ``topics``, is read
     whole)."""
-    out: dict[str, list[str]] = {}
+    out: dict[str, dict[str, None]] = {}
     whole: set[str] = set()
     for s in streams:
-        derived = "alpha." if s.derived == "dse" else s.derived
         names = (
-            (s.field,) if not s.derived else next((v for k, v in STREAM_FIELDS.items() if derived.startswith(k)), None)
+            (s.field,)
+            if not s.derived
+            else next((v for k, v in STREAM_FIELDS.items() if s.derived.startswith(k)), None)
         )
         if names is None:
             whole.add(s.topic)
         else:
-            out.setdefault(s.topic, []).extend(n for n in names if n not in out.get(s.topic, []))
-    return {t: f for t, f in out.items() if t in topics and t not in whole}
+            out.setdefault(s.topic, {}).update(dict.fromkeys(names))
+    return {t: list(f) for t, f in out.items() if t in topics and t not in whole}
 
 
 def _values(frames: dict[str, pl.DataFrame], s: Stream, path: Path, config: Config) -> pl.DataFrame:

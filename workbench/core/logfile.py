@@ -1256,6 +1256,12 @@ class LogReader:
         return pl.DataFrame(series)
 
 
+def in_fields(name: str, fields: Sequence[str]) -> bool:
+    """Whether the column ``name`` is one of ``fields`` (a field's name, or a prefix of names:
+    ``"orientation"`` holds ``orientation.x`` .. ``orientation.w``)."""
+    return any(name == f or name.startswith(f + ".") for f in fields)
+
+
 def _wanted(cols: dict[str, np.ndarray], fields: Sequence[str] | None) -> dict[str, np.ndarray]:
     """The columns named by ``fields`` (a name or a prefix of names; one the topic lacks gives
     none, as a read of every field would not have it either), each its own array, so that the
@@ -1264,7 +1270,7 @@ def _wanted(cols: dict[str, np.ndarray], fields: Sequence[str] | None) -> dict[s
         return cols
     out: dict[str, np.ndarray] = {}
     for k, v in cols.items():  # in the message's order, as a read of every field gives them
-        if any(k == f or k.startswith(f + ".") for f in fields):
+        if in_fields(k, fields):
             out[k] = v if v.base is None or v.strides == (0,) else v.copy()
     return out
 
