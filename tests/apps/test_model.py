@@ -253,6 +253,26 @@ def test_table_v_small(dataset: Path, tmp_path: Path) -> None:
     assert interval([1.0, 2.0, 3.0])["ci95"] == pytest.approx([2 - 2.484, 2 + 2.484], abs=1e-3)
 
 
+def test_an_interrupted_table_v_keeps_its_finished_fits(dataset: Path, tmp_path: Path) -> None:
+    from workbench.model.fits import FIT_KEY  # noqa: PLC0415
+
+    root = dataset.parent.parent / "models" / f"table-v-{dataset.name}"
+
+    def run(opts: TrainOptions) -> tuple[dict[str, float], list[int]]:
+        res = table_v(dataset, seeds=2, models=("bp",), classes=("updown",), opts=opts, workers=1, progress=False)
+        written = [(root / f"updown-bp-s{s}" / "metrics.json").stat().st_mtime_ns for s in range(2)]
+        return res.per_run_are["bp"], written
+
+    first, written = run(QUICK)
+    assert all((root / f"updown-bp-s{s}" / FIT_KEY).is_file() for s in range(2))
+    (root / "updown-bp-s1" / FIT_KEY).unlink()  # as if the run was killed while this fit ran
+    again, rewritten = run(QUICK)
+    assert rewritten[0] == written[0] and rewritten[1] != written[1]  # the first kept, the second fitted again
+    assert again == first  # and the table is what an uninterrupted run gives
+    _, changed = run(replace(QUICK, epochs=4))  # other options: nothing kept
+    assert changed[0] != rewritten[0] and changed[1] != rewritten[1]
+
+
 def test_scoring_a_checkpoint_checks_the_data_set(trained: Trained, dataset: Path) -> None:
     from workbench.model.train import score  # noqa: PLC0415
 

@@ -1,15 +1,30 @@
 """Training many models at once: one ``train`` per task on the executor (Table V, tuning),
-and a model's settings and training options from ``KEY=VALUE`` overrides."""
+and a model's settings and training options from ``KEY=VALUE`` overrides.
+
+A long batch resumes: a finished fit leaves ``fit-key.json`` in its folder, the digest of what
+determines it (the model, its training options, the data set's files it reads, the training
+code and the torch and numpy versions); called again with the same tasks, a fit whose folder
+holds the same key is read back from its ``metrics.json`` instead of fitted again. Fitting is
+deterministic for a seed (one thread), so a resumed batch gives what an uninterrupted one would.
+A warm-started fit (DAgger's rounds, ``init``) is always fitted.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import torch
+
+from analysis.dataset import read_info
 from workbench.core.executor import make_executor
-from workbench.core.files import pack, unpack
+from workbench.core.files import pack, sha256_of, unpack, write_text_atomic
 from workbench.model.registry import ModelError, make_config
 from workbench.model.train import Trained, TrainOptions, train
 
@@ -27,29 +42,80 @@ def _job(task: dict[str, Any], dataset_tar: bytes | None = None) -> dict[str, An
     return {"index": task["index"], "trained": m, "files": files, "out": task["out"]}
 
 
+FIT_KEY = "fit-key.json"
+
+
+def _code_digest() -> str:
+    """The training code's digest: every module of this package, the torch and numpy versions."""
+    h = hashlib.sha256(f"{torch.__version__}\0{np.__version__}\0".encode())
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + b"\0" + sha256_of(path).encode() + b"\0")
+    return h.hexdigest()
+
+
+def fit_key(task: dict[str, Any], code: str) -> str | None:
+    """The digest of what determines a task's fit; None for a warm start (never resumed)."""
+    o: TrainOptions = task["opts"]
+    if o.init is not None:
+        return None
+    folder = Path(task["dataset"])
+    files = read_info(folder)["files"]["sets"].get(o.slope_class, {})
+    h = hashlib.sha256(code.encode())
+    fields = {k: v for k, v in o.__dict__.items() if k != "init"}
+    h.update(json.dumps({"model": task["model"], "options": fields}, sort_keys=True, default=str).encode())
+    for name in ["info.json", *sorted(files.values())]:
+        path = folder / name
+        h.update(name.encode() + b"\0" + (sha256_of(path) if path.is_file() else "-").encode() + b"\0")
+    return h.hexdigest()
+
+
+def _finished(task: dict[str, Any], key: str | None) -> Trained | None:
+    """The fit an earlier run left in the task's folder, if it was made with this key."""
+    out = Path(task["out"])
+    try:
+        if key is None or json.loads((out / FIT_KEY).read_text())["key"] != key:
+            return None
+        return Trained.from_json(json.loads((out / "metrics.json").read_text()))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def run_fits(
     folder: Path, tasks: list[dict[str, Any]], workers: int, executor: str, address: str | None, label: str | None
 ) -> list[Trained]:
     """Every task one ``train`` on the executor (the data set packed once for Ray workers, their
     model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar.
     A result's ``checkpoint`` names the worker's copy where it ran on Ray; the task's ``out``
-    is where its folder lies here."""
+    is where its folder lies here. Fits an earlier run finished with the same key are kept."""
+    code = _code_digest()
+    keys: list[str | None] = []
+    results: dict[int, Trained] = {}
     for i, t in enumerate(tasks):
         t["index"] = i
-    shared = pack(folder) if executor == "ray" else None
-    results: dict[int, Trained] = {}
+        keys.append(fit_key(t, code))
+        kept = _finished(t, keys[i])
+        if kept is not None:
+            results[i] = kept
+    todo = [t for t in tasks if t["index"] not in results]
+    if results and label is not None:
+        print(f"{label}: {len(results)} of {len(tasks)} fits kept from an earlier run (same key)", file=sys.stderr)
+    shared = pack(folder) if executor == "ray" and todo else None
     with make_executor(executor, workers, address) as ex:
-        it = ex.map_unordered(_job, tasks, shared)
+        it = ex.map_unordered(_job, todo, shared)
         if label is not None:
             from tqdm import tqdm  # noqa: PLC0415
 
-            it = tqdm(it, total=len(tasks), desc=label, unit="fit")
+            it = tqdm(it, total=len(todo), desc=label, unit="fit")
         for r in it:
             if r.get("_failed"):
                 raise ModelError(f"a fit failed ({label or 'training'}): {r['error']}")
+            index = int(r["index"])
             if "files" in r:
                 unpack(r.pop("files"), r.pop("out"))
-            results[int(r["index"])] = r["trained"]
+            key = keys[index]
+            if key is not None:
+                write_text_atomic(Path(tasks[index]["out"]) / FIT_KEY, json.dumps({"key": key}))
+            results[index] = r["trained"]
     return [results[i] for i in sorted(results)]
 
 
@@ -69,4 +135,4 @@ def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> T
     return dataclasses.replace(base, **training, arch=arch or base.arch)
 
 
-__all__ = ["run_fits", "split_overrides"]
+__all__ = ["FIT_KEY", "fit_key", "run_fits", "split_overrides"]

@@ -251,6 +251,19 @@ class Trained:
     checkpoint: str
     onnx: str | None  # None: no onnx package, no export
 
+    @staticmethod
+    def from_json(d: dict[str, Any]) -> Trained:
+        """A fit from its ``metrics.json`` (a tuning trial's lacks its test scores: empty here)."""
+        options = TrainOptions(**{k: v for k, v in d["options"].items() if k != "init"})
+        return Trained(
+            **{k: d[k] for k in _TRAINED_KEYS},
+            fit=d.get("fit", {}),
+            options=options,
+            test=d.get("test", {}),
+            test_are_per_run=d.get("test_are_per_run", {}),
+            test_slope_per_run=d.get("test_slope_per_run", {}),
+        )
+
     def to_json(self) -> dict[str, Any]:
         head = {
             k: getattr(self, k)
@@ -273,6 +286,12 @@ class Trained:
             "checkpoint": self.checkpoint,
             "onnx": self.onnx,
         }
+
+
+_TRAINED_KEYS = (
+    *("model", "label", "slope_class", "seed", "dataset", "train_windows", "test_windows", "epochs_run"),
+    *("best_epoch", "train_seconds", "seconds_per_epoch", "parameters", "val", "history", "checkpoint", "onnx"),
+)
 
 
 def _fit(
