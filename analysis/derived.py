@@ -49,8 +49,10 @@ def derivative(
         win = cfg.window_samples(dt) if window is None else window
         if b - a < win:
             continue
-        h = win // 2 if centred else 0
-        out[a + h : b - h] = savgol_derivative(v[a:b], win, cfg.savgol_order, dt)[h : b - a - h]
+        savgol_derivative(v[a:b], win, cfg.savgol_order, dt, out=out[a:b])
+        if centred:  # no window is centred on a segment's first and last win // 2 samples
+            out[a : a + win // 2] = np.nan
+            out[b - win // 2 : b] = np.nan
     return out
 
 
@@ -94,7 +96,8 @@ def slope_from_attitude(imu: pl.DataFrame) -> float:
     The larger of the median nose-up pitch and the median roll, with its sign (Table VI signs
     climbs positive and descents negative).
     """
-    att = attitude(imu).select(pl.col("pitch").median(), pl.col("roll").median()).row(0)
+    frame = imu if {"roll", "pitch"} <= set(imu.columns) else attitude(imu)  # a frame with its attitude
+    att = frame.select(pl.col("pitch").median(), pl.col("roll").median()).row(0)
     pitch, roll = (0.0 if v is None else float(v) for v in att)
     climb = -pitch  # REP-103: nose up is negative pitch
     return math.degrees(climb if abs(climb) >= abs(roll) else roll)

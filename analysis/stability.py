@@ -76,12 +76,22 @@ def _modes(config: Config) -> tuple[pl.Expr, pl.Expr]:
     return weighted, weighted * (pl.col("slope_deg").abs() / config.vehicle.max_climb_deg)
 
 
+DSE_SLICE_ROWS = 262_144  # rows of channels computed at once by dse_values
+
+
 def dse_values(imu: pl.DataFrame, config: Config, slope_deg: float) -> np.ndarray:
-    """``dse(imu, config, slope_deg)["dse"]``, computing that column alone (a long log's series
-    is large: the window sensitivity needs only its peak, the viewer only its values)."""
+    """``dse(imu, config, slope_deg)["dse"]``, computing that column alone and a slice of rows
+    at a time (each sample's DSE is its own row's: a long log's channels are never all held at
+    once; the window sensitivity needs only the peak, the viewer only the values)."""
     weighted, literal = _modes(config)
     mode = literal if config.stability.slope_factor == "literal" else weighted
-    return _channels(imu, config, slope_deg).select(mode).to_series().to_numpy()
+    if "alpha_x" not in imu.columns:
+        imu = with_derivatives(imu, config.analysis, jerk=False)
+    out = np.empty(imu.height)
+    for start in range(0, imu.height, DSE_SLICE_ROWS):
+        part = _channels(imu.slice(start, DSE_SLICE_ROWS), config, slope_deg).select(mode)
+        out[start : start + part.height] = part.to_series().to_numpy()
+    return out
 
 
 LIMIT_FLAGS = ("over_a_x", "over_a_y", "over_a_z", "over_a_rx", "over_a_ry", "over_a_rz", "over_beta", "exceeded")
@@ -90,7 +100,7 @@ LIMIT_FLAGS = ("over_a_x", "over_a_y", "over_a_z", "over_a_rx", "over_a_ry", "ov
 def run_slope_deg(path: str | Path, imu: pl.DataFrame) -> tuple[float, str]:
     """The run's slope: the terrain truth of /stability when the run has it, else from attitude."""
     try:
-        st = topic_frame(path, "/stability")
+        st = topic_frame(path, "/stability", fields=("slope_deg",))
         values = st["slope_deg"].to_numpy()
         if np.isfinite(values).any():
             return float(np.nanmedian(values)), "/stability (terrain truth)"

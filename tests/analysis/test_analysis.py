@@ -72,6 +72,30 @@ def test_the_imu_derivatives_have_no_value_where_no_window_is_centred() -> None:
     assert np.nanmax(np.abs(alpha)) == pytest.approx(0.05 * 2 / 10 / 0.01)  # the centred windows that hold the jolt
 
 
+def test_long_series_are_differentiated_and_scored_in_pieces_as_in_one_pass(
+    sim_run: Path, config: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The derivative filter and the DSE work a block of rows at a time (bounded memory on long
+    logs): the same floats as one pass over the whole series, ends and gaps included."""
+    import analysis.stability as stab  # noqa: PLC0415
+    from analysis.derived import attitude, with_derivatives  # noqa: PLC0415
+    from workbench.core import stats  # noqa: PLC0415
+
+    imu = attitude(topic_frame(sim_run, "/imu"))
+    t = imu["log_time"].to_numpy().copy()
+    t[t.size // 2 :] += 5 * 10**9  # a gap: two segments
+    imu = imu.with_columns(log_time=pl.Series(t))
+    whole = with_derivatives(imu, config.analysis)
+    one = stab.dse(whole, config, 9.0)["dse"].to_numpy()
+    monkeypatch.setattr(stats, "SAVGOL_BLOCK_ROWS", 7)
+    monkeypatch.setattr(stab, "DSE_SLICE_ROWS", 13)
+    pieces = with_derivatives(imu, config.analysis)
+    for c in ("alpha_x", "alpha_y", "alpha_z", "jerk_x", "jerk_y", "jerk_z"):
+        assert np.array_equal(whole[c].to_numpy(), pieces[c].to_numpy(), equal_nan=True), c
+    assert np.isnan(whole["alpha_x"].to_numpy()).sum() > 4  # the ends of both segments
+    assert np.array_equal(stab.dse_values(imu, config, 9.0), one, equal_nan=True)
+
+
 def test_alignment_strategies() -> None:
     left = pl.DataFrame({"log_time": [0, 10, 20, 30]})
     right = pl.DataFrame({"log_time": [0, 20, 40], "v": [0.0, 2.0, 4.0]})

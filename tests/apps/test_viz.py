@@ -275,6 +275,20 @@ def test_a_long_series_is_cut_to_each_time_buckets_min_and_max(tmp_path: Path) -
     assert vv.size <= PLOT_POINTS and np.all(np.diff(tt) > 0)
     assert set(tt.tolist()) >= set(t[spikes].tolist())  # every spike, up and down, is kept
     assert min_max_buckets(t[:5000], az[:5000])[1].size == 5000  # a short series is sent whole
+    # Against the definition, ties and a gap included: per bucket the first of its minima and the
+    # last of its maxima.
+    tg = t.copy()
+    tg[n // 3 :] += 10**12
+    level = np.round(az, 1)
+    for pts in (2000, 64):
+        width = -(-(int(tg[-1]) - int(tg[0])) // (pts // 2))
+        bucket = np.minimum((tg - tg[0]) // width, pts // 2 - 1)
+        want = set()
+        for b in np.unique(bucket):
+            idx = np.flatnonzero(bucket == b)
+            want |= {int(idx[np.argmin(level[idx])]), int(idx[::-1][np.argmax(level[idx][::-1])])}
+        got_t, got_v = min_max_buckets(tg, level, pts)
+        assert got_t.tolist() == tg[sorted(want)].tolist() and got_v.tolist() == level[sorted(want)].tolist()
     run = tmp_path / "runs" / "long.mcap"
     with LogWriter(run) as w:
         w.write_columns(

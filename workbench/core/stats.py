@@ -73,18 +73,27 @@ def savgol_weights(window: int, order: int, delta_s: float) -> np.ndarray:
     return np.asarray(slope @ coef)
 
 
-def savgol_derivative(v: np.ndarray, window: int, order: int, delta_s: float) -> np.ndarray:
+SAVGOL_BLOCK_ROWS = 262_144  # rows filtered at once (a long log's product is never held whole)
+
+
+def savgol_derivative(
+    v: np.ndarray, window: int, order: int, delta_s: float, out: np.ndarray | None = None
+) -> np.ndarray:
     """d(v)/dt along axis 0 of ``v`` ((n,) or (n, k), n >= window): scipy's
     ``savgol_filter(v, window, order, deriv=1, delta=delta_s, axis=0)`` in its default mode
     ('interp': the first and last ``window // 2`` samples take the derivative of the polynomial
-    fitted to the first or last window)."""
+    fitted to the first or last window). Written to ``out`` (v's shape) where given. Computed
+    ``SAVGOL_BLOCK_ROWS`` rows at a time: each row's value is the same floats as in one pass."""
     a = np.asarray(v, dtype=np.float64)
     n, h = a.shape[0], window // 2
     if n < window:
         raise ValueError(f"{n} samples are fewer than the window of {window}")
     w = savgol_weights(window, order, delta_s)
-    out = np.empty_like(a)
-    out[h : n - h] = np.lib.stride_tricks.sliding_window_view(a, window, axis=0) @ w[h]
+    out = np.empty_like(a) if out is None else out
+    windows = np.lib.stride_tricks.sliding_window_view(a, window, axis=0)  # row i: samples i .. i + window - 1
+    for start in range(0, n - 2 * h, SAVGOL_BLOCK_ROWS):
+        stop = min(start + SAVGOL_BLOCK_ROWS, n - 2 * h)
+        out[start + h : stop + h] = windows[start:stop] @ w[h]
     out[:h] = np.tensordot(w[:h], a[:window], axes=(1, 0))
     out[n - h :] = np.tensordot(w[window - h :], a[n - window :], axes=(1, 0))
     return out

@@ -66,6 +66,11 @@ class RunData:
         return [f for f in out if f is not None]
 
 
+ODOM_POSE = ("pose.pose.position", "pose.pose.orientation")
+TF_POSE = ("transforms.0.transform.translation", "transforms.0.transform.rotation")
+VIEW_FIELDS = {"/imu": IMU_FIELDS, "/odom": ODOM_POSE, "/tf": TF_POSE}  # what the viewer reads of these
+
+
 def _speeds(frame: pl.DataFrame) -> pl.DataFrame:
     vel = frame["velocity"].to_list()
     left = [float(v[0]) if v is not None and len(v) > 0 else math.nan for v in vel]
@@ -106,9 +111,9 @@ def _gps_pose(gps: pl.DataFrame, imu: pl.DataFrame | None) -> pl.DataFrame | Non
 def _trajectory(d: RunData, topics: set[str], frames: dict[str, Any]) -> None:
     """The vehicle's pose for the 3D view: /odom, else /tf, else the GNSS track (a note says which)."""
     if "/odom" in topics:
-        d.odom = _pose(frames["/odom"], "pose.pose.position", "pose.pose.orientation")
+        d.odom = _pose(frames["/odom"], *ODOM_POSE)
     elif "/tf" in topics:
-        d.odom = _pose(frames["/tf"], "transforms.0.transform.translation", "transforms.0.transform.rotation")
+        d.odom = _pose(frames["/tf"], *TF_POSE)
     elif "/gps" in topics and (gps := _gps_pose(frames["/gps"], d.imu)) is not None:
         d.odom = gps
         d.notes.append(
@@ -161,20 +166,22 @@ def load(path: str | Path, config: Config) -> RunData:
     ]
     if "/odom" not in topics and "/tf" in topics:
         wanted.append("/tf")
-    frames = topic_frames(p, wanted, fields={"/imu": IMU_FIELDS})
+    frames = topic_frames(p, wanted, fields=VIEW_FIELDS)
     if "/imu" in topics:
-        imu = frames["/imu"]
-        d.imu = attitude(imu)
-        if imu.height >= imu_window(imu["log_time"].to_numpy(), config.analysis)[0]:
+        d.imu = attitude(frames.pop("/imu"))
+    _trajectory(d, topics, frames)  # a GNSS track takes its attitude from the orientation
+    if d.imu is not None:
+        # Kept of a long log's /imu: what the plots and the DSE use (the orientation is in roll,
+        # pitch and yaw now), so that its columns are held once.
+        d.imu = d.imu.drop(*(c for c in d.imu.columns if c.startswith("orientation.")))
+        if d.imu.height >= imu_window(d.imu["log_time"].to_numpy(), config.analysis)[0]:
             d.imu = with_derivatives(d.imu, config.analysis, jerk=False)
-            # the DSE from the columns at hand (a second read of a long log's /imu would double them)
-            slope, _ = run_slope_deg(p, imu)
-            d.dse = pl.DataFrame({"log_time": imu["log_time"], "dse": dse_values(d.imu, config, slope)})
+            slope, _ = run_slope_deg(p, d.imu)
+            d.dse = pl.DataFrame({"log_time": d.imu["log_time"], "dse": dse_values(d.imu, config, slope)})
         else:
-            d.notes.append(f"/imu has {imu.height} samples: too few for angular accelerations and the DSE")
+            d.notes.append(f"/imu has {d.imu.height} samples: too few for angular accelerations and the DSE")
     else:
         d.notes.append("no /imu: no attitude, acceleration or DSE plots")
-    _trajectory(d, topics, frames)
     for t in SONAR_TOPICS:
         if t in topics:
             d.sonar[t[-1]] = frames[t].select("log_time", "range", "max_range")

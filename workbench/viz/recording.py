@@ -68,18 +68,26 @@ PLOT_POINTS = 20_000  # most points a plotted series sends; longer ones keep eac
 
 def min_max_buckets(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
     """A series of more than ``points`` samples cut to about ``points``: the time span in
-    ``points // 2`` equal buckets, and of each bucket its smallest and its largest sample, in time
-    order. A spike stays as high as it was (plain subsampling would miss most of them); a series
-    of at most ``points`` is returned as it is. ``t`` sorted, ``v`` finite."""
+    ``points // 2`` equal buckets, and of each bucket its smallest sample (the first of equal
+    ones) and its largest (the last of equal ones), in time order. A spike stays as high as it
+    was (plain subsampling would miss most of them); a series of at most ``points`` is returned
+    as it is. ``t`` sorted, ``v`` finite."""
     if v.size <= points:
         return t, v
     t = np.asarray(t, dtype=np.int64)
-    width = max(1, -(-(int(t[-1]) - int(t[0])) // (points // 2)))
-    bucket = np.minimum((t - t[0]) // width, points // 2 - 1)  # the last sample in the last bucket
-    order = np.lexsort((v, bucket))  # by bucket, then value: a bucket's first is its min, its last its max
-    first = np.flatnonzero(np.r_[True, bucket[order][1:] != bucket[order][:-1]])
-    last = np.r_[first[1:] - 1, order.size - 1]
-    keep = np.unique(np.concatenate([order[first], order[last]]))
+    buckets = points // 2
+    width = max(1, -(-(int(t[-1]) - int(t[0])) // buckets))
+    # Each bucket's first sample (t sorted: a search, not a bucket number per sample); the last
+    # bucket holds the last sample.
+    starts = np.searchsorted(t, t[0] + width * np.arange(buckets, dtype=np.int64), side="left")
+    starts = np.unique(starts[starts < v.size])
+    counts = np.diff(np.r_[starts, v.size])
+    lo = np.flatnonzero(v == np.repeat(np.minimum.reduceat(v, starts), counts))
+    hi = np.flatnonzero(v == np.repeat(np.maximum.reduceat(v, starts), counts))
+    b_lo, b_hi = np.searchsorted(starts, lo, "right"), np.searchsorted(starts, hi, "right")  # their buckets
+    first = lo[np.r_[True, b_lo[1:] != b_lo[:-1]]]  # the first of a bucket's minima
+    last = hi[np.r_[b_hi[:-1] != b_hi[1:], True]]  # the last of its maxima
+    keep = np.union1d(first, last)
     return t[keep], v[keep]
 
 
@@ -88,7 +96,7 @@ def _series(rec: Any, entity: str, t: np.ndarray, v: np.ndarray, offset: int, co
     ok = np.isfinite(v)
     if not ok.any():
         return
-    tt, vv = min_max_buckets(t[ok], v[ok])
+    tt, vv = min_max_buckets(t, v) if ok.all() else min_max_buckets(t[ok], v[ok])
     rr.log(entity, rr.SeriesLines(colors=[colour], names=[name], widths=[1.5]), static=True, recording=rec)
     rr.send_columns(entity, indexes=_times(rr, tt, offset), columns=rr.Scalars.columns(scalars=vv), recording=rec)
 
