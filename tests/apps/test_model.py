@@ -259,13 +259,13 @@ def test_an_interrupted_table_v_keeps_its_finished_fits(dataset: Path, tmp_path:
     root = dataset.parent.parent / "models" / f"table-v-{dataset.name}"
 
     def run(opts: TrainOptions) -> tuple[dict[str, float], list[int]]:
-        res = table_v(dataset, seeds=2, models=("bp",), classes=("updown",), opts=opts, workers=1, progress=False)
-        written = [(root / f"updown-bp-s{s}" / "metrics.json").stat().st_mtime_ns for s in range(2)]
-        return res.per_run_are["bp"], written
+        res = table_v(dataset, seeds=2, models=("ridge",), classes=("updown",), opts=opts, workers=1, progress=False)
+        written = [(root / f"updown-ridge-s{s}" / "metrics.json").stat().st_mtime_ns for s in range(2)]
+        return res.per_run_are["ridge"], written
 
     first, written = run(QUICK)
-    assert all((root / f"updown-bp-s{s}" / FIT_KEY).is_file() for s in range(2))
-    (root / "updown-bp-s1" / FIT_KEY).unlink()  # as if the run was killed while this fit ran
+    assert all((root / f"updown-ridge-s{s}" / FIT_KEY).is_file() for s in range(2))
+    (root / "updown-ridge-s1" / FIT_KEY).unlink()  # as if the run was killed while this fit ran
     again, rewritten = run(QUICK)
     assert rewritten[0] == written[0] and rewritten[1] != written[1]  # the first kept, the second fitted again
     assert again == first  # and the table is what an uninterrupted run gives
