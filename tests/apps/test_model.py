@@ -265,6 +265,9 @@ def test_an_interrupted_table_v_keeps_its_finished_fits(dataset: Path, tmp_path:
 
     first, written = run(QUICK)
     assert all((root / f"updown-ridge-s{s}" / FIT_KEY).is_file() for s in range(2))
+    report = dataset.parent.parent / "reports" / f"table-v-{dataset.name}"
+    assert "none of them was fitted" in (report / "table-v.md").read_text()  # no empty Fig. 11/12
+    assert not list(report.glob("fig1*.png"))
     (root / "updown-ridge-s1" / FIT_KEY).unlink()  # as if the run was killed while this fit ran
     again, rewritten = run(QUICK)
     assert rewritten[0] == written[0] and rewritten[1] != written[1]  # the first kept, the second fitted again

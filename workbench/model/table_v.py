@@ -307,13 +307,17 @@ def markdown(result: TableV) -> str:
         lines.append("")
     alt = ("Fig. 11: ARE against slope angle", "Fig. 12: per-run ARE by model")
     lines += [f"![{a}]({Path(f).name})" for a, f in zip(alt, result.figures, strict=False)]
+    if not result.figures:
+        lines.append("Fig. 11 and Fig. 12 compare the networks; none of them was fitted here.")
     return "\n".join(lines) + "\n"
 
 
 def figures(result: TableV, dest: Path) -> list[str]:
-    plt = pyplot()
     # the paper's six networks; the non-neural floors (ARE near 100% and more) are in the table
     models = [m for m in result.models if m in result.per_run_are and m in NETWORKS]
+    if not models:
+        return []  # Fig. 11 and 12 compare the networks; the markdown says none was fitted
+    plt = pyplot()
     slopes = result.run_slope_deg
     out = []
     fig, ax = plt.subplots(figsize=(7, 4.2))
