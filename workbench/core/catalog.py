@@ -18,6 +18,7 @@ import hashlib
 import io
 import math
 import os
+import random
 import re
 import time
 import uuid
@@ -148,13 +149,19 @@ def _catalogue_objects(store: Store) -> list[str]:
     return [*([CATALOG] if store.exists(CATALOG) else []), *store.names(ROWS)]
 
 
-def _uri_rows(store: Store, tries: int = 3) -> tuple[list[str], list[Any]]:
+LIST_TRIES = 12  # listings a catalogue read makes while compactions remove what it listed
+
+
+def _uri_rows(store: Store, tries: int = LIST_TRIES) -> tuple[list[str], list[Any]]:
     """A URI campaign's catalogue objects and their rows, in order. An object removed between the
     listing and its read was compacted (``compact`` writes the object holding its rows before it
-    removes any): the folder is listed again."""
+    removes any): the folder is listed again, after a pause that grows with each try and is
+    jittered (compactions at once could otherwise remove something from every listing)."""
     import polars as pl  # noqa: PLC0415
 
     for attempt in range(tries):
+        if attempt:
+            time.sleep(random.uniform(0.5, 1.0) * min(2.0, 0.01 * 2**attempt))
         names = _catalogue_objects(store)
         frames = []
         try:
