@@ -53,19 +53,28 @@ def _code_digest() -> str:
     return h.hexdigest()
 
 
-def fit_key(task: dict[str, Any], code: str) -> str | None:
-    """The digest of what determines a task's fit; None for a warm start (never resumed)."""
+def _data_digests(folder: Path, code: str) -> dict[str, str]:
+    """Per slope class: the digest of the training code and the data set's files a fit reads."""
+    sets = read_info(folder)["files"]["sets"]
+    out = {}
+    for slope_class, files in sets.items():
+        h = hashlib.sha256(code.encode())
+        for name in ["info.json", *sorted(files.values())]:
+            path = folder / name
+            h.update(name.encode() + b"\0" + (sha256_of(path) if path.is_file() else "-").encode() + b"\0")
+        out[slope_class] = h.hexdigest()
+    return out
+
+
+def _fit_key(task: dict[str, Any], data: dict[str, str]) -> str | None:
+    """The digest of what determines a task's fit (``data``: ``_data_digests``); None for a warm
+    start (never resumed)."""
     o: TrainOptions = task["opts"]
     if o.init is not None:
         return None
-    folder = Path(task["dataset"])
-    files = read_info(folder)["files"]["sets"].get(o.slope_class, {})
-    h = hashlib.sha256(code.encode())
     fields = {k: v for k, v in o.__dict__.items() if k != "init"}
+    h = hashlib.sha256(data.get(o.slope_class, "-").encode())
     h.update(json.dumps({"model": task["model"], "options": fields}, sort_keys=True, default=str).encode())
-    for name in ["info.json", *sorted(files.values())]:
-        path = folder / name
-        h.update(name.encode() + b"\0" + (sha256_of(path) if path.is_file() else "-").encode() + b"\0")
     return h.hexdigest()
 
 
@@ -87,16 +96,18 @@ def run_fits(
     model folders unpacked here); results in the order of ``tasks``. ``label``: a progress bar.
     A result's ``checkpoint`` names the worker's copy where it ran on Ray; the task's ``out``
     is where its folder lies here. Fits an earlier run finished with the same key are kept."""
-    code = _code_digest()
+    data = _data_digests(folder, _code_digest())
     keys: list[str | None] = []
     results: dict[int, Trained] = {}
     for i, t in enumerate(tasks):
         t["index"] = i
-        keys.append(fit_key(t, code))
+        keys.append(_fit_key(t, data))
         kept = _finished(t, keys[i])
         if kept is not None:
             results[i] = kept
     todo = [t for t in tasks if t["index"] not in results]
+    for t in todo:  # a fit redone in a folder is not an earlier fit's until its own key is written
+        (Path(t["out"]) / FIT_KEY).unlink(missing_ok=True)
     if results and label is not None:
         print(f"{label}: {len(results)} of {len(tasks)} fits kept from an earlier run (same key)", file=sys.stderr)
     shared = pack(folder) if executor == "ray" and todo else None
@@ -135,4 +146,4 @@ def split_overrides(model: str, values: dict[str, Any], base: TrainOptions) -> T
     return dataclasses.replace(base, **training, arch=arch or base.arch)
 
 
-__all__ = ["FIT_KEY", "fit_key", "run_fits", "split_overrides"]
+__all__ = ["FIT_KEY", "run_fits", "split_overrides"]

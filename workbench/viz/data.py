@@ -20,7 +20,7 @@ from workbench.core.contract import SONAR_TOPICS
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import sha256_of
 from workbench.core.frames import enu_of, valid_fixes
-from workbench.core.logfile import LogReader
+from workbench.core.logfile import LogReader, in_fields
 
 
 class ViewError(WorkbenchError):
@@ -173,7 +173,7 @@ def load(path: str | Path, config: Config) -> RunData:
     if d.imu is not None:
         # Kept of a long log's /imu: what the plots and the DSE use (the orientation is in roll,
         # pitch and yaw now), so that its columns are held once.
-        d.imu = d.imu.drop(*(c for c in d.imu.columns if c.startswith("orientation.")))
+        d.imu = d.imu.drop(*(c for c in d.imu.columns if in_fields(c, ("orientation",))))
         if d.imu.height >= imu_window(d.imu["log_time"].to_numpy(), config.analysis)[0]:
             d.imu = with_derivatives(d.imu, config.analysis, jerk=False)
             slope, _ = run_slope_deg(p, d.imu)
