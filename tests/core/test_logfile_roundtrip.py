@@ -316,3 +316,26 @@ def test_column_reads_in_batches_and_by_field_equal_one_read(sim_run: Path, monk
         some = r.read_columns("/imu", fields=["orientation", "linear_acceleration.z", "no_such"])
     assert list(some) == ["log_time", *[f"orientation.{a}" for a in "xyzw"], "linear_acceleration.z"]
     assert all(np.array_equal(some[k], whole["/imu"][k]) for k in some)
+
+
+def test_a_topic_decoded_straight_into_its_columns_equals_the_joined_batches(
+    sim_run: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The direct read (each batch decoded into columns of the topic's message count) gives what
+    decoding the batches and joining them gives: every topic, every field and field subsets that
+    cut a run of adjacent floats, a covariance array and a string, in several batches."""
+    monkeypatch.setattr(logfile, "READ_BATCH_BYTES", 4096)
+    subsets = [None, ["orientation.y", "orientation.w"], ["angular_velocity.y", "linear_acceleration_covariance"]]
+    subsets.append(["header.frame_id", "pose.pose.position", "twist.twist.angular.z", "velocity"])
+    direct: dict[tuple[str, int], dict[str, np.ndarray]] = {}
+    with LogReader(sim_run) as r:
+        topics = [t for t, info in sorted(r.topics().items()) if info.message_encoding == "cdr"]
+        for t in topics:
+            for i, fields in enumerate(subsets):
+                direct[t, i] = r.read_columns(t, fields=fields)
+        assert r._read_direct("/imu", r.topics()["/imu"].msgtype, r.topics()["/imu"].count, None) is not None
+    monkeypatch.setattr(LogReader, "_read_direct", lambda *a: None)
+    with LogReader(sim_run) as r:
+        for t in topics:
+            for i, fields in enumerate(subsets):
+                assert _equal_columns(direct[t, i], r.read_columns(t, fields=fields)), (t, fields)

@@ -530,62 +530,113 @@ def _float_runs(layout: Layout) -> list[list[Leaf]]:
 _BLOCK_ROWS = 1024  # rows per transpose block: keeps source and target in cache
 
 
-def _columns_from_blocks(layout: Layout, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
-    """Decode blocks of rows (each (m, size) uint8, all of ``layout``) into columns.
+@dataclass(frozen=True)
+class _Run:
+    """A run of adjacent float64 leaves that a ``Target`` keeps (all or ``sel`` of them)."""
+
+    names: tuple[str, ...]  # the leaves kept, in the run's order
+    sel: np.ndarray | None  # their positions in the run; None: every leaf of it
+    start: int  # the run's byte offset in a message
+    width: int  # float64s of a message read for it
+    out: np.ndarray  # (len(names), n)
+
+
+@dataclass
+class Target:
+    """Columns of ``n`` messages of one layout, allocated once and filled a block of rows at a
+    time (``fill``), so that a topic decoded in batches needs no join of the batches' columns.
 
     Copying field by field out of the rows touches every cache line once per field. Instead,
     each run of adjacent scalar float64 leaves is viewed as an (m, k) array and transposed in
     blocks into a (k, n) array, after which every leaf is a contiguous row of it. Array leaves
-    (covariances) are copied row by row into their (n, k) outputs.
+    (covariances) are copied into their (n, k) outputs. Only the leaves ``wanted`` accepts are
+    allocated and decoded.
     """
-    n = sum(b.shape[0] for b in blocks)
-    runs = _float_runs(layout)
-    run_out = [np.empty((sum(int(np.prod(x.shape, dtype=np.int64)) for x in run), n)) for run in runs]
-    in_runs = {leaf.name for run in runs for leaf in run}
-    others = [leaf for leaf in layout.leaves if leaf.kind not in ("string", "strings") and leaf.name not in in_runs]
-    other_out: dict[str, np.ndarray] = {}
-    for leaf in others:
-        kind = np.int64 if leaf.kind == "time" else np.dtype(_NUMPY[leaf.kind])
-        other_out[leaf.name] = np.empty((n, *leaf.shape), dtype=kind)
-    pos = 0
-    for rows in blocks:
+
+    layout: Layout
+    n: int
+    runs: list[_Run]
+    others: dict[str, np.ndarray]
+    leaves: tuple[Leaf, ...]  # the leaves kept, in the message's order
+
+    @staticmethod
+    def of(layout: Layout, n: int, wanted: Any = None) -> Target:
+        keep = tuple(leaf for leaf in layout.leaves if wanted is None or wanted(leaf.name))
+        names = {leaf.name for leaf in keep}
+        runs: list[_Run] = []
+        in_runs: set[str] = set()
+        for run in _float_runs(layout):
+            in_runs.update(leaf.name for leaf in run)
+            pos = [j for j, leaf in enumerate(run) if leaf.name in names]
+            if pos:
+                whole = len(pos) == len(run)
+                sel = None if whole else np.array(pos, dtype=np.int64)
+                out = np.empty((len(pos), n))
+                runs.append(_Run(tuple(run[j].name for j in pos), sel, run[0].offset, pos[-1] + 1, out))
+        others: dict[str, np.ndarray] = {}
+        for leaf in keep:
+            if leaf.kind not in ("string", "strings") and leaf.name not in in_runs:
+                kind = np.int64 if leaf.kind == "time" else np.dtype(_NUMPY[leaf.kind])
+                others[leaf.name] = np.empty((n, *leaf.shape), dtype=kind)
+        return Target(layout, n, runs, others, keep)
+
+    def fill(self, rows: np.ndarray, at: int) -> None:
+        """Decode ``rows`` ((m, size) uint8, of this layout) into rows ``at`` .. ``at + m``."""
         m = rows.shape[0]
-        for run, out in zip(runs, run_out, strict=True):
-            if out.shape[0] == 0:
-                continue
-            start = run[0].offset
-            view = rows[:, start : start + 8 * out.shape[0]].view("<f8")
+        for run in self.runs:
+            view = rows[:, run.start : run.start + 8 * run.width].view("<f8")
             for i in range(0, m, _BLOCK_ROWS):
-                out[:, pos + i : pos + min(i + _BLOCK_ROWS, m)] = view[i : i + _BLOCK_ROWS].T
-        for leaf in others:
+                part = view[i : i + _BLOCK_ROWS]
+                run.out[:, at + i : at + min(i + _BLOCK_ROWS, m)] = (part if run.sel is None else part[:, run.sel]).T
+        for leaf in self.leaves:
+            target = self.others.get(leaf.name)
+            if target is None:
+                continue
             if leaf.kind == "time":
                 sec = rows[:, leaf.offset : leaf.offset + 4].view("<i4")[:, 0]
                 nsec = rows[:, leaf.offset + 4 : leaf.offset + 8].view("<u4")[:, 0]
-                other_out[leaf.name][pos : pos + m] = sec.astype(np.int64) * 1_000_000_000 + nsec
+                target[at : at + m] = sec.astype(np.int64) * 1_000_000_000 + nsec
             else:
                 item = np.dtype(_NUMPY[leaf.kind])
                 width = item.itemsize * int(np.prod(leaf.shape, dtype=np.int64))
-                raw = rows[:, leaf.offset : leaf.offset + width].view(item)
-                other_out[leaf.name][pos : pos + m] = raw.reshape(m, *leaf.shape)
-        pos += m
-    cols: dict[str, np.ndarray] = {}
-    floats: dict[str, np.ndarray] = {}
-    for run, out in zip(runs, run_out, strict=True):
-        for j, leaf in enumerate(run):
-            floats[leaf.name] = out[j]
-    for leaf in layout.leaves:
-        if leaf.name in floats:
-            cols[leaf.name] = floats[leaf.name]
-        elif leaf.kind == "string":
-            # One value for every message: a read-only broadcast view, no copies.
-            cols[leaf.name] = np.broadcast_to(np.array(layout.strings[leaf.name]), (n,))
-        elif leaf.kind == "strings":
-            arr = np.empty(n, dtype=object)
-            arr[:] = [layout.strings[leaf.name]] * n
-            cols[leaf.name] = arr
-        else:
-            cols[leaf.name] = other_out[leaf.name]
-    return cols
+                target[at : at + m] = rows[:, leaf.offset : leaf.offset + width].view(item).reshape(m, *leaf.shape)
+
+    def columns(self, n: int | None = None) -> dict[str, np.ndarray]:
+        """The columns, in the message's order (the first ``n`` rows where given)."""
+        n = self.n if n is None else n
+        floats = {name: run.out[j, :n] for run in self.runs for j, name in enumerate(run.names)}
+        cols: dict[str, np.ndarray] = {}
+        for leaf in self.leaves:
+            if leaf.name in floats:
+                cols[leaf.name] = floats[leaf.name]
+            elif leaf.kind == "string":
+                # One value for every message: a read-only broadcast view, no copies.
+                cols[leaf.name] = np.broadcast_to(np.array(self.layout.strings[leaf.name]), (n,))
+            elif leaf.kind == "strings":
+                arr = np.empty(n, dtype=object)
+                arr[:] = [self.layout.strings[leaf.name]] * n
+                cols[leaf.name] = arr
+            else:
+                cols[leaf.name] = self.others[leaf.name][:n]
+        return cols
+
+
+def _columns_from_blocks(layout: Layout, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Decode blocks of rows (each (m, size) uint8, all of ``layout``) into columns."""
+    target = Target.of(layout, sum(b.shape[0] for b in blocks))
+    at = 0
+    for rows in blocks:
+        target.fill(rows, at)
+        at += rows.shape[0]
+    return target.columns()
+
+
+def block_layout(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) -> Layout | None:
+    """The layout every row of ``blocks`` shares (that of the first row), else None."""
+    layout = layout_of(msgtype, blocks[0][0].tobytes(), ros1)
+    if layout.size == blocks[0].shape[1] and all(layout.matches(b) for b in blocks):
+        return layout
+    return None
 
 
 def _stack(values: list[Any]) -> np.ndarray:
@@ -612,8 +663,8 @@ def decode_blocks(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) ->
     blocks = [b for b in blocks if b.shape[0]]
     if not blocks:
         return {}
-    layout = layout_of(msgtype, blocks[0][0].tobytes(), ros1)
-    if layout.size == blocks[0].shape[1] and all(layout.matches(b) for b in blocks):
+    layout = block_layout(msgtype, blocks, ros1)
+    if layout is not None:
         return _columns_from_blocks(layout, blocks)
     if ros1:
         raise CdrError(f"{msgtype}: ROS 1 messages of one size but different layouts")

@@ -1166,16 +1166,16 @@ class LogReader:
                 f"{self.path}: topic {topic} is encoded as {info.message_encoding!r}; only CDR topics decode to columns"
             )
         msgtype = self.topics()[topic].msgtype if info is not None else ""
-        parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
-        for lt, groups in self._batches(topic, start, end, READ_BATCH_BYTES):
-            if groups and not cdr.known(msgtype):
-                schema = self.schema(topic)
-                if schema is None or schema.encoding != "ros2msg":
-                    raise ContractError(f"{self.path}: topic {topic} has no ros2msg schema to decode it with")
-                cdr.register_schema(msgtype, schema.data.decode("utf-8", "replace"))
-            if lt.size:
-                parts.append((lt, _wanted(self._decoded(topic, msgtype, lt.size, groups), fields)))
-        joined = _joined(parts)
+        joined = None
+        if start is None and end is None and info is not None and info.count:
+            joined = self._read_direct(topic, msgtype, info.count, fields)
+        if joined is None:
+            parts: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+            for lt, groups in self._batches(topic, start, end, READ_BATCH_BYTES):
+                self._know(topic, msgtype, groups)
+                if lt.size:
+                    parts.append((lt, _wanted(self._decoded(topic, msgtype, lt.size, groups), fields)))
+            joined = _joined(parts)
         if joined is None:  # batches decoded to different layouts: decode the topic as one
             lt, groups = next(self._batches(topic, start, end, None))
             joined = _joined([(lt, _wanted(self._decoded(topic, msgtype, lt.size, groups), fields))])
@@ -1187,6 +1187,50 @@ class LogReader:
             for k in cols:  # one column at a time: memory holds one more, not a copy of them all
                 cols[k] = cols[k][order]
         return {"log_time": lt_all, **cols}
+
+    def _know(self, topic: str, msgtype: str, groups: dict[int, Any]) -> None:
+        """Register the topic's schema where its type is not one the decoder knows."""
+        if groups and not cdr.known(msgtype):
+            schema = self.schema(topic)
+            if schema is None or schema.encoding != "ros2msg":
+                raise ContractError(f"{self.path}: topic {topic} has no ros2msg schema to decode it with")
+            cdr.register_schema(msgtype, schema.data.decode("utf-8", "replace"))
+
+    def _read_direct(
+        self, topic: str, msgtype: str, count: int, fields: Sequence[str] | None
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
+        """Every message of ``topic`` decoded batch by batch straight into columns of its
+        ``count`` rows (``cdr.Target``: no join of the batches' columns, the cost of one more pass
+        over them); None where its messages are not all of one size and one layout, or not
+        ``count`` (the caller decodes the batches and joins them)."""
+        target: cdr.Target | None = None
+        times: list[np.ndarray] = []
+        at = 0
+        for lt, groups in self._batches(topic, None, None, READ_BATCH_BYTES):
+            self._know(topic, msgtype, groups)
+            if not lt.size:
+                continue
+            if len(groups) != 1 or at + lt.size > count:
+                return None
+            ((_, parts),) = groups.items()
+            blocks = [rows for _, rows in parts]
+            if [base for base, _ in parts] != np.cumsum([0] + [b.shape[0] for b in blocks[:-1]]).tolist():
+                return None  # the batch's messages of this size are not in its order
+            try:
+                layout = cdr.block_layout(msgtype, blocks)
+            except cdr.CdrError:
+                return None
+            if layout is None or (target is not None and layout != target.layout):
+                return None
+            if target is None:
+                target = cdr.Target.of(layout, count, None if fields is None else (lambda k: in_fields(k, fields)))
+            for rows in blocks:
+                target.fill(rows, at)
+                at += rows.shape[0]
+            times.append(lt)
+        if target is None or at != count:
+            return None
+        return (np.concatenate(times) if len(times) > 1 else times[0]), target.columns()
 
     def _decoded(
         self, topic: str, msgtype: str, n: int, groups: dict[int, list[tuple[int, np.ndarray]]]
