@@ -13,7 +13,9 @@ command and fingerprint is kept) and writes ``docs/results/NAME.json`` with the 
 fingerprint, date, machine and wall time; ``workbench results render`` writes the documents from
 their JSON; ``workbench results check`` fails when a document is not what its JSON renders to,
 when its fingerprint is not today's (unless it is marked historical), or when the README's
-results block is not the one the current JSON renders.
+results block is not the one the current JSON renders. A template with no spec (``specs/NAME.md``
+alone) is *gathered*: rendered from the JSON of the documents it quotes, current while each of
+them is (``closed-loop.md`` gathers every closed-loop test-set result).
 
 The fingerprint is a digest of what determines a simulated number: the simulator's code (``sims/``
 and the core modules it runs: expert, drive, controller, stability, kinematics, configuration, the
@@ -68,8 +70,8 @@ SIMULATOR_CODE = (
     "ingest/simrun.py",
 )
 CONFIG_SECTIONS = ("vehicle", "drive", "motor", "soil", "sensors", "stability", "expert")
-HEADER = re.compile(r"<!-- results: (?P<kind>current|historical)(?P<rest>[^>]*)-->")
-PLACEHOLDER = re.compile(r"\{\{\s*(?P<path>[\w.\-\[\]]+)\s*(?::(?P<fmt>[^|}]+))?\s*(?:\|\s*(?P<filter>[^}]+))?\}\}")
+HEADER = re.compile(r"<!-- results: (?P<kind>current|historical|gathered)(?P<rest>[^>]*)-->")
+PLACEHOLDER = re.compile(r"\{\{\s*(?P<path>(?:[\w.\-]|\[[^\]]*\])+)\s*(?::(?P<fmt>[^|}]+))?\s*(?:\|\s*(?P<filter>[^}]+))?\}\}")
 
 
 class ResultsError(WorkbenchError):
@@ -300,8 +302,24 @@ def spec_names() -> list[str]:
     return sorted(p.stem for p in SPECS.glob("*.toml"))
 
 
+def gathered_names() -> list[str]:
+    """Documents gathered from others' JSON: a template ``specs/NAME.md`` with no ``NAME.toml``
+    (the README's results block is one too, kept in the README)."""
+    return sorted(p.stem for p in SPECS.glob("*.md") if p.stem != "README" and not (SPECS / f"{p.stem}.toml").is_file())
+
+
+def quoted(template: str) -> list[str]:
+    """The documents a template quotes: the first name of each placeholder's path."""
+    return sorted({re.split(r"[.\[]", m["path"], maxsplit=1)[0] for m in PLACEHOLDER.finditer(template)})
+
+
 def load_spec(name: str) -> Spec:
     path = SPECS / f"{name}.toml"
+    if not path.is_file() and name in gathered_names():
+        sources = ", ".join(quoted((SPECS / f"{name}.md").read_text()))
+        raise ResultsError(
+            f"{name} is gathered from other documents ({sources}): run those, then 'workbench results render'"
+        )
     if not path.is_file():
         known = ", ".join(spec_names()) or "none"
         raise ResultsError(f"no results spec {_rel(path)} (specs: {known})")
@@ -795,7 +813,10 @@ def _typed(command: str) -> str:
 
 
 def render_text(name: str) -> str:
-    """What ``docs/results/NAME.md`` must say, from its template and JSON."""
+    """What ``docs/results/NAME.md`` must say, from its template and JSON (a gathered document:
+    from the JSON of the documents it quotes)."""
+    if name in gathered_names():
+        return _gathered_text(name)
     data_path, template = RESULTS / f"{name}.json", SPECS / f"{name}.md"
     if not data_path.is_file():
         raise ResultsError(f"no {_rel(data_path)}: run 'workbench results run {name}' first")
@@ -820,6 +841,37 @@ def render_text(name: str) -> str:
     return f"{head}{first}\n\n{made}{rest}"
 
 
+def _gathered_text(name: str) -> str:
+    template = (SPECS / f"{name}.md").read_text()
+    rel = f"docs/results/specs/{name}.md"
+    data, sources = _made_data(), quoted(template)
+    missing = [n for n in sources if n not in data]
+    if missing:
+        raise ResultsError(f"{rel} quotes {', '.join(missing)}, which has no JSON: 'workbench results run NAME' first")
+    body = fill(template, data, rel)
+    head = (
+        f"<!-- results: gathered {name} from={','.join(sources)} -->\n"
+        f"<!-- made by 'workbench results render' from the documents it quotes; edit {rel}, not this file -->\n"
+    )
+    made = (
+        "> **Gathered.** Every number below is quoted from a current document of this folder, as its "
+        "JSON has it: "
+        + "; ".join(
+            f"`{n}.md` (commit {data[n]['meta']['commit']}, fingerprint `{data[n]['meta']['fingerprint']}`, "
+            f"{data[n]['meta']['date']})"
+            for n in sources
+        )
+        + ". `workbench results check` fails when one of them is no longer current.\n"
+    )
+    first, _, rest = body.partition("\n")
+    return f"{head}{first}\n\n{made}{rest}"
+
+
+def _made_data() -> dict[str, Any]:
+    """Every spec's results JSON, by name."""
+    return {p.stem: json.loads(p.read_text()) for p in RESULTS.glob("*.json") if (SPECS / f"{p.stem}.toml").is_file()}
+
+
 def _historical(name: str) -> bool:
     doc = RESULTS / f"{name}.md"
     m = HEADER.search(doc.read_text()) if doc.is_file() else None
@@ -830,8 +882,15 @@ def render(names: list[str] | None = None) -> list[Path]:
     """Write each named document (default: every spec's but those marked historical, which keep
     their text until named or re-run) and the README's results block."""
     out = []
-    for name in names or [n for n in spec_names() if not _historical(n)]:
-        out.append(write_text_atomic(RESULTS / f"{name}.md", render_text(name)))
+    for name in names or [n for n in (*spec_names(), *gathered_names()) if not _historical(n)]:
+        try:
+            text = render_text(name)
+        except ResultsError as err:
+            if names:
+                raise
+            print(f"docs/results/{name}.md not rendered: {err}", file=sys.stderr)  # not run yet
+            continue
+        out.append(write_text_atomic(RESULTS / f"{name}.md", text))
     readme = README.read_text()
     try:
         block = readme_block()
@@ -850,8 +909,7 @@ def readme_block() -> str | None:
     template = SPECS / "README.md"
     if not template.is_file():
         return None
-    data = {p.stem: json.loads(p.read_text()) for p in RESULTS.glob("*.json") if (SPECS / f"{p.stem}.toml").is_file()}
-    return fill(template.read_text(), data, "docs/results/specs/README.md").strip()
+    return fill(template.read_text(), _made_data(), "docs/results/specs/README.md").strip()
 
 
 def _replace_block(readme: str, block: str) -> str:
@@ -890,6 +948,9 @@ def _check_document(doc: Path, rep: CheckReport) -> None:
     if m["kind"] == "historical":
         rep.historical.append(rel)
         return
+    if m["kind"] == "gathered":
+        _check_gathered(doc, text, rep)
+        return
     parts = dict(re.findall(r"(\w+)=(\S+)", m["rest"]))
     name = m["rest"].split()[0] if m["rest"].split() else ""
     if not (SPECS / f"{name}.toml").is_file():
@@ -910,6 +971,31 @@ def _check_document(doc: Path, rep: CheckReport) -> None:
         rep.problems.append(Finding(rel, problem))
     else:
         rep.current.append(rel)
+
+
+def _check_gathered(doc: Path, text: str, rep: CheckReport) -> None:
+    """A gathered document: what the JSON of the documents it quotes renders, each of them current."""
+    rel, name = _rel(doc), doc.stem
+    if name not in gathered_names():
+        rep.problems.append(
+            Finding(rel, f"marked gathered but docs/results/specs/{name}.md is not a gathered template")
+        )
+        return
+    stale = [n for n in quoted((SPECS / f"{name}.md").read_text()) if _doc_kind(n) != "current"]
+    try:
+        problem = (
+            f"quotes {', '.join(f'docs/results/{n}.md' for n in stale)}, which is not current"
+            if stale
+            else None
+            if _gathered_text(name) == text
+            else "differs from what the documents it quotes render: edit its template and run 'workbench results render'"
+        )
+    except ResultsError as err:
+        problem = str(err)
+    if problem is None:
+        rep.current.append(rel)
+    else:
+        rep.problems.append(Finding(rel, problem))
 
 
 def _inputs_problem(spec: Spec, parts: dict[str, str], rel: str, rep: CheckReport) -> str | None:
@@ -997,6 +1083,7 @@ __all__ = [
     "check",
     "equivalences",
     "fingerprint",
+    "gathered_names",
     "load_spec",
     "record_equivalence",
     "render",

@@ -23,7 +23,7 @@ from workbench.model.train import TrainOptions
 
 
 def test_dagger_improves_a_weak_clone_and_keeps_every_round(tmp_path: Path) -> None:
-    # The toy of docs/results/closed-loop.md: 12 kinematic expert runs (a weak clone: 8-11 of 30
+    # The toy of docs/results/closed-loop-selection.md: 12 kinematic expert runs (a weak clone: 8-11 of 30
     # held-out scenes), BP on the 14 inputs, 30 episodes a round, 20 selection scenes. Measured
     # for seeds 0 / 1 / 2 on 30 held-out scenes: round 0 10 / 8 / 11, the model DAgger hands out
     # after two rounds 18 / 19 / 14; round 2 on its own 18 / 5 / 9 (it is not reliably better:

@@ -134,6 +134,34 @@ def test_a_hand_edited_document_or_readme_block_fails(tree: Path) -> None:
     assert any("no '<!-- results" in p.problem for p in results.check().problems)
 
 
+def test_a_gathered_document_is_current_only_while_every_document_it_quotes_is(tree: Path) -> None:
+    """A template with no spec (``specs/NAME.md`` alone) gathers other documents' numbers; it is
+    rendered with them, fails when hand-edited or when one it quotes is no longer current, and
+    cannot be run."""
+    res, specs = tree / "docs" / "results", tree / "docs" / "results" / "specs"
+    (specs / "summary.md").write_text("# All of it\n\n{{ demo-doc.steps.s.rows[0][a] }} and {{ demo-doc.steps.s.count }}.\n")
+    results.render()
+    doc = res / "summary.md"
+    text = doc.read_text()
+    assert text.startswith("<!-- results: gathered summary from=demo-doc -->") and "1 and 1,234." in text
+    assert "`demo-doc.md` (commit abc" in text
+    rep = results.check()
+    assert rep.ok, rep.problems
+    assert str(doc) in rep.current
+    doc.write_text(text.replace("1,234", "1,235"))
+    assert any(p.document == str(doc) and "differs" in p.problem for p in results.check().problems)
+    results.render()
+    quoted = res / "demo-doc.md"
+    quoted.write_text("<!-- results: historical (another simulator) -->\n" + quoted.read_text().split("\n", 1)[1])
+    problems = [p for p in results.check().problems if p.document == str(doc)]
+    assert problems and "demo-doc.md, which is not current" in problems[0].problem
+    with pytest.raises(results.ResultsError, match="gathered from other documents"):
+        results.load_spec("summary")
+    (specs / "summary.md").write_text("# x\n\n{{ not-made.steps.s.count }}\n")
+    with pytest.raises(results.ResultsError, match="not-made, which has no JSON"):
+        results.render(["summary"])
+
+
 def test_the_fingerprint_follows_the_simulator_config() -> None:
     base = results.fingerprint(Config())
     from workbench.core.config import config_from_dict  # noqa: PLC0415
