@@ -71,7 +71,9 @@ SIMULATOR_CODE = (
 )
 CONFIG_SECTIONS = ("vehicle", "drive", "motor", "soil", "sensors", "stability", "expert")
 HEADER = re.compile(r"<!-- results: (?P<kind>current|historical|gathered)(?P<rest>[^>]*)-->")
-PLACEHOLDER = re.compile(r"\{\{\s*(?P<path>(?:[\w.\-]|\[[^\]]*\])+)\s*(?::(?P<fmt>[^|}]+))?\s*(?:\|\s*(?P<filter>[^}]+))?\}\}")
+PLACEHOLDER = re.compile(
+    r"\{\{\s*(?P<path>(?:[\w.\-]|\[[^\]]*\])+)\s*(?::(?P<fmt>[^|}]+))?\s*(?:\|\s*(?P<filter>[^}]+))?\}\}"
+)
 
 
 class ResultsError(WorkbenchError):

@@ -139,7 +139,9 @@ def test_a_gathered_document_is_current_only_while_every_document_it_quotes_is(t
     rendered with them, fails when hand-edited or when one it quotes is no longer current, and
     cannot be run."""
     res, specs = tree / "docs" / "results", tree / "docs" / "results" / "specs"
-    (specs / "summary.md").write_text("# All of it\n\n{{ demo-doc.steps.s.rows[0][a] }} and {{ demo-doc.steps.s.count }}.\n")
+    (specs / "summary.md").write_text(
+        "# All of it\n\n{{ demo-doc.steps.s.rows[0][a] }} and {{ demo-doc.steps.s.count }}.\n"
+    )
     results.render()
     doc = res / "summary.md"
     text = doc.read_text()
