@@ -1,3 +1,39 @@
-"""Tracked-Vehicle Stability Workbench: log, simulate, analyse and learn stable obstacle avoidance."""
+"""Tracked-Vehicle Stability Workbench: log, simulate, analyse and learn stable obstacle avoidance.
+
+Importing it pins the math kernels numpy and torch pick by the CPU to the AVX2 level (x86-64-v3),
+before either is loaded: their AVX-512 kernels (sin, cos, exp, matrix products) differ from the
+AVX2 ones in the last bits, a simulated run's contacts amplify that into another run, and the
+results of ``docs/results/`` would then depend on the machine (docs/decisions.md 43). Set
+``WORKBENCH_NATIVE_SIMD=1`` (or ``NPY_DISABLE_CPU_FEATURES`` yourself) to keep the CPU's own.
+"""
+
+import os as _os
+import sys as _sys
 
 __version__ = "0.1.0"
+
+NATIVE_SIMD_ENV = "WORKBENCH_NATIVE_SIMD"
+SIMD_PIN = {
+    # numpy's dispatch targets above x86-64-v3: numpy >= 2.4's names, then the older ones
+    "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR AVX512F AVX512CD AVX512_SKX AVX512_CLX AVX512_CNL "
+    "AVX512_KNL AVX512_KNM",
+    "ATEN_CPU_CAPABILITY": "avx2",  # torch's own kernels
+    "MKL_CBWR": "AVX2",  # MKL's matrix products: the AVX2 code path on every CPU that has it
+    "DNNL_MAX_CPU_ISA": "AVX2",  # oneDNN (torch's recurrent and convolution kernels)
+}
+if not _os.environ.get(NATIVE_SIMD_ENV):
+    for _key, _value in SIMD_PIN.items():
+        _os.environ.setdefault(_key, _value)
+
+
+def simd_pinned() -> bool:
+    """Whether numpy runs with the kernels of the pin (False where numpy was loaded before this
+    package, or ``WORKBENCH_NATIVE_SIMD`` is set, on a CPU with AVX-512)."""
+    if "numpy" not in _sys.modules:
+        return not _os.environ.get(NATIVE_SIMD_ENV)
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__  # noqa: PLC0415
+    except ImportError:  # numpy 1.x
+        from numpy.core._multiarray_umath import __cpu_features__  # type: ignore[no-redef]  # noqa: PLC0415
+    off = SIMD_PIN["NPY_DISABLE_CPU_FEATURES"].split()
+    return not any(__cpu_features__.get(k) for k in off if k in ("X86_V4", "AVX512_SKX", "AVX512_ICL", "AVX512_SPR"))

@@ -44,6 +44,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
+from workbench import simd_pinned
 from workbench.core.config import Config, load_config
 from workbench.core.errors import WorkbenchError
 from workbench.core.files import read_toml, sha256_of, write_text_atomic
@@ -640,7 +641,11 @@ def _commit() -> str:
 
 
 def _machine() -> str:
-    return f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}"
+    kernels = "numpy/torch kernels pinned at AVX2" if simd_pinned() else "the CPU's own numpy/torch kernels"
+    return (
+        f"{platform.machine()}, {os.cpu_count()} cores, {platform.system()}, Python {platform.python_version()}, "
+        + kernels
+    )
 
 
 def _argv(step: Step, spec: Spec, work: Path, workers: int, executor: str, address: str | None) -> list[str]:

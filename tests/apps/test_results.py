@@ -109,8 +109,10 @@ def test_another_fingerprint_with_the_same_behaviour_stays_current(tree: Path, m
 def test_the_recorded_behaviour_digest_is_what_todays_simulator_does() -> None:
     """docs/results/equivalence.json cannot claim what the code does not do: today's fingerprint,
     where it is recorded, has the digest today's runs give."""
+    import workbench  # noqa: PLC0415
     from workbench.behaviour import behaviour_digest  # noqa: PLC0415
 
+    assert workbench.simd_pinned(), "numpy was loaded before workbench pinned its kernels (workbench/__init__.py)"
     known = results.equivalences()
     today = results.fingerprint(Config())
     if today not in known:

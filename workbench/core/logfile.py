@@ -425,12 +425,14 @@ class LogWriter:
         lt = np.concatenate([b.log_time for _, b in batches])
         lengths = np.concatenate([b.lengths for _, b in batches])
         chan = np.concatenate([np.full(b.log_time.size, ch.id, dtype=np.uint16) for ch, b in batches])
-        # every batch's records in one buffer; a message is (start, length) in it
-        records = batches[0][1].records if len(batches) == 1 else np.concatenate([b.records for _, b in batches])
+        # a message is (its batch's buffer, start, length): the buffers are not joined (a copy of
+        # every record buffered)
+        bufs = [b.records for _, b in batches]
+        which = np.concatenate([np.full(b.log_time.size, i, dtype=np.int64) for i, (_, b) in enumerate(batches)])
+        starts = np.concatenate([np.cumsum(b.lengths) - b.lengths for _, b in batches])
         del batches
-        starts = np.cumsum(lengths) - lengths
         order = np.argsort(lt, kind="stable")
-        lt, lengths, chan, starts = lt[order], lengths[order], chan[order], starts[order]
+        lt, lengths, chan, starts, which = lt[order], lengths[order], chan[order], starts[order], which[order]
         total = int(lt.size)
         o.span = (
             (int(lt[0]), int(lt[-1]))
@@ -447,7 +449,7 @@ class LogWriter:
         def squashed(group: list[tuple[int, int]]) -> list[tuple[Any, tuple[bytes, int]]]:
             out = []
             for a, b in group:
-                data = _messages_of(records, starts[a:b], lengths[a:b])
+                data = _messages_across(bufs, which[a:b], starts[a:b], lengths[a:b])
                 out.append((data, squash(self._compression, data, self._level)))
             return out
 
@@ -517,6 +519,24 @@ def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -
     run_end = ends[np.concatenate((cut - 1, [starts.size - 1]))].tolist()
     view = memoryview(records.data)
     return b"".join([view[a:b] for a, b in zip(run_start, run_end, strict=True)])
+
+
+def _messages_across(bufs: list[np.ndarray], which: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> Any:
+    """``_messages_of`` where message i lies in ``bufs[which[i]]``: each run of messages back to
+    back in one buffer is one slice."""
+    if bool((which == which[0]).all()):
+        return _messages_of(bufs[int(which[0])], starts, lengths)
+    ends = starts + lengths
+    cut = np.flatnonzero((starts[1:] != ends[:-1]) | (which[1:] != which[:-1])) + 1
+    first = np.concatenate(([0], cut))
+    last = np.concatenate((cut - 1, [starts.size - 1]))
+    views = [memoryview(b.data) for b in bufs]
+    return b"".join(
+        [
+            views[w][a:e]
+            for w, a, e in zip(which[first].tolist(), starts[first].tolist(), ends[last].tolist(), strict=True)
+        ]
+    )
 
 
 def build_chunk(
@@ -1138,13 +1158,20 @@ class LogReader:
     def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
         encoding)."""
-        lt, groups = self.payloads(topic)
-        out: list[bytes] = [b""] * lt.size
-        for idx, blocks in groups:
-            rows = [r for b in blocks for r in b]
-            for i, r in zip(idx.tolist(), rows, strict=True):
-                out[i] = r.tobytes()
-        return lt, out
+        times: list[np.ndarray] = []
+        out: list[bytes] = []
+        for lt, groups in self._batches(topic, None, None, READ_BATCH_BYTES):  # memory: the bytes and one batch
+            part: list[bytes] = [b""] * lt.size
+            for parts in groups.values():
+                for base, rows in parts:
+                    part[base : base + rows.shape[0]] = [r.tobytes() for r in rows]
+            times.append(lt)
+            out += part
+        lt_all = np.concatenate(times) if len(times) != 1 else times[0]
+        order = np.argsort(lt_all, kind="stable")
+        if bool((order == np.arange(order.size)).all()):
+            return lt_all, out
+        return lt_all[order], [out[i] for i in order.tolist()]
 
     def read_columns(
         self,
