@@ -1053,7 +1053,8 @@ def _check_readme(rep: CheckReport) -> None:
         rep.problems.append(
             Finding("README.md", "its results block is not what the current JSON renders: 'workbench results render'")
         )
-    stale = [n for n in re.findall(r"docs/results/([\w\-]+)\.md", readme[a:b]) if _doc_kind(n) != "current"]
+    quoted_docs = re.findall(r"docs/results/([\w\-]+)\.md", readme[a:b])
+    stale = [n for n in quoted_docs if _doc_kind(n) not in ("current", "gathered")]
     for n in sorted(set(stale)):
         rep.problems.append(Finding("README.md", f"its results block quotes docs/results/{n}.md, which is not current"))
 

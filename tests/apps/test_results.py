@@ -152,6 +152,11 @@ def test_a_gathered_document_is_current_only_while_every_document_it_quotes_is(t
     rep = results.check()
     assert rep.ok, rep.problems
     assert str(doc) in rep.current
+    (specs / "README.md").write_text(
+        "{{ demo-doc.steps.s.count }} (docs/results/demo-doc.md, docs/results/summary.md)\n"
+    )
+    results.render()
+    assert results.check().ok, results.check().problems  # the README may point at a gathered document
     doc.write_text(text.replace("1,234", "1,235"))
     assert any(p.document == str(doc) and "differs" in p.problem for p in results.check().problems)
     results.render()
@@ -164,6 +169,17 @@ def test_a_gathered_document_is_current_only_while_every_document_it_quotes_is(t
     (specs / "summary.md").write_text("# x\n\n{{ not-made.steps.s.count }}\n")
     with pytest.raises(results.ResultsError, match="not-made, which has no JSON"):
         results.render(["summary"])
+
+
+def test_the_closed_loop_documents_score_the_same_expert_on_the_test_set() -> None:
+    """closed-loop.md puts every model beside one expert row: each test-set document scored the
+    expert on the same scenes with the same simulator, so every one of them has the same row."""
+    docs = sorted((ROOT / "docs" / "results").glob("closed-loop-test*.json"))
+    rows = {p.stem: [json.loads(p.read_text())[k]["table"][1] for k in ("paper", "hard")] for p in docs}
+    assert len(rows) >= 3, rows
+    first = next(iter(rows.values()))
+    assert all(r[0]["driver"] == "expert" for r in rows.values())
+    assert all(r == first for r in rows.values()), rows
 
 
 def test_the_fingerprint_follows_the_simulator_config() -> None:
