@@ -35,5 +35,5 @@ def simd_pinned() -> bool:
         from numpy._core._multiarray_umath import __cpu_features__  # noqa: PLC0415
     except ImportError:  # numpy 1.x
         from numpy.core._multiarray_umath import __cpu_features__  # type: ignore[no-redef]  # noqa: PLC0415
-    off = SIMD_PIN["NPY_DISABLE_CPU_FEATURES"].split()
-    return not any(__cpu_features__.get(k) for k in off if k in ("X86_V4", "AVX512_SKX", "AVX512_ICL", "AVX512_SPR"))
+    # the dispatch targets the pin turns off (numpy >= 2.4: X86_V4 and on; before: AVX512_SKX and on)
+    return not any(__cpu_features__.get(k) for k in ("X86_V4", "AVX512_SKX", "AVX512_ICL", "AVX512_SPR"))

@@ -989,16 +989,15 @@ def _check_gathered(doc: Path, text: str, rep: CheckReport) -> None:
         )
         return
     stale = [n for n in quoted((SPECS / f"{name}.md").read_text()) if _doc_kind(n) != "current"]
-    try:
-        problem = (
-            f"quotes {', '.join(f'docs/results/{n}.md' for n in stale)}, which is not current"
-            if stale
-            else None
-            if _gathered_text(name) == text
-            else "differs from what the documents it quotes render: edit its template and run 'workbench results render'"
-        )
-    except ResultsError as err:
-        problem = str(err)
+    problem = None
+    if stale:
+        problem = f"quotes {', '.join(f'docs/results/{n}.md' for n in stale)}, which is not current"
+    else:
+        try:
+            if _gathered_text(name) != text:
+                problem = "differs from what the documents it quotes render: edit its template and run 'workbench results render'"
+        except ResultsError as err:
+            problem = str(err)
     if problem is None:
         rep.current.append(rel)
     else:

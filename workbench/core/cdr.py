@@ -601,10 +601,10 @@ class Target:
                 width = item.itemsize * int(np.prod(leaf.shape, dtype=np.int64))
                 target[at : at + m] = rows[:, leaf.offset : leaf.offset + width].view(item).reshape(m, *leaf.shape)
 
-    def columns(self, n: int | None = None) -> dict[str, np.ndarray]:
-        """The columns, in the message's order (the first ``n`` rows where given)."""
-        n = self.n if n is None else n
-        floats = {name: run.out[j, :n] for run in self.runs for j, name in enumerate(run.names)}
+    def columns(self) -> dict[str, np.ndarray]:
+        """The columns, in the message's order."""
+        n = self.n
+        floats = {name: run.out[j] for run in self.runs for j, name in enumerate(run.names)}
         cols: dict[str, np.ndarray] = {}
         for leaf in self.leaves:
             if leaf.name in floats:
@@ -617,7 +617,7 @@ class Target:
                 arr[:] = [self.layout.strings[leaf.name]] * n
                 cols[leaf.name] = arr
             else:
-                cols[leaf.name] = self.others[leaf.name][:n]
+                cols[leaf.name] = self.others[leaf.name]
         return cols
 
 

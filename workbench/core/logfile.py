@@ -508,26 +508,18 @@ def squash(compression: str, data: Any, level: int) -> tuple[bytes, int]:
 def _messages_of(records: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> Any:
     """The messages at ``starts`` (with ``lengths``) of ``records``, back to back: a view where
     they lie in order already (one topic, or topics written in time order), else one gather."""
-    s0 = int(starts[0])
-    total = int(lengths.sum())
-    if starts.size == 1 or bool((starts[1:] == starts[:-1] + lengths[:-1]).all()):
-        return records[s0 : s0 + total].data
-    # runs of records that lie back to back (one topic between two of another's) are one slice each
-    ends = starts + lengths
-    cut = np.flatnonzero(starts[1:] != ends[:-1]) + 1
-    run_start = starts[np.concatenate(([0], cut))].tolist()
-    run_end = ends[np.concatenate((cut - 1, [starts.size - 1]))].tolist()
-    view = memoryview(records.data)
-    return b"".join([view[a:b] for a, b in zip(run_start, run_end, strict=True)])
+    return _messages_across([records], np.zeros(starts.size, dtype=np.int64), starts, lengths)
 
 
 def _messages_across(bufs: list[np.ndarray], which: np.ndarray, starts: np.ndarray, lengths: np.ndarray) -> Any:
-    """``_messages_of`` where message i lies in ``bufs[which[i]]``: each run of messages back to
-    back in one buffer is one slice."""
-    if bool((which == which[0]).all()):
-        return _messages_of(bufs[int(which[0])], starts, lengths)
+    """``_messages_of`` where message i lies in ``bufs[which[i]]``: a view where they lie in order
+    in one buffer, else each run of messages back to back in one buffer is one slice (one topic
+    between two of another's, a batch after another) and the slices are joined."""
     ends = starts + lengths
     cut = np.flatnonzero((starts[1:] != ends[:-1]) | (which[1:] != which[:-1])) + 1
+    if not cut.size:
+        s0 = int(starts[0])
+        return bufs[int(which[0])][s0 : s0 + int(lengths.sum())].data
     first = np.concatenate(([0], cut))
     last = np.concatenate((cut - 1, [starts.size - 1]))
     views = [memoryview(b.data) for b in bufs]
@@ -1139,22 +1131,6 @@ class LogReader:
                     n += lt.size
             yield (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
 
-    def payloads(
-        self, topic: str, start: int | None = None, end: int | None = None
-    ) -> tuple[np.ndarray, list[tuple[np.ndarray, list[np.ndarray]]]]:
-        """Sorted log times and payload groups [(positions in those times, blocks of rows (m, size))]."""
-        all_t, groups = next(self._batches(topic, start, end, None))
-        order = np.argsort(all_t, kind="stable")
-        sorted_already = bool((order == np.arange(order.size)).all())
-        rank = order if sorted_already else np.empty_like(order)
-        if not sorted_already:
-            rank[order] = np.arange(order.size)
-        merged = []
-        for parts in groups.values():
-            idx = np.concatenate([base + np.arange(rows.shape[0]) for base, rows in parts])
-            merged.append((rank[idx], [p[1] for p in parts]))
-        return all_t[order], merged
-
     def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
         encoding)."""
@@ -1239,10 +1215,8 @@ class LogReader:
                 continue
             if len(groups) != 1 or at + lt.size > count:
                 return None
-            ((_, parts),) = groups.items()
+            ((_, parts),) = groups.items()  # one size: its blocks are the batch's messages in order
             blocks = [rows for _, rows in parts]
-            if [base for base, _ in parts] != np.cumsum([0] + [b.shape[0] for b in blocks[:-1]]).tolist():
-                return None  # the batch's messages of this size are not in its order
             try:
                 layout = cdr.block_layout(msgtype, blocks)
             except cdr.CdrError:
