@@ -68,6 +68,7 @@ def imu_data(n: int) -> tuple[np.ndarray, dict[str, Any]]:
 
 
 def ours_write(path: Path, t: np.ndarray, cols: dict[str, np.ndarray]) -> float:
+    path.unlink(missing_ok=True)  # every writer writes a new file (not the filesystem freeing the last one)
     start = time.perf_counter()
     with LogWriter(path) as w:
         w.write_columns("/imu", t, cols)
@@ -82,6 +83,7 @@ def ours_read(path: Path) -> tuple[float, pl.DataFrame]:
 
 
 def peer_write(path: Path, t: np.ndarray, cols: dict[str, np.ndarray]) -> float:
+    path.unlink(missing_ok=True)
     start = time.perf_counter()
     with open(path, "wb") as f:
         w = Ros2Writer(f)
@@ -121,6 +123,7 @@ def fast_write(path: Path, t: np.ndarray, cols: dict[str, np.ndarray]) -> float:
     from mcap_ros2_support_fast import ROS2EncoderFactory  # noqa: PLC0415
     from small_mcap import McapWriter  # noqa: PLC0415
 
+    path.unlink(missing_ok=True)
     start = time.perf_counter()
     with open(path, "wb") as f:
         w = McapWriter(f, encoder_factory=ROS2EncoderFactory())

@@ -339,3 +339,43 @@ def test_a_topic_decoded_straight_into_its_columns_equals_the_joined_batches(
         for t in topics:
             for i, fields in enumerate(subsets):
                 assert _equal_columns(direct[t, i], r.read_columns(t, fields=fields)), (t, fields)
+
+
+def test_the_threaded_direct_read_places_every_chunk_and_falls_back_on_a_second_layout(tmp_path: Path) -> None:
+    """Many small chunks, decoded on threads into the rows their message indexes give, come out
+    as the batched read gives them, in log-time order although written out of order across
+    flushes; a topic whose frame id changes part way is not read directly and still reads right."""
+    n = 3000
+    t = np.arange(n, dtype=np.int64) * 1_000_000 + 10**15
+    rng = np.random.default_rng(3)
+    cols = {"linear_acceleration.x": rng.normal(size=n), "angular_velocity.z": rng.normal(size=n), "header.stamp": t}
+    path = tmp_path / "many.mcap"
+    with LogWriter(path, chunk_size=4096, max_buffer_bytes=64 * 1024) as w:
+        w.write_columns("/imu", t[n // 2 :], {k: v[n // 2 :] for k, v in cols.items()})
+        w.write_columns("/imu", t[: n // 2], {k: v[: n // 2] for k, v in cols.items()})
+    with LogReader(path) as r:
+        info = r.topics()["/imu"]
+        assert len(r.index.summary.chunk_indexes) > 4 * logfile.CHUNKS_PER_TASK
+        assert r._read_direct("/imu", info.msgtype, info.count, None) is not None
+        direct = r.read_columns("/imu")
+    assert np.array_equal(direct["log_time"], t)
+    assert np.array_equal(direct["linear_acceleration.x"], cols["linear_acceleration.x"])
+    with LogReader(path) as r:
+        r_batched = logfile.LogReader._read_direct
+        try:
+            logfile.LogReader._read_direct = lambda *a: None  # type: ignore[method-assign]
+            batched = r.read_columns("/imu")
+        finally:
+            logfile.LogReader._read_direct = r_batched  # type: ignore[method-assign]
+    assert _equal_columns(direct, batched)
+
+    two = tmp_path / "two-frames.mcap"
+    with LogWriter(two, chunk_size=4096) as w:
+        w.write_columns("/imu", t[: n // 2], {**{k: v[: n // 2] for k, v in cols.items()}, "header.frame_id": "imu_a"})
+        w.write_columns("/imu", t[n // 2 :], {**{k: v[n // 2 :] for k, v in cols.items()}, "header.frame_id": "imu_b"})
+    with LogReader(two) as r:
+        info = r.topics()["/imu"]
+        assert r._read_direct("/imu", info.msgtype, info.count, None) is None
+        got = r.read_columns("/imu", fields=["header.frame_id", "linear_acceleration.x"])
+    assert [str(x) for x in got["header.frame_id"]] == ["imu_a"] * (n // 2) + ["imu_b"] * (n - n // 2)
+    assert np.array_equal(got["linear_acceleration.x"], cols["linear_acceleration.x"])

@@ -441,13 +441,11 @@ class Layout:
         offsets = [o + lead for o in offsets]
         return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": lead + self.size})
 
-    def matches(self, rows: np.ndarray) -> bool:
-        """True when every row of ``rows`` (n, size) uint8 shares the invariant bytes of row 0."""
-        for off, length in self.invariant:
-            block = rows[:, off : off + length]
-            if not (block == block[0]).all():
-                return False
-        return True
+    def matches(self, rows: np.ndarray, first: np.ndarray | None = None) -> bool:
+        """True when every row of ``rows`` (n, size) uint8 shares the invariant bytes of ``first``
+        (a row of this layout; default: row 0)."""
+        ref = rows[0] if first is None else first
+        return all(bool((rows[:, o : o + n] == ref[o : o + n]).all()) for o, n in self.invariant)
 
 
 def layout_of(msgtype: str, data: bytes, ros1: bool = False) -> Layout:
@@ -634,7 +632,7 @@ def _columns_from_blocks(layout: Layout, blocks: list[np.ndarray]) -> dict[str, 
 def block_layout(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) -> Layout | None:
     """The layout every row of ``blocks`` shares (that of the first row), else None."""
     layout = layout_of(msgtype, blocks[0][0].tobytes(), ros1)
-    if layout.size == blocks[0].shape[1] and all(layout.matches(b) for b in blocks):
+    if layout.size == blocks[0].shape[1] and all(layout.matches(b, blocks[0][0]) for b in blocks):
         return layout
     return None
 

@@ -247,11 +247,24 @@ class LogWriter:
             columns = dict(columns)
             publish = np.asarray(columns.pop("publish_time"), dtype=np.int64)
         columns = self._with_frame(topic, columns)
-        for a in range(0, n, WRITE_SLICE_ROWS):  # a long log's topic is encoded a slice at a time
+
+        def encoded(a: int) -> np.ndarray | list[bytes]:
             b = min(n, a + WRITE_SLICE_ROWS)
             part = columns if (a, b) == (0, n) else {k: v[a:b] if cdr.per_row(v, n) else v for k, v in columns.items()}
-            payload = cdr.encode_columns(ch.msgtype, b - a, part, lead=MESSAGE_PREFIX)
-            self._add_batch(ch, lt[a:b], payload, None if publish is None else publish[a:b])
+            return cdr.encode_columns(ch.msgtype, b - a, part, lead=MESSAGE_PREFIX)
+
+        # A long log's topic is encoded a slice at a time, the slices on a few threads (numpy's
+        # copies release the GIL), at most a few slices ahead of the one being buffered.
+        starts = list(range(0, n, WRITE_SLICE_ROWS))
+        with contextlib.ExitStack() as stack:
+            if len(starts) > 1:
+                pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
+                slices: Iterator[np.ndarray | list[bytes]] = _ahead(pool, encoded, starts, IO_THREADS)
+            else:
+                slices = map(encoded, starts)
+            for a, payload in zip(starts, slices, strict=True):
+                b = min(n, a + WRITE_SLICE_ROWS)
+                self._add_batch(ch, lt[a:b], payload, None if publish is None else publish[a:b])
 
     @staticmethod
     def _with_frame(topic: str, columns: dict[str, Any]) -> dict[str, Any]:
@@ -1097,39 +1110,61 @@ class LogReader:
             return out
 
         loose = self._loose(info.channel_id)
-        for k, batch in enumerate(batches):
-            # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads,
-            # in groups (a task per small chunk costs more than it saves).
-            tasks = [batch[i : i + CHUNKS_PER_TASK] for i in range(0, len(batch), CHUNKS_PER_TASK)]
+        # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads, in
+        # groups (a task per small chunk costs more than it saves), a few groups ahead of the
+        # batch being decoded, so that decompression and decoding overlap.
+        tasks = [batch[i : i + CHUNKS_PER_TASK] for batch in batches for i in range(0, len(batch), CHUNKS_PER_TASK)]
+        with contextlib.ExitStack() as stack:
             if len(tasks) > 1:
-                with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
-                    loaded = [x for part in pool.map(load, tasks) for x in part]
+                pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
+                done = itertools.chain.from_iterable(_ahead(pool, load, tasks, 2 * IO_THREADS))
             else:
-                loaded = load(batch)
-            sources = [
-                (f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
-                for ci, (records, offs) in zip(batch, loaded, strict=True)
-                if offs.size
-            ]
-            del loaded
-            if loose is not None and k == len(batches) - 1:
-                sources.append((f"{self.path}: data section", loose[0], loose[1]))
-            times: list[np.ndarray] = []
-            groups: dict[int, list[tuple[int, np.ndarray]]] = {}
-            n = 0
-            for where, records, offs in sources:
-                for size, sel, lt, rows in _gather(records, offs, info.channel_id, where):
-                    keep = np.ones(lt.size, dtype=bool)
-                    if start is not None:
-                        keep &= lt >= start
-                    if end is not None:
-                        keep &= lt < end
-                    if not keep.all():
-                        sel, lt, rows = sel[keep], lt[keep], rows[keep]
-                    groups.setdefault(size, []).append((n, rows))
-                    times.append(lt)
-                    n += lt.size
-            yield (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
+                done = itertools.chain.from_iterable(map(load, tasks))
+            for k, batch in enumerate(batches):
+                yield self._batch_messages(
+                    info.channel_id,
+                    batch,
+                    list(itertools.islice(done, len(batch))),
+                    start,
+                    end,
+                    loose if k == len(batches) - 1 else None,
+                )
+
+    def _batch_messages(
+        self,
+        channel_id: int,
+        batch: list[ChunkIndex],
+        loaded: list[tuple[bytes, np.ndarray]],
+        start: int | None,
+        end: int | None,
+        loose: tuple[bytes, np.ndarray] | None,
+    ) -> tuple[np.ndarray, dict[int, list[tuple[int, np.ndarray]]]]:
+        """One batch's log times and payload groups (see ``_batches``) from its chunks' records
+        and the data section's ``loose`` messages."""
+        sources = [
+            (f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
+            for ci, (records, offs) in zip(batch, loaded, strict=True)
+            if offs.size
+        ]
+        del loaded
+        if loose is not None:
+            sources.append((f"{self.path}: data section", loose[0], loose[1]))
+        times: list[np.ndarray] = []
+        groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+        n = 0
+        for where, records, offs in sources:
+            for size, sel, lt, rows in _gather(records, offs, channel_id, where):
+                keep = np.ones(lt.size, dtype=bool)
+                if start is not None:
+                    keep &= lt >= start
+                if end is not None:
+                    keep &= lt < end
+                if not keep.all():
+                    sel, lt, rows = sel[keep], lt[keep], rows[keep]
+                groups.setdefault(size, []).append((n, rows))
+                times.append(lt)
+                n += lt.size
+        return (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
 
     def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
@@ -1202,36 +1237,86 @@ class LogReader:
     def _read_direct(
         self, topic: str, msgtype: str, count: int, fields: Sequence[str] | None
     ) -> tuple[np.ndarray, dict[str, np.ndarray]] | None:
-        """Every message of ``topic`` decoded batch by batch straight into columns of its
-        ``count`` rows (``cdr.Target``: no join of the batches' columns, the cost of one more pass
-        over them); None where its messages are not all of one size and one layout, or not
-        ``count`` (the caller decodes the batches and joins them)."""
-        target: cdr.Target | None = None
-        times: list[np.ndarray] = []
-        at = 0
-        for lt, groups in self._batches(topic, None, None, READ_BATCH_BYTES):
-            self._know(topic, msgtype, groups)
-            if not lt.size:
-                continue
-            if len(groups) != 1 or at + lt.size > count:
-                return None
-            ((_, parts),) = groups.items()  # one size: its blocks are the batch's messages in order
-            blocks = [rows for _, rows in parts]
-            try:
-                layout = cdr.block_layout(msgtype, blocks)
-            except cdr.CdrError:
-                return None
-            if layout is None or (target is not None and layout != target.layout):
-                return None
-            if target is None:
-                target = cdr.Target.of(layout, count, None if fields is None else (lambda k: in_fields(k, fields)))
-            for rows in blocks:
-                target.fill(rows, at)
-                at += rows.shape[0]
-            times.append(lt)
-        if target is None or at != count:
+        """Every message of ``topic`` decoded chunk by chunk straight into columns of its
+        ``count`` rows (``cdr.Target``), on a few threads: each chunk's place in the columns comes
+        from its message index, so a thread decompresses, cuts and decodes its chunks into their
+        rows on its own (zstd, CRC-32 and numpy's copies release the GIL). None where that does
+        not hold: a chunk without a usable message index for the topic, messages outside chunks,
+        messages not all of one size and one layout, or not ``count`` of them (the caller decodes
+        in batches and joins them)."""
+        cid = self.topics()[topic].channel_id
+        if self._index.loose.get(cid):
             return None
-        return (np.concatenate(times) if len(times) > 1 else times[0]), target.columns()
+        chunks = sorted(
+            (
+                ci
+                for ci in self._index.summary.chunk_indexes
+                if cid in ci.message_index_offsets or not ci.message_index_offsets
+            ),
+            key=lambda c: (c.message_start_time, c.chunk_start_offset),
+        )
+        listed = [self._index_count(ci, cid) for ci in chunks]
+        sizes = [m for m in listed if m is not None]
+        if not chunks or len(sizes) != len(listed) or sum(sizes) != count:
+            return None
+        starts = np.cumsum([0, *sizes])
+        times = np.empty(count, dtype=np.int64)
+        state: dict[str, Any] = {}  # the layout, its first message's bytes and the target
+
+        class NotDirect(Exception):
+            pass
+
+        def decode(items: list[int]) -> None:
+            for k in items:
+                ci, at = chunks[k], int(starts[k])
+                where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
+                records = self._chunk_records(ci)
+                offs = self._offsets(ci, cid, records)
+                if offs.size != sizes[k]:
+                    raise NotDirect
+                if not offs.size:
+                    continue
+                groups = list(_gather(records, offs, cid, where))
+                if len(groups) != 1:  # messages of several sizes
+                    raise NotDirect
+                ((size, sel, lt, rows),) = groups
+                if "target" not in state:
+                    self._know(topic, msgtype, {size: [(0, rows)]})
+                    layout = cdr.block_layout(msgtype, [rows])
+                    if layout is None:
+                        raise NotDirect
+                    wanted = None if fields is None else (lambda name: in_fields(name, fields))
+                    state.update(layout=layout, first=rows[0].copy(), target=cdr.Target.of(layout, count, wanted))
+                layout, first = state["layout"], state["first"]
+                if size != layout.size or sel.size != lt.size or not layout.matches(rows, first):
+                    raise NotDirect
+                state["target"].fill(rows, at)
+                times[at : at + lt.size] = lt
+
+        tasks = [list(range(i, min(i + CHUNKS_PER_TASK, len(chunks)))) for i in range(0, len(chunks), CHUNKS_PER_TASK)]
+        try:
+            decode(tasks[0])  # the layout comes from the first chunk, before the threads start
+            if len(tasks) > 1:
+                with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
+                    for _ in _ahead(pool, decode, tasks[1:], 2 * IO_THREADS):
+                        pass
+        except (NotDirect, cdr.CdrError):
+            return None
+        if "target" not in state:
+            return None
+        return times, state["target"].columns()
+
+    def _index_count(self, ci: ChunkIndex, channel_id: int) -> int | None:
+        """How many messages of ``channel_id`` the chunk's message index lists (None: no usable
+        index)."""
+        off = ci.message_index_offsets.get(channel_id)
+        if off is None:
+            return None
+        head = os.pread(self._file.fileno(), 15, off)
+        if len(head) != 15 or head[0] != Op.MESSAGE_INDEX:
+            return None
+        _, _, got, blen = struct.unpack("<BQHI", head)
+        return blen // 16 if got == channel_id and blen % 16 == 0 and off + 15 + blen <= self._size else None
 
     def _decoded(
         self, topic: str, msgtype: str, n: int, groups: dict[int, list[tuple[int, np.ndarray]]]
