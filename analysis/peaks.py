@@ -18,8 +18,7 @@ from typing import Any
 import numpy as np
 
 from analysis.derived import with_derivatives
-from analysis.frames import topic_frame
-from analysis.stability import IMU_FIELDS, run_warnings, stability_series
+from analysis.stability import counted, dse_values, run_warnings, series_imu
 from workbench.core.config import TABLE_VI, Config, G, paper_axes
 from workbench.core.plausibility import MAX_REST_TILT_DEG
 from workbench.core.plots import pyplot, save_figure
@@ -91,10 +90,12 @@ def _signed_peak(v: np.ndarray) -> float:
 
 def peaks(path: str | Path, config: Config) -> Column:
     """Table VI's column for one run."""
-    frame, info = stability_series(path, config)
-    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
-    del frame  # a long log's series is large: the peaks below need the IMU's columns only
-    imu = with_derivatives(topic_frame(path, "/imu", fields=IMU_FIELDS), config.analysis, jerk=False)
+    imu, info = series_imu(path, config)
+    imu = with_derivatives(imu, config.analysis, jerk=False)
+    dse = dse_values(imu, config, info.slope_deg)  # a slice of rows at a time: no per-sample frame
+    info = counted(path, info, int((~np.isnan(dse)).sum()))
+    dse_max = float(np.nanmax(dse))
+    del dse
     vals = {
         "slope_deg": round(info.slope_deg, 2),
         "alpha_x": _signed_peak(imu["alpha_x"].to_numpy()),

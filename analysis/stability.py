@@ -5,6 +5,7 @@ DSE, with start, duration and peak)."""
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -157,8 +158,9 @@ class StabilitySummary:
         return {"run": out.pop("run"), **info, **out}
 
 
-def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, SeriesInfo]:
-    """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
+def series_imu(path: str | Path, config: Config) -> tuple[pl.DataFrame, SeriesInfo]:
+    """A run's /imu as its DSE needs it (the attitude dropped once the slope is had from it) and
+    what its DSE is computed from (``valid`` not counted yet: 0)."""
     imu = topic_frame(path, "/imu", fields=IMU_FIELDS)
     n_win, span_s = imu_window(imu["log_time"].to_numpy(), config.analysis)
     if imu.height < n_win:
@@ -167,16 +169,49 @@ def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, Se
         )
     slope, source = run_slope_deg(path, imu)
     imu = imu.drop(cs.starts_with("orientation."))  # the DSE has no use for attitude: a long log's columns go
-    frame = dse(imu, config, slope)
-    valid = int(frame["dse"].is_not_nan().sum())
+    return imu, SeriesInfo(float(slope), str(source), config.stability.slope_factor, 0, int(n_win), float(span_s))
+
+
+def counted(path: str | Path, info: SeriesInfo, valid: int) -> SeriesInfo:
+    """``info`` with its count of DSE samples, or an error where there is none."""
     if valid == 0:
         raise AnalysisError(
             f"{path}: no DSE sample can be computed: the /imu samples come in gap-free runs shorter than the "
-            f"{n_win}-sample differentiator (or hold no values)"
+            f"{info.window_samples}-sample differentiator (or hold no values)"
         )
-    return frame, SeriesInfo(
-        float(slope), str(source), config.stability.slope_factor, int(valid), int(n_win), float(span_s)
-    )
+    return replace(info, dse_samples=int(valid))
+
+
+def stability_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, SeriesInfo]:
+    """The DSE of a run per IMU sample in both slope-factor modes, and what it was computed from."""
+    imu, info = series_imu(path, config)
+    frame = dse(imu, config, info.slope_deg)
+    return frame, counted(path, info, int(frame["dse"].is_not_nan().sum()))
+
+
+EVENT_COLUMNS = ("log_time", *DSE_CHANNELS, "slope_deg", "dse", *LIMIT_FLAGS)  # what ``events`` reads
+
+
+def event_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[str, float], SeriesInfo]:
+    """``stability_series`` as ``stability_summary`` needs it, a slice of rows at a time: the
+    frame's ``EVENT_COLUMNS`` and the maxima of its ``dse``, ``dse_off`` and ``dse_literal``
+    (every value the one ``stability_series`` gives; the per-sample modes of a long log are never
+    all held at once)."""
+    imu, info = series_imu(path, config)
+    imu = with_derivatives(imu, config.analysis, jerk=False)  # once, over the whole run
+    maxima = dict.fromkeys(("dse", "dse_off", "dse_literal"), math.nan)
+    parts, valid = [], 0
+    for start in range(0, imu.height, DSE_SLICE_ROWS):
+        part = dse(imu.slice(start, DSE_SLICE_ROWS), config, info.slope_deg)
+        for k in maxima:
+            v = part[k].to_numpy()
+            v = v[~np.isnan(v)]
+            if v.size:
+                maxima[k] = float(v.max()) if math.isnan(maxima[k]) else max(maxima[k], float(v.max()))
+        valid += int(part["dse"].is_not_nan().sum())
+        parts.append(part.select(EVENT_COLUMNS))
+    del imu
+    return pl.concat(parts), maxima, counted(path, info, valid)
 
 
 def events(frame: pl.DataFrame) -> pl.DataFrame:
@@ -241,13 +276,11 @@ def stability_summary(path: str | Path, config: Config) -> StabilitySummary:
     the window cannot resolve it. ``sensitivity`` gives the DSE maximum at half and twice the
     window, and a warning says so when the verdict (above or below critical) depends on it.
     """
-    frame, info = stability_series(path, config)
+    frame, maxima, info = event_series(path, config)
     ev = events(frame)
     t = frame["log_time"].to_numpy()
     samples, duration_s = frame.height, (int(t[-1]) - int(t[0])) / 1e9 if t.size else 0.0
-    dse_max = float(np.nanmax(frame["dse"].to_numpy()))
-    dse_off_max = float(np.nanmax(frame["dse_off"].to_numpy()))
-    dse_literal_max = float(np.nanmax(frame["dse_literal"].to_numpy()))
+    dse_max, dse_off_max, dse_literal_max = maxima["dse"], maxima["dse_off"], maxima["dse_literal"]
     del frame, t  # a long log's series is large: the window sensitivity below makes its own
     logged = None
     try:

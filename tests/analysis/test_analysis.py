@@ -120,7 +120,7 @@ def test_topic_frames_are_cached_by_hash(sim_run: Path) -> None:
         topic_frame(sim_run, "/gps")
 
 
-def test_events_report_each_crossing(tmp_path: Path, config: Config) -> None:
+def test_events_report_each_crossing(tmp_path: Path, config: Config, monkeypatch: pytest.MonkeyPatch) -> None:
     n = 400
     t = np.arange(n, dtype=np.int64) * 10_000_000
     wz = np.zeros(n)
@@ -133,6 +133,29 @@ def test_events_report_each_crossing(tmp_path: Path, config: Config) -> None:
     assert yaw.height >= 1 and abs(yaw["peak"].max()) > config.stability.a_rx_max
     assert 0.9 < yaw["start_s"][0] < 1.1
     assert info.slope_source == "attitude" and info.slope_deg == pytest.approx(0.0)
+    import analysis.stability as stab  # noqa: PLC0415
+
+    monkeypatch.setattr(stab, "DSE_SLICE_ROWS", 53)  # the crossing at samples 100-110 straddles two slices
+    sliced, _, _ = stab.event_series(tmp_path / "r.mcap", config)
+    assert events(sliced).equals(ev)
+
+
+def test_the_summary_scores_a_run_in_slices_as_the_whole_series_does(
+    sim_run: Path, config: Config, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``event_series`` (what ``analyze stability`` and ``analyze peaks`` use, a slice of rows at
+    a time) gives the events, maxima and counts the whole per-sample series gives."""
+    import analysis.stability as stab  # noqa: PLC0415
+
+    frame, info = stability_series(sim_run, config)
+    monkeypatch.setattr(stab, "DSE_SLICE_ROWS", 97)
+    sliced, maxima, sinfo = stab.event_series(sim_run, config)
+    assert sinfo == info and sliced.height == frame.height > 3 * 97
+    assert sliced.columns == list(stab.EVENT_COLUMNS)
+    assert events(sliced).equals(events(frame))
+    for k in ("dse", "dse_off", "dse_literal"):
+        assert maxima[k] == float(np.nanmax(frame[k].to_numpy())), k
+    assert peaks(sim_run, config).values["DSE (max)"] == maxima["dse"]
 
 
 def test_table_vi_of_a_simulated_run(sim_run: Path, config: Config) -> None:
