@@ -23,6 +23,7 @@ import bisect
 import json
 import math
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,7 @@ from workbench.core.contract import (
 )
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogWriter
+from workbench.core.payloads import Payloads
 from workbench.core.plausibility import TopicSpan, span_warnings
 from workbench.core.rotations import matrix_from_rpy
 
@@ -191,7 +193,7 @@ class Stream:
     kind: str = "contract"  # contract | source
     time_base: str = ""
     stamp_offset_ns: int | None = None
-    payloads: list[bytes] | None = None  # the source's own encoded messages, one per row (written as they are)
+    payloads: Sequence[bytes] | None = None  # the source's own encoded messages, one per row (written as they are)
 
     @property
     def n(self) -> int:
@@ -207,7 +209,7 @@ class RawStream:
     schema: str  # ros2msg text, "" with msgtype ""
     log_time: np.ndarray
     publish_time: np.ndarray
-    payloads: list[bytes]
+    payloads: Sequence[bytes]  # Payloads where packed
     read: int
     source: str
     time_base: str = "receive time"
@@ -381,7 +383,7 @@ def order_screen(t: np.ndarray, same: Any = None) -> tuple[np.ndarray, list[tupl
     return keep, out
 
 
-def row_equality(columns: dict[str, Any], payloads: list[bytes] | None, derived: tuple[str, ...] = ()) -> Any:
+def row_equality(columns: dict[str, Any], payloads: Sequence[bytes] | None, derived: tuple[str, ...] = ()) -> Any:
     """``same(i, j)``: whether rows i and j of a stream hold the same content (every column but the
     log and publish times and those the ingest ``derived`` itself, by prefix, such as an estimated
     orientation; the encoded payloads where a stream has them)."""
@@ -491,12 +493,26 @@ def screen(src: Source) -> None:
         if not keep.all():
             st.columns = _select(st.columns, keep)
             if st.payloads is not None:
-                st.payloads = [p for p, k in zip(st.payloads, keep.tolist(), strict=True) if k]
+                st.payloads = kept_payloads(st.payloads, keep)
     for topic, raw in src.raw.items():
         keep = _time_checks(src, topic, raw.log_time, None, order=False)
         if not keep.all():
             raw.log_time, raw.publish_time = raw.log_time[keep], raw.publish_time[keep]
-            raw.payloads = [p for p, k in zip(raw.payloads, keep.tolist(), strict=True) if k]
+            raw.payloads = kept_payloads(raw.payloads, keep)
+
+
+def kept_payloads(payloads: Sequence[bytes], keep: np.ndarray) -> Sequence[bytes]:
+    """The payloads ``keep`` (a mask) selects."""
+    if isinstance(payloads, Payloads):
+        return payloads.take(keep)
+    return [p for p, k in zip(payloads, keep.tolist(), strict=True) if k]
+
+
+def joined_payloads(a: Sequence[bytes], b: Sequence[bytes]) -> Sequence[bytes]:
+    """``a`` then ``b`` (packed where either is)."""
+    if isinstance(a, Payloads) or isinstance(b, Payloads):
+        return Payloads.join([a, b])
+    return [*a, *b]
 
 
 # ============================================================================== the report
@@ -626,15 +642,15 @@ def join_sources(pieces: list[Source]) -> Source:
             have.columns = cols
             have.read += st.read
             if have.payloads is not None:
-                have.payloads = have.payloads + list(st.payloads or [])
+                have.payloads = joined_payloads(have.payloads, st.payloads or [])
         for topic, raw in src.raw.items():
             had = out.raw.get(topic)
             if had is None:
-                out.raw[topic] = RawStream(**{**raw.__dict__, "payloads": list(raw.payloads)})
+                out.raw[topic] = RawStream(**{**raw.__dict__, "payloads": raw.payloads})
                 continue
             had.log_time = np.concatenate([had.log_time, raw.log_time])
             had.publish_time = np.concatenate([had.publish_time, raw.publish_time])
-            had.payloads = had.payloads + raw.payloads
+            had.payloads = joined_payloads(had.payloads, raw.payloads)
             had.read += raw.read
         out.quarantine += src.quarantine
         out.notes += [n for n in src.notes if n not in out.notes]

@@ -21,7 +21,7 @@ from __future__ import annotations
 import sqlite3
 import struct
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from operator import itemgetter
 from pathlib import Path
@@ -38,6 +38,7 @@ from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.doctor import doctor, recover
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogReader
+from workbench.core.payloads import Payloads
 
 NAME = "rosbag"
 ROS1_MAGIC = b"#ROSBAG V2.0"
@@ -66,7 +67,7 @@ class BagTopic:
     msgtype: str  # pkg/msg/Name
     known: bool  # a definition is registered with workbench.core.cdr
     receive: np.ndarray
-    payloads: list[bytes]
+    payloads: Sequence[bytes]  # Payloads where packed
     read: int  # messages the bag holds for the topic (what its framing walk counted)
     reason: str = ""
     metadata: dict[str, str] = field(default_factory=dict)
@@ -102,14 +103,15 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
             known, reason = False, f"its ROS 1 definition does not parse ({err})"
         if not known and not reason:
             reason = f"no usable definition of {conn.msgtype} in the bag"
-        payloads: list[bytes] = []
+        payloads: Sequence[bytes] = []
         keep = np.ones(t.size, dtype=bool)
         if known:
             payloads, bad = _ros1_to_cdr(conn.msgtype, raws)
             for i in bad:
                 keep[i] = False
                 src.reject(src.source_topic(topic), f"t={t[i]}", f"does not decode as ROS 1 {conn.msgtype}")
-            payloads = [p for p, k in zip(payloads, keep.tolist(), strict=True) if k]
+            if not keep.all():
+                payloads = _subset(payloads, np.flatnonzero(keep).tolist())
         else:
             payloads = raws
         bt = BagTopic(topic, conn.msgtype, known, t[keep], payloads, len(raws), reason, {"md5sum": conn.md5})
@@ -131,10 +133,13 @@ def _in_time_order(items: list[tuple[int, bytes]]) -> tuple[np.ndarray, list[byt
     return t, raws
 
 
-def by_size(payloads: list[bytes]) -> list[tuple[int, list[int] | None]]:
+def by_size(payloads: Sequence[bytes]) -> list[tuple[int, list[int] | None]]:
     """The payloads' indices grouped by length: (size, indices), indices None when every
     payload has that one size."""
-    lens = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
+    if isinstance(payloads, Payloads):
+        lens = payloads.sizes()
+    else:
+        lens = np.fromiter(map(len, payloads), dtype=np.int64, count=len(payloads))
     if lens.size == 0:
         return []
     if bool((lens == lens[0]).all()):
@@ -151,9 +156,16 @@ def split_rows(rows: np.ndarray) -> list[bytes]:
     return [buf[i : i + size] for i in range(0, len(buf), size)]
 
 
-def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[list[bytes], list[int]]:
+def _subset(payloads: Sequence[bytes], idx: list[int]) -> Sequence[bytes]:
+    return (
+        payloads.take(np.asarray(idx, dtype=np.int64)) if isinstance(payloads, Payloads) else [payloads[i] for i in idx]
+    )
+
+
+def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[Sequence[bytes], list[int]]:
     """CDR payloads of ROS 1 messages (grouped by size, each group in one numpy pass where the
-    messages share a layout); indices of the messages that do not decode."""
+    messages share a layout; packed where every message converts in one); indices of the
+    messages that do not decode."""
     out: list[bytes] = [b""] * len(raws)
     bad: list[int] = []
     for size, group in by_size(raws):
@@ -163,6 +175,8 @@ def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[list[bytes], list[int
             rows = np.frombuffer(joined, dtype=np.uint8).reshape(len(idx), size)
             try:
                 enc = cdr.ros1_rows_to_cdr(msgtype, rows)
+                if group is None and isinstance(enc, np.ndarray):
+                    return Payloads.of_rows(enc), bad
                 conv = split_rows(enc) if isinstance(enc, np.ndarray) else enc
                 if group is None:
                     out = list(conv)
@@ -286,15 +300,19 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
 SLICE_BYTES = 64 * 1024 * 1024  # payloads decoded at a time (a long log's topic is not joined whole)
 
 
-def _slices(payloads: list[bytes], size: int) -> Iterator[tuple[int, np.ndarray]]:
-    """Equal-size payloads as (first index, rows (m, size) uint8), ``SLICE_BYTES`` at a time."""
+def _slices(payloads: Sequence[bytes], size: int) -> Iterator[tuple[int, np.ndarray]]:
+    """Equal-size payloads as (first index, rows (m, size) uint8), ``SLICE_BYTES`` at a time
+    (views of packed ``Payloads``, no copy)."""
     step = max(1, SLICE_BYTES // max(size, 1))
     for a in range(0, len(payloads), step):
         part = payloads[a : a + step]
-        yield a, np.frombuffer(b"".join(part), dtype=np.uint8).reshape(len(part), size)
+        if isinstance(part, Payloads):
+            yield a, part.rows()
+        else:
+            yield a, np.frombuffer(b"".join(part), dtype=np.uint8).reshape(len(part), size)
 
 
-def decode_payloads(msgtype: str, payloads: list[bytes]) -> dict[str, Any]:
+def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
     """CDR payloads of one type as columns, in order (grouped by size for the numpy path; one
     size is decoded ``SLICE_BYTES`` at a time)."""
     groups = by_size(payloads)
@@ -303,12 +321,12 @@ def decode_payloads(msgtype: str, payloads: list[bytes]) -> dict[str, Any]:
         joined = cdr.concat_columns(parts)
         if joined is not None:
             return joined
-        rows = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), groups[0][0])
+        rows = Payloads.of(payloads).rows()
         return cdr.decode_blocks(msgtype, [rows])
-    return cdr.decode_many(msgtype, payloads)
+    return cdr.decode_many(msgtype, list(payloads))
 
 
-def _stamps(msgtype: str, payloads: list[bytes]) -> np.ndarray | None:
+def _stamps(msgtype: str, payloads: Sequence[bytes]) -> np.ndarray | None:
     """Header stamps of CDR payloads whose type starts with a std_msgs/Header (or a TFMessage's
     first transform), else None."""
     fields = cdr.fields_of(msgtype)
@@ -323,7 +341,7 @@ def _stamps(msgtype: str, payloads: list[bytes]) -> np.ndarray | None:
         if size < at + 8:
             continue  # too short to hold a stamp: 0
         idx = np.arange(len(payloads)) if group is None else np.asarray(group)
-        for a, rows in _slices(payloads if group is None else [payloads[i] for i in group], size):
+        for a, rows in _slices(payloads if group is None else _subset(payloads, group), size):
             sec = rows[:, at : at + 4].copy().view("<i4")[:, 0].astype(np.int64)
             nsec = rows[:, at + 4 : at + 8].copy().view("<u4")[:, 0].astype(np.int64)
             out[idx[a : a + rows.shape[0]]] = sec * 1_000_000_000 + nsec

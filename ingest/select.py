@@ -6,6 +6,7 @@ its mounting checked and, where the log has none, an orientation (``ingest.imu``
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,7 +28,7 @@ class Candidate:
     time_base: str
     stamp_offset_ns: int | None = None
     identical: bool = False  # same name and type as the contract topic: written once, as it
-    payloads: list[bytes] | None = None  # with ``identical``: the source's own bytes, one per row
+    payloads: Sequence[bytes] | None = None  # with ``identical``: the source's own bytes, one per row
 
 
 def _generic_score(cols: dict[str, Any]) -> dict[str, float]:

@@ -37,6 +37,7 @@ from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.files import settled
 from workbench.core.frames import qos_profile
+from workbench.core.payloads import Payloads
 from workbench.core.records import (
     COMPRESSIONS,
     FOOTER_SIZE,
@@ -199,7 +200,7 @@ class LogWriter:
         self,
         topic: str,
         log_time: np.ndarray,
-        payloads: list[bytes],
+        payloads: Sequence[bytes],
         *,
         publish_time: np.ndarray | None = None,
         sequence: np.ndarray | None = None,
@@ -211,16 +212,18 @@ class LogWriter:
         lt = np.asarray(log_time, dtype=np.int64)
         if not lt.size:
             return
-        ends = np.cumsum([len(p) for p in payloads], dtype=np.int64)
+        packed = payloads if isinstance(payloads, Payloads) else None
+        ends = packed.ends if packed is not None else np.cumsum([len(p) for p in payloads], dtype=np.int64)
         cuts = np.searchsorted(ends, np.arange(WRITE_SLICE_BYTES, int(ends[-1]), WRITE_SLICE_BYTES), side="right")
         for a, b in itertools.pairwise([0, *np.unique(cuts[(cuts > 0) & (cuts < lt.size)]).tolist(), lt.size]):
-            data: np.ndarray | list[bytes] = list(payloads[a:b])
-            sizes = {len(p) for p in data}
-            if len(sizes) == 1 and len(data) > 1:  # one size: the records are built in one numpy operation
-                size = sizes.pop()
-                rows = np.empty((len(data), MESSAGE_PREFIX + size), dtype=np.uint8)
-                rows[:, MESSAGE_PREFIX:] = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(data), size)
-                data = rows
+            part = packed[a:b] if packed is not None else Payloads.of(list(payloads[a:b]))
+            size = part.size()
+            data: np.ndarray | list[bytes]
+            if size is not None and len(part) > 1:  # one size: the records are built in one numpy operation
+                data = np.empty((len(part), MESSAGE_PREFIX + size), dtype=np.uint8)
+                data[:, MESSAGE_PREFIX:] = part.rows()
+            else:
+                data = list(part)
             self._add_batch(
                 self._channels[topic],
                 lt[a:b],
@@ -1166,23 +1169,24 @@ class LogReader:
                 n += lt.size
         return (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
 
-    def raw_messages(self, topic: str) -> tuple[np.ndarray, list[bytes]]:
+    def raw_messages(self, topic: str) -> tuple[np.ndarray, Payloads]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
-        encoding)."""
+        encoding), packed in one buffer (``Payloads``)."""
         times: list[np.ndarray] = []
-        out: list[bytes] = []
+        sizes: list[np.ndarray] = []
+        buf = bytearray()  # grown in place (glibc remaps a large block: no copy of what it holds)
         for lt, groups in self._batches(topic, None, None, READ_BATCH_BYTES):  # memory: the bytes and one batch
-            part: list[bytes] = [b""] * lt.size
-            for parts in groups.values():
-                for base, rows in parts:
-                    part[base : base + rows.shape[0]] = [r.tobytes() for r in rows]
+            blocks = sorted((base, rows) for parts in groups.values() for base, rows in parts)
+            for _, rows in blocks:  # in the order of the batch's times
+                buf += np.ascontiguousarray(rows).data
+                sizes.append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
             times.append(lt)
-            out += part
         lt_all = np.concatenate(times) if len(times) != 1 else times[0]
+        out = Payloads(np.frombuffer(buf, dtype=np.uint8), np.cumsum(np.concatenate([np.zeros(0, np.int64), *sizes])))
         order = np.argsort(lt_all, kind="stable")
         if bool((order == np.arange(order.size)).all()):
             return lt_all, out
-        return lt_all[order], [out[i] for i in order.tolist()]
+        return lt_all[order], out.take(order)
 
     def read_columns(
         self,
