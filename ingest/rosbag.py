@@ -317,6 +317,9 @@ def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
     size is decoded ``SLICE_BYTES`` at a time)."""
     groups = by_size(payloads)
     if len(groups) == 1:
+        direct = _decode_direct(msgtype, payloads, groups[0][0])
+        if direct is not None:
+            return direct
         parts = [cdr.decode_blocks(msgtype, [rows]) for _, rows in _slices(payloads, groups[0][0])]
         joined = cdr.concat_columns(parts)
         if joined is not None:
@@ -324,6 +327,24 @@ def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
         rows = Payloads.of(payloads).rows()
         return cdr.decode_blocks(msgtype, [rows])
     return cdr.decode_many(msgtype, list(payloads))
+
+
+def _decode_direct(msgtype: str, payloads: Sequence[bytes], size: int) -> dict[str, Any] | None:
+    """Payloads of one size and one layout decoded slice by slice straight into columns of their
+    count (``cdr.Target``: no join of the slices' columns); None where a slice has another
+    layout (the caller decodes the slices and joins them)."""
+    target: cdr.Target | None = None
+    first = np.zeros(0, dtype=np.uint8)
+    for a, rows in _slices(payloads, size):
+        if target is None:
+            layout = cdr.block_layout(msgtype, [rows])
+            if layout is None:
+                return None
+            target, first = cdr.Target.of(layout, len(payloads)), rows[0].copy()
+        elif not target.layout.matches(rows, first):
+            return None
+        target.fill(rows, a)
+    return None if target is None else target.columns()
 
 
 def _stamps(msgtype: str, payloads: Sequence[bytes]) -> np.ndarray | None:
