@@ -275,9 +275,10 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
     out = []
     try:
         with LogReader(read_from) as r:
+            raw = r.raw_topics(sorted(r.topics()))  # one pass over the chunks for every topic
             for topic, info in sorted(r.topics().items()):
                 schema = r.schema(topic)
-                t, payloads = r.raw_messages(topic)
+                t, payloads = raw.pop(topic)
                 if info.message_encoding != "cdr":
                     known, reason = False, f"message encoding {info.message_encoding!r}, not CDR"
                 else:

@@ -379,3 +379,20 @@ def test_the_threaded_direct_read_places_every_chunk_and_falls_back_on_a_second_
         got = r.read_columns("/imu", fields=["header.frame_id", "linear_acceleration.x"])
     assert [str(x) for x in got["header.frame_id"]] == ["imu_a"] * (n // 2) + ["imu_b"] * (n - n // 2)
     assert np.array_equal(got["linear_acceleration.x"], cols["linear_acceleration.x"])
+
+
+def test_every_topic_read_raw_in_one_pass_equals_each_read_alone(sim_run: Path) -> None:
+    """``raw_topics`` (one pass over the chunks, as ingest reads an MCAP) gives each topic's
+    times and bytes as a read of that topic alone, and as the ``mcap`` package reads them."""
+    with LogReader(sim_run) as r:
+        topics = sorted(r.topics())
+        together = r.raw_topics(topics)
+        assert list(together) == topics
+        for t in topics:
+            lt, payloads = r.raw_messages(t)
+            assert np.array_equal(together[t][0], lt) and together[t][1] == payloads
+    with open(sim_run, "rb") as f:
+        theirs: dict[str, list[bytes]] = {}
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            theirs.setdefault(channel.topic, []).append(message.data)
+    assert {t: list(p) for t, (_, p) in together.items()} == theirs

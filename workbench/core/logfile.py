@@ -1172,21 +1172,68 @@ class LogReader:
     def raw_messages(self, topic: str) -> tuple[np.ndarray, Payloads]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
         encoding), packed in one buffer (``Payloads``)."""
-        times: list[np.ndarray] = []
-        sizes: list[np.ndarray] = []
-        buf = bytearray()  # grown in place (glibc remaps a large block: no copy of what it holds)
-        for lt, groups in self._batches(topic, None, None, READ_BATCH_BYTES):  # memory: the bytes and one batch
-            blocks = sorted((base, rows) for parts in groups.values() for base, rows in parts)
-            for _, rows in blocks:  # in the order of the batch's times
-                buf += np.ascontiguousarray(rows).data
-                sizes.append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
-            times.append(lt)
-        lt_all = np.concatenate(times) if len(times) != 1 else times[0]
-        out = Payloads(np.frombuffer(buf, dtype=np.uint8), np.cumsum(np.concatenate([np.zeros(0, np.int64), *sizes])))
-        order = np.argsort(lt_all, kind="stable")
-        if bool((order == np.arange(order.size)).all()):
-            return lt_all, out
-        return lt_all[order], out.take(order)
+        return self.raw_topics([topic])[topic]
+
+    def raw_topics(self, topics: Sequence[str]) -> dict[str, tuple[np.ndarray, Payloads]]:
+        """``raw_messages`` of each of ``topics``, from one pass over the chunks (a chunk that
+        holds several of them is decompressed once, not once per topic)."""
+        known = self.topics()
+        for topic in topics:
+            if topic not in known:
+                raise ContractError(f"{self.path}: no topic {topic!r} (topics: {', '.join(sorted(known))})")
+        cids = {known[t].channel_id: t for t in topics}
+        times: dict[int, list[np.ndarray]] = {c: [] for c in cids}
+        sizes: dict[int, list[np.ndarray]] = {c: [] for c in cids}
+        bufs = {c: bytearray() for c in cids}  # grown in place (glibc remaps a large block: no copy)
+
+        def add(cid: int, where: str, records: bytes, offs: np.ndarray) -> None:
+            for _, _, lt, rows in _gather(records, offs, cid, where):  # several sizes: one block each
+                bufs[cid] += np.ascontiguousarray(rows).data
+                sizes[cid].append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
+                times[cid].append(lt)
+
+        chunks = sorted(
+            (
+                ci
+                for ci in self._index.summary.chunk_indexes
+                if not ci.message_index_offsets or any(c in ci.message_index_offsets for c in cids)
+            ),
+            key=lambda c: (c.message_start_time, c.chunk_start_offset),
+        )
+        tasks = [chunks[i : i + CHUNKS_PER_TASK] for i in range(0, len(chunks), CHUNKS_PER_TASK)]
+
+        def load(group: list[ChunkIndex]) -> list[bytes]:
+            return [self._chunk_records(ci) for ci in group]
+
+        with contextlib.ExitStack() as stack:
+            if len(tasks) > 1:  # decompressed on a few threads, a few groups ahead of the one cut
+                pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
+                done: Iterator[bytes] = itertools.chain.from_iterable(_ahead(pool, load, tasks, 2 * IO_THREADS))
+            else:
+                done = itertools.chain.from_iterable(map(load, tasks))
+            for ci, records in zip(chunks, done, strict=True):
+                for cid in cids:
+                    if ci.message_index_offsets and cid not in ci.message_index_offsets:
+                        continue
+                    offs = self._offsets(ci, cid, records)
+                    if offs.size:
+                        add(cid, f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
+        out: dict[str, tuple[np.ndarray, Payloads]] = {}
+        for cid, topic in cids.items():
+            loose = self._loose(cid)
+            if loose is not None:
+                add(cid, f"{self.path}: data section", loose[0], loose[1])
+            lt_all = np.concatenate([np.zeros(0, np.int64), *times.pop(cid)])
+            packed = Payloads(
+                np.frombuffer(bufs.pop(cid), dtype=np.uint8),
+                np.cumsum(np.concatenate([np.zeros(0, np.int64), *sizes.pop(cid)])),
+            )
+            order = np.argsort(lt_all, kind="stable")
+            if bool((order == np.arange(order.size)).all()):
+                out[topic] = lt_all, packed
+            else:
+                out[topic] = lt_all[order], packed.take(order)
+        return out
 
     def read_columns(
         self,
