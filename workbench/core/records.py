@@ -658,6 +658,9 @@ def scan_chunk(records: Any, where: str, *, complete: bool = True) -> ChunkMessa
     error = None
     pos, n = 0, len(records)
     arr = np.frombuffer(records, dtype=np.uint8)
+    chain = message_chain(arr) if complete else None
+    if chain is not None:  # message records only, back to back: framed with numpy
+        return _chunk_messages(arr, chain, [], [], None)
     unpack = struct.unpack_from
     # Runs of equal-size records are found with numpy, the first probe over the whole chunk (one
     # topic's chunk is one run); where topics interleave, runs are short and the check costs more
@@ -702,7 +705,43 @@ def scan_chunk(records: Any, where: str, *, complete: bool = True) -> ChunkMessa
         if pos != n and complete:
             error = f"{where}: {n - pos} stray bytes at the end of the chunk"
     o = np.sort(np.concatenate([np.array(offs, dtype=np.int64), *runs])) if runs else np.array(offs, dtype=np.int64)
+    return _chunk_messages(arr, o, schemas, channels, error)
 
+
+def message_chain(arr: np.ndarray) -> np.ndarray | None:
+    """The offsets of a chunk's records where they are message records only, back to back from
+    byte 0 to the chunk's end (a recorder's chunk of interleaved topics), else None (the caller
+    frames record by record, and says what is wrong where).
+
+    What a walk from byte 0 would find, without a Python step per record: every byte that could
+    start a message record (the opcode, a length of 22 or more that fits) points at where the
+    next record would start; the chain from byte 0 is followed by pointer doubling (each round
+    doubles the steps known from every candidate), about log2(records) numpy passes. A chain that
+    meets anything but a candidate, or ends anywhere but the chunk's end, is not taken.
+    """
+    n = arr.size
+    if n < 31 or arr[0] != Op.MESSAGE:
+        return None
+    cand = np.flatnonzero(arr[: n - 8] == int(Op.MESSAGE))  # an IntEnum would compare 6x slower
+    lens = np.ascontiguousarray(arr[cand[:, None] + np.arange(1, 9)]).view("<u8")[:, 0]
+    fits = (lens >= 22) & (lens <= (n - 9 - cand).astype(np.uint64))
+    cand, nxt = cand[fits], cand[fits] + 9 + lens[fits].astype(np.int64)
+    if not cand.size or cand[0] != 0:
+        return None
+    end, bad = cand.size, cand.size + 1  # absorbing: the chunk's end reached, the chain broken
+    j = np.minimum(np.searchsorted(cand, nxt), cand.size - 1)
+    step = np.concatenate([np.where(cand[j] == nxt, j, np.where(nxt == n, end, bad)), [end, bad]])
+    path = np.zeros(1, dtype=np.int64)  # path[i]: the candidate reached after i records
+    while path[-1] < end:  # path holds 2^k steps, step maps 2^k steps at once
+        path = np.concatenate([path, step[path]])
+        step = step[step]
+    stop = int(np.argmax(path >= end))
+    return cand[path[:stop]] if path[stop] == end else None
+
+
+def _chunk_messages(
+    arr: np.ndarray, o: np.ndarray, schemas: list[Schema], channels: list[Channel], error: str | None
+) -> ChunkMessages:
     heads = np.ascontiguousarray(arr[o[:, None] + np.arange(31)]) if o.size else np.zeros((0, 31), np.uint8)
 
     def field(at: int, width: int, dtype: str) -> np.ndarray:
