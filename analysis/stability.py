@@ -205,9 +205,8 @@ def event_series(path: str | Path, config: Config) -> tuple[pl.DataFrame, dict[s
         part = dse(imu.slice(start, DSE_SLICE_ROWS), config, info.slope_deg)
         for k in maxima:
             v = part[k].to_numpy()
-            v = v[~np.isnan(v)]
-            if v.size:
-                maxima[k] = float(v.max()) if math.isnan(maxima[k]) else max(maxima[k], float(v.max()))
+            if not np.isnan(v).all():
+                maxima[k] = float(np.fmax(maxima[k], np.nanmax(v)))  # fmax: a NaN so far gives way
         valid += int(part["dse"].is_not_nan().sum())
         parts.append(part.select(EVENT_COLUMNS))
     del imu

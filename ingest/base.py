@@ -501,11 +501,12 @@ def screen(src: Source) -> None:
             raw.payloads = kept_payloads(raw.payloads, keep)
 
 
-def kept_payloads(payloads: Sequence[bytes], keep: np.ndarray) -> Sequence[bytes]:
-    """The payloads ``keep`` (a mask) selects."""
+def kept_payloads(payloads: Sequence[bytes], which: np.ndarray) -> Sequence[bytes]:
+    """The payloads ``which`` (a mask, or indices) selects, in that order (packed where they are)."""
     if isinstance(payloads, Payloads):
-        return payloads.take(keep)
-    return [p for p, k in zip(payloads, keep.tolist(), strict=True) if k]
+        return payloads.take(which)
+    idx = np.flatnonzero(which) if which.dtype == bool else which
+    return [payloads[i] for i in idx.tolist()]
 
 
 def joined_payloads(a: Sequence[bytes], b: Sequence[bytes]) -> Sequence[bytes]:

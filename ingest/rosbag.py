@@ -29,7 +29,17 @@ from typing import Any
 
 import numpy as np
 
-from ingest.base import ROS_NAMESPACE, Damage, IngestError, RawStream, Source, file_bytes, ros_namespace, time_base
+from ingest.base import (
+    ROS_NAMESPACE,
+    Damage,
+    IngestError,
+    RawStream,
+    Source,
+    file_bytes,
+    kept_payloads,
+    ros_namespace,
+    time_base,
+)
 from ingest.mapping import Mapping
 from ingest.ros1bag import read_bag
 from ingest.select import Candidate, derive
@@ -111,7 +121,7 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
                 keep[i] = False
                 src.reject(src.source_topic(topic), f"t={t[i]}", f"does not decode as ROS 1 {conn.msgtype}")
             if not keep.all():
-                payloads = _subset(payloads, np.flatnonzero(keep).tolist())
+                payloads = kept_payloads(payloads, keep)
         else:
             payloads = raws
         bt = BagTopic(topic, conn.msgtype, known, t[keep], payloads, len(raws), reason, {"md5sum": conn.md5})
@@ -154,12 +164,6 @@ def split_rows(rows: np.ndarray) -> list[bytes]:
     """The rows of an (n, size) uint8 array as n bytes objects."""
     buf, size = rows.tobytes(), rows.shape[1]
     return [buf[i : i + size] for i in range(0, len(buf), size)]
-
-
-def _subset(payloads: Sequence[bytes], idx: list[int]) -> Sequence[bytes]:
-    return (
-        payloads.take(np.asarray(idx, dtype=np.int64)) if isinstance(payloads, Payloads) else [payloads[i] for i in idx]
-    )
 
 
 def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[Sequence[bytes], list[int]]:
@@ -318,7 +322,8 @@ def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
     size is decoded ``SLICE_BYTES`` at a time)."""
     groups = by_size(payloads)
     if len(groups) == 1:
-        direct = _decode_direct(msgtype, payloads, groups[0][0])
+        n = len(payloads)
+        direct = cdr.decode_one_layout(msgtype, (rows for _, rows in _slices(payloads, groups[0][0])), n)
         if direct is not None:
             return direct
         parts = [cdr.decode_blocks(msgtype, [rows]) for _, rows in _slices(payloads, groups[0][0])]
@@ -328,24 +333,6 @@ def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
         rows = Payloads.of(payloads).rows()
         return cdr.decode_blocks(msgtype, [rows])
     return cdr.decode_many(msgtype, list(payloads))
-
-
-def _decode_direct(msgtype: str, payloads: Sequence[bytes], size: int) -> dict[str, Any] | None:
-    """Payloads of one size and one layout decoded slice by slice straight into columns of their
-    count (``cdr.Target``: no join of the slices' columns); None where a slice has another
-    layout (the caller decodes the slices and joins them)."""
-    target: cdr.Target | None = None
-    first = np.zeros(0, dtype=np.uint8)
-    for a, rows in _slices(payloads, size):
-        if target is None:
-            layout = cdr.block_layout(msgtype, [rows])
-            if layout is None:
-                return None
-            target, first = cdr.Target.of(layout, len(payloads)), rows[0].copy()
-        elif not target.layout.matches(rows, first):
-            return None
-        target.fill(rows, a)
-    return None if target is None else target.columns()
 
 
 def _stamps(msgtype: str, payloads: Sequence[bytes]) -> np.ndarray | None:
@@ -363,7 +350,7 @@ def _stamps(msgtype: str, payloads: Sequence[bytes]) -> np.ndarray | None:
         if size < at + 8:
             continue  # too short to hold a stamp: 0
         idx = np.arange(len(payloads)) if group is None else np.asarray(group)
-        for a, rows in _slices(payloads if group is None else _subset(payloads, group), size):
+        for a, rows in _slices(payloads if group is None else kept_payloads(payloads, np.asarray(group)), size):
             sec = rows[:, at : at + 4].copy().view("<i4")[:, 0].astype(np.int64)
             nsec = rows[:, at + 4 : at + 8].copy().view("<u4")[:, 0].astype(np.int64)
             out[idx[a : a + rows.shape[0]]] = sec * 1_000_000_000 + nsec

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache
 from typing import Any
@@ -619,22 +620,28 @@ class Target:
         return cols
 
 
-def _columns_from_blocks(layout: Layout, blocks: list[np.ndarray]) -> dict[str, np.ndarray]:
-    """Decode blocks of rows (each (m, size) uint8, all of ``layout``) into columns."""
-    target = Target.of(layout, sum(b.shape[0] for b in blocks))
+def decode_one_layout(
+    msgtype: str, blocks: Iterable[np.ndarray], n: int, ros1: bool = False
+) -> dict[str, np.ndarray] | None:
+    """Blocks of equal-size rows (each (m, size) uint8, ``n`` rows in all), taken one at a time,
+    decoded straight into columns of ``n`` rows (``Target``: no join of the blocks' columns);
+    None where a row does not share the first row's layout (its size, strings and array lengths)."""
+    target: Target | None = None
+    first = np.zeros(0, dtype=np.uint8)
     at = 0
     for rows in blocks:
+        if not rows.shape[0]:
+            continue
+        if target is None:
+            layout = layout_of(msgtype, rows[0].tobytes(), ros1)
+            if layout.size != rows.shape[1]:
+                return None
+            target, first = Target.of(layout, n), rows[0].copy()
+        if not target.layout.matches(rows, first):
+            return None
         target.fill(rows, at)
         at += rows.shape[0]
-    return target.columns()
-
-
-def block_layout(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) -> Layout | None:
-    """The layout every row of ``blocks`` shares (that of the first row), else None."""
-    layout = layout_of(msgtype, blocks[0][0].tobytes(), ros1)
-    if layout.size == blocks[0].shape[1] and all(layout.matches(b, blocks[0][0]) for b in blocks):
-        return layout
-    return None
+    return target.columns() if target is not None and at == n else None
 
 
 def _stack(values: list[Any]) -> np.ndarray:
@@ -661,9 +668,9 @@ def decode_blocks(msgtype: str, blocks: list[np.ndarray], ros1: bool = False) ->
     blocks = [b for b in blocks if b.shape[0]]
     if not blocks:
         return {}
-    layout = block_layout(msgtype, blocks, ros1)
-    if layout is not None:
-        return _columns_from_blocks(layout, blocks)
+    cols = decode_one_layout(msgtype, blocks, sum(b.shape[0] for b in blocks), ros1)
+    if cols is not None:
+        return cols
     if ros1:
         raise CdrError(f"{msgtype}: ROS 1 messages of one size but different layouts")
     return decode_many(msgtype, [r.tobytes() for b in blocks for r in b])

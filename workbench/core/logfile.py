@@ -1043,15 +1043,24 @@ class LogReader:
         except RecordError as err:
             raise LogFileError(f"{err}; run 'workbench recover'") from err
 
-    def _offsets(self, ci: ChunkIndex, channel_id: int, records: bytes) -> np.ndarray:
+    def _index_bytes(self, ci: ChunkIndex, channel_id: int) -> int | None:
+        """The length of the entries of the chunk's message index for ``channel_id`` (16 bytes a
+        message; None: no usable index)."""
         off = ci.message_index_offsets.get(channel_id)
-        if off is not None:
-            head = os.pread(self._file.fileno(), 15, off)
-            if len(head) == 15 and head[0] == Op.MESSAGE_INDEX:
-                _, _, cid, blen = struct.unpack("<BQHI", head)
-                if cid == channel_id and blen % 16 == 0 and off + 15 + blen <= self._size:
-                    pairs = np.frombuffer(os.pread(self._file.fileno(), blen, off + 15), dtype="<u8").reshape(-1, 2)
-                    return pairs[:, 1].astype(np.int64)
+        if off is None:
+            return None
+        head = os.pread(self._file.fileno(), 15, off)
+        if len(head) != 15 or head[0] != Op.MESSAGE_INDEX:
+            return None
+        _, _, cid, blen = struct.unpack("<BQHI", head)
+        return blen if cid == channel_id and blen % 16 == 0 and off + 15 + blen <= self._size else None
+
+    def _offsets(self, ci: ChunkIndex, channel_id: int, records: bytes) -> np.ndarray:
+        blen = self._index_bytes(ci, channel_id)
+        if blen is not None:
+            off = ci.message_index_offsets[channel_id]
+            pairs = np.frombuffer(os.pread(self._file.fileno(), blen, off + 15), dtype="<u8").reshape(-1, 2)
+            return pairs[:, 1].astype(np.int64)
         # No usable message index: walk the chunk's records.
         where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
         try:
@@ -1113,61 +1122,39 @@ class LogReader:
             return out
 
         loose = self._loose(info.channel_id)
-        # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads, in
-        # groups (a task per small chunk costs more than it saves), a few groups ahead of the
-        # batch being decoded, so that decompression and decoding overlap.
-        tasks = [batch[i : i + CHUNKS_PER_TASK] for batch in batches for i in range(0, len(batch), CHUNKS_PER_TASK)]
-        with contextlib.ExitStack() as stack:
+        for k, batch in enumerate(batches):
+            # zstd and CRC-32 release the GIL: chunks are read and decompressed on a few threads,
+            # in groups (a task per small chunk costs more than it saves).
+            tasks = [batch[i : i + CHUNKS_PER_TASK] for i in range(0, len(batch), CHUNKS_PER_TASK)]
             if len(tasks) > 1:
-                pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
-                done = itertools.chain.from_iterable(_ahead(pool, load, tasks, 2 * IO_THREADS))
+                with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
+                    loaded = [x for part in pool.map(load, tasks) for x in part]
             else:
-                done = itertools.chain.from_iterable(map(load, tasks))
-            for k, batch in enumerate(batches):
-                yield self._batch_messages(
-                    info.channel_id,
-                    batch,
-                    list(itertools.islice(done, len(batch))),
-                    start,
-                    end,
-                    loose if k == len(batches) - 1 else None,
-                )
-
-    def _batch_messages(
-        self,
-        channel_id: int,
-        batch: list[ChunkIndex],
-        loaded: list[tuple[bytes, np.ndarray]],
-        start: int | None,
-        end: int | None,
-        loose: tuple[bytes, np.ndarray] | None,
-    ) -> tuple[np.ndarray, dict[int, list[tuple[int, np.ndarray]]]]:
-        """One batch's log times and payload groups (see ``_batches``) from its chunks' records
-        and the data section's ``loose`` messages."""
-        sources = [
-            (f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
-            for ci, (records, offs) in zip(batch, loaded, strict=True)
-            if offs.size
-        ]
-        del loaded
-        if loose is not None:
-            sources.append((f"{self.path}: data section", loose[0], loose[1]))
-        times: list[np.ndarray] = []
-        groups: dict[int, list[tuple[int, np.ndarray]]] = {}
-        n = 0
-        for where, records, offs in sources:
-            for size, sel, lt, rows in _gather(records, offs, channel_id, where):
-                keep = np.ones(lt.size, dtype=bool)
-                if start is not None:
-                    keep &= lt >= start
-                if end is not None:
-                    keep &= lt < end
-                if not keep.all():
-                    sel, lt, rows = sel[keep], lt[keep], rows[keep]
-                groups.setdefault(size, []).append((n, rows))
-                times.append(lt)
-                n += lt.size
-        return (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
+                loaded = load(batch)
+            sources = [
+                (f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
+                for ci, (records, offs) in zip(batch, loaded, strict=True)
+                if offs.size
+            ]
+            del loaded
+            if loose is not None and k == len(batches) - 1:
+                sources.append((f"{self.path}: data section", loose[0], loose[1]))
+            times: list[np.ndarray] = []
+            groups: dict[int, list[tuple[int, np.ndarray]]] = {}
+            n = 0
+            for where, records, offs in sources:
+                for size, sel, lt, rows in _gather(records, offs, info.channel_id, where):
+                    keep = np.ones(lt.size, dtype=bool)
+                    if start is not None:
+                        keep &= lt >= start
+                    if end is not None:
+                        keep &= lt < end
+                    if not keep.all():
+                        sel, lt, rows = sel[keep], lt[keep], rows[keep]
+                    groups.setdefault(size, []).append((n, rows))
+                    times.append(lt)
+                    n += lt.size
+            yield (np.concatenate(times) if times else np.zeros(0, dtype=np.int64)), groups
 
     def raw_messages(self, topic: str) -> tuple[np.ndarray, Payloads]:
         """Every message of ``topic`` as its log time and payload bytes, in log-time order (any
@@ -1298,17 +1285,20 @@ class LogReader:
         cid = self.topics()[topic].channel_id
         if self._index.loose.get(cid):
             return None
-        chunks = sorted(
-            (
-                ci
-                for ci in self._index.summary.chunk_indexes
-                if cid in ci.message_index_offsets or not ci.message_index_offsets
-            ),
-            key=lambda c: (c.message_start_time, c.chunk_start_offset),
-        )
-        listed = [self._index_count(ci, cid) for ci in chunks]
-        sizes = [m for m in listed if m is not None]
-        if not chunks or len(sizes) != len(listed) or sum(sizes) != count:
+        listed = [
+            (ci, self._index_bytes(ci, cid))
+            for ci in sorted(
+                self._index.summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)
+            )
+            if cid in ci.message_index_offsets or not ci.message_index_offsets
+        ]
+        if any(blen is None for _, blen in listed):
+            return None
+        # chunks that list none of the topic's messages are left out: the first chunk decoded
+        # (on this thread, before the others start) always gives the layout
+        chunks = [ci for ci, blen in listed if blen]
+        sizes = [blen // 16 for _, blen in listed if blen]
+        if not chunks or sum(sizes) != count:
             return None
         starts = np.cumsum([0, *sizes])
         times = np.empty(count, dtype=np.int64)
@@ -1325,21 +1315,17 @@ class LogReader:
                 offs = self._offsets(ci, cid, records)
                 if offs.size != sizes[k]:
                     raise NotDirect
-                if not offs.size:
-                    continue
                 groups = list(_gather(records, offs, cid, where))
                 if len(groups) != 1:  # messages of several sizes
                     raise NotDirect
-                ((size, sel, lt, rows),) = groups
+                ((size, _, lt, rows),) = groups
                 if "target" not in state:
                     self._know(topic, msgtype, {size: [(0, rows)]})
-                    layout = cdr.block_layout(msgtype, [rows])
-                    if layout is None:
-                        raise NotDirect
+                    layout = cdr.layout_of(msgtype, rows[0].tobytes())
                     wanted = None if fields is None else (lambda name: in_fields(name, fields))
                     state.update(layout=layout, first=rows[0].copy(), target=cdr.Target.of(layout, count, wanted))
                 layout, first = state["layout"], state["first"]
-                if size != layout.size or sel.size != lt.size or not layout.matches(rows, first):
+                if size != layout.size or not layout.matches(rows, first):
                     raise NotDirect
                 state["target"].fill(rows, at)
                 times[at : at + lt.size] = lt
@@ -1353,21 +1339,7 @@ class LogReader:
                         pass
         except (NotDirect, cdr.CdrError):
             return None
-        if "target" not in state:
-            return None
         return times, state["target"].columns()
-
-    def _index_count(self, ci: ChunkIndex, channel_id: int) -> int | None:
-        """How many messages of ``channel_id`` the chunk's message index lists (None: no usable
-        index)."""
-        off = ci.message_index_offsets.get(channel_id)
-        if off is None:
-            return None
-        head = os.pread(self._file.fileno(), 15, off)
-        if len(head) != 15 or head[0] != Op.MESSAGE_INDEX:
-            return None
-        _, _, got, blen = struct.unpack("<BQHI", head)
-        return blen // 16 if got == channel_id and blen % 16 == 0 and off + 15 + blen <= self._size else None
 
     def _decoded(
         self, topic: str, msgtype: str, n: int, groups: dict[int, list[tuple[int, np.ndarray]]]

@@ -61,7 +61,7 @@ class Payloads(Sequence[bytes]):
         if not self.ends.size:
             return None
         first = int(self.ends[0])
-        return first if int(self.ends[-1]) == first * self.ends.size and bool((self.sizes() == first).all()) else None
+        return first if bool((self.sizes() == first).all()) else None
 
     def rows(self, start: int = 0, stop: int | None = None) -> np.ndarray:
         """Messages ``start`` .. ``stop`` of one size as an (m, size) view of the buffer."""
