@@ -304,7 +304,7 @@ def time_base(receive: np.ndarray, stamps: np.ndarray | None) -> tuple[np.ndarra
     sane = (
         inside.mean() >= 0.99
         and (steps.size == 0 or (steps >= 0).mean() >= 0.99)
-        and np.unique(shifted[inside]).size >= 0.9 * inside.sum()
+        and _distinct(shifted[inside], steps) >= 0.9 * inside.sum()
     )
     if sane:
         return (
@@ -315,6 +315,17 @@ def time_base(receive: np.ndarray, stamps: np.ndarray | None) -> tuple[np.ndarra
         )
     why = "outside the recording" if inside.mean() < 0.99 else "not increasing"
     return receive, np.where(set_, stamps, receive), f"receive time (header stamps {why})", offset
+
+
+def _distinct(t: np.ndarray, steps: np.ndarray) -> int:
+    """How many distinct values ``t`` holds (``steps``: its differences): counted from the steps
+    where it never decreases, else after a merge sort, which takes stamps that run in order for
+    long stretches in about one pass (``np.unique`` hashes an hour of 1 kHz stamps in 0.9 s)."""
+    if not t.size:
+        return 0
+    if not bool((steps >= 0).all()):
+        steps = np.diff(np.sort(t, kind="stable"))
+    return 1 + int(np.count_nonzero(steps))
 
 
 # ============================================================================== screening
@@ -414,7 +425,8 @@ def _select(columns: dict[str, Any], keep: np.ndarray) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for k, v in columns.items():
         if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == keep.size:
-            out[k] = v[keep]
+            # a value broadcast to every row (``cdr.Target``'s constant arrays) stays one row
+            out[k] = np.broadcast_to(v[0], (int(keep.sum()), *v.shape[1:])) if v.strides[0] == 0 and v.size else v[keep]
         else:
             out[k] = v
     return out
@@ -699,7 +711,8 @@ def write_run(
     sources: list[tuple[Source, str]], out: Path, run_id: str, ingester_version: str, meta: dict[str, str] | None = None
 ) -> list[dict[str, Any]]:
     """Screen the sources of one run ((source, sha256) pairs), write them as one MCAP at ``out``
-    (atomically) and return one integrity report per source."""
+    (atomically) and return one integrity report per source. A stream written from its source's
+    own payloads keeps only its log times once written (an hour of IMU: 310 MB of columns)."""
     reports, streams, raws = _screened(sources)
     contract = sorted(t for t in streams if t in TOPIC_BY_NAME and t != "/tf_static")
     missing = analyses_missing(set(contract))
@@ -786,6 +799,7 @@ def _write_streams(w: LogWriter, streams: dict[str, Stream], raws: dict[str, Raw
         if st.payloads is not None:  # the source's own bytes, as they are
             w.add_raw_topic(topic, st.msgtype, cdr.schema_bundle(st.msgtype).encode())
             pt = st.columns.get("publish_time")
+            st.columns = {"log_time": lt}  # reported and screened: its decoded columns are done with
             w.write_raw(topic, lt, st.payloads, publish_time=None if pt is None else np.asarray(pt, dtype=np.int64))
             continue
         if st.msgtype in cdr.MSGDEFS:

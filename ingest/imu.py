@@ -28,23 +28,40 @@ from workbench.core.rotations import matrix_from_rpy, quat_from_matrices, quat_t
 
 VEC = ("angular_velocity", "linear_acceleration")
 APPLY_ABOVE_DEG = 10.0  # auto mounting applies when gravity at rest is further than this from +z
+MEAN_BLOCK = 1 << 20  # samples of a moving mean computed at a time
 
 
-def _vec(cols: dict[str, Any], key: str, n: int) -> np.ndarray:
-    return np.column_stack([np.asarray(cols.get(f"{key}.{a}", np.zeros(n)), dtype=np.float64) for a in "xyz"])
+def _vec(cols: dict[str, Any], key: str, n: int, at: np.ndarray | None = None) -> np.ndarray:
+    """The (n, 3) vector ``key`` (rows ``at`` only: a mask or indices)."""
+    parts = [np.asarray(cols.get(f"{key}.{a}", np.zeros(n)), dtype=np.float64) for a in "xyz"]
+    return np.column_stack(parts if at is None else [v[at] for v in parts])
 
 
 def _n(cols: dict[str, Any]) -> int:
     return int(np.asarray(cols["log_time"]).size)
 
 
+def _norm3(cols: dict[str, Any], key: str, n: int) -> np.ndarray:
+    """|v| of the vector ``key`` per sample, component by component (the same floats as
+    ``np.linalg.norm(_vec(...), axis=1)``, without the (n, 3) copy)."""
+    squares = np.zeros(n)
+    for a in "xyz":
+        squares += np.asarray(cols.get(f"{key}.{a}", np.zeros(n)), dtype=np.float64) ** 2
+    return np.sqrt(squares)
+
+
 def rest_mask(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray) -> np.ndarray:
     """Samples where the vehicle stands still: little rotation, specific force near g and steady."""
+    if t.size < 5:
+        return np.zeros(t.size, dtype=bool)
+    return _rest_of_norms(t, np.linalg.norm(gyro, axis=1), np.linalg.norm(acc, axis=1))
+
+
+def _rest_of_norms(t: np.ndarray, wn: np.ndarray, an: np.ndarray) -> np.ndarray:
+    """``rest_mask`` from the norms of the gyro and the accelerometer."""
     n = t.size
     if n < 5:
         return np.zeros(n, dtype=bool)
-    wn = np.linalg.norm(gyro, axis=1)
-    an = np.linalg.norm(acc, axis=1)
     win = max(3, min(n, round(0.5 / max(1e-3, float(np.median(np.diff(t))) / 1e9))))
     mean = _moving_mean(an, win)
     var = _moving_mean((an - mean) ** 2, win)
@@ -55,10 +72,13 @@ def _moving_mean(v: np.ndarray, win: int) -> np.ndarray:
     """``np.convolve(v, ones(win) / win, mode="same")`` by a cumulative sum: O(n), not O(n win)
     (sample i averages v[i - win // 2 .. i + (win - 1) // 2], zeros beyond the ends)."""
     c = np.concatenate([[0.0], np.cumsum(np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0))])
-    i = np.arange(v.size)
-    hi = np.minimum(v.size, i + (win - 1) // 2 + 1)
-    lo = np.maximum(0, i - win // 2)
-    return (c[hi] - c[lo]) / win
+    out = np.empty(v.size)
+    for a in range(0, v.size, MEAN_BLOCK):  # the same floats as in one pass, without its five index arrays
+        i = np.arange(a, min(v.size, a + MEAN_BLOCK))
+        hi = np.minimum(v.size, i + (win - 1) // 2 + 1)
+        lo = np.maximum(0, i - win // 2)
+        out[a : a + i.size] = (c[hi] - c[lo]) / win
+    return out
 
 
 def score(cols: dict[str, Any], time_problems: int = 0) -> dict[str, float]:
@@ -72,12 +92,17 @@ def _score(cols: dict[str, Any], time_problems: int) -> dict[str, float]:
     if n < 2:
         return {"score": 0.0, "gravity": 0.0, "alive": 0.0, "rate": 0.0, "time": 0.0, "g_median": 0.0}
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
-    rest = rest_mask(t, gyro, acc)
-    an = np.linalg.norm(acc[rest] if rest.sum() >= 10 else acc, axis=1)
+    an = _norm3(cols, "linear_acceleration", n)
+    rest = _rest_of_norms(t, _norm3(cols, "angular_velocity", n), an)
+    if rest.sum() >= 10:
+        an = an[rest]
     g_med = float(np.nanmedian(an)) if an.size else 0.0
     gravity = math.exp(-(((g_med - G) / 0.7) ** 2)) if math.isfinite(g_med) else 0.0
-    alive = float(np.nanstd(gyro, axis=0).max() > 1e-5) * 0.5 + float(np.nanstd(acc, axis=0).max() > 1e-4) * 0.5
+
+    def spread(key: str) -> float:  # the largest std of the vector's three components
+        return max(float(np.nanstd(np.asarray(cols.get(f"{key}.{a}", np.zeros(n)), dtype=np.float64))) for a in "xyz")
+
+    alive = float(spread("angular_velocity") > 1e-5) * 0.5 + float(spread("linear_acceleration") > 1e-4) * 0.5
     dt = np.diff(t)
     rate_hz = 1e9 / float(np.median(dt[dt > 0])) if (dt > 0).any() else 0.0
     rate = min(1.0, rate_hz / 50.0)
@@ -173,9 +198,11 @@ MIN_TURN_RAD_S = 0.02  # a reference must turn at least this much (std) to be co
 AGREE_R = 0.5  # |Pearson r| above which two yaw rates are taken to agree (+) or oppose (-)
 
 
-def _unit_quats(cols: dict[str, Any]) -> np.ndarray:
+def _unit_quats(cols: dict[str, Any], at: np.ndarray | None = None) -> np.ndarray:
+    """The orientation's unit quaternions (rows ``at`` only: a mask or indices)."""
     n = _n(cols)
-    q = np.column_stack([np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) for a in "xyzw"])
+    parts = [np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) for a in "xyzw"]
+    q = np.column_stack(parts if at is None else [v[at] for v in parts])
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
@@ -310,24 +337,22 @@ def _orientation_check(cols: dict[str, Any], rest: np.ndarray) -> tuple[float | 
         return None, None
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    q = _unit_quats(cols)
-    acc = _vec(cols, "linear_acceleration", n)
     # at most CHECK_PAIRS samples (and pairs of neighbours): a correlation and a median need no more
     step = max(1, n // CHECK_PAIRS)
     grav = None
     at_rest = np.nonzero(rest)[0][::step]
     if at_rest.size >= 10:
-        pred = np.nanmedian(_quat_matrices(q[at_rest])[:, 2, :], axis=0)  # R^T e_z: +z world, sensor frame
-        grav = round(_angle_deg(np.nanmedian(acc[at_rest], axis=0), pred), 2)
+        pred = np.nanmedian(_quat_matrices(_unit_quats(cols, at_rest))[:, 2, :], axis=0)  # R^T e_z, sensor frame
+        grav = round(_angle_deg(np.nanmedian(_vec(cols, "linear_acceleration", n, at_rest), axis=0), pred), 2)
     r_yaw = None
     if n > 20:
         k = np.arange(0, n - 1, step)
-        rm = _quat_matrices(q[np.concatenate([k, k + 1])])
+        rm = _quat_matrices(_unit_quats(cols, np.concatenate([k, k + 1])))
         pairs = np.stack([rm[: k.size], rm[k.size :]], axis=1).reshape(-1, 3, 3)
         tt = np.stack([t[k], t[k + 1]], axis=1).reshape(-1)
         _tm, w = body_rates(tt, pairs)
         w = w[::2]  # each pair's own rate (the odd rows join one pair to the next)
-        gz = _vec(cols, "angular_velocity", n)[:, 2]
+        gz = np.asarray(cols.get("angular_velocity.z", np.zeros(n)), dtype=np.float64)
         r_yaw = _corr((gz[k] + gz[k + 1]) / 2, w[:, 2]) if np.nanstd(w[:, 2]) > MIN_TURN_RAD_S else None
     return grav, r_yaw
 
@@ -335,7 +360,7 @@ def _orientation_check(cols: dict[str, Any], rest: np.ndarray) -> tuple[float | 
 def _gyro_refs(cols: dict[str, Any], refs: list[YawReference]) -> dict[str, float]:
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    gz = _vec(cols, "angular_velocity", n)[:, 2]
+    gz = np.asarray(cols.get("angular_velocity.z", np.zeros(n)), dtype=np.float64)
     out = {}
     for ref in refs:
         r = yaw_correlation(t, gz, ref)
@@ -493,9 +518,9 @@ def _check_orientation(
 def _rest_tilt(d: MountDecision, cols: dict[str, Any], rest: np.ndarray, n: int) -> None:
     """The tilt at rest of what is written (a warning where a vehicle at rest could not be so)."""
     if rest.sum() >= 10:
-        tilt = _angle_deg(np.nanmedian(_vec(cols, "linear_acceleration", n)[rest], axis=0), np.array([0.0, 0.0, 1.0]))
+        tilt = _angle_deg(np.nanmedian(_vec(cols, "linear_acceleration", n, rest), axis=0), np.array([0.0, 0.0, 1.0]))
         if has_orientation(cols):
-            rz = _quat_matrices(_unit_quats(cols)[rest])[:, 2, 2]
+            rz = _quat_matrices(_unit_quats(cols, rest))[:, 2, 2]
             tilt = max(tilt, math.degrees(math.acos(max(-1.0, min(1.0, float(np.nanmedian(rz)))))))
         d.rest_tilt_deg = round(tilt, 2)
         w = rest_tilt_warning(tilt, "/imu")
@@ -508,8 +533,7 @@ def _decide(
 ) -> MountDecision:
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    gyro, acc = _vec(cols, "angular_velocity", n), _vec(cols, "linear_acceleration", n)
-    rest = rest_mask(t, gyro, acc)
+    rest = _rest_of_norms(t, _norm3(cols, "angular_velocity", n), _norm3(cols, "linear_acceleration", n))
     d = MountDecision(rest_samples=int(rest.sum()))
     had_orientation = has_orientation(cols)
     grav0, yaw_r0 = _orientation_check(cols, rest)
@@ -526,17 +550,16 @@ def _decide(
         d.evidence.append(f"gyro z against {name}: r = {r:+.3f}")
     opposed = [k for k, r in refs_r0.items() if r <= -AGREE_R]
     agreed = [k for k, r in refs_r0.items() if r >= AGREE_R]
-    f = np.nanmedian(acc[rest], axis=0) if rest.sum() >= 10 else None
+    f = np.nanmedian(_vec(cols, "linear_acceleration", n, rest), axis=0) if rest.sum() >= 10 else None
     negate, frd = _accel_convention(d, accel, f, grav0, yaw_r0, opposed, agreed, had_orientation, bool(refs_r0))
     if negate:
-        acc = -acc
-        _set_vec(cols, "linear_acceleration", acc)
+        _set_vec(cols, "linear_acceleration", -_vec(cols, "linear_acceleration", n))
         d.accel_convention = "gravity (sign inverted)"
         d.evidence.append("accelerometer negated: specific force = -reading")
     if frd:
         d.frames = "NED/FRD (converted to ENU/FLU)"
-        _set_vec(cols, "angular_velocity", gyro @ FRD_TO_FLU.T)
-        _set_vec(cols, "linear_acceleration", acc @ FRD_TO_FLU.T)
+        _set_vec(cols, "angular_velocity", _vec(cols, "angular_velocity", n) @ FRD_TO_FLU.T)
+        _set_vec(cols, "linear_acceleration", _vec(cols, "linear_acceleration", n) @ FRD_TO_FLU.T)
         if had_orientation:
             rm = NED_TO_ENU @ _quat_matrices(_unit_quats(cols)) @ FRD_TO_FLU
             _set_quats(cols, rm)
@@ -590,8 +613,10 @@ def has_orientation(cols: dict[str, Any]) -> bool:
         if np.all(first == -1):
             return False
     n = _n(cols)
-    q = np.column_stack([np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) for a in "xyzw"])
-    norm = np.linalg.norm(q, axis=1)
+    squares = np.zeros(n)
+    for a in "xyzw":  # |q| component by component (the order of np.linalg.norm's sum; no (n, 4) copy)
+        squares += np.broadcast_to(np.asarray(cols[f"orientation.{a}"], dtype=np.float64), (n,)) ** 2
+    norm = np.sqrt(squares)
     return bool(np.all(np.isfinite(norm)) and np.median(norm) > 0.5)
 
 

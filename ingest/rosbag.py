@@ -47,7 +47,7 @@ from workbench.core import cdr
 from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.doctor import doctor, recover
 from workbench.core.errors import WorkbenchError
-from workbench.core.logfile import LogReader
+from workbench.core.logfile import LogReader, RawCollector
 from workbench.core.payloads import Payloads
 
 NAME = "rosbag"
@@ -257,10 +257,14 @@ def _ros2_sqlite(path: Path, src: Source) -> list[BagTopic]:
 
 
 def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
-    rep = doctor(path)
+    # One pass: the doctor, which decompresses and checks every chunk, hands each sound chunk's
+    # messages to a collector; a damaged file goes through recover and is read from its copy.
+    collect: RawCollector | None = RawCollector(path)
+    rep = doctor(path, sink=collect)
     tmp = None
     read_from = path
     if not rep.ok:
+        collect = None  # what it gathered is not read: free it before the copy is read
         tmp = tempfile.TemporaryDirectory(prefix="wb-recover-")
         read_from = Path(tmp.name) / "recovered.mcap"
         rr = recover(path, read_from)
@@ -279,7 +283,12 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
     out = []
     try:
         with LogReader(read_from) as r:
-            raw = r.raw_topics(sorted(r.topics()))  # one pass over the chunks for every topic
+            listed = r.topics()
+            if rep.ok and collect is not None and collect.consistent and collect.count == rep.messages:
+                raw = {topic: collect.messages(info.channel_id) for topic, info in sorted(listed.items())}
+            else:  # read again (recovered, or indexes the scan does not match): one pass for every topic
+                collect = None
+                raw = r.raw_topics(sorted(listed))
             for topic, info in sorted(r.topics().items()):
                 schema = r.schema(topic)
                 t, payloads = raw.pop(topic)
@@ -319,11 +328,13 @@ def _slices(payloads: Sequence[bytes], size: int) -> Iterator[tuple[int, np.ndar
 
 def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:
     """CDR payloads of one type as columns, in order (grouped by size for the numpy path; one
-    size is decoded ``SLICE_BYTES`` at a time)."""
+    size is decoded ``SLICE_BYTES`` at a time, an array that never changes, such as most
+    drivers' covariances, kept as one broadcast row)."""
     groups = by_size(payloads)
     if len(groups) == 1:
         n = len(payloads)
-        direct = cdr.decode_one_layout(msgtype, (rows for _, rows in _slices(payloads, groups[0][0])), n)
+        slices = (rows for _, rows in _slices(payloads, groups[0][0]))
+        direct = cdr.decode_one_layout(msgtype, slices, n, constant_arrays=True)
         if direct is not None:
             return direct
         parts = [cdr.decode_blocks(msgtype, [rows]) for _, rows in _slices(payloads, groups[0][0])]
@@ -357,9 +368,8 @@ def _stamps(msgtype: str, payloads: Sequence[bytes]) -> np.ndarray | None:
     return out
 
 
-def _candidates(
-    src: Source, bt: BagTopic, lt: np.ndarray, pt: np.ndarray, base: str, offset: int | None, sonar: dict[str, str]
-) -> list[Candidate]:
+def _contract_of(bt: BagTopic, sonar: dict[str, str]) -> str | None:
+    """The contract topic a source topic can feed (by its type, name or sonar slot), if any."""
     contract = CONTRACT_OF_TYPE.get(bt.msgtype) or sonar.get(bt.name)
     named = TOPIC_BY_NAME.get(bt.name)
     if named is not None and named.msgtype == bt.msgtype:
@@ -368,14 +378,34 @@ def _candidates(
         contract = bt.name
     if bt.name in ("/tf", "/tf_static") and bt.msgtype == "tf2_msgs/msg/TFMessage":
         contract = bt.name
-    if contract is None or not bt.known or not bt.payloads:
-        return []
+    return contract
+
+
+def _decoded(src: Source, bt: BagTopic, sonar: dict[str, str]) -> dict[str, Any] | None:
+    """The columns of a topic that can feed a contract topic (None: it cannot, or it does not
+    decode, which the notes say)."""
+    if _contract_of(bt, sonar) is None or not bt.known or not bt.payloads:
+        return None
     try:
-        cols = decode_payloads(bt.msgtype, bt.payloads)
+        return decode_payloads(bt.msgtype, bt.payloads)
     except (cdr.CdrError, WorkbenchError) as err:
         src.notes.append(f"{bt.name}: does not decode as {bt.msgtype} ({err}); kept as a source stream only")
+        return None
+
+
+def _candidates(
+    bt: BagTopic,
+    decoded: dict[str, Any] | None,
+    lt: np.ndarray,
+    pt: np.ndarray,
+    base: str,
+    offset: int | None,
+    sonar: dict[str, str],
+) -> list[Candidate]:
+    contract = _contract_of(bt, sonar)
+    if contract is None or decoded is None:
         return []
-    cols = {"log_time": lt, "publish_time": pt, **cols}
+    cols = {"log_time": lt, "publish_time": pt, **decoded}
     msgtype = bt.msgtype
     if bt.msgtype == "geometry_msgs/msg/Twist":
         cols = {
@@ -463,7 +493,12 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
         if not bt.payloads and bt.read == 0:
             src.not_written.append({"source": bt.name, "type": bt.msgtype, "reason": "no messages in the bag"})
             continue
-        stamps = _stamps(bt.msgtype, bt.payloads) if bt.known else None
+        decoded = _decoded(src, bt, sonar)
+        stamp = None if decoded is None else decoded.get("header.stamp")
+        if isinstance(stamp, np.ndarray) and stamp.dtype == np.int64 and stamp.shape == bt.receive.shape:
+            stamps: np.ndarray | None = stamp  # decoded already: no second pass over the payloads
+        else:
+            stamps = _stamps(bt.msgtype, bt.payloads) if bt.known else None
         lt, pt, base, offset = time_base(bt.receive, stamps)
         raw = RawStream(
             src.source_topic(bt.name),
@@ -480,7 +515,7 @@ def read(path: Path, mapping: Mapping | None, opts: Any = None) -> Source:
             metadata=bt.metadata,
         )
         src.add_raw(raw)
-        mine = _candidates(src, bt, lt, pt, base, offset, sonar)
+        mine = _candidates(bt, decoded, lt, pt, base, offset, sonar)
         routed = [contract for contract, source in overrides.items() if source == bt.name]
         if routed:
             # An override routes this topic: it feeds the contract topics named, and no other.
@@ -507,8 +542,11 @@ def _frame_ids(src: Source) -> list[str]:
                 continue
             if isinstance(v, str):
                 out.add(v)
-            elif isinstance(v, np.ndarray) and v.dtype.kind in "OUS":
-                out.update(str(x) for x in set(v.ravel().tolist()))
+            elif isinstance(v, np.ndarray) and v.dtype.kind in "OUS" and v.size:
+                if all(step == 0 for step in v.strides):  # one id broadcast to every row (``cdr.Target``)
+                    out.add(str(v.flat[0]))
+                else:
+                    out.update(str(x) for x in set(v.ravel().tolist()))
     return sorted(out)
 
 

@@ -16,6 +16,7 @@ from rosbags.rosbag2 import Writer as Bag2
 from rosbags.typesys import Stores, get_typestore
 from scipy.io import savemat
 
+from ingest import base, imu
 from ingest.base import IngestError, balanced
 from ingest.mapping import parse_mapping
 from ingest.runner import IngestedRun, detect, ingest
@@ -414,3 +415,21 @@ def test_a_stopped_ingest_keeps_the_runs_it_wrote(tmp_path: Path, monkeypatch: p
     rows = ingest([str(ROOT / "sample_logs")], tmp_path, progress=False)
     assert sorted(r.run_id for r in rows if r.status == "skipped") == sorted(done)
     assert len([r for r in rows if r.status == "ingested"]) == 1
+
+
+def test_the_imus_evidence_in_pieces_is_the_evidence_whole(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The moving means of the rest check, taken a block at a time, are the floats of one pass
+    (and of the convolution they stand for); the norms component by component are
+    ``np.linalg.norm``'s; a header stamp's distinct values count as ``np.unique`` counts them."""
+    rng = np.random.default_rng(5)
+    v = rng.normal(size=1_003)
+    v[17] = np.nan
+    whole = imu._moving_mean(v, 9)
+    monkeypatch.setattr(imu, "MEAN_BLOCK", 64)
+    assert np.array_equal(imu._moving_mean(v, 9), whole)
+    assert np.allclose(whole, np.convolve(np.nan_to_num(v), np.ones(9) / 9, mode="same"))
+    cols = {f"linear_acceleration.{a}": rng.normal(size=50) * 10.0 ** rng.integers(-3, 3) for a in "xyz"}
+    stacked = np.column_stack([cols[f"linear_acceleration.{a}"] for a in "xyz"])
+    assert np.array_equal(imu._norm3(cols, "linear_acceleration", 50), np.linalg.norm(stacked, axis=1))
+    for t in (np.repeat(np.arange(9), 3), np.tile(np.arange(50), 4), rng.integers(0, 20, 100), np.zeros(0, np.int64)):
+        assert base._distinct(t, np.diff(t)) == np.unique(t).size

@@ -17,7 +17,7 @@ from __future__ import annotations
 import re
 import struct
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
@@ -549,7 +549,9 @@ class Target:
     each run of adjacent scalar float64 leaves is viewed as an (m, k) array and transposed in
     blocks into a (k, n) array, after which every leaf is a contiguous row of it. Array leaves
     (covariances) are copied into their (n, k) outputs. Only the leaves ``wanted`` accepts are
-    allocated and decoded.
+    allocated and decoded. With ``constant_arrays``, an array leaf whose bytes are the same in
+    every row (a covariance a driver never changes) is kept as its first row, broadcast to n rows
+    (read-only, no copy), and allocated only once a row differs (the same values either way).
     """
 
     layout: Layout
@@ -557,9 +559,10 @@ class Target:
     runs: list[_Run]
     others: dict[str, np.ndarray]
     leaves: tuple[Leaf, ...]  # the leaves kept, in the message's order
+    constant: dict[str, np.ndarray] = field(default_factory=dict)  # array leaf -> its bytes in every row so far
 
     @staticmethod
-    def of(layout: Layout, n: int, wanted: Any = None) -> Target:
+    def of(layout: Layout, n: int, wanted: Any = None, constant_arrays: bool = False) -> Target:
         keep = tuple(leaf for leaf in layout.leaves if wanted is None or wanted(leaf.name))
         names = {leaf.name for leaf in keep}
         runs: list[_Run] = []
@@ -573,11 +576,31 @@ class Target:
                 out = np.empty((len(pos), n))
                 runs.append(_Run(tuple(run[j].name for j in pos), sel, run[0].offset, pos[-1] + 1, out))
         others: dict[str, np.ndarray] = {}
+        constant: dict[str, np.ndarray] = {}
         for leaf in keep:
             if leaf.kind not in ("string", "strings") and leaf.name not in in_runs:
+                if constant_arrays and leaf.shape and leaf.kind != "time":
+                    constant[leaf.name] = np.zeros(0, dtype=np.uint8)  # its bytes once the first row is seen
+                    continue
                 kind = np.int64 if leaf.kind == "time" else np.dtype(_NUMPY[leaf.kind])
                 others[leaf.name] = np.empty((n, *leaf.shape), dtype=kind)
-        return Target(layout, n, runs, others, keep)
+        return Target(layout, n, runs, others, keep, constant)
+
+    def _still_constant(self, leaf: Leaf, rows: np.ndarray, at: int) -> bool:
+        """Whether ``leaf`` keeps one value through ``rows`` too; when it stops, its column is
+        allocated and the rows before ``at`` given that value."""
+        item = np.dtype(_NUMPY[leaf.kind])
+        width = item.itemsize * int(np.prod(leaf.shape, dtype=np.int64))
+        part = rows[:, leaf.offset : leaf.offset + width]
+        ref = self.constant[leaf.name]
+        if not ref.size:
+            ref = self.constant[leaf.name] = part[0].copy()
+        if bool((part == ref).all()):
+            return True
+        del self.constant[leaf.name]
+        out = self.others[leaf.name] = np.empty((self.n, *leaf.shape), dtype=item)
+        out[:at] = ref.view(item).reshape(leaf.shape)
+        return False
 
     def fill(self, rows: np.ndarray, at: int) -> None:
         """Decode ``rows`` ((m, size) uint8, of this layout) into rows ``at`` .. ``at + m``."""
@@ -588,6 +611,8 @@ class Target:
                 part = view[i : i + _BLOCK_ROWS]
                 run.out[:, at + i : at + min(i + _BLOCK_ROWS, m)] = (part if run.sel is None else part[:, run.sel]).T
         for leaf in self.leaves:
+            if leaf.name in self.constant and self._still_constant(leaf, rows, at):
+                continue
             target = self.others.get(leaf.name)
             if target is None:
                 continue
@@ -611,6 +636,9 @@ class Target:
             elif leaf.kind == "string":
                 # One value for every message: a read-only broadcast view, no copies.
                 cols[leaf.name] = np.broadcast_to(np.array(self.layout.strings[leaf.name]), (n,))
+            elif leaf.name in self.constant:
+                one = self.constant[leaf.name].view(np.dtype(_NUMPY[leaf.kind])).reshape(leaf.shape)
+                cols[leaf.name] = np.broadcast_to(one, (n, *leaf.shape))
             elif leaf.kind == "strings":
                 arr = np.empty(n, dtype=object)
                 arr[:] = [self.layout.strings[leaf.name]] * n
@@ -621,11 +649,12 @@ class Target:
 
 
 def decode_one_layout(
-    msgtype: str, blocks: Iterable[np.ndarray], n: int, ros1: bool = False
+    msgtype: str, blocks: Iterable[np.ndarray], n: int, ros1: bool = False, constant_arrays: bool = False
 ) -> dict[str, np.ndarray] | None:
     """Blocks of equal-size rows (each (m, size) uint8, ``n`` rows in all), taken one at a time,
     decoded straight into columns of ``n`` rows (``Target``: no join of the blocks' columns);
-    None where a row does not share the first row's layout (its size, strings and array lengths)."""
+    None where a row does not share the first row's layout (its size, strings and array lengths).
+    ``constant_arrays``: see ``Target``."""
     target: Target | None = None
     first = np.zeros(0, dtype=np.uint8)
     at = 0
@@ -636,7 +665,7 @@ def decode_one_layout(
             layout = layout_of(msgtype, rows[0].tobytes(), ros1)
             if layout.size != rows.shape[1]:
                 return None
-            target, first = Target.of(layout, n), rows[0].copy()
+            target, first = Target.of(layout, n, constant_arrays=constant_arrays), rows[0].copy()
         if not target.layout.matches(rows, first):
             return None
         target.fill(rows, at)

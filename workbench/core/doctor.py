@@ -17,15 +17,18 @@ writes a fresh, fully indexed file and reports what it saved, skipped and droppe
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import itertools
 import json
 import mmap
 import struct
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -33,7 +36,7 @@ from workbench.core import catalog, cdr
 from workbench.core.contract import ATTACHMENT_INTEGRITY
 from workbench.core.errors import LogFileError
 from workbench.core.files import path_problem
-from workbench.core.logfile import LogWriter
+from workbench.core.logfile import CHUNKS_PER_TASK, IO_THREADS, LogWriter, ahead
 from workbench.core.plausibility import TopicSpan, span_warnings
 from workbench.core.records import (
     COMPRESSIONS,
@@ -43,6 +46,7 @@ from workbench.core.records import (
     Channel,
     ChunkHeader,
     ChunkIndex,
+    ChunkMessages,
     Footer,
     Limits,
     Op,
@@ -155,14 +159,17 @@ class _Data:
     metadata: dict[int, tuple[int, str]] = field(default_factory=dict)
     cut_chunk: int | None = None  # a chunk after which the data section ends early
     end: int = 0
+    last_chunk: int | None = None  # the chunk the record being walked follows (None: another record between)
+    seen_data_end: bool = False
 
 
 # ============================================================================== doctor
 
 
-def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
+def doctor(path: str | Path, limits: Limits | None = None, sink: ChunkSink | None = None) -> DoctorReport:
     """Validate one MCAP file end to end; ``report.ok`` is True only for a sound file. A run on a
-    URI is validated in its copy (``catalog.local_copy``, checked against its catalogue digest)."""
+    URI is validated in its copy (``catalog.local_copy``, checked against its catalogue digest).
+    ``sink`` is given every sound chunk and message index as the doctor reads them (``ChunkSink``)."""
     if is_uri(path):
         try:
             local = catalog.local_copy(path, fresh=True)[0]
@@ -170,7 +177,7 @@ def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
             rep = DoctorReport(str(path), 0, ok=False)
             rep.problems.append(str(err))
             return rep
-        rep = doctor(local, limits)
+        rep = doctor(local, limits, sink)
         rep.path = str(path)
         rep.notes.append(f"read from its copy {local}")
         return rep
@@ -186,7 +193,7 @@ def doctor(path: str | Path, limits: Limits | None = None) -> DoctorReport:
         go_on, footer = _check_framing(buf, rep)
         if not go_on:
             return rep
-        data = _check_data_section(buf, footer, rep, limits)
+        data = _check_data_section(buf, footer, rep, limits, sink)
         summary = _check_summary(buf, footer, rep)
         if summary is not None:
             _cross_check(buf, data, summary, rep)
@@ -225,7 +232,9 @@ def _check_framing(buf: Any, rep: DoctorReport) -> tuple[bool, Footer | None]:
     return True, footer
 
 
-def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limits: Limits) -> _Data:
+def _check_data_section(
+    buf: Any, footer: Footer | None, rep: DoctorReport, limits: Limits, sink: ChunkSink | None = None
+) -> _Data:
     """Walk every record of the data section; decompress and walk every chunk."""
     d = _Data()
     end = len(buf) - 8 - FOOTER_SIZE if footer else len(buf)
@@ -237,27 +246,24 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
         rep.problems.append(f"data section: {w.error}")
     if not w.records or w.records[0][0] != Op.HEADER:
         rep.problems.append("the first record is not a Header")
-    seen_data_end = False
-    last_chunk: int | None = None
-    crc_bad = 0
-    for op, off, length in w.records:
-        if op == Op.CHUNK:
-            last_chunk = off
-            crc_bad += _check_chunk(buf, off, length, d, rep, limits)
-            continue
-        body = buf[off + 9 : off + 9 + length]
-        if op == Op.MESSAGE_INDEX:
-            _add_message_index(body, off, last_chunk, d, rep)
-            continue
-        last_chunk = None
-        seen_data_end |= op == Op.DATA_END  # a malformed one is a problem of its own, not a missing one
-        try:
-            _check_record(buf, op, off, length, body, d, rep)
-        except RecordError as err:
-            rep.problems.append(f"record at byte {off} (opcode 0x{op:02x}): {err}")
-    if w.error and last_chunk is not None:
-        d.cut_chunk = last_chunk
-    if not seen_data_end and not w.error:
+    chunks = [(off, length) for op, off, length in w.records if op == Op.CHUNK]
+    groups = [chunks[i : i + CHUNKS_PER_TASK] for i in range(0, len(chunks), CHUNKS_PER_TASK)]
+
+    def examine(group: list[tuple[int, int]]) -> list[_Examined]:
+        return [_examine_chunk(buf, off, length, limits, sink) for off, length in group]
+
+    # Chunks are decompressed, checked and scanned on a few threads (zstd, CRC-32 and numpy
+    # release the GIL), a few groups ahead of the one merged here, in file order.
+    with contextlib.ExitStack() as stack:
+        if len(groups) > 1:
+            pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
+            examined: Iterator[_Examined] = itertools.chain.from_iterable(ahead(pool, examine, groups, 2 * IO_THREADS))
+        else:
+            examined = itertools.chain.from_iterable(map(examine, groups))
+        crc_bad = _walk_records(buf, w.records, examined, d, rep, sink)
+    if w.error and d.last_chunk is not None:
+        d.cut_chunk = d.last_chunk
+    if not d.seen_data_end and not w.error:
         rep.problems.append("no DataEnd record: the writer did not finish")
     if crc_bad:
         rep.problems.append(f"{crc_bad} chunks fail their CRC; 'workbench recover' keeps the sound ones")
@@ -267,21 +273,102 @@ def _check_data_section(buf: Any, footer: Footer | None, rep: DoctorReport, limi
     return d
 
 
-def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, limits: Limits) -> int:
-    """One chunk: its header, decompression (within ``limits``), CRC, records and time range;
-    1 when its CRC fails."""
-    where = f"chunk at byte {off}"
+def _walk_records(
+    buf: Any,
+    records: list[tuple[int, int, int]],
+    examined: Iterator[_Examined],
+    d: _Data,
+    rep: DoctorReport,
+    sink: ChunkSink | None,
+) -> int:
+    """Every record of the data section in file order (each chunk's examination taken from
+    ``examined``, in the same order); returns how many chunks fail their CRC."""
+    last_chunk: int | None = None
+    crc_bad = 0
+    for op, off, length in records:
+        if op == Op.CHUNK:
+            last_chunk = d.last_chunk = off
+            crc_bad += _merge_chunk(next(examined), d, rep, sink)
+            continue
+        body = buf[off + 9 : off + 9 + length]
+        if op == Op.MESSAGE_INDEX:
+            _add_message_index(body, off, last_chunk, d, rep)
+            if sink is not None and last_chunk is not None:
+                sink.message_index(last_chunk, body)
+            continue
+        last_chunk = d.last_chunk = None
+        d.seen_data_end |= op == Op.DATA_END  # a malformed one is a problem of its own, not a missing one
+        try:
+            _check_record(buf, op, off, length, body, d, rep)
+        except RecordError as err:
+            rep.problems.append(f"record at byte {off} (opcode 0x{op:02x}): {err}")
+    return crc_bad
+
+
+class ChunkSink(Protocol):
+    """What a caller of ``doctor`` can take from its pass over the file instead of reading the
+    file again (ingest: ``logfile.RawCollector``): each sound chunk's decompressed records and
+    their scan (``chunk``, called on the thread that examined the chunk, in any order; what it
+    returns is given to ``keep`` in file order), and each message index record's body with the
+    offset of the chunk it follows (``message_index``, in file order, after that chunk's
+    ``keep``)."""
+
+    def chunk(self, offset: int, head: ChunkHeader, records: Any, found: ChunkMessages) -> Any: ...
+
+    def keep(self, cut: Any) -> None: ...
+
+    def message_index(self, chunk_offset: int, body: Any) -> None: ...
+
+
+@dataclass
+class _Examined:
+    """One chunk as a thread found it: its header, records, CRC and scan (or why not)."""
+
+    off: int
+    length: int
+    where: str
+    head: ChunkHeader | None = None
+    error: str | None = None
+    crc_ok: bool = True
+    plain: Any = None
+    cut: Any = None  # what the sink took from it, for its ``keep``
+    found: ChunkMessages | None = None
+
+
+def _examine_chunk(buf: Any, off: int, length: int, limits: Limits, sink: ChunkSink | None = None) -> _Examined:
+    """One chunk's header, decompression (within ``limits``), CRC and scan, and a sound one given
+    to ``sink``; touches nothing else shared (run on a thread)."""
+    e = _Examined(off, length, f"chunk at byte {off}")
     try:
-        head = ChunkHeader.parse(buf, off + 9, length, where)
-        d.chunks[off] = (9 + length, head)
-        plain = chunk_data(buf, head, where, limits)
+        e.head = ChunkHeader.parse(buf, off + 9, length, e.where)
+        e.plain = chunk_data(buf, e.head, e.where, limits)
     except RecordError as err:
-        rep.problems.append(str(err))
+        e.error = str(err)
+        return e
+    if e.head.uncompressed_crc and crc32(e.plain) != e.head.uncompressed_crc:
+        e.crc_ok = False
+        return e
+    e.found = scan_chunk(e.plain, e.where)
+    if sink is not None and not e.found.error:
+        e.cut = sink.chunk(off, e.head, e.plain, e.found)
+    e.plain = None  # the scan holds what the merge needs
+    return e
+
+
+def _merge_chunk(e: _Examined, d: _Data, rep: DoctorReport, sink: ChunkSink | None) -> int:
+    """One examined chunk into what the doctor found, in file order: its header, records and
+    time range; 1 when its CRC fails."""
+    where, off, length, head = e.where, e.off, e.length, e.head
+    if head is not None:
+        d.chunks[off] = (9 + length, head)
+    if e.error is not None or head is None:
+        rep.problems.append(str(e.error))
         return 0
-    if head.uncompressed_crc and crc32(plain) != head.uncompressed_crc:
+    if not e.crc_ok:
         rep.problems.append(f"{where}: CRC mismatch, its data is corrupt")
         return 1
-    found = scan_chunk(plain, where)
+    found = e.found
+    assert found is not None
     if found.error:
         rep.problems.append(found.error)
     for sch in found.schemas:
@@ -297,6 +384,8 @@ def _check_chunk(buf: Any, off: int, length: int, d: _Data, rep: DoctorReport, l
         per[cid] = found.offset[sel]  # sorted and distinct already (scan_chunk)
         d.times.setdefault(cid, []).append(found.log_time[sel])
     d.chunk_messages[off] = per
+    if sink is not None and e.cut is not None:
+        sink.keep(e.cut)
     return 0
 
 
@@ -309,7 +398,10 @@ def _add_message_index(body: Any, off: int, last_chunk: int | None, d: _Data, re
     except RecordError as err:
         rep.problems.append(f"record at byte {off}: {err}")
         return
-    d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = np.unique(mi.entries[:, 1].astype(np.int64))
+    offs = mi.entries[:, 1].astype(np.int64)
+    if offs.size > 1 and not bool((np.diff(offs) > 0).all()):  # sorted and distinct (most are already)
+        offs = np.unique(offs)
+    d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = offs
 
 
 def _check_record(buf: Any, op: int, off: int, length: int, body: Any, d: _Data, rep: DoctorReport) -> None:

@@ -37,7 +37,7 @@ from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.errors import ContractError, LogFileError
 from workbench.core.files import settled
 from workbench.core.frames import qos_profile
-from workbench.core.payloads import Payloads
+from workbench.core.payloads import Builder, Payloads
 from workbench.core.records import (
     COMPRESSIONS,
     FOOTER_SIZE,
@@ -262,7 +262,7 @@ class LogWriter:
         with contextlib.ExitStack() as stack:
             if len(starts) > 1:
                 pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
-                slices: Iterator[np.ndarray | list[bytes]] = _ahead(pool, encoded, starts, IO_THREADS)
+                slices: Iterator[np.ndarray | list[bytes]] = ahead(pool, encoded, starts, IO_THREADS)
             else:
                 slices = map(encoded, starts)
             for a, payload in zip(starts, slices, strict=True):
@@ -472,7 +472,7 @@ class LogWriter:
         # Chunks are compressed on a few threads (zstd and CRC-32 release the GIL), a few
         # groups ahead of the one written, so memory holds only those.
         with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
-            done = itertools.chain.from_iterable(_ahead(pool, squashed, groups, IO_THREADS))
+            done = itertools.chain.from_iterable(ahead(pool, squashed, groups, IO_THREADS))
             for (a, b), (data, sq) in zip(spans, done, strict=True):
                 rel = (cum[a:b] - lengths[a:b]) - (cum[a] - lengths[a])
                 chunk, index_bytes, ci = build_chunk(
@@ -502,7 +502,7 @@ class _Output:
         self.pos += len(data)
 
 
-def _ahead(pool: ThreadPoolExecutor, fn: Any, items: list[Any], ahead: int) -> Iterator[Any]:
+def ahead(pool: ThreadPoolExecutor, fn: Any, items: list[Any], ahead: int) -> Iterator[Any]:
     """``fn`` of each item, in order, computed on ``pool`` at most ``ahead`` items in advance."""
     pending: collections.deque[Any] = collections.deque()
     for item in items:
@@ -1169,16 +1169,7 @@ class LogReader:
             if topic not in known:
                 raise ContractError(f"{self.path}: no topic {topic!r} (topics: {', '.join(sorted(known))})")
         cids = {known[t].channel_id: t for t in topics}
-        times: dict[int, list[np.ndarray]] = {c: [] for c in cids}
-        sizes: dict[int, list[np.ndarray]] = {c: [] for c in cids}
-        bufs = {c: bytearray() for c in cids}  # grown in place (glibc remaps a large block: no copy)
-
-        def add(cid: int, where: str, records: bytes, offs: np.ndarray) -> None:
-            for _, _, lt, rows in _gather(records, offs, cid, where):  # several sizes: one block each
-                bufs[cid] += np.ascontiguousarray(rows).data
-                sizes[cid].append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
-                times[cid].append(lt)
-
+        collect = RawCollector(self.path, set(cids))
         chunks = sorted(
             (
                 ci
@@ -1195,7 +1186,7 @@ class LogReader:
         with contextlib.ExitStack() as stack:
             if len(tasks) > 1:  # decompressed on a few threads, a few groups ahead of the one cut
                 pool = stack.enter_context(ThreadPoolExecutor(max_workers=IO_THREADS))
-                done: Iterator[bytes] = itertools.chain.from_iterable(_ahead(pool, load, tasks, 2 * IO_THREADS))
+                done: Iterator[bytes] = itertools.chain.from_iterable(ahead(pool, load, tasks, 2 * IO_THREADS))
             else:
                 done = itertools.chain.from_iterable(map(load, tasks))
             for ci, records in zip(chunks, done, strict=True):
@@ -1204,23 +1195,13 @@ class LogReader:
                         continue
                     offs = self._offsets(ci, cid, records)
                     if offs.size:
-                        add(cid, f"{self.path}: chunk at offset {ci.chunk_start_offset}", records, offs)
-        out: dict[str, tuple[np.ndarray, Payloads]] = {}
-        for cid, topic in cids.items():
+                        where = f"{self.path}: chunk at offset {ci.chunk_start_offset}"
+                        collect.add(cid, where, records, offs, (ci.message_start_time, ci.chunk_start_offset))
+        for cid in cids:
             loose = self._loose(cid)
             if loose is not None:
-                add(cid, f"{self.path}: data section", loose[0], loose[1])
-            lt_all = np.concatenate([np.zeros(0, np.int64), *times.pop(cid)])
-            packed = Payloads(
-                np.frombuffer(bufs.pop(cid), dtype=np.uint8),
-                np.cumsum(np.concatenate([np.zeros(0, np.int64), *sizes.pop(cid)])),
-            )
-            order = np.argsort(lt_all, kind="stable")
-            if bool((order == np.arange(order.size)).all()):
-                out[topic] = lt_all, packed
-            else:
-                out[topic] = lt_all[order], packed.take(order)
-        return out
+                collect.add(cid, f"{self.path}: data section", loose[0], loose[1], LOOSE_LAST)
+        return {topic: collect.messages(cid) for cid, topic in cids.items()}
 
     def read_columns(
         self,
@@ -1335,7 +1316,7 @@ class LogReader:
             decode(tasks[0])  # the layout comes from the first chunk, before the threads start
             if len(tasks) > 1:
                 with ThreadPoolExecutor(max_workers=IO_THREADS) as pool:
-                    for _ in _ahead(pool, decode, tasks[1:], 2 * IO_THREADS):
+                    for _ in ahead(pool, decode, tasks[1:], 2 * IO_THREADS):
                         pass
         except (NotDirect, cdr.CdrError):
             return None
@@ -1453,6 +1434,98 @@ def _same(a: Any, b: Any) -> bool:
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
         return bool(np.array_equal(a, b))
     return bool(a == b)
+
+
+LOOSE_LAST = (2**64, 2**64)  # the order key of a data section's loose messages: after every chunk
+
+
+class RawCollector:
+    """Messages gathered chunk by chunk into each channel's packed payloads (``Payloads``: in
+    memory, or a temporary file for a long topic) and log times, and given back in the order
+    ``LogReader.raw_messages`` reads them: chunks by (start time, offset), then a stable sort by
+    log time. ``LogReader.raw_topics`` fills one; ``doctor`` fills one as its ``ChunkSink``
+    (ingest's single pass over an MCAP), which also checks each message index against the
+    messages its chunk holds (``consistent``: the same order, so the same messages as a read)."""
+
+    def __init__(self, path: Path | str, channels: set[int] | None = None) -> None:
+        self.path = path
+        self.channels = channels  # None: every channel
+        self.times: dict[int, list[np.ndarray]] = {}
+        self.sizes: dict[int, list[np.ndarray]] = {}
+        self.bufs: dict[int, Builder] = {}
+        self.keys: dict[int, list[tuple[int, int, int]]] = {}  # channel -> (start time, offset, messages) per piece
+        self.scanned: dict[tuple[int, int], np.ndarray] = {}  # (chunk, channel) -> offsets, until its index is seen
+        self.consistent = True
+        self.count = 0
+
+    def add(self, cid: int, where: str, records: bytes, offs: np.ndarray, key: tuple[int, int]) -> None:
+        """The messages at ``offs`` of ``records`` (a chunk's, ``key`` its start time and offset)."""
+        if self.channels is None or cid in self.channels:
+            self._keep(cid, list(_gather(records, offs, cid, where)), key)
+
+    def _keep(
+        self, cid: int, pieces: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], key: tuple[int, int]
+    ) -> None:
+        buf = self.bufs.setdefault(cid, Builder())
+        m = 0
+        for _, _, lt, rows in pieces:  # several sizes: one block each
+            buf.add(rows)
+            self.sizes.setdefault(cid, []).append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
+            self.times.setdefault(cid, []).append(lt)
+            m += rows.shape[0]
+        self.keys.setdefault(cid, []).append((*key, m))
+        self.count += m
+
+    def chunk(self, offset: int, head: ChunkHeader, records: Any, found: Any) -> Any:
+        """``doctor``'s sound chunk (``found``: its scan, ``records.ChunkMessages``), on the
+        thread that examined it: its messages cut per channel, for ``keep``."""
+        out = []
+        for cid in distinct(found.channel):
+            offs = found.offset[found.channel == cid]
+            if self.channels is None or cid in self.channels:
+                out.append((cid, offs, list(_gather(records, offs, cid, f"{self.path}: chunk at offset {offset}"))))
+        return (head.message_start_time, offset), out
+
+    def keep(self, cut: Any) -> None:
+        """What ``chunk`` cut, kept (``doctor`` calls it in file order, so that a file whose
+        chunks lie in time order needs no reordering)."""
+        key, per = cut
+        for cid, offs, pieces in per:
+            self.scanned[(key[1], cid)] = offs
+            self._keep(cid, pieces, key)
+
+    def message_index(self, chunk_offset: int, body: Any) -> None:
+        """``doctor``'s message index record of the chunk at ``chunk_offset`` (after the chunk)."""
+        try:
+            mi = MessageIndex.parse(body)
+        except RecordError:
+            self.consistent = False
+            return
+        listed = mi.entries[:, 1].astype(np.int64)
+        scanned = self.scanned.pop((chunk_offset, mi.channel_id), None)
+        if scanned is None:
+            self.consistent &= not listed.size
+        else:
+            self.consistent &= bool(np.array_equal(listed, scanned))
+
+    def messages(self, cid: int) -> tuple[np.ndarray, Payloads]:
+        """A channel's log times and payloads, in log-time order (a stable sort of the chunks'
+        order), and forgotten here."""
+        lt_all = np.concatenate([np.zeros(0, np.int64), *self.times.pop(cid, [])])
+        ends = np.cumsum(np.concatenate([np.zeros(0, np.int64), *self.sizes.pop(cid, [])]))
+        packed = self.bufs.pop(cid, Builder()).finish(ends)
+        keys = self.keys.pop(cid, [])
+        pos = None  # the messages in the chunks' order, where it is not the order they came in
+        if any(a[:2] > b[:2] for a, b in itertools.pairwise(keys)):
+            firsts = np.cumsum([0, *(k[2] for k in keys[:-1])], dtype=np.int64)
+            rank = sorted(range(len(keys)), key=lambda i: keys[i][:2])
+            pos = np.concatenate([np.arange(firsts[i], firsts[i] + keys[i][2], dtype=np.int64) for i in rank])
+        order = np.argsort(lt_all if pos is None else lt_all[pos], kind="stable")
+        if pos is not None:
+            order = pos[order]
+        if bool((order == np.arange(order.size)).all()):
+            return lt_all, packed
+        return lt_all[order], packed.take(order)
 
 
 def _gather(
