@@ -161,7 +161,15 @@ class Builder:
     def _flush(self) -> None:
         if self.blocks is None:
             self.blocks = _Blocks()
-        self.blocks.append(self.pieces)
+        group: list[np.ndarray] = []
+        size = 0
+        for piece in self.pieces:  # blocks of about BLOCK_BYTES (the first spill holds SPILL_BYTES)
+            group.append(piece)
+            size += piece.size
+            if size >= BLOCK_BYTES:
+                self.blocks.append(group)
+                group, size = [], 0
+        self.blocks.append(group)
         self.pieces, self.held = [], 0
 
     def finish(self, ends: np.ndarray) -> Payloads:
