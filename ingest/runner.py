@@ -401,6 +401,9 @@ class IngestTask:
     # The sources' bytes (relative path -> bytes per file spec, and each mapping's), for a worker
     # that cannot see the driver's disk; None: read the paths where they are.
     shipped: tuple[tuple[tuple[tuple[str, bytes], ...], bytes | None], ...] | None = None
+    # Where a worker that sees the campaign's disk writes the run (atomically); None: its bytes
+    # go back to the driver (an hour's run is 350 MB: read back, hashed twice and copied)
+    out_path: str | None = None
 
 
 def ship(run: RunSpec) -> tuple[tuple[tuple[tuple[str, bytes], ...], bytes | None], ...]:
@@ -500,8 +503,8 @@ def _error(run_id: str, error: str, path: str = "", sha256: str = "") -> Ingeste
 
 
 def ingest_task(task: IngestTask) -> dict[str, Any]:
-    """On a worker: ingest one run into a private temporary file; ``{"row": IngestedRun}`` and,
-    for a run written, ``"mcap"``: its bytes."""
+    """On a worker: ingest one run into its place in the campaign (``out_path``), or into a
+    private temporary file whose bytes go back as ``"mcap"``; ``{"row": IngestedRun}``."""
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         run, names = _materialise(task, tmp / "src") if task.shipped is not None else (task.run, {})
@@ -512,7 +515,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
             return text
 
         sha = ",".join(_spec_sha(f) for f in run.files)
-        out = tmp / task.out_name
+        out = Path(task.out_path) if task.out_path is not None else tmp / task.out_name
         try:
             sources = [read_source(f, task.options) for f in run.files]
             if run.meta.get("grouped_by"):  # a planned run: one topic from two recordings is kept twice
@@ -527,7 +530,8 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
             for k in ("source_file", "path"):
                 if isinstance(r.get(k), str):
                     r[k] = original(r[k])
-        data = out.read_bytes()
+        data = None if task.out_path is not None else out.read_bytes()
+        digest = sha256_of(out) if data is None else sha256_of_bytes(data)
     first = [r["topics"][t]["first_ns"] for r in reports for t in r["topics"] if r["topics"][t]["first_ns"] is not None]
     starts = []
     for r in reports:
@@ -541,7 +545,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         run_id=run.run_id,
         status="ingested",
         sha256=sha,
-        mcap_sha256=sha256_of_bytes(data),
+        mcap_sha256=digest,
         format=",".join(r["format"] for r in reports),
         records_read=sum(r["records_read"] for r in reports),
         records_written=sum(r["records_written"] for r in reports),
@@ -554,7 +558,7 @@ def ingest_task(task: IngestTask) -> dict[str, Any]:
         reports=tuple(reports),
         redone=task.redone,
     )
-    return {"row": row, "mcap": data}
+    return {"row": row} if data is None else {"row": row, "mcap": data}
 
 
 DUPLICATE_ID_RULES = ("refuse", "suffix", "replace")
@@ -749,7 +753,10 @@ def _plan(
                 rows.append(IngestedRun(r.run_id, "skipped", str(out), sha256=key))
                 continue
         plan.outs[r.run_id] = out
-        plan.tasks.append(IngestTask(r, out.name, options, redone, ship(r) if executor == "ray" else None))
+        remote = executor == "ray"  # a worker elsewhere gets the sources' bytes and gives the run's back
+        plan.tasks.append(
+            IngestTask(r, out.name, options, redone, ship(r) if remote else None, None if remote else str(out))
+        )
     return plan
 
 

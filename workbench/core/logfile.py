@@ -1461,15 +1461,15 @@ class RawCollector:
     def add(self, cid: int, where: str, records: bytes, offs: np.ndarray, key: tuple[int, int]) -> None:
         """The messages at ``offs`` of ``records`` (a chunk's, ``key`` its start time and offset)."""
         if self.channels is None or cid in self.channels:
-            self._keep(cid, list(_gather(records, offs, cid, where)), key)
+            self._keep(cid, list(_gather(records, offs, cid, where)), key, owned=False)
 
     def _keep(
-        self, cid: int, pieces: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], key: tuple[int, int]
+        self, cid: int, pieces: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], key: tuple[int, int], owned: bool
     ) -> None:
         buf = self.bufs.setdefault(cid, Builder())
         m = 0
         for _, _, lt, rows in pieces:  # several sizes: one block each
-            buf.add(rows)
+            buf.add(rows, owned=owned)
             self.sizes.setdefault(cid, []).append(np.full(rows.shape[0], rows.shape[1], dtype=np.int64))
             self.times.setdefault(cid, []).append(lt)
             m += rows.shape[0]
@@ -1483,7 +1483,9 @@ class RawCollector:
         for cid in distinct(found.channel):
             offs = found.offset[found.channel == cid]
             if self.channels is None or cid in self.channels:
-                out.append((cid, offs, list(_gather(records, offs, cid, f"{self.path}: chunk at offset {offset}"))))
+                cut = _gather(records, offs, cid, f"{self.path}: chunk at offset {offset}")
+                # copied here, on the examining thread, so that ``keep`` only appends them
+                out.append((cid, offs, [(a, b, lt, np.array(rows, dtype=np.uint8)) for a, b, lt, rows in cut]))
         return (head.message_start_time, offset), out
 
     def keep(self, cut: Any) -> None:
@@ -1492,7 +1494,7 @@ class RawCollector:
         key, per = cut
         for cid, offs, pieces in per:
             self.scanned[(key[1], cid)] = offs
-            self._keep(cid, pieces, key)
+            self._keep(cid, pieces, key, owned=True)
 
     def message_index(self, chunk_offset: int, body: Any) -> None:
         """``doctor``'s message index record of the chunk at ``chunk_offset`` (after the chunk)."""

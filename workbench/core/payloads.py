@@ -148,9 +148,10 @@ class Builder:
         self.blocks: _Blocks | None = None
         self.spill_bytes = SPILL_BYTES if spill_bytes is None else spill_bytes
 
-    def add(self, data: bytes | bytearray | memoryview | np.ndarray) -> None:
+    def add(self, data: bytes | bytearray | memoryview | np.ndarray, *, owned: bool = False) -> None:
+        """``data`` appended (copied, unless ``owned``: a contiguous uint8 array nothing else holds)."""
         if isinstance(data, np.ndarray):
-            piece = np.array(data, dtype=np.uint8, copy=True).reshape(-1)  # not a view of the caller's buffer
+            piece = data.reshape(-1) if owned else np.array(data, dtype=np.uint8, copy=True).reshape(-1)
         else:
             piece = np.frombuffer(bytes(data), dtype=np.uint8)
         self.pieces.append(piece)
