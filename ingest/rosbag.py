@@ -318,12 +318,13 @@ def _slices(payloads: Sequence[bytes], size: int) -> Iterator[tuple[int, np.ndar
     """Equal-size payloads as (first index, rows (m, size) uint8), ``SLICE_BYTES`` at a time
     (views of packed ``Payloads``, no copy)."""
     step = max(1, SLICE_BYTES // max(size, 1))
-    for a in range(0, len(payloads), step):
+    starts = list(range(0, len(payloads), step))
+    if isinstance(payloads, Payloads):  # from a file, the next slice read while this one is decoded
+        yield from zip(starts, payloads.row_slices([*starts, len(payloads)]), strict=True)
+        return
+    for a in starts:
         part = payloads[a : a + step]
-        if isinstance(part, Payloads):
-            yield a, part.rows()
-        else:
-            yield a, np.frombuffer(b"".join(part), dtype=np.uint8).reshape(len(part), size)
+        yield a, np.frombuffer(b"".join(part), dtype=np.uint8).reshape(len(part), size)
 
 
 def decode_payloads(msgtype: str, payloads: Sequence[bytes]) -> dict[str, Any]:

@@ -215,15 +215,26 @@ class LogWriter:
         packed = payloads if isinstance(payloads, Payloads) else None
         ends = packed.ends if packed is not None else np.cumsum([len(p) for p in payloads], dtype=np.int64)
         cuts = np.searchsorted(ends, np.arange(WRITE_SLICE_BYTES, int(ends[-1]), WRITE_SLICE_BYTES), side="right")
-        for a, b in itertools.pairwise([0, *np.unique(cuts[(cuts > 0) & (cuts < lt.size)]).tolist(), lt.size]):
-            part = packed[a:b] if packed is not None else Payloads.of(list(payloads[a:b]))
-            size = part.size()
+        bounds = [0, *np.unique(cuts[(cuts > 0) & (cuts < lt.size)]).tolist(), lt.size]
+        # one size throughout: each slice's rows (from a file, the next read while this is written)
+        slices = packed.row_slices(bounds) if packed is not None and packed.size() is not None else None
+        for a, b in itertools.pairwise(bounds):
             data: np.ndarray | list[bytes]
-            if size is not None and len(part) > 1:  # one size: the records are built in one numpy operation
-                data = np.empty((len(part), MESSAGE_PREFIX + size), dtype=np.uint8)
-                data[:, MESSAGE_PREFIX:] = part.rows()
+            if slices is not None:
+                rows = next(slices)
+                if b - a > 1:  # the records built in one numpy operation
+                    data = np.empty((b - a, MESSAGE_PREFIX + rows.shape[1]), dtype=np.uint8)
+                    data[:, MESSAGE_PREFIX:] = rows
+                else:
+                    data = [rows[0].tobytes()]
             else:
-                data = list(part)
+                part = packed[a:b] if packed is not None else Payloads.of(list(payloads[a:b]))
+                size = part.size()
+                if size is not None and len(part) > 1:  # one size: the records are built in one numpy operation
+                    data = np.empty((len(part), MESSAGE_PREFIX + size), dtype=np.uint8)
+                    data[:, MESSAGE_PREFIX:] = part.rows()
+                else:
+                    data = list(part)
             self._add_batch(
                 self._channels[topic],
                 lt[a:b],

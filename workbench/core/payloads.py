@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import bisect
 import collections
+import itertools
 import os
 import tempfile
 from collections.abc import Iterator, Sequence
@@ -268,6 +269,22 @@ class Payloads(Sequence[bytes]):
         if m and not np.array_equal(self.ends[start:stop] - a, np.arange(1, m + 1, dtype=np.int64) * size):
             raise ValueError("the messages are not all of one size")
         return self._bytes(a, b).reshape(m, size)
+
+    def row_slices(self, bounds: Sequence[int]) -> Iterator[np.ndarray]:
+        """``rows(a, b)`` for each pair of neighbours in ``bounds``; from a file, the next slice is
+        read (on a thread) while the caller works on this one."""
+        pairs = list(itertools.pairwise(bounds))
+        if not self.spilled or len(pairs) < 2:
+            for a, b in pairs:
+                yield self.rows(a, b)
+            return
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="wb-prefetch") as ahead:
+            nxt = ahead.submit(self.rows, *pairs[0])
+            for k in range(len(pairs)):
+                rows = nxt.result()
+                if k + 1 < len(pairs):
+                    nxt = ahead.submit(self.rows, *pairs[k + 1])
+                yield rows
 
     @overload
     def __getitem__(self, i: int) -> bytes: ...
