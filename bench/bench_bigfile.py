@@ -11,10 +11,14 @@ forward specific force and odometry speed as observations, the /cmd_vel twist as
 one-minute episodes split by episode). The reference for time is reading every topic of the
 file once into columns (``LogReader.read_columns``) in a process of its own.
 
+Then the same log as a ROS 1 bag (LZ4 chunks, written with rosbags from one converted piece):
+``ingest`` of the bag, timed against rosbags' reader going over every message's bytes once
+(unless ``--no-bag``).
+
 Rows: each stage's peak RSS against the issue's bound of 1 GB (ratio = ours / bound: at most 1
 is the goal) and its time against reading the file once (goal: at most 2).
 
-    python bench/bench_bigfile.py [--quick] [--json] [--keep DIR]
+    python bench/bench_bigfile.py [--quick] [--json] [--keep DIR] [--no-bag]
 """
 
 from __future__ import annotations
@@ -34,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from workbench.core.logfile import LogWriter  # noqa: E402
+from workbench.core.logfile import LogReader, LogWriter  # noqa: E402
 from workbench.core.mcaptools import merge  # noqa: E402
 
 T0 = 1_700_000_000 * 10**9
@@ -43,6 +47,10 @@ BOUND_MB = 1024.0  # the issue's bound on a stage's peak RSS
 READ_ONCE = (
     "import sys\nfrom workbench.core.logfile import LogReader\n"
     "with LogReader(sys.argv[1]) as r:\n    for t in r.topics():\n        r.read_columns(t)\n"
+)
+READ_BAG_ONCE = (  # rosbags' reader, every message's bytes (no decoding)
+    "import sys\nfrom pathlib import Path\nfrom rosbags.rosbag1 import Reader\n"
+    "with Reader(Path(sys.argv[1])) as r:\n    for _ in r.messages():\n        pass\n"
 )
 
 
@@ -80,6 +88,41 @@ def piece(path: Path, seconds: float, seed: int = 0) -> Path:
             else:
                 cols = {"header.stamp": t, "twist.linear.x": np.full(n, 0.3)}
             w.write_columns(topic, t, cols)
+    return path
+
+
+def big_bag(path: Path, seconds: float, work: Path) -> Path:
+    """The same log as a ROS 1 bag (LZ4 chunks, written with rosbags): a piece's messages
+    converted once (rosbags' ``cdr_to_ros1``) and written end to end at the same time shifts,
+    each piece in log-time order across topics, as a recorder writes."""
+    from rosbags.rosbag1 import Writer  # noqa: PLC0415 - only for this stage
+    from rosbags.typesys import Stores, get_typestore  # noqa: PLC0415
+
+    one = piece(work / "piece-bag.mcap", min(PIECE_S, seconds))
+    k = max(1, round(seconds / PIECE_S))
+    ros2, ros1 = get_typestore(Stores.ROS2_HUMBLE), get_typestore(Stores.ROS1_NOETIC)
+    names, types, times, datas = [], [], [], []
+    with LogReader(one) as r:
+        for topic, info in sorted(r.topics().items()):
+            lt, payloads = r.raw_messages(topic)
+            names.append(topic)
+            types.append(info.msgtype)
+            times.append(lt)
+            datas.append([ros2.cdr_to_ros1(x, info.msgtype) for x in payloads])
+    one.unlink()
+    t = np.concatenate(times)
+    which = np.concatenate([np.full(x.size, i) for i, x in enumerate(times)])
+    at = np.concatenate([np.arange(x.size) for x in times])
+    order = np.argsort(t, kind="stable")
+    w = Writer(path)
+    w.set_compression(Writer.CompressionFormat.LZ4)
+    w.open()
+    conns = [w.add_connection(n, m, typestore=ros1) for n, m in zip(names, types, strict=True)]
+    for i in range(k):
+        shift = round(i * PIECE_S * 1e9)
+        for j in order.tolist():
+            w.write(conns[which[j]], int(t[j]) + shift, datas[which[j]][at[j]])
+    w.close()
     return path
 
 
@@ -138,6 +181,9 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="3 minutes of log instead of an hour (under a minute)")
     ap.add_argument("--json", action="store_true", help="print the table as JSON")
     ap.add_argument("--keep", type=Path, help="make the log and the campaign here (kept) instead of a temporary folder")
+    ap.add_argument(
+        "--no-bag", action="store_true", help="leave out the ROS 1 bag of the same log (its making takes a minute)"
+    )
     args = ap.parse_args()
     seconds = 180.0 if args.quick else 3600.0
     work = args.keep or Path(tempfile.mkdtemp(prefix="bigfile-"))
@@ -149,7 +195,7 @@ def main() -> int:
         made_s = time.perf_counter() - start
         camp = work / "camp"
         shutil.rmtree(camp, ignore_errors=True)
-        once = stage("read every topic once", [sys.executable, "-c", READ_ONCE, str(log)])
+        once = stage("reading every topic once", [sys.executable, "-c", READ_ONCE, str(log)])
         stages = [
             stage("doctor", [*wb, "doctor", str(log), "--json"]),
             stage("ingest (MCAP)", [*wb, "ingest", str(log), "--campaign", str(camp), "--json"]),
@@ -163,11 +209,24 @@ def main() -> int:
             stage("dataset export", [*wb, "dataset", "export", "--campaign", str(camp), "--name", "big", *EXPORT]),
         ]
         size_mb = log.stat().st_size / 1e6
+        bag_rows: list[tuple[Stage, Stage | None]] = []
+        bag_mb = None
+        if not args.no_bag:
+            log.unlink()  # room for the bag
+            bag = big_bag(work / "big.bag", seconds, work)
+            bag_once = stage("reading the bag once (rosbags' reader)", [sys.executable, "-c", READ_BAG_ONCE, str(bag)])
+            bag_ingest = stage(
+                "ingest (ROS 1 bag)", [*wb, "ingest", str(bag), "--campaign", str(work / "camp-bag"), "--json"]
+            )
+            bag_rows = [(bag_once, None), (bag_ingest, bag_once)]
+            bag_mb = round(bag.stat().st_size / 1e6, 1)
     finally:
         if args.keep is None:
             shutil.rmtree(work, ignore_errors=True)
+    # each stage with the read it is timed against (the MCAP's; the bag's for the bag's ingest)
+    timed = [(once, None), *((x, once) for x in stages), *bag_rows]
     rows = []
-    for s in [once, *stages]:
+    for s, ref in timed:
         if s.rc != 0:
             continue
         rows.append(
@@ -180,26 +239,30 @@ def main() -> int:
                 "ratio": round(s.peak_mb / BOUND_MB, 2),
             }
         )
-        if s is not once:
+        if ref is not None and ref.rc == 0:
             rows.append(
                 {
                     "metric": f"{s.name}: time",
                     "unit": "s",
                     "ours": round(s.seconds, 2),
-                    "peer": round(once.seconds, 2),
-                    "peer_name": "reading every topic once (goal: ratio <= 2)",
-                    "ratio": round(s.seconds / once.seconds, 2),
+                    "peer": round(ref.seconds, 2),
+                    "peer_name": f"{ref.name} (goal: ratio <= 2)",
+                    "ratio": round(s.seconds / ref.seconds, 2),
                 }
             )
-    failed = [{"stage": s.name, "rc": s.rc, "said": s.said} for s in [once, *stages] if s.rc != 0]
+    failed = [{"stage": s.name, "rc": s.rc, "said": s.said} for s, _ in timed if s.rc != 0]
     if args.json:
-        print(json.dumps({"rows": rows, "log_mb": round(size_mb, 1), "log_s": seconds, "not_run": failed}, indent=2))
+        out = {"rows": rows, "log_mb": round(size_mb, 1), "log_s": seconds, "bag_mb": bag_mb, "not_run": failed}
+        print(json.dumps(out, indent=2))
         return 0
-    print(f"log: {seconds / 60:.0f} min, {size_mb:.0f} MB on disk (made in {made_s:.0f} s)")
-    print(f"{'stage':34} {'peak RSS MB':>12} {'time s':>8} {'x read once':>12}")
-    for s in [once, *stages]:
+    print(
+        f"log: {seconds / 60:.0f} min, {size_mb:.0f} MB on disk (made in {made_s:.0f} s); the bag {bag_mb or 0:.0f} MB"
+    )
+    print(f"{'stage':34} {'peak RSS MB':>12} {'time s':>8} {'x its read':>12}")
+    for s, ref in timed:
         if s.rc == 0:
-            print(f"{s.name:34} {s.peak_mb:>12.0f} {s.seconds:>8.1f} {s.seconds / once.seconds:>12.2f}")
+            x = f"{s.seconds / ref.seconds:>12.2f}" if ref is not None and ref.rc == 0 else f"{'':>12}"
+            print(f"{s.name:34} {s.peak_mb:>12.0f} {s.seconds:>8.1f} {x}")
         else:
             print(f"{s.name:34} {'-':>12} {'-':>8} {'-':>12}  exit {s.rc}: {s.said}")
     return 0

@@ -11,13 +11,17 @@ bag ends mid-record. Times are int64 nanoseconds.
 from __future__ import annotations
 
 import bz2
+import mmap
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import lz4.frame
+import numpy as np
 
 from ingest.base import Damage, IngestError, file_bytes
+from workbench.core.payloads import Builder, Payloads
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MSG, OP_BAG_HEADER, OP_INDEX, OP_CHUNK, OP_CHUNK_INFO, OP_CONNECTION = 0x02, 0x03, 0x04, 0x05, 0x06, 0x07
@@ -35,13 +39,47 @@ class Connection:
     header: dict[str, bytes] = field(default_factory=dict)
 
 
+class Messages:
+    """One connection's messages in the order of the file (not necessarily of time): their times
+    (int64 ns) and their bytes packed (``payloads.Builder``: in memory, past 64 MiB in a
+    temporary file), taken a chunk at a time."""
+
+    def __init__(self) -> None:
+        self.times: list[np.ndarray] = []
+        self.sizes: list[np.ndarray] = []
+        self.data = Builder()
+        self.n = 0
+
+    def extend(self, times: list[int], datas: list[bytes]) -> None:
+        if not times:
+            return
+        self.times.append(np.array(times, dtype=np.int64))
+        self.sizes.append(np.fromiter(map(len, datas), dtype=np.int64, count=len(datas)))
+        self.data.add(b"".join(datas))
+        self.n += len(times)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def finish(self) -> tuple[np.ndarray, Payloads]:
+        """The times and payloads (once: the bytes are handed over)."""
+        t = np.concatenate([np.zeros(0, np.int64), *self.times])
+        ends = np.cumsum(np.concatenate([np.zeros(0, np.int64), *self.sizes]))
+        self.times, self.sizes = [], []
+        return t, self.data.finish(ends)
+
+
 @dataclass
 class Bag:
     connections: dict[int, Connection] = field(default_factory=dict)
-    # conn -> (time ns, raw), in the order of the file (not necessarily of time)
-    messages: dict[int, list[tuple[int, bytes]]] = field(default_factory=dict)
+    messages: dict[int, Messages] = field(default_factory=dict)  # conn -> its messages, in file order
     damage: Damage = field(default_factory=Damage)
     indexed_counts: dict[int, int] = field(default_factory=dict)  # from the bag's own index, where it survives
+
+    def add(self, found: dict[int, tuple[list[int], list[bytes]]]) -> None:
+        """Messages found (conn -> times, bytes), after those found before."""
+        for cid, (times, datas) in found.items():
+            self.messages.setdefault(cid, Messages()).extend(times, datas)
 
 
 def _fields(header: bytes) -> dict[str, bytes] | None:
@@ -150,7 +188,7 @@ def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
     pos, n, found = 0, len(records), 0
     layouts: dict[int, _Layout] = {}
     unpack = struct.unpack_from
-    messages = bag.messages
+    messages: dict[int, tuple[list[int], list[bytes]]] = {}  # this chunk's, kept in the bag at its end
     while pos < n:
         if pos + 4 <= n:
             (hlen,) = unpack("<I", records, pos)
@@ -168,8 +206,9 @@ def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
                     cid = v[lay.conn]
                     items = messages.get(cid)
                     if items is None:
-                        items = messages[cid] = []
-                    items.append((v[lay.sec] * 1_000_000_000 + v[lay.sec + 1], records[start : start + dlen]))
+                        items = messages[cid] = ([], [])
+                    items[0].append(v[lay.sec] * 1_000_000_000 + v[lay.sec + 1])
+                    items[1].append(records[start : start + dlen])
                     found += 1
                     pos = start + dlen
                     continue
@@ -186,7 +225,9 @@ def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
                 bag.connections.setdefault(conn.id, conn)
         elif op == OP_MSG and len(fields.get("conn", b"")) == 4 and len(fields.get("time", b"")) == 8:
             (cid,) = struct.unpack("<I", fields["conn"])
-            messages.setdefault(cid, []).append((_time(fields["time"]), records[start : start + dlen]))
+            items = messages.setdefault(cid, ([], []))
+            items[0].append(_time(fields["time"]))
+            items[1].append(records[start : start + dlen])
             found += 1
             hlen = struct.unpack_from("<I", records, pos)[0]
             spots = _template(records[pos + 4 : pos + 4 + hlen])
@@ -194,6 +235,7 @@ def _inner(bag: Bag, records: bytes, partial: bool, where: str) -> int:
             if known is not None:
                 layouts[hlen] = known
         pos = nxt
+    bag.add(messages)
     return found
 
 
@@ -259,10 +301,17 @@ def _resync(buf: bytes, pos: int) -> int | None:
 
 
 def read_bag(path: Path) -> Bag:
-    """Every connection and complete message of a ROS 1 bag, with what damage cost."""
-    buf = file_bytes(path, empty_ok=True)
-    if not buf.startswith(MAGIC):
+    """Every connection and complete message of a ROS 1 bag, with what damage cost (the file is
+    mapped, not read whole: an hour's bag is read a chunk at a time)."""
+    head = file_bytes(path, len(MAGIC), empty_ok=True)  # a file that cannot be read: one line
+    if head != MAGIC:
         raise IngestError(f"{path}: not a ROS 1 bag (no '#ROSBAG V2.0' line)")
+    with open(path, "rb") as f, mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+        return _read(buf)
+
+
+def _read(buf: Any) -> Bag:
+    """``read_bag`` of the bag's bytes (a memory map)."""
     bag = Bag()
     d = bag.damage
     d.bytes_total = len(buf)
@@ -319,7 +368,7 @@ def read_bag(path: Path) -> Bag:
                 bag.connections.setdefault(conn.id, conn)
         elif op == OP_MSG and len(fields.get("conn", b"")) == 4 and len(fields.get("time", b"")) == 8:
             (cid,) = struct.unpack("<I", fields["conn"])
-            bag.messages.setdefault(cid, []).append((_time(fields["time"]), buf[start:nxt]))
+            bag.add({cid: ([_time(fields["time"])], [buf[start:nxt]])})
             d.records_scanned += 1
         elif op == OP_CHUNK_INFO and len(fields.get("chunk_pos", b"")) == 8:
             (cpos,) = struct.unpack("<Q", fields["chunk_pos"])
@@ -379,4 +428,4 @@ def message_counts(bag: Bag) -> dict[str, int]:
     return out
 
 
-__all__ = ["Bag", "Connection", "message_counts", "read_bag"]
+__all__ = ["Bag", "Connection", "Messages", "message_counts", "read_bag"]

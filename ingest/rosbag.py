@@ -23,7 +23,6 @@ import struct
 import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +47,7 @@ from workbench.core.contract import TOPIC_BY_NAME
 from workbench.core.doctor import doctor, recover
 from workbench.core.errors import WorkbenchError
 from workbench.core.logfile import LogReader, RawCollector
-from workbench.core.payloads import Payloads
+from workbench.core.payloads import Builder, Payloads
 
 NAME = "rosbag"
 ROS1_MAGIC = b"#ROSBAG V2.0"
@@ -103,8 +102,8 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
             )
     for topic, cids in sorted(by_topic.items()):
         conn = bag.connections[cids[0]]
-        parts = [bag.messages.get(c, []) for c in cids]
-        t, raws = _in_time_order(parts[0] if len(parts) == 1 else [m for p in parts for m in p])
+        parts = [bag.messages.pop(c).finish() for c in cids if c in bag.messages]
+        t, raws = _in_time_order(parts)
         known, reason = True, ""
         try:
             cdr.register_ros1(conn.msgtype, conn.msgdef)
@@ -131,15 +130,15 @@ def _ros1(path: Path, src: Source) -> list[BagTopic]:
     return out
 
 
-def _in_time_order(items: list[tuple[int, bytes]]) -> tuple[np.ndarray, list[bytes]]:
-    """Times and payloads of (time, payload) pairs, stably sorted by time."""
-    if not items:
-        return np.zeros(0, dtype=np.int64), []
-    t = np.fromiter(map(itemgetter(0), items), dtype=np.int64, count=len(items))
-    raws = list(map(itemgetter(1), items))
+def _in_time_order(parts: list[tuple[np.ndarray, Payloads]]) -> tuple[np.ndarray, Payloads]:
+    """The times and payloads of a topic's connections, one after another, stably sorted by time."""
+    if not parts:
+        return np.zeros(0, dtype=np.int64), Payloads.of([])
+    t = np.concatenate([p[0] for p in parts])
+    raws = parts[0][1] if len(parts) == 1 else Payloads.join([p[1] for p in parts])
     if t.size > 1 and bool((t[1:] < t[:-1]).any()):
         order = np.argsort(t, kind="stable")
-        return t[order], [raws[i] for i in order.tolist()]
+        return t[order], raws.take(order)
     return t, raws
 
 
@@ -166,10 +165,36 @@ def split_rows(rows: np.ndarray) -> list[bytes]:
     return [buf[i : i + size] for i in range(0, len(buf), size)]
 
 
-def _ros1_to_cdr(msgtype: str, raws: list[bytes]) -> tuple[Sequence[bytes], list[int]]:
+def _ros1_rows(msgtype: str, raws: Payloads, size: int) -> Payloads | None:
+    """ROS 1 messages of one size converted to CDR ``SLICE_BYTES`` at a time, packed (in a file
+    past 64 MiB); None unless every slice converts in one numpy pass. Each slice is converted
+    behind the topic's first message, so that every message is held to that one's layout, as a
+    conversion of the whole topic at once would."""
+    first = raws.rows(0, 1)
+    out = Builder()
+    width = None
+    for _, rows in _slices(raws, size):
+        try:
+            enc = cdr.ros1_rows_to_cdr(msgtype, np.concatenate([first, rows]))
+        except (cdr.CdrError, WorkbenchError, ValueError, struct.error):
+            return None
+        if not isinstance(enc, np.ndarray) or (width is not None and enc.shape[1] != width):
+            return None
+        width = enc.shape[1]
+        out.add(enc[1:])
+    return out.finish(np.arange(1, len(raws) + 1, dtype=np.int64) * (width or 0))
+
+
+def _ros1_to_cdr(msgtype: str, packed: Payloads) -> tuple[Sequence[bytes], list[int]]:
     """CDR payloads of ROS 1 messages (grouped by size, each group in one numpy pass where the
-    messages share a layout; packed where every message converts in one); indices of the
-    messages that do not decode."""
+    messages share a layout; packed where every message converts in one, a slice at a time);
+    indices of the messages that do not decode."""
+    size = packed.size()
+    if size and len(packed) >= 8:
+        converted = _ros1_rows(msgtype, packed, size)
+        if converted is not None:
+            return converted, []
+    raws = list(packed)
     out: list[bytes] = [b""] * len(raws)
     bad: list[int] = []
     for size, group in by_size(raws):
