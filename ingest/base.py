@@ -486,8 +486,9 @@ def screen(src: Source) -> None:
                 or col.shape[:1] != t.shape
             ):
                 continue
-            nonfinite = np.isnan(col) if name == "range" else ~np.isfinite(col)
-            bad = np.asarray(nonfinite).reshape(t.size, -1).any(axis=1) & keep
+            one = col[:1] if col.strides[0] == 0 else col  # a value broadcast to every row is checked once
+            nonfinite = np.isnan(one) if name == "range" else ~np.isfinite(one)
+            bad = np.broadcast_to(np.asarray(nonfinite).reshape(one.shape[0], -1).any(axis=1), t.shape) & keep
             _reject_many(src, topic, np.nonzero(bad)[0].tolist(), f"non-finite value in {name}")
             keep &= ~bad
         stamps = st.columns.get("header.stamp")

@@ -29,6 +29,7 @@ from types import TracebackType
 from typing import IO, Any
 
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 
 from workbench import __version__
 from workbench.core import cdr
@@ -1546,8 +1547,9 @@ def _gather(
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
     """Cut the messages at ``offs`` out of a chunk's records: (size, positions, log times, rows).
 
-    Where consecutive messages of the channel sit back to back (a high-rate topic), whole runs are
-    reshaped without copying per message; otherwise each record is sliced on its own.
+    Where the channel's messages sit back to back (a chunk of one topic), they are a view of the
+    records; otherwise the rows of a strided window over the chunk are taken at ``offs`` (one
+    copy, no per-message slicing); messages of several sizes are sliced one by one.
     """
     arr = np.frombuffer(records, dtype=np.uint8)
     if offs.min() < 0 or offs.max() + MESSAGE_PREFIX > arr.size:
@@ -1555,19 +1557,11 @@ def _gather(
     (first_len,) = struct.unpack_from("<Q", records, int(offs[0]) + 1)
     rec_len = 9 + int(first_len)
     n = offs.size
-    if first_len >= 22 and offs[-1] + rec_len <= arr.size:
-        brk = np.nonzero(np.diff(offs) != rec_len)[0] + 1
-        if brk.size < max(4, n // 16):
-            bounds = [0, *brk.tolist(), n]
-            blocks = [
-                arr[int(offs[a]) : int(offs[a]) + (b - a) * rec_len].reshape(b - a, rec_len)
-                for a, b in itertools.pairwise(bounds)
-            ]
-            full = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
+    if first_len >= 22 and offs.max() + rec_len <= arr.size:
+        if bool((np.diff(offs) == rec_len).all()):  # one run
+            full = arr[int(offs[0]) : int(offs[0]) + n * rec_len].reshape(n, rec_len)
         else:
-            mv = memoryview(records)
-            full = np.frombuffer(b"".join([mv[o : o + rec_len] for o in offs.tolist()]), dtype=np.uint8)
-            full = full.reshape(n, rec_len)
+            full = as_strided(arr, shape=(arr.size - rec_len + 1, rec_len), strides=(1, 1))[offs]
         ops = full[:, 0]
         lens = full[:, 1:9].view("<u8")[:, 0]
         chans = full[:, 9:11].view("<u2")[:, 0]

@@ -31,7 +31,7 @@ import zstandard
 SPILL_BYTES = 64 * 1024 * 1024  # a buffer that grows past this goes to a temporary file
 READ_BYTES = 64 * 1024 * 1024  # bytes read back from a file at a time (iteration, take)
 BLOCK_BYTES = 4 * 1024 * 1024  # compressed as one block in the file (a message read alone costs one)
-SPILL_LEVEL = -5  # zstd's fast level: measured in decisions 42
+SPILL_LEVEL = -10  # zstd fast level: measured in decisions 42
 THREADS = min(2, os.cpu_count() or 1)  # blocks compressed and read back at once
 
 

@@ -630,6 +630,8 @@ def distinct(values: np.ndarray) -> list[int]:
         return []
     if bool((values == values[0]).all()):
         return [int(values[0])]
+    if values.dtype.kind == "u" and values.dtype.itemsize <= 2:  # channel ids: counted, not sorted
+        return np.flatnonzero(np.bincount(values)).tolist()
     return [int(v) for v in np.unique(values)]
 
 
@@ -723,7 +725,7 @@ def message_chain(arr: np.ndarray) -> np.ndarray | None:
     if n < 31 or arr[0] != Op.MESSAGE:
         return None
     cand = np.flatnonzero(arr[: n - 8] == int(Op.MESSAGE))  # an IntEnum would compare 6x slower
-    lens = np.ascontiguousarray(arr[cand[:, None] + np.arange(1, 9)]).view("<u8")[:, 0]
+    lens = unaligned(arr, "<u8")[cand + 1]
     fits = (lens >= 22) & (lens <= (n - 9 - cand).astype(np.uint64))
     cand, nxt = cand[fits], cand[fits] + 9 + lens[fits].astype(np.int64)
     if not cand.size or cand[0] != 0:
@@ -739,21 +741,24 @@ def message_chain(arr: np.ndarray) -> np.ndarray | None:
     return cand[path[:stop]] if path[stop] == end else None
 
 
+def unaligned(arr: np.ndarray, dtype: str) -> np.ndarray:
+    """``arr`` (contiguous uint8) read as ``dtype`` at every byte: element i is the value whose
+    bytes start at byte i (a strided view, no copy), so a field of many records is one gather."""
+    size = np.dtype(dtype).itemsize
+    return np.ndarray((max(0, arr.size - size + 1),), dtype=dtype, buffer=arr, offset=0, strides=(1,))
+
+
 def _chunk_messages(
     arr: np.ndarray, o: np.ndarray, schemas: list[Schema], channels: list[Channel], error: str | None
 ) -> ChunkMessages:
-    heads = np.ascontiguousarray(arr[o[:, None] + np.arange(31)]) if o.size else np.zeros((0, 31), np.uint8)
-
-    def field(at: int, width: int, dtype: str) -> np.ndarray:
-        return np.ascontiguousarray(heads[:, at : at + width]).view(dtype).reshape(-1)
-
+    u2, u4, u8 = unaligned(arr, "<u2"), unaligned(arr, "<u4"), unaligned(arr, "<u8")
     return ChunkMessages(
-        field(9, 2, "<u2").astype(np.uint16),
-        field(11, 4, "<u4").astype(np.uint32),
-        field(15, 8, "<u8").astype(np.int64),
-        field(23, 8, "<u8").astype(np.int64),
+        u2[o + 9].astype(np.uint16),
+        u4[o + 11].astype(np.uint32),
+        u8[o + 15].astype(np.int64),
+        u8[o + 23].astype(np.int64),
         o,
-        (field(1, 8, "<u8").astype(np.int64) - 22),
+        u8[o + 1].astype(np.int64) - 22,
         schemas,
         channels,
         error,
