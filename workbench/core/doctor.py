@@ -283,20 +283,19 @@ def _walk_records(
 ) -> int:
     """Every record of the data section in file order (each chunk's examination taken from
     ``examined``, in the same order); returns how many chunks fail their CRC."""
-    last_chunk: int | None = None
     crc_bad = 0
     for op, off, length in records:
         if op == Op.CHUNK:
-            last_chunk = d.last_chunk = off
+            d.last_chunk = off
             crc_bad += _merge_chunk(next(examined), d, rep, sink)
             continue
         body = buf[off + 9 : off + 9 + length]
         if op == Op.MESSAGE_INDEX:
-            _add_message_index(body, off, last_chunk, d, rep)
-            if sink is not None and last_chunk is not None:
-                sink.message_index(last_chunk, body)
+            _add_message_index(body, off, d.last_chunk, d, rep)
+            if sink is not None and d.last_chunk is not None:
+                sink.message_index(d.last_chunk, body)
             continue
-        last_chunk = d.last_chunk = None
+        d.last_chunk = None
         d.seen_data_end |= op == Op.DATA_END  # a malformed one is a problem of its own, not a missing one
         try:
             _check_record(buf, op, off, length, body, d, rep)

@@ -30,16 +30,16 @@ import zstandard
 
 SPILL_BYTES = 64 * 1024 * 1024  # a buffer that grows past this goes to a temporary file
 READ_BYTES = 64 * 1024 * 1024  # bytes read back from a file at a time (iteration, take)
-BLOCK_BYTES = 4 * 1024 * 1024  # compressed as one block in the file (a message read alone costs one)
+BLOCK_BYTES = 4 * 1024 * 1024  # at least this much compressed as one block (a message read alone costs one)
 SPILL_LEVEL = -10  # zstd fast level: measured in decisions 42
 THREADS = min(2, os.cpu_count() or 1)  # blocks compressed and read back at once
 
 
 class Spill:
-    """Bytes ``start`` .. ``stop`` of a temporary file's content: blocks of ``BLOCK_BYTES``
-    compressed with zstd at level ``SPILL_LEVEL`` (an IMU's messages to about a fifth, faster
-    than the disk takes them raw), each decompressed when read. Several ``Spill`` share one
-    ``_Blocks`` (slices of it), whose file is removed when the last is gone."""
+    """Bytes ``start`` .. ``stop`` of a temporary file's content: blocks of about ``BLOCK_BYTES``
+    compressed with zstd at level ``SPILL_LEVEL`` (an IMU's messages to about 0.3 of their size,
+    faster than this machine's disk takes them raw), each decompressed when read. Several
+    ``Spill`` share one ``_Blocks`` (slices of it), whose file is removed when the last is gone."""
 
     __slots__ = ("blocks", "start", "stop")
 
