@@ -16,12 +16,11 @@ from rosbags.rosbag2 import Writer as Bag2
 from rosbags.typesys import Stores, get_typestore
 from scipy.io import savemat
 
-from ingest import base, imu, rosbag
+from ingest import base, imu
 from ingest.base import IngestError, balanced
 from ingest.mapping import parse_mapping
 from ingest.runner import IngestedRun, detect, ingest
 from ingest.witmotion import encode
-from workbench.core import payloads
 from workbench.core.doctor import doctor
 from workbench.core.logfile import LogReader
 
@@ -434,47 +433,3 @@ def test_the_imus_evidence_in_pieces_is_the_evidence_whole(monkeypatch: pytest.M
     assert np.array_equal(imu._norm3(cols, "linear_acceleration", 50), np.linalg.norm(stacked, axis=1))
     for t in (np.repeat(np.arange(9), 3), np.tile(np.arange(50), 4), rng.integers(0, 20, 100), np.zeros(0, np.int64)):
         assert base._distinct(t, np.diff(t)) == np.unique(t).size
-
-
-def test_a_long_ros1_topic_spilled_and_converted_in_slices_ingests_the_same(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A ROS 1 topic kept in a temporary file (payloads past ``SPILL_BYTES``) and converted to CDR
-    a slice at a time ingests to the same bytes as one held and converted whole: two connections
-    on one topic, messages out of time order, a covariance that changes half way."""
-    ts = get_typestore(Stores.ROS1_NOETIC)
-    Imu, Header, Time, Vec, Quat = (
-        ts.types[k]
-        for k in (
-            "sensor_msgs/msg/Imu",
-            "std_msgs/msg/Header",
-            "builtin_interfaces/msg/Time",
-            "geometry_msgs/msg/Vector3",
-            "geometry_msgs/msg/Quaternion",
-        )
-    )
-    rng = np.random.default_rng(2)
-    path = tmp_path / "long.bag"
-    with Bag1(path) as w:
-        conns = [w.add_connection("/imu", Imu.__msgtype__, typestore=ts, callerid=f"/driver{k}") for k in range(2)]
-        for i in range(400):
-            t_ns = 100 * 10**9 + (i if i % 50 else i + 3) * 10_000_000  # a few messages out of order
-            hdr = Header(seq=i, stamp=Time(sec=100 + i // 100, nanosec=(i % 100) * 10_000_000), frame_id="imu")
-            msg = Imu(
-                header=hdr,
-                orientation=Quat(x=0, y=0, z=0, w=1),
-                orientation_covariance=np.zeros(9),
-                angular_velocity=Vec(x=rng.normal(), y=rng.normal(), z=rng.normal()),
-                angular_velocity_covariance=np.full(9, 0.01),
-                linear_acceleration=Vec(x=rng.normal(), y=rng.normal(), z=9.8 + rng.normal()),
-                linear_acceleration_covariance=np.full(9, 0.1 if i < 200 else 0.2),
-            )
-            w.write(conns[i % 2], t_ns, bytes(ts.serialize_ros1(msg, Imu.__msgtype__)))
-    whole = ingest([str(path)], tmp_path / "whole", progress=False)
-    monkeypatch.setattr(payloads, "SPILL_BYTES", 1000)
-    monkeypatch.setattr(payloads, "BLOCK_BYTES", 4096)
-    monkeypatch.setattr(rosbag, "SLICE_BYTES", 2000)
-    sliced = ingest([str(path)], tmp_path / "sliced", progress=False)
-    assert whole[0].status == sliced[0].status == "ingested", (whole[0].error, sliced[0].error)
-    assert Path(whole[0].path).read_bytes() == Path(sliced[0].path).read_bytes()
-    assert _topics(whole) == {"/imu": 400}

@@ -17,9 +17,11 @@ import pytest
 from rosbags.rosbag1 import Writer as Bag1
 from rosbags.typesys import Stores, get_typestore
 
+from ingest import rosbag
 from ingest.base import IngestError, balanced
 from ingest.mapping import parse_mapping
 from ingest.runner import IngestedRun, ingest
+from workbench.core import payloads
 from workbench.core.config import G
 from workbench.core.doctor import doctor
 from workbench.core.logfile import LogReader
@@ -179,7 +181,7 @@ def test_analyses_run_or_say_what_is_missing_on_every_ingested_log(tmp_path: Pat
 # ------------------------------------------------------------------ ROS 1 bags built here
 
 
-def _imu_msg(ts, t: int, acc: np.ndarray, gyro: np.ndarray, frame: str = "imu", seq: int = 0):  # type: ignore[no-untyped-def]
+def _imu_msg(ts, t: int, acc: np.ndarray, gyro: np.ndarray, frame: str = "imu", seq: int = 0, acc_cov: float = 0.0):  # type: ignore[no-untyped-def]
     Imu, Header, Time, Vec, Quat = (
         ts.types[k]
         for k in (
@@ -198,7 +200,7 @@ def _imu_msg(ts, t: int, acc: np.ndarray, gyro: np.ndarray, frame: str = "imu", 
         angular_velocity=Vec(x=float(gyro[0]), y=float(gyro[1]), z=float(gyro[2])),
         angular_velocity_covariance=z9,
         linear_acceleration=Vec(x=float(acc[0]), y=float(acc[1]), z=float(acc[2])),
-        linear_acceleration_covariance=z9,
+        linear_acceleration_covariance=np.full(9, acc_cov),
     )
 
 
@@ -567,3 +569,32 @@ def test_a_flight_controller_log_says_which_vehicle_it_is(name: str) -> None:
             sysid = m.Value if m.Name == "SYSID_THISMAV" else None
         want = {MAVLINK_ID: str(int(sysid))}
     assert src.vehicle == want
+
+
+def test_a_long_ros1_topic_spilled_and_converted_in_slices_ingests_the_same(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A ROS 1 topic kept in a temporary file (payloads past ``SPILL_BYTES``) and converted to CDR
+    a slice at a time ingests to the same bytes as one held and converted whole: two connections
+    on one topic, messages out of time order, a covariance that changes half way."""
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    rng = np.random.default_rng(2)
+    path = tmp_path / "long.bag"
+    with Bag1(path) as w:
+        conns = [
+            w.add_connection("/imu", "sensor_msgs/msg/Imu", typestore=ts, callerid=f"/driver{k}") for k in range(2)
+        ]
+        for i in range(400):
+            t = 100 * 10**9 + i * 10_000_000
+            recv = t if i % 50 else t + 30_000_000  # a few messages out of order
+            acc = rng.normal(size=3) + np.array([0.0, 0.0, G])
+            msg = _imu_msg(ts, t, acc, rng.normal(size=3), seq=i, acc_cov=0.1 if i < 200 else 0.2)
+            w.write(conns[i % 2], recv, bytes(ts.serialize_ros1(msg, "sensor_msgs/msg/Imu")))
+    whole = ingest([str(path)], tmp_path / "whole", progress=False)
+    monkeypatch.setattr(payloads, "SPILL_BYTES", 1000)
+    monkeypatch.setattr(payloads, "BLOCK_BYTES", 4096)
+    monkeypatch.setattr(rosbag, "SLICE_BYTES", 2000)
+    sliced = ingest([str(path)], tmp_path / "sliced", progress=False)
+    assert whole[0].status == sliced[0].status == "ingested", (whole[0].error, sliced[0].error)
+    assert Path(whole[0].path).read_bytes() == Path(sliced[0].path).read_bytes()
+    assert whole[0].records_written == 400
