@@ -50,15 +50,9 @@ def _norm3(cols: dict[str, Any], key: str, n: int) -> np.ndarray:
     return np.sqrt(squares)
 
 
-def rest_mask(t: np.ndarray, gyro: np.ndarray, acc: np.ndarray) -> np.ndarray:
-    """Samples where the vehicle stands still: little rotation, specific force near g and steady."""
-    if t.size < 5:
-        return np.zeros(t.size, dtype=bool)
-    return _rest_of_norms(t, np.linalg.norm(gyro, axis=1), np.linalg.norm(acc, axis=1))
-
-
-def _rest_of_norms(t: np.ndarray, wn: np.ndarray, an: np.ndarray) -> np.ndarray:
-    """``rest_mask`` from the norms of the gyro and the accelerometer."""
+def rest_mask(t: np.ndarray, wn: np.ndarray, an: np.ndarray) -> np.ndarray:
+    """Samples where the vehicle stands still (``wn``, ``an``: the norms of the gyro and the
+    accelerometer, ``_norm3``): little rotation, specific force near g and steady."""
     n = t.size
     if n < 5:
         return np.zeros(n, dtype=bool)
@@ -93,7 +87,7 @@ def _score(cols: dict[str, Any], time_problems: int) -> dict[str, float]:
         return {"score": 0.0, "gravity": 0.0, "alive": 0.0, "rate": 0.0, "time": 0.0, "g_median": 0.0}
     t = np.asarray(cols["log_time"], dtype=np.int64)
     an = _norm3(cols, "linear_acceleration", n)
-    rest = _rest_of_norms(t, _norm3(cols, "angular_velocity", n), an)
+    rest = rest_mask(t, _norm3(cols, "angular_velocity", n), an)
     if rest.sum() >= 10:
         an = an[rest]
     g_med = float(np.nanmedian(an)) if an.size else 0.0
@@ -533,7 +527,7 @@ def _decide(
 ) -> MountDecision:
     n = _n(cols)
     t = np.asarray(cols["log_time"], dtype=np.int64)
-    rest = _rest_of_norms(t, _norm3(cols, "angular_velocity", n), _norm3(cols, "linear_acceleration", n))
+    rest = rest_mask(t, _norm3(cols, "angular_velocity", n), _norm3(cols, "linear_acceleration", n))
     d = MountDecision(rest_samples=int(rest.sum()))
     had_orientation = has_orientation(cols)
     grav0, yaw_r0 = _orientation_check(cols, rest)

@@ -181,7 +181,7 @@ def _ros1_rows(msgtype: str, raws: Payloads, size: int) -> Payloads | None:
         if not isinstance(enc, np.ndarray) or (width is not None and enc.shape[1] != width):
             return None
         width = enc.shape[1]
-        out.add(enc[1:])
+        out.add(enc[1:], owned=True)
     return out.finish(np.arange(1, len(raws) + 1, dtype=np.int64) * (width or 0))
 
 
@@ -204,8 +204,6 @@ def _ros1_to_cdr(msgtype: str, packed: Payloads) -> tuple[Sequence[bytes], list[
             rows = np.frombuffer(joined, dtype=np.uint8).reshape(len(idx), size)
             try:
                 enc = cdr.ros1_rows_to_cdr(msgtype, rows)
-                if group is None and isinstance(enc, np.ndarray):
-                    return Payloads.of_rows(enc), bad
                 conv = split_rows(enc) if isinstance(enc, np.ndarray) else enc
                 if group is None:
                     out = list(conv)
@@ -314,7 +312,7 @@ def _ros2_mcap(path: Path, src: Source) -> list[BagTopic]:
             else:  # read again (recovered, or indexes the scan does not match): one pass for every topic
                 collect = None
                 raw = r.raw_topics(sorted(listed))
-            for topic, info in sorted(r.topics().items()):
+            for topic, info in sorted(listed.items()):
                 schema = r.schema(topic)
                 t, payloads = raw.pop(topic)
                 if info.message_encoding != "cdr":
@@ -341,7 +339,7 @@ SLICE_BYTES = 64 * 1024 * 1024  # payloads decoded at a time (a long log's topic
 
 def _slices(payloads: Sequence[bytes], size: int) -> Iterator[tuple[int, np.ndarray]]:
     """Equal-size payloads as (first index, rows (m, size) uint8), ``SLICE_BYTES`` at a time
-    (views of packed ``Payloads``, no copy)."""
+    (views of packed ``Payloads`` in memory; from a file, each slice read while the last is used)."""
     step = max(1, SLICE_BYTES // max(size, 1))
     starts = list(range(0, len(payloads), step))
     if isinstance(payloads, Payloads):  # from a file, the next slice read while this one is decoded

@@ -80,8 +80,7 @@ def test_a_message_index_out_of_step_with_its_chunk_is_noticed(tmp_path: Path) -
     assert collect.consistent and not collect.scanned  # every chunk's index was seen and matched
     other = RawCollector(log)
     other.scanned[(5, 1)] = np.array([10, 40], dtype=np.int64)
-    body = np.array([1], "<u2").tobytes() + np.array([32], "<u4").tobytes() + np.array([0, 40, 0, 10], "<u8").tobytes()
-    other.message_index(5, body)  # the same two messages, listed in the other order
+    other.message_index(5, 1, np.array([40, 10], dtype=np.int64))  # the same two messages, listed in the other order
     assert not other.consistent
 
 

@@ -291,9 +291,9 @@ def _walk_records(
             continue
         body = buf[off + 9 : off + 9 + length]
         if op == Op.MESSAGE_INDEX:
-            _add_message_index(body, off, d.last_chunk, d, rep)
-            if sink is not None and d.last_chunk is not None:
-                sink.message_index(d.last_chunk, body)
+            index = _add_message_index(body, off, d.last_chunk, d, rep)
+            if sink is not None and index is not None and d.last_chunk is not None:
+                sink.message_index(d.last_chunk, *index)
             continue
         d.last_chunk = None
         d.seen_data_end |= op == Op.DATA_END  # a malformed one is a problem of its own, not a missing one
@@ -308,15 +308,15 @@ class ChunkSink(Protocol):
     """What a caller of ``doctor`` can take from its pass over the file instead of reading the
     file again (ingest: ``logfile.RawCollector``): each sound chunk's decompressed records and
     their scan (``chunk``, called on the thread that examined the chunk, in any order; what it
-    returns is given to ``keep`` in file order), and each message index record's body with the
-    offset of the chunk it follows (``message_index``, in file order, after that chunk's
-    ``keep``)."""
+    returns is given to ``keep`` in file order), and each message index that parses: the offset
+    of the chunk it follows, its channel and the offsets it lists in its order (``message_index``,
+    in file order, after that chunk's ``keep``)."""
 
     def chunk(self, offset: int, head: ChunkHeader, records: Any, found: ChunkMessages) -> Any: ...
 
     def keep(self, cut: Any) -> None: ...
 
-    def message_index(self, chunk_offset: int, body: Any) -> None: ...
+    def message_index(self, chunk_offset: int, channel_id: int, listed: np.ndarray) -> None: ...
 
 
 @dataclass
@@ -329,7 +329,6 @@ class _Examined:
     head: ChunkHeader | None = None
     error: str | None = None
     crc_ok: bool = True
-    plain: Any = None
     cut: Any = None  # what the sink took from it, for its ``keep``
     found: ChunkMessages | None = None
 
@@ -340,17 +339,16 @@ def _examine_chunk(buf: Any, off: int, length: int, limits: Limits, sink: ChunkS
     e = _Examined(off, length, f"chunk at byte {off}")
     try:
         e.head = ChunkHeader.parse(buf, off + 9, length, e.where)
-        e.plain = chunk_data(buf, e.head, e.where, limits)
+        plain = chunk_data(buf, e.head, e.where, limits)  # not kept: the scan holds what the merge needs
     except RecordError as err:
         e.error = str(err)
         return e
-    if e.head.uncompressed_crc and crc32(e.plain) != e.head.uncompressed_crc:
+    if e.head.uncompressed_crc and crc32(plain) != e.head.uncompressed_crc:
         e.crc_ok = False
         return e
-    e.found = scan_chunk(e.plain, e.where)
+    e.found = scan_chunk(plain, e.where)
     if sink is not None and not e.found.error:
-        e.cut = sink.chunk(off, e.head, e.plain, e.found)
-    e.plain = None  # the scan holds what the merge needs
+        e.cut = sink.chunk(off, e.head, plain, e.found)
     return e
 
 
@@ -388,19 +386,25 @@ def _merge_chunk(e: _Examined, d: _Data, rep: DoctorReport, sink: ChunkSink | No
     return 0
 
 
-def _add_message_index(body: Any, off: int, last_chunk: int | None, d: _Data, rep: DoctorReport) -> None:
+def _add_message_index(
+    body: Any, off: int, last_chunk: int | None, d: _Data, rep: DoctorReport
+) -> tuple[int, np.ndarray] | None:
+    """A message index record into what the doctor found; its channel and the offsets it lists,
+    in its own order (None: it follows no chunk, or does not parse)."""
     if last_chunk is None:
         rep.problems.append(f"message index at byte {off} follows no chunk")
-        return
+        return None
     try:
         mi = parse(Op.MESSAGE_INDEX, body)
     except RecordError as err:
         rep.problems.append(f"record at byte {off}: {err}")
-        return
-    offs = mi.entries[:, 1].astype(np.int64)
+        return None
+    listed = mi.entries[:, 1].astype(np.int64)
+    offs = listed
     if offs.size > 1 and not bool((np.diff(offs) > 0).all()):  # sorted and distinct (most are already)
         offs = np.unique(offs)
     d.message_indexes.setdefault(last_chunk, {})[mi.channel_id] = offs
+    return mi.channel_id, listed
 
 
 def _check_record(buf: Any, op: int, off: int, length: int, body: Any, d: _Data, rep: DoctorReport) -> None:

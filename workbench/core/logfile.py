@@ -1508,15 +1508,10 @@ class RawCollector:
             self.scanned[(key[1], cid)] = offs
             self._keep(cid, pieces, key, owned=True)
 
-    def message_index(self, chunk_offset: int, body: Any) -> None:
-        """``doctor``'s message index record of the chunk at ``chunk_offset`` (after the chunk)."""
-        try:
-            mi = MessageIndex.parse(body)
-        except RecordError:
-            self.consistent = False
-            return
-        listed = mi.entries[:, 1].astype(np.int64)
-        scanned = self.scanned.pop((chunk_offset, mi.channel_id), None)
+    def message_index(self, chunk_offset: int, channel_id: int, listed: np.ndarray) -> None:
+        """``doctor``'s message index of the chunk at ``chunk_offset`` (after the chunk): the
+        offsets it lists for ``channel_id``, in its order."""
+        scanned = self.scanned.pop((chunk_offset, channel_id), None)
         if scanned is None:
             self.consistent &= not listed.size
         else:

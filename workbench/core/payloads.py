@@ -345,7 +345,7 @@ class Payloads(Sequence[bytes]):
                 part = idx[a : a + step]
                 lo, hi = int(part.min()), int(part.max()) + 1
                 if hi - lo <= 4 * part.size:
-                    out.add(self.rows(lo, hi)[part - lo])
+                    out.add(self.rows(lo, hi)[part - lo], owned=True)
                 else:
                     out.add(b"".join(self[int(i)] for i in part.tolist()))
         else:
