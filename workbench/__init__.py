@@ -5,6 +5,12 @@ before either is loaded: their AVX-512 kernels (sin, cos, exp, matrix products) 
 AVX2 ones in the last bits, a simulated run's contacts amplify that into another run, and the
 results of ``docs/results/`` would then depend on the machine (docs/decisions.md 43). Set
 ``WORKBENCH_NATIVE_SIMD=1`` (or ``NPY_DISABLE_CPU_FEATURES`` yourself) to keep the CPU's own.
+
+On glibc it also keeps up to ``KEEP_FREED_BYTES`` of freed memory at the top of each heap for the
+next allocation instead of handing it back at once (``mallopt(M_TOP_PAD)``): a long log goes
+through chunk-sized buffers that are freed and allocated again thousands of times, and each
+fresh page costs a page fault (1.7 M of them in an hour's ingest, 250 K with it; docs/decisions.md
+42). ``MALLOC_TOP_PAD_`` in the environment is left to glibc.
 """
 
 import os as _os
@@ -24,6 +30,27 @@ SIMD_PIN = {
 if not _os.environ.get(NATIVE_SIMD_ENV):
     for _key, _value in SIMD_PIN.items():
         _os.environ.setdefault(_key, _value)
+
+KEEP_FREED_BYTES = 16 << 20  # measured: 32 MiB was no faster and added 30-60 MB to a stage's peak
+M_TOP_PAD = -2  # glibc's malloc.h
+
+
+def _keep_freed_memory() -> bool:
+    """``mallopt(M_TOP_PAD, KEEP_FREED_BYTES)`` where the C library is glibc (True when set)."""
+    if not _sys.platform.startswith("linux") or "MALLOC_TOP_PAD_" in _os.environ:
+        return False
+    import ctypes  # noqa: PLC0415
+
+    try:
+        libc = ctypes.CDLL(None)
+        if not hasattr(libc, "gnu_get_libc_version"):  # musl and others: their allocators differ
+            return False
+        return bool(libc.mallopt(M_TOP_PAD, KEEP_FREED_BYTES))
+    except (OSError, AttributeError):
+        return False
+
+
+_keep_freed_memory()
 
 
 def simd_pinned() -> bool:
