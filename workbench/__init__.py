@@ -9,8 +9,11 @@ results of ``docs/results/`` would then depend on the machine (docs/decisions.md
 On glibc it also keeps up to ``KEEP_FREED_BYTES`` of freed memory at the top of each heap for the
 next allocation instead of handing it back at once (``mallopt(M_TOP_PAD)``): a long log goes
 through chunk-sized buffers that are freed and allocated again thousands of times, and each
-fresh page costs a page fault (1.7 M of them in an hour's ingest, 250 K with it; docs/decisions.md
-42). ``MALLOC_TOP_PAD_`` in the environment is left to glibc.
+fresh page costs a page fault (1.7 M of them in an hour's ingest, 250 K with it). It holds the
+threads to ``ARENAS`` heaps (``M_ARENA_MAX``), each of which would keep that much and its own
+fragments (a ROS 1 bag's hour: 1,013 MB peak with a heap per thread, 962 MB with two;
+docs/decisions.md 42). ``MALLOC_TOP_PAD_`` or ``MALLOC_ARENA_MAX`` in the environment are left
+to glibc.
 """
 
 import os as _os
@@ -32,12 +35,14 @@ if not _os.environ.get(NATIVE_SIMD_ENV):
         _os.environ.setdefault(_key, _value)
 
 KEEP_FREED_BYTES = 16 << 20  # measured: 32 MiB was no faster and added 30-60 MB to a stage's peak
-M_TOP_PAD = -2  # glibc's malloc.h
+ARENAS = 2
+M_TOP_PAD, M_ARENA_MAX = -2, -8  # glibc's malloc.h
 
 
 def _keep_freed_memory() -> bool:
-    """``mallopt(M_TOP_PAD, KEEP_FREED_BYTES)`` where the C library is glibc (True when set)."""
-    if not _sys.platform.startswith("linux") or "MALLOC_TOP_PAD_" in _os.environ:
+    """``mallopt`` of ``KEEP_FREED_BYTES`` and ``ARENAS`` where the C library is glibc (True
+    when both hold: set here, or left to the environment's)."""
+    if not _sys.platform.startswith("linux"):
         return False
     import ctypes  # noqa: PLC0415
 
@@ -45,7 +50,9 @@ def _keep_freed_memory() -> bool:
         libc = ctypes.CDLL(None)
         if not hasattr(libc, "gnu_get_libc_version"):  # musl and others: their allocators differ
             return False
-        return bool(libc.mallopt(M_TOP_PAD, KEEP_FREED_BYTES))
+        pad = "MALLOC_TOP_PAD_" in _os.environ or bool(libc.mallopt(M_TOP_PAD, KEEP_FREED_BYTES))
+        arenas = "MALLOC_ARENA_MAX" in _os.environ or bool(libc.mallopt(M_ARENA_MAX, ARENAS))
+        return pad and arenas
     except (OSError, AttributeError):
         return False
 

@@ -258,6 +258,26 @@ def test_a_run_of_source_streams_only_plays_back_its_numbers(tmp_path: Path) -> 
     assert np.allclose(scalars(speed), np.linspace(0.0, 1.0, n), atol=1e-6)
 
 
+def test_angles_unwrapped_a_block_at_a_time_are_numpys_floats() -> None:
+    """The plots' unwrap in blocks (bounded memory on an hour of IMU) gives np.unwrap's floats,
+    bit for bit: wraps both ways, a jump of exactly pi, NaN (as zero, or carried on as numpy
+    does), series shorter than a block and one sample."""
+    from workbench.viz.recording import unwrapped_deg  # noqa: PLC0415
+
+    rng = np.random.default_rng(5)
+    x = np.mod(np.cumsum(rng.normal(0, 1.2, 50_001)) + np.pi, 2 * np.pi) - np.pi
+    x[1000:1002] = (0.0, np.pi)
+    holes = x.copy()
+    holes[::97] = np.nan
+    for block in (7, 1000, 1 << 18):
+        assert np.array_equal(unwrapped_deg(x, block=block), np.degrees(np.unwrap(x)))
+        want = np.degrees(np.unwrap(np.nan_to_num(holes)))
+        assert np.array_equal(unwrapped_deg(holes, nan_as_zero=True, block=block), want)
+        assert np.array_equal(unwrapped_deg(holes, block=block), np.degrees(np.unwrap(holes)), equal_nan=True)
+    for short in (x[:0], x[:1], x[:2]):
+        assert np.array_equal(unwrapped_deg(short, block=7), np.degrees(np.unwrap(short)))
+
+
 def test_a_long_series_is_cut_to_each_time_buckets_min_and_max(tmp_path: Path) -> None:
     """An hour-long log is not sent sample by sample: each plotted series keeps at most
     ``PLOT_POINTS``, every time bucket's smallest and largest, so single-sample spikes stay."""

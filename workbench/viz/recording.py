@@ -64,6 +64,32 @@ def _times(rr: Any, t: np.ndarray, offset: int) -> list[Any]:
 
 
 PLOT_POINTS = 20_000  # most points a plotted series sends; longer ones keep each time bucket's min and max
+BUCKET_BLOCK = 512  # buckets compared at a time (an hour of a 1 kHz IMU: 180 K samples)
+UNWRAP_BLOCK = 1 << 18  # samples unwrapped at a time
+
+
+def unwrapped_deg(x: np.ndarray, nan_as_zero: bool = False, block: int = UNWRAP_BLOCK) -> np.ndarray:
+    """``np.degrees(np.unwrap(x))`` (of ``np.nan_to_num(x)`` with ``nan_as_zero``), the same
+    floats, a block at a time: np.unwrap holds five copies of the whole series at once (150 MB
+    for an hour of a 1 kHz IMU, the peak of ``view``). The phase corrections' running sum goes
+    on from block to block as one sum would (numpy adds a cumulative sum in order)."""
+    x = np.asarray(x, dtype=np.float64)
+    out = np.nan_to_num(x) if nan_as_zero else x.copy()
+    period = 2 * np.pi
+    low = -period / 2
+    carry = np.zeros(1)
+    for a in range(0, x.size - 1, block):
+        seg = x[a : a + block + 1]
+        p = np.nan_to_num(seg) if nan_as_zero else seg
+        dd = np.diff(p)
+        ddmod = np.mod(dd - low, period) + low
+        np.copyto(ddmod, -low, where=(ddmod == low) & (dd > 0))
+        correct = ddmod - dd
+        np.copyto(correct, 0, where=abs(dd) < period / 2)
+        run = np.cumsum(np.concatenate([carry, correct]))
+        out[a + 1 : a + 1 + correct.size] = p[1:] + run[1:]
+        carry = run[-1:]
+    return np.degrees(out, out=out)
 
 
 def min_max_buckets(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> tuple[np.ndarray, np.ndarray]:
@@ -82,8 +108,14 @@ def min_max_buckets(t: np.ndarray, v: np.ndarray, points: int = PLOT_POINTS) -> 
     starts = np.searchsorted(t, t[0] + width * np.arange(buckets, dtype=np.int64), side="left")
     starts = np.unique(starts[starts < v.size])
     counts = np.diff(np.r_[starts, v.size])
-    lo = np.flatnonzero(v == np.repeat(np.minimum.reduceat(v, starts), counts))
-    hi = np.flatnonzero(v == np.repeat(np.maximum.reduceat(v, starts), counts))
+    mins, maxs = np.minimum.reduceat(v, starts), np.maximum.reduceat(v, starts)
+    lo_parts, hi_parts = [], []
+    for a in range(0, starts.size, BUCKET_BLOCK):  # a block of buckets at a time: no copy of the series
+        s, c = starts[a : a + BUCKET_BLOCK], counts[a : a + BUCKET_BLOCK]
+        seg = v[s[0] : s[-1] + c[-1]]
+        lo_parts.append(np.flatnonzero(seg == np.repeat(mins[a : a + BUCKET_BLOCK], c)) + s[0])
+        hi_parts.append(np.flatnonzero(seg == np.repeat(maxs[a : a + BUCKET_BLOCK], c)) + s[0])
+    lo, hi = np.concatenate(lo_parts), np.concatenate(hi_parts)
     b_lo, b_hi = np.searchsorted(starts, lo, "right"), np.searchsorted(starts, hi, "right")  # their buckets
     first = lo[np.r_[True, b_lo[1:] != b_lo[:-1]]]  # the first of a bucket's minima
     last = hi[np.r_[b_hi[:-1] != b_hi[1:], True]]  # the last of its maxima
@@ -170,9 +202,9 @@ def _imu_plots(rec: Any, layer: Layer, imu: Any, paper: dict[str, tuple[str, str
     t = imu["log_time"].to_numpy()
     # Yaw changes by tens of degrees where roll and pitch change by a few: its own view.
     for i, a in enumerate(("roll", "pitch")):  # unwrapped: a roll near 180 deg does not flip sides
-        ang = np.degrees(np.unwrap(np.nan_to_num(imu[a].to_numpy())))
+        ang = unwrapped_deg(imu[a].to_numpy(), nan_as_zero=True)
         _series(rec, f"{P}/attitude/{a}/{lab}", t, ang, off, pal[i], f"{a} deg{who}")
-    yaw = np.degrees(np.unwrap(imu["yaw"].to_numpy()))
+    yaw = unwrapped_deg(imu["yaw"].to_numpy())
     _series(rec, f"{P}/heading/yaw/{lab}", t, yaw, off, pal[2], f"yaw deg{who}")
     for i, a in enumerate("xyz"):
         w = imu[f"angular_velocity.{a}"].to_numpy()
