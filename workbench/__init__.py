@@ -6,14 +6,8 @@ AVX2 ones in the last bits, a simulated run's contacts amplify that into another
 results of ``docs/results/`` would then depend on the machine (docs/decisions.md 43). Set
 ``WORKBENCH_NATIVE_SIMD=1`` (or ``NPY_DISABLE_CPU_FEATURES`` yourself) to keep the CPU's own.
 
-On glibc it also keeps up to ``KEEP_FREED_BYTES`` of freed memory at the top of each heap for the
-next allocation instead of handing it back at once (``mallopt(M_TOP_PAD)``): a long log goes
-through chunk-sized buffers that are freed and allocated again thousands of times, and each
-fresh page costs a page fault (1.7 M of them in an hour's ingest, 250 K with it). It holds the
-threads to ``ARENAS`` heaps (``M_ARENA_MAX``), each of which would keep that much and its own
-fragments (a ROS 1 bag's hour: 1,013 MB peak with a heap per thread, 962 MB with two;
-docs/decisions.md 42). ``MALLOC_TOP_PAD_`` or ``MALLOC_ARENA_MAX`` in the environment are left
-to glibc.
+``keep_freed_memory`` tunes glibc's allocator for a long log's buffers (``workbench ingest``
+calls it; docs/decisions.md 42).
 """
 
 import os as _os
@@ -35,14 +29,25 @@ if not _os.environ.get(NATIVE_SIMD_ENV):
         _os.environ.setdefault(_key, _value)
 
 KEEP_FREED_BYTES = 16 << 20  # measured: 32 MiB was no faster and added 30-60 MB to a stage's peak
+MMAP_BYTES = 2 << 20  # blocks up to this size come from the heaps (a chunk; 8 MiB: a bag 30 MB higher)
 ARENAS = 2
-M_TOP_PAD, M_ARENA_MAX = -2, -8  # glibc's malloc.h
+M_TOP_PAD, M_MMAP_THRESHOLD, M_ARENA_MAX = -2, -3, -8  # glibc's malloc.h
 
 
-def _keep_freed_memory() -> bool:
-    """``mallopt`` of ``KEEP_FREED_BYTES`` and ``ARENAS`` where the C library is glibc (True
-    when both hold: set here, or left to the environment's)."""
-    if not _sys.platform.startswith("linux"):
+def keep_freed_memory() -> bool:
+    """Tune glibc's allocator for a long log (True when it took; False elsewhere, or when the
+    environment sets any ``MALLOC_`` tunable, which is then left to glibc).
+
+    A long log goes through chunk-sized buffers that are freed and allocated again thousands of
+    times, and glibc hands a freed block at the top of a heap back to the kernel at once: each
+    is a fresh page fault next time (1.7 M of them in an hour's ingest). This keeps
+    ``KEEP_FREED_BYTES`` at the top of each heap (``M_TOP_PAD``). Setting it stops glibc from
+    raising its mmap threshold as it sees big blocks freed, so the threshold is set too
+    (``M_MMAP_THRESHOLD``: a decompressed chunk comes from a heap, not a fresh mapping), and
+    the threads share ``ARENAS`` heaps (``M_ARENA_MAX``), each of which would keep its own pad
+    and fragments. Process-wide: the ingest command calls it, not the import.
+    """
+    if not _sys.platform.startswith("linux") or any(k.startswith("MALLOC_") for k in _os.environ):
         return False
     import ctypes  # noqa: PLC0415
 
@@ -50,14 +55,10 @@ def _keep_freed_memory() -> bool:
         libc = ctypes.CDLL(None)
         if not hasattr(libc, "gnu_get_libc_version"):  # musl and others: their allocators differ
             return False
-        pad = "MALLOC_TOP_PAD_" in _os.environ or bool(libc.mallopt(M_TOP_PAD, KEEP_FREED_BYTES))
-        arenas = "MALLOC_ARENA_MAX" in _os.environ or bool(libc.mallopt(M_ARENA_MAX, ARENAS))
-        return pad and arenas
+        settings = ((M_TOP_PAD, KEEP_FREED_BYTES), (M_MMAP_THRESHOLD, MMAP_BYTES), (M_ARENA_MAX, ARENAS))
+        return all(bool(libc.mallopt(key, value)) for key, value in settings)
     except (OSError, AttributeError):
         return False
-
-
-_keep_freed_memory()
 
 
 def simd_pinned() -> bool:

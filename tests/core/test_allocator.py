@@ -1,4 +1,4 @@
-"""The allocator settings ``import workbench`` makes on glibc (workbench/__init__.py)."""
+"""The allocator settings ``workbench ingest`` makes on glibc (``workbench.keep_freed_memory``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-SAYS = "import workbench; print(workbench._keep_freed_memory())"
+SAYS = "import workbench; print(workbench.keep_freed_memory())"
 
 
 def _said(**env: str) -> str:
@@ -19,7 +19,6 @@ def _said(**env: str) -> str:
 
 
 @pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="the settings are glibc's")
-def test_glibc_keeps_freed_memory_and_two_heaps() -> None:
-    assert _said() == "True"  # both mallopt calls took
-    # the environment's own choice is left alone, and still counts as holding
-    assert _said(MALLOC_TOP_PAD_="131072", MALLOC_ARENA_MAX="8") == "True"
+def test_glibc_takes_the_settings_unless_the_environment_chose() -> None:
+    assert _said() == "True"  # every mallopt call took
+    assert _said(MALLOC_ARENA_MAX="8") == "False"  # the environment's own tuning is left alone

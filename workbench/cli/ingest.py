@@ -8,6 +8,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from workbench import keep_freed_memory
 from workbench.cli.options import Parents, cluster, json_flag, workers
 from workbench.core.config import Config
 from workbench.core.errors import WorkbenchError
@@ -75,6 +76,7 @@ def cmd_ingest(args: argparse.Namespace, cfg: Config) -> int:
             return _dry_run(plans, paths, args.json)
     if args.campaign is None:
         raise WorkbenchError("--campaign DIR is needed to ingest (only --dry-run goes without it)")
+    keep_freed_memory()  # a long log's buffers reused, not faulted in again (docs/decisions.md 42)
     with staged(args.campaign, progress=not args.json) as st:  # a URI campaign: through its copy
         rows = _ingest(args, paths, st.local, planned, refused)
     rows = [replace(r, path=st.url(r.path)) if r.path else r for r in rows]  # the runs where they landed
