@@ -28,7 +28,6 @@ from workbench.core.rotations import matrix_from_rpy, quat_from_matrices, quat_t
 
 VEC = ("angular_velocity", "linear_acceleration")
 APPLY_ABOVE_DEG = 10.0  # auto mounting applies when gravity at rest is further than this from +z
-MEAN_BLOCK = 1 << 20  # samples of a moving mean computed at a time
 
 
 def _vec(cols: dict[str, Any], key: str, n: int, at: np.ndarray | None = None) -> np.ndarray:
@@ -65,13 +64,17 @@ def rest_mask(t: np.ndarray, wn: np.ndarray, an: np.ndarray) -> np.ndarray:
 def _moving_mean(v: np.ndarray, win: int) -> np.ndarray:
     """``np.convolve(v, ones(win) / win, mode="same")`` by a cumulative sum: O(n), not O(n win)
     (sample i averages v[i - win // 2 .. i + (win - 1) // 2], zeros beyond the ends)."""
-    c = np.concatenate([[0.0], np.cumsum(np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0))])
-    out = np.empty(v.size)
-    for a in range(0, v.size, MEAN_BLOCK):  # the same floats as in one pass, without its five index arrays
-        i = np.arange(a, min(v.size, a + MEAN_BLOCK))
-        hi = np.minimum(v.size, i + (win - 1) // 2 + 1)
-        lo = np.maximum(0, i - win // 2)
-        out[a : a + i.size] = (c[hi] - c[lo]) / win
+    n = v.size
+    c = np.empty(n + 1)
+    c[0] = 0.0
+    np.cumsum(np.nan_to_num(v, nan=0.0, posinf=0.0, neginf=0.0), out=c[1:])
+    out = np.empty(n)
+    lo_off, hi_off = win // 2, (win - 1) // 2 + 1  # sample i sums c[min(n, i + hi_off)] - c[max(0, i - lo_off)]
+    inner = max(0, n - win + 1)  # the samples whose window lies inside: two slices of the sums
+    np.subtract(c[win : win + inner], c[:inner], out=out[lo_off : lo_off + inner])
+    out[lo_off : lo_off + inner] /= win
+    for i in (np.arange(min(n, lo_off)), np.arange(max(lo_off + inner, min(n, lo_off)), n)):  # the ends
+        out[i] = (c[np.minimum(n, i + hi_off)] - c[np.maximum(0, i - lo_off)]) / win
     return out
 
 

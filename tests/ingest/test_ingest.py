@@ -417,17 +417,22 @@ def test_a_stopped_ingest_keeps_the_runs_it_wrote(tmp_path: Path, monkeypatch: p
     assert len([r for r in rows if r.status == "ingested"]) == 1
 
 
-def test_the_imus_evidence_in_pieces_is_the_evidence_whole(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The moving means of the rest check, taken a block at a time, are the floats of one pass
-    (and of the convolution they stand for); the norms component by component are
-    ``np.linalg.norm``'s; a header stamp's distinct values count as ``np.unique`` counts them."""
+def test_the_imus_evidence_in_pieces_is_the_evidence_whole() -> None:
+    """The moving means of the rest check, the inside as two slices of the running sums and the
+    ends apart, are the floats of the per-sample window (and the convolution they stand for); the
+    norms component by component are ``np.linalg.norm``'s; a header stamp's distinct values
+    count as ``np.unique`` counts them."""
     rng = np.random.default_rng(5)
     v = rng.normal(size=1_003)
     v[17] = np.nan
-    whole = imu._moving_mean(v, 9)
-    monkeypatch.setattr(imu, "MEAN_BLOCK", 64)
-    assert np.array_equal(imu._moving_mean(v, 9), whole)
-    assert np.allclose(whole, np.convolve(np.nan_to_num(v), np.ones(9) / 9, mode="same"))
+    sums = np.concatenate([[0.0], np.cumsum(np.nan_to_num(v))])
+    i = np.arange(v.size)
+    for win in (1, 2, 8, 9, 1_003, 1_010):
+        per_sample = (sums[np.minimum(v.size, i + (win - 1) // 2 + 1)] - sums[np.maximum(0, i - win // 2)]) / win
+        assert np.array_equal(imu._moving_mean(v, win), per_sample)
+        if win <= v.size:  # (longer, np.convolve's "same" is the window's length)
+            assert np.allclose(per_sample, np.convolve(np.nan_to_num(v), np.ones(win) / win, mode="same"))
+    assert imu._moving_mean(v[:0], 9).size == 0
     cols = {f"linear_acceleration.{a}": rng.normal(size=50) * 10.0 ** rng.integers(-3, 3) for a in "xyz"}
     stacked = np.column_stack([cols[f"linear_acceleration.{a}"] for a in "xyz"])
     assert np.array_equal(imu._norm3(cols, "linear_acceleration", 50), np.linalg.norm(stacked, axis=1))

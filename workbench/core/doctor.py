@@ -376,8 +376,9 @@ def _merge_chunk(e: _Examined, d: _Data, rep: DoctorReport, sink: ChunkSink | No
     if outside.any():
         rep.problems.append(f"{where}: {int(outside.sum())} message times lie outside the chunk's time range")
     per: dict[int, np.ndarray] = {}
-    for cid in distinct(found.channel):
-        sel = found.channel == cid
+    cids = distinct(found.channel)
+    for cid in cids:
+        sel = found.channel == cid if len(cids) > 1 else slice(None)  # a chunk of one channel: no copies
         per[cid] = found.offset[sel]  # sorted and distinct already (scan_chunk)
         d.times.setdefault(cid, []).append(found.log_time[sel])
     d.chunk_messages[off] = per
