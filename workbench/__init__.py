@@ -10,6 +10,7 @@ results of ``docs/results/`` would then depend on the machine (docs/decisions.md
 calls it; docs/decisions.md 42).
 """
 
+import ctypes as _ctypes
 import os as _os
 import sys as _sys
 
@@ -49,10 +50,8 @@ def keep_freed_memory() -> bool:
     """
     if not _sys.platform.startswith("linux") or any(k.startswith("MALLOC_") for k in _os.environ):
         return False
-    import ctypes  # noqa: PLC0415
-
     try:
-        libc = ctypes.CDLL(None)
+        libc = _ctypes.CDLL(None)
         if not hasattr(libc, "gnu_get_libc_version"):  # musl and others: their allocators differ
             return False
         settings = ((M_TOP_PAD, KEEP_FREED_BYTES), (M_MMAP_THRESHOLD, MMAP_BYTES), (M_ARENA_MAX, ARENAS))
