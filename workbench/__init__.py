@@ -29,8 +29,8 @@ if not _os.environ.get(NATIVE_SIMD_ENV):
     for _key, _value in SIMD_PIN.items():
         _os.environ.setdefault(_key, _value)
 
-KEEP_FREED_BYTES = 16 << 20  # measured: 32 MiB was no faster and added 30-60 MB to a stage's peak
-MMAP_BYTES = 2 << 20  # blocks up to this size come from the heaps (a chunk; 8 MiB: a bag 30 MB higher)
+KEEP_FREED_BYTES = 16 << 20  # measured: 32 and 64 MiB were not clearly faster and raised peaks
+MMAP_BYTES = 2 << 20  # blocks up to this size come from the heaps (a chunk; 8 MiB: a bag 20-30 MB higher)
 ARENAS = 2
 M_TOP_PAD, M_MMAP_THRESHOLD, M_ARENA_MAX = -2, -3, -8  # glibc's malloc.h
 
